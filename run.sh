@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# One entry point for users, developers and CI.
+#   ./run.sh demo [ARGS]   install (idempotent) and run `fedetr demo`
+#   ./run.sh test [ARGS]   install with test extras and run the test suite
+#   ./run.sh ANY [ARGS]    install and run `fedetr ANY ...`
+# The environment lives in .venv (created with uv, which installs torch's ~5 GB of wheels
+# several times faster than pip). Set FEDETR_VENV to put it elsewhere.
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV="${FEDETR_VENV:-.venv}"
+if ! command -v uv >/dev/null 2>&1; then
+    python3 -m pip install --quiet --user uv || python3 -m pip install --quiet uv
+    export PATH="$HOME/.local/bin:$PATH"
+fi
+[ -x "$VENV/bin/python" ] || uv venv --quiet --python ">=3.10" "$VENV"
+stamp="$VENV/.fedetr-install-stamp"
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    uv pip install --quiet --python "$VENV/bin/python" -e ".[test]"
+    touch "$stamp"
+fi
+cmd="${1:-demo}"; shift || true
+if [ "$cmd" = test ]; then
+    exec "$VENV/bin/python" -m pytest -n 2 -q "$@"
+fi
+exec "$VENV/bin/fedetr" "$cmd" "$@"

@@ -1,0 +1,57 @@
+"""The ``fedetr`` command line: one sub-command per module in this package.
+
+Each sub-command module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``.
+Modules import their heavy dependencies (torch, cv2) inside ``run`` so that ``--help`` stays fast.
+A :class:`~fedetr.errors.FedetrError` is printed as one line on stderr and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from fedetr import __version__
+from fedetr.errors import FedetrError
+
+COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train"]
+"""Sub-command names; ``fedetr.cli.<name>`` implements each (``eval`` lives in ``evaluate``)."""
+
+_MODULES = {"eval": "evaluate"}
+
+
+def _load(name: str):
+    return importlib.import_module(f"fedetr.cli.{_MODULES.get(name, name)}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fedetr", description="Keypoint detection and tracking with frames and events.")
+    parser.add_argument("--version", action="version", version=f"fedetr {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = _load(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != f"fedetr.cli.{_MODULES.get(name, name)}":
+                raise
+            continue  # sub-command not built yet
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except FedetrError as exc:
+        print(f"fedetr {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"fedetr {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Event representations: the signed, bilinear-in-time voxel grid of FE-DeTr (paper Eq. 1).
+
+Two time conventions exist:
+
+* ``"paper"``: t* = (t - t_start) / (t_end - t_start) * (bins - 1); the weight of an event is
+  split between bins floor(t*) and floor(t*) + 1.
+* ``"released"``: the bin-centred variant the released checkpoint was trained with (Metavision's
+  ``event_volume``): t* = (t - t_start) * bins / (t_end - t_start) - 0.5, l = clamp(floor(t*), 0,
+  bins - 1), r = min(l + 1, bins - 1), w_l = max(0, 1 - |l - t*|), w_r = 1 - w_l. In the first half
+  bin part of the weight still goes to bin 1; in the last half bin all of it lands in the last bin.
+
+Either way each event adds exactly its polarity (+1 or -1) in total, so the grid's sum equals the
+sum of the polarities of the events used. Events outside ``[t_start, t_end)`` are ignored.
+
+Why hand-written: common implementations get this wrong (tonic's bool polarity counts every event
+as positive and its scaling drops weight in the last bin), and a compiled loop is 5x faster than a
+numpy ``bincount`` formulation.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import torch
+
+from fedetr.errors import EmptyWindowError, FedetrError
+
+CONVENTIONS = ("paper", "released")
+
+
+@numba.njit(cache=True, nogil=True)
+def _accumulate(t, x, y, p, t_start, t_end, bins, height, width, released, out):  # pragma: no cover - compiled
+    duration = float(t_end - t_start)
+    for i in range(t.shape[0]):
+        ti = t[i]
+        if ti < t_start or ti >= t_end:
+            continue
+        xi = np.int64(x[i])
+        yi = np.int64(y[i])
+        if xi >= width or yi >= height:
+            continue
+        pol = float(p[i])
+        if released:
+            ts = (ti - t_start) * bins / duration - 0.5
+            left = np.int64(np.floor(ts))
+            if left < 0:
+                left = 0
+            if left > bins - 1:
+                left = bins - 1
+            right = min(left + 1, bins - 1)
+            wl = max(0.0, 1.0 - abs(left - ts))
+        else:
+            ts = (ti - t_start) * (bins - 1) / duration
+            left = np.int64(np.floor(ts))
+            right = min(left + 1, bins - 1)
+            wl = 1.0 - (ts - left)
+        base = yi * width + xi
+        out[left, base] += pol * wl
+        out[right, base] += pol * (1.0 - wl)
+
+
+def _check(t_start: int, t_end: int, bins: int, convention: str) -> None:
+    if convention not in CONVENTIONS:
+        raise FedetrError(f"unknown voxel convention {convention!r}; choose one of {CONVENTIONS}")
+    if bins < 2:
+        raise FedetrError(f"a voxel grid needs at least 2 bins, got {bins}")
+    if t_end <= t_start:
+        raise EmptyWindowError(f"empty time window [{t_start}, {t_end}) µs")
+
+
+def voxel_grid(events: np.ndarray, t_start: int, t_end: int, bins: int = 10, *, height: int, width: int,
+               convention: str = "released") -> np.ndarray:
+    """Signed bilinear voxel grid of events in ``[t_start, t_end)``.
+
+    Args:
+        events: structured array with fields ``t`` (µs), ``x``, ``y`` (pixels), ``p`` (-1/+1).
+        t_start, t_end: window bounds (µs); ``t_end > t_start``.
+        bins: number of time bins.
+        height, width: grid size (pixels); events outside it are ignored.
+        convention: ``"released"`` (default: what the released weights and ours expect) or ``"paper"``.
+
+    Returns:
+        float32 ``[bins, height, width]`` array of polarity sums.
+    """
+    _check(t_start, t_end, bins, convention)
+    out = np.zeros((bins, height * width), dtype=np.float64)
+    if len(events):
+        _accumulate(events["t"], events["x"], events["y"], events["p"], np.int64(t_start), np.int64(t_end),
+                    bins, height, width, convention == "released", out)
+    return out.reshape(bins, height, width).astype(np.float32)
+
+
+def voxel_grid_torch(t: torch.Tensor, x: torch.Tensor, y: torch.Tensor, p: torch.Tensor, t_start: int,
+                     t_end: int, bins: int = 10, *, height: int, width: int,
+                     convention: str = "released") -> torch.Tensor:
+    """Torch version of :func:`voxel_grid` (any device).
+
+    Args:
+        t: ``[N]`` int64 times (µs); x, y: ``[N]`` integer pixel coordinates; p: ``[N]`` polarities -1/+1.
+
+    Returns:
+        float32 ``[bins, height, width]`` tensor on the device of ``t``.
+    """
+    _check(t_start, t_end, bins, convention)
+    device = t.device
+    out = torch.zeros(bins * height * width, dtype=torch.float64, device=device)
+    x = x.long(); y = y.long()
+    keep = (t >= t_start) & (t < t_end) & (x < width) & (y < height)
+    t, x, y, pol = t[keep], x[keep], y[keep], p[keep].double()
+    duration = float(t_end - t_start)
+    rel = (t - t_start).double()
+    if convention == "released":
+        ts = rel * bins / duration - 0.5
+        left = ts.floor().long().clamp(0, bins - 1)
+        wl = (1.0 - (left.double() - ts).abs()).clamp(min=0.0)
+    else:
+        ts = rel * (bins - 1) / duration
+        left = ts.floor().long()
+        wl = 1.0 - (ts - left.double())
+    right = (left + 1).clamp(max=bins - 1)
+    pix = y * width + x
+    out.index_add_(0, left * (height * width) + pix, pol * wl)
+    out.index_add_(0, right * (height * width) + pix, pol * (1.0 - wl))
+    return out.view(bins, height, width).float()

@@ -1,0 +1,269 @@
+"""The one data type every stage consumes and produces: :class:`Recording`.
+
+Units: time in microseconds (int64), coordinates in pixels, sensor size as ``(width, height)``.
+Events are a structured numpy array of :data:`EVENT_DTYPE`, sorted by time; slicing by time is a
+binary search (O(log n)) and returns views, never copies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Iterator
+
+import numpy as np
+
+from fedetr.errors import EmptyWindowError, InvalidRecordingError
+
+EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")], align=True)
+"""Events: ``t`` µs, ``x``/``y`` pixels, ``p`` polarity in {-1, +1}. Aligned (16 bytes per event) so
+that field views can be passed to compiled kernels."""
+
+IMU_DTYPE = np.dtype(
+    [("t", "<i8"), ("ax", "<f4"), ("ay", "<f4"), ("az", "<f4"), ("gx", "<f4"), ("gy", "<f4"), ("gz", "<f4")]
+)
+"""IMU samples: ``t`` µs, accelerometer in g, gyroscope in deg/s (as DAVIS/DVXplorer report them)."""
+
+
+def make_events(t, x, y, p) -> np.ndarray:
+    """Pack columns into an :data:`EVENT_DTYPE` array. ``p`` may be {0,1}/bool (mapped to -1/+1) or {-1,+1}."""
+    p = np.asarray(p)
+    events = np.empty(len(p), dtype=EVENT_DTYPE)
+    events["t"] = t
+    events["x"] = x
+    events["y"] = y
+    if p.dtype == bool or (p.size and p.min() >= 0):
+        events["p"] = np.where(p.astype(bool), 1, -1)
+    else:
+        events["p"] = p
+    return events
+
+
+@dataclass
+class Frames:
+    """Intensity frames with their exposure windows.
+
+    Attributes:
+        images: ``[M, H, W]`` uint8 (or float32 in 0..255) grey levels.
+        exposure_start_us: ``[M]`` int64, start of each exposure (µs).
+        exposure_end_us: ``[M]`` int64, end of each exposure (µs); frame time is the end.
+    """
+
+    images: np.ndarray
+    exposure_start_us: np.ndarray
+    exposure_end_us: np.ndarray
+
+    def __post_init__(self):
+        self.exposure_start_us = np.asarray(self.exposure_start_us, dtype=np.int64)
+        self.exposure_end_us = np.asarray(self.exposure_end_us, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    @property
+    def exposure_us(self) -> np.ndarray:
+        """``[M]`` int64 exposure durations (µs)."""
+        return self.exposure_end_us - self.exposure_start_us
+
+    def take(self, index) -> "Frames":
+        """The frames selected by a slice or index array."""
+        return Frames(self.images[index], self.exposure_start_us[index], self.exposure_end_us[index])
+
+
+@dataclass
+class Homographies:
+    """Ground-truth planar motion sampled densely in time (synthetic recordings).
+
+    ``H[k]`` maps pixel coordinates of the reference plane image to sensor pixel coordinates at
+    time ``t_us[k]``. Samples are dense (every simulator sub-frame, image motion <= 1 px apart), so
+    linear interpolation of the normalised matrices between samples is accurate to well below 0.1 px.
+
+    Attributes:
+        t_us: ``[K]`` int64 sample times (µs), strictly increasing.
+        H: ``[K, 3, 3]`` float64 homographies, ``H[k, 2, 2] == 1``.
+    """
+
+    t_us: np.ndarray
+    H: np.ndarray
+
+    def at(self, t_us) -> np.ndarray:
+        """Reference-to-image homographies at times ``t_us`` (scalar or ``[N]``): ``[3,3]`` or ``[N,3,3]``."""
+        t = np.asarray(t_us, dtype=np.float64)
+        flat = self.H.reshape(len(self.H), 9)
+        out = np.stack([np.interp(t.ravel(), self.t_us, flat[:, j]) for j in range(9)], axis=-1)
+        return out.reshape(t.shape + (3, 3))
+
+    def between(self, t_from_us, t_to_us) -> np.ndarray:
+        """Homography mapping image pixels at ``t_from_us`` to image pixels at ``t_to_us`` (``[...,3,3]``)."""
+        h = self.at(t_to_us) @ np.linalg.inv(self.at(t_from_us))
+        return h / h[..., 2:3, 2:3]
+
+    def slice(self, t_start_us: int, t_end_us: int) -> "Homographies":
+        """Samples in ``[t_start_us, t_end_us]`` plus one on each side, so :meth:`at` stays exact inside."""
+        lo = max(int(np.searchsorted(self.t_us, t_start_us, "right")) - 1, 0)
+        hi = min(int(np.searchsorted(self.t_us, t_end_us, "left")) + 1, len(self.t_us))
+        return Homographies(self.t_us[lo:hi], self.H[lo:hi])
+
+
+@dataclass
+class FrameInterval:
+    """One detector step: a frame and the events of its window ``[t_start_us, t_end_us)``.
+
+    ``frame`` is ``[H, W]`` (None for event-only recordings); ``t_end_us`` is the end of the frame's
+    exposure; ``index`` is the frame's index in the recording.
+    """
+
+    frame: np.ndarray | None
+    events: np.ndarray
+    t_start_us: int
+    t_end_us: int
+    index: int
+
+
+@dataclass
+class Recording:
+    """Events, frames, IMU and ground truth of one camera, on one time axis (µs).
+
+    Attributes:
+        events: :data:`EVENT_DTYPE` array sorted by ``t``.
+        sensor_size: ``(width, height)`` in pixels.
+        frames: optional :class:`Frames` of shape ``[M, height, width]``.
+        imu: optional :data:`IMU_DTYPE` array sorted by ``t``.
+        homographies: optional ground-truth :class:`Homographies` (synthetic data).
+        metadata: free-form source information (``source`` path, camera, simulator settings).
+    """
+
+    events: np.ndarray
+    sensor_size: tuple[int, int]
+    frames: Frames | None = None
+    imu: np.ndarray | None = None
+    homographies: Homographies | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.sensor_size = (int(self.sensor_size[0]), int(self.sensor_size[1]))
+        self.validate()
+
+    @property
+    def source(self):
+        return self.metadata.get("source")
+
+    @property
+    def width(self) -> int:
+        return self.sensor_size[0]
+
+    @property
+    def height(self) -> int:
+        return self.sensor_size[1]
+
+    def validate(self) -> None:
+        """Check the invariants; raise :class:`InvalidRecordingError` naming the source on failure."""
+        src = self.source
+        ev = self.events
+        if ev.dtype != EVENT_DTYPE:
+            raise InvalidRecordingError(f"events have dtype {ev.dtype}, expected {EVENT_DTYPE}", src)
+        w, h = self.sensor_size
+        if w <= 0 or h <= 0:
+            raise InvalidRecordingError(f"invalid sensor size {self.sensor_size}", src)
+        if len(ev):
+            t = ev["t"]
+            bad = np.flatnonzero(t[1:] < t[:-1])
+            if bad.size:
+                i = int(bad[0]) + 1
+                raise InvalidRecordingError(
+                    f"event timestamps are not sorted (event {i}: {t[i]} µs after {t[i - 1]} µs)", src
+                )
+            if int(ev["x"].max()) >= w or int(ev["y"].max()) >= h:
+                raise InvalidRecordingError(
+                    f"event coordinates up to ({ev['x'].max()}, {ev['y'].max()}) lie outside the "
+                    f"{w}x{h} sensor", src
+                )
+            if not np.isin(ev["p"], (-1, 1)).all():
+                raise InvalidRecordingError("event polarities must be -1 or +1", src)
+        fr = self.frames
+        if fr is not None and len(fr):
+            if fr.images.ndim != 3 or fr.images.shape[1:] != (h, w):
+                raise InvalidRecordingError(
+                    f"frames have shape {fr.images.shape[1:]}, expected (height, width) = {(h, w)}", src
+                )
+            if not (len(fr.exposure_start_us) == len(fr.exposure_end_us) == len(fr.images)):
+                raise InvalidRecordingError("frame and exposure counts differ", src)
+            if np.any(fr.exposure_end_us < fr.exposure_start_us):
+                raise InvalidRecordingError("a frame exposure ends before it starts", src)
+            if np.any(np.diff(fr.exposure_end_us) <= 0):
+                raise InvalidRecordingError("frame timestamps are not strictly increasing", src)
+        if self.imu is not None and len(self.imu) and np.any(np.diff(self.imu["t"]) < 0):
+            raise InvalidRecordingError("IMU timestamps are not sorted", src)
+
+    # ----------------------------------------------------------------------------- time axis
+    @property
+    def t_start_us(self) -> int:
+        """First time stamp of any stream (µs)."""
+        return int(min(self._stream_bounds()[0]))
+
+    @property
+    def t_end_us(self) -> int:
+        """Last time stamp of any stream (µs)."""
+        return int(max(self._stream_bounds()[1]))
+
+    def _stream_bounds(self):
+        lo, hi = [], []
+        if len(self.events):
+            lo.append(self.events["t"][0]); hi.append(self.events["t"][-1])
+        if self.frames is not None and len(self.frames):
+            lo.append(self.frames.exposure_start_us[0]); hi.append(self.frames.exposure_end_us[-1])
+        if self.imu is not None and len(self.imu):
+            lo.append(self.imu["t"][0]); hi.append(self.imu["t"][-1])
+        if not lo:
+            raise EmptyWindowError("the recording holds no events, frames or IMU samples", self.source)
+        return lo, hi
+
+    def events_between(self, t_start_us: int, t_end_us: int) -> np.ndarray:
+        """Events with ``t_start_us <= t < t_end_us``: a view found by binary search."""
+        t = self.events["t"]
+        lo, hi = np.searchsorted(t, [t_start_us, t_end_us], side="left")
+        return self.events[lo:hi]
+
+    def slice(self, t_start_us: int, t_end_us: int) -> "Recording":
+        """The part of every stream in ``[t_start_us, t_end_us)``; frames are kept if their exposure ends inside."""
+        frames = imu = None
+        if self.frames is not None:
+            e = self.frames.exposure_end_us
+            lo, hi = np.searchsorted(e, [t_start_us, t_end_us], side="left")
+            frames = self.frames.take(slice(lo, hi))
+        if self.imu is not None:
+            lo, hi = np.searchsorted(self.imu["t"], [t_start_us, t_end_us], side="left")
+            imu = self.imu[lo:hi]
+        hom = None if self.homographies is None else self.homographies.slice(t_start_us, t_end_us)
+        return replace(self, events=self.events_between(t_start_us, t_end_us), frames=frames, imu=imu,
+                       homographies=hom, metadata=dict(self.metadata))
+
+    def intervals(self, interval_us: int | None = None) -> Iterator[FrameInterval]:
+        """Iterate over detector steps.
+
+        With frames: one step per frame after the first, with the release's window from the end
+        of the previous exposure to the end of the current one (spec/network.md (b)).
+        Without frames (event-only cameras): consecutive windows of ``interval_us`` (default
+        25,000 µs) from the first event, with ``frame=None``.
+        """
+        if self.frames is not None and len(self.frames) >= 2:
+            ends = self.frames.exposure_end_us
+            for k in range(1, len(ends)):
+                t0, t1 = int(ends[k - 1]), int(ends[k])
+                yield FrameInterval(self.frames.images[k], self.events_between(t0, t1), t0, t1, k)
+            return
+        if not len(self.events):
+            raise EmptyWindowError("no frames and no events to make detector steps from", self.source)
+        step = int(interval_us or 25_000)
+        t0 = int(self.events["t"][0])
+        last = int(self.events["t"][-1])
+        k = 0
+        while t0 <= last:
+            yield FrameInterval(None, self.events_between(t0, t0 + step), t0, t0 + step, k)
+            t0 += step
+            k += 1
+
+    def __repr__(self) -> str:
+        nf = 0 if self.frames is None else len(self.frames)
+        ni = 0 if self.imu is None else len(self.imu)
+        return (f"Recording({self.width}x{self.height}, {len(self.events)} events, {nf} frames, {ni} IMU, "
+                f"gt={'yes' if self.homographies is not None else 'no'}, source={self.source!r})")
