@@ -1,0 +1,141 @@
+"""Readers and writers for every recording format fedetr accepts, behind two functions.
+
+=================  =========================  ====================================  ==========
+format             path                       magic bytes checked                   write
+=================  =========================  ====================================  ==========
+fedetr HDF5        ``*.h5``, ``*.hdf5``        ``\\x89HDF\\r\\n\\x1a\\n``              yes
+AEDAT4 (iniVation) ``*.aedat4``               ``#!AER-DAT4.0``                       yes
+EC dataset folder  a folder with events.txt   (text; every line parsed)             yes
+Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
+Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
+=================  =========================  ====================================  ==========
+
+Prophesee files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
+:class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.recording import Recording
+
+FORMATS = {
+    ".h5": "hdf5",
+    ".hdf5": "hdf5",
+    ".aedat4": "aedat4",
+    ".raw": "prophesee",
+    ".dat": "prophesee",
+}
+"""File extension (lower case) → format name. Folders are EC datasets."""
+
+MAGIC = {
+    "hdf5": (b"\x89HDF\r\n\x1a\n",),
+    "aedat4": (b"#!AER-DAT4.0",),
+    "prophesee": (b"%",),
+}
+_WRITERS = ("hdf5", "aedat4", "ec")
+
+
+def _sniff(head: bytes) -> str | None:
+    for name, magics in MAGIC.items():
+        if any(head.startswith(m) for m in magics):
+            return name
+    return None
+
+
+def detect_format(path: str | Path) -> str:
+    """The format of ``path`` from its extension, confirmed by its first bytes.
+
+    Raises:
+        FedetrError: the path does not exist.
+        UnknownFormatError: the extension is unknown or the magic bytes belong to another format.
+        CorruptFileError: the file is empty.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FedetrError("no such file or folder", path)
+    if path.is_dir():
+        return "ec"
+    if path.name == "events.txt":
+        return "ec"
+    fmt = FORMATS.get(path.suffix.lower())
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise FedetrError(f"cannot read: {exc.strerror or exc}", path) from None
+    if not head:
+        raise CorruptFileError("the file is empty", path)
+    looks = _sniff(head)
+    if fmt is None:
+        hint = f" (its first bytes look like {looks})" if looks else ""
+        raise UnknownFormatError(
+            f"unknown recording format {path.suffix or '(no extension)'!r}{hint}; supported: "
+            f"{', '.join(sorted(FORMATS))} files and EC dataset folders", path)
+    if looks != fmt:
+        hint = f"; it looks like {looks}" if looks else ""
+        raise UnknownFormatError(
+            f"the file's first bytes {head[:12]!r} are not {fmt} magic bytes "
+            f"{MAGIC[fmt][0]!r}{hint}", path)
+    return fmt
+
+
+def read_recording(path: str | Path, *, t_start_us: int | None = None,
+                   t_end_us: int | None = None) -> Recording:
+    """Read any supported recording into a :class:`~fedetr.recording.Recording`.
+
+    Args:
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``) or an EC dataset folder.
+        t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock);
+            HDF5 reads only that part of the file.
+
+    Raises:
+        FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
+            file, or data breaking the Recording invariants.
+    """
+    path = Path(path)
+    fmt = detect_format(path)
+    if t_start_us is not None and t_end_us is not None and t_end_us <= t_start_us:
+        raise FedetrError(f"empty time range [{t_start_us}, {t_end_us}) µs requested", path)
+    if fmt == "hdf5":
+        from fedetr.io.hdf5 import read_hdf5
+
+        return read_hdf5(path, t_start_us=t_start_us, t_end_us=t_end_us)
+    if fmt == "aedat4":
+        from fedetr.io.aedat4 import read_aedat4 as reader
+    elif fmt == "ec":
+        from fedetr.io.ec import read_ec as reader
+    else:
+        from fedetr.io.prophesee import read_prophesee as reader
+    rec = reader(path)
+    if t_start_us is not None or t_end_us is not None:
+        lo = rec.t_start_us if t_start_us is None else int(t_start_us)
+        hi = rec.t_end_us + 1 if t_end_us is None else int(t_end_us)
+        rec = rec.slice(lo, hi)
+    return rec
+
+
+def write_recording(rec: Recording, path: str | Path) -> Path:
+    """Write ``rec`` to ``path`` (format from the extension: ``.h5``/``.hdf5``, ``.aedat4``; a
+    path without extension, or ending in ``/``, writes an EC dataset folder).
+
+    The write is atomic: on any failure nothing is left under ``path``.
+    """
+    path = Path(path)
+    fmt = FORMATS.get(path.suffix.lower(), "ec" if path.suffix == "" else None)
+    if fmt not in _WRITERS:
+        raise UnknownFormatError(
+            f"cannot write recordings as {path.suffix!r}; writable: .h5, .hdf5, .aedat4, or an EC "
+            f"folder (a path without extension)", path)
+    if fmt == "hdf5":
+        from fedetr.io.hdf5 import write_hdf5 as writer
+    elif fmt == "aedat4":
+        from fedetr.io.aedat4 import write_aedat4 as writer
+    else:
+        from fedetr.io.ec import write_ec as writer
+    return writer(rec, path)
+
+
+__all__ = ["FORMATS", "detect_format", "read_recording", "write_recording"]

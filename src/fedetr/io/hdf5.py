@@ -1,0 +1,198 @@
+"""fedetr's own HDF5 recording format (``.h5`` / ``.hdf5``).
+
+Layout (format ``fedetr-recording``, version :data:`FORMAT_VERSION`)::
+
+    /                      attrs: format, format_version, sensor_size [w, h], metadata (JSON)
+    /events/t, x, y, p     int64 µs, uint16, uint16, int8 {-1,+1}; chunked, compressed columns
+    /events/block_t0       int64: t of every CHUNK-th event (the coarse time index)
+    /frames/images         [M, H, W] uint8 or float32, one chunk per frame
+    /frames/exposure_start_us, /frames/exposure_end_us   [M] int64
+    /imu                   compound IMU_DTYPE table
+    /homographies/t_us, /homographies/H                 [K] int64, [K, 3, 3] float64
+
+A time-range read touches only what it returns: the event bounds come from a binary search in
+``block_t0`` (one int64 per :data:`EVENT_CHUNK` events) followed by a search inside one chunk of
+``t`` per bound, so reading 1 ms of a one-hour file decompresses two or three chunks of ``t``
+plus the chunks of the events returned.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fedetr.atomic import atomic_output
+from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording
+
+FORMAT_NAME = "fedetr-recording"
+FORMAT_VERSION = 1
+EVENT_CHUNK = 1 << 16
+"""Events per HDF5 chunk, and the stride of the coarse time index."""
+HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
+_COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)
+_MAX_ATTR_BYTES = 60_000  # HDF5 compact attributes must stay below 64 KiB
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, (set, tuple)):
+        return list(obj)
+    raise TypeError(f"metadata value of type {type(obj).__name__} is not JSON-serialisable")
+
+
+def write_hdf5(rec: Recording, path: str | Path) -> Path:
+    """Write ``rec`` to ``path`` atomically (nothing is left under ``path`` on failure)."""
+    import h5py
+
+    path = Path(path)
+    try:
+        meta_json = json.dumps(rec.metadata, default=_json_default)
+    except (TypeError, ValueError) as exc:
+        raise FedetrError(f"cannot store the recording's metadata: {exc}", path) from None
+    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["format"] = FORMAT_NAME
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["sensor_size"] = np.array(rec.sensor_size, dtype=np.int64)
+        if len(meta_json.encode()) <= _MAX_ATTR_BYTES:
+            f.attrs["metadata"] = meta_json
+        else:
+            f.create_dataset("metadata_json", data=meta_json)
+        ev = rec.events
+        g = f.create_group("events")
+        n = len(ev)
+        chunk = (min(EVENT_CHUNK, n),) if n else None
+        for name, dt in (("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")):
+            data = np.ascontiguousarray(ev[name], dtype=dt)
+            if n:
+                g.create_dataset(name, data=data, chunks=chunk, maxshape=(None,), **_COMPRESSION)
+            else:
+                g.create_dataset(name, shape=(0,), dtype=dt, maxshape=(None,), chunks=(1024,))
+        g.create_dataset("block_t0", data=np.ascontiguousarray(ev["t"][::EVENT_CHUNK], dtype=np.int64))
+        g.attrs["block_size"] = EVENT_CHUNK
+        if rec.frames is not None:
+            fg = f.create_group("frames")
+            imgs = np.ascontiguousarray(rec.frames.images)
+            if len(imgs):
+                fg.create_dataset("images", data=imgs, chunks=(1,) + imgs.shape[1:], **_COMPRESSION)
+            else:
+                fg.create_dataset("images", data=imgs.reshape((0, rec.height, rec.width)))
+            fg.create_dataset("exposure_start_us", data=rec.frames.exposure_start_us.astype(np.int64))
+            fg.create_dataset("exposure_end_us", data=rec.frames.exposure_end_us.astype(np.int64))
+        if rec.imu is not None:
+            f.create_dataset("imu", data=np.asarray(rec.imu, dtype=IMU_DTYPE))
+        if rec.homographies is not None:
+            hg = f.create_group("homographies")
+            hg.create_dataset("t_us", data=np.asarray(rec.homographies.t_us, dtype=np.int64))
+            hg.create_dataset("H", data=np.asarray(rec.homographies.H, dtype=np.float64), **_COMPRESSION)
+    return path
+
+
+def _bound(t_ds, block_t0: np.ndarray, block: int, value: int, n: int) -> int:
+    """Index of the first event with ``t >= value`` reading at most one chunk of ``t``."""
+    k = int(np.searchsorted(block_t0, value, side="left"))
+    if k == 0:
+        return 0
+    lo = (k - 1) * block
+    hi = min(k * block, n)
+    local = t_ds[lo:hi]
+    return lo + int(np.searchsorted(local, value, side="left"))
+
+
+def _range(ts: np.ndarray, t_start, t_end) -> slice:
+    lo = 0 if t_start is None else int(np.searchsorted(ts, t_start, side="left"))
+    hi = len(ts) if t_end is None else int(np.searchsorted(ts, t_end, side="left"))
+    return slice(lo, max(lo, hi))
+
+
+def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+    """Read a fedetr HDF5 recording, optionally only the part in ``[t_start_us, t_end_us)``.
+
+    Frames are kept when their exposure ends inside the range (as :meth:`Recording.slice`);
+    homographies keep one sample beyond each bound so interpolation stays exact inside.
+    ``metadata["source"]`` is set to ``path`` (so errors name the file); a different stored
+    ``source`` is kept as ``metadata["original_source"]``.
+    """
+    import h5py
+
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise CorruptFileError(f"cannot open as HDF5 (truncated or corrupt?): {exc}", path) from None
+    try:
+        with f:
+            return _read_open(f, path, t_start_us, t_end_us)
+    except (OSError, KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
+        raise CorruptFileError(f"unreadable fedetr HDF5 content ({type(exc).__name__}: {exc})", path) from None
+
+
+def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
+    if f.attrs.get("format") != FORMAT_NAME:
+        raise UnknownFormatError(f"HDF5 file is not a fedetr recording (format attribute "
+                                 f"{f.attrs.get('format')!r}, expected {FORMAT_NAME!r})", path)
+    version = int(f.attrs.get("format_version", -1))
+    if version > FORMAT_VERSION or version < 1:
+        raise UnknownFormatError(f"fedetr HDF5 format version {version} is not supported "
+                                 f"(this fedetr reads versions 1..{FORMAT_VERSION})", path)
+    w, h = (int(v) for v in f.attrs["sensor_size"])
+    meta_json = f.attrs["metadata"] if "metadata" in f.attrs else f["metadata_json"][()]
+    if isinstance(meta_json, bytes):
+        meta_json = meta_json.decode()
+    metadata = json.loads(meta_json)
+    if not isinstance(metadata, dict):
+        raise CorruptFileError("the metadata attribute is not a JSON object", path)
+
+    g = f["events"]
+    t_ds = g["t"]
+    n = t_ds.shape[0]
+    lengths = {name: g[name].shape[0] for name in ("t", "x", "y", "p")}
+    if len(set(lengths.values())) != 1:
+        raise CorruptFileError(f"event columns have different lengths {lengths}", path)
+    block = int(g.attrs.get("block_size", EVENT_CHUNK))
+    block_t0 = g["block_t0"][()]
+    if len(block_t0) != (n + block - 1) // block:
+        raise CorruptFileError("the event time index does not match the number of events", path)
+    lo = 0 if t_start_us is None else _bound(t_ds, block_t0, block, int(t_start_us), n)
+    hi = n if t_end_us is None else _bound(t_ds, block_t0, block, int(t_end_us), n)
+    hi = max(lo, hi)
+    events = np.empty(hi - lo, dtype=EVENT_DTYPE)
+    if hi > lo:
+        for name in ("t", "x", "y", "p"):
+            events[name] = g[name][lo:hi]
+
+    frames = None
+    if "frames" in f:
+        fg = f["frames"]
+        ends = fg["exposure_end_us"][()]
+        starts = fg["exposure_start_us"][()]
+        if not (len(ends) == len(starts) == fg["images"].shape[0]):
+            raise CorruptFileError("frame images and exposure times have different counts", path)
+        sel = _range(ends, t_start_us, t_end_us)
+        frames = Frames(fg["images"][sel], starts[sel], ends[sel])
+    imu = None
+    if "imu" in f:
+        imu_all = f["imu"][()]
+        if imu_all.dtype.names != IMU_DTYPE.names:
+            raise CorruptFileError(f"IMU table has fields {imu_all.dtype.names}, expected {IMU_DTYPE.names}", path)
+        imu = np.ascontiguousarray(imu_all.astype(IMU_DTYPE)[_range(imu_all["t"], t_start_us, t_end_us)])
+    hom = None
+    if "homographies" in f:
+        hg = f["homographies"]
+        hom = Homographies(hg["t_us"][()].astype(np.int64), hg["H"][()].astype(np.float64))
+        if t_start_us is not None or t_end_us is not None:
+            lo_t = hom.t_us[0] if t_start_us is None else t_start_us
+            hi_t = hom.t_us[-1] + 1 if t_end_us is None else t_end_us
+            hom = hom.slice(int(lo_t), int(hi_t))
+    if "source" in metadata and metadata["source"] != str(path):
+        metadata["original_source"] = metadata["source"]
+    metadata["source"] = str(path)
+    return Recording(events=events, sensor_size=(w, h), frames=frames, imu=imu, homographies=hom,
+                     metadata=metadata)
