@@ -1,0 +1,374 @@
+"""Pictures of what the detector and trackers do: overlay frames, H.264 videos, trajectory plots.
+
+Conventions: images are ``[H, W, 3]`` uint8 **RGB**; coordinates are pixels on the sensor
+(``x`` right, ``y`` down); time is µs. Tracks are rows ``(x, y, t, id)`` -- a structured array with
+those fields (see :func:`track_rows`): ``x``/``y`` pixels, ``t`` µs, ``id`` an integer track id.
+Colours: ON events red, OFF events blue, each track id has its own fixed colour (:func:`id_colours`)
+in the videos and in the plots.
+
+Videos are encoded by the ffmpeg binary that ``imageio-ffmpeg`` bundles (libx264, yuv420p, so that
+every browser and player shows them); plots use matplotlib's Agg canvas (no display needed). Every
+file is written through :func:`fedetr.atomic.atomic_output`: an error never leaves a partial file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Iterable, Iterator, Mapping
+
+import cv2
+import numpy as np
+
+from fedetr.atomic import atomic_output
+from fedetr.errors import FedetrError
+from fedetr.recording import Homographies, Recording
+
+ON_COLOUR = (230, 40, 40)
+"""RGB colour of ON (+1) events."""
+OFF_COLOUR = (40, 90, 255)
+"""RGB colour of OFF (-1) events."""
+NO_FRAME_GREY = 96
+"""Background grey level where a recording has no frames (event-only cameras)."""
+TITLE_BAR_PX = 18
+"""Height of the title bar above each panel (pixels, before any scaling)."""
+
+
+class VideoError(FedetrError):
+    """A video cannot be written (no frames, frames of different sizes, ffmpeg failed)."""
+
+
+# ----------------------------------------------------------------------------------- tracks
+def track_rows(tracks) -> np.ndarray:
+    """The rows of ``tracks`` as a structured array with fields ``x``, ``y`` (float64 pixels),
+    ``t`` (int64 µs) and ``id`` (int64), sorted by ``(id, t)``.
+
+    Accepts any object exposing those four fields by name: a structured numpy array, or a track
+    container with a ``rows`` attribute holding one.
+    """
+    rows = getattr(tracks, "rows", tracks)
+    names = getattr(getattr(rows, "dtype", None), "names", None) or ()
+    missing = [f for f in ("x", "y", "t", "id") if f not in names]
+    if missing:
+        raise FedetrError(f"tracks need fields x, y, t, id; missing {missing} in {type(tracks).__name__}")
+    out = np.empty(len(rows), dtype=[("x", "<f8"), ("y", "<f8"), ("t", "<i8"), ("id", "<i8")])
+    for f in ("x", "y", "t", "id"):
+        out[f] = rows[f]
+    return out[np.lexsort((out["t"], out["id"]))]
+
+
+class _TrackIndex:
+    """Tracks grouped by id for fast "where was each track up to time t" queries."""
+
+    def __init__(self, tracks):
+        rows = track_rows(tracks)
+        self.ids, starts = np.unique(rows["id"], return_index=True)
+        ends = np.append(starts[1:], len(rows))
+        self.t = [rows["t"][a:b] for a, b in zip(starts, ends)]
+        self.xy = [np.stack([rows["x"][a:b], rows["y"][a:b]], axis=1) for a, b in zip(starts, ends)]
+        self.first_t = np.array([t[0] for t in self.t], dtype=np.int64)
+        self.last_t = np.array([t[-1] for t in self.t], dtype=np.int64)
+
+    def alive(self, t_start_us: int, t_end_us: int, tail: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Ids with a row in ``[t_start_us, t_end_us]`` and, per id, its last ``tail`` positions
+        (``[n, 2]`` pixels, oldest first) up to ``t_end_us``."""
+        candidates = np.flatnonzero((self.first_t <= t_end_us) & (self.last_t >= t_start_us))
+        ids, tails = [], []
+        for k in candidates:
+            hi = int(np.searchsorted(self.t[k], t_end_us, side="right"))
+            if hi == 0 or self.t[k][hi - 1] < t_start_us:
+                continue
+            ids.append(self.ids[k])
+            tails.append(self.xy[k][max(hi - tail, 0):hi])
+        return np.asarray(ids, dtype=np.int64), tails
+
+
+# ----------------------------------------------------------------------------------- images
+def id_colours(ids) -> np.ndarray:
+    """A fixed, well-spread RGB colour per track id: ``[N]`` ints -> ``[N, 3]`` uint8.
+
+    Hues follow the golden-ratio sequence, so consecutive ids get clearly different colours.
+    """
+    ids = np.asarray(ids, dtype=np.int64).ravel()
+    hue = np.mod(ids * 0.6180339887498949, 1.0) * 180.0  # OpenCV's 8-bit hue range is 0..179
+    hsv = np.stack([hue, np.full_like(hue, 220.0), np.full_like(hue, 255.0)], axis=-1)
+    return cv2.cvtColor(hsv.astype(np.uint8)[:, None, :], cv2.COLOR_HSV2RGB)[:, 0, :]
+
+
+def grey_to_rgb(frame: np.ndarray | None, sensor_size: tuple[int, int]) -> np.ndarray:
+    """A grey frame ``[H, W]`` (uint8, or float in 0..255) as ``[H, W, 3]`` uint8 RGB; ``None``
+    (event-only recording) gives a uniform :data:`NO_FRAME_GREY` image of ``sensor_size = (W, H)``."""
+    if frame is None:
+        w, h = sensor_size
+        return np.full((h, w, 3), NO_FRAME_GREY, dtype=np.uint8)
+    grey = np.clip(np.asarray(frame), 0, 255).astype(np.uint8)
+    return np.repeat(grey[:, :, None], 3, axis=2)
+
+
+def event_image(events: np.ndarray, sensor_size: tuple[int, int], background: np.ndarray | None = None) -> np.ndarray:
+    """Events painted by the sign of their net polarity per pixel: ON red, OFF blue.
+
+    Args:
+        events: :data:`~fedetr.recording.EVENT_DTYPE` rows (``x``, ``y`` pixels, ``p`` -1/+1).
+        sensor_size: ``(width, height)`` in pixels.
+        background: optional ``[H, W, 3]`` uint8 RGB image to paint on (copied); default black.
+
+    Returns:
+        ``[H, W, 3]`` uint8 RGB image.
+    """
+    w, h = sensor_size
+    image = np.zeros((h, w, 3), np.uint8) if background is None else np.array(background, dtype=np.uint8)
+    if len(events):
+        net = np.bincount(events["y"].astype(np.int64) * w + events["x"], weights=events["p"], minlength=w * h)
+        net = net[: w * h].reshape(h, w)
+        image[net > 0] = ON_COLOUR
+        image[net < 0] = OFF_COLOUR
+    return image
+
+
+def voxel_image(voxel: np.ndarray, percentile: float = 99.0) -> np.ndarray:
+    """A voxel grid ``[B, H, W]`` (net polarity per bin) as an image: the sum over bins, ON red and
+    OFF blue on black, with brightness scaled so that the ``percentile`` of ``|sum|`` is full.
+
+    Returns:
+        ``[H, W, 3]`` uint8 RGB image.
+    """
+    voxel = np.asarray(voxel, dtype=np.float32)
+    if voxel.ndim != 3:
+        raise FedetrError(f"a voxel grid has shape [bins, height, width], got {list(voxel.shape)}")
+    net = voxel.sum(axis=0)
+    nonzero = np.abs(net[net != 0])
+    scale = float(np.percentile(nonzero, percentile)) if nonzero.size else 1.0
+    level = np.clip(np.abs(net) / max(scale, 1e-6), 0.0, 1.0)[:, :, None]
+    colour = np.where((net > 0)[:, :, None], np.array(ON_COLOUR, np.float32), np.array(OFF_COLOUR, np.float32))
+    return (level * colour).astype(np.uint8)
+
+
+def _title_bar(text: str, width: int, height: int) -> np.ndarray:
+    bar = np.zeros((height, width, 3), np.uint8)
+    thickness = max(1, round(height / 24))
+    font_scale = height / 40.0
+    text_width = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thickness)[0][0]
+    font_scale *= min(1.0, (width - 8) / max(text_width, 1))  # shrink long titles to fit the panel
+    cv2.putText(bar, text, (4, int(height * 0.72)), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (255, 255, 255),
+                thickness, cv2.LINE_AA)
+    return bar
+
+
+def render_panel(frame: np.ndarray | None, events: np.ndarray, tracks=None, *, sensor_size: tuple[int, int],
+                 t_start_us: int = 0, t_end_us: int = 0, title: str = "", tail: int = 20,
+                 scale: int = 1) -> np.ndarray:
+    """One overlay picture: the grey frame, the interval's events in colour, keypoints and tails.
+
+    Args:
+        frame: ``[H, W]`` grey frame, or None for event-only recordings.
+        events: the events of the interval (:data:`~fedetr.recording.EVENT_DTYPE`).
+        tracks: rows ``(x, y, t, id)`` (see :func:`track_rows`) or a prepared index; None draws no tracks.
+        sensor_size: ``(width, height)`` in pixels.
+        t_start_us, t_end_us: the interval; a track is drawn if it has a row inside it (µs).
+        title: text in the bar above the picture (the number of drawn tracks is appended).
+        tail: how many of each track's last positions the tail joins.
+        scale: integer up-scaling of the picture (nearest neighbour), for readable small sensors.
+
+    Returns:
+        ``[TITLE_BAR_PX*scale + H*scale, W*scale, 3]`` uint8 RGB image.
+    """
+    if scale < 1 or int(scale) != scale:
+        raise FedetrError(f"scale must be a positive integer, got {scale}")
+    image = event_image(events, sensor_size, grey_to_rgb(frame, sensor_size))
+    if scale > 1:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    count = 0
+    if tracks is not None:
+        index = tracks if isinstance(tracks, _TrackIndex) else _TrackIndex(tracks)
+        ids, tails = index.alive(t_start_us, t_end_us, tail)
+        count = len(ids)
+        for colour, path in zip(id_colours(ids).tolist(), tails):
+            pts = np.round((path + 0.5) * scale - 0.5).astype(np.int32)
+            if len(pts) > 1:
+                cv2.polylines(image, [pts], False, colour, max(1, scale // 2), cv2.LINE_AA)
+            cv2.circle(image, tuple(int(v) for v in pts[-1]), max(2, scale + 1), colour, -1, cv2.LINE_AA)
+    text = f"{title}  {count} tracks" if tracks is not None else title
+    return np.concatenate([_title_bar(text, image.shape[1], TITLE_BAR_PX * scale), image], axis=0)
+
+
+def side_by_side(panels: Iterable[np.ndarray], gap: int = 4) -> np.ndarray:
+    """Panels ``[H_i, W_i, 3]`` laid left to right with ``gap`` black pixels between them; shorter
+    panels are padded with black at the bottom. Returns ``[max H_i, sum W_i + gap*(n-1), 3]`` uint8."""
+    panels = [np.asarray(p, dtype=np.uint8) for p in panels]
+    if not panels:
+        raise FedetrError("side_by_side needs at least one panel")
+    height = max(p.shape[0] for p in panels)
+    width = sum(p.shape[1] for p in panels) + gap * (len(panels) - 1)
+    out = np.zeros((height, width, 3), np.uint8)
+    x = 0
+    for p in panels:
+        out[: p.shape[0], x:x + p.shape[1]] = p
+        x += p.shape[1] + gap
+    return out
+
+
+def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail: int = 20, scale: int = 1,
+                   label: str = "", progress: bool = False) -> Iterator[np.ndarray]:
+    """One side-by-side picture per detector step of ``recording``, one panel per method.
+
+    Args:
+        recording: the recording the tracks were computed on (frames and events are drawn).
+        tracks: method name -> its tracks (rows ``(x, y, t, id)``), in panel order.
+        tail, scale: as in :func:`render_panel`.
+        label: text put before each panel's title (e.g. the condition name).
+        progress: show a tqdm progress bar on stderr.
+
+    Yields:
+        ``[H', W', 3]`` uint8 RGB images, all of the same size.
+    """
+    from tqdm import tqdm
+
+    indices = {name: _TrackIndex(t) for name, t in tracks.items()}
+    n = max(len(recording.frames) - 1, 0) if recording.frames is not None and len(recording.frames) >= 2 else None
+    steps = tqdm(recording.intervals(), total=n, desc=f"video {label}".strip(), unit="frame",
+                 disable=not progress, leave=False)
+    for step in steps:
+        t_s = (step.t_end_us - recording.t_start_us) / 1e6
+        panels = [render_panel(step.frame, step.events, index, sensor_size=recording.sensor_size,
+                               t_start_us=step.t_start_us, t_end_us=step.t_end_us, tail=tail, scale=scale,
+                               title=f"{label + ' ' if label else ''}{name}  t={t_s:.2f}s")
+                  for name, index in indices.items()]
+        yield side_by_side(panels)
+
+
+# ----------------------------------------------------------------------------------- video
+def _even(image: np.ndarray) -> np.ndarray:
+    """Pad with black at the right/bottom to even dimensions (yuv420p needs them)."""
+    h, w = image.shape[:2]
+    if h % 2 == 0 and w % 2 == 0:
+        return image
+    return np.pad(image, ((0, h % 2), (0, w % 2), (0, 0)))
+
+
+def write_overlay_video(path: str | Path, frames: Iterable[np.ndarray], fps: float = 20.0, *,
+                        quality: float = 7.0) -> int:
+    """Encode RGB pictures as an H.264 MP4 (libx264, yuv420p) with imageio-ffmpeg's bundled ffmpeg.
+
+    Args:
+        path: output ``.mp4`` file; written atomically (a temporary file renamed on success).
+        frames: ``[H, W, 3]`` uint8 RGB pictures, all of the same size; odd sizes are padded by one
+            black row/column to even dimensions.
+        fps: frames per second of the video.
+        quality: 1 (smallest) .. 10 (best), mapped by imageio-ffmpeg to libx264's CRF.
+
+    Returns:
+        The number of frames written.
+
+    Raises:
+        VideoError: no frames, frames of different sizes or shapes, or ffmpeg failed.
+    """
+    import imageio_ffmpeg
+
+    path = Path(path)
+    iterator = iter(frames)
+    first = next(iterator, None)
+    if first is None:
+        raise VideoError("no frames to write", path)
+    first = _even(np.asarray(first, dtype=np.uint8))
+    if first.ndim != 3 or first.shape[2] != 3:
+        raise VideoError(f"video frames must be [H, W, 3] RGB, got {list(first.shape)}", path)
+    height, width = first.shape[:2]
+    count = 0
+    with atomic_output(path) as tmp:
+        writer = imageio_ffmpeg.write_frames(
+            str(tmp), (width, height), fps=float(fps), codec="libx264", pix_fmt_in="rgb24",
+            pix_fmt_out="yuv420p", quality=quality, macro_block_size=1, ffmpeg_log_level="error",
+            output_params=["-preset", "veryfast", "-threads", "1", "-movflags", "+faststart",
+                           "-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1"])
+        try:
+            writer.send(None)
+            image = first
+            while image is not None:
+                if image.shape != first.shape:
+                    raise VideoError(f"frame {count} has shape {list(image.shape)}, the first had "
+                                     f"{list(first.shape)}", path)
+                writer.send(np.ascontiguousarray(image))
+                count += 1
+                image = next(iterator, None)
+                if image is not None:
+                    image = _even(np.asarray(image, dtype=np.uint8))
+        except (OSError, RuntimeError) as exc:
+            raise VideoError(f"ffmpeg failed: {exc}", path) from exc
+        finally:
+            writer.close()
+    return count
+
+
+# ----------------------------------------------------------------------------------- plots
+def ground_truth_path(xy0: np.ndarray, t0_us: int, t_us: np.ndarray, homographies: Homographies) -> np.ndarray:
+    """Where the scene point seen at pixel ``xy0`` (``[2]``) at ``t0_us`` truly is at times ``t_us``
+    (``[N]`` µs), by the ground-truth homographies: ``[N, 2]`` pixels."""
+    h = homographies.between(np.full(len(t_us), t0_us), t_us)  # [N, 3, 3]
+    p = h @ np.array([xy0[0], xy0[1], 1.0])
+    return p[:, :2] / p[:, 2:3]
+
+
+def plot_trajectories(tracks: Mapping[str, object], path: str | Path, *, sensor_size: tuple[int, int],
+                      homographies: Homographies | None = None, background: np.ndarray | None = None,
+                      max_tracks: int = 25, title: str = "", dpi: int = 100) -> Path:
+    """A PNG of track trajectories, one subplot per method, in image coordinates.
+
+    The ``max_tracks`` longest-lived tracks of each method are drawn, each in its id colour, with a
+    dot at its start. With ``homographies`` (synthetic recordings) each drawn track's true path
+    from its first position is added as a dashed black line, so drift is visible at a glance.
+
+    Args:
+        tracks: method name -> rows ``(x, y, t, id)`` (see :func:`track_rows`).
+        path: output PNG file, written atomically.
+        sensor_size: ``(width, height)`` in pixels (the axes limits).
+        homographies: optional ground truth for the dashed true paths.
+        background: optional ``[H, W]`` grey or ``[H, W, 3]`` RGB image shown faintly under the tracks.
+        max_tracks: tracks drawn per method.
+        title: figure title.
+        dpi: resolution of the PNG.
+
+    Returns:
+        ``path``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not tracks:
+        raise FedetrError("plot_trajectories needs at least one method's tracks", path)
+    w, h = sensor_size
+    n = len(tracks)
+    fig = Figure(figsize=(3.4 * n * max(w / h, 0.5), 3.4 + (0.4 if title else 0.0)), dpi=dpi)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, (name, method_tracks) in zip(axes, tracks.items()):
+        index = _TrackIndex(method_tracks)
+        if background is not None:
+            ax.imshow(background, cmap="gray", vmin=0, vmax=255, alpha=0.35, extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+        life = index.last_t - index.first_t
+        chosen = np.argsort(-life, kind="stable")[:max_tracks]
+        colours = id_colours(index.ids[chosen]) / 255.0
+        for k, colour in zip(chosen, colours):
+            xy = index.xy[k]
+            if homographies is not None:
+                gt = ground_truth_path(xy[0], int(index.t[k][0]), index.t[k], homographies)
+                ax.plot(gt[:, 0], gt[:, 1], "--", color="black", lw=0.8, alpha=0.7)
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1.2)
+            ax.plot(xy[0, 0], xy[0, 1], "o", color=colour, ms=3)
+        mean_life = float(life[chosen].mean()) / 1e6 if len(chosen) else 0.0
+        ax.set_title(f"{name}: {len(index.ids)} tracks, top {len(chosen)} live {mean_life:.2f} s", fontsize=8)
+        ax.set_xlim(-0.5, w - 0.5)
+        ax.set_ylim(h - 0.5, -0.5)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("x (px)", fontsize=7)
+        ax.set_ylabel("y (px)", fontsize=7)
+    if homographies is not None:
+        axes[0].plot([], [], "--", color="black", lw=0.8, label="ground truth")
+        axes[0].legend(fontsize=7, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, format="png", metadata={"Software": None})
+    return path
