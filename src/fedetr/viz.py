@@ -245,6 +245,13 @@ def _even(image: np.ndarray) -> np.ndarray:
     return np.pad(image, ((0, h % 2), (0, w % 2), (0, 0)))
 
 
+def _send(writer, data, path: Path) -> None:
+    try:
+        writer.send(data)
+    except OSError as exc:  # imageio-ffmpeg reports a dead ffmpeg process as a broken pipe
+        raise VideoError(f"ffmpeg failed: {exc}", path) from exc
+
+
 def write_overlay_video(path: str | Path, frames: Iterable[np.ndarray], fps: float = 20.0, *,
                         quality: float = 7.0) -> int:
     """Encode RGB pictures as an H.264 MP4 (libx264, yuv420p) with imageio-ffmpeg's bundled ffmpeg.
@@ -281,19 +288,17 @@ def write_overlay_video(path: str | Path, frames: Iterable[np.ndarray], fps: flo
             output_params=["-preset", "veryfast", "-threads", "1", "-movflags", "+faststart",
                            "-fflags", "+bitexact", "-flags:v", "+bitexact", "-map_metadata", "-1"])
         try:
-            writer.send(None)
+            _send(writer, None, path)
             image = first
             while image is not None:
                 if image.shape != first.shape:
                     raise VideoError(f"frame {count} has shape {list(image.shape)}, the first had "
                                      f"{list(first.shape)}", path)
-                writer.send(np.ascontiguousarray(image))
+                _send(writer, np.ascontiguousarray(image), path)
                 count += 1
                 image = next(iterator, None)
                 if image is not None:
                     image = _even(np.asarray(image, dtype=np.uint8))
-        except (OSError, RuntimeError) as exc:
-            raise VideoError(f"ffmpeg failed: {exc}", path) from exc
         finally:
             writer.close()
     return count
