@@ -178,11 +178,16 @@ def test_ground_truth_path_follows_the_homographies():
 def test_plot_trajectories_png(tmp_path):
     rec = make_recording()
     tracks = make_tracks(t0_us=rec.t_start_us, step_us=4_000)
-    path = viz.plot_trajectories({"FE-DeTr": tracks, "KLT": tracks[tracks["id"] == 0]}, tmp_path / "p.png",
-                                 sensor_size=rec.sensor_size, homographies=rec.homographies,
-                                 background=rec.frames.images[0], title="test")
+    scenes = [viz.TrajectoryScene("Dark", {"FE-DeTr": tracks, "KLT": tracks[tracks["id"] == 0]}, rec.sensor_size,
+                                  rec.homographies, rec.frames.images[0]),
+              viz.TrajectoryScene("Blur", {"FE-DeTr": tracks}, rec.sensor_size)]
+    path = viz.plot_trajectories(scenes, tmp_path / "p.png", title="test")
     image = cv2.imread(str(path))
-    assert image is not None and image.shape[1] > image.shape[0]  # two panels side by side
-    assert [p.name for p in tmp_path.iterdir()] == ["p.png"]
+    one = cv2.imread(str(viz.plot_trajectories(scenes[1], tmp_path / "one.png")))
+    assert image is not None and one is not None
+    assert image.shape[0] > 1.5 * one.shape[0] and image.shape[1] > 1.5 * one.shape[1]  # 2 rows x 2 columns
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.png", "p.png"]
     with pytest.raises(FedetrError):
-        viz.plot_trajectories({}, tmp_path / "none.png", sensor_size=(4, 4))
+        viz.plot_trajectories([], tmp_path / "none.png")
+    with pytest.raises(FedetrError):
+        viz.plot_trajectories(viz.TrajectoryScene("x", {}, (4, 4)), tmp_path / "none.png")

@@ -13,8 +13,9 @@ file is written through :func:`fedetr.atomic.atomic_output`: an error never leav
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping
+from typing import Iterable, Iterator, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -313,22 +314,64 @@ def ground_truth_path(xy0: np.ndarray, t0_us: int, t_us: np.ndarray, homographie
     return p[:, :2] / p[:, 2:3]
 
 
-def plot_trajectories(tracks: Mapping[str, object], path: str | Path, *, sensor_size: tuple[int, int],
-                      homographies: Homographies | None = None, background: np.ndarray | None = None,
+@dataclass
+class TrajectoryScene:
+    """One row of a trajectory plot: several methods' tracks on one recording.
+
+    Attributes:
+        label: row label (e.g. the condition), put before each panel title.
+        tracks: method name -> rows ``(x, y, t, id)`` (see :func:`track_rows`), one panel each.
+        sensor_size: ``(width, height)`` in pixels (the axes limits).
+        homographies: optional ground truth; each drawn track's true path is added dashed.
+        background: optional ``[H, W]`` grey or ``[H, W, 3]`` RGB image shown faintly under the tracks.
+    """
+
+    label: str
+    tracks: Mapping[str, object]
+    sensor_size: tuple[int, int]
+    homographies: Homographies | None = None
+    background: np.ndarray | None = None
+
+
+def _draw_scene_panel(ax, name: str, method_tracks, scene: TrajectoryScene, max_tracks: int) -> None:
+    w, h = scene.sensor_size
+    index = _TrackIndex(method_tracks)
+    if scene.background is not None:
+        ax.imshow(scene.background, cmap="gray", vmin=0, vmax=255, alpha=0.35,
+                  extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+    life = index.last_t - index.first_t
+    chosen = np.argsort(-life, kind="stable")[:max_tracks]
+    for k, colour in zip(chosen, id_colours(index.ids[chosen]) / 255.0):
+        xy = index.xy[k]
+        if scene.homographies is not None:
+            gt = ground_truth_path(xy[0], int(index.t[k][0]), index.t[k], scene.homographies)
+            ax.plot(gt[:, 0], gt[:, 1], "--", color="black", lw=0.8, alpha=0.7)
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1.2)
+        ax.plot(xy[0, 0], xy[0, 1], "o", color=colour, ms=3)
+    mean_life = float(life[chosen].mean()) / 1e6 if len(chosen) else 0.0
+    label = f"{scene.label} " if scene.label else ""
+    ax.set_title(f"{label}{name}: {len(index.ids)} tracks\nlongest {len(chosen)} live {mean_life:.2f} s on average",
+                 fontsize=8)
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+    ax.set_xlabel("x (px)", fontsize=7)
+    ax.set_ylabel("y (px)", fontsize=7)
+
+
+def plot_trajectories(scenes: TrajectoryScene | Sequence[TrajectoryScene], path: str | Path, *,
                       max_tracks: int = 25, title: str = "", dpi: int = 100) -> Path:
-    """A PNG of track trajectories, one subplot per method, in image coordinates.
+    """A PNG of track trajectories in image coordinates: one row per scene, one panel per method.
 
     The ``max_tracks`` longest-lived tracks of each method are drawn, each in its id colour, with a
-    dot at its start. With ``homographies`` (synthetic recordings) each drawn track's true path
-    from its first position is added as a dashed black line, so drift is visible at a glance.
+    dot at its start. With ground-truth homographies (synthetic recordings) each drawn track's true
+    path from its first position is added as a dashed black line, so drift is visible at a glance.
 
     Args:
-        tracks: method name -> rows ``(x, y, t, id)`` (see :func:`track_rows`).
+        scenes: one :class:`TrajectoryScene` or several (rows).
         path: output PNG file, written atomically.
-        sensor_size: ``(width, height)`` in pixels (the axes limits).
-        homographies: optional ground truth for the dashed true paths.
-        background: optional ``[H, W]`` grey or ``[H, W, 3]`` RGB image shown faintly under the tracks.
-        max_tracks: tracks drawn per method.
+        max_tracks: tracks drawn per panel.
         title: figure title.
         dpi: resolution of the PNG.
 
@@ -338,42 +381,26 @@ def plot_trajectories(tracks: Mapping[str, object], path: str | Path, *, sensor_
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    if not tracks:
-        raise FedetrError("plot_trajectories needs at least one method's tracks", path)
-    w, h = sensor_size
-    n = len(tracks)
-    fig = Figure(figsize=(3.4 * n * max(w / h, 0.5), 3.4 + (0.4 if title else 0.0)), dpi=dpi)
+    scenes = [scenes] if isinstance(scenes, TrajectoryScene) else list(scenes)
+    path = Path(path)
+    if not scenes or not all(s.tracks for s in scenes):
+        raise FedetrError("plot_trajectories needs at least one scene with at least one method's tracks", path)
+    n_cols = max(len(s.tracks) for s in scenes)
+    aspect = max(s.sensor_size[0] / s.sensor_size[1] for s in scenes)
+    fig = Figure(figsize=(3.2 * n_cols * max(aspect, 0.6), 3.1 * len(scenes) + (0.4 if title else 0.0)), dpi=dpi)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, n, squeeze=False)[0]
-    for ax, (name, method_tracks) in zip(axes, tracks.items()):
-        index = _TrackIndex(method_tracks)
-        if background is not None:
-            ax.imshow(background, cmap="gray", vmin=0, vmax=255, alpha=0.35, extent=(-0.5, w - 0.5, h - 0.5, -0.5))
-        life = index.last_t - index.first_t
-        chosen = np.argsort(-life, kind="stable")[:max_tracks]
-        colours = id_colours(index.ids[chosen]) / 255.0
-        for k, colour in zip(chosen, colours):
-            xy = index.xy[k]
-            if homographies is not None:
-                gt = ground_truth_path(xy[0], int(index.t[k][0]), index.t[k], homographies)
-                ax.plot(gt[:, 0], gt[:, 1], "--", color="black", lw=0.8, alpha=0.7)
-            ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1.2)
-            ax.plot(xy[0, 0], xy[0, 1], "o", color=colour, ms=3)
-        mean_life = float(life[chosen].mean()) / 1e6 if len(chosen) else 0.0
-        ax.set_title(f"{name}: {len(index.ids)} tracks, top {len(chosen)} live {mean_life:.2f} s", fontsize=8)
-        ax.set_xlim(-0.5, w - 0.5)
-        ax.set_ylim(h - 0.5, -0.5)
-        ax.set_aspect("equal")
-        ax.tick_params(labelsize=7)
-        ax.set_xlabel("x (px)", fontsize=7)
-        ax.set_ylabel("y (px)", fontsize=7)
-    if homographies is not None:
-        axes[0].plot([], [], "--", color="black", lw=0.8, label="ground truth")
-        axes[0].legend(fontsize=7, loc="lower right")
+    axes = fig.subplots(len(scenes), n_cols, squeeze=False)
+    for row, scene in zip(axes, scenes):
+        for ax, (name, method_tracks) in zip(row, scene.tracks.items()):
+            _draw_scene_panel(ax, name, method_tracks, scene, max_tracks)
+        for ax in row[len(scene.tracks):]:
+            ax.set_axis_off()
+    if any(s.homographies is not None for s in scenes):
+        axes[0][0].plot([], [], "--", color="black", lw=0.8, label="ground truth")
+        axes[0][0].legend(fontsize=7, loc="lower right")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
     with atomic_output(path) as tmp:
         fig.savefig(tmp, format="png", metadata={"Software": None})
     return path
