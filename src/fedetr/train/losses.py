@@ -1,0 +1,206 @@
+"""FE-DeTr's self-supervised losses (spec/training.md (d)): consistency, peaky, consistency-peaky.
+
+All inputs are heatmaps in [0, 1] (sigmoid of the network logits). A training sequence of ``T``
+steps of 10 channels is flattened into one time-ordered list of ``N = 10·T`` maps (flat index
+``n = 10·t + c``; channel 9 of step ``t`` is followed by channel 0 of step ``t + 1``), so consecutive
+pairs cross step boundaries. ``pair_h[:, n]`` is the ground-truth pixel homography from map ``n`` to
+map ``n + 1`` (convention of :mod:`fedetr.train.warp`).
+
+* ``L_consist``: 1 − cosine similarity of 30×30 patches (stride 15) between map ``n + 1`` and map
+  ``n`` warped into its frame; averaged over patches, samples and pairs.
+* ``L_peaky`` (stage a): 1 − mean(MAX − MEAN), with Q = 3×3 mean of the map, MAX/MEAN = 31×31 max/mean of Q.
+* ``L_cp`` (stage b): the peaky term weighted by the consistency map of each pair (patch cosines
+  upsampled to the image, min-max normalised per sample, not detached): consistent places are
+  pushed to be peaky, inconsistent places to be dark.
+
+The total is ``L = L_consist + alpha · L_peaky`` (stage a) or ``L_consist + alpha · L_cp`` (stage b).
+Border handling: by default the average pools ignore the padding (``include_pad=False``), so a
+flat map scores exactly ``L_peaky = 1`` everywhere. The release counted the zero padding
+(``include_pad=True``), which lowers the local mean within 16 px of the border and so rewards bright
+borders (a flat map of 0.5 scores 0.98 at 400×400, less on smaller maps); that variant is kept for
+reproduction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fedetr.errors import ModelInputError
+from fedetr.train.warp import warp_perspective
+
+PATCH = 30
+STRIDE = 15
+PEAK_WINDOW = 31
+EPS = 1e-6
+
+
+def patch_grid_shape(height: int, width: int, patch: int = PATCH, stride: int = STRIDE) -> tuple[int, int]:
+    """Rows and columns of the patch grid ``nn.Unfold(patch, stride)`` makes from a ``height``×``width`` map."""
+    if height < patch or width < patch:
+        raise ModelInputError(f"heatmaps of {height}x{width} px are smaller than the {patch}x{patch} loss patches")
+    return (height - patch) // stride + 1, (width - patch) // stride + 1
+
+
+def patch_cosine(target: torch.Tensor, source: torch.Tensor, patch: int = PATCH, stride: int = STRIDE) -> torch.Tensor:
+    """Cosine similarity of corresponding ``patch``×``patch`` patches (stride ``stride``, no padding).
+
+    Args:
+        target, source: ``[M, 1, H, W]`` maps.
+
+    Returns:
+        ``[M, P]`` cosines in row-major patch order; a patch that is all zero in either map gives 0.
+    """
+    patch_grid_shape(target.shape[-2], target.shape[-1], patch, stride)
+    a = F.normalize(F.unfold(target, patch, stride=stride), dim=1, eps=1e-12)
+    b = F.normalize(F.unfold(source, patch, stride=stride), dim=1, eps=1e-12)
+    return (a * b).sum(dim=1)
+
+
+def pair_cosines(heat: torch.Tensor, pair_h: torch.Tensor, patch: int = PATCH, stride: int = STRIDE) -> torch.Tensor:
+    """Patch cosines between each map and the previous one warped into its frame.
+
+    Args:
+        heat: ``[B, N, H, W]`` time-ordered heatmaps.
+        pair_h: ``[B, N-1, 3, 3]`` homographies from map ``n`` to map ``n+1`` (pixels).
+
+    Returns:
+        ``[B, N-1, P]`` cosines, ``P`` patches in row-major order.
+    """
+    batch, n, height, width = heat.shape
+    if pair_h.shape != (batch, n - 1, 3, 3):
+        raise ModelInputError(f"pair homographies of shape {tuple(pair_h.shape)} do not fit {n} heatmaps per sample")
+    previous = heat[:, :-1].reshape(batch * (n - 1), 1, height, width)
+    current = heat[:, 1:].reshape(batch * (n - 1), 1, height, width)
+    warped = warp_perspective(previous, pair_h.reshape(-1, 3, 3))
+    return patch_cosine(current, warped, patch, stride).view(batch, n - 1, -1)
+
+
+def _masked_mean(values: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
+    if valid is None:
+        return values.mean()
+    weights = valid.to(values.dtype)
+    return (values * weights).sum() / weights.sum().clamp(min=1.0)
+
+
+def consistency_loss(cosines: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+    """``L_consist`` from :func:`pair_cosines` output ``[B, N-1, P]``; ``valid`` ``[B, N-1]`` drops pairs (new video)."""
+    return _masked_mean(1.0 - cosines.mean(dim=-1), valid)
+
+
+def peaky_max_mean(heat: torch.Tensor, window: int = PEAK_WINDOW,
+                   include_pad: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Local max and local mean of the 3×3-smoothed map: ``([..., H, W], [..., H, W])``.
+
+    Args:
+        heat: ``[B, C, H, W]`` heatmaps.
+        window: odd size of the max/mean window (31 in the release).
+        include_pad: count the zero padding in the means (the release) or not (default).
+    """
+    q = F.avg_pool2d(heat, 3, stride=1, padding=1, count_include_pad=include_pad)
+    local_max = F.max_pool2d(q, window, stride=1, padding=window // 2)
+    local_mean = F.avg_pool2d(q, window, stride=1, padding=window // 2, count_include_pad=include_pad)
+    return local_max, local_mean
+
+
+def peaky_loss(heat: torch.Tensor, window: int = PEAK_WINDOW, include_pad: bool = False) -> torch.Tensor:
+    """``L_peaky = 1 − mean(MAX − MEAN)`` over every map and pixel of ``heat`` ``[B, C, H, W]``."""
+    local_max, local_mean = peaky_max_mean(heat, window, include_pad)
+    return 1.0 - (local_max - local_mean).mean()
+
+
+def consistency_map(cosines: torch.Tensor, grid: tuple[int, int], size: tuple[int, int]) -> torch.Tensor:
+    """Patch cosines ``[M, P]`` as a min-max normalised image ``[M, 1, H, W]`` (bilinear, align_corners=True).
+
+    Normalisation is per sample: ``(C − min) / (max − min + 1e-6)``; a constant map becomes 0.
+    """
+    c = F.interpolate(cosines.view(-1, 1, *grid), size=size, mode="bilinear", align_corners=True)
+    lo = c.amin(dim=(2, 3), keepdim=True)
+    hi = c.amax(dim=(2, 3), keepdim=True)
+    return (c - lo) / (hi - lo + EPS)
+
+
+def consistency_peaky_terms(heat: torch.Tensor, cosines: torch.Tensor, grid: tuple[int, int],
+                            window: int = PEAK_WINDOW, include_pad: bool = False) -> torch.Tensor:
+    """Per-map ``pos + neg`` of the consistency-weighted peaky loss.
+
+    Args:
+        heat: ``[M, 1, H, W]`` maps (map ``n+1`` of each pair).
+        cosines: ``[M, P]`` the pair's patch cosines (gradients flow through them).
+        grid: patch grid ``(rows, cols)`` with ``rows·cols = P``.
+
+    Returns:
+        ``[M]``: ``Σ((1 − (MAX − MEAN))·Cn·MAX) / Σ(Cn·MAX + ε) + Σ(MEAN·(1 − Cn)) / Σ(1 − Cn + ε)``.
+    """
+    local_max, local_mean = peaky_max_mean(heat, window, include_pad)
+    cn = consistency_map(cosines, grid, heat.shape[-2:])
+    pos_mask = cn * local_max
+    neg_mask = 1.0 - cn
+    dims = (1, 2, 3)
+    pos = ((1.0 - (local_max - local_mean)) * pos_mask).sum(dims) / (pos_mask + EPS).sum(dims)
+    neg = (local_mean * neg_mask).sum(dims) / (neg_mask + EPS).sum(dims)
+    return pos + neg
+
+
+def consistency_peaky_loss(heat: torch.Tensor, cosines: torch.Tensor, valid: torch.Tensor | None = None,
+                           patch: int = PATCH, stride: int = STRIDE, window: int = PEAK_WINDOW,
+                           include_pad: bool = False) -> torch.Tensor:
+    """``L_cp`` averaged over samples and pairs.
+
+    Args:
+        heat: ``[B, N, H, W]`` time-ordered heatmaps; map 0 gets no term.
+        cosines: ``[B, N-1, P]`` from :func:`pair_cosines`.
+        valid: optional ``[B, N-1]`` mask of usable pairs.
+    """
+    batch, n, height, width = heat.shape
+    grid = patch_grid_shape(height, width, patch, stride)
+    terms = consistency_peaky_terms(heat[:, 1:].reshape(-1, 1, height, width), cosines.reshape(batch * (n - 1), -1),
+                                    grid, window, include_pad)
+    return _masked_mean(terms.view(batch, n - 1), valid)
+
+
+@dataclass
+class LossTerms:
+    """Scalar losses of one batch: ``total = consistency + alpha · peaky``."""
+
+    total: torch.Tensor
+    consistency: torch.Tensor
+    peaky: torch.Tensor
+
+
+def fedetr_loss(heat: torch.Tensor, pair_h: torch.Tensor, alpha: float, masked: bool,
+                valid: torch.Tensor | None = None, patch: int = PATCH, stride: int = STRIDE,
+                window: int = PEAK_WINDOW, include_pad: bool = False) -> LossTerms:
+    """The training objective of one batch.
+
+    Args:
+        heat: ``[B, N, H, W]`` time-ordered heatmaps in [0, 1].
+        pair_h: ``[B, N-1, 3, 3]`` pixel homographies from map ``n`` to map ``n+1``.
+        alpha: weight of the peaky term.
+        masked: False for stage (a) (``L_peaky`` on all maps), True for stage (b) (``L_cp``).
+        valid: optional ``[B, N-1]`` bool, False for pairs that straddle two videos.
+        patch, stride: consistency patch size and stride (pixels); window: peaky window (pixels).
+        include_pad: count the zero padding in the peaky means (the release) or not (default).
+    """
+    cos = pair_cosines(heat, pair_h, patch, stride)
+    consist = consistency_loss(cos, valid)
+    if masked:
+        peaky = consistency_peaky_loss(heat, cos, valid, patch, stride, window, include_pad)
+    else:
+        peaky = peaky_loss(heat, window, include_pad)
+    return LossTerms(consist + alpha * peaky, consist, peaky)
+
+
+class FedetrLoss(nn.Module):
+    """Module wrapper of :func:`fedetr_loss` with fixed sizes and padding; ``alpha``/``masked`` per call."""
+
+    def __init__(self, patch: int = PATCH, stride: int = STRIDE, window: int = PEAK_WINDOW, include_pad: bool = False):
+        super().__init__()
+        self.patch, self.stride, self.window, self.include_pad = patch, stride, window, include_pad
+
+    def forward(self, heat: torch.Tensor, pair_h: torch.Tensor, alpha: float, masked: bool,
+                valid: torch.Tensor | None = None) -> LossTerms:
+        return fedetr_loss(heat, pair_h, alpha, masked, valid, self.patch, self.stride, self.window, self.include_pad)

@@ -1,0 +1,119 @@
+"""Analytic cases of the training losses (spec/training.md (d))."""
+
+import math
+
+import pytest
+import torch
+
+from fedetr.train.losses import (consistency_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
+                                 pair_cosines,
+                                 patch_grid_shape, peaky_loss, peaky_max_mean)
+from fedetr.train.warp import relative_homographies
+
+
+def _shift(dx: float, dy: float) -> torch.Tensor:
+    return torch.tensor([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
+
+
+def _blobs(height, width, centres, sigma=2.0):
+    ys, xs = torch.meshgrid(torch.arange(height, dtype=torch.float32), torch.arange(width, dtype=torch.float32),
+                            indexing="ij")
+    out = torch.zeros(height, width)
+    for cx, cy in centres:
+        out = torch.maximum(out, torch.exp(-((xs - cx) ** 2 + (ys - cy) ** 2) / (2 * sigma ** 2)))
+    return out
+
+
+def test_identical_heatmaps_under_identity_warp_give_zero_consistency():
+    torch.manual_seed(0)
+    heat = torch.rand(2, 5, 60, 75)
+    same = heat[:, :1].expand(2, 5, 60, 75).contiguous()
+    eye = torch.eye(3).expand(2, 4, 3, 3)
+    cos = pair_cosines(same, eye)
+    assert cos.shape == (2, 4, patch_grid_shape(60, 75)[0] * patch_grid_shape(60, 75)[1])
+    assert consistency_loss(cos).item() == pytest.approx(0.0, abs=1e-6)
+    # different random maps are not consistent
+    assert consistency_loss(pair_cosines(heat, eye)).item() > 0.1
+
+
+def test_consistency_follows_the_ground_truth_motion():
+    # map n+1 is map n moved by (+3, -2) px: zero loss with the true homography, positive with identity
+    a = _blobs(60, 90, [(20, 20), (50, 35), (70, 25)])
+    b = _blobs(60, 90, [(23, 18), (53, 33), (73, 23)])
+    heat = torch.stack([a, b])[None]
+    good = consistency_loss(pair_cosines(heat, _shift(3, -2)[None, None]))
+    bad = consistency_loss(pair_cosines(heat, torch.eye(3)[None, None]))
+    assert good.item() < 1e-3 < 0.3 < bad.item()
+
+
+def test_invalid_pairs_are_ignored():
+    a = _blobs(40, 40, [(20, 20)])
+    heat = torch.stack([a, a, torch.rand(40, 40)])[None]
+    cos = pair_cosines(heat, torch.eye(3).expand(1, 2, 3, 3))
+    assert consistency_loss(cos, torch.tensor([[True, False]])).item() == pytest.approx(0.0, abs=1e-6)
+    assert consistency_loss(cos).item() > 0.1
+
+
+@pytest.mark.parametrize("value", [0.0, 0.3, 1.0])
+def test_flat_heatmap_gives_peaky_loss_one(value):
+    heat = torch.full((1, 2, 80, 90), value)
+    assert peaky_loss(heat).item() == pytest.approx(1.0, abs=1e-5)
+    # the release's zero-padded means: exact only away from the 16-px border band, bright borders rewarded
+    local_max, local_mean = peaky_max_mean(heat, include_pad=True)
+    assert torch.allclose((local_max - local_mean)[..., 16:-16, 16:-16], torch.zeros(1), atol=1e-6)
+    if value > 0:
+        assert peaky_loss(heat, include_pad=True).item() < 1.0 - 1e-3
+
+
+def test_isolated_peaks_are_peakier_than_noise():
+    peaks = _blobs(64, 64, [(16 + 31 * i, 16 + 31 * j) for i in range(2) for j in range(2)], sigma=1.0)
+    noise = torch.rand(64, 64)
+    assert peaky_loss(peaks[None, None]).item() < peaky_loss(noise[None, None]).item() < 1.0
+
+
+def test_mask_suppresses_inconsistent_patches():
+    # 60x90 maps: a 3x5 patch grid, consistent (cos 1) in the two left columns, inconsistent (cos 0) on the right
+    grid = patch_grid_shape(60, 90)
+    cos = torch.tensor([1.0, 1.0, 0.5, 0.0, 0.0]).repeat(grid[0])[None]
+    background = 0.05
+    left = (background + _blobs(60, 90, [(15, 30)], sigma=1.0)).clamp(max=1)[None, None]
+    right = (background + _blobs(60, 90, [(74, 30)], sigma=1.0)).clamp(max=1)[None, None]
+    # unmasked peaky does not care where the peak is; the masked loss rewards it only where consistent
+    assert peaky_loss(left).item() == pytest.approx(peaky_loss(right).item(), abs=1e-4)
+    cp_left, cp_right = (consistency_peaky_terms(h, cos, grid).item() for h in (left, right))
+    assert cp_left < cp_right - 0.05
+    # gradient descent darkens the inconsistent side and sharpens the consistent one
+    heat = right.clone().requires_grad_(True)
+    consistency_peaky_terms(heat, cos, grid).sum().backward()
+    g = heat.grad[0, 0]
+    assert g[:, 67:].sum() > 0 and (g[:, 67:] >= -1e-6).float().mean() > 0.95
+    heat = left.clone().requires_grad_(True)
+    consistency_peaky_terms(heat, cos, grid).sum().backward()
+    assert heat.grad[0, 0, 30, 15] < 0  # the consistent peak is pushed up
+
+
+def test_masked_loss_runs_on_pairs():
+    eye = torch.eye(3).expand(2, 3, 3, 3)
+    heat = torch.rand(2, 4, 45, 60, requires_grad=True)
+    loss = consistency_peaky_loss(heat, pair_cosines(heat, eye), torch.tensor([[True] * 3, [True, False, True]]))
+    loss.backward()
+    assert math.isfinite(loss.item()) and heat.grad[:, 0].abs().sum() > 0  # through the masks' cosines
+
+
+def test_total_loss_is_weighted_sum_and_differentiable():
+    torch.manual_seed(2)
+    logits = torch.randn(2, 6, 32, 48, requires_grad=True)
+    pair_h = relative_homographies(torch.stack([_shift(0.5 * k, 0.2 * k) for k in range(6)]).expand(2, 6, 3, 3))
+    for masked in (False, True):
+        terms = fedetr_loss(logits.sigmoid(), pair_h, alpha=0.25, masked=masked)
+        assert torch.allclose(terms.total, terms.consistency + 0.25 * terms.peaky)
+        assert math.isfinite(terms.total.item())
+        grad, = torch.autograd.grad(terms.total, logits)
+        assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+
+
+def test_relative_homographies_compose_back():
+    absolute = torch.stack([_shift(1.0 * k, -0.5 * k) @ torch.diag(torch.tensor([1 + 0.01 * k, 1.0, 1.0]))
+                            for k in range(4)])
+    rel = relative_homographies(absolute)
+    assert torch.allclose(rel[2] @ rel[1] @ rel[0] @ absolute[0], absolute[3], atol=1e-5)
