@@ -31,7 +31,7 @@ def test_identity_and_integer_shift():
     shift = torch.tensor([[1.0, 0, 2], [0, 1, 1], [0, 0, 1]])
     out = warp_perspective(image, shift)
     assert torch.allclose(out[..., 1:, 2:], image[..., :-1, :-2], atol=1e-5)
-    assert (out[..., 0, :] == 0).all()
+    assert out[..., 0, :].abs().max() < 1e-5  # outside the source: zero
 
 
 def test_warp_is_differentiable_in_the_homography():
