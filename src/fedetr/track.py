@@ -1,0 +1,421 @@
+"""Keypoint tracks and the streaming spatio-temporal nearest-neighbour tracker.
+
+A *track file* is a table of rows ``(x, y, t, id)``: ``x``/``y`` in pixels (float, sub-pixel),
+``t`` in µs, ``id`` the track identity. :class:`Tracks` holds one, sorted by time.
+
+:class:`Tracker` turns a stream of keypoint batches (all keypoints of one heatmap instant) into
+track rows. Three modes:
+
+* ``"paper"`` (FE-DeTr paper): a keypoint joins the closest track whose last detection is within
+  4 px and 12 ms, otherwise it starts a new track (not one-to-one, no motion model). One row per
+  detection.
+* ``"release"``: exactly the released evaluation's tracker (openeb's ``CornerTracker`` with
+  ``distance_tolerance = 5`` and ``time_tolerance`` = the first frame interval), including its
+  store rule and the re-emission of every stored corner at each step (see spec/evaluation.md (f)).
+* ``"fedetr"`` (default): one-to-one closest-first assignment against positions predicted by a
+  per-track constant-velocity model, a longer memory so tracks survive missed detections, and a
+  keep threshold below the birth threshold (low-score keypoints may only continue tracks). One row
+  per detection, at the detection's own (sub-pixel) position.
+
+The ``paper``/``fedetr`` core is a compiled kernel with a hashed spatial grid (cell = radius), so
+one update costs O(keypoints + live tracks); hand-written because no library offers streaming
+gated assignment (a KD-tree rebuilt per instant is ~10x slower at a few hundred tracks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable
+
+import numba
+import numpy as np
+
+from fedetr.errors import ConfigError, FedetrError
+
+TRACK_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("t", "<i8"), ("id", "<i8")])
+"""Track rows: ``x``/``y`` pixels, ``t`` µs, ``id`` track identity."""
+
+MODES = ("fedetr", "paper", "release")
+
+
+@dataclass
+class Tracks:
+    """Track rows sorted by time (stable), with optional sensor size and free-form metadata.
+
+    Attributes:
+        rows: ``[N]`` :data:`TRACK_DTYPE` array sorted by ``t``.
+        sensor_size: ``(width, height)`` in pixels, if known.
+        metadata: e.g. ``method``, ``source``, tracker settings.
+    """
+
+    rows: np.ndarray
+    sensor_size: tuple[int, int] | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        rows = np.asarray(self.rows)
+        if rows.dtype != TRACK_DTYPE:
+            rows = rows.astype(TRACK_DTYPE)
+        if len(rows) and np.any(np.diff(rows["t"]) < 0):
+            rows = rows[np.argsort(rows["t"], kind="stable")]
+        self.rows = rows
+        if self.sensor_size is not None:
+            self.sensor_size = (int(self.sensor_size[0]), int(self.sensor_size[1]))
+
+    @classmethod
+    def from_columns(cls, x, y, t, ids, **kwargs) -> "Tracks":
+        """Build from equal-length columns (pixels, µs, ids)."""
+        rows = np.empty(len(ids), dtype=TRACK_DTYPE)
+        rows["x"], rows["y"], rows["t"], rows["id"] = x, y, t, ids
+        return cls(rows, **kwargs)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    @property
+    def ids(self) -> np.ndarray:
+        """Distinct track ids, ascending."""
+        return np.unique(self.rows["id"])
+
+    @property
+    def n_tracks(self) -> int:
+        return len(self.ids)
+
+    def lifetimes_us(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(ids, t_last - t_first)`` per track, in µs."""
+        ids, inv = np.unique(self.rows["id"], return_inverse=True)
+        t = self.rows["t"]
+        first = np.full(len(ids), np.iinfo(np.int64).max)
+        last = np.full(len(ids), np.iinfo(np.int64).min)
+        np.minimum.at(first, inv, t)
+        np.maximum.at(last, inv, t)
+        return ids, last - first
+
+    def shifted(self, dt_us: int) -> "Tracks":
+        """A copy with every time stamp moved by ``dt_us``."""
+        rows = self.rows.copy()
+        rows["t"] += int(dt_us)
+        return Tracks(rows, self.sensor_size, dict(self.metadata))
+
+
+def concat_rows(chunks: list[np.ndarray]) -> np.ndarray:
+    """Concatenate row chunks (possibly none) into one :data:`TRACK_DTYPE` array."""
+    return np.concatenate(chunks) if chunks else np.empty(0, TRACK_DTYPE)
+
+
+# --------------------------------------------------------------------------- compiled core
+_HASH_BITS = 12
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell_key(cx, cy):  # pragma: no cover - compiled
+    return ((cx * 73856093) ^ (cy * 19349663)) & ((1 << _HASH_BITS) - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _candidates(kx, ky, kt, px, py, tt, head, nxt, radius, window, best_j, fill, pk, pj, pd):  # pragma: no cover
+    """Gated keypoint-track pairs; sets ``best_j`` (nearest track per keypoint), fills ``pk, pj, pd``
+    (keypoint, track, squared distance) when ``fill``; returns the pair count."""
+    r2 = radius * radius
+    npair = 0
+    for k in range(kx.shape[0]):
+        cx = np.int64(np.floor(kx[k] / radius))
+        cy = np.int64(np.floor(ky[k] / radius))
+        best_d = np.inf
+        for ox in range(-1, 2):
+            for oy in range(-1, 2):
+                j = head[_cell_key(cx + ox, cy + oy)]
+                while j >= 0:
+                    d2 = (kx[k] - px[j]) ** 2 + (ky[k] - py[j]) ** 2
+                    if d2 <= r2 and kt[k] - tt[j] <= window and kt[k] > tt[j]:
+                        if d2 < best_d:
+                            best_d = d2
+                            best_j[k] = j
+                        if fill:
+                            pk[npair] = k
+                            pj[npair] = j
+                            pd[npair] = d2
+                        npair += 1
+                    j = nxt[j]
+    return npair
+
+
+@numba.njit(cache=True, nogil=True)
+def _track_batch(kx, ky, kt, ks, out_id,
+                 tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
+                 radius, window, one_to_one, predict, birth, alpha, head, nxt):  # pragma: no cover
+    """Associate one batch of keypoints (one time stamp) with the live tracks, in place.
+
+    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores; ``out_id`` receives the id (-1: dropped).
+    Tracks (first ``n_live`` entries): last position, time, velocity (px/µs), id, observation count.
+    Returns ``(n_live, next_id)``. The track arrays must hold ``n_live + len(kx)`` entries.
+    """
+    nk = kx.shape[0]
+    t_now = kt[0]
+    for k in range(nk):
+        if kt[k] < t_now:
+            t_now = kt[k]
+    # 1. expire tracks whose last detection is older than the window
+    j = 0
+    while j < n_live:
+        if t_now - tt[j] > window:
+            n_live -= 1
+            tx[j] = tx[n_live]; ty[j] = ty[n_live]; tt[j] = tt[n_live]
+            tvx[j] = tvx[n_live]; tvy[j] = tvy[n_live]; tid[j] = tid[n_live]; tn[j] = tn[n_live]
+        else:
+            j += 1
+    # 2. hash the (predicted) track positions into a grid of cell size = radius
+    px = np.empty(n_live)
+    py = np.empty(n_live)
+    head[:] = -1
+    for j in range(n_live):
+        dt = t_now - tt[j]
+        px[j] = tx[j] + (tvx[j] * dt if predict else 0.0)
+        py[j] = ty[j] + (tvy[j] * dt if predict else 0.0)
+        key = _cell_key(np.int64(np.floor(px[j] / radius)), np.int64(np.floor(py[j] / radius)))
+        nxt[j] = head[key]
+        head[key] = j
+    # 3. nearest gated track per keypoint (3x3 cells around it) and the number of gated pairs
+    best_j = np.full(nk, -1, np.int64)
+    pk = np.empty(0, np.int64)
+    pj = np.empty(0, np.int64)
+    pd = np.empty(0)
+    npair = _candidates(kx, ky, kt, px, py, tt, head, nxt, radius, window, best_j, False, pk, pj, pd)
+    # 4. assignment: each keypoint takes its nearest track; one-to-one resolves shared tracks
+    #    closest pair first (if no track is anyone else's nearest, that is already the result)
+    match = best_j
+    if one_to_one:
+        claims = np.zeros(n_live, np.int64)
+        shared = False
+        for k in range(nk):
+            if best_j[k] >= 0:
+                claims[best_j[k]] += 1
+                shared = shared or claims[best_j[k]] > 1
+        if shared:
+            pk = np.empty(npair, np.int64)
+            pj = np.empty(npair, np.int64)
+            pd = np.empty(npair)
+            _candidates(kx, ky, kt, px, py, tt, head, nxt, radius, window, best_j, True, pk, pj, pd)
+            order = np.argsort(pd, kind="mergesort")
+            match = np.full(nk, -1, np.int64)
+            taken = np.zeros(n_live, np.bool_)
+            for q in range(npair):
+                k = pk[order[q]]
+                j = pj[order[q]]
+                if match[k] < 0 and not taken[j]:
+                    match[k] = j
+                    taken[j] = True
+    # 5. update matched tracks (the closest keypoint updates the state), birth the others
+    upd_d = np.full(n_live, np.inf)
+    upd_k = np.full(n_live, -1, np.int64)
+    for k in range(nk):
+        j = match[k]
+        if j >= 0:
+            out_id[k] = tid[j]
+            d2 = (kx[k] - px[j]) ** 2 + (ky[k] - py[j]) ** 2
+            if d2 < upd_d[j]:
+                upd_d[j] = d2
+                upd_k[j] = k
+    for j in range(n_live):
+        k = upd_k[j]
+        if k < 0:
+            continue
+        dt = float(kt[k] - tt[j])
+        vx = (kx[k] - tx[j]) / dt
+        vy = (ky[k] - ty[j]) / dt
+        if tn[j] == 1:
+            tvx[j] = vx; tvy[j] = vy
+        else:
+            tvx[j] += alpha * (vx - tvx[j]); tvy[j] += alpha * (vy - tvy[j])
+        tx[j] = kx[k]; ty[j] = ky[k]; tt[j] = kt[k]; tn[j] += 1
+    for k in range(nk):
+        if match[k] >= 0:
+            continue
+        if ks[k] < birth:
+            out_id[k] = -1
+            continue
+        tx[n_live] = kx[k]; ty[n_live] = ky[k]; tt[n_live] = kt[k]
+        tvx[n_live] = 0.0; tvy[n_live] = 0.0; tid[n_live] = next_id; tn[n_live] = 1
+        out_id[k] = next_id
+        next_id += 1
+        n_live += 1
+    return n_live, next_id
+
+
+@numba.njit(cache=True, nogil=True)
+def _track_batches(kx, ky, kt, ks, out_id, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
+                   radius, window, one_to_one, predict, birth, alpha, head, nxt):  # pragma: no cover
+    """Run :func:`_track_batch` over batches ``b, b+1, ...`` while the track arrays have room.
+
+    Returns ``(next batch, n_live, next_id)``; the caller grows the arrays and calls again.
+    """
+    cap = tx.shape[0]
+    while b < starts.shape[0]:
+        lo = starts[b]
+        hi = ends[b]
+        if n_live + (hi - lo) > cap:
+            break
+        n_live, next_id = _track_batch(kx[lo:hi], ky[lo:hi], kt[lo:hi], ks[lo:hi], out_id[lo:hi],
+                                       tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
+                                       radius, window, one_to_one, predict, birth, alpha, head, nxt)
+        b += 1
+    return b, n_live, next_id
+
+
+# --------------------------------------------------------------------------- the tracker
+_MODE_DEFAULTS = {
+    # radius px, window µs, one-to-one, constant-velocity prediction, keep score, birth score
+    "paper": dict(radius_px=4.0, window_us=12_000, one_to_one=False, predict=False, keep_score=0.0, birth_score=0.0),
+    "release": dict(radius_px=5.0, window_us=25_091, one_to_one=False, predict=False, keep_score=0.0, birth_score=0.0),
+    "fedetr": dict(radius_px=3.0, window_us=60_000, one_to_one=True, predict=True, keep_score=0.0, birth_score=0.0),
+}
+
+
+class Tracker:
+    """Streaming keypoint tracker; feed batches with :meth:`update`, collect rows.
+
+    Args:
+        mode: ``"fedetr"`` (default), ``"paper"`` or ``"release"`` (see the module docstring).
+        radius_px: gating distance (px) between a keypoint and a track's (predicted) position.
+        window_us: a track is continued only by keypoints at most this many µs after its last
+            detection; ``"release"`` uses it as ``time_tolerance`` (the first frame interval).
+        one_to_one: each track takes at most one keypoint per batch (closest pairs first).
+        predict: match against positions extrapolated with the track's smoothed velocity.
+        keep_score: keypoints scoring below this are ignored.
+        birth_score: unmatched keypoints scoring below this do not start tracks (they may only
+            continue one); must be >= ``keep_score``.
+        velocity_smoothing: weight of a new velocity measurement in the exponential average.
+
+    ``"release"`` accepts only ``radius_px`` and ``window_us``.
+    """
+
+    def __init__(self, mode: str = "fedetr", *, radius_px: float | None = None, window_us: int | None = None,
+                 one_to_one: bool | None = None, predict: bool | None = None, keep_score: float | None = None,
+                 birth_score: float | None = None, velocity_smoothing: float = 0.3):
+        if mode not in MODES:
+            raise ConfigError(f"unknown tracker mode {mode!r}; choose one of {', '.join(MODES)}")
+        given = dict(radius_px=radius_px, window_us=window_us, one_to_one=one_to_one, predict=predict,
+                     keep_score=keep_score, birth_score=birth_score)
+        if mode == "release":
+            extra = [k for k in ("one_to_one", "predict", "keep_score", "birth_score") if given[k] is not None]
+            if extra:
+                raise ConfigError(f"the release tracker has no option {', '.join(extra)}")
+        cfg = {k: (v if given[k] is None else given[k]) for k, v in _MODE_DEFAULTS[mode].items()}
+        if cfg["radius_px"] <= 0 or cfg["window_us"] <= 0:
+            raise ConfigError("tracker radius_px and window_us must be positive")
+        if cfg["birth_score"] < cfg["keep_score"]:
+            raise ConfigError("birth_score must be >= keep_score")
+        self.mode = mode
+        self.config = dict(cfg, mode=mode)
+        self.radius_px = float(cfg["radius_px"])
+        self.window_us = int(cfg["window_us"])
+        self.one_to_one = bool(cfg["one_to_one"])
+        self.predict = bool(cfg["predict"])
+        self.keep_score = float(cfg["keep_score"])
+        self.birth_score = float(cfg["birth_score"])
+        self.velocity_smoothing = float(velocity_smoothing)
+        self.next_id = 0
+        self._n_live = 0
+        self._alloc(256)
+        self._store = np.empty(0, TRACK_DTYPE)  # release mode: x, y, t (last detection), id
+
+    def _alloc(self, capacity: int) -> None:
+        old = getattr(self, "_state", None)
+        st = [np.zeros(capacity), np.zeros(capacity), np.zeros(capacity, np.int64), np.zeros(capacity),
+              np.zeros(capacity), np.zeros(capacity, np.int64), np.zeros(capacity, np.int64)]
+        if old is not None:
+            for a, b in zip(st, old):
+                a[: self._n_live] = b[: self._n_live]
+        self._state = st
+        self._nxt = np.empty(capacity, np.int64)
+        self._head = np.empty(1 << _HASH_BITS, np.int64)
+
+    def update(self, x, y, t, score=None) -> np.ndarray:
+        """Feed keypoints (``[K]`` columns: px, px, µs, optional score); returns new track rows.
+
+        Keypoints are grouped into batches of equal time stamp, processed in time order; times
+        must not go back before an earlier update. Returns a :data:`TRACK_DTYPE` array: for
+        ``paper``/``fedetr`` one row per kept keypoint (its own position and time); for
+        ``release`` every stored corner after each batch, stamped with the batch time.
+        """
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        y = np.ascontiguousarray(y, dtype=np.float64)
+        t = np.ascontiguousarray(t, dtype=np.int64)
+        s = np.ones(len(x)) if score is None else np.ascontiguousarray(score, dtype=np.float64)
+        if not (len(x) == len(y) == len(t) == len(s)):
+            raise FedetrError("keypoint columns x, y, t, score differ in length")
+        if not len(x):
+            return np.empty(0, TRACK_DTYPE)
+        if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            raise FedetrError("keypoint coordinates must be finite")
+        if np.any(np.diff(t) < 0):
+            order = np.argsort(t, kind="stable")
+            x, y, t, s = x[order], y[order], t[order], s[order]
+        if self.mode == "release":
+            return self._update_release(x, y, t)
+        keep = s >= self.keep_score
+        x, y, t, s = x[keep], y[keep], t[keep], s[keep]
+        bounds = np.flatnonzero(np.diff(t)) + 1
+        starts = np.concatenate(([0], bounds))
+        ends = np.concatenate((bounds, [len(t)]))
+        ids = np.empty(len(t), np.int64)
+        b = 0
+        while b < len(starts):
+            need = self._n_live + int(ends[b] - starts[b])
+            if need > len(self._state[0]):
+                self._alloc(2 * need)
+            b, self._n_live, self.next_id = _track_batches(
+                x, y, t, s, ids, starts, ends, b, *self._state, self._n_live, self.next_id,
+                self.radius_px, self.window_us, self.one_to_one, self.predict, self.birth_score,
+                self.velocity_smoothing, self._head, self._nxt)
+        ok = ids >= 0
+        rows = np.empty(int(ok.sum()), TRACK_DTYPE)
+        rows["x"], rows["y"], rows["t"], rows["id"] = x[ok], y[ok], t[ok], ids[ok]
+        return rows
+
+    def _update_release(self, x, y, t) -> np.ndarray:
+        """openeb ``CornerTracker.update`` + ``save_nn_corners`` for each batch (spec (f), steps 1-5)."""
+        from scipy.spatial import cKDTree
+
+        out = []
+        bounds = np.flatnonzero(np.diff(t)) + 1
+        for bx, by, bt in zip(np.split(x, bounds), np.split(y, bounds), np.split(t, bounds)):
+            store = self._store
+            store = store[bt.min() - store["t"] <= self.window_us]  # 1. drop expired corners
+            new = np.empty(len(bx), TRACK_DTYPE)
+            new["x"], new["y"], new["t"] = bx, by, bt
+            if not len(store):  # 2. no stored corner: all fresh ids
+                new["id"] = self.next_id + np.arange(len(new))
+                self.next_id += len(new)
+                self._store = new
+            else:  # 3. nearest stored corner, not one-to-one
+                dist, nn = cKDTree(np.column_stack((store["x"], store["y"]))).query(np.column_stack((bx, by)))
+                matched = (dist <= self.radius_px) & (bt - store["t"][nn] <= self.window_us)
+                new["id"][matched] = store["id"][nn[matched]]
+                n_new = int((~matched).sum())
+                new["id"][~matched] = self.next_id + np.arange(n_new)
+                self.next_id += n_new
+                # 4. keep the stored corners that were the nearest of an unmatched keypoint
+                self._store = np.concatenate((store[nn[~matched]], new[matched], new[~matched]))
+            rows = self._store.copy()  # 5. every stored corner, stamped with the batch time
+            rows["t"] = bt[0]
+            out.append(rows)
+        return concat_rows(out)
+
+    def run(self, batches: Iterable) -> Tracks:
+        """Feed an iterable of keypoint batches (structured arrays with ``x, y, t`` [, ``score``])."""
+        chunks = [self.update(b["x"], b["y"], b["t"], b["score"] if "score" in b.dtype.names else None)
+                  for b in batches]
+        return Tracks(concat_rows(chunks), metadata={"tracker": dict(self.config)})
+
+
+def track_keypoints(keypoints: np.ndarray, mode: str = "fedetr", **options) -> Tracks:
+    """Track a whole keypoint table at once (structured ``[K]`` array with ``x, y, t`` [, ``score``]).
+
+    Equivalent to one :class:`Tracker` fed every batch in time order; ``options`` go to it.
+    """
+    names = keypoints.dtype.names or ()
+    missing = [n for n in ("x", "y", "t") if n not in names]
+    if missing:
+        raise FedetrError(f"keypoints lack the field(s) {', '.join(missing)}")
+    return Tracker(mode, **options).run([keypoints])
