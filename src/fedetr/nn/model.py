@@ -1,0 +1,560 @@
+"""The FE-DeTr network (Wang, Chen et al., ICRA 2024) in one file: :class:`FeDeTr`.
+
+Layer by layer it is the released ``FrameEventNet`` (shared/spec/network.md (a)), with our own
+module names (``fedetr.nn.checkpoint`` maps the release's keys onto them)::
+
+    frame [B,1,H,W] --frame_encoder--> 8 ch ---.
+                                                 fusion (cross gating, CMT attention) --> F 16 ch
+    voxel [B,10,H,W] --event_encoder--> E 36 ch -'                                        |
+                      |                                              head.recurrent (ConvLSTM, F + h)
+                      |                                              head.static --> S 14 ch
+                      '--> head.motion --> M 63 ch --> head.offsets --> 9 offset maps
+                 S --deform 0--> D0 --deform 1--> ... --> D8   (offsets of step i from M[63-7(i+1):63-7i])
+                 [D8, ..., D0, S] --SE--> grouped output head --> logits [B,10,H,W]
+
+Output channel ``N - 1`` is the end of the event window (the frame instant), channel 0 the oldest
+instant. The network returns logits: apply the sigmoid outside. It is recurrent: the ConvLSTM state
+lives in the module, is zero at the first call, and is kept across calls until
+:meth:`FeDeTr.reset_state`. Random initialisation follows the release's rules (CMT block: normal
+conv init; deformable convs: kaiming-uniform(relu); the rest PyTorch defaults), so seeding with
+``torch.manual_seed`` makes it reproducible.
+
+Two implementation switches do not change the function, only the speed (:class:`FeDeTrConfig`):
+``deform`` ("gather": :func:`fedetr.nn.deform.deform_conv2d`, multithreaded, any device;
+"torchvision": ``torchvision.ops.deform_conv2d`` as the release) and ``attention`` ("sdpa":
+``scaled_dot_product_attention``; "matmul": the release's explicit softmax(QKᵀ)). :meth:`FeDeTr.fuse`
+turns an eval model into the fast inference form (BN folded, offset predictors fused).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import torch
+import torch.nn.functional as F
+import torchvision
+from torch import Tensor, nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
+
+from fedetr.errors import ModelInputError
+from fedetr.nn.deform import deform_conv2d
+
+
+@dataclass(frozen=True)
+class FeDeTrConfig:
+    """Architecture of :class:`FeDeTr`; the defaults are the released network's.
+
+    Attributes:
+        frame_channels: input frame channels (1: grey level in [0, 1]).
+        event_bins: voxel-grid time bins (input event channels).
+        num_heatmaps: output heatmaps N per step; N - 1 deformable propagation steps.
+        frame_stem, frame_features: frame extractor widths (7x7 stem, bottleneck output).
+        event_stem, event_features: event extractor widths; ``event_features`` = E channels.
+        fusion_channels: width of the two gated branches of the fusion extractor.
+        fused_channels: width F of the fused feature, the attention and the ConvLSTM state.
+        attention_heads, attention_reduction, ffn_ratio: CMT block (heads, key/value stride, MLP ratio).
+        static_channels: channels of the static feature S and of each propagated feature D_i.
+        motion_channels_per_step: motion channels feeding each offset predictor.
+        se_reduction: squeeze-excitation reduction of the concatenated features.
+        voxel_convention: time binning the weights expect ("released" or "paper", see fedetr.events).
+        frame_scale: frames are ``grey / frame_scale`` (255: uint8 grey levels to [0, 1]).
+        deform: deformable-conv implementation, "gather" (ours) or "torchvision".
+        attention: attention implementation, "sdpa" or "matmul".
+    """
+
+    frame_channels: int = 1
+    event_bins: int = 10
+    num_heatmaps: int = 10
+    frame_stem: int = 8
+    frame_features: int = 8
+    event_stem: int = 10
+    event_features: int = 36
+    fusion_channels: int = 32
+    fused_channels: int = 16
+    attention_heads: int = 8
+    attention_reduction: int = 16
+    ffn_ratio: int = 4
+    static_channels: int = 14
+    motion_channels_per_step: int = 7
+    se_reduction: int = 14
+    voxel_convention: str = "released"
+    frame_scale: float = 255.0
+    deform: str = "gather"
+    attention: str = "sdpa"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# --------------------------------------------------------------------------------------- functions
+def channel_layer_norm(x: Tensor, weight: Tensor, bias: Tensor, eps: float = 1e-5) -> Tensor:
+    """Normalise ``[B, C, H, W]`` over channels at every pixel (biased variance), then ``* weight + bias`` ([C])."""
+    return F.layer_norm(x.permute(0, 2, 3, 1), x.shape[1:2], weight, bias, eps).permute(0, 3, 1, 2)
+
+
+def attention(q: Tensor, k: Tensor, v: Tensor, impl: str = "sdpa") -> Tensor:
+    """Softmax attention ``softmax(q kᵀ / sqrt(d)) v`` on ``[B, heads, L, d]`` tensors.
+
+    ``"sdpa"`` uses torch's fused kernel (blocked, never holds the ``[L, S]`` matrix); ``"matmul"``
+    is the release's explicit formulation.
+    """
+    if impl == "sdpa":
+        return F.scaled_dot_product_attention(q, k, v)
+    scores = torch.matmul(q, k.transpose(-1, -2) * q.shape[-1] ** -0.5)
+    return torch.matmul(scores.softmax(dim=-1), v)
+
+
+def lstm_cell(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+    """ConvLSTM update from pre-activations ``gates`` [B, 4F, H, W] in the order i, f, o, g; returns (h, c)."""
+    i, f, o, g = gates.chunk(4, dim=1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    return torch.sigmoid(o) * torch.tanh(c), c
+
+
+# ----------------------------------------------------------------------------------------- modules
+class ConvNormAct(nn.Module):
+    """Conv2d ("same" padding) -> BatchNorm2d (or nothing) -> activation (or nothing).
+
+    :meth:`fold` folds an eval BN into the conv (``torch.nn.utils.fusion``).
+    """
+
+    def __init__(self, cin: int, cout: int, kernel: int, *, groups: int = 1, bias: bool = True,
+                 norm: bool = True, act: nn.Module | None = None):
+        super().__init__()
+        self.conv = nn.Conv2d(cin, cout, kernel, padding=kernel // 2, groups=groups, bias=bias)
+        self.norm = nn.BatchNorm2d(cout) if norm else nn.Identity()
+        self.act = act if act is not None else nn.Identity()
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.act(self.norm(self.conv(x)))
+
+    def fold(self) -> None:
+        if isinstance(self.norm, nn.BatchNorm2d):
+            self.conv = fuse_conv_bn_eval(self.conv, self.norm)
+            self.norm = nn.Identity()
+
+
+class ChannelLayerNorm(nn.Module):
+    """Per-pixel LayerNorm over channels of ``[B, C, H, W]`` (the CMT block's norm)."""
+
+    def __init__(self, channels: int, eps: float = 1e-5):
+        super().__init__()
+        self.weight = nn.Parameter(torch.ones(channels))
+        self.bias = nn.Parameter(torch.zeros(channels))
+        self.eps = eps
+
+    def forward(self, x: Tensor) -> Tensor:
+        return channel_layer_norm(x, self.weight, self.bias, self.eps)
+
+
+class CoarseExtractor(nn.Module):
+    """7x7 stem conv, then a ResNet bottleneck (width ``cout // 4``) whose shortcut is a biased 1x1 conv.
+
+    ``[B, cin, H, W] -> [B, cout, H, W]``; there is no activation after the stem.
+    """
+
+    def __init__(self, cin: int, stem: int, cout: int):
+        super().__init__()
+        width = cout // 4
+        self.stem = nn.Conv2d(cin, stem, 7, padding=3)
+        self.reduce = ConvNormAct(stem, width, 1, bias=False, act=nn.ReLU())
+        self.spatial = ConvNormAct(width, width, 3, bias=False, act=nn.ReLU())
+        self.expand = ConvNormAct(width, cout, 1, bias=False)
+        self.shortcut = nn.Conv2d(stem, cout, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.stem(x)
+        return F.relu(self.expand(self.spatial(self.reduce(x))) + self.shortcut(x))
+
+
+class SpatialReductionAttention(nn.Module):
+    """Multi-head attention of every pixel onto a stride-``reduction`` summary of the map (CMT's LMHSA).
+
+    Keys and values come from a ``reduction x reduction`` stride-``reduction`` conv, channel-LN'd;
+    a depthwise 3x3 conv of that summary is added to the keys only (positional encoding).
+    ``[B, C, H, W] -> [B, C, H, W]``; needs ``H, W >= reduction``.
+    """
+
+    def __init__(self, channels: int, heads: int, reduction: int, impl: str = "sdpa"):
+        super().__init__()
+        self.heads = heads
+        self.impl = impl
+        self.query = nn.Conv2d(channels, channels, 1, bias=False)
+        self.key = nn.Conv2d(channels, channels, 1, bias=False)
+        self.value = nn.Conv2d(channels, channels, 1, bias=False)
+        self.reduce = nn.Conv2d(channels, channels, reduction, stride=reduction)
+        self.reduce_norm = ChannelLayerNorm(channels)
+        self.key_position = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
+        self.proj = nn.Conv2d(channels, channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        b, c, h, w = x.shape
+        d = c // self.heads
+        summary = self.reduce_norm(self.reduce(x))
+        q = self.query(x).view(b, self.heads, d, h * w).transpose(-1, -2)
+        k = (self.key(summary) + self.key_position(summary)).view(b, self.heads, d, -1).transpose(-1, -2)
+        v = self.value(summary).view(b, self.heads, d, -1).transpose(-1, -2)
+        out = attention(q, k, v, self.impl)  # [B, heads, H*W, d]; channel = head * d + j
+        return self.proj(out.transpose(-1, -2).reshape(b, c, h, w))
+
+
+class InvertedResidualFFN(nn.Module):
+    """CMT's IRFFN: 1x1 expand (GELU, BN), + depthwise 3x3 residual (GELU, BN), 1x1 project (BN)."""
+
+    def __init__(self, channels: int, ratio: int):
+        super().__init__()
+        hidden = channels * ratio
+        self.expand = nn.Sequential(nn.Conv2d(channels, hidden, 1), nn.GELU(), nn.BatchNorm2d(hidden))
+        self.depthwise = nn.Sequential(nn.Conv2d(hidden, hidden, 3, padding=1, groups=hidden), nn.GELU(),
+                                       nn.BatchNorm2d(hidden))
+        self.project = ConvNormAct(hidden, channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = self.expand(x)
+        return self.project(y + self.depthwise(y))
+
+
+class CMTBlock(nn.Module):
+    """One CMT layer between two block norms: norm_in, x + attn(LN x), x + ffn(LN x), norm_out."""
+
+    def __init__(self, channels: int, heads: int, reduction: int, ffn_ratio: int, impl: str = "sdpa"):
+        super().__init__()
+        self.norm_in = ChannelLayerNorm(channels)
+        self.attn_norm = ChannelLayerNorm(channels)
+        self.attn = SpatialReductionAttention(channels, heads, reduction, impl)
+        self.ffn_norm = ChannelLayerNorm(channels)
+        self.ffn = InvertedResidualFFN(channels, ffn_ratio)
+        self.norm_out = ChannelLayerNorm(channels)
+        self.apply(_cmt_init)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.norm_in(x)
+        x = x + self.attn(self.attn_norm(x))
+        x = x + self.ffn(self.ffn_norm(x))
+        return self.norm_out(x)
+
+
+def _cmt_init(m: nn.Module) -> None:
+    """The CMT block's own init: conv normal(0, sqrt(2 / fan_out)) with zero bias; norms weight 1, bias 0."""
+    if isinstance(m, nn.Conv2d):
+        fan_out = m.kernel_size[0] * m.kernel_size[1] * m.out_channels // m.groups
+        nn.init.normal_(m.weight, 0.0, math.sqrt(2.0 / fan_out))
+        if m.bias is not None:
+            nn.init.zeros_(m.bias)
+    elif isinstance(m, (ChannelLayerNorm, nn.BatchNorm2d)):
+        nn.init.ones_(m.weight)
+        nn.init.zeros_(m.bias)
+
+
+class FusionFeatureExtractor(nn.Module):
+    """Fuse frame and event coarse features into F ``[B, fused, H, W]``.
+
+    Cross gating: each branch (3x3 conv-BN-ReLU) is scaled by ``1 + k`` where ``k`` is a channel
+    vector computed from the *other* modality's globally pooled coarse feature (no sigmoid), then a
+    1x1 conv; the two are concatenated (frame first), merged by a 3x3 conv, passed through the CMT
+    block and a 3x3 conv-BN-ReLU.
+    """
+
+    def __init__(self, cfg: FeDeTrConfig):
+        super().__init__()
+        fc = cfg.fusion_channels
+        self.frame_proj = ConvNormAct(cfg.frame_features, fc, 3, act=nn.ReLU())
+        self.event_proj = ConvNormAct(cfg.event_features, fc, 3, act=nn.ReLU())
+        # The release uses a 3x3 conv on the 1x1 pooled map; only its centre tap sees data, so it
+        # is a linear layer, initialised with the 3x3 conv's default bound 1 / sqrt(9 * fan_in).
+        self.frame_gate = _pooled_linear(cfg.frame_features, fc, taps=9)
+        self.event_gate = _pooled_linear(cfg.event_features, fc, taps=9)
+        self.frame_mix = nn.Conv2d(fc, fc, 1)
+        self.event_mix = nn.Conv2d(fc, fc, 1)
+        self.merge = nn.Conv2d(2 * fc, cfg.fused_channels, 3, padding=1)
+        self.transformer = CMTBlock(cfg.fused_channels, cfg.attention_heads, cfg.attention_reduction,
+                                    cfg.ffn_ratio, cfg.attention)
+        self.output = ConvNormAct(cfg.fused_channels, cfg.fused_channels, 3, act=nn.ReLU())
+
+    def forward(self, frame_feat: Tensor, event_feat: Tensor) -> Tensor:
+        k_frame = self.frame_gate(frame_feat.mean(dim=(2, 3)))[:, :, None, None]
+        k_event = self.event_gate(event_feat.mean(dim=(2, 3)))[:, :, None, None]
+        frame_branch = self.frame_mix(self.frame_proj(frame_feat) * (1 + k_event))
+        event_branch = self.event_mix(self.event_proj(event_feat) * (1 + k_frame))
+        return self.output(self.transformer(self.merge(torch.cat([frame_branch, event_branch], dim=1))))
+
+
+def _pooled_linear(cin: int, cout: int, taps: int) -> nn.Linear:
+    layer = nn.Linear(cin, cout)
+    bound = 1.0 / math.sqrt(cin * taps)
+    nn.init.uniform_(layer.weight, -bound, bound)
+    nn.init.uniform_(layer.bias, -bound, bound)
+    return layer
+
+
+class ConvLSTMResidual(nn.Module):
+    """``x + h`` where (h, c) is a ConvLSTM state updated from x (3x3 conv-BN-ReLU gate input).
+
+    The state is a plain attribute (not a buffer, not saved): zero at the first call and whenever
+    the batch or image size changes, kept across calls otherwise.
+    """
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.input_conv = ConvNormAct(channels, 4 * channels, 3, act=nn.ReLU())
+        self.hidden_conv = nn.Conv2d(channels, 4 * channels, 3, padding=1)
+        self.state: tuple[Tensor, Tensor] | None = None
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.state is None or self.state[0].shape != x.shape or self.state[0].device != x.device:
+            zeros = torch.zeros_like(x)
+            self.state = (zeros, zeros)
+        h, c = self.state
+        h, c = lstm_cell(self.input_conv(x) + self.hidden_conv(h), c)
+        self.state = (h, c)
+        return x + h
+
+    def reset(self, mask: Tensor | None = None) -> None:
+        if mask is None or self.state is None:
+            self.state = None
+            return
+        keep = (~mask.to(device=self.state[0].device, dtype=torch.bool)).to(self.state[0].dtype).view(-1, 1, 1, 1)
+        self.state = (self.state[0] * keep, self.state[1] * keep)
+
+    def detach(self) -> None:
+        if self.state is not None:
+            self.state = (self.state[0].detach(), self.state[1].detach())
+
+
+class MotionExtractor(nn.Module):
+    """Motion features M ``[B, steps * per_step, H, W]`` from the event feature E.
+
+    Spatial softmax pooling gives a context vector; a two-layer channel MLP (LayerNorm, ReLU)
+    with a sigmoid gives channel weights a; ``M = conv3x3(E * a)`` (no bias).
+    """
+
+    def __init__(self, channels: int, out_channels: int):
+        super().__init__()
+        self.spatial_logits = nn.Conv2d(channels, 1, 1, bias=False)
+        self.channel_fc1 = nn.Linear(channels, channels, bias=False)
+        self.channel_norm = nn.LayerNorm(channels)
+        self.channel_fc2 = nn.Linear(channels, channels, bias=False)
+        self.output = nn.Conv2d(channels, out_channels, 3, padding=1, bias=False)
+
+    def forward(self, e: Tensor) -> Tensor:
+        b, c, h, w = e.shape
+        weights = self.spatial_logits(e).view(b, h * w, 1).softmax(dim=1)
+        context = torch.bmm(e.view(b, c, h * w), weights).view(b, c)
+        a = torch.sigmoid(self.channel_fc2(F.relu(self.channel_norm(self.channel_fc1(context)))))
+        return self.output(e * a[:, :, None, None])
+
+
+class OffsetPredictors(nn.Module):
+    """Per-step offsets ``[B, 2 * 9, H, W]`` for the deformable steps: a 3x3 conv then a 1x1 conv each.
+
+    Step i reads motion channels ``[C - per_step * (i + 1), C - per_step * i)``: step 0 the last.
+    :meth:`fused` returns the equivalent single grouped conv.
+    """
+
+    def __init__(self, steps: int, per_step: int, taps: int = 9):
+        super().__init__()
+        self.per_step = per_step
+        self.steps = nn.ModuleList(
+            nn.Sequential(nn.Conv2d(per_step, 2 * taps, 3, padding=1), nn.Conv2d(2 * taps, 2 * taps, 1))
+            for _ in range(steps))
+
+    def forward(self, motion: Tensor) -> list[Tensor]:
+        c = motion.shape[1]
+        p = self.per_step
+        return [m(motion[:, c - p * (i + 1):c - p * i]) for i, m in enumerate(self.steps)]
+
+    def fused(self) -> "FusedOffsetPredictors":
+        return FusedOffsetPredictors(self)
+
+
+class FusedOffsetPredictors(nn.Module):
+    """:class:`OffsetPredictors` as one grouped 3x3 conv over all motion channels (same outputs).
+
+    Each step's 1x1 conv is composed into its 3x3 conv (there is no activation between them), and
+    group g of the grouped conv holds step ``steps - 1 - g``, the step that reads channel block g.
+    """
+
+    def __init__(self, source: OffsetPredictors):
+        super().__init__()
+        steps = len(source.steps)
+        weights, biases = [], []
+        for spatial, mix in reversed(list(source.steps)):
+            a = mix.weight.flatten(1)  # [out, mid]
+            weights.append(torch.einsum("om,mcyx->ocyx", a, spatial.weight))
+            biases.append(a @ spatial.bias + mix.bias)
+        first = source.steps[0][0]
+        self.steps = steps
+        self.conv = nn.Conv2d(first.in_channels * steps, first.out_channels * steps, 3, padding=1, groups=steps)
+        with torch.no_grad():
+            self.conv.weight.copy_(torch.cat(weights))
+            self.conv.bias.copy_(torch.cat(biases))
+        self.conv.to(first.weight.device)
+
+    def forward(self, motion: Tensor) -> list[Tensor]:
+        out = self.conv(motion)
+        n = out.shape[1] // self.steps
+        return [out[:, (self.steps - 1 - i) * n:(self.steps - i) * n] for i in range(self.steps)]
+
+
+class DeformConvNormAct(nn.Module):
+    """3x3 deformable conv (no bias, mmcv/torchvision offset layout) -> BN -> ReLU.
+
+    ``impl`` is "gather" (:func:`fedetr.nn.deform.deform_conv2d`) or "torchvision". :meth:`fold`
+    folds an eval BN into the kernel and a bias.
+    """
+
+    def __init__(self, channels: int, impl: str = "gather"):
+        super().__init__()
+        self.impl = impl
+        self.weight = nn.Parameter(torch.empty(channels, channels, 3, 3))
+        nn.init.kaiming_uniform_(self.weight, nonlinearity="relu")  # mmcv DeformConv2d's init
+        self.register_parameter("bias", None)
+        self.norm: nn.Module = nn.BatchNorm2d(channels)
+
+    def forward(self, x: Tensor, offset: Tensor) -> Tensor:
+        if self.impl == "torchvision":
+            y = torchvision.ops.deform_conv2d(x, offset, self.weight, self.bias, padding=(1, 1))
+        else:
+            y = deform_conv2d(x, offset, self.weight, self.bias)
+        return F.relu(self.norm(y))
+
+    def fold(self) -> None:
+        if isinstance(self.norm, nn.BatchNorm2d):
+            n = self.norm
+            w, b = fuse_conv_bn_weights(self.weight, self.bias, n.running_mean, n.running_var, n.eps,
+                                        n.weight, n.bias)
+            self.weight, self.bias, self.norm = w, b, nn.Identity()
+
+
+class SqueezeExcite(nn.Module):
+    """Channel attention: global average pool, Linear-ReLU-Linear (no biases), sigmoid, rescale."""
+
+    def __init__(self, channels: int, reduction: int):
+        super().__init__()
+        self.squeeze = nn.Linear(channels, channels // reduction, bias=False)
+        self.excite = nn.Linear(channels // reduction, channels, bias=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        s = torch.sigmoid(self.excite(F.relu(self.squeeze(x.mean(dim=(2, 3))))))
+        return x * s[:, :, None, None]
+
+
+class GroupedOutputHead(nn.Module):
+    """Per-instant logits: everything grouped (``groups`` = N), so logit g sees only feature group g.
+
+    Grouped bottleneck (1x1 halve, 3x3, 1x1 restore, identity, ReLU), 3x3 conv + ReLU, 1x1 to one
+    logit per group. ``[B, N * C, H, W] -> [B, N, H, W]``.
+    """
+
+    def __init__(self, channels: int, groups: int):
+        super().__init__()
+        mid = channels // 2
+        self.reduce = ConvNormAct(channels, mid, 1, groups=groups, act=nn.ReLU())
+        self.spatial = ConvNormAct(mid, mid, 3, groups=groups, act=nn.ReLU())
+        self.expand = ConvNormAct(mid, channels, 1, groups=groups)
+        self.refine = nn.Conv2d(channels, channels, 3, padding=1, groups=groups)
+        self.logits = nn.Conv2d(channels, groups, 1, groups=groups)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = F.relu(x + self.expand(self.spatial(self.reduce(x))))
+        return self.logits(F.relu(self.refine(x)))
+
+
+class MotionAwareHead(nn.Module):
+    """Recurrent residual, static feature, motion-guided deformable propagation to N instants, SE, logits."""
+
+    def __init__(self, cfg: FeDeTrConfig):
+        super().__init__()
+        steps = cfg.num_heatmaps - 1
+        s = cfg.static_channels
+        self.recurrent = ConvLSTMResidual(cfg.fused_channels)
+        self.static = ConvNormAct(cfg.fused_channels, s, 3, act=nn.ReLU())
+        self.motion = MotionExtractor(cfg.event_features, steps * cfg.motion_channels_per_step)
+        self.offsets: nn.Module = OffsetPredictors(steps, cfg.motion_channels_per_step)
+        self.propagation = nn.ModuleList(DeformConvNormAct(s, cfg.deform) for _ in range(steps))
+        self.se = SqueezeExcite(s * cfg.num_heatmaps, cfg.se_reduction)
+        self.output = GroupedOutputHead(s * cfg.num_heatmaps, cfg.num_heatmaps)
+
+    def forward(self, fused: Tensor, event_feat: Tensor) -> Tensor:
+        static = self.static(self.recurrent(fused))
+        offsets = self.offsets(self.motion(event_feat))
+        features = [static]
+        for step, offset in zip(self.propagation, offsets):
+            features.append(step(features[-1], offset))
+        return self.output(self.se(torch.cat(features[::-1], dim=1)))  # [D_last, ..., D0, S]
+
+
+class FeDeTr(nn.Module):
+    """The FE-DeTr detector network (see the module docstring).
+
+    ``forward(frame [B, frame_channels, H, W] in [0, 1], voxel [B, event_bins, H, W])`` returns
+    logits ``[B, num_heatmaps, H, W]``; channel ``N - 1`` is the end of the event window.
+    """
+
+    def __init__(self, config: FeDeTrConfig | None = None):
+        super().__init__()
+        cfg = config or FeDeTrConfig()
+        if cfg.deform not in ("gather", "torchvision") or cfg.attention not in ("sdpa", "matmul"):
+            raise ValueError(f"unknown implementation deform={cfg.deform!r} attention={cfg.attention!r}")
+        self.config = cfg
+        self.is_fused = False
+        self.frame_encoder = CoarseExtractor(cfg.frame_channels, cfg.frame_stem, cfg.frame_features)
+        self.event_encoder = CoarseExtractor(cfg.event_bins, cfg.event_stem, cfg.event_features)
+        self.fusion = FusionFeatureExtractor(cfg)
+        self.head = MotionAwareHead(cfg)
+
+    def forward(self, frame: Tensor, voxel: Tensor) -> Tensor:
+        if not (torch.jit.is_tracing() or torch.compiler.is_compiling()):
+            self.check_inputs(frame, voxel)
+        event_feat = self.event_encoder(voxel)
+        fused = self.fusion(self.frame_encoder(frame), event_feat)
+        return self.head(fused, event_feat)
+
+    def check_inputs(self, frame: Tensor, voxel: Tensor) -> None:
+        """Raise :class:`ModelInputError` for wrong ranks, channel counts, sizes or non-finite values."""
+        cfg = self.config
+        for name, t, ch in (("frame", frame, cfg.frame_channels), ("voxel", voxel, cfg.event_bins)):
+            if not isinstance(t, Tensor) or t.ndim != 4 or t.shape[1] != ch:
+                shape = tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__
+                raise ModelInputError(f"{name} must be a [B, {ch}, H, W] tensor, got {shape}")
+        if frame.shape[0] != voxel.shape[0] or frame.shape[2:] != voxel.shape[2:]:
+            raise ModelInputError(f"frame {tuple(frame.shape)} and voxel {tuple(voxel.shape)} differ in batch or size")
+        r = cfg.attention_reduction
+        if frame.shape[2] < r or frame.shape[3] < r:
+            raise ModelInputError(f"images must be at least {r}x{r} pixels, got {frame.shape[3]}x{frame.shape[2]}")
+        for name, t in (("frame", frame), ("voxel", voxel)):
+            if not bool(torch.isfinite(t).all()):
+                raise ModelInputError(f"{name} holds NaN or infinite values")
+
+    def reset_state(self, mask: Tensor | None = None) -> None:
+        """Clear the recurrent state: all of it, or where ``mask`` ([B] bool) is True."""
+        self.head.recurrent.reset(mask)
+
+    def detach_state(self) -> None:
+        """Cut the recurrent state from the autograd graph (truncated BPTT between batches)."""
+        self.head.recurrent.detach()
+
+    @torch.no_grad()
+    def fuse(self) -> "FeDeTr":
+        """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
+
+        Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
+        one grouped conv and selects the fast implementations (our deformable conv, SDPA). The
+        function is unchanged up to float rounding; a fused model cannot be trained or saved.
+        """
+        if self.training:
+            raise RuntimeError("fuse() needs an eval-mode model (call model.eval() first)")
+        if self.is_fused:
+            return self
+        for m in self.modules():
+            if isinstance(m, (ConvNormAct, DeformConvNormAct)):
+                m.fold()
+            if isinstance(m, DeformConvNormAct):
+                m.impl = "gather"
+            if isinstance(m, SpatialReductionAttention):
+                m.impl = "sdpa"
+        self.head.offsets = self.head.offsets.fused()
+        self.config = replace(self.config, deform="gather", attention="sdpa")
+        self.is_fused = True
+        return self
