@@ -3,8 +3,8 @@
 Conventions: images are ``[H, W, 3]`` uint8 **RGB**; coordinates are pixels on the sensor
 (``x`` right, ``y`` down); time is µs. Tracks are rows ``(x, y, t, id)`` -- a structured array with
 those fields (see :func:`track_rows`): ``x``/``y`` pixels, ``t`` µs, ``id`` an integer track id.
-Colours: ON events red, OFF events blue, each track id has its own fixed colour (:func:`id_colours`)
-in the videos and in the plots.
+A :class:`fedetr.track.Tracks` is accepted wherever tracks are. Colours: ON events red, OFF events
+blue, each track id has its own fixed colour (:func:`id_colours`) in the videos and in the plots.
 
 Videos are encoded by the ffmpeg binary that ``imageio-ffmpeg`` bundles (libx264, yuv420p, so that
 every browser and player shows them); plots use matplotlib's Agg canvas (no display needed). Every
@@ -43,8 +43,7 @@ def track_rows(tracks) -> np.ndarray:
     """The rows of ``tracks`` as a structured array with fields ``x``, ``y`` (float64 pixels),
     ``t`` (int64 µs) and ``id`` (int64), sorted by ``(id, t)``.
 
-    Accepts any object exposing those four fields by name: a structured numpy array, or a track
-    container with a ``rows`` attribute holding one.
+    Accepts :class:`fedetr.track.Tracks` (its ``rows``) or any structured array with those fields.
     """
     rows = getattr(tracks, "rows", tracks)
     names = getattr(getattr(rows, "dtype", None), "names", None) or ()
