@@ -11,6 +11,7 @@ from conftest import make_recording
 from fedetr import viz
 from fedetr.errors import FedetrError
 from fedetr.recording import make_events
+from fedetr.track import Tracks
 
 TRACK_DTYPE = [("x", "<f8"), ("y", "<f8"), ("t", "<i8"), ("id", "<i8")]
 
@@ -151,7 +152,8 @@ def test_panel_scale_and_event_only():
 def test_overlay_frames_one_picture_per_step_with_a_panel_per_method():
     rec = make_recording(n_frames=5, n_events=2000)
     tracks = make_tracks(t0_us=rec.t_start_us)
-    pictures = list(viz.overlay_frames(rec, {"A": tracks, "B": tracks[tracks["id"] < 2]}, scale=2, label="Dark"))
+    methods = {"A": Tracks(tracks, rec.sensor_size), "B": tracks[tracks["id"] < 2]}  # Tracks or plain rows
+    pictures = list(viz.overlay_frames(rec, methods, scale=2, label="Dark"))
     assert len(pictures) == len(rec.frames) - 1
     assert {p.shape for p in pictures} == {((viz.TITLE_BAR_PX + 48) * 2, 2 * 64 * 2 + 4, 3)}
 
