@@ -1,0 +1,68 @@
+"""``fedetr simulate``: a synthetic planar-scene recording with ground truth, or the synthetic benchmark."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "Simulate a planar scene (events, frames, ground-truth homographies) to an HDF5 file."
+
+_CONDITIONS = ("normal", "overexposure", "dark", "hdr", "blur")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--condition", choices=_CONDITIONS, default="normal",
+                        help="lighting / exposure situation (default: normal)")
+    parser.add_argument("--pattern", default="checkerboard",
+                        help="scene: checkerboard, polygons, blobs, lines, a scikit-image photograph "
+                             "(camera, astronaut, ...) or an image file (default: checkerboard)")
+    parser.add_argument("--duration", type=float, default=2.0, help="length in seconds (default: 2)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed: same seed, same file (default: 0)")
+    parser.add_argument("--size", default="346x260", help="sensor WIDTHxHEIGHT in pixels (default: 346x260)")
+    parser.add_argument("--no-noise", action="store_true",
+                        help="no event noise, threshold mismatch, refractory period or frame noise")
+    parser.add_argument("-o", "--output", help="output recording (.h5)")
+    parser.add_argument("--benchmark", choices=("full", "mini"),
+                        help="instead: generate the synthetic Extreme Corner benchmark into the cache "
+                             "($FEDETR_CACHE, default ~/.cache/fedetr)")
+
+
+def _size(text: str) -> tuple[int, int]:
+    from fedetr.errors import ConfigError
+
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size must be WIDTHxHEIGHT (e.g. 346x260), got {text!r}") from None
+    if w < 8 or h < 8:
+        raise ConfigError(f"--size {text} is too small (at least 8x8)")
+    return w, h
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from fedetr.errors import ConfigError
+
+    if args.benchmark:
+        from tqdm import tqdm
+
+        from fedetr.simulate.benchmark import extreme_corner_specs, load_sequence, sequence_path
+
+        specs = extreme_corner_specs(mini=args.benchmark == "mini")
+        for spec in tqdm(specs, desc="benchmark", unit="seq", disable=None):
+            load_sequence(spec, progress=True)
+        print(f"{len(specs)} sequences in {sequence_path(specs[0]).parent}")
+        return 0
+    if not args.output:
+        raise ConfigError("give -o/--output FILE.h5 (or --benchmark)")
+    if args.duration <= 0:
+        raise ConfigError(f"--duration must be positive, got {args.duration}")
+    from fedetr.io import write_recording
+    from fedetr.simulate.sequence import simulate_recording
+
+    rec = simulate_recording(args.condition, args.pattern, args.duration, args.seed, _size(args.size),
+                             noise=not args.no_noise, progress=sys.stderr.isatty())
+    path = write_recording(rec, args.output)
+    print(f"{path}: {len(rec.events)} events, {len(rec.frames)} frames, "
+          f"{len(rec.homographies.t_us)} ground-truth homographies over {args.duration:g} s")
+    return 0
