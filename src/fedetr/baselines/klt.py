@@ -1,0 +1,77 @@
+"""Shi-Tomasi + Lucas-Kanade: the paper's frame baseline (OpenCV, no image pyramid)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fedetr.baselines.frames import gray_frames
+from fedetr.recording import Recording
+from fedetr.track import Tracks, concat_rows, TRACK_DTYPE
+
+
+def _detect(img: np.ndarray, existing: np.ndarray, n: int, *, quality_level: float, min_distance: float,
+            block_size: int) -> np.ndarray:
+    """Up to ``n`` Shi-Tomasi corners ``[n', 2]`` (sub-pixel) at least ``min_distance`` from ``existing``."""
+    import cv2
+
+    if n <= 0:
+        return np.empty((0, 2), np.float32)
+    mask = np.full(img.shape, 255, np.uint8)
+    for x, y in existing:
+        cv2.circle(mask, (int(round(x)), int(round(y))), int(np.ceil(min_distance)), 0, -1)
+    pts = cv2.goodFeaturesToTrack(img, n, quality_level, min_distance, mask=mask, blockSize=block_size)
+    if pts is None:
+        return np.empty((0, 2), np.float32)
+    pts = cv2.cornerSubPix(img, pts.astype(np.float32), (3, 3), (-1, -1),
+                           (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01))
+    return pts.reshape(-1, 2)
+
+
+def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_level: float = 0.01,
+                       min_distance: float = 7.0, block_size: int = 7, win_size: int = 21, max_level: int = 0,
+                       fb_threshold_px: float = 1.0, redetect_below: float = 0.8, border_px: float = 2.0,
+                       progress=None) -> Tracks:
+    """Track Shi-Tomasi corners through the frames with pyramidal-free Lucas-Kanade flow.
+
+    Args:
+        recording: a recording with frames; rows are stamped with each frame's exposure end (µs).
+        max_corners, quality_level, min_distance, block_size: ``cv2.goodFeaturesToTrack``.
+        win_size, max_level: ``cv2.calcOpticalFlowPyrLK`` window (px) and pyramid levels
+            (0 = none, as in the paper).
+        fb_threshold_px: a point whose forward-backward flow misses its start by more is dropped.
+        redetect_below: when fewer than this share of ``max_corners`` survive, new corners away
+            from the live ones are added (new ids).
+        border_px: points closer to the image border are dropped.
+        progress: optional callable called once per frame (e.g. a tqdm ``update``).
+
+    Returns:
+        :class:`Tracks` with one row per live point per frame.
+    """
+    import cv2
+
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+    lk = dict(winSize=(win_size, win_size), maxLevel=max_level, criteria=crit)
+    w, h = recording.sensor_size
+    chunks, prev, pts, ids, next_id = [], None, np.empty((0, 2), np.float32), np.empty(0, np.int64), 0
+    for _, img, t in gray_frames(recording, "shitomasi-lk"):
+        if prev is not None and len(pts):
+            fwd, st, _ = cv2.calcOpticalFlowPyrLK(prev, img, pts.reshape(-1, 1, 2), None, **lk)
+            bwd, st2, _ = cv2.calcOpticalFlowPyrLK(img, prev, fwd, None, **lk)
+            fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
+            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - pts, axis=1) <= fb_threshold_px)
+            ok &= (fwd[:, 0] >= border_px) & (fwd[:, 0] < w - 1 - border_px)
+            ok &= (fwd[:, 1] >= border_px) & (fwd[:, 1] < h - 1 - border_px)
+            pts, ids = fwd[ok], ids[ok]
+        if len(pts) < redetect_below * max_corners:
+            new = _detect(img, pts, max_corners - len(pts), quality_level=quality_level,
+                          min_distance=min_distance, block_size=block_size)
+            pts = np.vstack([pts, new]).astype(np.float32)
+            ids = np.concatenate([ids, next_id + np.arange(len(new))])
+            next_id += len(new)
+        rows = np.empty(len(pts), TRACK_DTYPE)
+        rows["x"], rows["y"], rows["t"], rows["id"] = pts[:, 0], pts[:, 1], t, ids
+        chunks.append(rows)
+        prev = img
+        if progress is not None:
+            progress()
+    return Tracks(concat_rows(chunks), recording.sensor_size, {"method": "shitomasi-lk"})
