@@ -9,7 +9,8 @@ from conftest import DATA
 from fedetr.io.tracks import read_tracks
 from fedetr.metrics import (aggregate_feature_age, delta_ts_us, ec_benchmark, ec_feature_age, evaluate_pair,
                             feature_age, gt_metrics, homography_metrics, release_window_us, track_time_s)
-from fedetr.recording import Homographies
+from fedetr.errors import FedetrError
+from fedetr.recording import Homographies, Recording, make_events
 from fedetr.track import Tracks
 
 STEP = 2509
@@ -99,8 +100,14 @@ def test_metrics_pool_over_sequences(hom):
 
 
 def test_gt_metrics_perfect_versus_static(hom):
-    perfect = gt_metrics(_planar_tracks(hom, n=40), hom, (346, 260))
-    static = gt_metrics(_planar_tracks(hom, n=40, static=True), hom, (346, 260))
+    rec = Recording(make_events([0], [0], [0], [1]), (346, 260), homographies=hom)
+    perfect = gt_metrics(_planar_tracks(hom, n=40), rec)
+    static = gt_metrics(_planar_tracks(hom, n=40, static=True), rec)
+    pooled = gt_metrics([_planar_tracks(hom, n=40), _planar_tracks(hom, n=40, static=True)], [rec, rec])
+    assert pooled["n_tracks"] == 80
+    assert pooled["per_delta_t"]["25091"]["n_pairs"] == 2 * perfect["per_delta_t"]["25091"]["n_pairs"]
+    with pytest.raises(FedetrError, match="ground-truth homographies"):
+        gt_metrics(_planar_tracks(hom, n=40), Recording(rec.events, (346, 260)))
     for d in ("25091", "100364"):
         assert perfect["per_delta_t"][d]["median_px"] < 1e-6
         assert perfect["per_delta_t"][d]["within_px"]["1"] == 1.0

@@ -321,20 +321,20 @@ def gt_pairs(tracks: Tracks, homographies: Homographies, delta_t_us: int, tolera
     return err, order[src]
 
 
-def gt_feature_age(tracks: Tracks, homographies: Homographies, sensor_size: tuple[int, int], *,
-                   step_us: int = DEFAULT_INTERVAL_US, thresholds: Sequence[float] = EC_THRESHOLDS_PX,
-                   min_gt_samples: int = 3) -> dict:
-    """Feature age against ground-truth tracks made from the true homography.
+def gt_feature_ages(tracks: Tracks, homographies: Homographies, sensor_size: tuple[int, int], *,
+                    step_us: int = DEFAULT_INTERVAL_US, thresholds: Sequence[float] = EC_THRESHOLDS_PX,
+                    min_gt_samples: int = 3) -> np.ndarray:
+    """Feature ages ``[n_tracks, n_τ]`` against ground-truth tracks made from the true homography.
 
     Each track's GT track starts at its first record and follows ``H_gt`` every ``step_us`` until
-    the point leaves the sensor or the ground truth or the track file ends. The prediction is interpolated at the GT
-    times; GT samples after the track's last record count as lost (no crop: a track that dies early
-    ages less). Tracks with fewer than ``min_gt_samples`` GT samples (born at the very end) are left
-    out. Returns :func:`aggregate_feature_age`.
+    the point leaves the sensor or the ground truth or the track file ends. The prediction is
+    interpolated at the GT times; GT samples after the track's last record count as lost (no crop:
+    a track that dies early ages less). Tracks with fewer than ``min_gt_samples`` GT samples (born
+    at the very end) are left out. Aggregate with :func:`aggregate_feature_age`.
     """
     w, h = sensor_size
     if not len(tracks):
-        return aggregate_feature_age(np.empty((0, len(thresholds))), thresholds)
+        return np.empty((0, len(thresholds)))
     t_end = min(int(homographies.t_us[-1]), int(tracks.rows["t"][-1]))
     ages = []
     for p in _by_id(tracks).values():
@@ -353,36 +353,54 @@ def gt_feature_age(tracks: Tracks, homographies: Homographies, sensor_size: tupl
         err = np.hypot(np.interp(tg, p["t"], p["x"]) - gx, np.interp(tg, p["t"], p["y"]) - gy)
         err[tg > p["t"][-1]] = np.inf
         ages.append(feature_age(tg.astype(np.float64), err, thresholds))
-    return aggregate_feature_age(np.array(ages).reshape(-1, len(thresholds)), thresholds)
+    return np.array(ages).reshape(-1, len(thresholds))
 
 
-def gt_metrics(tracks: Tracks, homographies: Homographies, sensor_size: tuple[int, int], *,
-               interval_us: int = DEFAULT_INTERVAL_US, multipliers: Sequence[float] = DEFAULT_MULTIPLIERS,
-               tolerance_us: int | None = None, thresholds_px: Sequence[float] = (1, 3, 5),
-               min_track_s: float = 0.1, feature_age_step_us: int | None = None) -> dict:
-    """Ground-truth metrics of a synthetic recording's tracks.
+def gt_metrics(tracks: Tracks | Sequence[Tracks], recordings, *, interval_us: int = DEFAULT_INTERVAL_US,
+               multipliers: Sequence[float] = DEFAULT_MULTIPLIERS, tolerance_us: int | None = None,
+               thresholds_px: Sequence[float] = (1, 3, 5), min_track_s: float = 0.1,
+               feature_age_step_us: int | None = None) -> dict:
+    """Ground-truth metrics of tracks on synthetic recordings, pooled over sequences.
 
     Args:
+        tracks: one :class:`Tracks` per sequence (or a single one).
+        recordings: the matching recordings (or a single one); each needs ``homographies``.
         interval_us, multipliers: δt = ``interval × m`` as in :func:`homography_metrics`.
         tolerance_us: how far from ``t + δt`` the later record may be (default the release window).
         thresholds_px: τ for the shares of pairs within τ px.
-        min_track_s: tracks living longer than this are counted.
-        feature_age_step_us: GT sample spacing for :func:`gt_feature_age` (default ``interval_us``).
+        min_track_s: tracks living longer than this are counted (summed over sequences).
+        feature_age_step_us: GT sample spacing for :func:`gt_feature_ages` (default ``interval_us``);
+            the ages of all tracks of all sequences are pooled.
 
     Returns ``{"per_delta_t": {δt: {"n_pairs", "median_px", "mean_px", "within_px": {τ: share}}},
-    "n_tracks", "n_tracks_longer", "min_track_s", "feature_age": {...}}``; δt and τ keys are strings.
+    "n_tracks", "n_tracks_longer", "min_track_s", "feature_age": {"fa", "efa", "n_tracks"}}``;
+    δt and τ keys are strings, missing values None.
     """
+    if isinstance(tracks, Tracks):
+        tracks, recordings = [tracks], [recordings]
+    if len(tracks) != len(recordings):
+        raise FedetrError(f"{len(tracks)} track sets but {len(recordings)} recordings")
+    for rec in recordings:
+        if rec.homographies is None:
+            raise FedetrError("ground-truth metrics need a recording with ground-truth homographies", rec.source)
     tol = release_window_us(interval_us) if tolerance_us is None else int(tolerance_us)
     per = {}
     for d in delta_ts_us(interval_us, multipliers):
-        err, _ = gt_pairs(tracks, homographies, d, tol)
+        err = np.concatenate([gt_pairs(t, r.homographies, d, tol)[0] for t, r in zip(tracks, recordings)])
         per[str(d)] = {
             "n_pairs": int(len(err)),
             "median_px": float(np.median(err)) if len(err) else None,
             "mean_px": float(err.mean()) if len(err) else None,
             "within_px": {f"{t:g}": (float((err <= t).mean()) if len(err) else None) for t in thresholds_px},
         }
-    ids, life = tracks.lifetimes_us()
-    fa = gt_feature_age(tracks, homographies, sensor_size, step_us=feature_age_step_us or interval_us)
-    return {"per_delta_t": per, "n_tracks": int(len(ids)), "n_tracks_longer": int((life > min_track_s * 1e6).sum()),
-            "min_track_s": min_track_s, "feature_age": {k: fa[k] for k in ("fa", "efa", "n_tracks")}}
+    n_tracks = n_longer = 0
+    for t in tracks:
+        ids, life = t.lifetimes_us()
+        n_tracks += len(ids)
+        n_longer += int((life > min_track_s * 1e6).sum())
+    ages = np.concatenate([gt_feature_ages(t, r.homographies, r.sensor_size,
+                                           step_us=feature_age_step_us or interval_us)
+                           for t, r in zip(tracks, recordings)])
+    fa = aggregate_feature_age(ages)
+    return {"per_delta_t": per, "n_tracks": n_tracks, "n_tracks_longer": n_longer, "min_track_s": min_track_s,
+            "feature_age": {k: fa[k] for k in ("fa", "efa", "n_tracks")}}
