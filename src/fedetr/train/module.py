@@ -1,0 +1,118 @@
+"""The Lightning module: truncated BPTT over the simulated streams with the FE-DeTr losses.
+
+A batch holds ``T`` consecutive windows of ``B`` video streams (:mod:`fedetr.train.data`). The
+ConvLSTM state is carried from batch to batch (detached, spec/network.md (c)) and reset for the
+streams whose video starts at a window (``first``). The ``10·T`` heatmaps of a batch form one
+time-ordered list for the losses; pairs that straddle two videos are left out.
+
+Exact resume: besides Lightning's own state (weights, Adam, scheduler, loop counters), a checkpoint
+holds every process's recurrent state and the stream position, so a resumed run sees the same
+batches from the same state as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+
+from fedetr.nn import FeDeTr, FeDeTrConfig
+from fedetr.train.config import TrainConfig
+from fedetr.train.data import StreamLoader
+from fedetr.train.losses import FedetrLoss
+from fedetr.train.warp import relative_homographies
+
+CHECKPOINT_KEY = "fedetr"
+
+
+def pair_validity(first: torch.Tensor, channels: int) -> torch.Tensor:
+    """``[B, T]`` new-video flags → ``[B, T·channels − 1]`` validity of consecutive heatmap pairs.
+
+    The pair (10t − 1, 10t) is invalid when step ``t >= 1`` starts a new video.
+    """
+    batch, steps = first.shape
+    valid = torch.ones(batch, steps * channels - 1, dtype=torch.bool, device=first.device)
+    if steps > 1:
+        valid[:, channels - 1::channels] = ~first[:, 1:]
+    return valid
+
+
+class FedetrTrainModule(L.LightningModule):
+    """Self-supervised training of :class:`fedetr.nn.FeDeTr` (stage (a) then stage (b), by epoch)."""
+
+    def __init__(self, config: TrainConfig):
+        super().__init__()
+        self.config = config
+        self.save_hyperparameters({"config": config.to_dict()})
+        self.model = FeDeTr(FeDeTrConfig(**config.model))
+        lc = config.loss
+        self.loss = FedetrLoss(lc.patch, lc.stride, lc.window, lc.include_pad)
+        self._next_batch = 0
+        self._restored: dict | None = None
+
+    # ------------------------------------------------------------------ data
+    def train_dataloader(self) -> StreamLoader:
+        epoch = self.current_epoch
+        cfg = self.config
+        start = 0
+        if self._restored is not None and self._restored["epoch"] == epoch:
+            start = self._restored["next_batch"] % cfg.data.batches_per_epoch
+        self._next_batch = start
+        return StreamLoader(cfg.data, seed=cfg.seed, epoch=epoch, raw_frames=cfg.raw_frames(epoch),
+                            rank=self.global_rank, world_size=self.trainer.world_size, start=start)
+
+    # ------------------------------------------------------------------ step
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        frames, voxels, first = batch["frame"], batch["voxel"], batch["first"]
+        steps = first.shape[1]
+        self.model.detach_state()
+        heat = []
+        for t in range(steps):
+            if bool(first[:, t].any()):
+                self.model.reset_state(first[:, t])
+            heat.append(torch.sigmoid(self.model(frames[:, t], voxels[:, t])))
+        heat = torch.cat(heat, dim=1).float()                                  # [B, T*C, H, W]
+        channels = heat.shape[1] // steps
+        pair_h = relative_homographies(batch["homography"].flatten(1, 2).double()).float()
+        epoch = self.current_epoch
+        alpha = self.config.alpha(epoch)
+        terms = self.loss(heat, pair_h, alpha, self.config.in_stage_b(epoch), pair_validity(first, channels))
+        self._next_batch = int(batch["index"][0]) + 1
+        self.log("loss", terms.total, prog_bar=True)
+        self.log_dict({"loss_consistency": terms.consistency, "loss_peaky": terms.peaky, "alpha": alpha,
+                       "lr": self.optimizers().param_groups[0]["lr"]})
+        return terms.total
+
+    def configure_optimizers(self):
+        cfg = self.config
+        base = cfg.lr(0)
+        optimizer = torch.optim.Adam(self.model.parameters(), lr=base)
+
+        def factor(epoch: int) -> float:
+            return cfg.lr(epoch) / base
+
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    # ------------------------------------------------------------------ exact resume
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        state = self.model.head.recurrent.state
+        gathered = None
+        if state is not None:
+            # every process holds the state of its own streams; the checkpoint keeps all of them
+            gathered = [self.all_gather(s.detach()).cpu() if self.trainer.world_size > 1 else s.detach().cpu()[None]
+                        for s in state]
+        checkpoint[CHECKPOINT_KEY] = {"epoch": self.current_epoch, "next_batch": self._next_batch,
+                                      "world_size": self.trainer.world_size, "recurrent_state": gathered}
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self._restored = checkpoint.get(CHECKPOINT_KEY)
+
+    def on_train_start(self) -> None:
+        restored = self._restored
+        if restored is None or restored["recurrent_state"] is None:
+            return
+        if restored["world_size"] != self.trainer.world_size:
+            self.print("fedetr: the process count changed since the checkpoint; the recurrent state starts from zero")
+            return
+        rank = self.global_rank
+        self.model.head.recurrent.state = tuple(s[rank].to(self.device) for s in restored["recurrent_state"])

@@ -1,0 +1,119 @@
+"""Run a training: build the Lightning trainer from a :class:`TrainConfig`, fit, export the weights.
+
+Output folder layout (``out``)::
+
+    checkpoints/last.ckpt        Lightning checkpoint, rewritten atomically every N steps (resume point)
+    logs/version_K/metrics.csv   CSV log of the losses, alpha and lr
+    tensorboard/version_K/       TensorBoard log (when the tensorboard package is installed)
+    config.yaml                  the resolved configuration
+    fedetr.pt                    the final weights in fedetr's format (fedetr.load_model reads it)
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import lightning as L
+import torch
+import yaml
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+from fedetr.atomic import atomic_output
+from fedetr.errors import ConfigError
+from fedetr.nn.checkpoint import save_checkpoint
+from fedetr.train.config import TrainConfig
+from fedetr.train.module import FedetrTrainModule
+
+LAST_CHECKPOINT = "checkpoints/last.ckpt"
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning checkpoint I/O that writes through :func:`fedetr.atomic.atomic_output`: a kill
+    during a save leaves the previous checkpoint intact."""
+
+    def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
+        with atomic_output(path) as tmp:
+            torch.save(checkpoint, tmp)
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` produced: exported weights, the resume checkpoint, steps done, wall time (s)."""
+
+    weights: Path
+    checkpoint: Path
+    global_step: int
+    seconds: float
+
+
+def build_trainer(config: TrainConfig, out: Path) -> L.Trainer:
+    """The Lightning trainer for ``config`` writing into ``out`` (see the module docstring)."""
+    tc = config.trainer
+    loggers = [CSVLogger(out, name="logs")]
+    if importlib.util.find_spec("tensorboard") is not None:
+        loggers.append(TensorBoardLogger(out, name="tensorboard", default_hp_metric=False))
+    checkpoints = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", auto_insert_metric_name=False,
+                                  every_n_train_steps=tc.checkpoint_every_n_steps, save_last=True, save_top_k=0,
+                                  save_on_train_epoch_end=True)
+    return L.Trainer(accelerator=tc.accelerator, devices=tc.devices, num_nodes=tc.num_nodes, strategy=tc.strategy,
+                     precision=tc.precision, max_epochs=config.total_epochs, max_steps=tc.max_steps,
+                     logger=loggers, callbacks=[checkpoints], plugins=[AtomicCheckpointIO()],
+                     log_every_n_steps=tc.log_every_n_steps, enable_progress_bar=tc.progress_bar,
+                     reload_dataloaders_every_n_epochs=1, num_sanity_val_steps=0, limit_val_batches=0,
+                     enable_model_summary=False, deterministic=False)
+
+
+def train(config: TrainConfig, out: str | Path, *, resume: bool | str | Path = False,
+          weights: str | Path | None = None) -> TrainResult:
+    """Train (or continue training) and export the final weights.
+
+    Args:
+        config: the run's configuration.
+        out: output folder (created).
+        resume: False to start fresh; True to continue from ``out/checkpoints/last.ckpt``; or the
+            path of a Lightning checkpoint to continue from.
+        weights: where to export the final weights (default ``out/fedetr.pt``).
+
+    Returns:
+        :class:`TrainResult`. Only process 0 writes the exported weights.
+    """
+    out = Path(out)
+    ckpt = None
+    if resume:
+        ckpt = out / LAST_CHECKPOINT if resume is True else Path(resume)
+        if not ckpt.is_file():
+            raise ConfigError("no checkpoint to resume from", ckpt)
+    if config.trainer.threads > 0:
+        torch.set_num_threads(config.trainer.threads)
+    L.seed_everything(config.seed, workers=True, verbose=False)
+    module = FedetrTrainModule(config)
+    trainer = build_trainer(config, out)
+    if trainer.is_global_zero:
+        with atomic_output(out / "config.yaml") as tmp:
+            tmp.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        # the stream position is restored by FedetrTrainModule's checkpoint hooks, not by the loader
+        warnings.filterwarnings("ignore", message=".*resuming from a checkpoint that ended before the epoch ended.*")
+        warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+        trainer.fit(module, ckpt_path=ckpt)
+    seconds = time.perf_counter() - start
+    target = Path(weights) if weights is not None else out / "fedetr.pt"
+    if trainer.is_global_zero:
+        metadata = {"trainer": "fedetr.train", "global_step": int(trainer.global_step),
+                    "epochs": int(trainer.current_epoch), "seconds_this_run": round(seconds, 1),
+                    "train_config": config.to_dict()}
+        save_checkpoint(module.model.cpu().eval(), target, metadata=metadata)
+    return TrainResult(target, out / LAST_CHECKPOINT, int(trainer.global_step), seconds)
+
+
+def with_trainer_overrides(config: TrainConfig, **overrides) -> TrainConfig:
+    """``config`` with the given ``trainer`` fields replaced (None values are ignored)."""
+    values = {k: v for k, v in overrides.items() if v is not None}
+    return replace(config, trainer=replace(config.trainer, **values)) if values else config
