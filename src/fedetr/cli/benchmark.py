@@ -1,0 +1,50 @@
+"""``fedetr benchmark``: every method on the synthetic Extreme Corner benchmark → Table I."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "Run the methods on the synthetic Extreme Corner benchmark; write Table I (Markdown, CSV, plot)."
+
+_DEFAULT = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "fedetr-frames-only", "shitomasi-lk")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output folder: table.md, table.csv, results.json, table.png")
+    parser.add_argument("--mini", action="store_true", help="the 4 short 160x120 CI sequences instead of all 32")
+    parser.add_argument("--methods", nargs="+", default=list(_DEFAULT),
+                        help=f"methods to run (default: {' '.join(_DEFAULT)}; also: xfeat)")
+    parser.add_argument("--weights", help="FE-DeTr checkpoint for the fedetr methods")
+    parser.add_argument("--conditions", nargs="+", help="only these conditions (overexposure dark hdr blur)")
+    parser.add_argument("--limit", type=int, help="at most this many sequences per condition")
+    parser.add_argument("--save-tracks", action="store_true", help="also write every track file under OUT/tracks")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from fedetr.errors import ConfigError
+    from fedetr.harness import check_weights, run_benchmark, write_tables
+    from fedetr.simulate.benchmark import extreme_corner_specs
+
+    check_weights(args.methods, args.weights)
+    specs = extreme_corner_specs(mini=args.mini)
+    if args.conditions:
+        unknown = sorted(set(args.conditions) - {s.condition for s in specs})
+        if unknown:
+            raise ConfigError(f"unknown condition(s) {', '.join(unknown)}")
+        specs = [s for s in specs if s.condition in args.conditions]
+    if args.limit is not None:
+        kept, count = [], {}
+        for s in specs:
+            count[s.condition] = count.get(s.condition, 0) + 1
+            if count[s.condition] <= args.limit:
+                kept.append(s)
+        specs = kept
+    out = Path(args.out)
+    res = run_benchmark(specs, args.methods, weights=args.weights, progress=True,
+                        track_dir=out / "tracks" if args.save_tracks else None)
+    paths = write_tables(res, out)
+    print((out / "table.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0

@@ -1,0 +1,56 @@
+"""``fedetr track``: detect and track keypoints in a recording, write a track file (and a video)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
+
+_METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "fedetr-frames-only",
+            "shitomasi-lk", "xfeat")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="recording: .aedat4, .h5, .raw/.dat (Prophesee) or an EC dataset folder")
+    parser.add_argument("-o", "--output", required=True, help="track file; format by extension (.csv, .txt, .h5)")
+    parser.add_argument("--method", choices=_METHODS, default="fedetr", help="tracking method (default: fedetr)")
+    parser.add_argument("--weights", help="FE-DeTr checkpoint (the released .ckpt or ours); fedetr methods only")
+    parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
+    parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
+    parser.add_argument("--duration", type=float, help="length in seconds to process")
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from tqdm import tqdm
+
+    from fedetr.errors import ConfigError
+    from fedetr.harness import METHODS, check_weights, run_method
+    from fedetr.io import read_recording
+    from fedetr.io.tracks import track_format, write_tracks
+
+    track_format(args.output)  # fail on a bad extension before any work
+    if args.video and not args.video.lower().endswith(".mp4"):
+        raise ConfigError(f"--video must be an .mp4 file, got {args.video!r}")
+    if args.weights and not METHODS[args.method].needs_weights:
+        raise ConfigError(f"--weights is for the FE-DeTr methods, not {args.method}")
+    check_weights([args.method], args.weights)
+    rec = read_recording(args.input)
+    if args.start is not None or args.duration is not None:
+        t0 = rec.t_start_us + int(1e6 * (args.start or 0.0))
+        t1 = rec.t_end_us + 1 if args.duration is None else t0 + int(1e6 * args.duration)
+        if t1 <= t0:
+            raise ConfigError("--duration must be positive")
+        rec = rec.slice(t0, t1)
+    n = len(rec.frames) if rec.frames is not None else None
+    with tqdm(total=n, desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
+        tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update)
+    path = write_tracks(tracks, args.output)
+    print(f"{path}: {tracks.n_tracks} tracks, {len(tracks)} rows ({args.method})")
+    if args.video:
+        from fedetr.viz import overlay_frames, write_overlay_video
+
+        n_frames = write_overlay_video(args.video, overlay_frames(rec, {args.method: tracks}, progress=True))
+        print(f"{args.video}: {n_frames} frames")
+    return 0

@@ -1,0 +1,289 @@
+"""One harness for every method: run it on recordings, evaluate, and build the benchmark tables.
+
+Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
+
+=====================  ==========================================================================
+``fedetr``             FE-DeTr detector (sub-pixel, true local-maximum NMS) + our tracker
+                       (``Tracker("fedetr")``: predicted motion, one-to-one, keep < birth score)
+``fedetr-paper``       FE-DeTr detector + the paper's tracker (4 px, 12 ms, nearest wins)
+``fedetr-release``     the release's pipeline: 9x9 block NMS > 0.95 + ``Tracker("release")``
+``fedetr-events-only`` FE-DeTr with the frame set to 0 (ablation), our tracker
+``fedetr-frames-only`` FE-DeTr with the voxel grid set to 0 (ablation), our tracker
+``shitomasi-lk``       Shi-Tomasi + Lucas-Kanade without pyramid (OpenCV), as in the paper
+``xfeat``              XFeat matched frame to frame (needs ``fedetr[xfeat]``)
+=====================  ==========================================================================
+
+:func:`evaluate` gives the released protocol's numbers (and the ground-truth ones when the
+recordings carry homographies); :func:`run_benchmark` runs methods on the synthetic Extreme Corner
+benchmark and :func:`write_tables` writes Table I as Markdown, CSV, JSON and a PNG plot.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from fedetr.atomic import atomic_output
+from fedetr.errors import ConfigError, FedetrError
+from fedetr.metrics import DEFAULT_INTERVAL_US, DEFAULT_MULTIPLIERS, delta_ts_us, gt_metrics, homography_metrics
+from fedetr.recording import Recording
+from fedetr.track import Tracks
+
+BENCHMARK_INTERVAL_US = 25_000
+"""δt base of the synthetic benchmark: its frames are exactly 25 ms apart (100 ms for blur)."""
+
+
+@dataclass(frozen=True)
+class Method:
+    """A tracking method of the harness.
+
+    Attributes:
+        name: the ``--method`` name.
+        help: one line.
+        needs_weights: it runs the FE-DeTr network (``weights`` path or the shipped default).
+        track: ``track(recording, weights=..., progress=..., **options) -> Tracks``.
+    """
+
+    name: str
+    help: str
+    needs_weights: bool
+    track: Callable[..., Tracks]
+
+
+def _fedetr(tracker: str, ablation: str | None, nms: str):
+    def track(recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
+        from fedetr.baselines.fedetr import track_fedetr
+
+        return track_fedetr(recording, weights=weights, tracker=tracker, ablation=ablation, nms=nms,
+                            progress=progress, **options)
+    return track
+
+
+def _baseline(name: str):
+    def track(recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
+        from fedetr import baselines
+
+        fn = {"shitomasi-lk": baselines.track_shitomasi_lk, "xfeat": baselines.track_xfeat}[name]
+        return fn(recording, progress=progress, **options)
+    return track
+
+
+METHODS: dict[str, Method] = {m.name: m for m in [
+    Method("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker (default)", True,
+           _fedetr("fedetr", None, "local")),
+    Method("fedetr-paper", "FE-DeTr + the paper's nearest-neighbour tracker (4 px, 12 ms)", True,
+           _fedetr("paper", None, "local")),
+    Method("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", True,
+           _fedetr("release", None, "block")),
+    Method("fedetr-events-only", "FE-DeTr ablation: frames set to zero", True, _fedetr("fedetr", "events-only", "local")),
+    Method("fedetr-frames-only", "FE-DeTr ablation: voxel grids set to zero", True, _fedetr("fedetr", "frames-only", "local")),
+    Method("shitomasi-lk", "Shi-Tomasi corners + Lucas-Kanade flow without pyramid (OpenCV)", False,
+           _baseline("shitomasi-lk")),
+    Method("xfeat", "XFeat keypoints matched frame to frame (extra fedetr[xfeat])", False, _baseline("xfeat")),
+]}
+
+
+def run_method(name: str, recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
+    """Run method ``name`` on ``recording``; ``progress`` is called once per frame interval."""
+    if name not in METHODS:
+        raise ConfigError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
+    tracks = METHODS[name].track(recording, weights=weights, progress=progress, **options)
+    tracks.metadata.update(method=name, source=recording.source)
+    if tracks.sensor_size is None:
+        tracks.sensor_size = recording.sensor_size
+    return tracks
+
+
+def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence[Recording] | None = None, *,
+             interval_us: int = DEFAULT_INTERVAL_US, multipliers: Sequence[float] = DEFAULT_MULTIPLIERS,
+             **protocol) -> dict:
+    """The released protocol's metrics (pooled) plus, when every recording has GT homographies, ``"gt"``.
+
+    ``protocol`` goes to :func:`fedetr.metrics.homography_metrics` (window, RANSAC, integer
+    truncation, ...). Returns a JSON-ready dict with ``rpe_px``, ``rfm``, ``matched_features``,
+    ``n_pairs``, ``static_fraction`` (keyed by δt µs as strings), ``track_time_s``, ``degenerate``,
+    ``settings`` and optionally ``gt`` (see :func:`fedetr.metrics.gt_metrics`).
+    """
+    files = [tracks] if isinstance(tracks, Tracks) else list(tracks)
+    out = homography_metrics(files, interval_us=interval_us, multipliers=multipliers, **protocol).to_dict()
+    if recordings is not None:
+        recs = [recordings] if isinstance(recordings, Recording) else list(recordings)
+        if all(r.homographies is not None for r in recs):
+            out["gt"] = gt_metrics(files, recs, interval_us=interval_us, multipliers=multipliers)
+    return out
+
+
+# --------------------------------------------------------------------------- benchmark
+def run_benchmark(specs, methods: Sequence[str], *, weights=None, interval_us: int = BENCHMARK_INTERVAL_US,
+                  load=None, progress: bool = False, track_dir: Path | None = None) -> dict:
+    """Run ``methods`` on every sequence of ``specs`` and evaluate them pooled per condition.
+
+    Args:
+        specs: :class:`fedetr.simulate.benchmark.SequenceSpec` list (``extreme_corner_specs(mini)``).
+        methods: method names (see :data:`METHODS`).
+        weights: FE-DeTr checkpoint path (None: the shipped default).
+        interval_us: δt base (25 ms: the benchmark's frame interval).
+        load: ``spec -> Recording`` (default :func:`fedetr.simulate.benchmark.load_sequence`).
+        progress: tqdm bar over (sequence, method) runs on stderr.
+        track_dir: if given, every track file is written there as ``<method>/<sequence>.csv``.
+
+    Returns:
+        ``{"interval_us", "methods", "conditions": {condition: {method: evaluate(...) + "seconds"}},
+        "sequences": [{"name", "condition", "method", "seconds", "n_rows", "n_tracks"}]}``.
+    """
+    from tqdm import tqdm
+
+    from fedetr.io.tracks import write_tracks
+
+    if load is None:
+        from fedetr.simulate.benchmark import load_sequence as load
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ConfigError(f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+    per_cond: dict[str, dict[str, list]] = {}
+    seq_rows = []
+    bar = tqdm(total=len(specs) * len(methods), desc="benchmark", unit="run", disable=not progress)
+    for spec in specs:
+        rec = load(spec)
+        for m in methods:
+            bar.set_postfix_str(f"{spec.name} {m}")
+            t0 = time.perf_counter()
+            tr = run_method(m, rec, weights=weights)
+            dt = time.perf_counter() - t0
+            if track_dir is not None:
+                write_tracks(tr, Path(track_dir) / m / f"{spec.name.replace('/', '_')}.csv")
+            per_cond.setdefault(spec.condition, {}).setdefault(m, []).append((tr, rec, dt))
+            seq_rows.append({"name": spec.name, "condition": spec.condition, "method": m, "seconds": dt,
+                             "n_rows": len(tr), "n_tracks": tr.n_tracks})
+            bar.update()
+    bar.close()
+    conditions = {}
+    for cond, by_m in per_cond.items():
+        conditions[cond] = {}
+        for m, items in by_m.items():
+            res = evaluate([i[0] for i in items], [i[1] for i in items], interval_us=interval_us)
+            res["seconds"] = float(sum(i[2] for i in items))
+            conditions[cond][m] = res
+    return {"interval_us": int(interval_us), "methods": list(methods), "conditions": conditions,
+            "sequences": seq_rows}
+
+
+def _fmt(v, spec=".2f"):
+    return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+
+
+def _gt_key(results: dict) -> str:
+    """The δt closest to 100 ms among the evaluated ones (the targets are stated at 100 ms)."""
+    deltas = delta_ts_us(results["interval_us"])
+    return str(min(deltas, key=lambda d: abs(d - 100_000)))
+
+
+def table_rows(results: dict) -> tuple[list[str], list[list]]:
+    """Table I as ``(header, rows)`` of raw values: one row per (condition, method)."""
+    deltas = [str(d) for d in delta_ts_us(results["interval_us"])]
+    g = _gt_key(results)
+    header = ["condition", "method"] + [f"rpe_px_{d}" for d in deltas] + [f"rfm_{d}" for d in deltas] + \
+        ["track_time_s", "degenerate", f"gt_median_px_{g}", f"gt_within_1px_{g}", f"gt_within_3px_{g}",
+         f"gt_within_5px_{g}", "n_tracks", "n_tracks_longer_0.1s", "gt_fa", "gt_efa", "seconds"]
+    rows = []
+    for cond, by_m in results["conditions"].items():
+        for m, r in by_m.items():
+            gt = r.get("gt", {})
+            pd = gt.get("per_delta_t", {}).get(g, {})
+            within = pd.get("within_px", {})
+            rows.append([cond, m] + [r["rpe_px"][d] for d in deltas] + [r["rfm"][d] for d in deltas] +
+                        [r["track_time_s"], r["degenerate"], pd.get("median_px"), within.get("1"), within.get("3"),
+                         within.get("5"), gt.get("n_tracks"), gt.get("n_tracks_longer"),
+                         gt.get("feature_age", {}).get("fa"), gt.get("feature_age", {}).get("efa"), r["seconds"]])
+    return header, rows
+
+
+def markdown_table(results: dict) -> str:
+    """Table I in Markdown: RPE px (RFM) per δt and Track Time, then the ground-truth columns at ~100 ms."""
+    deltas = delta_ts_us(results["interval_us"])
+    g = _gt_key(results)
+    lines = ["| condition | method | " + " | ".join(f"δt {d / 1000:g} ms RPE (RFM)" for d in deltas) +
+             f" | Track Time s | GT median px @{int(g) / 1000:g} ms | GT ≤3 px | tracks > 0.1 s | GT FA / EFA |",
+             "|---|---|" + "---|" * (len(deltas) + 5)]
+    for cond, by_m in results["conditions"].items():
+        for m, r in by_m.items():
+            cells = [f"{_fmt(r['rpe_px'][str(d)])} ({_fmt(r['rfm'][str(d)])})" for d in deltas]
+            tt = _fmt(r["track_time_s"]) + (" (static)" if r["degenerate"] else "")
+            gt = r.get("gt")
+            if gt:
+                pd = gt["per_delta_t"][g]
+                w3 = pd["within_px"]["3"]
+                fa = gt["feature_age"]
+                gcells = [_fmt(pd["median_px"]), "–" if w3 is None else f"{100 * w3:.1f} %",
+                          str(gt["n_tracks_longer"]), f"{_fmt(fa['fa'])} / {_fmt(fa['efa'])}"]
+            else:
+                gcells = ["–"] * 4
+            lines.append(f"| {cond} | {m} | " + " | ".join(cells + [tt] + gcells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_results(results: dict, path: Path) -> Path:
+    """Bar charts per condition and method: GT median error, share within 3 px, tracks > 0.1 s."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = _gt_key(results)
+    conds = list(results["conditions"])
+    methods = results["methods"]
+    panels = [("GT median error (px)", lambda gt: gt["per_delta_t"][g]["median_px"]),
+              ("share of pairs within 3 px", lambda gt: gt["per_delta_t"][g]["within_px"]["3"]),
+              ("tracks longer than 0.1 s", lambda gt: gt["n_tracks_longer"])]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), constrained_layout=True)
+    width = 0.8 / max(len(methods), 1)
+    for ax, (title, get) in zip(axes, panels):
+        for i, m in enumerate(methods):
+            vals = []
+            for c in conds:
+                gt = results["conditions"][c].get(m, {}).get("gt")
+                v = get(gt) if gt else None
+                vals.append(np.nan if v is None else v)
+            ax.bar(np.arange(len(conds)) + i * width, vals, width, label=m)
+        ax.set_xticks(np.arange(len(conds)) + 0.4 - width / 2, conds)
+        ax.set_title(f"{title} @ δt {int(g) / 1000:g} ms", fontsize=9)
+    axes[0].legend(fontsize=7)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return path
+
+
+def write_tables(results: dict, out_dir: str | Path) -> list[Path]:
+    """Write ``table.md``, ``table.csv``, ``results.json`` and ``table.png`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / "table.md"
+    with atomic_output(md) as tmp:
+        tmp.write_text(markdown_table(results))
+    header, rows = table_rows(results)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows([["" if v is None else v for v in r] for r in rows])
+    cpath = out / "table.csv"
+    with atomic_output(cpath) as tmp:
+        tmp.write_text(buf.getvalue())
+    jpath = out / "results.json"
+    with atomic_output(jpath) as tmp:
+        tmp.write_text(json.dumps(results, indent=1))
+    return [md, cpath, jpath, plot_results(results, out / "table.png")]
+
+
+def check_weights(methods: Sequence[str], weights) -> None:
+    """Fail early if an FE-DeTr method is asked for with a weights path that does not exist."""
+    if weights is not None and any(METHODS[m].needs_weights for m in methods if m in METHODS):
+        if not Path(weights).is_file():
+            raise FedetrError("no such weights file", weights)
