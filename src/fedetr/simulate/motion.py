@@ -136,6 +136,9 @@ class PlanarTrajectory:
         The span is cut into steps of at most 5 ms; each step is subdivided uniformly by the ratio of
         its largest probe-point motion to ``max_flow_px`` (plus a 10 % margin for curvature).
 
+        The pause bounds (where the motion stops and restarts) are render times too, so that linear
+        interpolation between render times stays exact there.
+
         Args:
             include: extra times (µs) that must be render times too (frame exposure bounds).
 
@@ -153,7 +156,8 @@ class PlanarTrajectory:
         starts = np.repeat(coarse[:-1], n)
         widths = np.repeat(np.diff(coarse), n)
         times = np.round(starts + offsets * widths).astype(np.int64)
-        extra = np.asarray(include, dtype=np.int64)
+        kinks = np.round(np.array([self.pause_start, self.pause_start + self.pause_length]) * self.key_dt_us)
+        extra = np.concatenate([np.asarray(include, dtype=np.int64), kinks.astype(np.int64)])
         extra = extra[(extra >= t_start_us) & (extra <= t_end_us)]
         return np.unique(np.concatenate([times, [np.int64(t_end_us)], extra]))
 

@@ -130,7 +130,7 @@ def _checkerboard(rng: np.random.Generator, width: int, height: int) -> np.ndarr
 
 def _polygons(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
     canvas = _canvas(width, height, float(rng.uniform(0.3, 0.7)))
-    n = int(rng.integers(25, 45) * width * height / (346 * 260)) + 8
+    n = int(rng.integers(25, 45))  # sizes are relative to the image: same coverage at any size
     for _ in range(n):
         cx, cy = rng.uniform(0, width * _SS), rng.uniform(0, height * _SS)
         radius = rng.uniform(0.03, 0.12) * min(width, height) * _SS
@@ -143,7 +143,7 @@ def _polygons(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
 
 def _blobs(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
     canvas = _canvas(width, height, float(rng.uniform(0.0, 0.2)))
-    n = int(rng.integers(30, 60) * width * height / (346 * 260)) + 8
+    n = int(rng.integers(30, 60))
     for _ in range(n):
         centre = (int(rng.uniform(0, width * _SS)), int(rng.uniform(0, height * _SS)))
         axes = tuple(int(a) for a in rng.uniform(0.015, 0.07, 2) * min(width, height) * _SS)
@@ -153,7 +153,7 @@ def _blobs(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
 
 def _lines(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
     canvas = _canvas(width, height, float(rng.uniform(0.85, 1.0)))
-    n = int(rng.integers(12, 25) * width * height / (346 * 260)) + 4
+    n = int(rng.integers(12, 25))
     for _ in range(n):
         k = int(rng.integers(2, 5))  # a polyline of k points: line art with corners
         pts = np.stack([rng.uniform(0, width * _SS, k), rng.uniform(0, height * _SS, k)], -1)
