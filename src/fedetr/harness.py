@@ -239,8 +239,9 @@ def plot_results(results: dict, path: Path) -> Path:
     g = _gt_key(results)
     conds = list(results["conditions"])
     methods = results["methods"]
-    panels = [("GT median error (px)", lambda gt: gt["per_delta_t"][g]["median_px"]),
-              ("share of pairs within 3 px", lambda gt: gt["per_delta_t"][g]["within_px"]["3"]),
+    at = f" @ δt {int(g) / 1000:g} ms"
+    panels = [("GT median error (px)" + at, lambda gt: gt["per_delta_t"][g]["median_px"]),
+              ("share of pairs within 3 px" + at, lambda gt: gt["per_delta_t"][g]["within_px"]["3"]),
               ("tracks longer than 0.1 s", lambda gt: gt["n_tracks_longer"])]
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), constrained_layout=True)
     width = 0.8 / max(len(methods), 1)
@@ -253,7 +254,7 @@ def plot_results(results: dict, path: Path) -> Path:
                 vals.append(np.nan if v is None else v)
             ax.bar(np.arange(len(conds)) + i * width, vals, width, label=m)
         ax.set_xticks(np.arange(len(conds)) + 0.4 - width / 2, conds)
-        ax.set_title(f"{title} @ δt {int(g) / 1000:g} ms", fontsize=9)
+        ax.set_title(title, fontsize=9)
     axes[0].legend(fontsize=7)
     with atomic_output(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

@@ -58,12 +58,14 @@ def run(args: argparse.Namespace) -> int:
     from fedetr.errors import ConfigError
     from fedetr.io.tracks import read_tracks
 
+    for name in ("gt_tracks", "recording"):
+        given = getattr(args, name)
+        if given and len(given) != len(args.tracks):
+            raise ConfigError(f"{len(args.tracks)} --tracks files but {len(given)} --{name.replace('_', '-')} files")
     preds = [read_tracks(p) for p in args.tracks]
     if args.gt_tracks:
         from fedetr.metrics import ec_benchmark
 
-        if len(args.gt_tracks) != len(args.tracks):
-            raise ConfigError(f"{len(args.tracks)} --tracks files but {len(args.gt_tracks)} --gt-tracks files")
         res = ec_benchmark(preds, [read_tracks(p) for p in args.gt_tracks])
         if args.json:
             print(json.dumps(res, indent=1))
@@ -76,8 +78,6 @@ def run(args: argparse.Namespace) -> int:
     if args.recording:
         from fedetr.io import read_recording
 
-        if len(args.recording) != len(args.tracks):
-            raise ConfigError(f"{len(args.tracks)} --tracks files but {len(args.recording)} --recording files")
         recs = [read_recording(p) for p in args.recording]
     from fedetr.harness import evaluate
 

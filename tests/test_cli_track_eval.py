@@ -1,0 +1,64 @@
+"""`fedetr track`, `fedetr eval` and `fedetr benchmark` end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import DATA
+from fedetr.cli import main
+from fedetr.io import write_recording
+from fedetr.io.tracks import read_tracks
+from test_baselines import planar_recording
+
+
+@pytest.fixture(scope="module")
+def rec_path(tmp_path_factory):
+    return write_recording(planar_recording(), tmp_path_factory.mktemp("rec") / "planar.h5")
+
+
+def test_track_then_eval_json(rec_path, tmp_path, capsys):
+    out = tmp_path / "t.csv"
+    assert main(["track", str(rec_path), "-o", str(out), "--method", "shitomasi-lk"]) == 0
+    tracks = read_tracks(out)
+    assert tracks.n_tracks > 20
+    capsys.readouterr()
+    assert main(["eval", "--tracks", str(out), "--recording", str(rec_path), "--interval-us", "25000", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert list(res["rpe_px"]) == ["25000", "50000", "100000", "150000", "200000"]
+    assert set(res["rfm"]) == set(res["rpe_px"]) and res["track_time_s"] > 0.1
+    assert res["gt"]["per_delta_t"]["100000"]["within_px"]["3"] > 0.9
+    assert main(["eval", "--tracks", str(out)]) == 0
+    assert "Track Time" in capsys.readouterr().out
+
+
+def test_track_video_and_formats(rec_path, tmp_path):
+    txt = tmp_path / "t.txt"
+    assert main(["track", str(rec_path), "-o", str(txt), "--method", "shitomasi-lk", "--video",
+                 str(tmp_path / "v.mp4"), "--duration", "0.2"]) == 0
+    assert (tmp_path / "v.mp4").stat().st_size > 1000
+    t = read_tracks(txt).rows["t"]
+    assert t.max() - t.min() <= 200_000
+
+
+def test_eval_ec_feature_age(capsys):
+    gt = sorted((DATA / "ec_gt_tracks").glob("*.gt.txt"))[:2]
+    assert main(["eval", "--tracks", *map(str, gt), "--gt-tracks", *map(str, gt), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["fa"] == pytest.approx(1.0) and res["efa"] == pytest.approx(1.0) and len(res["sequences"]) == 2
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["track", "{rec}", "-o", "{tmp}/t.json", "--method", "shitomasi-lk"], "unknown track file extension"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--weights", "x.ckpt"], "--weights"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--weights", "{tmp}/missing.ckpt"], "no such weights"),
+    (["eval", "--tracks", "{tmp}/bad.csv"], "bad.csv"),
+    (["eval", "--tracks", "{tmp}/bad.csv", "{tmp}/bad.csv", "--gt-tracks", "{tmp}/bad.csv"], "--gt-tracks"),
+    (["benchmark", "--mini", "--methods", "sift", "--out", "{tmp}/b"], "unknown method"),
+])
+def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
+    (tmp_path / "bad.csv").write_text("1,2,3\n")
+    argv = [a.format(rec=rec_path, tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err
