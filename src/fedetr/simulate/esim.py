@@ -130,6 +130,10 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
     cap = out_t.shape[1]
     two_pi = 2.0 * np.pi
     for y in numba.prange(height):
+        # row views: one row's state stays in L1 cache over all the chunk's sub-frames
+        lp, rf, lt, f0, f1, hp = log_prev[y], ref[y], last_t[y], s0[y], s1[y], hot_phase[y]
+        cn, cf, hrt = c_on[y], c_off[y], hot_rate[y]
+        ot, ox, op = out_t[y], out_x[y], out_p[y]
         n = 0
         t_prev = prev_t
         for k in range(n_frames):
@@ -137,53 +141,57 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
             dt = float(t1 - t_prev)
             dt_s = dt * 1e-6
             step = step0 + k
+            im, lg = images[k, y], logs[k, y]
             for x in range(width):
-                e = float(images[k, y, x])
-                lv = float(logs[k, y, x])
+                e = float(im[x])
+                lv = float(lg[x])
                 if cutoff_hz > 0.0:
                     g = (255.0 * e + 20.0) / 275.0 * dt_s * two_pi * cutoff_hz
                     g = min(max(g, 0.0), 1.0)
-                    s0[y, x] = (1.0 - g) * s0[y, x] + g * lv
-                    s1[y, x] = (1.0 - g) * s1[y, x] + g * s0[y, x]
-                    lv = s1[y, x]
-                a = log_prev[y, x]
-                log_prev[y, x] = lv
-                con = c_on[y, x]
-                coff = c_off[y, x]
-                r = ref[y, x] - dt_s * leak_hz * con
-                tl = last_t[y, x]
+                    f0[x] = (1.0 - g) * f0[x] + g * lv
+                    f1[x] = (1.0 - g) * f1[x] + g * f0[x]
+                    lv = f1[x]
+                a = lp[x]
+                lp[x] = lv
+                con = cn[x]
+                coff = cf[x]
+                r = rf[x] - dt_s * leak_hz * con
+                tl = lt[x]
                 n_pix = 0
-                # catch-up: levels already crossed at t0 (only after a leak drift) fire at t0
-                while a - r >= con or r - a >= coff:
-                    pol = 1 if a - r >= con else -1
-                    r += con if pol > 0 else -coff
-                    if tl < 0 or t_prev - tl >= refractory:
-                        if n < cap:
-                            out_t[y, n] = t_prev; out_x[y, n] = x; out_p[y, n] = pol
-                        n += 1
-                        tl = t_prev
-                    n_pix += 1
-                # crossings between t0 and t1, linearly interpolated in time
-                if lv > a:
-                    while lv - r >= con:
-                        r += con
-                        te = t_prev + np.int64((r - a) * dt / (lv - a))
-                        if tl < 0 or te - tl >= refractory:
+                # Fast path, branch-free test: no level within [min(a, lv), max(a, lv)] (most pixels of
+                # most sub-frames). It spares the unpredictable branches on the sign of lv - a.
+                if (max(a, lv) - r >= con) | (r - min(a, lv) >= coff):
+                    # catch-up: levels already crossed at t0 (only after a leak drift) fire at t0
+                    while a - r >= con or r - a >= coff:
+                        pol = 1 if a - r >= con else -1
+                        r += con if pol > 0 else -coff
+                        if tl < 0 or t_prev - tl >= refractory:
                             if n < cap:
-                                out_t[y, n] = te; out_x[y, n] = x; out_p[y, n] = 1
+                                ot[n] = t_prev; ox[n] = x; op[n] = pol
                             n += 1
-                            tl = te
+                            tl = t_prev
                         n_pix += 1
-                elif lv < a:
-                    while r - lv >= coff:
-                        r -= coff
-                        te = t_prev + np.int64((a - r) * dt / (a - lv))
-                        if tl < 0 or te - tl >= refractory:
-                            if n < cap:
-                                out_t[y, n] = te; out_x[y, n] = x; out_p[y, n] = -1
-                            n += 1
-                            tl = te
-                        n_pix += 1
+                    # crossings between t0 and t1, linearly interpolated in time
+                    if lv > a:
+                        while lv - r >= con:
+                            r += con
+                            te = t_prev + np.int64((r - a) * dt / (lv - a))
+                            if tl < 0 or te - tl >= refractory:
+                                if n < cap:
+                                    ot[n] = te; ox[n] = x; op[n] = 1
+                                n += 1
+                                tl = te
+                            n_pix += 1
+                    elif lv < a:
+                        while r - lv >= coff:
+                            r -= coff
+                            te = t_prev + np.int64((a - r) * dt / (a - lv))
+                            if tl < 0 or te - tl >= refractory:
+                                if n < cap:
+                                    ot[n] = te; ox[n] = x; op[n] = -1
+                                n += 1
+                                tl = te
+                            n_pix += 1
                 pix = y * width + x
                 if shot_hz > 0.0:
                     f = shot_hz / 2.0 * dt_s / (1.0 + n_pix) * max(0.0, 1.0 - 0.75 * e)
@@ -194,22 +202,22 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
                             r = lv
                             if tl < 0 or t1 - tl >= refractory:
                                 if n < cap:
-                                    out_t[y, n] = t1; out_x[y, n] = x; out_p[y, n] = pol
+                                    ot[n] = t1; ox[n] = x; op[n] = pol
                                 n += 1
                                 tl = t1
-                hr = hot_rate[y, x]
+                hr = hrt[x]
                 if hr > 0.0:
-                    ph = hot_phase[y, x] + dt_s * hr
+                    ph = hp[x] + dt_s * hr
                     if ph >= 1.0:
                         ph = min(ph - 1.0, 1.0)
                         if tl < 0 or t1 - tl >= refractory:
                             if n < cap:
-                                out_t[y, n] = t1; out_x[y, n] = x; out_p[y, n] = 1
+                                ot[n] = t1; ox[n] = x; op[n] = 1
                             n += 1
                             tl = t1
-                    hot_phase[y, x] = ph
-                ref[y, x] = r
-                last_t[y, x] = tl
+                    hp[x] = ph
+                rf[x] = r
+                lt[x] = tl
             t_prev = t1
         counts[y] = n
 
@@ -253,7 +261,8 @@ class EventSimulator:
         hot = rng.uniform(size=shape) < params.hot_pixel_fraction
         self.hot_rate = np.where(hot, params.hot_pixel_hz, 0.0).astype(np.float32)
         self._seed = np.uint64(rng.integers(0, 2**63))
-        self._cap = 64
+        self._cap = 256  # events per row and call the output buffers hold
+        self._out = None
         self.t_us: int | None = None
 
     def reset(self, image: np.ndarray, t_us: int) -> None:
@@ -294,23 +303,25 @@ class EventSimulator:
         saved = {k: getattr(self, k).copy() for k in self._STATE}
         counts = np.zeros(self.height, dtype=np.int64)
         while True:
-            cap = self._cap
-            out_t = np.empty((self.height, cap), dtype=np.int64)
-            out_x = np.empty((self.height, cap), dtype=np.uint16)
-            out_p = np.empty((self.height, cap), dtype=np.int8)
+            if self._out is None or self._out[0].shape[1] < self._cap:
+                self._out = (np.empty((self.height, self._cap), dtype=np.int64),
+                             np.empty((self.height, self._cap), dtype=np.uint16),
+                             np.empty((self.height, self._cap), dtype=np.int8))
+            out_t, out_x, out_p = self._out
             _kernel(images, logs, times, np.int64(self.t_us), np.int64(self._step), self.log_prev, self.ref,
                     self.last_t, self.s0, self.s1, self.hot_phase, self.c_on, self.c_off, self.hot_rate,
                     float(p.refractory_us), float(p.cutoff_hz), float(p.leak_hz), float(p.shot_hz),
                     float(p.threshold_on), float(p.threshold_off), self._seed,
                     out_t, out_x, out_p, counts)
-            if counts.max(initial=0) <= cap:
+            if counts.max(initial=0) <= out_t.shape[1]:
                 break
-            for k, v in saved.items():  # a row overflowed its buffer: restore the state, retry larger
+            # A row overflowed its buffer: restore the state and run again with room to spare. The
+            # buffers never shrink, so this happens only a few times per video.
+            for k, v in saved.items():
                 setattr(self, k, v.copy())
-            self._cap = int(counts.max() * 1.5) + 64
+            self._cap = 2 * int(counts.max())
         events = np.empty(int(counts.sum()), dtype=EVENT_DTYPE)
         _gather(out_t, out_x, out_p, counts, events["t"], events["x"], events["y"], events["p"])
-        self._cap = max(64, int(counts.max(initial=0) * 1.25) + 64)
         self.t_us = int(times[-1])
         self._step += len(times)
         return events[np.argsort(events["t"], kind="stable")]

@@ -1,0 +1,72 @@
+"""Event-simulator throughput at 346x260: sub-frames per second.
+
+Measures (1) the event simulator alone on pre-rendered sub-frames (the figure the issue's goal of
+>= 1000 sub-frames/s on 2 cores refers to), (2) rendering alone (OpenCV warps) and (3) the whole
+``simulate_recording`` pipeline (render + events + frame exposure/sensor), per sub-frame.
+
+    .venv/bin/python benchmarks/bench_simulator.py [--threads 2] [--seconds 2] [--pattern polygons]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2, help="numba and OpenCV threads (default 2)")
+    parser.add_argument("--seconds", type=float, default=2.0, help="simulated seconds (default 2)")
+    parser.add_argument("--pattern", default="polygons")
+    parser.add_argument("--condition", default="normal")
+    args = parser.parse_args()
+
+    import cv2
+    import numba
+    import numpy as np
+
+    from fedetr.simulate.esim import EventSimulator
+    from fedetr.simulate.motion import random_trajectory, render
+    from fedetr.simulate.sequence import condition, scene_irradiance, simulate_recording
+
+    numba.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    size = (346, 260)
+    cond = condition(args.condition)
+    duration = int(args.seconds * 1e6)
+    irr = scene_irradiance(cond, args.pattern, 0, size)
+    traj = random_trajectory(0, size, duration, cond.motion)
+    times = traj.subframe_times(0, duration)
+    Hs = traj.homography(times)
+
+    t0 = time.perf_counter()
+    imgs = np.stack([render(irr, h) for h in Hs])
+    t_render = time.perf_counter() - t0
+
+    sim = EventSimulator(*size, cond.events, seed=0)
+    sim.reset(imgs[0], times[0])
+    sim.simulate(imgs[1:3], times[1:3])  # compile / load the cached kernel
+    sim.reset(imgs[0], times[0])
+    n_events = 0
+    t0 = time.perf_counter()
+    for a in range(1, len(times), 64):
+        n_events += len(sim.simulate(imgs[a:a + 64], times[a:a + 64]))
+    t_esim = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    rec = simulate_recording(cond, args.pattern, args.seconds, 0, size)
+    t_full = time.perf_counter() - t0
+    k = len(times) - 1
+    print(f"machine: {os.cpu_count()} CPUs, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
+          f"threads {args.threads}")
+    print(f"scene {args.pattern}/{args.condition} 346x260, {args.seconds:g} s: {k} sub-frames, "
+          f"{n_events} events ({n_events / args.seconds / 1e6:.2f} Mev/s)")
+    print(f"event simulator alone : {k / t_esim:8.0f} sub-frames/s  ({t_esim / k * 1e3:.3f} ms each)")
+    print(f"rendering alone       : {len(times) / t_render:8.0f} sub-frames/s")
+    print(f"simulate_recording    : {len(rec.homographies.t_us) / t_full:8.0f} sub-frames/s  "
+          f"({t_full:.1f} s for {args.seconds:g} s of recording, {len(rec.frames)} frames)")
+
+
+if __name__ == "__main__":
+    main()
