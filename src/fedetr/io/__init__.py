@@ -135,7 +135,10 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
         from fedetr.io.aedat4 import write_aedat4 as writer
     else:
         from fedetr.io.ec import write_ec as writer
-    return writer(rec, path)
+    try:
+        return writer(rec, path)
+    except OSError as exc:
+        raise FedetrError(f"cannot write: {exc.strerror or exc}", path) from None
 
 
 __all__ = ["FORMATS", "detect_format", "read_recording", "write_recording"]

@@ -1,0 +1,360 @@
+"""Event Camera Dataset folders (Mueggler et al., IJRR 2017; the EC benchmark of deep_ev_tracker).
+
+A folder holds ``events.txt`` (one ``t x y p`` line per event, ``t`` in seconds, ``p`` 0/1),
+optionally ``images.txt`` (``t path`` lines, paths relative to the folder, usually
+``images/frame_XXXXXXXX.png``) and ``imu.txt`` (``t ax ay az gx gy gz``, m/s² and rad/s).
+``calib.txt``, ``groundtruth.txt`` and the rest are ignored.
+
+* Times are parsed exactly from their decimal text and rounded to whole microseconds.
+* EC frames carry one timestamp and no exposure: both exposure bounds are set to it.
+* IMU values are converted to fedetr's units (g and deg/s) and back when writing.
+* The sensor size is the frames' size; without frames it is read from ``sensor_size.txt``
+  (``width height``, written by :func:`write_ec`, ignored by other tools) or, failing that,
+  240x180 (the DAVIS240C of the dataset) when every event fits, else the events' extent.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording
+
+G = 9.80665
+"""Standard gravity (m/s² per g)."""
+EC_SENSOR = (240, 180)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _skip_blanks(buf, i, n):  # pragma: no cover - compiled
+    while i < n and (buf[i] == 32 or buf[i] == 9):
+        i += 1
+    return i
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _parse_int(buf, i, n):  # pragma: no cover - compiled
+    """Optional '-' then 1..6 digits at ``buf[i]``: (value, ok, next index)."""
+    neg = False
+    if i < n and buf[i] == 45:
+        neg = True
+        i += 1
+    m = 0
+    v = np.int64(0)
+    while i < n and 48 <= buf[i] <= 57:
+        v = v * 10 + (buf[i] - 48)
+        m += 1
+        i += 1
+    return (-v if neg else v), (0 < m <= 6), i
+
+
+@numba.njit(cache=True, nogil=True)
+def _parse_events(buf, t, x, y, p):  # pragma: no cover - compiled
+    """Parse ``t x y p`` lines. Returns (count, bad_line): bad_line is the 1-based number of the
+    first malformed line, or 0. Blank lines and lines starting with ``#`` are skipped."""
+    n = buf.shape[0]
+    i = 0
+    k = 0
+    line = 0
+    while i < n:
+        line += 1
+        i = _skip_blanks(buf, i, n)
+        if i >= n:
+            break
+        c = buf[i]
+        if c == 10 or c == 13 or c == 35:  # blank line or comment
+            while i < n and buf[i] != 10:
+                i += 1
+            i += 1
+            continue
+        # time: digits [. digits], exact to the microsecond, rounded half up
+        sec = np.int64(0)
+        nd = 0
+        while i < n and 48 <= buf[i] <= 57:
+            sec = sec * 10 + (buf[i] - 48)
+            nd += 1
+            i += 1
+        frac = np.int64(0)
+        nf = 0
+        round_up = 0
+        if i < n and buf[i] == 46:
+            i += 1
+            while i < n and 48 <= buf[i] <= 57:
+                if nf < 6:
+                    frac = frac * 10 + (buf[i] - 48)
+                elif nf == 6 and buf[i] >= 53:
+                    round_up = 1
+                nf += 1
+                i += 1
+        if nd + nf == 0 or nd > 12 or k >= t.shape[0]:
+            return k, line
+        while nf < 6:
+            frac *= 10
+            nf += 1
+        if i >= n or not (buf[i] == 32 or buf[i] == 9):
+            return k, line
+        xv, ok, i = _parse_int(buf, _skip_blanks(buf, i, n), n)
+        if not ok or i >= n or not (buf[i] == 32 or buf[i] == 9):
+            return k, line
+        yv, ok, i = _parse_int(buf, _skip_blanks(buf, i, n), n)
+        if not ok or i >= n or not (buf[i] == 32 or buf[i] == 9):
+            return k, line
+        pv, ok, i = _parse_int(buf, _skip_blanks(buf, i, n), n)
+        if not ok:
+            return k, line
+        while i < n and (buf[i] == 32 or buf[i] == 9 or buf[i] == 13):
+            i += 1
+        if i < n and buf[i] != 10:
+            return k, line
+        i += 1
+        if xv < 0 or yv < 0 or xv > 65535 or yv > 65535:
+            return k, line
+        if pv == 1:
+            p[k] = 1
+        elif pv == 0 or pv == -1:
+            p[k] = -1
+        else:
+            return k, line
+        t[k] = sec * 1_000_000 + frac + round_up
+        x[k] = xv
+        y[k] = yv
+        k += 1
+    return k, 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _put_uint(out, j, v):  # pragma: no cover - compiled
+    """Write the decimal digits of ``v >= 0`` at ``out[j]``; return the next index."""
+    if v == 0:
+        out[j] = 48
+        return j + 1
+    m = 0
+    w = v
+    while w > 0:
+        w //= 10
+        m += 1
+    for d in range(m - 1, -1, -1):
+        out[j + d] = 48 + v % 10
+        v //= 10
+    return j + m
+
+
+@numba.njit(cache=True, nogil=True)
+def _format_events(t, x, y, p, out):  # pragma: no cover - compiled
+    """Write ``t x y p`` lines (t as seconds with 9 decimals, p as 0/1) into ``out``; return the length."""
+    j = 0
+    for k in range(t.shape[0]):
+        j = _put_uint(out, j, t[k] // 1_000_000)
+        out[j] = 46
+        frac = t[k] % 1_000_000
+        for d in range(5, -1, -1):
+            out[j + 1 + d] = 48 + frac % 10
+            frac //= 10
+        out[j + 7] = 48
+        out[j + 8] = 48
+        out[j + 9] = 48
+        out[j + 10] = 32
+        j = _put_uint(out, j + 11, np.int64(x[k]))
+        out[j] = 32
+        j = _put_uint(out, j + 1, np.int64(y[k]))
+        out[j] = 32
+        out[j + 1] = 49 if p[k] > 0 else 48
+        out[j + 2] = 10
+        j += 3
+    return j
+
+
+def _read_lines(path: Path) -> list[tuple[int, list[str]]]:
+    """Non-blank, non-comment lines of a small text file as (line number, fields)."""
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise CorruptFileError("is not a text file", path) from None
+    out = []
+    for no, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if s and not s.startswith("#"):
+            out.append((no, s.split()))
+    return out
+
+
+def _seconds_to_us(text: str, path: Path, no: int) -> int:
+    """Exact decimal seconds to rounded microseconds."""
+    from decimal import Decimal, InvalidOperation, ROUND_HALF_UP
+
+    try:
+        v = Decimal(text)
+    except InvalidOperation:
+        raise CorruptFileError(f"line {no}: {text!r} is not a time in seconds", path) from None
+    if not v.is_finite() or v < 0:
+        raise CorruptFileError(f"line {no}: {text!r} is not a non-negative time in seconds", path)
+    return int((v * 1_000_000).quantize(Decimal(1), rounding=ROUND_HALF_UP))
+
+
+def read_events_txt(path: str | Path) -> np.ndarray:
+    """Parse an EC ``events.txt`` into an :data:`EVENT_DTYPE` array (not yet validated)."""
+    path = Path(path)
+    try:
+        buf = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise FedetrError(f"cannot read: {exc.strerror or exc}", path) from None
+    cap = int(np.count_nonzero(buf == 10)) + 1
+    t = np.empty(cap, np.int64)
+    x = np.empty(cap, np.uint16)
+    y = np.empty(cap, np.uint16)
+    p = np.empty(cap, np.int8)
+    k, bad = _parse_events(buf, t, x, y, p)
+    if bad:
+        raw = bytes(buf).split(b"\n")[bad - 1][:80].decode("utf-8", "replace").rstrip("\r")
+        raise CorruptFileError(f"line {bad}: cannot parse {raw!r} as 't x y p' (seconds, pixels, "
+                               f"polarity 0/1)", path)
+    events = np.empty(k, dtype=EVENT_DTYPE)
+    events["t"], events["x"], events["y"], events["p"] = t[:k], x[:k], y[:k], p[:k]
+    return events
+
+
+def _read_frames(folder: Path) -> Frames | None:
+    listing = folder / "images.txt"
+    if not listing.exists():
+        return None
+    import cv2
+
+    times, images = [], []
+    for no, fields in _read_lines(listing):
+        if len(fields) != 2:
+            raise CorruptFileError(f"line {no}: expected 't path', got {' '.join(fields)[:80]!r}", listing)
+        ts = _seconds_to_us(fields[0], listing, no)
+        img_path = folder / fields[1]
+        if not img_path.is_file():
+            raise FedetrError(f"line {no}: image {fields[1]!r} is missing", listing)
+        img = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise CorruptFileError("cannot decode the image", img_path)
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        if img.dtype != np.uint8:
+            raise InvalidRecordingError(f"images must be 8-bit grey, this one is {img.dtype}", img_path)
+        if images and img.shape != images[0].shape:
+            raise InvalidRecordingError(f"image is {img.shape[1]}x{img.shape[0]}, the first one is "
+                                        f"{images[0].shape[1]}x{images[0].shape[0]}", img_path)
+        times.append(ts)
+        images.append(img)
+    if not images:
+        return None
+    ts = np.array(times, np.int64)
+    return Frames(np.stack(images), ts, ts.copy())
+
+
+def _read_imu(folder: Path) -> np.ndarray | None:
+    path = folder / "imu.txt"
+    if not path.exists():
+        return None
+    rows = _read_lines(path)
+    imu = np.zeros(len(rows), dtype=IMU_DTYPE)
+    for k, (no, fields) in enumerate(rows):
+        if len(fields) != 7:
+            raise CorruptFileError(f"line {no}: expected 't ax ay az gx gy gz', got {len(fields)} fields", path)
+        imu["t"][k] = _seconds_to_us(fields[0], path, no)
+        try:
+            vals = [float(v) for v in fields[1:]]
+        except ValueError:
+            raise CorruptFileError(f"line {no}: IMU values are not numbers", path) from None
+        for name, v in zip(("ax", "ay", "az"), vals[:3]):
+            imu[name][k] = v / G
+        for name, v in zip(("gx", "gy", "gz"), vals[3:]):
+            imu[name][k] = np.degrees(v)
+    return imu
+
+
+def read_ec(path: str | Path) -> Recording:
+    """Read an EC dataset folder (or the path of its ``events.txt``)."""
+    folder = Path(path)
+    if folder.name == "events.txt" and folder.is_file():
+        folder = folder.parent
+    ev_path = folder / "events.txt"
+    if not ev_path.is_file():
+        raise UnknownFormatError("is not an EC dataset folder: events.txt is missing", folder)
+    events = read_events_txt(ev_path)
+    frames = _read_frames(folder)
+    imu = _read_imu(folder)
+    size_file = folder / "sensor_size.txt"
+    if frames is not None:
+        size = (frames.images.shape[2], frames.images.shape[1])
+    elif size_file.exists():
+        try:
+            w, h = (int(v) for v in size_file.read_text().split())
+        except ValueError:
+            raise CorruptFileError("expected 'width height'", size_file) from None
+        size = (w, h)
+    elif not len(events) or (events["x"].max() < EC_SENSOR[0] and events["y"].max() < EC_SENSOR[1]):
+        size = EC_SENSOR
+    else:
+        size = (int(events["x"].max()) + 1, int(events["y"].max()) + 1)
+    meta = {"source": str(folder), "format": "ec"}
+    return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
+
+
+def _fmt_seconds(t_us: np.ndarray) -> np.ndarray:
+    t_us = np.asarray(t_us, np.int64)
+    if len(t_us) and t_us.min() < 0:
+        raise FedetrError("EC text files cannot hold negative times")
+    sec = (t_us // 1_000_000).astype(str)
+    frac = np.char.zfill((t_us % 1_000_000).astype(str), 6)
+    return np.char.add(np.char.add(sec, "."), np.char.add(frac, "000"))
+
+
+def write_ec(rec: Recording, path: str | Path) -> Path:
+    """Write ``rec`` as an EC dataset folder (events.txt, images.txt + images/, imu.txt,
+    sensor_size.txt), atomically: the folder appears complete or not at all.
+
+    Frame times are the exposure ends; frames are written as PNG (float frames are rounded to uint8).
+    """
+    import shutil
+    import tempfile
+
+    folder = Path(path)
+    if folder.exists():
+        raise FedetrError("already exists; EC folders are not overwritten", folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".partial", dir=folder.parent))
+    try:
+        ev = rec.events
+        if len(ev) and ev["t"][0] < 0:
+            raise FedetrError("EC text files cannot hold negative times", folder)
+        with open(tmp / "events.txt", "wb") as fh:
+            block = 1 << 20
+            out = np.empty(min(len(ev), block) * 48, np.uint8)  # <= 20+10+1+5+1+5+3 bytes a line
+            for lo in range(0, len(ev), block):
+                part = ev[lo:lo + block]
+                m = _format_events(part["t"], part["x"], part["y"], part["p"], out)
+                fh.write(out[:m].tobytes())
+        (tmp / "sensor_size.txt").write_text(f"{rec.width} {rec.height}\n")
+        if rec.frames is not None and len(rec.frames):
+            import cv2
+
+            (tmp / "images").mkdir()
+            names = []
+            for k, img in enumerate(rec.frames.images):
+                name = f"images/frame_{k:08d}.png"
+                if img.dtype != np.uint8:
+                    img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+                if not cv2.imwrite(str(tmp / name), img):
+                    raise FedetrError(f"cannot write {name}", folder)
+                names.append(name)
+            ts = _fmt_seconds(rec.frames.exposure_end_us)
+            (tmp / "images.txt").write_text("".join(f"{t} {n}\n" for t, n in zip(ts, names)))
+        if rec.imu is not None and len(rec.imu):
+            imu = rec.imu
+            ts = _fmt_seconds(imu["t"])
+            rows = [f"{t} {ax * G:.9g} {ay * G:.9g} {az * G:.9g} {np.radians(gx):.9g} {np.radians(gy):.9g} "
+                    f"{np.radians(gz):.9g}\n"
+                    for t, ax, ay, az, gx, gy, gz in zip(ts, *(imu[n].astype(np.float64) for n in IMU_DTYPE.names[1:]))]
+            (tmp / "imu.txt").write_text("".join(rows))
+        tmp.rename(folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder

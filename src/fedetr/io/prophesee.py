@@ -1,0 +1,119 @@
+"""Prophesee event files: EVT 2.0 / 2.1 / 3.0 ``.raw`` and ``.dat``, decoded by faery.
+
+faery is an optional dependency (``pip install 'fedetr[prophesee]'``). Time stamps are kept
+absolute (faery's decoders do not shift them; nothing here subtracts the first one), so they
+match the camera's trigger and IMU clocks. Trigger events are ignored.
+
+The sensor size comes from the header (``% geometry WxH`` or ``% format ...;width=W;height=H``);
+headers of older cameras have neither, and then the plugin name decides (Gen3/Gen3.1: 640x480,
+Gen4/IMX636: 1280x720, GenX320: 320x320).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from fedetr.errors import CorruptFileError, FedetrError
+from fedetr.recording import EVENT_DTYPE, Recording
+
+_PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
+                 ("gen4", (1280, 720)), ("imx8", (320, 320)), ("gen31", (640, 480)), ("gen3", (640, 480)))
+
+
+def read_header(path: Path, limit: int = 1 << 16) -> dict[str, str]:
+    """The ``% key value`` header lines at the start of a Prophesee file."""
+    header: dict[str, str] = {}
+    with open(path, "rb") as fh:
+        data = fh.read(limit)
+    for raw in data.split(b"\n"):
+        if not raw.startswith(b"%"):
+            break
+        line = raw[1:].strip().decode("latin-1")
+        if line == "end":
+            break
+        key, _, value = line.partition(" ")
+        header[key.lower()] = value.strip()
+    return header
+
+
+def sensor_size_from_header(header: dict[str, str]) -> tuple[int, int] | None:
+    """(width, height) from a Prophesee header, or None when it does not say."""
+    geom = header.get("geometry")
+    if geom:
+        m = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", geom)
+        if m:
+            return int(m.group(1)), int(m.group(2))
+    fmt = header.get("format", "")
+    w = re.search(r"width=(\d+)", fmt)
+    h = re.search(r"height=(\d+)", fmt)
+    if w and h:
+        return int(w.group(1)), int(h.group(1))
+    if header.get("width", "").isdigit() and header.get("height", "").isdigit():  # DAT headers
+        return int(header["width"]), int(header["height"])
+    names = " ".join(header.get(k, "") for k in ("plugin_name", "camera_integrator_name", "sensor_generation",
+                                                  "generation")).lower().replace(".", "")
+    for key, size in _PLUGIN_SIZES:
+        if key in names:
+            return size
+    return None
+
+
+def _faery():
+    try:
+        import faery
+    except ImportError:
+        raise FedetrError("reading Prophesee files needs faery: pip install 'fedetr[prophesee]' "
+                          "(or pip install faery)") from None
+    return faery
+
+
+def read_prophesee(path: str | Path) -> Recording:
+    """Read a Prophesee ``.raw`` (EVT 2/2.1/3) or ``.dat`` file."""
+    path = Path(path)
+    faery = _faery()
+    header = read_header(path)
+    size = sensor_size_from_header(header)
+    is_dat = path.suffix.lower() == ".dat"
+    batches = []
+    try:
+        if is_dat:
+            dec = faery.dat.Decoder(path, size, None)
+        else:
+            dec = faery.evt.Decoder(path, size, None)
+        with dec as decoder:
+            version = decoder.version
+            dims = decoder.dimensions
+            if is_dat and decoder.event_type != "cd":
+                raise FedetrError(f"DAT file holds {decoder.event_type!r} events, not 'cd' (change detection)", path)
+            for packet in decoder:
+                ev = packet if is_dat else packet.get("events")
+                if ev is not None and len(ev):
+                    batches.append(ev)
+    except FedetrError:
+        raise
+    except RuntimeError as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "no size information" in msg:
+            raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
+                              "unknown plugin)", path) from None
+        raise CorruptFileError(f"faery cannot decode this Prophesee file (truncated or corrupt?): {msg}",
+                               path) from None
+    if dims is None:
+        raise CorruptFileError("the header does not give the sensor size", path)
+    n = sum(len(b) for b in batches)
+    events = np.empty(n, dtype=EVENT_DTYPE)
+    pos = 0
+    for b in batches:
+        sl = slice(pos, pos + len(b))
+        events["t"][sl] = b["t"]
+        events["x"][sl] = b["x"]
+        events["y"][sl] = b["y"]
+        pol = b["on"] if "on" in b.dtype.names else b["payload"]  # DAT: payload 0/1
+        events["p"][sl] = np.where(pol > 0, 1, -1)
+        pos += len(b)
+    meta = {"source": str(path), "format": f"prophesee-{version}", "camera": header.get("plugin_name")
+            or header.get("camera_integrator_name"), "header": header}
+    return Recording(events=events, sensor_size=(int(dims[0]), int(dims[1])), metadata=meta)

@@ -1,0 +1,74 @@
+"""``fedetr info``: table and JSON output, and one-line errors with exit status 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import DVXPLORER_AEDAT4, make_recording
+from fedetr.cli import main
+from fedetr.io import write_recording
+
+
+def _json(capsys, *argv):
+    assert main(["info", *map(str, argv), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_json_of_synthetic_recording(tmp_path, capsys):
+    rec = make_recording(n_events=4000, n_frames=5, frame_interval_us=10_000, exposure_us=2_000)
+    rec.frames.exposure_start_us[2] -= 1000  # exposures 2000, 2000, 3000, 2000, 2000
+    path = write_recording(rec, tmp_path / "r.h5")
+    info = _json(capsys, path)
+    assert info["sensor_size"] == [64, 48]
+    assert info["events"] == 4000 and info["frames"] == 5 and info["imu"] == 50
+    assert info["homographies"] == 21
+    assert info["t_start_us"] == rec.t_start_us and info["t_end_us"] == rec.t_end_us
+    assert info["frame_rate_hz"] == pytest.approx(100.0)
+    assert info["exposure_us"] == {"min": 2000, "median": 2000.0, "max": 3000}
+    assert info["event_rate_hz"] == pytest.approx(4000 / ((rec.events["t"][-1] - rec.events["t"][0]) / 1e6))
+    assert info["source"] == str(path) and info["format"] is None
+
+
+@pytest.mark.skipif(not DVXPLORER_AEDAT4.exists(), reason="../shared data not available")
+def test_real_file_table_and_json(capsys):
+    info = _json(capsys, DVXPLORER_AEDAT4)
+    assert info["sensor_size"] == [320, 240] and info["events"] == 111_954
+    assert info["frames"] == 0 and info["imu"] > 0 and info["frame_rate_hz"] is None
+    assert info["t_end_us"] - info["t_start_us"] == pytest.approx(589_917, abs=1000)
+    assert main(["info", str(DVXPLORER_AEDAT4)]) == 0
+    out = capsys.readouterr().out
+    assert "320 x 240" in out and "111,954" in out and "IMU samples" in out
+
+
+def test_empty_recording(tmp_path, capsys):
+    from fedetr.recording import Recording, make_events
+
+    path = write_recording(Recording(events=make_events([], [], [], []), sensor_size=(8, 8)), tmp_path / "e.h5")
+    info = _json(capsys, path)
+    assert info["events"] == 0 and info["t_start_us"] is None
+    assert main(["info", str(path)]) == 0
+    assert "empty recording" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content,name", [(b"", "empty.aedat4"), (b"garbage", "x.h5"), (b"x", "x.unknown")])
+def test_errors_are_one_line_exit_2(tmp_path, capsys, content, name):
+    p = tmp_path / name
+    p.write_bytes(content)
+    assert main(["info", str(p)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fedetr info: error: ") and str(p) in lines[0]
+
+
+def test_console_script_has_no_traceback(tmp_path):
+    p = tmp_path / "bad.aedat4"
+    p.write_bytes(b"#!AER-DAT4.0\r\n\x00\x00")
+    proc = subprocess.run([sys.executable, "-c", "import sys; from fedetr.cli import main; sys.exit(main())", "info", str(p)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert str(p) in proc.stderr

@@ -1,0 +1,74 @@
+"""AEDAT4: the real DVXplorer file, and our writer's files read back identical."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import DVXPLORER_AEDAT4, make_recording
+from fedetr.io import read_recording, write_recording
+from fedetr.recording import EVENT_DTYPE, Recording, make_events
+
+pytestmark = pytest.mark.skipif(not DVXPLORER_AEDAT4.exists(), reason="../shared data not available")
+
+
+def test_dvxplorer_file():
+    rec = read_recording(DVXPLORER_AEDAT4)
+    assert rec.sensor_size == (320, 240)
+    assert len(rec.events) == 111_954
+    ev = rec.events
+    assert ev.dtype == EVENT_DTYPE
+    assert np.all(np.diff(ev["t"]) >= 0)
+    assert ev["x"].max() < 320 and ev["y"].max() < 240
+    assert set(np.unique(ev["p"])) == {-1, 1}
+    assert 0.55 < (ev["t"][-1] - ev["t"][0]) / 1e6 < 0.62  # 0.59 s
+    assert ev["t"][0] == 1605537493718345  # absolute camera clock
+    assert rec.frames is None
+    assert rec.imu is not None and len(rec.imu) > 100
+    assert np.all(np.diff(rec.imu["t"]) >= 0)
+    assert abs(np.median(np.sqrt(rec.imu["ax"] ** 2 + rec.imu["ay"] ** 2 + rec.imu["az"] ** 2)) - 1.0) < 0.1  # ~1 g
+    assert rec.metadata["camera"].startswith("DVXplorer")
+    assert rec.source == str(DVXPLORER_AEDAT4)
+
+
+def test_dvxplorer_time_range():
+    full = read_recording(DVXPLORER_AEDAT4)
+    t0 = full.t_start_us + 100_000
+    part = read_recording(DVXPLORER_AEDAT4, t_start_us=t0, t_end_us=t0 + 50_000)
+    np.testing.assert_array_equal(part.events, full.events_between(t0, t0 + 50_000))
+    assert part.imu["t"].min() >= t0 and part.imu["t"].max() < t0 + 50_000
+
+
+def test_written_file_with_frames_reads_back_identical(tmp_path):
+    rec = make_recording(n_events=30_000, width=346, height=260, n_frames=6, exposure_us=1234)
+    path = write_recording(rec, tmp_path / "davis.aedat4")
+    assert [p.name for p in tmp_path.iterdir()] == ["davis.aedat4"]
+    back = read_recording(path)
+    assert back.sensor_size == (346, 260)
+    np.testing.assert_array_equal(back.events, rec.events)
+    np.testing.assert_array_equal(back.frames.images, rec.frames.images)
+    np.testing.assert_array_equal(back.frames.exposure_start_us, rec.frames.exposure_start_us)
+    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
+    np.testing.assert_array_equal(back.imu, rec.imu)
+    assert back.metadata["camera"] == "test"
+    import dv_processing as dv  # the file is a normal DV file too
+
+    reader = dv.io.MonoCameraRecording(str(path))
+    assert reader.isFrameStreamAvailable() and reader.isImuStreamAvailable()
+    assert reader.getEventResolution() == (346, 260)
+
+
+def test_write_event_only_and_float_frames(tmp_path):
+    rec = make_recording(n_frames=0, n_imu=0, homographies=False)
+    back = read_recording(write_recording(rec, tmp_path / "ev.aedat4"))
+    np.testing.assert_array_equal(back.events, rec.events)
+    assert back.frames is None and back.imu is None
+    rec = make_recording(frame_dtype=np.float32)
+    back = read_recording(write_recording(rec, tmp_path / "f.aedat4"))
+    np.testing.assert_array_equal(back.frames.images, np.rint(rec.frames.images).astype(np.uint8))
+
+
+def test_empty_event_store(tmp_path):
+    rec = Recording(events=make_events([], [], [], []), sensor_size=(32, 24))
+    back = read_recording(write_recording(rec, tmp_path / "e.aedat4"))
+    assert len(back.events) == 0 and back.sensor_size == (32, 24)

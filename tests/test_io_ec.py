@@ -1,0 +1,96 @@
+"""EC dataset folders: parsing, exact times, round trip, time range."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import make_recording
+from fedetr.io import read_recording, write_recording
+from fedetr.io.ec import G, read_events_txt
+
+
+def _tiny_ec(folder, with_images=True):
+    folder.mkdir()
+    (folder / "events.txt").write_text(
+        "0.000000000 10 20 1\n"
+        "0.0000015 11 21 0\n"      # 1.5 µs rounds half up to 2
+        "0.000002499 12 22 1\n"    # rounds down to 2
+        "1.25 239 179 0\r\n"       # CRLF, short fraction
+        "\n"
+        "  2 0 0 1  \n")           # integer seconds, blanks
+    if with_images:
+        (folder / "images").mkdir()
+        img = np.arange(180 * 240, dtype=np.uint32).reshape(180, 240).astype(np.uint8)
+        cv2.imwrite(str(folder / "images" / "frame_00000000.png"), img)
+        cv2.imwrite(str(folder / "images" / "frame_00000001.png"), 255 - img)
+        (folder / "images.txt").write_text("0.5 images/frame_00000000.png\n1.0 images/frame_00000001.png\n")
+        (folder / "imu.txt").write_text("0.1 0 0 9.80665 0 0 3.14159265358979\n0.2 1 2 3 4 5 6\n")
+        (folder / "calib.txt").write_text("199.0 199.0 132.0 110.0 -0.3 0.1 0 0 0\n")
+    return folder
+
+
+def test_tiny_folder(tmp_path):
+    rec = read_recording(_tiny_ec(tmp_path / "seq"))
+    assert rec.sensor_size == (240, 180)
+    np.testing.assert_array_equal(rec.events["t"], [0, 2, 2, 1_250_000, 2_000_000])
+    np.testing.assert_array_equal(rec.events["x"], [10, 11, 12, 239, 0])
+    np.testing.assert_array_equal(rec.events["p"], [1, -1, 1, -1, 1])
+    assert len(rec.frames) == 2
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, [500_000, 1_000_000])
+    np.testing.assert_array_equal(rec.frames.exposure_start_us, rec.frames.exposure_end_us)
+    assert rec.frames.images.dtype == np.uint8 and rec.frames.images.shape == (2, 180, 240)
+    assert len(rec.imu) == 2
+    assert rec.imu["az"][0] == pytest.approx(1.0) and rec.imu["gz"][0] == pytest.approx(180.0)
+    assert rec.imu["ax"][1] == pytest.approx(1 / G)
+    # events.txt path works too
+    again = read_recording(tmp_path / "seq" / "events.txt")
+    np.testing.assert_array_equal(again.events, rec.events)
+
+
+def test_event_only_folder_sensor_size(tmp_path):
+    rec = read_recording(_tiny_ec(tmp_path / "ev", with_images=False))
+    assert rec.frames is None and rec.imu is None and rec.sensor_size == (240, 180)
+    (tmp_path / "big").mkdir()
+    (tmp_path / "big" / "events.txt").write_text("0.1 345 259 1\n")
+    assert read_recording(tmp_path / "big").sensor_size == (346, 260)
+
+
+def test_round_trip(tmp_path):
+    rec = make_recording(n_events=50_000, width=240, height=180)
+    folder = write_recording(rec, tmp_path / "out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert {p.name for p in folder.iterdir()} >= {"events.txt", "images.txt", "images", "imu.txt"}
+    back = read_recording(folder)
+    np.testing.assert_array_equal(back.events, rec.events)
+    np.testing.assert_array_equal(back.frames.images, rec.frames.images)
+    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
+    np.testing.assert_array_equal(back.imu["t"], rec.imu["t"])
+    for name in ("ax", "ay", "az", "gx", "gy", "gz"):
+        np.testing.assert_allclose(back.imu[name], rec.imu[name], rtol=1e-6, atol=1e-6)
+    first = (folder / "events.txt").read_text().splitlines()[0].split()
+    assert len(first[0].split(".")[1]) == 9 and first[3] in ("0", "1")
+    # a non-EC-default sensor size survives through sensor_size.txt
+    small = make_recording(n_frames=0, width=64, height=48)
+    assert read_recording(write_recording(small, tmp_path / "small")).sensor_size == (64, 48)
+
+
+def test_time_range(tmp_path):
+    rec = make_recording(n_events=5000, width=240, height=180)
+    folder = write_recording(rec, tmp_path / "out")
+    part = read_recording(folder, t_start_us=1_010_000, t_end_us=1_030_000)
+    np.testing.assert_array_equal(part.events, rec.events_between(1_010_000, 1_030_000))
+    np.testing.assert_array_equal(part.frames.exposure_end_us, [1_010_000, 1_020_000])
+
+
+def test_parser_is_exact_on_many_lines(tmp_path):
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.integers(0, 10**13, 20_000))
+    lines = [f"{v // 10**6}.{v % 10**6:06d}{rng.integers(0, 1000):03d} {v % 300} {v % 200} {v % 2}"
+             for v in t]
+    (tmp_path / "events.txt").write_text("\n".join(lines))
+    ev = read_events_txt(tmp_path / "events.txt")
+    expected = np.array([int(s.split()[0].split(".")[0]) * 10**6 + int(s.split()[0].split(".")[1][:6])
+                         + (int(s.split()[0].split(".")[1][6]) >= 5) for s in lines])
+    np.testing.assert_array_equal(ev["t"], expected)

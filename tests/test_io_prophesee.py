@@ -1,0 +1,70 @@
+"""Prophesee RAW (EVT 2.0 from a Gen3 camera; EVT 3.0) and DAT, through faery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import PROPHESEE_EVT2
+from fedetr.io import read_recording
+from fedetr.io.prophesee import read_header, sensor_size_from_header
+
+faery = pytest.importorskip("faery")
+
+
+@pytest.mark.skipif(not PROPHESEE_EVT2.exists(), reason="../shared data not available")
+def test_gen3_evt2_file():
+    rec = read_recording(PROPHESEE_EVT2)
+    assert rec.sensor_size == (640, 480)
+    ev = rec.events
+    assert 515_000 < len(ev) < 527_000  # about 521k
+    assert len(ev) == 521_252
+    assert np.all(np.diff(ev["t"]) >= 0)
+    assert ev["x"].max() < 640 and ev["y"].max() < 480
+    assert set(np.unique(ev["p"])) == {-1, 1}
+    assert 0.09 < (ev["t"][-1] - ev["t"][0]) / 1e6 < 0.11  # about 0.1 s
+    assert ev["t"][0] > 900_000_000  # absolute time stamps, not shifted to zero
+    assert rec.metadata["format"] == "prophesee-evt2"
+    assert read_header(PROPHESEE_EVT2)["evt"] == "2.0"
+
+
+def _faery_events(n=100, t0=5_000):
+    ev = np.zeros(n, dtype=faery.EVENTS_DTYPE)
+    ev["t"] = t0 + np.arange(n) * 3
+    ev["x"] = np.arange(n) % 300
+    ev["y"] = np.arange(n) % 200
+    ev["on"] = np.arange(n) % 3 == 0
+    return ev
+
+
+def test_evt3_and_dat_round_trip_with_absolute_time(tmp_path):
+    ev = _faery_events()
+    with faery.evt.Encoder(tmp_path / "a.raw", "evt3", False, (1280, 720), True) as enc:
+        enc.write({"events": ev})
+    rec = read_recording(tmp_path / "a.raw")
+    assert rec.sensor_size == (1280, 720) and rec.metadata["format"] == "prophesee-evt3"
+    np.testing.assert_array_equal(rec.events["t"], ev["t"])
+    np.testing.assert_array_equal(rec.events["p"], np.where(ev["on"], 1, -1))
+    dat = np.zeros(len(ev), dtype=[("t", "=u8"), ("x", "=u2"), ("y", "=u2"), ("payload", "u1")])
+    for k in ("t", "x", "y"):
+        dat[k] = ev[k]
+    dat["payload"] = ev["on"]
+    with faery.dat.Encoder(tmp_path / "b.dat", "dat2", "cd", False, (640, 480)) as enc:
+        enc.write(dat)
+    rec = read_recording(tmp_path / "b.dat")
+    assert rec.sensor_size == (640, 480)
+    np.testing.assert_array_equal(rec.events["x"], ev["x"])
+    np.testing.assert_array_equal(rec.events["t"], ev["t"])
+    np.testing.assert_array_equal(rec.events["p"], np.where(ev["on"], 1, -1))
+
+
+@pytest.mark.parametrize("header,size", [
+    ({"geometry": "1280x720"}, (1280, 720)),
+    ({"format": "EVT3;height=720;width=1280"}, (1280, 720)),
+    ({"width": "640", "height": "480"}, (640, 480)),
+    ({"plugin_name": "hal_plugin_gen3_fx3"}, (640, 480)),
+    ({"plugin_name": "hal_plugin_imx636_evk4"}, (1280, 720)),
+    ({"plugin_name": "something"}, None),
+])
+def test_sensor_size_from_header(header, size):
+    assert sensor_size_from_header(header) == size
