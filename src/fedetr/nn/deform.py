@@ -1,16 +1,26 @@
-"""Deformable convolution (DCNv1) built from ``grid_sample`` and one matmul.
+"""Deformable convolution (DCNv1): a bilinear gather of the kernel taps plus one matmul.
 
 Why hand-written: ``torchvision.ops.deform_conv2d`` on CPU runs its im2col loop on one thread
-(about 206 ms per 14-channel call at 346x260, nine calls per network step). Here the bilinear
-gather of every kernel tap is one ``grid_sample`` call (vectorised, multithreaded over the taps,
-with autograd on input and offsets, and on any device) and the weighted sum over channels and taps
-is one matmul. The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and
-``2k + 1`` is Δx of kernel tap ``k = row * kw + col``; a sample at (y, x) reads bilinearly from the
-zero-padded input, so it is 0 outside (-1, H) x (-1, W), exactly like ``padding_mode="zeros"``.
+(about 206 ms per 14-channel call at 346x260, nine calls per network step). Here the gather
+builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two gathers exist:
+
+* :func:`_columns_grid_sample` (any device, differentiable in input and offsets): one
+  ``grid_sample`` call with one (batch, tap) pair per sample, so that its batch-parallel CPU
+  kernel uses every thread;
+* :func:`_columns_compiled` (CPU inference): a numba kernel over channels-last features, several
+  times faster than ``grid_sample``, used when no gradient is needed.
+
+The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and ``2k + 1`` is Δx of
+kernel tap ``k = row * kw + col``; a sample at (y, x) reads bilinearly from the zero-padded input,
+so it is 0 outside (-1, H) x (-1, W) (``grid_sample``'s ``padding_mode="zeros"``).
 """
 
 from __future__ import annotations
 
+import math
+
+import numba
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -20,20 +30,36 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
     """Deformable convolution, stride 1, dilation 1, "same" padding, one offset group.
 
     Args:
-        x: ``[B, C, H, W]`` input features.
+        x: ``[B, C, H, W]`` input features (any memory format).
         offset: ``[B, 2 * kh * kw, H, W]`` sampling offsets in pixels, (Δy, Δx) per tap.
         weight: ``[O, C, kh, kw]`` kernel (odd kh, kw).
         bias: optional ``[O]``.
 
     Returns:
-        ``[B, O, H, W]``; equals ``torchvision.ops.deform_conv2d(x, offset, weight, bias,
-        padding=(kh // 2, kw // 2))`` up to float rounding.
+        ``[B, O, H, W]`` in channels-last memory format; equals ``torchvision.ops.deform_conv2d(x,
+        offset, weight, bias, padding=(kh // 2, kw // 2))`` up to float rounding.
     """
     b, c, h, w = x.shape
     o, _, kh, kw = weight.shape
+    needs_grad = torch.is_grad_enabled() and (x.requires_grad or offset.requires_grad)
+    if (x.device.type == "cpu" and not needs_grad and x.dtype in (torch.float32, torch.float64)
+            and not (torch.jit.is_tracing() or torch.compiler.is_compiling())):
+        columns = _columns_compiled(x, offset.to(x.dtype), kh, kw)
+    else:
+        columns = _columns_grid_sample(x, offset, kh, kw)
+    kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
+    out = torch.matmul(columns, kernel.t())  # [B, H*W, O]
+    if bias is not None:
+        out = out + bias
+    return out.view(b, h, w, o).permute(0, 3, 1, 2)
+
+
+def _columns_grid_sample(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
+    """``[B, H*W, taps*C]`` bilinear samples (tap-major) via one differentiable ``grid_sample``."""
+    b, c, h, w = x.shape
     taps = kh * kw
     off = offset.view(b, taps, 2, h, w)
-    dtype, device = x.dtype, x.device
+    dtype, device = offset.dtype, offset.device
     tap_y = (torch.arange(kh, dtype=dtype, device=device) - kh // 2).repeat_interleave(kw)
     tap_x = (torch.arange(kw, dtype=dtype, device=device) - kw // 2).repeat(kh)
     rows = torch.arange(h, dtype=dtype, device=device).view(1, 1, h, 1)
@@ -41,14 +67,50 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
     ys = rows + tap_y.view(1, taps, 1, 1) + off[:, :, 0]
     xs = cols + tap_x.view(1, taps, 1, 1) + off[:, :, 1]
     # grid_sample's align_corners=False pixel convention: pixel p sits at (2p + 1) / size - 1.
-    grid = torch.stack(((2 * xs + 1) / w - 1, (2 * ys + 1) / h - 1), dim=-1)  # [B, taps, H, W, 2]
-    # One sample per (batch, tap) so that grid_sample's batch-parallel CPU kernel uses every thread.
+    grid = torch.stack(((2 * xs + 1) / w - 1, (2 * ys + 1) / h - 1), dim=-1).to(x.dtype)
     source = x.unsqueeze(1).expand(b, taps, c, h, w).reshape(b * taps, c, h, w)
     sampled = F.grid_sample(source, grid.view(b * taps, h, w, 2), mode="bilinear", padding_mode="zeros",
                             align_corners=False)  # [B * taps, C, H, W]
-    columns = sampled.view(b, taps * c, h * w)
-    kernel = weight.permute(0, 2, 3, 1).reshape(o, taps * c)  # tap-major, like ``columns``
-    out = torch.matmul(kernel, columns)
-    if bias is not None:
-        out = out + bias.view(1, o, 1)
-    return out.view(b, o, h, w)
+    return sampled.view(b, taps, c, h * w).permute(0, 3, 1, 2).reshape(b, h * w, taps * c)
+
+
+def _columns_compiled(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
+    """``[B, H*W, taps*C]`` bilinear samples (tap-major) from the numba kernel (CPU, no autograd)."""
+    b, c, h, w = x.shape
+    features = x.detach().permute(0, 2, 3, 1).contiguous()  # [B, H, W, C]; free if already channels-last
+    off = offset.detach().permute(0, 2, 3, 1)  # [B, H, W, 2 * taps], any strides
+    out = torch.empty(b, h, w, kh * kw, c, dtype=x.dtype)
+    numba.set_num_threads(min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+    _gather(features.numpy(), off.numpy(), kh, kw, out.numpy())
+    return out.view(b, h * w, kh * kw * c)
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _gather(features, offset, kh, kw, out):  # pragma: no cover - compiled
+    b, h, w, c = features.shape
+    for row in numba.prange(b * h):
+        n = row // h
+        y = row % h
+        wts = np.empty(4, features.dtype)  # corner weights in the features' precision
+        for x in range(w):
+            for k in range(kh * kw):
+                py = y + (k // kw - kh // 2) + np.float64(offset[n, y, x, 2 * k])
+                px = x + (k % kw - kw // 2) + np.float64(offset[n, y, x, 2 * k + 1])
+                if not (py > -1.0 and py < h and px > -1.0 and px < w):
+                    out[n, y, x, k, :] = 0.0
+                    continue
+                y0 = int(math.floor(py))
+                x0 = int(math.floor(px))
+                ly = py - y0
+                lx = px - x0
+                # Corners outside the image get weight 0 and a clamped (valid) index: no branches below.
+                wts[0] = (1.0 - ly) * (1.0 - lx) if y0 >= 0 and x0 >= 0 else 0.0
+                wts[1] = (1.0 - ly) * lx if y0 >= 0 and x0 + 1 < w else 0.0
+                wts[2] = ly * (1.0 - lx) if y0 + 1 < h and x0 >= 0 else 0.0
+                wts[3] = ly * lx if y0 + 1 < h and x0 + 1 < w else 0.0
+                ya, yb = max(y0, 0), min(y0 + 1, h - 1)
+                xa, xb = max(x0, 0), min(x0 + 1, w - 1)
+                w0, w1, w2, w3 = wts[0], wts[1], wts[2], wts[3]
+                for ch in range(c):
+                    out[n, y, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
+                                           + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])

@@ -192,9 +192,10 @@ class SpatialReductionAttention(nn.Module):
         b, c, h, w = x.shape
         d = c // self.heads
         summary = self.reduce_norm(self.reduce(x))
-        q = self.query(x).view(b, self.heads, d, h * w).transpose(-1, -2)
-        k = (self.key(summary) + self.key_position(summary)).view(b, self.heads, d, -1).transpose(-1, -2)
-        v = self.value(summary).view(b, self.heads, d, -1).transpose(-1, -2)
+        # Contiguous [B, heads, L, d]: SDPA's CPU kernel is about 4x slower on transposed views.
+        q = self.query(x).view(b, self.heads, d, h * w).transpose(-1, -2).contiguous()
+        k = (self.key(summary) + self.key_position(summary)).view(b, self.heads, d, -1).transpose(-1, -2).contiguous()
+        v = self.value(summary).view(b, self.heads, d, -1).transpose(-1, -2).contiguous()
         out = attention(q, k, v, self.impl)  # [B, heads, H*W, d]; channel = head * d + j
         return self.proj(out.transpose(-1, -2).reshape(b, c, h, w))
 

@@ -1,0 +1,130 @@
+"""FE-DeTr network speed: the faithful eager path against the fast path, with a per-stage profile.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_network.py [--sizes 260x346 180x240] [--threads 2] [--reps 5]
+
+Faithful path: ``load_model(ckpt, fast=False)`` (torchvision ``deform_conv2d``, explicit attention,
+nothing fused), i.e. the release's computation. Fast path: ``load_model(ckpt, fast=True)``. Both use
+the released weights and run one recurrent step per "interval" on random inputs (frame in [0, 1],
+a sparse {-1, 0, 1} voxel grid), state carried over as in streaming. Times are wall-clock medians
+of ``--reps`` steps after one warm-up step; the two paths alternate so that a load change on a
+shared machine hits both. The per-stage profile times each sub-module with forward hooks
+(medians, ms). Prints the load average before and after, since other processes share the CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from fedetr.nn.checkpoint import load_model
+
+CKPT = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "fedetr_official.ckpt"
+STAGES = ["frame_encoder", "event_encoder", "fusion", "fusion.transformer", "fusion.transformer.attn",
+          "head.recurrent", "head.static", "head.motion", "head.offsets", "head.propagation", "head.se",
+          "head.output"]
+
+
+def _inputs(h: int, w: int, device: str, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    frame = torch.rand(1, 1, h, w, generator=g)
+    voxel = (torch.rand(1, 10, h, w, generator=g) < 0.05).float() * (torch.randint(0, 2, (1, 10, h, w), generator=g) * 2 - 1)
+    return frame.to(device), voxel.to(device)
+
+
+class StageTimer:
+    """Wall time per named sub-module call, via forward hooks (propagation: the 9 steps together)."""
+
+    def __init__(self, model: torch.nn.Module, device: str):
+        self.times: dict[str, list[float]] = {s: [] for s in STAGES}
+        self.sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+        for name in STAGES:
+            mods = list(model.get_submodule(name)) if name == "head.propagation" else [model.get_submodule(name)]
+            for i, mod in enumerate(mods):
+                mod.register_forward_pre_hook(self._start(name, i == 0))
+                mod.register_forward_hook(self._stop(name, i == len(mods) - 1))
+        self._t0: dict[str, float] = {}
+
+    def _start(self, name, first):
+        def hook(*_):
+            if first:
+                self.sync()
+                self._t0[name] = time.perf_counter()
+        return hook
+
+    def _stop(self, name, last):
+        def hook(*_):
+            if last:
+                self.sync()
+                self.times[name].append(time.perf_counter() - self._t0[name])
+        return hook
+
+    def medians_ms(self) -> dict[str, float]:
+        return {k: 1000 * statistics.median(v) for k, v in self.times.items() if v}
+
+
+def _step_ms(model, frame, voxel, sync) -> float:
+    sync()
+    t = time.perf_counter()
+    model(frame, voxel)
+    sync()
+    return 1000 * (time.perf_counter() - t)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--checkpoint", type=Path, default=CKPT)
+    ap.add_argument("--sizes", nargs="+", default=["260x346", "180x240"], help="HxW")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--no-faithful", action="store_true", help="time the fast path only")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
+    print(f"torch {torch.__version__}, {args.threads} threads, device {args.device}, "
+          f"load average before {os.getloadavg()}")
+    paths = {"fast": load_model(args.checkpoint, fast=True, device=args.device)}
+    if not args.no_faithful:
+        paths["faithful"] = load_model(args.checkpoint, fast=False, device=args.device)
+    timers = {name: StageTimer(m, args.device) for name, m in paths.items()}
+    rows = []
+    for size in args.sizes:
+        h, w = (int(v) for v in size.split("x"))
+        frame, voxel = _inputs(h, w, args.device)
+        times = {name: [] for name in paths}
+        with torch.inference_mode():
+            for name, m in paths.items():
+                m.reset_state()
+                m(frame, voxel)  # warm-up (and numba compilation on a cold cache)
+                for t in timers[name].times.values():
+                    t.clear()
+            for _ in range(args.reps):
+                for name, m in paths.items():
+                    times[name].append(_step_ms(m, frame, voxel, sync))
+        med = {name: statistics.median(v) for name, v in times.items()}
+        rows.append((size, med))
+        print(f"\n{w}x{h}: " + ", ".join(f"{n} {med[n]:.0f} ms (runs {[round(x) for x in times[n]]})" for n in med))
+        if "faithful" in med:
+            print(f"  speed-up {med['faithful'] / med['fast']:.1f}x")
+        profiles = {name: timers[name].medians_ms() for name in paths}
+        print(f"  {'stage (median ms)':26s}" + "".join(f"{n:>10s}" for n in paths))
+        for stage in STAGES:
+            print(f"  {stage:26s}" + "".join(f"{profiles[n].get(stage, float('nan')):10.1f}" for n in paths))
+    print(f"\nload average after {os.getloadavg()}")
+    print("\n| size (WxH) | " + " | ".join(f"{n} ms/interval" for n in paths) + " | speed-up |")
+    print("|---|" + "---|" * (len(paths) + 1))
+    for size, med in rows:
+        h, w = size.split("x")
+        sp = f"{med['faithful'] / med['fast']:.1f}x" if "faithful" in med else "-"
+        print(f"| {w}x{h} | " + " | ".join(f"{med[n]:.0f}" for n in paths) + f" | {sp} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,222 @@
+"""Streaming keypoint detection with FE-DeTr: :class:`Detector`.
+
+A :class:`~fedetr.recording.Recording` is consumed one :class:`~fedetr.recording.FrameInterval` at a
+time (``Recording.intervals()``): the frame (grey / ``frame_scale``; zeros for event-only recordings)
+and the voxel grid of the interval's events (``fedetr.events.voxel_grid`` with the model's
+convention) go through the recurrent network, which returns N heatmaps per interval. Heatmap k is
+stamped ``t_end - (N - 1 - k) * Δ / N`` (µs, rounded), Δ the interval length, as the release's
+evaluation does (spec/network.md (b)); heatmap N - 1 is the frame instant.
+
+Keypoints are heat = sigmoid(logit) above ``threshold`` after non-maximum suppression:
+
+* ``nms="local"`` (default): a true local maximum of its ``nms_size x nms_size`` neighbourhood
+  (compared on logits, which do not saturate in float32 as the sigmoid does near 1);
+* ``nms="block"``: the release's post-processing, the arg-max of each non-overlapping
+  ``nms_size x nms_size`` tile (rows and columns past the last whole tile are never selected).
+
+Optional sub-pixel refinement fits a parabola to the logits through the peak and its two
+neighbours, separately in x and y (offset clipped to ±0.5 px).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from fedetr.errors import FedetrError
+from fedetr.events import voxel_grid
+from fedetr.nn.checkpoint import load_model
+from fedetr.nn.model import FeDeTr
+from fedetr.recording import FrameInterval, Recording
+
+NMS_MODES = ("local", "block")
+ABLATIONS = (None, "events-only", "frames-only")
+
+
+@dataclass
+class Keypoints:
+    """Keypoints of one heatmap instant (arrays ``[K]``, one entry per keypoint).
+
+    Attributes:
+        x, y: float32 pixel coordinates (column, row; pixel centres are integers).
+        t: int64 time stamp of the heatmap (µs), equal for all entries.
+        score: float32 heat (sigmoid of the logit) at the peak.
+        channel: int64 heatmap channel (0 oldest, N - 1 the interval end), equal for all entries.
+        time_us: the heatmap's time stamp (µs), also when K = 0.
+        interval: index of the recording interval (frame index) the heatmap belongs to.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    t: np.ndarray
+    score: np.ndarray
+    channel: np.ndarray
+    time_us: int
+    interval: int
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+@dataclass
+class Heatmaps:
+    """Network output for one interval.
+
+    Attributes:
+        logits: ``[N, H, W]`` float32 tensor on the detector's device.
+        t_us: ``[N]`` int64 time stamps (µs) of the channels.
+        interval: the interval's index (frame index).
+    """
+
+    logits: torch.Tensor
+    t_us: np.ndarray
+    interval: int
+
+    @property
+    def heat(self) -> np.ndarray:
+        """``[N, H, W]`` float32 sigmoid heatmaps (host memory)."""
+        return torch.sigmoid(self.logits).cpu().numpy()
+
+
+def channel_times(t_start_us: int, t_end_us: int, n: int) -> np.ndarray:
+    """``[n]`` int64 µs stamps ``t_end - (n - 1 - k) * (t_end - t_start) / n`` for k = 0..n-1."""
+    k = np.arange(n)
+    return t_end_us - np.rint((n - 1 - k) * (t_end_us - t_start_us) / n).astype(np.int64)
+
+
+def nms_mask(logits: torch.Tensor, threshold: float = 0.95, mode: str = "local", size: int = 9) -> torch.Tensor:
+    """Keypoint mask ``[..., H, W]`` bool from logits ``[..., H, W]``: NMS then sigmoid > threshold.
+
+    ``mode="block"`` reproduces the release (tile arg-max of non-overlapping ``size`` tiles, strict
+    ``>``, on the sigmoid); ``mode="local"`` keeps pixels whose logit is the maximum of their
+    ``size x size`` window.
+    """
+    if mode not in NMS_MODES:
+        raise FedetrError(f"unknown NMS mode {mode!r}; choose one of {NMS_MODES}")
+    if not 0.0 < threshold < 1.0:
+        raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
+    shape = logits.shape
+    x = logits.reshape(-1, 1, *shape[-2:])
+    if mode == "local":
+        limit = math.log(threshold / (1.0 - threshold))  # sigmoid(l) > threshold  <=>  l > logit(threshold)
+        keep = (x == F.max_pool2d(x, size, stride=1, padding=size // 2)) & (x > limit)
+    else:  # on the sigmoid, as the release: its float32 saturation at 1.0 decides ties (first index wins)
+        tiles, idx = F.max_pool2d(torch.sigmoid(x), size, stride=size, return_indices=True)
+        keep = torch.zeros(x.numel(), dtype=torch.bool, device=x.device)
+        offsets = (torch.arange(x.shape[0], device=x.device) * (shape[-2] * shape[-1])).view(-1, 1, 1, 1)
+        chosen = (idx + offsets)[tiles > threshold]
+        keep[chosen] = True
+    return keep.view(shape)
+
+
+def refine_subpixel(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sub-pixel offsets (dy, dx) in [-0.5, 0.5] of peaks at integer (ys, xs) of ``logits`` [H, W].
+
+    A parabola through the peak and its two neighbours along each axis; 0 at the image border
+    or where the curvature is not negative.
+    """
+    h, w = logits.shape
+
+    def axis(centre, before, after, valid):
+        curv = before - 2 * centre + after
+        d = torch.where(valid & (curv < 0), 0.5 * (before - after) / curv.clamp(max=-1e-12), torch.zeros_like(centre))
+        return d.clamp(-0.5, 0.5)
+
+    c = logits[ys, xs]
+    up, down = logits[(ys - 1).clamp(min=0), xs], logits[(ys + 1).clamp(max=h - 1), xs]
+    left, right = logits[ys, (xs - 1).clamp(min=0)], logits[ys, (xs + 1).clamp(max=w - 1)]
+    dy = axis(c, up, down, (ys > 0) & (ys < h - 1))
+    dx = axis(c, left, right, (xs > 0) & (xs < w - 1))
+    return dy, dx
+
+
+class Detector:
+    """Stream a recording through FE-DeTr and yield keypoints per heatmap instant, in time order.
+
+    Args:
+        model: a :class:`FeDeTr`, or a checkpoint path for :func:`fedetr.load_model` (None: the
+            shipped weights).
+        threshold: keep peaks with sigmoid heat above this (strict).
+        nms: "local" (true local maxima, default) or "block" (the release's tile arg-max).
+        nms_size: NMS window / tile size (pixels, odd for "local").
+        subpixel: refine peak positions with a parabola fit (``nms`` either way).
+        ablation: None, "events-only" (frame = 0) or "frames-only" (voxel = 0).
+        device: torch device the network runs on.
+        interval_us: window length for event-only recordings (``Recording.intervals``).
+    """
+
+    def __init__(self, model: FeDeTr | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
+                 nms_size: int = 9, subpixel: bool = True, ablation: str | None = None,
+                 device: str | torch.device = "cpu", interval_us: int | None = None):
+        if ablation not in ABLATIONS:
+            raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
+        if nms not in NMS_MODES:
+            raise FedetrError(f"unknown NMS mode {nms!r}; choose one of {NMS_MODES}")
+        if nms_size < 1 or (nms == "local" and nms_size % 2 == 0):
+            raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
+        if not 0.0 < threshold < 1.0:
+            raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
+        self.device = torch.device(device)
+        self.model = (model if isinstance(model, FeDeTr) else load_model(model, device=self.device)).to(self.device)
+        self.model.eval()
+        self.threshold, self.nms, self.nms_size, self.subpixel = threshold, nms, nms_size, subpixel
+        self.ablation = ablation
+        self.interval_us = interval_us
+
+    def _inputs(self, interval: FrameInterval, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+        cfg = self.model.config
+        if interval.frame is None or self.ablation == "events-only":
+            frame = np.zeros((height, width), dtype=np.float32)
+        else:
+            frame = np.asarray(interval.frame, dtype=np.float32) / cfg.frame_scale
+        if self.ablation == "frames-only":
+            voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
+        else:
+            voxel = voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
+                               height=height, width=width, convention=cfg.voxel_convention)
+        frame_t = torch.from_numpy(frame)[None, None].to(self.device)
+        return frame_t, torch.from_numpy(voxel)[None].to(self.device)
+
+    def heatmaps(self, recording: Recording, progress: bool = False) -> Iterator[Heatmaps]:
+        """Run the network over every interval of ``recording`` (state reset first); yield :class:`Heatmaps`."""
+        self.model.reset_state()
+        n = self.model.config.num_heatmaps
+        intervals = recording.intervals(self.interval_us)
+        total = len(recording.frames) - 1 if recording.frames is not None and len(recording.frames) >= 2 else None
+        for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
+            frame, voxel = self._inputs(interval, recording.height, recording.width)
+            with torch.inference_mode():
+                logits = self.model(frame, voxel)[0]
+            yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index)
+
+    def keypoints(self, heatmaps: Heatmaps) -> list[Keypoints]:
+        """The keypoints of every channel of one interval's heatmaps, oldest channel first."""
+        logits = heatmaps.logits
+        mask = nms_mask(logits, self.threshold, self.nms, self.nms_size)
+        out = []
+        for k in range(logits.shape[0]):
+            ys, xs = torch.nonzero(mask[k], as_tuple=True)
+            score = torch.sigmoid(logits[k, ys, xs])
+            fy, fx = ys.float(), xs.float()
+            if self.subpixel and len(ys):
+                dy, dx = refine_subpixel(logits[k], ys, xs)
+                fy, fx = fy + dy, fx + dx
+            count = len(ys)
+            out.append(Keypoints(x=fx.cpu().numpy().astype(np.float32), y=fy.cpu().numpy().astype(np.float32),
+                                 t=np.full(count, heatmaps.t_us[k], dtype=np.int64),
+                                 score=score.cpu().numpy().astype(np.float32),
+                                 channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
+                                 interval=heatmaps.interval))
+        return out
+
+    def detect(self, recording: Recording, progress: bool = False) -> Iterator[Keypoints]:
+        """Yield :class:`Keypoints` for every heatmap instant of ``recording`` in time order."""
+        for hm in self.heatmaps(recording, progress):
+            yield from self.keypoints(hm)
