@@ -256,3 +256,52 @@ def test_existing_ec_folder_is_not_overwritten(tmp_path):
     with pytest.raises(FedetrError, match="already exists"):
         write_recording(make_recording(), tmp_path / "seq")
     assert [p.name for p in (tmp_path / "seq").iterdir()] == ["keep.txt"]
+
+
+@needs_shared
+@pytest.mark.parametrize("damage", ["flip", "zeros"])
+def test_corrupt_aedat4_packet_fails_instead_of_hanging(tmp_path, damage):
+    """dv-processing spins forever on these two files; our container check rejects them first.
+
+    Run in a subprocess with a timeout so that a regression fails the test rather than hanging CI."""
+    import subprocess
+    import sys
+
+    data = bytearray(DVXPLORER_AEDAT4.read_bytes())
+    if damage == "flip":
+        for i in range(400_000, 400_100):
+            data[i] ^= 0x5A
+    else:
+        data[300_000:310_000] = bytes(10_000)
+    p = tmp_path / f"{damage}.aedat4"
+    p.write_bytes(bytes(data))
+    code = ("import sys\nfrom fedetr.io import read_recording\nfrom fedetr.errors import CorruptFileError\n"
+            "try:\n    read_recording(sys.argv[1])\nexcept CorruptFileError as e:\n    print(e)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert str(p) in proc.stdout and "corrupt LZ4 frame" in proc.stdout
+
+
+def test_container_check_accepts_every_dv_compression(tmp_path):
+    import dv_processing as dv
+
+    from fedetr.io.aedat4 import check_container
+
+    for comp in (dv.CompressionType.LZ4, dv.CompressionType.LZ4_HIGH, dv.CompressionType.ZSTD,
+                 dv.CompressionType.NONE):
+        cfg = dv.io.MonoCameraWriter.Config("c", comp)
+        cfg.addEventStream((64, 48))
+        cfg.addFrameStream((64, 48))
+        path = tmp_path / f"{comp.name}.aedat4"
+        writer = dv.io.MonoCameraWriter(str(path), cfg)
+        store = dv.EventStore()
+        for i in range(70_000):  # > 64 KiB of events: several linked LZ4 blocks
+            store.push_back(1000 + 2 * i, i % 64, (i // 64) % 48, bool(i % 2))
+        writer.writeEvents(store)
+        img = (np.arange(64 * 48).reshape(48, 64) % 251).astype(np.uint8)
+        for k in range(3):
+            writer.writeFrame(dv.Frame(1000 + 1000 * k, 100, 0, 0, img, dv.FrameSource.SENSOR))
+        del writer
+        check_container(path)
+        rec = read_recording(path)
+        assert len(rec.events) == 70_000 and len(rec.frames) == 3
