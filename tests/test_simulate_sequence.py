@@ -31,7 +31,7 @@ def test_ground_truth_warp_reproduces_later_frames():
     ys, xs = np.mgrid[0:SIZE[1], 0:SIZE[0]]
     pts = np.stack([xs, ys, np.ones_like(xs)], -1).reshape(-1, 3).astype(float)
     checked = 0
-    for i, j in [(0, 3), (2, 9), (5, 11)]:
+    for i, j in [(0, 8), (3, 11), (1, 11)]:
         H = rec.homographies.between(f.exposure_end_us[i], f.exposure_end_us[j])
         warped = cv2.warpPerspective(f.images[i], H, SIZE, flags=cv2.INTER_LINEAR)
         src = pts @ np.linalg.inv(H).T
@@ -79,7 +79,7 @@ def test_recording_covers_all_times_and_is_valid():
     assert hom.t_us[0] == 0 and hom.t_us[-1] == 250_000
     assert np.all(np.isin(fr.exposure_start_us, hom.t_us)) and np.all(np.isin(fr.exposure_end_us, hom.t_us))
     assert rec.events["t"].min() >= 0 and rec.events["t"].max() <= 250_000
-    assert rec.metadata["condition"] == "normal" and rec.metadata["event_params"]["threshold_on"] == 0.25
+    assert rec.metadata["condition"] == "normal" and rec.metadata["event_params"]["threshold_on"] == 0.3
     with pytest.raises(ConfigError, match="unknown condition"):
         simulate_recording("foggy", "checkerboard", 0.1, size=SIZE)
     with pytest.raises(ConfigError, match="shorter than one frame"):

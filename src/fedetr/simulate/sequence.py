@@ -11,7 +11,7 @@ Conditions (:data:`CONDITIONS`) reproduce the Extreme Corner situations: ``norma
 ``overexposure`` (frame gain x8: the frame clips, events are unaffected since they see log
 intensity); ``dark`` (1 % light: few photo-electrons, read noise, high gain; slower photoreceptor
 and more shot noise on the event side); ``hdr`` (illumination over 4 decades across the plane);
-``blur`` (100 ms frames, 80 ms exposure, 1.5x faster motion).
+``blur`` (100 ms frames, 80 ms exposure, twice as fast motion: the reference generator's speed).
 """
 
 from __future__ import annotations
@@ -57,19 +57,23 @@ class Condition:
     max_flow_px: float = 1.0
 
 
-DAVIS_EVENTS = EventParams(threshold_on=0.25, threshold_off=0.25, threshold_sigma=0.03, refractory_us=100.0,
+DAVIS_EVENTS = EventParams(threshold_on=0.3, threshold_off=0.3, threshold_sigma=0.03, refractory_us=100.0,
                            leak_hz=0.05, shot_hz=0.1, hot_pixel_fraction=1e-4, hot_pixel_hz=100.0)
-"""A DAVIS346-like event camera in good light."""
+"""A DAVIS346-like event camera in good light (thresholds in the middle of the release's training range)."""
+
+HANDHELD = MotionParams(speed_scale=0.5)
+"""Half the reference generator's speed: a median image speed of about 150 px/s at 346x260."""
 
 CONDITIONS = {
-    "normal": Condition("normal", 0.8, 0.0, FrameParams(exposure_us=5_000), DAVIS_EVENTS),
-    "overexposure": Condition("overexposure", 0.8, 0.0, FrameParams(exposure_us=5_000, gain=8.0), DAVIS_EVENTS),
+    "normal": Condition("normal", 0.8, 0.0, FrameParams(exposure_us=5_000), DAVIS_EVENTS, HANDHELD),
+    "overexposure": Condition("overexposure", 0.8, 0.0, FrameParams(exposure_us=5_000, gain=8.0), DAVIS_EVENTS,
+                              HANDHELD),
     "dark": Condition("dark", 0.01, 0.0,
                       FrameParams(exposure_us=20_000, gain=60.0, electrons_at_white=20_000.0, read_noise_e=3.0),
-                      replace(DAVIS_EVENTS, cutoff_hz=300.0, shot_hz=1.0)),
-    "hdr": Condition("hdr", 1.0, 4.0, FrameParams(exposure_us=5_000), DAVIS_EVENTS),
+                      replace(DAVIS_EVENTS, cutoff_hz=300.0, shot_hz=1.0), HANDHELD),
+    "hdr": Condition("hdr", 1.0, 4.0, FrameParams(exposure_us=5_000), DAVIS_EVENTS, HANDHELD),
     "blur": Condition("blur", 0.8, 0.0, FrameParams(frame_interval_us=100_000, exposure_us=80_000), DAVIS_EVENTS,
-                      MotionParams(speed_scale=1.5)),
+                      MotionParams()),
 }
 """The synthetic Extreme Corner conditions (plus ``normal``)."""
 
