@@ -141,12 +141,16 @@ def _candidates(kx, ky, kt, px, py, tt, head, nxt, radius, window, best_j, fill,
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_batch(kx, ky, kt, ks, out_id,
+def _track_batch(kx, ky, kt, ks, out_id, out_x, out_y,
                  tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
-                 radius, window, one_to_one, predict, birth, alpha, head, nxt):  # pragma: no cover
+                 radius, window, one_to_one, predict, birth, tau_p, tau_v, head, nxt):  # pragma: no cover
     """Associate one batch of keypoints (one time stamp) with the live tracks, in place.
 
-    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores; ``out_id`` receives the id (-1: dropped).
+    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores; ``out_id`` receives the id (-1: dropped),
+    ``out_x, out_y`` the emitted position (the filtered one for the keypoint updating a track).
+    Track state follows an alpha-beta filter whose gains depend on the time since the last
+    detection: ``1 - exp(-dt / tau)`` with time constants ``tau_p`` (position; 0: raw detections)
+    and ``tau_v`` (velocity), so sparse detections are trusted more than dense ones.
     Tracks (first ``n_live`` entries): last position, time, velocity (px/µs), id, observation count.
     Returns ``(n_live, next_id)``. The track arrays must hold ``n_live + len(kx)`` entries.
     """
@@ -221,13 +225,18 @@ def _track_batch(kx, ky, kt, ks, out_id,
         if k < 0:
             continue
         dt = float(kt[k] - tt[j])
-        vx = (kx[k] - tx[j]) / dt
-        vy = (ky[k] - ty[j]) / dt
-        if tn[j] == 1:
-            tvx[j] = vx; tvy[j] = vy
-        else:
-            tvx[j] += alpha * (vx - tvx[j]); tvy[j] += alpha * (vy - tvy[j])
-        tx[j] = kx[k]; ty[j] = ky[k]; tt[j] = kt[k]; tn[j] += 1
+        if tn[j] == 1:  # second observation: velocity from the two, position as detected
+            tvx[j] = (kx[k] - tx[j]) / dt; tvy[j] = (ky[k] - ty[j]) / dt
+            tx[j] = kx[k]; ty[j] = ky[k]
+        else:  # alpha-beta update around the constant-velocity prediction
+            gain_p = 1.0 - np.exp(-dt / tau_p) if tau_p > 0 else 1.0
+            gain_v = 1.0 - np.exp(-dt / tau_v) if tau_v > 0 else 1.0
+            rx = kx[k] - (tx[j] + tvx[j] * dt)
+            ry = ky[k] - (ty[j] + tvy[j] * dt)
+            tx[j] += tvx[j] * dt + gain_p * rx; ty[j] += tvy[j] * dt + gain_p * ry
+            tvx[j] += gain_v * rx / dt; tvy[j] += gain_v * ry / dt
+        out_x[k] = tx[j]; out_y[k] = ty[j]
+        tt[j] = kt[k]; tn[j] += 1
     for k in range(nk):
         if match[k] >= 0:
             continue
@@ -243,8 +252,9 @@ def _track_batch(kx, ky, kt, ks, out_id,
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_batches(kx, ky, kt, ks, out_id, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
-                   radius, window, one_to_one, predict, birth, alpha, head, nxt):  # pragma: no cover
+def _track_batches(kx, ky, kt, ks, out_id, out_x, out_y, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn,
+                   n_live, next_id, radius, window, one_to_one, predict, birth, tau_p, tau_v,
+                   head, nxt):  # pragma: no cover
     """Run :func:`_track_batch` over batches ``b, b+1, ...`` while the track arrays have room.
 
     Returns ``(next batch, n_live, next_id)``; the caller grows the arrays and calls again.
@@ -256,18 +266,21 @@ def _track_batches(kx, ky, kt, ks, out_id, starts, ends, b, tx, ty, tt, tvx, tvy
         if n_live + (hi - lo) > cap:
             break
         n_live, next_id = _track_batch(kx[lo:hi], ky[lo:hi], kt[lo:hi], ks[lo:hi], out_id[lo:hi],
-                                       tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
-                                       radius, window, one_to_one, predict, birth, alpha, head, nxt)
+                                       out_x[lo:hi], out_y[lo:hi], tx, ty, tt, tvx, tvy, tid, tn, n_live,
+                                       next_id, radius, window, one_to_one, predict, birth, tau_p, tau_v,
+                                       head, nxt)
         b += 1
     return b, n_live, next_id
 
 
 # --------------------------------------------------------------------------- the tracker
 _MODE_DEFAULTS = {
-    # radius px, window µs, one-to-one, constant-velocity prediction, keep score, birth score
-    "paper": dict(radius_px=4.0, window_us=12_000, one_to_one=False, predict=False, keep_score=0.0, birth_score=0.0),
-    "release": dict(radius_px=5.0, window_us=25_091, one_to_one=False, predict=False, keep_score=0.0, birth_score=0.0),
-    "fedetr": dict(radius_px=3.0, window_us=60_000, one_to_one=True, predict=True, keep_score=0.0, birth_score=0.0),
+    "paper": dict(radius_px=4.0, window_us=12_000, one_to_one=False, predict=False, keep_score=0.0,
+                  birth_score=0.0, smoothing_us=0.0),
+    "release": dict(radius_px=5.0, window_us=25_091, one_to_one=False, predict=False, keep_score=0.0,
+                    birth_score=0.0, smoothing_us=0.0),
+    "fedetr": dict(radius_px=3.0, window_us=60_000, one_to_one=True, predict=True, keep_score=0.0,
+                   birth_score=0.0, smoothing_us=8_000.0),
 }
 
 
@@ -284,25 +297,32 @@ class Tracker:
         keep_score: keypoints scoring below this are ignored.
         birth_score: unmatched keypoints scoring below this do not start tracks (they may only
             continue one); must be >= ``keep_score``.
-        velocity_smoothing: weight of a new velocity measurement in the exponential average.
+        smoothing_us: time constant (µs) of the emitted position's alpha-beta filter: detection
+            noise is averaged along the predicted motion over about this long; 0 emits the raw
+            detections. The gain of a detection ``dt`` after the last is ``1 - exp(-dt / tau)``.
+        velocity_smoothing_us: time constant (µs) of the velocity estimate used for prediction.
 
     ``"release"`` accepts only ``radius_px`` and ``window_us``.
     """
 
     def __init__(self, mode: str = "fedetr", *, radius_px: float | None = None, window_us: int | None = None,
                  one_to_one: bool | None = None, predict: bool | None = None, keep_score: float | None = None,
-                 birth_score: float | None = None, velocity_smoothing: float = 0.3):
+                 birth_score: float | None = None, smoothing_us: float | None = None,
+                 velocity_smoothing_us: float = 20_000.0):
         if mode not in MODES:
             raise ConfigError(f"unknown tracker mode {mode!r}; choose one of {', '.join(MODES)}")
         given = dict(radius_px=radius_px, window_us=window_us, one_to_one=one_to_one, predict=predict,
-                     keep_score=keep_score, birth_score=birth_score)
+                     keep_score=keep_score, birth_score=birth_score, smoothing_us=smoothing_us)
         if mode == "release":
-            extra = [k for k in ("one_to_one", "predict", "keep_score", "birth_score") if given[k] is not None]
+            extra = [k for k in ("one_to_one", "predict", "keep_score", "birth_score", "smoothing_us")
+                     if given[k] is not None]
             if extra:
                 raise ConfigError(f"the release tracker has no option {', '.join(extra)}")
         cfg = {k: (v if given[k] is None else given[k]) for k, v in _MODE_DEFAULTS[mode].items()}
         if cfg["radius_px"] <= 0 or cfg["window_us"] <= 0:
             raise ConfigError("tracker radius_px and window_us must be positive")
+        if cfg["smoothing_us"] < 0 or velocity_smoothing_us < 0:
+            raise ConfigError("smoothing time constants must be >= 0")
         if cfg["birth_score"] < cfg["keep_score"]:
             raise ConfigError("birth_score must be >= keep_score")
         self.mode = mode
@@ -313,7 +333,8 @@ class Tracker:
         self.predict = bool(cfg["predict"])
         self.keep_score = float(cfg["keep_score"])
         self.birth_score = float(cfg["birth_score"])
-        self.velocity_smoothing = float(velocity_smoothing)
+        self.smoothing_us = float(cfg["smoothing_us"])
+        self.velocity_smoothing_us = float(velocity_smoothing_us)
         self.next_id = 0
         self._n_live = 0
         self._alloc(256)
@@ -359,18 +380,19 @@ class Tracker:
         starts = np.concatenate(([0], bounds))
         ends = np.concatenate((bounds, [len(t)]))
         ids = np.empty(len(t), np.int64)
+        ox, oy = x.copy(), y.copy()
         b = 0
         while b < len(starts):
             need = self._n_live + int(ends[b] - starts[b])
             if need > len(self._state[0]):
                 self._alloc(2 * need)
             b, self._n_live, self.next_id = _track_batches(
-                x, y, t, s, ids, starts, ends, b, *self._state, self._n_live, self.next_id,
+                x, y, t, s, ids, ox, oy, starts, ends, b, *self._state, self._n_live, self.next_id,
                 self.radius_px, self.window_us, self.one_to_one, self.predict, self.birth_score,
-                self.velocity_smoothing, self._head, self._nxt)
+                self.smoothing_us, self.velocity_smoothing_us, self._head, self._nxt)
         ok = ids >= 0
         rows = np.empty(int(ok.sum()), TRACK_DTYPE)
-        rows["x"], rows["y"], rows["t"], rows["id"] = x[ok], y[ok], t[ok], ids[ok]
+        rows["x"], rows["y"], rows["t"], rows["id"] = ox[ok], oy[ok], t[ok], ids[ok]
         return rows
 
     def _update_release(self, x, y, t) -> np.ndarray:
