@@ -13,8 +13,9 @@ Either way each event adds exactly its polarity (+1 or -1) in total, so the grid
 sum of the polarities of the events used. Events outside ``[t_start, t_end)`` are ignored.
 
 Why hand-written: common implementations get this wrong (tonic's bool polarity counts every event
-as positive and its scaling drops weight in the last bin), and a compiled loop is 5x faster than a
-numpy ``bincount`` formulation.
+as positive and its scaling drops weight in the last bin), and a compiled single pass (float64
+sums, bin-major so that time-sorted events touch two bin planes at a time) is several times faster
+than a numpy ``bincount`` formulation (``benchmarks/bench_voxel.py``).
 """
 
 from __future__ import annotations
@@ -29,8 +30,12 @@ CONVENTIONS = ("paper", "released")
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate(t, x, y, p, t_start, t_end, bins, height, width, released, out):  # pragma: no cover - compiled
-    duration = float(t_end - t_start)
+def _accumulate_released(t, x, y, p, t_start, t_end, bins, height, width, out):  # pragma: no cover - compiled
+    # One pass over time-sorted events; out is [bins, height * width] float64, so consecutive
+    # events hit the same two bin planes (cache friendly). The scale is computed once: a multiply
+    # per event instead of a divide (results differ from (t - t0) * bins / duration by <= 1 ulp).
+    scale = bins / float(t_end - t_start)
+    last = bins - 1
     for i in range(t.shape[0]):
         ti = t[i]
         if ti < t_start or ti >= t_end:
@@ -39,21 +44,37 @@ def _accumulate(t, x, y, p, t_start, t_end, bins, height, width, released, out):
         yi = np.int64(y[i])
         if xi >= width or yi >= height:
             continue
+        ts = (ti - t_start) * scale - 0.5            # in [-0.5, bins - 0.5)
+        left = np.int64(ts + 1.0) - 1                # floor, since ts > -1
+        if left < 0:
+            left = 0
+        right = min(left + 1, last)
+        wl = max(0.0, 1.0 - abs(left - ts))
         pol = float(p[i])
-        if released:
-            ts = (ti - t_start) * bins / duration - 0.5
-            left = np.int64(np.floor(ts))
-            if left < 0:
-                left = 0
-            if left > bins - 1:
-                left = bins - 1
-            right = min(left + 1, bins - 1)
-            wl = max(0.0, 1.0 - abs(left - ts))
-        else:
-            ts = (ti - t_start) * (bins - 1) / duration
-            left = np.int64(np.floor(ts))
-            right = min(left + 1, bins - 1)
-            wl = 1.0 - (ts - left)
+        base = yi * width + xi
+        out[left, base] += pol * wl
+        out[right, base] += pol * (1.0 - wl)
+
+
+@numba.njit(cache=True, nogil=True)
+def _accumulate_paper(t, x, y, p, t_start, t_end, bins, height, width, out):  # pragma: no cover - compiled
+    scale = (bins - 1) / float(t_end - t_start)
+    last = bins - 1
+    for i in range(t.shape[0]):
+        ti = t[i]
+        if ti < t_start or ti >= t_end:
+            continue
+        xi = np.int64(x[i])
+        yi = np.int64(y[i])
+        if xi >= width or yi >= height:
+            continue
+        ts = (ti - t_start) * scale                  # in [0, bins - 1)
+        left = np.int64(ts)                          # floor, since ts >= 0
+        if left > last:                              # rounding at t just below t_end
+            left = last
+        right = min(left + 1, last)
+        wl = 1.0 - (ts - left)
+        pol = float(p[i])
         base = yi * width + xi
         out[left, base] += pol * wl
         out[right, base] += pol * (1.0 - wl)
@@ -85,8 +106,9 @@ def voxel_grid(events: np.ndarray, t_start: int, t_end: int, bins: int = 10, *, 
     _check(t_start, t_end, bins, convention)
     out = np.zeros((bins, height * width), dtype=np.float64)
     if len(events):
-        _accumulate(events["t"], events["x"], events["y"], events["p"], np.int64(t_start), np.int64(t_end),
-                    bins, height, width, convention == "released", out)
+        kernel = _accumulate_released if convention == "released" else _accumulate_paper
+        kernel(events["t"], events["x"], events["y"], events["p"], np.int64(t_start), np.int64(t_end),
+               bins, height, width, out)
     return out.reshape(bins, height, width).astype(np.float32)
 
 

@@ -1,0 +1,152 @@
+"""Voxel grid (paper Eq. 1 and the released bin-centred variant) against a slow reference loop."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from fedetr.errors import EmptyWindowError, FedetrError
+from fedetr.events import voxel_grid, voxel_grid_torch
+from fedetr.recording import make_events
+
+
+def reference(events, t0, t1, bins, h, w, convention):
+    """Straight from the definitions (spec/network.md (b)), one event at a time, in float64."""
+    out = np.zeros((bins, h, w))
+    dt = t1 - t0
+    for t, x, y, p in zip(events["t"].tolist(), events["x"].tolist(), events["y"].tolist(), events["p"].tolist()):
+        if not (t0 <= t < t1) or x >= w or y >= h:
+            continue
+        if convention == "released":
+            ts = (t - t0) * bins / dt - 0.5
+            left = min(max(math.floor(ts), 0), bins - 1)
+            right = min(left + 1, bins - 1)
+            wl = max(0.0, 1.0 - abs(left - ts))
+            wr = 1.0 - wl
+        else:
+            ts = (t - t0) / dt * (bins - 1)
+            left = math.floor(ts)
+            right = min(left + 1, bins - 1)
+            wl = 1.0 - (ts - left)
+            wr = ts - left
+        out[left, y, x] += p * wl
+        out[right, y, x] += p * wr
+    return out
+
+
+def _random_events(n, t0, t1, w, h, seed=0, margin=0):
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.integers(t0 - margin, t1 + margin, n))
+    return make_events(t, rng.integers(0, w, n), rng.integers(0, h, n), rng.integers(0, 2, n))
+
+
+@pytest.mark.parametrize("convention", ["released", "paper"])
+@pytest.mark.parametrize("bins", [2, 5, 10])
+def test_matches_reference_loop(convention, bins):
+    w, h, t0, t1 = 23, 17, 1_000_000, 1_025_091
+    ev = _random_events(20_000, t0, t1, w, h, seed=bins, margin=3000)  # includes events outside
+    got = voxel_grid(ev, t0, t1, bins, height=h, width=w, convention=convention)
+    assert got.dtype == np.float32 and got.shape == (bins, h, w)
+    np.testing.assert_allclose(got, reference(ev, t0, t1, bins, h, w, convention), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("convention", ["released", "paper"])
+def test_total_weight_is_the_polarity_sum(convention):
+    t0, t1 = 0, 10_000
+    ev = _random_events(50_000, t0, t1, 40, 30, seed=1, margin=500)
+    inside = ev[(ev["t"] >= t0) & (ev["t"] < t1)]
+    grid = voxel_grid(ev, t0, t1, 10, height=30, width=40, convention=convention)
+    assert grid.sum(dtype=np.float64) == pytest.approx(int(inside["p"].sum()), abs=1e-3)
+    # positive and negative events separately: each contributes exactly +-1
+    pos = inside[inside["p"] > 0]
+    assert voxel_grid(pos, t0, t1, 10, height=30, width=40, convention=convention).sum(dtype=np.float64) \
+        == pytest.approx(len(pos), abs=1e-3)
+
+
+def _one(t, p=1, x=1, y=2):
+    return make_events([t], [x], [y], [1 if p > 0 else 0])
+
+
+def test_edge_bins_released():
+    t0, t1, bins = 0, 1000, 10  # bin width 100 µs; bin k centred at 100 k + 50
+    g = lambda t: voxel_grid(_one(t), t0, t1, bins, height=4, width=4, convention="released")[:, 2, 1]
+    # first half bin: t* = -0.5 at t0 -> l = 0, w_l = 1 - 0.5 = 0.5, and 0.5 goes to bin 1
+    np.testing.assert_allclose(g(0)[:2], [0.5, 0.5], atol=1e-6)
+    np.testing.assert_allclose(g(25)[:2], [0.75, 0.25], atol=1e-6)
+    np.testing.assert_allclose(g(50)[:2], [1.0, 0.0], atol=1e-6)   # bin centre
+    np.testing.assert_allclose(g(100)[:2], [0.5, 0.5], atol=1e-6)  # between centres
+    # last half bin: l = r = 9, the whole weight in bin 9
+    for t in (950, 975, 999):
+        v = g(t)
+        assert v[9] == pytest.approx(1.0) and np.abs(v[:9]).sum() == 0
+    v = g(925)
+    np.testing.assert_allclose(v[8:], [0.25, 0.75], atol=1e-6)
+    assert g(1000).sum() == 0  # t = t_end is excluded
+    assert g(-1).sum() == 0    # before t_start is excluded
+
+
+def test_edge_bins_paper():
+    t0, t1, bins = 0, 900, 10  # t* = t / 100
+    g = lambda t: voxel_grid(_one(t, p=-1), t0, t1, bins, height=4, width=4, convention="paper")[:, 2, 1]
+    np.testing.assert_allclose(g(0)[:2], [-1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(g(150)[1:3], [-0.5, -0.5], atol=1e-6)
+    np.testing.assert_allclose(g(875)[8:], [-0.25, -0.75], atol=1e-6)
+    assert g(899).sum() == pytest.approx(-1.0)
+    assert g(900).sum() == 0  # t = t_end excluded
+
+
+def test_negative_polarity_is_negative():
+    """tonic's bug: bool polarity counted as +1 for every event."""
+    ev = make_events([10, 20], [0, 0], [0, 0], [0, 0])  # two OFF events
+    grid = voxel_grid(ev, 0, 100, 5, height=1, width=1)
+    assert grid.sum() == pytest.approx(-2.0) and (grid <= 0).all()
+
+
+def test_coordinates_outside_grid_are_ignored():
+    ev = make_events([10, 20, 30], [0, 5, 1], [0, 0, 9], [1, 1, 1])
+    grid = voxel_grid(ev, 0, 100, 4, height=3, width=3)
+    assert grid.sum() == pytest.approx(1.0)
+
+
+def test_empty_input():
+    ev = make_events([], [], [], [])
+    grid = voxel_grid(ev, 0, 100, 10, height=5, width=7)
+    assert grid.shape == (10, 5, 7) and grid.dtype == np.float32 and not grid.any()
+    none_inside = make_events([500], [1], [1], [1])
+    assert not voxel_grid(none_inside, 0, 100, 10, height=5, width=7).any()
+    t = torch.zeros(0, dtype=torch.int64)
+    out = voxel_grid_torch(t, t, t, t, 0, 100, 10, height=5, width=7)
+    assert out.shape == (10, 5, 7) and out.dtype == torch.float32 and not out.any()
+
+
+def test_invalid_arguments():
+    ev = make_events([1], [0], [0], [1])
+    with pytest.raises(EmptyWindowError, match="empty time window"):
+        voxel_grid(ev, 100, 100, height=2, width=2)
+    with pytest.raises(FedetrError, match="at least 2 bins"):
+        voxel_grid(ev, 0, 100, 1, height=2, width=2)
+    with pytest.raises(FedetrError, match="unknown voxel convention"):
+        voxel_grid(ev, 0, 100, height=2, width=2, convention="tonic")
+
+
+@pytest.mark.parametrize("convention", ["released", "paper"])
+def test_torch_equals_numpy(convention):
+    w, h, t0, t1 = 31, 19, 5_000, 30_000
+    ev = _random_events(30_000, t0, t1, w, h, seed=7, margin=2000)
+    ref = voxel_grid(ev, t0, t1, 10, height=h, width=w, convention=convention)
+    tt = lambda f: torch.from_numpy(np.ascontiguousarray(ev[f]).astype(np.int64))
+    out = voxel_grid_torch(tt("t"), tt("x"), tt("y"), tt("p"), t0, t1, 10, height=h, width=w,
+                           convention=convention)
+    assert out.dtype == torch.float32 and out.shape == (10, h, w)
+    np.testing.assert_allclose(out.numpy(), ref, atol=1e-5, rtol=0)
+
+
+def test_large_window_and_absolute_times():
+    """Absolute camera clocks (~1.6e15 µs) keep full precision: times are made relative in int64."""
+    t0 = 1_605_537_493_718_345
+    ev = _random_events(5000, t0, t0 + 25_000, 8, 8, seed=3)
+    ref = reference(ev, t0, t0 + 25_000, 10, 8, 8, "released")
+    np.testing.assert_allclose(voxel_grid(ev, t0, t0 + 25_000, 10, height=8, width=8), ref, atol=1e-5)
