@@ -1,0 +1,116 @@
+"""``fedetr demo``: FE-DeTr against a frame-only tracker where frames fail, with no data or weights file.
+
+Simulates short Dark, Overexposure and Blur sequences of a moving planar target (with ground-truth
+homographies), tracks keypoints with FE-DeTr (the shipped weights, or ``--weights``) and with
+Shi-Tomasi + Lucas-Kanade, and writes into ``--out``:
+
+* ``results.md``: the comparison table (δt-homography RPE and RFM, Track Time, ground-truth error),
+  also printed;
+* ``demo_<condition>.mp4``: H.264 video per condition, frame + events in colour + keypoints and
+  track tails, one panel per method side by side;
+* ``trajectories.png``: the longest tracks of each method with their true paths (dashed).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "Simulate Dark/Overexposure/Blur sequences, compare FE-DeTr with Shi-Tomasi+LK, write videos and a table."
+
+CONDITIONS = ("dark", "overexposure", "blur")
+"""Simulated conditions, in the order they are run and reported."""
+
+CONDITION_LABELS = {"dark": "Dark", "overexposure": "Overexposure", "blur": "Blur"}
+
+PATTERN = "polygons"
+"""The simulated planar target (a procedural pattern: corners everywhere, like printed targets)."""
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, e.g. 240x180, got {text!r}") from None
+    if w < 32 or h < 32:
+        raise argparse.ArgumentTypeError(f"size must be at least 32x32, got {text!r}")
+    return w, h
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("fedetr_demo"), metavar="DIR",
+                        help="output folder (default: ./fedetr_demo)")
+    parser.add_argument("--weights", type=Path, default=None, metavar="PATH",
+                        help="FE-DeTr checkpoint: ours or the authors' released .ckpt (default: the shipped weights)")
+    parser.add_argument("--duration", type=_positive, default=1.5, metavar="S",
+                        help="seconds simulated per condition (default: 1.5)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="simulation seed (default: 0)")
+    # hidden: small sizes for smoke tests
+    parser.add_argument("--size", type=_size, default=(240, 180), help=argparse.SUPPRESS)
+    parser.add_argument("--scale", type=int, default=None, help=argparse.SUPPRESS)
+
+
+def _video_fps(frame_interval_us: float) -> float:
+    """Quarter real-time speed (slow motion, so tracks can be followed), 4..30 fps."""
+    return float(min(max(0.25e6 / frame_interval_us, 4.0), 30.0))
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from fedetr import harness, viz
+    from fedetr.atomic import atomic_output
+    from fedetr.nn.checkpoint import load_model
+    from fedetr.simulate import simulate_recording
+
+    load_model(args.weights)  # fail before any work: no shipped weights, or a bad --weights file
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    scale = args.scale or (2 if args.size[0] <= 320 else 1)
+    methods = {"FE-DeTr": "fedetr", "Shi-Tomasi+LK": "shitomasi-lk"}
+    results = {"interval_us": harness.BENCHMARK_INTERVAL_US, "methods": list(methods), "conditions": {}}
+    scenes, written = [], []
+    for cond in CONDITIONS:
+        label = CONDITION_LABELS[cond]
+        rec = simulate_recording(cond, PATTERN, args.duration, seed=args.seed, size=args.size, progress=True)
+        tracks, per_method = {}, {}
+        for display, name in methods.items():
+            t0 = time.perf_counter()
+            with tqdm(total=len(rec.frames), desc=f"{label}: {display}", unit="frame", leave=False,
+                      file=sys.stderr) as bar:
+                tracks[display] = harness.run_method(name, rec, weights=args.weights, progress=bar.update)
+            seconds = time.perf_counter() - t0
+            per_method[display] = dict(harness.evaluate(tracks[display], rec, interval_us=results["interval_us"]),
+                                       seconds=seconds)
+        results["conditions"][label] = per_method
+        video = out / f"demo_{cond}.mp4"
+        fps = _video_fps(float(np.median(np.diff(rec.frames.exposure_end_us))))
+        viz.write_overlay_video(video, viz.overlay_frames(rec, tracks, scale=scale, label=label, progress=True), fps)
+        written.append(video)
+        scenes.append(viz.TrajectoryScene(label, tracks, rec.sensor_size, rec.homographies, rec.frames.images[0]))
+    written.append(viz.plot_trajectories(scenes, out / "trajectories.png",
+                                         title="Longest tracks per method; dashed: ground truth"))
+    table = harness.markdown_table(results)
+    weights = args.weights or "the shipped default weights"
+    header = (f"# fedetr demo\n\nPlanar target `{PATTERN}`, {args.size[0]}x{args.size[1]} px, {args.duration:g} s per "
+              f"condition, seed {args.seed}; FE-DeTr weights: {weights}.\n"
+              f"RPE (RFM): the released protocol's δt-homography reprojection error in px (ratio of failed "
+              f"matches); GT: error against the true homography.\n\n")
+    with atomic_output(out / "results.md") as tmp:
+        tmp.write_text(header + table, encoding="utf-8")
+    written.insert(0, out / "results.md")
+    print(table)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
