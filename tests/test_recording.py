@@ -1,0 +1,120 @@
+"""Recording: invariants, O(log n) slicing by views, detector-step windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import make_recording
+from fedetr.errors import EmptyWindowError, InvalidRecordingError
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, make_events
+
+
+def test_event_dtype_and_make_events():
+    assert EVENT_DTYPE.itemsize == 16 and EVENT_DTYPE["t"] == np.int64 and EVENT_DTYPE["p"] == np.int8
+    ev = make_events([1, 2, 3], [0, 1, 2], [3, 4, 5], [True, False, True])
+    np.testing.assert_array_equal(ev["p"], [1, -1, 1])
+    np.testing.assert_array_equal(make_events([1, 2], [0, 0], [0, 0], [-1, 1])["p"], [-1, 1])
+    np.testing.assert_array_equal(make_events([1, 2], [0, 0], [0, 0], [0, 1])["p"], [-1, 1])
+
+
+def test_events_between_is_a_view_found_by_binary_search(monkeypatch):
+    rec = make_recording(n_events=100_000)
+    t = rec.events["t"]
+    t0, t1 = int(t[1000]), int(t[90_000])
+    calls = []
+    real = np.searchsorted
+    monkeypatch.setattr(np, "searchsorted", lambda *a, **k: calls.append(1) or real(*a, **k))
+    part = rec.events_between(t0, t1)
+    assert calls  # binary search, not a mask over all events
+    assert np.shares_memory(part, rec.events) and part.base is not None
+    mask = (t >= t0) & (t < t1)
+    np.testing.assert_array_equal(part, rec.events[mask])
+    assert len(rec.events_between(t1, t0)) == 0
+
+
+def test_slice_keeps_every_stream_consistent():
+    rec = make_recording()
+    part = rec.slice(1_015_000, 1_035_000)
+    assert np.all((part.events["t"] >= 1_015_000) & (part.events["t"] < 1_035_000))
+    assert np.shares_memory(part.events, rec.events)
+    np.testing.assert_array_equal(part.frames.exposure_end_us, [1_020_000, 1_030_000])
+    assert np.all((part.imu["t"] >= 1_015_000) & (part.imu["t"] < 1_035_000))
+    # homographies keep one sample beyond each side, so interpolation inside stays exact
+    assert part.homographies.t_us[0] <= 1_015_000 and part.homographies.t_us[-1] >= 1_035_000
+    np.testing.assert_allclose(part.homographies.at(1_020_000), rec.homographies.at(1_020_000))
+    assert part.metadata == rec.metadata and part.metadata is not rec.metadata
+
+
+def test_intervals_with_frames_use_the_release_window():
+    """Window k: from the end of exposure k-1 to the end of exposure k, paired with frame k."""
+    rec = make_recording(n_frames=5, frame_interval_us=10_000, exposure_us=3_000)
+    steps = list(rec.intervals())
+    assert [s.index for s in steps] == [1, 2, 3, 4]
+    ends = rec.frames.exposure_end_us
+    for s in steps:
+        assert s.t_start_us == ends[s.index - 1] and s.t_end_us == ends[s.index]
+        np.testing.assert_array_equal(s.frame, rec.frames.images[s.index])
+        np.testing.assert_array_equal(s.events, rec.events_between(s.t_start_us, s.t_end_us))
+        assert np.shares_memory(s.events, rec.events) or len(s.events) == 0
+    # consecutive windows tile time without gaps or overlaps
+    assert all(a.t_end_us == b.t_start_us for a, b in zip(steps, steps[1:]))
+    assert sum(len(s.events) for s in steps) == len(rec.events_between(ends[0], ends[-1]))
+
+
+def test_intervals_without_frames():
+    rec = make_recording(n_frames=0, n_events=3000, frame_interval_us=100_000)
+    steps = list(rec.intervals(interval_us=30_000))
+    t0 = int(rec.events["t"][0])
+    assert steps[0].t_start_us == t0 and all(s.frame is None for s in steps)
+    assert all(s.t_end_us - s.t_start_us == 30_000 for s in steps)
+    assert sum(len(s.events) for s in steps) == len(rec.events)
+    assert steps[-1].t_start_us <= rec.events["t"][-1] < steps[-1].t_end_us
+    default = list(rec.intervals())
+    assert default[0].t_end_us - default[0].t_start_us == 25_000
+
+
+def test_empty_recording():
+    rec = Recording(events=make_events([], [], [], []), sensor_size=(10, 10), metadata={"source": "e.h5"})
+    with pytest.raises(EmptyWindowError, match="e.h5"):
+        rec.t_start_us
+    with pytest.raises(EmptyWindowError):
+        list(rec.intervals())
+
+
+def _bad(**kw):
+    base = dict(events=make_events([1, 2], [0, 1], [0, 1], [1, 0]), sensor_size=(4, 4),
+                metadata={"source": "cam.aedat4"})
+    base.update(kw)
+    with pytest.raises(InvalidRecordingError) as info:
+        Recording(**base)
+    assert "cam.aedat4" in str(info.value)
+    return str(info.value)
+
+
+def test_validation_errors():
+    assert "not sorted" in _bad(events=make_events([2, 1], [0, 0], [0, 0], [1, 1]))
+    assert "outside the 4x4 sensor" in _bad(events=make_events([1], [4], [0], [1]))
+    assert "outside" in _bad(events=make_events([1], [0], [9], [1]))
+    ev = make_events([1], [0], [0], [1])
+    ev["p"] = 0
+    assert "polarities" in _bad(events=ev)
+    assert "dtype" in _bad(events=np.zeros(2, dtype=[("t", "<i8")]))
+    assert "sensor size" in _bad(sensor_size=(0, 4))
+    assert "frames have shape" in _bad(frames=Frames(np.zeros((2, 3, 4), np.uint8), [0, 10], [5, 15]))
+    assert "ends before it starts" in _bad(frames=Frames(np.zeros((1, 4, 4), np.uint8), [10], [5]))
+    assert "strictly increasing" in _bad(frames=Frames(np.zeros((2, 4, 4), np.uint8), [0, 0], [5, 5]))
+    assert "counts differ" in _bad(frames=Frames(np.zeros((2, 4, 4), np.uint8), [0], [5]))
+    imu = np.zeros(2, IMU_DTYPE)
+    imu["t"] = [5, 1]
+    assert "IMU" in _bad(imu=imu)
+
+
+def test_homographies_interpolate_and_compose():
+    t = np.array([0, 100, 200], np.int64)
+    H = np.tile(np.eye(3), (3, 1, 1))
+    H[:, 0, 2] = [0.0, 10.0, 20.0]
+    hom = Homographies(t, H)
+    assert hom.at(50)[0, 2] == pytest.approx(5.0)
+    assert hom.at([50, 150]).shape == (2, 3, 3)
+    assert hom.between(50, 150)[0, 2] == pytest.approx(10.0)
