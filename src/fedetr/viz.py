@@ -342,11 +342,11 @@ def _draw_scene_panel(ax, name: str, method_tracks, scene: TrajectoryScene, max_
     chosen = np.argsort(-life, kind="stable")[:max_tracks]
     for k, colour in zip(chosen, id_colours(index.ids[chosen]) / 255.0):
         xy = index.xy[k]
-        if scene.homographies is not None:
-            gt = ground_truth_path(xy[0], int(index.t[k][0]), index.t[k], scene.homographies)
-            ax.plot(gt[:, 0], gt[:, 1], "--", color="black", lw=0.8, alpha=0.7)
-        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1.2)
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1.5)
         ax.plot(xy[0, 0], xy[0, 1], "o", color=colour, ms=3)
+        if scene.homographies is not None:  # on top: where the track should have gone
+            gt = ground_truth_path(xy[0], int(index.t[k][0]), index.t[k], scene.homographies)
+            ax.plot(gt[:, 0], gt[:, 1], "--", color="black", lw=0.7, dashes=(2, 2))
     mean_life = float(life[chosen].mean()) / 1e6 if len(chosen) else 0.0
     label = f"{scene.label} " if scene.label else ""
     ax.set_title(f"{label}{name}: {len(index.ids)} tracks\nlongest {len(chosen)} live {mean_life:.2f} s on average",
@@ -365,7 +365,7 @@ def plot_trajectories(scenes: TrajectoryScene | Sequence[TrajectoryScene], path:
 
     The ``max_tracks`` longest-lived tracks of each method are drawn, each in its id colour, with a
     dot at its start. With ground-truth homographies (synthetic recordings) each drawn track's true
-    path from its first position is added as a dashed black line, so drift is visible at a glance.
+    path from its first position is drawn over it as a dashed black line, so drift shows at a glance.
 
     Args:
         scenes: one :class:`TrajectoryScene` or several (rows).
@@ -395,7 +395,7 @@ def plot_trajectories(scenes: TrajectoryScene | Sequence[TrajectoryScene], path:
         for ax in row[len(scene.tracks):]:
             ax.set_axis_off()
     if any(s.homographies is not None for s in scenes):
-        axes[0][0].plot([], [], "--", color="black", lw=0.8, label="ground truth")
+        axes[0][0].plot([], [], "--", color="black", lw=0.7, dashes=(2, 2), label="ground truth")
         axes[0][0].legend(fontsize=7, loc="lower right")
     if title:
         fig.suptitle(title, fontsize=10)
