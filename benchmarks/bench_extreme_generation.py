@@ -15,7 +15,6 @@ import os
 import tempfile
 import time
 from collections import defaultdict
-from pathlib import Path
 
 
 def main() -> None:
@@ -36,15 +35,9 @@ def main() -> None:
 
 
 def _render_times(spec) -> int:
-    from fedetr.simulate.camera import frame_windows
-    from fedetr.simulate.motion import random_trajectory
-    from fedetr.simulate.sequence import _seeds, condition
+    from fedetr.simulate.sequence import plan_recording
 
-    cond = condition(spec.condition)
-    duration = int(spec.duration_s * 1e6)
-    traj = random_trajectory(_seeds(spec.seed, spec.pattern)["motion"], spec.size, duration, cond.motion)
-    starts, ends = frame_windows(duration, cond.frames)
-    return len(traj.subframe_times(0, duration, cond.max_flow_px, include=[*starts, *ends]))
+    return len(plan_recording(spec.condition, spec.pattern, spec.duration_s, spec.seed, spec.size)[3])
 
 
 def run(generate_all: bool) -> None:

@@ -98,7 +98,7 @@ def test_leak_fires_on_events_at_its_rate():
     params = EventParams(threshold_sigma=0.0, leak_hz=20.0, refractory_us=0.0)
     sim, out = _run(params, np.repeat(img[None], len(times), 0), times, chunk=250)
     ev = np.concatenate(out)
-    assert np.all(ev["p"] == 1)
+    assert np.all(ev["p"] == 1) and np.all(np.diff(ev["t"]) >= 0)  # few events over long chunks: argsort path
     per_pixel = len(ev) / (W * H)
     assert 19 <= per_pixel <= 20  # one ON event per 1 / leak_hz seconds
 

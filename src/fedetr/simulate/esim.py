@@ -223,15 +223,33 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather(out_t, out_x, out_p, counts, events_t, events_x, events_y, events_p):  # pragma: no cover - compiled
+def _gather(out_t, out_x, out_p, counts, t0, span, events_t, events_x, events_y, events_p):  # pragma: no cover
+    """Flatten the per-row buffers into time order by a stable counting sort on ``t - t0``.
+
+    ``span`` is one more than the largest ``t - t0``, or 0 to keep the buffer order (the caller
+    sorts). Ties keep row-major order, so the result is deterministic; it is O(events + span),
+    several times faster than an argsort of the chunk.
+    """
+    if span > 0:
+        slot = np.zeros(span + 1, dtype=np.int64)
+        for y in range(out_t.shape[0]):
+            for j in range(counts[y]):
+                slot[out_t[y, j] - t0 + 1] += 1
+        for i in range(span):
+            slot[i + 1] += slot[i]
     i = 0
     for y in range(out_t.shape[0]):
         for j in range(counts[y]):
+            if span > 0:
+                d = out_t[y, j] - t0
+                i = slot[d]
+                slot[d] += 1
             events_t[i] = out_t[y, j]
             events_x[i] = out_x[y, j]
             events_y[i] = y
             events_p[i] = out_p[y, j]
-            i += 1
+            if span == 0:
+                i += 1
 
 
 class EventSimulator:
@@ -320,11 +338,17 @@ class EventSimulator:
             for k, v in saved.items():
                 setattr(self, k, v.copy())
             self._cap = 2 * int(counts.max())
-        events = np.empty(int(counts.sum()), dtype=EVENT_DTYPE)
-        _gather(out_t, out_x, out_p, counts, events["t"], events["x"], events["y"], events["p"])
+        n_events = int(counts.sum())
+        events = np.empty(n_events, dtype=EVENT_DTYPE)
+        span = int(times[-1] - self.t_us) + 1
+        counting = span <= 4 * n_events + 65_536  # else the histogram would dwarf the events
+        _gather(out_t, out_x, out_p, counts, np.int64(self.t_us), span if counting else 0,
+                events["t"], events["x"], events["y"], events["p"])
+        if not counting:
+            events = events[np.argsort(events["t"], kind="stable")]
         self.t_us = int(times[-1])
         self._step += len(times)
-        return events[np.argsort(events["t"], kind="stable")]
+        return events
 
     def _log(self, images: np.ndarray) -> np.ndarray:
         """``log(E + log_eps)`` of ``[K, H, W]`` float32 images (OpenCV's SIMD log: 3x faster than numpy's)."""

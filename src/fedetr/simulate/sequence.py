@@ -119,18 +119,12 @@ def simulate_recording(condition_name: str | Condition, pattern: str | Path, dur
     """
     cond = condition(condition_name)
     size = (int(size[0]), int(size[1]))
-    duration_us = int(round(float(duration_s) * 1e6))
     fparams, eparams = cond.frames, cond.events
     if not noise:
         fparams, eparams = fparams.noiseless(), eparams.noiseless()
-    if duration_us < fparams.frame_interval_us:
-        raise ConfigError(f"duration {duration_s} s is shorter than one frame interval "
-                          f"({fparams.frame_interval_us} µs)")
     seeds = _seeds(seed, pattern)
     irr = scene_irradiance(cond, pattern, seed, size)
-    traj = random_trajectory(seeds["motion"], size, duration_us, cond.motion)
-    starts, ends = frame_windows(duration_us, fparams)
-    times = traj.subframe_times(0, duration_us, cond.max_flow_px, include=np.concatenate([starts, ends]))
+    traj, starts, ends, times = plan_recording(cond, pattern, duration_s, seed, size)
     homographies = traj.homographies(times)
     sim = EventSimulator(size[0], size[1], eparams, seed=int(seeds["events"].generate_state(1)[0]))
     frame_rng = np.random.default_rng(seeds["frames"])
@@ -166,6 +160,25 @@ def simulate_recording(condition_name: str | Condition, pattern: str | Path, dur
     }
     return Recording(events=events, sensor_size=size, frames=Frames(images, starts, ends),
                      homographies=homographies, metadata=metadata)
+
+
+def plan_recording(condition_name: str | Condition, pattern: str | Path, duration_s: float, seed: int = 0,
+                   size: tuple[int, int] = (346, 260)):
+    """The trajectory and time grid :func:`simulate_recording` uses, without rendering anything (cheap).
+
+    Returns:
+        ``(trajectory, exposure_starts [M], exposure_ends [M], render_times [K])``, times in µs.
+    """
+    cond = condition(condition_name)
+    size = (int(size[0]), int(size[1]))
+    duration_us = int(round(float(duration_s) * 1e6))
+    if duration_us < cond.frames.frame_interval_us:
+        raise ConfigError(f"duration {duration_s} s is shorter than one frame interval "
+                          f"({cond.frames.frame_interval_us} µs)")
+    traj = random_trajectory(_seeds(seed, pattern)["motion"], size, duration_us, cond.motion)
+    starts, ends = frame_windows(duration_us, cond.frames)
+    times = traj.subframe_times(0, duration_us, cond.max_flow_px, include=np.concatenate([starts, ends]))
+    return traj, starts, ends, times
 
 
 def _accumulate(exposed: list, weights: list, bounds: list, imgs: np.ndarray, a: int) -> list[int]:
