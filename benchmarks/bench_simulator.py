@@ -1,5 +1,8 @@
 """Event-simulator throughput at 346x260: sub-frames per second.
 
+Wall time is what a shared machine gave; "per CPU-second" divides by the process's CPU time over
+all threads, so with T threads an idle machine reaches up to T times that figure.
+
 Measures (1) the event simulator alone on pre-rendered sub-frames (the figure the issue's goal of
 >= 1000 sub-frames/s on 2 cores refers to), (2) rendering alone (OpenCV warps) and (3) the whole
 ``simulate_recording`` pipeline (render + events + frame exposure/sensor), per sub-frame.
@@ -49,22 +52,23 @@ def main() -> None:
     sim.simulate(imgs[1:3], times[1:3])  # compile / load the cached kernel
     sim.reset(imgs[0], times[0])
     n_events = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for a in range(1, len(times), 64):
         n_events += len(sim.simulate(imgs[a:a + 64], times[a:a + 64]))
-    t_esim = time.perf_counter() - t0
+    t_esim, c_esim = time.perf_counter() - t0, time.process_time() - c0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = simulate_recording(cond, args.pattern, args.seconds, 0, size)
-    t_full = time.perf_counter() - t0
+    t_full, c_full = time.perf_counter() - t0, time.process_time() - c0
     k = len(times) - 1
     print(f"machine: {os.cpu_count()} CPUs, load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
           f"threads {args.threads}")
     print(f"scene {args.pattern}/{args.condition} 346x260, {args.seconds:g} s: {k} sub-frames, "
           f"{n_events} events ({n_events / args.seconds / 1e6:.2f} Mev/s)")
-    print(f"event simulator alone : {k / t_esim:8.0f} sub-frames/s  ({t_esim / k * 1e3:.3f} ms each)")
-    print(f"rendering alone       : {len(times) / t_render:8.0f} sub-frames/s")
-    print(f"simulate_recording    : {len(rec.homographies.t_us) / t_full:8.0f} sub-frames/s  "
+    n_full = len(rec.homographies.t_us)
+    print(f"event simulator alone : {k / t_esim:8.0f} sub-frames/s wall, {k / c_esim:8.0f} per CPU-second")
+    print(f"rendering alone       : {len(times) / t_render:8.0f} sub-frames/s wall")
+    print(f"simulate_recording    : {n_full / t_full:8.0f} sub-frames/s wall, {n_full / c_full:8.0f} per CPU-second "
           f"({t_full:.1f} s for {args.seconds:g} s of recording, {len(rec.frames)} frames)")
 
 
