@@ -106,6 +106,8 @@ def release_params(rng: np.random.Generator) -> EventParams:
 
 
 # ---------------------------------------------------------------------------------------- kernel
+_NEVER = -(1 << 62)
+"""``last_t`` of a pixel that has not fired yet: any refractory test against it passes."""
 _M1 = np.uint64(0x9E3779B97F4A7C15)
 _M2 = np.uint64(0xBF58476D1CE4E5B9)
 _M3 = np.uint64(0x94D049BB133111EB)
@@ -165,7 +167,7 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
                     while a - r >= con or r - a >= coff:
                         pol = 1 if a - r >= con else -1
                         r += con if pol > 0 else -coff
-                        if tl < 0 or t_prev - tl >= refractory:
+                        if t_prev - tl >= refractory:
                             if n < cap:
                                 ot[n] = t_prev; ox[n] = x; op[n] = pol
                             n += 1
@@ -176,7 +178,7 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
                         while lv - r >= con:
                             r += con
                             te = t_prev + np.int64((r - a) * dt / (lv - a))
-                            if tl < 0 or te - tl >= refractory:
+                            if te - tl >= refractory:
                                 if n < cap:
                                     ot[n] = te; ox[n] = x; op[n] = 1
                                 n += 1
@@ -186,7 +188,7 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
                         while r - lv >= coff:
                             r -= coff
                             te = t_prev + np.int64((a - r) * dt / (a - lv))
-                            if tl < 0 or te - tl >= refractory:
+                            if te - tl >= refractory:
                                 if n < cap:
                                     ot[n] = te; ox[n] = x; op[n] = -1
                                 n += 1
@@ -200,7 +202,7 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
                         p = f * (mu_on / con if pol > 0 else mu_off / coff)
                         if _uniform(seed, pix, step, stream) < p:
                             r = lv
-                            if tl < 0 or t1 - tl >= refractory:
+                            if t1 - tl >= refractory:
                                 if n < cap:
                                     ot[n] = t1; ox[n] = x; op[n] = pol
                                 n += 1
@@ -210,7 +212,7 @@ def _kernel(images, logs, times, prev_t, step0, log_prev, ref, last_t, s0, s1, h
                     ph = hp[x] + dt_s * hr
                     if ph >= 1.0:
                         ph = min(ph - 1.0, 1.0)
-                        if tl < 0 or t1 - tl >= refractory:
+                        if t1 - tl >= refractory:
                             if n < cap:
                                 ot[n] = t1; ox[n] = x; op[n] = 1
                             n += 1
@@ -288,7 +290,7 @@ class EventSimulator:
         image = self._check(np.asarray(image)[None])[0]
         lv = self._log(image[None])[0].astype(np.float64)
         self.log_prev, self.ref, self.s0, self.s1 = lv.copy(), lv.copy(), lv.copy(), lv.copy()
-        self.last_t = np.full(lv.shape, -1, dtype=np.int64)
+        self.last_t = np.full(lv.shape, _NEVER, dtype=np.int64)
         self.hot_phase = np.zeros(lv.shape, dtype=np.float64)
         self.t_us = int(t_us)
         self._step = 0
