@@ -33,7 +33,6 @@ from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
-import torchvision
 from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
@@ -415,6 +414,8 @@ class DeformConvNormAct(nn.Module):
 
     def forward(self, x: Tensor, offset: Tensor) -> Tensor:
         if self.impl == "torchvision":
+            import torchvision  # only the faithful path needs it (and its import is slow)
+
             y = torchvision.ops.deform_conv2d(x, offset, self.weight, self.bias, padding=(1, 1))
         else:
             y = deform_conv2d(x, offset, self.weight, self.bias)

@@ -1,0 +1,125 @@
+"""Checkpoints: the released weights reproduce the reference outputs; our format round-trips; bad files fail clearly."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import SHARED
+from fedetr import load_model
+from fedetr.detect import nms_mask
+from fedetr.errors import CheckpointError
+from fedetr.nn import FeDeTr, checkpoint
+from fedetr.nn.checkpoint import FORMAT, read_checkpoint, release_key, save_checkpoint
+
+RELEASE = SHARED / "weights" / "fedetr_official.ckpt"
+REFERENCE = SHARED / "reference" / "official_io_120x160.npz"
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return dict(np.load(REFERENCE))
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["faithful", "fast"])
+def test_release_weights_reproduce_the_reference(reference, fast):
+    model = load_model(RELEASE, fast=fast)
+    assert not model.training and model.is_fused == fast
+    with torch.inference_mode():
+        for step in range(5):  # from a zero state, no reset between steps
+            logits = model(torch.from_numpy(reference["frames"][step]), torch.from_numpy(reference["voxels"][step]))[0]
+            np.testing.assert_allclose(torch.sigmoid(logits).numpy(), reference["heatmaps"][step], atol=1e-3, rtol=0)
+            np.testing.assert_allclose(logits.numpy(), reference["logits"][step], atol=1e-2, rtol=0)
+            mask = nms_mask(logits, 0.95, "block", 9).numpy()
+            assert (mask == reference["keypoint_mask"][step].astype(bool)).mean() >= 0.999
+        if fast:
+            model.reset_state()  # step 1 from a fresh state differs from step 1 after step 0
+            logits = model(torch.from_numpy(reference["frames"][1]), torch.from_numpy(reference["voxels"][1]))[0]
+            np.testing.assert_allclose(torch.sigmoid(logits).numpy(), reference["step1_fresh_state"], atol=1e-3, rtol=0)
+
+
+def test_release_keys_map_one_to_one_onto_ours():
+    _, state, is_release, meta = read_checkpoint(RELEASE)
+    assert is_release and len(state) == 254 and meta["global_step"] == 125
+    names = [release_key(k) for k in state]
+    assert len(set(names)) == len(names)
+    assert set(names) == set(FeDeTr().state_dict())
+
+
+def _random_model(seed=0):
+    torch.manual_seed(seed)
+    model = FeDeTr()
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-1, 1)
+            m.running_var.uniform_(0.5, 2)
+    return model
+
+
+def test_own_format_round_trip(tmp_path):
+    model = _random_model()
+    path = save_checkpoint(model, tmp_path / "w.pt", metadata={"epochs": 3, "seed": 0})
+    raw = torch.load(path, weights_only=True)
+    assert raw["format"] == FORMAT and raw["voxel_convention"] == "released"
+    assert raw["frame_normalisation"] == "frame / 255"
+    loaded = load_model(path, fast=False)
+    assert loaded.checkpoint_metadata == {"epochs": 3, "seed": 0}
+    assert loaded.config.voxel_convention == "released" and loaded.config.deform == "torchvision"
+    for (name, a), b in zip(model.state_dict().items(), loaded.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert list(tmp_path.iterdir()) == [path]
+
+
+def test_save_is_atomic_and_refuses_fused_models(tmp_path):
+    target = tmp_path / "w.pt"
+    with pytest.raises(Exception):
+        save_checkpoint(FeDeTr(), target, metadata={"bad": lambda: None})  # not picklable
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(CheckpointError, match="fused"):
+        save_checkpoint(FeDeTr().eval().fuse(), target)
+
+
+def test_default_weights(monkeypatch, tmp_path):
+    monkeypatch.setattr(checkpoint, "DEFAULT_WEIGHTS", tmp_path / "missing.pt")
+    with pytest.raises(CheckpointError, match="no default weights"):
+        load_model()
+    shipped = save_checkpoint(_random_model(1), tmp_path / "fedetr_default.pt")
+    monkeypatch.setattr(checkpoint, "DEFAULT_WEIGHTS", shipped)
+    assert load_model(fast=False).state_dict()["head.static.conv.weight"].abs().sum() > 0
+
+
+def _release_state():
+    return dict(torch.load(RELEASE, weights_only=True, map_location="cpu"))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda sd: sd.pop("model.head.static_conv.0.weight"), "missing key head.static.conv.weight"),
+    (lambda sd: sd.__setitem__("model.head.extra.weight", torch.zeros(1)), "unexpected key head.extra.weight"),
+    (lambda sd: sd.__setitem__("model.head.static_conv.0.weight", torch.zeros(14, 16, 5, 5)), "does not fit"),
+])
+def test_release_checkpoint_that_does_not_fit(tmp_path, edit, message):
+    ckpt = _release_state()
+    ckpt["state_dict"] = dict(ckpt["state_dict"])
+    edit(ckpt["state_dict"])
+    torch.save(ckpt, tmp_path / "bad.ckpt")
+    with pytest.raises(CheckpointError, match=message) as info:
+        load_model(tmp_path / "bad.ckpt")
+    assert "bad.ckpt" in str(info.value)
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no such checkpoint"),
+    (b"not a torch file at all", "not a readable PyTorch checkpoint"),
+    ({"weights": torch.zeros(3)}, "neither a fedetr checkpoint"),
+    ([1, 2, 3], "not a checkpoint dictionary"),
+    ({"format": FORMAT, "version": 99, "state_dict": {}}, "version 99"),
+    ({"format": FORMAT, "version": 1, "state_dict": {}, "config": {"depth": 3}}, "unknown config fields"),
+    ({"format": FORMAT, "version": 1, "state_dict": {}, "config": {}}, "missing key"),
+])
+def test_unknown_or_broken_files(tmp_path, content, message):
+    path = tmp_path / "x.pt"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        torch.save(content, path)
+    with pytest.raises(CheckpointError, match=message):
+        load_model(path)

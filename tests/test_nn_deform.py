@@ -1,0 +1,73 @@
+"""Our deformable convolution against torchvision.ops.deform_conv2d (forward and backward)."""
+
+import pytest
+import torch
+import torchvision
+
+from fedetr.nn import deform
+from fedetr.nn.deform import deform_conv2d
+
+
+def _case(seed, dtype=torch.float64, b=2, c=3, o=4, h=7, w=9, spread=3.0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(b, c, h, w, generator=g, dtype=dtype)
+    # Offsets up to several pixels: many taps land outside the image or straddle its border.
+    offset = torch.randn(b, 18, h, w, generator=g, dtype=dtype) * spread
+    weight = torch.randn(o, c, 3, 3, generator=g, dtype=dtype)
+    bias = torch.randn(o, generator=g, dtype=dtype)
+    return x, offset, weight, bias
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_forward_matches_torchvision_both_gathers(seed):
+    x, offset, weight, bias = _case(seed)
+    expected = torchvision.ops.deform_conv2d(x, offset, weight, bias, padding=1)
+    with torch.no_grad():  # numba gather
+        compiled = deform_conv2d(x, offset, weight, bias)
+    x.requires_grad_(True)  # grid_sample gather
+    sampled = deform_conv2d(x, offset, weight, bias)
+    torch.testing.assert_close(compiled, expected, atol=1e-10, rtol=0)
+    torch.testing.assert_close(sampled.detach(), expected, atol=1e-10, rtol=0)
+
+
+def test_backward_matches_torchvision():
+    x, offset, weight, bias = _case(2)
+    grads = []
+    for fn in (lambda *a: torchvision.ops.deform_conv2d(*a, padding=1), deform_conv2d):
+        leaves = [t.clone().requires_grad_(True) for t in (x, offset, weight, bias)]
+        out = fn(*leaves)
+        upstream = torch.linspace(-1, 1, out.numel(), dtype=out.dtype).view(out.shape)
+        (out * upstream).sum().backward()
+        grads.append([t.grad for t in leaves])
+    for name, ours, theirs in zip(("input", "offset", "weight", "bias"), grads[1], grads[0]):
+        assert ours.abs().max() > 0, name
+        torch.testing.assert_close(ours, theirs, atol=1e-5, rtol=0, msg=f"gradient wrt {name}")
+
+
+def test_samples_on_the_border_read_zero_padding():
+    # Offsets that put every tap exactly on y = -1 or x = W: torchvision and ours give 0 there.
+    x = torch.rand(1, 2, 5, 6, dtype=torch.float64) + 1
+    weight = torch.ones(1, 2, 3, 3, dtype=torch.float64)
+    offset = torch.zeros(1, 18, 5, 6, dtype=torch.float64)
+    offset[:, 0::2] = -10.0  # far above the image
+    with torch.no_grad():
+        out = deform_conv2d(x, offset, weight)
+    assert torch.count_nonzero(out) == 0
+    expected = torchvision.ops.deform_conv2d(x, offset * 0 + 0.3, weight, padding=1)
+    with torch.no_grad():
+        torch.testing.assert_close(deform_conv2d(x, offset * 0 + 0.3, weight), expected)
+
+
+def test_float32_and_channels_last_output():
+    x, offset, weight, bias = _case(4, dtype=torch.float32, b=1, c=14, o=14, h=20, w=24)
+    with torch.no_grad():
+        out = deform_conv2d(x.contiguous(memory_format=torch.channels_last), offset, weight, bias)
+    assert out.shape == (1, 14, 20, 24) and out.is_contiguous(memory_format=torch.channels_last)
+    expected = torchvision.ops.deform_conv2d(x, offset, weight, bias, padding=1)
+    torch.testing.assert_close(out, expected, atol=2e-4, rtol=1e-5)
+
+
+def test_compiled_and_grid_sample_columns_agree():
+    x, offset, _, _ = _case(5, dtype=torch.float32, b=1, c=5, h=11, w=13)
+    torch.testing.assert_close(deform._columns_compiled(x, offset, 3, 3), deform._columns_grid_sample(x, offset, 3, 3),
+                               atol=1e-5, rtol=1e-5)
