@@ -1,0 +1,133 @@
+"""Detector: interval streaming, channel time stamps, NMS modes, sub-pixel refinement, ablations."""
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import SHARED, make_recording
+from fedetr.detect import Detector, channel_times, nms_mask, refine_subpixel
+from fedetr.errors import FedetrError
+from fedetr.events import voxel_grid
+from fedetr.nn import FeDeTr
+
+
+class Scripted(FeDeTr):
+    """A FeDeTr whose forward records its inputs and returns a fixed logit map (no network run)."""
+
+    def __init__(self, logits):
+        super().__init__()
+        self.logits, self.calls, self.resets = logits, [], 0
+
+    def forward(self, frame, voxel):
+        self.calls.append((frame.clone(), voxel.clone()))
+        return self.logits[None]
+
+    def reset_state(self, mask=None):
+        self.resets += 1
+
+
+def _blob(h, w, peaks, sigma=1.5, n=10):
+    """Logits [n, H, W]: Gaussian bumps of height 12 at (y, x) peaks on a -10 floor, same on every channel."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    out = np.full((h, w), -10.0)
+    for y, x, amp in peaks:
+        out = np.maximum(out, -10 + amp * np.exp(-((yy - y) ** 2 + (xx - x) ** 2) / (2 * sigma ** 2)))
+    return torch.from_numpy(np.repeat(out[None], n, 0).astype(np.float32))
+
+
+def test_channel_times():
+    np.testing.assert_array_equal(channel_times(1000, 11_000, 10), np.arange(2000, 11_001, 1000))
+    t = channel_times(0, 25_091, 10)
+    assert t[-1] == 25_091 and t[0] == 25_091 - round(9 * 2509.1) and np.all(np.diff(t) > 0)
+
+
+def test_block_nms_reproduces_the_release_masks():
+    ref = np.load(SHARED / "reference" / "official_io_120x160.npz")
+    mask = nms_mask(torch.from_numpy(ref["logits"]), 0.95, "block", 9).numpy()
+    assert (mask == ref["keypoint_mask"].astype(bool)).mean() >= 0.999
+    assert not mask[..., 117:, :].any() and not mask[..., :, 153:].any()  # past the last whole 9x9 tile
+
+
+def test_local_nms_keeps_true_maxima_only():
+    logits = _blob(40, 50, [(10, 10, 20), (10, 14, 18), (30, 40, 20), (30, 20, 12.5)], n=1)[0]
+    # (10, 14) is 4 px from a higher peak: suppressed; (30, 20) peaks at heat sigmoid(2.5) < 0.95.
+    ys, xs = torch.nonzero(nms_mask(logits, 0.95, "local", 9), as_tuple=True)
+    assert sorted(zip(ys.tolist(), xs.tolist())) == [(10, 10), (30, 40)]
+    ys, xs = torch.nonzero(nms_mask(logits, 0.95, "local", 3), as_tuple=True)
+    assert (10, 14) in set(zip(ys.tolist(), xs.tolist()))
+
+
+def test_subpixel_refinement_finds_the_blob_centre():
+    yy, xx = np.mgrid[0:30, 0:30]
+    logits = torch.from_numpy((8 - ((yy - 12.3) ** 2 + (xx - 17.6) ** 2) / 4).astype(np.float32))
+    dy, dx = refine_subpixel(logits, torch.tensor([12]), torch.tensor([18]))
+    assert abs(12 + dy.item() - 12.3) < 1e-3 and abs(18 + dx.item() - 17.6) < 1e-3
+    dy, dx = refine_subpixel(logits, torch.tensor([0]), torch.tensor([18]))  # border row: no y refinement
+    assert dy.item() == 0
+
+
+def test_detector_streams_keypoints_in_time_order():
+    rec = make_recording(4000, width=50, height=40, n_frames=4, frame_interval_us=10_000)
+    model = Scripted(_blob(40, 50, [(10.4, 20.2, 20), (30, 40, 20)]))
+    kps = list(Detector(model, subpixel=True).detect(rec))
+    assert model.resets == 1 and len(model.calls) == 3 and len(kps) == 30
+    times = [k.time_us for k in kps]
+    assert np.all(np.diff(times) > 0) and times[9] == rec.frames.exposure_end_us[1]
+    for k in kps:
+        assert len(k) == 2 and k.x.dtype == np.float32 and k.t.dtype == np.int64
+        assert np.all(k.t == k.time_us) and np.all(k.score > 0.95)
+        np.testing.assert_allclose(sorted(k.y), [10.4, 30], atol=0.05)
+    assert [k.interval for k in kps[::10]] == [1, 2, 3]
+    assert set(kps[0].channel) == {0} and set(kps[9].channel) == {9}
+    # Inputs: frame k / 255 and the voxel grid of the events between exposure ends, released convention.
+    frame, voxel = model.calls[0]
+    np.testing.assert_array_equal(frame[0, 0].numpy(), rec.frames.images[1] / np.float32(255))
+    t0, t1 = rec.frames.exposure_end_us[:2]
+    expected = voxel_grid(rec.events_between(t0, t1), t0, t1, 10, height=40, width=50, convention="released")
+    np.testing.assert_array_equal(voxel[0].numpy(), expected)
+    assert voxel.abs().sum() > 0
+
+
+def test_ablations_and_event_only_recordings():
+    rec = make_recording(3000, width=50, height=40, n_frames=3)
+    logits = _blob(40, 50, [(20, 20, 20)])
+    for ablation, zero_frame, zero_voxel in [("events-only", True, False), ("frames-only", False, True)]:
+        model = Scripted(logits)
+        list(Detector(model, ablation=ablation).detect(rec))
+        frame, voxel = model.calls[0]
+        assert (frame.abs().sum() == 0) == zero_frame and (voxel.abs().sum() == 0) == zero_voxel
+    events_only = make_recording(3000, width=50, height=40, n_frames=0, frame_interval_us=50_000)
+    model = Scripted(logits)
+    kps = list(Detector(model, interval_us=10_000).detect(events_only))
+    assert len(model.calls) == 5 and all(f.abs().sum() == 0 for f, _ in model.calls) and len(kps) == 50
+    assert kps[9].time_us == events_only.events["t"][0] + 10_000
+
+
+def test_block_mode_detector_gives_integer_positions():
+    rec = make_recording(1000, width=50, height=40, n_frames=2)
+    kps = list(Detector(Scripted(_blob(40, 50, [(10.4, 20.2, 20)])), nms="block", subpixel=False).detect(rec))
+    assert [(float(k.y[0]), float(k.x[0])) for k in kps] == [(10.0, 20.0)] * 10
+
+
+def test_detector_runs_the_released_network():
+    rec = make_recording(6000, width=64, height=48, n_frames=3)
+    detector = Detector(SHARED / "weights" / "fedetr_official.ckpt")
+    maps = list(detector.heatmaps(rec))
+    assert len(maps) == 2 and maps[0].logits.shape == (10, 48, 64)
+    detector.model.reset_state()
+    with torch.inference_mode():
+        for interval, hm in zip(rec.intervals(), maps):
+            frame = torch.from_numpy(interval.frame / np.float32(255))[None, None]
+            voxel = torch.from_numpy(voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, 10,
+                                                height=48, width=64))[None]
+            torch.testing.assert_close(hm.logits, detector.model(frame, voxel)[0])
+    assert 0 <= hm.heat.min() and hm.heat.max() <= 1
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
+    ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"),
+])
+def test_bad_options(kwargs, message):
+    with pytest.raises(FedetrError, match=message):
+        Detector(Scripted(torch.zeros(10, 20, 20)), **kwargs)
