@@ -121,6 +121,15 @@ def test_id_colours_are_fixed_and_distinct():
     assert np.array_equal(c, viz.id_colours(np.arange(8)))
     assert len({tuple(x) for x in c.tolist()}) == 8
     assert np.abs(c[1:].astype(int) - c[:-1]).sum(axis=1).min() > 60
+    assert viz.id_colours([]).shape == (0, 3)
+
+
+def test_empty_tracks_draw_and_plot(tmp_path):
+    empty = np.zeros(0, dtype=TRACK_DTYPE)
+    panel = viz.render_panel(None, make_events([], [], [], []), empty, sensor_size=(16, 8), title="none")
+    assert (panel[viz.TITLE_BAR_PX:] == viz.NO_FRAME_GREY).all()
+    viz.plot_trajectories(viz.TrajectoryScene("x", {"A": empty}, (16, 8)), tmp_path / "e.png")
+    assert (tmp_path / "e.png").stat().st_size > 0
 
 
 def test_panel_draws_only_tracks_alive_in_the_interval():

@@ -89,6 +89,8 @@ def id_colours(ids) -> np.ndarray:
     Hues follow the golden-ratio sequence, so consecutive ids get clearly different colours.
     """
     ids = np.asarray(ids, dtype=np.int64).ravel()
+    if not len(ids):
+        return np.empty((0, 3), np.uint8)
     hue = np.mod(ids * 0.6180339887498949, 1.0) * 180.0  # OpenCV's 8-bit hue range is 0..179
     hsv = np.stack([hue, np.full_like(hue, 220.0), np.full_like(hue, 255.0)], axis=-1)
     return cv2.cvtColor(hsv.astype(np.uint8)[:, None, :], cv2.COLOR_HSV2RGB)[:, 0, :]
