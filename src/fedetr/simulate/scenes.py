@@ -169,10 +169,12 @@ _DRAW = {"checkerboard": _checkerboard, "polygons": _polygons, "blobs": _blobs, 
 def hdr_illumination(size: tuple[int, int], seed: int = 0, decades: float = 4.0) -> np.ndarray:
     """An illumination map spanning ``decades`` orders of magnitude across the plane.
 
-    A shadow and a lit part separated by a soft straight boundary (random direction), plus a
-    spotlight, normalised so that ``log10`` of the map spans ``[-0.6, 0.4] * decades`` (a bright
-    part above white, a deep shadow). Multiplied into the albedo it gives the plane's irradiance, so
-    it moves with the plane like a light fixed in the scene.
+    Three bands separated by two soft straight shadow edges (random direction and offsets, about
+    5 % of the image wide): a deep shadow at ``10^(-0.55 decades)``, a well-lit band at
+    ``10^(-0.05 decades)`` and a glare band at ``10^(0.45 decades)`` (for 4 decades: 0.006, 0.6
+    and 60 times white), so a frame shows a black, a readable and a clipped part while the event camera
+    sees texture in all three. Multiplied into the albedo it gives the plane's irradiance, so it
+    moves with the plane like a light fixed in the scene.
 
     Returns:
         float32 ``[height, width]`` map (linear, > 0).
@@ -180,11 +182,10 @@ def hdr_illumination(size: tuple[int, int], seed: int = 0, decades: float = 4.0)
     width, height = int(size[0]), int(size[1])
     rng = np.random.default_rng(seed)
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
-    xs, ys = xs / max(width - 1, 1), ys / max(height - 1, 1)
+    xs, ys = xs / max(width - 1, 1) - 0.5, ys / max(height - 1, 1) - 0.5
     angle = rng.uniform(0, 2 * np.pi)
-    proj = np.cos(angle) * (xs - 0.5) + np.sin(angle) * (ys - 0.5)
-    field = 1.0 / (1.0 + np.exp(-(proj - rng.uniform(-0.1, 0.1)) / 0.05))
-    cx, cy, r = rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8), rng.uniform(0.08, 0.15)
-    field = field + 0.7 * np.exp(-((xs - cx) ** 2 + (ys - cy) ** 2) / (2 * r * r))
+    proj = np.cos(angle) * xs + np.sin(angle) * ys
+    lo, hi = -0.15 + rng.uniform(-0.05, 0.05), 0.15 + rng.uniform(-0.05, 0.05)
+    field = sum(1.0 / (1.0 + np.exp(-(proj - edge) / 0.015)) for edge in (lo, hi)) / 2.0
     field = (field - field.min()) / (field.max() - field.min())
-    return (10.0 ** (decades * (field - 0.6))).astype(np.float32)
+    return (10.0 ** (decades * (field - 0.55))).astype(np.float32)
