@@ -5,7 +5,7 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
 =====================  ==========================================================================
 ``fedetr``             FE-DeTr detector (sub-pixel, true local-maximum NMS) + our tracker
                        (``Tracker("fedetr")``: predicted motion, one-to-one, keep < birth score)
-``fedetr-paper``       FE-DeTr detector + the paper's tracker (4 px, 12 ms, nearest wins)
+``fedetr-paper``       the release's detector (block NMS, > 0.95) + the paper's tracker (4 px, 12 ms)
 ``fedetr-release``     the release's pipeline: 9x9 block NMS > 0.95 + ``Tracker("release")``
 ``fedetr-events-only`` FE-DeTr with the frame set to 0 (ablation), our tracker
 ``fedetr-frames-only`` FE-DeTr with the voxel grid set to 0 (ablation), our tracker
@@ -49,21 +49,25 @@ class Method:
         help: one line.
         needs_weights: it runs the FE-DeTr network (``weights`` path or the shipped default).
         track: ``track(recording, weights=..., progress=..., **options) -> Tracks``.
+        pipeline, ablation: for FE-DeTr methods, the :mod:`fedetr.baselines.fedetr` pipeline and
+            network ablation (methods with the same ablation share one network pass).
     """
 
     name: str
     help: str
     needs_weights: bool
     track: Callable[..., Tracks]
+    pipeline: str | None = None
+    ablation: str | None = None
 
 
-def _fedetr(tracker: str, ablation: str | None, nms: str):
+def _fedetr(name: str, help: str, pipeline: str, ablation: str | None) -> Method:
     def track(recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
         from fedetr.baselines.fedetr import track_fedetr
 
-        return track_fedetr(recording, weights=weights, tracker=tracker, ablation=ablation, nms=nms,
+        return track_fedetr(recording, weights=weights, pipeline=pipeline, ablation=ablation,
                             progress=progress, **options)
-    return track
+    return Method(name, help, True, track, pipeline, ablation)
 
 
 def _baseline(name: str):
@@ -76,29 +80,64 @@ def _baseline(name: str):
 
 
 METHODS: dict[str, Method] = {m.name: m for m in [
-    Method("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker (default)", True,
-           _fedetr("fedetr", None, "local")),
-    Method("fedetr-paper", "FE-DeTr + the paper's nearest-neighbour tracker (4 px, 12 ms)", True,
-           _fedetr("paper", None, "local")),
-    Method("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", True,
-           _fedetr("release", None, "block")),
-    Method("fedetr-events-only", "FE-DeTr ablation: frames set to zero", True, _fedetr("fedetr", "events-only", "local")),
-    Method("fedetr-frames-only", "FE-DeTr ablation: voxel grids set to zero", True, _fedetr("fedetr", "frames-only", "local")),
+    _fedetr("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker (default)", "fedetr", None),
+    _fedetr("fedetr-paper", "FE-DeTr, block NMS > 0.95 + the paper's nearest-neighbour tracker (4 px, 12 ms)",
+            "paper", None),
+    _fedetr("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", "release", None),
+    _fedetr("fedetr-events-only", "FE-DeTr ablation: frames set to zero", "fedetr", "events-only"),
+    _fedetr("fedetr-frames-only", "FE-DeTr ablation: voxel grids set to zero", "fedetr", "frames-only"),
     Method("shitomasi-lk", "Shi-Tomasi corners + Lucas-Kanade flow without pyramid (OpenCV)", False,
            _baseline("shitomasi-lk")),
     Method("xfeat", "XFeat keypoints matched frame to frame (extra fedetr[xfeat])", False, _baseline("xfeat")),
 ]}
 
 
-def run_method(name: str, recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
-    """Run method ``name`` on ``recording``; ``progress`` is called once per frame interval."""
-    if name not in METHODS:
-        raise ConfigError(f"unknown method {name!r}; choose one of {', '.join(METHODS)}")
-    tracks = METHODS[name].track(recording, weights=weights, progress=progress, **options)
+def _check_methods(names: Sequence[str]) -> None:
+    unknown = [m for m in names if m not in METHODS]
+    if unknown:
+        raise ConfigError(f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+
+
+def _stamp(tracks: Tracks, name: str, recording: Recording) -> Tracks:
     tracks.metadata.update(method=name, source=recording.source)
     if tracks.sensor_size is None:
         tracks.sensor_size = recording.sensor_size
     return tracks
+
+
+def run_method(name: str, recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
+    """Run method ``name`` on ``recording``; ``progress`` is called once per frame interval."""
+    _check_methods([name])
+    return _stamp(METHODS[name].track(recording, weights=weights, progress=progress, **options), name, recording)
+
+
+def run_methods(names: Sequence[str], recording: Recording, *, weights=None) -> dict[str, tuple[Tracks, float]]:
+    """Run several methods on ``recording``: name → ``(tracks, seconds)``.
+
+    FE-DeTr methods with the same ablation share one network pass; each is charged an equal share
+    of that pass's time.
+    """
+    from fedetr.baselines.fedetr import track_fedetr_pipelines
+
+    _check_methods(names)
+    out = {}
+    groups: dict = {}
+    for n in names:
+        m = METHODS[n]
+        if m.pipeline is None:
+            t0 = time.perf_counter()
+            tr = run_method(n, recording, weights=weights)
+            out[n] = (tr, time.perf_counter() - t0)
+        else:
+            groups.setdefault(m.ablation, []).append(n)
+    for ablation, group in groups.items():
+        t0 = time.perf_counter()
+        res = track_fedetr_pipelines(recording, [METHODS[n].pipeline for n in group], weights=weights,
+                                     ablation=ablation)
+        share = (time.perf_counter() - t0) / len(group)
+        for n in group:
+            out[n] = (_stamp(res[METHODS[n].pipeline], n, recording), share)
+    return {n: out[n] for n in names}
 
 
 def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence[Recording] | None = None, *,
@@ -144,25 +183,20 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, interval_us: i
 
     if load is None:
         from fedetr.simulate.benchmark import load_sequence as load
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ConfigError(f"unknown method(s) {', '.join(unknown)}; choose from {', '.join(METHODS)}")
+    _check_methods(methods)
     per_cond: dict[str, dict[str, list]] = {}
     seq_rows = []
-    bar = tqdm(total=len(specs) * len(methods), desc="benchmark", unit="run", disable=not progress)
+    bar = tqdm(total=len(specs), desc="benchmark", unit="sequence", disable=not progress)
     for spec in specs:
+        bar.set_postfix_str(spec.name)
         rec = load(spec)
-        for m in methods:
-            bar.set_postfix_str(f"{spec.name} {m}")
-            t0 = time.perf_counter()
-            tr = run_method(m, rec, weights=weights)
-            dt = time.perf_counter() - t0
+        for m, (tr, dt) in run_methods(methods, rec, weights=weights).items():
             if track_dir is not None:
                 write_tracks(tr, Path(track_dir) / m / f"{spec.name.replace('/', '_')}.csv")
             per_cond.setdefault(spec.condition, {}).setdefault(m, []).append((tr, rec, dt))
             seq_rows.append({"name": spec.name, "condition": spec.condition, "method": m, "seconds": dt,
                              "n_rows": len(tr), "n_tracks": tr.n_tracks})
-            bar.update()
+        bar.update()
     bar.close()
     conditions = {}
     for cond, by_m in per_cond.items():

@@ -1,0 +1,105 @@
+"""FE-DeTr keypoints + a tracker, in the configurations the harness compares.
+
+``pipeline``:
+
+* ``"fedetr"`` (default): true local-maximum NMS with sub-pixel refinement; keypoints above
+  ``keep_threshold`` (0.8) may continue tracks, only those above ``threshold`` (0.95) start one;
+  :class:`~fedetr.track.Tracker` mode ``"fedetr"``.
+* ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
+  with the paper's tracker (4 px, 12 ms, nearest wins).
+* ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
+  the first frame interval, stored corners re-emitted).
+
+``ablation`` ("events-only" / "frames-only") zeroes one input of the network (see
+:class:`fedetr.detect.Detector`).
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+from fedetr.errors import ConfigError
+from fedetr.recording import Recording
+from fedetr.track import Tracker, Tracks, concat_rows
+
+PIPELINES = ("fedetr", "paper", "release")
+
+
+@functools.lru_cache(maxsize=4)
+def _model(weights: str | None, device: str):
+    from fedetr.nn.checkpoint import load_model
+
+    return load_model(weights, device=device)
+
+
+def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
+    """The first frame interval (µs): the release's ``time_tolerance``; ``default_us`` without frames."""
+    fr = recording.frames
+    if fr is not None and len(fr) >= 2:
+        return int(fr.exposure_end_us[1] - fr.exposure_end_us[0])
+    return int(default_us)
+
+
+def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
+                           ablation: str | None = None, threshold: float = 0.95, keep_threshold: float = 0.8,
+                           device: str = "cpu", tracker_options: dict | None = None,
+                           progress=None) -> dict[str, Tracks]:
+    """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
+
+    The pipelines differ only after the network (NMS, thresholds, tracker), so sharing its
+    heatmaps gives the same tracks as separate runs at a fraction of the cost.
+
+    Args:
+        recording: frames + events (or events only: 25 ms windows, frame = 0).
+        pipelines: names from :data:`PIPELINES` (module docstring).
+        weights: checkpoint path (the released ``.ckpt`` or ours); None: the shipped weights.
+        ablation: None, ``"events-only"`` or ``"frames-only"``.
+        threshold: birth score (``fedetr``) / detection threshold (``paper``, ``release``).
+        keep_threshold: ``fedetr`` only: lowest score that may continue a track.
+        device: torch device of the network.
+        tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
+        progress: optional callable called once per frame interval.
+
+    Returns:
+        pipeline name → :class:`Tracks` (µs on the recording's time axis).
+    """
+    from fedetr.detect import Detector
+
+    unknown = [p for p in pipelines if p not in PIPELINES]
+    if unknown or not pipelines:
+        raise ConfigError(f"unknown FE-DeTr pipeline(s) {unknown}; choose from {', '.join(PIPELINES)}")
+    if not 0 < keep_threshold <= threshold < 1:
+        raise ConfigError(f"need 0 < keep_threshold <= threshold < 1, got {keep_threshold} and {threshold}")
+    model = _model(None if weights is None else str(weights), str(device))
+    stages = {}
+    for p in pipelines:
+        opts = dict(tracker_options or {})
+        if p == "fedetr":
+            det = Detector(model, threshold=keep_threshold, nms="local", subpixel=True, ablation=ablation,
+                           device=device)
+            opts.setdefault("keep_score", keep_threshold)
+            opts.setdefault("birth_score", threshold)
+        else:
+            det = Detector(model, threshold=threshold, nms="block", subpixel=False, ablation=ablation,
+                           device=device)
+            if p == "release":
+                opts.setdefault("window_us", first_interval_us(recording))
+        stages[p] = (det, Tracker(p, **opts), [])
+    network = next(iter(stages.values()))[0]
+    for hm in network.heatmaps(recording):
+        for det, tracker, chunks in stages.values():
+            for kp in det.keypoints(hm):
+                chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score))
+        if progress is not None:
+            progress()
+    return {p: Tracks(concat_rows(chunks), recording.sensor_size,
+                      {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
+                       "tracker": tracker.config, "threshold": threshold,
+                       "keep_threshold": keep_threshold if p == "fedetr" else None})
+            for p, (_, tracker, chunks) in stages.items()}
+
+
+def track_fedetr(recording: Recording, *, pipeline: str = "fedetr", **options) -> Tracks:
+    """One pipeline of :func:`track_fedetr_pipelines` (same options)."""
+    return track_fedetr_pipelines(recording, (pipeline,), **options)[pipeline]
