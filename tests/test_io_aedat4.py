@@ -72,3 +72,55 @@ def test_empty_event_store(tmp_path):
     rec = Recording(events=make_events([], [], [], []), sensor_size=(32, 24))
     back = read_recording(write_recording(rec, tmp_path / "e.aedat4"))
     assert len(back.events) == 0 and back.sensor_size == (32, 24)
+
+
+def _dv_reference(path):
+    """Events and IMU exactly as dv-processing decodes them."""
+    import dv_processing as dv
+
+    from fedetr.io.aedat4 import _events_to_ours
+    from fedetr.recording import IMU_DTYPE
+
+    reader = dv.io.MonoCameraRecording(str(path))
+    batches, rows = [], []
+    while (b := reader.getNextEventBatch()) is not None:
+        batches.append(b.numpy())
+    while reader.isImuStreamAvailable() and (imu := reader.getNextImuBatch()) is not None:
+        rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
+                     s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in imu)
+    return _events_to_ours(batches), np.array(rows, dtype=IMU_DTYPE)
+
+
+@pytest.mark.parametrize("compression", ["LZ4", "LZ4_HIGH", "NONE", "ZSTD"])
+def test_native_decoding_equals_dv_processing(tmp_path, compression):
+    """Events and IMU are decoded here for LZ4/uncompressed files; ZSTD goes through dv-processing."""
+    import dv_processing as dv
+
+    rec = make_recording(n_events=150_000, n_frames=3, n_imu=3000)
+    rec.imu["gx"][::7] = 0.0  # flatbuffers leave default (zero) fields out: exercise that path
+    cfg = dv.io.MonoCameraWriter.Config("c", getattr(dv.CompressionType, compression))
+    cfg.addEventStream(rec.sensor_size)
+    cfg.addImuStream()
+    path = tmp_path / f"{compression}.aedat4"
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    store = dv.EventStore()
+    for tup in zip(rec.events["t"].tolist(), rec.events["x"].tolist(), rec.events["y"].tolist(),
+                   (rec.events["p"] > 0).tolist()):
+        store.push_back(tup)
+    writer.writeEvents(store)
+    for s in rec.imu.tolist():
+        writer.writeImu(dv.IMU(s[0], 0.0, *s[1:], 0.0, 0.0, 0.0))
+    del writer
+    back = read_recording(path)
+    ev, imu = _dv_reference(path)
+    np.testing.assert_array_equal(back.events, ev)
+    np.testing.assert_array_equal(back.events, rec.events)
+    np.testing.assert_array_equal(back.imu, imu)
+    np.testing.assert_array_equal(back.imu, rec.imu)
+
+
+def test_native_decoding_of_the_real_file():
+    ev, imu = _dv_reference(DVXPLORER_AEDAT4)
+    rec = read_recording(DVXPLORER_AEDAT4)
+    np.testing.assert_array_equal(rec.events, ev)
+    np.testing.assert_array_equal(rec.imu, imu)

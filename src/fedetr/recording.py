@@ -177,7 +177,8 @@ class Recording:
                     f"event coordinates up to ({ev['x'].max()}, {ev['y'].max()}) lie outside the "
                     f"{w}x{h} sensor", src
                 )
-            if not np.isin(ev["p"], (-1, 1)).all():
+            p = ev["p"]
+            if np.any((p != 1) & (p != -1)):
                 raise InvalidRecordingError("event polarities must be -1 or +1", src)
         fr = self.frames
         if fr is not None and len(fr):

@@ -1,9 +1,12 @@
-"""AEDAT4 (iniVation DV) files through dv-processing: frames with exposures, events, IMU.
+"""AEDAT4 (iniVation DV) files: frames with exposures, events, IMU.
 
-Before dv-processing sees a file, :func:`check_container` walks its packets and checks every LZ4
-frame (header checksum, block bounds, match offsets): dv-processing 2.0 spins forever, holding
-the GIL, on a corrupt LZ4 block, so a damaged file would hang instead of failing. The check reads
-the compressed bytes once and costs a few percent of the read.
+dv-processing 2.0 spins forever, holding the GIL, on a corrupt LZ4 block, and can crash on a
+damaged flatbuffer. So :func:`scan_container` first walks every packet of the file and checks
+each LZ4 frame as the LZ4 library would (header checksum, block bounds, match offsets); then the
+events and IMU samples of LZ4 or uncompressed files are decoded here, in compiled code with
+bounds checks (:func:`decode_events`, :func:`decode_imu`). Only frames, and the events and IMU
+of ZSTD files, go through dv-processing. The results equal dv-processing's, bit for bit
+(tests/test_io_aedat4.py).
 
 Triggers and any other stream are ignored. A frame's exposure runs from the frame's timestamp
 (dv-processing: "start of exposure") for its ``exposure`` duration. Colour frames are converted
@@ -13,10 +16,14 @@ to grey (BGR to GRAY, as the FE-DeTr release does).
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError
@@ -65,6 +72,29 @@ def _u32(buf, i):  # pragma: no cover - compiled
             | (np.uint64(buf[i + 3]) << np.uint64(24)))
 
 
+@intrinsic
+def _load64(typingctx, arr, idx):  # pragma: no cover - compiled
+    """Unaligned little-endian uint64 load from a uint8 array (no bounds check)."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]])
+        return builder.load(builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=1)
+
+    return types.uint64(arr, idx), codegen
+
+
+@intrinsic
+def _store64(typingctx, arr, idx, val):  # pragma: no cover - compiled
+    """Unaligned uint64 store into a uint8 array (no bounds check)."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]])
+        builder.store(args[2], builder.bitcast(ptr, ir.IntType(64).as_pointer()), align=1)
+        return context.get_dummy_value()
+
+    return types.void(arr, idx, val), codegen
+
+
 @numba.njit(cache=True, nogil=True)
 def _xxh32_small(buf, lo, n):  # pragma: no cover - compiled
     """xxHash32 (seed 0) of ``buf[lo:lo+n]`` for ``n < 16`` (LZ4 frame descriptors)."""
@@ -91,11 +121,11 @@ def _xxh32_small(buf, lo, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _lz4_block_ok(buf, ip, iend, capacity, prefix):  # pragma: no cover - compiled
-    """Walk one LZ4 block with LZ4_decompress_safe's checks, writing nothing.
-
-    Returns the decoded size, or -1 where the real decoder would fail. ``prefix`` is how much
-    earlier output a match may reach back into (linked blocks)."""
+def _lz4_block(buf, ip, iend, capacity, prefix, out, op0, write):  # pragma: no cover - compiled
+    """Decode one LZ4 block ``buf[ip:iend]`` to ``out[op0:]`` (only walk it when ``write`` is
+    False; when writing, ``out`` needs 16 bytes of slack after the decoded size), with every
+    check of LZ4_decompress_safe. Returns the decoded size, or -1 where the
+    real decoder would fail. ``prefix``: how much earlier output a match may reach back into."""
     op = 0
     while True:
         if ip >= iend:
@@ -113,10 +143,21 @@ def _lz4_block_ok(buf, ip, iend, capacity, prefix):  # pragma: no cover - compil
                 if s != 255:
                     break
         cpy = op + length
-        if cpy > capacity - 12 or ip + length > iend - 8:
-            if ip + length != iend or cpy > capacity:
-                return -1
-            return cpy  # last sequence: literals only
+        last = cpy > capacity - 12 or ip + length > iend - 8
+        if last and (ip + length != iend or cpy > capacity):
+            return -1
+        if write:
+            dst = op0 + op
+            if last:
+                for j in range(length):
+                    out[dst + j] = buf[ip + j]
+            else:  # 8 bytes at a time: reads stay inside the block (>= 8 bytes follow), writes
+                j = 0  # may run 7 bytes past the literals (the caller leaves 16 bytes of slack)
+                while j < length:
+                    _store64(out, dst + j, _load64(buf, ip + j))
+                    j += 8
+        if last:
+            return cpy  # the last sequence holds literals only
         ip += length
         op = cpy
         offset = np.int64(buf[ip]) | (np.int64(buf[ip + 1]) << 8)
@@ -136,42 +177,56 @@ def _lz4_block_ok(buf, ip, iend, capacity, prefix):  # pragma: no cover - compil
         cpy = op + length + 4
         if cpy > capacity - 5:
             return -1
+        if write:
+            dst = op0 + op
+            src = dst - offset
+            if offset >= 8:  # each 8-byte chunk reads only bytes already written
+                j = 0
+                while j < cpy - op:
+                    _store64(out, dst + j, _load64(out, src + j))
+                    j += 8
+            else:  # byte by byte: a close overlapping match repeats the last `offset` bytes
+                for j in range(cpy - op):
+                    out[dst + j] = out[src + j]
         op = cpy
 
 
 @numba.njit(cache=True, nogil=True)
-def _lz4_frames_ok(buf, ip, end):  # pragma: no cover - compiled
-    """Check the LZ4 frame(s) filling ``buf[ip:end]``: 0 if decodable, else an error code."""
+def _lz4_frames(buf, ip, end, out, op0, write):  # pragma: no cover - compiled
+    """Decode (or, without ``write``, check) the LZ4 frame(s) filling ``buf[ip:end]``.
+
+    Returns the decoded size, or a negative error code."""
     if ip >= end:
-        return 1
+        return -1
+    total = 0
     while ip < end:
         if end - ip < 7:
-            return 2
+            return -2
         magic = _u32(buf, ip)
         if (magic & np.uint64(0xFFFFFFF0)) == np.uint64(0x184D2A50):  # skippable frame
             ip += 8 + np.int64(_u32(buf, ip + 4))
             if ip > end:
-                return 3
+                return -3
             continue
         if magic != np.uint64(0x184D2204):
-            return 4
+            return -4
         flg = buf[ip + 4]
         bd = buf[ip + 5]
         if (flg >> 6) != 1 or (flg & 0x02) or (bd & 0x8F) or ((bd >> 4) & 7) < 4:
-            return 5
+            return -5
         max_block = np.int64(1) << (8 + 2 * ((bd >> 4) & 7))
         desc = 2 + (8 if flg & 0x08 else 0) + (4 if flg & 0x01 else 0)
         if ip + 4 + desc + 1 > end:
-            return 6
+            return -6
         hc = (_xxh32_small(buf, ip + 4, desc) >> np.uint64(8)) & np.uint64(0xFF)
         if hc != np.uint64(buf[ip + 4 + desc]):
-            return 7
+            return -7
         ip += 4 + desc + 1
         linked = (flg & 0x20) == 0
-        total = 0
+        in_frame = 0
         while True:
             if ip + 4 > end:
-                return 8
+                return -8
             bs = np.int64(_u32(buf, ip))
             ip += 4
             if bs == 0:
@@ -179,23 +234,153 @@ def _lz4_frames_ok(buf, ip, end):  # pragma: no cover - compiled
             raw = bs & 0x80000000
             bs &= 0x7FFFFFFF
             if bs > max_block or ip + bs > end:
-                return 9
+                return -9
             if raw:
-                out = bs
+                if write:
+                    out[op0 + total:op0 + total + bs] = buf[ip:ip + bs]
+                n = bs
             else:
-                out = _lz4_block_ok(buf, ip, ip + bs, max_block, min(total, 65536) if linked else 0)
-                if out < 0:
-                    return 10
-            total += out
+                n = _lz4_block(buf, ip, ip + bs, max_block, min(in_frame, 65536) if linked else 0,
+                               out, op0 + total, write)
+                if n < 0:
+                    return -10
+            total += n
+            in_frame += n
             ip += bs + (4 if flg & 0x10 else 0)
         if flg & 0x04:
             ip += 4
         if ip > end:
-            return 11
-    return 0
+            return -11
+    return total
 
 
-def _flatbuffer_fields(buf: bytes, root_base: int) -> tuple[int, list[int]]:
+@numba.njit(cache=True, nogil=True, inline="always")
+def _fb_table(src, tpos, base, end):  # pragma: no cover - compiled
+    """The vtable position of the flatbuffer table at ``tpos`` (bounds-checked), or -1."""
+    if tpos < base or tpos + 4 > end:
+        return -1
+    soff = np.int64(_u32(src, tpos))
+    if soff >= 1 << 31:
+        soff -= 1 << 32
+    vt = tpos - soff
+    if vt < base or vt + 4 > end:
+        return -1
+    vsize = np.int64(src[vt]) | (np.int64(src[vt + 1]) << 8)
+    if vsize < 4 or vt + vsize > end:
+        return -1
+    return vt
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _fb_field(src, tpos, vt, fid, width, end):  # pragma: no cover - compiled
+    """Position of field ``fid`` (``width`` bytes) of the table at ``tpos``: 0 if absent, -1 if out of bounds."""
+    vsize = np.int64(src[vt]) | (np.int64(src[vt + 1]) << 8)
+    if 4 + 2 * fid + 2 > vsize:
+        return 0
+    off = np.int64(src[vt + 4 + 2 * fid]) | (np.int64(src[vt + 5 + 2 * fid]) << 8)
+    if off == 0:
+        return 0
+    if tpos + off + width > end:
+        return -1
+    return tpos + off
+
+
+@numba.njit(cache=True, nogil=True)
+def _packet_vector(buf, start, stop, size, lz4, scratch):  # pragma: no cover - compiled
+    """Decode one packet: a size-prefixed flatbuffer whose root table's field 0 is a vector.
+
+    Returns (bytes, vector position, element count, end): the vector's elements start at
+    ``position + 4``; count -1 marks a malformed packet."""
+    if lz4:
+        m = _lz4_frames(buf, start, stop, scratch, 0, True)
+        src = scratch
+        base = 0
+        if m != size:
+            return src, 0, -1, 0
+    else:
+        src = buf
+        base = start
+        m = stop - start
+    end = base + m
+    if m < 12:
+        return src, 0, -1, end
+    root = base + 4 + np.int64(_u32(src, base + 4))
+    vt = _fb_table(src, root, base, end)
+    if vt < 0:
+        return src, 0, -1, end
+    fpos = _fb_field(src, root, vt, 0, 4, end)
+    if fpos <= 0:
+        return src, 0, 0 if fpos == 0 else -1, end  # no elements: an empty packet
+    vec = fpos + np.int64(_u32(src, fpos))
+    if vec < base or vec + 4 > end:
+        return src, 0, -1, end
+    return src, vec, np.int64(_u32(src, vec)), end
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_event_packets(buf, starts, ends, sizes, lz4, out):  # pragma: no cover - compiled
+    """Append the 16-byte Event structs (t int64, x int16, y int16, polarity bool) of dv
+    EventPackets ``buf[starts[k]:ends[k]]`` to ``out``. Returns the bytes written, or -(k + 1)
+    for a malformed packet k."""
+    scratch = np.empty(sizes.max() + 16 if lz4 else 0, np.uint8)  # slack for 8-byte copies
+    pos = 0
+    for k in range(starts.shape[0]):
+        src, vec, count, end = _packet_vector(buf, starts[k], ends[k], sizes[k], lz4, scratch)
+        if count < 0:
+            return -(k + 1)
+        nbytes = 16 * count
+        if vec + 4 + nbytes > end or pos + nbytes > out.shape[0]:
+            return -(k + 1)
+        out[pos:pos + nbytes] = src[vec + 4:vec + 4 + nbytes]
+        pos += nbytes
+    return pos
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_imu_packets(buf, starts, ends, sizes, lz4):  # pragma: no cover - compiled
+    """Decode dv IMUPackets (a vector of IMU tables: timestamp int64, temperature, accelerometer
+    x/y/z, gyroscope x/y/z, magnetometer x/y/z float32). Returns (n, t, vals): times and the float32
+    bits of accelerometer and gyroscope x/y/z in ``vals[:n, 0:6]``; n = -(k + 1) for a malformed
+    packet k."""
+    scratch = np.empty(sizes.max() + 16 if lz4 else 0, np.uint8)
+    t = np.empty(1024, np.int64)
+    vals = np.empty((1024, 6), np.uint32)
+    n = 0
+    for k in range(starts.shape[0]):
+        src, vec, count, end = _packet_vector(buf, starts[k], ends[k], sizes[k], lz4, scratch)
+        if count < 0 or vec + 4 + 4 * count > end:
+            return -(k + 1), t, vals
+        if n + count > t.shape[0]:  # grow
+            cap = max(2 * t.shape[0], n + count)
+            t2 = np.empty(cap, np.int64)
+            v2 = np.empty((cap, 6), np.uint32)
+            t2[:n] = t[:n]
+            v2[:n] = vals[:n]
+            t, vals = t2, v2
+        for i in range(count):
+            ep = vec + 4 + 4 * i
+            tpos = ep + np.int64(_u32(src, ep))
+            vt = _fb_table(src, tpos, 0 if lz4 else starts[k], end)
+            if vt < 0:
+                return -(k + 1), t, vals
+            fpos = _fb_field(src, tpos, vt, 0, 8, end)
+            if fpos < 0:
+                return -(k + 1), t, vals
+            t[n] = np.int64(_load64(src, fpos)) if fpos else 0
+            for j in range(6):  # fields 2..7
+                fpos = _fb_field(src, tpos, vt, 2 + j, 4, end)
+                if fpos < 0:
+                    return -(k + 1), t, vals
+                bits = np.uint32(_u32(src, fpos)) if fpos else np.uint32(0)
+                vals[n, j] = bits
+            n += 1
+    return n, t, vals
+
+
+_NO_OUTPUT = np.zeros(0, np.uint8)
+
+
+def _flatbuffer_fields(buf, root_base: int) -> tuple[int, list[int]]:
     """Root table position and its vtable's field offsets (0 = absent)."""
     root = root_base + struct.unpack_from("<I", buf, root_base)[0]
     vt = root - struct.unpack_from("<i", buf, root)[0]
@@ -203,12 +388,49 @@ def _flatbuffer_fields(buf: bytes, root_base: int) -> tuple[int, list[int]]:
     return root, [struct.unpack_from("<H", buf, vt + 4 + 2 * i)[0] for i in range((vsize - 4) // 2)]
 
 
-def check_container(path: str | Path) -> None:
-    """Check an AEDAT4 file's packet structure and LZ4 frames before dv-processing decodes it.
+@dataclass
+class Container:
+    """The packet layout of an AEDAT4 file (see :func:`scan_container`)."""
+
+    buf: np.ndarray          # the whole file
+    compression: int         # 0 none, 1 LZ4, 2 LZ4 high, 3 ZSTD, 4 ZSTD high
+    info_xml: str            # the header's stream description
+    stream: np.ndarray       # per packet: stream id
+    start: np.ndarray        # per packet: payload start (byte offset)
+    end: np.ndarray          # per packet: payload end
+    size: np.ndarray         # per packet: decoded size (LZ4), else the payload size
+
+    @property
+    def lz4(self) -> bool:
+        return self.compression in (1, 2)
+
+    def streams(self) -> dict[int, dict[str, str]]:
+        """Stream id -> its attributes (typeIdentifier, originalOutputName, sizeX, sizeY, ...)."""
+        import xml.etree.ElementTree as ET
+
+        out: dict[int, dict[str, str]] = {}
+        try:
+            root = ET.fromstring(self.info_xml)
+        except ET.ParseError:
+            return out
+        for node in root.iter("node"):
+            if not node.get("name", "").isdigit():
+                continue
+            attrs = {a.get("key"): (a.text or "") for a in node.findall("attr")}
+            info = node.find("node[@name='info']")
+            if info is not None:
+                attrs.update({a.get("key"): (a.text or "") for a in info.findall("attr")})
+            if "typeIdentifier" in attrs:
+                out[int(node.get("name"))] = attrs
+        return out
+
+
+def scan_container(path: str | Path) -> Container:
+    """Read an AEDAT4 file's header and walk its packets, checking every LZ4 frame.
 
     Raises :class:`CorruptFileError` (naming the file, the packet and its byte offset) for a
-    truncated file, a packet running past the end, or an undecodable LZ4 frame. ZSTD files get
-    only the structural checks.
+    truncated file, a packet running past the end, or an LZ4 frame the LZ4 library would reject
+    (header checksum, block bounds, match offsets). ZSTD files get only the structural checks.
     """
     path = Path(path)
     buf = np.fromfile(path, dtype=np.uint8)
@@ -224,7 +446,13 @@ def check_container(path: str | Path) -> None:
         root, fields = _flatbuffer_fields(data, hstart)
         compression = struct.unpack_from("<i", data, root + fields[0])[0] if len(fields) > 0 and fields[0] else 0
         table = struct.unpack_from("<q", data, root + fields[1])[0] if len(fields) > 1 and fields[1] else -1
-    except struct.error:
+        info_xml = ""
+        if len(fields) > 2 and fields[2]:
+            at = root + fields[2]
+            at += struct.unpack_from("<I", data, at)[0]
+            length = struct.unpack_from("<I", data, at)[0]
+            info_xml = bytes(buf[at + 4:at + 4 + length]).decode("utf-8", "replace")
+    except (struct.error, IndexError):
         raise CorruptFileError("the AEDAT4 header cannot be decoded", path) from None
     if compression not in _COMPRESSION_NAMES:
         raise CorruptFileError(f"unknown AEDAT4 compression {compression}", path)
@@ -232,9 +460,10 @@ def check_container(path: str | Path) -> None:
     end = table if table > 0 else n
     if end > n:
         raise CorruptFileError(f"the packet index is at byte {table} but the file has {n} bytes (truncated)", path)
+    streams, starts, ends, sizes = [], [], [], []
     pos = hstart + hsize
-    k = 0
     while pos < end:
+        k = len(starts)
         if pos + 8 > end:
             raise CorruptFileError(f"packet {k} at byte {pos} is cut short (truncated)", path)
         stream, size = struct.unpack_from("<ii", data, pos)
@@ -242,15 +471,72 @@ def check_container(path: str | Path) -> None:
             raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) claims {size} bytes, beyond "
                                    f"{'the packet index' if table > 0 else 'the end of the file'} "
                                    f"(truncated or corrupt)", path)
+        decoded = size
         if lz4:
-            code = _lz4_frames_ok(buf, pos + 8, pos + 8 + size)
-            if code:
+            decoded = _lz4_frames(buf, pos + 8, pos + 8 + size, _NO_OUTPUT, 0, False)
+            if decoded < 0:
                 raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) has a corrupt LZ4 frame "
-                                       f"(check {code})", path)
+                                       f"(check {-decoded})", path)
+        streams.append(stream)
+        starts.append(pos + 8)
+        ends.append(pos + 8 + size)
+        sizes.append(decoded)
         pos += 8 + size
-        k += 1
-    if lz4 and table > 0 and _lz4_frames_ok(buf, table, n):
+    if lz4 and table > 0 and _lz4_frames(buf, table, n, _NO_OUTPUT, 0, False) < 0:
         raise CorruptFileError(f"the packet index at byte {table} is corrupt", path)
+    arr = lambda v: np.array(v, dtype=np.int64)
+    return Container(buf, compression, info_xml, arr(streams), arr(starts), arr(ends), arr(sizes))
+
+
+def check_container(path: str | Path) -> None:
+    """Raise :class:`CorruptFileError` if :func:`scan_container` finds the file damaged."""
+    scan_container(path)
+
+
+def _stream_of_type(cont: Container, type_id: str, name: str) -> int | None:
+    """The id of the stream dv-processing reads as ``name`` (type ``type_id``: EVTS, IMUS), if any."""
+    found = {sid: a for sid, a in cont.streams().items() if a.get("typeIdentifier") == type_id}
+    for sid, attrs in found.items():
+        if attrs.get("originalOutputName") == name:
+            return sid
+    return min(found) if found else None
+
+
+def decode_events(cont: Container, stream: int, path: Path) -> np.ndarray:
+    """All events of ``stream`` as :data:`EVENT_DTYPE`, decoded without dv-processing (LZ4 or
+    uncompressed files): one LZ4 pass into a scratch buffer, one copy of the event structs."""
+    sel = cont.stream == stream
+    starts, ends, sizes = cont.start[sel], cont.end[sel], cont.size[sel]
+    if not len(starts):
+        return np.zeros(0, EVENT_DTYPE)
+    out = np.empty(int(sizes.sum()), np.uint8)  # the events are a part of the decoded bytes
+    nbytes = _decode_event_packets(cont.buf, starts, ends, sizes, cont.lz4, out)
+    if nbytes < 0:
+        k = -nbytes - 1
+        raise CorruptFileError(f"event packet at byte {int(starts[k]) - 8} is not a valid event packet", path)
+    ev = out[:nbytes].view(EVENT_DTYPE)
+    p = ev["p"]  # dv polarity is a bool (0/1): map to -1/+1 in place
+    np.multiply(p, 2, out=p)
+    np.subtract(p, 1, out=p)
+    return ev
+
+
+def decode_imu(cont: Container, stream: int, path: Path) -> np.ndarray:
+    """All IMU samples of ``stream`` as :data:`IMU_DTYPE`, decoded without dv-processing."""
+    sel = cont.stream == stream
+    starts, ends, sizes = cont.start[sel], cont.end[sel], cont.size[sel]
+    if not len(starts):
+        return np.zeros(0, IMU_DTYPE)
+    n, t, vals = _decode_imu_packets(cont.buf, starts, ends, sizes, cont.lz4)
+    if n < 0:
+        k = -n - 1
+        raise CorruptFileError(f"IMU packet at byte {int(starts[k]) - 8} is not a valid IMU packet", path)
+    imu = np.empty(n, IMU_DTYPE)
+    imu["t"] = t[:n]
+    f = vals[:n].view(np.float32)
+    for j, name in enumerate(("ax", "ay", "az", "gx", "gy", "gz")):
+        imu[name] = f[:, j]
+    return imu
 
 
 def _dv_message(exc: Exception) -> str:
@@ -264,16 +550,20 @@ def _dv_message(exc: Exception) -> str:
 
 
 def read_aedat4(path: str | Path) -> Recording:
-    """Read events, frames and IMU of a single-camera AEDAT4 file."""
+    """Read events, frames and IMU of a single-camera AEDAT4 file.
+
+    Events of LZ4 and uncompressed files are decoded here (:func:`decode_events`, about twice as
+    fast as dv-processing's reader); ZSTD events, frames and IMU go through dv-processing.
+    """
     dv = _dv()
     path = Path(path)
-    check_container(path)
+    cont = scan_container(path)
     try:
         rec = dv.io.MonoCameraRecording(str(path))
     except RuntimeError as exc:
         raise CorruptFileError(f"dv-processing cannot open this AEDAT4 file: {_dv_message(exc)}", path) from None
     try:
-        return _read_open(dv, rec, path)
+        return _read_open(dv, rec, cont, path)
     except (RuntimeError, ValueError) as exc:
         if isinstance(exc, FedetrError):
             raise
@@ -281,7 +571,7 @@ def read_aedat4(path: str | Path) -> Recording:
                                path) from None
 
 
-def _read_open(dv, rec, path: Path) -> Recording:
+def _read_open(dv, rec, cont: Container, path: Path) -> Recording:
     has_events = rec.isEventStreamAvailable()
     has_frames = rec.isFrameStreamAvailable()
     if has_events:
@@ -299,15 +589,18 @@ def _read_open(dv, rec, path: Path) -> Recording:
         if fres is not None and tuple(fres) != (width, height):
             raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
 
-    batches = []
-    if has_events:
-        while True:
+    stream = _stream_of_type(cont, "EVTS", "events") if has_events else None
+    if stream is not None and cont.compression in (0, 1, 2):
+        events = decode_events(cont, stream, path)
+    else:
+        batches = []
+        while has_events:
             b = rec.getNextEventBatch()
             if b is None:
                 break
             if b.size():
                 batches.append(b.numpy())
-    events = _events_to_ours(batches)
+        events = _events_to_ours(batches)
 
     frames = None
     if has_frames:
@@ -338,14 +631,18 @@ def _read_open(dv, rec, path: Path) -> Recording:
 
     imu = None
     if rec.isImuStreamAvailable():
-        rows = []
-        while True:
-            batch = rec.getNextImuBatch()
-            if batch is None:
-                break
-            rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
-                         s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
-        imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+        imu_stream = _stream_of_type(cont, "IMUS", "imu")
+        if imu_stream is not None and cont.compression in (0, 1, 2):
+            imu = decode_imu(cont, imu_stream, path)
+        else:
+            rows = []
+            while True:
+                batch = rec.getNextImuBatch()
+                if batch is None:
+                    break
+                rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
+                             s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
+            imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
 
     meta = {"source": str(path), "format": "aedat4", "camera": rec.getCameraName(),
             "streams": list(rec.getStreamNames())}
