@@ -9,12 +9,15 @@
 * :mod:`~fedetr.simulate.benchmark` — the synthetic Extreme Corner benchmark (:func:`extreme_corner_specs`, :func:`load_sequence`).
 """
 
+from fedetr.simulate.benchmark import SequenceSpec, extreme_corner_specs, load_sequence
 from fedetr.simulate.camera import FrameParams
 from fedetr.simulate.esim import EventParams, EventSimulator, release_params
 from fedetr.simulate.motion import MotionParams, PlanarTrajectory, camera_matrix, random_trajectory, render
 from fedetr.simulate.scenes import image_folder, make_scene, scene_names
-from fedetr.simulate.sequence import CONDITIONS, Condition, condition, simulate_recording
+from fedetr.simulate.sequence import CONDITIONS, Condition, condition, plan_recording, simulate_recording
+from fedetr.simulate.stream import StreamConfig, TrainingStream, TrainingWindow
 
 __all__ = ["CONDITIONS", "Condition", "EventParams", "EventSimulator", "FrameParams", "MotionParams",
-           "PlanarTrajectory", "camera_matrix", "condition", "image_folder", "make_scene", "random_trajectory",
-           "release_params", "render", "scene_names", "simulate_recording"]
+           "PlanarTrajectory", "SequenceSpec", "StreamConfig", "TrainingStream", "TrainingWindow", "camera_matrix",
+           "condition", "extreme_corner_specs", "image_folder", "load_sequence", "make_scene", "plan_recording",
+           "random_trajectory", "release_params", "render", "scene_names", "simulate_recording"]
