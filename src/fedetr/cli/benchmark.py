@@ -17,6 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", help="FE-DeTr checkpoint for the fedetr methods")
     parser.add_argument("--conditions", nargs="+", help="only these conditions (overexposure dark hdr blur)")
     parser.add_argument("--limit", type=int, help="at most this many sequences per condition")
+    parser.add_argument("--duration", type=float,
+                        help="override the sequences' length (s): a documented shorter subset")
+    parser.add_argument("--size", help="override the sensor size WIDTHxHEIGHT (e.g. 160x120)")
     parser.add_argument("--save-tracks", action="store_true", help="also write every track file under OUT/tracks")
 
 
@@ -41,6 +44,19 @@ def run(args: argparse.Namespace) -> int:
             if count[s.condition] <= args.limit:
                 kept.append(s)
         specs = kept
+    if args.duration is not None or args.size:
+        from dataclasses import replace
+
+        from fedetr.cli.simulate import _size
+
+        if args.duration is not None and args.duration <= 0:
+            raise ConfigError("--duration must be positive")
+        changes = {}
+        if args.duration is not None:
+            changes["duration_s"] = args.duration
+        if args.size:
+            changes["size"] = _size(args.size)
+        specs = [replace(s, **changes) for s in specs]
     out = Path(args.out)
     res = run_benchmark(specs, args.methods, weights=args.weights, progress=True,
                         track_dir=out / "tracks" if args.save_tracks else None)
