@@ -37,10 +37,17 @@ def _size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+MIN_DURATION_S = 0.2
+"""Two frames of the slowest condition (Blur: 100 ms frames), the least that makes one detector step."""
+
+
+def _duration(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"duration must be a number of seconds, got {text!r}") from None
+    if not value >= MIN_DURATION_S:
+        raise argparse.ArgumentTypeError(f"duration must be at least {MIN_DURATION_S} s (two Blur frames), got {text!r}")
     return value
 
 
@@ -49,8 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default: ./fedetr_demo)")
     parser.add_argument("--weights", type=Path, default=None, metavar="PATH",
                         help="FE-DeTr checkpoint: ours or the authors' released .ckpt (default: the shipped weights)")
-    parser.add_argument("--duration", type=_positive, default=1.5, metavar="S",
-                        help="seconds simulated per condition (default: 1.5)")
+    parser.add_argument("--duration", type=_duration, default=1.0, metavar="S",
+                        help=f"seconds simulated per condition, at least {MIN_DURATION_S} (default: 1.0)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="simulation seed (default: 0)")
     # hidden: small sizes for smoke tests
     parser.add_argument("--size", type=_size, default=(240, 180), help=argparse.SUPPRESS)
