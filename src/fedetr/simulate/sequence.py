@@ -29,7 +29,7 @@ from fedetr.simulate.esim import EventParams, EventSimulator
 from fedetr.simulate.motion import MotionParams, random_trajectory, render
 from fedetr.simulate.scenes import hdr_illumination, make_scene
 
-SIMULATOR_VERSION = 1
+SIMULATOR_VERSION = 2
 """Bumped whenever the output for a given seed changes (cache keys depend on it)."""
 
 ALBEDO_FLOOR = 0.03
