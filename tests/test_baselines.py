@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from fedetr.baselines import track_shitomasi_lk, track_xfeat
+from fedetr.baselines import track_shitomasi_lk
 from fedetr.errors import FedetrError
 from fedetr.metrics import gt_metrics
 from fedetr.recording import Frames, Homographies, Recording, make_events
@@ -60,8 +60,11 @@ def test_xfeat_tracks_frame_to_frame():
     import torch
 
     torch.set_num_threads(2)
+    from fedetr.harness import run_method
+
     rec = planar_recording(w=128, h=96, n_frames=4)
-    tr = track_xfeat(rec, top_k=200)
+    tr = run_method("xfeat", rec, top_k=200)
+    assert tr.metadata["method"] == "xfeat"
     g = gt_metrics(tr, rec, interval_us=25_000)
     assert g["per_delta_t"]["25000"]["within_px"]["3"] > 0.8
     assert (np.unique(tr.rows["id"], return_counts=True)[1] == 4).sum() >= 20  # tracked through all frames
