@@ -279,7 +279,7 @@ def test_corrupt_aedat4_packet_fails_instead_of_hanging(tmp_path, damage):
             "try:\n    read_recording(sys.argv[1])\nexcept CorruptFileError as e:\n    print(e)\n")
     proc = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert str(p) in proc.stdout and "corrupt LZ4 frame" in proc.stdout
+    assert str(p) in proc.stdout and "corrupt" in proc.stdout and "at byte" in proc.stdout
 
 
 def test_container_check_accepts_every_dv_compression(tmp_path):

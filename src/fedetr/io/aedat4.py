@@ -191,11 +191,16 @@ def _lz4_block(buf, ip, iend, capacity, prefix, out, op0, write):  # pragma: no 
         op = cpy
 
 
-@numba.njit(cache=True, nogil=True)
-def _lz4_frames(buf, ip, end, out, op0, write):  # pragma: no cover - compiled
-    """Decode (or, without ``write``, check) the LZ4 frame(s) filling ``buf[ip:end]``.
+_CHECK, _DECODE, _BOUND = 0, 1, 2
 
-    Returns the decoded size, or a negative error code."""
+
+@numba.njit(cache=True, nogil=True)
+def _lz4_frames(buf, ip, end, out, op0, mode):  # pragma: no cover - compiled
+    """Check (mode 0), decode to ``out[op0:]`` (mode 1) or only bound (mode 2: frame and block
+    headers only) the LZ4 frame(s) filling ``buf[ip:end]``.
+
+    Returns the decoded size (mode 2: an upper bound), or a negative error code."""
+    write = mode == 1
     if ip >= end:
         return -1
     total = 0
@@ -239,6 +244,8 @@ def _lz4_frames(buf, ip, end, out, op0, write):  # pragma: no cover - compiled
                 if write:
                     out[op0 + total:op0 + total + bs] = buf[ip:ip + bs]
                 n = bs
+            elif mode == 2:
+                n = max_block
             else:
                 n = _lz4_block(buf, ip, ip + bs, max_block, min(in_frame, 65536) if linked else 0,
                                out, op0 + total, write)
@@ -292,10 +299,10 @@ def _packet_vector(buf, start, stop, size, lz4, scratch):  # pragma: no cover - 
     Returns (bytes, vector position, element count, end): the vector's elements start at
     ``position + 4``; count -1 marks a malformed packet."""
     if lz4:
-        m = _lz4_frames(buf, start, stop, scratch, 0, True)
+        m = _lz4_frames(buf, start, stop, scratch, 0, 1)
         src = scratch
         base = 0
-        if m != size:
+        if m < 0 or m > size:
             return src, 0, -1, 0
     else:
         src = buf
@@ -398,7 +405,7 @@ class Container:
     stream: np.ndarray       # per packet: stream id
     start: np.ndarray        # per packet: payload start (byte offset)
     end: np.ndarray          # per packet: payload end
-    size: np.ndarray         # per packet: decoded size (LZ4), else the payload size
+    size: np.ndarray         # per packet: decoded size (LZ4; or a bound, see scan_container), else payload size
 
     @property
     def lz4(self) -> bool:
@@ -406,31 +413,47 @@ class Container:
 
     def streams(self) -> dict[int, dict[str, str]]:
         """Stream id -> its attributes (typeIdentifier, originalOutputName, sizeX, sizeY, ...)."""
-        import xml.etree.ElementTree as ET
+        return _parse_streams(self.info_xml)
 
-        out: dict[int, dict[str, str]] = {}
-        try:
-            root = ET.fromstring(self.info_xml)
-        except ET.ParseError:
-            return out
-        for node in root.iter("node"):
-            if not node.get("name", "").isdigit():
-                continue
-            attrs = {a.get("key"): (a.text or "") for a in node.findall("attr")}
-            info = node.find("node[@name='info']")
-            if info is not None:
-                attrs.update({a.get("key"): (a.text or "") for a in info.findall("attr")})
-            if "typeIdentifier" in attrs:
-                out[int(node.get("name"))] = attrs
+
+def _parse_streams(info_xml: str) -> dict[int, dict[str, str]]:
+    """Stream id -> attributes, from the header's XML description."""
+    import xml.etree.ElementTree as ET
+
+    out: dict[int, dict[str, str]] = {}
+    try:
+        root = ET.fromstring(info_xml)
+    except ET.ParseError:
         return out
+    for node in root.iter("node"):
+        if not node.get("name", "").isdigit():
+            continue
+        attrs = {a.get("key"): (a.text or "") for a in node.findall("attr")}
+        info = node.find("node[@name='info']")
+        if info is not None:
+            attrs.update({a.get("key"): (a.text or "") for a in info.findall("attr")})
+        if "typeIdentifier" in attrs:
+            out[int(node.get("name"))] = attrs
+    return out
 
 
-def scan_container(path: str | Path) -> Container:
+def _stream_of_type(streams: dict[int, dict[str, str]], type_id: str, name: str) -> int | None:
+    """The id of the stream dv-processing reads as ``name`` (type ``type_id``: EVTS, IMUS), if any."""
+    found = {sid: a for sid, a in streams.items() if a.get("typeIdentifier") == type_id}
+    for sid, attrs in found.items():
+        if attrs.get("originalOutputName") == name:
+            return sid
+    return min(found) if found else None
+
+
+def scan_container(path: str | Path, *, skip_native: bool = False) -> Container:
     """Read an AEDAT4 file's header and walk its packets, checking every LZ4 frame.
 
     Raises :class:`CorruptFileError` (naming the file, the packet and its byte offset) for a
     truncated file, a packet running past the end, or an LZ4 frame the LZ4 library would reject
     (header checksum, block bounds, match offsets). ZSTD files get only the structural checks.
+    With ``skip_native``, the LZ4 frames of the event and IMU streams are not walked (their
+    decoders check as they go) and their ``size`` is an upper bound.
     """
     path = Path(path)
     buf = np.fromfile(path, dtype=np.uint8)
@@ -457,6 +480,11 @@ def scan_container(path: str | Path) -> Container:
     if compression not in _COMPRESSION_NAMES:
         raise CorruptFileError(f"unknown AEDAT4 compression {compression}", path)
     lz4 = compression in (1, 2)
+    native = set()
+    if skip_native and lz4:
+        attrs = _parse_streams(info_xml)
+        native = {sid for sid in (_stream_of_type(attrs, "EVTS", "events"), _stream_of_type(attrs, "IMUS", "imu"))
+                  if sid is not None}
     end = table if table > 0 else n
     if end > n:
         raise CorruptFileError(f"the packet index is at byte {table} but the file has {n} bytes (truncated)", path)
@@ -467,13 +495,16 @@ def scan_container(path: str | Path) -> Container:
         if pos + 8 > end:
             raise CorruptFileError(f"packet {k} at byte {pos} is cut short (truncated)", path)
         stream, size = struct.unpack_from("<ii", data, pos)
-        if size <= 0 or pos + 8 + size > end:
+        if size <= 0:
+            raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) has an invalid size {size} "
+                                   f"(corrupt)", path)
+        if pos + 8 + size > end:
             raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) claims {size} bytes, beyond "
                                    f"{'the packet index' if table > 0 else 'the end of the file'} "
                                    f"(truncated or corrupt)", path)
         decoded = size
         if lz4:
-            decoded = _lz4_frames(buf, pos + 8, pos + 8 + size, _NO_OUTPUT, 0, False)
+            decoded = _lz4_frames(buf, pos + 8, pos + 8 + size, _NO_OUTPUT, 0, _BOUND if stream in native else _CHECK)
             if decoded < 0:
                 raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) has a corrupt LZ4 frame "
                                        f"(check {-decoded})", path)
@@ -482,7 +513,7 @@ def scan_container(path: str | Path) -> Container:
         ends.append(pos + 8 + size)
         sizes.append(decoded)
         pos += 8 + size
-    if lz4 and table > 0 and _lz4_frames(buf, table, n, _NO_OUTPUT, 0, False) < 0:
+    if lz4 and table > 0 and _lz4_frames(buf, table, n, _NO_OUTPUT, 0, _CHECK) < 0:
         raise CorruptFileError(f"the packet index at byte {table} is corrupt", path)
     arr = lambda v: np.array(v, dtype=np.int64)
     return Container(buf, compression, info_xml, arr(streams), arr(starts), arr(ends), arr(sizes))
@@ -491,15 +522,6 @@ def scan_container(path: str | Path) -> Container:
 def check_container(path: str | Path) -> None:
     """Raise :class:`CorruptFileError` if :func:`scan_container` finds the file damaged."""
     scan_container(path)
-
-
-def _stream_of_type(cont: Container, type_id: str, name: str) -> int | None:
-    """The id of the stream dv-processing reads as ``name`` (type ``type_id``: EVTS, IMUS), if any."""
-    found = {sid: a for sid, a in cont.streams().items() if a.get("typeIdentifier") == type_id}
-    for sid, attrs in found.items():
-        if attrs.get("originalOutputName") == name:
-            return sid
-    return min(found) if found else None
 
 
 def decode_events(cont: Container, stream: int, path: Path) -> np.ndarray:
@@ -513,7 +535,8 @@ def decode_events(cont: Container, stream: int, path: Path) -> np.ndarray:
     nbytes = _decode_event_packets(cont.buf, starts, ends, sizes, cont.lz4, out)
     if nbytes < 0:
         k = -nbytes - 1
-        raise CorruptFileError(f"event packet at byte {int(starts[k]) - 8} is not a valid event packet", path)
+        raise CorruptFileError(f"event packet at byte {int(starts[k]) - 8} is corrupt (LZ4 frame or "
+                               f"flatbuffer)", path)
     ev = out[:nbytes].view(EVENT_DTYPE)
     p = ev["p"]  # dv polarity is a bool (0/1): map to -1/+1 in place
     np.multiply(p, 2, out=p)
@@ -530,7 +553,8 @@ def decode_imu(cont: Container, stream: int, path: Path) -> np.ndarray:
     n, t, vals = _decode_imu_packets(cont.buf, starts, ends, sizes, cont.lz4)
     if n < 0:
         k = -n - 1
-        raise CorruptFileError(f"IMU packet at byte {int(starts[k]) - 8} is not a valid IMU packet", path)
+        raise CorruptFileError(f"IMU packet at byte {int(starts[k]) - 8} is corrupt (LZ4 frame or flatbuffer)",
+                               path)
     imu = np.empty(n, IMU_DTYPE)
     imu["t"] = t[:n]
     f = vals[:n].view(np.float32)
@@ -557,7 +581,7 @@ def read_aedat4(path: str | Path) -> Recording:
     """
     dv = _dv()
     path = Path(path)
-    cont = scan_container(path)
+    cont = scan_container(path, skip_native=True)
     try:
         rec = dv.io.MonoCameraRecording(str(path))
     except RuntimeError as exc:
@@ -589,7 +613,7 @@ def _read_open(dv, rec, cont: Container, path: Path) -> Recording:
         if fres is not None and tuple(fres) != (width, height):
             raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
 
-    stream = _stream_of_type(cont, "EVTS", "events") if has_events else None
+    stream = _stream_of_type(cont.streams(), "EVTS", "events") if has_events else None
     if stream is not None and cont.compression in (0, 1, 2):
         events = decode_events(cont, stream, path)
     else:
@@ -631,7 +655,7 @@ def _read_open(dv, rec, cont: Container, path: Path) -> Recording:
 
     imu = None
     if rec.isImuStreamAvailable():
-        imu_stream = _stream_of_type(cont, "IMUS", "imu")
+        imu_stream = _stream_of_type(cont.streams(), "IMUS", "imu")
         if imu_stream is not None and cont.compression in (0, 1, 2):
             imu = decode_imu(cont, imu_stream, path)
         else:
