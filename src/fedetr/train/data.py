@@ -119,7 +119,9 @@ class StreamLoader:
         if self.workers == 0:
             yield from self._dataset
             return
-        parts = iter(DataLoader(self._dataset, batch_size=None, num_workers=self.workers, prefetch_factor=2))
+        # spawn, not fork: the simulator's compiled kernels use OpenMP, which does not survive a fork
+        parts = iter(DataLoader(self._dataset, batch_size=None, num_workers=self.workers, prefetch_factor=2,
+                                multiprocessing_context="spawn"))
         for _ in range(self.start, self.data.batches_per_epoch):
             group = [next(parts) for _ in range(self.workers)]
             yield {key: torch.cat([g[key] for g in group]) for key in group[0]}

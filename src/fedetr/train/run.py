@@ -55,7 +55,7 @@ class TrainResult:
 def build_trainer(config: TrainConfig, out: Path) -> L.Trainer:
     """The Lightning trainer for ``config`` writing into ``out`` (see the module docstring)."""
     tc = config.trainer
-    loggers = [CSVLogger(out, name="logs")]
+    loggers = [CSVLogger(out, name="logs", flush_logs_every_n_steps=tc.checkpoint_every_n_steps)]
     if importlib.util.find_spec("tensorboard") is not None:
         loggers.append(TensorBoardLogger(out, name="tensorboard", default_hp_metric=False))
     checkpoints = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", auto_insert_metric_name=False,

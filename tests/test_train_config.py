@@ -1,0 +1,55 @@
+"""Training configs: packaged files load, bad files fail with the file named, the schedule follows the release."""
+
+import pytest
+
+from fedetr.errors import ConfigError
+from fedetr.train.config import TrainConfig, builtin_config_path, load_config
+
+
+@pytest.mark.parametrize("name", ["default", "cpu", "tiny"])
+def test_packaged_configs_load(name):
+    cfg = load_config(name)
+    assert cfg == load_config(builtin_config_path(name))
+    assert cfg.total_epochs >= 1
+
+
+def test_default_is_the_release_schedule():
+    cfg = load_config("default")
+    assert (cfg.data.height, cfg.data.width, cfg.data.steps) == (180, 240, 10)
+    assert [cfg.alpha(e) for e in (0, 5, 6, 12, 18, 29)] == [0.25, 0.25, 0.5, 1.0, 2.0, 2.0]
+    assert [round(cfg.lr(e) / 3e-4, 6) for e in (0, 6, 12, 18)] == [1.0, 0.75, 0.5625, 0.421875]
+    # stage (b): epoch 30, lr back to 3e-4, alpha 2, masked
+    assert not cfg.in_stage_b(29) and cfg.in_stage_b(30)
+    assert (cfg.lr(30), cfg.alpha(30)) == (3e-4, 2.0)
+    # motion curriculum: 46 until epoch 8 and in the last epoch, else cycling 19/46/82
+    assert [cfg.raw_frames(e) for e in (0, 7, 8, 9, 10, 30)] == [46, 46, 82, 19, 46, 46]
+
+
+def test_unknown_key_names_file_and_key(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("data:\n  hieght: 64\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*data\.hieght"):
+        load_config(path)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("data:\n  height: sixty\n", "data.height must be int"),
+    ("stage_a:\n  milestones: 6\n", "stage_a.milestones must be a list"),
+    ("data:\n  height: 20\n", "at least 32"),
+    ("data: [1, 2\n", "not valid YAML"),
+    ("- 1\n- 2\n", "mapping"),
+])
+def test_invalid_values_raise(tmp_path, text, message):
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_file_and_overrides(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "none.yaml")
+    cfg = load_config("tiny", overrides={"data": {"height": 40}, "seed": 3})
+    assert (cfg.data.height, cfg.data.width, cfg.seed) == (40, 48, 3)
+    assert isinstance(cfg, TrainConfig)

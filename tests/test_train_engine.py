@@ -1,0 +1,108 @@
+"""The training engine: learning on a fixed batch, exact resume after a crash, two-process DDP on CPU."""
+
+import csv
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from fedetr.nn.checkpoint import load_model
+from fedetr.train.config import load_config
+from fedetr.train.data import StreamLoader
+from fedetr.train.module import FedetrTrainModule, pair_validity
+from fedetr.train.run import LAST_CHECKPOINT, build_trainer, train
+
+
+def test_pair_validity_cuts_pairs_across_videos():
+    first = torch.tensor([[True, False, True], [False, False, False]])
+    valid = pair_validity(first, channels=2)
+    assert valid.tolist() == [[True, True, True, False, True], [True] * 5]
+
+
+@pytest.fixture
+def one_thread():
+    # one thread, as configs/tiny.yaml: on a loaded 2-core machine two threads run several times slower
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_loss_decreases_on_a_fixed_batch(tmp_path, one_thread):
+    # the real training step, six times on the same batch (first window resets the state each time)
+    cfg = load_config("tiny", overrides={"stage_a": {"lr": 1e-3}, "stage_b": {"epochs": 0},
+                                         "trainer": {"checkpoint_every_n_steps": 100}})
+    batch = next(iter(StreamLoader(cfg.data, seed=0, epoch=0, raw_frames=10)))
+    assert batch["first"][:, 0].all()
+    L.seed_everything(0, verbose=False)
+    trainer = build_trainer(cfg, tmp_path)
+    trainer.fit(FedetrTrainModule(cfg), train_dataloaders=DataLoader([batch] * 6, batch_size=None))
+    losses = _losses(tmp_path)
+    assert len(losses) == 6 and all(math.isfinite(v) for v in losses)
+    assert losses[-1] < losses[0] - 1e-3
+
+
+class _Crash(L.Callback):
+    """Simulates a kill: fails after the given step, past the last checkpoint."""
+
+    def __init__(self, step):
+        self.step = step
+
+    def on_train_batch_end(self, trainer, *args):
+        if trainer.global_step == self.step:
+            raise RuntimeError("simulated kill")
+
+
+def _weights(path):
+    return load_model(path, fast=False).state_dict()
+
+
+def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
+    # tiny: 2 epochs (stage a, stage b) of 3 batches, checkpoint every 2 steps
+    cfg = load_config("tiny", overrides={"trainer": {"progress_bar": False}})
+    full = train(cfg, tmp_path / "full")
+    assert full.global_step == 6
+
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = FedetrTrainModule(cfg)
+    trainer = build_trainer(cfg, tmp_path / "cut")
+    trainer.callbacks.append(_Crash(step=3))  # last checkpoint: step 2, mid epoch 0
+    with pytest.raises(RuntimeError, match="simulated kill"):
+        trainer.fit(module)
+    assert torch.load(tmp_path / "cut" / LAST_CHECKPOINT, weights_only=False)["global_step"] == 2
+
+    resumed = train(cfg, tmp_path / "cut", resume=True)
+    assert resumed.global_step == 6
+    a, b = _weights(full.weights), _weights(resumed.weights)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), "resumed weights differ"
+    # and training did change them
+    fresh = FedetrTrainModule(cfg).model.state_dict()
+    assert any(not torch.equal(fresh[k], a[k]) for k in a)
+
+
+def _losses(out: Path) -> list[float]:
+    rows = list(csv.DictReader(open(next(out.glob("logs/version_*/metrics.csv")))))
+    return [float(r["loss"]) for r in rows if r.get("loss")]
+
+
+def test_two_process_ddp_on_cpu(tmp_path):
+    out = tmp_path / "ddp"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    cmd = [str(Path(sys.executable).parent / "fedetr"), "train", "--config", "tiny", "--out", str(out), "--accelerator", "cpu",
+           "--devices", "2", "--strategy", "ddp", "--max-steps", "2", "--no-progress"]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "trained 2 steps" in done.stdout
+    losses = _losses(out)
+    assert len(losses) == 2 and all(math.isfinite(v) for v in losses)
+    ckpt = torch.load(out / LAST_CHECKPOINT, weights_only=False)
+    # both processes' recurrent states are in the checkpoint
+    assert ckpt["fedetr"]["world_size"] == 2 and ckpt["fedetr"]["recurrent_state"][0].shape[0] == 2
+    assert load_model(out / "fedetr.pt", fast=False) is not None
