@@ -5,6 +5,8 @@
 Prints M events/s (best of ``--repeats``) for the compiled numpy/numba kernel, the torch version
 (CPU, one thread; CUDA too when available) and a plain numpy ``bincount`` formulation for
 comparison, for both conventions. The first call (numba compilation / cache load) is not timed.
+Both wall time and process CPU time are reported (best of the repeats each): on a machine shared
+with other jobs the wall time is inflated, while one-thread CPU time bounds what an idle core takes.
 """
 
 from __future__ import annotations
@@ -42,13 +44,15 @@ def bincount_voxel(events, t0, t1, bins, h, w):
 
 
 def best(fn, repeats):
+    """(best wall seconds, best CPU seconds) over ``repeats`` calls after one warm-up call."""
     fn()  # warm up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        s = time.perf_counter()
+        s, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - s)
-    return min(times)
+        wall.append(time.perf_counter() - s)
+        cpu.append(time.process_time() - c)
+    return min(wall), min(cpu)
 
 
 def main() -> None:
@@ -75,13 +79,16 @@ def main() -> None:
     if torch.cuda.is_available():
         gpu = {k: v.cuda() for k, v in cols.items()}
 
-        def cuda_run():
+        def cuda_run():  # CPU time is meaningless here (the host waits for the GPU)
             voxel_grid_torch(gpu["t"], gpu["x"], gpu["y"], gpu["p"], t0, t1, BINS, height=H, width=W)
             torch.cuda.synchronize()
 
         rows.append(("torch CUDA (released)", best(cuda_run, args.repeats)))
-    for name, sec in rows:
-        print(f"{name:<28} {n / sec / 1e6:8.1f} M events/s  ({sec * 1e3:7.1f} ms)")
+    print(f"{'':<28} {'wall':>17}   {'per CPU-second':>17}")
+    for name, (sec, cpu) in rows:
+        print(f"{name:<28} {n / sec / 1e6:8.1f} M events/s  {n / cpu / 1e6:8.1f} M events/s  "
+              f"({sec * 1e3:6.1f} ms wall, {cpu * 1e3:6.1f} ms CPU)")
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
 
 
 if __name__ == "__main__":
