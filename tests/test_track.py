@@ -136,3 +136,20 @@ def test_tracks_container():
     ids, life = t.lifetimes_us()
     assert ids.tolist() == [0, 1] and life.tolist() == [0, 10]
     assert t.shifted(5).rows["t"].tolist() == [15, 25, 35]
+
+
+def test_closest_first_equals_the_sorted_greedy_assignment():
+    from fedetr.track import _closest_first
+
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        nk, nt, n = int(rng.integers(1, 20)), int(rng.integers(1, 20)), int(rng.integers(0, 60))
+        pk, pj = rng.integers(0, nk, n), rng.integers(0, nt, n)
+        _, first = np.unique(pk * 1000 + pj, return_index=True)
+        keep = np.sort(first)
+        pk, pj, pd = pk[keep], pj[keep], rng.integers(0, 4, len(keep)).astype(float)  # many ties
+        expect, taken = np.full(nk, -1), np.zeros(nt, bool)
+        for q in np.argsort(pd, kind="stable"):
+            if expect[pk[q]] < 0 and not taken[pj[q]]:
+                expect[pk[q]], taken[pj[q]] = pj[q], True
+        np.testing.assert_array_equal(_closest_first(pk, pj, pd, nk, nt), expect)

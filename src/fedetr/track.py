@@ -141,6 +141,42 @@ def _candidates(kx, ky, kt, px, py, tt, head, nxt, radius, window, best_j, fill,
 
 
 @numba.njit(cache=True, nogil=True)
+def _closest_first(pk, pj, pd, nk, n_tracks):  # pragma: no cover - compiled
+    """Greedy closest-pair-first one-to-one assignment of the pairs ``(pk, pj, pd)``.
+
+    Same result as visiting the pairs sorted by distance (ties by index) without sorting: in
+    each round every pair that is the best free pair of both its keypoint and its track is
+    assigned (such a pair is also taken by the sorted visit); rounds repeat until none is left.
+    Returns the track of each keypoint (-1: none).
+    """
+    match = np.full(nk, -1, np.int64)
+    taken = np.zeros(n_tracks, np.bool_)
+    best_k = np.empty(nk, np.int64)
+    best_j = np.empty(n_tracks, np.int64)
+    while True:
+        best_k[:] = -1
+        best_j[:] = -1
+        for q in range(pk.shape[0]):
+            k = pk[q]
+            j = pj[q]
+            if match[k] >= 0 or taken[j]:
+                continue
+            if best_k[k] < 0 or pd[q] < pd[best_k[k]]:
+                best_k[k] = q
+            if best_j[j] < 0 or pd[q] < pd[best_j[j]]:
+                best_j[j] = q
+        assigned = False
+        for k in range(nk):
+            q = best_k[k]
+            if q >= 0 and best_j[pj[q]] == q:
+                match[k] = pj[q]
+                taken[pj[q]] = True
+                assigned = True
+        if not assigned:
+            return match
+
+
+@numba.njit(cache=True, nogil=True)
 def _track_batch(kx, ky, kt, ks, out_id, out_x, out_y,
                  tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
                  radius, window, one_to_one, predict, birth, tau_p, tau_v, head, nxt):  # pragma: no cover
@@ -200,15 +236,7 @@ def _track_batch(kx, ky, kt, ks, out_id, out_x, out_y,
             pj = np.empty(npair, np.int64)
             pd = np.empty(npair)
             _candidates(kx, ky, kt, px, py, tt, head, nxt, radius, window, best_j, True, pk, pj, pd)
-            order = np.argsort(pd, kind="mergesort")
-            match = np.full(nk, -1, np.int64)
-            taken = np.zeros(n_live, np.bool_)
-            for q in range(npair):
-                k = pk[order[q]]
-                j = pj[order[q]]
-                if match[k] < 0 and not taken[j]:
-                    match[k] = j
-                    taken[j] = True
+            match = _closest_first(pk, pj, pd, nk, n_live)
     # 5. update matched tracks (the closest keypoint updates the state), birth the others
     upd_d = np.full(n_live, np.inf)
     upd_k = np.full(n_live, -1, np.int64)
