@@ -58,11 +58,11 @@ def test_samples_on_the_border_read_zero_padding():
         torch.testing.assert_close(deform_conv2d(x, offset * 0 + 0.3, weight), expected)
 
 
-def test_float32_and_channels_last_output():
+def test_float32_and_channels_last_input():
     x, offset, weight, bias = _case(4, dtype=torch.float32, b=1, c=14, o=14, h=20, w=24)
     with torch.no_grad():
         out = deform_conv2d(x.contiguous(memory_format=torch.channels_last), offset, weight, bias)
-    assert out.shape == (1, 14, 20, 24) and out.is_contiguous(memory_format=torch.channels_last)
+    assert out.shape == (1, 14, 20, 24) and out.is_contiguous()
     expected = torchvision.ops.deform_conv2d(x, offset, weight, bias, padding=1)
     torch.testing.assert_close(out, expected, atol=2e-4, rtol=1e-5)
 

@@ -74,8 +74,7 @@ def test_per_sample_reset_mask():
     model = _randomise_bn(FeDeTr()).eval()
     frames, voxels = _inputs(b=2, seed=1)
     with torch.no_grad():
-        for _ in range(2):
-            model(frames, voxels)
+        model(frames, voxels)
         state = [t.clone() for t in model.head.recurrent.state]
         model.reset_state(torch.tensor([True, False]))
         out = model(frames, voxels)

@@ -36,7 +36,7 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
         bias: optional ``[O]``.
 
     Returns:
-        ``[B, O, H, W]`` in channels-last memory format; equals ``torchvision.ops.deform_conv2d(x,
+        ``[B, O, H, W]`` (contiguous); equals ``torchvision.ops.deform_conv2d(x,
         offset, weight, bias, padding=(kh // 2, kw // 2))`` up to float rounding.
     """
     b, c, h, w = x.shape
@@ -48,10 +48,10 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
     else:
         columns = _columns_grid_sample(x, offset, kh, kw)
     kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
-    out = torch.matmul(columns, kernel.t())  # [B, H*W, O]
+    out = torch.matmul(kernel, columns.transpose(1, 2))  # [B, O, H*W]
     if bias is not None:
-        out = out + bias
-    return out.view(b, h, w, o).permute(0, 3, 1, 2)
+        out = out + bias.view(1, o, 1)
+    return out.view(b, o, h, w)
 
 
 def _columns_grid_sample(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:

@@ -28,6 +28,7 @@ turns an eval model into the fast inference form (BN folded, offset predictors f
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import asdict, dataclass, replace
 
@@ -109,6 +110,21 @@ def lstm_cell(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
     i, f, o, g = gates.chunk(4, dim=1)
     c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
     return torch.sigmoid(o) * torch.tanh(c), c
+
+
+@contextlib.contextmanager
+def flush_denormals():
+    """Flush denormal floats to zero on CPU inside the block, then restore the previous mode.
+
+    Near-zero activations of the trained network hit the slow denormal path of x86 FPUs (up to 10x
+    slower convolutions); flushing them changes values by less than 1e-38.
+    """
+    was_on = (torch.tensor([1e-39]) * 1.0).item() == 0.0  # torch has a setter but no getter
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(was_on)
 
 
 # ----------------------------------------------------------------------------------------- modules
@@ -507,8 +523,15 @@ class FeDeTr(nn.Module):
         self.head = MotionAwareHead(cfg)
 
     def forward(self, frame: Tensor, voxel: Tensor) -> Tensor:
-        if not (torch.jit.is_tracing() or torch.compiler.is_compiling()):
+        tracing = torch.jit.is_tracing() or torch.compiler.is_compiling()
+        if not tracing:
             self.check_inputs(frame, voxel)
+        if self.is_fused and frame.device.type == "cpu" and not tracing:
+            with flush_denormals():
+                return self._forward(frame, voxel)
+        return self._forward(frame, voxel)
+
+    def _forward(self, frame: Tensor, voxel: Tensor) -> Tensor:
         event_feat = self.event_encoder(voxel)
         fused = self.fusion(self.frame_encoder(frame), event_feat)
         return self.head(fused, event_feat)
@@ -542,8 +565,9 @@ class FeDeTr(nn.Module):
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv and selects the fast implementations (our deformable conv, SDPA). The
-        function is unchanged up to float rounding; a fused model cannot be trained or saved.
+        one grouped conv and selects the fast implementations (our deformable conv, SDPA); on CPU
+        its forward flushes denormals (:func:`flush_denormals`). The function is unchanged up to
+        float rounding; a fused model cannot be trained or saved.
         """
         if self.training:
             raise RuntimeError("fuse() needs an eval-mode model (call model.eval() first)")
