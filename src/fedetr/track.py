@@ -13,9 +13,10 @@ track rows. Three modes:
   ``distance_tolerance = 5`` and ``time_tolerance`` = the first frame interval), including its
   store rule and the re-emission of every stored corner at each step (see spec/evaluation.md (f)).
 * ``"fedetr"`` (default): one-to-one closest-first assignment against positions predicted by a
-  per-track constant-velocity model, a longer memory so tracks survive missed detections, and a
-  keep threshold below the birth threshold (low-score keypoints may only continue tracks). One row
-  per detection, at the detection's own (sub-pixel) position.
+  per-track constant-velocity model, a longer memory (60 ms) so tracks survive missed detections,
+  a keep threshold below the birth threshold (low-score keypoints may only continue tracks), and
+  an alpha-beta filter (time constant 8 ms) that averages sub-pixel detection noise along the
+  predicted motion. One row per detection, at the filtered position.
 
 The ``paper``/``fedetr`` core is a compiled kernel with a hashed spatial grid (cell = radius), so
 one update costs O(keypoints + live tracks); hand-written because no library offers streaming
