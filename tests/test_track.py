@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fedetr.errors import ConfigError
+from fedetr.errors import ConfigError, FedetrError
 from fedetr.track import TRACK_DTYPE, Tracker, Tracks, track_keypoints
 
 STEP = 2509  # µs between heatmap instants (the release's 10 sub-steps of 25.09 ms)
@@ -128,6 +128,10 @@ def test_many_tracks_grow_the_state_and_unknown_mode_fails():
     assert (np.sort(first["id"]) == np.sort(second["id"])).mean() > 0.99
     with pytest.raises(ConfigError):
         Tracker("kalman")
+    tr = Tracker("paper")
+    tr.update([1.0], [1.0], [STEP])
+    with pytest.raises(FedetrError, match="before the previous"):
+        tr.update([1.0], [1.0], [0])
 
 
 def test_tracks_container():

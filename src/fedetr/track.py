@@ -365,6 +365,7 @@ class Tracker:
         self.smoothing_us = float(cfg["smoothing_us"])
         self.velocity_smoothing_us = float(velocity_smoothing_us)
         self.next_id = 0
+        self._last_t = np.iinfo(np.int64).min
         self._n_live = 0
         self._alloc(256)
         self._store = np.empty(0, TRACK_DTYPE)  # release mode: x, y, t (last detection), id
@@ -383,10 +384,11 @@ class Tracker:
     def update(self, x, y, t, score=None) -> np.ndarray:
         """Feed keypoints (``[K]`` columns: px, px, µs, optional score); returns new track rows.
 
-        Keypoints are grouped into batches of equal time stamp, processed in time order; times
-        must not go back before an earlier update. Returns a :data:`TRACK_DTYPE` array: for
-        ``paper``/``fedetr`` one row per kept keypoint (its own position and time); for
-        ``release`` every stored corner after each batch, stamped with the batch time.
+        Keypoints are grouped into batches of equal time stamp, processed in time order; a time
+        before the last one of an earlier update raises :class:`FedetrError`. Returns a
+        :data:`TRACK_DTYPE` array: for ``paper``/``fedetr`` one row per kept keypoint (at its
+        filtered position, its own time); for ``release`` every stored corner after each batch,
+        stamped with the batch time. An update without keypoints changes nothing and emits nothing.
         """
         x = np.ascontiguousarray(x, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
@@ -401,6 +403,9 @@ class Tracker:
         if np.any(np.diff(t) < 0):
             order = np.argsort(t, kind="stable")
             x, y, t, s = x[order], y[order], t[order], s[order]
+        if t[0] < self._last_t:
+            raise FedetrError(f"keypoint time {t[0]} µs is before the previous update's {self._last_t} µs")
+        self._last_t = int(t[-1])
         if self.mode == "release":
             return self._update_release(x, y, t)
         keep = s >= self.keep_score
