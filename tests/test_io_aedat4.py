@@ -9,9 +9,10 @@ from conftest import DVXPLORER_AEDAT4, make_recording
 from fedetr.io import read_recording, write_recording
 from fedetr.recording import EVENT_DTYPE, Recording, make_events
 
-pytestmark = pytest.mark.skipif(not DVXPLORER_AEDAT4.exists(), reason="../shared data not available")
+needs_shared = pytest.mark.skipif(not DVXPLORER_AEDAT4.exists(), reason="../shared data not available")
 
 
+@needs_shared
 def test_dvxplorer_file():
     rec = read_recording(DVXPLORER_AEDAT4)
     assert rec.sensor_size == (320, 240)
@@ -31,6 +32,7 @@ def test_dvxplorer_file():
     assert rec.source == str(DVXPLORER_AEDAT4)
 
 
+@needs_shared
 def test_dvxplorer_time_range():
     full = read_recording(DVXPLORER_AEDAT4)
     t0 = full.t_start_us + 100_000
@@ -119,6 +121,7 @@ def test_native_decoding_equals_dv_processing(tmp_path, compression):
     np.testing.assert_array_equal(back.imu, rec.imu)
 
 
+@needs_shared
 def test_native_decoding_of_the_real_file():
     ev, imu = _dv_reference(DVXPLORER_AEDAT4)
     rec = read_recording(DVXPLORER_AEDAT4)
