@@ -137,14 +137,14 @@ def test_panel_draws_only_tracks_alive_in_the_interval():
     tracks = tracks[~((tracks["id"] == 1) & (tracks["t"] > 1_020_000))]  # id 1 ends at row 4
     t_end = 1_000_000 + 9 * 5_000
     panel = viz.render_panel(np.zeros((48, 64), np.uint8), make_events([], [], [], []), tracks,
-                             sensor_size=(64, 48), t_start_us=t_end - 5_000, t_end_us=t_end, tail=4)
+                             sensor_size=(64, 48), t_start_us=t_end - 5_000, t_end_us=t_end, tail_us=3 * 5_000)
     image = panel[viz.TITLE_BAR_PX:]
     assert image.shape == (48, 64, 3)
     c0, c1 = viz.id_colours([0, 1]).tolist()
     assert tuple(image[round(10 + 4.5), 8 + 9]) == tuple(c0)  # id 0's keypoint at its last row
     assert (image[:, 21:] == 0).all()  # id 1 (x 18..22) died before the interval: nothing drawn for it
     tail = image[10:16, 8:18]
-    assert (tail == c0).all(axis=2).sum() > 4  # the tail joins the last 4 positions
+    assert (tail == c0).all(axis=2).sum() > 4  # the tail joins the positions of the last 15 ms (4 rows)
     assert (image[:, :10] == 0).all()  # ... not the older ones
 
 

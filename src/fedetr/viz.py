@@ -68,9 +68,9 @@ class _TrackIndex:
         self.first_t = np.array([t[0] for t in self.t], dtype=np.int64)
         self.last_t = np.array([t[-1] for t in self.t], dtype=np.int64)
 
-    def alive(self, t_start_us: int, t_end_us: int, tail: int) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Ids with a row in ``[t_start_us, t_end_us]`` and, per id, its last ``tail`` positions
-        (``[n, 2]`` pixels, oldest first) up to ``t_end_us``."""
+    def alive(self, t_start_us: int, t_end_us: int, tail_us: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Ids with a row in ``[t_start_us, t_end_us]`` and, per id, its positions (``[n, 2]``
+        pixels, oldest first) in ``[t_end_us - tail_us, t_end_us]``."""
         candidates = np.flatnonzero((self.first_t <= t_end_us) & (self.last_t >= t_start_us))
         ids, tails = [], []
         for k in candidates:
@@ -78,7 +78,8 @@ class _TrackIndex:
             if hi == 0 or self.t[k][hi - 1] < t_start_us:
                 continue
             ids.append(self.ids[k])
-            tails.append(self.xy[k][max(hi - tail, 0):hi])
+            lo = int(np.searchsorted(self.t[k], t_end_us - tail_us, side="left"))
+            tails.append(self.xy[k][min(lo, hi - 1):hi])
         return np.asarray(ids, dtype=np.int64), tails
 
 
@@ -157,7 +158,7 @@ def _title_bar(text: str, width: int, height: int) -> np.ndarray:
 
 
 def render_panel(frame: np.ndarray | None, events: np.ndarray, tracks=None, *, sensor_size: tuple[int, int],
-                 t_start_us: int = 0, t_end_us: int = 0, title: str = "", tail: int = 20,
+                 t_start_us: int = 0, t_end_us: int = 0, title: str = "", tail_us: int = 250_000,
                  scale: int = 1) -> np.ndarray:
     """One overlay picture: the grey frame, the interval's events in colour, keypoints and tails.
 
@@ -168,7 +169,9 @@ def render_panel(frame: np.ndarray | None, events: np.ndarray, tracks=None, *, s
         sensor_size: ``(width, height)`` in pixels.
         t_start_us, t_end_us: the interval; a track is drawn if it has a row inside it (µs).
         title: text in the bar above the picture (the number of drawn tracks is appended).
-        tail: how many of each track's last positions the tail joins.
+        tail_us: the tail joins each track's positions of this last stretch of time (µs); a time
+            span, not a count, so that methods writing rows at different rates (per frame, per
+            heatmap instant) get tails of the same length.
         scale: integer up-scaling of the picture (nearest neighbour), for readable small sensors.
 
     Returns:
@@ -182,7 +185,7 @@ def render_panel(frame: np.ndarray | None, events: np.ndarray, tracks=None, *, s
     count = 0
     if tracks is not None:
         index = tracks if isinstance(tracks, _TrackIndex) else _TrackIndex(tracks)
-        ids, tails = index.alive(t_start_us, t_end_us, tail)
+        ids, tails = index.alive(t_start_us, t_end_us, tail_us)
         count = len(ids)
         for colour, path in zip(id_colours(ids).tolist(), tails):
             pts = np.round((path + 0.5) * scale - 0.5).astype(np.int32)
@@ -209,14 +212,14 @@ def side_by_side(panels: Iterable[np.ndarray], gap: int = 4) -> np.ndarray:
     return out
 
 
-def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail: int = 20, scale: int = 1,
+def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_us: int = 250_000, scale: int = 1,
                    label: str = "", progress: bool = False) -> Iterator[np.ndarray]:
     """One side-by-side picture per detector step of ``recording``, one panel per method.
 
     Args:
         recording: the recording the tracks were computed on (frames and events are drawn).
         tracks: method name -> its tracks (rows ``(x, y, t, id)``), in panel order.
-        tail, scale: as in :func:`render_panel`.
+        tail_us, scale: as in :func:`render_panel`.
         label: text put before each panel's title (e.g. the condition name).
         progress: show a tqdm progress bar on stderr.
 
@@ -232,7 +235,7 @@ def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail: 
     for step in steps:
         t_s = (step.t_end_us - recording.t_start_us) / 1e6
         panels = [render_panel(step.frame, step.events, index, sensor_size=recording.sensor_size,
-                               t_start_us=step.t_start_us, t_end_us=step.t_end_us, tail=tail, scale=scale,
+                               t_start_us=step.t_start_us, t_end_us=step.t_end_us, tail_us=tail_us, scale=scale,
                                title=f"{label + ' ' if label else ''}{name}  t={t_s:.2f}s")
                   for name, index in indices.items()]
         yield side_by_side(panels)
