@@ -30,12 +30,14 @@ CONVENTIONS = ("paper", "released")
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate_released(t, x, y, p, t_start, t_end, bins, height, width, out):  # pragma: no cover - compiled
+def _accumulate(t, x, y, p, t_start, t_end, bins, height, width, released, out):  # pragma: no cover - compiled
     # One pass over time-sorted events; out is [bins, height * width] float64, so consecutive
     # events hit the same two bin planes (cache friendly). The scale is computed once: a multiply
-    # per event instead of a divide (results differ from (t - t0) * bins / duration by <= 1 ulp).
-    scale = bins / float(t_end - t_start)
+    # per event instead of a divide (t* differs from the formula's by <= 1 ulp; the weights are
+    # continuous in t*, so the grid does too).
     last = bins - 1
+    scale = (bins if released else last) / float(t_end - t_start)
+    shift = 0.5 if released else 0.0
     for i in range(t.shape[0]):
         ti = t[i]
         if ti < t_start or ti >= t_end:
@@ -44,36 +46,10 @@ def _accumulate_released(t, x, y, p, t_start, t_end, bins, height, width, out): 
         yi = np.int64(y[i])
         if xi >= width or yi >= height:
             continue
-        ts = (ti - t_start) * scale - 0.5            # in [-0.5, bins - 0.5)
-        left = np.int64(ts + 1.0) - 1                # floor, since ts > -1
-        if left < 0:
-            left = 0
+        ts = (ti - t_start) * scale - shift              # released: [-0.5, bins - 0.5); paper: [0, bins - 1)
+        left = min(max(np.int64(ts + 1.0) - 1, 0), last)  # floor (ts > -1), clamped
         right = min(left + 1, last)
-        wl = max(0.0, 1.0 - abs(left - ts))
-        pol = float(p[i])
-        base = yi * width + xi
-        out[left, base] += pol * wl
-        out[right, base] += pol * (1.0 - wl)
-
-
-@numba.njit(cache=True, nogil=True)
-def _accumulate_paper(t, x, y, p, t_start, t_end, bins, height, width, out):  # pragma: no cover - compiled
-    scale = (bins - 1) / float(t_end - t_start)
-    last = bins - 1
-    for i in range(t.shape[0]):
-        ti = t[i]
-        if ti < t_start or ti >= t_end:
-            continue
-        xi = np.int64(x[i])
-        yi = np.int64(y[i])
-        if xi >= width or yi >= height:
-            continue
-        ts = (ti - t_start) * scale                  # in [0, bins - 1)
-        left = np.int64(ts)                          # floor, since ts >= 0
-        if left > last:                              # rounding at t just below t_end
-            left = last
-        right = min(left + 1, last)
-        wl = 1.0 - (ts - left)
+        wl = max(0.0, 1.0 - abs(left - ts))              # paper: 1 - (t* - l)
         pol = float(p[i])
         base = yi * width + xi
         out[left, base] += pol * wl
@@ -106,9 +82,8 @@ def voxel_grid(events: np.ndarray, t_start: int, t_end: int, bins: int = 10, *, 
     _check(t_start, t_end, bins, convention)
     out = np.zeros((bins, height * width), dtype=np.float64)
     if len(events):
-        kernel = _accumulate_released if convention == "released" else _accumulate_paper
-        kernel(events["t"], events["x"], events["y"], events["p"], np.int64(t_start), np.int64(t_end),
-               bins, height, width, out)
+        _accumulate(events["t"], events["x"], events["y"], events["p"], np.int64(t_start), np.int64(t_end),
+                    bins, height, width, convention == "released", out)
     return out.reshape(bins, height, width).astype(np.float32)
 
 

@@ -127,6 +127,8 @@ def _lz4_block(buf, ip, iend, capacity, prefix, out, op0, write):  # pragma: no 
     check of LZ4_decompress_safe. Returns the decoded size, or -1 where the
     real decoder would fail. ``prefix``: how much earlier output a match may reach back into."""
     op = 0
+    # The two length-extension loops below are written out: an inlined helper returning
+    # (length, ip) made this loop 3x slower.
     while True:
         if ip >= iend:
             return -1
