@@ -2,9 +2,10 @@
 
 dv-processing 2.0 spins forever, holding the GIL, on a corrupt LZ4 block, and can crash on a
 damaged flatbuffer. So :func:`scan_container` first walks every packet of the file and checks
-each LZ4 frame as the LZ4 library would (header checksum, block bounds, match offsets); then the
-events and IMU samples of LZ4 or uncompressed files are decoded here, in compiled code with
-bounds checks (:func:`decode_events`, :func:`decode_imu`). Only frames, and the events and IMU
+each LZ4 frame as the LZ4 library would (header checksum, block bounds, match offsets); the
+events and IMU samples of LZ4 or uncompressed files are then decoded here, in compiled code that
+makes the same checks as it goes, and bounds-checks the flatbuffers (:func:`decode_events`,
+:func:`decode_imu`). Only frames, and the events and IMU
 of ZSTD files, go through dv-processing. The results equal dv-processing's, bit for bit
 (tests/test_io_aedat4.py).
 
@@ -578,8 +579,9 @@ def _dv_message(exc: Exception) -> str:
 def read_aedat4(path: str | Path) -> Recording:
     """Read events, frames and IMU of a single-camera AEDAT4 file.
 
-    Events of LZ4 and uncompressed files are decoded here (:func:`decode_events`, about twice as
-    fast as dv-processing's reader); ZSTD events, frames and IMU go through dv-processing.
+    Events and IMU of LZ4 and uncompressed files are decoded here (:func:`decode_events`, which
+    takes less CPU time than dv-processing's event reader: benchmarks/bench_io.py); frames, and
+    the events and IMU of ZSTD files, go through dv-processing.
     """
     dv = _dv()
     path = Path(path)
