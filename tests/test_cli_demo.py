@@ -63,6 +63,12 @@ def test_demo_without_weights_fails_in_one_line(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_demo_out_must_be_a_folder(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["demo", "--out", str(tmp_path / "file"), "--weights", str(RELEASED), "--size", "64x48"]) == 2
+    assert "must be a folder" in capsys.readouterr().err
+
+
 def test_demo_bad_weights_file_names_it(tmp_path, capsys):
     bad = tmp_path / "bad.ckpt"
     bad.write_bytes(b"not a checkpoint")
