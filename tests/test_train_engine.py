@@ -97,9 +97,10 @@ def test_two_process_ddp_on_cpu(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [str(Path(sys.executable).parent / "fedetr"), "train", "--config", "tiny", "--out", str(out), "--accelerator", "cpu",
            "--devices", "2", "--strategy", "ddp", "--max-steps", "2", "--no-progress"]
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    # about 30 s on an idle 2-core machine; the limit only guards against a hang
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "trained 2 steps" in done.stdout
+    assert done.stdout.count("trained 2 steps") == 1  # reported once, by process 0
     losses = _losses(out)
     assert len(losses) == 2 and all(math.isfinite(v) for v in losses)
     ckpt = torch.load(out / LAST_CHECKPOINT, weights_only=False)

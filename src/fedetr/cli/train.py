@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, help="stop after this many optimiser steps (all epochs together)")
     parser.add_argument("--threads", type=int, help="torch CPU threads per process (0: torch's default)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and batch jobs)")
+    parser.add_argument("--export-only", action="store_true",
+                        help="do not train: export OUT/checkpoints/last.ckpt (or --resume CKPT) to --weights")
 
 
 def _devices(value: str | None):
@@ -33,14 +35,23 @@ def _devices(value: str | None):
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from fedetr.train.config import load_config
-    from fedetr.train.run import train, with_trainer_overrides
+    from fedetr.train.run import LAST_CHECKPOINT, export_weights, train, with_trainer_overrides
+
+    if args.export_only:
+        ckpt = Path(args.resume) if isinstance(args.resume, str) else Path(args.out) / LAST_CHECKPOINT
+        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt")
+        print(f"exported {ckpt} to {path}")
+        return 0
 
     config = with_trainer_overrides(load_config(args.config), accelerator=args.accelerator,
                                     devices=_devices(args.devices), num_nodes=args.num_nodes, strategy=args.strategy,
                                     precision=args.precision, max_steps=args.max_steps, threads=args.threads,
                                     progress_bar=False if args.no_progress else None)
     result = train(config, args.out, resume=args.resume, weights=args.weights)
-    print(f"trained {result.global_step} steps in {result.seconds:.0f} s; weights: {result.weights}; "
-          f"resume point: {result.checkpoint}")
+    if result.weights is not None:  # process 0 of a multi-process run
+        print(f"trained {result.global_step} steps in {result.seconds:.0f} s; weights: {result.weights}; "
+              f"resume point: {result.checkpoint}")
     return 0

@@ -9,7 +9,7 @@ data:
   width: 96
   batch_size: 1
   steps: 2
-  batches_per_epoch: 70
+  batches_per_epoch: 20
   frames_per_video: [200, 6000]
   raw_frames_base: 46
   raw_frames_base_epochs: 2
@@ -30,7 +30,7 @@ trainer:
   accelerator: cpu
   devices: 1
   precision: 32-true
-  checkpoint_every_n_steps: 10
+  checkpoint_every_n_steps: 5
   log_every_n_steps: 1
   threads: 1
   progress_bar: false

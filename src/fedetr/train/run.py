@@ -25,9 +25,9 @@ from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import ConfigError
+from fedetr.errors import CheckpointError, ConfigError
 from fedetr.nn.checkpoint import save_checkpoint
-from fedetr.train.config import TrainConfig
+from fedetr.train.config import TrainConfig, config_from_dict
 from fedetr.train.module import FedetrTrainModule
 
 LAST_CHECKPOINT = "checkpoints/last.ckpt"
@@ -44,9 +44,10 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
 @dataclass
 class TrainResult:
-    """What :func:`train` produced: exported weights, the resume checkpoint, steps done, wall time (s)."""
+    """What :func:`train` produced: exported weights (None on processes other than 0), the resume
+    checkpoint, steps done, wall time of this run (s)."""
 
-    weights: Path
+    weights: Path | None
     checkpoint: Path
     global_step: int
     seconds: float
@@ -106,11 +107,36 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool | str | Path = F
     seconds = time.perf_counter() - start
     target = Path(weights) if weights is not None else out / "fedetr.pt"
     if trainer.is_global_zero:
-        metadata = {"trainer": "fedetr.train", "global_step": int(trainer.global_step),
-                    "epochs": int(trainer.current_epoch), "seconds_this_run": round(seconds, 1),
-                    "train_config": config.to_dict()}
-        save_checkpoint(module.model.cpu().eval(), target, metadata=metadata)
-    return TrainResult(target, out / LAST_CHECKPOINT, int(trainer.global_step), seconds)
+        save_checkpoint(module.model.cpu().eval(), target,
+                        metadata=_metadata(config, int(trainer.global_step), int(trainer.current_epoch)))
+    return TrainResult(target if trainer.is_global_zero else None, out / LAST_CHECKPOINT, int(trainer.global_step),
+                       seconds)
+
+
+def _metadata(config: TrainConfig, global_step: int, epoch: int) -> dict:
+    return {"trainer": "fedetr.train", "global_step": global_step, "epoch": epoch,
+            "train_config": config.to_dict()}
+
+
+def export_weights(checkpoint: str | Path, weights: str | Path) -> Path:
+    """Export the network of a training checkpoint (``checkpoints/*.ckpt``) to fedetr's weights format.
+
+    The configuration stored in the checkpoint rebuilds the network; the weights file records the
+    step, the epoch and that configuration in its metadata.
+    """
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise ConfigError("no training checkpoint to export", checkpoint)
+    try:
+        # our own Lightning checkpoint (optimizer state, loop state): not loadable with weights_only
+        ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        config = config_from_dict(ckpt["hyper_parameters"]["config"], checkpoint)
+        module = FedetrTrainModule(config)
+        module.load_state_dict(ckpt["state_dict"])
+    except (KeyError, RuntimeError, EOFError) as exc:
+        raise CheckpointError(f"not a fedetr training checkpoint ({exc})", checkpoint) from None
+    return save_checkpoint(module.model.eval(), weights,
+                           metadata=_metadata(config, int(ckpt["global_step"]), int(ckpt["epoch"])))
 
 
 def with_trainer_overrides(config: TrainConfig, **overrides) -> TrainConfig:
