@@ -17,7 +17,9 @@ so it is 0 outside (-1, H) x (-1, W) (``grid_sample``'s ``padding_mode="zeros"``
 
 from __future__ import annotations
 
+import functools
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -75,23 +77,42 @@ def _columns_grid_sample(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
 
 
 def _columns_compiled(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
-    """``[B, H*W, taps*C]`` bilinear samples (tap-major) from the numba kernel (CPU, no autograd)."""
+    """``[B, H*W, taps*C]`` bilinear samples (tap-major) from the numba kernel (CPU, no autograd).
+
+    The rows are split into ``torch.get_num_threads()`` bands run by Python threads (the kernel
+    releases the GIL). A numba ``parallel=True`` kernel would bring its own OpenMP pool, whose
+    spinning threads fight torch's pool for the cores: twice slower end to end on 2 cores.
+    """
     b, c, h, w = x.shape
-    features = x.detach().permute(0, 2, 3, 1).contiguous()  # [B, H, W, C]; free if already channels-last
-    off = offset.detach().permute(0, 2, 3, 1)  # [B, H, W, 2 * taps], any strides
+    features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]
+    off = offset.detach().permute(0, 2, 3, 1).numpy()  # [B, H, W, 2 * taps], any strides
     out = torch.empty(b, h, w, kh * kw, c, dtype=x.dtype)
-    numba.set_num_threads(min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
-    _gather(features.numpy(), off.numpy(), kh, kw, out.numpy())
+    dst = out.numpy()
+    threads = max(1, min(torch.get_num_threads(), b * h))
+    bounds = [b * h * i // threads for i in range(threads + 1)]
+    if threads == 1:
+        _gather(features, off, kh, kw, dst, 0, b * h)
+    else:
+        jobs = [_pool(threads).submit(_gather, features, off, kh, kw, dst, lo, hi)
+                for lo, hi in zip(bounds[:-1], bounds[1:])]
+        for job in jobs:
+            job.result()
     return out.view(b, h * w, kh * kw * c)
 
 
-@numba.njit(parallel=True, cache=True, nogil=True)
-def _gather(features, offset, kh, kw, out):  # pragma: no cover - compiled
+@functools.lru_cache(maxsize=4)
+def _pool(threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(threads, thread_name_prefix="fedetr-deform")
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather(features, offset, kh, kw, out, row_start, row_stop):  # pragma: no cover - compiled
+    """Fill ``out[n, y, x, k, :]`` for the image rows ``row_start <= n * H + y < row_stop``."""
     b, h, w, c = features.shape
-    for row in numba.prange(b * h):
+    wts = np.empty(4, features.dtype)  # corner weights in the features' precision
+    for row in range(row_start, row_stop):
         n = row // h
         y = row % h
-        wts = np.empty(4, features.dtype)  # corner weights in the features' precision
         for x in range(w):
             for k in range(kh * kw):
                 py = y + (k // kw - kh // 2) + np.float64(offset[n, y, x, 2 * k])
