@@ -16,7 +16,8 @@ from fedetr.nn.checkpoint import load_model
 from fedetr.train.config import load_config
 from fedetr.train.data import StreamLoader
 from fedetr.train.module import FedetrTrainModule, pair_validity
-from fedetr.train.run import LAST_CHECKPOINT, build_trainer, train
+from fedetr.cli import main
+from fedetr.train.run import LAST_CHECKPOINT, build_trainer, export_weights, train
 
 
 def test_pair_validity_cuts_pairs_across_videos():
@@ -85,6 +86,19 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
     # and training did change them
     fresh = FedetrTrainModule(cfg).model.state_dict()
     assert any(not torch.equal(fresh[k], a[k]) for k in a)
+    # the resume point exports to the same weights
+    exported = _weights(export_weights(tmp_path / "cut" / LAST_CHECKPOINT, tmp_path / "exported.pt"))
+    assert all(torch.equal(a[k], exported[k]) for k in a)
+
+
+def test_cli_errors_name_the_file(tmp_path, capsys):
+    assert main(["train", "--config", "tiny", "--out", str(tmp_path), "--resume"]) == 2
+    assert "last.ckpt: no checkpoint to resume from" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("trainer:\n  devises: 2\n")
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path)]) == 2
+    assert "bad.yaml: unknown key trainer.devises" in capsys.readouterr().err
+    assert main(["train", "--export-only", "--out", str(tmp_path)]) == 2
 
 
 def _losses(out: Path) -> list[float]:

@@ -61,7 +61,7 @@ def build_trainer(config: TrainConfig, out: Path) -> L.Trainer:
         loggers.append(TensorBoardLogger(out, name="tensorboard", default_hp_metric=False))
     checkpoints = ModelCheckpoint(dirpath=out / "checkpoints", filename="step{step}", auto_insert_metric_name=False,
                                   every_n_train_steps=tc.checkpoint_every_n_steps, save_last=True, save_top_k=0,
-                                  save_on_train_epoch_end=True)
+                                  save_on_train_epoch_end=True, enable_version_counter=False)
     return L.Trainer(accelerator=tc.accelerator, devices=tc.devices, num_nodes=tc.num_nodes, strategy=tc.strategy,
                      precision=tc.precision, max_epochs=config.total_epochs, max_steps=tc.max_steps,
                      logger=loggers, callbacks=[checkpoints], plugins=[AtomicCheckpointIO()],
