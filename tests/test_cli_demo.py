@@ -29,7 +29,7 @@ def test_demo_writes_table_videos_and_plot(demo_run):
     out, rc, stdout = demo_run
     assert rc == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == sorted(["results.md", "trajectories.png"] + [f"demo_{c}.mp4" for c in CONDITIONS])
+    assert names == sorted(["results.md", "trajectories.png"] + [f"demo_{c}.{e}" for c in CONDITIONS for e in ("mp4", "png")])
     table = (out / "results.md").read_text()
     for label in ("Dark", "Overexposure", "Blur"):
         assert label in table and label in stdout

@@ -79,6 +79,19 @@ def test_failed_video_leaves_no_file(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_still_is_a_small_png_of_the_picture(tmp_path):
+    picture = viz.render_panel(np.full((48, 64), 90, np.uint8), make_events([0], [3], [4], [1]), make_tracks(),
+                               sensor_size=(64, 48), t_start_us=1_040_000, t_end_us=1_045_000, title="still")
+    path = viz.write_still(tmp_path / "s.png", picture)
+    back = cv2.imread(str(path))[:, :, ::-1]
+    assert back.shape == picture.shape
+    error = np.abs(back.astype(int) - picture)
+    assert error.max() <= 24 and error.mean() < 4  # a palette of 128 colours, no dithering
+    with pytest.raises(FedetrError, match="RGB"):
+        viz.write_still(tmp_path / "bad.png", np.zeros((4, 4)))
+    assert [p.name for p in tmp_path.iterdir()] == ["s.png"]
+
+
 def test_side_by_side_layout():
     a = np.full((10, 4, 3), 50, np.uint8)
     b = np.full((6, 3, 3), 200, np.uint8)

@@ -309,6 +309,23 @@ def write_overlay_video(path: str | Path, frames: Iterable[np.ndarray], fps: flo
     return count
 
 
+def write_still(path: str | Path, image: np.ndarray, colors: int = 128) -> Path:
+    """Save an RGB picture ``[H, W, 3]`` uint8 as a small palette PNG (``colors`` colours, no
+    dithering: overlays are mostly flat colours, so 128 look the same at ~1/3 of the RGB file's size).
+    Written atomically; returns ``path``."""
+    from PIL import Image
+
+    image = np.asarray(image, dtype=np.uint8)
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise FedetrError(f"a still must be [H, W, 3] RGB, got {list(image.shape)}", path)
+    pal = Image.fromarray(np.ascontiguousarray(image)).quantize(colors=colors, method=Image.Quantize.FASTOCTREE,
+                                                                 dither=Image.Dither.NONE)
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        pal.save(tmp, format="PNG", optimize=True)
+    return path
+
+
 # ----------------------------------------------------------------------------------- plots
 def ground_truth_path(xy0: np.ndarray, t0_us: int, t_us: np.ndarray, homographies: Homographies) -> np.ndarray:
     """Where the scene point seen at pixel ``xy0`` (``[2]``) at ``t0_us`` truly is at times ``t_us``

@@ -7,7 +7,7 @@ Shi-Tomasi + Lucas-Kanade, and writes into ``--out``:
 * ``results.md``: the comparison table (δt-homography RPE and RFM, Track Time, ground-truth error),
   also printed;
 * ``demo_<condition>.mp4``: H.264 video per condition, frame + events in colour + keypoints and
-  track tails, one panel per method side by side;
+  track tails, one panel per method side by side, and ``demo_<condition>.png``, a still of it;
 * ``trajectories.png``: the longest tracks of each method with their true paths (dashed).
 """
 
@@ -22,6 +22,9 @@ CONDITIONS = ("dark", "overexposure", "blur")
 """Simulated conditions, in the order they are run and reported."""
 
 CONDITION_LABELS = {"dark": "Dark", "overexposure": "Overexposure", "blur": "Blur"}
+
+STILL_AT = 0.6
+"""Where in each video (fraction of its length) the still ``demo_<condition>.png`` is taken."""
 
 PATTERN = "polygons"
 """The simulated planar target (a procedural pattern: corners everywhere, like printed targets)."""
@@ -106,8 +109,18 @@ def run(args: argparse.Namespace) -> int:
         results["conditions"][label] = per_method
         video = out / f"demo_{cond}.mp4"
         fps = _video_fps(float(np.median(np.diff(rec.frames.exposure_end_us))))
-        viz.write_overlay_video(video, viz.overlay_frames(rec, tracks, scale=scale, label=label, progress=True), fps)
-        written.append(video)
+        still_at = int(STILL_AT * (len(rec.frames) - 1))
+        kept = {}
+
+        def keep_still(pictures):
+            for i, picture in enumerate(pictures):
+                if i == still_at:
+                    kept["still"] = picture
+                yield picture
+
+        pictures = viz.overlay_frames(rec, tracks, scale=scale, label=label, progress=True)
+        viz.write_overlay_video(video, keep_still(pictures), fps)
+        written += [video, viz.write_still(out / f"demo_{cond}.png", kept["still"])]
         scenes.append(viz.TrajectoryScene(label, tracks, rec.sensor_size, rec.homographies, rec.frames.images[0]))
     written.append(viz.plot_trajectories(scenes, out / "trajectories.png",
                                          title="Longest tracks per method; dashed: ground truth"))
