@@ -24,6 +24,12 @@ DVXPLORER_AEDAT4 = DATA / "dvxplorer_events_only.aedat4"
 PROPHESEE_EVT2 = DATA / "prophesee_gen3_evt2.raw"
 
 
+def pytest_sessionstart(session):
+    """In CI (``CI`` set) the reference folder must exist: tests that need it may not skip there."""
+    if os.environ.get("CI") and not SHARED.is_dir():
+        raise pytest.UsageError(f"CI is set but the reference folder {SHARED} does not exist")
+
+
 def make_recording(n_events: int = 5000, *, width: int = 64, height: int = 48, n_frames: int = 5,
                    frame_interval_us: int = 10_000, exposure_us: int = 2_000, n_imu: int = 50,
                    homographies: bool = True, t0_us: int = 1_000_000, seed: int = 0,
