@@ -6,9 +6,14 @@ those fields (see :func:`track_rows`): ``x``/``y`` pixels, ``t`` µs, ``id`` an 
 A :class:`fedetr.track.Tracks` is accepted wherever tracks are. Colours: ON events red, OFF events
 blue, each track id has its own fixed colour (:func:`id_colours`) in the videos and in the plots.
 
-Videos are encoded by the ffmpeg binary that ``imageio-ffmpeg`` bundles (libx264, yuv420p, so that
-every browser and player shows them); plots use matplotlib's Agg canvas (no display needed). Every
-file is written through :func:`fedetr.atomic.atomic_output`: an error never leaves a partial file.
+* :func:`render_panel`, :func:`side_by_side`, :func:`overlay_frames`: overlay pictures (frame, events,
+  keypoints, track tails), one panel per method; :func:`event_image`, :func:`voxel_image`.
+* :func:`write_overlay_video`: H.264 MP4 through the ffmpeg binary that ``imageio-ffmpeg`` bundles
+  (libx264, yuv420p, so that every browser and player shows it); :func:`write_still`: a small PNG.
+* :func:`plot_trajectories`: track trajectories (and ground truth) per method and scene, matplotlib's
+  Agg canvas (no display needed).
+
+Every file is written through :func:`fedetr.atomic.atomic_output`: an error never leaves a partial file.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import numpy as np
 from fedetr.atomic import atomic_output
 from fedetr.errors import FedetrError
 from fedetr.recording import Homographies, Recording
+from fedetr.track import TRACK_DTYPE
 
 ON_COLOUR = (230, 40, 40)
 """RGB colour of ON (+1) events."""
@@ -50,7 +56,7 @@ def track_rows(tracks) -> np.ndarray:
     missing = [f for f in ("x", "y", "t", "id") if f not in names]
     if missing:
         raise FedetrError(f"tracks need fields x, y, t, id; missing {missing} in {type(tracks).__name__}")
-    out = np.empty(len(rows), dtype=[("x", "<f8"), ("y", "<f8"), ("t", "<i8"), ("id", "<i8")])
+    out = np.empty(len(rows), dtype=TRACK_DTYPE)
     for f in ("x", "y", "t", "id"):
         out[f] = rows[f]
     return out[np.lexsort((out["t"], out["id"]))]
