@@ -1,4 +1,4 @@
-"""``fedetr demo`` end to end at a tiny size, and its failure without weights."""
+"""``fedetr demo`` end to end at a tiny size with the shipped weights, and its failures."""
 
 from __future__ import annotations
 
@@ -7,12 +7,9 @@ import io
 
 import imageio_ffmpeg
 import pytest
-from conftest import SHARED
 
 from fedetr.cli import main
 from fedetr.cli.demo import CONDITIONS
-
-RELEASED = SHARED / "weights" / "fedetr_official.ckpt"
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +17,7 @@ def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        rc = main(["demo", "--out", str(out), "--weights", str(RELEASED), "--duration", "0.2", "--size", "64x48",
-                   "--seed", "3"])
+        rc = main(["demo", "--out", str(out), "--duration", "0.2", "--size", "64x48", "--seed", "3"])  # shipped weights
     return out, rc, stdout.getvalue()
 
 
@@ -31,6 +27,7 @@ def test_demo_writes_table_videos_and_plot(demo_run):
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted(["results.md", "trajectories.png"] + [f"demo_{c}.{e}" for c in CONDITIONS for e in ("mp4", "png")])
     table = (out / "results.md").read_text()
+    assert "the shipped default weights" in table
     for label in ("Dark", "Overexposure", "Blur"):
         assert label in table and label in stdout
     for method in ("FE-DeTr", "Shi-Tomasi+LK"):
@@ -65,7 +62,7 @@ def test_demo_without_weights_fails_in_one_line(tmp_path, monkeypatch, capsys):
 
 def test_demo_out_must_be_a_folder(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
-    assert main(["demo", "--out", str(tmp_path / "file"), "--weights", str(RELEASED), "--size", "64x48"]) == 2
+    assert main(["demo", "--out", str(tmp_path / "file"), "--size", "64x48"]) == 2
     assert "must be a folder" in capsys.readouterr().err
 
 
