@@ -1,5 +1,5 @@
 # The reduced schedule our shipped weights (src/fedetr/weights/fedetr_default.pt) were trained with,
-# on a shared 2-core CPU: 64x96 images, 1 stream, truncated BPTT over 2 windows, 4 epochs of 70 batches
+# on a shared 2-core CPU: 64x96 images, 1 stream, truncated BPTT over 2 windows, 4 epochs of 60 batches
 # (one torch thread: on a loaded machine two threads ran 6x slower).
 # Stage (a) keeps the release's shape (alpha x2 and lr x0.75 per milestone) compressed into 3 epochs;
 # stage (b) is the release's one masked epoch. See docs/MODEL_CARD.md.
@@ -9,7 +9,7 @@ data:
   width: 96
   batch_size: 1
   steps: 2
-  batches_per_epoch: 20
+  batches_per_epoch: 60
   frames_per_video: [200, 6000]
   raw_frames_base: 46
   raw_frames_base_epochs: 2
@@ -30,7 +30,7 @@ trainer:
   accelerator: cpu
   devices: 1
   precision: 32-true
-  checkpoint_every_n_steps: 5
+  checkpoint_every_n_steps: 20
   log_every_n_steps: 1
   threads: 1
   progress_bar: false
