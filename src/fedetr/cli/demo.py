@@ -23,6 +23,10 @@ CONDITIONS = ("dark", "overexposure", "blur")
 
 CONDITION_LABELS = {"dark": "Dark", "overexposure": "Overexposure", "blur": "Blur"}
 
+DEFAULT_SIZE = (200, 150)
+"""Simulated sensor (width, height). The network is most of the demo's time (about 2.8 CPU-seconds per
+240x180 interval in this release); 200x150 x 1 s per condition keeps the whole demo near 2.5 CPU-minutes."""
+
 STILL_AT = 0.6
 """Where in each video (fraction of its length) the still ``demo_<condition>.png`` is taken."""
 
@@ -62,8 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=_duration, default=1.0, metavar="S",
                         help=f"seconds simulated per condition, at least {MIN_DURATION_S} (default: 1.0)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="simulation seed (default: 0)")
-    # hidden: small sizes for smoke tests
-    parser.add_argument("--size", type=_size, default=(240, 180), help=argparse.SUPPRESS)
+    # hidden: other sensor sizes (tiny ones for smoke tests) and panel scaling
+    parser.add_argument("--size", type=_size, default=DEFAULT_SIZE, help=argparse.SUPPRESS)
     parser.add_argument("--scale", type=int, default=None, help=argparse.SUPPRESS)
 
 
