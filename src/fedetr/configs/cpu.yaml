@@ -1,6 +1,6 @@
 # The reduced schedule our shipped weights (src/fedetr/weights/fedetr_default.pt) were trained with,
 # on a shared 2-core CPU: 64x96 images, 1 stream, truncated BPTT over 2 windows, 4 epochs of 60 batches
-# (one torch thread: on a loaded machine two threads ran 6x slower).
+# (one torch thread: two ran 6-18x slower here, see docs/MODEL_CARD.md).
 # Stage (a) keeps the release's shape (alpha x2 and lr x0.75 per milestone) compressed into 3 epochs;
 # stage (b) is the release's one masked epoch. See docs/MODEL_CARD.md.
 seed: 0
