@@ -157,7 +157,7 @@ def _title_bar(text: str, width: int, height: int) -> np.ndarray:
     thickness = max(1, round(height / 24))
     font_scale = height / 40.0
     text_width = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thickness)[0][0]
-    font_scale *= min(1.0, (width - 8) / max(text_width, 1))  # shrink long titles to fit the panel
+    font_scale *= min(1.0, (width - 14) / max(text_width, 1))  # shrink long titles to fit the panel
     cv2.putText(bar, text, (4, int(height * 0.72)), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (255, 255, 255),
                 thickness, cv2.LINE_AA)
     return bar
