@@ -21,6 +21,7 @@ import statistics
 import time
 from pathlib import Path
 
+import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import torch
 
 from fedetr.nn.checkpoint import load_model

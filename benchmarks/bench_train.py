@@ -14,6 +14,7 @@ import argparse
 import os
 import time
 
+import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import lightning as L
 import torch
 from torch.utils.data import DataLoader
