@@ -20,6 +20,22 @@ COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train"]
 _MODULES = {"eval": "evaluate"}
 
 
+def parse_size(text: str, *, minimum: int) -> tuple[int, int]:
+    """Parse a ``--size WIDTHxHEIGHT`` option into ``(width, height)`` pixels, each >= ``minimum``.
+
+    Raises :class:`~fedetr.errors.ConfigError` naming the option and the problem.
+    """
+    from fedetr.errors import ConfigError
+
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size must be WIDTHxHEIGHT (e.g. 346x260), got {text!r}") from None
+    if w < minimum or h < minimum:
+        raise ConfigError(f"--size {text} is too small (at least {minimum}x{minimum})")
+    return w, h
+
+
 def _load(name: str):
     return importlib.import_module(f"fedetr.cli.{_MODULES.get(name, name)}")
 

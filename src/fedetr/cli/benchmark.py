@@ -47,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None or args.size:
         from dataclasses import replace
 
-        from fedetr.cli.simulate import _size
+        from fedetr.cli import parse_size
+        from fedetr.cli.simulate import MIN_SIZE
 
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
@@ -55,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         if args.duration is not None:
             changes["duration_s"] = args.duration
         if args.size:
-            changes["size"] = _size(args.size)
+            changes["size"] = parse_size(args.size, minimum=MIN_SIZE)
         specs = [replace(s, **changes) for s in specs]
     out = Path(args.out)
     res = run_benchmark(specs, args.methods, weights=args.weights, progress=True,

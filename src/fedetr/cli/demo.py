@@ -16,6 +16,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fedetr.cli import parse_size
+from fedetr.errors import ConfigError
+
 HELP = "Simulate Dark/Overexposure/Blur sequences, compare FE-DeTr with Shi-Tomasi+LK, write videos and a table."
 
 CONDITIONS = ("dark", "overexposure", "blur")
@@ -36,12 +39,9 @@ PATTERN = "polygons"
 
 def _size(text: str) -> tuple[int, int]:
     try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, e.g. 240x180, got {text!r}") from None
-    if w < 32 or h < 32:
-        raise argparse.ArgumentTypeError(f"size must be at least 32x32, got {text!r}")
-    return w, h
+        return parse_size(text, minimum=32)
+    except ConfigError as exc:  # an argparse type: reported as a usage error
+        raise argparse.ArgumentTypeError(exc.problem) from None
 
 
 MIN_DURATION_S = 0.2

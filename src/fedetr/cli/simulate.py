@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from fedetr.cli import parse_size
+
 HELP = "Simulate a planar scene (events, frames, ground-truth homographies) to an HDF5 file."
 
 _CONDITIONS = ("normal", "overexposure", "dark", "hdr", "blur")
+
+MIN_SIZE = 8
+"""Smallest sensor side (pixels) the simulator accepts."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,18 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--benchmark", choices=("full", "mini"),
                         help="instead: generate the synthetic Extreme Corner benchmark into the cache "
                              "($FEDETR_CACHE, default ~/.cache/fedetr)")
-
-
-def _size(text: str) -> tuple[int, int]:
-    from fedetr.errors import ConfigError
-
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"--size must be WIDTHxHEIGHT (e.g. 346x260), got {text!r}") from None
-    if w < 8 or h < 8:
-        raise ConfigError(f"--size {text} is too small (at least 8x8)")
-    return w, h
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from fedetr.io import write_recording
     from fedetr.simulate.sequence import simulate_recording
 
-    rec = simulate_recording(args.condition, args.pattern, args.duration, args.seed, _size(args.size),
+    rec = simulate_recording(args.condition, args.pattern, args.duration, args.seed, parse_size(args.size, minimum=MIN_SIZE),
                              noise=not args.no_noise, progress=sys.stderr.isatty())
     path = write_recording(rec, args.output)
     print(f"{path}: {len(rec.events)} events, {len(rec.frames)} frames, "
