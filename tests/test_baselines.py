@@ -1,6 +1,7 @@
 """Frame baselines on a rendered planar scene with known homography."""
 
 import importlib.util
+import re
 
 import cv2
 import numpy as np
@@ -68,3 +69,121 @@ def test_xfeat_tracks_frame_to_frame():
     g = gt_metrics(tr, rec, interval_us=25_000)
     assert g["per_delta_t"]["25000"]["within_px"]["3"] > 0.8
     assert (np.unique(tr.rows["id"], return_counts=True)[1] == 4).sum() >= 20  # tracked through all frames
+
+
+MAGICLEAP_KEYS = {f"conv{n}.{p}" for n in ("1a", "1b", "2a", "2b", "3a", "3b", "4a", "4b", "Pa", "Pb", "Da", "Db")
+                  for p in ("weight", "bias")}
+
+
+def superpoint_weights(path, seed=0):
+    """A random-initialised SuperPoint state dict saved in MagicLeap's superpoint_v1.pth format."""
+    import torch
+
+    from fedetr.baselines.superpoint import build_superpoint
+
+    torch.manual_seed(seed)
+    torch.save(build_superpoint().state_dict(), path)
+    return path
+
+
+def test_superpoint_weights_round_trip(tmp_path):
+    import torch
+
+    from fedetr.baselines.superpoint import load_superpoint
+
+    path = superpoint_weights(tmp_path / "superpoint_v1.pth")
+    saved = torch.load(path, weights_only=True)
+    assert set(saved) == MAGICLEAP_KEYS
+    loaded = load_superpoint(path).state_dict()
+    assert all(torch.equal(loaded[k], saved[k]) for k in MAGICLEAP_KEYS)
+
+
+def test_superpoint_loading_is_strict(tmp_path):
+    import torch
+
+    from fedetr.baselines.superpoint import load_superpoint
+    from fedetr.errors import CheckpointError
+
+    good = torch.load(superpoint_weights(tmp_path / "good.pth"), weights_only=True)
+    missing = {k: v for k, v in good.items() if k != "convDb.bias"}
+    extra = {**good, "module.conv1a.weight": good["conv1a.weight"]}
+    shape = {**good, "convPb.weight": torch.zeros(64, 256, 1, 1)}
+    cases = {"missing.pth": (missing, "missing keys convDb.bias"),
+             "extra.pth": (extra, "unexpected keys module.conv1a.weight"),
+             "shape.pth": (shape, "convPb.weight [64, 256, 1, 1] (expected [65, 256, 1, 1])"),
+             "wrapped.pth": ({"state_dict": good}, "not a SuperPoint state dict"),
+             "list.pth": ([1, 2], "not a SuperPoint state dict")}
+    for name, (obj, needle) in cases.items():
+        torch.save(obj, tmp_path / name)
+        with pytest.raises(CheckpointError, match=re.escape(needle)) as info:
+            load_superpoint(tmp_path / name)
+        assert name in str(info.value)
+    (tmp_path / "garbage.pth").write_bytes(b"not a torch file\n")
+    for name, needle in [("garbage.pth", "not a readable PyTorch file"), ("absent.pth", "no such SuperPoint")]:
+        with pytest.raises(CheckpointError, match=needle) as info:
+            load_superpoint(tmp_path / name)
+        assert name in str(info.value) and "\n" not in str(info.value)
+
+
+def test_superpoint_network_outputs():
+    import torch
+
+    from fedetr.baselines.superpoint import build_superpoint, sample_descriptors, superpoint_maps
+
+    torch.set_num_threads(2)
+    torch.manual_seed(0)
+    net = build_superpoint()
+    with torch.inference_mode():
+        heat, desc = superpoint_maps(net, torch.rand(1, 1, 120, 160))
+    assert heat.shape == (1, 120, 160) and 0 <= heat.min() and heat.max() <= 1
+    assert desc.shape == (1, 256, 15, 20)
+    assert torch.allclose(desc.norm(dim=1), torch.ones(1, 15, 20), atol=1e-5)
+    # a keypoint at the centre of cell (row 5, column 7) gets that cell's descriptor
+    kp = np.array([[8 * 7 + 3.5, 8 * 5 + 3.5], [0.0, 0.0], [159.0, 119.0], [33.2, 71.9]])
+    d = sample_descriptors(desc[0], kp)
+    assert d.shape == (4, 256) and torch.allclose(d.norm(dim=1), torch.ones(4), atol=1e-5)
+    assert torch.allclose(d[0], desc[0, :, 5, 7], atol=1e-5)
+    with torch.inference_mode():  # sizes that are not multiples of 8 are padded, the heat map cropped
+        heat, desc = superpoint_maps(net, torch.rand(1, 1, 50, 61))
+    assert heat.shape == (1, 50, 61) and desc.shape == (1, 256, 7, 8)
+
+
+def test_superpoint_nms_is_greedy_and_keeps_the_border_clear():
+    from fedetr.baselines.superpoint import nms_keypoints
+
+    heat = np.zeros((40, 50))
+    heat[10, 10], heat[12, 13], heat[10, 15], heat[2, 30], heat[30, 40] = 0.9, 0.8, 0.7, 0.95, 0.5
+    kp, score = nms_keypoints(heat, threshold=0.015, radius=4, border_px=4, top_k=500)
+    # (13, 12) lies within 4 px of the stronger (10, 10); (15, 10) does not; (30, 2) is on the border
+    assert kp.tolist() == [[10, 10], [15, 10], [40, 30]] and score.tolist() == [0.9, 0.7, 0.5]
+    kp, _ = nms_keypoints(heat, threshold=0.015, radius=4, border_px=4, top_k=2)
+    assert kp.tolist() == [[10, 10], [15, 10]]
+
+
+def test_superpoint_tracks_with_user_weights(tmp_path):
+    import torch
+
+    from fedetr.baselines import track_superpoint
+    from fedetr.errors import ConfigError
+    from fedetr.harness import run_method
+
+    torch.set_num_threads(2)
+    weights = superpoint_weights(tmp_path / "superpoint_v1.pth")
+    rec = planar_recording(w=64, h=48, n_frames=4)
+    calls = []
+    tr = run_method("superpoint", rec, weights=weights, top_k=100, progress=lambda: calls.append(1))
+    assert tr.metadata["method"] == "superpoint" and tr.sensor_size == rec.sensor_size and len(calls) == 4
+    assert len(tr) > 0 and set(np.unique(tr.rows["t"])) <= set(rec.frames.exposure_end_us.tolist())
+    x, y = tr.rows["x"], tr.rows["y"]
+    assert np.isfinite(x).all() and np.isfinite(y).all()
+    assert (x >= 4).all() and (x < 64 - 4).all() and (y >= 4).all() and (y < 48 - 4).all()
+    for t in np.unique(tr.rows["t"]):  # one row per id per frame, at most top_k rows
+        ids = tr.rows["id"][tr.rows["t"] == t]
+        assert len(np.unique(ids)) == len(ids) <= 100
+    first_seen = [tr.rows["t"][tr.rows["id"] == i].min() for i in tr.ids]
+    assert np.all(np.diff(first_seen) >= 0)  # ids are numbered in order of birth
+    assert tr.n_tracks < len(tr)  # keypoints are matched to the previous frame's
+    again = track_superpoint(rec, weights=weights, top_k=100)
+    assert np.array_equal(again.rows, tr.rows)  # deterministic
+    with pytest.raises(ConfigError, match="SuperPoint needs the path of your own weights file"):
+        run_method("superpoint", rec)

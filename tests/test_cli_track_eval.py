@@ -9,7 +9,7 @@ from conftest import DATA
 from fedetr.cli import main
 from fedetr.io import write_recording
 from fedetr.io.tracks import read_tracks
-from test_baselines import planar_recording
+from test_baselines import planar_recording, superpoint_weights
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +41,15 @@ def test_track_video_and_formats(rec_path, tmp_path):
     assert t.max() - t.min() <= 200_000
 
 
+def test_track_superpoint_with_user_weights(rec_path, tmp_path):
+    out = tmp_path / "t.csv"
+    weights = superpoint_weights(tmp_path / "superpoint_v1.pth")
+    assert main(["track", str(rec_path), "-o", str(out), "--method", "superpoint", "--weights", str(weights),
+                 "--duration", "0.08"]) == 0
+    tracks = read_tracks(out)
+    assert len(tracks) > 0 and len(np.unique(tracks.rows["t"])) >= 2
+
+
 def test_eval_ec_feature_age(capsys):
     gt = sorted((DATA / "ec_gt_tracks").glob("*.gt.txt"))[:2]
     assert main(["eval", "--tracks", *map(str, gt), "--gt-tracks", *map(str, gt), "--json"]) == 0
@@ -55,6 +64,10 @@ def test_eval_ec_feature_age(capsys):
     (["eval", "--tracks", "{tmp}/bad.csv"], "bad.csv"),
     (["eval", "--tracks", "{tmp}/bad.csv", "{tmp}/bad.csv", "--gt-tracks", "{tmp}/bad.csv"], "--gt-tracks"),
     (["benchmark", "--mini", "--methods", "sift", "--out", "{tmp}/b"], "unknown method"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint"], "SuperPoint needs the path of your own"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint", "--weights", "{tmp}/sp.pth"], "no such"),
+    (["benchmark", "--mini", "--methods", "superpoint", "--out", "{tmp}/b"], "--superpoint-weights PATH"),
+    (["benchmark", "--mini", "--superpoint-weights", "{tmp}/sp.pth", "--out", "{tmp}/b"], "--superpoint-weights"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
     (tmp_path / "bad.csv").write_text("1,2,3\n")

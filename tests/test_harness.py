@@ -10,7 +10,7 @@ from fedetr.errors import ConfigError
 from conftest import SHARED
 from fedetr.harness import METHODS, evaluate, run_benchmark, run_method, table_rows, write_tables
 from fedetr.simulate.benchmark import SequenceSpec, extreme_corner_specs, load_sequence
-from test_baselines import planar_recording
+from test_baselines import planar_recording, superpoint_weights
 
 WEIGHTS = SHARED / "weights" / "fedetr_official.ckpt"
 
@@ -55,14 +55,16 @@ def test_mini_benchmark_table(mini_cache, tmp_path):
 def test_every_method_on_a_micro_benchmark(mini_cache, tmp_path):
     """All methods through the benchmark on two tiny sequences (the CPU network is the cost).
 
-    XFeat goes through the harness in test_baselines (it is slow to load on CPU)."""
+    XFeat goes through the harness in test_baselines (it is slow to load on CPU); SuperPoint runs
+    with random weights (fedetr ships none)."""
     import torch
 
     torch.set_num_threads(2)
     specs = [SequenceSpec("dark", "polygons", 0, duration_s=0.075, size=(64, 48)),
              SequenceSpec("blur", "polygons", 0, duration_s=0.2, size=(64, 48))]
     methods = [m for m in METHODS if m != "xfeat"]
-    res = run_benchmark(specs, methods, weights=WEIGHTS)
+    res = run_benchmark(specs, methods, weights=WEIGHTS,
+                        superpoint_weights=superpoint_weights(tmp_path / "superpoint_v1.pth"))
     for cond in ("dark", "blur"):
         assert list(res["conditions"][cond]) == methods
         for m, r in res["conditions"][cond].items():

@@ -11,6 +11,8 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
 ``fedetr-frames-only`` FE-DeTr with the voxel grid set to 0 (ablation), our tracker
 ``shitomasi-lk``       Shi-Tomasi + Lucas-Kanade without pyramid (OpenCV), as in the paper
 ``xfeat``              XFeat matched frame to frame (needs ``fedetr[xfeat]``)
+``superpoint``         SuperPoint matched frame to frame, with the user's own ``superpoint_v1.pth``
+                       (``superpoint_weights``; fedetr ships and downloads no SuperPoint weights)
 =====================  ==========================================================================
 
 :func:`evaluate` gives the released protocol's numbers (and the ground-truth ones when the
@@ -51,6 +53,8 @@ class Method:
         track: ``track(recording, weights=..., progress=..., **options) -> Tracks``.
         pipeline, ablation: for FE-DeTr methods, the :mod:`fedetr.baselines.fedetr` pipeline and
             network ablation (methods with the same ablation share one network pass).
+        user_weights: it needs the user's own weights file, none ships (SuperPoint): ``weights`` of
+            :func:`run_method`, ``superpoint_weights`` of :func:`run_methods` and :func:`run_benchmark`.
     """
 
     name: str
@@ -59,6 +63,7 @@ class Method:
     track: Callable[..., Tracks]
     pipeline: str | None = None
     ablation: str | None = None
+    user_weights: bool = False
 
 
 def _fedetr(name: str, help: str, pipeline: str, ablation: str | None) -> Method:
@@ -74,7 +79,10 @@ def _baseline(name: str):
     def track(recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
         from fedetr import baselines
 
-        fn = {"shitomasi-lk": baselines.track_shitomasi_lk, "xfeat": baselines.track_xfeat}[name]
+        fn = {"shitomasi-lk": baselines.track_shitomasi_lk, "xfeat": baselines.track_xfeat,
+              "superpoint": baselines.track_superpoint}[name]
+        if name == "superpoint":
+            options["weights"] = weights
         return fn(recording, progress=progress, **options)
     return track
 
@@ -89,6 +97,8 @@ METHODS: dict[str, Method] = {m.name: m for m in [
     Method("shitomasi-lk", "Shi-Tomasi corners + Lucas-Kanade flow without pyramid (OpenCV)", False,
            _baseline("shitomasi-lk")),
     Method("xfeat", "XFeat keypoints matched frame to frame (extra fedetr[xfeat])", False, _baseline("xfeat")),
+    Method("superpoint", "SuperPoint keypoints matched frame to frame (your own superpoint_v1.pth)", False,
+           _baseline("superpoint"), user_weights=True),
 ]}
 
 
@@ -106,16 +116,22 @@ def _stamp(tracks: Tracks, name: str, recording: Recording) -> Tracks:
 
 
 def run_method(name: str, recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
-    """Run method ``name`` on ``recording``; ``progress`` is called once per frame interval."""
+    """Run method ``name`` on ``recording``; ``progress`` is called once per frame interval.
+
+    ``weights`` is the method's weights file: the FE-DeTr checkpoint (None: the shipped default) or,
+    for ``superpoint``, the user's SuperPoint ``.pth`` (required).
+    """
     _check_methods([name])
     return _stamp(METHODS[name].track(recording, weights=weights, progress=progress, **options), name, recording)
 
 
-def run_methods(names: Sequence[str], recording: Recording, *, weights=None) -> dict[str, tuple[Tracks, float]]:
+def run_methods(names: Sequence[str], recording: Recording, *, weights=None,
+                superpoint_weights=None) -> dict[str, tuple[Tracks, float]]:
     """Run several methods on ``recording``: name → ``(tracks, seconds)``.
 
-    FE-DeTr methods with the same ablation share one network pass; each is charged an equal share
-    of that pass's time.
+    ``weights`` is the FE-DeTr checkpoint (None: the shipped default), ``superpoint_weights`` the
+    user's SuperPoint ``.pth`` (needed for ``superpoint`` only). FE-DeTr methods with the same
+    ablation share one network pass; each is charged an equal share of that pass's time.
     """
     from fedetr.baselines.fedetr import track_fedetr_pipelines
 
@@ -126,7 +142,7 @@ def run_methods(names: Sequence[str], recording: Recording, *, weights=None) -> 
         m = METHODS[n]
         if m.pipeline is None:
             t0 = time.perf_counter()
-            tr = run_method(n, recording, weights=weights)
+            tr = run_method(n, recording, weights=superpoint_weights if m.user_weights else weights)
             out[n] = (tr, time.perf_counter() - t0)
         else:
             groups.setdefault(m.ablation, []).append(n)
@@ -160,14 +176,16 @@ def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence
 
 
 # --------------------------------------------------------------------------- benchmark
-def run_benchmark(specs, methods: Sequence[str], *, weights=None, interval_us: int = BENCHMARK_INTERVAL_US,
-                  load=None, progress: bool = False, track_dir: Path | None = None) -> dict:
+def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_weights=None,
+                  interval_us: int = BENCHMARK_INTERVAL_US, load=None, progress: bool = False,
+                  track_dir: Path | None = None) -> dict:
     """Run ``methods`` on every sequence of ``specs`` and evaluate them pooled per condition.
 
     Args:
         specs: :class:`fedetr.simulate.benchmark.SequenceSpec` list (``extreme_corner_specs(mini)``).
         methods: method names (see :data:`METHODS`).
         weights: FE-DeTr checkpoint path (None: the shipped default).
+        superpoint_weights: the user's SuperPoint ``.pth``, for the ``superpoint`` method.
         interval_us: δt base (25 ms: the benchmark's frame interval).
         load: ``spec -> Recording`` (default :func:`fedetr.simulate.benchmark.load_sequence`).
         progress: tqdm bar over (sequence, method) runs on stderr.
@@ -190,7 +208,8 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, interval_us: i
     for spec in specs:
         bar.set_postfix_str(spec.name)
         rec = load(spec)
-        for m, (tr, dt) in run_methods(methods, rec, weights=weights).items():
+        runs = run_methods(methods, rec, weights=weights, superpoint_weights=superpoint_weights)
+        for m, (tr, dt) in runs.items():
             if track_dir is not None:
                 write_tracks(tr, Path(track_dir) / m / f"{spec.name.replace('/', '_')}.csv")
             per_cond.setdefault(spec.condition, {}).setdefault(m, []).append((tr, rec, dt))
@@ -317,8 +336,19 @@ def write_tables(results: dict, out_dir: str | Path) -> list[Path]:
     return [md, cpath, jpath, plot_results(results, out / "table.png")]
 
 
-def check_weights(methods: Sequence[str], weights) -> None:
-    """Fail early if an FE-DeTr method is asked for with a weights path that does not exist."""
-    if weights is not None and any(METHODS[m].needs_weights for m in methods if m in METHODS):
-        if not Path(weights).is_file():
-            raise FedetrError("no such weights file", weights)
+def check_weights(methods: Sequence[str], weights, *, superpoint_weights=None) -> None:
+    """Fail early on a weights path that does not exist, or on ``superpoint`` without one.
+
+    ``weights`` is the FE-DeTr checkpoint (None: the shipped default), ``superpoint_weights`` the
+    user's SuperPoint ``.pth``, required when ``methods`` include ``superpoint``.
+    """
+    from fedetr.baselines.superpoint import NO_WEIGHTS
+
+    chosen = [METHODS[m] for m in methods if m in METHODS]
+    if weights is not None and any(m.needs_weights for m in chosen) and not Path(weights).is_file():
+        raise FedetrError("no such weights file", weights)
+    if any(m.user_weights for m in chosen):
+        if superpoint_weights is None:
+            raise ConfigError(NO_WEIGHTS)
+        if not Path(superpoint_weights).is_file():
+            raise FedetrError("no such weights file", superpoint_weights)

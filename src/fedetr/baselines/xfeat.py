@@ -11,10 +11,10 @@ import io
 
 import numpy as np
 
-from fedetr.baselines.frames import gray_frames
+from fedetr.baselines.frames import chain_matches
 from fedetr.errors import FedetrError
 from fedetr.recording import Recording
-from fedetr.track import TRACK_DTYPE, Tracks, concat_rows
+from fedetr.track import Tracks
 
 
 def load_xfeat(top_k: int, detection_threshold: float):
@@ -41,29 +41,17 @@ def track_xfeat(recording: Recording, *, top_k: int = 500, detection_threshold: 
         progress: optional callable called once per frame.
 
     Returns:
-        :class:`Tracks`: one row per keypoint per frame; a matched keypoint inherits the id of its
-        match in the previous frame, the others start new tracks.
+        :class:`Tracks` as :func:`~fedetr.baselines.frames.chain_matches` builds them: one row per
+        keypoint per frame; a matched keypoint inherits the id of its match in the previous frame.
     """
     import torch
 
     model = load_xfeat(top_k, detection_threshold)
-    chunks, prev, next_id = [], None, 0
-    for _, img, t in gray_frames(recording, "xfeat"):
+
+    def detect(img: np.ndarray):
         with torch.inference_mode():
             feats = model.detectAndCompute(torch.from_numpy(img)[None, None].float(), top_k=top_k)[0]
-        kp = feats["keypoints"].cpu().numpy().astype(np.float64)
-        ids = np.full(len(kp), -1, np.int64)
-        if prev is not None and len(kp) and len(prev[0]):
-            i0, i1 = (a.cpu().numpy() for a in model.match(prev[1], feats["descriptors"], min_cossim=min_cossim))
-            near = np.linalg.norm(kp[i1] - prev[0][i0], axis=1) <= max_displacement_px
-            ids[i1[near]] = prev[2][i0[near]]
-        fresh = ids < 0
-        ids[fresh] = next_id + np.arange(int(fresh.sum()))
-        next_id += int(fresh.sum())
-        rows = np.empty(len(kp), TRACK_DTYPE)
-        rows["x"], rows["y"], rows["t"], rows["id"] = kp[:, 0], kp[:, 1], t, ids
-        chunks.append(rows)
-        prev = (kp, feats["descriptors"], ids)
-        if progress is not None:
-            progress()
-    return Tracks(concat_rows(chunks), recording.sensor_size, {"method": "xfeat"})
+        return feats["keypoints"].cpu().numpy().astype(np.float64), feats["descriptors"].cpu()
+
+    return chain_matches(recording, "xfeat", detect, min_cossim=min_cossim,
+                         max_displacement_px=max_displacement_px, progress=progress)

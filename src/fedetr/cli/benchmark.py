@@ -13,8 +13,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder: table.md, table.csv, results.json, table.png")
     parser.add_argument("--mini", action="store_true", help="the 4 short 160x120 CI sequences instead of all 32")
     parser.add_argument("--methods", nargs="+", default=list(_DEFAULT),
-                        help=f"methods to run (default: {' '.join(_DEFAULT)}; also: xfeat)")
+                        help=f"methods to run (default: {' '.join(_DEFAULT)}; also: xfeat, superpoint)")
     parser.add_argument("--weights", help="FE-DeTr checkpoint for the fedetr methods")
+    parser.add_argument("--superpoint-weights", metavar="PATH",
+                        help="your own SuperPoint superpoint_v1.pth for the superpoint method "
+                             "(fedetr ships and downloads none)")
     parser.add_argument("--conditions", nargs="+", help="only these conditions (overexposure dark hdr blur)")
     parser.add_argument("--limit", type=int, help="at most this many sequences per condition")
     parser.add_argument("--duration", type=float,
@@ -30,7 +33,9 @@ def run(args: argparse.Namespace) -> int:
     from fedetr.harness import check_weights, run_benchmark, write_tables
     from fedetr.simulate.benchmark import extreme_corner_specs
 
-    check_weights(args.methods, args.weights)
+    if args.superpoint_weights and "superpoint" not in args.methods:
+        raise ConfigError("--superpoint-weights is for the superpoint method, which is not in --methods")
+    check_weights(args.methods, args.weights, superpoint_weights=args.superpoint_weights)
     specs = extreme_corner_specs(mini=args.mini)
     if args.conditions:
         unknown = sorted(set(args.conditions) - {s.condition for s in specs})
@@ -59,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
             changes["size"] = parse_size(args.size, minimum=MIN_SIZE)
         specs = [replace(s, **changes) for s in specs]
     out = Path(args.out)
-    res = run_benchmark(specs, args.methods, weights=args.weights, progress=True,
-                        track_dir=out / "tracks" if args.save_tracks else None)
+    res = run_benchmark(specs, args.methods, weights=args.weights, superpoint_weights=args.superpoint_weights,
+                        progress=True, track_dir=out / "tracks" if args.save_tracks else None)
     paths = write_tables(res, out)
     print((out / "table.md").read_text())
     print("wrote " + ", ".join(str(p) for p in paths))

@@ -7,14 +7,16 @@ import argparse
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
 _METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "fedetr-frames-only",
-            "shitomasi-lk", "xfeat")
+            "shitomasi-lk", "xfeat", "superpoint")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="recording: .aedat4, .h5, .raw/.dat (Prophesee) or an EC dataset folder")
     parser.add_argument("-o", "--output", required=True, help="track file; format by extension (.csv, .txt, .h5)")
     parser.add_argument("--method", choices=_METHODS, default="fedetr", help="tracking method (default: fedetr)")
-    parser.add_argument("--weights", help="FE-DeTr checkpoint (the released .ckpt or ours); fedetr methods only")
+    parser.add_argument("--weights", help="fedetr methods: FE-DeTr checkpoint (the released .ckpt or ours); "
+                                          "superpoint: your own SuperPoint superpoint_v1.pth (required; "
+                                          "fedetr ships and downloads none)")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
@@ -33,9 +35,10 @@ def run(args: argparse.Namespace) -> int:
     track_format(args.output)  # fail on a bad extension before any work
     if args.video and not args.video.lower().endswith(".mp4"):
         raise ConfigError(f"--video must be an .mp4 file, got {args.video!r}")
-    if args.weights and not METHODS[args.method].needs_weights:
-        raise ConfigError(f"--weights is for the FE-DeTr methods, not {args.method}")
-    check_weights([args.method], args.weights)
+    method = METHODS[args.method]
+    if args.weights and not (method.needs_weights or method.user_weights):
+        raise ConfigError(f"--weights is for the FE-DeTr methods and superpoint, not {args.method}")
+    check_weights([args.method], args.weights, superpoint_weights=args.weights)  # the chosen method's file
     rec = read_recording(args.input)
     if args.start is not None or args.duration is not None:
         t0 = rec.t_start_us + int(1e6 * (args.start or 0.0))
