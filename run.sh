@@ -15,7 +15,7 @@ fi
 [ -x "$VENV/bin/python" ] || uv venv --quiet --python ">=3.10" "$VENV"
 stamp="$VENV/.fedetr-install-stamp"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    uv pip install --quiet --python "$VENV/bin/python" -e ".[test,xfeat]"
+    uv pip install --quiet --python "$VENV/bin/python" -e ".[test,xfeat,onnx]"
     touch "$stamp"
 fi
 cmd="${1:-demo}"; shift || true

@@ -11,6 +11,11 @@ a sparse {-1, 0, 1} voxel grid), state carried over as in streaming. Times are w
 of ``--reps`` steps after one warm-up step; the two paths alternate so that a load change on a
 shared machine hits both. The per-stage profile times each sub-module with forward hooks
 (medians, ms). Prints the load average before and after, since other processes share the CPU.
+
+Optional rows: ``--compile`` (``torch.compile`` of the fast model; its deformable convs then use
+the grid-sample gather; two warm-up steps, since the first state change recompiles) and
+``--onnx`` (the graph of ``fedetr export`` for each size, run by ONNX Runtime on ``--threads``
+threads; needs ``fedetr[onnx]``). Neither has a per-stage profile.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -70,6 +76,38 @@ class StageTimer:
         return {k: 1000 * statistics.median(v) for k, v in self.times.items() if v}
 
 
+class CompiledPath:
+    """``torch.compile`` of a fast model, with the model's ``reset_state``."""
+
+    warmups = 2
+
+    def __init__(self, model):
+        self.model, self.compiled = model, torch.compile(model, dynamic=False)
+
+    def reset_state(self):
+        self.model.reset_state()
+
+    def __call__(self, frame, voxel):
+        return self.compiled(frame, voxel)
+
+
+class OnnxPath:
+    """The exported step graph of one size in ONNX Runtime, called like the model."""
+
+    warmups = 1
+
+    def __init__(self, checkpoint: Path, h: int, w: int, threads: int, folder: Path):
+        from fedetr.nn.export import OnnxStep, export_onnx
+
+        self.step = OnnxStep(export_onnx(load_model(checkpoint), folder / f"fedetr_{h}x{w}.onnx", h, w), threads)
+
+    def reset_state(self):
+        self.step.reset_state()
+
+    def __call__(self, frame, voxel):
+        return self.step.step(frame.numpy(), voxel.numpy())
+
+
 def _step_ms(model, frame, voxel, sync) -> float:
     sync()
     t = time.perf_counter()
@@ -86,6 +124,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--no-faithful", action="store_true", help="time the fast path only")
+    ap.add_argument("--compile", action="store_true", help="also time torch.compile of the fast path")
+    ap.add_argument("--onnx", action="store_true", help="also time the exported graph in ONNX Runtime (CPU)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
@@ -95,17 +135,24 @@ def main() -> None:
     if not args.no_faithful:
         paths["faithful"] = load_model(args.checkpoint, fast=False, device=args.device)
     timers = {name: StageTimer(m, args.device) for name, m in paths.items()}
+    if args.compile:
+        paths["compiled"] = CompiledPath(load_model(args.checkpoint, fast=True, device=args.device))
     rows = []
+    folder = Path(tempfile.mkdtemp(prefix="fedetr-bench-"))
     for size in args.sizes:
         h, w = (int(v) for v in size.split("x"))
+        if args.onnx:
+            paths["onnx"] = OnnxPath(args.checkpoint, h, w, args.threads, folder)
         frame, voxel = _inputs(h, w, args.device)
         times = {name: [] for name in paths}
         with torch.inference_mode():
             for name, m in paths.items():
                 m.reset_state()
-                m(frame, voxel)  # warm-up (and numba compilation on a cold cache)
-                for t in timers[name].times.values():
-                    t.clear()
+                for _ in range(getattr(m, "warmups", 1)):  # and numba compilation on a cold cache
+                    m(frame, voxel)
+                if name in timers:
+                    for t in timers[name].times.values():
+                        t.clear()
             for _ in range(args.reps):
                 for name, m in paths.items():
                     times[name].append(_step_ms(m, frame, voxel, sync))
@@ -113,18 +160,20 @@ def main() -> None:
         rows.append((size, med))
         print(f"\n{w}x{h}: " + ", ".join(f"{n} {med[n]:.0f} ms (runs {[round(x) for x in times[n]]})" for n in med))
         if "faithful" in med:
-            print(f"  speed-up {med['faithful'] / med['fast']:.1f}x")
-        profiles = {name: timers[name].medians_ms() for name in paths}
-        print(f"  {'stage (median ms)':26s}" + "".join(f"{n:>10s}" for n in paths))
+            print("  speed-up over faithful: " + ", ".join(f"{n} {med['faithful'] / med[n]:.1f}x" for n in med
+                                                         if n != "faithful"))
+        profiles = {name: timer.medians_ms() for name, timer in timers.items()}
+        print(f"  {'stage (median ms)':26s}" + "".join(f"{n:>10s}" for n in profiles))
         for stage in STAGES:
-            print(f"  {stage:26s}" + "".join(f"{profiles[n].get(stage, float('nan')):10.1f}" for n in paths))
+            print(f"  {stage:26s}" + "".join(f"{p.get(stage, float('nan')):10.1f}" for p in profiles.values()))
     print(f"\nload average after {os.getloadavg()}")
-    print("\n| size (WxH) | " + " | ".join(f"{n} ms/interval" for n in paths) + " | speed-up |")
-    print("|---|" + "---|" * (len(paths) + 1))
+    print("\n| size (WxH) | " + " | ".join(f"{n} ms/interval" for n in paths) + " |")
+    print("|---|" + "---|" * len(paths))
     for size, med in rows:
         h, w = size.split("x")
-        sp = f"{med['faithful'] / med['fast']:.1f}x" if "faithful" in med else "-"
-        print(f"| {w}x{h} | " + " | ".join(f"{med[n]:.0f}" for n in paths) + f" | {sp} |")
+        cells = [f"{med[n]:.0f}" + (f" ({med['faithful'] / med[n]:.1f}x)" if "faithful" in med and n != "faithful" else "")
+                 for n in paths]
+        print(f"| {w}x{h} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import sys
 from fedetr import __version__
 from fedetr.errors import FedetrError
 
-COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train"]
+COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train", "export"]
 """Sub-command names; ``fedetr.cli.<name>`` implements each (``eval`` lives in ``evaluate``)."""
 
 _MODULES = {"eval": "evaluate"}

@@ -560,6 +560,15 @@ class FeDeTr(nn.Module):
         """Cut the recurrent state from the autograd graph (truncated BPTT between batches)."""
         self.head.recurrent.detach()
 
+    @property
+    def recurrent_state(self) -> tuple[Tensor, Tensor] | None:
+        """The ConvLSTM state ``(h, c)``, each ``[B, fused_channels, H, W]``, or None before the first step."""
+        return self.head.recurrent.state
+
+    @recurrent_state.setter
+    def recurrent_state(self, state: tuple[Tensor, Tensor] | None) -> None:
+        self.head.recurrent.state = None if state is None else (state[0], state[1])
+
     @torch.no_grad()
     def fuse(self) -> "FeDeTr":
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.

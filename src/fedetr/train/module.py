@@ -95,7 +95,7 @@ class FedetrTrainModule(L.LightningModule):
 
     # ------------------------------------------------------------------ exact resume
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        state = self.model.head.recurrent.state
+        state = self.model.recurrent_state
         gathered = None
         if state is not None:
             # every process holds the state of its own streams; the checkpoint keeps all of them
@@ -115,4 +115,4 @@ class FedetrTrainModule(L.LightningModule):
             self.print("fedetr: the process count changed since the checkpoint; the recurrent state starts from zero")
             return
         rank = self.global_rank
-        self.model.head.recurrent.state = tuple(s[rank].to(self.device) for s in restored["recurrent_state"])
+        self.model.recurrent_state = tuple(s[rank].to(self.device) for s in restored["recurrent_state"])
