@@ -20,6 +20,7 @@ data:
   pepper_probability: 0.5
   pepper_rate: 0.0005
   randomize_noise: true
+  max_flow_px: 0.4             # motion per sub-frame: the release's 1 px at ~640 px, resized to 240
 loss:
   patch: 30
   stride: 15

@@ -40,6 +40,9 @@ class DataConfig:
         pepper_probability: chance per video of pepper noise on the voxel grid.
         pepper_rate: per empty voxel cell, chance of a U(-1, 1) value.
         randomize_noise: draw the event camera noise per video (release randomisation).
+        max_flow_px: largest image motion between simulator sub-frames (pixels at the training size).
+            The release bounds it by 1 px at the photo's original size (COCO, ~640 px wide) before
+            resizing to 240 px, i.e. about 0.4 px at its training size.
     """
 
     height: int = 180
@@ -59,6 +62,7 @@ class DataConfig:
     pepper_probability: float = 0.5
     pepper_rate: float = 5e-4
     randomize_noise: bool = True
+    max_flow_px: float = 1.0
 
 
 @dataclass(frozen=True)
