@@ -112,14 +112,14 @@ def test_superpoint_loading_is_strict(tmp_path):
              "extra.pth": (extra, "unexpected keys module.conv1a.weight"),
              "shape.pth": (shape, "convPb.weight [64, 256, 1, 1] (expected [65, 256, 1, 1])"),
              "wrapped.pth": ({"state_dict": good}, "not a SuperPoint state dict"),
-             "list.pth": ([1, 2], "not a SuperPoint state dict")}
+             "list.pth": ([1, 2], "not a SuperPoint weights dictionary")}
     for name, (obj, needle) in cases.items():
         torch.save(obj, tmp_path / name)
         with pytest.raises(CheckpointError, match=re.escape(needle)) as info:
             load_superpoint(tmp_path / name)
         assert name in str(info.value)
     (tmp_path / "garbage.pth").write_bytes(b"not a torch file\n")
-    for name, needle in [("garbage.pth", "not a readable PyTorch file"), ("absent.pth", "no such SuperPoint")]:
+    for name, needle in [("garbage.pth", "not a readable PyTorch SuperPoint weights file"), ("absent.pth", "no such SuperPoint")]:
         with pytest.raises(CheckpointError, match=needle) as info:
             load_superpoint(tmp_path / name)
         assert name in str(info.value) and "\n" not in str(info.value)

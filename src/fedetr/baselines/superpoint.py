@@ -78,16 +78,9 @@ def load_superpoint(path: str | Path):
     """
     import torch
 
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError("no such SuperPoint weights file", path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises pickle, zip and runtime errors alike
-        raise CheckpointError(f"not a readable PyTorch file ({type(exc).__name__}: {exc})".split("\n")[0],
-                              path) from None
-    if not isinstance(state, dict):
-        raise CheckpointError(f"not a SuperPoint state dict (got {type(state).__name__})", path)
+    from fedetr.nn.checkpoint import read_torch_dict
+
+    state = read_torch_dict(Path(path), "SuperPoint weights")
     odd = [k for k, v in state.items() if not torch.is_tensor(v)]
     if odd:
         raise CheckpointError(f"not a SuperPoint state dict: no tensor under {_names(odd)}", path)

@@ -141,16 +141,21 @@ def load_state(model: FeDeTr, state: dict, path: Path, *, release: bool) -> None
     model.load_state_dict(converted, strict=True)
 
 
-def _read(path: Path) -> dict:
+def read_torch_dict(path: Path, kind: str = "checkpoint") -> dict:
+    """The dictionary saved in the PyTorch file ``path``, loaded with ``weights_only=True`` (no code runs).
+
+    Raises :class:`CheckpointError` naming the file and ``kind`` (e.g. "checkpoint") when it does
+    not exist, cannot be read, or holds something other than a dictionary.
+    """
     if not path.is_file():
-        raise CheckpointError("no such checkpoint file", path)
+        raise CheckpointError(f"no such {kind} file", path)
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises pickle, zip and runtime errors alike
-        raise CheckpointError(f"not a readable PyTorch checkpoint ({type(exc).__name__}: {exc})".split("\n")[0],
+        raise CheckpointError(f"not a readable PyTorch {kind} file ({type(exc).__name__}: {exc})".split("\n")[0],
                               path) from None
     if not isinstance(data, dict):
-        raise CheckpointError(f"not a checkpoint dictionary (got {type(data).__name__})", path)
+        raise CheckpointError(f"not a {kind} dictionary (got {type(data).__name__})", path)
     return data
 
 
@@ -170,7 +175,7 @@ def _config(raw, path: Path) -> FeDeTrConfig:
 def read_checkpoint(path: str | Path) -> tuple[FeDeTrConfig, dict, bool, dict]:
     """Parse a checkpoint file: ``(config, state_dict, is_release, metadata)``; nothing is built."""
     path = Path(path)
-    data = _read(path)
+    data = read_torch_dict(path)
     if data.get("format") == FORMAT:
         if data.get("version") != VERSION:
             raise CheckpointError(f"fedetr checkpoint version {data.get('version')!r} is not supported "
