@@ -1,5 +1,7 @@
 """Training configs: packaged files load, bad files fail with the file named, the schedule follows the release."""
 
+from pathlib import Path
+
 import pytest
 
 from fedetr.errors import ConfigError
@@ -23,6 +25,14 @@ def test_default_is_the_release_schedule():
     assert (cfg.lr(30), cfg.alpha(30)) == (3e-4, 2.0)
     # motion curriculum: 46 until epoch 8 and in the last epoch, else cycling 19/46/82
     assert [cfg.raw_frames(e) for e in (0, 7, 8, 9, 10, 30)] == [46, 46, 82, 19, 46, 46]
+    assert cfg.data.max_flow_px == 0.4  # the release's 1 px at ~640 px wide, resized to 240
+
+
+def test_documented_experiment_config_loads():
+    """docs/experiments/cpu_128x96.yaml, the longer CPU run of docs/MODEL_CARD.md."""
+    cfg = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_128x96.yaml")
+    assert (cfg.data.width, cfg.data.height, cfg.data.max_flow_px) == (128, 96, 0.25)
+    assert cfg.total_epochs * cfg.data.batches_per_epoch == 1750
 
 
 def test_unknown_key_names_file_and_key(tmp_path):
