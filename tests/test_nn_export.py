@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import SHARED
+from conftest import SHARED, make_recording
 from fedetr import load_model
 from fedetr.cli import main
-from fedetr.detect import nms_mask
-from fedetr.errors import CheckpointError, ConfigError
-from fedetr.nn.export import OnnxStep, export_onnx
+from fedetr.detect import Detector, nms_mask
+from fedetr.errors import CheckpointError, ConfigError, ModelInputError
+from fedetr.io import write_recording
+from fedetr.io.tracks import read_tracks
+from fedetr.nn.export import CONFIG_KEY, OnnxStep, export_onnx, load_network
 
 RELEASE = SHARED / "weights" / "fedetr_official.ckpt"
 REFERENCE = SHARED / "reference" / "official_io_120x160.npz"
@@ -69,3 +71,47 @@ def test_export_command_writes_a_runnable_graph(tmp_path, capsys):
     assert main(["export", "-o", str(tmp_path / "bad.onnx"), "--size", "48by32"]) == 2
     assert "--size" in capsys.readouterr().err
     assert not (tmp_path / "bad.onnx").exists()
+
+
+def test_detector_runs_an_exported_graph_like_the_model(tmp_path):
+    """``Detector(path.onnx)`` gives the torch model's heatmaps; the graph carries the model's config."""
+    rec = make_recording(20_000, width=64, height=48, n_frames=4)
+    path = export_onnx(load_model(), tmp_path / "shipped.onnx", 48, 64)
+    network = load_network(path)
+    assert isinstance(network, OnnxStep) and network.config == load_model().config
+    by_torch = [hm.heat for hm in Detector(None).heatmaps(rec)]
+    by_onnx = [hm.heat for hm in Detector(path).heatmaps(rec)]
+    assert len(by_onnx) == len(by_torch) == 3
+    for a, b in zip(by_torch, by_onnx):
+        np.testing.assert_allclose(b, a, atol=1e-4, rtol=0)
+    with pytest.raises(ModelInputError, match="fedetr export --size"):
+        next(Detector(path).heatmaps(make_recording(2000, width=80, height=48, n_frames=2)))
+    with pytest.raises(ConfigError, match="CPU"):
+        Detector(path, device="meta")
+
+
+def test_graph_without_fedetr_metadata_is_refused(tmp_path):
+    import onnx
+
+    path = export_onnx(load_model(), tmp_path / "g.onnx", 32, 32)
+    graph = onnx.load(str(path))
+    kept = [p for p in graph.metadata_props if p.key != CONFIG_KEY]
+    del graph.metadata_props[:]
+    graph.metadata_props.extend(kept)
+    onnx.save(graph, str(tmp_path / "bare.onnx"))
+    with pytest.raises(CheckpointError, match="bare.onnx.*metadata"):
+        OnnxStep(tmp_path / "bare.onnx")
+
+
+def test_track_command_takes_an_onnx_graph(tmp_path):
+    rec = tmp_path / "rec.h5"
+    write_recording(make_recording(20_000, width=64, height=48, n_frames=4), rec)
+    graph = tmp_path / "g.onnx"
+    assert main(["export", "-o", str(graph), "--size", "64x48"]) == 0
+    for weights, name in ((None, "torch.csv"), (graph, "onnx.csv")):
+        argv = ["track", str(rec), "-o", str(tmp_path / name)] + ([] if weights is None else ["--weights", str(weights)])
+        assert main(argv) == 0
+    a, b = read_tracks(tmp_path / "torch.csv"), read_tracks(tmp_path / "onnx.csv")
+    assert len(a) > 0 and len(b) == len(a)
+    np.testing.assert_allclose(b.rows["x"], a.rows["x"], atol=1e-3)
+    np.testing.assert_array_equal(b.rows["id"], a.rows["id"])

@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from fedetr.errors import FedetrError
 from fedetr.events import voxel_grid
-from fedetr.nn.checkpoint import load_model
+from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
 from fedetr.recording import FrameInterval, Recording
 
@@ -141,8 +141,9 @@ class Detector:
     """Stream a recording through FE-DeTr and yield keypoints per heatmap instant, in time order.
 
     Args:
-        model: a :class:`FeDeTr`, or a checkpoint path for :func:`fedetr.load_model` (None: the
-            shipped weights).
+        model: a :class:`FeDeTr` or :class:`~fedetr.nn.export.OnnxStep`, or a path for
+            :func:`~fedetr.nn.export.load_network`: a checkpoint (None: the shipped weights) or an
+            exported ``.onnx`` graph (ONNX Runtime, CPU, the size it was exported for).
         threshold: keep peaks with sigmoid heat above this (strict).
         nms: "local" (true local maxima, default) or "block" (the release's tile arg-max).
         nms_size: NMS window / tile size (pixels, odd for "local").
@@ -152,7 +153,7 @@ class Detector:
         interval_us: window length for event-only recordings (``Recording.intervals``).
     """
 
-    def __init__(self, model: FeDeTr | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
+    def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
                  nms_size: int = 9, subpixel: bool = True, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None):
         if ablation not in ABLATIONS:
@@ -164,7 +165,9 @@ class Detector:
         if not 0.0 < threshold < 1.0:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
         self.device = torch.device(device)
-        self.model = (model if isinstance(model, FeDeTr) else load_model(model, device=self.device)).to(self.device)
+        if not isinstance(model, (FeDeTr, OnnxStep)):
+            model = load_network(model, device=self.device)
+        self.model = model.to(self.device)
         self.model.eval()
         self.threshold, self.nms, self.nms_size, self.subpixel = threshold, nms, nms_size, subpixel
         self.ablation = ablation

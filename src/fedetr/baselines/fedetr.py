@@ -28,9 +28,9 @@ PIPELINES = ("fedetr", "paper", "release")
 
 @functools.lru_cache(maxsize=4)
 def _model(weights: str | None, device: str):
-    from fedetr.nn.checkpoint import load_model
+    from fedetr.nn.export import load_network
 
-    return load_model(weights, device=device)
+    return load_network(weights, device=device)
 
 
 def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:

@@ -86,13 +86,13 @@ def run(args: argparse.Namespace) -> int:
     from fedetr import harness, viz
     from fedetr.atomic import atomic_output
     from fedetr.errors import ConfigError
-    from fedetr.nn.checkpoint import load_model
+    from fedetr.nn.export import load_network
     from fedetr.simulate import simulate_recording
 
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise ConfigError("--out must be a folder, but this is a file", out)
-    load_model(args.weights)  # fail before any work: no shipped weights, or a bad --weights file
+    load_network(args.weights)  # fail before any work: no shipped weights, or a bad --weights file
     out.mkdir(parents=True, exist_ok=True)
     scale = args.scale or (2 if args.size[0] <= 320 else 1)
     methods = {"FE-DeTr": "fedetr", "Shi-Tomasi+LK": "shitomasi-lk"}

@@ -14,7 +14,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="recording: .aedat4, .h5, .raw/.dat (Prophesee) or an EC dataset folder")
     parser.add_argument("-o", "--output", required=True, help="track file; format by extension (.csv, .txt, .h5)")
     parser.add_argument("--method", choices=_METHODS, default="fedetr", help="tracking method (default: fedetr)")
-    parser.add_argument("--weights", help="fedetr methods: FE-DeTr checkpoint (the released .ckpt or ours); "
+    parser.add_argument("--weights", help="fedetr methods: FE-DeTr checkpoint (the released .ckpt or ours) or a graph from "
+                                          "fedetr export (.onnx, ONNX Runtime); "
                                           "superpoint: your own SuperPoint superpoint_v1.pth (required; "
                                           "fedetr ships and downloads none)")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")

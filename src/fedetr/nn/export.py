@@ -15,6 +15,7 @@ that few runtimes support. Needs the extra ``fedetr[onnx]`` (onnx, onnxscript; o
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -23,12 +24,14 @@ import torch
 from torch import Tensor, nn
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import CheckpointError, ConfigError, FedetrError
-from fedetr.nn.model import FeDeTr
+from fedetr.errors import CheckpointError, ConfigError, FedetrError, ModelInputError
+from fedetr.nn.model import FeDeTr, FeDeTrConfig
 
 STATE_NAMES = ("h", "c")
 INPUT_NAMES = ("frame", "voxel", *STATE_NAMES)
 OUTPUT_NAMES = ("logits", "h_next", "c_next")
+CONFIG_KEY = "fedetr_config"
+"""Metadata key of the graph's :class:`FeDeTrConfig` (JSON)."""
 
 
 class RecurrentStep(nn.Module):
@@ -67,7 +70,7 @@ def export_onnx(model: FeDeTr, path: str | os.PathLike, height: int, width: int,
         :class:`FedetrError` when the ONNX extra is missing.
     """
     try:
-        import onnx  # noqa: F401
+        import onnx
         import onnxscript  # noqa: F401
     except ImportError:
         raise FedetrError("ONNX export needs the optional extra: pip install 'fedetr[onnx]'") from None
@@ -90,9 +93,28 @@ def export_onnx(model: FeDeTr, path: str | os.PathLike, height: int, width: int,
                                         input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
                                         opset_version=opset, dynamo=True, external_data=False, verbose=False)
             program.save(str(tmp))
+            graph = onnx.load(str(tmp))
+            # the network's config (voxel convention, frame scale, widths) travels with the graph
+            config = {**model.config.to_dict(), "deform": "gather", "attention": "sdpa"}
+            graph.metadata_props.add(key=CONFIG_KEY, value=json.dumps(config))
+            onnx.save(graph, str(tmp))
     finally:
         model.recurrent_state = saved
     return path
+
+
+def load_network(path: str | os.PathLike | None = None, device: str | torch.device = "cpu") -> "FeDeTr | OnnxStep":
+    """The network for inference: an exported ``.onnx`` graph (:class:`OnnxStep`, CPU) or a checkpoint.
+
+    Checkpoints (ours, the release's, None for the shipped weights) go to
+    :func:`fedetr.nn.checkpoint.load_model` (fast path). Both results stream through
+    :class:`fedetr.detect.Detector` alike.
+    """
+    if path is not None and Path(path).suffix.lower() == ".onnx":
+        return OnnxStep(path).to(device)
+    from fedetr.nn.checkpoint import load_model
+
+    return load_model(path, device=device)
 
 
 class OnnxStep:
@@ -103,7 +125,9 @@ class OnnxStep:
         threads: intra-op threads (0: ONNX Runtime's default).
 
     ``step(frame [B, 1, H, W], voxel [B, bins, H, W])`` (float32 numpy) returns logits
-    ``[B, N, H, W]``; :meth:`reset_state` starts a new recording.
+    ``[B, N, H, W]``; :meth:`reset_state` starts a new recording. Calling it with torch tensors
+    returns a tensor, so :class:`fedetr.detect.Detector` runs it like the model; ``config`` is the
+    exported network's :class:`FeDeTrConfig`. The size is the one fixed at export.
     """
 
     def __init__(self, path: str | os.PathLike, threads: int = 0):
@@ -125,10 +149,33 @@ class OnnxStep:
         if set(shapes) != set(INPUT_NAMES):
             raise CheckpointError(f"not a fedetr step graph (inputs {sorted(shapes)})", path)
         self.state_shape = tuple(shapes["h"])
+        self.input_shapes = {name: tuple(shapes[name]) for name in ("frame", "voxel")}
+        meta = self.session.get_modelmeta().custom_metadata_map
+        try:
+            self.config = FeDeTrConfig(**json.loads(meta[CONFIG_KEY]))
+        except (KeyError, TypeError, ValueError):
+            raise CheckpointError(f"the graph carries no valid {CONFIG_KEY!r} metadata (export it with fedetr export)",
+                                  path) from None
+        self.path = Path(path)
         self.reset_state()
+
+    def to(self, device: str | torch.device) -> "OnnxStep":
+        if torch.device(device).type != "cpu":
+            raise ConfigError(f"ONNX graphs run on the CPU here, not on {device}", self.path)
+        return self
+
+    def eval(self) -> "OnnxStep":
+        return self
 
     def reset_state(self) -> None:
         self.state = (np.zeros(self.state_shape, np.float32), np.zeros(self.state_shape, np.float32))
+
+    def __call__(self, frame: Tensor, voxel: Tensor) -> Tensor:
+        for name, t in (("frame", frame), ("voxel", voxel)):
+            if tuple(t.shape) != self.input_shapes[name]:
+                raise ModelInputError(f"{name} {tuple(t.shape)} does not fit the graph's {self.input_shapes[name]}: "
+                                      "export it again for this sensor size (fedetr export --size)", self.path)
+        return torch.from_numpy(self.step(frame.cpu().numpy(), voxel.cpu().numpy()))
 
     def step(self, frame: np.ndarray, voxel: np.ndarray) -> np.ndarray:
         logits, h, c = self.session.run(None, {"frame": np.asarray(frame, np.float32),
