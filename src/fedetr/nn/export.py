@@ -70,7 +70,7 @@ def export_onnx(model: FeDeTr, path: str | os.PathLike, height: int, width: int,
         :class:`FedetrError` when the ONNX extra is missing.
     """
     try:
-        import onnx
+        import onnx  # noqa: F401
         import onnxscript  # noqa: F401
     except ImportError:
         raise FedetrError("ONNX export needs the optional extra: pip install 'fedetr[onnx]'") from None
@@ -92,12 +92,10 @@ def export_onnx(model: FeDeTr, path: str | os.PathLike, height: int, width: int,
             program = torch.onnx.export(RecurrentStep(model).eval(), (frame, voxel, *zero_state(model, height, width, batch)),
                                         input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
                                         opset_version=opset, dynamo=True, external_data=False, verbose=False)
-            program.save(str(tmp))
-            graph = onnx.load(str(tmp))
             # the network's config (voxel convention, frame scale, widths) travels with the graph
             config = {**model.config.to_dict(), "deform": "gather", "attention": "sdpa"}
-            graph.metadata_props.add(key=CONFIG_KEY, value=json.dumps(config))
-            onnx.save(graph, str(tmp))
+            program.model.metadata_props[CONFIG_KEY] = json.dumps(config)
+            program.save(str(tmp))
     finally:
         model.recurrent_state = saved
     return path
