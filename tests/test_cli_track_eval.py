@@ -57,6 +57,13 @@ def test_eval_ec_feature_age(capsys):
     assert res["fa"] == pytest.approx(1.0) and res["efa"] == pytest.approx(1.0) and len(res["sequences"]) == 2
 
 
+def test_track_offers_every_harness_method():
+    from fedetr.cli.track import _METHODS
+    from fedetr.harness import METHODS
+
+    assert list(_METHODS) == list(METHODS)
+
+
 @pytest.mark.parametrize("argv, needle", [
     (["track", "{rec}", "-o", "{tmp}/t.json", "--method", "shitomasi-lk"], "unknown track file extension"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--weights", "x.ckpt"], "--weights"),
@@ -67,6 +74,8 @@ def test_eval_ec_feature_age(capsys):
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint"], "SuperPoint needs the path of your own"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint", "--weights", "{tmp}/sp.pth"], "no such"),
     (["benchmark", "--mini", "--methods", "superpoint", "--out", "{tmp}/b"], "--superpoint-weights PATH"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--input-scale", "2"], "--input-scale"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--input-scale", "0.1"], "--input-scale must lie in"),
     (["benchmark", "--mini", "--superpoint-weights", "{tmp}/sp.pth", "--out", "{tmp}/b"], "--superpoint-weights"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):

@@ -124,9 +124,31 @@ def test_detector_runs_the_released_network():
     assert 0 <= hm.heat.min() and hm.heat.max() <= 1
 
 
+def test_input_scale_resizes_the_inputs_and_maps_keypoints_back():
+    rec = make_recording(3000, width=50, height=40, n_frames=2)
+    # logits at the 2x network size with a peak at network pixel (20.8 + 0.5, 40.4 + 0.5) - 0.5 ...
+    model = Scripted(_blob(80, 100, [(21.3, 40.9, 20)]))
+    kps = list(Detector(model, input_scale=2.0).detect(rec))
+    frame, voxel = model.calls[0]
+    assert frame.shape == (1, 1, 80, 100) and voxel.shape == (1, 10, 80, 100)
+    plain = Scripted(_blob(40, 50, [(10, 10, 20)]))
+    list(Detector(plain).detect(rec))
+    frame1, voxel1 = plain.calls[0]
+    torch.testing.assert_close(frame, torch.nn.functional.interpolate(frame1, size=(80, 100), mode="bilinear"))
+    torch.testing.assert_close(voxel, voxel1.repeat_interleave(2, dim=2).repeat_interleave(2, dim=3))
+    # ... is sensor pixel (10.4, 20.2): (y + 0.5) / 2 - 0.5
+    assert len(kps) == 10 and all(len(k) == 1 for k in kps)
+    np.testing.assert_allclose([kps[0].y[0], kps[0].x[0]], [10.4, 20.2], atol=0.05)
+    # a non-integer scale rounds the network size and maps with the exact per-axis ratio
+    model = Scripted(_blob(60, 75, [(29.8, 37, 20)]))
+    kps = list(Detector(model, input_scale=1.5).detect(rec))
+    assert model.calls[0][0].shape[-2:] == (60, 75)
+    np.testing.assert_allclose([kps[0].y[0], kps[0].x[0]], [30.3 * 40 / 60 - 0.5, 37.5 * 50 / 75 - 0.5], atol=0.05)
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
-    ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"),
+    ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
 ])
 def test_bad_options(kwargs, message):
     with pytest.raises(FedetrError, match=message):

@@ -16,6 +16,12 @@ Keypoints are heat = sigmoid(logit) above ``threshold`` after non-maximum suppre
 
 Optional sub-pixel refinement fits a parabola to the logits through the peak and its two
 neighbours, separately in x and y (offset clipped to ±0.5 px).
+
+``input_scale`` resizes the frame (bilinear) and the voxel grid (nearest: every event cell keeps
+its value) by that factor before the network and maps the keypoints back to sensor pixels. The
+released weights were trained on 180x240 crops and draw blobs of a fixed size in network pixels;
+on small sensors, an input scale of 2 separates corners that merge at 1x and halves the
+quantisation of the positions, at 4x the cost (README, "Input scale").
 """
 
 from __future__ import annotations
@@ -70,14 +76,16 @@ class Heatmaps:
     """Network output for one interval.
 
     Attributes:
-        logits: ``[N, H, W]`` float32 tensor on the detector's device.
+        logits: ``[N, H', W']`` float32 tensor on the detector's device, at the network's input size.
         t_us: ``[N]`` int64 time stamps (µs) of the channels.
         interval: the interval's index (frame index).
+        sensor_size: ``(width, height)`` of the recording (pixels); None: the logits' own size.
     """
 
     logits: torch.Tensor
     t_us: np.ndarray
     interval: int
+    sensor_size: tuple[int, int] | None = None
 
     @property
     def heat(self) -> np.ndarray:
@@ -151,11 +159,13 @@ class Detector:
         ablation: None, "events-only" (frame = 0) or "frames-only" (voxel = 0).
         device: torch device the network runs on.
         interval_us: window length for event-only recordings (``Recording.intervals``).
+        input_scale: resize factor of the network input (module docstring); keypoints are returned
+            in sensor pixels either way, ``nms_size`` counts network pixels.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
                  nms_size: int = 9, subpixel: bool = True, ablation: str | None = None,
-                 device: str | torch.device = "cpu", interval_us: int | None = None):
+                 device: str | torch.device = "cpu", interval_us: int | None = None, input_scale: float = 1.0):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -164,6 +174,8 @@ class Detector:
             raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
         if not 0.0 < threshold < 1.0:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
+        if not 0.25 <= input_scale <= 4.0:
+            raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
         self.device = torch.device(device)
         if not isinstance(model, (FeDeTr, OnnxStep)):
             model = load_network(model, device=self.device)
@@ -172,6 +184,11 @@ class Detector:
         self.threshold, self.nms, self.nms_size, self.subpixel = threshold, nms, nms_size, subpixel
         self.ablation = ablation
         self.interval_us = interval_us
+        self.input_scale = float(input_scale)
+
+    def network_size(self, height: int, width: int) -> tuple[int, int]:
+        """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
+        return max(1, round(height * self.input_scale)), max(1, round(width * self.input_scale))
 
     def _inputs(self, interval: FrameInterval, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
         cfg = self.model.config
@@ -185,7 +202,12 @@ class Detector:
             voxel = voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
                                height=height, width=width, convention=cfg.voxel_convention)
         frame_t = torch.from_numpy(frame)[None, None].to(self.device)
-        return frame_t, torch.from_numpy(voxel)[None].to(self.device)
+        voxel_t = torch.from_numpy(voxel)[None].to(self.device)
+        size = self.network_size(height, width)
+        if size != (height, width):
+            frame_t = F.interpolate(frame_t, size=size, mode="bilinear", align_corners=False)
+            voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
+        return frame_t, voxel_t
 
     def heatmaps(self, recording: Recording, progress: bool = False) -> Iterator[Heatmaps]:
         """Run the network over every interval of ``recording`` (state reset first); yield :class:`Heatmaps`."""
@@ -197,12 +219,15 @@ class Detector:
             frame, voxel = self._inputs(interval, recording.height, recording.width)
             with torch.inference_mode():
                 logits = self.model(frame, voxel)[0]
-            yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index)
+            yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index,
+                           recording.sensor_size)
 
     def keypoints(self, heatmaps: Heatmaps) -> list[Keypoints]:
-        """The keypoints of every channel of one interval's heatmaps, oldest channel first."""
+        """The keypoints of every channel of one interval's heatmaps, oldest channel first (sensor pixels)."""
         logits = heatmaps.logits
         mask = nms_mask(logits, self.threshold, self.nms, self.nms_size)
+        width, height = heatmaps.sensor_size or (logits.shape[-1], logits.shape[-2])
+        sx, sy = width / logits.shape[-1], height / logits.shape[-2]  # pixel centres: (x + 0.5) * s - 0.5
         out = []
         for k in range(logits.shape[0]):
             ys, xs = torch.nonzero(mask[k], as_tuple=True)
@@ -211,6 +236,8 @@ class Detector:
             if self.subpixel and len(ys):
                 dy, dx = refine_subpixel(logits[k], ys, xs)
                 fy, fx = fy + dy, fx + dx
+            if sx != 1 or sy != 1:
+                fx, fy = (fx + 0.5) * sx - 0.5, (fy + 0.5) * sy - 0.5
             count = len(ys)
             out.append(Keypoints(x=fx.cpu().numpy().astype(np.float32), y=fy.cpu().numpy().astype(np.float32),
                                  t=np.full(count, heatmaps.t_us[k], dtype=np.int64),

@@ -7,6 +7,7 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
                        (``Tracker("fedetr")``: predicted motion, one-to-one, keep < birth score)
 ``fedetr-paper``       the release's detector (block NMS, > 0.95) + the paper's tracker (4 px, 12 ms)
 ``fedetr-release``     the release's pipeline: 9x9 block NMS > 0.95 + ``Tracker("release")``
+``fedetr-x2``          ``fedetr`` with the network input upsampled 2x (``input_scale=2``)
 ``fedetr-events-only`` FE-DeTr with the frame set to 0 (ablation), our tracker
 ``fedetr-frames-only`` FE-DeTr with the voxel grid set to 0 (ablation), our tracker
 ``shitomasi-lk``       Shi-Tomasi + Lucas-Kanade without pyramid (OpenCV), as in the paper
@@ -51,8 +52,9 @@ class Method:
         help: one line.
         needs_weights: it runs the FE-DeTr network (``weights`` path or the shipped default).
         track: ``track(recording, weights=..., progress=..., **options) -> Tracks``.
-        pipeline, ablation: for FE-DeTr methods, the :mod:`fedetr.baselines.fedetr` pipeline and
-            network ablation (methods with the same ablation share one network pass).
+        pipeline, ablation, input_scale: for FE-DeTr methods, the :mod:`fedetr.baselines.fedetr`
+            pipeline, network ablation and input scale (methods with the same ablation and input
+            scale share one network pass).
         user_weights: it needs the user's own weights file, none ships (SuperPoint): ``weights`` of
             :func:`run_method`, ``superpoint_weights`` of :func:`run_methods` and :func:`run_benchmark`.
     """
@@ -63,16 +65,18 @@ class Method:
     track: Callable[..., Tracks]
     pipeline: str | None = None
     ablation: str | None = None
+    input_scale: float = 1.0
     user_weights: bool = False
 
 
-def _fedetr(name: str, help: str, pipeline: str, ablation: str | None) -> Method:
+def _fedetr(name: str, help: str, pipeline: str, ablation: str | None, input_scale: float = 1.0) -> Method:
     def track(recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
         from fedetr.baselines.fedetr import track_fedetr
 
+        options.setdefault("input_scale", input_scale)
         return track_fedetr(recording, weights=weights, pipeline=pipeline, ablation=ablation,
                             progress=progress, **options)
-    return Method(name, help, True, track, pipeline, ablation)
+    return Method(name, help, True, track, pipeline, ablation, input_scale)
 
 
 def _baseline(name: str):
@@ -92,6 +96,8 @@ METHODS: dict[str, Method] = {m.name: m for m in [
     _fedetr("fedetr-paper", "FE-DeTr, block NMS > 0.95 + the paper's nearest-neighbour tracker (4 px, 12 ms)",
             "paper", None),
     _fedetr("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", "release", None),
+    _fedetr("fedetr-x2", "fedetr with the network input upsampled 2x (more, finer keypoints; 4x the compute)",
+            "fedetr", None, 2.0),
     _fedetr("fedetr-events-only", "FE-DeTr ablation: frames set to zero", "fedetr", "events-only"),
     _fedetr("fedetr-frames-only", "FE-DeTr ablation: voxel grids set to zero", "fedetr", "frames-only"),
     Method("shitomasi-lk", "Shi-Tomasi corners + Lucas-Kanade flow without pyramid (OpenCV)", False,
@@ -131,7 +137,7 @@ def run_methods(names: Sequence[str], recording: Recording, *, weights=None,
 
     ``weights`` is the FE-DeTr checkpoint (None: the shipped default), ``superpoint_weights`` the
     user's SuperPoint ``.pth`` (needed for ``superpoint`` only). FE-DeTr methods with the same
-    ablation share one network pass; each is charged an equal share of that pass's time.
+    ablation and input scale share one network pass; each is charged an equal share of its time.
     """
     from fedetr.baselines.fedetr import track_fedetr_pipelines
 
@@ -145,11 +151,11 @@ def run_methods(names: Sequence[str], recording: Recording, *, weights=None,
             tr = run_method(n, recording, weights=superpoint_weights if m.user_weights else weights)
             out[n] = (tr, time.perf_counter() - t0)
         else:
-            groups.setdefault(m.ablation, []).append(n)
-    for ablation, group in groups.items():
+            groups.setdefault((m.ablation, m.input_scale), []).append(n)
+    for (ablation, input_scale), group in groups.items():
         t0 = time.perf_counter()
         res = track_fedetr_pipelines(recording, [METHODS[n].pipeline for n in group], weights=weights,
-                                     ablation=ablation)
+                                     ablation=ablation, input_scale=input_scale)
         share = (time.perf_counter() - t0) / len(group)
         for n in group:
             out[n] = (_stamp(res[METHODS[n].pipeline], n, recording), share)

@@ -10,8 +10,8 @@
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
   the first frame interval, stored corners re-emitted).
 
-``ablation`` ("events-only" / "frames-only") zeroes one input of the network (see
-:class:`fedetr.detect.Detector`).
+``ablation`` ("events-only" / "frames-only") zeroes one input of the network and ``input_scale``
+resizes its input (see :class:`fedetr.detect.Detector`).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
 
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
                            ablation: str | None = None, threshold: float = 0.95, keep_threshold: float = 0.8,
-                           device: str = "cpu", tracker_options: dict | None = None,
+                           device: str = "cpu", tracker_options: dict | None = None, input_scale: float = 1.0,
                            progress=None) -> dict[str, Tracks]:
     """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
 
@@ -59,6 +59,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         keep_threshold: ``fedetr`` only: lowest score that may continue a track.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
+        input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         progress: optional callable called once per frame interval.
 
     Returns:
@@ -77,12 +78,12 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         opts = dict(tracker_options or {})
         if p == "fedetr":
             det = Detector(model, threshold=keep_threshold, nms="local", subpixel=True, ablation=ablation,
-                           device=device)
+                           device=device, input_scale=input_scale)
             opts.setdefault("keep_score", keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
             det = Detector(model, threshold=threshold, nms="block", subpixel=False, ablation=ablation,
-                           device=device)
+                           device=device, input_scale=input_scale)
             if p == "release":
                 opts.setdefault("window_us", first_interval_us(recording))
         stages[p] = (det, Tracker(p, **opts), [])
@@ -96,7 +97,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     return {p: Tracks(concat_rows(chunks), recording.sensor_size,
                       {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
                        "tracker": tracker.config, "threshold": threshold,
-                       "keep_threshold": keep_threshold if p == "fedetr" else None})
+                       "keep_threshold": keep_threshold if p == "fedetr" else None,
+                       "input_scale": input_scale})
             for p, (_, tracker, chunks) in stages.items()}
 
 

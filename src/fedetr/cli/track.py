@@ -6,7 +6,7 @@ import argparse
 
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
-_METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "fedetr-frames-only",
+_METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-events-only", "fedetr-frames-only",
             "shitomasi-lk", "xfeat", "superpoint")
 
 
@@ -18,6 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                           "fedetr export (.onnx, ONNX Runtime); "
                                           "superpoint: your own SuperPoint superpoint_v1.pth (required; "
                                           "fedetr ships and downloads none)")
+    parser.add_argument("--input-scale", type=float, help="fedetr methods: resize the network input by this factor "
+                                                           "(0.25 to 4; default 1, fedetr-x2: 2); keypoints stay in "
+                                                           "sensor pixels, the compute grows with its square")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
@@ -40,6 +43,13 @@ def run(args: argparse.Namespace) -> int:
     if args.weights and not (method.needs_weights or method.user_weights):
         raise ConfigError(f"--weights is for the FE-DeTr methods and superpoint, not {args.method}")
     check_weights([args.method], args.weights, superpoint_weights=args.weights)  # the chosen method's file
+    options = {}
+    if args.input_scale is not None:
+        if method.pipeline is None:
+            raise ConfigError(f"--input-scale is for the FE-DeTr methods, not {args.method}")
+        if not 0.25 <= args.input_scale <= 4:
+            raise ConfigError(f"--input-scale must lie in [0.25, 4], got {args.input_scale:g}")
+        options["input_scale"] = args.input_scale
     rec = read_recording(args.input)
     if args.start is not None or args.duration is not None:
         t0 = rec.t_start_us + int(1e6 * (args.start or 0.0))
@@ -49,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         rec = rec.slice(t0, t1)
     n = len(rec.frames) if rec.frames is not None else None
     with tqdm(total=n, desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
-        tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update)
+        tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     path = write_tracks(tracks, args.output)
     print(f"{path}: {tracks.n_tracks} tracks, {len(tracks)} rows ({args.method})")
     if args.video:
