@@ -34,7 +34,7 @@ def main() -> None:
     sequences = []
     for spec in extreme_corner_specs(mini=True):
         rec = load_sequence(spec)
-        det = Detector(model, threshold=min(k for k, _ in PAIRS), nms="local", subpixel=True)
+        det = Detector(model, threshold=min(k for k, _ in PAIRS), nms="local", subpixel="centroid")
         sequences.append((spec.condition, rec, det, list(det.heatmaps(rec))))
     print("| keep | birth | " + " | ".join(f"{c} median px / tracks > 0.1 s" for c, *_ in sequences) + " |")
     print("|---|---|" + "---|" * len(sequences))

@@ -57,19 +57,36 @@ def test_local_nms_keeps_true_maxima_only():
     assert (10, 14) in set(zip(ys.tolist(), xs.tolist()))
 
 
-def test_subpixel_refinement_finds_the_blob_centre():
+def test_parabola_refinement_finds_the_vertex():
     yy, xx = np.mgrid[0:30, 0:30]
     logits = torch.from_numpy((8 - ((yy - 12.3) ** 2 + (xx - 17.6) ** 2) / 4).astype(np.float32))
-    dy, dx = refine_subpixel(logits, torch.tensor([12]), torch.tensor([18]))
+    dy, dx = refine_subpixel(logits, torch.tensor([12]), torch.tensor([18]), "parabola")
     assert abs(12 + dy.item() - 12.3) < 1e-3 and abs(18 + dx.item() - 17.6) < 1e-3
-    dy, dx = refine_subpixel(logits, torch.tensor([0]), torch.tensor([18]))  # border row: no y refinement
+    dy, dx = refine_subpixel(logits, torch.tensor([0]), torch.tensor([18]), "parabola")  # border row: no y
     assert dy.item() == 0
+
+
+def test_centroid_refinement_is_the_heat_centroid():
+    # heat splatted bilinearly around (12.3, 17.6): its centroid is exactly that point
+    heat = np.full((30, 30), 1e-12)
+    for (y, x), w in {(12, 17): 0.7 * 0.4, (12, 18): 0.7 * 0.6, (13, 17): 0.3 * 0.4, (13, 18): 0.3 * 0.6}.items():
+        heat[y, x] = w
+    logits = torch.from_numpy(np.log(heat / (1 - heat)))
+    dy, dx = refine_subpixel(logits, torch.tensor([12]), torch.tensor([18]))
+    assert abs(12 + dy.item() - 12.3) < 1e-6 and abs(18 + dx.item() - 17.6) < 1e-6
+    # a peak in the corner: the window reaches outside the image, which counts as zero heat
+    heat = np.full((30, 30), 1e-12)
+    heat[0, 0], heat[0, 1] = 0.5, 0.25
+    dy, dx = refine_subpixel(torch.from_numpy(np.log(heat / (1 - heat))), torch.tensor([0]), torch.tensor([0]))
+    assert abs(dy.item()) < 1e-6 and abs(dx.item() - 1 / 3) < 1e-6
+    with pytest.raises(FedetrError, match="sub-pixel mode"):
+        refine_subpixel(logits, torch.tensor([12]), torch.tensor([18]), "gaussian")
 
 
 def test_detector_streams_keypoints_in_time_order():
     rec = make_recording(4000, width=50, height=40, n_frames=4, frame_interval_us=10_000)
     model = Scripted(_blob(40, 50, [(10.4, 20.2, 20), (30, 40, 20)]))
-    kps = list(Detector(model, subpixel=True).detect(rec))
+    kps = list(Detector(model, subpixel="centroid").detect(rec))
     assert model.resets == 1 and len(model.calls) == 3 and len(kps) == 30
     times = [k.time_us for k in kps]
     assert np.all(np.diff(times) > 0) and times[9] == rec.frames.exposure_end_us[1]
@@ -105,7 +122,7 @@ def test_ablations_and_event_only_recordings():
 
 def test_block_mode_detector_gives_integer_positions():
     rec = make_recording(1000, width=50, height=40, n_frames=2)
-    kps = list(Detector(Scripted(_blob(40, 50, [(10.4, 20.2, 20)])), nms="block", subpixel=False).detect(rec))
+    kps = list(Detector(Scripted(_blob(40, 50, [(10.4, 20.2, 20)])), nms="block", subpixel=None).detect(rec))
     assert [(float(k.y[0]), float(k.x[0])) for k in kps] == [(10.0, 20.0)] * 10
 
 
@@ -149,6 +166,7 @@ def test_input_scale_resizes_the_inputs_and_maps_keypoints_back():
 @pytest.mark.parametrize("kwargs, message", [
     ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
     ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
+    ({"subpixel": True}, "sub-pixel mode"),
 ])
 def test_bad_options(kwargs, message):
     with pytest.raises(FedetrError, match=message):

@@ -14,8 +14,9 @@ Keypoints are heat = sigmoid(logit) above ``threshold`` after non-maximum suppre
 * ``nms="block"``: the release's post-processing, the arg-max of each non-overlapping
   ``nms_size x nms_size`` tile (rows and columns past the last whole tile are never selected).
 
-Optional sub-pixel refinement fits a parabola to the logits through the peak and its two
-neighbours, separately in x and y (offset clipped to ±0.5 px).
+Optional sub-pixel refinement (:func:`refine_subpixel`) moves each peak to the heat-weighted
+centroid of its 7x7 window (default) or to the vertex of a parabola through the logits of the
+peak and its two neighbours along each axis.
 
 ``input_scale`` resizes the frame (bilinear) and the voxel grid (nearest: every event cell keeps
 its value) by that factor before the network and maps the keypoints back to sensor pixels. The
@@ -43,6 +44,7 @@ from fedetr.nn.model import FeDeTr
 from fedetr.recording import FrameInterval, Recording
 
 NMS_MODES = ("local", "block")
+SUBPIXEL_MODES = ("centroid", "parabola")
 ABLATIONS = (None, "events-only", "frames-only")
 
 
@@ -124,12 +126,9 @@ def nms_mask(logits: torch.Tensor, threshold: float = 0.95, mode: str = "local",
     return keep.view(shape)
 
 
-def refine_subpixel(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sub-pixel offsets (dy, dx) in [-0.5, 0.5] of peaks at integer (ys, xs) of ``logits`` [H, W].
-
-    A parabola through the peak and its two neighbours along each axis; 0 at the image border
-    or where the curvature is not negative.
-    """
+def _parabola_offsets(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A parabola through the peak and its two neighbours along each axis, offsets in [-0.5, 0.5];
+    0 at the image border or where the curvature is not negative."""
     h, w = logits.shape
 
     def axis(centre, before, after, valid):
@@ -145,6 +144,36 @@ def refine_subpixel(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) ->
     return dy, dx
 
 
+def _centroid_offsets(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor,
+                      radius: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Heat-weighted centroid of the ``(2 radius + 1)²`` window around each peak (zero heat outside the image)."""
+    heat = F.pad(torch.sigmoid(logits)[None, None], (radius,) * 4)[0, 0]
+    off = torch.arange(-radius, radius + 1, device=logits.device)
+    window = heat[ys[:, None, None] + radius + off[None, :, None], xs[:, None, None] + radius + off[None, None, :]]
+    total = window.sum(dim=(1, 2)).clamp(min=1e-12)
+    dy = (window * off[None, :, None]).sum(dim=(1, 2)) / total
+    dx = (window * off[None, None, :]).sum(dim=(1, 2)) / total
+    return dy, dx
+
+
+def refine_subpixel(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, mode: str = "centroid",
+                    radius: int = 3) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sub-pixel offsets ``(dy, dx)`` (pixels) of peaks at integer ``(ys, xs)`` of ``logits`` ``[H, W]``.
+
+    * ``"centroid"`` (default): the heat-weighted centroid of the ``(2 radius + 1)²`` window (7x7).
+      The released network draws round blobs about 5 px wide, saturated at the top; their centroid
+      is steadier than the top three pixels (ground-truth median error at 100 ms 8 to 20 % lower on
+      held-out synthetic sequences, README "Sub-pixel refinement").
+    * ``"parabola"``: a parabola through the peak and its two neighbours along each axis (logits;
+      offsets within ±0.5 px, 0 at the border or where the curvature is not negative).
+    """
+    if mode == "centroid":
+        return _centroid_offsets(logits, ys, xs, radius)
+    if mode == "parabola":
+        return _parabola_offsets(logits, ys, xs)
+    raise FedetrError(f"unknown sub-pixel mode {mode!r}; choose one of {SUBPIXEL_MODES}")
+
+
 class Detector:
     """Stream a recording through FE-DeTr and yield keypoints per heatmap instant, in time order.
 
@@ -155,7 +184,8 @@ class Detector:
         threshold: keep peaks with sigmoid heat above this (strict).
         nms: "local" (true local maxima, default) or "block" (the release's tile arg-max).
         nms_size: NMS window / tile size (pixels, odd for "local").
-        subpixel: refine peak positions with a parabola fit (``nms`` either way).
+        subpixel: sub-pixel refinement of the peaks, ``"centroid"`` (default) or ``"parabola"``
+            (:func:`refine_subpixel`); None keeps integer pixels.
         ablation: None, "events-only" (frame = 0) or "frames-only" (voxel = 0).
         device: torch device the network runs on.
         interval_us: window length for event-only recordings (``Recording.intervals``).
@@ -164,12 +194,14 @@ class Detector:
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
-                 nms_size: int = 9, subpixel: bool = True, ablation: str | None = None,
+                 nms_size: int = 9, subpixel: str | None = "centroid", ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None, input_scale: float = 1.0):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
             raise FedetrError(f"unknown NMS mode {nms!r}; choose one of {NMS_MODES}")
+        if subpixel is not None and subpixel not in SUBPIXEL_MODES:
+            raise FedetrError(f"unknown sub-pixel mode {subpixel!r}; choose one of {SUBPIXEL_MODES} or None")
         if nms_size < 1 or (nms == "local" and nms_size % 2 == 0):
             raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
         if not 0.0 < threshold < 1.0:
@@ -233,8 +265,8 @@ class Detector:
             ys, xs = torch.nonzero(mask[k], as_tuple=True)
             score = torch.sigmoid(logits[k, ys, xs])
             fy, fx = ys.float(), xs.float()
-            if self.subpixel and len(ys):
-                dy, dx = refine_subpixel(logits[k], ys, xs)
+            if self.subpixel is not None and len(ys):
+                dy, dx = refine_subpixel(logits[k], ys, xs, self.subpixel)
                 fy, fx = fy + dy, fx + dx
             if sx != 1 or sy != 1:
                 fx, fy = (fx + 0.5) * sx - 0.5, (fy + 0.5) * sy - 0.5

@@ -77,12 +77,12 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     for p in pipelines:
         opts = dict(tracker_options or {})
         if p == "fedetr":
-            det = Detector(model, threshold=keep_threshold, nms="local", subpixel=True, ablation=ablation,
+            det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid", ablation=ablation,
                            device=device, input_scale=input_scale)
             opts.setdefault("keep_score", keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
-            det = Detector(model, threshold=threshold, nms="block", subpixel=False, ablation=ablation,
+            det = Detector(model, threshold=threshold, nms="block", subpixel=None, ablation=ablation,
                            device=device, input_scale=input_scale)
             if p == "release":
                 opts.setdefault("window_us", first_interval_us(recording))
