@@ -186,6 +186,7 @@ class Detector:
         nms_size: NMS window / tile size (pixels, odd for "local").
         subpixel: sub-pixel refinement of the peaks, ``"centroid"`` (default) or ``"parabola"``
             (:func:`refine_subpixel`); None keeps integer pixels.
+        subpixel_radius: half-size of the centroid window (network pixels; 3: 7x7).
         ablation: None, "events-only" (frame = 0) or "frames-only" (voxel = 0).
         device: torch device the network runs on.
         interval_us: window length for event-only recordings (``Recording.intervals``).
@@ -194,7 +195,7 @@ class Detector:
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
-                 nms_size: int = 9, subpixel: str | None = "centroid", ablation: str | None = None,
+                 nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None, input_scale: float = 1.0):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
@@ -202,6 +203,8 @@ class Detector:
             raise FedetrError(f"unknown NMS mode {nms!r}; choose one of {NMS_MODES}")
         if subpixel is not None and subpixel not in SUBPIXEL_MODES:
             raise FedetrError(f"unknown sub-pixel mode {subpixel!r}; choose one of {SUBPIXEL_MODES} or None")
+        if subpixel_radius < 1:
+            raise FedetrError(f"subpixel_radius must be a positive integer, got {subpixel_radius}")
         if nms_size < 1 or (nms == "local" and nms_size % 2 == 0):
             raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
         if not 0.0 < threshold < 1.0:
@@ -214,6 +217,7 @@ class Detector:
         self.model = model.to(self.device)
         self.model.eval()
         self.threshold, self.nms, self.nms_size, self.subpixel = threshold, nms, nms_size, subpixel
+        self.subpixel_radius = int(subpixel_radius)
         self.ablation = ablation
         self.interval_us = interval_us
         self.input_scale = float(input_scale)
@@ -266,7 +270,7 @@ class Detector:
             score = torch.sigmoid(logits[k, ys, xs])
             fy, fx = ys.float(), xs.float()
             if self.subpixel is not None and len(ys):
-                dy, dx = refine_subpixel(logits[k], ys, xs, self.subpixel)
+                dy, dx = refine_subpixel(logits[k], ys, xs, self.subpixel, self.subpixel_radius)
                 fy, fx = fy + dy, fx + dx
             if sx != 1 or sy != 1:
                 fx, fy = (fx + 0.5) * sx - 0.5, (fy + 0.5) * sy - 0.5

@@ -1,0 +1,91 @@
+"""How the default pipeline's ground-truth scores depend on its post-processing: keep / birth
+thresholds, or the sub-pixel refinement. The network runs once per sequence; each setting then
+re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
+error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
+
+Sequence sets: ``mini`` (the CI benchmark: polygons, seed 0) or ``heldout`` (the three other
+patterns with seed 1, which no default was chosen on), 0.5 s each, at ``--size`` (160x120).
+
+    .venv/bin/python benchmarks/sweep_postprocessing.py --weights ../shared/weights/fedetr_official.ckpt \\
+        --sweep subpixel --set heldout
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
+import torch
+
+from fedetr.detect import Detector
+from fedetr.harness import BENCHMARK_INTERVAL_US
+from fedetr.metrics import gt_metrics
+from fedetr.nn.checkpoint import load_model
+from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SequenceSpec, load_sequence
+from fedetr.track import Tracker, Tracks, concat_rows
+
+THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.3, 0.9)]
+"""(keep, birth) pairs of ``--sweep thresholds``."""
+SUBPIXEL = [("none", None, 0), ("parabola", "parabola", 0), ("centroid 5x5", "centroid", 2),
+            ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
+"""(label, mode, radius) of ``--sweep subpixel``."""
+
+
+def sequence_set(name: str, size: tuple[int, int]) -> list[SequenceSpec]:
+    patterns, seed = (["polygons"], 0) if name == "mini" else ([p for p in PATTERNS if p != "polygons"], 1)
+    return [SequenceSpec(c, p, seed, duration_s=0.5, size=size) for c in CONDITIONS for p in patterns]
+
+
+def score(detector: Detector, runs, keep: float, birth: float) -> list[str]:
+    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth)``."""
+    by_condition: dict[str, tuple[list, list]] = {}
+    for condition, rec, heatmaps in runs:
+        tracker = Tracker("fedetr", keep_score=keep, birth_score=birth)
+        rows = [tracker.update(kp.x, kp.y, kp.t, kp.score) for hm in heatmaps for kp in detector.keypoints(hm)]
+        tracks, recs = by_condition.setdefault(condition, ([], []))
+        tracks.append(Tracks(concat_rows(rows), rec.sensor_size))
+        recs.append(rec)
+    cells = []
+    for tracks, recs in by_condition.values():
+        gt = gt_metrics(tracks, recs, interval_us=BENCHMARK_INTERVAL_US)
+        at = gt["per_delta_t"][str(4 * BENCHMARK_INTERVAL_US)]
+        median, within = at["median_px"], at["within_px"]["3"]
+        cells.append("–" if median is None else f"{median:.2f} / {100 * within:.1f} % / {gt['n_tracks_longer']}")
+    return cells
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel"), default="thresholds")
+    ap.add_argument("--set", choices=("mini", "heldout"), default="mini", dest="sequences")
+    ap.add_argument("--size", default="160x120", help="WIDTHxHEIGHT of the sequences")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    size = tuple(int(v) for v in args.size.lower().split("x"))
+    model = load_model(args.weights)
+    detector = Detector(model, threshold=min(k for k, _ in THRESHOLDS), nms="local")
+    runs = []
+    for spec in sequence_set(args.sequences, size):
+        rec = load_sequence(spec)
+        runs.append((spec.condition, rec, list(detector.heatmaps(rec))))
+    conditions = list(dict.fromkeys(c for c, *_ in runs))
+    print(f"{args.sequences} set, {len(runs)} sequences at {args.size}; cells: GT median px @100 ms / within 3 px / "
+          "tracks > 0.1 s")
+    print("| setting | " + " | ".join(conditions) + " |")
+    print("|---|" + "---|" * len(conditions))
+    if args.sweep == "thresholds":
+        detector.subpixel = "centroid"
+        for keep, birth in THRESHOLDS:
+            detector.threshold = keep
+            print(f"| keep {keep} / birth {birth} | " + " | ".join(score(detector, runs, keep, birth)) + " |")
+        return
+    detector.threshold = 0.8
+    for label, mode, radius in SUBPIXEL:
+        detector.subpixel, detector.subpixel_radius = mode, radius or 3
+        print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95)) + " |")
+
+
+if __name__ == "__main__":
+    main()
