@@ -75,7 +75,7 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint", "--weights", "{tmp}/sp.pth"], "no such"),
     (["benchmark", "--mini", "--methods", "superpoint", "--out", "{tmp}/b"], "--superpoint-weights PATH"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--input-scale", "2"], "--input-scale"),
-    (["track", "{rec}", "-o", "{tmp}/t.csv", "--input-scale", "0.1"], "--input-scale must lie in"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--input-scale", "0.1"], "input_scale must lie in"),
     (["benchmark", "--mini", "--superpoint-weights", "{tmp}/sp.pth", "--out", "{tmp}/b"], "--superpoint-weights"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):

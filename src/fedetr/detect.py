@@ -162,7 +162,7 @@ def refine_subpixel(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, mo
 
     * ``"centroid"`` (default): the heat-weighted centroid of the ``(2 radius + 1)²`` window (7x7).
       The released network draws round blobs about 5 px wide, saturated at the top; their centroid
-      is steadier than the top three pixels (ground-truth median error at 100 ms 8 to 20 % lower on
+      is steadier than the top three pixels (ground-truth median error at 100 ms 5 to 20 % lower on
       held-out synthetic sequences, README "Sub-pixel refinement").
     * ``"parabola"``: a parabola through the peak and its two neighbours along each axis (logits;
       offsets within ±0.5 px, 0 at the border or where the curvature is not negative).

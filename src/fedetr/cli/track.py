@@ -44,11 +44,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--weights is for the FE-DeTr methods and superpoint, not {args.method}")
     check_weights([args.method], args.weights, superpoint_weights=args.weights)  # the chosen method's file
     options = {}
-    if args.input_scale is not None:
+    if args.input_scale is not None:  # its range is checked by the Detector
         if method.pipeline is None:
             raise ConfigError(f"--input-scale is for the FE-DeTr methods, not {args.method}")
-        if not 0.25 <= args.input_scale <= 4:
-            raise ConfigError(f"--input-scale must lie in [0.25, 4], got {args.input_scale:g}")
         options["input_scale"] = args.input_scale
     rec = read_recording(args.input)
     if args.start is not None or args.duration is not None:
