@@ -96,7 +96,7 @@ METHODS: dict[str, Method] = {m.name: m for m in [
     _fedetr("fedetr-paper", "FE-DeTr, block NMS > 0.95 + the paper's nearest-neighbour tracker (4 px, 12 ms)",
             "paper", None),
     _fedetr("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", "release", None),
-    _fedetr("fedetr-x2", "fedetr with the network input upsampled 2x (more, finer keypoints; 4x the compute)",
+    _fedetr("fedetr-x2", "fedetr with the network input upsampled 2x (more keypoints, for small sensors; 4x the compute)",
             "fedetr", None, 2.0),
     _fedetr("fedetr-events-only", "FE-DeTr ablation: frames set to zero", "fedetr", "events-only"),
     _fedetr("fedetr-frames-only", "FE-DeTr ablation: voxel grids set to zero", "fedetr", "frames-only"),
