@@ -17,6 +17,8 @@ import argparse
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import torch
 
+from fedetr.cli import parse_size
+from fedetr.cli.simulate import MIN_SIZE
 from fedetr.detect import Detector
 from fedetr.harness import BENCHMARK_INTERVAL_US
 from fedetr.metrics import gt_metrics
@@ -63,7 +65,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    size = tuple(int(v) for v in args.size.lower().split("x"))
+    size = parse_size(args.size, minimum=MIN_SIZE)
     model = load_model(args.weights)
     detector = Detector(model, threshold=min(k for k, _ in THRESHOLDS), nms="local")
     runs = []
