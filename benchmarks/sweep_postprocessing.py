@@ -28,9 +28,9 @@ from fedetr.track import Tracker, Tracks, concat_rows
 
 THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.3, 0.9)]
 """(keep, birth) pairs of ``--sweep thresholds``."""
-SUBPIXEL = [("none", None, 0), ("parabola", "parabola", 0), ("centroid 5x5", "centroid", 2),
+SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "centroid", 2),
             ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
-"""(label, mode, radius) of ``--sweep subpixel``."""
+"""(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
 
 
 def sequence_set(name: str, size: tuple[int, int]) -> list[SequenceSpec]:
@@ -85,7 +85,7 @@ def main() -> None:
         return
     detector.threshold = 0.8
     for label, mode, radius in SUBPIXEL:
-        detector.subpixel, detector.subpixel_radius = mode, radius or 3
+        detector.subpixel, detector.subpixel_radius = mode, radius
         print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95)) + " |")
 
 
