@@ -4,22 +4,25 @@ from __future__ import annotations
 
 import argparse
 
-HELP = "Describe a recording (.aedat4, .h5, .raw/.dat, EC folder): sensor size, counts, time span, rates."
+HELP = ("Describe a recording (.aedat4, .h5 (fedetr, DSEC/EDS), .raw/.dat, EC or EDS folder): sensor size, "
+        "counts, time span, rates.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="recording: .aedat4, .h5/.hdf5, .raw/.dat (Prophesee) or an EC dataset folder")
+    parser.add_argument("input", help="recording: .aedat4, .h5/.hdf5 (fedetr or DSEC/EDS), .raw/.dat (Prophesee), "
+                        "or an EC or EDS dataset folder")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
 def describe(rec) -> dict:
     """Summary of a :class:`~fedetr.recording.Recording` as a JSON-ready dict.
 
-    Keys: ``source``, ``format``, ``sensor_size`` ([width, height]), ``events``, ``frames``, ``imu``,
-    ``homographies`` (samples), ``t_start_us``, ``t_end_us``, ``duration_s``, ``event_rate_hz``
-    (events per second over the event span), ``positive_events``, ``frame_rate_hz`` (from the
-    exposure ends), ``exposure_us`` ({min, median, max}) and ``camera``. Time fields are None
-    for an empty recording; frame fields are None without frames.
+    Keys: ``source``, ``format``, ``sensor_size`` ([width, height]), ``sensor_size_from`` (where the
+    DSEC/EDS reader took the size from: ``frames``, ``events`` ...; else None), ``events``,
+    ``frames``, ``imu``, ``homographies`` (samples), ``t_start_us``, ``t_end_us``, ``duration_s``,
+    ``event_rate_hz`` (events per second over the event span), ``positive_events``,
+    ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
+    ``camera``. Time fields are None for an empty recording; frame fields are None without frames.
     """
     import numpy as np
 
@@ -35,6 +38,7 @@ def describe(rec) -> dict:
         "format": rec.metadata.get("format"),
         "camera": rec.metadata.get("camera"),
         "sensor_size": [rec.width, rec.height],
+        "sensor_size_from": rec.metadata.get("sensor_size_from"),
         "events": n_ev,
         "frames": n_fr,
         "imu": n_imu,
@@ -69,7 +73,8 @@ def _table(info: dict) -> str:
     if info["camera"]:
         rows.append(("camera", info["camera"]))
     w, h = info["sensor_size"]
-    rows += [("sensor size", f"{w} x {h} (width x height)"),
+    size_from = f", from {info['sensor_size_from']}" if info["sensor_size_from"] else ""
+    rows += [("sensor size", f"{w} x {h} (width x height{size_from})"),
              ("events", f"{info['events']:,}"
               + (f" ({info['positive_events'] / info['events']:.1%} positive)" if info["events"] else "")),
              ("frames", f"{info['frames']:,}"),

@@ -4,13 +4,17 @@
 format             path                       magic bytes checked                   write
 =================  =========================  ====================================  ==========
 fedetr HDF5        ``*.h5``, ``*.hdf5``        ``\\x89HDF\\r\\n\\x1a\\n``              yes
+DSEC/EDS HDF5      ``*.h5``, ``*.hdf5``       as fedetr HDF5 (no ``format`` attr)   no
 AEDAT4 (iniVation) ``*.aedat4``               ``#!AER-DAT4.0``                       yes
 EC dataset folder  a folder with events.txt   (text; every line parsed)             yes
+EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
 =================  =========================  ====================================  ==========
 
-Prophesee files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
+An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
+``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
+``events.txt``. Prophesee files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 """
 
@@ -28,7 +32,8 @@ FORMATS = {
     ".raw": "prophesee",
     ".dat": "prophesee",
 }
-"""File extension (lower case) → format name. Folders are EC datasets."""
+"""File extension (lower case) → format name. Folders are EC or EDS datasets; :func:`detect_format`
+tells DSEC-layout HDF5 (``dsec``) from fedetr's."""
 
 MAGIC = {
     "hdf5": (b"\x89HDF\r\n\x1a\n",),
@@ -57,7 +62,7 @@ def detect_format(path: str | Path) -> str:
     if not path.exists():
         raise FedetrError("no such file or folder", path)
     if path.is_dir():
-        return "ec"
+        return "dsec" if (path / "events.h5").is_file() and not (path / "events.txt").exists() else "ec"
     if path.name == "events.txt":
         return "ec"
     fmt = FORMATS.get(path.suffix.lower())
@@ -73,12 +78,16 @@ def detect_format(path: str | Path) -> str:
         hint = f" (its first bytes look like {looks})" if looks else ""
         raise UnknownFormatError(
             f"unknown recording format {path.suffix or '(no extension)'!r}{hint}; supported: "
-            f"{', '.join(sorted(FORMATS))} files and EC dataset folders", path)
+            f"{', '.join(sorted(FORMATS))} files and EC or EDS dataset folders", path)
     if looks != fmt:
         hint = f"; it looks like {looks}" if looks else ""
         raise UnknownFormatError(
             f"the file's first bytes {head[:12]!r} are not {fmt} magic bytes "
             f"{MAGIC[fmt][0]!r}{hint}", path)
+    if fmt == "hdf5":
+        from fedetr.io.dsec import is_dsec
+
+        return "dsec" if is_dsec(path) else fmt
     return fmt
 
 
@@ -87,9 +96,10 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None,
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``) or an EC dataset folder.
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``) or an EC or EDS dataset
+            folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock);
-            HDF5 reads only that part of the file.
+            HDF5 (fedetr and DSEC/EDS) reads only that part of the file.
 
     Raises:
         FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
@@ -103,6 +113,10 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None,
         from fedetr.io.hdf5 import read_hdf5
 
         return read_hdf5(path, t_start_us=t_start_us, t_end_us=t_end_us)
+    if fmt == "dsec":
+        from fedetr.io.dsec import read_dsec
+
+        return read_dsec(path, t_start_us=t_start_us, t_end_us=t_end_us)
     if fmt == "aedat4":
         from fedetr.io.aedat4 import read_aedat4 as reader
     elif fmt == "ec":

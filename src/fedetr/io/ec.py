@@ -167,6 +167,11 @@ def _format_events(t, x, y, p, out):  # pragma: no cover - compiled
     return j
 
 
+def events_extent(events: np.ndarray) -> tuple[int, int]:
+    """The smallest sensor ``(width, height)`` (pixels) holding every one of (non-empty) ``events``."""
+    return int(events["x"].max()) + 1, int(events["y"].max()) + 1
+
+
 def _read_lines(path: Path) -> list[tuple[int, list[str]]]:
     """Non-blank, non-comment lines of a small text file as (line number, fields)."""
     try:
@@ -216,20 +221,15 @@ def read_events_txt(path: str | Path) -> np.ndarray:
     return events
 
 
-def _read_frames(folder: Path) -> Frames | None:
-    listing = folder / "images.txt"
-    if not listing.exists():
-        return None
+def load_frames(paths: list[Path], times_us) -> Frames | None:
+    """8-bit grey frames from image files, one timestamp (µs) each; None when ``paths`` is empty.
+
+    The files carry no exposure: both exposure bounds are set to the timestamp.
+    """
     import cv2
 
-    times, images = [], []
-    for no, fields in _read_lines(listing):
-        if len(fields) != 2:
-            raise CorruptFileError(f"line {no}: expected 't path', got {' '.join(fields)[:80]!r}", listing)
-        ts = _seconds_to_us(fields[0], listing, no)
-        img_path = folder / fields[1]
-        if not img_path.is_file():
-            raise FedetrError(f"line {no}: image {fields[1]!r} is missing", listing)
+    images = []
+    for img_path in paths:
         img = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise CorruptFileError("cannot decode the image", img_path)
@@ -240,12 +240,26 @@ def _read_frames(folder: Path) -> Frames | None:
         if images and img.shape != images[0].shape:
             raise InvalidRecordingError(f"image is {img.shape[1]}x{img.shape[0]}, the first one is "
                                         f"{images[0].shape[1]}x{images[0].shape[0]}", img_path)
-        times.append(ts)
         images.append(img)
     if not images:
         return None
-    ts = np.array(times, np.int64)
+    ts = np.array(times_us, np.int64)
     return Frames(np.stack(images), ts, ts.copy())
+
+
+def _read_frames(folder: Path) -> Frames | None:
+    listing = folder / "images.txt"
+    if not listing.exists():
+        return None
+    times, paths = [], []
+    for no, fields in _read_lines(listing):
+        if len(fields) != 2:
+            raise CorruptFileError(f"line {no}: expected 't path', got {' '.join(fields)[:80]!r}", listing)
+        times.append(_seconds_to_us(fields[0], listing, no))
+        paths.append(folder / fields[1])
+        if not paths[-1].is_file():
+            raise FedetrError(f"line {no}: image {fields[1]!r} is missing", listing)
+    return load_frames(paths, times)
 
 
 def _read_imu(folder: Path) -> np.ndarray | None:
@@ -292,7 +306,7 @@ def read_ec(path: str | Path) -> Recording:
     elif not len(events) or (events["x"].max() < EC_SENSOR[0] and events["y"].max() < EC_SENSOR[1]):
         size = EC_SENSOR
     else:
-        size = (int(events["x"].max()) + 1, int(events["y"].max()) + 1)
+        size = events_extent(events)
     meta = {"source": str(folder), "format": "ec"}
     return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
 

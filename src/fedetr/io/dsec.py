@@ -1,0 +1,219 @@
+"""DSEC-layout event HDF5 files (Gehrig et al., RA-L 2021) and EDS sequence folders
+(Hidalgo-Carrió et al., CVPR 2022). Read only.
+
+An events file holds ``events/x``, ``events/y`` (pixels), ``events/t`` (µs, relative to
+``t_offset``) and ``events/p`` (0/1), an optional ``ms_to_idx`` (index of the first event at or
+after each millisecond of ``t``) and an optional scalar ``t_offset`` (µs). The columns may also
+sit at the root (``/x`` ...) or be spelled ``xs``, ``ys``, ``ts``, ``ps``; ``ms_to_idx``,
+``t_offset`` and ``width``/``height`` attributes are looked up at the root, then in the events group.
+
+An EDS folder holds ``events.h5``, ``images/*.png`` (in name order) and ``images_timestamps.txt``
+(one timestamp in µs per line, on the events' clock after ``t_offset``); calibration, ground truth
+and the rest are ignored. The path of a folder's ``events.h5`` reads the events alone.
+
+* Times are ``t + t_offset``; polarity 0/1 becomes -1/+1.
+* A time-range read touches only what it returns: each bound comes from two entries of
+  ``ms_to_idx`` and a search in the events of one millisecond or, without ``ms_to_idx``, from a
+  bisection on ``t`` (single-element reads down to one block of :data:`BISECT_BLOCK` events).
+* EDS frames carry one timestamp and no exposure: both exposure bounds are set to it.
+* The sensor size is the ``sensor_size`` argument, else the frames' size, else the
+  ``width``/``height`` attributes, else the extent of the events read;
+  ``metadata["sensor_size_from"]`` says which (``argument``, ``frames``, ``attributes``, ``events``).
+* DSEC's files are Blosc-compressed: they need ``pip install hdf5plugin``, used when installed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.io.ec import _read_lines, events_extent, load_frames
+from fedetr.io.hdf5 import _range
+from fedetr.recording import Frames, Recording, make_events
+
+with contextlib.suppress(ImportError):
+    import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
+
+COLUMNS = {"x": ("x", "xs"), "y": ("y", "ys"), "t": ("t", "ts"), "p": ("p", "ps")}
+"""Event column → the dataset names accepted for it, in order of preference."""
+BISECT_BLOCK = 4096
+"""Events read at once at the end of a bisection on ``t``."""
+
+
+def _events_group(f: h5py.File) -> h5py.Group | None:
+    """The group holding the event columns (``events`` or the root), or None."""
+    if isinstance(f.get("events"), h5py.Group):
+        return f["events"]
+    if any(isinstance(f.get(name), h5py.Dataset) for name in COLUMNS["t"]):
+        return f
+    return None
+
+
+def is_dsec(path: str | Path) -> bool:
+    """Whether ``path`` is an HDF5 file with DSEC-layout events and no fedetr ``format`` attribute."""
+    try:
+        with h5py.File(path, "r") as f:
+            return "format" not in f.attrs and _events_group(f) is not None
+    except OSError:
+        return False
+
+
+def _column(g: h5py.Group, key: str, path: Path) -> h5py.Dataset:
+    names = [f"{g.name.rstrip('/')}/{name}" for name in COLUMNS[key]]
+    ds = next((g[name] for name in COLUMNS[key] if name in g), None)
+    if ds is None:
+        raise CorruptFileError(f"missing {names[0]} (or {', '.join(names[1:])})", path)
+    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
+        raise CorruptFileError(f"{ds.name} is not a 1-D dataset", path)
+    if ds.dtype.kind not in ("iub" if key == "p" else "iu"):
+        raise CorruptFileError(f"{ds.name} has dtype {ds.dtype}, expected integers", path)
+    return ds
+
+
+def _lookup(f: h5py.File, g: h5py.Group, name: str):
+    """Dataset ``name`` at the root, else in the events group; None when absent."""
+    return next((where[name] for where in (f, g) if name in where), None)
+
+
+def _t_offset(ds: h5py.Dataset | None, path: Path) -> int:
+    if ds is None:
+        return 0
+    v = np.asarray(ds[()])
+    if v.size != 1 or v.dtype.kind not in "iu":
+        raise CorruptFileError(f"{ds.name} must be one integer (µs), got {v.dtype} of shape {v.shape}", path)
+    return int(v.reshape(()))
+
+
+def _first_at_or_after(t_ds: h5py.Dataset, value: int, lo: int, hi: int) -> int:
+    """Index of the first event of ``t_ds[lo:hi]`` (sorted) with ``t >= value``, or ``hi``."""
+    while hi - lo > BISECT_BLOCK:
+        mid = (lo + hi) // 2
+        if int(t_ds[mid]) < value:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo + int(np.searchsorted(t_ds[lo:hi].astype(np.int64), value, side="left"))
+
+
+def _ms_window(ms_ds: h5py.Dataset, value: int, n: int) -> tuple[int, int]:
+    """``(lo, hi)`` holding the first event with ``t >= value`` µs, from two entries of ``ms_to_idx``."""
+    m = len(ms_ds)
+    k_lo, k_hi = value // 1000, max(-(-value // 1000), 0)
+    lo = int(ms_ds[min(k_lo, m - 1)]) if k_lo >= 0 and m else 0
+    hi = int(ms_ds[k_hi]) if k_hi < m else n
+    return min(max(lo, 0), n), min(max(hi, lo), n)
+
+
+def _bound(t_ds: h5py.Dataset, ms_ds: h5py.Dataset | None, value: int, n: int) -> int:
+    lo, hi = (0, n) if ms_ds is None else _ms_window(ms_ds, value, n)
+    return _first_at_or_after(t_ds, value, lo, hi)
+
+
+def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us) -> tuple[np.ndarray, int, tuple | None]:
+    """Events in ``[t_start_us, t_end_us)``, ``t_offset`` and the ``(width, height)`` attributes."""
+    g = _events_group(f)
+    if g is None:
+        raise UnknownFormatError("HDF5 file has no DSEC-layout events (events/x, y, t, p)", path)
+    cols = {key: _column(g, key, path) for key in COLUMNS}
+    lengths = {ds.name: len(ds) for ds in cols.values()}
+    if len(set(lengths.values())) != 1:
+        raise CorruptFileError(f"event columns have different lengths {lengths}", path)
+    n = len(cols["t"])
+    offset = _t_offset(_lookup(f, g, "t_offset"), path)
+    ms_ds = _lookup(f, g, "ms_to_idx")
+    lo = 0 if t_start_us is None else _bound(cols["t"], ms_ds, int(t_start_us) - offset, n)
+    hi = n if t_end_us is None else _bound(cols["t"], ms_ds, int(t_end_us) - offset, n)
+    x, y, t, p = (cols[key][lo:max(lo, hi)] for key in "xytp")
+    for key, col, top in (("x", x, 65535), ("y", y, 65535), ("p", p, 1)):
+        if len(col) and (int(col.min()) < (-1 if key == "p" else 0) or int(col.max()) > top):
+            raise CorruptFileError(f"{cols[key].name} holds values {int(col.min())}..{int(col.max())}, "
+                                   f"outside {'0/1' if key == 'p' else f'0..{top}'}", path)
+    size = next(((int(w.attrs["width"]), int(w.attrs["height"])) for w in (f, g)
+                 if "width" in w.attrs and "height" in w.attrs), None)
+    return make_events(t.astype(np.int64) + offset, x, y, p), offset, size
+
+
+def _open_events(path: Path, t_start_us, t_end_us):
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise CorruptFileError(f"cannot open as HDF5 (truncated or corrupt?): {exc}", path) from None
+    try:
+        with f:
+            return _read_events(f, path, t_start_us, t_end_us)
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        hint = "; DSEC files need 'pip install hdf5plugin'" if "filter" in str(exc) else ""
+        raise CorruptFileError(f"unreadable DSEC HDF5 content ({type(exc).__name__}: {exc}){hint}", path) from None
+
+
+def _read_eds_frames(folder: Path, t_start_us, t_end_us) -> Frames | None:
+    """Frames of an EDS folder whose timestamp lies in ``[t_start_us, t_end_us)``.
+
+    A range without frames gives empty frames of the images' size (the sensor size).
+    """
+    listing = folder / "images_timestamps.txt"
+    paths = sorted((folder / "images").glob("*.png"))
+    if not listing.exists():
+        if paths:
+            raise FedetrError(f"images/ holds {len(paths)} PNG frames but images_timestamps.txt is missing",
+                              folder)
+        return None
+    times = []
+    for no, fields in _read_lines(listing):
+        try:
+            (value,) = fields
+            times.append(int(value))
+        except ValueError:
+            raise CorruptFileError(f"line {no}: expected one timestamp in µs, got {' '.join(fields)[:80]!r}",
+                                   listing) from None
+    if len(times) != len(paths):
+        raise CorruptFileError(f"holds {len(times)} timestamps but images/ holds {len(paths)} PNG frames",
+                               listing)
+    if not paths:
+        return None
+    ts = np.array(times, np.int64)
+    bad = np.flatnonzero(np.diff(ts) <= 0)
+    if bad.size:
+        raise CorruptFileError(f"timestamps are not strictly increasing ({ts[bad[0] + 1]} µs after "
+                               f"{ts[bad[0]]} µs)", listing)
+    sel = _range(ts, t_start_us, t_end_us)
+    if sel.start == sel.stop:
+        return load_frames(paths[:1], ts[:1]).take(slice(0, 0))
+    return load_frames(paths[sel], ts[sel])
+
+
+def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+              sensor_size: tuple[int, int] | None = None) -> Recording:
+    """Read a DSEC-layout events file or an EDS folder, optionally only ``[t_start_us, t_end_us)``.
+
+    Args:
+        path: an events ``.h5`` file or an EDS folder (holding ``events.h5``).
+        t_start_us, t_end_us: time range (µs, after ``t_offset``); frames are kept when their
+            timestamp lies inside.
+        sensor_size: ``(width, height)`` in pixels, overriding the frames, attributes and extent.
+    """
+    path = Path(path)
+    folder = path if path.is_dir() else None
+    events_path = path / "events.h5" if folder else path
+    if folder and not events_path.is_file():
+        raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
+    events, offset, attr_size = _open_events(events_path, t_start_us, t_end_us)
+    frames = None if folder is None else _read_eds_frames(folder, t_start_us, t_end_us)
+    if sensor_size is not None:
+        size, size_from = sensor_size, "argument"
+    elif frames is not None:
+        size, size_from = (frames.images.shape[2], frames.images.shape[1]), "frames"
+    elif attr_size is not None:
+        size, size_from = attr_size, "attributes"
+    elif len(events):
+        size, size_from = events_extent(events), "events"
+    else:
+        raise FedetrError("cannot tell the sensor size (no frames, no width/height attributes, no events "
+                          "read); pass sensor_size", path)
+    meta = {"source": str(path), "format": "eds" if folder else "dsec", "t_offset_us": offset,
+            "sensor_size_from": size_from}
+    return Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
