@@ -17,15 +17,15 @@ so it is 0 outside (-1, H) x (-1, W) (``grid_sample``'s ``padding_mode="zeros"``
 
 from __future__ import annotations
 
-import functools
 import math
-from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from fedetr.nn.cpu_kernels import run_in_bands
 
 
 def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
@@ -79,30 +79,14 @@ def _columns_grid_sample(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
 def _columns_compiled(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
     """``[B, H*W, taps*C]`` bilinear samples (tap-major) from the numba kernel (CPU, no autograd).
 
-    The rows are split into ``torch.get_num_threads()`` bands run by Python threads (the kernel
-    releases the GIL). A numba ``parallel=True`` kernel would bring its own OpenMP pool, whose
-    spinning threads fight torch's pool for the cores: twice slower end to end on 2 cores.
+    The image rows are split into bands run on Python threads (:func:`~fedetr.nn.cpu_kernels.run_in_bands`).
     """
     b, c, h, w = x.shape
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]
     off = offset.detach().permute(0, 2, 3, 1).numpy()  # [B, H, W, 2 * taps], any strides
     out = torch.empty(b, h, w, kh * kw, c, dtype=x.dtype)
-    dst = out.numpy()
-    threads = max(1, min(torch.get_num_threads(), b * h))
-    bounds = [b * h * i // threads for i in range(threads + 1)]
-    if threads == 1:
-        _gather(features, off, kh, kw, dst, 0, b * h)
-    else:
-        jobs = [_pool(threads).submit(_gather, features, off, kh, kw, dst, lo, hi)
-                for lo, hi in zip(bounds[:-1], bounds[1:])]
-        for job in jobs:
-            job.result()
+    run_in_bands(_gather, b * h, features, off, kh, kw, out.numpy())
     return out.view(b, h * w, kh * kw * c)
-
-
-@functools.lru_cache(maxsize=4)
-def _pool(threads: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(threads, thread_name_prefix="fedetr-deform")
 
 
 @numba.njit(cache=True, nogil=True)
