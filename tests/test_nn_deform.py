@@ -62,12 +62,17 @@ def test_float32_and_channels_last_input():
     x, offset, weight, bias = _case(4, dtype=torch.float32, b=1, c=14, o=14, h=20, w=24)
     with torch.no_grad():
         out = deform_conv2d(x.contiguous(memory_format=torch.channels_last), offset, weight, bias)
-    assert out.shape == (1, 14, 20, 24) and out.is_contiguous()
+    assert out.shape == (1, 14, 20, 24) and out.is_contiguous(memory_format=torch.channels_last)
     expected = torchvision.ops.deform_conv2d(x, offset, weight, bias, padding=1)
     torch.testing.assert_close(out, expected, atol=2e-4, rtol=1e-5)
 
 
-def test_compiled_and_grid_sample_columns_agree():
-    x, offset, _, _ = _case(5, dtype=torch.float32, b=1, c=5, h=11, w=13)
-    torch.testing.assert_close(deform._columns_compiled(x, offset, 3, 3), deform._columns_grid_sample(x, offset, 3, 3),
-                               atol=1e-5, rtol=1e-5)
+@pytest.mark.parametrize("band_bytes", [1, 3 * 13 * 9 * 5 * 4, deform.BAND_BYTES])
+def test_compiled_bands_match_grid_sample(monkeypatch, band_bytes):
+    # 1 byte: one image row per band; 3 rows per band (the last band is shorter); one band.
+    monkeypatch.setattr(deform, "BAND_BYTES", band_bytes)
+    x, offset, weight, bias = _case(5, dtype=torch.float32, b=2, c=5, o=3, h=11, w=13)
+    with torch.no_grad():
+        compiled = deform_conv2d(x, offset, weight, bias)
+    sampled = deform_conv2d(x.requires_grad_(True), offset, weight, bias)
+    torch.testing.assert_close(compiled, sampled.detach(), atol=1e-5, rtol=1e-5)

@@ -1,6 +1,7 @@
 """fedetr: keypoint detection and tracking from image frames fused with event streams."""
 
 import os
+import sys
 
 # Two OpenMP pools share the CPU in one process: torch's and numba's (the event simulator). With
 # the default busy-waiting, idle threads of one pool spin on the cores the other needs: measured on
@@ -8,6 +9,34 @@ import os
 # 4.3 s instead of 2.7 s. Passive waiting avoids that; it must be set before the OpenMP runtime
 # starts, i.e. before torch is imported. A value the user has set is kept.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+
+def _keep_freed_memory() -> None:
+    """Keep freed heap memory for reuse instead of handing it back to the OS (glibc only).
+
+    glibc serves blocks above its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh
+    mmaps and trims the heap top when more than 128 KiB is free, so every large tensor of every
+    network step is page-faulted in again: on the 2-core VM that cost 18 % of a 346x260 step
+    (1312 vs 1080 ms). Here the threshold is fixed at its 32 MiB maximum and trimming is off, so
+    a long run's resident memory stays at its peak. ``FEDETR_MALLOC_TUNING=0`` leaves glibc as is.
+    """
+    if os.environ.get("FEDETR_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (e.g. musl)
+        return
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+    mallopt(m_mmap_threshold, 32 << 20)
+    mallopt(m_trim_threshold, -1)  # never trim
+    mallopt(m_top_pad, 512 << 20)  # grow the heap in big steps: large tensors then come from it, not from mmap
+
+
+_keep_freed_memory()
 
 from fedetr.errors import FedetrError  # noqa: E402
 

@@ -2,13 +2,14 @@
 
 Why hand-written: ``torchvision.ops.deform_conv2d`` on CPU runs its im2col loop on one thread
 (about 206 ms per 14-channel call at 346x260, nine calls per network step). Here the gather
-builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two gathers exist:
+builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two paths exist:
 
 * :func:`_columns_grid_sample` (any device, differentiable in input and offsets): one
   ``grid_sample`` call with one (batch, tap) pair per sample, so that its batch-parallel CPU
   kernel uses every thread;
-* :func:`_columns_compiled` (CPU inference): a numba kernel over channels-last features, several
-  times faster than ``grid_sample``, used when no gradient is needed.
+* :func:`_deform_compiled` (CPU inference): a numba gather over channels-last features, several
+  times faster than ``grid_sample``, in bands of rows whose columns stay in cache, used when no
+  gradient is needed.
 
 The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and ``2k + 1`` is Δx of
 kernel tap ``k = row * kw + col``; a sample at (y, x) reads bilinearly from the zero-padded input,
@@ -38,19 +39,21 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
         bias: optional ``[O]``.
 
     Returns:
-        ``[B, O, H, W]`` (contiguous); equals ``torchvision.ops.deform_conv2d(x,
-        offset, weight, bias, padding=(kh // 2, kw // 2))`` up to float rounding.
+        ``[B, O, H, W]``; equals ``torchvision.ops.deform_conv2d(x, offset, weight, bias,
+        padding=(kh // 2, kw // 2))`` up to float rounding. CPU inference returns it in
+        channels-last memory (what the next deformable step reads), otherwise contiguous.
     """
     b, c, h, w = x.shape
     o, _, kh, kw = weight.shape
+    kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
     needs_grad = torch.is_grad_enabled() and (x.requires_grad or offset.requires_grad)
     if (x.device.type == "cpu" and not needs_grad and x.dtype in (torch.float32, torch.float64)
             and not (torch.jit.is_tracing() or torch.compiler.is_compiling())):
-        columns = _columns_compiled(x, offset.to(x.dtype), kh, kw)
-    else:
-        columns = _columns_grid_sample(x, offset, kh, kw)
-    kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
-    out = torch.matmul(kernel, columns.transpose(1, 2))  # [B, O, H*W]
+        out = _deform_compiled(x, offset.to(x.dtype), kernel, kh, kw)  # [B, H, W, O]
+        if bias is not None:
+            out += bias
+        return out.permute(0, 3, 1, 2)
+    out = torch.matmul(kernel, _columns_grid_sample(x, offset, kh, kw).transpose(1, 2))  # [B, O, H*W]
     if bias is not None:
         out = out + bias.view(1, o, 1)
     return out.view(b, o, h, w)
@@ -76,33 +79,49 @@ def _columns_grid_sample(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
     return sampled.view(b, taps, c, h * w).permute(0, 3, 1, 2).reshape(b, h * w, taps * c)
 
 
-def _columns_compiled(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
-    """``[B, H*W, taps*C]`` bilinear samples (tap-major) from the numba kernel (CPU, no autograd).
+BAND_BYTES = 4 << 20
+"""Size of the column buffer of one band of image rows in :func:`_deform_compiled` (stays in cache)."""
 
-    The image rows are split into bands run on Python threads (:func:`~fedetr.nn.cpu_kernels.run_in_bands`).
+
+def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int) -> Tensor:
+    """``[B, H, W, O]`` deformable convolution by the numba gather (CPU, no autograd).
+
+    Works in bands of image rows: the gather fills one band's columns ``[rows * W, taps * C]``
+    (a reused buffer of about :data:`BAND_BYTES`, split over threads by
+    :func:`~fedetr.nn.cpu_kernels.run_in_bands`) and one matmul with ``kernel`` ``[O, taps * C]``
+    writes the band's outputs, while the columns are still in cache.
     """
     b, c, h, w = x.shape
-    features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]
+    features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
     off = offset.detach().permute(0, 2, 3, 1).numpy()  # [B, H, W, 2 * taps], any strides
-    out = torch.empty(b, h, w, kh * kw, c, dtype=x.dtype)
-    run_in_bands(_gather, b * h, features, off, kh, kw, out.numpy())
-    return out.view(b, h * w, kh * kw * c)
+    taps = kh * kw
+    band = max(1, min(h, BAND_BYTES // (w * taps * c * x.element_size())))
+    columns = torch.empty(band * w, taps * c, dtype=x.dtype)
+    out = torch.empty(b, h, w, kernel.shape[0], dtype=x.dtype)
+    weight_t = kernel.t()
+    for n in range(b):
+        for top in range(0, h, band):
+            rows = min(band, h - top)
+            cols = columns[: rows * w]
+            run_in_bands(_gather, rows, features, off, kh, kw, cols.view(rows, w, taps, c).numpy(), n, top)
+            torch.matmul(cols, weight_t, out=out[n, top:top + rows].view(rows * w, -1))
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather(features, offset, kh, kw, out, row_start, row_stop):  # pragma: no cover - compiled
-    """Fill ``out[n, y, x, k, :]`` for the image rows ``row_start <= n * H + y < row_stop``."""
-    b, h, w, c = features.shape
+def _gather(features, offset, kh, kw, out, n, top, row_start, row_stop):  # pragma: no cover - compiled
+    """Fill ``out[r, x, k, :]`` with the samples of tap ``k`` at pixel ``(top + r, x)`` of image ``n``,
+    for ``row_start <= r < row_stop``."""
+    _, h, w, c = features.shape
     wts = np.empty(4, features.dtype)  # corner weights in the features' precision
-    for row in range(row_start, row_stop):
-        n = row // h
-        y = row % h
+    for r in range(row_start, row_stop):
+        y = top + r
         for x in range(w):
             for k in range(kh * kw):
                 py = y + (k // kw - kh // 2) + np.float64(offset[n, y, x, 2 * k])
                 px = x + (k % kw - kw // 2) + np.float64(offset[n, y, x, 2 * k + 1])
                 if not (py > -1.0 and py < h and px > -1.0 and px < w):
-                    out[n, y, x, k, :] = 0.0
+                    out[r, x, k, :] = 0.0
                     continue
                 y0 = int(math.floor(py))
                 x0 = int(math.floor(px))
@@ -117,5 +136,5 @@ def _gather(features, offset, kh, kw, out, row_start, row_stop):  # pragma: no c
                 xa, xb = max(x0, 0), min(x0 + 1, w - 1)
                 w0, w1, w2, w3 = wts[0], wts[1], wts[2], wts[3]
                 for ch in range(c):
-                    out[n, y, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
-                                           + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
+                    out[r, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
+                                        + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
