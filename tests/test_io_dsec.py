@@ -261,7 +261,25 @@ def test_missing_compression_filter_hint(tmp_path, monkeypatch):
     def fail(self, key, **kw):
         raise OSError("Can't read data (required filter 'blosc' is not registered)")
     monkeypatch.setattr(h5py.Dataset, "__getitem__", fail)
-    assert "pip install hdf5plugin" in _raises(CorruptFileError, path)
+    assert "compression filter" in _raises(CorruptFileError, path)
+
+
+def test_blosc_compressed_dsec_file(tmp_path):
+    import hdf5plugin
+
+    cols = _columns()
+    path = tmp_path / "blosc.h5"
+    with h5py.File(path, "w") as f:
+        for key in "xytp":
+            f.create_dataset(f"events/{key}", data=cols[key], chunks=True,
+                             **hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+        f["ms_to_idx"] = _ms_to_idx(cols["t"])
+        f["t_offset"] = np.int64(OFFSET)
+    with h5py.File(path, "r") as f:
+        assert f["events/x"].id.get_create_plist().get_filter(0)[0] == 32001  # Blosc's registered filter id
+    rec = read_recording(path)
+    np.testing.assert_array_equal(rec.events["t"], cols["t"].astype(np.int64) + OFFSET)
+    np.testing.assert_array_equal(rec.events["x"], cols["x"])
 
 
 def test_eds_timestamp_count_mismatch(tmp_path):

@@ -19,12 +19,11 @@ and the rest are ignored. The path of a folder's ``events.h5`` reads the events 
 * The sensor size is the ``sensor_size`` argument, else the frames' size, else the
   ``width``/``height`` attributes, else the extent of the events read;
   ``metadata["sensor_size_from"]`` says which (``argument``, ``frames``, ``attributes``, ``events``).
-* DSEC's files are Blosc-compressed: they need ``pip install hdf5plugin``, used when installed.
+* DSEC's files are Blosc-compressed: ``hdf5plugin`` (a dependency) registers that filter.
 """
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
 
 import h5py
@@ -35,8 +34,7 @@ from fedetr.io.ec import _read_lines, events_extent, load_frames
 from fedetr.io.hdf5 import _range
 from fedetr.recording import Frames, Recording, make_events
 
-with contextlib.suppress(ImportError):
-    import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
+import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
 
 COLUMNS = {"x": ("x", "xs"), "y": ("y", "ys"), "t": ("t", "ts"), "p": ("p", "ps")}
 """Event column → the dataset names accepted for it, in order of preference."""
@@ -146,7 +144,7 @@ def _open_events(path: Path, t_start_us, t_end_us):
         with f:
             return _read_events(f, path, t_start_us, t_end_us)
     except (OSError, KeyError, ValueError, TypeError) as exc:
-        hint = "; DSEC files need 'pip install hdf5plugin'" if "filter" in str(exc) else ""
+        hint = "; it needs an HDF5 compression filter that hdf5plugin does not provide" if "filter" in str(exc) else ""
         raise CorruptFileError(f"unreadable DSEC HDF5 content ({type(exc).__name__}: {exc}){hint}", path) from None
 
 
