@@ -47,6 +47,11 @@ def score(detector: Detector, runs, keep: float, birth: float) -> list[str]:
         tracks, recs = by_condition.setdefault(condition, ([], []))
         tracks.append(Tracks(concat_rows(rows), rec.sensor_size))
         recs.append(rec)
+    return gt_cells(by_condition)
+
+
+def gt_cells(by_condition: dict[str, tuple[list, list]]) -> list[str]:
+    """``median px @100 ms / within 3 px / tracks > 0.1 s`` per condition, from its (tracks, recordings)."""
     cells = []
     for tracks, recs in by_condition.values():
         gt = gt_metrics(tracks, recs, interval_us=BENCHMARK_INTERVAL_US)

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, SHARED
 from fedetr.cli import main
 from fedetr.io import write_recording
 from fedetr.io.tracks import read_tracks
@@ -57,6 +57,17 @@ def test_eval_ec_feature_age(capsys):
     assert res["fa"] == pytest.approx(1.0) and res["efa"] == pytest.approx(1.0) and len(res["sequences"]) == 2
 
 
+def test_track_a_real_recording_without_frames(tmp_path, capsys):
+    # DVXplorer, events only: windows of 9,600 events (0.125 per pixel), event images for frames
+    out = tmp_path / "t.csv"
+    argv = ["track", str(DATA / "dvxplorer_events_only.aedat4"), "-o", str(out), "--duration", "0.25",
+            "--window-events", "9600", "--weights", str(SHARED / "weights" / "fedetr_official.ckpt")]
+    assert main(argv) == 0
+    tracks = read_tracks(out)
+    assert tracks.n_tracks > 20 and len(np.unique(tracks.rows["t"])) >= 40  # about 5 windows x 10 heatmaps
+    assert "tracks" in capsys.readouterr().out
+
+
 def test_track_offers_every_harness_method():
     from fedetr.cli.track import _METHODS
     from fedetr.harness import METHODS
@@ -77,6 +88,9 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--input-scale", "2"], "--input-scale"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--input-scale", "0.1"], "input_scale must lie in"),
     (["benchmark", "--mini", "--superpoint-weights", "{tmp}/sp.pth", "--out", "{tmp}/b"], "--superpoint-weights"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-ms", "10"], "has frames"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--window-events", "100"], "--window-events"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-events", "0"], "must be positive"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
     (tmp_path / "bad.csv").write_text("1,2,3\n")

@@ -7,7 +7,7 @@ import torch
 from conftest import SHARED, make_recording
 from fedetr.detect import Detector, channel_times, nms_mask, refine_subpixel
 from fedetr.errors import FedetrError
-from fedetr.events import voxel_grid
+from fedetr.events import event_image, voxel_grid
 from fedetr.nn import FeDeTr
 
 
@@ -113,11 +113,39 @@ def test_ablations_and_event_only_recordings():
         list(Detector(model, ablation=ablation).detect(rec))
         frame, voxel = model.calls[0]
         assert (frame.abs().sum() == 0) == zero_frame and (voxel.abs().sum() == 0) == zero_voxel
-    events_only = make_recording(3000, width=50, height=40, n_frames=0, frame_interval_us=50_000)
     model = Scripted(logits)
+    list(Detector(model, ablation="event-image").detect(rec))
+    frame, voxel = model.calls[0]
+    np.testing.assert_array_equal(frame[0, 0].numpy(), event_image(voxel[0].numpy()))
+    assert frame.max() == 1.0
+
+
+def test_recordings_without_frames_get_event_images_and_event_count_windows():
+    events_only = make_recording(3000, width=50, height=40, n_frames=0, frame_interval_us=50_000)
+    model = Scripted(_blob(40, 50, [(20, 20, 20)]))
     kps = list(Detector(model, interval_us=10_000).detect(events_only))
-    assert len(model.calls) == 5 and all(f.abs().sum() == 0 for f, _ in model.calls) and len(kps) == 50
+    assert len(model.calls) == 5 and len(kps) == 50
     assert kps[9].time_us == events_only.events["t"][0] + 10_000
+    for frame, voxel in model.calls:
+        np.testing.assert_array_equal(frame[0, 0].numpy(), event_image(voxel[0].numpy()))
+    detector = Detector(Scripted(_blob(40, 50, [])))
+    assert detector.event_windows(events_only) == {"events_per_interval": 500}  # 0.25 x 50 x 40
+    steps = list(detector.heatmaps(events_only))
+    assert len(steps) == 6  # 3000 events in windows of 500
+    with_frames = make_recording(300, width=50, height=40, n_frames=3)
+    assert detector.event_windows(with_frames) == {"interval_us": None, "events_per_interval": None}
+    model = Scripted(_blob(40, 50, []))
+    list(Detector(model, ablation="events-only").detect(events_only))  # the ablation keeps zero frames
+    assert all(f.abs().sum() == 0 for f, _ in model.calls)
+
+
+@pytest.mark.parametrize("options, problem", [(dict(interval_us=5, events_per_interval=5), "not both"),
+                                              (dict(events_per_interval=0), "positive")])
+def test_event_window_errors(options, problem):
+    with pytest.raises(FedetrError, match=problem):
+        Detector(Scripted(_blob(8, 8, [])), **options)
+    with pytest.raises(FedetrError, match="has frames"):
+        list(Detector(Scripted(_blob(40, 50, [])), interval_us=5).heatmaps(make_recording(300, width=50, height=40)))
 
 
 def test_block_mode_detector_gives_integer_positions():

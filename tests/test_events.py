@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fedetr.errors import EmptyWindowError, FedetrError
-from fedetr.events import voxel_grid, voxel_grid_torch
+from fedetr.events import event_image, voxel_grid, voxel_grid_torch
 from fedetr.recording import make_events
 
 
@@ -150,3 +150,18 @@ def test_large_window_and_absolute_times():
     ev = _random_events(5000, t0, t0 + 25_000, 8, 8, seed=3)
     ref = reference(ev, t0, t0 + 25_000, 10, 8, 8, "released")
     np.testing.assert_allclose(voxel_grid(ev, t0, t0 + 25_000, 10, height=8, width=8), ref, atol=1e-5)
+
+
+def test_event_image_counts_normalised_by_the_percentile():
+    voxel = np.zeros((3, 4, 5), np.float32)
+    voxel[0, 1, 1], voxel[1, 1, 1] = 1.0, -1.0  # two events of opposite sign: count 2, not 0
+    voxel[2, 2, 3] = 0.5
+    voxel[:, 0, 0] = 10.0  # a hot pixel above the percentile: clipped
+    img = event_image(voxel, percentile=95.0)
+    scale = np.percentile(np.abs(voxel).sum(0), 95.0)
+    assert img.dtype == np.float32 and img.shape == (4, 5) and img.max() == 1.0 and img[0, 0] == 1.0
+    np.testing.assert_allclose([img[1, 1], img[2, 3]], [2.0 / scale, 0.5 / scale], rtol=1e-6)
+    np.testing.assert_array_equal(event_image(np.zeros((2, 3, 3), np.float32)), 0.0)
+    sparse = np.zeros((1, 10, 10), np.float32)
+    sparse[0, 0, 0] = 0.5  # 99th percentile below one event: the scale is one event
+    assert event_image(sparse)[0, 0] == 0.5

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import make_recording
-from fedetr.errors import EmptyWindowError, InvalidRecordingError
+from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError
 from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, make_events
 
 
@@ -72,6 +72,30 @@ def test_intervals_without_frames():
     assert steps[-1].t_start_us <= rec.events["t"][-1] < steps[-1].t_end_us
     default = list(rec.intervals())
     assert default[0].t_end_us - default[0].t_start_us == 25_000
+
+
+def test_intervals_of_fixed_event_count():
+    t = np.array([0, 1, 2, 2, 2, 5, 6, 9, 9, 20])  # the 4th event ties with the 3rd and 5th
+    rec = Recording(events=make_events(t + 1000, np.zeros(10), np.zeros(10), np.ones(10)), sensor_size=(4, 4))
+    steps = list(rec.intervals(events_per_interval=3))
+    assert [len(s.events) for s in steps] == [2, 4, 3, 1]  # ties stay in one window; the rest is last
+    assert [(s.t_start_us - 1000, s.t_end_us - 1000) for s in steps] == [(0, 2), (2, 6), (6, 20), (20, 21)]
+    assert [s.index for s in steps] == [0, 1, 2, 3] and all(s.frame is None for s in steps)
+
+
+@pytest.mark.parametrize("options, problem", [(dict(interval_us=10, events_per_interval=5), "not both"),
+                                              (dict(interval_us=0), "positive"),
+                                              (dict(events_per_interval=-1), "positive")])
+def test_interval_options_errors(options, problem):
+    rec = make_recording(n_frames=0, n_events=100)
+    with pytest.raises(ConfigError, match=problem):
+        next(rec.intervals(**options))
+
+
+def test_event_windows_are_refused_with_frames():
+    rec = make_recording(n_frames=3, n_events=100)
+    with pytest.raises(ConfigError, match="has frames"):
+        next(rec.intervals(events_per_interval=10))
 
 
 def test_empty_recording():

@@ -78,3 +78,13 @@ def test_unknown_extension_and_foreign_hdf5(tmp_path, tracks):
         read_tracks(tmp_path / "rec.h5")
     with pytest.raises(CorruptFileError, match="no such"):
         read_tracks(tmp_path / "missing.csv")
+
+
+@pytest.mark.parametrize("name", ["t.csv", "t.txt", "t.h5"])
+def test_no_tracks_round_trip(tmp_path, name):
+    # e.g. a recording where nothing was detected: the file is valid and reads back empty
+    path = write_tracks(Tracks.from_columns([], [], [], []), tmp_path / name)
+    back = read_tracks(path)
+    assert len(back) == 0 and back.n_tracks == 0
+    if name == "t.csv":
+        assert path.read_text().strip() == "x,y,t,id"

@@ -1,8 +1,9 @@
 """Streaming keypoint detection with FE-DeTr: :class:`Detector`.
 
 A :class:`~fedetr.recording.Recording` is consumed one :class:`~fedetr.recording.FrameInterval` at a
-time (``Recording.intervals()``): the frame (grey / ``frame_scale``; zeros for event-only recordings)
-and the voxel grid of the interval's events (``fedetr.events.voxel_grid`` with the model's
+time (``Recording.intervals()``; without frames, windows of a fixed event count by default, see
+:meth:`Detector.event_windows`): the frame (grey / ``frame_scale``; for recordings without frames
+the window's event-count image, :func:`~fedetr.events.event_image`) and the voxel grid of the interval's events (``fedetr.events.voxel_grid`` with the model's
 convention) go through the recurrent network, which returns N heatmaps per interval. Heatmap k is
 stamped ``t_end - (N - 1 - k) * Δ / N`` (µs, rounded), Δ the interval length, as the release's
 evaluation does (spec/network.md (b)); heatmap N - 1 is the frame instant.
@@ -38,14 +39,18 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from fedetr.errors import FedetrError
-from fedetr.events import voxel_grid
+from fedetr.events import event_image, voxel_grid
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
 from fedetr.recording import FrameInterval, Recording
 
 NMS_MODES = ("local", "block")
 SUBPIXEL_MODES = ("centroid", "parabola")
-ABLATIONS = (None, "events-only", "frames-only")
+ABLATIONS = (None, "events-only", "frames-only", "event-image")
+EVENTS_PER_PIXEL = 0.25
+"""Default event window of recordings without frames, in events per sensor pixel: the synthetic
+Extreme Corner sequences, whose frames set the window, have 0.07 to 0.9 events per pixel per
+interval (median about 0.3) outside Blur."""
 
 
 @dataclass
@@ -187,16 +192,21 @@ class Detector:
         subpixel: sub-pixel refinement of the peaks, ``"centroid"`` (default) or ``"parabola"``
             (:func:`refine_subpixel`); None keeps integer pixels.
         subpixel_radius: half-size of the centroid window (network pixels; 3: 7x7).
-        ablation: None, "events-only" (frame = 0) or "frames-only" (voxel = 0).
+        ablation: None, "events-only" (frame = 0), "frames-only" (voxel = 0) or "event-image" (the
+            frame replaced by :func:`~fedetr.events.event_image`, what recordings without frames get).
         device: torch device the network runs on.
-        interval_us: window length for event-only recordings (``Recording.intervals``).
+        interval_us: recordings without frames: detector steps of this many µs.
+        events_per_interval: recordings without frames: detector steps of this many events.
+            Neither given: :data:`EVENTS_PER_PIXEL` events per sensor pixel (see
+            :meth:`event_windows`); both given is an error, as is either for a recording with frames.
         input_scale: resize factor of the network input (module docstring); keypoints are returned
             in sensor pixels either way, ``nms_size`` counts network pixels.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
                  nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
-                 device: str | torch.device = "cpu", interval_us: int | None = None, input_scale: float = 1.0):
+                 device: str | torch.device = "cpu", interval_us: int | None = None,
+                 events_per_interval: int | None = None, input_scale: float = 1.0):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -209,6 +219,11 @@ class Detector:
             raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
         if not 0.0 < threshold < 1.0:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
+        if interval_us is not None and events_per_interval is not None:
+            raise FedetrError("give interval_us or events_per_interval, not both")
+        if any(v is not None and v <= 0 for v in (interval_us, events_per_interval)):
+            raise FedetrError(f"event windows must be positive, got interval_us={interval_us}, "
+                              f"events_per_interval={events_per_interval}")
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
         self.device = torch.device(device)
@@ -220,6 +235,7 @@ class Detector:
         self.subpixel_radius = int(subpixel_radius)
         self.ablation = ablation
         self.interval_us = interval_us
+        self.events_per_interval = events_per_interval
         self.input_scale = float(input_scale)
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
@@ -228,15 +244,17 @@ class Detector:
 
     def _inputs(self, interval: FrameInterval, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
         cfg = self.model.config
-        if interval.frame is None or self.ablation == "events-only":
-            frame = np.zeros((height, width), dtype=np.float32)
-        else:
-            frame = np.asarray(interval.frame, dtype=np.float32) / cfg.frame_scale
         if self.ablation == "frames-only":
             voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
         else:
             voxel = voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
                                height=height, width=width, convention=cfg.voxel_convention)
+        if self.ablation == "events-only":
+            frame = np.zeros((height, width), dtype=np.float32)
+        elif self.ablation == "event-image" or interval.frame is None:
+            frame = event_image(voxel)
+        else:
+            frame = np.asarray(interval.frame, dtype=np.float32) / cfg.frame_scale
         frame_t = torch.from_numpy(frame)[None, None].to(self.device)
         voxel_t = torch.from_numpy(voxel)[None].to(self.device)
         size = self.network_size(height, width)
@@ -245,11 +263,24 @@ class Detector:
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
         return frame_t, voxel_t
 
+    def event_windows(self, recording: Recording) -> dict:
+        """``Recording.intervals`` options for ``recording``: none when it has frames, else the
+        detector's window, by default :data:`EVENTS_PER_PIXEL` events per sensor pixel.
+
+        A window of fixed event count keeps the voxel grid as dense as the network was trained on
+        whatever the event rate (a fixed 25 ms of a DVXplorer's 0.2 Mev/s at 320x240 is 0.06
+        events per pixel: the released network then detects nothing), and shortens with fast motion.
+        """
+        has_frames = recording.frames is not None and len(recording.frames) >= 2
+        if not has_frames and self.interval_us is None and self.events_per_interval is None:
+            return {"events_per_interval": max(1, round(EVENTS_PER_PIXEL * recording.width * recording.height))}
+        return {"interval_us": self.interval_us, "events_per_interval": self.events_per_interval}
+
     def heatmaps(self, recording: Recording, progress: bool = False) -> Iterator[Heatmaps]:
         """Run the network over every interval of ``recording`` (state reset first); yield :class:`Heatmaps`."""
         self.model.reset_state()
         n = self.model.config.num_heatmaps
-        intervals = recording.intervals(self.interval_us)
+        intervals = recording.intervals(**self.event_windows(recording))
         total = len(recording.frames) - 1 if recording.frames is not None and len(recording.frames) >= 2 else None
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
             frame, voxel = self._inputs(interval, recording.height, recording.width)

@@ -87,6 +87,19 @@ def voxel_grid(events: np.ndarray, t_start: int, t_end: int, bins: int = 10, *, 
     return out.reshape(bins, height, width).astype(np.float32)
 
 
+def event_image(voxel: np.ndarray, percentile: float = 99.0) -> np.ndarray:
+    """``[H, W]`` float32 event-count image in [0, 1], the frame input of recordings without frames.
+
+    Sum over bins of ``|voxel|`` (``[bins, H, W]``; about the pixel's event count), divided by its
+    ``percentile`` over all pixels (at least 1 event) and clipped at 1. Fed in place of the
+    missing frame, it keeps the released network detecting: with a zero frame its recurrent
+    state drifts until it detects almost nothing (``benchmarks/frameless.py``).
+    """
+    counts = np.abs(voxel).sum(axis=0, dtype=np.float32)
+    scale = max(1.0, float(np.percentile(counts, percentile)))
+    return np.minimum(counts / np.float32(scale), np.float32(1.0))
+
+
 def voxel_grid_torch(t: torch.Tensor, x: torch.Tensor, y: torch.Tensor, p: torch.Tensor, t_start: int,
                      t_end: int, bins: int = 10, *, height: int, width: int,
                      convention: str = "released") -> torch.Tensor:

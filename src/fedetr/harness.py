@@ -10,6 +10,8 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
 ``fedetr-x2``          ``fedetr`` with the network input upsampled 2x (``input_scale=2``)
 ``fedetr-events-only`` FE-DeTr with the frame set to 0 (ablation), our tracker
 ``fedetr-frames-only`` FE-DeTr with the voxel grid set to 0 (ablation), our tracker
+``fedetr-event-image`` FE-DeTr with the frame replaced by the event-count image (what recordings
+                       without frames get), our tracker
 ``shitomasi-lk``       Shi-Tomasi + Lucas-Kanade without pyramid (OpenCV), as in the paper
 ``xfeat``              XFeat matched frame to frame (needs ``fedetr[xfeat]``)
 ``superpoint``         SuperPoint matched frame to frame, with the user's own ``superpoint_v1.pth``
@@ -100,6 +102,8 @@ METHODS: dict[str, Method] = {m.name: m for m in [
             "fedetr", None, 2.0),
     _fedetr("fedetr-events-only", "FE-DeTr ablation: frames set to zero", "fedetr", "events-only"),
     _fedetr("fedetr-frames-only", "FE-DeTr ablation: voxel grids set to zero", "fedetr", "frames-only"),
+    _fedetr("fedetr-event-image", "FE-DeTr with event-count images for frames (as event-only cameras get)",
+            "fedetr", "event-image"),
     Method("shitomasi-lk", "Shi-Tomasi corners + Lucas-Kanade flow without pyramid (OpenCV)", False,
            _baseline("shitomasi-lk")),
     Method("xfeat", "XFeat keypoints matched frame to frame (extra fedetr[xfeat])", False, _baseline("xfeat")),

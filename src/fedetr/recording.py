@@ -12,7 +12,7 @@ from typing import Iterator
 
 import numpy as np
 
-from fedetr.errors import EmptyWindowError, InvalidRecordingError
+from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError
 
 EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")], align=True)
 """Events: ``t`` µs, ``x``/``y`` pixels, ``p`` polarity in {-1, +1}. Aligned (16 bytes per event) so
@@ -238,15 +238,27 @@ class Recording:
         return replace(self, events=self.events_between(t_start_us, t_end_us), frames=frames, imu=imu,
                        homographies=hom, metadata=dict(self.metadata))
 
-    def intervals(self, interval_us: int | None = None) -> Iterator[FrameInterval]:
+    def intervals(self, interval_us: int | None = None,
+                  events_per_interval: int | None = None) -> Iterator[FrameInterval]:
         """Iterate over detector steps.
 
         With frames: one step per frame after the first, with the release's window from the end
-        of the previous exposure to the end of the current one (spec/network.md (b)).
-        Without frames (event-only cameras): consecutive windows of ``interval_us`` (default
-        25,000 µs) from the first event, with ``frame=None``.
+        of the previous exposure to the end of the current one (spec/network.md (b)); the two
+        window options are for recordings without frames and raise :class:`ConfigError` here.
+        Without frames (event-only cameras), with ``frame=None``: consecutive windows from the
+        first event, each of ``events_per_interval`` events (ties in time stay in one window) or
+        else of ``interval_us`` µs (default 25,000).
         """
+        if interval_us is not None and events_per_interval is not None:
+            raise ConfigError("give interval_us or events_per_interval, not both")
+        if (interval_us is not None and interval_us <= 0) or (events_per_interval is not None and events_per_interval <= 0):
+            raise ConfigError(f"event windows must be positive, got interval_us={interval_us}, "
+                              f"events_per_interval={events_per_interval}")
         if self.frames is not None and len(self.frames) >= 2:
+            if interval_us is not None or events_per_interval is not None:
+                raise ConfigError("the recording has frames, so its detector steps follow them; event windows "
+                                  "(interval_us, events_per_interval) are for recordings without frames",
+                                  self.source)
             ends = self.frames.exposure_end_us
             for k in range(1, len(ends)):
                 t0, t1 = int(ends[k - 1]), int(ends[k])
@@ -254,14 +266,15 @@ class Recording:
             return
         if not len(self.events):
             raise EmptyWindowError("no frames and no events to make detector steps from", self.source)
-        step = int(interval_us or 25_000)
-        t0 = int(self.events["t"][0])
-        last = int(self.events["t"][-1])
-        k = 0
-        while t0 <= last:
-            yield FrameInterval(None, self.events_between(t0, t0 + step), t0, t0 + step, k)
-            t0 += step
-            k += 1
+        t = self.events["t"]
+        if events_per_interval is not None:
+            bounds = np.unique(np.append(t[::int(events_per_interval)], t[-1] + 1))
+        else:
+            step = int(interval_us or 25_000)
+            bounds = np.arange(int(t[0]), int(t[-1]) + step + 1, step)
+            bounds = bounds[: np.searchsorted(bounds, t[-1], side="right") + 1]
+        for k, (t0, t1) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist())):
+            yield FrameInterval(None, self.events_between(t0, t1), t0, t1, k)
 
     def __repr__(self) -> str:
         nf = 0 if self.frames is None else len(self.frames)

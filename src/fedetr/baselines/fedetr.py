@@ -10,8 +10,9 @@
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
   the first frame interval, stored corners re-emitted).
 
-``ablation`` ("events-only" / "frames-only") zeroes one input of the network and ``input_scale``
-resizes its input (see :class:`fedetr.detect.Detector`).
+``ablation`` ("events-only" / "frames-only") zeroes one input of the network, "event-image" puts
+the event-count image in place of the frame, and ``input_scale`` resizes the network input (see
+:class:`fedetr.detect.Detector`).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
                            ablation: str | None = None, threshold: float = 0.95, keep_threshold: float = 0.8,
                            device: str = "cpu", tracker_options: dict | None = None, input_scale: float = 1.0,
+                           interval_us: int | None = None, events_per_interval: int | None = None,
                            progress=None) -> dict[str, Tracks]:
     """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
 
@@ -51,15 +53,17 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     heatmaps gives the same tracks as separate runs at a fraction of the cost.
 
     Args:
-        recording: frames + events (or events only: 25 ms windows, frame = 0).
+        recording: frames + events (or events only: frame = 0, windows as :class:`~fedetr.detect.Detector`).
         pipelines: names from :data:`PIPELINES` (module docstring).
         weights: checkpoint path (the released ``.ckpt`` or ours); None: the shipped weights.
-        ablation: None, ``"events-only"`` or ``"frames-only"``.
+        ablation: None, ``"events-only"``, ``"frames-only"`` or ``"event-image"``.
         threshold: birth score (``fedetr``) / detection threshold (``paper``, ``release``).
         keep_threshold: ``fedetr`` only: lowest score that may continue a track.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
+        interval_us, events_per_interval: recordings without frames: the detector's event window
+            (µs or events; default :data:`~fedetr.detect.EVENTS_PER_PIXEL` per sensor pixel).
         progress: optional callable called once per frame interval.
 
     Returns:
@@ -73,17 +77,17 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     if not 0 < keep_threshold <= threshold < 1:
         raise ConfigError(f"need 0 < keep_threshold <= threshold < 1, got {keep_threshold} and {threshold}")
     model = _model(None if weights is None else str(weights), str(device))
+    detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
+                    events_per_interval=events_per_interval)
     stages = {}
     for p in pipelines:
         opts = dict(tracker_options or {})
         if p == "fedetr":
-            det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid", ablation=ablation,
-                           device=device, input_scale=input_scale)
+            det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid", **detector)
             opts.setdefault("keep_score", keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
-            det = Detector(model, threshold=threshold, nms="block", subpixel=None, ablation=ablation,
-                           device=device, input_scale=input_scale)
+            det = Detector(model, threshold=threshold, nms="block", subpixel=None, **detector)
             if p == "release":
                 opts.setdefault("window_us", first_interval_us(recording))
         stages[p] = (det, Tracker(p, **opts), [])

@@ -7,7 +7,7 @@ import argparse
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
 _METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-events-only", "fedetr-frames-only",
-            "shitomasi-lk", "xfeat", "superpoint")
+            "fedetr-event-image", "shitomasi-lk", "xfeat", "superpoint")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +22,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--input-scale", type=float, help="fedetr methods: resize the network input by this factor "
                                                            "(0.25 to 4; default 1, fedetr-x2: 2); keypoints stay in "
                                                            "sensor pixels, the compute grows with its square")
+    window = parser.add_mutually_exclusive_group()
+    window.add_argument("--window-events", type=int, metavar="N",
+                        help="fedetr methods, recordings without frames: N events per detector step "
+                             "(default: 0.25 per sensor pixel)")
+    window.add_argument("--window-ms", type=float, metavar="MS",
+                        help="fedetr methods, recordings without frames: detector steps of MS milliseconds")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
@@ -49,7 +55,19 @@ def run(args: argparse.Namespace) -> int:
         if method.pipeline is None:
             raise ConfigError(f"--input-scale is for the FE-DeTr methods, not {args.method}")
         options["input_scale"] = args.input_scale
+    window = {"events_per_interval": args.window_events,
+              "interval_us": None if args.window_ms is None else round(1000 * args.window_ms)}
+    if any(v is not None for v in window.values()):
+        flag = "--window-events" if args.window_events is not None else "--window-ms"
+        if method.pipeline is None:
+            raise ConfigError(f"{flag} is for the FE-DeTr methods, not {args.method}")
+        if min(v for v in window.values() if v is not None) <= 0:
+            raise ConfigError(f"{flag} must be positive")
+        options.update(window)
     rec = read_recording(args.input)
+    if rec.frames is not None and len(rec.frames) >= 2 and window != dict.fromkeys(window):
+        raise ConfigError(f"{args.input}: the recording has frames, which set the detector steps; "
+                          "--window-events / --window-ms are for recordings without frames")
     if args.start is not None or args.duration is not None:
         t0 = rec.t_start_us + int(1e6 * (args.start or 0.0))
         t1 = rec.t_end_us + 1 if args.duration is None else t0 + int(1e6 * args.duration)

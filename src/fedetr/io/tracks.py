@@ -54,6 +54,8 @@ def _parse_table(path: Path, n_cols: int, delimiter: str | None, names: str) -> 
         return np.empty((0, n_cols))
     start = first + 1 if any(c.isalpha() for c in lines[first].replace("e", "").replace("E", "")) else first
     body = [(i, ln) for i, ln in enumerate(lines[start:], start + 1) if ln.strip() and not ln.startswith("#")]
+    if not body:  # a header only: no tracks
+        return np.empty((0, n_cols))
     try:
         table = np.array([ln.split(delimiter) for _, ln in body], dtype=np.float64)
     except ValueError:

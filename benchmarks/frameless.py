@@ -1,0 +1,73 @@
+"""FE-DeTr on recordings without frames: frame input and event window, scored with ground truth.
+
+An event-only camera (DVXplorer, Prophesee) gives the network no frame. This drops the frames of
+the synthetic Extreme Corner sequences (their homographies stay, so ground truth still scores the
+tracks) and runs the default ``fedetr`` pipeline with:
+
+* frame input ``zeros`` (the paper's events-only ablation) or ``event image`` (the default:
+  :func:`fedetr.events.event_image` of the window's voxel grid);
+* detector steps of 25 ms (the former default) or of a fixed event count, 0.1 / 0.25 (the
+  default, ``fedetr.detect.EVENTS_PER_PIXEL``) / 0.5 events per sensor pixel.
+
+Cells: ground-truth median error (px) at δt = 100 ms / share within 3 px / tracks longer than
+0.1 s, per condition. The default was chosen on ``--set heldout`` (patterns and seed the
+benchmark does not contain). Usage::
+
+    .venv/bin/python benchmarks/frameless.py --weights ../shared/weights/fedetr_official.ckpt [--set heldout]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
+import torch
+
+from fedetr.baselines.fedetr import track_fedetr_pipelines
+from fedetr.cli import parse_size
+from fedetr.cli.simulate import MIN_SIZE
+from fedetr.simulate.benchmark import load_sequence
+from sweep_postprocessing import gt_cells, sequence_set  # benchmarks/ is on sys.path when run as a script
+
+CONFIGS = [("zeros, 25 ms", "events-only", dict(interval_us=25_000)),
+           ("zeros, 0.25 ev/px", "events-only", dict(events_per_pixel=0.25)),
+           ("event image, 25 ms", None, dict(interval_us=25_000)),
+           ("event image, 0.1 ev/px", None, dict(events_per_pixel=0.1)),
+           ("event image, 0.25 ev/px (default)", None, dict(events_per_pixel=0.25)),
+           ("event image, 0.5 ev/px", None, dict(events_per_pixel=0.5))]
+"""(label, ablation, window) per table row."""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
+    ap.add_argument("--set", choices=("mini", "heldout"), default="heldout", dest="sequences")
+    ap.add_argument("--size", default="160x120", help="WIDTHxHEIGHT of the sequences")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    size = parse_size(args.size, minimum=MIN_SIZE)
+    runs = [(spec.condition, replace(load_sequence(spec), frames=None)) for spec in sequence_set(args.sequences, size)]
+    conditions = list(dict.fromkeys(c for c, _ in runs))
+    print(f"{args.sequences} set without frames, {len(runs)} sequences at {args.size}; cells: GT median px @100 ms / "
+          "within 3 px / tracks > 0.1 s")
+    print("| frame input, window | " + " | ".join(conditions) + " | s |")
+    print("|---|" + "---|" * (len(conditions) + 1))
+    for label, ablation, window in CONFIGS:
+        t0 = time.perf_counter()
+        by_condition: dict[str, tuple[list, list]] = {}
+        for condition, rec in runs:
+            per_pixel = window.get("events_per_pixel")
+            options = (dict(events_per_interval=round(per_pixel * rec.width * rec.height)) if per_pixel
+                       else dict(interval_us=window["interval_us"]))
+            tracks = track_fedetr_pipelines(rec, ("fedetr",), weights=args.weights, ablation=ablation,
+                                            **options)["fedetr"]
+            by_condition.setdefault(condition, ([], []))[0].append(tracks)
+            by_condition[condition][1].append(rec)
+        print(f"| {label} | " + " | ".join(gt_cells(by_condition)) + f" | {time.perf_counter() - t0:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
