@@ -6,14 +6,18 @@ tracks) and runs the default ``fedetr`` pipeline with:
 
 * frame input ``zeros`` (the paper's events-only ablation) or ``event image`` (the default:
   :func:`fedetr.events.event_image` of the window's voxel grid);
-* detector steps of 25 ms (the former default) or of a fixed event count, 0.1 / 0.25 (the
-  default, ``fedetr.detect.EVENTS_PER_PIXEL``) / 0.5 events per sensor pixel.
+* detector steps of 25 ms (the former default) or of a fixed event count, 0.25 / 0.5 (the
+  default, ``fedetr.detect.EVENTS_PER_PIXEL``) / 1 event per sensor pixel (0.1 and 2 were
+  worse still on the held-out set).
 
 Cells: ground-truth median error (px) at δt = 100 ms / share within 3 px / tracks longer than
 0.1 s, per condition. The default was chosen on ``--set heldout`` (patterns and seed the
-benchmark does not contain). Usage::
+benchmark does not contain). ``--recording FILE`` instead counts, on a real recording without
+frames, the keypoints per detector step and the tracks for both frame inputs. Usage::
 
     .venv/bin/python benchmarks/frameless.py --weights ../shared/weights/fedetr_official.ckpt [--set heldout]
+    .venv/bin/python benchmarks/frameless.py --weights ../shared/weights/fedetr_official.ckpt \
+        --recording ../shared/data/dvxplorer_events_only.aedat4
 """
 
 from __future__ import annotations
@@ -28,16 +32,30 @@ import torch
 from fedetr.baselines.fedetr import track_fedetr_pipelines
 from fedetr.cli import parse_size
 from fedetr.cli.simulate import MIN_SIZE
+from fedetr.detect import Detector
+from fedetr.io import read_recording
 from fedetr.simulate.benchmark import load_sequence
 from sweep_postprocessing import gt_cells, sequence_set  # benchmarks/ is on sys.path when run as a script
 
 CONFIGS = [("zeros, 25 ms", "events-only", dict(interval_us=25_000)),
-           ("zeros, 0.25 ev/px", "events-only", dict(events_per_pixel=0.25)),
+           ("zeros, 0.5 ev/px", "events-only", dict(events_per_pixel=0.5)),
            ("event image, 25 ms", None, dict(interval_us=25_000)),
-           ("event image, 0.1 ev/px", None, dict(events_per_pixel=0.1)),
-           ("event image, 0.25 ev/px (default)", None, dict(events_per_pixel=0.25)),
-           ("event image, 0.5 ev/px", None, dict(events_per_pixel=0.5))]
+           ("event image, 0.25 ev/px", None, dict(events_per_pixel=0.25)),
+           ("event image, 0.5 ev/px (default)", None, dict(events_per_pixel=0.5)),
+           ("event image, 1 ev/px", None, dict(events_per_pixel=1.0))]
 """(label, ablation, window) per table row."""
+
+
+def real_recording(path: str, weights: str | None) -> None:
+    """Keypoints per detector step (threshold 0.8, as the default pipeline keeps) and tracks, per frame input."""
+    rec = read_recording(path)
+    for label, ablation in (("zeros", "events-only"), ("event image (default)", None)):
+        detector = Detector(weights, threshold=0.8, ablation=ablation)
+        counts = [sum(len(k) for k in detector.keypoints(hm)) for hm in detector.heatmaps(rec)]
+        tracks = track_fedetr_pipelines(rec, ("fedetr",), weights=weights, ablation=ablation)["fedetr"]
+        _, life = tracks.lifetimes_us()
+        print(f"{label}: windows of {detector.event_windows(rec)['events_per_interval']} events; keypoints per "
+              f"window {counts}; {tracks.n_tracks} tracks, mean life {life.mean() / 1e3 if len(life) else 0:.0f} ms")
 
 
 def main() -> None:
@@ -46,8 +64,12 @@ def main() -> None:
     ap.add_argument("--set", choices=("mini", "heldout"), default="heldout", dest="sequences")
     ap.add_argument("--size", default="160x120", help="WIDTHxHEIGHT of the sequences")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--recording", help="a real recording without frames (see the module docstring)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.recording:
+        real_recording(args.recording, args.weights)
+        return
     size = parse_size(args.size, minimum=MIN_SIZE)
     runs = [(spec.condition, replace(load_sequence(spec), frames=None)) for spec in sequence_set(args.sequences, size)]
     conditions = list(dict.fromkeys(c for c, _ in runs))

@@ -47,10 +47,9 @@ from fedetr.recording import FrameInterval, Recording
 NMS_MODES = ("local", "block")
 SUBPIXEL_MODES = ("centroid", "parabola")
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
-EVENTS_PER_PIXEL = 0.25
-"""Default event window of recordings without frames, in events per sensor pixel: the synthetic
-Extreme Corner sequences, whose frames set the window, have 0.07 to 0.9 events per pixel per
-interval (median about 0.3) outside Blur."""
+EVENTS_PER_PIXEL = 0.5
+"""Default event window of recordings without frames, in events per sensor pixel: the best of
+0.1 / 0.25 / 0.5 / 1 / 2 on synthetic sequences without frames (``benchmarks/frameless.py``)."""
 
 
 @dataclass
@@ -267,9 +266,9 @@ class Detector:
         """``Recording.intervals`` options for ``recording``: none when it has frames, else the
         detector's window, by default :data:`EVENTS_PER_PIXEL` events per sensor pixel.
 
-        A window of fixed event count keeps the voxel grid as dense as the network was trained on
-        whatever the event rate (a fixed 25 ms of a DVXplorer's 0.2 Mev/s at 320x240 is 0.06
-        events per pixel: the released network then detects nothing), and shortens with fast motion.
+        A window of fixed event count keeps the network's input equally dense whatever the event
+        rate (a fixed 25 ms of a DVXplorer's 0.2 Mev/s at 320x240 is 0.06 events per pixel), and
+        shortens with fast motion.
         """
         has_frames = recording.frames is not None and len(recording.frames) >= 2
         if not has_frames and self.interval_us is None and self.events_per_interval is None:

@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",
                         help="fedetr methods, recordings without frames: N events per detector step "
-                             "(default: 0.25 per sensor pixel)")
+                             "(default: 0.5 per sensor pixel)")
     window.add_argument("--window-ms", type=float, metavar="MS",
                         help="fedetr methods, recordings without frames: detector steps of MS milliseconds")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
