@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 
 import cv2
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import make_recording
+from test_io_errors import _raises as _raises_named
 from fedetr.cli import main
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
 from fedetr.io import detect_format, read_recording, write_recording
@@ -59,13 +61,7 @@ def _eds(folder, n_frames=3, size=(40, 30), cols=None, times=None):
     return folder
 
 
-def _raises(cls, path, *args, reader=read_dsec, **kwargs):
-    with pytest.raises(cls) as info:
-        reader(path, *args, **kwargs)
-    msg = str(info.value)
-    assert str(path) in msg, msg
-    assert "\n" not in msg, msg
-    return msg
+_raises = functools.partial(_raises_named, reader=read_dsec)
 
 
 # ----------------------------------------------------------------------------- events

@@ -14,9 +14,10 @@ from fedetr.io import read_recording, write_recording
 needs_shared = pytest.mark.skipif(not DVXPLORER_AEDAT4.exists(), reason="../shared data not available")
 
 
-def _raises(cls, path, *args, **kwargs):
+def _raises(cls, path, *args, reader=read_recording, **kwargs):
+    """The message of the ``cls`` error ``reader(path, ...)`` raises: one line naming the file."""
     with pytest.raises(cls) as info:
-        read_recording(path, *args, **kwargs)
+        reader(path, *args, **kwargs)
     msg = str(info.value)
     assert str(path) in msg, msg
     assert "\n" not in msg, msg

@@ -31,7 +31,7 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io.ec import _read_lines, events_extent, load_frames
-from fedetr.io.hdf5 import _range
+from fedetr.io.hdf5 import _range, read_hdf5_file
 from fedetr.recording import Frames, Recording, make_events
 
 import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
@@ -135,19 +135,6 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us) -> tuple[np.nda
     return make_events(t.astype(np.int64) + offset, x, y, p), offset, size
 
 
-def _open_events(path: Path, t_start_us, t_end_us):
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise CorruptFileError(f"cannot open as HDF5 (truncated or corrupt?): {exc}", path) from None
-    try:
-        with f:
-            return _read_events(f, path, t_start_us, t_end_us)
-    except (OSError, KeyError, ValueError, TypeError) as exc:
-        hint = "; it needs an HDF5 compression filter that hdf5plugin does not provide" if "filter" in str(exc) else ""
-        raise CorruptFileError(f"unreadable DSEC HDF5 content ({type(exc).__name__}: {exc}){hint}", path) from None
-
-
 def _read_eds_frames(folder: Path, t_start_us, t_end_us) -> Frames | None:
     """Frames of an EDS folder whose timestamp lies in ``[t_start_us, t_end_us)``.
 
@@ -199,7 +186,8 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     events_path = path / "events.h5" if folder else path
     if folder and not events_path.is_file():
         raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
-    events, offset, attr_size = _open_events(events_path, t_start_us, t_end_us)
+    events, offset, attr_size = read_hdf5_file(events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us),
+                                               "DSEC")
     frames = None if folder is None else _read_eds_frames(folder, t_start_us, t_end_us)
     if sensor_size is not None:
         size, size_from = sensor_size, "argument"

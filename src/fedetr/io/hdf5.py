@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -120,18 +121,25 @@ def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     ``metadata["source"]`` is set to ``path`` (so errors name the file); a different stored
     ``source`` is kept as ``metadata["original_source"]``.
     """
+    path = Path(path)
+    return read_hdf5_file(path, lambda f: _read_open(f, path, t_start_us, t_end_us), "fedetr")
+
+
+def read_hdf5_file(path: Path, read: Callable, kind: str):
+    """``read(file)`` on ``path`` opened with h5py; h5py and content errors become one
+    :class:`CorruptFileError` naming the file and ``kind`` (e.g. "fedetr", "DSEC")."""
     import h5py
 
-    path = Path(path)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise CorruptFileError(f"cannot open as HDF5 (truncated or corrupt?): {exc}", path) from None
     try:
         with f:
-            return _read_open(f, path, t_start_us, t_end_us)
-    except (OSError, KeyError, ValueError, TypeError, json.JSONDecodeError) as exc:
-        raise CorruptFileError(f"unreadable fedetr HDF5 content ({type(exc).__name__}: {exc})", path) from None
+            return read(f)
+    except (OSError, KeyError, ValueError, TypeError) as exc:  # json.JSONDecodeError is a ValueError
+        hint = "; it needs an HDF5 compression filter that is not installed" if "filter" in str(exc) else ""
+        raise CorruptFileError(f"unreadable {kind} HDF5 content ({type(exc).__name__}: {exc}){hint}", path) from None
 
 
 def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
