@@ -68,3 +68,48 @@ def test_evt3_and_dat_round_trip_with_absolute_time(tmp_path):
 ])
 def test_sensor_size_from_header(header, size):
     assert sensor_size_from_header(header) == size
+
+
+_CD_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+
+
+def _metavision_hdf5(path, rows, **attrs):
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        f.create_dataset("CD/events", data=rows, chunks=True, compression="gzip")
+        f.create_dataset("CD/indexes", data=np.zeros(1, [("id", "<u8"), ("ts", "<i8")]))
+        f.attrs.update(attrs)
+    return path
+
+
+def test_metavision_hdf5(tmp_path):
+    rows = np.zeros(500, _CD_DTYPE)
+    rng = np.random.default_rng(0)
+    rows["x"], rows["y"] = rng.integers(0, 640, 500), rng.integers(0, 480, 500)
+    rows["p"], rows["t"] = rng.integers(0, 2, 500), 5_000_000 + np.arange(500) * 10
+    path = _metavision_hdf5(tmp_path / "rec.hdf5", rows, geometry="640x480", plugin_name="hal_plugin_gen31_fx3")
+    rec = read_recording(path, t_start_us=5_001_000)
+    assert rec.sensor_size == (640, 480) and rec.metadata["format"] == "prophesee-hdf5"
+    assert rec.metadata["camera"] == "hal_plugin_gen31_fx3" and rec.metadata["sensor_size_from"] == "attributes"
+    np.testing.assert_array_equal(rec.events["t"], rows["t"][100:])
+    np.testing.assert_array_equal(rec.events["p"], np.where(rows["p"][100:] > 0, 1, -1))
+    bare = read_recording(_metavision_hdf5(tmp_path / "bare.h5", rows[:3]))
+    assert bare.sensor_size == (int(rows["x"][:3].max()) + 1, int(rows["y"][:3].max()) + 1)
+    assert bare.metadata["sensor_size_from"] == "events"
+
+
+def test_metavision_hdf5_errors(tmp_path):
+    import h5py
+
+    from fedetr.errors import CorruptFileError, FedetrError
+
+    ecf = tmp_path / "ecf.hdf5"
+    with h5py.File(ecf, "w") as f:  # ECF-compressed, as Metavision writes it (no codec here)
+        f.create_dataset("CD/events", shape=(10,), dtype=_CD_DTYPE, chunks=(10,), compression=0x8ECF,
+                         allow_unknown_filter=True)
+    with pytest.raises(FedetrError, match="ecf.hdf5: .*hdf5_ecf plugin is not installed"):
+        read_recording(ecf)
+    bad = _metavision_hdf5(tmp_path / "bad.hdf5", np.zeros(3, [("x", "<u2"), ("t", "<i8")]))
+    with pytest.raises(CorruptFileError, match="bad.hdf5: /CD/events lacks the field"):
+        read_recording(bad)

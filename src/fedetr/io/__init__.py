@@ -10,11 +10,14 @@ EC dataset folder  a folder with events.txt   (text; every line parsed)         
 EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
+Metavision HDF5    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (a ``/CD/events`` table) no
 =================  =========================  ====================================  ==========
 
 An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
 ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
-``events.txt``. Prophesee files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
+``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
+:func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones need Prophesee's plugin).
+Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 """
 
@@ -86,8 +89,9 @@ def detect_format(path: str | Path) -> str:
             f"{MAGIC[fmt][0]!r}{hint}", path)
     if fmt == "hdf5":
         from fedetr.io.dsec import is_dsec
+        from fedetr.io.prophesee import is_prophesee_hdf5
 
-        return "dsec" if is_dsec(path) else fmt
+        return "dsec" if is_dsec(path) else "prophesee-hdf5" if is_prophesee_hdf5(path) else fmt
     return fmt
 
 
@@ -121,6 +125,8 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None,
         from fedetr.io.aedat4 import read_aedat4 as reader
     elif fmt == "ec":
         from fedetr.io.ec import read_ec as reader
+    elif fmt == "prophesee-hdf5":
+        from fedetr.io.prophesee import read_prophesee_hdf5 as reader
     else:
         from fedetr.io.prophesee import read_prophesee as reader
     rec = reader(path)

@@ -117,3 +117,58 @@ def read_prophesee(path: str | Path) -> Recording:
     meta = {"source": str(path), "format": f"prophesee-{version}", "camera": header.get("plugin_name")
             or header.get("camera_integrator_name"), "header": header}
     return Recording(events=events, sensor_size=(int(dims[0]), int(dims[1])), metadata=meta)
+
+
+ECF_FILTER_ID = 0x8ECF
+"""HDF5 filter id of Prophesee's ECF codec (the ``hdf5_ecf`` plugin, not on PyPI)."""
+
+
+def is_prophesee_hdf5(path: str | Path) -> bool:
+    """Whether ``path`` is a Metavision HDF5 event file (a ``/CD/events`` table)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return isinstance(f.get("CD/events"), h5py.Dataset)
+    except OSError:
+        return False
+
+
+def read_prophesee_hdf5(path: str | Path) -> Recording:
+    """Read a Metavision HDF5 event file: the ``/CD/events`` table (x, y, p 0/1, t µs).
+
+    Metavision compresses it with its ECF codec: h5py reads it only with Prophesee's ``hdf5_ecf``
+    plugin on ``HDF5_PLUGIN_PATH``; without it the error says so. The sensor size comes from the
+    root attributes (``geometry`` ``WxH``, ``width``/``height`` or the camera generation, as in RAW
+    headers), else from the events' extent (``metadata["sensor_size_from"]``).
+    """
+    from fedetr.io.ec import events_extent
+    from fedetr.io.hdf5 import read_hdf5_file
+
+    path = Path(path)
+
+    def read(f):
+        table = f["CD/events"]
+        missing = [k for k in ("x", "y", "p", "t") if k not in (table.dtype.names or ())]
+        if missing:
+            raise CorruptFileError(f"/CD/events lacks the field(s) {', '.join(missing)}", path)
+        filters = table.id.get_create_plist()
+        if any(filters.get_filter(i)[0] == ECF_FILTER_ID for i in range(filters.get_nfilters())):
+            if not filters.all_filters_avail():
+                raise FedetrError("this Metavision HDF5 file is ECF-compressed and Prophesee's hdf5_ecf plugin is "
+                                  "not installed: install it and set HDF5_PLUGIN_PATH, or convert the file to "
+                                  "RAW/DAT with Metavision", path)
+        rows = table[()]
+        attrs = {k.lower(): (v.decode() if isinstance(v, bytes) else str(v)) for k, v in f.attrs.items()}
+        return rows, attrs
+
+    rows, attrs = read_hdf5_file(path, read, "Metavision")
+    events = np.empty(len(rows), dtype=EVENT_DTYPE)
+    events["t"], events["x"], events["y"] = rows["t"], rows["x"], rows["y"]
+    events["p"] = np.where(rows["p"] > 0, 1, -1)
+    size = sensor_size_from_header(attrs)
+    if size is None and not len(events):
+        raise CorruptFileError("no events and no sensor size in the attributes", path)
+    meta = {"source": str(path), "format": "prophesee-hdf5", "camera": attrs.get("plugin_name")
+            or attrs.get("camera_integrator_name"), "sensor_size_from": "attributes" if size else "events"}
+    return Recording(events=events, sensor_size=size or events_extent(events), metadata=meta)
