@@ -11,8 +11,8 @@ _METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-eve
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="recording: .aedat4, .h5/.hdf5 (fedetr, DSEC/EDS or Metavision), .raw/.dat (Prophesee), "
-                        "or an EC or EDS dataset folder")
+    parser.add_argument("input", help="recording: .aedat4, .h5/.hdf5 (fedetr, DSEC/EDS or Metavision), "
+                        ".raw/.dat (Prophesee), or an EC or EDS dataset folder")
     parser.add_argument("-o", "--output", required=True, help="track file; format by extension (.csv, .txt, .h5)")
     parser.add_argument("--method", choices=_METHODS, default="fedetr", help="tracking method (default: fedetr)")
     parser.add_argument("--weights", help="fedetr methods: FE-DeTr checkpoint (the released .ckpt or ours) or a graph from "
