@@ -3,8 +3,9 @@
 A :class:`~fedetr.recording.Recording` is consumed one :class:`~fedetr.recording.FrameInterval` at a
 time (``Recording.intervals()``; without frames, windows of a fixed event count by default, see
 :meth:`Detector.event_windows`): the frame (grey / ``frame_scale``; for recordings without frames
-the window's event-count image, :func:`~fedetr.events.event_image`) and the voxel grid of the interval's events (``fedetr.events.voxel_grid`` with the model's
-convention) go through the recurrent network, which returns N heatmaps per interval. Heatmap k is
+the window's event-count image, :func:`~fedetr.events.event_image`) and the voxel grid of the
+interval's events (``fedetr.events.voxel_grid`` with the model's convention) go through the
+recurrent network, which returns N heatmaps per interval. Heatmap k is
 stamped ``t_end - (N - 1 - k) * Δ / N`` (µs, rounded), Δ the interval length, as the release's
 evaluation does (spec/network.md (b)); heatmap N - 1 is the frame instant.
 
