@@ -43,7 +43,7 @@ from fedetr.errors import FedetrError
 from fedetr.events import event_image, voxel_grid
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
-from fedetr.recording import FrameInterval, Recording
+from fedetr.recording import FrameInterval, Recording, check_event_window
 
 NMS_MODES = ("local", "block")
 SUBPIXEL_MODES = ("centroid", "parabola")
@@ -219,11 +219,7 @@ class Detector:
             raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
         if not 0.0 < threshold < 1.0:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
-        if interval_us is not None and events_per_interval is not None:
-            raise FedetrError("give interval_us or events_per_interval, not both")
-        if any(v is not None and v <= 0 for v in (interval_us, events_per_interval)):
-            raise FedetrError(f"event windows must be positive, got interval_us={interval_us}, "
-                              f"events_per_interval={events_per_interval}")
+        check_event_window(interval_us, events_per_interval)
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
         self.device = torch.device(device)
@@ -271,8 +267,7 @@ class Detector:
         rate (a fixed 25 ms of a DVXplorer's 0.2 Mev/s at 320x240 is 0.06 events per pixel), and
         shortens with fast motion.
         """
-        has_frames = recording.frames is not None and len(recording.frames) >= 2
-        if not has_frames and self.interval_us is None and self.events_per_interval is None:
+        if not recording.steps_follow_frames and self.interval_us is None and self.events_per_interval is None:
             return {"events_per_interval": max(1, round(EVENTS_PER_PIXEL * recording.width * recording.height))}
         return {"interval_us": self.interval_us, "events_per_interval": self.events_per_interval}
 
@@ -281,7 +276,7 @@ class Detector:
         self.model.reset_state()
         n = self.model.config.num_heatmaps
         intervals = recording.intervals(**self.event_windows(recording))
-        total = len(recording.frames) - 1 if recording.frames is not None and len(recording.frames) >= 2 else None
+        total = len(recording.frames) - 1 if recording.steps_follow_frames else None
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
             frame, voxel = self._inputs(interval, recording.height, recording.width)
             with torch.inference_mode():

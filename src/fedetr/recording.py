@@ -38,6 +38,15 @@ def make_events(t, x, y, p) -> np.ndarray:
     return events
 
 
+def check_event_window(interval_us: int | None, events_per_interval: int | None) -> None:
+    """Raise :class:`ConfigError` unless at most one of the two event-window options is given, positive."""
+    if interval_us is not None and events_per_interval is not None:
+        raise ConfigError("give interval_us or events_per_interval, not both")
+    if any(v is not None and v <= 0 for v in (interval_us, events_per_interval)):
+        raise ConfigError(f"event windows must be positive, got interval_us={interval_us}, "
+                          f"events_per_interval={events_per_interval}")
+
+
 @dataclass
 class Frames:
     """Intensity frames with their exposure windows.
@@ -238,6 +247,11 @@ class Recording:
         return replace(self, events=self.events_between(t_start_us, t_end_us), frames=frames, imu=imu,
                        homographies=hom, metadata=dict(self.metadata))
 
+    @property
+    def steps_follow_frames(self) -> bool:
+        """Whether detector steps follow the frames (two or more) rather than event windows."""
+        return self.frames is not None and len(self.frames) >= 2
+
     def intervals(self, interval_us: int | None = None,
                   events_per_interval: int | None = None) -> Iterator[FrameInterval]:
         """Iterate over detector steps.
@@ -249,12 +263,8 @@ class Recording:
         first event, each of ``events_per_interval`` events (ties in time stay in one window) or
         else of ``interval_us`` µs (default 25,000).
         """
-        if interval_us is not None and events_per_interval is not None:
-            raise ConfigError("give interval_us or events_per_interval, not both")
-        if (interval_us is not None and interval_us <= 0) or (events_per_interval is not None and events_per_interval <= 0):
-            raise ConfigError(f"event windows must be positive, got interval_us={interval_us}, "
-                              f"events_per_interval={events_per_interval}")
-        if self.frames is not None and len(self.frames) >= 2:
+        check_event_window(interval_us, events_per_interval)
+        if self.steps_follow_frames:
             if interval_us is not None or events_per_interval is not None:
                 raise ConfigError("the recording has frames, so its detector steps follow them; event windows "
                                   "(interval_us, events_per_interval) are for recordings without frames",

@@ -235,7 +235,7 @@ def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_u
     from tqdm import tqdm
 
     indices = {name: _TrackIndex(t) for name, t in tracks.items()}
-    n = max(len(recording.frames) - 1, 0) if recording.frames is not None and len(recording.frames) >= 2 else None
+    n = len(recording.frames) - 1 if recording.steps_follow_frames else None
     steps = tqdm(recording.intervals(), total=n, desc=f"video {label}".strip(), unit="frame",
                  disable=not progress, leave=False)
     for step in steps:

@@ -36,9 +36,9 @@ def _model(weights: str | None, device: str):
 
 def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
     """The first frame interval (µs): the release's ``time_tolerance``; ``default_us`` without frames."""
-    fr = recording.frames
-    if fr is not None and len(fr) >= 2:
-        return int(fr.exposure_end_us[1] - fr.exposure_end_us[0])
+    if recording.steps_follow_frames:
+        ends = recording.frames.exposure_end_us
+        return int(ends[1] - ends[0])
     return int(default_us)
 
 

@@ -57,17 +57,12 @@ def run(args: argparse.Namespace) -> int:
         options["input_scale"] = args.input_scale
     window = {"events_per_interval": args.window_events,
               "interval_us": None if args.window_ms is None else round(1000 * args.window_ms)}
-    if any(v is not None for v in window.values()):
-        flag = "--window-events" if args.window_events is not None else "--window-ms"
+    if any(v is not None for v in window.values()):  # checked by Recording.intervals
         if method.pipeline is None:
+            flag = "--window-events" if args.window_events is not None else "--window-ms"
             raise ConfigError(f"{flag} is for the FE-DeTr methods, not {args.method}")
-        if min(v for v in window.values() if v is not None) <= 0:
-            raise ConfigError(f"{flag} must be positive")
         options.update(window)
     rec = read_recording(args.input)
-    if rec.frames is not None and len(rec.frames) >= 2 and window != dict.fromkeys(window):
-        raise ConfigError(f"{args.input}: the recording has frames, which set the detector steps; "
-                          "--window-events / --window-ms are for recordings without frames")
     if args.start is not None or args.duration is not None:
         t0 = rec.t_start_us + int(1e6 * (args.start or 0.0))
         t1 = rec.t_end_us + 1 if args.duration is None else t0 + int(1e6 * args.duration)
