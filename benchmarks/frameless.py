@@ -7,7 +7,7 @@ tracks) and runs the default ``fedetr`` pipeline with:
 * frame input ``zeros`` (the paper's events-only ablation) or ``event image`` (the default:
   :func:`fedetr.events.event_image` of the window's voxel grid);
 * detector steps of 25 ms (the former default) or of a fixed event count, 0.25 / 0.5 (the
-  default, ``fedetr.detect.EVENTS_PER_PIXEL``) / 1 event per sensor pixel (0.1 and 2 were
+  default, ``fedetr.recording.EVENTS_PER_PIXEL``) / 1 event per sensor pixel (0.1 and 2 were
   worse still on the held-out set).
 
 Cells: ground-truth median error (px) at δt = 100 ms / share within 3 px / tracks longer than

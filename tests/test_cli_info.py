@@ -31,6 +31,7 @@ def test_json_of_synthetic_recording(tmp_path, capsys):
     assert info["exposure_us"] == {"min": 2000, "median": 2000.0, "max": 3000}
     assert info["event_rate_hz"] == pytest.approx(4000 / ((rec.events["t"][-1] - rec.events["t"][0]) / 1e6))
     assert info["source"] == str(path) and info["format"] is None
+    assert info["detector_window_events"] is None  # frames set the detector steps
 
 
 @pytest.mark.skipif(not DVXPLORER_AEDAT4.exists(), reason="../shared data not available")
@@ -38,10 +39,12 @@ def test_real_file_table_and_json(capsys):
     info = _json(capsys, DVXPLORER_AEDAT4)
     assert info["sensor_size"] == [320, 240] and info["events"] == 111_954
     assert info["frames"] == 0 and info["imu"] > 0 and info["frame_rate_hz"] is None
+    assert info["detector_window_events"] == 38_400  # 0.5 events per pixel
     assert info["t_end_us"] - info["t_start_us"] == pytest.approx(589_917, abs=1000)
     assert main(["info", str(DVXPLORER_AEDAT4)]) == 0
     out = capsys.readouterr().out
     assert "320 x 240" in out and "111,954" in out and "IMU samples" in out
+    assert "detector step  38,400 events" in out and "about 202 ms" in out
 
 
 def test_empty_recording(tmp_path, capsys):

@@ -48,9 +48,6 @@ from fedetr.recording import FrameInterval, Recording, check_event_window
 NMS_MODES = ("local", "block")
 SUBPIXEL_MODES = ("centroid", "parabola")
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
-EVENTS_PER_PIXEL = 0.5
-"""Default event window of recordings without frames, in events per sensor pixel: the best of
-0.1 / 0.25 / 0.5 / 1 / 2 on synthetic sequences without frames (``benchmarks/frameless.py``)."""
 
 
 @dataclass
@@ -197,8 +194,8 @@ class Detector:
         device: torch device the network runs on.
         interval_us: recordings without frames: detector steps of this many µs.
         events_per_interval: recordings without frames: detector steps of this many events.
-            Neither given: :data:`EVENTS_PER_PIXEL` events per sensor pixel (see
-            :meth:`event_windows`); both given is an error, as is either for a recording with frames.
+            Neither given: :meth:`Recording.default_event_window
+            <fedetr.recording.Recording.default_event_window>` (see :meth:`event_windows`); both given is an error, as is either for a recording with frames.
         input_scale: resize factor of the network input (module docstring); keypoints are returned
             in sensor pixels either way, ``nms_size`` counts network pixels.
     """
@@ -261,14 +258,14 @@ class Detector:
 
     def event_windows(self, recording: Recording) -> dict:
         """``Recording.intervals`` options for ``recording``: none when it has frames, else the
-        detector's window, by default :data:`EVENTS_PER_PIXEL` events per sensor pixel.
+        detector's window, by default :meth:`~fedetr.recording.Recording.default_event_window`.
 
         A window of fixed event count keeps the network's input equally dense whatever the event
         rate (a fixed 25 ms of a DVXplorer's 0.2 Mev/s at 320x240 is 0.06 events per pixel), and
         shortens with fast motion.
         """
         if not recording.steps_follow_frames and self.interval_us is None and self.events_per_interval is None:
-            return {"events_per_interval": max(1, round(EVENTS_PER_PIXEL * recording.width * recording.height))}
+            return {"events_per_interval": recording.default_event_window()}
         return {"interval_us": self.interval_us, "events_per_interval": self.events_per_interval}
 
     def heatmaps(self, recording: Recording, progress: bool = False) -> Iterator[Heatmaps]:

@@ -38,6 +38,11 @@ def make_events(t, x, y, p) -> np.ndarray:
     return events
 
 
+EVENTS_PER_PIXEL = 0.5
+"""Default detector window of recordings without frames, in events per sensor pixel: the best of
+0.1 / 0.25 / 0.5 / 1 / 2 on synthetic sequences without frames (``benchmarks/frameless.py``)."""
+
+
 def check_event_window(interval_us: int | None, events_per_interval: int | None) -> None:
     """Raise :class:`ConfigError` unless at most one of the two event-window options is given, positive."""
     if interval_us is not None and events_per_interval is not None:
@@ -246,6 +251,10 @@ class Recording:
         hom = None if self.homographies is None else self.homographies.slice(t_start_us, t_end_us)
         return replace(self, events=self.events_between(t_start_us, t_end_us), frames=frames, imu=imu,
                        homographies=hom, metadata=dict(self.metadata))
+
+    def default_event_window(self) -> int:
+        """Events per detector step of a recording without frames: :data:`EVENTS_PER_PIXEL` per sensor pixel."""
+        return max(1, round(EVENTS_PER_PIXEL * self.width * self.height))
 
     @property
     def steps_follow_frames(self) -> bool:

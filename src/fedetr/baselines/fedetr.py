@@ -63,7 +63,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         interval_us, events_per_interval: recordings without frames: the detector's event window
-            (µs or events; default :data:`~fedetr.detect.EVENTS_PER_PIXEL` per sensor pixel).
+            (µs or events; default :data:`~fedetr.recording.EVENTS_PER_PIXEL` per sensor pixel).
         progress: optional callable called once per frame interval.
 
     Returns:

@@ -22,7 +22,9 @@ def describe(rec) -> dict:
     ``frames``, ``imu``, ``homographies`` (samples), ``t_start_us``, ``t_end_us``, ``duration_s``,
     ``event_rate_hz`` (events per second over the event span), ``positive_events``,
     ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
-    ``camera``. Time fields are None for an empty recording; frame fields are None without frames.
+    ``camera``, and ``detector_window_events`` (the FE-DeTr detector's default step of a recording
+    without frames; None with frames). Time fields are None for an empty recording; frame fields
+    are None without frames.
     """
     import numpy as np
 
@@ -50,6 +52,7 @@ def describe(rec) -> dict:
         "positive_events": int(np.count_nonzero(rec.events["p"] > 0)),
         "frame_rate_hz": None,
         "exposure_us": None,
+        "detector_window_events": None if rec.steps_follow_frames else rec.default_event_window(),
     }
     if n_ev >= 2:
         span = int(rec.events["t"][-1] - rec.events["t"][0])
@@ -90,6 +93,10 @@ def _table(info: dict) -> str:
         rows.append(("frame rate", "-" if info["frame_rate_hz"] is None else f"{info['frame_rate_hz']:.3f} Hz"))
         e = info["exposure_us"]
         rows.append(("exposure", f"min {e['min']} / median {e['median']:g} / max {e['max']} µs"))
+    if info["detector_window_events"] is not None:
+        n, rate = info["detector_window_events"], info["event_rate_hz"]
+        span = f", about {1e3 * n / rate:.0f} ms at this event rate" if rate else ""
+        rows.append(("detector step", f"{n:,} events (no frames; fedetr track --window-events / --window-ms){span}"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
