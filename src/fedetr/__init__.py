@@ -11,14 +11,13 @@ import sys
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
-
 def _keep_freed_memory() -> None:
     """Keep freed heap memory for reuse instead of handing it back to the OS (glibc only).
 
     glibc serves blocks above its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh
     mmaps and trims the heap top when more than 128 KiB is free, so every large tensor of every
-    network step is page-faulted in again: on the 2-core VM that cost 18 % of a 346x260 step
-    (1312 vs 1080 ms). Here the threshold is fixed at its 32 MiB maximum and trimming is off, so
+    network step is page-faulted in again: on the 2-core VM a 346x260 step took 1191 ms instead
+    of 1040 ms (``benchmarks/bench_network.py``). Here the threshold is fixed at its 32 MiB maximum and trimming is off, so
     a long run's resident memory stays at its peak. ``FEDETR_MALLOC_TUNING=0`` leaves glibc as is.
     """
     if os.environ.get("FEDETR_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
