@@ -18,7 +18,7 @@ def describe(rec) -> dict:
     """Summary of a :class:`~fedetr.recording.Recording` as a JSON-ready dict.
 
     Keys: ``source``, ``format``, ``sensor_size`` ([width, height]), ``sensor_size_from`` (where the
-    DSEC/EDS reader took the size from: ``frames``, ``events`` ...; else None), ``events``,
+    DSEC/EDS or Metavision reader took the size from: ``frames``, ``events`` ...; else None), ``events``,
     ``frames``, ``imu``, ``homographies`` (samples), ``t_start_us``, ``t_end_us``, ``duration_s``,
     ``event_rate_hz`` (events per second over the event span), ``positive_events``,
     ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
