@@ -186,8 +186,8 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     events_path = path / "events.h5" if folder else path
     if folder and not events_path.is_file():
         raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
-    events, offset, attr_size = read_hdf5_file(events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us),
-                                               "DSEC")
+    events, offset, attr_size = read_hdf5_file(
+        events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us), "DSEC")
     frames = None if folder is None else _read_eds_frames(folder, t_start_us, t_end_us)
     if sensor_size is not None:
         size, size_from = sensor_size, "argument"
