@@ -28,6 +28,17 @@ def test_default_is_the_release_schedule():
     assert cfg.data.max_flow_px == 0.4  # the release's 1 px at ~640 px wide, resized to 240
 
 
+def test_pretraining_epochs_come_first_and_shift_the_stages():
+    cfg = load_config("default", overrides={"pretrain": {"epochs": 2, "lr": 1e-3, "corners": {"sigma_px": 1.5}}})
+    assert cfg.total_epochs == 33 and cfg.pretrain.corners.sigma_px == 1.5
+    assert [cfg.in_pretrain(e) for e in (0, 1, 2)] == [True, True, False]
+    assert [cfg.lr(e) for e in (0, 1)] == [1e-3, 1e-3] and cfg.alpha(0) == 0.0
+    # stage (a)'s milestones count from its own first epoch (epoch 2 here)
+    assert [cfg.alpha(e) for e in (2, 7, 8, 14, 20, 31)] == [0.25, 0.25, 0.5, 1.0, 2.0, 2.0]
+    assert not cfg.in_stage_b(31) and cfg.in_stage_b(32)
+    assert load_config("default").pretrain.epochs == 0  # the paper's schedule has none
+
+
 def test_documented_experiment_config_loads():
     """docs/experiments/cpu_128x96.yaml, the longer CPU run of docs/MODEL_CARD.md."""
     cfg = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_128x96.yaml")

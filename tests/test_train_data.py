@@ -4,6 +4,7 @@ import dataclasses
 
 import torch
 
+from fedetr.simulate.corners import CornerParams
 from fedetr.train.config import load_config
 from fedetr.train.data import StreamLoader
 
@@ -32,6 +33,15 @@ def test_batch_layout():
     assert 0 <= b["frame"].min() and b["frame"].max() <= 1
     assert batches[0]["first"][:, 0].all()  # every stream starts a video
     assert not torch.equal(b["voxel"][0], b["voxel"][1])  # slots are different streams
+
+
+def test_corner_targets_only_when_asked():
+    data = _data(batch_size=2, batches_per_epoch=1)
+    plain, = _epoch(data)
+    with_targets, = _epoch(data, corners=CornerParams())
+    assert "target" not in plain
+    assert with_targets["target"].shape == (2, 2, 10, 32, 48) and with_targets["target"].dtype == torch.float32
+    assert _same(plain, {k: with_targets[k] for k in plain})  # the rest of the batch is unchanged
 
 
 def test_same_seed_same_bytes_other_seed_or_epoch_differs():

@@ -49,6 +49,20 @@ def test_loss_decreases_on_a_fixed_batch(tmp_path, one_thread):
     assert losses[-1] < losses[0] - 1e-3
 
 
+def test_corner_pretraining_learns_on_a_fixed_batch(tmp_path, one_thread):
+    cfg = load_config("tiny", overrides={"pretrain": {"epochs": 1}, "stage_a": {"epochs": 0}, "stage_b": {"epochs": 0},
+                                         "trainer": {"checkpoint_every_n_steps": 100}})
+    batch = next(iter(StreamLoader(cfg.data, seed=0, epoch=0, raw_frames=10, corners=cfg.pretrain.corners)))
+    assert batch["target"].shape == (1, 2, 10, 32, 48) and batch["target"].max() == 1.0
+    L.seed_everything(0, verbose=False)
+    trainer = build_trainer(cfg, tmp_path)
+    trainer.fit(FedetrTrainModule(cfg), train_dataloaders=DataLoader([batch] * 6, batch_size=None))
+    rows = list(csv.DictReader(open(next(tmp_path.glob("logs/version_*/metrics.csv")))))
+    corners = [float(r["loss_corners"]) for r in rows if r.get("loss_corners")]
+    assert len(corners) == 6 and all(math.isfinite(v) for v in corners)
+    assert corners[-1] < corners[0] - 1e-2
+
+
 class _Crash(L.Callback):
     """Simulates a kill: fails after the given step, past the last checkpoint."""
 

@@ -14,6 +14,9 @@ The release trains on videos made of one still image moved by a random planar tr
 * its ``homographies`` are the exact reference-to-image homographies at the ``num_heatmaps``
   instants ``t_end - (N - 1 - k) * (t_end - t_start) / N``, k = 0..N-1.
 
+With ``corners`` set, each window also gets ``targets``: ``[N, H, W]`` ground-truth corner heatmaps
+at the same instants (:mod:`fedetr.simulate.corners`), for fedetr's supervised pretraining.
+
 Augmentations (per video, as the release): gamma ``I <- I ** gamma`` from :data:`GAMMAS` applied
 to the texture (so events and frame both see it), pepper noise on the voxel grid with probability
 0.5 (5e-4 of the empty cells get U(-1, 1)), and the release's event-noise randomisation
@@ -35,6 +38,7 @@ import numpy as np
 from fedetr.errors import ConfigError
 from fedetr.events import voxel_grid
 from fedetr.recording import EVENT_DTYPE
+from fedetr.simulate.corners import CornerParams, corner_heatmaps, texture_corners
 from fedetr.simulate.esim import EventParams, EventSimulator, release_params
 from fedetr.simulate.motion import MotionParams, random_trajectory, render
 from fedetr.simulate.scenes import make_scene
@@ -60,6 +64,7 @@ class StreamConfig:
         randomize_noise: draw the release's event-noise randomisation per video; else use ``events``.
         events: event camera when ``randomize_noise`` is False.
         motion: trajectory settings; max_flow_px: largest motion between sub-frames (pixels).
+        corners: make ground-truth corner heatmaps with these settings (None: no targets).
     """
 
     size: tuple[int, int] = (240, 180)
@@ -75,6 +80,7 @@ class StreamConfig:
     events: EventParams = field(default_factory=EventParams)
     motion: MotionParams = field(default_factory=MotionParams)
     max_flow_px: float = 1.0
+    corners: CornerParams | None = None
 
     def __post_init__(self):
         if self.bins < 2 or self.num_heatmaps < 1:
@@ -102,6 +108,7 @@ class TrainingWindow:
         video: video index in the stream; window: window index in the video.
         scene: the scene name or image path.
         num_events: events in the window (before pepper noise).
+        targets: ``[N, H, W]`` float32 corner heatmaps at ``heatmap_times_us``, or None (see ``StreamConfig.corners``).
     """
 
     voxels: np.ndarray
@@ -115,6 +122,7 @@ class TrainingWindow:
     window: int
     scene: str
     num_events: int
+    targets: np.ndarray | None = None
 
 
 class TrainingStream:
@@ -160,6 +168,7 @@ class TrainingStream:
         pepper = bool(rng.uniform() < cfg.pepper_probability)
         eparams = release_params(rng) if cfg.randomize_noise else cfg.events
         texture = make_scene(scene, int(rng.integers(2**31)), cfg.size)
+        corners = None if cfg.corners is None else texture_corners(texture, cfg.corners)
         irr = ((ALBEDO_FLOOR + (1.0 - ALBEDO_FLOOR) * texture) ** gamma).astype(np.float32)
         times, traj = _times(rng, cfg, n_windows * R + 1)
         sim = EventSimulator(width, height, eparams, seed=int(rng.integers(2**31)))
@@ -180,9 +189,11 @@ class TrainingStream:
             k = np.arange(cfg.num_heatmaps)
             instants = np.round(t_end - (cfg.num_heatmaps - 1 - k) * (t_end - t_start) / cfg.num_heatmaps)
             instants = instants.astype(np.int64)
-            yield TrainingWindow(voxels=voxels, frame=frame, homographies=traj.homography(instants),
+            homographies = traj.homography(instants)
+            targets = None if corners is None else corner_heatmaps(corners, homographies, height, width, cfg.corners)
+            yield TrainingWindow(voxels=voxels, frame=frame, homographies=homographies,
                                  heatmap_times_us=instants, t_start_us=t_start, t_end_us=t_end, first=w == 0,
-                                 video=int(index), window=w, scene=scene, num_events=len(events))
+                                 video=int(index), window=w, scene=scene, num_events=len(events), targets=targets)
 
 
 def _times(rng: np.random.Generator, cfg: StreamConfig, count: int):

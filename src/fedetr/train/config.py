@@ -1,10 +1,11 @@
 """Training configuration: one YAML file (``src/fedetr/configs/*.yaml``) read into dataclasses.
 
 Sections: ``seed``, ``model`` (:class:`fedetr.nn.FeDeTrConfig` overrides), ``data``, ``loss``,
-``stage_a`` (consistency + peaky, stepped schedule), ``stage_b`` (consistency + consistency-peaky),
-``trainer``. Unknown keys and wrong types raise :class:`~fedetr.errors.ConfigError` naming the file
-and the key. Epochs are numbered from 0; stage (a) runs epochs ``0 .. stage_a.epochs - 1``, stage (b)
-the ``stage_b.epochs`` after them.
+``pretrain`` (fedetr's optional supervised corner stage), ``stage_a`` (consistency + peaky, stepped
+schedule), ``stage_b`` (consistency + consistency-peaky), ``trainer``. Unknown keys and wrong types
+raise :class:`~fedetr.errors.ConfigError` naming the file and the key. Epochs are numbered from 0:
+the ``pretrain.epochs`` come first (none by default: the paper's schedule), then stage (a), then
+stage (b); stage (a)'s milestones count from its own first epoch.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any, get_args, get_origin, get_type_hints
 import yaml
 
 from fedetr.errors import ConfigError
+from fedetr.simulate.corners import CornerParams
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,20 @@ class LossConfig:
 
 
 @dataclass(frozen=True)
+class PretrainConfig:
+    """Supervised corner pretraining (fedetr's addition, :mod:`fedetr.simulate.corners`).
+
+    Binary cross-entropy between the logits and ground-truth corner heatmaps of the simulated plane,
+    before the paper's self-supervised stages. ``epochs`` (0: off), ``lr``, ``corners``: the
+    target settings (:class:`~fedetr.simulate.corners.CornerParams`).
+    """
+
+    epochs: int = 0
+    lr: float = 1e-3
+    corners: CornerParams = field(default_factory=CornerParams)
+
+
+@dataclass(frozen=True)
 class StageAConfig:
     """Stage (a): ``L_consist + alpha · L_peaky``; at each milestone epoch lr ×= lr_gamma, alpha ×= alpha_gamma."""
 
@@ -120,28 +136,36 @@ class TrainConfig:
     model: dict = field(default_factory=dict)
     data: DataConfig = field(default_factory=DataConfig)
     loss: LossConfig = field(default_factory=LossConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     stage_a: StageAConfig = field(default_factory=StageAConfig)
     stage_b: StageBConfig = field(default_factory=StageBConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
     @property
     def total_epochs(self) -> int:
-        return self.stage_a.epochs + self.stage_b.epochs
+        return self.pretrain.epochs + self.stage_a.epochs + self.stage_b.epochs
+
+    def in_pretrain(self, epoch: int) -> bool:
+        return epoch < self.pretrain.epochs
 
     def in_stage_b(self, epoch: int) -> bool:
-        return epoch >= self.stage_a.epochs
+        return epoch >= self.pretrain.epochs + self.stage_a.epochs
 
     def _milestones_passed(self, epoch: int) -> int:
-        return sum(1 for m in self.stage_a.milestones if epoch >= m)
+        return sum(1 for m in self.stage_a.milestones if epoch - self.pretrain.epochs >= m)
 
     def alpha(self, epoch: int) -> float:
-        """Peaky weight at ``epoch``."""
+        """Peaky weight at ``epoch`` (0 in pretraining, which has no peaky term)."""
+        if self.in_pretrain(epoch):
+            return 0.0
         if self.in_stage_b(epoch):
             return self.stage_b.alpha
         return self.stage_a.alpha * self.stage_a.alpha_gamma ** self._milestones_passed(epoch)
 
     def lr(self, epoch: int) -> float:
         """Learning rate at ``epoch``."""
+        if self.in_pretrain(epoch):
+            return self.pretrain.lr
         if self.in_stage_b(epoch):
             return self.stage_b.lr
         return self.stage_a.lr * self.stage_a.lr_gamma ** self._milestones_passed(epoch)
@@ -216,7 +240,8 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (0 <= d.pepper_probability <= 1 and 0 <= d.pepper_rate <= 1, "pepper probabilities must lie in [0, 1]"),
         (d.num_workers >= 0, "data.num_workers must be >= 0"),
         (cfg.stage_a.epochs >= 0 and cfg.stage_b.epochs >= 0 and cfg.total_epochs >= 1, "at least one epoch"),
-        (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0, "learning rates must be positive"),
+        (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),
+        (cfg.pretrain.epochs >= 0, "pretrain.epochs must be >= 0"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),
     ]

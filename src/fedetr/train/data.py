@@ -17,7 +17,8 @@ batch is therefore fixed for the whole epoch).
 Batch layout (a dict of tensors): ``frame`` ``[B, T, 1, H, W]`` float32 in [0, 1]; ``voxel``
 ``[B, T, bins, H, W]`` float32; ``homography`` ``[B, T, N, 3, 3]`` float64 reference-to-image
 homographies at the ``N`` heatmap instants (pixels); ``first`` ``[B, T]`` bool; ``index`` ``[B]``
-int64 batch index in the epoch.
+int64 batch index in the epoch; with corner targets (pretraining epochs) also ``target``
+``[B, T, N, H, W]`` float32 ground-truth corner heatmaps in [0, 1].
 """
 
 from __future__ import annotations
@@ -29,18 +30,20 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from fedetr.simulate.corners import CornerParams
 from fedetr.simulate.scenes import image_folder, scene_names
 from fedetr.simulate.stream import StreamConfig, TrainingStream, TrainingWindow
 from fedetr.train.config import DataConfig
 
 
-def stream_config(data: DataConfig, raw_frames: int) -> StreamConfig:
-    """The simulator settings of ``data`` with window length ``raw_frames`` (sub-frames per window)."""
+def stream_config(data: DataConfig, raw_frames: int, corners: CornerParams | None = None) -> StreamConfig:
+    """The simulator settings of ``data`` with window length ``raw_frames`` (sub-frames per window)
+    and, with ``corners``, ground-truth corner targets."""
     return StreamConfig(size=(data.width, data.height), raw_frames=(int(raw_frames),),
                         frames_per_video=tuple(data.frames_per_video), blur_ratio=tuple(data.exposure),
                         gammas=tuple(data.gamma), pepper_probability=data.pepper_probability,
                         pepper_fraction=data.pepper_rate, randomize_noise=data.randomize_noise,
-                        max_flow_px=data.max_flow_px)
+                        max_flow_px=data.max_flow_px, corners=corners)
 
 
 def scene_list(data: DataConfig) -> list[str]:
@@ -57,9 +60,12 @@ def _collate(windows: list[list[TrainingWindow]], index: int) -> dict[str, torch
     """``windows[slot][t]`` → the batch dict (see the module docstring)."""
     def stack(get, dtype=None):
         return torch.from_numpy(np.stack([np.stack([get(w) for w in slot]) for slot in windows]).astype(dtype))
-    return {"frame": stack(lambda w: w.frame[None], np.float32), "voxel": stack(lambda w: w.voxels, np.float32),
-            "homography": stack(lambda w: w.homographies, np.float64), "first": stack(lambda w: w.first, bool),
-            "index": torch.full((len(windows),), index, dtype=torch.int64)}
+    batch = {"frame": stack(lambda w: w.frame[None], np.float32), "voxel": stack(lambda w: w.voxels, np.float32),
+             "homography": stack(lambda w: w.homographies, np.float64), "first": stack(lambda w: w.first, bool),
+             "index": torch.full((len(windows),), index, dtype=torch.int64)}
+    if windows[0][0].targets is not None:
+        batch["target"] = stack(lambda w: w.targets, np.float32)
+    return batch
 
 
 class StreamDataset(IterableDataset):
@@ -71,11 +77,13 @@ class StreamDataset(IterableDataset):
         raw_frames: sub-frames per window for this epoch.
         first_slot: global index of this process's first slot (``rank · batch_size``).
         start: first batch index to yield (resume); earlier ones are simulated and dropped.
+        corners: add ground-truth corner targets with these settings (None: none).
     """
 
-    def __init__(self, data: DataConfig, seed: int, epoch: int, raw_frames: int, first_slot: int = 0, start: int = 0):
+    def __init__(self, data: DataConfig, seed: int, epoch: int, raw_frames: int, first_slot: int = 0, start: int = 0,
+                 corners: CornerParams | None = None):
         self.data, self.seed, self.epoch, self.raw_frames = data, seed, epoch, raw_frames
-        self.first_slot, self.start = first_slot, start
+        self.first_slot, self.start, self.corners = first_slot, start, corners
 
     def slots(self, worker: int, workers: int) -> list[int]:
         """Local slot indices simulated by ``worker`` of ``workers``."""
@@ -84,7 +92,7 @@ class StreamDataset(IterableDataset):
     def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
         info = get_worker_info()
         worker, workers = (0, 1) if info is None else (info.id, info.num_workers)
-        cfg = stream_config(self.data, self.raw_frames)
+        cfg = stream_config(self.data, self.raw_frames, self.corners)
         scenes = scene_list(self.data)
         steps = self.data.steps
         streams = [iter(TrainingStream(scenes, cfg, seed=slot_seed(self.seed, self.epoch, self.first_slot + s)))
@@ -104,14 +112,15 @@ class StreamLoader:
     Args:
         data: the data settings; seed, epoch, raw_frames: as :class:`StreamDataset`.
         rank, world_size: this process among the DDP processes (each gets its own slots).
-        start: batch index to start from (resume).
+        start: batch index to start from (resume); corners: as :class:`StreamDataset`.
     """
 
     def __init__(self, data: DataConfig, seed: int, epoch: int, raw_frames: int, rank: int = 0, world_size: int = 1,
-                 start: int = 0):
+                 start: int = 0, corners: CornerParams | None = None):
         self.data, self.start = data, start
         self.workers = min(data.num_workers, data.batch_size)
-        self._dataset = StreamDataset(data, seed, epoch, raw_frames, first_slot=rank * data.batch_size, start=start)
+        self._dataset = StreamDataset(data, seed, epoch, raw_frames, first_slot=rank * data.batch_size, start=start,
+                                      corners=corners)
 
     def __len__(self) -> int:
         return self.data.batches_per_epoch

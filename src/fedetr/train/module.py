@@ -1,5 +1,8 @@
 """The Lightning module: truncated BPTT over the simulated streams with the FE-DeTr losses.
 
+Pretraining epochs (``pretrain.epochs``, fedetr's addition) use a different loss: binary
+cross-entropy between the logits and the ground-truth corner heatmaps of the batch (``target``).
+
 A batch holds ``T`` consecutive windows of ``B`` video streams (:mod:`fedetr.train.data`). The
 ConvLSTM state is carried from batch to batch (detached, spec/network.md (c)) and reset for the
 streams whose video starts at a window (``first``). The ``10·T`` heatmaps of a batch form one
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import lightning as L
 import torch
+import torch.nn.functional as F
 
 from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.train.config import TrainConfig
@@ -57,29 +61,36 @@ class FedetrTrainModule(L.LightningModule):
         if self._restored is not None and self._restored["epoch"] == epoch:
             start = self._restored["next_batch"] % cfg.data.batches_per_epoch
         self._next_batch = start
+        corners = cfg.pretrain.corners if cfg.in_pretrain(epoch) else None
         return StreamLoader(cfg.data, seed=cfg.seed, epoch=epoch, raw_frames=cfg.raw_frames(epoch),
-                            rank=self.global_rank, world_size=self.trainer.world_size, start=start)
+                            rank=self.global_rank, world_size=self.trainer.world_size, start=start, corners=corners)
 
     # ------------------------------------------------------------------ step
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         frames, voxels, first = batch["frame"], batch["voxel"], batch["first"]
         steps = first.shape[1]
         self.model.detach_state()
-        heat = []
+        logits = []
         for t in range(steps):
             if bool(first[:, t].any()):
                 self.model.reset_state(first[:, t])
-            heat.append(torch.sigmoid(self.model(frames[:, t], voxels[:, t])))
-        heat = torch.cat(heat, dim=1).float()                                  # [B, T*C, H, W]
+            logits.append(self.model(frames[:, t], voxels[:, t]))
+        logits = torch.cat(logits, dim=1).float()                              # [B, T*C, H, W]
+        self._next_batch = int(batch["index"][0]) + 1
+        lr = self.optimizers().param_groups[0]["lr"]
+        epoch = self.current_epoch
+        if self.config.in_pretrain(epoch):
+            total = F.binary_cross_entropy_with_logits(logits, batch["target"].flatten(1, 2).to(logits))
+            self.log("loss", total, prog_bar=True)
+            self.log_dict({"loss_corners": total, "lr": lr})
+            return total
+        heat = torch.sigmoid(logits)
         channels = heat.shape[1] // steps
         pair_h = relative_homographies(batch["homography"].flatten(1, 2).double()).float()
-        epoch = self.current_epoch
         alpha = self.config.alpha(epoch)
         terms = self.loss(heat, pair_h, alpha, self.config.in_stage_b(epoch), pair_validity(first, channels))
-        self._next_batch = int(batch["index"][0]) + 1
         self.log("loss", terms.total, prog_bar=True)
-        self.log_dict({"loss_consistency": terms.consistency, "loss_peaky": terms.peaky, "alpha": alpha,
-                       "lr": self.optimizers().param_groups[0]["lr"]})
+        self.log_dict({"loss_consistency": terms.consistency, "loss_peaky": terms.peaky, "alpha": alpha, "lr": lr})
         return terms.total
 
     def configure_optimizers(self):
