@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from fedetr.train.losses import (consistency_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
+from fedetr.train.losses import (consistency_loss, corner_focal_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
                                  pair_cosines,
                                  patch_grid_shape, peaky_loss, peaky_max_mean)
 from fedetr.train.warp import relative_homographies
@@ -117,3 +117,28 @@ def test_relative_homographies_compose_back():
                             for k in range(4)])
     rel = relative_homographies(absolute)
     assert torch.allclose(rel[2] @ rel[1] @ rel[0] @ absolute[0], absolute[3], atol=1e-5)
+
+
+def test_corner_focal_loss_matches_its_formula_and_counts_positives():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 3, 8, 9, dtype=torch.float64)
+    target = torch.rand(2, 3, 8, 9, dtype=torch.float64) * 0.9
+    target[0, 1, 2, 3] = target[1, 2, 5, 5] = target[1, 0, 0, 8] = 1.0
+    p = torch.sigmoid(logits)
+    pos = target == 1
+    expected = -(((1 - p) ** 2 * torch.log(p))[pos].sum()
+                 + ((1 - target) ** 4 * p ** 2 * torch.log(1 - p))[~pos].sum()) / 3
+    assert corner_focal_loss(logits, target).item() == pytest.approx(expected.item(), rel=1e-9)
+
+
+def test_corner_focal_loss_is_zero_for_a_confident_right_answer_and_pulls_peaks_up():
+    target = torch.zeros(1, 1, 6, 6)
+    target[0, 0, 2, 2] = 1.0
+    right = torch.where(target == 1, 30.0, -30.0)
+    assert corner_focal_loss(right, target).item() < 1e-10
+    # a flat map: the gradient raises the keypoint pixel and lowers the background
+    flat = torch.zeros(1, 1, 6, 6, requires_grad=True)
+    corner_focal_loss(flat, target).backward()
+    assert flat.grad[0, 0, 2, 2] < 0 and (flat.grad[0, 0][target[0, 0] == 0] > 0).all()
+    # no keypoint at all: normalised by one, finite
+    assert math.isfinite(corner_focal_loss(torch.zeros(1, 1, 4, 4), torch.zeros(1, 1, 4, 4)).item())

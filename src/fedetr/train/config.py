@@ -81,8 +81,8 @@ class LossConfig:
 class PretrainConfig:
     """Supervised corner pretraining (fedetr's addition, :mod:`fedetr.simulate.corners`).
 
-    Binary cross-entropy between the logits and ground-truth corner heatmaps of the simulated plane,
-    before the paper's self-supervised stages. ``epochs`` (0: off), ``lr``, ``corners``: the
+    A focal loss (:func:`~fedetr.train.losses.corner_focal_loss`) between the logits and ground-truth
+    corner heatmaps of the simulated plane, before the paper's self-supervised stages. ``epochs`` (0: off), ``lr``, ``corners``: the
     target settings (:class:`~fedetr.simulate.corners.CornerParams`).
     """
 

@@ -13,6 +13,9 @@ map ``n + 1`` (convention of :mod:`fedetr.train.warp`).
   upsampled to the image, min-max normalised per sample, not detached): consistent places are
   pushed to be peaky, inconsistent places to be dark.
 
+fedetr's supervised pretraining (not in the paper) uses :func:`corner_focal_loss` against
+ground-truth corner heatmaps instead.
+
 The total is ``L = L_consist + alpha · L_peaky`` (stage a) or ``L_consist + alpha · L_cp`` (stage b).
 Border handling: by default the average pools ignore the padding (``include_pad=False``), so a
 flat map scores exactly ``L_peaky = 1`` everywhere. The release counted the zero padding
@@ -160,6 +163,28 @@ def consistency_peaky_loss(heat: torch.Tensor, cosines: torch.Tensor, valid: tor
     terms = consistency_peaky_terms(heat[:, 1:].reshape(-1, 1, height, width), cosines.reshape(batch * (n - 1), -1),
                                     grid, window, include_pad)
     return _masked_mean(terms.view(batch, n - 1), valid)
+
+
+def corner_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:
+    """Penalty-reduced focal loss of heatmap keypoint detectors (CornerNet, CenterNet), per positive pixel.
+
+    ``−Σ[y = 1] (1 − p)^α log p + Σ[y < 1] (1 − y)^β p^α log(1 − p)``, divided by the number of pixels
+    with ``y = 1`` (at least 1), with ``p = sigmoid(logits)``. Normalising by the positives, not by
+    all pixels, keeps a few dozen corners from being outvoted by the background (plain
+    cross-entropy first learns only the background level), and the ``(1 − y)^β`` factor forgives
+    near misses on a blob's flank.
+
+    Args:
+        logits: ``[B, C, H, W]`` network logits.
+        target: ``[B, C, H, W]`` ground truth in [0, 1]; exactly 1 marks a keypoint pixel.
+        alpha, beta: the focusing exponents (2 and 4 as CornerNet).
+    """
+    log_p, log_not_p = F.logsigmoid(logits), F.logsigmoid(-logits)
+    p = log_p.exp()
+    positive = target >= 1.0
+    pos = ((1.0 - p) ** alpha * log_p)[positive].sum()
+    neg = ((1.0 - target) ** beta * p ** alpha * log_not_p)[~positive].sum()
+    return -(pos + neg) / positive.sum().clamp(min=1)
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """The Lightning module: truncated BPTT over the simulated streams with the FE-DeTr losses.
 
-Pretraining epochs (``pretrain.epochs``, fedetr's addition) use a different loss: binary
-cross-entropy between the logits and the ground-truth corner heatmaps of the batch (``target``).
+Pretraining epochs (``pretrain.epochs``, fedetr's addition) use a different loss: the focal loss
+of :func:`~fedetr.train.losses.corner_focal_loss` between the logits and the ground-truth corner
+heatmaps of the batch (``target``).
 
 A batch holds ``T`` consecutive windows of ``B`` video streams (:mod:`fedetr.train.data`). The
 ConvLSTM state is carried from batch to batch (detached, spec/network.md (c)) and reset for the
@@ -17,12 +18,11 @@ from __future__ import annotations
 
 import lightning as L
 import torch
-import torch.nn.functional as F
 
 from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.train.config import TrainConfig
 from fedetr.train.data import StreamLoader
-from fedetr.train.losses import FedetrLoss
+from fedetr.train.losses import FedetrLoss, corner_focal_loss
 from fedetr.train.warp import relative_homographies
 
 CHECKPOINT_KEY = "fedetr"
@@ -80,7 +80,7 @@ class FedetrTrainModule(L.LightningModule):
         lr = self.optimizers().param_groups[0]["lr"]
         epoch = self.current_epoch
         if self.config.in_pretrain(epoch):
-            total = F.binary_cross_entropy_with_logits(logits, batch["target"].flatten(1, 2).to(logits))
+            total = corner_focal_loss(logits, batch["target"].flatten(1, 2).to(logits))
             self.log("loss", total, prog_bar=True)
             self.log_dict({"loss_corners": total, "lr": lr})
             return total
