@@ -68,11 +68,14 @@ def main() -> None:
     ap.add_argument("--set", choices=("mini", "heldout"), default="mini", dest="sequences")
     ap.add_argument("--size", default="160x120", help="WIDTHxHEIGHT of the sequences")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",
+                    help="(keep, birth) pairs of --sweep thresholds, e.g. 0.3/0.4 (default: the built-in list)")
     args = ap.parse_args()
+    pairs = THRESHOLDS if not args.pairs else [tuple(float(v) for v in p.split("/")) for p in args.pairs]
     torch.set_num_threads(args.threads)
     size = parse_size(args.size, minimum=MIN_SIZE)
     model = load_model(args.weights)
-    detector = Detector(model, threshold=min(k for k, _ in THRESHOLDS), nms="local")
+    detector = Detector(model, threshold=min(k for k, _ in pairs), nms="local")
     runs = []
     for spec in sequence_set(args.sequences, size):
         rec = load_sequence(spec)
@@ -84,7 +87,7 @@ def main() -> None:
     print("|---|" + "---|" * len(conditions))
     if args.sweep == "thresholds":
         detector.subpixel = "centroid"
-        for keep, birth in THRESHOLDS:
+        for keep, birth in pairs:
             detector.threshold = keep
             print(f"| keep {keep} / birth {birth} | " + " | ".join(score(detector, runs, keep, birth)) + " |")
         return

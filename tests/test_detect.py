@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from conftest import SHARED, make_recording
-from fedetr.detect import Detector, channel_times, nms_mask, refine_subpixel
+from fedetr.detect import Detector, channel_times, nms_mask, refine_subpixel, threshold_calibration
 from fedetr.errors import FedetrError
 from fedetr.events import event_image, voxel_grid
 from fedetr.nn import FeDeTr
@@ -199,3 +199,14 @@ def test_input_scale_resizes_the_inputs_and_maps_keypoints_back():
 def test_bad_options(kwargs, message):
     with pytest.raises(FedetrError, match=message):
         Detector(Scripted(torch.zeros(10, 20, 20)), **kwargs)
+
+
+def test_threshold_calibration_maps_the_pair_onto_the_default_thresholds():
+    scale, shift = threshold_calibration(0.3, 0.36)
+    heat = torch.sigmoid(scale * torch.logit(torch.tensor([0.3, 0.36, 0.5], dtype=torch.float64)) + shift)
+    assert heat[:2].tolist() == pytest.approx([0.8, 0.95], abs=1e-12)
+    assert heat[2] > 0.95  # monotonic: what was above birth stays above
+    assert threshold_calibration(0.8, 0.95) == pytest.approx((1.0, 0.0), abs=1e-12)
+    for keep, birth in ((0.4, 0.3), (0.0, 0.5), (0.5, 1.0)):
+        with pytest.raises(FedetrError, match="0 < keep < birth < 1"):
+            threshold_calibration(keep, birth)

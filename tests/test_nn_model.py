@@ -136,6 +136,20 @@ def test_fused_model_computes_the_same_function():
             torch.testing.assert_close(fast(frame, voxel), faithful(frame, voxel), atol=1e-4, rtol=1e-4)
 
 
+def test_calibrate_logits_is_an_exact_affine_map_of_the_output():
+    torch.manual_seed(4)
+    plain = _randomise_bn(FeDeTr()).eval()
+    calibrated = FeDeTr().eval()
+    calibrated.load_state_dict(plain.state_dict())
+    assert calibrated.calibrate_logits(2.5, -1.25) is calibrated
+    with torch.no_grad():
+        for seed in range(2):  # the recurrent state is untouched: two steps
+            frame, voxel = _inputs(seed=seed)
+            torch.testing.assert_close(calibrated(frame, voxel), 2.5 * plain(frame, voxel) - 1.25, atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="scale > 0"):
+        calibrated.calibrate_logits(0.0, 1.0)
+
+
 def test_fuse_needs_eval_mode():
     with pytest.raises(RuntimeError, match="eval"):
         FeDeTr().fuse()

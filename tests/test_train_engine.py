@@ -17,6 +17,7 @@ from fedetr.train.config import load_config
 from fedetr.train.data import StreamLoader
 from fedetr.train.module import FedetrTrainModule, pair_validity
 from fedetr.cli import main
+from fedetr.detect import threshold_calibration
 from fedetr.train.run import LAST_CHECKPOINT, build_trainer, export_weights, train
 
 
@@ -103,6 +104,16 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
     # the resume point exports to the same weights
     exported = _weights(export_weights(tmp_path / "cut" / LAST_CHECKPOINT, tmp_path / "exported.pt"))
     assert all(torch.equal(a[k], exported[k]) for k in a)
+    # ... or, calibrated, to the same weights but the last layer's, which the metadata records
+    assert main(["train", "--export-only", "--out", str(tmp_path / "cut"), "--calibrate", "0.3/0.36",
+                 "--weights", str(tmp_path / "calibrated.pt")]) == 0
+    payload = torch.load(tmp_path / "calibrated.pt", weights_only=False)
+    scale, shift = threshold_calibration(0.3, 0.36)
+    assert payload["metadata"]["logit_calibration"] == {"scale": scale, "shift": shift, "keep": 0.3, "birth": 0.36}
+    calibrated = payload["state_dict"]
+    last = "head.output.logits."
+    assert all(torch.equal(a[k], calibrated[k]) for k in a if not k.startswith(last))
+    torch.testing.assert_close(calibrated[last + "bias"], scale * a[last + "bias"] + shift)
 
 
 def test_cli_errors_name_the_file(tmp_path, capsys):
@@ -113,6 +124,10 @@ def test_cli_errors_name_the_file(tmp_path, capsys):
     assert main(["train", "--config", str(bad), "--out", str(tmp_path)]) == 2
     assert "bad.yaml: unknown key trainer.devises" in capsys.readouterr().err
     assert main(["train", "--export-only", "--out", str(tmp_path)]) == 2
+    assert main(["train", "--config", "tiny", "--out", str(tmp_path), "--calibrate", "0.3/0.36"]) == 2
+    assert "--calibrate needs --export-only" in capsys.readouterr().err
+    assert main(["train", "--export-only", "--out", str(tmp_path), "--calibrate", "0.3"]) == 2
+    assert "--calibrate takes KEEP/BIRTH" in capsys.readouterr().err
 
 
 def _losses(out: Path) -> list[float]:

@@ -103,6 +103,27 @@ def channel_times(t_start_us: int, t_end_us: int, n: int) -> np.ndarray:
     return t_end_us - np.rint((n - 1 - k) * (t_end_us - t_start_us) / n).astype(np.int64)
 
 
+def threshold_calibration(keep: float, birth: float, to_keep: float = 0.8,
+                          to_birth: float = 0.95) -> tuple[float, float]:
+    """``(scale, shift)`` of the logit map that sends heat ``keep`` to ``to_keep`` and ``birth`` to ``to_birth``.
+
+    For weights whose heat peaks lie lower than the released network's: fold the result into the
+    model with :meth:`FeDeTr.calibrate_logits <fedetr.nn.model.FeDeTr.calibrate_logits>` and the
+    default thresholds (keep 0.8, birth 0.95) select what ``keep`` / ``birth`` selected before.
+
+    Raises:
+        FedetrError: unless ``0 < keep < birth < 1`` and ``0 < to_keep < to_birth < 1``.
+    """
+    if not (0 < keep < birth < 1 and 0 < to_keep < to_birth < 1):
+        raise FedetrError(f"calibration needs 0 < keep < birth < 1, got keep {keep} and birth {birth}")
+
+    def logit(p: float) -> float:
+        return math.log(p / (1.0 - p))
+
+    scale = (logit(to_birth) - logit(to_keep)) / (logit(birth) - logit(keep))
+    return scale, logit(to_birth) - scale * logit(birth)
+
+
 def nms_mask(logits: torch.Tensor, threshold: float = 0.95, mode: str = "local", size: int = 9) -> torch.Tensor:
     """Keypoint mask ``[..., H, W]`` bool from logits ``[..., H, W]``: NMS then sigmoid > threshold.
 

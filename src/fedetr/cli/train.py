@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fedetr.errors import ConfigError
+
 HELP = "train the detector from a YAML config (self-supervised, simulated data; resumable, multi-GPU)"
 
 
@@ -24,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and batch jobs)")
     parser.add_argument("--export-only", action="store_true",
                         help="do not train: export OUT/checkpoints/last.ckpt (or --resume CKPT) to --weights")
+    parser.add_argument("--calibrate", metavar="KEEP/BIRTH",
+                        help="with --export-only: rescale the logits so that the default thresholds (keep 0.8, "
+                             "birth 0.95) select what heat KEEP / BIRTH selected, e.g. 0.3/0.36")
 
 
 def _devices(value: str | None):
@@ -34,15 +39,28 @@ def _devices(value: str | None):
     return value
 
 
+def _pair(value: str | None) -> tuple[float, float] | None:
+    """``"KEEP/BIRTH"`` → ``(keep, birth)``."""
+    if value is None:
+        return None
+    try:
+        keep, birth = (float(v) for v in value.split("/"))
+    except ValueError:
+        raise ConfigError(f"--calibrate takes KEEP/BIRTH, e.g. 0.3/0.36, got {value!r}") from None
+    return keep, birth
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from fedetr.train.config import load_config
     from fedetr.train.run import LAST_CHECKPOINT, export_weights, train, with_trainer_overrides
 
+    if args.calibrate is not None and not args.export_only:
+        raise ConfigError("--calibrate needs --export-only")
     if args.export_only:
         ckpt = Path(args.resume) if isinstance(args.resume, str) else Path(args.out) / LAST_CHECKPOINT
-        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt")
+        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt", _pair(args.calibrate))
         print(f"exported {ckpt} to {path}")
         return 0
 

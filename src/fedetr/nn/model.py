@@ -577,6 +577,21 @@ class FeDeTr(nn.Module):
         self.head.recurrent.state = None if state is None else (state[0], state[1])
 
     @torch.no_grad()
+    def calibrate_logits(self, scale: float, shift: float) -> "FeDeTr":
+        """Fold ``logits <- scale · logits + shift`` into the last layer, in place; returns ``self``.
+
+        A monotonic map (``scale > 0``): the keypoint ranking and the local maxima are unchanged,
+        only which heat values the detector's thresholds select (see
+        :func:`fedetr.detect.threshold_calibration`).
+        """
+        if not scale > 0 or not math.isfinite(scale) or not math.isfinite(shift):
+            raise ValueError(f"calibration needs a finite scale > 0 and a finite shift, got {scale}, {shift}")
+        layer = self.head.output.logits
+        layer.weight.mul_(scale)
+        layer.bias.mul_(scale).add_(shift)
+        return self
+
+    @torch.no_grad()
     def fuse(self) -> "FeDeTr":
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 

@@ -25,6 +25,7 @@ from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from fedetr.atomic import atomic_output
+from fedetr.detect import threshold_calibration
 from fedetr.errors import CheckpointError, ConfigError
 from fedetr.nn.checkpoint import save_checkpoint
 from fedetr.train.config import TrainConfig, config_from_dict
@@ -118,11 +119,14 @@ def _metadata(config: TrainConfig, global_step: int, epoch: int) -> dict:
             "train_config": config.to_dict()}
 
 
-def export_weights(checkpoint: str | Path, weights: str | Path) -> Path:
+def export_weights(checkpoint: str | Path, weights: str | Path,
+                   calibrate: tuple[float, float] | None = None) -> Path:
     """Export the network of a training checkpoint (``checkpoints/*.ckpt``) to fedetr's weights format.
 
     The configuration stored in the checkpoint rebuilds the network; the weights file records the
-    step, the epoch and that configuration in its metadata.
+    step, the epoch and that configuration in its metadata. ``calibrate = (keep, birth)`` folds the
+    logit map of :func:`fedetr.detect.threshold_calibration` into the weights, so the detector's
+    default thresholds select what ``keep`` / ``birth`` selected (recorded in the metadata).
     """
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
@@ -135,8 +139,12 @@ def export_weights(checkpoint: str | Path, weights: str | Path) -> Path:
         module.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError, EOFError) as exc:
         raise CheckpointError(f"not a fedetr training checkpoint ({exc})", checkpoint) from None
-    return save_checkpoint(module.model.eval(), weights,
-                           metadata=_metadata(config, int(ckpt["global_step"]), int(ckpt["epoch"])))
+    model, metadata = module.model.eval(), _metadata(config, int(ckpt["global_step"]), int(ckpt["epoch"]))
+    if calibrate is not None:
+        scale, shift = threshold_calibration(*calibrate)
+        model.calibrate_logits(scale, shift)
+        metadata["logit_calibration"] = {"scale": scale, "shift": shift, "keep": calibrate[0], "birth": calibrate[1]}
+    return save_checkpoint(model, weights, metadata=metadata)
 
 
 def with_trainer_overrides(config: TrainConfig, **overrides) -> TrainConfig:
