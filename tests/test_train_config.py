@@ -37,6 +37,8 @@ def test_pretraining_epochs_come_first_and_shift_the_stages():
     assert [cfg.alpha(e) for e in (2, 7, 8, 14, 20, 31)] == [0.25, 0.25, 0.5, 1.0, 2.0, 2.0]
     assert not cfg.in_stage_b(31) and cfg.in_stage_b(32)
     assert load_config("default").pretrain.epochs == 0  # the paper's schedule has none
+    stepped = load_config("default", overrides={"pretrain": {"epochs": 3, "lr": 1e-3, "lr_gamma": 0.5}})
+    assert [stepped.lr(e) for e in (0, 1, 2, 3)] == [1e-3, 5e-4, 2.5e-4, 3e-4]
 
 
 def test_documented_experiment_config_loads():

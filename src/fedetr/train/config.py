@@ -82,12 +82,14 @@ class PretrainConfig:
     """Supervised corner pretraining (fedetr's addition, :mod:`fedetr.simulate.corners`).
 
     A focal loss (:func:`~fedetr.train.losses.corner_focal_loss`) between the logits and ground-truth
-    corner heatmaps of the simulated plane, before the paper's self-supervised stages. ``epochs`` (0: off), ``lr``, ``corners``: the
-    target settings (:class:`~fedetr.simulate.corners.CornerParams`).
+    corner heatmaps of the simulated plane, before the paper's self-supervised stages. ``epochs``
+    (0: off); ``lr`` in its first epoch, multiplied by ``lr_gamma`` at each further one;
+    ``corners``: the target settings (:class:`~fedetr.simulate.corners.CornerParams`).
     """
 
     epochs: int = 0
     lr: float = 1e-3
+    lr_gamma: float = 1.0
     corners: CornerParams = field(default_factory=CornerParams)
 
 
@@ -165,7 +167,7 @@ class TrainConfig:
     def lr(self, epoch: int) -> float:
         """Learning rate at ``epoch``."""
         if self.in_pretrain(epoch):
-            return self.pretrain.lr
+            return self.pretrain.lr * self.pretrain.lr_gamma ** epoch
         if self.in_stage_b(epoch):
             return self.stage_b.lr
         return self.stage_a.lr * self.stage_a.lr_gamma ** self._milestones_passed(epoch)
@@ -241,7 +243,7 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (d.num_workers >= 0, "data.num_workers must be >= 0"),
         (cfg.stage_a.epochs >= 0 and cfg.stage_b.epochs >= 0 and cfg.total_epochs >= 1, "at least one epoch"),
         (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),
-        (cfg.pretrain.epochs >= 0, "pretrain.epochs must be >= 0"),
+        (cfg.pretrain.epochs >= 0 and cfg.pretrain.lr_gamma > 0, "pretrain.epochs must be >= 0, pretrain.lr_gamma > 0"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),
     ]
