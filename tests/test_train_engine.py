@@ -80,8 +80,9 @@ def _weights(path):
 
 
 def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
-    # tiny: 2 epochs (stage a, stage b) of 3 batches, checkpoint every 2 steps
-    cfg = load_config("tiny", overrides={"trainer": {"progress_bar": False}})
+    # tiny: 2 epochs (stage a, stage b) of 3 batches, checkpoint every 2 steps; stage b's own rate,
+    # so that the resumed part crosses a change of learning rate
+    cfg = load_config("tiny", overrides={"trainer": {"progress_bar": False}, "stage_b": {"lr": 1e-4}})
     full = train(cfg, tmp_path / "full")
     assert full.global_step == 6
 
@@ -95,6 +96,8 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
 
     resumed = train(cfg, tmp_path / "cut", resume=True)
     assert resumed.global_step == 6
+    assert [round(r, 8) for r in _rates(tmp_path / "full")] == [3e-4] * 3 + [1e-4] * 3
+    assert [round(r, 8) for r in _rates(tmp_path / "cut", version=1)] == [3e-4] + [1e-4] * 3  # steps 2-5
     a, b = _weights(full.weights), _weights(resumed.weights)
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a), "resumed weights differ"
@@ -128,6 +131,11 @@ def test_cli_errors_name_the_file(tmp_path, capsys):
     assert "--calibrate needs --export-only" in capsys.readouterr().err
     assert main(["train", "--export-only", "--out", str(tmp_path), "--calibrate", "0.3"]) == 2
     assert "--calibrate takes KEEP/BIRTH" in capsys.readouterr().err
+
+
+def _rates(out: Path, version: int = 0) -> list[float]:
+    rows = list(csv.DictReader(open(out / f"logs/version_{version}/metrics.csv")))
+    return [float(r["lr"]) for r in rows if r.get("lr")]
 
 
 def _losses(out: Path) -> list[float]:

@@ -94,15 +94,15 @@ class FedetrTrainModule(L.LightningModule):
         return terms.total
 
     def configure_optimizers(self):
-        cfg = self.config
-        base = cfg.lr(0)
-        optimizer = torch.optim.Adam(self.model.parameters(), lr=base)
+        return torch.optim.Adam(self.model.parameters(), lr=self.config.lr(0))
 
-        def factor(epoch: int) -> float:
-            return cfg.lr(epoch) / base
-
-        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+    def on_train_batch_start(self, batch: dict, batch_idx: int) -> None:
+        # The schedule is a function of the epoch, applied at every batch rather than by an
+        # epoch-interval LR scheduler or an epoch-start hook: Lightning runs neither for an epoch
+        # resumed in its middle, and a resumed run would keep the rate of its checkpoint.
+        rate = self.config.lr(self.current_epoch)
+        for group in self.optimizers().param_groups:
+            group["lr"] = rate
 
     # ------------------------------------------------------------------ exact resume
     def on_save_checkpoint(self, checkpoint: dict) -> None:
