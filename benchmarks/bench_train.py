@@ -1,6 +1,6 @@
 """Training throughput: optimiser steps per second of `fedetr train` (the real Lightning step).
 
-Default: the shipped weights' setting (configs/cpu.yaml: 64x96, 1 stream, 2 windows per step) on
+Default: the shipped weights' setting (configs/cpu.yaml: 128x96, 2 streams, 1 window per step) on
 the CPU, for 1 and 2 torch threads. On a GPU: ``--accelerator gpu --config default``.
 
     .venv/bin/python benchmarks/bench_train.py [--config cpu] [--steps 6] [--threads 1 2] [--accelerator cpu]
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from itertools import islice
 
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import lightning as L
@@ -58,7 +59,9 @@ def main() -> None:
     args = parser.parse_args()
     config = load_config(args.config)
     d = config.data
-    batches = list(StreamLoader(d, seed=0, epoch=0, raw_frames=config.raw_frames(0)))[: args.steps + 1]
+    corners = config.pretrain.corners if config.in_pretrain(0) else None
+    batches = list(islice(StreamLoader(d, seed=0, epoch=0, raw_frames=config.raw_frames(0), corners=corners),
+                          args.steps + 1))
     batches = (batches * (args.steps + 1))[: args.steps + 1]
     print(f"config {args.config}: {d.width}x{d.height}, batch {d.batch_size} streams x {d.steps} windows, "
           f"accelerator {args.accelerator}, load average {os.getloadavg()[0]:.1f}")

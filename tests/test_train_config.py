@@ -46,6 +46,15 @@ def test_documented_experiment_config_loads():
     cfg = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_128x96.yaml")
     assert (cfg.data.width, cfg.data.height, cfg.data.max_flow_px) == (128, 96, 0.25)
     assert cfg.total_epochs * cfg.data.batches_per_epoch == 1750
+    earlier = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_64x96_selfsup.yaml")
+    assert (earlier.data.width, earlier.data.height, earlier.pretrain.epochs, earlier.total_epochs) == (96, 64, 0, 4)
+
+
+def test_cpu_config_is_the_shipped_recipe():
+    cfg = load_config("cpu")
+    assert (cfg.data.width, cfg.data.height, cfg.data.batch_size, cfg.data.steps) == (128, 96, 2, 1)
+    assert cfg.total_epochs == cfg.pretrain.epochs == 4 and not cfg.in_stage_b(3)
+    assert [cfg.lr(e) for e in range(4)] == [1e-3, 5e-4, 2.5e-4, 1.25e-4]
 
 
 def test_unknown_key_names_file_and_key(tmp_path):
