@@ -85,3 +85,10 @@ def test_missing_file_and_overrides(tmp_path):
     cfg = load_config("tiny", overrides={"data": {"height": 40}, "seed": 3})
     assert (cfg.data.height, cfg.data.width, cfg.seed) == (40, 48, 3)
     assert isinstance(cfg, TrainConfig)
+
+
+def test_a_section_check_names_the_file_and_the_section(tmp_path):
+    bad = tmp_path / "corners.yaml"
+    bad.write_text("pretrain:\n  epochs: 1\n  corners:\n    peak_gain: 0.5\n")
+    with pytest.raises(ConfigError, match=r"corners.yaml: pretrain.corners: corner target settings out of range"):
+        load_config(bad)

@@ -224,7 +224,12 @@ def _build(cls, values: Any, where: str, source: str | None):
         raise ConfigError(f"unknown key {where + '.' if where else ''}{unknown[0]} (known: {', '.join(sorted(known))})",
                           source)
     kwargs = {k: _convert(v, hints[k], f"{where + '.' if where else ''}{k}", source) for k, v in values.items()}
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:  # a section's own checks (e.g. CornerParams) know no file
+        if exc.path is not None:
+            raise
+        raise ConfigError(f"{where}: {exc.problem}" if where else exc.problem, source) from None
 
 
 def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
