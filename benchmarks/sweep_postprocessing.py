@@ -17,7 +17,7 @@ import argparse
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import torch
 
-from fedetr.cli import parse_size
+from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
 from fedetr.detect import Detector
 from fedetr.harness import BENCHMARK_INTERVAL_US
@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",
                     help="(keep, birth) pairs of --sweep thresholds, e.g. 0.3/0.4 (default: the built-in list)")
     args = ap.parse_args()
-    pairs = THRESHOLDS if not args.pairs else [tuple(float(v) for v in p.split("/")) for p in args.pairs]
+    pairs = THRESHOLDS if not args.pairs else [parse_threshold_pair(p, "--pairs") for p in args.pairs]
     torch.set_num_threads(args.threads)
     size = parse_size(args.size, minimum=MIN_SIZE)
     model = load_model(args.weights)

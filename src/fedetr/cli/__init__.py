@@ -36,6 +36,20 @@ def parse_size(text: str, *, minimum: int) -> tuple[int, int]:
     return w, h
 
 
+def parse_threshold_pair(text: str, option: str) -> tuple[float, float]:
+    """Parse ``KEEP/BIRTH`` heat thresholds (e.g. ``0.3/0.36``) into ``(keep, birth)``.
+
+    Raises :class:`~fedetr.errors.ConfigError` naming ``option`` and the problem.
+    """
+    from fedetr.errors import ConfigError
+
+    try:
+        keep, birth = (float(v) for v in text.split("/"))
+    except ValueError:
+        raise ConfigError(f"{option} takes KEEP/BIRTH, e.g. 0.3/0.36, got {text!r}") from None
+    return keep, birth
+
+
 def _load(name: str):
     return importlib.import_module(f"fedetr.cli.{_MODULES.get(name, name)}")
 

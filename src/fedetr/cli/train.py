@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibrate", metavar="KEEP/BIRTH",
                         help="with --export-only: rescale the logits so that the default thresholds (keep 0.8, "
                              "birth 0.95) select what heat KEEP / BIRTH selected, e.g. 0.3/0.36")
+    parser.add_argument("--equalize-channels", action="store_true",
+                        help="with --export-only: offset each heatmap channel's logits so that all channels "
+                             "peak alike (measured on simulated windows; before --calibrate)")
 
 
 def _devices(value: str | None):
@@ -39,28 +42,20 @@ def _devices(value: str | None):
     return value
 
 
-def _pair(value: str | None) -> tuple[float, float] | None:
-    """``"KEEP/BIRTH"`` → ``(keep, birth)``."""
-    if value is None:
-        return None
-    try:
-        keep, birth = (float(v) for v in value.split("/"))
-    except ValueError:
-        raise ConfigError(f"--calibrate takes KEEP/BIRTH, e.g. 0.3/0.36, got {value!r}") from None
-    return keep, birth
-
-
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from fedetr.cli import parse_threshold_pair
     from fedetr.train.config import load_config
     from fedetr.train.run import LAST_CHECKPOINT, export_weights, train, with_trainer_overrides
 
-    if args.calibrate is not None and not args.export_only:
-        raise ConfigError("--calibrate needs --export-only")
+    for option, given in (("--calibrate", args.calibrate is not None), ("--equalize-channels", args.equalize_channels)):
+        if given and not args.export_only:
+            raise ConfigError(f"{option} needs --export-only")
     if args.export_only:
         ckpt = Path(args.resume) if isinstance(args.resume, str) else Path(args.out) / LAST_CHECKPOINT
-        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt", _pair(args.calibrate))
+        pair = None if args.calibrate is None else parse_threshold_pair(args.calibrate, "--calibrate")
+        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt", pair, args.equalize_channels)
         print(f"exported {ckpt} to {path}")
         return 0
 
