@@ -46,6 +46,10 @@ from fedetr.nn.model import FeDeTr
 from fedetr.recording import FrameInterval, Recording, check_event_window
 
 NMS_MODES = ("local", "block")
+DETECTION_THRESHOLD = 0.95
+"""Default heat a keypoint must exceed (the release's), and the birth score of fedetr's tracker."""
+KEEP_THRESHOLD = 0.8
+"""Default lowest heat that may continue a track of fedetr's tracker (below the birth score)."""
 SUBPIXEL_MODES = ("centroid", "parabola")
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
 
@@ -103,8 +107,8 @@ def channel_times(t_start_us: int, t_end_us: int, n: int) -> np.ndarray:
     return t_end_us - np.rint((n - 1 - k) * (t_end_us - t_start_us) / n).astype(np.int64)
 
 
-def threshold_calibration(keep: float, birth: float, to_keep: float = 0.8,
-                          to_birth: float = 0.95) -> tuple[float, float]:
+def threshold_calibration(keep: float, birth: float, to_keep: float = KEEP_THRESHOLD,
+                          to_birth: float = DETECTION_THRESHOLD) -> tuple[float, float]:
     """``(scale, shift)`` of the logit map that sends heat ``keep`` to ``to_keep`` and ``birth`` to ``to_birth``.
 
     For weights whose heat peaks lie lower than the released network's: fold the result into the
@@ -124,7 +128,7 @@ def threshold_calibration(keep: float, birth: float, to_keep: float = 0.8,
     return scale, logit(to_birth) - scale * logit(birth)
 
 
-def nms_mask(logits: torch.Tensor, threshold: float = 0.95, mode: str = "local", size: int = 9) -> torch.Tensor:
+def nms_mask(logits: torch.Tensor, threshold: float = DETECTION_THRESHOLD, mode: str = "local", size: int = 9) -> torch.Tensor:
     """Keypoint mask ``[..., H, W]`` bool from logits ``[..., H, W]``: NMS then sigmoid > threshold.
 
     ``mode="block"`` reproduces the release (tile arg-max of non-overlapping ``size`` tiles, strict
@@ -221,7 +225,7 @@ class Detector:
             in sensor pixels either way, ``nms_size`` counts network pixels.
     """
 
-    def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = 0.95, nms: str = "local",
+    def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = DETECTION_THRESHOLD, nms: str = "local",
                  nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None,
                  events_per_interval: int | None = None, input_scale: float = 1.0):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector
 from fedetr.errors import ConfigError
 from fedetr.recording import Recording
 from fedetr.track import Tracker, Tracks, concat_rows
@@ -43,7 +44,7 @@ def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
 
 
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
-                           ablation: str | None = None, threshold: float = 0.95, keep_threshold: float = 0.8,
+                           ablation: str | None = None, threshold: float = DETECTION_THRESHOLD, keep_threshold: float = KEEP_THRESHOLD,
                            device: str = "cpu", tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
                            progress=None) -> dict[str, Tracks]:
@@ -69,8 +70,6 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     Returns:
         pipeline name → :class:`Tracks` (µs on the recording's time axis).
     """
-    from fedetr.detect import Detector
-
     unknown = [p for p in pipelines if p not in PIPELINES]
     if unknown or not pipelines:
         raise ConfigError(f"unknown FE-DeTr pipeline(s) {unknown}; choose from {', '.join(PIPELINES)}")

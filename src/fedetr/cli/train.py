@@ -27,8 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--export-only", action="store_true",
                         help="do not train: export OUT/checkpoints/last.ckpt (or --resume CKPT) to --weights")
     parser.add_argument("--calibrate", metavar="KEEP/BIRTH",
-                        help="with --export-only: rescale the logits so that the default thresholds (keep 0.8, "
-                             "birth 0.95) select what heat KEEP / BIRTH selected, e.g. 0.3/0.36")
+                        help="with --export-only: rescale the logits so that the detector's default thresholds (keep "
+                             "0.8, birth 0.95) select what heat KEEP / BIRTH selected, e.g. 0.35/0.42")
     parser.add_argument("--equalize-channels", action="store_true",
                         help="with --export-only: offset each heatmap channel's logits so that all channels "
                              "peak alike (measured on simulated windows; before --calibrate)")

@@ -4,7 +4,7 @@
 # BPTT over 1 window (10 heatmaps), 4 epochs of 1000 steps (about 1.4 s per step with one simulator
 # worker: 95 min), lr 1e-3 halved per epoch. Export with --calibrate (see the model card):
 #   fedetr train --config cpu --out runs/cpu
-#   fedetr train --out runs/cpu --export-only --calibrate 0.3/0.36 --weights fedetr_default.pt
+#   fedetr train --out runs/cpu --export-only --calibrate 0.35/0.42 --weights fedetr_default.pt
 seed: 0
 data:
   height: 96
