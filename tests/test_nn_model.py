@@ -150,21 +150,6 @@ def test_calibrate_logits_is_an_exact_affine_map_of_the_output():
         calibrated.calibrate_logits(0.0, 1.0)
 
 
-def test_calibrate_logits_takes_one_shift_per_heatmap_channel():
-    torch.manual_seed(5)
-    plain = _randomise_bn(FeDeTr()).eval()
-    shifted = FeDeTr().eval()
-    shifted.load_state_dict(plain.state_dict())
-    shifts = torch.linspace(-1.0, 1.0, plain.config.num_heatmaps)
-    shifted.calibrate_logits(1.0, shifts.tolist())
-    frame, voxel = _inputs(seed=0)
-    with torch.no_grad():
-        torch.testing.assert_close(shifted(frame, voxel), plain(frame, voxel) + shifts.view(1, -1, 1, 1),
-                                   atol=1e-5, rtol=1e-5)
-    with pytest.raises(ValueError, match="shifts"):
-        shifted.calibrate_logits(1.0, [0.0, 1.0])
-
-
 def test_fuse_needs_eval_mode():
     with pytest.raises(RuntimeError, match="eval"):
         FeDeTr().fuse()

@@ -117,13 +117,6 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
     last = "head.output.logits."
     assert all(torch.equal(a[k], calibrated[k]) for k in a if not k.startswith(last))
     torch.testing.assert_close(calibrated[last + "bias"], scale * a[last + "bias"] + shift)
-    # ... and with equal channel levels first: one recorded offset per channel, added before the scale
-    assert main(["train", "--export-only", "--out", str(tmp_path / "cut"), "--calibrate", "0.3/0.36",
-                 "--equalize-channels", "--weights", str(tmp_path / "equalized.pt")]) == 0
-    payload = torch.load(tmp_path / "equalized.pt", weights_only=False)
-    offsets = torch.tensor(payload["metadata"]["channel_offsets"])
-    assert offsets.shape == (10,) and offsets.abs().max() > 0 and abs(float(offsets.mean())) < 1e-5
-    torch.testing.assert_close(payload["state_dict"][last + "bias"], scale * (a[last + "bias"] + offsets) + shift)
 
 
 def test_cli_errors_name_the_file(tmp_path, capsys):
@@ -138,8 +131,6 @@ def test_cli_errors_name_the_file(tmp_path, capsys):
     assert "--calibrate needs --export-only" in capsys.readouterr().err
     assert main(["train", "--export-only", "--out", str(tmp_path), "--calibrate", "0.3"]) == 2
     assert "--calibrate takes KEEP/BIRTH" in capsys.readouterr().err
-    assert main(["train", "--config", "tiny", "--out", str(tmp_path), "--equalize-channels"]) == 2
-    assert "--equalize-channels needs --export-only" in capsys.readouterr().err
 
 
 def _rates(out: Path, version: int = 0) -> list[float]:

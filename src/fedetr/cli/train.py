@@ -29,9 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibrate", metavar="KEEP/BIRTH",
                         help="with --export-only: rescale the logits so that the detector's default thresholds (keep "
                              "0.8, birth 0.95) select what heat KEEP / BIRTH selected, e.g. 0.35/0.42")
-    parser.add_argument("--equalize-channels", action="store_true",
-                        help="with --export-only: offset each heatmap channel's logits so that all channels "
-                             "peak alike (measured on simulated windows; before --calibrate)")
 
 
 def _devices(value: str | None):
@@ -49,13 +46,12 @@ def run(args: argparse.Namespace) -> int:
     from fedetr.train.config import load_config
     from fedetr.train.run import LAST_CHECKPOINT, export_weights, train, with_trainer_overrides
 
-    for option, given in (("--calibrate", args.calibrate is not None), ("--equalize-channels", args.equalize_channels)):
-        if given and not args.export_only:
-            raise ConfigError(f"{option} needs --export-only")
+    if args.calibrate is not None and not args.export_only:
+        raise ConfigError("--calibrate needs --export-only")
     if args.export_only:
         ckpt = Path(args.resume) if isinstance(args.resume, str) else Path(args.out) / LAST_CHECKPOINT
         pair = None if args.calibrate is None else parse_threshold_pair(args.calibrate, "--calibrate")
-        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt", pair, args.equalize_channels)
+        path = export_weights(ckpt, args.weights or Path(args.out) / "fedetr.pt", pair)
         print(f"exported {ckpt} to {path}")
         return 0
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import asdict, dataclass, replace
-from typing import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -578,22 +577,18 @@ class FeDeTr(nn.Module):
         self.head.recurrent.state = None if state is None else (state[0], state[1])
 
     @torch.no_grad()
-    def calibrate_logits(self, scale: float, shift: float | Sequence[float]) -> "FeDeTr":
+    def calibrate_logits(self, scale: float, shift: float) -> "FeDeTr":
         """Fold ``logits <- scale · logits + shift`` into the last layer, in place; returns ``self``.
 
-        ``shift`` is one number or one per heatmap channel (``[N]``, see
-        :func:`fedetr.train.calibrate.channel_offsets`). A monotonic map per channel (``scale > 0``):
-        the local maxima within a channel are unchanged, only which heat values the detector's
-        thresholds select (see :func:`fedetr.detect.threshold_calibration`).
+        A monotonic map (``scale > 0``): the keypoint ranking and the local maxima are unchanged,
+        only which heat values the detector's thresholds select (see
+        :func:`fedetr.detect.threshold_calibration`).
         """
+        if not scale > 0 or not math.isfinite(scale) or not math.isfinite(shift):
+            raise ValueError(f"calibration needs a finite scale > 0 and a finite shift, got {scale}, {shift}")
         layer = self.head.output.logits
-        shifts = torch.as_tensor(shift, dtype=layer.bias.dtype).reshape(-1)
-        if not scale > 0 or not math.isfinite(scale) or not bool(torch.isfinite(shifts).all()) \
-                or shifts.numel() not in (1, layer.bias.numel()):
-            raise ValueError(f"calibration needs a finite scale > 0 and 1 or {layer.bias.numel()} finite shifts, "
-                             f"got {scale}, {shift}")
         layer.weight.mul_(scale)
-        layer.bias.mul_(scale).add_(shifts.to(layer.bias.device))
+        layer.bias.mul_(scale).add_(shift)
         return self
 
     @torch.no_grad()

@@ -28,14 +28,10 @@ from fedetr.atomic import atomic_output
 from fedetr.detect import threshold_calibration
 from fedetr.errors import CheckpointError, ConfigError
 from fedetr.nn.checkpoint import save_checkpoint
-from fedetr.train.calibrate import channel_offsets
 from fedetr.train.config import TrainConfig, config_from_dict
-from fedetr.train.data import slot_seed
 from fedetr.train.module import FedetrTrainModule
 
 LAST_CHECKPOINT = "checkpoints/last.ckpt"
-CALIBRATION_EPOCH = 1_000_000
-"""The epoch index whose streams :func:`export_weights` calibrates on: one no training reaches."""
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -124,16 +120,13 @@ def _metadata(config: TrainConfig, global_step: int, epoch: int) -> dict:
 
 
 def export_weights(checkpoint: str | Path, weights: str | Path,
-                   calibrate: tuple[float, float] | None = None, equalize_channels: bool = False) -> Path:
+                   calibrate: tuple[float, float] | None = None) -> Path:
     """Export the network of a training checkpoint (``checkpoints/*.ckpt``) to fedetr's weights format.
 
     The configuration stored in the checkpoint rebuilds the network; the weights file records the
-    step, the epoch and that configuration in its metadata. ``equalize_channels`` first adds the
-    per-channel logit offsets of :func:`fedetr.train.calibrate.channel_offsets`, measured on
-    simulated windows of the checkpoint's own data settings (streams no training epoch uses).
-    ``calibrate = (keep, birth)`` then folds the logit map of
-    :func:`fedetr.detect.threshold_calibration` into the weights, so the detector's default
-    thresholds select what ``keep`` / ``birth`` selected. Both are recorded in the metadata.
+    step, the epoch and that configuration in its metadata. ``calibrate = (keep, birth)`` folds the
+    logit map of :func:`fedetr.detect.threshold_calibration` into the weights, so the detector's
+    default thresholds select what ``keep`` / ``birth`` selected (recorded in the metadata).
     """
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
@@ -147,10 +140,6 @@ def export_weights(checkpoint: str | Path, weights: str | Path,
     except (KeyError, RuntimeError, EOFError) as exc:
         raise CheckpointError(f"not a fedetr training checkpoint ({exc})", checkpoint) from None
     model, metadata = module.model.eval(), _metadata(config, int(ckpt["global_step"]), int(ckpt["epoch"]))
-    if equalize_channels:
-        offsets = channel_offsets(model, config.data, seed=slot_seed(config.seed, CALIBRATION_EPOCH, 0))
-        model.calibrate_logits(1.0, offsets.tolist())
-        metadata["channel_offsets"] = [float(o) for o in offsets]
     if calibrate is not None:
         scale, shift = threshold_calibration(*calibrate)
         model.calibrate_logits(scale, shift)
