@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -154,3 +157,26 @@ def test_bad_input_raises():
         sim.simulate(np.ones((1, H + 1, W), np.float32), [300])
     with pytest.raises(ConfigError, match="positive"):
         EventParams(threshold_on=0.0)
+
+
+def test_simulating_keeps_torchs_thread_count():
+    # numba's OpenMP pool and torch share one runtime: the first launch of the simulator's parallel
+    # kernel, after torch had started its own pool, set torch's thread count to numba's (every core),
+    # e.g. 1 -> 2 threads. A fresh
+    # interpreter, since only the pool's first launch did it.
+    code = """
+import numpy as np, torch
+from fedetr.simulate.esim import EventSimulator
+torch.set_num_threads(1)
+torch.ones(1 << 16).sum()  # torch has started its pool (as before any real use of the simulator)
+rng = np.random.default_rng(0)
+sim = EventSimulator(48, 32, seed=0)
+sim.reset(rng.uniform(0, 1, (32, 48)).astype(np.float32), 0)
+events = sim.simulate(rng.uniform(0, 1, (3, 32, 48)).astype(np.float32), np.array([1000, 2000, 3000]))
+print(len(events), torch.get_num_threads())
+"""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
+    env["NUMBA_NUM_THREADS"] = "2"   # numba's pool larger than torch's, as on any multi-core machine
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    n_events, threads = map(int, out.split())
+    assert n_events > 0 and threads == 1
