@@ -162,8 +162,7 @@ def test_bad_input_raises():
 def test_simulating_keeps_torchs_thread_count():
     # numba's OpenMP pool and torch share one runtime: the first launch of the simulator's parallel
     # kernel, after torch had started its own pool, set torch's thread count to numba's (every core),
-    # e.g. 1 -> 2 threads. A fresh
-    # interpreter, since only the pool's first launch did it.
+    # e.g. 1 -> 2 threads. A fresh interpreter, since only the pool's first launch did it.
     code = """
 import numpy as np, torch
 from fedetr.simulate.esim import EventSimulator
