@@ -128,7 +128,8 @@ def threshold_calibration(keep: float, birth: float, to_keep: float = KEEP_THRES
     return scale, logit(to_birth) - scale * logit(birth)
 
 
-def nms_mask(logits: torch.Tensor, threshold: float = DETECTION_THRESHOLD, mode: str = "local", size: int = 9) -> torch.Tensor:
+def nms_mask(logits: torch.Tensor, threshold: float = DETECTION_THRESHOLD, mode: str = "local",
+             size: int = 9) -> torch.Tensor:
     """Keypoint mask ``[..., H, W]`` bool from logits ``[..., H, W]``: NMS then sigmoid > threshold.
 
     ``mode="block"`` reproduces the release (tile arg-max of non-overlapping ``size`` tiles, strict
@@ -225,7 +226,8 @@ class Detector:
             in sensor pixels either way, ``nms_size`` counts network pixels.
     """
 
-    def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *, threshold: float = DETECTION_THRESHOLD, nms: str = "local",
+    def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
+                 threshold: float = DETECTION_THRESHOLD, nms: str = "local",
                  nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None,
                  events_per_interval: int | None = None, input_scale: float = 1.0):

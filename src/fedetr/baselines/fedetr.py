@@ -44,8 +44,9 @@ def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
 
 
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
-                           ablation: str | None = None, threshold: float = DETECTION_THRESHOLD, keep_threshold: float = KEEP_THRESHOLD,
-                           device: str = "cpu", tracker_options: dict | None = None, input_scale: float = 1.0,
+                           ablation: str | None = None, threshold: float = DETECTION_THRESHOLD,
+                           keep_threshold: float = KEEP_THRESHOLD, device: str = "cpu",
+                           tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
                            progress=None) -> dict[str, Tracks]:
     """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
