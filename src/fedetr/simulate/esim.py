@@ -132,6 +132,7 @@ def _run_parallel(kernel, *args) -> None:
     sets the caller's OpenMP thread count to numba's own (every core by default); torch then ran on
     that too: one simulator call turned ``torch.set_num_threads(1)`` into 2 threads, so a training
     configured for one thread ran its backward on two and a resume no longer matched bit for bit.
+    The simulator does not need torch: where nothing has imported it, numba keeps its own count.
     """
     torch = sys.modules.get("torch")
     if torch is None:
