@@ -210,3 +210,5 @@ def test_threshold_calibration_maps_the_pair_onto_the_default_thresholds():
     for keep, birth in ((0.4, 0.3), (0.0, 0.5), (0.5, 1.0)):
         with pytest.raises(FedetrError, match="0 < keep < birth < 1"):
             threshold_calibration(keep, birth)
+    with pytest.raises(FedetrError, match="0 < to_keep < to_birth < 1"):
+        threshold_calibration(0.3, 0.36, to_keep=0.95, to_birth=0.8)

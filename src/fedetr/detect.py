@@ -118,8 +118,9 @@ def threshold_calibration(keep: float, birth: float, to_keep: float = KEEP_THRES
     Raises:
         FedetrError: unless ``0 < keep < birth < 1`` and ``0 < to_keep < to_birth < 1``.
     """
-    if not (0 < keep < birth < 1 and 0 < to_keep < to_birth < 1):
-        raise FedetrError(f"calibration needs 0 < keep < birth < 1, got keep {keep} and birth {birth}")
+    for name, low, high in (("keep < birth", keep, birth), ("to_keep < to_birth", to_keep, to_birth)):
+        if not 0 < low < high < 1:
+            raise FedetrError(f"calibration needs 0 < {name} < 1, got {low} and {high}")
 
     def logit(p: float) -> float:
         return math.log(p / (1.0 - p))
