@@ -16,6 +16,13 @@ Optional rows: ``--compile`` (``torch.compile`` of the fast model; its deformabl
 the grid-sample gather; two warm-up steps, since the first state change recompiles) and
 ``--onnx`` (the graph of ``fedetr export`` for each size, run by ONNX Runtime on ``--threads``
 threads; needs ``fedetr[onnx]``). Neither has a per-stage profile.
+
+Roofline: every run also counts the multiply-adds of one interval of the fast (fused) model at
+each size (convolutions and linears by forward hooks; the deformable convs' kernel and bilinear
+taps; the attention's scores and weighted sums; exponentials, norms and activations not counted),
+per stage and in total, times a 2048x2048 float32 matmul on the same threads, and prints the time
+those multiply-adds take at that matmul rate: a floor that no exact float32 implementation of the
+network goes below on this machine.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import torch
 
 from fedetr.nn.checkpoint import load_model
+from fedetr.nn.model import DeformConvNormAct, SpatialReductionAttention
 
 CKPT = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "fedetr_official.ckpt"
 STAGES = ["frame_encoder", "event_encoder", "fusion", "fusion.transformer", "fusion.transformer.attn",
@@ -108,6 +116,55 @@ class OnnxPath:
         return self.step.step(frame.numpy(), voxel.numpy())
 
 
+def count_macs(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor) -> tuple[dict, dict]:
+    """Multiply-adds of one forward of ``model`` (see the module docstring): by kind, and by stage
+    of :data:`STAGES` (nested stages count in each)."""
+    by_kind = {"conv/linear": 0, "deformable": 0, "attention": 0}
+    by_stage = dict.fromkeys(STAGES, 0)
+
+    def macs_of(mod, inputs, out) -> tuple[str, int]:
+        if isinstance(mod, DeformConvNormAct):  # kernel over 9 taps x C, plus 4 bilinear corners per sample
+            return "deformable", out.numel() * mod.weight[0].numel() + 4 * inputs[0].numel() * mod.weight[0, 0].numel()
+        if isinstance(mod, SpatialReductionAttention):  # q.k and sum of v per query-key pair (its convs: below)
+            b, c, h, w = inputs[0].shape
+            return "attention", 2 * b * c * h * w * (h // mod.reduce.stride[0]) * (w // mod.reduce.stride[1])
+        per_output = mod.weight[0].numel() if isinstance(mod, torch.nn.Conv2d) else mod.in_features
+        return "conv/linear", out.numel() * per_output
+
+    def hook_for(name):
+        stages = [s for s in STAGES if name == s or name.startswith(s + ".")]
+
+        def hook(mod, inputs, out):
+            kind, n = macs_of(mod, inputs, out)
+            by_kind[kind] += n
+            for s in stages:
+                by_stage[s] += n
+        return hook
+
+    counted = (torch.nn.Conv2d, torch.nn.Linear, DeformConvNormAct, SpatialReductionAttention)
+    hooks = [mod.register_forward_hook(hook_for(name)) for name, mod in model.named_modules()
+             if isinstance(mod, counted)]
+    with torch.inference_mode():
+        model(frame, voxel)
+    for hook in hooks:
+        hook.remove()
+    return by_kind, by_stage
+
+
+def matmul_gflops(device: str, n: int = 2048, reps: int = 10) -> float:
+    """float32 ``n x n`` matmul rate (GFLOP/s, 2 per multiply-add) on the current threads."""
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+    for _ in range(3):
+        a @ b
+    sync()
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    sync()
+    return 2 * n ** 3 * reps / (time.perf_counter() - t) / 1e9
+
+
 def _step_ms(model, frame, voxel, sync) -> float:
     sync()
     t = time.perf_counter()
@@ -137,6 +194,9 @@ def main() -> None:
     timers = {name: StageTimer(m, args.device) for name, m in paths.items()}
     if args.compile:
         paths["compiled"] = CompiledPath(load_model(args.checkpoint, fast=True, device=args.device))
+    counter = load_model(args.checkpoint, fast=True, device=args.device)  # the fewest multiply-adds
+    gflops = matmul_gflops(args.device)
+    print(f"float32 2048x2048 matmul: {gflops:.0f} GFLOP/s on {args.threads} threads")
     rows = []
     folder = Path(tempfile.mkdtemp(prefix="fedetr-bench-"))
     for size in args.sizes:
@@ -166,6 +226,18 @@ def main() -> None:
         print(f"  {'stage (median ms)':26s}" + "".join(f"{n:>10s}" for n in profiles))
         for stage in STAGES:
             print(f"  {stage:26s}" + "".join(f"{p.get(stage, float('nan')):10.1f}" for p in profiles.values()))
+        macs, stage_macs = count_macs(counter, frame, voxel)
+        counter.reset_state()
+        total = sum(macs.values())
+        floor_ms = 1000 * 2 * total / (gflops * 1e9)
+        print(f"  roofline: {total / 1e9:.2f} GMAC per interval ("
+              + ", ".join(f"{k} {v / 1e9:.2f}" for k, v in macs.items())
+              + f"); at the {gflops:.0f} GFLOP/s matmul rate at least {floor_ms:.0f} ms; "
+              f"fast path {med['fast']:.0f} ms = {2 * total / (med['fast'] / 1000) / 1e9:.0f} GFLOP/s")
+        print(f"  {'stage':26s}{'GMAC':>8s}{'floor ms':>10s}{'fast ms':>10s}")
+        for stage in STAGES:
+            print(f"  {stage:26s}{stage_macs[stage] / 1e9:8.2f}{2e3 * stage_macs[stage] / (gflops * 1e9):10.1f}"
+                  f"{profiles['fast'].get(stage, float('nan')):10.1f}")
     print(f"\nload average after {os.getloadavg()}")
     print("\n| size (WxH) | " + " | ".join(f"{n} ms/interval" for n in paths) + " |")
     print("|---|" + "---|" * len(paths))
