@@ -22,6 +22,10 @@ def test_train_command_exports_loadable_weights(tmp_path):
     assert torch.load(out / LAST_CHECKPOINT, weights_only=False)["global_step"] == 2
 
 
+def _without_seconds(table):
+    return [{k: v for k, v in row.items() if k != "seconds"} for row in csv.DictReader(open(table))]
+
+
 def test_benchmark_command_writes_table_i(tmp_path, monkeypatch):
     monkeypatch.setenv("FEDETR_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "bench"
@@ -30,3 +34,13 @@ def test_benchmark_command_writes_table_i(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(out / "table.csv")))
     assert sorted(r["condition"] for r in rows) == ["blur", "dark", "hdr", "overexposure"]
     assert all(r["method"] == "shitomasi-lk" for r in rows)
+    assert len(list((out / "runs" / "shitomasi-lk").glob("*.h5"))) == 4  # what --resume reuses
+    table = _without_seconds(out / "table.csv")
+    for runs in (out / "runs").iterdir():
+        for f in runs.glob("*.h5"):
+            f.unlink()
+    for k in (0, 1):  # two shards fill the run store, one --resume run over all writes the table
+        assert main(["benchmark", "--mini", "--methods", "shitomasi-lk", "--out", str(out), "--shard", f"{k}/2"]) == 0
+        assert len(list((out / "runs" / "shitomasi-lk").glob("*.h5"))) == 2 * (k + 1)
+    assert main(["benchmark", "--mini", "--methods", "shitomasi-lk", "--out", str(out), "--resume"]) == 0
+    assert _without_seconds(out / "table.csv") == table

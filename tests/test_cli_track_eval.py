@@ -82,6 +82,7 @@ def test_track_offers_every_harness_method():
     (["eval", "--tracks", "{tmp}/bad.csv"], "bad.csv"),
     (["eval", "--tracks", "{tmp}/bad.csv", "{tmp}/bad.csv", "--gt-tracks", "{tmp}/bad.csv"], "--gt-tracks"),
     (["benchmark", "--mini", "--methods", "sift", "--out", "{tmp}/b"], "unknown method"),
+    (["benchmark", "--mini", "--shard", "2/2", "--out", "{tmp}/b"], "--shard wants K/N"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint"], "SuperPoint needs the path of your own"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "superpoint", "--weights", "{tmp}/sp.pth"], "no such"),
     (["benchmark", "--mini", "--methods", "superpoint", "--out", "{tmp}/b"], "--superpoint-weights PATH"),

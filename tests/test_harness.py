@@ -52,6 +52,38 @@ def test_mini_benchmark_table(mini_cache, tmp_path):
     assert len(list((tmp_path / "tracks").rglob("*.csv"))) == 4
 
 
+def _without_seconds(obj):
+    if isinstance(obj, dict):
+        return {k: _without_seconds(v) for k, v in obj.items() if k != "seconds"}
+    if isinstance(obj, list):
+        return [_without_seconds(v) for v in obj]
+    return json.dumps(obj)  # NaN == NaN
+
+
+def test_an_interrupted_benchmark_resumes_from_its_stored_runs(mini_cache, tmp_path, monkeypatch):
+    """Stored runs are reused only when sequence, weights and version match; the tables are the same."""
+    import fedetr.harness as harness
+
+    specs = [SequenceSpec("dark", "polygons", 0, duration_s=0.075, size=(64, 48)),
+             SequenceSpec("hdr", "polygons", 0, duration_s=0.075, size=(64, 48))]
+    methods = ["fedetr-release", "shitomasi-lk"]
+    runs = tmp_path / "runs"
+    whole = run_benchmark(specs, methods, weights=WEIGHTS, run_dir=runs)
+    assert sorted(p.relative_to(runs).as_posix() for p in runs.rglob("*.h5")) == sorted(
+        f"{m}/{s.filename[:-3]}.h5" for m in methods for s in specs)
+    calls = []
+    real = harness.run_methods
+    monkeypatch.setattr(harness, "run_methods", lambda names, rec, **kw: calls.append((names, rec.source))
+                        or real(names, rec, **kw))
+    (runs / "shitomasi-lk" / f"{specs[1].filename[:-3]}.h5").write_bytes(b"cut short")  # killed mid-write
+    resumed = run_benchmark(specs, methods, weights=WEIGHTS, run_dir=runs, resume=True)
+    assert [names for names, _ in calls] == [["shitomasi-lk"]]  # only the damaged run is redone
+    assert _without_seconds(resumed) == _without_seconds(whole)  # the redone run's wall time differs
+    calls.clear()
+    run_benchmark(specs, methods, run_dir=runs, resume=True)  # other (the shipped) weights
+    assert [names for names, _ in calls] == [["fedetr-release"], ["fedetr-release"]]
+
+
 def test_every_method_on_a_micro_benchmark(mini_cache, tmp_path):
     """All methods through the benchmark on two tiny sequences (the CPU network is the cost).
 

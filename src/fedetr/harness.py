@@ -188,7 +188,7 @@ def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence
 # --------------------------------------------------------------------------- benchmark
 def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_weights=None,
                   interval_us: int = BENCHMARK_INTERVAL_US, load=None, progress: bool = False,
-                  track_dir: Path | None = None) -> dict:
+                  track_dir: Path | None = None, run_dir: Path | None = None, resume: bool = False) -> dict:
     """Run ``methods`` on every sequence of ``specs`` and evaluate them pooled per condition.
 
     Args:
@@ -198,8 +198,13 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
         superpoint_weights: the user's SuperPoint ``.pth``, for the ``superpoint`` method.
         interval_us: δt base (25 ms: the benchmark's frame interval).
         load: ``spec -> Recording`` (default :func:`fedetr.simulate.benchmark.load_sequence`).
-        progress: tqdm bar over (sequence, method) runs on stderr.
+        progress: tqdm bar over sequences on stderr.
         track_dir: if given, every track file is written there as ``<method>/<sequence>.csv``.
+        run_dir: if given, every (sequence, method) run is kept there as
+            ``<method>/<sequence cache name>.h5`` (fedetr HDF5 tracks, exact), stamped with what made
+            it (:func:`_run_stamp`: sequence, weights digest, fedetr version) and its seconds.
+        resume: reuse the runs in ``run_dir`` whose stamp matches instead of running them again, so
+            that a long benchmark survives an interruption; the tables are the same as in one go.
 
     Returns:
         ``{"interval_us", "methods", "conditions": {condition: {method: evaluate(...) + "seconds"}},
@@ -212,17 +217,31 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
     if load is None:
         from fedetr.simulate.benchmark import load_sequence as load
     _check_methods(methods)
+    digests = _weights_digests(methods, weights, superpoint_weights)
     per_cond: dict[str, dict[str, list]] = {}
     seq_rows = []
     bar = tqdm(total=len(specs), desc="benchmark", unit="sequence", disable=not progress)
     for spec in specs:
         bar.set_postfix_str(spec.name)
         rec = load(spec)
-        runs = run_methods(methods, rec, weights=weights, superpoint_weights=superpoint_weights)
-        for m, (tr, dt) in runs.items():
+        runs = {m: _stored_run(run_dir, m, spec, digests) for m in methods} if resume and run_dir else {}
+        runs = {m: r for m, r in runs.items() if r is not None}
+        for tr, _ in runs.values():
+            tr.metadata["source"] = rec.source
+        todo = [m for m in methods if m not in runs]
+        if todo:
+            for m, (tr, dt) in run_methods(todo, rec, weights=weights, superpoint_weights=superpoint_weights).items():
+                if run_dir is not None:
+                    stored = Tracks(tr.rows, tr.sensor_size, {**tr.metadata, "benchmark_run": {
+                        **_run_stamp(m, spec, digests), "seconds": dt}})
+                    write_tracks(stored, Path(run_dir) / m / f"{Path(spec.filename).stem}.h5")
+                runs[m] = (tr, dt)
+        truth = _ground_truth_only(rec)
+        for m in methods:
+            tr, dt = runs[m]
             if track_dir is not None:
                 write_tracks(tr, Path(track_dir) / m / f"{spec.name.replace('/', '_')}.csv")
-            per_cond.setdefault(spec.condition, {}).setdefault(m, []).append((tr, rec, dt))
+            per_cond.setdefault(spec.condition, {}).setdefault(m, []).append((tr, truth, dt))
             seq_rows.append({"name": spec.name, "condition": spec.condition, "method": m, "seconds": dt,
                              "n_rows": len(tr), "n_tracks": tr.n_tracks})
         bar.update()
@@ -236,6 +255,59 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
             conditions[cond][m] = res
     return {"interval_us": int(interval_us), "methods": list(methods), "conditions": conditions,
             "sequences": seq_rows}
+
+
+def _ground_truth_only(rec: Recording) -> Recording:
+    """``rec`` without its events, frames and IMU: all the evaluation needs, for a fraction of the memory."""
+    return Recording(rec.events[:0], rec.sensor_size, homographies=rec.homographies, metadata=rec.metadata)
+
+
+def _file_digest(path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _weights_digests(methods: Sequence[str], weights, superpoint_weights) -> dict[str, str]:
+    """SHA-256 of the weights files that ``methods`` use: ``{"fedetr": ..., "superpoint": ...}``."""
+    out = {}
+    chosen = [METHODS[m] for m in methods]
+    if any(m.needs_weights for m in chosen):
+        from fedetr.nn.checkpoint import DEFAULT_WEIGHTS
+
+        out["fedetr"] = _file_digest(DEFAULT_WEIGHTS if weights is None else weights)
+    if any(m.user_weights for m in chosen):
+        out["superpoint"] = _file_digest(superpoint_weights)
+    return out
+
+
+def _run_stamp(method: str, spec, digests: dict[str, str]) -> dict:
+    """What a stored benchmark run depends on: method, sequence (its cache name encodes the spec and
+    the simulator version), the weights it ran with, and the fedetr version."""
+    from fedetr import __version__
+
+    m = METHODS[method]
+    used = "fedetr" if m.needs_weights else "superpoint" if m.user_weights else None
+    return {"method": method, "sequence": spec.filename, "weights_sha256": digests.get(used),
+            "fedetr": __version__}
+
+
+def _stored_run(run_dir: Path, method: str, spec, digests: dict[str, str]) -> tuple[Tracks, float] | None:
+    """``(tracks, seconds)`` of a stored run of ``method`` on ``spec`` whose stamp matches, else None."""
+    from fedetr.io.tracks import read_tracks
+
+    path = Path(run_dir) / method / f"{Path(spec.filename).stem}.h5"
+    if not path.is_file():
+        return None
+    try:
+        tracks = read_tracks(path)
+    except FedetrError:
+        return None  # a damaged file is run again
+    stamp = dict(tracks.metadata.pop("benchmark_run", {}))
+    seconds = stamp.pop("seconds", None)
+    if stamp != _run_stamp(method, spec, digests) or seconds is None:
+        return None
+    return tracks, float(seconds)
 
 
 def _fmt(v, spec=".2f"):

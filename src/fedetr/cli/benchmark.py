@@ -10,7 +10,8 @@ _DEFAULT = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "f
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output folder: table.md, table.csv, results.json, table.png")
+    parser.add_argument("--out", required=True, help="output folder: table.md, table.csv, results.json, table.png, "
+                                                     "and runs/ (every run's tracks, for --resume)")
     parser.add_argument("--mini", action="store_true", help="the 4 short 160x120 CI sequences instead of all 32")
     parser.add_argument("--methods", nargs="+", default=list(_DEFAULT),
                         help=f"methods to run (default: {' '.join(_DEFAULT)}; also: xfeat, superpoint)")
@@ -24,6 +25,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override the sequences' length (s): a documented shorter subset")
     parser.add_argument("--size", help="override the sensor size WIDTHxHEIGHT (e.g. 160x120)")
     parser.add_argument("--save-tracks", action="store_true", help="also write every track file under OUT/tracks")
+    parser.add_argument("--shard", metavar="K/N",
+                        help="run only every N-th sequence, starting at the K-th (0 <= K < N): N processes or "
+                             "machines sharing OUT, then one --resume run over all writes the whole table")
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the finished runs kept in OUT/runs (same sequences, weights and fedetr "
+                             "version) and run only the others: a long benchmark survives an interruption")
+
+
+def _parse_shard(text: str) -> tuple[int, int]:
+    from fedetr.errors import ConfigError
+
+    k, sep, n = text.partition("/")
+    if not (sep and k.isdigit() and n.isdigit() and int(k) < int(n)):
+        raise ConfigError(f"--shard wants K/N with 0 <= K < N, got {text!r}")
+    return int(k), int(n)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
             if count[s.condition] <= args.limit:
                 kept.append(s)
         specs = kept
+    if args.shard:
+        k, n = _parse_shard(args.shard)
+        specs = specs[k::n]
     if args.duration is not None or args.size:
         from dataclasses import replace
 
@@ -65,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
         specs = [replace(s, **changes) for s in specs]
     out = Path(args.out)
     res = run_benchmark(specs, args.methods, weights=args.weights, superpoint_weights=args.superpoint_weights,
-                        progress=True, track_dir=out / "tracks" if args.save_tracks else None)
+                        progress=True, track_dir=out / "tracks" if args.save_tracks else None,
+                        run_dir=out / "runs", resume=args.resume)
     paths = write_tables(res, out)
     print((out / "table.md").read_text())
     print("wrote " + ", ".join(str(p) for p in paths))
