@@ -234,7 +234,7 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
                 if run_dir is not None:
                     stored = Tracks(tr.rows, tr.sensor_size, {**tr.metadata, "benchmark_run": {
                         **_run_stamp(m, spec, digests), "seconds": dt}})
-                    write_tracks(stored, Path(run_dir) / m / f"{Path(spec.filename).stem}.h5")
+                    write_tracks(stored, _run_path(run_dir, m, spec))
                 runs[m] = (tr, dt)
         truth = _ground_truth_only(rec)
         for m in methods:
@@ -292,11 +292,15 @@ def _run_stamp(method: str, spec, digests: dict[str, str]) -> dict:
             "fedetr": __version__}
 
 
+def _run_path(run_dir: Path, method: str, spec) -> Path:
+    return Path(run_dir) / method / f"{Path(spec.filename).stem}.h5"
+
+
 def _stored_run(run_dir: Path, method: str, spec, digests: dict[str, str]) -> tuple[Tracks, float] | None:
     """``(tracks, seconds)`` of a stored run of ``method`` on ``spec`` whose stamp matches, else None."""
     from fedetr.io.tracks import read_tracks
 
-    path = Path(run_dir) / method / f"{Path(spec.filename).stem}.h5"
+    path = _run_path(run_dir, method, spec)
     if not path.is_file():
         return None
     try:
