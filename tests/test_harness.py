@@ -8,7 +8,8 @@ import pytest
 
 from fedetr.errors import ConfigError
 from conftest import SHARED
-from fedetr.harness import METHODS, evaluate, run_benchmark, run_method, table_rows, write_tables
+from fedetr.harness import (METHODS, count_passes, evaluate, run_benchmark, run_method, run_methods, table_rows,
+                            write_tables)
 from fedetr.simulate.benchmark import SequenceSpec, extreme_corner_specs, load_sequence
 from test_baselines import planar_recording, superpoint_weights
 
@@ -50,6 +51,15 @@ def test_mini_benchmark_table(mini_cache, tmp_path):
     assert (tmp_path / "out" / "table.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp_path / "out" / "results.json").read_text())["interval_us"] == 25_000
     assert len(list((tmp_path / "tracks").rglob("*.csv"))) == 4
+
+
+def test_run_methods_reports_every_frame_of_every_pass(mini_cache):
+    rec = load_sequence(SequenceSpec("dark", "polygons", 0, duration_s=0.075, size=(64, 48)))
+    names = ["shitomasi-lk", "fedetr", "fedetr-paper", "fedetr-events-only"]
+    assert count_passes(names) == 3  # fedetr and fedetr-paper share one network pass
+    calls = []
+    run_methods(names, rec, weights=WEIGHTS, progress=lambda: calls.append(1))
+    assert len(calls) == 3 * len(rec.frames)
 
 
 def _without_seconds(obj):

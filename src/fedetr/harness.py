@@ -126,7 +126,7 @@ def _stamp(tracks: Tracks, name: str, recording: Recording) -> Tracks:
 
 
 def run_method(name: str, recording: Recording, *, weights=None, progress=None, **options) -> Tracks:
-    """Run method ``name`` on ``recording``; ``progress`` is called once per frame interval.
+    """Run method ``name`` on ``recording``; ``progress`` is called once per frame.
 
     ``weights`` is the method's weights file: the FE-DeTr checkpoint (None: the shipped default) or,
     for ``superpoint``, the user's SuperPoint ``.pth`` (required).
@@ -135,35 +135,51 @@ def run_method(name: str, recording: Recording, *, weights=None, progress=None, 
     return _stamp(METHODS[name].track(recording, weights=weights, progress=progress, **options), name, recording)
 
 
-def run_methods(names: Sequence[str], recording: Recording, *, weights=None,
-                superpoint_weights=None) -> dict[str, tuple[Tracks, float]]:
+def _passes(names: Sequence[str]) -> tuple[list[str], dict[tuple, list[str]]]:
+    """Methods run alone, and FE-DeTr methods grouped by (ablation, input scale): one network pass each."""
+    alone, groups = [], {}
+    for n in names:
+        m = METHODS[n]
+        if m.pipeline is None:
+            alone.append(n)
+        else:
+            groups.setdefault((m.ablation, m.input_scale), []).append(n)
+    return alone, groups
+
+
+def run_methods(names: Sequence[str], recording: Recording, *, weights=None, superpoint_weights=None,
+                progress=None) -> dict[str, tuple[Tracks, float]]:
     """Run several methods on ``recording``: name → ``(tracks, seconds)``.
 
     ``weights`` is the FE-DeTr checkpoint (None: the shipped default), ``superpoint_weights`` the
     user's SuperPoint ``.pth`` (needed for ``superpoint`` only). FE-DeTr methods with the same
     ablation and input scale share one network pass; each is charged an equal share of its time.
+    ``progress`` is called once per frame of each pass (:func:`count_passes` of them).
     """
     from fedetr.baselines.fedetr import track_fedetr_pipelines
 
     _check_methods(names)
     out = {}
-    groups: dict = {}
-    for n in names:
-        m = METHODS[n]
-        if m.pipeline is None:
-            t0 = time.perf_counter()
-            tr = run_method(n, recording, weights=superpoint_weights if m.user_weights else weights)
-            out[n] = (tr, time.perf_counter() - t0)
-        else:
-            groups.setdefault((m.ablation, m.input_scale), []).append(n)
+    alone, groups = _passes(names)
+    for n in alone:
+        t0 = time.perf_counter()
+        tr = run_method(n, recording, weights=superpoint_weights if METHODS[n].user_weights else weights,
+                        progress=progress)
+        out[n] = (tr, time.perf_counter() - t0)
     for (ablation, input_scale), group in groups.items():
         t0 = time.perf_counter()
         res = track_fedetr_pipelines(recording, [METHODS[n].pipeline for n in group], weights=weights,
-                                     ablation=ablation, input_scale=input_scale)
+                                     ablation=ablation, input_scale=input_scale, progress=progress)
         share = (time.perf_counter() - t0) / len(group)
         for n in group:
             out[n] = (_stamp(res[METHODS[n].pipeline], n, recording), share)
     return {n: out[n] for n in names}
+
+
+def count_passes(names: Sequence[str]) -> int:
+    """How many passes over a recording :func:`run_methods` makes for ``names``."""
+    alone, groups = _passes(names)
+    return len(alone) + len(groups)
 
 
 def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence[Recording] | None = None, *,
@@ -198,7 +214,7 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
         superpoint_weights: the user's SuperPoint ``.pth``, for the ``superpoint`` method.
         interval_us: δt base (25 ms: the benchmark's frame interval).
         load: ``spec -> Recording`` (default :func:`fedetr.simulate.benchmark.load_sequence`).
-        progress: tqdm bar over sequences on stderr.
+        progress: tqdm bars on stderr: over sequences, and over the frames of the running sequence's passes.
         track_dir: if given, every track file is written there as ``<method>/<sequence>.csv``.
         run_dir: if given, every (sequence, method) run is kept there as
             ``<method>/<sequence cache name>.h5`` (fedetr HDF5 tracks, exact), stamped with what made
@@ -230,7 +246,13 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
             tr.metadata["source"] = rec.source
         todo = [m for m in methods if m not in runs]
         if todo:
-            for m, (tr, dt) in run_methods(todo, rec, weights=weights, superpoint_weights=superpoint_weights).items():
+            n_frames = len(rec.frames) if rec.frames is not None else None
+            steps = tqdm(total=None if n_frames is None else n_frames * count_passes(todo), desc="  frames",
+                         unit="frame", leave=False, disable=not progress)
+            done = run_methods(todo, rec, weights=weights, superpoint_weights=superpoint_weights,
+                               progress=steps.update)
+            steps.close()
+            for m, (tr, dt) in done.items():
                 if run_dir is not None:
                     stored = Tracks(tr.rows, tr.sensor_size, {**tr.metadata, "benchmark_run": {
                         **_run_stamp(m, spec, digests), "seconds": dt}})

@@ -66,7 +66,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         interval_us, events_per_interval: recordings without frames: the detector's event window
             (µs or events; default :data:`~fedetr.recording.EVENTS_PER_PIXEL` per sensor pixel).
-        progress: optional callable called once per frame interval.
+        progress: optional callable called once per frame (once per window without frames).
 
     Returns:
         pipeline name → :class:`Tracks` (µs on the recording's time axis).
@@ -92,6 +92,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                 opts.setdefault("window_us", first_interval_us(recording))
         stages[p] = (det, Tracker(p, **opts), [])
     network = next(iter(stages.values()))[0]
+    if progress is not None and recording.steps_follow_frames:
+        progress()  # once per frame, like the frame methods: the first frame only opens the first window
     for hm in network.heatmaps(recording):
         for det, tracker, chunks in stages.values():
             for kp in det.keypoints(hm):
