@@ -53,6 +53,11 @@ def test_mini_benchmark_table(mini_cache, tmp_path):
     assert len(list((tmp_path / "tracks").rglob("*.csv"))) == 4
 
 
+def test_benchmark_of_superpoint_without_weights_says_so(mini_cache):
+    with pytest.raises(ConfigError, match="superpoint_v1.pth"):
+        run_benchmark([SequenceSpec("dark", "polygons", 0, duration_s=0.075, size=(64, 48))], ["superpoint"])
+
+
 def test_run_methods_reports_every_frame_of_every_pass(mini_cache):
     rec = load_sequence(SequenceSpec("dark", "polygons", 0, duration_s=0.075, size=(64, 48)))
     names = ["shitomasi-lk", "fedetr", "fedetr-paper", "fedetr-events-only"]

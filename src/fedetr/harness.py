@@ -298,7 +298,7 @@ def _weights_digests(methods: Sequence[str], weights, superpoint_weights) -> dic
         from fedetr.nn.checkpoint import DEFAULT_WEIGHTS
 
         out["fedetr"] = _file_digest(DEFAULT_WEIGHTS if weights is None else weights)
-    if any(m.user_weights for m in chosen):
+    if any(m.user_weights for m in chosen) and superpoint_weights is not None:  # else run_method says so
         out["superpoint"] = _file_digest(superpoint_weights)
     return out
 
