@@ -290,17 +290,19 @@ def _file_digest(path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _weights_kind(method: str) -> str | None:
+    """Which weights file ``method`` runs with: "fedetr", "superpoint" (the user's) or None."""
+    m = METHODS[method]
+    return "fedetr" if m.needs_weights else "superpoint" if m.user_weights else None
+
+
 def _weights_digests(methods: Sequence[str], weights, superpoint_weights) -> dict[str, str]:
     """SHA-256 of the weights files that ``methods`` use: ``{"fedetr": ..., "superpoint": ...}``."""
-    out = {}
-    chosen = [METHODS[m] for m in methods]
-    if any(m.needs_weights for m in chosen):
-        from fedetr.nn.checkpoint import DEFAULT_WEIGHTS
+    from fedetr.nn.checkpoint import DEFAULT_WEIGHTS
 
-        out["fedetr"] = _file_digest(DEFAULT_WEIGHTS if weights is None else weights)
-    if any(m.user_weights for m in chosen) and superpoint_weights is not None:  # else run_method says so
-        out["superpoint"] = _file_digest(superpoint_weights)
-    return out
+    files = {"fedetr": DEFAULT_WEIGHTS if weights is None else weights, "superpoint": superpoint_weights}
+    kinds = {_weights_kind(m) for m in methods} - {None}
+    return {k: _file_digest(files[k]) for k in kinds if files[k] is not None}  # no file: run_method says so
 
 
 def _run_stamp(method: str, spec, digests: dict[str, str]) -> dict:
@@ -308,9 +310,7 @@ def _run_stamp(method: str, spec, digests: dict[str, str]) -> dict:
     the simulator version), the weights it ran with, and the fedetr version."""
     from fedetr import __version__
 
-    m = METHODS[method]
-    used = "fedetr" if m.needs_weights else "superpoint" if m.user_weights else None
-    return {"method": method, "sequence": spec.filename, "weights_sha256": digests.get(used),
+    return {"method": method, "sequence": spec.filename, "weights_sha256": digests.get(_weights_kind(method)),
             "fedetr": __version__}
 
 
