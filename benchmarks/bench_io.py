@@ -1,5 +1,7 @@
 """Recording I/O: write then read a 10 M-event AEDAT4 file (our reader vs dv-processing alone),
-HDF5 write / full read / time-range read (with frames), and optionally an EC text folder.
+HDF5 write / full read / time-range read (with frames), and optionally an EC text folder. For
+AEDAT4 also 25 ms and 1 s range reads, and the peak memory of a fresh process reading the whole
+file or a 1 s range.
 
     .venv/bin/python benchmarks/bench_io.py [--events 10000000] [--repeats 3] [--ec] [--dir DIR]
 
@@ -15,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -53,6 +57,16 @@ def dv_alone(path: Path) -> np.ndarray:
             break
         batches.append(b.numpy())
     return np.concatenate(batches)
+
+
+def peak_rss_mib(path: Path, t_start_us=None, t_end_us=None) -> float:
+    """Peak resident memory (MiB) of a fresh Python process that reads ``path`` (a time range if given)."""
+    code = ("import sys, fedetr.io as io; a = [None if v == 'None' else int(v) for v in sys.argv[2:]]; "
+            "io.read_recording(sys.argv[1], t_start_us=a[0], t_end_us=a[1]); "
+            "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1])")
+    out = subprocess.run([sys.executable, "-c", code, str(path), str(t_start_us), str(t_end_us)],
+                         check=True, capture_output=True, text=True).stdout
+    return int(out.split()[-1]) / 1024
 
 
 def timed(fn, repeats: int = 1):
@@ -95,6 +109,14 @@ def main() -> None:
         assert np.array_equal(back.events, rec.events) and len(back.imu) == len(rec.imu)
         rows.append(("AEDAT4 read, fedetr read_recording (events+IMU)", sec, None))
         del back, raw
+        mid = rec.t_start_us + (rec.t_end_us - rec.t_start_us) // 2
+        sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 25_000), args.repeats)
+        assert np.array_equal(part.events, rec.events_between(mid, mid + 25_000))
+        rows.append((f"AEDAT4 read 25 ms ({len(part.events):,} ev)", sec, None))
+        sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 1_000_000), args.repeats)
+        rows.append((f"AEDAT4 read 1 s ({len(part.events):,} ev)", sec, None))
+        del part
+        peaks = (peak_rss_mib(path), peak_rss_mib(path, mid, mid + 1_000_000))
 
         sec, path = timed(lambda: write_recording(rec, tmp / "bench.h5"))
         rows.append(("HDF5 write", sec, path.stat().st_size))
@@ -102,7 +124,6 @@ def main() -> None:
         np.testing.assert_array_equal(back.events, rec.events)
         rows.append(("HDF5 read (all)", sec, None))
         del back
-        mid = rec.t_start_us + (rec.t_end_us - rec.t_start_us) // 2
         sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 25_000), args.repeats)
         rows.append((f"HDF5 read 25 ms ({len(part.events):,} ev, 1 frame)", sec, None))
 
@@ -115,9 +136,12 @@ def main() -> None:
     print(f"{n:,} events, {len(rec.frames)} frames {W}x{H}, {len(rec.imu)} IMU samples")
     print(f"{'':<48} {'wall s':>8} {'CPU s':>8}  {'M ev/s (wall)':>13}")
     for name, (wall, cpu), size in rows:
-        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "  ")) else " " * 13
+        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "  ")) \
+            else " " * 13
         extra = f"  {size / 2**20:7.1f} MiB" if size else ""
         print(f"{name:<48} {wall:8.3f} {cpu:8.3f}  {rate}{extra}")
+    print(f"peak resident memory of a process reading the AEDAT4 file: whole {peaks[0]:.0f} MiB, "
+          f"a 1 s range {peaks[1]:.0f} MiB")
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs; "
           f"dv-processing writes on a second thread, so write CPU time can exceed wall time")
 

@@ -41,6 +41,25 @@ def test_track_video_and_formats(rec_path, tmp_path):
     assert t.max() - t.min() <= 200_000
 
 
+@pytest.mark.parametrize("suffix", [".h5", ".aedat4"])
+def test_track_start_and_duration_equal_the_sliced_recording(tmp_path, suffix):
+    from fedetr.harness import run_method
+    from fedetr.io import read_recording
+
+    path = write_recording(planar_recording(), tmp_path / f"planar{suffix}")
+    out = tmp_path / "t.csv"
+    assert main(["track", str(path), "-o", str(out), "--method", "shitomasi-lk", "--start", "0.1",
+                 "--duration", "0.15"]) == 0
+    whole = read_recording(path)
+    want = run_method("shitomasi-lk", whole.slice(whole.t_start_us + 100_000, whole.t_start_us + 250_000))
+    got = read_tracks(out)
+    assert got.n_tracks > 10 and len(got) == len(want)
+    for col in ("t", "id"):
+        np.testing.assert_array_equal(got.rows[col], want.rows[col])
+    for col in ("x", "y"):  # the CSV keeps 3 decimals
+        np.testing.assert_allclose(got.rows[col], want.rows[col], atol=5e-4)
+
+
 def test_track_superpoint_with_user_weights(rec_path, tmp_path):
     out = tmp_path / "t.csv"
     weights = superpoint_weights(tmp_path / "superpoint_v1.pth")

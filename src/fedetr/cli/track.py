@@ -62,13 +62,12 @@ def run(args: argparse.Namespace) -> int:
             flag = "--window-events" if args.window_events is not None else "--window-ms"
             raise ConfigError(f"{flag} is for the FE-DeTr methods, not {args.method}")
         options.update(window)
-    rec = read_recording(args.input)
-    if args.start is not None or args.duration is not None:
-        t0 = rec.t_start_us + int(1e6 * (args.start or 0.0))
-        t1 = rec.t_end_us + 1 if args.duration is None else t0 + int(1e6 * args.duration)
-        if t1 <= t0:
-            raise ConfigError("--duration must be positive")
-        rec = rec.slice(t0, t1)
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError("--duration must be positive")
+    # Counted from the recording's first time stamp; only that part is read where the format allows.
+    t0 = None if args.start is None else int(1e6 * args.start)
+    t1 = None if args.duration is None else int(1e6 * (args.start or 0.0)) + int(1e6 * args.duration)
+    rec = read_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True)
     n = len(rec.frames) if rec.frames is not None else None
     with tqdm(total=n, desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)

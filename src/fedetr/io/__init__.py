@@ -95,15 +95,19 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-def read_recording(path: str | Path, *, t_start_us: int | None = None,
-                   t_end_us: int | None = None) -> Recording:
+def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+                   relative: bool = False) -> Recording:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
         path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``) or an EC or EDS dataset
             folder.
-        t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock);
-            HDF5 (fedetr and DSEC/EDS) reads only that part of the file.
+        t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
+            None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
+            DSEC/EDS, AEDAT4 and Prophesee RAW/DAT hold only that part in memory and stop reading
+            after it; the text and Metavision HDF5 formats are read whole, then sliced.
+        relative: the range counts from the recording's first time stamp
+            (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
 
     Raises:
         FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
@@ -113,28 +117,48 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None,
     fmt = detect_format(path)
     if t_start_us is not None and t_end_us is not None and t_end_us <= t_start_us:
         raise FedetrError(f"empty time range [{t_start_us}, {t_end_us}) µs requested", path)
-    if fmt == "hdf5":
-        from fedetr.io.hdf5 import read_hdf5
+    reader, reads_range, first_time_us = _reader(fmt)
+    bounded = t_start_us is not None or t_end_us is not None
+    if reads_range and not (relative and bounded and first_time_us is None):
+        if relative and bounded:
+            base = first_time_us(path)
+            t_start_us = None if t_start_us is None else base + int(t_start_us)
+            t_end_us = None if t_end_us is None else base + int(t_end_us)
+        return reader(path, t_start_us=t_start_us, t_end_us=t_end_us)
+    rec = reader(path)
+    if bounded:
+        base = rec.t_start_us if relative else 0
+        lo = rec.t_start_us if t_start_us is None else base + int(t_start_us)
+        hi = rec.t_end_us + 1 if t_end_us is None else base + int(t_end_us)
+        rec = rec.slice(lo, hi)
+    return rec
 
-        return read_hdf5(path, t_start_us=t_start_us, t_end_us=t_end_us)
+
+def _reader(fmt: str):
+    """(reader, whether it reads a time range itself, its cheap first-time-stamp probe or None)."""
+    if fmt == "hdf5":
+        from fedetr.io.hdf5 import first_time_us, read_hdf5
+
+        return read_hdf5, True, first_time_us
     if fmt == "dsec":
         from fedetr.io.dsec import read_dsec
 
-        return read_dsec(path, t_start_us=t_start_us, t_end_us=t_end_us)
+        return read_dsec, True, None
     if fmt == "aedat4":
-        from fedetr.io.aedat4 import read_aedat4 as reader
-    elif fmt == "ec":
-        from fedetr.io.ec import read_ec as reader
-    elif fmt == "prophesee-hdf5":
-        from fedetr.io.prophesee import read_prophesee_hdf5 as reader
-    else:
-        from fedetr.io.prophesee import read_prophesee as reader
-    rec = reader(path)
-    if t_start_us is not None or t_end_us is not None:
-        lo = rec.t_start_us if t_start_us is None else int(t_start_us)
-        hi = rec.t_end_us + 1 if t_end_us is None else int(t_end_us)
-        rec = rec.slice(lo, hi)
-    return rec
+        from fedetr.io.aedat4 import first_time_us, read_aedat4
+
+        return read_aedat4, True, first_time_us
+    if fmt == "prophesee":
+        from fedetr.io.prophesee import first_time_us, read_prophesee
+
+        return read_prophesee, True, first_time_us
+    if fmt == "prophesee-hdf5":
+        from fedetr.io.prophesee import read_prophesee_hdf5
+
+        return read_prophesee_hdf5, False, None
+    from fedetr.io.ec import read_ec
+
+    return read_ec, False, None
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:

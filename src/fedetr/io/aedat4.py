@@ -17,7 +17,7 @@ to grey (BGR to GRAY, as the FE-DeTr release does).
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numba
@@ -27,7 +27,7 @@ from numba import types
 from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError
+from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, InvalidRecordingError
 from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
@@ -328,22 +328,47 @@ def _packet_vector(buf, start, stop, size, lz4, scratch):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, nogil=True)
-def _decode_event_packets(buf, starts, ends, sizes, lz4, out):  # pragma: no cover - compiled
-    """Append the 16-byte Event structs (t int64, x int16, y int16, polarity bool) of dv
-    EventPackets ``buf[starts[k]:ends[k]]`` to ``out``. Returns the bytes written, or -(k + 1)
-    for a malformed packet k."""
+def _first_event_at_or_after(src, first, count, t):  # pragma: no cover - compiled
+    """Index of the first of ``count`` 16-byte events at ``src[first:]`` (sorted by time) with time >= t."""
+    lo, hi = 0, count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if np.int64(_load64(src, first + 16 * mid)) < t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_event_packets(buf, starts, ends, sizes, lz4, capacity, t_lo, t_hi):  # pragma: no cover - compiled
+    """The 16-byte Event structs (t int64, x int16, y int16, polarity bool) of dv EventPackets
+    ``buf[starts[k]:ends[k]]`` with ``t_lo <= t < t_hi``, in a byte buffer of first ``capacity``
+    bytes that doubles when full. Packets are in time order (as dv writes them), so decoding stops
+    at the first packet that starts at or after ``t_hi``. Returns (buffer, bytes written), the
+    count being -(k + 1) for a malformed packet k."""
     scratch = np.empty(sizes.max() + 16 if lz4 else 0, np.uint8)  # slack for 8-byte copies
+    out = np.empty(capacity, np.uint8)
     pos = 0
     for k in range(starts.shape[0]):
         src, vec, count, end = _packet_vector(buf, starts[k], ends[k], sizes[k], lz4, scratch)
         if count < 0:
-            return -(k + 1)
-        nbytes = 16 * count
-        if vec + 4 + nbytes > end or pos + nbytes > out.shape[0]:
-            return -(k + 1)
-        out[pos:pos + nbytes] = src[vec + 4:vec + 4 + nbytes]
+            return out, -(k + 1)
+        first = vec + 4
+        if first + 16 * count > end:
+            return out, -(k + 1)
+        i0 = _first_event_at_or_after(src, first, count, t_lo)
+        i1 = _first_event_at_or_after(src, first, count, t_hi)
+        nbytes = 16 * (i1 - i0)
+        if pos + nbytes > out.shape[0]:
+            grown = np.empty(max(2 * out.shape[0], pos + nbytes), np.uint8)
+            grown[:pos] = out[:pos]
+            out = grown
+        out[pos:pos + nbytes] = src[first + 16 * i0:first + 16 * i1]
         pos += nbytes
-    return pos
+        if count and i1 == 0:  # this packet starts at or after t_hi: so do all later ones
+            break
+    return out, pos
 
 
 @numba.njit(cache=True, nogil=True)
@@ -388,6 +413,8 @@ def _decode_imu_packets(buf, starts, ends, sizes, lz4):  # pragma: no cover - co
 
 
 _NO_OUTPUT = np.zeros(0, np.uint8)
+_INT64_MIN, _INT64_MAX = int(np.iinfo(np.int64).min), int(np.iinfo(np.int64).max)
+_RANGE_BUFFER = 1 << 24  # first output buffer (bytes) of a time-range decode: 1 M events
 
 
 def _flatbuffer_fields(buf, root_base: int) -> tuple[int, list[int]]:
@@ -402,7 +429,7 @@ def _flatbuffer_fields(buf, root_base: int) -> tuple[int, list[int]]:
 class Container:
     """The packet layout of an AEDAT4 file (see :func:`scan_container`)."""
 
-    buf: np.ndarray          # the whole file
+    buf: np.ndarray          # the whole file (memory-mapped, copy-on-write)
     compression: int         # 0 none, 1 LZ4, 2 LZ4 high, 3 ZSTD, 4 ZSTD high
     info_xml: str            # the header's stream description
     stream: np.ndarray       # per packet: stream id
@@ -459,7 +486,8 @@ def scan_container(path: str | Path, *, skip_native: bool = False) -> Container:
     decoders check as they go) and their ``size`` is an upper bound.
     """
     path = Path(path)
-    buf = np.fromfile(path, dtype=np.uint8)
+    # Mapped, not read: a time-range read touches the packets it decodes and the headers only.
+    buf = np.memmap(path, dtype=np.uint8, mode="c") if path.stat().st_size else np.zeros(0, np.uint8)
     data = buf.data
     n = len(buf)
     if n < len(_MAGIC) + 4 or bytes(buf[:len(_MAGIC)]) != _MAGIC:
@@ -527,15 +555,23 @@ def check_container(path: str | Path) -> None:
     scan_container(path)
 
 
-def decode_events(cont: Container, stream: int, path: Path) -> np.ndarray:
-    """All events of ``stream`` as :data:`EVENT_DTYPE`, decoded without dv-processing (LZ4 or
-    uncompressed files): one LZ4 pass into a scratch buffer, one copy of the event structs."""
+def decode_events(cont: Container, stream: int, path: Path, t_start_us: int | None = None,
+                  t_end_us: int | None = None) -> np.ndarray:
+    """The events of ``stream`` in ``[t_start_us, t_end_us)`` (µs; None: unbounded) as
+    :data:`EVENT_DTYPE`, decoded without dv-processing (LZ4 or uncompressed files): one LZ4 pass
+    into a scratch buffer, one copy of the event structs, none of the events outside the range."""
     sel = cont.stream == stream
     starts, ends, sizes = cont.start[sel], cont.end[sel], cont.size[sel]
     if not len(starts):
         return np.zeros(0, EVENT_DTYPE)
-    out = np.empty(int(sizes.sum()), np.uint8)  # the events are a part of the decoded bytes
-    nbytes = _decode_event_packets(cont.buf, starts, ends, sizes, cont.lz4, out)
+    # The events are a part of the decoded bytes: a whole read needs one buffer of their size; a
+    # time range starts small and grows, so a short range of a long file costs its own memory only.
+    ranged = t_start_us is not None or t_end_us is not None
+    total = int(sizes.sum())
+    t_lo = _INT64_MIN if t_start_us is None else int(t_start_us)
+    t_hi = _INT64_MAX if t_end_us is None else int(t_end_us)
+    out, nbytes = _decode_event_packets(cont.buf, starts, ends, sizes, cont.lz4,
+                                        min(total, _RANGE_BUFFER) if ranged else total, t_lo, t_hi)
     if nbytes < 0:
         k = -nbytes - 1
         raise CorruptFileError(f"event packet at byte {int(starts[k]) - 8} is corrupt (LZ4 frame or "
@@ -576,13 +612,27 @@ def _dv_message(exc: Exception) -> str:
     return msg.replace("EndOfFile: ", "")
 
 
-def read_aedat4(path: str | Path) -> Recording:
-    """Read events, frames and IMU of a single-camera AEDAT4 file.
+def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+    """Read events, frames and IMU of a single-camera AEDAT4 file, optionally only ``[t_start_us, t_end_us)``.
 
     Events and IMU of LZ4 and uncompressed files are decoded here (:func:`decode_events`, which
     takes less CPU time than dv-processing's event reader: benchmarks/bench_io.py); frames, and
-    the events and IMU of ZSTD files, go through dv-processing.
+    the events and IMU of ZSTD files, go through dv-processing. With a time range (µs, the file's
+    clock; None: unbounded) the result equals :meth:`Recording.slice` of the whole file, but only
+    the range's events and frames are kept in memory, and decoding stops after the range.
     """
+    return _with_open(path, lambda dv, rec, cont, path: _read_open(dv, rec, cont, path, t_start_us, t_end_us))
+
+
+def first_time_us(path: str | Path) -> int:
+    """The file's first time stamp (µs) over events, frame exposures and IMU, i.e. the
+    :attr:`Recording.t_start_us` of :func:`read_aedat4`, from the first packet of each stream."""
+    return _with_open(path, _first_time_open)
+
+
+def _with_open(path: str | Path, read):
+    """``read(dv, recording, container, path)`` on the checked, opened file; dv-processing's
+    errors become one :class:`CorruptFileError` naming the file."""
     dv = _dv()
     path = Path(path)
     cont = scan_container(path, skip_native=True)
@@ -591,7 +641,7 @@ def read_aedat4(path: str | Path) -> Recording:
     except RuntimeError as exc:
         raise CorruptFileError(f"dv-processing cannot open this AEDAT4 file: {_dv_message(exc)}", path) from None
     try:
-        return _read_open(dv, rec, cont, path)
+        return read(dv, rec, cont, path)
     except (RuntimeError, ValueError) as exc:
         if isinstance(exc, FedetrError):
             raise
@@ -599,9 +649,9 @@ def read_aedat4(path: str | Path) -> Recording:
                                path) from None
 
 
-def _read_open(dv, rec, cont: Container, path: Path) -> Recording:
-    has_events = rec.isEventStreamAvailable()
-    has_frames = rec.isFrameStreamAvailable()
+def _sensor_size(rec, path: Path) -> tuple[int, int]:
+    """(width, height) of the event stream, else of the frames; checks that both agree."""
+    has_events, has_frames = rec.isEventStreamAvailable(), rec.isFrameStreamAvailable()
     if has_events:
         res = rec.getEventResolution()
     elif has_frames:
@@ -616,65 +666,137 @@ def _read_open(dv, rec, cont: Container, path: Path) -> Recording:
         fres = rec.getFrameResolution()
         if fres is not None and tuple(fres) != (width, height):
             raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
+    return width, height
 
-    stream = _stream_of_type(cont.streams(), "EVTS", "events") if has_events else None
+
+def _in_range(t: np.ndarray, t_start_us: int | None, t_end_us: int | None) -> np.ndarray:
+    """Boolean mask of ``t_start_us <= t < t_end_us`` (None: unbounded)."""
+    keep = np.ones(len(t), bool)
+    if t_start_us is not None:
+        keep &= t >= t_start_us
+    if t_end_us is not None:
+        keep &= t < t_end_us
+    return keep
+
+
+def _read_events(rec, cont: Container, path: Path, t_start_us=None, t_end_us=None, first_packet=False) -> np.ndarray:
+    """The range's events (our decoder for LZ4 and uncompressed files, dv-processing for ZSTD);
+    ``first_packet``: only the first non-empty packet's."""
+    stream = _stream_of_type(cont.streams(), "EVTS", "events")
     if stream is not None and cont.compression in (0, 1, 2):
-        events = decode_events(cont, stream, path)
-    else:
-        batches = []
-        while has_events:
-            b = rec.getNextEventBatch()
-            if b is None:
+        if first_packet:
+            cont = replace(cont, **_first_nonempty(cont, stream, path))
+        return decode_events(cont, stream, path, t_start_us, t_end_us)
+    batches = []
+    while True:
+        b = rec.getNextEventBatch()
+        if b is None:
+            break
+        if b.size():
+            if t_end_us is not None and b.getLowestTime() >= t_end_us:
                 break
-            if b.size():
-                batches.append(b.numpy())
-        events = _events_to_ours(batches)
+            batches.append(b.numpy())
+            if first_packet:
+                break
+    events = _events_to_ours(batches)
+    return events[_in_range(events["t"], t_start_us, t_end_us)] if t_start_us is not None or t_end_us is not None \
+        else events
+
+
+def _first_nonempty(cont: Container, stream: int, path: Path) -> dict:
+    """Container fields restricted to the first packet of ``stream`` that decodes to events."""
+    for k in np.flatnonzero(cont.stream == stream):
+        one = {f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")}
+        if len(decode_events(replace(cont, **one), stream, path)):
+            return one
+    return {f: getattr(cont, f)[:0] for f in ("stream", "start", "end", "size")}
+
+
+def _read_imu(rec, cont: Container, path: Path) -> np.ndarray:
+    imu_stream = _stream_of_type(cont.streams(), "IMUS", "imu")
+    if imu_stream is not None and cont.compression in (0, 1, 2):
+        return decode_imu(cont, imu_stream, path)
+    rows = []
+    while True:
+        batch = rec.getNextImuBatch()
+        if batch is None:
+            break
+        rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
+                     s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
+    return np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+
+
+def _next_frame(rec, size: tuple[int, int], index: int, path: Path):
+    """(grey uint8 image ``[H, W]``, exposure start µs, exposure end µs) of the next frame, or None."""
+    f = rec.getNextFrame()
+    if f is None:
+        return None
+    img = f.image
+    if img.ndim == 3:
+        if img.shape[2] == 1:
+            img = img[:, :, 0]
+        else:
+            import cv2
+
+            code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+            img = cv2.cvtColor(img, code)
+    width, height = size
+    if img.shape != (height, width):
+        raise InvalidRecordingError(f"frame {index} is {img.shape[1]}x{img.shape[0]}, "
+                                    f"expected {width}x{height}", path)
+    exp = f.exposure
+    exp_us = int(round(exp.total_seconds() * 1e6)) if hasattr(exp, "total_seconds") else int(exp)
+    return img, int(f.timestamp), int(f.timestamp) + exp_us
+
+
+def _read_open(dv, rec, cont: Container, path: Path, t_start_us=None, t_end_us=None) -> Recording:
+    width, height = _sensor_size(rec, path)
+    events = _read_events(rec, cont, path, t_start_us, t_end_us) if rec.isEventStreamAvailable() \
+        else np.zeros(0, EVENT_DTYPE)
 
     frames = None
-    if has_frames:
+    if rec.isFrameStreamAvailable():
+        # Frames are kept when their exposure ends in the range (Recording.slice); one that starts
+        # at or after its end cannot, nor can any later one.
         images, starts, ends = [], [], []
-        while True:
-            f = rec.getNextFrame()
-            if f is None:
+        index = 0
+        while (frame := _next_frame(rec, (width, height), index, path)) is not None:
+            index += 1
+            img, start, end = frame
+            if t_end_us is not None and start >= t_end_us:
                 break
-            img = f.image
-            if img.ndim == 3:
-                if img.shape[2] == 1:
-                    img = img[:, :, 0]
-                else:
-                    import cv2
-
-                    code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-                    img = cv2.cvtColor(img, code)
-            if img.shape != (height, width):
-                raise InvalidRecordingError(f"frame {len(images)} is {img.shape[1]}x{img.shape[0]}, "
-                                            f"expected {width}x{height}", path)
-            exp = f.exposure
-            exp_us = int(round(exp.total_seconds() * 1e6)) if hasattr(exp, "total_seconds") else int(exp)
-            images.append(img)
-            starts.append(int(f.timestamp))
-            ends.append(int(f.timestamp) + exp_us)
+            if (t_start_us is None or end >= t_start_us) and (t_end_us is None or end < t_end_us):
+                images.append(img)
+                starts.append(start)
+                ends.append(end)
         stack = np.stack(images) if images else np.zeros((0, height, width), np.uint8)
         frames = Frames(stack, np.array(starts, np.int64), np.array(ends, np.int64))
 
     imu = None
     if rec.isImuStreamAvailable():
-        imu_stream = _stream_of_type(cont.streams(), "IMUS", "imu")
-        if imu_stream is not None and cont.compression in (0, 1, 2):
-            imu = decode_imu(cont, imu_stream, path)
-        else:
-            rows = []
-            while True:
-                batch = rec.getNextImuBatch()
-                if batch is None:
-                    break
-                rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
-                             s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
-            imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+        imu = _read_imu(rec, cont, path)
+        if t_start_us is not None or t_end_us is not None:
+            imu = imu[_in_range(imu["t"], t_start_us, t_end_us)]
 
     meta = {"source": str(path), "format": "aedat4", "camera": rec.getCameraName(),
             "streams": list(rec.getStreamNames())}
     return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
+
+
+def _first_time_open(dv, rec, cont: Container, path: Path) -> int:
+    size = _sensor_size(rec, path)
+    firsts = []
+    if rec.isEventStreamAvailable():
+        ev = _read_events(rec, cont, path, first_packet=True)
+        firsts += [int(ev["t"][0])] if len(ev) else []
+    if rec.isFrameStreamAvailable() and (frame := _next_frame(rec, size, 0, path)) is not None:
+        firsts.append(frame[1])
+    if rec.isImuStreamAvailable():
+        imu = _read_imu(rec, cont, path)  # IMU streams are small
+        firsts += [int(imu["t"][0])] if len(imu) else []
+    if not firsts:
+        raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
+    return min(firsts)
 
 
 def _frame_uint8(img: np.ndarray) -> np.ndarray:

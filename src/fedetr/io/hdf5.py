@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
 from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording
 
 FORMAT_NAME = "fedetr-recording"
@@ -125,6 +125,24 @@ def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     return read_hdf5_file(path, lambda f: _read_open(f, path, t_start_us, t_end_us), "fedetr")
 
 
+def first_time_us(path: str | Path) -> int:
+    """The recording's first time stamp (µs) over events, frame exposures and IMU
+    (:attr:`Recording.t_start_us`), reading only the first element of each."""
+    path = Path(path)
+
+    def first(f):
+        _check_format(f, path)
+        firsts = [int(ds[0]) for ds in (f["events"]["t"], f["frames"]["exposure_start_us"] if "frames" in f else None)
+                  if ds is not None and ds.shape[0]]
+        if "imu" in f and f["imu"].shape[0]:
+            firsts.append(int(f["imu"][0]["t"]))
+        if not firsts:
+            raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
+        return min(firsts)
+
+    return read_hdf5_file(path, first, "fedetr")
+
+
 def read_hdf5_file(path: Path, read: Callable, kind: str):
     """``read(file)`` on ``path`` opened with h5py; h5py and content errors become one
     :class:`CorruptFileError` naming the file and ``kind`` (e.g. "fedetr", "DSEC")."""
@@ -142,7 +160,7 @@ def read_hdf5_file(path: Path, read: Callable, kind: str):
         raise CorruptFileError(f"unreadable {kind} HDF5 content ({type(exc).__name__}: {exc}){hint}", path) from None
 
 
-def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
+def _check_format(f, path: Path) -> None:
     if f.attrs.get("format") != FORMAT_NAME:
         raise UnknownFormatError(f"HDF5 file is not a fedetr recording (format attribute "
                                  f"{f.attrs.get('format')!r}, expected {FORMAT_NAME!r})", path)
@@ -150,6 +168,10 @@ def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
     if version > FORMAT_VERSION or version < 1:
         raise UnknownFormatError(f"fedetr HDF5 format version {version} is not supported "
                                  f"(this fedetr reads versions 1..{FORMAT_VERSION})", path)
+
+
+def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
+    _check_format(f, path)
     w, h = (int(v) for v in f.attrs["sensor_size"])
     meta_json = f.attrs["metadata"] if "metadata" in f.attrs else f["metadata_json"][()]
     if isinstance(meta_json, bytes):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fedetr.errors import CorruptFileError, FedetrError
+from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError
 from fedetr.recording import EVENT_DTYPE, Recording
 
 _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
@@ -70,37 +70,26 @@ def _faery():
     return faery
 
 
-def read_prophesee(path: str | Path) -> Recording:
-    """Read a Prophesee ``.raw`` (EVT 2/2.1/3) or ``.dat`` file."""
+def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+    """Read a Prophesee ``.raw`` (EVT 2/2.1/3) or ``.dat`` file, optionally only ``[t_start_us, t_end_us)``.
+
+    With a time range (µs, the file's clock; None: unbounded) only its events are kept, and
+    decoding stops at the first packet past its end (the files are written in time order).
+    """
     path = Path(path)
-    faery = _faery()
     header = read_header(path)
-    size = sensor_size_from_header(header)
-    is_dat = path.suffix.lower() == ".dat"
-    batches = []
-    try:
-        if is_dat:
-            dec = faery.dat.Decoder(path, size, None)
-        else:
-            dec = faery.evt.Decoder(path, size, None)
-        with dec as decoder:
-            version = decoder.version
-            dims = decoder.dimensions
-            if is_dat and decoder.event_type != "cd":
-                raise FedetrError(f"DAT file holds {decoder.event_type!r} events, not 'cd' (change detection)", path)
-            for packet in decoder:
-                ev = packet if is_dat else packet.get("events")
-                if ev is not None and len(ev):
-                    batches.append(ev)
-    except FedetrError:
-        raise
-    except RuntimeError as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        if "no size information" in msg:
-            raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
-                              "unknown plugin)", path) from None
-        raise CorruptFileError(f"faery cannot decode this Prophesee file (truncated or corrupt?): {msg}",
-                               path) from None
+    batches, version, dims = [], None, None
+    for version, dims, ev in _packets(path, header):
+        if ev is None:
+            continue
+        if t_end_us is not None and ev["t"][0] >= t_end_us:
+            break
+        if t_start_us is not None or t_end_us is not None:
+            lo, hi = np.searchsorted(ev["t"], [t_start_us if t_start_us is not None else ev["t"][0],
+                                               t_end_us if t_end_us is not None else ev["t"][-1] + 1])
+            ev = ev[lo:hi]
+        if len(ev):
+            batches.append(ev)
     if dims is None:
         raise CorruptFileError("the header does not give the sensor size", path)
     n = sum(len(b) for b in batches)
@@ -117,6 +106,46 @@ def read_prophesee(path: str | Path) -> Recording:
     meta = {"source": str(path), "format": f"prophesee-{version}", "camera": header.get("plugin_name")
             or header.get("camera_integrator_name"), "header": header}
     return Recording(events=events, sensor_size=(int(dims[0]), int(dims[1])), metadata=meta)
+
+
+def first_time_us(path: str | Path) -> int:
+    """The file's first event time (µs), from its first packet."""
+    path = Path(path)
+    for _, _, ev in _packets(path, read_header(path)):
+        if ev is not None:
+            return int(ev["t"][0])
+    raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
+
+
+def _packets(path: Path, header: dict[str, str]):
+    """Yield (format version, sensor dimensions, events) per non-empty packet, decoded by faery,
+    after one (version, dimensions, None) as soon as the decoder has read the header.
+
+    faery's errors become one :class:`FedetrError` naming the file.
+    """
+    faery = _faery()
+    size = sensor_size_from_header(header)
+    is_dat = path.suffix.lower() == ".dat"
+    try:
+        dec = faery.dat.Decoder(path, size, None) if is_dat else faery.evt.Decoder(path, size, None)
+        with dec as decoder:
+            version, dims = decoder.version, decoder.dimensions
+            if is_dat and decoder.event_type != "cd":
+                raise FedetrError(f"DAT file holds {decoder.event_type!r} events, not 'cd' (change detection)", path)
+            yield version, dims, None
+            for packet in decoder:
+                ev = packet if is_dat else packet.get("events")
+                if ev is not None and len(ev):
+                    yield version, dims, ev
+    except FedetrError:
+        raise
+    except RuntimeError as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "no size information" in msg:
+            raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
+                              "unknown plugin)", path) from None
+        raise CorruptFileError(f"faery cannot decode this Prophesee file (truncated or corrupt?): {msg}",
+                               path) from None
 
 
 ECF_FILTER_ID = 0x8ECF

@@ -1,0 +1,119 @@
+"""Time-range reads: every format gives what slicing the whole file gives, absolute or relative."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import DVXPLORER_AEDAT4, PROPHESEE_EVT2, assert_same_recording, make_recording
+from fedetr.errors import CorruptFileError
+from fedetr.io import read_recording, write_recording
+
+
+def _evt3(path, n=200_000, t0=7_000_000):
+    faery = pytest.importorskip("faery")
+    ev = np.zeros(n, dtype=faery.EVENTS_DTYPE)
+    ev["t"] = t0 + np.arange(n) // 2  # 0.1 s, several decoder packets
+    ev["x"] = np.arange(n) % 640
+    ev["y"] = (np.arange(n) // 7) % 480
+    ev["on"] = np.arange(n) % 3 == 0
+    with faery.evt.Encoder(path, "evt3", False, (640, 480), True) as enc:
+        enc.write({"events": ev})
+    return path
+
+
+def _dv_file(rec, path, compression, packet=100_000):
+    """Events (packets of ``packet``) and IMU of ``rec`` written by dv-processing itself."""
+    import dv_processing as dv
+
+    cfg = dv.io.MonoCameraWriter.Config("c", getattr(dv.CompressionType, compression))
+    cfg.addEventStream(rec.sensor_size)
+    if rec.imu is not None:
+        cfg.addImuStream()
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    ev = rec.events
+    for lo in range(0, len(ev), packet):
+        store = dv.EventStore()
+        block = ev[lo:lo + packet]
+        for tup in zip(block["t"].tolist(), block["x"].tolist(), block["y"].tolist(), (block["p"] > 0).tolist()):
+            store.push_back(tup)
+        writer.writeEvents(store)
+    for s in ([] if rec.imu is None else rec.imu.tolist()):
+        writer.writeImu(dv.IMU(s[0], 0.0, *s[1:], 0.0, 0.0, 0.0))
+    del writer
+    return path
+
+
+def _file(kind, tmp_path):
+    rec = make_recording(n_events=60_000, width=160, height=120, n_frames=8, frame_interval_us=12_500,
+                         exposure_us=3_000, n_imu=400)
+    if kind == "hdf5":
+        return write_recording(rec, tmp_path / "r.h5")
+    if kind == "aedat4":  # LZ4: events and IMU go through our decoder, frames through dv-processing
+        return write_recording(rec, tmp_path / "r.aedat4")
+    if kind == "aedat4-zstd":  # events and IMU through dv-processing
+        return _dv_file(rec, tmp_path / "z.aedat4", "ZSTD")
+    if kind == "ec":  # read whole, then sliced
+        return write_recording(rec, tmp_path / "ec")
+    if kind == "evt3":
+        return _evt3(tmp_path / "r.raw")
+    path = {"dvxplorer": DVXPLORER_AEDAT4, "gen3": PROPHESEE_EVT2}[kind]
+    if not path.exists():
+        pytest.skip("../shared data not available")
+    return path
+
+
+@pytest.mark.parametrize("kind", ["hdf5", "aedat4", "aedat4-zstd", "ec", "evt3", "dvxplorer", "gen3"])
+def test_ranged_read_equals_slice_of_whole(kind, tmp_path):
+    path = _file(kind, tmp_path)
+    full = read_recording(path)
+    t0, span = full.t_start_us, full.t_end_us + 1 - full.t_start_us
+    ranges = [(None, t0 + span // 3), (t0 + span // 2, None), (t0 + span // 5, t0 + 3 * span // 5),
+              (t0 - 10_000, t0 - 1), (full.t_end_us + 1, full.t_end_us + 10_000)]
+    for lo, hi in ranges:
+        want = full.slice(t0 if lo is None else lo, full.t_end_us + 1 if hi is None else hi)
+        assert_same_recording(read_recording(path, t_start_us=lo, t_end_us=hi), want, metadata=False)
+    inner = read_recording(path, t_start_us=t0 + span // 5, t_end_us=t0 + 3 * span // 5)
+    assert 0 < len(inner.events) < len(full.events)
+    # relative: counted from the whole file's first time stamp
+    for lo, hi in [(span // 4, span // 2), (None, span // 3), (span // 2, None)]:
+        want = full.slice(t0 + (lo or 0), full.t_end_us + 1 if hi is None else t0 + hi)
+        got = read_recording(path, t_start_us=lo, t_end_us=hi, relative=True)
+        assert_same_recording(got, want, metadata=False)
+
+
+@pytest.mark.parametrize("kind", ["hdf5", "aedat4", "aedat4-zstd", "evt3", "dvxplorer", "gen3"])
+def test_first_time_probe_equals_t_start(kind, tmp_path):
+    from fedetr.io import _reader, detect_format
+
+    path = _file(kind, tmp_path)
+    first_time_us = _reader(detect_format(path))[2]
+    assert first_time_us(path) == read_recording(path).t_start_us
+
+
+def test_aedat4_frames_start_the_recording(tmp_path):
+    """The first time stamp is the first frame's exposure start when that precedes every event."""
+    rec = make_recording(n_events=2_000, n_frames=4, exposure_us=4_000, n_imu=0)
+    rec.events["t"] += 8_000  # events start after the first exposure opens (at 1_006_000 µs)
+    path = write_recording(rec, tmp_path / "f.aedat4")
+    from fedetr.io.aedat4 import first_time_us
+
+    assert first_time_us(path) == int(rec.frames.exposure_start_us[0]) == read_recording(path).t_start_us
+
+
+def test_aedat4_ranged_read_stops_before_a_damaged_tail(tmp_path):
+    """Decoding stops after the range: a damaged last event packet fails a whole read only."""
+    from fedetr.io.aedat4 import scan_container
+
+    rec = make_recording(n_events=300_000, n_frames=0, n_imu=0, frame_interval_us=1_000_000)
+    path = _dv_file(rec, tmp_path / "e.aedat4", "NONE")  # packets are plain flatbuffers
+    cont = scan_container(path)
+    assert len(cont.start) >= 3
+    raw = bytearray(path.read_bytes())
+    raw[int(cont.start[-1]) + 4:int(cont.start[-1]) + 8] = b"\xff\xff\xff\x7f"  # root table offset past the end
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError, match="corrupt"):
+        read_recording(path)
+    t0 = rec.t_start_us
+    part = read_recording(path, t_start_us=t0, t_end_us=t0 + 100_000)
+    np.testing.assert_array_equal(part.events, rec.events_between(t0, t0 + 100_000))
