@@ -127,3 +127,36 @@ def test_native_decoding_of_the_real_file():
     rec = read_recording(DVXPLORER_AEDAT4)
     np.testing.assert_array_equal(rec.events, ev)
     np.testing.assert_array_equal(rec.imu, imu)
+
+
+def test_streams_with_other_names(tmp_path):
+    """Outputs of DV modules (e.g. "undistortedEvents") are read by type; dv's default name wins."""
+    import dv_processing as dv
+
+    rec = make_recording(n_events=3_000, width=346, height=260, n_frames=3, n_imu=20)
+    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_test")
+    cfg.addEventStream(rec.sensor_size, "undistortedEvents")
+    cfg.addEventStream(rec.sensor_size, "events")
+    cfg.addFrameStream(rec.sensor_size, "accumulatedFrames")
+    cfg.addImuStream("imuData")
+    path = tmp_path / "named.aedat4"
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    for name, ev in (("undistortedEvents", rec.events[:100]), ("events", rec.events)):
+        store = dv.EventStore()
+        for tup in zip(ev["t"].tolist(), ev["x"].tolist(), ev["y"].tolist(), (ev["p"] > 0).tolist()):
+            store.push_back(tup)
+        writer.writeEvents(store, name)
+    fr = rec.frames
+    for k in range(len(fr)):
+        start = int(fr.exposure_start_us[k])
+        writer.writeFrame(dv.Frame(start, int(fr.exposure_end_us[k]) - start, 0, 0, fr.images[k], dv.FrameSource.SENSOR),
+                          "accumulatedFrames")
+    for s in rec.imu.tolist():
+        writer.writeImu(dv.IMU(s[0], 0.0, *s[1:], 0.0, 0.0, 0.0), "imuData")
+    del writer
+    back = read_recording(path)
+    np.testing.assert_array_equal(back.events, rec.events)  # "events", not the 100 undistorted ones
+    np.testing.assert_array_equal(back.frames.images, rec.frames.images)
+    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
+    np.testing.assert_array_equal(back.imu, rec.imu)
+    assert back.t_start_us == rec.t_start_us

@@ -620,19 +620,21 @@ def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: in
     the events and IMU of ZSTD files, go through dv-processing. With a time range (µs, the file's
     clock; None: unbounded) the result equals :meth:`Recording.slice` of the whole file, but only
     the range's events and frames are kept in memory, and decoding stops after the range.
+    Streams are chosen by type (see :class:`_OpenFile`), so outputs such as "undistortedEvents"
+    are read too.
     """
-    return _with_open(path, lambda dv, rec, cont, path: _read_open(dv, rec, cont, path, t_start_us, t_end_us))
+    return _with_open(path, lambda f: f.read(t_start_us, t_end_us))
 
 
 def first_time_us(path: str | Path) -> int:
     """The file's first time stamp (µs) over events, frame exposures and IMU, i.e. the
     :attr:`Recording.t_start_us` of :func:`read_aedat4`, from the first packet of each stream."""
-    return _with_open(path, _first_time_open)
+    return _with_open(path, lambda f: f.first_time_us())
 
 
 def _with_open(path: str | Path, read):
-    """``read(dv, recording, container, path)`` on the checked, opened file; dv-processing's
-    errors become one :class:`CorruptFileError` naming the file."""
+    """``read(_OpenFile)`` on the checked, opened file; dv-processing's errors become one
+    :class:`CorruptFileError` naming the file."""
     dv = _dv()
     path = Path(path)
     cont = scan_container(path, skip_native=True)
@@ -641,32 +643,12 @@ def _with_open(path: str | Path, read):
     except RuntimeError as exc:
         raise CorruptFileError(f"dv-processing cannot open this AEDAT4 file: {_dv_message(exc)}", path) from None
     try:
-        return read(dv, rec, cont, path)
+        return read(_OpenFile(rec, cont, path))
     except (RuntimeError, ValueError) as exc:
         if isinstance(exc, FedetrError):
             raise
         raise CorruptFileError(f"AEDAT4 data cannot be decoded (truncated or corrupt?): {_dv_message(exc)}",
                                path) from None
-
-
-def _sensor_size(rec, path: Path) -> tuple[int, int]:
-    """(width, height) of the event stream, else of the frames; checks that both agree."""
-    has_events, has_frames = rec.isEventStreamAvailable(), rec.isFrameStreamAvailable()
-    if has_events:
-        res = rec.getEventResolution()
-    elif has_frames:
-        res = rec.getFrameResolution()
-    else:
-        raise InvalidRecordingError(f"the AEDAT4 file has no event or frame stream (streams: "
-                                    f"{rec.getStreamNames()})", path)
-    if res is None:
-        raise CorruptFileError("the AEDAT4 file does not declare its sensor resolution", path)
-    width, height = int(res[0]), int(res[1])
-    if has_events and has_frames:
-        fres = rec.getFrameResolution()
-        if fres is not None and tuple(fres) != (width, height):
-            raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
-    return width, height
 
 
 def _in_range(t: np.ndarray, t_start_us: int | None, t_end_us: int | None) -> np.ndarray:
@@ -679,124 +661,151 @@ def _in_range(t: np.ndarray, t_start_us: int | None, t_end_us: int | None) -> np
     return keep
 
 
-def _read_events(rec, cont: Container, path: Path, t_start_us=None, t_end_us=None, first_packet=False) -> np.ndarray:
-    """The range's events (our decoder for LZ4 and uncompressed files, dv-processing for ZSTD);
-    ``first_packet``: only the first non-empty packet's."""
-    stream = _stream_of_type(cont.streams(), "EVTS", "events")
-    if stream is not None and cont.compression in (0, 1, 2):
-        if first_packet:
-            cont = replace(cont, **_first_nonempty(cont, stream, path))
-        return decode_events(cont, stream, path, t_start_us, t_end_us)
-    batches = []
-    while True:
-        b = rec.getNextEventBatch()
-        if b is None:
-            break
-        if b.size():
-            if t_end_us is not None and b.getLowestTime() >= t_end_us:
-                break
-            batches.append(b.numpy())
-            if first_packet:
-                break
-    events = _events_to_ours(batches)
-    return events[_in_range(events["t"], t_start_us, t_end_us)] if t_start_us is not None or t_end_us is not None \
-        else events
+_STREAM_TYPES = {"events": "EVTS", "frames": "FRME", "imu": "IMUS"}
 
 
-def _first_nonempty(cont: Container, stream: int, path: Path) -> dict:
-    """Container fields restricted to the first packet of ``stream`` that decodes to events."""
-    for k in np.flatnonzero(cont.stream == stream):
-        one = {f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")}
-        if len(decode_events(replace(cont, **one), stream, path)):
-            return one
-    return {f: getattr(cont, f)[:0] for f in ("stream", "start", "end", "size")}
+class _OpenFile:
+    """An opened AEDAT4 file: dv-processing's reader, our packet layout, and the stream read for
+    each kind ("events", "frames", "imu"): the one with dv's default name (the kind itself), else
+    the lowest-numbered stream of that type (e.g. an "undistortedEvents" or "accumulatedFrames" output).
+    ``self.streams[kind]`` is ``(stream id, stream name)``."""
 
+    def __init__(self, rec, cont: Container, path: Path):
+        self.rec, self.cont, self.path = rec, cont, path
+        attrs = cont.streams()
+        self.streams = {}
+        for kind, type_id in _STREAM_TYPES.items():
+            sid = _stream_of_type(attrs, type_id, kind)
+            if sid is not None:
+                self.streams[kind] = (sid, attrs[sid].get("originalOutputName") or kind)
+        self.native = cont.compression in (0, 1, 2)  # events and IMU decoded here, not by dv-processing
 
-def _read_imu(rec, cont: Container, path: Path) -> np.ndarray:
-    imu_stream = _stream_of_type(cont.streams(), "IMUS", "imu")
-    if imu_stream is not None and cont.compression in (0, 1, 2):
-        return decode_imu(cont, imu_stream, path)
-    rows = []
-    while True:
-        batch = rec.getNextImuBatch()
-        if batch is None:
-            break
-        rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
-                     s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
-    return np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+    def name(self, kind: str) -> str | None:
+        return self.streams[kind][1] if kind in self.streams else None
 
-
-def _next_frame(rec, size: tuple[int, int], index: int, path: Path):
-    """(grey uint8 image ``[H, W]``, exposure start µs, exposure end µs) of the next frame, or None."""
-    f = rec.getNextFrame()
-    if f is None:
-        return None
-    img = f.image
-    if img.ndim == 3:
-        if img.shape[2] == 1:
-            img = img[:, :, 0]
+    def sensor_size(self) -> tuple[int, int]:
+        """(width, height) of the event stream, else of the frames; checks that both agree."""
+        rec, path = self.rec, self.path
+        if "events" in self.streams:
+            res = rec.getEventResolution(self.name("events"))
+        elif "frames" in self.streams:
+            res = rec.getFrameResolution(self.name("frames"))
         else:
-            import cv2
+            raise InvalidRecordingError(f"the AEDAT4 file has no event or frame stream (streams: "
+                                        f"{rec.getStreamNames()})", path)
+        if res is None:
+            raise CorruptFileError("the AEDAT4 file does not declare its sensor resolution", path)
+        width, height = int(res[0]), int(res[1])
+        if "events" in self.streams and "frames" in self.streams:
+            fres = rec.getFrameResolution(self.name("frames"))
+            if fres is not None and tuple(fres) != (width, height):
+                raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
+        return width, height
 
-            code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-            img = cv2.cvtColor(img, code)
-    width, height = size
-    if img.shape != (height, width):
-        raise InvalidRecordingError(f"frame {index} is {img.shape[1]}x{img.shape[0]}, "
-                                    f"expected {width}x{height}", path)
-    exp = f.exposure
-    exp_us = int(round(exp.total_seconds() * 1e6)) if hasattr(exp, "total_seconds") else int(exp)
-    return img, int(f.timestamp), int(f.timestamp) + exp_us
+    def events(self, t_start_us=None, t_end_us=None, first_packet=False) -> np.ndarray:
+        """The range's events; ``first_packet``: only the first non-empty packet's."""
+        sid, name = self.streams["events"]
+        if self.native:
+            cont = self.cont
+            if first_packet:
+                cont = replace(cont, **self._first_nonempty(sid))
+            return decode_events(cont, sid, self.path, t_start_us, t_end_us)
+        batches = []
+        while (b := self.rec.getNextEventBatch(name)) is not None:
+            if b.size():
+                if t_end_us is not None and b.getLowestTime() >= t_end_us:
+                    break
+                batches.append(b.numpy())
+                if first_packet:
+                    break
+        events = _events_to_ours(batches)
+        ranged = t_start_us is not None or t_end_us is not None
+        return events[_in_range(events["t"], t_start_us, t_end_us)] if ranged else events
 
+    def _first_nonempty(self, sid: int) -> dict:
+        """Container fields restricted to the first packet of stream ``sid`` that decodes to events."""
+        cont = self.cont
+        for k in np.flatnonzero(cont.stream == sid):
+            one = {f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")}
+            if len(decode_events(replace(cont, **one), sid, self.path)):
+                return one
+        return {f: getattr(cont, f)[:0] for f in ("stream", "start", "end", "size")}
 
-def _read_open(dv, rec, cont: Container, path: Path, t_start_us=None, t_end_us=None) -> Recording:
-    width, height = _sensor_size(rec, path)
-    events = _read_events(rec, cont, path, t_start_us, t_end_us) if rec.isEventStreamAvailable() \
-        else np.zeros(0, EVENT_DTYPE)
+    def imu(self) -> np.ndarray:
+        sid, name = self.streams["imu"]
+        if self.native:
+            return decode_imu(self.cont, sid, self.path)
+        rows = []
+        while (batch := self.rec.getNextImuBatch(name)) is not None:
+            rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
+                         s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
+        return np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
 
-    frames = None
-    if rec.isFrameStreamAvailable():
-        # Frames are kept when their exposure ends in the range (Recording.slice); one that starts
-        # at or after its end cannot, nor can any later one.
-        images, starts, ends = [], [], []
-        index = 0
-        while (frame := _next_frame(rec, (width, height), index, path)) is not None:
-            index += 1
-            img, start, end = frame
-            if t_end_us is not None and start >= t_end_us:
-                break
-            if (t_start_us is None or end >= t_start_us) and (t_end_us is None or end < t_end_us):
-                images.append(img)
-                starts.append(start)
-                ends.append(end)
-        stack = np.stack(images) if images else np.zeros((0, height, width), np.uint8)
-        frames = Frames(stack, np.array(starts, np.int64), np.array(ends, np.int64))
+    def next_frame(self, size: tuple[int, int], index: int):
+        """(grey uint8 image ``[H, W]``, exposure start µs, exposure end µs) of the next frame, or None."""
+        f = self.rec.getNextFrame(self.name("frames"))
+        if f is None:
+            return None
+        img = f.image
+        if img.ndim == 3:
+            if img.shape[2] == 1:
+                img = img[:, :, 0]
+            else:
+                import cv2
 
-    imu = None
-    if rec.isImuStreamAvailable():
-        imu = _read_imu(rec, cont, path)
-        if t_start_us is not None or t_end_us is not None:
-            imu = imu[_in_range(imu["t"], t_start_us, t_end_us)]
+                code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+                img = cv2.cvtColor(img, code)
+        width, height = size
+        if img.shape != (height, width):
+            raise InvalidRecordingError(f"frame {index} is {img.shape[1]}x{img.shape[0]}, "
+                                        f"expected {width}x{height}", self.path)
+        exp = f.exposure
+        exp_us = int(round(exp.total_seconds() * 1e6)) if hasattr(exp, "total_seconds") else int(exp)
+        return img, int(f.timestamp), int(f.timestamp) + exp_us
 
-    meta = {"source": str(path), "format": "aedat4", "camera": rec.getCameraName(),
-            "streams": list(rec.getStreamNames())}
-    return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
+    def read(self, t_start_us=None, t_end_us=None) -> Recording:
+        width, height = self.sensor_size()
+        events = self.events(t_start_us, t_end_us) if "events" in self.streams else np.zeros(0, EVENT_DTYPE)
+        frames = None
+        if "frames" in self.streams:
+            # Frames are kept when their exposure ends in the range (Recording.slice); one that
+            # starts at or after its end cannot, nor can any later one.
+            images, starts, ends = [], [], []
+            index = 0
+            while (frame := self.next_frame((width, height), index)) is not None:
+                index += 1
+                img, start, end = frame
+                if t_end_us is not None and start >= t_end_us:
+                    break
+                if (t_start_us is None or end >= t_start_us) and (t_end_us is None or end < t_end_us):
+                    images.append(img)
+                    starts.append(start)
+                    ends.append(end)
+            stack = np.stack(images) if images else np.zeros((0, height, width), np.uint8)
+            frames = Frames(stack, np.array(starts, np.int64), np.array(ends, np.int64))
+        imu = None
+        if "imu" in self.streams:
+            imu = self.imu()
+            if t_start_us is not None or t_end_us is not None:
+                imu = imu[_in_range(imu["t"], t_start_us, t_end_us)]
+        meta = {"source": str(self.path), "format": "aedat4", "camera": self.rec.getCameraName(),
+                "streams": list(self.rec.getStreamNames())}
+        return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
 
-
-def _first_time_open(dv, rec, cont: Container, path: Path) -> int:
-    size = _sensor_size(rec, path)
-    firsts = []
-    if rec.isEventStreamAvailable():
-        ev = _read_events(rec, cont, path, first_packet=True)
-        firsts += [int(ev["t"][0])] if len(ev) else []
-    if rec.isFrameStreamAvailable() and (frame := _next_frame(rec, size, 0, path)) is not None:
-        firsts.append(frame[1])
-    if rec.isImuStreamAvailable():
-        imu = _read_imu(rec, cont, path)  # IMU streams are small
-        firsts += [int(imu["t"][0])] if len(imu) else []
-    if not firsts:
-        raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
-    return min(firsts)
+    def first_time_us(self) -> int:
+        size = self.sensor_size()
+        firsts = []
+        if "events" in self.streams:
+            ev = self.events(first_packet=True)
+            firsts += [int(ev["t"][0])] if len(ev) else []
+        if "frames" in self.streams and (frame := self.next_frame(size, 0)) is not None:
+            firsts.append(frame[1])
+        if "imu" in self.streams:
+            imu = self.imu()  # IMU streams are small
+            firsts += [int(imu["t"][0])] if len(imu) else []
+        if not firsts:
+            raise EmptyWindowError("the recording holds no events, frames or IMU samples", self.path)
+        return min(firsts)
 
 
 def _frame_uint8(img: np.ndarray) -> np.ndarray:
