@@ -32,11 +32,15 @@ def test_track_then_eval_json(rec_path, tmp_path, capsys):
     assert "Track Time" in capsys.readouterr().out
 
 
-def test_track_video_and_formats(rec_path, tmp_path):
+def test_track_video_and_formats(rec_path, tmp_path, capsys):
     txt = tmp_path / "t.txt"
     assert main(["track", str(rec_path), "-o", str(txt), "--method", "shitomasi-lk", "--video",
                  str(tmp_path / "v.mp4"), "--duration", "0.2"]) == 0
     assert (tmp_path / "v.mp4").stat().st_size > 1000
+    assert main(["track", str(rec_path), "-o", str(txt), "--method", "shitomasi-lk", "--video",
+                 str(tmp_path / "v3.mp4"), "--duration", "0.2", "--video-substeps", "3"]) == 0
+    counts = [int(line.split()[1]) for line in capsys.readouterr().out.splitlines() if ".mp4: " in line]
+    assert len(counts) == 2 and counts[0] > 3 and counts[1] == 3 * counts[0]
     t = read_tracks(txt).rows["t"]
     assert t.max() - t.min() <= 200_000
 
@@ -111,6 +115,8 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-ms", "10"], "has frames"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--window-events", "100"], "--window-events"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-events", "0"], "must be positive"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--video", "{tmp}/v.mp4", "--video-substeps", "0"], "--video-substeps"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--duration", "-1"], "--duration must be positive"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
     (tmp_path / "bad.csv").write_text("1,2,3\n")

@@ -215,3 +215,26 @@ def test_plot_trajectories_png(tmp_path):
         viz.plot_trajectories([], tmp_path / "none.png")
     with pytest.raises(FedetrError):
         viz.plot_trajectories(viz.TrajectoryScene("x", {}, (4, 4)), tmp_path / "none.png")
+
+
+def test_overlay_substeps_split_the_events_and_keep_per_frame_tracks_drawn():
+    rec = make_recording(n_frames=4, n_events=4000, n_imu=0)
+    ends = rec.frames.exposure_end_us
+    rows = np.zeros(len(ends), dtype=[("x", "f4"), ("y", "f4"), ("t", "i8"), ("id", "i8")])
+    rows["x"], rows["y"], rows["t"], rows["id"] = 30.0, 20.0, ends, 7  # a frame method: one row per frame
+    plain = list(viz.overlay_frames(rec, {"A": rows}))
+    pictures = list(viz.overlay_frames(rec, {"A": rows}, substeps=4))
+    assert len(pictures) == 4 * len(plain) == 4 * (len(rec.frames) - 1)
+    colour = viz.id_colours([7])[0]
+    for pic in pictures:  # the track stays drawn between its rows
+        assert (pic[viz.TITLE_BAR_PX + 20, 30] == colour).all()
+    # each of a step's four pictures shows a quarter of its events: fewer event pixels than the plain one
+    no_tracks = list(viz.overlay_frames(rec, {"A": rows[:0]}, substeps=4))
+    step = next(iter(rec.intervals()))
+    base = viz.render_panel(step.frame, step.events[:0], rows[:0], sensor_size=rec.sensor_size)
+    event_pixels = lambda pic: (pic[viz.TITLE_BAR_PX:] != base[viz.TITLE_BAR_PX:]).any(axis=2).sum()
+    whole = event_pixels(list(viz.overlay_frames(rec, {"A": rows[:0]}))[0])
+    quarters = [event_pixels(p) for p in no_tracks[:4]]
+    assert all(0 < q < whole for q in quarters)
+    with pytest.raises(FedetrError, match="substeps"):
+        next(viz.overlay_frames(rec, {"A": rows}, substeps=0))

@@ -219,14 +219,18 @@ def side_by_side(panels: Iterable[np.ndarray], gap: int = 4) -> np.ndarray:
 
 
 def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_us: int = 250_000, scale: int = 1,
-                   label: str = "", progress: bool = False) -> Iterator[np.ndarray]:
-    """One side-by-side picture per detector step of ``recording``, one panel per method.
+                   label: str = "", substeps: int = 1, progress: bool = False) -> Iterator[np.ndarray]:
+    """Side-by-side pictures, ``substeps`` per detector step of ``recording``, one panel per method.
 
     Args:
         recording: the recording the tracks were computed on (frames and events are drawn).
         tracks: method name -> its tracks (rows ``(x, y, t, id)``), in panel order.
         tail_us, scale: as in :func:`render_panel`.
         label: text put before each panel's title (e.g. the condition name).
+        substeps: pictures per step: picture j of a step shows the step's frame, the events of the
+            j-th of ``substeps`` equal parts of its window, and every track with a row in the
+            step-long stretch of time that ends there (so a method writing rows once per frame
+            stays drawn). 10 shows each heatmap instant of the FE-DeTr methods.
         progress: show a tqdm progress bar on stderr.
 
     Yields:
@@ -234,17 +238,25 @@ def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_u
     """
     from tqdm import tqdm
 
+    if substeps < 1 or int(substeps) != substeps:
+        raise FedetrError(f"substeps must be a positive integer, got {substeps}")
     indices = {name: _TrackIndex(t) for name, t in tracks.items()}
     n = len(recording.frames) - 1 if recording.steps_follow_frames else None
     steps = tqdm(recording.intervals(), total=n, desc=f"video {label}".strip(), unit="frame",
                  disable=not progress, leave=False)
     for step in steps:
-        t_s = (step.t_end_us - recording.t_start_us) / 1e6
-        panels = [render_panel(step.frame, step.events, index, sensor_size=recording.sensor_size,
-                               t_start_us=step.t_start_us, t_end_us=step.t_end_us, tail_us=tail_us, scale=scale,
-                               title=f"{label + ' ' if label else ''}{name}  t={t_s:.2f}s")
-                  for name, index in indices.items()]
-        yield side_by_side(panels)
+        length = step.t_end_us - step.t_start_us
+        bounds = [step.t_start_us + length * j // substeps for j in range(substeps + 1)]
+        cuts = np.searchsorted(step.events["t"], bounds, side="left")
+        for j in range(substeps):
+            t_end = bounds[j + 1]
+            t_s = (t_end - recording.t_start_us) / 1e6
+            panels = [render_panel(step.frame, step.events[cuts[j]:cuts[j + 1]] if substeps > 1 else step.events,
+                                   index, sensor_size=recording.sensor_size, t_start_us=t_end - length,
+                                   t_end_us=t_end, tail_us=tail_us, scale=scale,
+                                   title=f"{label + ' ' if label else ''}{name}  t={t_s:.2f}s")
+                      for name, index in indices.items()]
+            yield side_by_side(panels)
 
 
 # ----------------------------------------------------------------------------------- video

@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     window.add_argument("--window-ms", type=float, metavar="MS",
                         help="fedetr methods, recordings without frames: detector steps of MS milliseconds")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
+    parser.add_argument("--video-substeps", type=int, default=1, metavar="N",
+                        help="video pictures per frame interval (10: every heatmap instant of FE-DeTr; default 1)")
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
 
@@ -46,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
     track_format(args.output)  # fail on a bad extension before any work
     if args.video and not args.video.lower().endswith(".mp4"):
         raise ConfigError(f"--video must be an .mp4 file, got {args.video!r}")
+    if args.video_substeps < 1:
+        raise ConfigError(f"--video-substeps must be at least 1, got {args.video_substeps}")
     method = METHODS[args.method]
     if args.weights and not (method.needs_weights or method.user_weights):
         raise ConfigError(f"--weights is for the FE-DeTr methods and superpoint, not {args.method}")
@@ -76,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
     if args.video:
         from fedetr.viz import overlay_frames, write_overlay_video
 
-        n_frames = write_overlay_video(args.video, overlay_frames(rec, {args.method: tracks}, progress=True))
+        pictures = overlay_frames(rec, {args.method: tracks}, substeps=args.video_substeps, progress=True)
+        n_frames = write_overlay_video(args.video, pictures)
         print(f"{args.video}: {n_frames} frames")
     return 0
