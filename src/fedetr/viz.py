@@ -251,8 +251,8 @@ def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_u
         for j in range(substeps):
             t_end = bounds[j + 1]
             t_s = (t_end - recording.t_start_us) / 1e6
-            panels = [render_panel(step.frame, step.events[cuts[j]:cuts[j + 1]] if substeps > 1 else step.events,
-                                   index, sensor_size=recording.sensor_size, t_start_us=t_end - length,
+            panels = [render_panel(step.frame, step.events[cuts[j]:cuts[j + 1]], index,
+                                   sensor_size=recording.sensor_size, t_start_us=t_end - length,
                                    t_end_us=t_end, tail_us=tail_us, scale=scale,
                                    title=f"{label + ' ' if label else ''}{name}  t={t_s:.2f}s")
                       for name, index in indices.items()]

@@ -119,11 +119,12 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         raise FedetrError(f"empty time range [{t_start_us}, {t_end_us}) µs requested", path)
     reader, reads_range, first_time_us = _reader(fmt)
     bounded = t_start_us is not None or t_end_us is not None
-    if reads_range and not (relative and bounded and first_time_us is None):
-        if relative and bounded:
-            base = first_time_us(path)
-            t_start_us = None if t_start_us is None else base + int(t_start_us)
-            t_end_us = None if t_end_us is None else base + int(t_end_us)
+    if relative and bounded and first_time_us is not None:  # onto the file's clock
+        base = first_time_us(path)
+        t_start_us = None if t_start_us is None else base + int(t_start_us)
+        t_end_us = None if t_end_us is None else base + int(t_end_us)
+        relative = False
+    if reads_range and not (relative and bounded):
         return reader(path, t_start_us=t_start_us, t_end_us=t_end_us)
     rec = reader(path)
     if bounded:

@@ -132,8 +132,8 @@ def first_time_us(path: str | Path) -> int:
 
     def first(f):
         _check_format(f, path)
-        firsts = [int(ds[0]) for ds in (f["events"]["t"], f["frames"]["exposure_start_us"] if "frames" in f else None)
-                  if ds is not None and ds.shape[0]]
+        columns = [f["events"]["t"]] + ([f["frames"]["exposure_start_us"]] if "frames" in f else [])
+        firsts = [int(c[0]) for c in columns if c.shape[0]]
         if "imu" in f and f["imu"].shape[0]:
             firsts.append(int(f["imu"][0]["t"]))
         if not firsts:

@@ -84,10 +84,9 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
             continue
         if t_end_us is not None and ev["t"][0] >= t_end_us:
             break
-        if t_start_us is not None or t_end_us is not None:
-            lo, hi = np.searchsorted(ev["t"], [t_start_us if t_start_us is not None else ev["t"][0],
-                                               t_end_us if t_end_us is not None else ev["t"][-1] + 1])
-            ev = ev[lo:hi]
+        lo = 0 if t_start_us is None else int(np.searchsorted(ev["t"], t_start_us))
+        hi = len(ev) if t_end_us is None else int(np.searchsorted(ev["t"], t_end_us))
+        ev = ev[lo:hi]
         if len(ev):
             batches.append(ev)
     if dims is None:
