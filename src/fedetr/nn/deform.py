@@ -93,8 +93,8 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int
     """
     b, c, h, w = x.shape
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
-    # [B, H, W, 2 * taps], each pixel's offsets side by side: the gather reads them 5-10 % faster
-    # than through the strides of a channels-first slice, for a 6.5 MB copy at 346x260
+    # [B, H, W, 2 * taps], each pixel's offsets side by side: the gather reads them faster than
+    # through the strides of a channels-first slice, for a 6.5 MB copy at 346x260
     off = offset.detach().permute(0, 2, 3, 1).contiguous().numpy()
     taps = kh * kw
     band = max(1, min(h, BAND_BYTES // (w * taps * c * x.element_size())))
