@@ -118,6 +118,14 @@ class Homographies:
         return Homographies(self.t_us[lo:hi], self.H[lo:hi])
 
 
+def time_slice(t_us: np.ndarray, t_start_us: int | None = None, t_end_us: int | None = None) -> slice:
+    """The indices of sorted times ``t_us`` (µs) with ``t_start_us <= t < t_end_us`` (None: unbounded),
+    found by binary search."""
+    lo = 0 if t_start_us is None else int(np.searchsorted(t_us, t_start_us, side="left"))
+    hi = len(t_us) if t_end_us is None else int(np.searchsorted(t_us, t_end_us, side="left"))
+    return slice(lo, max(lo, hi))
+
+
 @dataclass
 class FrameInterval:
     """One detector step: a frame and the events of its window ``[t_start_us, t_end_us)``.
@@ -234,20 +242,15 @@ class Recording:
 
     def events_between(self, t_start_us: int, t_end_us: int) -> np.ndarray:
         """Events with ``t_start_us <= t < t_end_us``: a view found by binary search."""
-        t = self.events["t"]
-        lo, hi = np.searchsorted(t, [t_start_us, t_end_us], side="left")
-        return self.events[lo:hi]
+        return self.events[time_slice(self.events["t"], t_start_us, t_end_us)]
 
     def slice(self, t_start_us: int, t_end_us: int) -> "Recording":
         """The part of every stream in ``[t_start_us, t_end_us)``; frames are kept if their exposure ends inside."""
         frames = imu = None
         if self.frames is not None:
-            e = self.frames.exposure_end_us
-            lo, hi = np.searchsorted(e, [t_start_us, t_end_us], side="left")
-            frames = self.frames.take(slice(lo, hi))
+            frames = self.frames.take(time_slice(self.frames.exposure_end_us, t_start_us, t_end_us))
         if self.imu is not None:
-            lo, hi = np.searchsorted(self.imu["t"], [t_start_us, t_end_us], side="left")
-            imu = self.imu[lo:hi]
+            imu = self.imu[time_slice(self.imu["t"], t_start_us, t_end_us)]
         hom = None if self.homographies is None else self.homographies.slice(t_start_us, t_end_us)
         return replace(self, events=self.events_between(t_start_us, t_end_us), frames=frames, imu=imu,
                        homographies=hom, metadata=dict(self.metadata))

@@ -28,7 +28,7 @@ from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, InvalidRecordingError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, time_slice
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
@@ -651,16 +651,6 @@ def _with_open(path: str | Path, read):
                                path) from None
 
 
-def _in_range(t: np.ndarray, t_start_us: int | None, t_end_us: int | None) -> np.ndarray:
-    """Boolean mask of ``t_start_us <= t < t_end_us`` (None: unbounded)."""
-    keep = np.ones(len(t), bool)
-    if t_start_us is not None:
-        keep &= t >= t_start_us
-    if t_end_us is not None:
-        keep &= t < t_end_us
-    return keep
-
-
 _STREAM_TYPES = {"events": "EVTS", "frames": "FRME", "imu": "IMUS"}
 
 
@@ -719,8 +709,7 @@ class _OpenFile:
                 if first_packet:
                     break
         events = _events_to_ours(batches)
-        ranged = t_start_us is not None or t_end_us is not None
-        return events[_in_range(events["t"], t_start_us, t_end_us)] if ranged else events
+        return events[time_slice(events["t"], t_start_us, t_end_us)]
 
     def _first_nonempty(self, sid: int) -> dict:
         """Container fields restricted to the first packet of stream ``sid`` that decodes to events."""
@@ -786,8 +775,7 @@ class _OpenFile:
         imu = None
         if "imu" in self.streams:
             imu = self.imu()
-            if t_start_us is not None or t_end_us is not None:
-                imu = imu[_in_range(imu["t"], t_start_us, t_end_us)]
+            imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
         meta = {"source": str(self.path), "format": "aedat4", "camera": self.rec.getCameraName(),
                 "streams": list(self.rec.getStreamNames())}
         return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)

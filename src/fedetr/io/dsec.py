@@ -31,8 +31,8 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io.ec import _read_lines, events_extent, load_frames
-from fedetr.io.hdf5 import _range, read_hdf5_file
-from fedetr.recording import Frames, Recording, make_events
+from fedetr.io.hdf5 import read_hdf5_file
+from fedetr.recording import Frames, Recording, make_events, time_slice
 
 import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
 
@@ -165,7 +165,7 @@ def _read_eds_frames(folder: Path, t_start_us, t_end_us) -> Frames | None:
     if bad.size:
         raise CorruptFileError(f"timestamps are not strictly increasing ({ts[bad[0] + 1]} µs after "
                                f"{ts[bad[0]]} µs)", listing)
-    sel = _range(ts, t_start_us, t_end_us)
+    sel = time_slice(ts, t_start_us, t_end_us)
     if sel.start == sel.stop:
         return load_frames(paths[:1], ts[:1]).take(slice(0, 0))
     return load_frames(paths[sel], ts[sel])

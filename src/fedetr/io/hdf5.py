@@ -26,7 +26,7 @@ import numpy as np
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, time_slice
 
 FORMAT_NAME = "fedetr-recording"
 FORMAT_VERSION = 1
@@ -105,12 +105,6 @@ def _bound(t_ds, block_t0: np.ndarray, block: int, value: int, n: int) -> int:
     hi = min(k * block, n)
     local = t_ds[lo:hi]
     return lo + int(np.searchsorted(local, value, side="left"))
-
-
-def _range(ts: np.ndarray, t_start, t_end) -> slice:
-    lo = 0 if t_start is None else int(np.searchsorted(ts, t_start, side="left"))
-    hi = len(ts) if t_end is None else int(np.searchsorted(ts, t_end, side="left"))
-    return slice(lo, max(lo, hi))
 
 
 def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
@@ -205,14 +199,14 @@ def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
         starts = fg["exposure_start_us"][()]
         if not (len(ends) == len(starts) == fg["images"].shape[0]):
             raise CorruptFileError("frame images and exposure times have different counts", path)
-        sel = _range(ends, t_start_us, t_end_us)
+        sel = time_slice(ends, t_start_us, t_end_us)
         frames = Frames(fg["images"][sel], starts[sel], ends[sel])
     imu = None
     if "imu" in f:
         imu_all = f["imu"][()]
         if imu_all.dtype.names != IMU_DTYPE.names:
             raise CorruptFileError(f"IMU table has fields {imu_all.dtype.names}, expected {IMU_DTYPE.names}", path)
-        imu = np.ascontiguousarray(imu_all.astype(IMU_DTYPE)[_range(imu_all["t"], t_start_us, t_end_us)])
+        imu = np.ascontiguousarray(imu_all.astype(IMU_DTYPE)[time_slice(imu_all["t"], t_start_us, t_end_us)])
     hom = None
     if "homographies" in f:
         hg = f["homographies"]

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError
-from fedetr.recording import EVENT_DTYPE, Recording
+from fedetr.recording import EVENT_DTYPE, Recording, time_slice
 
 _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
                  ("gen4", (1280, 720)), ("imx8", (320, 320)), ("gen31", (640, 480)), ("gen3", (640, 480)))
@@ -84,9 +84,7 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
             continue
         if t_end_us is not None and ev["t"][0] >= t_end_us:
             break
-        lo = 0 if t_start_us is None else int(np.searchsorted(ev["t"], t_start_us))
-        hi = len(ev) if t_end_us is None else int(np.searchsorted(ev["t"], t_end_us))
-        ev = ev[lo:hi]
+        ev = ev[time_slice(ev["t"], t_start_us, t_end_us)]
         if len(ev):
             batches.append(ev)
     if dims is None:
