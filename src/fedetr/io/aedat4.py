@@ -692,33 +692,35 @@ class _OpenFile:
                 raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
         return width, height
 
-    def events(self, t_start_us=None, t_end_us=None, first_packet=False) -> np.ndarray:
-        """The range's events; ``first_packet``: only the first non-empty packet's."""
+    def events(self, t_start_us=None, t_end_us=None) -> np.ndarray:
+        """The events in ``[t_start_us, t_end_us)`` (µs; None: unbounded)."""
         sid, name = self.streams["events"]
         if self.native:
-            cont = self.cont
-            if first_packet:
-                cont = replace(cont, **self._first_nonempty(sid))
-            return decode_events(cont, sid, self.path, t_start_us, t_end_us)
+            return decode_events(self.cont, sid, self.path, t_start_us, t_end_us)
         batches = []
         while (b := self.rec.getNextEventBatch(name)) is not None:
             if b.size():
                 if t_end_us is not None and b.getLowestTime() >= t_end_us:
                     break
                 batches.append(b.numpy())
-                if first_packet:
-                    break
         events = _events_to_ours(batches)
         return events[time_slice(events["t"], t_start_us, t_end_us)]
 
-    def _first_nonempty(self, sid: int) -> dict:
-        """Container fields restricted to the first packet of stream ``sid`` that decodes to events."""
+    def first_event_us(self) -> int | None:
+        """The first event's time (µs) from the first packet that holds any, or None."""
+        sid, name = self.streams["events"]
+        if not self.native:
+            while (b := self.rec.getNextEventBatch(name)) is not None:
+                if b.size():
+                    return int(b.getLowestTime())
+            return None
         cont = self.cont
         for k in np.flatnonzero(cont.stream == sid):
-            one = {f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")}
-            if len(decode_events(replace(cont, **one), sid, self.path)):
-                return one
-        return {f: getattr(cont, f)[:0] for f in ("stream", "start", "end", "size")}
+            one = replace(cont, **{f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")})
+            ev = decode_events(one, sid, self.path)
+            if len(ev):
+                return int(ev["t"][0])
+        return None
 
     def imu(self) -> np.ndarray:
         sid, name = self.streams["imu"]
@@ -783,9 +785,8 @@ class _OpenFile:
     def first_time_us(self) -> int:
         size = self.sensor_size()
         firsts = []
-        if "events" in self.streams:
-            ev = self.events(first_packet=True)
-            firsts += [int(ev["t"][0])] if len(ev) else []
+        if "events" in self.streams and (t := self.first_event_us()) is not None:
+            firsts.append(t)
         if "frames" in self.streams and (frame := self.next_frame(size, 0)) is not None:
             firsts.append(frame[1])
         if "imu" in self.streams:
