@@ -113,6 +113,11 @@ def test_time_range_equals_slice(tmp_path, ms_to_idx):
         np.testing.assert_array_equal(part.events, want.events)
     assert len(read_recording(path, t_start_us=OFFSET + 1_000, t_end_us=OFFSET + 2_000).events) == \
         np.count_nonzero((cols["t"] >= 1_000) & (cols["t"] < 2_000))
+    t0 = full.t_start_us
+    for lo, hi in [(None, 7_000), (7_000, None), (999, 1_001)]:  # relative: from the first event
+        part = read_recording(path, t_start_us=lo, t_end_us=hi, relative=True)
+        want = full.slice(t0 + (lo or 0), full.t_end_us + 1 if hi is None else t0 + hi)
+        np.testing.assert_array_equal(part.events, want.events)
 
 
 @pytest.mark.parametrize("ms_to_idx", [True, False])
@@ -148,6 +153,14 @@ def test_eds_folder(tmp_path):
     none = read_recording(folder, t_start_us=OFFSET, t_end_us=OFFSET + 5_000)
     assert len(none.frames) == 0 and none.sensor_size == (40, 30)
     assert read_dsec(folder / "events.h5").frames is None
+    for t_first in (OFFSET + 10_000, OFFSET - 5_000):  # relative: from the first event or frame
+        other = _eds(tmp_path / f"first{t_first}", times=[t_first, OFFSET + 20_000, OFFSET + 30_000])
+        whole = read_recording(other)
+        assert whole.t_start_us == min(t_first, int(whole.events["t"][0]))
+        part = read_recording(other, t_start_us=5_000, t_end_us=25_000, relative=True)
+        want = whole.slice(whole.t_start_us + 5_000, whole.t_start_us + 25_000)
+        np.testing.assert_array_equal(part.events, want.events)
+        np.testing.assert_array_equal(part.frames.exposure_end_us, want.frames.exposure_end_us)
 
 
 def test_eds_folder_without_frames_and_ec_precedence(tmp_path):

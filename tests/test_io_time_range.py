@@ -82,13 +82,28 @@ def test_ranged_read_equals_slice_of_whole(kind, tmp_path):
         assert_same_recording(got, want, metadata=False)
 
 
-@pytest.mark.parametrize("kind", ["hdf5", "aedat4", "aedat4-zstd", "evt3", "dvxplorer", "gen3"])
-def test_first_time_probe_equals_t_start(kind, tmp_path):
-    from fedetr.io import _reader, detect_format
+@pytest.mark.parametrize("kind", ["aedat4", "aedat4-zstd"])
+def test_aedat4_relative_read_opens_the_file_once(kind, tmp_path, monkeypatch):
+    """The first time stamp and the range come from one opened file: one walk of the packet headers,
+    one IMU decode, and the frame or event batches the probe read are still read."""
+    from fedetr.io import aedat4
 
     path = _file(kind, tmp_path)
-    first_time_us = _reader(detect_format(path))[2]
-    assert first_time_us(path) == read_recording(path).t_start_us
+    full = read_recording(path)
+    calls = {"scan": 0, "imu": 0}
+    scan, decode_imu = aedat4.scan_container, aedat4.decode_imu
+
+    def counted(name, fn):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(aedat4, "scan_container", counted("scan", scan))
+    monkeypatch.setattr(aedat4, "decode_imu", counted("imu", decode_imu))
+    got = read_recording(path, t_start_us=0, t_end_us=30_000, relative=True)
+    assert calls == {"scan": 1, "imu": 1 if kind == "aedat4" else 0}
+    assert_same_recording(got, full.slice(full.t_start_us, full.t_start_us + 30_000), metadata=False)
 
 
 def test_aedat4_frames_start_the_recording(tmp_path):
@@ -96,9 +111,12 @@ def test_aedat4_frames_start_the_recording(tmp_path):
     rec = make_recording(n_events=2_000, n_frames=4, exposure_us=4_000, n_imu=0)
     rec.events["t"] += 8_000  # events start after the first exposure opens (at 1_006_000 µs)
     path = write_recording(rec, tmp_path / "f.aedat4")
-    from fedetr.io.aedat4 import first_time_us
-
-    assert first_time_us(path) == int(rec.frames.exposure_start_us[0]) == read_recording(path).t_start_us
+    t0 = int(rec.frames.exposure_start_us[0])
+    full = read_recording(path)
+    assert full.t_start_us == t0
+    got = read_recording(path, t_start_us=0, t_end_us=20_000, relative=True)
+    assert_same_recording(got, full.slice(t0, t0 + 20_000), metadata=False)
+    assert len(got.frames) >= 1  # the frame the probe read is kept
 
 
 def test_aedat4_ranged_read_stops_before_a_damaged_tail(tmp_path):

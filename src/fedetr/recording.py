@@ -126,6 +126,12 @@ def time_slice(t_us: np.ndarray, t_start_us: int | None = None, t_end_us: int | 
     return slice(lo, max(lo, hi))
 
 
+def offset_range(base_us: int, t_start_us: int | None, t_end_us: int | None) -> tuple[int | None, int | None]:
+    """A time range counted from ``base_us`` moved onto the clock of ``base_us`` (µs; None stays unbounded)."""
+    return (None if t_start_us is None else base_us + int(t_start_us),
+            None if t_end_us is None else base_us + int(t_end_us))
+
+
 @dataclass
 class FrameInterval:
     """One detector step: a frame and the events of its window ``[t_start_us, t_end_us)``.

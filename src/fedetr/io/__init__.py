@@ -26,7 +26,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
-from fedetr.recording import Recording
+from fedetr.recording import Recording, offset_range
 
 FORMATS = {
     ".h5": "hdf5",
@@ -117,49 +117,42 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     fmt = detect_format(path)
     if t_start_us is not None and t_end_us is not None and t_end_us <= t_start_us:
         raise FedetrError(f"empty time range [{t_start_us}, {t_end_us}) µs requested", path)
-    reader, reads_range, first_time_us = _reader(fmt)
-    bounded = t_start_us is not None or t_end_us is not None
-    if relative and bounded and first_time_us is not None:  # onto the file's clock
-        base = first_time_us(path)
-        t_start_us = None if t_start_us is None else base + int(t_start_us)
-        t_end_us = None if t_end_us is None else base + int(t_end_us)
-        relative = False
-    if reads_range and not (relative and bounded):
-        return reader(path, t_start_us=t_start_us, t_end_us=t_end_us)
+    reader, reads_range = _reader(fmt)
+    if reads_range:
+        return reader(path, t_start_us=t_start_us, t_end_us=t_end_us, relative=relative)
     rec = reader(path)
-    if bounded:
-        base = rec.t_start_us if relative else 0
-        lo = rec.t_start_us if t_start_us is None else base + int(t_start_us)
-        hi = rec.t_end_us + 1 if t_end_us is None else base + int(t_end_us)
-        rec = rec.slice(lo, hi)
+    if t_start_us is not None or t_end_us is not None:
+        lo, hi = offset_range(rec.t_start_us if relative else 0, t_start_us, t_end_us)
+        rec = rec.slice(rec.t_start_us if lo is None else lo, rec.t_end_us + 1 if hi is None else hi)
     return rec
 
 
 def _reader(fmt: str):
-    """(reader, whether it reads a time range itself, its cheap first-time-stamp probe or None)."""
+    """(reader, whether it reads a (relative) time range itself: ``reader(path, t_start_us=,
+    t_end_us=, relative=)``)."""
     if fmt == "hdf5":
-        from fedetr.io.hdf5 import first_time_us, read_hdf5
+        from fedetr.io.hdf5 import read_hdf5
 
-        return read_hdf5, True, first_time_us
+        return read_hdf5, True
     if fmt == "dsec":
         from fedetr.io.dsec import read_dsec
 
-        return read_dsec, True, None
+        return read_dsec, True
     if fmt == "aedat4":
-        from fedetr.io.aedat4 import first_time_us, read_aedat4
+        from fedetr.io.aedat4 import read_aedat4
 
-        return read_aedat4, True, first_time_us
+        return read_aedat4, True
     if fmt == "prophesee":
-        from fedetr.io.prophesee import first_time_us, read_prophesee
+        from fedetr.io.prophesee import read_prophesee
 
-        return read_prophesee, True, first_time_us
+        return read_prophesee, True
     if fmt == "prophesee-hdf5":
         from fedetr.io.prophesee import read_prophesee_hdf5
 
-        return read_prophesee_hdf5, False, None
+        return read_prophesee_hdf5, False
     from fedetr.io.ec import read_ec
 
-    return read_ec, False, None
+    return read_ec, False
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:

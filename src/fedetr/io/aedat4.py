@@ -28,7 +28,7 @@ from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, InvalidRecordingError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, time_slice
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, offset_range, time_slice
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
@@ -612,24 +612,24 @@ def _dv_message(exc: Exception) -> str:
     return msg.replace("EndOfFile: ", "")
 
 
-def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+                relative: bool = False) -> Recording:
     """Read events, frames and IMU of a single-camera AEDAT4 file, optionally only ``[t_start_us, t_end_us)``.
 
     Events and IMU of LZ4 and uncompressed files are decoded here (:func:`decode_events`, which
     takes less CPU time than dv-processing's event reader: benchmarks/bench_io.py); frames, and
     the events and IMU of ZSTD files, go through dv-processing. With a time range (µs, the file's
-    clock; None: unbounded) the result equals :meth:`Recording.slice` of the whole file, but only
-    the range's events and frames are kept in memory, and decoding stops after the range.
-    Streams are chosen by type (see :class:`_OpenFile`), so outputs such as "undistortedEvents"
-    are read too.
+    clock, or from its first time stamp with ``relative``; None: unbounded) the result equals
+    :meth:`Recording.slice` of the whole file, but only the range's events and frames are kept in
+    memory, and decoding stops after the range. Streams are chosen by type (see :class:`_OpenFile`),
+    so outputs such as "undistortedEvents" are read too.
     """
-    return _with_open(path, lambda f: f.read(t_start_us, t_end_us))
+    def read(f: _OpenFile) -> Recording:
+        if relative and (t_start_us is not None or t_end_us is not None):
+            return f.read(*offset_range(f.first_time_us(), t_start_us, t_end_us))
+        return f.read(t_start_us, t_end_us)
 
-
-def first_time_us(path: str | Path) -> int:
-    """The file's first time stamp (µs) over events, frame exposures and IMU, i.e. the
-    :attr:`Recording.t_start_us` of :func:`read_aedat4`, from the first packet of each stream."""
-    return _with_open(path, lambda f: f.first_time_us())
+    return _with_open(path, read)
 
 
 def _with_open(path: str | Path, read):
@@ -669,6 +669,9 @@ class _OpenFile:
             if sid is not None:
                 self.streams[kind] = (sid, attrs[sid].get("originalOutputName") or kind)
         self.native = cont.compression in (0, 1, 2)  # events and IMU decoded here, not by dv-processing
+        # what first_time_us() took from dv-processing's sequential readers, handed out again first
+        self._peeked = {"events": [], "frames": []}
+        self._imu: np.ndarray | None = None
 
     def name(self, kind: str) -> str | None:
         return self.streams[kind][1] if kind in self.streams else None
@@ -692,13 +695,21 @@ class _OpenFile:
                 raise InvalidRecordingError(f"frames are {fres[0]}x{fres[1]} but events {width}x{height}", path)
         return width, height
 
+    def _next(self, kind: str):
+        """The next event batch or frame of dv-processing's reader (None at the end)."""
+        if self._peeked[kind]:
+            return self._peeked[kind].pop(0)
+        if kind == "events":
+            return self.rec.getNextEventBatch(self.name(kind))
+        return self.rec.getNextFrame(self.name(kind))
+
     def events(self, t_start_us=None, t_end_us=None) -> np.ndarray:
         """The events in ``[t_start_us, t_end_us)`` (µs; None: unbounded)."""
         sid, name = self.streams["events"]
         if self.native:
             return decode_events(self.cont, sid, self.path, t_start_us, t_end_us)
         batches = []
-        while (b := self.rec.getNextEventBatch(name)) is not None:
+        while (b := self._next("events")) is not None:
             if b.size():
                 if t_end_us is not None and b.getLowestTime() >= t_end_us:
                     break
@@ -710,7 +721,8 @@ class _OpenFile:
         """The first event's time (µs) from the first packet that holds any, or None."""
         sid, name = self.streams["events"]
         if not self.native:
-            while (b := self.rec.getNextEventBatch(name)) is not None:
+            while (b := self._next("events")) is not None:
+                self._peeked["events"].append(b)
                 if b.size():
                     return int(b.getLowestTime())
             return None
@@ -723,20 +735,28 @@ class _OpenFile:
         return None
 
     def imu(self) -> np.ndarray:
-        sid, name = self.streams["imu"]
-        if self.native:
-            return decode_imu(self.cont, sid, self.path)
-        rows = []
-        while (batch := self.rec.getNextImuBatch(name)) is not None:
-            rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
-                         s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
-        return np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+        """All IMU samples (decoded once)."""
+        if self._imu is None:
+            sid, name = self.streams["imu"]
+            if self.native:
+                self._imu = decode_imu(self.cont, sid, self.path)
+            else:
+                rows = []
+                while (batch := self.rec.getNextImuBatch(name)) is not None:
+                    rows.extend((s.timestamp, s.accelerometerX, s.accelerometerY, s.accelerometerZ,
+                                 s.gyroscopeX, s.gyroscopeY, s.gyroscopeZ) for s in batch)
+                self._imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+        return self._imu
 
-    def next_frame(self, size: tuple[int, int], index: int):
-        """(grey uint8 image ``[H, W]``, exposure start µs, exposure end µs) of the next frame, or None."""
-        f = self.rec.getNextFrame(self.name("frames"))
+    def next_frame(self, size: tuple[int, int], index: int, peek: bool = False):
+        """(grey uint8 image ``[H, W]``, exposure start µs, exposure end µs) of the next frame, or None.
+
+        ``peek``: the same frame is handed out again by the next call."""
+        f = self._next("frames")
         if f is None:
             return None
+        if peek:
+            self._peeked["frames"].append(f)
         img = f.image
         if img.ndim == 3:
             if img.shape[2] == 1:
@@ -787,7 +807,7 @@ class _OpenFile:
         firsts = []
         if "events" in self.streams and (t := self.first_event_us()) is not None:
             firsts.append(t)
-        if "frames" in self.streams and (frame := self.next_frame(size, 0)) is not None:
+        if "frames" in self.streams and (frame := self.next_frame(size, 0, peek=True)) is not None:
             firsts.append(frame[1])
         if "imu" in self.streams:
             imu = self.imu()  # IMU streams are small

@@ -29,10 +29,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
 from fedetr.io.ec import _read_lines, events_extent, load_frames
 from fedetr.io.hdf5 import read_hdf5_file
-from fedetr.recording import Frames, Recording, make_events, time_slice
+from fedetr.recording import Frames, Recording, make_events, offset_range, time_slice
 
 import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
 
@@ -111,8 +111,12 @@ def _bound(t_ds: h5py.Dataset, ms_ds: h5py.Dataset | None, value: int, n: int) -
     return _first_at_or_after(t_ds, value, lo, hi)
 
 
-def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us) -> tuple[np.ndarray, int, tuple | None]:
-    """Events in ``[t_start_us, t_end_us)``, ``t_offset`` and the ``(width, height)`` attributes."""
+def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
+                 first_frame_us: int | None = None, relative: bool = False):
+    """Events in ``[t_start_us, t_end_us)``, ``t_offset``, the ``(width, height)`` attributes and the
+    range on the file's clock.
+
+    ``relative``: the range counts from the first event or ``first_frame_us``, whichever is earlier."""
     g = _events_group(f)
     if g is None:
         raise UnknownFormatError("HDF5 file has no DSEC-layout events (events/x, y, t, p)", path)
@@ -123,6 +127,11 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us) -> tuple[np.nda
     n = len(cols["t"])
     offset = _t_offset(_lookup(f, g, "t_offset"), path)
     ms_ds = _lookup(f, g, "ms_to_idx")
+    if relative:
+        firsts = [t for t in (int(cols["t"][0]) + offset if n else None, first_frame_us) if t is not None]
+        if not firsts:
+            raise EmptyWindowError("the recording holds no events or frames", path)
+        t_start_us, t_end_us = offset_range(min(firsts), t_start_us, t_end_us)
     lo = 0 if t_start_us is None else _bound(cols["t"], ms_ds, int(t_start_us) - offset, n)
     hi = n if t_end_us is None else _bound(cols["t"], ms_ds, int(t_end_us) - offset, n)
     x, y, t, p = (cols[key][lo:max(lo, hi)] for key in "xytp")
@@ -132,14 +141,11 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us) -> tuple[np.nda
                                    f"outside {'0/1' if key == 'p' else f'0..{top}'}", path)
     size = next(((int(w.attrs["width"]), int(w.attrs["height"])) for w in (f, g)
                  if "width" in w.attrs and "height" in w.attrs), None)
-    return make_events(t.astype(np.int64) + offset, x, y, p), offset, size
+    return make_events(t.astype(np.int64) + offset, x, y, p), offset, size, (t_start_us, t_end_us)
 
 
-def _read_eds_frames(folder: Path, t_start_us, t_end_us) -> Frames | None:
-    """Frames of an EDS folder whose timestamp lies in ``[t_start_us, t_end_us)``.
-
-    A range without frames gives empty frames of the images' size (the sensor size).
-    """
+def _eds_frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
+    """The PNG frames of an EDS folder and their timestamps (µs, strictly increasing), or None."""
     listing = folder / "images_timestamps.txt"
     paths = sorted((folder / "images").glob("*.png"))
     if not listing.exists():
@@ -165,6 +171,12 @@ def _read_eds_frames(folder: Path, t_start_us, t_end_us) -> Frames | None:
     if bad.size:
         raise CorruptFileError(f"timestamps are not strictly increasing ({ts[bad[0] + 1]} µs after "
                                f"{ts[bad[0]]} µs)", listing)
+    return paths, ts
+
+
+def _load_eds_frames(paths: list[Path], ts: np.ndarray, t_start_us, t_end_us) -> Frames:
+    """The frames whose timestamp lies in ``[t_start_us, t_end_us)``; a range without frames gives
+    empty frames of the images' size (the sensor size)."""
     sel = time_slice(ts, t_start_us, t_end_us)
     if sel.start == sel.stop:
         return load_frames(paths[:1], ts[:1]).take(slice(0, 0))
@@ -172,13 +184,14 @@ def _read_eds_frames(folder: Path, t_start_us, t_end_us) -> Frames | None:
 
 
 def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
-              sensor_size: tuple[int, int] | None = None) -> Recording:
+              relative: bool = False, sensor_size: tuple[int, int] | None = None) -> Recording:
     """Read a DSEC-layout events file or an EDS folder, optionally only ``[t_start_us, t_end_us)``.
 
     Args:
         path: an events ``.h5`` file or an EDS folder (holding ``events.h5``).
         t_start_us, t_end_us: time range (µs, after ``t_offset``); frames are kept when their
             timestamp lies inside.
+        relative: the range counts from the recording's first time stamp (first event or frame).
         sensor_size: ``(width, height)`` in pixels, overriding the frames, attributes and extent.
     """
     path = Path(path)
@@ -186,9 +199,12 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     events_path = path / "events.h5" if folder else path
     if folder and not events_path.is_file():
         raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
-    events, offset, attr_size = read_hdf5_file(
-        events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us), "DSEC")
-    frames = None if folder is None else _read_eds_frames(folder, t_start_us, t_end_us)
+    frame_list = None if folder is None else _eds_frame_list(folder)
+    first_frame_us = None if frame_list is None else int(frame_list[1][0])
+    relative = relative and (t_start_us is not None or t_end_us is not None)
+    events, offset, attr_size, (t_start_us, t_end_us) = read_hdf5_file(
+        events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us, first_frame_us, relative), "DSEC")
+    frames = None if frame_list is None else _load_eds_frames(*frame_list, t_start_us, t_end_us)
     if sensor_size is not None:
         size, size_from = sensor_size, "argument"
     elif frames is not None:

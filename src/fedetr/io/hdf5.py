@@ -26,7 +26,7 @@ import numpy as np
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, time_slice
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, offset_range, time_slice
 
 FORMAT_NAME = "fedetr-recording"
 FORMAT_VERSION = 1
@@ -107,34 +107,30 @@ def _bound(t_ds, block_t0: np.ndarray, block: int, value: int, n: int) -> int:
     return lo + int(np.searchsorted(local, value, side="left"))
 
 
-def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+              relative: bool = False) -> Recording:
     """Read a fedetr HDF5 recording, optionally only the part in ``[t_start_us, t_end_us)``.
 
     Frames are kept when their exposure ends inside the range (as :meth:`Recording.slice`);
     homographies keep one sample beyond each bound so interpolation stays exact inside.
+    ``relative``: the range counts from the recording's first time stamp (:attr:`Recording.t_start_us`).
     ``metadata["source"]`` is set to ``path`` (so errors name the file); a different stored
     ``source`` is kept as ``metadata["original_source"]``.
     """
     path = Path(path)
-    return read_hdf5_file(path, lambda f: _read_open(f, path, t_start_us, t_end_us), "fedetr")
+    return read_hdf5_file(path, lambda f: _read_open(f, path, t_start_us, t_end_us, relative), "fedetr")
 
 
-def first_time_us(path: str | Path) -> int:
+def _first_time_us(f, path: Path) -> int:
     """The recording's first time stamp (µs) over events, frame exposures and IMU
     (:attr:`Recording.t_start_us`), reading only the first element of each."""
-    path = Path(path)
-
-    def first(f):
-        _check_format(f, path)
-        columns = [f["events"]["t"]] + ([f["frames"]["exposure_start_us"]] if "frames" in f else [])
-        firsts = [int(c[0]) for c in columns if c.shape[0]]
-        if "imu" in f and f["imu"].shape[0]:
-            firsts.append(int(f["imu"][0]["t"]))
-        if not firsts:
-            raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
-        return min(firsts)
-
-    return read_hdf5_file(path, first, "fedetr")
+    columns = [f["events"]["t"]] + ([f["frames"]["exposure_start_us"]] if "frames" in f else [])
+    firsts = [int(c[0]) for c in columns if c.shape[0]]
+    if "imu" in f and f["imu"].shape[0]:
+        firsts.append(int(f["imu"][0]["t"]))
+    if not firsts:
+        raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
+    return min(firsts)
 
 
 def read_hdf5_file(path: Path, read: Callable, kind: str):
@@ -164,8 +160,10 @@ def _check_format(f, path: Path) -> None:
                                  f"(this fedetr reads versions 1..{FORMAT_VERSION})", path)
 
 
-def _read_open(f, path: Path, t_start_us, t_end_us) -> Recording:
+def _read_open(f, path: Path, t_start_us, t_end_us, relative: bool) -> Recording:
     _check_format(f, path)
+    if relative and (t_start_us is not None or t_end_us is not None):
+        t_start_us, t_end_us = offset_range(_first_time_us(f, path), t_start_us, t_end_us)
     w, h = (int(v) for v in f.attrs["sensor_size"])
     meta_json = f.attrs["metadata"] if "metadata" in f.attrs else f["metadata_json"][()]
     if isinstance(meta_json, bytes):

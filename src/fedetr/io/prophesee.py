@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError
-from fedetr.recording import EVENT_DTYPE, Recording, time_slice
+from fedetr.errors import CorruptFileError, FedetrError
+from fedetr.recording import EVENT_DTYPE, Recording, offset_range, time_slice
 
 _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
                  ("gen4", (1280, 720)), ("imx8", (320, 320)), ("gen31", (640, 480)), ("gen3", (640, 480)))
@@ -70,11 +70,13 @@ def _faery():
     return faery
 
 
-def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+                   relative: bool = False) -> Recording:
     """Read a Prophesee ``.raw`` (EVT 2/2.1/3) or ``.dat`` file, optionally only ``[t_start_us, t_end_us)``.
 
-    With a time range (µs, the file's clock; None: unbounded) only its events are kept, and
-    decoding stops at the first packet past its end (the files are written in time order).
+    With a time range (µs, the file's clock, or from its first event with ``relative``; None:
+    unbounded) only its events are kept, and decoding stops at the first packet past its end (the
+    files are written in time order).
     """
     path = Path(path)
     header = read_header(path)
@@ -82,6 +84,9 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     for version, dims, ev in _packets(path, header):
         if ev is None:
             continue
+        if relative:  # the first packet's first event starts the recording
+            t_start_us, t_end_us = offset_range(int(ev["t"][0]), t_start_us, t_end_us)
+            relative = False
         if t_end_us is not None and ev["t"][0] >= t_end_us:
             break
         ev = ev[time_slice(ev["t"], t_start_us, t_end_us)]
@@ -103,15 +108,6 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     meta = {"source": str(path), "format": f"prophesee-{version}", "camera": header.get("plugin_name")
             or header.get("camera_integrator_name"), "header": header}
     return Recording(events=events, sensor_size=(int(dims[0]), int(dims[1])), metadata=meta)
-
-
-def first_time_us(path: str | Path) -> int:
-    """The file's first event time (µs), from its first packet."""
-    path = Path(path)
-    for _, _, ev in _packets(path, read_header(path)):
-        if ev is not None:
-            return int(ev["t"][0])
-    raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
 
 
 def _packets(path: Path, header: dict[str, str]):
