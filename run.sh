@@ -15,9 +15,13 @@ fi
 [ -x "$VENV/bin/python" ] || uv venv --quiet --python ">=3.10" "$VENV"
 stamp="$VENV/.fedetr-install-stamp"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-    uv pip install --quiet --python "$VENV/bin/python" -e ".[test,xfeat,onnx]"
+    # --compile-bytecode: uv writes no .pyc files by default, and where PYTHONDONTWRITEBYTECODE is
+    # set (as on our CI machines) Python would then compile ~500 modules from source at every start
+    # (several seconds per process on 2 cores)
+    uv pip install --quiet --compile-bytecode --python "$VENV/bin/python" -e ".[test,xfeat,onnx]"
     touch "$stamp"
 fi
+"$VENV/bin/python" -m compileall -q src >/dev/null  # the editable package itself (only what changed)
 cmd="${1:-demo}"; shift || true
 if [ "$cmd" = test ]; then
     exec "$VENV/bin/python" -m pytest -n 2 -q "$@"
