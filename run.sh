@@ -16,7 +16,7 @@ fi
 stamp="$VENV/.fedetr-install-stamp"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     # --compile-bytecode: uv writes no .pyc files by default, and where PYTHONDONTWRITEBYTECODE is
-    # set (as on our CI machines) Python would then compile ~500 modules from source at every start
+    # set (as on this project's machines) Python would then compile ~500 modules from source at every start
     # (several seconds per process on 2 cores)
     uv pip install --quiet --compile-bytecode --python "$VENV/bin/python" -e ".[test,xfeat,onnx]"
     touch "$stamp"
