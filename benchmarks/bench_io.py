@@ -1,7 +1,7 @@
 """Recording I/O: write then read a 10 M-event AEDAT4 file (our reader vs dv-processing alone),
-HDF5 write / full read / time-range read (with frames), and optionally an EC text folder. For
-AEDAT4 also 25 ms and 1 s range reads, and the peak memory of a fresh process reading the whole
-file or a 1 s range.
+HDF5 write / full read / time-range read (with frames), and optionally an EC text folder (write,
+read, a 25 ms range). For AEDAT4 also 25 ms and 1 s range reads, and the peak memory of a fresh
+process reading the whole file or a 1 s range.
 
     .venv/bin/python benchmarks/bench_io.py [--events 10000000] [--repeats 3] [--ec] [--dir DIR]
 
@@ -132,11 +132,15 @@ def main() -> None:
             rows.append(("EC folder write", sec, sum(p.stat().st_size for p in path.rglob("*") if p.is_file())))
             sec, back = timed(lambda: read_recording(path), args.repeats)
             rows.append(("EC folder read", sec, None))
+            del back
+            sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 25_000), args.repeats)
+            assert np.array_equal(part.events, rec.events_between(mid, mid + 25_000))
+            rows.append((f"EC read 25 ms ({len(part.events):,} ev, {len(part.frames)} frame)", sec, None))
 
     print(f"{n:,} events, {len(rec.frames)} frames {W}x{H}, {len(rec.imu)} IMU samples")
     print(f"{'':<48} {'wall s':>8} {'CPU s':>8}  {'M ev/s (wall)':>13}")
     for name, (wall, cpu), size in rows:
-        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "  ")) \
+        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "EC read 25", "  ")) \
             else " " * 13
         extra = f"  {size / 2**20:7.1f} MiB" if size else ""
         print(f"{name:<48} {wall:8.3f} {cpu:8.3f}  {rate}{extra}")

@@ -135,3 +135,60 @@ def test_aedat4_ranged_read_stops_before_a_damaged_tail(tmp_path):
     t0 = rec.t_start_us
     part = read_recording(path, t_start_us=t0, t_end_us=t0 + 100_000)
     np.testing.assert_array_equal(part.events, rec.events_between(t0, t0 + 100_000))
+
+
+def _ec_text_folder(tmp_path, lines: list[str], frames: bool = True):
+    """An EC folder whose events.txt is ``lines``, with a sensor_size.txt (and no frames) or none."""
+    folder = tmp_path / "ec_text"
+    folder.mkdir()
+    (folder / "events.txt").write_text("".join(lines))
+    if frames:
+        (folder / "sensor_size.txt").write_text("64 48\n")
+    return folder
+
+
+def test_ec_range_read_bisects_comments_blanks_and_equal_times(tmp_path):
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.integers(0, 300, 4000)) * 1000 + 5_000_000  # many events share a time stamp
+    lines = [f"{v / 1e6:.6f} {rng.integers(0, 64)} {rng.integers(0, 48)} {rng.integers(0, 2)}\n" for v in t]
+    for k in (0, 17, 1999, 3000):  # comments, blank and CRLF lines anywhere
+        lines[k] = "# a comment\n\n" + lines[k].replace("\n", "\r\n")
+    folder = _ec_text_folder(tmp_path, lines)
+    full = read_recording(folder)
+    assert len(full.events) == 4000
+    for lo, hi in [(5_000_000, 5_001_000), (5_100_000, 5_150_000), (None, 5_000_000), (5_299_000, None),
+                   (5_299_001, None), (int(t[1999]), int(t[1999]) + 1), (0, 10)]:
+        want = full.slice(full.t_start_us if lo is None else lo, full.t_end_us + 1 if hi is None else hi)
+        assert_same_recording(read_recording(folder, t_start_us=lo, t_end_us=hi), want, metadata=False)
+
+
+def test_ec_range_read_parses_only_its_lines(tmp_path):
+    """A malformed line outside the range fails a whole read only; inside, the error names its line."""
+    lines = [f"{1 + k * 1e-4:.6f} 3 4 1\n" for k in range(10_000)]  # 1 s from t = 1 s
+    lines[8000] = "1.8000 x y 1\n"
+    folder = _ec_text_folder(tmp_path, lines)
+    with pytest.raises(CorruptFileError, match="line 8001"):
+        read_recording(folder)
+    part = read_recording(folder, t_start_us=1_100_000, t_end_us=1_200_000)
+    assert len(part.events) == 1000 and int(part.events["t"][0]) == 1_100_000
+    with pytest.raises(CorruptFileError, match="line 8001"):
+        read_recording(folder, t_start_us=1_700_000, t_end_us=1_900_000)
+
+
+def test_ec_range_read_without_a_known_sensor_size_reads_all(tmp_path):
+    """Without frames or sensor_size.txt the size comes from all events, so a range read is a slice."""
+    lines = [f"{1 + k * 1e-3:.6f} {300 if k == 900 else 3} 4 1\n" for k in range(1000)]
+    folder = _ec_text_folder(tmp_path, lines, frames=False)
+    full = read_recording(folder)
+    part = read_recording(folder, t_start_us=1_000_000, t_end_us=1_100_000)
+    assert full.sensor_size == part.sensor_size == (301, 5)
+    assert_same_recording(part, full.slice(1_000_000, 1_100_000), metadata=False)
+
+
+def test_ec_range_bisection_stops_at_a_malformed_line(tmp_path):
+    """Every line the bisection lands on is checked: a bad one is an error, never a wrong bound."""
+    lines = [f"{1 + k * 1e-4:.6f} 3 4 1\n" for k in range(4096)]
+    lines[2048] = "# note\nnot a line\n"  # where the first probe of a bisection lands
+    folder = _ec_text_folder(tmp_path, lines)
+    with pytest.raises(CorruptFileError, match="line 2050: cannot parse 'not a line'"):
+        read_recording(folder, t_start_us=1_300_000, t_end_us=1_350_000)

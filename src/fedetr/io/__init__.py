@@ -105,7 +105,9 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
             DSEC/EDS, AEDAT4 and Prophesee RAW/DAT hold only that part in memory and stop reading
-            after it; the text and Metavision HDF5 formats are read whole, then sliced.
+            after it; EC folders parse only its lines and images where the sensor size is known
+            without the events (frames or ``sensor_size.txt``); Metavision HDF5 files, and other EC
+            folders, are read whole, then sliced.
         relative: the range counts from the recording's first time stamp
             (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
 
@@ -152,7 +154,7 @@ def _reader(fmt: str):
         return read_prophesee_hdf5, False
     from fedetr.io.ec import read_ec
 
-    return read_ec, False
+    return read_ec, True
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:

@@ -30,7 +30,7 @@ import h5py
 import numpy as np
 
 from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
-from fedetr.io.ec import _read_lines, events_extent, load_frames
+from fedetr.io.ec import _read_lines, events_extent, load_frames_between
 from fedetr.io.hdf5 import read_hdf5_file
 from fedetr.recording import Frames, Recording, make_events, offset_range, time_slice
 
@@ -174,15 +174,6 @@ def _eds_frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
     return paths, ts
 
 
-def _load_eds_frames(paths: list[Path], ts: np.ndarray, t_start_us, t_end_us) -> Frames:
-    """The frames whose timestamp lies in ``[t_start_us, t_end_us)``; a range without frames gives
-    empty frames of the images' size (the sensor size)."""
-    sel = time_slice(ts, t_start_us, t_end_us)
-    if sel.start == sel.stop:
-        return load_frames(paths[:1], ts[:1]).take(slice(0, 0))
-    return load_frames(paths[sel], ts[sel])
-
-
 def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
               relative: bool = False, sensor_size: tuple[int, int] | None = None) -> Recording:
     """Read a DSEC-layout events file or an EDS folder, optionally only ``[t_start_us, t_end_us)``.
@@ -204,7 +195,7 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     relative = relative and (t_start_us is not None or t_end_us is not None)
     events, offset, attr_size, (t_start_us, t_end_us) = read_hdf5_file(
         events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us, first_frame_us, relative), "DSEC")
-    frames = None if frame_list is None else _load_eds_frames(*frame_list, t_start_us, t_end_us)
+    frames = None if frame_list is None else load_frames_between(*frame_list, t_start_us, t_end_us)
     if sensor_size is not None:
         size, size_from = sensor_size, "argument"
     elif frames is not None:

@@ -20,8 +20,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording
+from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, InvalidRecordingError, UnknownFormatError
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, offset_range, time_slice
 
 G = 9.80665
 """Standard gravity (m/s² per g)."""
@@ -199,13 +199,22 @@ def _seconds_to_us(text: str, path: Path, no: int) -> int:
     return int((v * 1_000_000).quantize(Decimal(1), rounding=ROUND_HALF_UP))
 
 
-def read_events_txt(path: str | Path) -> np.ndarray:
-    """Parse an EC ``events.txt`` into an :data:`EVENT_DTYPE` array (not yet validated)."""
-    path = Path(path)
+def _map(path: Path) -> np.ndarray:
+    """The bytes of ``path`` (memory-mapped: a range read touches only the pages it parses)."""
     try:
-        buf = np.fromfile(path, dtype=np.uint8)
+        return np.memmap(path, dtype=np.uint8, mode="r") if path.stat().st_size else np.zeros(0, np.uint8)
     except OSError as exc:
         raise FedetrError(f"cannot read: {exc.strerror or exc}", path) from None
+
+
+def _bad_line(raw: bytes, line_no: int, path: Path) -> CorruptFileError:
+    text = raw[:80].decode("utf-8", "replace").rstrip("\r\n")
+    return CorruptFileError(f"line {line_no}: cannot parse {text!r} as 't x y p' (seconds, pixels, polarity 0/1)",
+                            path)
+
+
+def _parse_block(buf: np.ndarray, path: Path, first_line: int = 1) -> np.ndarray:
+    """Parse the ``t x y p`` lines of ``buf`` (whole lines); ``first_line`` numbers the first in errors."""
     cap = int(np.count_nonzero(buf == 10)) + 1
     t = np.empty(cap, np.int64)
     x = np.empty(cap, np.uint16)
@@ -213,12 +222,69 @@ def read_events_txt(path: str | Path) -> np.ndarray:
     p = np.empty(cap, np.int8)
     k, bad = _parse_events(buf, t, x, y, p)
     if bad:
-        raw = bytes(buf).split(b"\n")[bad - 1][:80].decode("utf-8", "replace").rstrip("\r")
-        raise CorruptFileError(f"line {bad}: cannot parse {raw!r} as 't x y p' (seconds, pixels, "
-                               f"polarity 0/1)", path)
+        raise _bad_line(bytes(buf).split(b"\n")[bad - 1], first_line + bad - 1, path)
     events = np.empty(k, dtype=EVENT_DTYPE)
     events["t"], events["x"], events["y"], events["p"] = t[:k], x[:k], y[:k], p[:k]
     return events
+
+
+def read_events_txt(path: str | Path) -> np.ndarray:
+    """Parse an EC ``events.txt`` into an :data:`EVENT_DTYPE` array (not yet validated)."""
+    path = Path(path)
+    return _parse_block(_map(path), path)
+
+
+def _line_start(buf: np.ndarray, pos: int) -> int:
+    """The first line start at or after byte ``pos`` (``len(buf)`` when none)."""
+    n = len(buf)
+    if pos <= 0:
+        return 0
+    step = 256
+    while pos - 1 < n:
+        hits = np.flatnonzero(buf[pos - 1:pos - 1 + step] == 10)
+        if hits.size:
+            return pos + int(hits[0])
+        pos, step = pos + step, step * 4
+    return n
+
+
+def _time_from(buf: np.ndarray, start: int, path: Path) -> int | None:
+    """The time (µs) of the first event line at or after line start ``start``, or None at the end."""
+    one = np.empty(1, np.int64)
+    k, bad = _parse_events(buf[start:], one, np.empty(1, np.uint16), np.empty(1, np.uint16), np.empty(1, np.int8))
+    if not k and bad:
+        pos = start
+        for _ in range(bad - 1):  # past the blank and comment lines before it
+            pos = _line_start(buf, pos + 1)
+        raise _bad_line(bytes(buf[pos:_line_start(buf, pos + 1)]), int(np.count_nonzero(buf[:start] == 10)) + bad,
+                        path)
+    return int(one[0]) if k else None
+
+
+def _first_line_at(buf: np.ndarray, t_us: int, path: Path) -> int:
+    """The start of the first line whose event time is >= ``t_us``, by bisection over the bytes of
+    a time-sorted ``events.txt`` (about 30 one-line parses for a 1 GB file)."""
+    lo, hi = 0, len(buf)  # the first event line at or after line_start(b) has t >= t_us for b = hi
+    while lo < hi:
+        mid = (lo + hi) // 2
+        t = _time_from(buf, _line_start(buf, mid), path)
+        if t is None or t >= t_us:
+            hi = mid
+        else:
+            lo = mid + 1
+    return _line_start(buf, lo)
+
+
+def read_events_txt_range(path: Path, t_start_us: int | None, t_end_us: int | None) -> np.ndarray:
+    """The events of a time-sorted ``events.txt`` with ``t_start_us <= t < t_end_us`` (None:
+    unbounded), parsing only their lines (the file is bisected by byte offset)."""
+    buf = _map(path)
+    lo = 0 if t_start_us is None else _first_line_at(buf, t_start_us, path)
+    hi = len(buf) if t_end_us is None else max(lo, _first_line_at(buf, t_end_us, path))
+    try:
+        return _parse_block(buf[lo:hi], path)
+    except CorruptFileError:  # number the bad line within the whole file
+        return _parse_block(buf[lo:hi], path, first_line=1 + int(np.count_nonzero(buf[:lo] == 10)))
 
 
 def load_frames(paths: list[Path], times_us) -> Frames | None:
@@ -247,7 +313,20 @@ def load_frames(paths: list[Path], times_us) -> Frames | None:
     return Frames(np.stack(images), ts, ts.copy())
 
 
-def _read_frames(folder: Path) -> Frames | None:
+def load_frames_between(paths: list[Path], times_us: np.ndarray, t_start_us=None, t_end_us=None) -> Frames | None:
+    """The frames of :func:`load_frames` whose time lies in ``[t_start_us, t_end_us)`` (µs; None:
+    unbounded), decoding only those; a range without frames gives empty frames of the images' size.
+    None when ``paths`` is empty."""
+    if not len(paths):
+        return None
+    sel = time_slice(times_us, t_start_us, t_end_us)
+    if sel.start == sel.stop:
+        return load_frames(paths[:1], times_us[:1]).take(slice(0, 0))
+    return load_frames(paths[sel], times_us[sel])
+
+
+def _frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
+    """The images listed in ``images.txt`` and their times (µs), or None without the file."""
     listing = folder / "images.txt"
     if not listing.exists():
         return None
@@ -259,7 +338,7 @@ def _read_frames(folder: Path) -> Frames | None:
         paths.append(folder / fields[1])
         if not paths[-1].is_file():
             raise FedetrError(f"line {no}: image {fields[1]!r} is missing", listing)
-    return load_frames(paths, times)
+    return paths, np.array(times, np.int64)
 
 
 def _read_imu(folder: Path) -> np.ndarray | None:
@@ -283,17 +362,48 @@ def _read_imu(folder: Path) -> np.ndarray | None:
     return imu
 
 
-def read_ec(path: str | Path) -> Recording:
-    """Read an EC dataset folder (or the path of its ``events.txt``)."""
+def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+            relative: bool = False) -> Recording:
+    """Read an EC dataset folder (or the path of its ``events.txt``), optionally only
+    ``[t_start_us, t_end_us)`` (µs; from the first time stamp with ``relative``; None: unbounded).
+
+    A range read equals :meth:`Recording.slice` of the whole folder. Where the sensor size is known
+    without the events (frames, ``sensor_size.txt``) it parses only the range's lines of the
+    time-sorted ``events.txt`` and decodes only its images; otherwise it reads everything, then slices.
+    """
     folder = Path(path)
     if folder.name == "events.txt" and folder.is_file():
         folder = folder.parent
     ev_path = folder / "events.txt"
     if not ev_path.is_file():
         raise UnknownFormatError("is not an EC dataset folder: events.txt is missing", folder)
-    events = read_events_txt(ev_path)
-    frames = _read_frames(folder)
+    frame_list = _frame_list(folder)
     imu = _read_imu(folder)
+    size_file = folder / "sensor_size.txt"
+    bounded = t_start_us is not None or t_end_us is not None
+    if bounded and (frame_list is not None or size_file.exists()):
+        if relative:
+            firsts = [t for t in (_time_from(_map(ev_path), 0, ev_path),
+                                  None if frame_list is None or not len(frame_list[1]) else int(frame_list[1][0]),
+                                  None if imu is None or not len(imu) else int(imu["t"][0])) if t is not None]
+            if not firsts:
+                raise EmptyWindowError("the recording holds no events, frames or IMU samples", folder)
+            t_start_us, t_end_us = offset_range(min(firsts), t_start_us, t_end_us)
+        rec = _assemble(folder, read_events_txt_range(ev_path, t_start_us, t_end_us), frame_list, imu,
+                        t_start_us, t_end_us)
+        return rec
+    rec = _assemble(folder, read_events_txt(ev_path), frame_list, imu)
+    if bounded:
+        lo, hi = offset_range(rec.t_start_us if relative else 0, t_start_us, t_end_us)
+        rec = rec.slice(rec.t_start_us if lo is None else lo, rec.t_end_us + 1 if hi is None else hi)
+    return rec
+
+
+def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None, t_end_us=None) -> Recording:
+    """The Recording of ``events`` and the frames and IMU samples of ``[t_start_us, t_end_us)``."""
+    frames = None if frame_list is None else load_frames_between(*frame_list, t_start_us, t_end_us)
+    if imu is not None:
+        imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
     size_file = folder / "sensor_size.txt"
     if frames is not None:
         size = (frames.images.shape[2], frames.images.shape[1])
