@@ -57,13 +57,26 @@ def _file(kind, tmp_path):
         return write_recording(rec, tmp_path / "ec")
     if kind == "evt3":
         return _evt3(tmp_path / "r.raw")
+    if kind in ("metavision", "metavision-no-size"):  # the /CD/events table, sensor size in the attributes or not
+        import h5py
+
+        rows = np.zeros(len(rec.events), [("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+        for name in "xyt":
+            rows[name] = rec.events[name]
+        rows["p"] = rec.events["p"] > 0
+        with h5py.File(tmp_path / "m.hdf5", "w") as f:
+            f.create_dataset("CD/events", data=rows, chunks=(4096,), compression="gzip")
+            if kind == "metavision":
+                f.attrs["geometry"] = "160x120"
+        return tmp_path / "m.hdf5"
     path = {"dvxplorer": DVXPLORER_AEDAT4, "gen3": PROPHESEE_EVT2}[kind]
     if not path.exists():
         pytest.skip("../shared data not available")
     return path
 
 
-@pytest.mark.parametrize("kind", ["hdf5", "aedat4", "aedat4-zstd", "ec", "evt3", "dvxplorer", "gen3"])
+@pytest.mark.parametrize("kind", ["hdf5", "aedat4", "aedat4-zstd", "ec", "evt3", "metavision", "metavision-no-size",
+                                  "dvxplorer", "gen3"])
 def test_ranged_read_equals_slice_of_whole(kind, tmp_path):
     path = _file(kind, tmp_path)
     full = read_recording(path)
@@ -192,3 +205,21 @@ def test_ec_range_bisection_stops_at_a_malformed_line(tmp_path):
     folder = _ec_text_folder(tmp_path, lines)
     with pytest.raises(CorruptFileError, match="line 2050: cannot parse 'not a line'"):
         read_recording(folder, t_start_us=1_300_000, t_end_us=1_350_000)
+
+
+def test_metavision_hdf5_range_reads_only_that_part(tmp_path, monkeypatch):
+    import h5py
+
+    n = 400_000
+    rows = np.zeros(n, [("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+    rows["t"] = 3_000_000 + np.arange(n) * 10  # 4 s, 100 events per ms
+    with h5py.File(tmp_path / "big.hdf5", "w") as f:
+        f.create_dataset("CD/events", data=rows, chunks=(4096,), compression="gzip")
+        f.attrs["geometry"] = "640x480"
+    read = []
+    getitem = h5py.Dataset.__getitem__
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", lambda self, key, **kw: read.append(
+        np.size(out := getitem(self, key, **kw))) or out)
+    rec = read_recording(tmp_path / "big.hdf5", t_start_us=2_000_000, t_end_us=2_001_000, relative=True)
+    np.testing.assert_array_equal(rec.events["t"], rows["t"][200_000:200_100])
+    assert sum(read) < 100 + 2 * 4096 + 200, sum(read)

@@ -261,6 +261,13 @@ class Recording:
         return replace(self, events=self.events_between(t_start_us, t_end_us), frames=frames, imu=imu,
                        homographies=hom, metadata=dict(self.metadata))
 
+    def cut(self, t_start_us: int | None = None, t_end_us: int | None = None, *, relative: bool = False) -> "Recording":
+        """:meth:`slice` with optional bounds (None: unbounded), counted from :attr:`t_start_us` with ``relative``."""
+        if t_start_us is None and t_end_us is None:
+            return self
+        lo, hi = offset_range(self.t_start_us if relative else 0, t_start_us, t_end_us)
+        return self.slice(self.t_start_us if lo is None else lo, self.t_end_us + 1 if hi is None else hi)
+
     def default_event_window(self) -> int:
         """Events per detector step of a recording without frames: :data:`EVENTS_PER_PIXEL` per sensor pixel."""
         return max(1, round(EVENTS_PER_PIXEL * self.width * self.height))

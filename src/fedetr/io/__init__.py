@@ -26,7 +26,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
-from fedetr.recording import Recording, offset_range
+from fedetr.recording import Recording
 
 FORMATS = {
     ".h5": "hdf5",
@@ -105,9 +105,9 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
             DSEC/EDS, AEDAT4 and Prophesee RAW/DAT hold only that part in memory and stop reading
-            after it; EC folders parse only its lines and images where the sensor size is known
-            without the events (frames or ``sensor_size.txt``); Metavision HDF5 files, and other EC
-            folders, are read whole, then sliced.
+            after it; EC folders and Metavision HDF5 files read only that part where the sensor
+            size is known without every event (EC: frames or ``sensor_size.txt``; Metavision:
+            the attributes), otherwise they are read whole, then sliced.
         relative: the range counts from the recording's first time stamp
             (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
 
@@ -119,42 +119,34 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     fmt = detect_format(path)
     if t_start_us is not None and t_end_us is not None and t_end_us <= t_start_us:
         raise FedetrError(f"empty time range [{t_start_us}, {t_end_us}) µs requested", path)
-    reader, reads_range = _reader(fmt)
-    if reads_range:
-        return reader(path, t_start_us=t_start_us, t_end_us=t_end_us, relative=relative)
-    rec = reader(path)
-    if t_start_us is not None or t_end_us is not None:
-        lo, hi = offset_range(rec.t_start_us if relative else 0, t_start_us, t_end_us)
-        rec = rec.slice(rec.t_start_us if lo is None else lo, rec.t_end_us + 1 if hi is None else hi)
-    return rec
+    return _reader(fmt)(path, t_start_us=t_start_us, t_end_us=t_end_us, relative=relative)
 
 
 def _reader(fmt: str):
-    """(reader, whether it reads a (relative) time range itself: ``reader(path, t_start_us=,
-    t_end_us=, relative=)``)."""
+    """The reader of ``fmt``: ``reader(path, t_start_us=, t_end_us=, relative=)``."""
     if fmt == "hdf5":
         from fedetr.io.hdf5 import read_hdf5
 
-        return read_hdf5, True
+        return read_hdf5
     if fmt == "dsec":
         from fedetr.io.dsec import read_dsec
 
-        return read_dsec, True
+        return read_dsec
     if fmt == "aedat4":
         from fedetr.io.aedat4 import read_aedat4
 
-        return read_aedat4, True
+        return read_aedat4
     if fmt == "prophesee":
         from fedetr.io.prophesee import read_prophesee
 
-        return read_prophesee, True
+        return read_prophesee
     if fmt == "prophesee-hdf5":
         from fedetr.io.prophesee import read_prophesee_hdf5
 
-        return read_prophesee_hdf5, False
+        return read_prophesee_hdf5
     from fedetr.io.ec import read_ec
 
-    return read_ec, True
+    return read_ec
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:

@@ -86,8 +86,9 @@ def _t_offset(ds: h5py.Dataset | None, path: Path) -> int:
     return int(v.reshape(()))
 
 
-def _first_at_or_after(t_ds: h5py.Dataset, value: int, lo: int, hi: int) -> int:
-    """Index of the first event of ``t_ds[lo:hi]`` (sorted) with ``t >= value``, or ``hi``."""
+def first_at_or_after(t_ds, value: int, lo: int, hi: int) -> int:
+    """Index of the first event of ``t_ds[lo:hi]`` (a sorted 1-D dataset of times, or a field of a
+    table) with ``t >= value``, or ``hi``, reading single elements down to one block."""
     while hi - lo > BISECT_BLOCK:
         mid = (lo + hi) // 2
         if int(t_ds[mid]) < value:
@@ -108,7 +109,7 @@ def _ms_window(ms_ds: h5py.Dataset, value: int, n: int) -> tuple[int, int]:
 
 def _bound(t_ds: h5py.Dataset, ms_ds: h5py.Dataset | None, value: int, n: int) -> int:
     lo, hi = (0, n) if ms_ds is None else _ms_window(ms_ds, value, n)
-    return _first_at_or_after(t_ds, value, lo, hi)
+    return first_at_or_after(t_ds, value, lo, hi)
 
 
 def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,

@@ -380,23 +380,17 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
     frame_list = _frame_list(folder)
     imu = _read_imu(folder)
     size_file = folder / "sensor_size.txt"
-    bounded = t_start_us is not None or t_end_us is not None
-    if bounded and (frame_list is not None or size_file.exists()):
+    has_frames = frame_list is not None and len(frame_list[0]) > 0
+    if (t_start_us is not None or t_end_us is not None) and (has_frames or size_file.exists()):
         if relative:
-            firsts = [t for t in (_time_from(_map(ev_path), 0, ev_path),
-                                  None if frame_list is None or not len(frame_list[1]) else int(frame_list[1][0]),
+            firsts = [t for t in (_time_from(_map(ev_path), 0, ev_path), int(frame_list[1][0]) if has_frames else None,
                                   None if imu is None or not len(imu) else int(imu["t"][0])) if t is not None]
             if not firsts:
                 raise EmptyWindowError("the recording holds no events, frames or IMU samples", folder)
             t_start_us, t_end_us = offset_range(min(firsts), t_start_us, t_end_us)
-        rec = _assemble(folder, read_events_txt_range(ev_path, t_start_us, t_end_us), frame_list, imu,
-                        t_start_us, t_end_us)
-        return rec
-    rec = _assemble(folder, read_events_txt(ev_path), frame_list, imu)
-    if bounded:
-        lo, hi = offset_range(rec.t_start_us if relative else 0, t_start_us, t_end_us)
-        rec = rec.slice(rec.t_start_us if lo is None else lo, rec.t_end_us + 1 if hi is None else hi)
-    return rec
+        return _assemble(folder, read_events_txt_range(ev_path, t_start_us, t_end_us), frame_list, imu,
+                         t_start_us, t_end_us)
+    return _assemble(folder, read_events_txt(ev_path), frame_list, imu).cut(t_start_us, t_end_us, relative=relative)
 
 
 def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None, t_end_us=None) -> Recording:

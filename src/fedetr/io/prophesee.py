@@ -156,14 +156,19 @@ def is_prophesee_hdf5(path: str | Path) -> bool:
         return False
 
 
-def read_prophesee_hdf5(path: str | Path) -> Recording:
-    """Read a Metavision HDF5 event file: the ``/CD/events`` table (x, y, p 0/1, t µs).
+def read_prophesee_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+                        relative: bool = False) -> Recording:
+    """Read a Metavision HDF5 event file: the ``/CD/events`` table (x, y, p 0/1, t µs), optionally
+    only ``[t_start_us, t_end_us)`` (µs; from the first event with ``relative``; None: unbounded).
 
     Metavision compresses it with its ECF codec: h5py reads it only with Prophesee's ``hdf5_ecf``
     plugin on ``HDF5_PLUGIN_PATH``; without it the error says so. The sensor size comes from the
     root attributes (``geometry`` ``WxH``, ``width``/``height`` or the camera generation, as in RAW
-    headers), else from the events' extent (``metadata["sensor_size_from"]``).
+    headers), else from the events' extent (``metadata["sensor_size_from"]``). A range read bisects
+    the time-sorted table and reads only the range's rows, where the attributes give the size
+    (otherwise the size needs every event: the table is read whole, then sliced).
     """
+    from fedetr.io.dsec import first_at_or_after
     from fedetr.io.ec import events_extent
     from fedetr.io.hdf5 import read_hdf5_file
 
@@ -180,11 +185,18 @@ def read_prophesee_hdf5(path: str | Path) -> Recording:
                 raise FedetrError("this Metavision HDF5 file is ECF-compressed and Prophesee's hdf5_ecf plugin is "
                                   "not installed: install it and set HDF5_PLUGIN_PATH, or convert the file to "
                                   "RAW/DAT with Metavision", path)
-        rows = table[()]
         attrs = {k.lower(): (v.decode() if isinstance(v, bytes) else str(v)) for k, v in f.attrs.items()}
-        return rows, attrs
+        n = len(table)
+        bisect = (t_start_us is not None or t_end_us is not None) and sensor_size_from_header(attrs) and n > 0
+        if not bisect:
+            return table[()], attrs, False
+        t = table.fields("t")
+        start, end = offset_range(int(t[0]), t_start_us, t_end_us) if relative else (t_start_us, t_end_us)
+        lo = 0 if start is None else first_at_or_after(t, int(start), 0, n)
+        hi = n if end is None else max(lo, first_at_or_after(t, int(end), lo, n))
+        return table[lo:hi], attrs, True
 
-    rows, attrs = read_hdf5_file(path, read, "Metavision")
+    rows, attrs, bisected = read_hdf5_file(path, read, "Metavision")
     events = np.empty(len(rows), dtype=EVENT_DTYPE)
     events["t"], events["x"], events["y"] = rows["t"], rows["x"], rows["y"]
     events["p"] = np.where(rows["p"] > 0, 1, -1)
@@ -193,4 +205,5 @@ def read_prophesee_hdf5(path: str | Path) -> Recording:
         raise CorruptFileError("no events and no sensor size in the attributes", path)
     meta = {"source": str(path), "format": "prophesee-hdf5", "camera": attrs.get("plugin_name")
             or attrs.get("camera_integrator_name"), "sensor_size_from": "attributes" if size else "events"}
-    return Recording(events=events, sensor_size=size or events_extent(events), metadata=meta)
+    rec = Recording(events=events, sensor_size=size or events_extent(events), metadata=meta)
+    return rec if bisected else rec.cut(t_start_us, t_end_us, relative=relative)
