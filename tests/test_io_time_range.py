@@ -223,3 +223,24 @@ def test_metavision_hdf5_range_reads_only_that_part(tmp_path, monkeypatch):
     rec = read_recording(tmp_path / "big.hdf5", t_start_us=2_000_000, t_end_us=2_001_000, relative=True)
     np.testing.assert_array_equal(rec.events["t"], rows["t"][200_000:200_100])
     assert sum(read) < 100 + 2 * 4096 + 200, sum(read)
+
+
+def test_aedat4_ranged_read_skips_the_packets_before_it(tmp_path):
+    """Packets wholly before the range are bisected over, not decoded: a damaged early packet
+    (one the bisection does not land on) fails a whole read only."""
+    from fedetr.io.aedat4 import scan_container
+
+    rec = make_recording(n_events=320_000, n_frames=0, n_imu=0, frame_interval_us=1_000_000)
+    path = _dv_file(rec, tmp_path / "e.aedat4", "NONE")
+    cont = scan_container(path)
+    per_packet = len(rec.events) // len(cont.start)  # dv-processing writes 10,000 events per packet
+    assert len(cont.start) >= 16 and per_packet * len(cont.start) == len(rec.events)
+    raw = bytearray(path.read_bytes())
+    raw[int(cont.start[1]) + 4:int(cont.start[1]) + 8] = b"\xff\xff\xff\x7f"  # packet 1's root table offset
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError, match="corrupt"):
+        read_recording(path)
+    lo = int(rec.events["t"][(len(cont.start) - 1) * per_packet + 100])  # inside the last packet
+    part = read_recording(path, t_start_us=lo, t_end_us=lo + 1_000)
+    np.testing.assert_array_equal(part.events, rec.events_between(lo, lo + 1_000))
+    assert len(part.events) > 0

@@ -341,16 +341,43 @@ def _first_event_at_or_after(src, first, count, t):  # pragma: no cover - compil
 
 
 @numba.njit(cache=True, nogil=True)
+def _first_packet_reaching(buf, starts, ends, sizes, lz4, scratch, t):  # pragma: no cover - compiled
+    """A packet index from which decoding misses no event with time >= ``t``: every packet before it
+    holds only earlier events. Bisects the time-ordered packets, decompressing about log2(count) of
+    them; -(k + 1) for a malformed packet k."""
+    lo, hi = 0, starts.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        k, count, src, vec = mid, 0, scratch, 0
+        while k < hi:  # the first packet with events at or after mid
+            src, vec, count, end = _packet_vector(buf, starts[k], ends[k], sizes[k], lz4, scratch)
+            if count < 0 or vec + 4 + 16 * count > end:
+                return -(k + 1)
+            if count:
+                break
+            k += 1
+        if count and np.int64(_load64(src, vec + 4 + 16 * (count - 1))) < t:
+            lo = k + 1  # packets mid..k hold only events before t
+        else:
+            hi = mid
+    return lo
+
+
+@numba.njit(cache=True, nogil=True)
 def _decode_event_packets(buf, starts, ends, sizes, lz4, capacity, t_lo, t_hi):  # pragma: no cover - compiled
     """The 16-byte Event structs (t int64, x int16, y int16, polarity bool) of dv EventPackets
     ``buf[starts[k]:ends[k]]`` with ``t_lo <= t < t_hi``, in a byte buffer of first ``capacity``
-    bytes that doubles when full. Packets are in time order (as dv writes them), so decoding stops
-    at the first packet that starts at or after ``t_hi``. Returns (buffer, bytes written), the
-    count being -(k + 1) for a malformed packet k."""
+    bytes that doubles when full. Packets are in time order (as dv writes them), so the packets
+    before ``t_lo`` are skipped by bisection and decoding stops at the first packet that starts at
+    or after ``t_hi``. Returns (buffer, bytes written), the count being -(k + 1) for a malformed
+    packet k."""
     scratch = np.empty(sizes.max() + 16 if lz4 else 0, np.uint8)  # slack for 8-byte copies
     out = np.empty(capacity, np.uint8)
     pos = 0
-    for k in range(starts.shape[0]):
+    first_packet = _first_packet_reaching(buf, starts, ends, sizes, lz4, scratch, t_lo) if t_lo > _INT64_MIN else 0
+    if first_packet < 0:
+        return out, first_packet
+    for k in range(first_packet, starts.shape[0]):
         src, vec, count, end = _packet_vector(buf, starts[k], ends[k], sizes[k], lz4, scratch)
         if count < 0:
             return out, -(k + 1)
