@@ -244,3 +244,28 @@ def test_aedat4_ranged_read_skips_the_packets_before_it(tmp_path):
     part = read_recording(path, t_start_us=lo, t_end_us=lo + 1_000)
     np.testing.assert_array_equal(part.events, rec.events_between(lo, lo + 1_000))
     assert len(part.events) > 0
+
+
+@pytest.mark.parametrize("interval_us, exposure_us", [
+    (10_000, 9_000),          # long exposures: the frame that starts before the range ends inside it
+    (3_000_000, 2_500_000),   # sparse frames: the index look-up must reach back more than 1 s
+    (1_000_000, 5_000_000),   # overlapping exposures, longer than the look-up reaches: read one after another
+])
+def test_aedat4_frames_of_a_range(tmp_path, interval_us, exposure_us):
+    from fedetr.recording import Frames
+
+    n = 12
+    rec = make_recording(n_events=5_000, n_frames=n, frame_interval_us=interval_us, n_imu=0)
+    starts = rec.t_start_us + interval_us * np.arange(n)
+    rec.frames = Frames(rec.frames.images, starts, starts + exposure_us)
+    path = write_recording(rec, tmp_path / "f.aedat4")
+    full = read_recording(path)
+    for k in (3, 7):
+        for lo in (int(starts[k]) + exposure_us // 2, int(starts[k]) + 1, int(starts[k])):
+            hi = lo + interval_us // 3
+            want = full.slice(lo, hi)
+            got = read_recording(path, t_start_us=lo, t_end_us=hi)
+            assert_same_recording(got, want, metadata=False)
+    lo = int(starts[5]) + exposure_us - 1  # frame 5 starts long before this range and ends inside it
+    got = read_recording(path, t_start_us=lo, t_end_us=lo + 2)
+    np.testing.assert_array_equal(got.frames.exposure_start_us, starts[5:6])

@@ -775,15 +775,8 @@ class _OpenFile:
                 self._imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
         return self._imu
 
-    def next_frame(self, size: tuple[int, int], index: int, peek: bool = False):
-        """(grey uint8 image ``[H, W]``, exposure start µs, exposure end µs) of the next frame, or None.
-
-        ``peek``: the same frame is handed out again by the next call."""
-        f = self._next("frames")
-        if f is None:
-            return None
-        if peek:
-            self._peeked["frames"].append(f)
+    def _grey(self, f, size: tuple[int, int], index: int) -> np.ndarray:
+        """The grey uint8 image ``[H, W]`` of dv frame ``f`` (the ``index``-th read), checked against ``size``."""
         img = f.image
         if img.ndim == 3:
             if img.shape[2] == 1:
@@ -797,9 +790,31 @@ class _OpenFile:
         if img.shape != (height, width):
             raise InvalidRecordingError(f"frame {index} is {img.shape[1]}x{img.shape[0]}, "
                                         f"expected {width}x{height}", self.path)
+        return img
+
+    @staticmethod
+    def _exposure(f) -> tuple[int, int]:
+        """(exposure start, exposure end) µs of dv frame ``f`` (its timestamp is the start)."""
         exp = f.exposure
         exp_us = int(round(exp.total_seconds() * 1e6)) if hasattr(exp, "total_seconds") else int(exp)
-        return img, int(f.timestamp), int(f.timestamp) + exp_us
+        return int(f.timestamp), int(f.timestamp) + exp_us
+
+    def _frames_reaching(self, t_start_us: int, t_end_us: int | None) -> list | None:
+        """The dv frames that start before ``t_end_us``, from two that start before ``t_start_us``
+        on, through dv-processing's packet index (only they are decoded); None when their exposures
+        overlap, so that an earlier, longer exposure could still end in the range."""
+        name, first = self.name("frames"), int(self.rec.getTimeRange()[0])
+        hi = _INT64_MAX if t_end_us is None else int(t_end_us)
+        reach = 1_000_000
+        while True:  # widen until two frames start before the range, or the file's start is reached
+            got = self.rec.getFramesTimeRange(int(t_start_us) - reach, hi, name) or []
+            if sum(f.timestamp < t_start_us for f in got) >= 2 or int(t_start_us) - reach <= first:
+                break
+            reach *= 4
+        times = [self._exposure(f) for f in got]
+        if any(nxt[0] < cur[1] for cur, nxt in zip(times, times[1:])):
+            return None
+        return got
 
     def read(self, t_start_us=None, t_end_us=None) -> Recording:
         width, height = self.sensor_size()
@@ -807,16 +822,19 @@ class _OpenFile:
         frames = None
         if "frames" in self.streams:
             # Frames are kept when their exposure ends in the range (Recording.slice); one that
-            # starts at or after its end cannot, nor can any later one.
+            # starts at or after its end cannot, nor can any later one. A range's frames come from
+            # dv's index where the exposures seen there do not overlap (as a camera's do not): the
+            # last frame that starts before the range is then the only earlier one that can end
+            # inside it. Otherwise the frames are read one after another from the file's start.
+            window = None if t_start_us is None else self._frames_reaching(t_start_us, t_end_us)
+            source = window if window is not None else iter(lambda: self._next("frames"), None)
             images, starts, ends = [], [], []
-            index = 0
-            while (frame := self.next_frame((width, height), index)) is not None:
-                index += 1
-                img, start, end = frame
+            for index, f in enumerate(source):
+                start, end = self._exposure(f)
                 if t_end_us is not None and start >= t_end_us:
                     break
                 if (t_start_us is None or end >= t_start_us) and (t_end_us is None or end < t_end_us):
-                    images.append(img)
+                    images.append(self._grey(f, (width, height), index))
                     starts.append(start)
                     ends.append(end)
             stack = np.stack(images) if images else np.zeros((0, height, width), np.uint8)
@@ -830,12 +848,12 @@ class _OpenFile:
         return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
 
     def first_time_us(self) -> int:
-        size = self.sensor_size()
         firsts = []
         if "events" in self.streams and (t := self.first_event_us()) is not None:
             firsts.append(t)
-        if "frames" in self.streams and (frame := self.next_frame(size, 0, peek=True)) is not None:
-            firsts.append(frame[1])
+        if "frames" in self.streams and (f := self._next("frames")) is not None:
+            self._peeked["frames"].append(f)  # handed out again by the read
+            firsts.append(int(f.timestamp))
         if "imu" in self.streams:
             imu = self.imu()  # IMU streams are small
             firsts += [int(imu["t"][0])] if len(imu) else []
