@@ -735,6 +735,11 @@ class _OpenFile:
         sid, name = self.streams["events"]
         if self.native:
             return decode_events(self.cont, sid, self.path, t_start_us, t_end_us)
+        if t_start_us is not None:  # through dv-processing's packet index: only the range is decoded
+            store = self.rec.getEventsTimeRange(int(t_start_us), _INT64_MAX if t_end_us is None else int(t_end_us),
+                                                name)
+            events = _events_to_ours([store.numpy()] if store is not None and store.size() else [])
+            return events[time_slice(events["t"], t_start_us, t_end_us)]
         batches = []
         while (b := self._next("events")) is not None:
             if b.size():
