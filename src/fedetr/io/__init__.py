@@ -11,12 +11,14 @@ EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)    
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
 Metavision HDF5    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (a ``/CD/events`` table) no
+MVSEC data file    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (``/davis/left/events``)  no
 =================  =========================  ====================================  ==========
 
 An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
 ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
 ``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
-:func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones need Prophesee's plugin).
+:func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones need Prophesee's plugin), an
+MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`.
 Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 """
@@ -91,7 +93,11 @@ def detect_format(path: str | Path) -> str:
         from fedetr.io.dsec import is_dsec
         from fedetr.io.prophesee import is_prophesee_hdf5
 
-        return "dsec" if is_dsec(path) else "prophesee-hdf5" if is_prophesee_hdf5(path) else fmt
+        from fedetr.io.mvsec import is_mvsec
+
+        if is_dsec(path):
+            return "dsec"
+        return "prophesee-hdf5" if is_prophesee_hdf5(path) else "mvsec" if is_mvsec(path) else fmt
     return fmt
 
 
@@ -140,6 +146,10 @@ def _reader(fmt: str):
         from fedetr.io.prophesee import read_prophesee
 
         return read_prophesee
+    if fmt == "mvsec":
+        from fedetr.io.mvsec import read_mvsec
+
+        return read_mvsec
     if fmt == "prophesee-hdf5":
         from fedetr.io.prophesee import read_prophesee_hdf5
 
