@@ -1,7 +1,7 @@
 """Recording I/O: write then read a 10 M-event AEDAT4 file (our reader vs dv-processing alone),
 HDF5 write / full read / time-range read (with frames), and optionally an EC text folder (write,
-read, a 25 ms range). For AEDAT4 also 25 ms and 1 s range reads, and the peak memory of a fresh
-process reading the whole file or a 1 s range.
+read, a 25 ms range). For AEDAT4 also 25 ms and 1 s range reads, the peak memory of a fresh
+process reading the whole file or a 1 s range, and a 25 ms range near the end of a file with frames.
 
     .venv/bin/python benchmarks/bench_io.py [--events 10000000] [--repeats 3] [--ec] [--dir DIR]
 
@@ -117,6 +117,12 @@ def main() -> None:
         rows.append((f"AEDAT4 read 1 s ({len(part.events):,} ev)", sec, None))
         del part
         peaks = (peak_rss_mib(path), peak_rss_mib(path, mid, mid + 1_000_000))
+        late = rec.t_start_us + 9 * (rec.t_end_us - rec.t_start_us) // 10
+        sec, path = timed(lambda: write_recording(rec, tmp / "bench_frames.aedat4"))
+        rows.append(("AEDAT4 write, events+IMU+frames", sec, path.stat().st_size))
+        sec, part = timed(lambda: read_recording(path, t_start_us=late, t_end_us=late + 25_000), args.repeats)
+        assert np.array_equal(part.events, rec.events_between(late, late + 25_000))
+        rows.append((f"AEDAT4+frames read 25 ms at 90 % ({len(part.frames)} frame)", sec, None))
 
         sec, path = timed(lambda: write_recording(rec, tmp / "bench.h5"))
         rows.append(("HDF5 write", sec, path.stat().st_size))
@@ -140,7 +146,7 @@ def main() -> None:
     print(f"{n:,} events, {len(rec.frames)} frames {W}x{H}, {len(rec.imu)} IMU samples")
     print(f"{'':<48} {'wall s':>8} {'CPU s':>8}  {'M ev/s (wall)':>13}")
     for name, (wall, cpu), size in rows:
-        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "EC read 25", "  ")) \
+        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "AEDAT4+frames", "EC read 25", "  ")) \
             else " " * 13
         extra = f"  {size / 2**20:7.1f} MiB" if size else ""
         print(f"{name:<48} {wall:8.3f} {cpu:8.3f}  {rate}{extra}")
