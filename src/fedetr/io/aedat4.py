@@ -68,6 +68,23 @@ _COMPRESSION_NAMES = {0: "none", 1: "LZ4", 2: "LZ4 high", 3: "ZSTD", 4: "ZSTD hi
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _largest(a):  # pragma: no cover - compiled
+    """``a.max()`` of a non-empty 1-D array, as a loop (numba's reduction takes 2 s more to compile)."""
+    m = a[0]
+    for v in a:
+        m = max(m, v)
+    return m
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy(dst, d, src, s, n):  # pragma: no cover - compiled
+    """``dst[d:d + n] = src[s:s + n]`` for 1-D arrays. A loop, not numba's slice assignment: that one's
+    shape-checked error message alone takes about 20 s to compile, on every first run."""
+    for i in range(n):
+        dst[d + i] = src[s + i]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _u32(buf, i):  # pragma: no cover - compiled
     return (np.uint64(buf[i]) | (np.uint64(buf[i + 1]) << np.uint64(8)) | (np.uint64(buf[i + 2]) << np.uint64(16))
             | (np.uint64(buf[i + 3]) << np.uint64(24)))
@@ -245,7 +262,7 @@ def _lz4_frames(buf, ip, end, out, op0, mode):  # pragma: no cover - compiled
                 return -9
             if raw:
                 if write:
-                    out[op0 + total:op0 + total + bs] = buf[ip:ip + bs]
+                    _copy(out, op0 + total, buf, ip, bs)
                 n = bs
             elif mode == 2:
                 n = max_block
@@ -371,7 +388,7 @@ def _decode_event_packets(buf, starts, ends, sizes, lz4, capacity, t_lo, t_hi): 
     before ``t_lo`` are skipped by bisection and decoding stops at the first packet that starts at
     or after ``t_hi``. Returns (buffer, bytes written), the count being -(k + 1) for a malformed
     packet k."""
-    scratch = np.empty(sizes.max() + 16 if lz4 else 0, np.uint8)  # slack for 8-byte copies
+    scratch = np.empty(_largest(sizes) + 16 if lz4 else 0, np.uint8)  # slack for 8-byte copies
     out = np.empty(capacity, np.uint8)
     pos = 0
     first_packet = _first_packet_reaching(buf, starts, ends, sizes, lz4, scratch, t_lo) if t_lo > _INT64_MIN else 0
@@ -389,9 +406,9 @@ def _decode_event_packets(buf, starts, ends, sizes, lz4, capacity, t_lo, t_hi): 
         nbytes = 16 * (i1 - i0)
         if pos + nbytes > out.shape[0]:
             grown = np.empty(max(2 * out.shape[0], pos + nbytes), np.uint8)
-            grown[:pos] = out[:pos]
+            _copy(grown, 0, out, 0, pos)
             out = grown
-        out[pos:pos + nbytes] = src[first + 16 * i0:first + 16 * i1]
+        _copy(out, pos, src, first + 16 * i0, nbytes)
         pos += nbytes
         if count and i1 == 0:  # this packet starts at or after t_hi: so do all later ones
             break
@@ -404,7 +421,7 @@ def _decode_imu_packets(buf, starts, ends, sizes, lz4):  # pragma: no cover - co
     x/y/z, gyroscope x/y/z, magnetometer x/y/z float32). Returns (n, t, vals): times and the float32
     bits of accelerometer and gyroscope x/y/z in ``vals[:n, 0:6]``; n = -(k + 1) for a malformed
     packet k."""
-    scratch = np.empty(sizes.max() + 16 if lz4 else 0, np.uint8)
+    scratch = np.empty(_largest(sizes) + 16 if lz4 else 0, np.uint8)
     t = np.empty(1024, np.int64)
     vals = np.empty((1024, 6), np.uint32)
     n = 0
@@ -416,8 +433,10 @@ def _decode_imu_packets(buf, starts, ends, sizes, lz4):  # pragma: no cover - co
             cap = max(2 * t.shape[0], n + count)
             t2 = np.empty(cap, np.int64)
             v2 = np.empty((cap, 6), np.uint32)
-            t2[:n] = t[:n]
-            v2[:n] = vals[:n]
+            _copy(t2, 0, t, 0, n)
+            for i in range(n):
+                for j in range(6):
+                    v2[i, j] = vals[i, j]
             t, vals = t2, v2
         for i in range(count):
             ep = vec + 4 + 4 * i
