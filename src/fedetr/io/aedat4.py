@@ -24,6 +24,7 @@ import numba
 import numpy as np
 from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
@@ -76,12 +77,24 @@ def _largest(a):  # pragma: no cover - compiled
     return m
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _copy(dst, d, src, s, n):  # pragma: no cover - compiled
-    """``dst[d:d + n] = src[s:s + n]`` for 1-D arrays. A loop, not numba's slice assignment: that one's
-    shape-checked error message alone takes about 20 s to compile, on every first run."""
-    for i in range(n):
-        dst[d + i] = src[s + i]
+@intrinsic
+def _copy(typingctx, dst, d, src, s, n):  # pragma: no cover - compiled
+    """``dst[d:d + n] = src[s:s + n]`` for 1-D arrays of one dtype, as one ``llvm.memcpy`` (no
+    bounds check). Not numba's slice assignment: that one's shape-checked error message alone takes
+    about 20 s to compile, on every first run."""
+    def codegen(context, builder, sig, args):
+        dary = context.make_array(sig.args[0])(context, builder, args[0])
+        sary = context.make_array(sig.args[2])(context, builder, args[2])
+        itemsize = context.get_abi_sizeof(context.get_data_type(sig.args[0].dtype))
+        i64 = ir.IntType(64)
+        count = builder.sext(args[4], i64) if args[4].type.width < 64 else args[4]
+        cgutils.raw_memcpy(builder, builder.gep(dary.data, [args[1]]), builder.gep(sary.data, [args[3]]),
+                           count, itemsize)
+        return context.get_dummy_value()
+
+    if dst.dtype != src.dtype:
+        return None
+    return types.void(dst, d, src, s, n), codegen
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
