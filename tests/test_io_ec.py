@@ -94,3 +94,18 @@ def test_parser_is_exact_on_many_lines(tmp_path):
     expected = np.array([int(s.split()[0].split(".")[0]) * 10**6 + int(s.split()[0].split(".")[1][:6])
                          + (int(s.split()[0].split(".")[1][6]) >= 5) for s in lines])
     np.testing.assert_array_equal(ev["t"], expected)
+
+
+def test_imu_times_parse_exactly_in_bulk(tmp_path):
+    """The vectorised seconds parser equals exact decimal rounding, and odd spellings still parse."""
+    from fedetr.errors import CorruptFileError
+    from fedetr.io.ec import _seconds_to_us, _seconds_to_us_many
+
+    texts = ["0", "1.5", "12.0000004", "12.0000005", "3.999999951", "1504645177.123456789", "7.", "2e-3",
+             "0.0000015", "+1.25"]
+    got = _seconds_to_us_many(texts, list(range(1, len(texts) + 1)), tmp_path / "imu.txt")
+    want = [_seconds_to_us(t, tmp_path / "imu.txt", k) for k, t in enumerate(texts, 1)]
+    assert got.tolist() == want == [0, 1_500_000, 12_000_000, 12_000_001, 4_000_000, 1_504_645_177_123_457, 7_000_000,
+                                    2_000, 2, 1_250_000]
+    with pytest.raises(CorruptFileError, match="line 2: '-1.0' is not a non-negative time"):
+        _seconds_to_us_many(["1.0", "-1.0"], [1, 2], tmp_path / "imu.txt")

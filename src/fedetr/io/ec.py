@@ -330,15 +330,31 @@ def _frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
     listing = folder / "images.txt"
     if not listing.exists():
         return None
-    times, paths = [], []
-    for no, fields in _read_lines(listing):
+    rows = _read_lines(listing)
+    for no, fields in rows:
         if len(fields) != 2:
             raise CorruptFileError(f"line {no}: expected 't path', got {' '.join(fields)[:80]!r}", listing)
-        times.append(_seconds_to_us(fields[0], listing, no))
-        paths.append(folder / fields[1])
-        if not paths[-1].is_file():
+    times = _seconds_to_us_many([f[0] for _, f in rows], [no for no, _ in rows], listing)
+    paths = [folder / fields[1] for _, fields in rows]
+    for (no, fields), image in zip(rows, paths):
+        if not image.is_file():
             raise FedetrError(f"line {no}: image {fields[1]!r} is missing", listing)
-    return paths, np.array(times, np.int64)
+    return paths, times
+
+
+def _seconds_to_us_many(texts: list[str], line_nos: list[int], path: Path) -> np.ndarray:
+    """:func:`_seconds_to_us` of many texts: plain ``digits[.digits]`` vectorised (half up at the
+    7th decimal, as exact decimal rounding), anything else (signs, exponents) one by one."""
+    whole, _, frac = np.char.partition(np.array(texts, dtype=str), ".").T if texts else (np.array([], str),) * 3
+    plain = (np.char.str_len(whole) > 0) & (np.char.str_len(whole) <= 12) & np.char.isdigit(whole) \
+        & (np.char.isdigit(frac) | (np.char.str_len(frac) == 0))
+    out = np.zeros(len(texts), np.int64)
+    if plain.any():
+        seven = np.char.ljust(frac[plain], 7, "0").astype("U7").astype(np.int64)  # 7 decimals, cut after
+        out[plain] = whole[plain].astype(np.int64) * 1_000_000 + seven // 10 + (seven % 10 >= 5)
+    for k in np.flatnonzero(~plain):
+        out[k] = _seconds_to_us(texts[k], path, line_nos[k])
+    return out
 
 
 def _read_imu(folder: Path) -> np.ndarray | None:
@@ -346,20 +362,29 @@ def _read_imu(folder: Path) -> np.ndarray | None:
     if not path.exists():
         return None
     rows = _read_lines(path)
-    imu = np.zeros(len(rows), dtype=IMU_DTYPE)
-    for k, (no, fields) in enumerate(rows):
+    for no, fields in rows:
         if len(fields) != 7:
             raise CorruptFileError(f"line {no}: expected 't ax ay az gx gy gz', got {len(fields)} fields", path)
-        imu["t"][k] = _seconds_to_us(fields[0], path, no)
-        try:
-            vals = [float(v) for v in fields[1:]]
-        except ValueError:
-            raise CorruptFileError(f"line {no}: IMU values are not numbers", path) from None
-        for name, v in zip(("ax", "ay", "az"), vals[:3]):
-            imu[name][k] = v / G
-        for name, v in zip(("gx", "gy", "gz"), vals[3:]):
-            imu[name][k] = np.degrees(v)
+    imu = np.zeros(len(rows), dtype=IMU_DTYPE)
+    imu["t"] = _seconds_to_us_many([f[0] for _, f in rows], [no for no, _ in rows], path)
+    try:
+        vals = np.array([f[1:] for _, f in rows], dtype=np.float64).reshape(len(rows), 6)
+    except ValueError:
+        no = next(no for no, f in rows if not all(_is_number(v) for v in f[1:]))
+        raise CorruptFileError(f"line {no}: IMU values are not numbers", path) from None
+    for j, name in enumerate(("ax", "ay", "az")):
+        imu[name] = vals[:, j] / G
+    for j, name in enumerate(("gx", "gy", "gz")):
+        imu[name] = np.degrees(vals[:, 3 + j])
     return imu
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
