@@ -25,6 +25,7 @@ Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). E
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
@@ -128,35 +129,21 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     return _reader(fmt)(path, t_start_us=t_start_us, t_end_us=t_end_us, relative=relative)
 
 
+_READERS = {
+    "hdf5": ("fedetr.io.hdf5", "read_hdf5"),
+    "dsec": ("fedetr.io.dsec", "read_dsec"),
+    "aedat4": ("fedetr.io.aedat4", "read_aedat4"),
+    "prophesee": ("fedetr.io.prophesee", "read_prophesee"),
+    "prophesee-hdf5": ("fedetr.io.prophesee", "read_prophesee_hdf5"),
+    "mvsec": ("fedetr.io.mvsec", "read_mvsec"),
+    "ec": ("fedetr.io.ec", "read_ec"),
+}
+"""Format → (module, reader): ``reader(path, t_start_us=, t_end_us=, relative=)``, imported on first use."""
+
+
 def _reader(fmt: str):
-    """The reader of ``fmt``: ``reader(path, t_start_us=, t_end_us=, relative=)``."""
-    if fmt == "hdf5":
-        from fedetr.io.hdf5 import read_hdf5
-
-        return read_hdf5
-    if fmt == "dsec":
-        from fedetr.io.dsec import read_dsec
-
-        return read_dsec
-    if fmt == "aedat4":
-        from fedetr.io.aedat4 import read_aedat4
-
-        return read_aedat4
-    if fmt == "prophesee":
-        from fedetr.io.prophesee import read_prophesee
-
-        return read_prophesee
-    if fmt == "mvsec":
-        from fedetr.io.mvsec import read_mvsec
-
-        return read_mvsec
-    if fmt == "prophesee-hdf5":
-        from fedetr.io.prophesee import read_prophesee_hdf5
-
-        return read_prophesee_hdf5
-    from fedetr.io.ec import read_ec
-
-    return read_ec
+    module, name = _READERS[fmt]
+    return getattr(importlib.import_module(module), name)
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:
