@@ -1,6 +1,5 @@
 """Metrics: the released δt-homography protocol, ground-truth errors and EC/EDS feature age."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest

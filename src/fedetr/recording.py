@@ -126,6 +126,15 @@ def time_slice(t_us: np.ndarray, t_start_us: int | None = None, t_end_us: int | 
     return slice(lo, max(lo, hi))
 
 
+def earliest_time_us(candidates, source=None) -> int:
+    """The earliest of ``candidates`` (first time stamps of a recording's streams, µs; None for an
+    empty stream): the recording's start. Raises :class:`EmptyWindowError` when every one is None."""
+    times = [int(t) for t in candidates if t is not None]
+    if not times:
+        raise EmptyWindowError("the recording holds no events, frames or IMU samples", source)
+    return min(times)
+
+
 def offset_range(base_us: int, t_start_us: int | None, t_end_us: int | None) -> tuple[int | None, int | None]:
     """A time range counted from ``base_us`` moved onto the clock of ``base_us`` (µs; None stays unbounded)."""
     return (None if t_start_us is None else base_us + int(t_start_us),

@@ -28,8 +28,8 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, InvalidRecordingError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, offset_range, time_slice
+from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_slice
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
@@ -885,18 +885,14 @@ class _OpenFile:
         return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
 
     def first_time_us(self) -> int:
-        firsts = []
-        if "events" in self.streams and (t := self.first_event_us()) is not None:
-            firsts.append(t)
-        if "frames" in self.streams and (f := self._next("frames")) is not None:
-            self._peeked["frames"].append(f)  # handed out again by the read
-            firsts.append(int(f.timestamp))
-        if "imu" in self.streams:
-            imu = self.imu()  # IMU streams are small
-            firsts += [int(imu["t"][0])] if len(imu) else []
-        if not firsts:
-            raise EmptyWindowError("the recording holds no events, frames or IMU samples", self.path)
-        return min(firsts)
+        """The recording's first time stamp (µs) over events, frame exposures and IMU."""
+        first_frame = self._next("frames") if "frames" in self.streams else None
+        if first_frame is not None:
+            self._peeked["frames"].append(first_frame)  # handed out again by the read
+        imu = self.imu() if "imu" in self.streams else None  # IMU streams are small
+        return earliest_time_us((self.first_event_us() if "events" in self.streams else None,
+                                 None if first_frame is None else first_frame.timestamp,
+                                 imu["t"][0] if imu is not None and len(imu) else None), self.path)
 
 
 def _frame_uint8(img: np.ndarray) -> np.ndarray:

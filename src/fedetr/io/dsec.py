@@ -29,10 +29,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
+from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io.ec import _read_lines, events_extent, load_frames_between
 from fedetr.io.hdf5 import read_hdf5_file
-from fedetr.recording import Frames, Recording, make_events, offset_range, time_slice
+from fedetr.recording import Recording, earliest_time_us, make_events, offset_range
 
 import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
 
@@ -129,10 +129,8 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
     offset = _t_offset(_lookup(f, g, "t_offset"), path)
     ms_ds = _lookup(f, g, "ms_to_idx")
     if relative:
-        firsts = [t for t in (int(cols["t"][0]) + offset if n else None, first_frame_us) if t is not None]
-        if not firsts:
-            raise EmptyWindowError("the recording holds no events or frames", path)
-        t_start_us, t_end_us = offset_range(min(firsts), t_start_us, t_end_us)
+        base = earliest_time_us((int(cols["t"][0]) + offset if n else None, first_frame_us), path)
+        t_start_us, t_end_us = offset_range(base, t_start_us, t_end_us)
     lo = 0 if t_start_us is None else _bound(cols["t"], ms_ds, int(t_start_us) - offset, n)
     hi = n if t_end_us is None else _bound(cols["t"], ms_ds, int(t_end_us) - offset, n)
     x, y, t, p = (cols[key][lo:max(lo, hi)] for key in "xytp")

@@ -20,8 +20,8 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, InvalidRecordingError, UnknownFormatError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, offset_range, time_slice
+from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
+from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_slice
 
 G = 9.80665
 """Standard gravity (m/s² per g)."""
@@ -408,11 +408,9 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
     has_frames = frame_list is not None and len(frame_list[0]) > 0
     if (t_start_us is not None or t_end_us is not None) and (has_frames or size_file.exists()):
         if relative:
-            firsts = [t for t in (_time_from(_map(ev_path), 0, ev_path), int(frame_list[1][0]) if has_frames else None,
-                                  None if imu is None or not len(imu) else int(imu["t"][0])) if t is not None]
-            if not firsts:
-                raise EmptyWindowError("the recording holds no events, frames or IMU samples", folder)
-            t_start_us, t_end_us = offset_range(min(firsts), t_start_us, t_end_us)
+            base = earliest_time_us((_time_from(_map(ev_path), 0, ev_path), frame_list[1][0] if has_frames else None,
+                                     imu["t"][0] if imu is not None and len(imu) else None), folder)
+            t_start_us, t_end_us = offset_range(base, t_start_us, t_end_us)
         return _assemble(folder, read_events_txt_range(ev_path, t_start_us, t_end_us), frame_list, imu,
                          t_start_us, t_end_us)
     return _assemble(folder, read_events_txt(ev_path), frame_list, imu).cut(t_start_us, t_end_us, relative=relative)

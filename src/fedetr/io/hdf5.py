@@ -25,8 +25,9 @@ from typing import Callable
 import numpy as np
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError, UnknownFormatError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, offset_range, time_slice
+from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, earliest_time_us, offset_range,
+                              time_slice)
 
 FORMAT_NAME = "fedetr-recording"
 FORMAT_VERSION = 1
@@ -125,12 +126,8 @@ def _first_time_us(f, path: Path) -> int:
     """The recording's first time stamp (µs) over events, frame exposures and IMU
     (:attr:`Recording.t_start_us`), reading only the first element of each."""
     columns = [f["events"]["t"]] + ([f["frames"]["exposure_start_us"]] if "frames" in f else [])
-    firsts = [int(c[0]) for c in columns if c.shape[0]]
-    if "imu" in f and f["imu"].shape[0]:
-        firsts.append(int(f["imu"][0]["t"]))
-    if not firsts:
-        raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)
-    return min(firsts)
+    imu = f["imu"][0]["t"] if "imu" in f and f["imu"].shape[0] else None
+    return earliest_time_us([c[0] if c.shape[0] else None for c in columns] + [imu], path)
 
 
 def read_hdf5_file(path: Path, read: Callable, kind: str):

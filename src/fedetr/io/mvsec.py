@@ -20,11 +20,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from fedetr.errors import CorruptFileError, EmptyWindowError, FedetrError
+from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.dsec import first_at_or_after
 from fedetr.io.ec import events_extent
 from fedetr.io.hdf5 import read_hdf5_file
-from fedetr.recording import Frames, Recording, make_events, offset_range, time_slice
+from fedetr.recording import Frames, Recording, earliest_time_us, make_events, offset_range, time_slice
 
 CAMERAS = ("left", "right")
 
@@ -90,11 +90,9 @@ def read_mvsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int
         times = _MicrosecondTimes(rows)
         lo, hi = t_start_us, t_end_us
         if relative and (lo is not None or hi is not None):
-            firsts = [int(t) for t in (times[0] if n else None, frame_times[0] if frame_times is not None
-                                       and len(frame_times) else None) if t is not None]
-            if not firsts:
-                raise EmptyWindowError("the recording holds no events or frames", path)
-            lo, hi = offset_range(min(firsts), lo, hi)
+            base = earliest_time_us((times[0] if n else None,
+                                     frame_times[0] if frame_times is not None and len(frame_times) else None), path)
+            lo, hi = offset_range(base, lo, hi)
         i0 = 0 if lo is None else first_at_or_after(times, int(lo), 0, n)
         i1 = n if hi is None else max(i0, first_at_or_after(times, int(hi), i0, n))
         block = rows[i0:i1]
