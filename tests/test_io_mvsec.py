@@ -55,6 +55,12 @@ def test_polarity_0_1_cameras_and_size_from_events(tmp_path):
     assert left.sensor_size == (int(left.events["x"].max()) + 1, int(left.events["y"].max()) + 1)
     with pytest.raises(FedetrError, match="no MVSEC camera 'middle'"):
         read_mvsec(path, camera="middle")
+    wide = tmp_path / "wide.hdf5"  # without frames a range read keeps the whole file's sensor size
+    with h5py.File(wide, "w") as f:
+        f.create_dataset("davis/left/events", data=[[3, 4, T0, 1], [300, 200, T0 + 0.5, -1], [5, 6, T0 + 1, 1]])
+    whole = read_recording(wide)
+    part = read_recording(wide, t_start_us=0, t_end_us=100_000, relative=True)
+    assert whole.sensor_size == part.sensor_size == (301, 201) and len(part.events) == 1
 
 
 def test_time_ranges_equal_slices(tmp_path):

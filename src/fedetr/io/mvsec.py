@@ -9,8 +9,9 @@ A ``*_data.hdf5`` file holds, per DAVIS 346 camera (``/davis/left``, ``/davis/ri
 Everything else (IMU, ``image_raw_event_inds``, the VI-Sensor, lidar, ground-truth files) is
 ignored. Times become whole microseconds (rounded; float64 seconds near 1.5e9 s resolve 0.24 µs).
 Frames carry one timestamp and no exposure: both exposure bounds are set to it. The sensor size
-is the frames' size, else the events' extent. A time-range read bisects the event rows and reads
-only the range and its frames.
+is the frames' size, else the events' extent. A time-range read of a file with frames bisects the
+event rows and reads only the range and its frames; without frames the size needs every event, so
+the file is read whole, then cut.
 """
 
 from __future__ import annotations
@@ -87,22 +88,21 @@ def read_mvsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int
                 raise CorruptFileError(f"{images.name} has dtype {images.dtype}, expected uint8 grey images", path)
             frame_times = _to_us(stamps[()])
         n = rows.shape[0]
+        if images is None:  # the sensor size then needs every event: read all, cut afterwards
+            return rows[()], None, None, cam, False
         times = _MicrosecondTimes(rows)
         lo, hi = t_start_us, t_end_us
         if relative and (lo is not None or hi is not None):
             base = earliest_time_us((times[0] if n else None,
-                                     frame_times[0] if frame_times is not None and len(frame_times) else None), path)
+                                     frame_times[0] if len(frame_times) else None), path)
             lo, hi = offset_range(base, lo, hi)
         i0 = 0 if lo is None else first_at_or_after(times, int(lo), 0, n)
         i1 = n if hi is None else max(i0, first_at_or_after(times, int(hi), i0, n))
-        block = rows[i0:i1]
-        frames = None
-        if frame_times is not None:
-            sel = time_slice(frame_times, lo, hi)
-            frames = Frames(images[sel], frame_times[sel], frame_times[sel].copy())
-        return block, frames, (images.shape[2], images.shape[1]) if images is not None else None, cam
+        sel = time_slice(frame_times, lo, hi)
+        frames = Frames(images[sel], frame_times[sel], frame_times[sel].copy())
+        return rows[i0:i1], frames, (images.shape[2], images.shape[1]), cam, True
 
-    block, frames, size, cam = read_hdf5_file(path, read, "MVSEC")
+    block, frames, size, cam, ranged = read_hdf5_file(path, read, "MVSEC")
     x, y, p = block[:, 0], block[:, 1], block[:, 3]
     if len(block) and not (np.all(x == np.round(x)) and np.all(y == np.round(y)) and x.min() >= 0 and y.min() >= 0
                            and np.all(np.isin(p, (-1, 0, 1)))):
@@ -114,4 +114,5 @@ def read_mvsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int
             raise CorruptFileError("no events and no images to tell the sensor size", path)
         size = events_extent(events)
     meta = {"source": str(path), "format": "mvsec", "camera": f"davis/{cam}"}
-    return Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
+    rec = Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
+    return rec if ranged else rec.cut(t_start_us, t_end_us, relative=relative)
