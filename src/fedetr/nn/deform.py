@@ -9,7 +9,7 @@ builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two p
   kernel uses every thread;
 * :func:`_deform_compiled` (CPU inference): a numba gather over channels-last features, several
   times faster than ``grid_sample``, in bands of rows whose columns stay in cache, used when no
-  gradient is needed.
+  gradient is needed. Its parallel loop runs on torch's OpenMP workers (:mod:`fedetr.threads`).
 
 The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and ``2k + 1`` is Δx of
 kernel tap ``k = row * kw + col``; a sample at (y, x) reads bilinearly from the zero-padded input,
@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fedetr.nn.cpu_kernels import run_in_bands
+from fedetr.threads import run_parallel
 
 
 def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
@@ -87,8 +87,7 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int
     """``[B, H, W, O]`` deformable convolution by the numba gather (CPU, no autograd).
 
     Works in bands of image rows: the gather fills one band's columns ``[rows * W, taps * C]``
-    (a reused buffer of about :data:`BAND_BYTES`, split over threads by
-    :func:`~fedetr.nn.cpu_kernels.run_in_bands`) and one matmul with ``kernel`` ``[O, taps * C]``
+    (a reused buffer of about :data:`BAND_BYTES`, rows split over torch's threads) and one matmul with ``kernel`` ``[O, taps * C]``
     writes the band's outputs, while the columns are still in cache.
     """
     b, c, h, w = x.shape
@@ -105,38 +104,45 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int
         for top in range(0, h, band):
             rows = min(band, h - top)
             cols = columns[: rows * w]
-            run_in_bands(_gather, rows, features, off, kh, kw, cols.view(rows, w, taps, c).numpy(), n, top)
+            run_parallel(_gather, features, off, kh, kw, cols.view(rows, w, taps, c).numpy(), n, top)
             torch.matmul(cols, weight_t, out=out[n, top:top + rows].view(rows * w, -1))
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _gather(features, offset, kh, kw, out, n, top, row_start, row_stop):  # pragma: no cover - compiled
-    """Fill ``out[r, x, k, :]`` with the samples of tap ``k`` at pixel ``(top + r, x)`` of image ``n``,
-    for ``row_start <= r < row_stop``."""
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compiled
+    """Fill ``out[r, x, k, :]`` with the samples of tap ``k`` at pixel ``(top + r, x)`` of image ``n``.
+
+    The taps run as two nested loops, not ``k // kw`` and ``k % kw``: a 64-bit division per tap
+    cost about a third of the gather.
+    """
     _, h, w, c = features.shape
-    wts = np.empty(4, features.dtype)  # corner weights in the features' precision
-    for r in range(row_start, row_stop):
+    for r in numba.prange(out.shape[0]):
         y = top + r
         for x in range(w):
-            for k in range(kh * kw):
-                py = y + (k // kw - kh // 2) + np.float64(offset[n, y, x, 2 * k])
-                px = x + (k % kw - kw // 2) + np.float64(offset[n, y, x, 2 * k + 1])
-                if not (py > -1.0 and py < h and px > -1.0 and px < w):
-                    out[r, x, k, :] = 0.0
-                    continue
-                y0 = int(math.floor(py))
-                x0 = int(math.floor(px))
-                ly = py - y0
-                lx = px - x0
-                # Corners outside the image get weight 0 and a clamped (valid) index: no branches below.
-                wts[0] = (1.0 - ly) * (1.0 - lx) if y0 >= 0 and x0 >= 0 else 0.0
-                wts[1] = (1.0 - ly) * lx if y0 >= 0 and x0 + 1 < w else 0.0
-                wts[2] = ly * (1.0 - lx) if y0 + 1 < h and x0 >= 0 else 0.0
-                wts[3] = ly * lx if y0 + 1 < h and x0 + 1 < w else 0.0
-                ya, yb = max(y0, 0), min(y0 + 1, h - 1)
-                xa, xb = max(x0, 0), min(x0 + 1, w - 1)
-                w0, w1, w2, w3 = wts[0], wts[1], wts[2], wts[3]
-                for ch in range(c):
-                    out[r, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
-                                        + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
+            k = 0
+            for ky in range(kh):
+                for kx in range(kw):
+                    py = y + (ky - kh // 2) + np.float64(offset[n, y, x, 2 * k])
+                    px = x + (kx - kw // 2) + np.float64(offset[n, y, x, 2 * k + 1])
+                    if not (py > -1.0 and py < h and px > -1.0 and px < w):
+                        out[r, x, k, :] = 0.0
+                        k += 1
+                        continue
+                    y0 = int(math.floor(py))
+                    x0 = int(math.floor(px))
+                    ly = py - y0
+                    lx = px - x0
+                    # Corners outside the image get weight 0 and a clamped (valid) index: no branches
+                    # below. The weights are rounded to the features' precision.
+                    zero = features.dtype.type(0.0)
+                    w0 = features.dtype.type((1.0 - ly) * (1.0 - lx)) if y0 >= 0 and x0 >= 0 else zero
+                    w1 = features.dtype.type((1.0 - ly) * lx) if y0 >= 0 and x0 + 1 < w else zero
+                    w2 = features.dtype.type(ly * (1.0 - lx)) if y0 + 1 < h and x0 >= 0 else zero
+                    w3 = features.dtype.type(ly * lx) if y0 + 1 < h and x0 + 1 < w else zero
+                    ya, yb = max(y0, 0), min(y0 + 1, h - 1)
+                    xa, xb = max(x0, 0), min(x0 + 1, w - 1)
+                    for ch in range(c):
+                        out[r, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
+                                            + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
+                    k += 1

@@ -38,7 +38,7 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import MAX_HEAD_DIM, small_head_attention
+from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -97,16 +97,16 @@ def channel_layer_norm(x: Tensor, weight: Tensor, bias: Tensor, eps: float = 1e-
 def attention(q: Tensor, k: Tensor, v: Tensor, impl: str = "sdpa") -> Tensor:
     """Softmax attention ``softmax(q kᵀ / sqrt(d)) v`` on ``[B, heads, L, d]`` tensors.
 
-    ``"sdpa"`` is the fast form: for CPU float32 inference with heads of at most
-    :data:`~fedetr.nn.cpu_kernels.MAX_HEAD_DIM` channels (the released network has 2) our compiled
+    ``"sdpa"`` is the fast form: for CPU float32 inference with heads of
+    :data:`~fedetr.nn.cpu_kernels.KERNEL_HEAD_DIM` channels (as the released network's) our compiled
     kernel, otherwise torch's fused SDPA (blocked, never holds the ``[L, S]`` matrix). ``"matmul"``
     is the release's explicit formulation.
     """
     if impl == "sdpa":
-        if (q.device.type == "cpu" and q.dtype == torch.float32 and q.shape[-1] <= MAX_HEAD_DIM
+        if (q.device.type == "cpu" and q.dtype == torch.float32 and q.shape[-1] == KERNEL_HEAD_DIM
                 and not (torch.is_grad_enabled() and (q.requires_grad or k.requires_grad or v.requires_grad))
                 and not (torch.jit.is_tracing() or torch.compiler.is_compiling())):
-            return small_head_attention(q, k, v)
+            return two_channel_attention(q, k, v)
         return F.scaled_dot_product_attention(q, k, v)
     scores = torch.matmul(q, k.transpose(-1, -2) * q.shape[-1] ** -0.5)
     return torch.matmul(scores.softmax(dim=-1), v)

@@ -31,7 +31,6 @@ pixel, render step), so results do not depend on the thread count or chunking.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import asdict, dataclass, replace
 
 import cv2
@@ -40,6 +39,7 @@ import numpy as np
 
 from fedetr.errors import ConfigError
 from fedetr.recording import EVENT_DTYPE
+from fedetr.threads import run_parallel
 
 
 @dataclass(frozen=True)
@@ -123,27 +123,6 @@ def _uniform(seed, pixel, step, stream):  # pragma: no cover - compiled
     z = (z ^ (z >> np.uint64(27))) * _M3
     z = z ^ (z >> np.uint64(31))
     return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-def _run_parallel(kernel, *args) -> None:
-    """Call a numba ``parallel=True`` kernel on torch's thread count, and leave torch's as it was.
-
-    numba's OpenMP threading layer and torch share one OpenMP runtime, and launching numba's pool
-    sets the caller's OpenMP thread count to numba's own (every core by default); torch then ran on
-    that too: one simulator call turned ``torch.set_num_threads(1)`` into 2 threads, so a training
-    configured for one thread ran its backward on two and a resume no longer matched bit for bit.
-    The simulator does not need torch: where nothing has imported it, numba keeps its own count.
-    """
-    torch = sys.modules.get("torch")
-    if torch is None:
-        kernel(*args)
-        return
-    threads = torch.get_num_threads()
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    try:
-        kernel(*args)
-    finally:
-        torch.set_num_threads(threads)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
@@ -350,7 +329,7 @@ class EventSimulator:
                              np.empty((self.height, self._cap), dtype=np.uint16),
                              np.empty((self.height, self._cap), dtype=np.int8))
             out_t, out_x, out_p = self._out
-            _run_parallel(_kernel, images, logs, times, np.int64(self.t_us), np.int64(self._step),
+            run_parallel(_kernel, images, logs, times, np.int64(self.t_us), np.int64(self._step),
                           self.log_prev, self.ref, self.last_t, self.s0, self.s1, self.hot_phase, self.c_on,
                           self.c_off, self.hot_rate, float(p.refractory_us), float(p.cutoff_hz),
                           float(p.leak_hz), float(p.shot_hz), float(p.threshold_on), float(p.threshold_off),
