@@ -10,8 +10,13 @@ convolution's gather-then-matmul bands alternated with them 99 times per interva
 from __future__ import annotations
 
 import sys
+import threading
 
 import numba
+
+_LAUNCH = threading.Lock()
+"""One parallel launch at a time: numba's fallback "workqueue" layer (where no OpenMP or TBB is
+installed) aborts the process when two Python threads launch kernels at once."""
 
 
 def run_parallel(kernel, *args):
@@ -21,14 +26,15 @@ def run_parallel(kernel, *args):
     default), and torch then ran on that too: one simulator call turned ``torch.set_num_threads(1)``
     into 2 threads, so a training configured for one thread ran its backward on two and a resume no
     longer matched bit for bit. Where nothing has imported torch, numba keeps its own count.
-    Returns what the kernel returns.
+    Launches from several Python threads take turns. Returns what the kernel returns.
     """
     torch = sys.modules.get("torch")
-    if torch is None:
-        return kernel(*args)
-    threads = torch.get_num_threads()
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
-    try:
-        return kernel(*args)
-    finally:
-        torch.set_num_threads(threads)
+    with _LAUNCH:
+        if torch is None:
+            return kernel(*args)
+        threads = torch.get_num_threads()
+        numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+        try:
+            return kernel(*args)
+        finally:
+            torch.set_num_threads(threads)

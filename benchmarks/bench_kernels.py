@@ -1,0 +1,77 @@
+"""The fast path's two hand-written CPU kernels against the library operators they replace.
+
+    .venv/bin/python benchmarks/bench_kernels.py [--size 260x346] [--threads 1 2] [--repeats 3]
+
+At the released network's shapes for one interval:
+
+* attention: ``[1, 8, H*W, 2]`` queries against ``[1, 8, (H/16)*(W/16), 2]`` keys (the CMT block's
+  spatial reduction), :func:`fedetr.nn.cpu_kernels.two_channel_attention` against torch's
+  ``scaled_dot_product_attention``;
+* deformable convolution: the nine 16-channel 3x3 propagation steps,
+  :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``.
+
+Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
+the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+import torch.nn.functional as F
+import torchvision
+
+from fedetr.nn.cpu_kernels import two_channel_attention
+from fedetr.nn.deform import deform_conv2d
+
+STEPS = 9
+"""Deformable propagation steps per interval (N - 1 heatmaps)."""
+
+
+def best_ms(fn, repeats: int) -> float:
+    fn()  # compilation / cache load, not timed
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", default="260x346", help="HxW")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    h, w = (int(v) for v in args.size.split("x"))
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(1, 8, h * w, 2, generator=g)
+    k = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
+    v = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
+    x = torch.randn(1, 16, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+    offset = torch.randn(1, 18, h, w, generator=g) * 2
+    weight = torch.randn(16, 16, 3, 3, generator=g) * 0.1
+    with torch.no_grad():
+        attn_diff = (two_channel_attention(q, k, v) - F.scaled_dot_product_attention(q, k, v)).abs().max()
+        deform_diff = (deform_conv2d(x, offset, weight)
+                       - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
+        print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; "
+              f"{STEPS} deformable 16-channel steps")
+        print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}")
+        print("| threads | attention: ours / SDPA ms | 9 deformable steps: ours / torchvision ms |")
+        print("|---|---|---|")
+        for threads in args.threads:
+            torch.set_num_threads(threads)
+            ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
+            sdpa = best_ms(lambda: F.scaled_dot_product_attention(q, k, v), args.repeats)
+            ours_deform = best_ms(lambda: [deform_conv2d(x, offset, weight) for _ in range(STEPS)], args.repeats)
+            tv = best_ms(lambda: [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))
+                                  for _ in range(STEPS)], args.repeats)
+            print(f"| {threads} | {ours_attn:.0f} / {sdpa:.0f} | {ours_deform:.0f} / {tv:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
