@@ -87,8 +87,8 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int
     """``[B, H, W, O]`` deformable convolution by the numba gather (CPU, no autograd).
 
     Works in bands of image rows: the gather fills one band's columns ``[rows * W, taps * C]``
-    (a reused buffer of about :data:`BAND_BYTES`, rows split over torch's threads) and one matmul with ``kernel`` ``[O, taps * C]``
-    writes the band's outputs, while the columns are still in cache.
+    (a reused buffer of about :data:`BAND_BYTES`, rows split over torch's threads) and one matmul
+    with ``kernel`` ``[O, taps * C]`` writes the band's outputs, while the columns are still in cache.
     """
     b, c, h, w = x.shape
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
@@ -117,6 +117,8 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
     cost about a third of the gather.
     """
     _, h, w, c = features.shape
+    real = features.dtype.type  # the corner weights are rounded to the features' precision
+    zero = real(0.0)
     for r in numba.prange(out.shape[0]):
         y = top + r
         for x in range(w):
@@ -133,13 +135,11 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
                     x0 = int(math.floor(px))
                     ly = py - y0
                     lx = px - x0
-                    # Corners outside the image get weight 0 and a clamped (valid) index: no branches
-                    # below. The weights are rounded to the features' precision.
-                    zero = features.dtype.type(0.0)
-                    w0 = features.dtype.type((1.0 - ly) * (1.0 - lx)) if y0 >= 0 and x0 >= 0 else zero
-                    w1 = features.dtype.type((1.0 - ly) * lx) if y0 >= 0 and x0 + 1 < w else zero
-                    w2 = features.dtype.type(ly * (1.0 - lx)) if y0 + 1 < h and x0 >= 0 else zero
-                    w3 = features.dtype.type(ly * lx) if y0 + 1 < h and x0 + 1 < w else zero
+                    # Corners outside the image get weight 0 and a clamped (valid) index: no branches below.
+                    w0 = real((1.0 - ly) * (1.0 - lx)) if y0 >= 0 and x0 >= 0 else zero
+                    w1 = real((1.0 - ly) * lx) if y0 >= 0 and x0 + 1 < w else zero
+                    w2 = real(ly * (1.0 - lx)) if y0 + 1 < h and x0 >= 0 else zero
+                    w3 = real(ly * lx) if y0 + 1 < h and x0 + 1 < w else zero
                     ya, yb = max(y0, 0), min(y0 + 1, h - 1)
                     xa, xb = max(x0, 0), min(x0 + 1, w - 1)
                     for ch in range(c):
