@@ -330,10 +330,10 @@ class EventSimulator:
                              np.empty((self.height, self._cap), dtype=np.int8))
             out_t, out_x, out_p = self._out
             run_parallel(_kernel, images, logs, times, np.int64(self.t_us), np.int64(self._step),
-                          self.log_prev, self.ref, self.last_t, self.s0, self.s1, self.hot_phase, self.c_on,
-                          self.c_off, self.hot_rate, float(p.refractory_us), float(p.cutoff_hz),
-                          float(p.leak_hz), float(p.shot_hz), float(p.threshold_on), float(p.threshold_off),
-                          self._seed, out_t, out_x, out_p, counts)
+                         self.log_prev, self.ref, self.last_t, self.s0, self.s1, self.hot_phase, self.c_on,
+                         self.c_off, self.hot_rate, float(p.refractory_us), float(p.cutoff_hz),
+                         float(p.leak_hz), float(p.shot_hz), float(p.threshold_on), float(p.threshold_off),
+                         self._seed, out_t, out_x, out_p, counts)
             if counts.max(initial=0) <= out_t.shape[1]:
                 break
             # A row overflowed its buffer: restore the state and run again with room to spare. The
