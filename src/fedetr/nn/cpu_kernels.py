@@ -5,7 +5,8 @@ Torch's fused ``scaled_dot_product_attention`` runs that as blocked GEMMs with a
 of 2, about 300-400 ms per interval on 2 cores, where the work is really 242 M exponentials. The
 kernel here takes each query through all keys in one vectorised loop (score, polynomial ``exp``,
 and the three running sums stay in registers) and never stores the ``[L, S]`` matrix: equal to
-exact attention within float32 rounding, 1.6x faster than SDPA on 2 cores, 2x on one.
+exact attention within float32 rounding; at the released shape 1.4x faster than SDPA on 2 cores
+and 2x on one (``benchmarks/bench_kernels.py``, Intel VM).
 
 Its parallel loop runs on torch's OpenMP workers (:mod:`fedetr.threads`).
 """
@@ -47,7 +48,8 @@ def two_channel_attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
 @intrinsic
 def _pow2(typingctx, n):  # pragma: no cover - compiled
     """``2.0 ** n`` as float32 for int32 ``-126 <= n <= 127``: ``n + 127`` shifted into the exponent
-    bits, one bit cast (numba has no scalar bit cast; an array view kept the loop from vectorising)."""
+    bits, one bit cast (numba has none for scalars; the kernel's earlier int32 view of a float32
+    array cost a separate pass over memory)."""
     sig = types.float32(types.int32)
 
     def codegen(context, builder, signature, args):
