@@ -1,6 +1,7 @@
 """Recording I/O: write then read a 10 M-event AEDAT4 file (our reader vs dv-processing alone),
 HDF5 write / full read / time-range read (with frames), and optionally an EC text folder (write,
-read, a 25 ms range). For AEDAT4 also 25 ms and 1 s range reads, the peak memory of a fresh
+read, a 25 ms range). For AEDAT4 also 25 ms and 1 s range reads, the packet walk that opens
+every read (the writer cuts 10 ms event packets, as DV's cameras do), the peak memory of a fresh
 process reading the whole file or a 1 s range, and a 25 ms range near the end of a file with frames.
 
     .venv/bin/python benchmarks/bench_io.py [--events 10000000] [--repeats 3] [--ec] [--dir DIR]
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.io import read_recording, write_recording
-from fedetr.io.aedat4 import check_container
+from fedetr.io.aedat4 import check_container, scan_container
 from fedetr.recording import IMU_DTYPE, Frames, Recording, make_events
 
 W, H = 346, 260
@@ -105,6 +106,9 @@ def main() -> None:
         rows.append(("AEDAT4 read, dv-processing alone (events)", sec, None))
         sec, _ = timed(lambda: check_container(path), args.repeats)
         rows.append(("  fedetr's container/LZ4 check alone", sec, None))
+        sec, cont = timed(lambda: scan_container(path, skip_native=True), args.repeats)
+        rows.append((f"  the packet walk of every read ({len(cont.start):,} packets)", sec, None))
+        del cont
         sec, back = timed(lambda: read_recording(path), args.repeats)
         assert np.array_equal(back.events, rec.events) and len(back.imu) == len(rec.imu)
         rows.append(("AEDAT4 read, fedetr read_recording (events+IMU)", sec, None))

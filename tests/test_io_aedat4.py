@@ -160,3 +160,63 @@ def test_streams_with_other_names(tmp_path):
     np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
     np.testing.assert_array_equal(back.imu, rec.imu)
     assert back.t_start_us == rec.t_start_us
+
+
+def test_packet_walk_of_a_file_with_thousands_of_packets(tmp_path):
+    """The compiled packet walk: more packets than its first table holds (1024), every payload
+    chained to the next header, decoded-size bounds at least the true sizes, and a range read
+    equal to the slice of the whole file."""
+    import dv_processing as dv
+
+    from fedetr.io.aedat4 import _CHECK, _NO_OUTPUT, _lz4_frames, scan_container
+
+    rec = make_recording(n_events=30_000, n_frames=4)
+    cfg = dv.io.MonoCameraWriter.Config("c", dv.CompressionType.LZ4)
+    cfg.addEventStream(rec.sensor_size)
+    cfg.addFrameStream(rec.sensor_size)
+    path = tmp_path / "many_packets.aedat4"
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    ev = rec.events
+    for lo in range(0, len(ev), 20):  # one packet per call: 1500 event packets
+        store = dv.EventStore()
+        for tup in zip(ev["t"][lo:lo + 20].tolist(), ev["x"][lo:lo + 20].tolist(), ev["y"][lo:lo + 20].tolist(),
+                       (ev["p"][lo:lo + 20] > 0).tolist()):
+            store.push_back(tup)
+        writer.writeEvents(store)
+    fr = rec.frames
+    for k in range(len(fr)):
+        writer.writeFrame(dv.Frame(int(fr.exposure_start_us[k]), int(fr.exposure_end_us[k] - fr.exposure_start_us[k]),
+                                   0, 0, fr.images[k], dv.FrameSource.SENSOR))
+    del writer
+
+    fast, full = scan_container(path, skip_native=True), scan_container(path)
+    assert len(fast.start) == len(full.start) > 1500
+    np.testing.assert_array_equal(fast.start[1:], fast.end[:-1] + 8)
+    np.testing.assert_array_equal(fast.stream, full.stream)
+    true_size = [_lz4_frames(full.buf, int(a), int(b), _NO_OUTPUT, 0, _CHECK) for a, b in zip(full.start, full.end)]
+    np.testing.assert_array_equal(full.size, true_size)
+    assert np.all(fast.size >= full.size)
+    whole = read_recording(path)
+    np.testing.assert_array_equal(whole.events, rec.events)
+    t0, t1 = int(ev["t"][7000]), int(ev["t"][21000])
+    part = read_recording(path, t_start_us=t0, t_end_us=t1)
+    np.testing.assert_array_equal(part.events, whole.slice(t0, t1).events)
+
+
+def test_writer_cuts_event_packets_of_less_than_10_ms(tmp_path):
+    """As DV's cameras do: a 50 ms recording becomes at least 5 event packets, none spanning 10 ms."""
+    from dataclasses import replace
+
+    from fedetr.io.aedat4 import decode_events, scan_container
+
+    rec = make_recording(n_events=20_000, n_frames=5)  # 50 ms
+    path = write_recording(rec, tmp_path / "packets.aedat4")
+    cont = scan_container(path)
+    sid = next(s for s, a in cont.streams().items() if a["typeIdentifier"] == "EVTS")
+    spans = []
+    for k in np.flatnonzero(cont.stream == sid):
+        one = replace(cont, **{f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")})
+        t = decode_events(one, sid, path)["t"]
+        spans.append(int(t[-1] - t[0]))
+    assert len(spans) >= 5 and max(spans) < 10_000
+    np.testing.assert_array_equal(read_recording(path).events, rec.events)

@@ -33,7 +33,8 @@ from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
-_WRITE_BLOCK = 1 << 17  # events per writeEvents call
+_WRITE_BLOCK = 1 << 17  # events per writeEvents call, at most
+_PACKET_US = 10_000  # an event packet spans less than this (µs): DV's cameras write 10 ms packets
 
 
 def _dv():
@@ -224,42 +225,56 @@ def _lz4_block(buf, ip, iend, capacity, prefix, out, op0, write):  # pragma: no 
         op = cpy
 
 
-_CHECK, _DECODE, _BOUND = 0, 1, 2
+_CHECK, _DECODE = 0, 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _lz4_frame_header(buf, ip, end):  # pragma: no cover - compiled
+    """Skip any skippable frames at ``buf[ip:end]``, then read an LZ4 frame descriptor.
+
+    Returns (descriptor position, descriptor length, FLG byte, largest block size); the position
+    is a negative error code, or ``end`` when only skippable frames were left."""
+    while ip < end:
+        if end - ip < 7:
+            return -2, 0, 0, 0
+        magic = _u32(buf, ip)
+        if (magic & np.uint64(0xFFFFFFF0)) == np.uint64(0x184D2A50):  # skippable frame
+            ip += 8 + np.int64(_u32(buf, ip + 4))
+            if ip > end:
+                return -3, 0, 0, 0
+            continue
+        if magic != np.uint64(0x184D2204):
+            return -4, 0, 0, 0
+        flg = buf[ip + 4]
+        bd = buf[ip + 5]
+        if (flg >> 6) != 1 or (flg & 0x02) or (bd & 0x8F) or ((bd >> 4) & 7) < 4:
+            return -5, 0, 0, 0
+        desc = 2 + (8 if flg & 0x08 else 0) + (4 if flg & 0x01 else 0)
+        if ip + 4 + desc + 1 > end:
+            return -6, 0, 0, 0
+        return ip + 4, desc, np.int64(flg), np.int64(1) << (8 + 2 * ((bd >> 4) & 7))
+    return end, 0, 0, 0
 
 
 @numba.njit(cache=True, nogil=True)
 def _lz4_frames(buf, ip, end, out, op0, mode):  # pragma: no cover - compiled
-    """Check (mode 0), decode to ``out[op0:]`` (mode 1) or only bound (mode 2: frame and block
-    headers only) the LZ4 frame(s) filling ``buf[ip:end]``.
+    """Check (mode 0) or decode to ``out[op0:]`` (mode 1) the LZ4 frame(s) filling ``buf[ip:end]``.
 
-    Returns the decoded size (mode 2: an upper bound), or a negative error code."""
+    Returns the decoded size, or a negative error code."""
     write = mode == 1
     if ip >= end:
         return -1
     total = 0
     while ip < end:
-        if end - ip < 7:
-            return -2
-        magic = _u32(buf, ip)
-        if (magic & np.uint64(0xFFFFFFF0)) == np.uint64(0x184D2A50):  # skippable frame
-            ip += 8 + np.int64(_u32(buf, ip + 4))
-            if ip > end:
-                return -3
-            continue
-        if magic != np.uint64(0x184D2204):
-            return -4
-        flg = buf[ip + 4]
-        bd = buf[ip + 5]
-        if (flg >> 6) != 1 or (flg & 0x02) or (bd & 0x8F) or ((bd >> 4) & 7) < 4:
-            return -5
-        max_block = np.int64(1) << (8 + 2 * ((bd >> 4) & 7))
-        desc = 2 + (8 if flg & 0x08 else 0) + (4 if flg & 0x01 else 0)
-        if ip + 4 + desc + 1 > end:
-            return -6
-        hc = (_xxh32_small(buf, ip + 4, desc) >> np.uint64(8)) & np.uint64(0xFF)
-        if hc != np.uint64(buf[ip + 4 + desc]):
+        dpos, desc, flg, max_block = _lz4_frame_header(buf, ip, end)
+        if dpos < 0:
+            return dpos
+        if dpos == end:
+            break
+        hc = (_xxh32_small(buf, dpos, desc) >> np.uint64(8)) & np.uint64(0xFF)
+        if hc != np.uint64(buf[dpos + desc]):
             return -7
-        ip += 4 + desc + 1
+        ip = dpos + desc + 1
         linked = (flg & 0x20) == 0
         in_frame = 0
         while True:
@@ -277,8 +292,6 @@ def _lz4_frames(buf, ip, end, out, op0, mode):  # pragma: no cover - compiled
                 if write:
                     _copy(out, op0 + total, buf, ip, bs)
                 n = bs
-            elif mode == 2:
-                n = max_block
             else:
                 n = _lz4_block(buf, ip, ip + bs, max_block, min(in_frame, 65536) if linked else 0,
                                out, op0 + total, write)
@@ -292,6 +305,80 @@ def _lz4_frames(buf, ip, end, out, op0, mode):  # pragma: no cover - compiled
         if ip > end:
             return -11
     return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _lz4_bound(buf, ip, end):  # pragma: no cover - compiled
+    """An upper bound of the decoded size of the LZ4 frame(s) filling ``buf[ip:end]``, from the
+    frame and block headers alone (no checksum, no decoding: the decoders check as they go), or a
+    negative error code. Not :func:`_lz4_frames`: a caller of that compiles for seconds more."""
+    if ip >= end:
+        return -1
+    total = 0
+    while ip < end:
+        dpos, desc, flg, max_block = _lz4_frame_header(buf, ip, end)
+        if dpos < 0:
+            return dpos
+        if dpos == end:
+            break
+        ip = dpos + desc + 1
+        bs = np.int64(1)
+        while bs:
+            if ip + 4 > end:
+                return -8
+            bs = np.int64(_u32(buf, ip)) & 0x7FFFFFFF
+            if bs > max_block or ip + 4 + bs > end:
+                return -9
+            total += bs if _u32(buf, ip) & np.uint64(0x80000000) else (max_block if bs else 0)
+            ip += 4 + bs + (4 if bs and flg & 0x10 else 0)
+        ip += 4 if flg & 0x04 else 0
+        if ip > end:
+            return -11
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _walk_packets(buf, pos, end, lz4, bound_ids):  # pragma: no cover - compiled
+    """Walk the packets (int32 stream id, int32 size, payload) of ``buf[pos:end]``: compiled, so
+    that opening a long recording does not spend seconds in Python on its hundreds of thousands of
+    packet headers (about 200 a second from a DVXplorer).
+
+    Returns (layout, packets, error, byte offset): ``layout[k]`` is packet k's (stream, payload
+    start, payload end, size), the size being the payload's, or, for LZ4 packets of the streams in
+    ``bound_ids``, a bound of their decoded size. Error 0 is none; otherwise packet number
+    ``packets``, at the byte offset, has 1 a header cut short, 2 an invalid size, 3 a payload
+    beyond ``end``, or 4 + c an LZ4 frame whose headers fail with code c."""
+    out = np.empty((1024, 4), np.int64)
+    k = 0
+    while pos < end:
+        if pos + 8 > end:
+            return out, k, 1, pos
+        stream = np.int64(np.int32(_u32(buf, pos)))
+        size = np.int64(np.int32(_u32(buf, pos + 4)))
+        if size <= 0:
+            return out, k, 2, pos
+        if pos + 8 + size > end:
+            return out, k, 3, pos
+        if k == out.shape[0]:
+            grown = np.empty((2 * k, 4), np.int64)
+            for i in range(k):  # a loop: numba's slice assignment compiles its error messages (slow)
+                for j in range(4):
+                    grown[i, j] = out[i, j]
+            out = grown
+        decoded = size
+        if lz4:
+            for sid in bound_ids:
+                if sid == stream:
+                    decoded = _lz4_bound(buf, pos + 8, pos + 8 + size)
+            if decoded < 0:
+                return out, k, 4 - decoded, pos
+        out[k, 0] = stream
+        out[k, 1] = pos + 8
+        out[k, 2] = pos + 8 + size
+        out[k, 3] = decoded
+        k += 1
+        pos += 8 + size
+    return out, k, 0, 0
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -578,35 +665,29 @@ def scan_container(path: str | Path, *, skip_native: bool = False) -> Container:
     end = table if table > 0 else n
     if end > n:
         raise CorruptFileError(f"the packet index is at byte {table} but the file has {n} bytes (truncated)", path)
-    streams, starts, ends, sizes = [], [], [], []
-    pos = hstart + hsize
-    while pos < end:
-        k = len(starts)
-        if pos + 8 > end:
-            raise CorruptFileError(f"packet {k} at byte {pos} is cut short (truncated)", path)
-        stream, size = struct.unpack_from("<ii", data, pos)
-        if size <= 0:
-            raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) has an invalid size {size} "
-                                   f"(corrupt)", path)
-        if pos + 8 + size > end:
-            raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) claims {size} bytes, beyond "
+    layout, count, err, at = _walk_packets(buf, hstart + hsize, end, lz4, np.array(sorted(native), np.int64))
+    if err:
+        stream, size = struct.unpack_from("<ii", data, at) if at + 8 <= end else (0, 0)
+        where = f"packet {count} at byte {at}" + ("" if err == 1 else f" (stream {stream})")
+        if err == 1:
+            raise CorruptFileError(f"{where} is cut short (truncated)", path)
+        if err == 2:
+            raise CorruptFileError(f"{where} has an invalid size {size} (corrupt)", path)
+        if err == 3:
+            raise CorruptFileError(f"{where} claims {size} bytes, beyond "
                                    f"{'the packet index' if table > 0 else 'the end of the file'} "
                                    f"(truncated or corrupt)", path)
-        decoded = size
-        if lz4:
-            decoded = _lz4_frames(buf, pos + 8, pos + 8 + size, _NO_OUTPUT, 0, _BOUND if stream in native else _CHECK)
-            if decoded < 0:
-                raise CorruptFileError(f"packet {k} at byte {pos} (stream {stream}) has a corrupt LZ4 frame "
-                                       f"(check {-decoded})", path)
-        streams.append(stream)
-        starts.append(pos + 8)
-        ends.append(pos + 8 + size)
-        sizes.append(decoded)
-        pos += 8 + size
+        raise CorruptFileError(f"{where} has a corrupt LZ4 frame (check {err - 4})", path)
+    stream, start, stop, size = (np.ascontiguousarray(layout[:count, j]) for j in range(4))
+    if lz4:  # the other streams' frames are checked in full, as dv-processing decodes them
+        for k in np.flatnonzero(~np.isin(stream, list(native))).tolist():
+            size[k] = _lz4_frames(buf, int(start[k]), int(stop[k]), _NO_OUTPUT, 0, _CHECK)
+            if size[k] < 0:
+                raise CorruptFileError(f"packet {k} at byte {int(start[k]) - 8} (stream {int(stream[k])}) has a "
+                                       f"corrupt LZ4 frame (check {-int(size[k])})", path)
     if lz4 and table > 0 and _lz4_frames(buf, table, n, _NO_OUTPUT, 0, _CHECK) < 0:
         raise CorruptFileError(f"the packet index at byte {table} is corrupt", path)
-    arr = lambda v: np.array(v, dtype=np.int64)
-    return Container(buf, compression, info_xml, arr(streams), arr(starts), arr(ends), arr(sizes))
+    return Container(buf, compression, info_xml, stream, start, stop, size)
 
 
 def check_container(path: str | Path) -> None:
@@ -901,10 +982,21 @@ def _frame_uint8(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.clip(np.rint(img), 0, 255).astype(np.uint8))
 
 
+def _packet_bounds(t_us: np.ndarray) -> list[tuple[int, int]]:
+    """(first, end) indices of the event packets to write for the sorted times ``t_us`` (µs): each
+    spans less than ``_PACKET_US`` and holds at most ``_WRITE_BLOCK`` events."""
+    if not len(t_us):
+        return []
+    cuts = np.searchsorted(t_us, np.arange(int(t_us[0]) + _PACKET_US, int(t_us[-1]) + 1, _PACKET_US), "left")
+    cuts = np.unique(np.concatenate(([0], cuts, [len(t_us)]))).tolist()
+    return [(lo, min(lo + _WRITE_BLOCK, b)) for a, b in zip(cuts[:-1], cuts[1:]) for lo in range(a, b, _WRITE_BLOCK)]
+
+
 def write_aedat4(rec: Recording, path: str | Path) -> Path:
     """Write events, frames and IMU of ``rec`` to an AEDAT4 file (LZ4), atomically.
 
-    Frames are stored as uint8 (float frames are rounded and clipped to 0..255); a frame's
+    Events go in packets of less than 10 ms, as DV's cameras write them (and at most 131,072
+    events). Frames are stored as uint8 (float frames are rounded and clipped to 0..255); a frame's
     timestamp is its exposure start and its exposure the duration. Homographies and metadata
     other than the camera name are not stored (AEDAT4 has no place for them; use HDF5).
     Writing goes through dv-processing one event at a time: about 0.7 µs per event.
@@ -927,8 +1019,8 @@ def write_aedat4(rec: Recording, path: str | Path) -> Path:
         except RuntimeError as exc:
             raise FedetrError(f"cannot write AEDAT4: {_dv_message(exc)}", path) from None
         try:
-            for lo in range(0, len(ev), _WRITE_BLOCK):
-                block = ev[lo:lo + _WRITE_BLOCK]
+            for lo, hi in _packet_bounds(ev["t"]):
+                block = ev[lo:hi]
                 store = dv.EventStore()
                 push = store.push_back
                 for tup in zip(block["t"].tolist(), block["x"].tolist(), block["y"].tolist(),
