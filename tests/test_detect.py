@@ -120,6 +120,28 @@ def test_ablations_and_event_only_recordings():
     assert frame.max() == 1.0
 
 
+def test_blank_frames_are_replaced_by_the_event_image():
+    """A frame clipped white all over carries nothing: the default pipeline feeds the event image
+    instead (as for recordings without frames); a textured frame, the ablations and
+    ``blank_frame_std=None`` keep the frame."""
+    rec = make_recording(3000, width=50, height=40, n_frames=4)
+    rec.frames.images[2] = 255  # the second interval's frame
+    rec.frames.images[3] = 254 + (np.arange(50) % 2)  # std 0.5 DN: blank too
+    logits = _blob(40, 50, [(20, 20, 20)])
+    model = Scripted(logits)
+    list(Detector(model).detect(rec))
+    assert len(model.calls) == 3
+    frame, voxel = model.calls[0]
+    np.testing.assert_allclose(frame[0, 0].numpy(), rec.frames.images[1] / 255.0, rtol=1e-6)
+    for frame, voxel in model.calls[1:]:
+        np.testing.assert_array_equal(frame[0, 0].numpy(), event_image(voxel[0].numpy()))
+    for options in ({"blank_frame_std": None}, {"ablation": "frames-only"}):
+        model = Scripted(logits)
+        list(Detector(model, **options).detect(rec))
+        np.testing.assert_array_equal(model.calls[1][0][0, 0].numpy(), np.ones((40, 50), np.float32))
+    assert Detector(Scripted(logits), blank_frame_std=0.4).is_blank(rec.frames.images[3]) is False
+
+
 def test_recordings_without_frames_get_event_images_and_event_count_windows():
     events_only = make_recording(3000, width=50, height=40, n_frames=0, frame_interval_us=50_000)
     model = Scripted(_blob(40, 50, [(20, 20, 20)]))

@@ -52,6 +52,8 @@ KEEP_THRESHOLD = 0.8
 """Default lowest heat that may continue a track of fedetr's tracker (below the birth score)."""
 SUBPIXEL_MODES = ("centroid", "parabola")
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
+BLANK_FRAME_STD = 2.0
+"""Default ``blank_frame_std`` (DN): a frame whose grey levels spread less carries no texture."""
 
 
 @dataclass
@@ -225,13 +227,18 @@ class Detector:
             <fedetr.recording.Recording.default_event_window>` (see :meth:`event_windows`); both given is an error, as is either for a recording with frames.
         input_scale: resize factor of the network input (module docstring); keypoints are returned
             in sensor pixels either way, ``nms_size`` counts network pixels.
+        blank_frame_std: without an ablation, an interval whose frame's grey levels (DN) have a
+            standard deviation below this (a frame clipped white or black all over, or flat)
+            gets the event image instead, as recordings without frames do: fed such a frame,
+            the released network fires nothing at all (README, "Where frames fail"). None: never.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
                  threshold: float = DETECTION_THRESHOLD, nms: str = "local",
                  nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None,
-                 events_per_interval: int | None = None, input_scale: float = 1.0):
+                 events_per_interval: int | None = None, input_scale: float = 1.0,
+                 blank_frame_std: float | None = BLANK_FRAME_STD):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -258,6 +265,7 @@ class Detector:
         self.interval_us = interval_us
         self.events_per_interval = events_per_interval
         self.input_scale = float(input_scale)
+        self.blank_frame_std = blank_frame_std
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
@@ -272,7 +280,7 @@ class Detector:
                                height=height, width=width, convention=cfg.voxel_convention)
         if self.ablation == "events-only":
             frame = np.zeros((height, width), dtype=np.float32)
-        elif self.ablation == "event-image" or interval.frame is None:
+        elif self.ablation == "event-image" or interval.frame is None or self.is_blank(interval.frame):
             frame = event_image(voxel)
         else:
             frame = np.asarray(interval.frame, dtype=np.float32) / cfg.frame_scale
@@ -283,6 +291,10 @@ class Detector:
             frame_t = F.interpolate(frame_t, size=size, mode="bilinear", align_corners=False)
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
         return frame_t, voxel_t
+
+    def is_blank(self, frame: np.ndarray) -> bool:
+        """Whether the default pipeline replaces ``frame`` ``[H, W]`` (DN) by the event image (``blank_frame_std``)."""
+        return self.ablation is None and self.blank_frame_std is not None and float(np.std(frame)) < self.blank_frame_std
 
     def event_windows(self, recording: Recording) -> dict:
         """``Recording.intervals`` options for ``recording``: none when it has frames, else the
