@@ -215,6 +215,7 @@ def test_input_scale_resizes_the_inputs_and_maps_keypoints_back():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
+    ({"blank_frame_std": -1.0}, "blank_frame_std"),
     ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
     ({"subpixel": True}, "sub-pixel mode"), ({"subpixel_radius": 0}, "subpixel_radius"),
 ])

@@ -5,7 +5,9 @@ time (``Recording.intervals()``; without frames, windows of a fixed event count 
 :meth:`Detector.event_windows`): the frame (grey / ``frame_scale``; for recordings without frames
 the window's event-count image, :func:`~fedetr.events.event_image`) and the voxel grid of the
 interval's events (``fedetr.events.voxel_grid`` with the model's convention) go through the
-recurrent network, which returns N heatmaps per interval. Heatmap k is
+recurrent network, which returns N heatmaps per interval. A blank frame (grey-level standard
+deviation below ``blank_frame_std``, 2 DN: clipped or dark all over) is replaced by the event
+image too: on a frame clipped white all over, the released network fires nothing. Heatmap k is
 stamped ``t_end - (N - 1 - k) * Δ / N`` (µs, rounded), Δ the interval length, as the release's
 evaluation does (spec/network.md (b)); heatmap N - 1 is the frame instant.
 
@@ -229,8 +231,9 @@ class Detector:
             in sensor pixels either way, ``nms_size`` counts network pixels.
         blank_frame_std: without an ablation, an interval whose frame's grey levels (DN) have a
             standard deviation below this (a frame clipped white or black all over, or flat)
-            gets the event image instead, as recordings without frames do: fed such a frame,
-            the released network fires nothing at all (README, "Where frames fail"). None: never.
+            gets the event image instead, as recordings without frames do: fed a frame clipped
+            white all over, the released network fires nothing (README, "Where frames fail").
+            None: never.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -251,6 +254,8 @@ class Detector:
             raise FedetrError(f"nms_size must be a positive (odd for local NMS) integer, got {nms_size}")
         if not 0.0 < threshold < 1.0:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
+        if blank_frame_std is not None and not blank_frame_std >= 0:
+            raise FedetrError(f"blank_frame_std must be None or >= 0 DN, got {blank_frame_std}")
         check_event_window(interval_us, events_per_interval)
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")

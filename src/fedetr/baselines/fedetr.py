@@ -14,7 +14,7 @@
 the event-count image in place of the frame, and ``input_scale`` resizes the network input (see
 :class:`fedetr.detect.Detector`). Without an ablation, every pipeline shares the detector's
 blank-frame fallback (a frame with no texture is replaced by the event image): it changes the
-network's input, not the pipelines, and the release fires nothing on such frames.
+network's input, not the pipelines, and the release fires nothing on a frame clipped white.
 """
 
 from __future__ import annotations
