@@ -191,6 +191,23 @@ def test_detector_runs_the_released_network():
     assert 0 <= hm.heat.min() and hm.heat.max() <= 1
 
 
+def test_released_network_on_white_frames_and_the_fallback():
+    """Why the fallback exists: on a simulated Overexposure sequence whose frames are clipped white
+    all over (gain 16), the released network fires almost nothing; with the event image it fires."""
+    from dataclasses import replace
+
+    from fedetr.simulate.sequence import CONDITIONS, simulate_recording
+
+    base = CONDITIONS["overexposure"]
+    rec = simulate_recording(replace(base, frames=replace(base.frames, gain=16.0)), "polygons", 0.2, 0, (96, 72))
+    assert rec.frames.images.min() == 255
+    counts = {}
+    for std in (None, 2.0):
+        detector = Detector(SHARED / "weights" / "fedetr_official.ckpt", threshold=0.8, blank_frame_std=std)
+        counts[std] = sum(len(k) for k in detector.detect(rec))
+    assert counts[None] <= 5 and counts[2.0] >= 100, counts
+
+
 def test_input_scale_resizes_the_inputs_and_maps_keypoints_back():
     rec = make_recording(3000, width=50, height=40, n_frames=2)
     # logits at the 2x network size with a peak at network pixel (20.8 + 0.5, 40.4 + 0.5) - 0.5 ...
