@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -75,3 +76,22 @@ def test_console_script_has_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert str(p) in proc.stderr
+
+
+def test_events_repaired_on_reading_give_one_warning_line(tmp_path):
+    """A late event is sorted in, a clock glitch dropped: `fedetr info` says so, in one stderr line."""
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    times = [0.001 * k for k in range(2000)]
+    times[500] -= 0.003  # 3 ms late
+    times[1500] -= 0.9  # its clock jumped back 0.9 s
+    (folder / "events.txt").write_text("".join(f"{t + 1:.6f} 3 4 1\n" for t in times))
+    proc = subprocess.run([sys.executable, "-c", "import sys; from fedetr.cli import main; sys.exit(main())", "info",
+                           str(folder)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == [f"fedetr: warning: {folder / 'events.txt'}: event times went back at 1 "
+                                        f"place(s) and were sorted; 1 event(s) more than 50000 µs off the clock "
+                                        f"were dropped"]
+    assert re.search(r"^events +1,999 ", proc.stdout, re.M)
+    assert re.search(r"^event order +repaired on reading: time went back at 1 places \(sorted\), 1 events more than "
+                     r"50,000 µs off dropped$", proc.stdout, re.M)

@@ -116,9 +116,11 @@ def test_hdf5_frames_of_wrong_size(tmp_path):
     assert "frames have shape" in _raises(InvalidRecordingError, p)
 
 
-def test_unsorted_timestamps(tmp_path):
+def test_timestamps_out_of_order_beyond_repair(tmp_path):
+    """Events 50 ms late or less are sorted in (tests/test_io_time_range.py); a clock that jumps back
+    for many events is an error."""
     folder = _ec(tmp_path / "seq", "0.2 1 2 1\n0.1 3 4 0\n")
-    assert "not sorted" in _raises(InvalidRecordingError, folder)
+    assert "2 events lie more than 50000 µs off the time order" in _raises(InvalidRecordingError, folder)
 
 
 def test_ec_coordinates_outside_sensor(tmp_path):

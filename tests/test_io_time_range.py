@@ -8,6 +8,7 @@ import pytest
 from conftest import DVXPLORER_AEDAT4, PROPHESEE_EVT2, assert_same_recording, make_recording
 from fedetr.errors import CorruptFileError
 from fedetr.io import read_recording, write_recording
+from fedetr.recording import REORDER_TOLERANCE_US
 
 
 def _evt3(path, n=200_000, t0=7_000_000):
@@ -222,7 +223,8 @@ def test_metavision_hdf5_range_reads_only_that_part(tmp_path, monkeypatch):
         np.size(out := getitem(self, key, **kw))) or out)
     rec = read_recording(tmp_path / "big.hdf5", t_start_us=2_000_000, t_end_us=2_001_000, relative=True)
     np.testing.assert_array_equal(rec.events["t"], rows["t"][200_000:200_100])
-    assert sum(read) < 100 + 2 * 4096 + 200, sum(read)
+    margin = 2 * REORDER_TOLERANCE_US // 10  # a range read decodes 50 ms more on each side (time_ordered)
+    assert sum(read) < 100 + margin + 2 * 4096 + 200, sum(read)
 
 
 def test_aedat4_ranged_read_skips_the_packets_before_it(tmp_path):
@@ -269,3 +271,67 @@ def test_aedat4_frames_of_a_range(tmp_path, interval_us, exposure_us):
     lo = int(starts[5]) + exposure_us - 1  # frame 5 starts long before this range and ends inside it
     got = read_recording(path, t_start_us=lo, t_end_us=lo + 2)
     np.testing.assert_array_equal(got.frames.exposure_start_us, starts[5:6])
+
+
+def _events_out_of_order(n=30_000):
+    """Events as a camera may deliver them (unique times 7 µs apart, 0.21 s): event 9001 is 3 ms
+    late, event 21001's clock jumped back by 0.9 s. Returns (file order, what a read must give)."""
+    from fedetr.recording import make_events
+
+    i = np.arange(n)
+    ev = make_events(2_000_000 + 7 * i, i % 64, (i // 64) % 48, np.where(i % 3, 1, -1))
+    disordered = ev.copy()
+    disordered["t"][9001] -= 3_000
+    disordered["t"][21001] -= 900_000
+    want = np.delete(disordered, 21001)
+    return disordered, want[np.argsort(want["t"], kind="stable")]
+
+
+def _patched_aedat4(path, events, disordered):
+    """An uncompressed AEDAT4 file of ``events`` (6 packets), its time stamps then patched in place."""
+    from fedetr.recording import Recording
+
+    _dv_file(Recording(events, (64, 48)), path, "NONE", packet=5_000)
+    buf = bytearray(path.read_bytes())
+    for k in np.flatnonzero(events["t"] != disordered["t"]):
+        old = np.int64(events["t"][k]).tobytes()
+        assert buf.count(old) == 1
+        at = buf.index(old)
+        buf[at:at + 8] = np.int64(disordered["t"][k]).tobytes()
+    path.write_bytes(bytes(buf))
+    return path
+
+
+@pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")  # range reads repair again
+@pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision"])
+def test_events_out_of_order_are_sorted_in_whole_and_range_reads(kind, tmp_path):
+    import h5py
+
+    from fedetr.errors import RepairedDataWarning
+    from fedetr.recording import make_events
+
+    disordered, want = _events_out_of_order()
+    if kind == "ec":
+        path = _ec_text_folder(tmp_path, [f"{t / 1e6:.6f} {x} {y} {int(p > 0)}\n" for t, x, y, p in disordered.tolist()])
+    elif kind == "aedat4":
+        i = np.arange(len(disordered))
+        path = _patched_aedat4(tmp_path / "u.aedat4", make_events(2_000_000 + 7 * i, disordered["x"], disordered["y"],
+                                                                  disordered["p"]), disordered)
+    else:
+        rows = np.zeros(len(disordered), [("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+        for name in "xyt":
+            rows[name] = disordered[name]
+        rows["p"] = disordered["p"] > 0
+        with h5py.File(tmp_path / "m.hdf5", "w") as f:
+            f.create_dataset("CD/events", data=rows, chunks=(4096,))
+            f.attrs["geometry"] = "64x48"
+        path = tmp_path / "m.hdf5"
+    with pytest.warns(RepairedDataWarning, match=r"went back at 1 place\(s\) and were sorted; 1 event\(s\) more than 50000 µs off"):
+        full = read_recording(path)
+    np.testing.assert_array_equal(full.events, want)
+    assert full.metadata["event_repair"] == {"time_breaks": 1, "dropped": 1, "tolerance_us": 50_000}
+    t = want["t"]
+    for lo, hi in [(None, 2_060_000), (2_060_000, 2_063_000), (2_062_005, 2_063_010), (2_150_000, None)]:
+        part = read_recording(path, t_start_us=lo, t_end_us=hi)
+        keep = ((t >= lo) if lo is not None else True) & ((t < hi) if hi is not None else True)
+        np.testing.assert_array_equal(part.events, want[keep])

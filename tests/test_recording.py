@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import make_recording
-from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Homographies, Recording, make_events
+from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError, RepairedDataWarning
+from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, REORDER_TOLERANCE_US, Frames, Homographies, Recording,
+                              make_events, time_ordered, widened_range)
 
 
 def test_event_dtype_and_make_events():
@@ -132,6 +133,61 @@ def test_validation_errors():
     imu = np.zeros(2, IMU_DTYPE)
     imu["t"] = [5, 1]
     assert "IMU" in _bad(imu=imu)
+
+
+def _clock(n=4000, step_us=25):
+    """``n`` events 25 µs apart, x = index (mod 4096), so that each event can be told apart."""
+    idx = np.arange(n)
+    return make_events(1_000_000 + idx * step_us, idx % 4096, idx // 4096, np.where(idx % 3, 1, -1))
+
+
+def test_time_ordered_leaves_sorted_events_alone(recwarn):
+    ev = _clock()
+    out, repair = time_ordered(ev, "cam.aedat4", 1_010_000, 1_020_000)
+    assert repair == {} and not recwarn.list
+    assert np.shares_memory(out, ev) and out["t"].min() >= 1_010_000 and out["t"].max() < 1_020_000
+
+
+def test_time_ordered_sorts_late_packets_and_drops_clock_glitches():
+    ev = _clock()
+    shuffled = np.concatenate([ev[:1000], ev[1400:2000], ev[1000:1400], ev[2000:]])  # a packet 10 ms late
+    shuffled["t"][2500] -= 900_000  # one event's clock jumped back (rpg_dvs_ros#57)
+    shuffled["t"][3000] += 700_000  # one jumped forward
+    with pytest.warns(RepairedDataWarning, match=r"cam\.aedat4: event times went back at 1 place\(s\) .*; 2 event\(s\) more"):
+        out, repair = time_ordered(shuffled, "cam.aedat4")
+    assert repair == {"time_breaks": 1, "dropped": 2, "tolerance_us": REORDER_TOLERANCE_US}
+    np.testing.assert_array_equal(out, np.delete(ev, [2500, 3000]))
+    with pytest.warns(RepairedDataWarning):
+        part, _ = time_ordered(shuffled, "cam.aedat4", 1_024_000, 1_036_000)
+    whole = np.delete(ev, [2500, 3000])
+    np.testing.assert_array_equal(part, whole[(whole["t"] >= 1_024_000) & (whole["t"] < 1_036_000)])
+
+
+def test_time_ordered_drops_stale_events_before_the_clock_starts():
+    ev = _clock(10_000)  # up to 0.1 % may be dropped: 10
+    stale = ev.copy()
+    stale["t"][:5] += 5_000_000  # left in the camera's buffer from the run before
+    with pytest.warns(RepairedDataWarning):
+        out, repair = time_ordered(stale, "cam.aedat4")
+    assert repair["dropped"] == 5
+    np.testing.assert_array_equal(out, ev[5:])
+
+
+def test_time_ordered_refuses_a_clock_reset():
+    ev = _clock()
+    ev["t"][2000:] -= 40_000  # 40 ms back: as late as a packet can be
+    with pytest.warns(RepairedDataWarning):
+        assert time_ordered(ev, "cam.aedat4")[1]["dropped"] == 0
+    ev = _clock()
+    ev["t"][2000:] -= 2_000_000  # a clock reset halfway
+    with pytest.raises(InvalidRecordingError, match=r"cam\.aedat4: \d+ events lie more than 50000 µs off .*reset"):
+        time_ordered(ev, "cam.aedat4")
+
+
+def test_widened_range():
+    assert widened_range(None, None) == (None, None)
+    assert widened_range(100_000, None, 10) == (99_990, None)
+    assert widened_range(None, 5, 10) == (None, 15)
 
 
 def test_homographies_interpolate_and_compose():

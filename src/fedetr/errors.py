@@ -49,3 +49,7 @@ class ModelInputError(FedetrError):
 
 class ConfigError(FedetrError):
     """A configuration file or command-line option is invalid."""
+
+
+class RepairedDataWarning(UserWarning):
+    """A file's data needed a repair on reading (events out of time order); the message says what."""

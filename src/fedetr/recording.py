@@ -7,12 +7,13 @@ binary search (O(log n)) and returns views, never copies.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Iterator
 
 import numpy as np
 
-from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError
+from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError, RepairedDataWarning
 
 EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")], align=True)
 """Events: ``t`` µs, ``x``/``y`` pixels, ``p`` polarity in {-1, +1}. Aligned (16 bytes per event) so
@@ -124,6 +125,70 @@ def time_slice(t_us: np.ndarray, t_start_us: int | None = None, t_end_us: int | 
     lo = 0 if t_start_us is None else int(np.searchsorted(t_us, t_start_us, side="left"))
     hi = len(t_us) if t_end_us is None else int(np.searchsorted(t_us, t_end_us, side="left"))
     return slice(lo, max(lo, hi))
+
+
+REORDER_TOLERANCE_US = 50_000
+"""How far (µs) an event may lie behind an earlier one and still be sorted into place on reading.
+Cameras' drivers deliver packets slightly out of order (iniVation's USB packets, ROS messages), a
+few ms at most; DAVIS recordings also hold single events whose clock jumped 0.1 to 1 s back
+(uzh-rpg/rpg_dvs_ros#57), which libcaer and jAER drop. 50 ms lies between the two."""
+
+_MOST_DROPPED = 1e-3  # more events than this share (or than 1) that far off: the file is not repairable
+
+
+def widened_range(t_start_us: int | None, t_end_us: int | None,
+                  margin_us: int = REORDER_TOLERANCE_US) -> tuple[int | None, int | None]:
+    """``[t_start_us, t_end_us)`` widened by ``margin_us`` on both sides (µs; None stays unbounded):
+    what a range read decodes so that no event moved by :func:`time_ordered` is missed."""
+    return (None if t_start_us is None else int(t_start_us) - margin_us,
+            None if t_end_us is None else int(t_end_us) + margin_us)
+
+
+def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None, t_end_us: int | None = None,
+                 tolerance_us: int = REORDER_TOLERANCE_US) -> tuple[np.ndarray, dict]:
+    """Events as read from a file, time-sorted and cut to ``[t_start_us, t_end_us)`` (µs; None: unbounded).
+
+    Sorted input comes back as it is (a view). Otherwise an event is off the clock when its time
+    differs by more than ``tolerance_us`` from the time at its own index in the sorted stream and
+    from its neighbours' times: a time stamp that jumped back or forward, or stale data before a
+    camera's clock started (a late packet moves each of its events by no more than its delay,
+    ``tolerance_us`` at most). Such events are dropped; the rest are sorted into place (stable).
+    When more than 0.1 % of the events (and more than one) are off, the clock was reset or recordings were
+    joined, and :class:`InvalidRecordingError` names the first.
+    A repair is reported as a :class:`RepairedDataWarning` naming ``source``.
+
+    Returns:
+        ``(events, repair)``: ``repair`` is empty for sorted input, else ``{"time_breaks": places
+        where the kept events' time went back, "dropped": events dropped, "tolerance_us": tolerance_us}``.
+    """
+    t = events["t"]
+    if not len(t) or not np.any(t[1:] < t[:-1]):
+        return events[time_slice(t, t_start_us, t_end_us)], {}
+    off = np.abs(t - np.sort(t)) > tolerance_us
+    # An event off the clock also flags the event at its place in the sorted order: keep the flagged
+    # events whose time fits those of their unflagged neighbours.
+    flagged, clean = np.flatnonzero(off), np.flatnonzero(~off)
+    if len(flagged) and len(clean):
+        at = np.searchsorted(clean, flagged)
+        before, after = t[clean[np.maximum(at - 1, 0)]], t[clean[np.minimum(at, len(clean) - 1)]]
+        fits = ((t[flagged] >= np.minimum(before, after) - tolerance_us)
+                & (t[flagged] <= np.maximum(before, after) + tolerance_us))
+        off[flagged[fits]] = False
+    dropped = int(np.count_nonzero(off))
+    if dropped > max(1, _MOST_DROPPED * len(t)):
+        first = int(np.argmax(off))
+        raise InvalidRecordingError(
+            f"{dropped} events lie more than {tolerance_us} µs off the time order, the first at event {first} "
+            f"(t = {int(t[first])} µs): a clock reset or joined recordings, which fedetr does not split", source)
+    out = events[~off] if dropped else events
+    tk = out["t"]
+    breaks = int(np.count_nonzero(tk[1:] < tk[:-1]))
+    out = out[np.argsort(tk, kind="stable")]
+    done = ([f"event times went back at {breaks} place(s) and were sorted"] if breaks else []) + (
+        [f"{dropped} event(s) more than {tolerance_us} µs off the clock were dropped"] if dropped else [])
+    warnings.warn(f"{source}: {'; '.join(done)}", RepairedDataWarning, stacklevel=2)
+    return out[time_slice(out["t"], t_start_us, t_end_us)], {"time_breaks": breaks, "dropped": dropped,
+                                                             "tolerance_us": tolerance_us}
 
 
 def earliest_time_us(candidates, source=None) -> int:

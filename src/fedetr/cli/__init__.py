@@ -2,7 +2,8 @@
 
 Each sub-command module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``.
 Modules import their heavy dependencies (torch, cv2) inside ``run`` so that ``--help`` stays fast.
-A :class:`~fedetr.errors.FedetrError` is printed as one line on stderr and exits with status 2.
+A :class:`~fedetr.errors.FedetrError` is printed as one line on stderr and exits with status 2; a
+:class:`~fedetr.errors.RepairedDataWarning` as one line too.
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
 from fedetr import __version__
-from fedetr.errors import FedetrError
+from fedetr.errors import FedetrError, RepairedDataWarning
 
 COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train", "export"]
 """Sub-command names; ``fedetr.cli.<name>`` implements each (``eval`` lives in ``evaluate``)."""
@@ -66,8 +68,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_default_formatwarning = warnings.formatwarning
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """fedetr's own warnings (a file repaired on reading) as one line, without source lines."""
+    if issubclass(category, RepairedDataWarning):
+        return f"fedetr: warning: {message}\n"
+    return _default_formatwarning(message, category, filename, lineno, line)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    warnings.formatwarning = _one_line_warning
     try:
         return int(args._run(args) or 0)
     except FedetrError as exc:

@@ -41,6 +41,7 @@ def describe(rec) -> dict:
         "camera": rec.metadata.get("camera"),
         "sensor_size": [rec.width, rec.height],
         "sensor_size_from": rec.metadata.get("sensor_size_from"),
+        "event_repair": rec.metadata.get("event_repair"),
         "events": n_ev,
         "frames": n_fr,
         "imu": n_imu,
@@ -89,6 +90,10 @@ def _table(info: dict) -> str:
     else:
         rows.append(("time span", f"{info['t_start_us']} .. {info['t_end_us']} µs ({info['duration_s']:.6f} s)"))
     rows.append(("event rate", fmt_rate(info["event_rate_hz"], "ev/s")))
+    if info["event_repair"]:
+        r = info["event_repair"]
+        rows.append(("event order", f"repaired on reading: time went back at {r['time_breaks']:,} places (sorted), "
+                                    f"{r['dropped']:,} events more than {r['tolerance_us']:,} µs off dropped"))
     if info["frames"]:
         rows.append(("frame rate", "-" if info["frame_rate_hz"] is None else f"{info['frame_rate_hz']:.3f} Hz"))
         e = info["exposure_us"]

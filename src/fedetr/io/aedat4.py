@@ -29,7 +29,8 @@ from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_slice
+from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_ordered,
+                              time_slice, widened_range)
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
@@ -844,7 +845,8 @@ class _OpenFile:
         return self.rec.getNextFrame(self.name(kind))
 
     def events(self, t_start_us=None, t_end_us=None) -> np.ndarray:
-        """The events in ``[t_start_us, t_end_us)`` (µs; None: unbounded)."""
+        """The events in ``[t_start_us, t_end_us)`` (µs; None: unbounded), in file order (packets are
+        bisected as if sorted)."""
         sid, name = self.streams["events"]
         if self.native:
             return decode_events(self.cont, sid, self.path, t_start_us, t_end_us)
@@ -936,7 +938,10 @@ class _OpenFile:
 
     def read(self, t_start_us=None, t_end_us=None) -> Recording:
         width, height = self.sensor_size()
-        events = self.events(t_start_us, t_end_us) if "events" in self.streams else np.zeros(0, EVENT_DTYPE)
+        events, repair = np.zeros(0, EVENT_DTYPE), {}
+        if "events" in self.streams:  # cameras' packets may be slightly out of order: see time_ordered
+            events, repair = time_ordered(self.events(*widened_range(t_start_us, t_end_us)), self.path,
+                                          t_start_us, t_end_us)
         frames = None
         if "frames" in self.streams:
             # Frames are kept when their exposure ends in the range (Recording.slice); one that
@@ -963,6 +968,8 @@ class _OpenFile:
             imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
         meta = {"source": str(self.path), "format": "aedat4", "camera": self.rec.getCameraName(),
                 "streams": list(self.rec.getStreamNames())}
+        if repair:
+            meta["event_repair"] = repair
         return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
 
     def first_time_us(self) -> int:

@@ -21,7 +21,8 @@ import numba
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
-from fedetr.recording import EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_slice
+from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_ordered,
+                              time_slice, widened_range)
 
 G = 9.80665
 """Standard gravity (m/s² per g)."""
@@ -411,13 +412,14 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
             base = earliest_time_us((_time_from(_map(ev_path), 0, ev_path), frame_list[1][0] if has_frames else None,
                                      imu["t"][0] if imu is not None and len(imu) else None), folder)
             t_start_us, t_end_us = offset_range(base, t_start_us, t_end_us)
-        return _assemble(folder, read_events_txt_range(ev_path, t_start_us, t_end_us), frame_list, imu,
-                         t_start_us, t_end_us)
+        return _assemble(folder, read_events_txt_range(ev_path, *widened_range(t_start_us, t_end_us)), frame_list,
+                         imu, t_start_us, t_end_us)
     return _assemble(folder, read_events_txt(ev_path), frame_list, imu).cut(t_start_us, t_end_us, relative=relative)
 
 
 def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None, t_end_us=None) -> Recording:
-    """The Recording of ``events`` and the frames and IMU samples of ``[t_start_us, t_end_us)``."""
+    """The Recording of ``events`` (in file order) and the frames and IMU samples of ``[t_start_us, t_end_us)``."""
+    events, repair = time_ordered(events, folder / "events.txt", t_start_us, t_end_us)
     frames = None if frame_list is None else load_frames_between(*frame_list, t_start_us, t_end_us)
     if imu is not None:
         imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
@@ -435,6 +437,8 @@ def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None
     else:
         size = events_extent(events)
     meta = {"source": str(folder), "format": "ec"}
+    if repair:
+        meta["event_repair"] = repair
     return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
 
 

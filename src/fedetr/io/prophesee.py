@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
-from fedetr.recording import EVENT_DTYPE, Recording, offset_range, time_slice
+from fedetr.recording import EVENT_DTYPE, Recording, offset_range, time_ordered, time_slice, widened_range
 
 _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
                  ("gen4", (1280, 720)), ("imx8", (320, 320)), ("gen31", (640, 480)), ("gen3", (640, 480)))
@@ -87,9 +87,10 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         if relative:  # the first packet's first event starts the recording
             t_start_us, t_end_us = offset_range(int(ev["t"][0]), t_start_us, t_end_us)
             relative = False
-        if t_end_us is not None and ev["t"][0] >= t_end_us:
+        lo, hi = widened_range(t_start_us, t_end_us)  # events slightly out of order are sorted in below
+        if hi is not None and ev["t"][0] >= hi:
             break
-        ev = ev[time_slice(ev["t"], t_start_us, t_end_us)]
+        ev = ev[time_slice(ev["t"], lo, hi)]
         if len(ev):
             batches.append(ev)
     if dims is None:
@@ -105,8 +106,11 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         pol = b["on"] if "on" in b.dtype.names else b["payload"]  # DAT: payload 0/1
         events["p"][sl] = np.where(pol > 0, 1, -1)
         pos += len(b)
+    events, repair = time_ordered(events, path, t_start_us, t_end_us)
     meta = {"source": str(path), "format": f"prophesee-{version}", "camera": header.get("plugin_name")
             or header.get("camera_integrator_name"), "header": header}
+    if repair:
+        meta["event_repair"] = repair
     return Recording(events=events, sensor_size=(int(dims[0]), int(dims[1])), metadata=meta)
 
 
@@ -189,21 +193,25 @@ def read_prophesee_hdf5(path: str | Path, *, t_start_us: int | None = None, t_en
         n = len(table)
         bisect = (t_start_us is not None or t_end_us is not None) and sensor_size_from_header(attrs) and n > 0
         if not bisect:
-            return table[()], attrs, False
+            return table[()], attrs, None
         t = table.fields("t")
         start, end = offset_range(int(t[0]), t_start_us, t_end_us) if relative else (t_start_us, t_end_us)
-        lo = 0 if start is None else first_at_or_after(t, int(start), 0, n)
-        hi = n if end is None else max(lo, first_at_or_after(t, int(end), lo, n))
-        return table[lo:hi], attrs, True
+        lo_us, hi_us = widened_range(start, end)  # events slightly out of order are sorted in below
+        lo = 0 if lo_us is None else first_at_or_after(t, lo_us, 0, n)
+        hi = n if hi_us is None else max(lo, first_at_or_after(t, hi_us, lo, n))
+        return table[lo:hi], attrs, (start, end)
 
-    rows, attrs, bisected = read_hdf5_file(path, read, "Metavision")
+    rows, attrs, bisected_range = read_hdf5_file(path, read, "Metavision")
     events = np.empty(len(rows), dtype=EVENT_DTYPE)
     events["t"], events["x"], events["y"] = rows["t"], rows["x"], rows["y"]
     events["p"] = np.where(rows["p"] > 0, 1, -1)
+    events, repair = time_ordered(events, path, *(bisected_range or (None, None)))
     size = sensor_size_from_header(attrs)
     if size is None and not len(events):
         raise CorruptFileError("no events and no sensor size in the attributes", path)
     meta = {"source": str(path), "format": "prophesee-hdf5", "camera": attrs.get("plugin_name")
             or attrs.get("camera_integrator_name"), "sensor_size_from": "attributes" if size else "events"}
+    if repair:
+        meta["event_repair"] = repair
     rec = Recording(events=events, sensor_size=size or events_extent(events), metadata=meta)
-    return rec if bisected else rec.cut(t_start_us, t_end_us, relative=relative)
+    return rec if bisected_range else rec.cut(t_start_us, t_end_us, relative=relative)
