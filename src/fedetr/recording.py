@@ -148,13 +148,13 @@ def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None,
                  tolerance_us: int = REORDER_TOLERANCE_US) -> tuple[np.ndarray, dict]:
     """Events as read from a file, time-sorted and cut to ``[t_start_us, t_end_us)`` (µs; None: unbounded).
 
-    Sorted input comes back as it is (a view). Otherwise an event is off the clock when its time
-    differs by more than ``tolerance_us`` from the time at its own index in the sorted stream and
-    from its neighbours' times: a time stamp that jumped back or forward, or stale data before a
-    camera's clock started (a late packet moves each of its events by no more than its delay,
-    ``tolerance_us`` at most). Such events are dropped; the rest are sorted into place (stable).
-    When more than 0.1 % of the events (and more than one) are off, the clock was reset or recordings were
-    joined, and :class:`InvalidRecordingError` names the first.
+    Sorted input comes back as it is (a view). Otherwise each event is compared with the time at its
+    own index in the sorted stream: a late packet moves its events by its delay only, up to
+    ``tolerance_us``, and they are sorted into place (stable). An event further off that fits none
+    of its neighbours' times (a time stamp that jumped back or forward, stale data from before the
+    camera's clock started) is dropped. When more than 0.1 % of the events (and more than one) are
+    dropped, the clock was reset or recordings were joined: :class:`InvalidRecordingError` names
+    the first such event.
     A repair is reported as a :class:`RepairedDataWarning` naming ``source``.
 
     Returns:
