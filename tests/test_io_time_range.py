@@ -8,7 +8,7 @@ import pytest
 from conftest import DVXPLORER_AEDAT4, PROPHESEE_EVT2, assert_same_recording, make_recording
 from fedetr.errors import CorruptFileError
 from fedetr.io import read_recording, write_recording
-from fedetr.recording import REORDER_TOLERANCE_US
+from fedetr.recording import HEAD_EVENTS, REORDER_TOLERANCE_US
 
 
 def _evt3(path, n=200_000, t0=7_000_000):
@@ -224,7 +224,8 @@ def test_metavision_hdf5_range_reads_only_that_part(tmp_path, monkeypatch):
     rec = read_recording(tmp_path / "big.hdf5", t_start_us=2_000_000, t_end_us=2_001_000, relative=True)
     np.testing.assert_array_equal(rec.events["t"], rows["t"][200_000:200_100])
     margin = 2 * REORDER_TOLERANCE_US // 10  # a range read decodes 50 ms more on each side (time_ordered)
-    assert sum(read) < 100 + margin + 2 * 4096 + 200, sum(read)
+    head = HEAD_EVENTS  # the first events' times, where the stream starts (ordered_start_us)
+    assert sum(read) < head + 100 + margin + 2 * 4096 + 200, sum(read)
 
 
 def test_aedat4_ranged_read_skips_the_packets_before_it(tmp_path):
@@ -288,44 +289,63 @@ def _events_out_of_order(n=30_000):
 
 
 def _patched_aedat4(path, events, disordered):
-    """An uncompressed AEDAT4 file of ``events`` (6 packets), its time stamps then patched in place."""
+    """An uncompressed AEDAT4 file of ``events`` (6 packets), its time stamps then patched in place
+    (a packet's first time stamp also stands in the file's packet index: it is patched there too)."""
     from fedetr.recording import Recording
 
     _dv_file(Recording(events, (64, 48)), path, "NONE", packet=5_000)
-    buf = bytearray(path.read_bytes())
+    buf = bytes(path.read_bytes())
     for k in np.flatnonzero(events["t"] != disordered["t"]):
         old = np.int64(events["t"][k]).tobytes()
-        assert buf.count(old) == 1
-        at = buf.index(old)
-        buf[at:at + 8] = np.int64(disordered["t"][k]).tobytes()
-    path.write_bytes(bytes(buf))
+        assert buf.count(old) == 1 + (k % 5_000 == 0)
+        buf = buf.replace(old, np.int64(disordered["t"][k]).tobytes())
+    path.write_bytes(buf)
     return path
+
+
+def _file_of_disordered(kind, disordered, tmp_path):
+    """An EC folder, AEDAT4 or Metavision HDF5 file holding the events ``disordered`` in file order."""
+    import h5py
+
+    from fedetr.recording import make_events
+
+    if kind == "ec":
+        return _ec_text_folder(tmp_path, [f"{t / 1e6:.6f} {x} {y} {int(p > 0)}\n" for t, x, y, p in disordered.tolist()])
+    if kind == "aedat4":
+        i = np.arange(len(disordered))
+        return _patched_aedat4(tmp_path / "u.aedat4", make_events(2_000_000 + 7 * i, disordered["x"], disordered["y"],
+                                                                  disordered["p"]), disordered)
+    rows = np.zeros(len(disordered), [("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
+    for name in "xyt":
+        rows[name] = disordered[name]
+    rows["p"] = disordered["p"] > 0
+    with h5py.File(tmp_path / "m.hdf5", "w") as f:
+        f.create_dataset("CD/events", data=rows, chunks=(4096,))
+        f.attrs["geometry"] = "64x48"
+    return tmp_path / "m.hdf5"
+
+
+@pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")
+@pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision"])
+def test_stale_first_events_do_not_move_the_origin_of_relative_range_reads(kind, tmp_path):
+    disordered, _ = _events_out_of_order()
+    disordered["t"][:3] += 5_000_000  # left in the camera's buffer from the run before
+    path = _file_of_disordered(kind, disordered, tmp_path)
+    full = read_recording(path)
+    assert full.t_start_us == 2_000_021 and full.metadata["event_repair"]["dropped"] == 4
+    for lo, hi in [(0, 30_000), (100_000, 100_500)]:
+        part = read_recording(path, t_start_us=lo, t_end_us=hi, relative=True)
+        assert len(part.events) > 50
+        np.testing.assert_array_equal(part.events, full.cut(lo, hi, relative=True).events)
 
 
 @pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")  # range reads repair again
 @pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision"])
 def test_events_out_of_order_are_sorted_in_whole_and_range_reads(kind, tmp_path):
-    import h5py
-
     from fedetr.errors import RepairedDataWarning
-    from fedetr.recording import make_events
 
     disordered, want = _events_out_of_order()
-    if kind == "ec":
-        path = _ec_text_folder(tmp_path, [f"{t / 1e6:.6f} {x} {y} {int(p > 0)}\n" for t, x, y, p in disordered.tolist()])
-    elif kind == "aedat4":
-        i = np.arange(len(disordered))
-        path = _patched_aedat4(tmp_path / "u.aedat4", make_events(2_000_000 + 7 * i, disordered["x"], disordered["y"],
-                                                                  disordered["p"]), disordered)
-    else:
-        rows = np.zeros(len(disordered), [("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])
-        for name in "xyt":
-            rows[name] = disordered[name]
-        rows["p"] = disordered["p"] > 0
-        with h5py.File(tmp_path / "m.hdf5", "w") as f:
-            f.create_dataset("CD/events", data=rows, chunks=(4096,))
-            f.attrs["geometry"] = "64x48"
-        path = tmp_path / "m.hdf5"
+    path = _file_of_disordered(kind, disordered, tmp_path)
     with pytest.warns(RepairedDataWarning, match=r"went back at 1 place\(s\) and were sorted; 1 event\(s\) more than 50000 µs off"):
         full = read_recording(path)
     np.testing.assert_array_equal(full.events, want)

@@ -144,6 +144,38 @@ def widened_range(t_start_us: int | None, t_end_us: int | None,
             None if t_end_us is None else int(t_end_us) + margin_us)
 
 
+def _off_clock(t: np.ndarray, tolerance_us: int) -> np.ndarray:
+    """Mask of the times ``t`` (µs, file order) that :func:`time_ordered` drops: more than
+    ``tolerance_us`` off the time at their own index in the sorted stream, and not fitting the times
+    of their neighbours that are not."""
+    off = np.abs(t - np.sort(t)) > tolerance_us
+    # An event off the clock also flags the event at its place in the sorted order: keep the flagged
+    # events whose time fits those of their unflagged neighbours.
+    flagged, clean = np.flatnonzero(off), np.flatnonzero(~off)
+    if len(flagged) and len(clean):
+        at = np.searchsorted(clean, flagged)
+        before, after = t[clean[np.maximum(at - 1, 0)]], t[clean[np.minimum(at, len(clean) - 1)]]
+        fits = ((t[flagged] >= np.minimum(before, after) - tolerance_us)
+                & (t[flagged] <= np.maximum(before, after) + tolerance_us))
+        off[flagged[fits]] = False
+    return off
+
+
+HEAD_EVENTS = 1 << 16
+"""How many of a file's first events a relative range read looks at to find where its stream starts."""
+
+
+def ordered_start_us(head_t: np.ndarray, tolerance_us: int = REORDER_TOLERANCE_US) -> int | None:
+    """Where the time-ordered stream starts (µs), judged from the times of its first events in file
+    order (:data:`HEAD_EVENTS` of them suffice): their earliest time that :func:`time_ordered` keeps,
+    so that stale events left from before the camera's clock started do not move the origin of a
+    relative range read. None without events."""
+    if not len(head_t):
+        return None
+    kept = head_t[~_off_clock(head_t, tolerance_us)]
+    return int((kept if len(kept) else head_t).min())
+
+
 def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None, t_end_us: int | None = None,
                  tolerance_us: int = REORDER_TOLERANCE_US) -> tuple[np.ndarray, dict]:
     """Events as read from a file, time-sorted and cut to ``[t_start_us, t_end_us)`` (µs; None: unbounded).
@@ -164,16 +196,7 @@ def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None,
     t = events["t"]
     if not len(t) or not np.any(t[1:] < t[:-1]):
         return events[time_slice(t, t_start_us, t_end_us)], {}
-    off = np.abs(t - np.sort(t)) > tolerance_us
-    # An event off the clock also flags the event at its place in the sorted order: keep the flagged
-    # events whose time fits those of their unflagged neighbours.
-    flagged, clean = np.flatnonzero(off), np.flatnonzero(~off)
-    if len(flagged) and len(clean):
-        at = np.searchsorted(clean, flagged)
-        before, after = t[clean[np.maximum(at - 1, 0)]], t[clean[np.minimum(at, len(clean) - 1)]]
-        fits = ((t[flagged] >= np.minimum(before, after) - tolerance_us)
-                & (t[flagged] <= np.maximum(before, after) + tolerance_us))
-        off[flagged[fits]] = False
+    off = _off_clock(t, tolerance_us)
     dropped = int(np.count_nonzero(off))
     if dropped > max(1, _MOST_DROPPED * len(t)):
         first = int(np.argmax(off))

@@ -29,8 +29,8 @@ from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError
-from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_ordered,
-                              time_slice, widened_range)
+from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range,
+                              ordered_start_us, time_ordered, time_slice, widened_range)
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
@@ -865,21 +865,25 @@ class _OpenFile:
         return events[time_slice(events["t"], t_start_us, t_end_us)]
 
     def first_event_us(self) -> int | None:
-        """The first event's time (µs) from the first packet that holds any, or None."""
+        """Where the time-ordered event stream starts (µs; :func:`ordered_start_us` of the first
+        packets' :data:`HEAD_EVENTS` events), or None without events."""
         sid, name = self.streams["events"]
+        head, count = [], 0
         if not self.native:
-            while (b := self._next("events")) is not None:
+            while count < HEAD_EVENTS and (b := self._next("events")) is not None:
                 self._peeked["events"].append(b)
                 if b.size():
-                    return int(b.getLowestTime())
-            return None
-        cont = self.cont
-        for k in np.flatnonzero(cont.stream == sid):
-            one = replace(cont, **{f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")})
-            ev = decode_events(one, sid, self.path)
-            if len(ev):
-                return int(ev["t"][0])
-        return None
+                    head.append(b.numpy()["timestamp"])
+                    count += len(head[-1])
+        else:
+            cont = self.cont
+            for k in np.flatnonzero(cont.stream == sid):
+                one = replace(cont, **{f: getattr(cont, f)[k:k + 1] for f in ("stream", "start", "end", "size")})
+                head.append(decode_events(one, sid, self.path)["t"])
+                count += len(head[-1])
+                if count >= HEAD_EVENTS:
+                    break
+        return ordered_start_us(np.concatenate(head) if head else np.zeros(0, np.int64))
 
     def imu(self) -> np.ndarray:
         """All IMU samples (decoded once)."""

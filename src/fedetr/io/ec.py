@@ -21,8 +21,8 @@ import numba
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
-from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range, time_ordered,
-                              time_slice, widened_range)
+from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range,
+                              ordered_start_us, time_ordered, time_slice, widened_range)
 
 G = 9.80665
 """Standard gravity (m/s² per g)."""
@@ -249,17 +249,25 @@ def _line_start(buf: np.ndarray, pos: int) -> int:
     return n
 
 
-def _time_from(buf: np.ndarray, start: int, path: Path) -> int | None:
-    """The time (µs) of the first event line at or after line start ``start``, or None at the end."""
-    one = np.empty(1, np.int64)
-    k, bad = _parse_events(buf[start:], one, np.empty(1, np.uint16), np.empty(1, np.uint16), np.empty(1, np.int8))
-    if not k and bad:
+def _times_from(buf: np.ndarray, start: int, path: Path, count: int = 1) -> np.ndarray:
+    """The times (µs, file order) of the first ``count`` event lines at or after line start ``start``
+    (fewer at the end of the file)."""
+    t = np.empty(count, np.int64)
+    k, bad = _parse_events(buf[start:], t, np.empty(count, np.uint16), np.empty(count, np.uint16),
+                           np.empty(count, np.int8))
+    if bad and k < count:  # (a full buffer also stops the parse)
         pos = start
-        for _ in range(bad - 1):  # past the blank and comment lines before it
+        for _ in range(bad - 1):  # past the lines before it
             pos = _line_start(buf, pos + 1)
         raise _bad_line(bytes(buf[pos:_line_start(buf, pos + 1)]), int(np.count_nonzero(buf[:start] == 10)) + bad,
                         path)
-    return int(one[0]) if k else None
+    return t[:k]
+
+
+def _time_from(buf: np.ndarray, start: int, path: Path) -> int | None:
+    """The time (µs) of the first event line at or after line start ``start``, or None at the end."""
+    t = _times_from(buf, start, path)
+    return int(t[0]) if len(t) else None
 
 
 def _first_line_at(buf: np.ndarray, t_us: int, path: Path) -> int:
@@ -409,7 +417,8 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
     has_frames = frame_list is not None and len(frame_list[0]) > 0
     if (t_start_us is not None or t_end_us is not None) and (has_frames or size_file.exists()):
         if relative:
-            base = earliest_time_us((_time_from(_map(ev_path), 0, ev_path), frame_list[1][0] if has_frames else None,
+            head = _times_from(_map(ev_path), 0, ev_path, HEAD_EVENTS)
+            base = earliest_time_us((ordered_start_us(head), frame_list[1][0] if has_frames else None,
                                      imu["t"][0] if imu is not None and len(imu) else None), folder)
             t_start_us, t_end_us = offset_range(base, t_start_us, t_end_us)
         return _assemble(folder, read_events_txt_range(ev_path, *widened_range(t_start_us, t_end_us)), frame_list,

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
-from fedetr.recording import EVENT_DTYPE, Recording, offset_range, time_ordered, time_slice, widened_range
+from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, Recording, offset_range, ordered_start_us, time_ordered, time_slice,
+                              widened_range)
 
 _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
                  ("gen4", (1280, 720)), ("imx8", (320, 320)), ("gen31", (640, 480)), ("gen3", (640, 480)))
@@ -195,7 +196,7 @@ def read_prophesee_hdf5(path: str | Path, *, t_start_us: int | None = None, t_en
         if not bisect:
             return table[()], attrs, None
         t = table.fields("t")
-        start, end = offset_range(int(t[0]), t_start_us, t_end_us) if relative else (t_start_us, t_end_us)
+        start, end = offset_range(ordered_start_us(t[:HEAD_EVENTS]), t_start_us, t_end_us) if relative else (t_start_us, t_end_us)
         lo_us, hi_us = widened_range(start, end)  # events slightly out of order are sorted in below
         lo = 0 if lo_us is None else first_at_or_after(t, lo_us, 0, n)
         hi = n if hi_us is None else max(lo, first_at_or_after(t, hi_us, lo, n))
