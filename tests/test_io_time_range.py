@@ -326,6 +326,27 @@ def _file_of_disordered(kind, disordered, tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")
+@pytest.mark.parametrize("kind", ["ec", "metavision"])
+def test_a_clock_glitch_where_a_range_read_bisects_loses_no_events(kind, tmp_path):
+    _, want = _events_out_of_order()
+    ordered = want.copy()  # events 7 µs apart; as text, the glitched time keeps its line's length
+    if kind == "ec":  # the line where the bisection's first probe lands
+        text = "".join(f"{t / 1e6:.6f} {x} {y} {int(p > 0)}\n" for t, x, y, p in ordered.tolist()).encode()
+        first_probe = text[:len(text) // 2].count(b"\n") + 1
+    else:
+        first_probe = len(ordered) // 2
+    glitched = ordered.copy()
+    glitched["t"][first_probe] -= 900_000  # its clock jumped back: compared, it says "search later"
+    path = _file_of_disordered(kind, glitched, tmp_path)
+    full = read_recording(path)
+    np.testing.assert_array_equal(full.events, np.delete(ordered, first_probe))
+    lo, hi = int(ordered["t"][first_probe // 2]), int(ordered["t"][first_probe + 100])  # the range spans the probe
+    part = read_recording(path, t_start_us=lo, t_end_us=hi)
+    assert len(part.events) == first_probe + 100 - first_probe // 2 - 1
+    np.testing.assert_array_equal(part.events, full.slice(lo, hi).events)
+
+
+@pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")
 @pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision"])
 def test_stale_first_events_do_not_move_the_origin_of_relative_range_reads(kind, tmp_path):
     disordered, _ = _events_out_of_order()

@@ -88,14 +88,19 @@ def _t_offset(ds: h5py.Dataset | None, path: Path) -> int:
 
 def first_at_or_after(t_ds, value: int, lo: int, hi: int) -> int:
     """Index of the first event of ``t_ds[lo:hi]`` (a sorted 1-D dataset of times, or a field of a
-    table) with ``t >= value``, or ``hi``, reading single elements down to one block."""
+    table) with ``t >= value``, or ``hi``, reading three elements a probe down to one block.
+
+    Each probe takes the median of an element and its neighbours, and the block is counted, not
+    bisected, so that in a file whose events are slightly out of order (Metavision HDF5, see
+    :func:`~fedetr.recording.time_ordered`) a single event whose clock jumped cannot send the
+    search astray; for sorted times the result is exact."""
     while hi - lo > BISECT_BLOCK:
         mid = (lo + hi) // 2
-        if int(t_ds[mid]) < value:
+        if int(np.sort(t_ds[mid - 1:mid + 2])[1]) < value:
             lo = mid + 1
         else:
             hi = mid
-    return lo + int(np.searchsorted(t_ds[lo:hi].astype(np.int64), value, side="left"))
+    return lo + int(np.count_nonzero(t_ds[lo:hi] < value))
 
 
 def _ms_window(ms_ds: h5py.Dataset, value: int, n: int) -> tuple[int, int]:

@@ -264,24 +264,25 @@ def _times_from(buf: np.ndarray, start: int, path: Path, count: int = 1) -> np.n
     return t[:k]
 
 
-def _time_from(buf: np.ndarray, start: int, path: Path) -> int | None:
-    """The time (µs) of the first event line at or after line start ``start``, or None at the end."""
-    t = _times_from(buf, start, path)
-    return int(t[0]) if len(t) else None
-
-
 def _first_line_at(buf: np.ndarray, t_us: int, path: Path) -> int:
     """The start of the first line whose event time is >= ``t_us``, by bisection over the bytes of
-    a time-sorted ``events.txt`` (about 30 one-line parses for a 1 GB file)."""
-    lo, hi = 0, len(buf)  # the first event line at or after line_start(b) has t >= t_us for b = hi
+    a time-sorted ``events.txt`` (about 30 three-line parses for a 1 GB file).
+
+    Each probe takes the median time of three lines (for sorted lines, the second's), so that a single
+    event whose clock jumped (see :func:`~fedetr.recording.time_ordered`) cannot send the bisection
+    astray; the lines found before the first one at or after ``t_us`` are then stepped over."""
+    lo, hi = 0, len(buf)  # the probe at or after line_start(b) has median time >= t_us for b = hi
     while lo < hi:
         mid = (lo + hi) // 2
-        t = _time_from(buf, _line_start(buf, mid), path)
-        if t is None or t >= t_us:
+        t = _times_from(buf, _line_start(buf, mid), path, 3)
+        if not len(t) or np.sort(t)[len(t) // 2] >= t_us:
             hi = mid
         else:
             lo = mid + 1
-    return _line_start(buf, lo)
+    start = _line_start(buf, lo)
+    while len(t := _times_from(buf, start, path)) and t[0] < t_us:  # lines before the first at or after t_us
+        start = _line_start(buf, start + 1)
+    return start
 
 
 def read_events_txt_range(path: Path, t_start_us: int | None, t_end_us: int | None) -> np.ndarray:
