@@ -290,14 +290,14 @@ def _events_out_of_order(n=30_000):
 
 def _patched_aedat4(path, events, disordered):
     """An uncompressed AEDAT4 file of ``events`` (6 packets), its time stamps then patched in place
-    (a packet's first time stamp also stands in the file's packet index: it is patched there too)."""
+    (a packet's first and last time stamps also stand in the file's packet index: patched there too)."""
     from fedetr.recording import Recording
 
     _dv_file(Recording(events, (64, 48)), path, "NONE", packet=5_000)
     buf = bytes(path.read_bytes())
     for k in np.flatnonzero(events["t"] != disordered["t"]):
         old = np.int64(events["t"][k]).tobytes()
-        assert buf.count(old) == 1 + (k % 5_000 == 0)
+        assert buf.count(old) == 1 + (k % 5_000 in (0, 4_999))
         buf = buf.replace(old, np.int64(disordered["t"][k]).tobytes())
     path.write_bytes(buf)
     return path
@@ -343,6 +343,26 @@ def test_a_clock_glitch_where_a_range_read_bisects_loses_no_events(kind, tmp_pat
     lo, hi = int(ordered["t"][first_probe // 2]), int(ordered["t"][first_probe + 100])  # the range spans the probe
     part = read_recording(path, t_start_us=lo, t_end_us=hi)
     assert len(part.events) == first_probe + 100 - first_probe // 2 - 1
+    np.testing.assert_array_equal(part.events, full.slice(lo, hi).events)
+
+
+@pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")
+def test_clock_glitches_where_an_aedat4_range_read_looks_lose_no_events(tmp_path):
+    """Six packets of 5000 events 100 µs apart (0.5 s each): the bisection over packets first looks at
+    packet 3's last event, the range's first packet is cut at its events' times."""
+    from fedetr.recording import make_events
+
+    i = np.arange(30_000)
+    ordered = make_events(2_000_000 + 100 * i, i % 64, (i // 64) % 48, np.where(i % 3, 1, -1))
+    glitched = ordered.copy()
+    for k in (19_999, 7_500):  # packet 3's last event, and the middle of packet 1
+        glitched["t"][k] -= 900_000
+    path = _patched_aedat4(tmp_path / "u.aedat4", ordered, glitched)
+    full = read_recording(path)
+    np.testing.assert_array_equal(full.events, np.delete(ordered, [7_500, 19_999]))
+    lo, hi = int(ordered["t"][7_000]), int(ordered["t"][26_000])
+    part = read_recording(path, t_start_us=lo, t_end_us=hi)
+    assert len(part.events) == 26_000 - 7_000 - 2
     np.testing.assert_array_equal(part.events, full.slice(lo, hi).events)
 
 

@@ -446,16 +446,25 @@ def _packet_vector(buf, start, stop, size, lz4, scratch):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, nogil=True)
-def _first_event_at_or_after(src, first, count, t):  # pragma: no cover - compiled
-    """Index of the first of ``count`` 16-byte events at ``src[first:]`` (sorted by time) with time >= t."""
-    lo, hi = 0, count
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if np.int64(_load64(src, first + 16 * mid)) < t:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
+def _copy_in_range(out, pos, src, first, count, t_lo, t_hi):  # pragma: no cover - compiled
+    """Copy those of ``count`` 16-byte events at ``src[first:]`` with ``t_lo <= t < t_hi`` to
+    ``out[pos:]`` (room for all of them). A packet whose first and last events lie in the range is
+    copied whole; one the range cuts is filtered event by event, not bisected, so that an event
+    whose clock jumped (see time_ordered) cannot misplace the cut. Returns (new pos, whether any
+    event lies before ``t_hi``)."""
+    if count == 0:
+        return pos, False
+    if t_lo <= np.int64(_load64(src, first)) and np.int64(_load64(src, first + 16 * (count - 1))) < t_hi:
+        _copy(out, pos, src, first, 16 * count)
+        return pos + 16 * count, True
+    before_hi = False
+    for i in range(count):
+        t = np.int64(_load64(src, first + 16 * i))
+        before_hi |= t < t_hi
+        if t_lo <= t < t_hi:
+            _copy(out, pos, src, first + 16 * i, 16)
+            pos += 16
+    return pos, before_hi
 
 
 @numba.njit(cache=True, nogil=True)
@@ -474,7 +483,10 @@ def _first_packet_reaching(buf, starts, ends, sizes, lz4, scratch, t):  # pragma
             if count:
                 break
             k += 1
-        if count and np.int64(_load64(src, vec + 4 + 16 * (count - 1))) < t:
+        latest = np.int64(_INT64_MIN)  # of the packet's last three events: one whose clock jumped back
+        for i in range(max(count - 3, 0), count):  # cannot make the packet look earlier than it is
+            latest = max(latest, np.int64(_load64(src, vec + 4 + 16 * i)))
+        if count and latest < t:
             lo = k + 1  # packets mid..k hold only events before t
         else:
             hi = mid
@@ -502,16 +514,12 @@ def _decode_event_packets(buf, starts, ends, sizes, lz4, capacity, t_lo, t_hi): 
         first = vec + 4
         if first + 16 * count > end:
             return out, -(k + 1)
-        i0 = _first_event_at_or_after(src, first, count, t_lo)
-        i1 = _first_event_at_or_after(src, first, count, t_hi)
-        nbytes = 16 * (i1 - i0)
-        if pos + nbytes > out.shape[0]:
-            grown = np.empty(max(2 * out.shape[0], pos + nbytes), np.uint8)
+        if pos + 16 * count > out.shape[0]:
+            grown = np.empty(max(2 * out.shape[0], pos + 16 * count), np.uint8)
             _copy(grown, 0, out, 0, pos)
             out = grown
-        _copy(out, pos, src, first + 16 * i0, nbytes)
-        pos += nbytes
-        if count and i1 == 0:  # this packet starts at or after t_hi: so do all later ones
+        pos, before_hi = _copy_in_range(out, pos, src, first, count, t_lo, t_hi)
+        if count and not before_hi:  # this packet lies at or after t_hi: so do all later ones
             break
     return out, pos
 
