@@ -80,6 +80,30 @@ def test_eval_ec_feature_age(capsys):
     assert res["fa"] == pytest.approx(1.0) and res["efa"] == pytest.approx(1.0) and len(res["sequences"]) == 2
 
 
+@pytest.mark.parametrize("window", [[], ["--window-ms", "20"]])
+def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, window):
+    from fedetr.harness import run_method
+    from fedetr.io import read_recording
+    from fedetr.simulate import simulate_recording
+
+    rec = simulate_recording("normal", "polygons", 0.4, seed=1, size=(96, 72))
+    if window:  # the same scene without its frames
+        rec.frames = None
+    path = write_recording(rec, tmp_path / "planar.h5")
+    out = tmp_path / "t.csv"
+    assert main(["track", str(path), "-o", str(out), "--start", "0.05", "--duration", "0.3", "--piece", "0.06",
+                 *window]) == 0
+    whole = read_recording(path)
+    options = {"interval_us": 20_000} if window else {}
+    want = run_method("fedetr", whole.slice(whole.t_start_us + 50_000, whole.t_start_us + 350_000), **options)
+    got = read_tracks(out)
+    assert got.n_tracks > 5 and len(got) == len(want)
+    for col in ("t", "id"):
+        np.testing.assert_array_equal(got.rows[col], want.rows[col])
+    for col in ("x", "y"):  # the CSV keeps 3 decimals
+        np.testing.assert_allclose(got.rows[col], want.rows[col], atol=5e-4)
+
+
 def test_track_a_real_recording_without_frames(tmp_path, capsys):
     # DVXplorer, events only: windows of 9,600 events (0.125 per pixel), event images for frames
     out = tmp_path / "t.csv"

@@ -318,7 +318,7 @@ class Detector:
         self.model.reset_state()
         n = self.model.config.num_heatmaps
         intervals = recording.intervals(**self.event_windows(recording))
-        total = len(recording.frames) - 1 if recording.steps_follow_frames else None
+        total = recording.interval_count()
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
             frame, voxel = self._inputs(interval, recording.height, recording.width)
             with torch.inference_mode():

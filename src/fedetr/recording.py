@@ -374,6 +374,27 @@ class Recording:
         """Whether detector steps follow the frames (two or more) rather than event windows."""
         return self.frames is not None and len(self.frames) >= 2
 
+    def frame_intervals(self) -> Iterator[FrameInterval]:
+        """One step per frame after the first (none with fewer than two frames): the frame and the
+        events from the end of the previous exposure to the end of its own (spec/network.md (b))."""
+        if self.frames is None:
+            return
+        ends = self.frames.exposure_end_us
+        for k in range(1, len(ends)):
+            t0, t1 = int(ends[k - 1]), int(ends[k])
+            yield FrameInterval(self.frames.images[k], self.events_between(t0, t1), t0, t1, k)
+
+    def interval_count(self) -> int | None:
+        """How many steps :meth:`intervals` makes with frames; None without (it depends on the window)."""
+        return len(self.frames) - 1 if self.steps_follow_frames else None
+
+    def first_frame_interval_us(self, default_us: int = 25_000) -> int:
+        """The first frame interval (µs; the release tracker's time tolerance); ``default_us`` without frames."""
+        if self.steps_follow_frames:
+            ends = self.frames.exposure_end_us
+            return int(ends[1] - ends[0])
+        return int(default_us)
+
     def intervals(self, interval_us: int | None = None,
                   events_per_interval: int | None = None) -> Iterator[FrameInterval]:
         """Iterate over detector steps.
@@ -391,10 +412,7 @@ class Recording:
                 raise ConfigError("the recording has frames, so its detector steps follow them; event windows "
                                   "(interval_us, events_per_interval) are for recordings without frames",
                                   self.source)
-            ends = self.frames.exposure_end_us
-            for k in range(1, len(ends)):
-                t0, t1 = int(ends[k - 1]), int(ends[k])
-                yield FrameInterval(self.frames.images[k], self.events_between(t0, t1), t0, t1, k)
+            yield from self.frame_intervals()
             return
         if not len(self.events):
             raise EmptyWindowError("no frames and no events to make detector steps from", self.source)

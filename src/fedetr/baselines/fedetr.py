@@ -37,14 +37,6 @@ def _model(weights: str | None, device: str):
     return load_network(weights, device=device)
 
 
-def first_interval_us(recording: Recording, default_us: int = 25_000) -> int:
-    """The first frame interval (µs): the release's ``time_tolerance``; ``default_us`` without frames."""
-    if recording.steps_follow_frames:
-        ends = recording.frames.exposure_end_us
-        return int(ends[1] - ends[0])
-    return int(default_us)
-
-
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
                            ablation: str | None = None, threshold: float = DETECTION_THRESHOLD,
                            keep_threshold: float = KEEP_THRESHOLD, device: str = "cpu",
@@ -91,7 +83,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         else:
             det = Detector(model, threshold=threshold, nms="block", subpixel=None, **detector)
             if p == "release":
-                opts.setdefault("window_us", first_interval_us(recording))
+                opts.setdefault("window_us", recording.first_frame_interval_us())
         stages[p] = (det, Tracker(p, **opts), [])
     network = next(iter(stages.values()))[0]
     if progress is not None and recording.steps_follow_frames:

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="video pictures per frame interval (10: every heatmap instant of FE-DeTr; default 1)")
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
+    parser.add_argument("--piece", type=float, default=10.0, metavar="S",
+                        help="fedetr methods without --video: read the recording S seconds at a time, so that "
+                             "memory holds one piece, not the whole file (default 10)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from fedetr.errors import ConfigError
     from fedetr.harness import METHODS, check_weights, run_method
     from fedetr.io import read_recording
+    from fedetr.io.stream import stream_recording
     from fedetr.io.tracks import track_format, write_tracks
 
     track_format(args.output)  # fail on a bad extension before any work
@@ -71,8 +75,15 @@ def run(args: argparse.Namespace) -> int:
     # Counted from the recording's first time stamp; only that part is read where the format allows.
     t0 = None if args.start is None else int(1e6 * args.start)
     t1 = None if args.duration is None else int(1e6 * (args.start or 0.0)) + int(1e6 * args.duration)
-    rec = read_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True)
-    n = len(rec.frames) if rec.frames is not None else None
+    if args.piece <= 0:
+        raise ConfigError(f"--piece must be positive, got {args.piece}")
+    if method.pipeline is not None and not args.video:  # the network's steps need one piece at a time
+        rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
+                               piece_us=max(1, round(1e6 * args.piece)))
+        n = None
+    else:
+        rec = read_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True)
+        n = len(rec.frames) if rec.frames is not None else None
     with tqdm(total=n, desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     path = write_tracks(tracks, args.output)

@@ -1,0 +1,204 @@
+"""Recordings read one piece at a time: detector steps of a long file in bounded memory.
+
+A :class:`~fedetr.recording.Recording` holds every event in memory (16 bytes each: 14 GB for
+15 minutes of a DAVIS346 at 1 Mev/s). :class:`RecordingStream` reads a recording as consecutive
+time ranges of about ``piece_us`` (10 s) and hands out the same detector steps as
+:meth:`Recording.intervals` of the whole range, so that :class:`~fedetr.detect.Detector` and the
+FE-DeTr pipelines (:mod:`fedetr.baselines.fedetr`) run over it unchanged, with one piece in memory:
+
+* with frames, a piece ends at its last frame's exposure end and the next starts there, holding that
+  frame again as the start of its first step;
+* without frames, pieces end at the start of their last window that may be incomplete: a window of
+  ``interval_us`` on the grid of the first event, or of ``events_per_interval`` events counted from
+  the first event (how many of the events at the piece's start time belong before the window's
+  first event is carried over, so that ties split as in the whole recording).
+
+A piece grows (doubles) until it holds a whole step; a recording ends at its range's end, or where
+``piece_us`` or more hold no event, frame or IMU sample (event cameras' noise makes that the end of
+the file in practice).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+
+from fedetr.errors import EmptyWindowError
+from fedetr.recording import FrameInterval, Recording, time_slice
+
+PIECE_US = 10_000_000
+"""Default length of the time ranges a :class:`RecordingStream` reads (µs)."""
+
+_PROBE_US = 1_000_000  # longer than any frame's exposure: a read of this long from the start holds the first time stamp
+
+
+@dataclass
+class _Piece:
+    """One read: the :class:`Recording` of ``[lo, hi)`` (µs); ``final`` when nothing follows it."""
+
+    rec: Recording
+    lo: int
+    hi: int
+    final: bool
+
+
+def _size(rec: Recording) -> int:
+    return len(rec.events) + (0 if rec.frames is None else len(rec.frames)) + (0 if rec.imu is None else len(rec.imu))
+
+
+def _holds_a_step(rec: Recording) -> bool:
+    """Whether the first piece tells how steps are made: two frames, or events without a frame stream."""
+    return len(rec.frames) >= 2 if rec.frames is not None else len(rec.events) > 0
+
+
+class RecordingStream:
+    """A recording read as consecutive time ranges; see the module docstring.
+
+    Offers what the detector uses of a :class:`Recording`: ``sensor_size``, ``width``, ``height``,
+    ``source``, ``steps_follow_frames``, :meth:`default_event_window`, :meth:`first_frame_interval_us`,
+    :meth:`interval_count` (None: unknown before the end) and :meth:`intervals`.
+
+    Args:
+        read: ``read(lo, hi)`` → the :class:`Recording` of ``[lo, hi)`` (µs on the file's clock), as
+            :meth:`Recording.slice` of the whole file would give it.
+        t_start_us: start of the range (µs, the file's clock).
+        t_end_us: its end (None: the end of the recording).
+        piece_us: length of each read (µs; a piece that holds no whole step grows).
+    """
+
+    def __init__(self, read: Callable[[int, int], Recording], t_start_us: int, t_end_us: int | None = None,
+                 piece_us: int = PIECE_US):
+        if piece_us <= 0:
+            raise ValueError(f"piece_us must be positive, got {piece_us}")
+        self._read, self._end, self.piece_us = read, t_end_us, int(piece_us)
+        self.head = self._piece(int(t_start_us), _holds_a_step)
+        rec = self.head.rec
+        self.sensor_size, self.source, self.steps_follow_frames = rec.sensor_size, rec.source, rec.steps_follow_frames
+
+    width = property(lambda self: self.sensor_size[0])
+    height = property(lambda self: self.sensor_size[1])
+
+    def default_event_window(self) -> int:
+        """As :meth:`Recording.default_event_window`."""
+        return self.head.rec.default_event_window()
+
+    def first_frame_interval_us(self, default_us: int = 25_000) -> int:
+        """As :meth:`Recording.first_frame_interval_us` of the whole range."""
+        return self.head.rec.first_frame_interval_us(default_us)
+
+    def interval_count(self) -> None:
+        """How many steps there are: unknown before the end is read, so None."""
+        return None
+
+    def _piece(self, lo: int, whole_step: Callable[[Recording], bool]) -> _Piece:
+        """The piece from ``lo`` (µs), doubled until ``whole_step(rec)`` holds or the end is reached."""
+        length, before = self.piece_us, -1
+        while True:
+            hi = lo + length
+            if self._end is not None and hi >= self._end:
+                return _Piece(self._read(lo, self._end), lo, self._end, True)
+            rec = self._read(lo, hi)
+            if whole_step(rec):
+                return _Piece(rec, lo, hi, False)
+            count = _size(rec)
+            if count == before:  # its second half is empty: the recording has ended
+                return _Piece(rec, lo, hi, True)
+            before, length = count, 2 * length
+
+    def intervals(self, interval_us: int | None = None,
+                  events_per_interval: int | None = None) -> Iterator[FrameInterval]:
+        """The detector steps of :meth:`Recording.intervals` of the whole range, read piece by piece."""
+        next(self.head.rec.intervals(interval_us, events_per_interval), None)  # the same checks and errors
+        if self.steps_follow_frames:
+            return self._frame_steps()
+        if events_per_interval is not None:
+            return self._count_windows(int(events_per_interval))
+        return self._time_windows(int(interval_us or 25_000))
+
+    def _frame_steps(self) -> Iterator[FrameInterval]:
+        piece, base = self.head, 0
+        while True:
+            yield from (replace(step, index=step.index + base) for step in piece.rec.frame_intervals())
+            frames = piece.rec.frames
+            if piece.final or not len(frames):
+                return
+            base += len(frames) - 1
+            piece = self._piece(int(frames.exposure_end_us[-1]), lambda rec: len(rec.frames) >= 2)
+
+    def _time_windows(self, step_us: int) -> Iterator[FrameInterval]:
+        """Windows ``[origin + k step, origin + (k + 1) step)`` from the first event up to the one
+        holding the last; empty ones after a piece's last event wait for a later event."""
+        piece = self.head
+        origin, k, pending = int(piece.rec.events["t"][0]), 0, []
+        while True:
+            events = piece.rec.events
+            last = int(events["t"][-1]) if len(events) else None
+            while True:
+                t0 = origin + k * step_us
+                if piece.final and (last is None or t0 > last):
+                    return
+                if not piece.final and t0 + step_us > piece.hi:
+                    break
+                if last is None or t0 > last:
+                    pending.append(k)
+                else:
+                    yield from (FrameInterval(None, events[:0], origin + j * step_us, origin + (j + 1) * step_us, j)
+                                for j in pending)
+                    pending = []
+                    yield FrameInterval(None, piece.rec.events_between(t0, t0 + step_us), t0, t0 + step_us, k)
+                k += 1
+            piece = self._piece(origin + k * step_us, lambda rec: len(rec.events) > 0)
+
+    def _count_windows(self, n: int) -> Iterator[FrameInterval]:
+        """Windows of ``n`` events counted from the first (ties in time in one window), as
+        :meth:`Recording.intervals`; ``skip`` events at a piece's start time come before its first bound."""
+        piece, skip, k = self.head, 0, 0
+        while True:
+            events = piece.rec.events
+            t = events["t"]
+            at = np.arange(skip, len(t), n)
+            bounds = np.unique(np.append(t[at], t[-1] + 1)) if piece.final else np.unique(t[at])
+            for t0, t1 in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+                yield FrameInterval(None, events[time_slice(t, t0, t1)], t0, t1, k)
+                k += 1
+            if piece.final:
+                return
+            start = int(bounds[-1])
+            skip = int(at[-1]) - int(np.searchsorted(t, start, side="left"))
+            piece = self._piece(start, lambda rec, s=skip: len(np.unique(rec.events["t"][s::n])) >= 2)
+
+
+def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+                     relative: bool = False, piece_us: int = PIECE_US) -> RecordingStream:
+    """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range arguments.
+
+    Every piece is a range read of the file (AEDAT4, HDF5 and EC folders then read only that part;
+    a Prophesee RAW/DAT file is decoded from its start at every piece)."""
+    from fedetr.io import read_recording
+
+    if relative or t_start_us is None:
+        origin = _start_of(path)
+        if relative:
+            t_start_us = origin + (t_start_us or 0)
+            t_end_us = None if t_end_us is None else origin + t_end_us
+        else:
+            t_start_us = origin
+    return RecordingStream(lambda lo, hi: read_recording(path, t_start_us=lo, t_end_us=hi), t_start_us, t_end_us,
+                           piece_us)
+
+
+def _start_of(path) -> int:
+    """The recording's first time stamp (µs): the earliest of a read of its first :data:`_PROBE_US`."""
+    from fedetr.io import read_recording
+
+    probe_us = _PROBE_US
+    while True:
+        rec = read_recording(path, t_start_us=0, t_end_us=probe_us, relative=True)
+        if _size(rec):
+            return rec.t_start_us
+        probe_us *= 16
+        if probe_us > 1 << 50:
+            raise EmptyWindowError("the recording holds no events, frames or IMU samples", path)

@@ -1,0 +1,113 @@
+"""RecordingStream: a recording read piece by piece gives the detector steps of the whole."""
+
+import numpy as np
+import pytest
+
+from conftest import make_recording
+from fedetr.errors import ConfigError, EmptyWindowError
+from fedetr.io import read_recording, write_recording
+from fedetr.io.stream import RecordingStream, stream_recording
+from fedetr.recording import Recording, make_events
+
+
+def _reads(rec: Recording):
+    """``read(lo, hi)`` over ``rec`` in memory, and the list of ranges read."""
+    calls = []
+
+    def read(lo, hi):
+        calls.append((lo, hi))
+        return rec.slice(lo, hi)
+    return read, calls
+
+
+def _assert_same_steps(got, want):
+    got, want = list(got), list(want)
+    assert len(got) == len(want) > 0
+    for a, b in zip(got, want):
+        assert (a.t_start_us, a.t_end_us, a.index) == (b.t_start_us, b.t_end_us, b.index)
+        np.testing.assert_array_equal(a.events, b.events)
+        if b.frame is None:
+            assert a.frame is None
+        else:
+            np.testing.assert_array_equal(a.frame, b.frame)
+
+
+def test_frame_steps_equal_those_of_the_whole_recording():
+    rec = make_recording(n_events=20_000, n_frames=40, frame_interval_us=10_000, exposure_us=3_000)
+    read, calls = _reads(rec)
+    stream = RecordingStream(read, rec.t_start_us, piece_us=35_000)  # 3 to 4 frames a piece
+    assert stream.steps_follow_frames and stream.sensor_size == rec.sensor_size
+    assert stream.first_frame_interval_us() == rec.first_frame_interval_us() == 10_000
+    _assert_same_steps(stream.intervals(), rec.intervals())
+    assert len(calls) > 10 and max(hi - lo for lo, hi in calls) <= 70_000  # never the whole recording
+    with pytest.raises(ConfigError, match="detector steps follow them"):
+        stream.intervals(interval_us=5_000)
+
+
+def test_frame_steps_across_a_gap_between_frames_and_up_to_a_range_end():
+    rec = make_recording(n_events=20_000, n_frames=30, frame_interval_us=10_000, exposure_us=3_000)
+    keep = np.r_[0:10, 18:30]  # 80 ms without frames: pieces of 30 ms grow to hold the next one
+    rec.frames = rec.frames.take(keep)
+    read, _ = _reads(rec)
+    end = rec.t_start_us + 255_000
+    _assert_same_steps(RecordingStream(read, rec.t_start_us, end, piece_us=30_000).intervals(),
+                       rec.slice(rec.t_start_us, end).intervals())
+
+
+def _event_only(gap_at=None, gap_us=0):
+    rec = make_recording(n_events=30_000, n_frames=0, frame_interval_us=400_000, n_imu=0)
+    t = rec.events["t"].copy()
+    t[::7] = t[::7] // 1000 * 1000  # many events share a time stamp
+    t = np.sort(t)
+    if gap_at is not None:
+        t[t >= gap_at] += gap_us
+    rec.events = make_events(t, rec.events["x"], rec.events["y"], rec.events["p"] > 0)
+    return rec
+
+
+@pytest.mark.parametrize("window", [{"interval_us": 7_000}, {"events_per_interval": 997},
+                                    {"events_per_interval": 50}, {}])
+def test_event_windows_equal_those_of_the_whole_recording(window):
+    rec = _event_only(gap_at=1_150_000, gap_us=60_000)  # 60 ms without events, across a piece boundary
+    read, calls = _reads(rec)
+    stream = RecordingStream(read, rec.t_start_us - 500, piece_us=40_000)
+    assert not stream.steps_follow_frames and stream.default_event_window() == rec.default_event_window()
+    if not window:  # the detector's default: 0.5 events per pixel
+        window = {"events_per_interval": stream.default_event_window()}
+    got = list(stream.intervals(**window))
+    _assert_same_steps(got, rec.intervals(**window))
+    if "interval_us" in window:
+        assert any(not len(step.events) for step in got)  # the gap's empty windows are kept
+    assert max(hi - lo for lo, hi in calls) <= 160_000
+
+
+def test_ties_at_a_piece_boundary_split_as_in_the_whole_recording():
+    t = np.repeat(np.arange(1_000_000, 1_200_000, 1_000), 13)  # 13 events per time stamp
+    rec = Recording(make_events(t, t % 64, t % 48, t % 2 == 0), (64, 48))
+    for n in (5, 13, 20, 64):
+        read, _ = _reads(rec)
+        _assert_same_steps(RecordingStream(read, 1_000_000, piece_us=9_500).intervals(events_per_interval=n),
+                           rec.intervals(events_per_interval=n))
+
+
+def test_an_empty_stream_and_the_end_of_a_recording():
+    rec = make_recording(n_events=0, n_frames=0, n_imu=5)
+    read, _ = _reads(rec)
+    with pytest.raises(EmptyWindowError):
+        RecordingStream(read, rec.t_start_us, piece_us=10_000).intervals()
+    rec = _event_only()
+    read, calls = _reads(rec)
+    list(RecordingStream(read, rec.t_start_us, piece_us=100_000).intervals(interval_us=10_000))
+    lo, hi = calls[-1]  # after the last event: one read, then one of twice its length, found empty
+    assert hi - lo == 200_000 and calls[-2][0] == lo and lo > rec.t_end_us - 10_000
+
+
+@pytest.mark.parametrize("suffix", [".aedat4", ".h5"])
+def test_stream_of_a_file_with_a_relative_range(tmp_path, suffix):
+    rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000)
+    path = write_recording(rec, tmp_path / f"r{suffix}")
+    stream = stream_recording(path, t_start_us=20_000, t_end_us=260_000, relative=True, piece_us=40_000)
+    assert stream.source == str(path)
+    _assert_same_steps(stream.intervals(),
+                       read_recording(path, t_start_us=20_000, t_end_us=260_000, relative=True).intervals())
+    _assert_same_steps(stream_recording(path, piece_us=40_000).intervals(), read_recording(path).intervals())
