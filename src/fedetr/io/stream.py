@@ -49,6 +49,12 @@ def _size(rec: Recording) -> int:
     return len(rec.events) + (0 if rec.frames is None else len(rec.frames)) + (0 if rec.imu is None else len(rec.imu))
 
 
+def _own(step: FrameInterval, index_offset: int = 0) -> FrameInterval:
+    """``step`` with copies of its events and frame (views would keep their whole piece in memory)."""
+    return replace(step, events=step.events.copy(), frame=None if step.frame is None else step.frame.copy(),
+                   index=step.index + index_offset)
+
+
 def _holds_a_step(rec: Recording) -> bool:
     """Whether the first piece tells how steps are made: two frames, or events without a frame stream."""
     return len(rec.frames) >= 2 if rec.frames is not None else len(rec.events) > 0
@@ -73,21 +79,23 @@ class RecordingStream:
                  piece_us: int = PIECE_US):
         if piece_us <= 0:
             raise ValueError(f"piece_us must be positive, got {piece_us}")
-        self._read, self._end, self.piece_us = read, t_end_us, int(piece_us)
-        self.head = self._piece(int(t_start_us), _holds_a_step)
-        rec = self.head.rec
+        self._read, self._start, self._end, self.piece_us = read, int(t_start_us), t_end_us, int(piece_us)
+        self._head: _Piece | None = self._piece(self._start, _holds_a_step)  # kept for the first pass only
+        rec = self._head.rec
         self.sensor_size, self.source, self.steps_follow_frames = rec.sensor_size, rec.source, rec.steps_follow_frames
+        self._event_window = rec.default_event_window()
+        self._frame_interval_us = rec.first_frame_interval_us() if rec.steps_follow_frames else None
 
     width = property(lambda self: self.sensor_size[0])
     height = property(lambda self: self.sensor_size[1])
 
     def default_event_window(self) -> int:
         """As :meth:`Recording.default_event_window`."""
-        return self.head.rec.default_event_window()
+        return self._event_window
 
     def first_frame_interval_us(self, default_us: int = 25_000) -> int:
         """As :meth:`Recording.first_frame_interval_us` of the whole range."""
-        return self.head.rec.first_frame_interval_us(default_us)
+        return int(default_us) if self._frame_interval_us is None else self._frame_interval_us
 
     def interval_count(self) -> None:
         """How many steps there are: unknown before the end is read, so None."""
@@ -111,27 +119,31 @@ class RecordingStream:
     def intervals(self, interval_us: int | None = None,
                   events_per_interval: int | None = None) -> Iterator[FrameInterval]:
         """The detector steps of :meth:`Recording.intervals` of the whole range, read piece by piece."""
-        next(self.head.rec.intervals(interval_us, events_per_interval), None)  # the same checks and errors
+        first, self._head = self._head or self._piece(self._start, _holds_a_step), None
+        next(first.rec.intervals(interval_us, events_per_interval), None)  # the same checks and errors
         if self.steps_follow_frames:
-            return self._frame_steps()
+            return self._frame_steps(first)
         if events_per_interval is not None:
-            return self._count_windows(int(events_per_interval))
-        return self._time_windows(int(interval_us or 25_000))
+            return self._count_windows(first, int(events_per_interval))
+        return self._time_windows(first, int(interval_us or 25_000))
 
-    def _frame_steps(self) -> Iterator[FrameInterval]:
-        piece, base = self.head, 0
+    # Each loop drops its piece before reading the next, and every step holds copies (see _own), so
+    # that one piece is in memory at a time.
+
+    def _frame_steps(self, piece: _Piece) -> Iterator[FrameInterval]:
+        base = 0
         while True:
-            yield from (replace(step, index=step.index + base) for step in piece.rec.frame_intervals())
+            yield from (_own(step, base) for step in piece.rec.frame_intervals())
             frames = piece.rec.frames
             if piece.final or not len(frames):
                 return
-            base += len(frames) - 1
-            piece = self._piece(int(frames.exposure_end_us[-1]), lambda rec: len(rec.frames) >= 2)
+            base, lo = base + len(frames) - 1, int(frames.exposure_end_us[-1])
+            del piece, frames
+            piece = self._piece(lo, lambda rec: len(rec.frames) >= 2)
 
-    def _time_windows(self, step_us: int) -> Iterator[FrameInterval]:
+    def _time_windows(self, piece: _Piece, step_us: int) -> Iterator[FrameInterval]:
         """Windows ``[origin + k step, origin + (k + 1) step)`` from the first event up to the one
         holding the last; empty ones after a piece's last event wait for a later event."""
-        piece = self.head
         origin, k, pending = int(piece.rec.events["t"][0]), 0, []
         while True:
             events = piece.rec.events
@@ -148,26 +160,28 @@ class RecordingStream:
                     yield from (FrameInterval(None, events[:0], origin + j * step_us, origin + (j + 1) * step_us, j)
                                 for j in pending)
                     pending = []
-                    yield FrameInterval(None, piece.rec.events_between(t0, t0 + step_us), t0, t0 + step_us, k)
+                    yield _own(FrameInterval(None, piece.rec.events_between(t0, t0 + step_us), t0, t0 + step_us, k))
                 k += 1
+            del piece, events
             piece = self._piece(origin + k * step_us, lambda rec: len(rec.events) > 0)
 
-    def _count_windows(self, n: int) -> Iterator[FrameInterval]:
+    def _count_windows(self, piece: _Piece, n: int) -> Iterator[FrameInterval]:
         """Windows of ``n`` events counted from the first (ties in time in one window), as
         :meth:`Recording.intervals`; ``skip`` events at a piece's start time come before its first bound."""
-        piece, skip, k = self.head, 0, 0
+        skip, k = 0, 0
         while True:
             events = piece.rec.events
             t = events["t"]
             at = np.arange(skip, len(t), n)
             bounds = np.unique(np.append(t[at], t[-1] + 1)) if piece.final else np.unique(t[at])
             for t0, t1 in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
-                yield FrameInterval(None, events[time_slice(t, t0, t1)], t0, t1, k)
+                yield _own(FrameInterval(None, events[time_slice(t, t0, t1)], t0, t1, k))
                 k += 1
             if piece.final:
                 return
             start = int(bounds[-1])
             skip = int(at[-1]) - int(np.searchsorted(t, start, side="left"))
+            del piece, events, t
             piece = self._piece(start, lambda rec, s=skip: len(np.unique(rec.events["t"][s::n])) >= 2)
 
 
