@@ -111,3 +111,18 @@ def test_stream_of_a_file_with_a_relative_range(tmp_path, suffix):
     _assert_same_steps(stream.intervals(),
                        read_recording(path, t_start_us=20_000, t_end_us=260_000, relative=True).intervals())
     _assert_same_steps(stream_recording(path, piece_us=40_000).intervals(), read_recording(path).intervals())
+
+
+def test_stream_of_a_prophesee_raw_file_decodes_it_once(tmp_path, monkeypatch):
+    import fedetr.io.prophesee as prophesee
+    from test_io_time_range import _evt3
+
+    path = _evt3(tmp_path / "r.raw", n=400_000)  # 0.2 s
+    whole = read_recording(path)
+    opened = []
+    packets = prophesee._packets
+    monkeypatch.setattr(prophesee, "_packets", lambda *a: opened.append(1) or packets(*a))
+    stream = stream_recording(path, piece_us=30_000)
+    assert len(opened) == 2  # the probe for the start, and the stream's reader
+    _assert_same_steps(stream.intervals(interval_us=5_000), whole.intervals(interval_us=5_000))
+    assert len(opened) == 2  # 7 pieces or more, no decoding again

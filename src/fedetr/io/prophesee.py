@@ -79,40 +79,76 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     unbounded) only its events are kept, and decoding stops at the first packet past its end (the
     files are written in time order).
     """
-    path = Path(path)
-    header = read_header(path)
-    batches, version, dims = [], None, None
-    for version, dims, ev in _packets(path, header):
-        if ev is None:
-            continue
-        if relative:  # the first packet's first event starts the recording
-            t_start_us, t_end_us = offset_range(int(ev["t"][0]), t_start_us, t_end_us)
-            relative = False
+    reader = ProphesseeRangeReader(path)
+    if relative and (t_start_us is not None or t_end_us is not None):
+        first = reader.first_event_us()  # the first packet's first event starts the recording
+        if first is not None:
+            t_start_us, t_end_us = offset_range(first, t_start_us, t_end_us)
+    return reader(t_start_us, t_end_us)
+
+
+class ProphesseeRangeReader:
+    """Range reads of one Prophesee RAW/DAT file that decode it once while the ranges move forward.
+
+    faery's decoder cannot seek: a read whose range starts before the previous one's decodes the
+    file again from its start. The decoded packets that reach a range are kept for the next read
+    (:func:`fedetr.io.stream.stream_recording` reads a file this way).
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.header = read_header(self.path)
+        self._restart()
+
+    def _restart(self) -> None:
+        self._packets = _packets(self.path, self.header)
+        self.version, self.dims, _ = next(self._packets)
+        if self.dims is None:
+            raise CorruptFileError("the header does not give the sensor size", self.path)
+        self._kept: list[np.ndarray] = []  # decoded packets not wholly before the last range
+        self._done, self._lo = False, None
+
+    def first_event_us(self) -> int | None:
+        """The file's first event time (µs), None without events."""
+        self._pull_until(lambda: bool(self._kept))
+        return int(self._kept[0]["t"][0]) if self._kept else None
+
+    def _pull_until(self, enough) -> None:
+        while not self._done and not enough():
+            packet = next(self._packets, None)
+            if packet is None:
+                self._done = True
+            else:
+                self._kept.append(packet[2])
+
+    def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+        """The :class:`Recording` of ``[t_start_us, t_end_us)`` (µs, the file's clock; None: unbounded)."""
         lo, hi = widened_range(t_start_us, t_end_us)  # events slightly out of order are sorted in below
-        if hi is not None and ev["t"][0] >= hi:
-            break
-        ev = ev[time_slice(ev["t"], lo, hi)]
-        if len(ev):
-            batches.append(ev)
-    if dims is None:
-        raise CorruptFileError("the header does not give the sensor size", path)
-    n = sum(len(b) for b in batches)
-    events = np.empty(n, dtype=EVENT_DTYPE)
-    pos = 0
-    for b in batches:
-        sl = slice(pos, pos + len(b))
-        events["t"][sl] = b["t"]
-        events["x"][sl] = b["x"]
-        events["y"][sl] = b["y"]
-        pol = b["on"] if "on" in b.dtype.names else b["payload"]  # DAT: payload 0/1
-        events["p"][sl] = np.where(pol > 0, 1, -1)
-        pos += len(b)
-    events, repair = time_ordered(events, path, t_start_us, t_end_us)
-    meta = {"source": str(path), "format": f"prophesee-{version}", "camera": header.get("plugin_name")
-            or header.get("camera_integrator_name"), "header": header}
-    if repair:
-        meta["event_repair"] = repair
-    return Recording(events=events, sensor_size=(int(dims[0]), int(dims[1])), metadata=meta)
+        if self._lo is not None and (lo is None or lo < self._lo):
+            self._restart()
+        self._lo = lo if lo is not None else self._lo
+        if lo is not None:
+            self._kept = [ev for ev in self._kept if ev["t"][-1] >= lo]
+        self._pull_until(lambda: hi is not None and self._kept and self._kept[-1]["t"][0] >= hi)
+        batches = [ev[time_slice(ev["t"], lo, hi)] for ev in self._kept]
+        n = sum(len(b) for b in batches)
+        events = np.empty(n, dtype=EVENT_DTYPE)
+        pos = 0
+        for b in batches:
+            sl = slice(pos, pos + len(b))
+            events["t"][sl] = b["t"]
+            events["x"][sl] = b["x"]
+            events["y"][sl] = b["y"]
+            pol = b["on"] if "on" in b.dtype.names else b["payload"]  # DAT: payload 0/1
+            events["p"][sl] = np.where(pol > 0, 1, -1)
+            pos += len(b)
+        events, repair = time_ordered(events, self.path, t_start_us, t_end_us)
+        header = self.header
+        meta = {"source": str(self.path), "format": f"prophesee-{self.version}", "camera": header.get("plugin_name")
+                or header.get("camera_integrator_name"), "header": header}
+        if repair:
+            meta["event_repair"] = repair
+        return Recording(events=events, sensor_size=(int(self.dims[0]), int(self.dims[1])), metadata=meta)
 
 
 def _packets(path: Path, header: dict[str, str]):

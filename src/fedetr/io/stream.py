@@ -189,9 +189,10 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
                      relative: bool = False, piece_us: int = PIECE_US) -> RecordingStream:
     """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range arguments.
 
-    Every piece is a range read of the file (AEDAT4, HDF5 and EC folders then read only that part;
-    a Prophesee RAW/DAT file is decoded from its start at every piece)."""
-    from fedetr.io import read_recording
+    Every piece is a range read of the file, which for AEDAT4, HDF5 files and EC folders reads only
+    that part; a Prophesee RAW/DAT file is decoded once, front to back
+    (:class:`~fedetr.io.prophesee.ProphesseeRangeReader`)."""
+    from fedetr.io import detect_format, read_recording
 
     if relative or t_start_us is None:
         origin = _start_of(path)
@@ -200,8 +201,14 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
             t_end_us = None if t_end_us is None else origin + t_end_us
         else:
             t_start_us = origin
-    return RecordingStream(lambda lo, hi: read_recording(path, t_start_us=lo, t_end_us=hi), t_start_us, t_end_us,
-                           piece_us)
+    if detect_format(path) == "prophesee":
+        from fedetr.io.prophesee import ProphesseeRangeReader
+
+        read = ProphesseeRangeReader(path)
+    else:
+        def read(lo, hi):
+            return read_recording(path, t_start_us=lo, t_end_us=hi)
+    return RecordingStream(read, t_start_us, t_end_us, piece_us)
 
 
 def _start_of(path) -> int:
