@@ -102,10 +102,15 @@ def test_an_empty_stream_and_the_end_of_a_recording():
     assert hi - lo == 200_000 and calls[-2][0] == lo and lo > rec.t_end_us - 10_000
 
 
-@pytest.mark.parametrize("suffix", [".aedat4", ".h5"])
-def test_stream_of_a_file_with_a_relative_range(tmp_path, suffix):
+@pytest.mark.parametrize("kind", [".aedat4", ".h5", "ec", "ec without frames or size"])
+def test_stream_of_a_file_with_a_relative_range(tmp_path, kind):
     rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000)
-    path = write_recording(rec, tmp_path / f"r{suffix}")
+    if kind == "ec without frames or size":  # the size then needs every event: the folder is read once, whole
+        rec.frames = None
+    path = write_recording(rec, tmp_path / (f"r{kind}" if kind.startswith(".") else "ec"))
+    if kind == "ec without frames or size":
+        (path / "sensor_size.txt").unlink()
+        assert read_recording(path).metadata["sensor_size_from"] == "default"
     stream = stream_recording(path, t_start_us=20_000, t_end_us=260_000, relative=True, piece_us=40_000)
     assert stream.source == str(path)
     _assert_same_steps(stream.intervals(),

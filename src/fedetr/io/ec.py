@@ -435,18 +435,18 @@ def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None
         imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
     size_file = folder / "sensor_size.txt"
     if frames is not None:
-        size = (frames.images.shape[2], frames.images.shape[1])
+        size, size_from = (frames.images.shape[2], frames.images.shape[1]), "frames"
     elif size_file.exists():
         try:
             w, h = (int(v) for v in size_file.read_text().split())
         except ValueError:
             raise CorruptFileError("expected 'width height'", size_file) from None
-        size = (w, h)
+        size, size_from = (w, h), "sensor_size.txt"
     elif not len(events) or (events["x"].max() < EC_SENSOR[0] and events["y"].max() < EC_SENSOR[1]):
-        size = EC_SENSOR
+        size, size_from = EC_SENSOR, "default"
     else:
-        size = events_extent(events)
-    meta = {"source": str(folder), "format": "ec"}
+        size, size_from = events_extent(events), "events"
+    meta = {"source": str(folder), "format": "ec", "sensor_size_from": size_from}
     if repair:
         meta["event_repair"] = repair
     return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)

@@ -191,7 +191,8 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
     Every piece is a range read of the file, which for AEDAT4, HDF5 files and EC folders reads only
     that part; a Prophesee RAW/DAT file is decoded once, front to back
-    (:class:`~fedetr.io.prophesee.ProphesseeRangeReader`)."""
+    (:class:`~fedetr.io.prophesee.ProphesseeRangeReader`). A file whose sensor size only its events
+    tell is read whole."""
     from fedetr.io import detect_format, read_recording
 
     if relative or t_start_us is None:
@@ -205,6 +206,15 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         from fedetr.io.prophesee import ProphesseeRangeReader
 
         read = ProphesseeRangeReader(path)
+    elif read_recording(path, t_start_us=t_start_us, t_end_us=t_start_us + 1).metadata.get(
+            "sensor_size_from") in ("events", "default"):
+        # The sensor size comes from every event (an EC folder without frames or sensor_size.txt, a
+        # Metavision or DSEC file without size attributes): pieces would each read the whole file,
+        # or disagree on the size. Read it whole once.
+        whole = read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us)
+
+        def read(lo, hi):
+            return whole.slice(lo, hi)
     else:
         def read(lo, hi):
             return read_recording(path, t_start_us=lo, t_end_us=hi)
