@@ -79,7 +79,7 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     unbounded) only its events are kept, and decoding stops at the first packet past its end (the
     files are written in time order).
     """
-    reader = ProphesseeRangeReader(path)
+    reader = PropheseeRangeReader(path)
     if relative and (t_start_us is not None or t_end_us is not None):
         first = reader.first_event_us()  # the first packet's first event starts the recording
         if first is not None:
@@ -87,7 +87,7 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     return reader(t_start_us, t_end_us)
 
 
-class ProphesseeRangeReader:
+class PropheseeRangeReader:
     """Range reads of one Prophesee RAW/DAT file that decode it once while the ranges move forward.
 
     faery's decoder cannot seek: a read whose range starts before the previous one's decodes the

@@ -191,7 +191,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
     Every piece is a range read of the file, which for AEDAT4, HDF5 files and EC folders reads only
     that part; a Prophesee RAW/DAT file is decoded once, front to back
-    (:class:`~fedetr.io.prophesee.ProphesseeRangeReader`). A file whose sensor size only its events
+    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its events
     tell is read whole."""
     from fedetr.io import detect_format, read_recording
 
@@ -203,9 +203,9 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         else:
             t_start_us = origin
     if detect_format(path) == "prophesee":
-        from fedetr.io.prophesee import ProphesseeRangeReader
+        from fedetr.io.prophesee import PropheseeRangeReader
 
-        read = ProphesseeRangeReader(path)
+        read = PropheseeRangeReader(path)
     elif read_recording(path, t_start_us=t_start_us, t_end_us=t_start_us + 1).metadata.get(
             "sensor_size_from") in ("events", "default"):
         # The sensor size comes from every event (an EC folder without frames or sensor_size.txt, a
