@@ -56,8 +56,13 @@ def test_track_start_and_duration_equal_the_sliced_recording(tmp_path, suffix):
                  "--duration", "0.15"]) == 0
     whole = read_recording(path)
     want = run_method("shitomasi-lk", whole.slice(whole.t_start_us + 100_000, whole.t_start_us + 250_000))
-    got = read_tracks(out)
-    assert got.n_tracks > 10 and len(got) == len(want)
+    _assert_csv_holds(out, want, min_tracks=10)
+
+
+def _assert_csv_holds(path, want, min_tracks):
+    """The track CSV at ``path`` holds the rows of ``want`` (and more than ``min_tracks`` tracks)."""
+    got = read_tracks(path)
+    assert got.n_tracks > min_tracks and len(got) == len(want)
     for col in ("t", "id"):
         np.testing.assert_array_equal(got.rows[col], want.rows[col])
     for col in ("x", "y"):  # the CSV keeps 3 decimals
@@ -89,19 +94,14 @@ def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, window):
     rec = simulate_recording("normal", "polygons", 0.4, seed=1, size=(96, 72))
     if window:  # the same scene without its frames
         rec.frames = None
-    path = write_recording(rec, tmp_path / "planar.h5")
+    path = write_recording(rec, tmp_path / "polygons.h5")
     out = tmp_path / "t.csv"
     assert main(["track", str(path), "-o", str(out), "--start", "0.05", "--duration", "0.3", "--piece", "0.06",
                  *window]) == 0
     whole = read_recording(path)
     options = {"interval_us": 20_000} if window else {}
     want = run_method("fedetr", whole.slice(whole.t_start_us + 50_000, whole.t_start_us + 350_000), **options)
-    got = read_tracks(out)
-    assert got.n_tracks > 5 and len(got) == len(want)
-    for col in ("t", "id"):
-        np.testing.assert_array_equal(got.rows[col], want.rows[col])
-    for col in ("x", "y"):  # the CSV keeps 3 decimals
-        np.testing.assert_allclose(got.rows[col], want.rows[col], atol=5e-4)
+    _assert_csv_holds(out, want, min_tracks=5)
 
 
 def test_track_a_real_recording_without_frames(tmp_path, capsys):
