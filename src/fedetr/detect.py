@@ -314,7 +314,9 @@ class Detector:
         return {"interval_us": self.interval_us, "events_per_interval": self.events_per_interval}
 
     def heatmaps(self, recording: Recording, progress: bool = False) -> Iterator[Heatmaps]:
-        """Run the network over every interval of ``recording`` (state reset first); yield :class:`Heatmaps`."""
+        """Run the network over every interval of ``recording`` (state reset first); yield :class:`Heatmaps`.
+
+        ``recording`` may also be a :class:`~fedetr.io.stream.RecordingStream`: the same steps, read piece by piece."""
         self.model.reset_state()
         n = self.model.config.num_heatmaps
         intervals = recording.intervals(**self.event_windows(recording))

@@ -49,7 +49,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     heatmaps gives the same tracks as separate runs at a fraction of the cost.
 
     Args:
-        recording: frames + events (or events only: frame = 0, windows as :class:`~fedetr.detect.Detector`).
+        recording: frames + events (or events only: frame = 0, windows as :class:`~fedetr.detect.Detector`);
+            a :class:`~fedetr.io.stream.RecordingStream` gives the same tracks with one piece in memory.
         pipelines: names from :data:`PIPELINES` (module docstring).
         weights: checkpoint path (the released ``.ckpt`` or ours); None: the shipped weights.
         ablation: None, ``"events-only"``, ``"frames-only"`` or ``"event-image"``.
