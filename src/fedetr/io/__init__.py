@@ -21,6 +21,8 @@ An HDF5 file without fedetr's ``format`` attribute that holds event columns (``e
 MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`.
 Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
+:func:`fedetr.io.stream.stream_recording` reads a file as consecutive time ranges, for the detector
+to run over a long recording with one piece in memory.
 """
 
 from __future__ import annotations
