@@ -220,3 +220,32 @@ def test_writer_cuts_event_packets_of_less_than_10_ms(tmp_path):
         spans.append(int(t[-1] - t[0]))
     assert len(spans) >= 5 and max(spans) < 10_000
     np.testing.assert_array_equal(read_recording(path).events, rec.events)
+
+
+def test_a_frame_stream_without_frames_counts_as_none(tmp_path):
+    """A DAVIS recorded with its frames off declares a frame stream and writes no packet to it: the
+    recording has no frames (steps are event windows), and a stream reads it piece by piece."""
+    import dv_processing as dv
+
+    from fedetr.io.stream import stream_recording
+
+    rec = make_recording(n_events=20_000, n_frames=0, frame_interval_us=400_000, n_imu=0)
+    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_frames_off")
+    cfg.addEventStream(rec.sensor_size)
+    cfg.addFrameStream(rec.sensor_size)
+    path = tmp_path / "frames_off.aedat4"
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    store = dv.EventStore()
+    for tup in zip(rec.events["t"].tolist(), rec.events["x"].tolist(), rec.events["y"].tolist(),
+                   (rec.events["p"] > 0).tolist()):
+        store.push_back(tup)
+    writer.writeEvents(store)
+    del writer
+    back = read_recording(path)
+    assert back.frames is None and not back.steps_follow_frames
+    np.testing.assert_array_equal(back.events, rec.events)
+    reads = []
+    stream = stream_recording(path, piece_us=50_000)
+    stream._read = lambda lo, hi, read=stream._read: reads.append(hi - lo) or read(lo, hi)
+    steps = list(stream.intervals(interval_us=10_000))
+    assert len(steps) == len(list(back.intervals(interval_us=10_000))) and max(reads) <= 100_000

@@ -817,6 +817,8 @@ class _OpenFile:
             sid = _stream_of_type(attrs, type_id, kind)
             if sid is not None:
                 self.streams[kind] = (sid, attrs[sid].get("originalOutputName") or kind)
+        if "frames" in self.streams and "events" in self.streams and not np.any(cont.stream == self.streams["frames"][0]):
+            del self.streams["frames"]  # declared, never written (a DAVIS recorded with its frames off): no frames
         self.native = cont.compression in (0, 1, 2)  # events and IMU decoded here, not by dv-processing
         # what first_time_us() took from dv-processing's sequential readers, handed out again first
         self._peeked = {"events": [], "frames": []}
