@@ -104,6 +104,24 @@ def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, window):
     _assert_csv_holds(out, want, min_tracks=5)
 
 
+def test_track_video_from_pieces(tmp_path, capsys):
+    from fedetr.io.stream import stream_recording
+    from fedetr.simulate import simulate_recording
+    from fedetr.viz import overlay_frames
+
+    rec = simulate_recording("normal", "polygons", 0.3, seed=1, size=(96, 72))
+    path = write_recording(rec, tmp_path / "polygons.h5")
+    video = tmp_path / "v.mp4"
+    assert main(["track", str(path), "-o", str(tmp_path / "t.csv"), "--piece", "0.05", "--video", str(video),
+                 "--video-substeps", "2"]) == 0
+    count = [int(line.split()[1]) for line in capsys.readouterr().out.splitlines() if ".mp4: " in line]
+    assert count == [2 * (len(rec.frames) - 1)] and video.stat().st_size > 1000
+    tracks = read_tracks(tmp_path / "t.csv")
+    pieces = list(overlay_frames(stream_recording(path, piece_us=50_000), {"fedetr": tracks}, substeps=2))
+    whole = list(overlay_frames(rec, {"fedetr": tracks}, substeps=2))
+    assert len(pieces) == len(whole) and all(np.array_equal(a, b) for a, b in zip(pieces, whole))
+
+
 def test_track_a_real_recording_without_frames(tmp_path, capsys):
     # DVXplorer, events only: windows of 9,600 events (0.125 per pixel), event images for frames
     out = tmp_path / "t.csv"

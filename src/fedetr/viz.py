@@ -223,7 +223,8 @@ def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_u
     """Side-by-side pictures, ``substeps`` per detector step of ``recording``, one panel per method.
 
     Args:
-        recording: the recording the tracks were computed on (frames and events are drawn).
+        recording: the recording the tracks were computed on (frames and events are drawn), or a
+            :class:`~fedetr.io.stream.RecordingStream` of it.
         tracks: method name -> its tracks (rows ``(x, y, t, id)``), in panel order.
         tail_us, scale: as in :func:`render_panel`.
         label: text put before each panel's title (e.g. the condition name).
@@ -241,8 +242,7 @@ def overlay_frames(recording: Recording, tracks: Mapping[str, object], *, tail_u
     if substeps < 1 or int(substeps) != substeps:
         raise FedetrError(f"substeps must be a positive integer, got {substeps}")
     indices = {name: _TrackIndex(t) for name, t in tracks.items()}
-    n = len(recording.frames) - 1 if recording.steps_follow_frames else None
-    steps = tqdm(recording.intervals(), total=n, desc=f"video {label}".strip(), unit="frame",
+    steps = tqdm(recording.intervals(), total=recording.interval_count(), desc=f"video {label}".strip(), unit="frame",
                  disable=not progress, leave=False)
     for step in steps:
         length = step.t_end_us - step.t_start_us

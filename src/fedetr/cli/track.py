@@ -34,8 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
     parser.add_argument("--piece", type=float, default=10.0, metavar="S",
-                        help="fedetr methods without --video: read the recording S seconds at a time, so that "
-                             "memory holds one piece, not the whole file (default 10)")
+                        help="fedetr methods: read the recording S seconds at a time, so that memory holds one "
+                             "piece, not the whole file (default 10)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     t1 = None if args.duration is None else int(1e6 * (args.start or 0.0)) + int(1e6 * args.duration)
     if args.piece <= 0:
         raise ConfigError(f"--piece must be positive, got {args.piece}")
-    if method.pipeline is not None and not args.video:  # the network's steps need one piece at a time
+    if method.pipeline is not None:  # the network's steps (and the video's) need one piece at a time
         rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
                                piece_us=max(1, round(1e6 * args.piece)))
         n = None

@@ -66,8 +66,8 @@ def _holds_a_step(rec: Recording) -> bool:
 class RecordingStream:
     """A recording read as consecutive time ranges; see the module docstring.
 
-    Offers what the detector uses of a :class:`Recording`: ``sensor_size``, ``width``, ``height``,
-    ``source``, ``steps_follow_frames``, :meth:`default_event_window`, :meth:`first_frame_interval_us`,
+    Offers what the detector and :func:`fedetr.viz.overlay_frames` use of a :class:`Recording`:
+    ``sensor_size``, ``width``, ``height``, ``source``, ``t_start_us``, ``steps_follow_frames``, :meth:`default_event_window`, :meth:`first_frame_interval_us`,
     :meth:`interval_count` (None: unknown before the end) and :meth:`intervals`.
 
     Args:
@@ -86,6 +86,7 @@ class RecordingStream:
         self._head: _Piece | None = self._piece(self._start, _holds_a_step)  # kept for the first pass only
         rec = self._head.rec
         self.sensor_size, self.source, self.steps_follow_frames = rec.sensor_size, rec.source, rec.steps_follow_frames
+        self.t_start_us = rec.t_start_us if _size(rec) else self._start  # the range's first time stamp
         self._event_window = rec.default_event_window()
         self._frame_interval_us = rec.first_frame_interval_us() if rec.steps_follow_frames else None
 
