@@ -131,3 +131,18 @@ def test_stream_of_a_prophesee_raw_file_decodes_it_once(tmp_path, monkeypatch):
     assert len(opened) == 2  # the probe for the start, and the stream's reader
     _assert_same_steps(stream.intervals(interval_us=5_000), whole.intervals(interval_us=5_000))
     assert len(opened) == 2  # 7 pieces or more, no decoding again
+
+
+def test_stream_of_an_aedat4_file_walks_its_packets_once(tmp_path, monkeypatch):
+    import fedetr.io.aedat4 as aedat4
+
+    rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000, n_imu=300)
+    path = write_recording(rec, tmp_path / "r.aedat4")
+    whole = read_recording(path)
+    scans = []
+    scan = aedat4.scan_container
+    monkeypatch.setattr(aedat4, "scan_container", lambda *a, **k: scans.append(1) or scan(*a, **k))
+    stream = stream_recording(path, piece_us=30_000)
+    opened = len(scans)  # the probes for the start and the size, and the stream's reader
+    _assert_same_steps(stream.intervals(), whole.intervals())
+    assert len(scans) == opened <= 3

@@ -781,12 +781,32 @@ def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: in
     return _with_open(path, read)
 
 
-def _with_open(path: str | Path, read):
-    """``read(_OpenFile)`` on the checked, opened file; dv-processing's errors become one
-    :class:`CorruptFileError` naming the file."""
+class Aedat4RangeReader:
+    """Range reads of one AEDAT4 file that walk and check its packets once, not at every read
+    (for a long file the walk is most of a short range's time; :func:`fedetr.io.stream.stream_recording`
+    reads a file this way). ``reader(t_start_us, t_end_us)`` equals :func:`read_aedat4` of that range."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._cont = scan_container(self.path, skip_native=True)
+        self._imu: np.ndarray | None = None  # decoded at the first read that needs it
+
+    def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+        def read(f: _OpenFile) -> Recording:
+            f._imu = self._imu
+            rec = f.read(t_start_us, t_end_us)
+            self._imu = f._imu
+            return rec
+        return _with_open(self.path, read, self._cont)
+
+
+def _with_open(path: str | Path, read, cont: Container | None = None):
+    """``read(_OpenFile)`` on the checked (``cont``: already), opened file; dv-processing's errors
+    become one :class:`CorruptFileError` naming the file."""
     dv = _dv()
     path = Path(path)
-    cont = scan_container(path, skip_native=True)
+    if cont is None:
+        cont = scan_container(path, skip_native=True)
     try:
         rec = dv.io.MonoCameraRecording(str(path))
     except RuntimeError as exc:

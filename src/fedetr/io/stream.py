@@ -194,7 +194,8 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range arguments.
 
     Every piece is a range read of the file, which for AEDAT4, HDF5 files and EC folders reads only
-    that part; a Prophesee RAW/DAT file is decoded once, front to back
+    that part (an AEDAT4 file's packets are walked once: :class:`~fedetr.io.aedat4.Aedat4RangeReader`);
+    a Prophesee RAW/DAT file is decoded once, front to back
     (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its events
     tell is read whole."""
     from fedetr.io import detect_format, read_recording
@@ -206,10 +207,15 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
             t_end_us = None if t_end_us is None else origin + t_end_us
         else:
             t_start_us = origin
-    if detect_format(path) == "prophesee":
+    fmt = detect_format(path)
+    if fmt == "prophesee":
         from fedetr.io.prophesee import PropheseeRangeReader
 
         read = PropheseeRangeReader(path)
+    elif fmt == "aedat4":
+        from fedetr.io.aedat4 import Aedat4RangeReader
+
+        read = Aedat4RangeReader(path)
     elif read_recording(path, t_start_us=t_start_us, t_end_us=t_start_us + 1).metadata.get(
             "sensor_size_from") in ("events", "default"):
         # The sensor size comes from every event (an EC folder without frames or sensor_size.txt, a
