@@ -133,16 +133,19 @@ def test_stream_of_a_prophesee_raw_file_decodes_it_once(tmp_path, monkeypatch):
     assert len(opened) == 2  # 7 pieces or more, no decoding again
 
 
-def test_stream_of_an_aedat4_file_walks_its_packets_once(tmp_path, monkeypatch):
+@pytest.mark.parametrize("kind", ["aedat4", "ec"])
+def test_stream_opens_a_file_once_not_per_piece(tmp_path, monkeypatch, kind):
+    """AEDAT4: the packet walk; EC: the parse of imu.txt and images.txt."""
     import fedetr.io.aedat4 as aedat4
+    import fedetr.io.ec as ec
 
     rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000, n_imu=300)
-    path = write_recording(rec, tmp_path / "r.aedat4")
+    path = write_recording(rec, tmp_path / ("r.aedat4" if kind == "aedat4" else "ec"))
     whole = read_recording(path)
-    scans = []
-    scan = aedat4.scan_container
-    monkeypatch.setattr(aedat4, "scan_container", lambda *a, **k: scans.append(1) or scan(*a, **k))
+    module, name = (aedat4, "scan_container") if kind == "aedat4" else (ec, "_open_folder")
+    opens, open_file = [], getattr(module, name)
+    monkeypatch.setattr(module, name, lambda *a, **k: opens.append(1) or open_file(*a, **k))
     stream = stream_recording(path, piece_us=30_000)
-    opened = len(scans)  # the probes for the start and the size, and the stream's reader
+    opened = len(opens)  # the probes for the start and the size, and the stream's reader
     _assert_same_steps(stream.intervals(), whole.intervals())
-    assert len(scans) == opened <= 3
+    assert len(opens) == opened <= 3

@@ -406,14 +406,7 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
     without the events (frames, ``sensor_size.txt``) it parses only the range's lines of the
     time-sorted ``events.txt`` and decodes only its images; otherwise it reads everything, then slices.
     """
-    folder = Path(path)
-    if folder.name == "events.txt" and folder.is_file():
-        folder = folder.parent
-    ev_path = folder / "events.txt"
-    if not ev_path.is_file():
-        raise UnknownFormatError("is not an EC dataset folder: events.txt is missing", folder)
-    frame_list = _frame_list(folder)
-    imu = _read_imu(folder)
+    folder, ev_path, frame_list, imu = _open_folder(path)
     size_file = folder / "sensor_size.txt"
     has_frames = frame_list is not None and len(frame_list[0]) > 0
     if (t_start_us is not None or t_end_us is not None) and (has_frames or size_file.exists()):
@@ -425,6 +418,32 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
         return _assemble(folder, read_events_txt_range(ev_path, *widened_range(t_start_us, t_end_us)), frame_list,
                          imu, t_start_us, t_end_us)
     return _assemble(folder, read_events_txt(ev_path), frame_list, imu).cut(t_start_us, t_end_us, relative=relative)
+
+
+def _open_folder(path: str | Path):
+    """``(folder, events.txt path, frame list or None, IMU samples or None)`` of an EC folder (or of
+    the path of its ``events.txt``)."""
+    folder = Path(path)
+    if folder.name == "events.txt" and folder.is_file():
+        folder = folder.parent
+    ev_path = folder / "events.txt"
+    if not ev_path.is_file():
+        raise UnknownFormatError("is not an EC dataset folder: events.txt is missing", folder)
+    return folder, ev_path, _frame_list(folder), _read_imu(folder)
+
+
+class EcRangeReader:
+    """Range reads of one EC folder that parse its ``images.txt`` and ``imu.txt`` once, not at every
+    read (for a long recording ``imu.txt`` is most of a short range's time;
+    :func:`fedetr.io.stream.stream_recording` reads a folder this way). ``reader(t_start_us, t_end_us)``
+    equals :func:`read_ec` of that range where the folder has frames or ``sensor_size.txt``."""
+
+    def __init__(self, path: str | Path):
+        self.folder, self._events_txt, self._frame_list, self._imu = _open_folder(path)
+
+    def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+        events = read_events_txt_range(self._events_txt, *widened_range(t_start_us, t_end_us))
+        return _assemble(self.folder, events, self._frame_list, self._imu, t_start_us, t_end_us)
 
 
 def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None, t_end_us=None) -> Recording:

@@ -194,7 +194,8 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range arguments.
 
     Every piece is a range read of the file, which for AEDAT4, HDF5 files and EC folders reads only
-    that part (an AEDAT4 file's packets are walked once: :class:`~fedetr.io.aedat4.Aedat4RangeReader`);
+    that part (an AEDAT4 file's packets are walked once, an EC folder's IMU and frame lists parsed once:
+    :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`);
     a Prophesee RAW/DAT file is decoded once, front to back
     (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its events
     tell is read whole."""
@@ -217,7 +218,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
         read = Aedat4RangeReader(path)
     elif read_recording(path, t_start_us=t_start_us, t_end_us=t_start_us + 1).metadata.get(
-            "sensor_size_from") in ("events", "default"):
+            "sensor_size_from") in ("events", "default"):  # (checked after AEDAT4 and RAW: they never are)
         # The sensor size comes from every event (an EC folder without frames or sensor_size.txt, a
         # Metavision or DSEC file without size attributes): pieces would each read the whole file,
         # or disagree on the size. Read it whole once.
@@ -225,6 +226,10 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
         def read(lo, hi):
             return whole.slice(lo, hi)
+    elif fmt == "ec":
+        from fedetr.io.ec import EcRangeReader
+
+        read = EcRangeReader(path)
     else:
         def read(lo, hi):
             return read_recording(path, t_start_us=lo, t_end_us=hi)
