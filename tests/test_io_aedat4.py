@@ -93,6 +93,16 @@ def _dv_reference(path):
     return _events_to_ours(batches), np.array(rows, dtype=IMU_DTYPE)
 
 
+def _event_store(events):
+    """``events`` as a dv-processing EventStore."""
+    import dv_processing as dv
+
+    store = dv.EventStore()
+    for tup in zip(events["t"].tolist(), events["x"].tolist(), events["y"].tolist(), (events["p"] > 0).tolist()):
+        store.push_back(tup)
+    return store
+
+
 @pytest.mark.parametrize("compression", ["LZ4", "LZ4_HIGH", "NONE", "ZSTD"])
 def test_native_decoding_equals_dv_processing(tmp_path, compression):
     """Events and IMU are decoded here for LZ4/uncompressed files; ZSTD goes through dv-processing."""
@@ -105,11 +115,7 @@ def test_native_decoding_equals_dv_processing(tmp_path, compression):
     cfg.addImuStream()
     path = tmp_path / f"{compression}.aedat4"
     writer = dv.io.MonoCameraWriter(str(path), cfg)
-    store = dv.EventStore()
-    for tup in zip(rec.events["t"].tolist(), rec.events["x"].tolist(), rec.events["y"].tolist(),
-                   (rec.events["p"] > 0).tolist()):
-        store.push_back(tup)
-    writer.writeEvents(store)
+    writer.writeEvents(_event_store(rec.events))
     for s in rec.imu.tolist():
         writer.writeImu(dv.IMU(s[0], 0.0, *s[1:], 0.0, 0.0, 0.0))
     del writer
@@ -235,11 +241,7 @@ def test_a_frame_stream_without_frames_counts_as_none(tmp_path):
     cfg.addFrameStream(rec.sensor_size)
     path = tmp_path / "frames_off.aedat4"
     writer = dv.io.MonoCameraWriter(str(path), cfg)
-    store = dv.EventStore()
-    for tup in zip(rec.events["t"].tolist(), rec.events["x"].tolist(), rec.events["y"].tolist(),
-                   (rec.events["p"] > 0).tolist()):
-        store.push_back(tup)
-    writer.writeEvents(store)
+    writer.writeEvents(_event_store(rec.events))
     del writer
     back = read_recording(path)
     assert back.frames is None and not back.steps_follow_frames
