@@ -149,3 +149,18 @@ def test_stream_opens_a_file_once_not_per_piece(tmp_path, monkeypatch, kind):
     opened = len(opens)  # the probes for the start and the size, and the stream's reader
     _assert_same_steps(stream.intervals(), whole.intervals())
     assert len(opens) == opened <= 3
+
+
+def test_a_dsec_file_without_size_attributes_keeps_one_size_for_the_stream(tmp_path):
+    from test_io_dsec import _columns, _dsec
+
+    cols = _columns(n=20_000, span_us=400_000)
+    cols["x"] %= 39
+    cols["y"] %= 29
+    cols["x"][-1], cols["y"][-1] = 39, 29  # only the last event reaches the far corner
+    path = _dsec(tmp_path / "events.h5", cols)
+    whole = read_recording(path)
+    assert whole.metadata["sensor_size_from"] == "events" and whole.sensor_size == (40, 30)
+    stream = stream_recording(path, piece_us=50_000)
+    assert stream.sensor_size == (40, 30)  # a first piece alone would say less
+    _assert_same_steps(stream.intervals(interval_us=10_000), whole.intervals(interval_us=10_000))

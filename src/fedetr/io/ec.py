@@ -407,9 +407,8 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
     time-sorted ``events.txt`` and decodes only its images; otherwise it reads everything, then slices.
     """
     folder, ev_path, frame_list, imu = _open_folder(path)
-    size_file = folder / "sensor_size.txt"
     has_frames = frame_list is not None and len(frame_list[0]) > 0
-    if (t_start_us is not None or t_end_us is not None) and (has_frames or size_file.exists()):
+    if (t_start_us is not None or t_end_us is not None) and _size_without_events(folder, frame_list):
         if relative:
             head = _times_from(_map(ev_path), 0, ev_path, HEAD_EVENTS)
             base = earliest_time_us((ordered_start_us(head), frame_list[1][0] if has_frames else None,
@@ -432,6 +431,11 @@ def _open_folder(path: str | Path):
     return folder, ev_path, _frame_list(folder), _read_imu(folder)
 
 
+def _size_without_events(folder: Path, frame_list) -> bool:
+    """Whether the folder tells its sensor size without its events: by frames or ``sensor_size.txt``."""
+    return (frame_list is not None and len(frame_list[0]) > 0) or (folder / "sensor_size.txt").exists()
+
+
 class EcRangeReader:
     """Range reads of one EC folder that parse its ``images.txt`` and ``imu.txt`` once, not at every
     read (for a long recording ``imu.txt`` is most of a short range's time;
@@ -440,6 +444,7 @@ class EcRangeReader:
 
     def __init__(self, path: str | Path):
         self.folder, self._events_txt, self._frame_list, self._imu = _open_folder(path)
+        self.size_without_events = _size_without_events(self.folder, self._frame_list)
 
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
         events = read_events_txt_range(self._events_txt, *widened_range(t_start_us, t_end_us))

@@ -23,6 +23,7 @@ recorded with its frames off writes, counts as none.)
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterator
@@ -198,18 +199,27 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`);
     a Prophesee RAW/DAT file is decoded once, front to back
     (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its events
-    tell is read whole."""
+    tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file without size
+    attributes) is read whole once: pieces would each read the whole file, or disagree on the size."""
     from fedetr.io import detect_format, read_recording
 
+    fmt, whole = detect_format(path), None
+    if fmt == "ec":
+        from fedetr.io.ec import EcRangeReader
+
+        read = EcRangeReader(path)
+        if not read.size_without_events:  # the size needs every event: read_ec reads the folder whole anyway
+            whole = read_recording(path)
     if relative or t_start_us is None:
-        origin = _start_of(path)
+        origin = _start_of(path) if whole is None else whole.t_start_us
         if relative:
             t_start_us = origin + (t_start_us or 0)
             t_end_us = None if t_end_us is None else origin + t_end_us
         else:
             t_start_us = origin
-    fmt = detect_format(path)
-    if fmt == "prophesee":
+    if whole is not None:
+        read = whole.slice
+    elif fmt == "prophesee":
         from fedetr.io.prophesee import PropheseeRangeReader
 
         read = PropheseeRangeReader(path)
@@ -217,23 +227,19 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         from fedetr.io.aedat4 import Aedat4RangeReader
 
         read = Aedat4RangeReader(path)
-    elif read_recording(path, t_start_us=t_start_us, t_end_us=t_start_us + 1).metadata.get(
-            "sensor_size_from") in ("events", "default"):  # (checked after AEDAT4 and RAW: they never are)
-        # The sensor size comes from every event (an EC folder without frames or sensor_size.txt, a
-        # Metavision or DSEC file without size attributes): pieces would each read the whole file,
-        # or disagree on the size. Read it whole once.
-        whole = read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us)
-
-        def read(lo, hi):
-            return whole.slice(lo, hi)
-    elif fmt == "ec":
-        from fedetr.io.ec import EcRangeReader
-
-        read = EcRangeReader(path)
-    else:
-        def read(lo, hi):
-            return read_recording(path, t_start_us=lo, t_end_us=hi)
+    elif fmt != "ec":
+        read = functools.partial(_range_read, path)
+        if read(t_start_us, t_start_us + 1).metadata.get("sensor_size_from") == "events":
+            # (Metavision or DSEC without size attributes) a range's size would be its events' extent:
+            # one read of the whole range keeps it the same for every piece
+            read = read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us).slice
     return RecordingStream(read, t_start_us, t_end_us, piece_us)
+
+
+def _range_read(path, t_start_us: int, t_end_us: int) -> Recording:
+    from fedetr.io import read_recording
+
+    return read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us)
 
 
 def _start_of(path) -> int:
