@@ -41,10 +41,9 @@ _PROBE_US = 1_000_000  # longer than any frame's exposure: a read of this long f
 
 @dataclass
 class _Piece:
-    """One read: the :class:`Recording` of ``[lo, hi)`` (µs); ``final`` when nothing follows it."""
+    """One read: the :class:`Recording` of a range ending at ``hi`` (µs); ``final`` when nothing follows it."""
 
     rec: Recording
-    lo: int
     hi: int
     final: bool
 
@@ -112,13 +111,13 @@ class RecordingStream:
         while True:
             hi = lo + length
             if self._end is not None and hi >= self._end:
-                return _Piece(self._read(lo, self._end), lo, self._end, True)
+                return _Piece(self._read(lo, self._end), self._end, True)
             rec = self._read(lo, hi)
             if whole_step(rec):
-                return _Piece(rec, lo, hi, False)
+                return _Piece(rec, hi, False)
             count = _size(rec)
             if count == before:  # its second half is empty: the recording has ended
-                return _Piece(rec, lo, hi, True)
+                return _Piece(rec, hi, True)
             before, length = count, 2 * length
 
     def intervals(self, interval_us: int | None = None,
