@@ -187,3 +187,20 @@ def test_superpoint_tracks_with_user_weights(tmp_path):
     assert np.array_equal(again.rows, tr.rows)  # deterministic
     with pytest.raises(ConfigError, match="SuperPoint needs the path of your own weights file"):
         run_method("superpoint", rec)
+
+
+def test_frame_baselines_read_a_stream_piece_by_piece(tmp_path):
+    """Shi-Tomasi+LK over a RecordingStream (what `fedetr track` hands it): the whole file's tracks."""
+    from fedetr.io import read_recording, write_recording
+    from fedetr.io.stream import stream_recording
+
+    path = write_recording(planar_recording(n_frames=24), tmp_path / "planar.h5")
+    stream = stream_recording(path, piece_us=80_000)
+    assert sum(piece.frames is not None and len(piece.frames) > 0 for piece in stream.pieces()) >= 5
+    got, want = track_shitomasi_lk(stream), track_shitomasi_lk(read_recording(path))
+    assert got.n_tracks > 20 and got.sensor_size == want.sensor_size
+    np.testing.assert_array_equal(got.rows, want.rows)
+    with pytest.raises(FedetrError, match="needs intensity frames"):
+        frameless = read_recording(path)
+        frameless.frames = None
+        track_shitomasi_lk(stream_recording(write_recording(frameless, tmp_path / "events.h5")))

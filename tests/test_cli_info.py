@@ -95,3 +95,72 @@ def test_events_repaired_on_reading_give_one_warning_line(tmp_path):
     assert re.search(r"^events +1,999 ", proc.stdout, re.M)
     assert re.search(r"^event order +repaired on reading: time went back at 1 places \(sorted\), 1 events more than "
                      r"50,000 µs off dropped$", proc.stdout, re.M)
+
+
+@pytest.mark.parametrize("kind", [".aedat4", ".h5", "ec", "ec without frames or size", "dvxplorer", "prophesee"])
+def test_info_read_piece_by_piece_equals_that_of_the_whole_file(tmp_path, kind):
+    """`fedetr info` sums pieces (a long file never in memory whole): the same summary as the whole."""
+    from conftest import PROPHESEE_EVT2
+    from fedetr.cli.info import describe
+    from fedetr.io import read_recording
+    from fedetr.io.stream import stream_recording
+
+    if kind == "dvxplorer":
+        path, piece_us = DVXPLORER_AEDAT4, 50_000
+    elif kind == "prophesee":
+        path, piece_us = PROPHESEE_EVT2, 20_000
+    else:
+        rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000, n_imu=300)
+        rec.frames.exposure_start_us[5] -= 4_000  # one longer exposure, for the minimum, median, maximum
+        if kind == "ec without frames or size":
+            rec.frames = None
+        path = write_recording(rec, tmp_path / (f"r{kind}" if kind.startswith(".") else "ec"))
+        if kind == "ec without frames or size":
+            (path / "sensor_size.txt").unlink()
+        piece_us = 40_000
+    pieces = list(stream_recording(path, piece_us=piece_us).pieces())
+    assert len(pieces) >= 4
+    whole = describe(read_recording(path))
+    assert describe(iter(pieces)) == whole
+    assert whole["events"] > 0 and (kind in ("dvxplorer", "prophesee", "ec without frames or size")
+                                    or whole["frames"] == 24)
+
+
+def test_repairs_are_counted_once_over_pieces(tmp_path):
+    """Late events and clock glitches near piece boundaries: the pieces' repairs add up to the whole's."""
+    from fedetr.cli.info import describe
+    from fedetr.io import read_recording
+    from fedetr.io.stream import stream_recording
+
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    (folder / "sensor_size.txt").write_text("240 180\n")  # range reads, not one whole read
+    times = [0.0002 * k for k in range(10_000)]  # 2 s
+    for k in (2_497, 2_503, 5_003, 7_498):  # 3 ms late, around the 0.5 s piece boundaries
+        times[k] -= 0.003
+    for k in (2_500, 4_999, 7_000):  # clock glitches, one right at a boundary
+        times[k] -= 0.9
+    (folder / "events.txt").write_text("".join(f"{t + 1:.6f} 3 4 1\n" for t in times))
+    with pytest.warns(Warning):
+        whole = describe(read_recording(folder))
+        pieces = describe(stream_recording(folder, piece_us=500_000).pieces())
+    assert whole["event_repair"] == {"time_breaks": 4, "dropped": 3, "tolerance_us": 50_000}
+    assert pieces == whole
+
+
+def test_info_of_a_long_file_reads_it_in_pieces(tmp_path, capsys, monkeypatch):
+    """`fedetr info` never reads more than a piece of the file at a time."""
+    import fedetr.io.stream as stream
+
+    rec = make_recording(n_events=50_000, n_frames=0, frame_interval_us=30_000_000, n_imu=0, homographies=False)
+    path = write_recording(rec, tmp_path / "r.h5")
+    reads = []
+    range_read = stream._range_read
+    def read(p, lo, hi):
+        piece = range_read(p, lo, hi)
+        reads.append(len(piece.events))
+        return piece
+    monkeypatch.setattr(stream, "_range_read", read)
+    info = _json(capsys, path)
+    assert info["events"] == 50_000 and info["t_end_us"] == rec.t_end_us
+    assert sum(n > 0 for n in reads) >= 3 and max(reads) < 20_000  # 30 s in pieces of 10 s

@@ -85,8 +85,8 @@ def test_eval_ec_feature_age(capsys):
     assert res["fa"] == pytest.approx(1.0) and res["efa"] == pytest.approx(1.0) and len(res["sequences"]) == 2
 
 
-@pytest.mark.parametrize("window", [[], ["--window-ms", "20"]])
-def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, window):
+@pytest.mark.parametrize("method, window", [("fedetr", []), ("fedetr", ["--window-ms", "20"]), ("shitomasi-lk", [])])
+def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, method, window):
     from fedetr.harness import run_method
     from fedetr.io import read_recording
     from fedetr.simulate import simulate_recording
@@ -96,11 +96,11 @@ def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, window):
         rec.frames = None
     path = write_recording(rec, tmp_path / "polygons.h5")
     out = tmp_path / "t.csv"
-    assert main(["track", str(path), "-o", str(out), "--start", "0.05", "--duration", "0.3", "--piece", "0.06",
-                 *window]) == 0
+    assert main(["track", str(path), "-o", str(out), "--method", method, "--start", "0.05", "--duration", "0.3",
+                 "--piece", "0.06", *window]) == 0
     whole = read_recording(path)
     options = {"interval_us": 20_000} if window else {}
-    want = run_method("fedetr", whole.slice(whole.t_start_us + 50_000, whole.t_start_us + 350_000), **options)
+    want = run_method(method, whole.slice(whole.t_start_us + 50_000, whole.t_start_us + 350_000), **options)
     _assert_csv_holds(out, want, min_tracks=5)
 
 

@@ -176,6 +176,13 @@ def ordered_start_us(head_t: np.ndarray, tolerance_us: int = REORDER_TOLERANCE_U
     return int((kept if len(kept) else head_t).min())
 
 
+def _in_range(t_start_us: int | None, t_end_us: int | None):
+    """``mask(t)``: whether times ``t`` (µs) lie in ``[t_start_us, t_end_us)`` (None: unbounded)."""
+    lo = -np.inf if t_start_us is None else t_start_us
+    hi = np.inf if t_end_us is None else t_end_us
+    return lambda t: (t >= lo) & (t < hi)
+
+
 def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None, t_end_us: int | None = None,
                  tolerance_us: int = REORDER_TOLERANCE_US) -> tuple[np.ndarray, dict]:
     """Events as read from a file, time-sorted and cut to ``[t_start_us, t_end_us)`` (µs; None: unbounded).
@@ -190,8 +197,9 @@ def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None,
     A repair is reported as a :class:`RepairedDataWarning` naming ``source``.
 
     Returns:
-        ``(events, repair)``: ``repair`` is empty for sorted input, else ``{"time_breaks": places
-        where the kept events' time went back, "dropped": events dropped, "tolerance_us": tolerance_us}``.
+        ``(events, repair)``: ``repair`` is empty where the range needed none, else ``{"time_breaks":
+        events of the range whose time went back, "dropped": events dropped after a kept event of
+        the range (in file order), "tolerance_us": tolerance_us}``.
     """
     t = events["t"]
     if not len(t) or not np.any(t[1:] < t[:-1]):
@@ -205,8 +213,17 @@ def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None,
             f"(t = {int(t[first])} µs): a clock reset or joined recordings, which fedetr does not split", source)
     out = events[~off] if dropped else events
     tk = out["t"]
-    breaks = int(np.count_nonzero(tk[1:] < tk[:-1]))
+    # what is reported is this range's: events in it that went back, and dropped events whose
+    # last kept event before them (in file order) is in it, so that consecutive range reads, whose
+    # reads overlap, each count a repair once
+    in_range = _in_range(t_start_us, t_end_us)
+    breaks = int(np.count_nonzero(in_range(tk[1:][tk[1:] < tk[:-1]])))
+    if dropped:
+        kept_before = np.searchsorted(np.flatnonzero(~off), np.flatnonzero(off)) - 1
+        dropped = int(np.count_nonzero(in_range(tk[np.maximum(kept_before, 0)])))
     out = out[np.argsort(tk, kind="stable")]
+    if not breaks and not dropped:
+        return out[time_slice(out["t"], t_start_us, t_end_us)], {}
     done = ([f"event times went back at {breaks} place(s) and were sorted"] if breaks else []) + (
         [f"{dropped} event(s) more than {tolerance_us} µs off the clock were dropped"] if dropped else [])
     warnings.warn(f"{source}: {'; '.join(done)}", RepairedDataWarning, stacklevel=2)

@@ -11,19 +11,27 @@ from fedetr.recording import Recording
 from fedetr.track import TRACK_DTYPE, Tracks, concat_rows
 
 
-def gray_frames(recording: Recording, method: str):
+def gray_frames(recording, method: str):
     """Yield ``(index, [H, W] uint8 frame, frame time µs)`` (time = end of exposure).
 
+    ``recording``: a :class:`Recording`, or a :class:`~fedetr.io.stream.RecordingStream`, whose
+    frames are read piece by piece (:meth:`~fedetr.io.stream.RecordingStream.pieces`).
     Raises :class:`FedetrError` when the recording has no frames (event-only cameras).
     """
-    fr = recording.frames
-    if fr is None or len(fr) == 0:
+    pieces = [recording] if isinstance(recording, Recording) else recording.pieces()
+    k = 0
+    for piece in pieces:
+        fr = piece.frames
+        if fr is None:  # a file without a frame stream: its first piece says so
+            break
+        for j in range(len(fr)):
+            img = fr.images[j]
+            if img.dtype != np.uint8:
+                img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+            yield k, img, int(fr.exposure_end_us[j])
+            k += 1
+    if not k:
         raise FedetrError(f"{method} needs intensity frames; the recording has none", recording.source)
-    for k in range(len(fr)):
-        img = fr.images[k]
-        if img.dtype != np.uint8:
-            img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-        yield k, img, int(fr.exposure_end_us[k])
 
 
 def mutual_matches(desc0, desc1, min_cossim: float) -> tuple[np.ndarray, np.ndarray]:

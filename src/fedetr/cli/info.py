@@ -14,55 +14,77 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
-def describe(rec) -> dict:
-    """Summary of a :class:`~fedetr.recording.Recording` as a JSON-ready dict.
+def describe(recording) -> dict:
+    """Summary of a recording as a JSON-ready dict.
+
+    ``recording``: a :class:`~fedetr.recording.Recording`, or consecutive disjoint pieces of one in
+    time order (:meth:`fedetr.io.stream.RecordingStream.pieces`), summed one at a time so that a long
+    file never sits in memory whole.
 
     Keys: ``source``, ``format``, ``sensor_size`` ([width, height]), ``sensor_size_from`` (where the
     DSEC/EDS or Metavision reader took the size from: ``frames``, ``events`` ...; else None), ``events``,
     ``frames``, ``imu``, ``homographies`` (samples), ``t_start_us``, ``t_end_us``, ``duration_s``,
     ``event_rate_hz`` (events per second over the event span), ``positive_events``,
     ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
-    ``camera``, and ``detector_window_events`` (the FE-DeTr detector's default step of a recording
-    without frames; None with frames). Time fields are None for an empty recording; frame fields
-    are None without frames.
+    ``camera``, ``event_repair`` (summed over the pieces, each repaired on its own read), and
+    ``detector_window_events`` (the FE-DeTr detector's default step of a recording without frames;
+    None with frames). Time fields are None for an empty recording; frame fields are None without frames.
     """
+    import itertools
+
     import numpy as np
 
-    n_ev = len(rec.events)
-    frames = rec.frames
-    n_fr = 0 if frames is None else len(frames)
-    n_imu = 0 if rec.imu is None else len(rec.imu)
-    empty = n_ev == 0 and n_fr == 0 and n_imu == 0
-    t0 = None if empty else rec.t_start_us
-    t1 = None if empty else rec.t_end_us
+    from fedetr.recording import Recording
+
+    pieces = iter([recording] if isinstance(recording, Recording) else recording)
+    first = next(pieces)
+    n_ev = n_pos = n_imu = n_hom = 0
+    ev_t, t0, t1, frame_t, last_hom, repair = [], None, None, [], None, {}
+    for rec in itertools.chain([first], pieces):
+        n_ev += len(rec.events)
+        n_pos += int(np.count_nonzero(rec.events["p"] > 0))
+        n_imu += 0 if rec.imu is None else len(rec.imu)
+        if len(rec.events):
+            ev_t = [ev_t[0] if ev_t else int(rec.events["t"][0]), int(rec.events["t"][-1])]
+        if rec.frames is not None and len(rec.frames):
+            frame_t.append((rec.frames.exposure_end_us, rec.frames.exposure_us))
+        if rec.homographies is not None:  # pieces overlap by a sample each side (Homographies.slice)
+            t_hom = rec.homographies.t_us if last_hom is None else rec.homographies.t_us[rec.homographies.t_us > last_hom]
+            n_hom, last_hom = n_hom + len(t_hom), (int(t_hom[-1]) if len(t_hom) else last_hom)
+        if len(rec.events) or (rec.frames is not None and len(rec.frames)) or (rec.imu is not None and len(rec.imu)):
+            t0 = rec.t_start_us if t0 is None else min(t0, rec.t_start_us)
+            t1 = rec.t_end_us if t1 is None else max(t1, rec.t_end_us)
+        for key, value in rec.metadata.get("event_repair", {}).items():
+            repair[key] = value if key == "tolerance_us" else repair.get(key, 0) + value
+    ends = np.concatenate([e for e, _ in frame_t]) if frame_t else np.zeros(0, np.int64)
+    n_fr = len(ends)
     out = {
-        "source": None if rec.source is None else str(rec.source),
-        "format": rec.metadata.get("format"),
-        "camera": rec.metadata.get("camera"),
-        "sensor_size": [rec.width, rec.height],
-        "sensor_size_from": rec.metadata.get("sensor_size_from"),
-        "event_repair": rec.metadata.get("event_repair"),
+        "source": None if first.source is None else str(first.source),
+        "format": first.metadata.get("format"),
+        "camera": first.metadata.get("camera"),
+        "sensor_size": [first.width, first.height],
+        "sensor_size_from": first.metadata.get("sensor_size_from"),
+        "event_repair": repair or None,
         "events": n_ev,
         "frames": n_fr,
         "imu": n_imu,
-        "homographies": 0 if rec.homographies is None else len(rec.homographies.t_us),
+        "homographies": n_hom,
         "t_start_us": t0,
         "t_end_us": t1,
-        "duration_s": None if empty else (t1 - t0) / 1e6,
+        "duration_s": None if t0 is None else (t1 - t0) / 1e6,
         "event_rate_hz": None,
-        "positive_events": int(np.count_nonzero(rec.events["p"] > 0)),
+        "positive_events": n_pos,
         "frame_rate_hz": None,
         "exposure_us": None,
-        "detector_window_events": None if rec.steps_follow_frames else rec.default_event_window(),
+        "detector_window_events": None if n_fr >= 2 else first.default_event_window(),
     }
     if n_ev >= 2:
-        span = int(rec.events["t"][-1] - rec.events["t"][0])
+        span = ev_t[1] - ev_t[0]
         out["event_rate_hz"] = n_ev / (span / 1e6) if span > 0 else None
     if n_fr:
-        ends = frames.exposure_end_us
         if n_fr >= 2:
             out["frame_rate_hz"] = (n_fr - 1) / ((int(ends[-1]) - int(ends[0])) / 1e6)
-        exp = frames.exposure_us
+        exp = np.concatenate([x for _, x in frame_t])
         out["exposure_us"] = {"min": int(exp.min()), "median": float(np.median(exp)), "max": int(exp.max())}
     return out
 
@@ -109,8 +131,14 @@ def _table(info: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     import json
 
+    from fedetr.errors import EmptyWindowError
     from fedetr.io import read_recording
+    from fedetr.io.stream import stream_recording
 
-    info = describe(read_recording(args.input))
+    try:  # piece by piece: a long recording never sits in memory whole
+        pieces = stream_recording(args.input).pieces()
+    except EmptyWindowError:  # nothing in it to stream: its (empty) whole says what it is
+        pieces = read_recording(args.input)
+    info = describe(pieces)
     print(json.dumps(info, indent=2) if args.json else _table(info))
     return 0

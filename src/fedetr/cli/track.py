@@ -34,8 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
     parser.add_argument("--duration", type=float, help="length in seconds to process")
     parser.add_argument("--piece", type=float, default=10.0, metavar="S",
-                        help="fedetr methods: read the recording S seconds at a time, so that memory holds one "
-                             "piece, not the whole file (default 10)")
+                        help="read the recording S seconds at a time, so that memory holds one piece, not the "
+                             "whole file (default 10)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +45,6 @@ def run(args: argparse.Namespace) -> int:
 
     from fedetr.errors import ConfigError
     from fedetr.harness import METHODS, check_weights, run_method
-    from fedetr.io import read_recording
     from fedetr.io.stream import stream_recording
     from fedetr.io.tracks import track_format, write_tracks
 
@@ -77,14 +76,10 @@ def run(args: argparse.Namespace) -> int:
     t1 = None if args.duration is None else int(1e6 * (args.start or 0.0)) + int(1e6 * args.duration)
     if args.piece <= 0:
         raise ConfigError(f"--piece must be positive, got {args.piece}")
-    if method.pipeline is not None:  # the network's steps (and the video's) need one piece at a time
-        rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
-                               piece_us=max(1, round(1e6 * args.piece)))
-        n = None
-    else:
-        rec = read_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True)
-        n = len(rec.frames) if rec.frames is not None else None
-    with tqdm(total=n, desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
+    # one piece in memory at a time: the network's steps, the frame baselines' frames, the video's pictures
+    rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
+                           piece_us=max(1, round(1e6 * args.piece)))
+    with tqdm(desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     path = write_tracks(tracks, args.output)
     print(f"{path}: {tracks.n_tracks} tracks, {len(tracks)} rows ({args.method})")

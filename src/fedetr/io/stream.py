@@ -68,7 +68,8 @@ class RecordingStream:
 
     Offers what the detector and :func:`fedetr.viz.overlay_frames` use of a :class:`Recording`:
     ``sensor_size``, ``width``, ``height``, ``source``, ``t_start_us``, ``steps_follow_frames``, :meth:`default_event_window`, :meth:`first_frame_interval_us`,
-    :meth:`interval_count` (None: unknown before the end) and :meth:`intervals`.
+    :meth:`interval_count` (None: unknown before the end) and :meth:`intervals`; :meth:`pieces` hands
+    out the reads themselves (``fedetr info`` sums them).
 
     Args:
         read: ``read(lo, hi)`` → the :class:`Recording` of ``[lo, hi)`` (µs on the file's clock), as
@@ -130,6 +131,19 @@ class RecordingStream:
         if events_per_interval is not None:
             return self._count_windows(first, int(events_per_interval))
         return self._time_windows(first, int(interval_us or 25_000))
+
+    def pieces(self) -> Iterator[Recording]:
+        """The whole range as consecutive reads ``[lo, hi)`` of about ``piece_us`` (µs), in time order:
+        every event, frame (by its exposure end) and IMU sample is in exactly one of them (an empty read
+        doubles, and two empty ones end the recording, as for :meth:`intervals`)."""
+        piece, self._head = self._head or self._piece(self._start, _holds_a_step), None
+        while True:
+            yield piece.rec
+            if piece.final:
+                return
+            lo = piece.hi
+            del piece
+            piece = self._piece(lo, lambda rec: _size(rec) > 0)
 
     # Each loop drops its piece before reading the next, and every step holds copies (see _own), so
     # that one piece is in memory at a time.
@@ -217,7 +231,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         else:
             t_start_us = origin
     if whole is not None:
-        read = whole.slice
+        read = _slices_of(whole)
     elif fmt == "prophesee":
         from fedetr.io.prophesee import PropheseeRangeReader
 
@@ -231,8 +245,21 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         if read(t_start_us, t_start_us + 1).metadata.get("sensor_size_from") == "events":
             # (Metavision or DSEC without size attributes) a range's size would be its events' extent:
             # one read of the whole range keeps it the same for every piece
-            read = read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us).slice
+            read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
     return RecordingStream(read, t_start_us, t_end_us, piece_us)
+
+
+def _slices_of(whole: Recording) -> Callable[[int, int], Recording]:
+    """``read(lo, hi)``: ``whole.slice(lo, hi)``, where only the slices that hold ``whole``'s start
+    report its event repair (``metadata["event_repair"]``), so that it is reported once per stream."""
+    start = whole.t_start_us if _size(whole) else None
+
+    def read(lo: int, hi: int) -> Recording:
+        rec = whole.slice(lo, hi)
+        if start is None or not lo <= start < hi:
+            rec.metadata.pop("event_repair", None)
+        return rec
+    return read
 
 
 def _range_read(path, t_start_us: int, t_end_us: int) -> Recording:
