@@ -30,24 +30,24 @@ def describe(recording) -> dict:
     ``detector_window_events`` (the FE-DeTr detector's default step of a recording without frames;
     None with frames). Time fields are None for an empty recording; frame fields are None without frames.
     """
-    import itertools
-
     import numpy as np
 
     from fedetr.recording import Recording
 
-    pieces = iter([recording] if isinstance(recording, Recording) else recording)
-    first = next(pieces)
     n_ev = n_pos = n_imu = n_hom = 0
-    ev_t, t0, t1, frame_t, last_hom, repair = [], None, None, [], None, {}
-    for rec in itertools.chain([first], pieces):
+    ev_t, t0, t1, frame_t, last_hom, repair, out = [], None, None, [], None, {}, None
+    for rec in [recording] if isinstance(recording, Recording) else recording:
+        if out is None:  # what the first piece tells of the whole
+            out = {"source": None if rec.source is None else str(rec.source), "format": rec.metadata.get("format"),
+                   "camera": rec.metadata.get("camera"), "sensor_size": [rec.width, rec.height],
+                   "sensor_size_from": rec.metadata.get("sensor_size_from"), "window": rec.default_event_window()}
         n_ev += len(rec.events)
         n_pos += int(np.count_nonzero(rec.events["p"] > 0))
         n_imu += 0 if rec.imu is None else len(rec.imu)
         if len(rec.events):
             ev_t = [ev_t[0] if ev_t else int(rec.events["t"][0]), int(rec.events["t"][-1])]
         if rec.frames is not None and len(rec.frames):
-            frame_t.append((rec.frames.exposure_end_us, rec.frames.exposure_us))
+            frame_t.append((rec.frames.exposure_end_us.copy(), rec.frames.exposure_us.copy()))  # not views of the piece
         if rec.homographies is not None:  # pieces overlap by a sample each side (Homographies.slice)
             t_hom = rec.homographies.t_us if last_hom is None else rec.homographies.t_us[rec.homographies.t_us > last_hom]
             n_hom, last_hom = n_hom + len(t_hom), (int(t_hom[-1]) if len(t_hom) else last_hom)
@@ -56,14 +56,11 @@ def describe(recording) -> dict:
             t1 = rec.t_end_us if t1 is None else max(t1, rec.t_end_us)
         for key, value in rec.metadata.get("event_repair", {}).items():
             repair[key] = value if key == "tolerance_us" else repair.get(key, 0) + value
+        del rec  # before the next piece is read: one in memory at a time
     ends = np.concatenate([e for e, _ in frame_t]) if frame_t else np.zeros(0, np.int64)
     n_fr = len(ends)
-    out = {
-        "source": None if first.source is None else str(first.source),
-        "format": first.metadata.get("format"),
-        "camera": first.metadata.get("camera"),
-        "sensor_size": [first.width, first.height],
-        "sensor_size_from": first.metadata.get("sensor_size_from"),
+    window = out.pop("window")
+    out.update({
         "event_repair": repair or None,
         "events": n_ev,
         "frames": n_fr,
@@ -76,8 +73,8 @@ def describe(recording) -> dict:
         "positive_events": n_pos,
         "frame_rate_hz": None,
         "exposure_us": None,
-        "detector_window_events": None if n_fr >= 2 else first.default_event_window(),
-    }
+        "detector_window_events": None if n_fr >= 2 else window,
+    })
     if n_ev >= 2:
         span = ev_t[1] - ev_t[0]
         out["event_rate_hz"] = n_ev / (span / 1e6) if span > 0 else None
