@@ -125,17 +125,32 @@ def _table(info: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
+def _counted(pieces, bar):
+    """``pieces``, advancing ``bar`` by each one's events."""
+    for piece in pieces:
+        n = len(piece.events)
+        yield piece
+        del piece  # before the next is read
+        bar.update(n)
+
+
 def run(args: argparse.Namespace) -> int:
     import json
+    import sys
+
+    from tqdm import tqdm
 
     from fedetr.errors import EmptyWindowError
     from fedetr.io import read_recording
     from fedetr.io.stream import stream_recording
 
     try:  # piece by piece: a long recording never sits in memory whole
-        pieces = stream_recording(args.input).pieces()
+        stream = stream_recording(args.input)
     except EmptyWindowError:  # nothing in it to stream: its (empty) whole says what it is
-        pieces = read_recording(args.input)
-    info = describe(pieces)
+        info = describe(read_recording(args.input))
+    else:
+        with tqdm(desc="info: reading", unit=" events", unit_scale=True, disable=None, file=sys.stderr,
+                  leave=False) as bar:
+            info = describe(_counted(stream.pieces(), bar))
     print(json.dumps(info, indent=2) if args.json else _table(info))
     return 0
