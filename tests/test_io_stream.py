@@ -164,3 +164,20 @@ def test_a_dsec_file_without_size_attributes_keeps_one_size_for_the_stream(tmp_p
     stream = stream_recording(path, piece_us=50_000)
     assert stream.sensor_size == (40, 30)  # a first piece alone would say less
     _assert_same_steps(stream.intervals(interval_us=10_000), whole.intervals(interval_us=10_000))
+
+
+@pytest.mark.parametrize("n_frames", [0, 5])
+def test_an_mvsec_file_streams_with_one_read_where_only_events_tell_its_size(tmp_path, monkeypatch, n_frames):
+    import fedetr.io.mvsec as mvsec
+    from test_io_mvsec import _mvsec
+
+    path = _mvsec(tmp_path / "s_data.hdf5", n=20_000, n_frames=n_frames)
+    whole = read_recording(path)
+    assert whole.metadata["sensor_size_from"] == ("frames" if n_frames else "events")
+    reads, read = [], mvsec.read_mvsec
+    monkeypatch.setattr(mvsec, "read_mvsec", lambda *a, **k: reads.append(k) or read(*a, **k))
+    stream = stream_recording(path, piece_us=20_000)
+    _assert_same_steps(stream.intervals(interval_us=5_000) if not n_frames else stream.intervals(),
+                       whole.intervals(interval_us=5_000) if not n_frames else whole.intervals())
+    # without frames: the probes for the start and the size, then one whole read, not one per piece
+    assert len(reads) <= 3 if not n_frames else len(reads) > 5

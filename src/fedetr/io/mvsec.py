@@ -109,10 +109,11 @@ def read_mvsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int
         raise CorruptFileError("event rows must hold whole non-negative pixel coordinates and polarity "
                                "-1/+1 or 0/1", path)
     events = make_events(_to_us(block[:, 2]), x.astype(np.uint16), y.astype(np.uint16), p > 0)
+    size_from = "frames"
     if size is None:
         if not len(events):
             raise CorruptFileError("no events and no images to tell the sensor size", path)
-        size = events_extent(events)
-    meta = {"source": str(path), "format": "mvsec", "camera": f"davis/{cam}"}
+        size, size_from = events_extent(events), "events"
+    meta = {"source": str(path), "format": "mvsec", "camera": f"davis/{cam}", "sensor_size_from": size_from}
     rec = Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
     return rec if ranged else rec.cut(t_start_us, t_end_us, relative=relative)

@@ -213,7 +213,8 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     a Prophesee RAW/DAT file is decoded once, front to back
     (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its events
     tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file without size
-    attributes) is read whole once: pieces would each read the whole file, or disagree on the size."""
+    attributes, an MVSEC file without images) is read whole once: pieces would each read the whole
+    file, or disagree on the size."""
     from fedetr.io import detect_format, read_recording
 
     fmt, whole = detect_format(path), None
@@ -243,7 +244,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     elif fmt != "ec":
         read = functools.partial(_range_read, path)
         if read(t_start_us, t_start_us + 1).metadata.get("sensor_size_from") == "events":
-            # (Metavision or DSEC without size attributes) a range's size would be its events' extent:
+            # (Metavision or DSEC without size attributes, MVSEC without images) a range's size would be its events' extent:
             # one read of the whole range keeps it the same for every piece
             read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
     return RecordingStream(read, t_start_us, t_end_us, piece_us)
