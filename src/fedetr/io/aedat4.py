@@ -789,20 +789,20 @@ class Aedat4RangeReader:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self._cont = scan_container(self.path, skip_native=True)
-        self._imu: np.ndarray | None = None  # decoded at the first read that needs it
+        self._imu: np.ndarray | None = None  # all IMU samples, decoded at the first read
 
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
         def read(f: _OpenFile) -> Recording:
-            f._imu = self._imu
             rec = f.read(t_start_us, t_end_us)
-            self._imu = f._imu
+            if "imu" in f.streams:
+                self._imu = f.imu()
             return rec
-        return _with_open(self.path, read, self._cont)
+        return _with_open(self.path, read, self._cont, self._imu)
 
 
-def _with_open(path: str | Path, read, cont: Container | None = None):
-    """``read(_OpenFile)`` on the checked (``cont``: already), opened file; dv-processing's errors
-    become one :class:`CorruptFileError` naming the file."""
+def _with_open(path: str | Path, read, cont: Container | None = None, imu: np.ndarray | None = None):
+    """``read(_OpenFile)`` on the checked (``cont``: already), opened file (``imu``: its IMU samples,
+    already decoded); dv-processing's errors become one :class:`CorruptFileError` naming the file."""
     dv = _dv()
     path = Path(path)
     if cont is None:
@@ -812,7 +812,7 @@ def _with_open(path: str | Path, read, cont: Container | None = None):
     except RuntimeError as exc:
         raise CorruptFileError(f"dv-processing cannot open this AEDAT4 file: {_dv_message(exc)}", path) from None
     try:
-        return read(_OpenFile(rec, cont, path))
+        return read(_OpenFile(rec, cont, path, imu))
     except (RuntimeError, ValueError) as exc:
         if isinstance(exc, FedetrError):
             raise
@@ -829,7 +829,7 @@ class _OpenFile:
     the lowest-numbered stream of that type (e.g. an "undistortedEvents" or "accumulatedFrames" output).
     ``self.streams[kind]`` is ``(stream id, stream name)``."""
 
-    def __init__(self, rec, cont: Container, path: Path):
+    def __init__(self, rec, cont: Container, path: Path, imu: np.ndarray | None = None):
         self.rec, self.cont, self.path = rec, cont, path
         attrs = cont.streams()
         self.streams = {}
@@ -842,7 +842,7 @@ class _OpenFile:
         self.native = cont.compression in (0, 1, 2)  # events and IMU decoded here, not by dv-processing
         # what first_time_us() took from dv-processing's sequential readers, handed out again first
         self._peeked = {"events": [], "frames": []}
-        self._imu: np.ndarray | None = None
+        self._imu = imu  # all IMU samples: given, or decoded by imu() when first asked for
 
     def name(self, kind: str) -> str | None:
         return self.streams[kind][1] if kind in self.streams else None
