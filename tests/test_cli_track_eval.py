@@ -166,3 +166,37 @@ def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and "\n" not in err
+
+
+def test_device_option(monkeypatch, tmp_path, capsys):
+    """--device: auto is a GPU only where torch sees one (never for an ONNX graph); a missing GPU or an
+    unknown name is one error line; the frame baselines take no device; the network gets the device."""
+    import torch
+
+    import fedetr.baselines.fedetr as fedetr_baseline
+    from fedetr.cli import parse_device
+    from fedetr.errors import ConfigError
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 0)
+    assert parse_device("auto") == "cpu" and parse_device("cpu") == "cpu"
+    with pytest.raises(ConfigError, match="torch sees 0 CUDA GPU"):
+        parse_device("cuda")
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    assert parse_device("auto") == "cuda" and parse_device("cuda:0") == "cuda:0"
+    assert parse_device("auto", "net.onnx") == "cpu"  # ONNX Runtime runs on the CPU here
+    with pytest.raises(ConfigError, match="torch sees 1 CUDA GPU"):
+        parse_device("cuda:1")
+    for bad in ("foo", "mps"):
+        with pytest.raises(ConfigError, match="--device"):
+            parse_device(bad)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    path = write_recording(planar_recording(n_frames=4), tmp_path / "planar.h5")
+    assert main(["track", str(path), "-o", str(tmp_path / "t.csv"), "--method", "shitomasi-lk",
+                 "--device", "cpu"]) == 2
+    assert "--device is for the FE-DeTr methods" in capsys.readouterr().err
+    devices, model = [], fedetr_baseline._model
+    monkeypatch.setattr(fedetr_baseline, "_model", lambda w, d: devices.append(d) or model(w, d))
+    assert main(["track", str(path), "-o", str(tmp_path / "t.csv"), "--device", "cpu"]) == 0
+    assert devices == ["cpu"]

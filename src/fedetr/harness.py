@@ -148,12 +148,13 @@ def _passes(names: Sequence[str]) -> tuple[list[str], dict[tuple, list[str]]]:
 
 
 def run_methods(names: Sequence[str], recording: Recording, *, weights=None, superpoint_weights=None,
-                progress=None) -> dict[str, tuple[Tracks, float]]:
+                device: str = "cpu", progress=None) -> dict[str, tuple[Tracks, float]]:
     """Run several methods on ``recording``: name → ``(tracks, seconds)``.
 
     ``weights`` is the FE-DeTr checkpoint (None: the shipped default), ``superpoint_weights`` the
     user's SuperPoint ``.pth`` (needed for ``superpoint`` only). FE-DeTr methods with the same
     ablation and input scale share one network pass; each is charged an equal share of its time.
+    ``device``: the torch device of their network.
     ``progress`` is called once per frame of each pass (:func:`count_passes` of them).
     """
     from fedetr.baselines.fedetr import track_fedetr_pipelines
@@ -169,7 +170,7 @@ def run_methods(names: Sequence[str], recording: Recording, *, weights=None, sup
     for (ablation, input_scale), group in groups.items():
         t0 = time.perf_counter()
         res = track_fedetr_pipelines(recording, [METHODS[n].pipeline for n in group], weights=weights,
-                                     ablation=ablation, input_scale=input_scale, progress=progress)
+                                     ablation=ablation, input_scale=input_scale, device=device, progress=progress)
         share = (time.perf_counter() - t0) / len(group)
         for n in group:
             out[n] = (_stamp(res[METHODS[n].pipeline], n, recording), share)
@@ -204,7 +205,8 @@ def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence
 # --------------------------------------------------------------------------- benchmark
 def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_weights=None,
                   interval_us: int = BENCHMARK_INTERVAL_US, load=None, progress: bool = False,
-                  track_dir: Path | None = None, run_dir: Path | None = None, resume: bool = False) -> dict:
+                  track_dir: Path | None = None, run_dir: Path | None = None, resume: bool = False,
+                  device: str = "cpu") -> dict:
     """Run ``methods`` on every sequence of ``specs`` and evaluate them pooled per condition.
 
     Args:
@@ -221,6 +223,7 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
             it (:func:`_run_stamp`: sequence, weights digest, fedetr version) and its seconds.
         resume: reuse the runs in ``run_dir`` whose stamp matches instead of running them again, so
             that a long benchmark survives an interruption; the tables are the same as in one go.
+        device: torch device of the FE-DeTr network (a stored run does not say which device made it).
 
     Returns:
         ``{"interval_us", "methods", "conditions": {condition: {method: evaluate(...) + "seconds"}},
@@ -249,7 +252,7 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
             n_frames = len(rec.frames) if rec.frames is not None else None
             steps = tqdm(total=None if n_frames is None else n_frames * count_passes(todo), desc="  frames",
                          unit="frame", leave=False, disable=not progress)
-            done = run_methods(todo, rec, weights=weights, superpoint_weights=superpoint_weights,
+            done = run_methods(todo, rec, weights=weights, superpoint_weights=superpoint_weights, device=device,
                                progress=steps.update)
             steps.close()
             for m, (tr, dt) in done.items():

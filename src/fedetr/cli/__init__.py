@@ -52,6 +52,38 @@ def parse_threshold_pair(text: str, option: str) -> tuple[float, float]:
     return keep, birth
 
 
+def add_device_argument(parser: argparse.ArgumentParser) -> None:
+    """The ``--device`` option of the commands that run the FE-DeTr network (see :func:`parse_device`)."""
+    parser.add_argument("--device", default="auto",
+                        help="torch device of the FE-DeTr network: auto (a CUDA GPU if torch sees one, else the "
+                             "CPU), cpu, cuda or cuda:N")
+
+
+def parse_device(text: str, weights: str | None = None) -> str:
+    """A ``--device`` value as a torch device name: ``auto`` is ``cuda`` where torch sees a CUDA GPU,
+    else ``cpu`` (always ``cpu`` for ``weights`` that are an exported ``.onnx`` graph, which ONNX
+    Runtime runs on the CPU here). Raises :class:`~fedetr.errors.ConfigError` for a name torch does
+    not know, or a GPU that is not there."""
+    import torch
+
+    from fedetr.errors import ConfigError
+
+    if text == "auto":
+        onnx = str(weights or "").lower().endswith(".onnx")
+        return "cuda" if torch.cuda.is_available() and not onnx else "cpu"
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        raise ConfigError(f"--device {text!r} is not a torch device (auto, cpu, cuda or cuda:N)") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ConfigError(f"--device {text}: fedetr runs on cpu or cuda")
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if (device.index or 0) >= count:
+            raise ConfigError(f"--device {text}: torch sees {count} CUDA GPU(s)")
+    return str(device)
+
+
 def _load(name: str):
     return importlib.import_module(f"fedetr.cli.{_MODULES.get(name, name)}")
 

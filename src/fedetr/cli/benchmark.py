@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fedetr.cli import add_device_argument, parse_device
+
 HELP = "Run the methods on the synthetic Extreme Corner benchmark; write Table I (Markdown, CSV, plot)."
 
 _DEFAULT = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "fedetr-frames-only", "shitomasi-lk")
@@ -28,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shard", metavar="K/N",
                         help="run only every N-th sequence, starting at the K-th (0 <= K < N): N processes or "
                              "machines sharing OUT, then one --resume run over all writes the whole table")
+    add_device_argument(parser)
     parser.add_argument("--resume", action="store_true",
                         help="reuse the finished runs kept in OUT/runs (same sequences, weights and fedetr "
                              "version) and run only the others: a long benchmark survives an interruption")
@@ -82,10 +85,11 @@ def run(args: argparse.Namespace) -> int:
         if args.size:
             changes["size"] = parse_size(args.size, minimum=MIN_SIZE)
         specs = [replace(s, **changes) for s in specs]
+    device = parse_device(args.device, args.weights)
     out = Path(args.out)
     res = run_benchmark(specs, args.methods, weights=args.weights, superpoint_weights=args.superpoint_weights,
                         progress=True, track_dir=out / "tracks" if args.save_tracks else None,
-                        run_dir=out / "runs", resume=args.resume)
+                        run_dir=out / "runs", resume=args.resume, device=device)
     paths = write_tables(res, out)
     print((out / "table.md").read_text())
     print("wrote " + ", ".join(str(p) for p in paths))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from fedetr.cli import add_device_argument, parse_device
+
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
 _METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-events-only", "fedetr-frames-only",
@@ -22,6 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--input-scale", type=float, help="fedetr methods: resize the network input by this factor "
                                                            "(0.25 to 4; default 1, fedetr-x2: 2); keypoints stay in "
                                                            "sensor pixels, the compute grows with its square")
+    add_device_argument(parser)
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",
                         help="fedetr methods, recordings without frames: N events per detector step "
@@ -58,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--weights is for the FE-DeTr methods and superpoint, not {args.method}")
     check_weights([args.method], args.weights, superpoint_weights=args.weights)  # the chosen method's file
     options = {}
+    if method.pipeline is not None:
+        options["device"] = parse_device(args.device, args.weights)
+    elif args.device != "auto":
+        raise ConfigError(f"--device is for the FE-DeTr methods, not {args.method}")
     if args.input_scale is not None:  # its range is checked by the Detector
         if method.pipeline is None:
             raise ConfigError(f"--input-scale is for the FE-DeTr methods, not {args.method}")
