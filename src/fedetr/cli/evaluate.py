@@ -76,9 +76,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     recs = None
     if args.recording:
-        from fedetr.io import read_recording
+        from fedetr.io.stream import read_ground_truth
 
-        recs = [read_recording(p) for p in args.recording]
+        recs = [read_ground_truth(p) for p in args.recording]  # no events: a long file fits
     from fedetr.harness import evaluate
 
     res = evaluate(preds, recs, interval_us=args.interval_us, window_us=args.window_us,

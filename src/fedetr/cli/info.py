@@ -140,17 +140,10 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from fedetr.errors import EmptyWindowError
-    from fedetr.io import read_recording
-    from fedetr.io.stream import stream_recording
+    from fedetr.io.stream import recording_pieces
 
-    try:  # piece by piece: a long recording never sits in memory whole
-        stream = stream_recording(args.input)
-    except EmptyWindowError:  # nothing in it to stream: its (empty) whole says what it is
-        info = describe(read_recording(args.input))
-    else:
-        with tqdm(desc="info: reading", unit=" events", unit_scale=True, disable=None, file=sys.stderr,
-                  leave=False) as bar:
-            info = describe(_counted(stream.pieces(), bar))
+    with tqdm(desc="info: reading", unit=" events", unit_scale=True, disable=None, file=sys.stderr,
+              leave=False) as bar:  # piece by piece: a long recording never sits in memory whole
+        info = describe(_counted(recording_pieces(args.input), bar))
     print(json.dumps(info, indent=2) if args.json else _table(info))
     return 0

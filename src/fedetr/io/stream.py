@@ -31,7 +31,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from fedetr.errors import EmptyWindowError
-from fedetr.recording import FrameInterval, Recording, time_slice
+from fedetr.recording import FrameInterval, Homographies, Recording, time_slice
 
 PIECE_US = 10_000_000
 """Default length of the time ranges a :class:`RecordingStream` reads (µs)."""
@@ -248,6 +248,44 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
             # one read of the whole range keeps it the same for every piece
             read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
     return RecordingStream(read, t_start_us, t_end_us, piece_us)
+
+
+def recording_pieces(path: str | Path, piece_us: int = PIECE_US) -> Iterator[Recording]:
+    """The whole file as :meth:`RecordingStream.pieces` of :func:`stream_recording`; a file that holds
+    nothing at all (no event, frame or IMU sample to start from) as its one, empty, :class:`Recording`."""
+    from fedetr.io import read_recording
+
+    try:
+        stream = stream_recording(path, piece_us=piece_us)
+    except EmptyWindowError:
+        return iter([read_recording(path)])
+    return stream.pieces()
+
+
+def read_ground_truth(path: str | Path, piece_us: int = PIECE_US) -> Recording:
+    """What evaluation needs of a recording file: its sensor size, metadata and ground-truth
+    homographies (None without), read ``piece_us`` (µs) at a time, with no events, frames or IMU
+    samples, so that a long file never sits in memory whole."""
+    first, times, mats = None, [], []
+    for piece in recording_pieces(path, piece_us):
+        if first is None:
+            first = replace(piece, events=piece.events[:0].copy(), frames=None, imu=None, homographies=None)
+        hom = piece.homographies
+        if hom is not None:  # pieces overlap by a sample each side (Homographies.slice)
+            new = hom.t_us > times[-1][-1] if times else np.ones(len(hom.t_us), bool)
+            if new.any():
+                times.append(hom.t_us[new].copy())
+                mats.append(hom.H[new].copy())
+        del piece, hom
+    if times:  # and the samples before the first piece and after the last: no data lies there, small reads
+        from fedetr.io import read_recording
+
+        before = read_recording(path, t_end_us=int(times[0][0])).homographies
+        after = read_recording(path, t_start_us=int(times[-1][-1]) + 1).homographies
+        early, late = before.t_us < times[0][0], after.t_us > times[-1][-1]
+        first.homographies = Homographies(np.concatenate([before.t_us[early], *times, after.t_us[late]]),
+                                          np.concatenate([before.H[early], *mats, after.H[late]]))
+    return first
 
 
 def _slices_of(whole: Recording) -> Callable[[int, int], Recording]:
