@@ -80,3 +80,9 @@ def test_demo_rejects_bad_options(argv, message, capsys):
         main(["demo"] + argv)
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_demo_rejects_an_unknown_device_in_one_line(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--device", "tpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--device" in err[0] and not (tmp_path / "d").exists()

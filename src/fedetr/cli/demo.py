@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fedetr.cli import parse_size
+from fedetr.cli import add_device_argument, parse_device, parse_size
 from fedetr.errors import ConfigError
 
 HELP = "Simulate Dark/Overexposure/Blur sequences, compare FE-DeTr with Shi-Tomasi+LK, write videos and a table."
@@ -66,6 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=_duration, default=1.0, metavar="S",
                         help=f"seconds simulated per condition, at least {MIN_DURATION_S} (default: 1.0)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="simulation seed (default: 0)")
+    add_device_argument(parser)
     # hidden: other sensor sizes (tiny ones for smoke tests) and panel scaling
     parser.add_argument("--size", type=_size, default=DEFAULT_SIZE, help=argparse.SUPPRESS)
     parser.add_argument("--scale", type=int, default=None, help=argparse.SUPPRESS)
@@ -92,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise ConfigError("--out must be a folder, but this is a file", out)
+    device = parse_device(args.device, args.weights)
     load_network(args.weights)  # fail before any work: no shipped weights, or a bad --weights file
     out.mkdir(parents=True, exist_ok=True)
     scale = args.scale or (2 if args.size[0] <= 320 else 1)
@@ -106,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             with tqdm(total=len(rec.frames), desc=f"{label}: {display}", unit="frame", leave=False,
                       file=sys.stderr) as bar:
-                tracks[display] = harness.run_method(name, rec, weights=args.weights, progress=bar.update)
+                options = {"device": device} if harness.METHODS[name].pipeline else {}
+                tracks[display] = harness.run_method(name, rec, weights=args.weights, progress=bar.update, **options)
             seconds = time.perf_counter() - t0
             per_method[display] = dict(harness.evaluate(tracks[display], rec, interval_us=results["interval_us"]),
                                        seconds=seconds)
