@@ -244,8 +244,8 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     elif fmt != "ec":
         read = functools.partial(_range_read, path)
         if read(t_start_us, t_start_us + 1).metadata.get("sensor_size_from") == "events":
-            # (Metavision or DSEC without size attributes, MVSEC without images) a range's size would be its events' extent:
-            # one read of the whole range keeps it the same for every piece
+            # (Metavision or DSEC without size attributes, MVSEC without images) a range's size would be
+            # its events' extent: one read of the whole range keeps it the same for every piece
             read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
     return RecordingStream(read, t_start_us, t_end_us, piece_us)
 
