@@ -103,7 +103,7 @@ def test_info_read_piece_by_piece_equals_that_of_the_whole_file(tmp_path, kind):
     from conftest import PROPHESEE_EVT2
     from fedetr.cli.info import describe
     from fedetr.io import read_recording
-    from fedetr.io.stream import stream_recording
+    from fedetr.io.stream import file_homographies, stream_recording
 
     if kind == "dvxplorer":
         path, piece_us = DVXPLORER_AEDAT4, 50_000
@@ -121,7 +121,8 @@ def test_info_read_piece_by_piece_equals_that_of_the_whole_file(tmp_path, kind):
     pieces = list(stream_recording(path, piece_us=piece_us).pieces())
     assert len(pieces) >= 4
     whole = describe(read_recording(path))
-    assert describe(iter(pieces)) == whole
+    hom = file_homographies(path)  # as `fedetr info` counts them
+    assert describe(iter(pieces), 0 if hom is None else len(hom.t_us)) == whole
     assert whole["events"] > 0 and (kind in ("dvxplorer", "prophesee", "ec without frames or size")
                                     or whole["frames"] == 24)
 
@@ -164,3 +165,13 @@ def test_info_of_a_long_file_reads_it_in_pieces(tmp_path, capsys, monkeypatch):
     info = _json(capsys, path)
     assert info["events"] == 50_000 and info["t_end_us"] == rec.t_end_us
     assert sum(n > 0 for n in reads) >= 3 and max(reads) < 20_000  # 30 s in pieces of 10 s
+
+
+def test_info_counts_every_ground_truth_sample_of_a_simulated_file(tmp_path, capsys):
+    """Homographies before the first event (the simulator samples from t = 0) are counted too."""
+    from fedetr.simulate import simulate_recording
+
+    rec = simulate_recording("normal", "polygons", 0.3, seed=2, size=(64, 48))
+    assert rec.homographies.t_us[0] < rec.t_start_us
+    info = _json(capsys, write_recording(rec, tmp_path / "r.h5"))
+    assert info["homographies"] == len(rec.homographies.t_us) > 50

@@ -183,15 +183,15 @@ def test_an_mvsec_file_streams_with_one_read_where_only_events_tell_its_size(tmp
     assert len(reads) <= 3 if not n_frames else len(reads) > 5
 
 
-def test_ground_truth_read_piece_by_piece_equals_the_whole_files(tmp_path):
-    """`fedetr eval --recording` reads only the homographies, in pieces: the same as the whole file's."""
+def test_ground_truth_equals_the_whole_files(tmp_path):
+    """`fedetr eval --recording` reads one piece and the homographies: those of the whole file."""
     from fedetr.io.stream import read_ground_truth
     from fedetr.simulate import simulate_recording
 
     rec = simulate_recording("normal", "polygons", 0.3, seed=2, size=(64, 48))
     path = write_recording(rec, tmp_path / "r.h5")
     whole = read_recording(path)
-    gt = read_ground_truth(path, piece_us=40_000)
+    gt = read_ground_truth(path)
     assert len(gt.events) == 0 and gt.frames is None and gt.imu is None
     assert gt.sensor_size == whole.sensor_size and gt.source == whole.source
     np.testing.assert_array_equal(gt.homographies.t_us, whole.homographies.t_us)  # also those beyond the data

@@ -14,12 +14,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
-def describe(recording) -> dict:
+def describe(recording, homographies: int | None = None) -> dict:
     """Summary of a recording as a JSON-ready dict.
 
     ``recording``: a :class:`~fedetr.recording.Recording`, or consecutive disjoint pieces of one in
     time order (:meth:`fedetr.io.stream.RecordingStream.pieces`), summed one at a time so that a long
-    file never sits in memory whole.
+    file never sits in memory whole. ``homographies``: the file's ground-truth sample count, which
+    pieces cannot tell (each holds the samples of its range and one beyond each end); None: those
+    of ``recording`` (a whole one; 0 for pieces).
 
     Keys: ``source``, ``format``, ``sensor_size`` ([width, height]), ``sensor_size_from`` (where the
     DSEC/EDS or Metavision reader took the size from: ``frames``, ``events`` ...; else None), ``events``,
@@ -34,8 +36,10 @@ def describe(recording) -> dict:
 
     from fedetr.recording import Recording
 
-    n_ev = n_pos = n_imu = n_hom = 0
-    ev_t, t0, t1, frame_t, last_hom, repair, out = [], None, None, [], None, {}, None
+    whole_homographies = (len(recording.homographies.t_us) if isinstance(recording, Recording)
+                          and recording.homographies is not None else 0)
+    n_ev = n_pos = n_imu = 0
+    ev_t, t0, t1, frame_t, repair, out = [], None, None, [], {}, None
     for rec in [recording] if isinstance(recording, Recording) else recording:
         if out is None:  # what the first piece tells of the whole
             out = {"source": None if rec.source is None else str(rec.source), "format": rec.metadata.get("format"),
@@ -48,9 +52,6 @@ def describe(recording) -> dict:
             ev_t = [ev_t[0] if ev_t else int(rec.events["t"][0]), int(rec.events["t"][-1])]
         if rec.frames is not None and len(rec.frames):
             frame_t.append((rec.frames.exposure_end_us.copy(), rec.frames.exposure_us.copy()))  # not views of the piece
-        if rec.homographies is not None:  # pieces overlap by a sample each side (Homographies.slice)
-            t_hom = rec.homographies.t_us if last_hom is None else rec.homographies.t_us[rec.homographies.t_us > last_hom]
-            n_hom, last_hom = n_hom + len(t_hom), (int(t_hom[-1]) if len(t_hom) else last_hom)
         if len(rec.events) or (rec.frames is not None and len(rec.frames)) or (rec.imu is not None and len(rec.imu)):
             t0 = rec.t_start_us if t0 is None else min(t0, rec.t_start_us)
             t1 = rec.t_end_us if t1 is None else max(t1, rec.t_end_us)
@@ -65,7 +66,7 @@ def describe(recording) -> dict:
         "events": n_ev,
         "frames": n_fr,
         "imu": n_imu,
-        "homographies": n_hom,
+        "homographies": homographies if homographies is not None else whole_homographies,
         "t_start_us": t0,
         "t_end_us": t1,
         "duration_s": None if t0 is None else (t1 - t0) / 1e6,
@@ -140,10 +141,11 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from fedetr.io.stream import recording_pieces
+    from fedetr.io.stream import file_homographies, recording_pieces
 
+    hom = file_homographies(args.input)
     with tqdm(desc="info: reading", unit=" events", unit_scale=True, disable=None, file=sys.stderr,
               leave=False) as bar:  # piece by piece: a long recording never sits in memory whole
-        info = describe(_counted(recording_pieces(args.input), bar))
+        info = describe(_counted(recording_pieces(args.input), bar), 0 if hom is None else len(hom.t_us))
     print(json.dumps(info, indent=2) if args.json else _table(info))
     return 0

@@ -122,6 +122,24 @@ def read_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     return read_hdf5_file(path, lambda f: _read_open(f, path, t_start_us, t_end_us, relative), "fedetr")
 
 
+def _homographies(f) -> Homographies | None:
+    """All ground-truth homographies of an open fedetr HDF5 file (None without)."""
+    if "homographies" not in f:
+        return None
+    hg = f["homographies"]
+    return Homographies(hg["t_us"][()].astype(np.int64), hg["H"][()].astype(np.float64))
+
+
+def read_homographies(path: str | Path) -> Homographies | None:
+    """The ground-truth homographies of a fedetr HDF5 file (None without), reading nothing else."""
+    path = Path(path)
+
+    def read(f):
+        _check_format(f, path)
+        return _homographies(f)
+    return read_hdf5_file(path, read, "fedetr")
+
+
 def _first_time_us(f, path: Path) -> int:
     """The recording's first time stamp (µs) over events, frame exposures and IMU
     (:attr:`Recording.t_start_us`), reading only the first element of each."""
@@ -202,10 +220,8 @@ def _read_open(f, path: Path, t_start_us, t_end_us, relative: bool) -> Recording
         if imu_all.dtype.names != IMU_DTYPE.names:
             raise CorruptFileError(f"IMU table has fields {imu_all.dtype.names}, expected {IMU_DTYPE.names}", path)
         imu = np.ascontiguousarray(imu_all.astype(IMU_DTYPE)[time_slice(imu_all["t"], t_start_us, t_end_us)])
-    hom = None
-    if "homographies" in f:
-        hg = f["homographies"]
-        hom = Homographies(hg["t_us"][()].astype(np.int64), hg["H"][()].astype(np.float64))
+    hom = _homographies(f)
+    if hom is not None:
         if t_start_us is not None or t_end_us is not None:
             lo_t = hom.t_us[0] if t_start_us is None else t_start_us
             hi_t = hom.t_us[-1] + 1 if t_end_us is None else t_end_us

@@ -31,7 +31,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from fedetr.errors import EmptyWindowError
-from fedetr.recording import FrameInterval, Homographies, Recording, time_slice
+from fedetr.recording import FrameInterval, Recording, time_slice
 
 PIECE_US = 10_000_000
 """Default length of the time ranges a :class:`RecordingStream` reads (µs)."""
@@ -262,30 +262,22 @@ def recording_pieces(path: str | Path, piece_us: int = PIECE_US) -> Iterator[Rec
     return stream.pieces()
 
 
-def read_ground_truth(path: str | Path, piece_us: int = PIECE_US) -> Recording:
-    """What evaluation needs of a recording file: its sensor size, metadata and ground-truth
-    homographies (None without), read ``piece_us`` (µs) at a time, with no events, frames or IMU
-    samples, so that a long file never sits in memory whole."""
-    first, times, mats = None, [], []
-    for piece in recording_pieces(path, piece_us):
-        if first is None:
-            first = replace(piece, events=piece.events[:0].copy(), frames=None, imu=None, homographies=None)
-        hom = piece.homographies
-        if hom is not None:  # pieces overlap by a sample each side (Homographies.slice)
-            new = hom.t_us > times[-1][-1] if times else np.ones(len(hom.t_us), bool)
-            if new.any():
-                times.append(hom.t_us[new].copy())
-                mats.append(hom.H[new].copy())
-        del piece, hom
-    if times:  # and the samples before the first piece and after the last: no data lies there, small reads
-        from fedetr.io import read_recording
+def read_ground_truth(path: str | Path) -> Recording:
+    """What evaluation needs of a recording file: its sensor size and metadata (from its first piece)
+    and its ground-truth homographies (only fedetr HDF5 files hold them; None without), with no
+    events, frames or IMU samples, so that a long file never sits in memory whole."""
+    head = next(recording_pieces(path))
+    return replace(head, events=head.events[:0].copy(), frames=None, imu=None,
+                   homographies=file_homographies(path))
 
-        before = read_recording(path, t_end_us=int(times[0][0])).homographies
-        after = read_recording(path, t_start_us=int(times[-1][-1]) + 1).homographies
-        early, late = before.t_us < times[0][0], after.t_us > times[-1][-1]
-        first.homographies = Homographies(np.concatenate([before.t_us[early], *times, after.t_us[late]]),
-                                          np.concatenate([before.H[early], *mats, after.H[late]]))
-    return first
+
+def file_homographies(path: str | Path):
+    """A recording file's ground-truth :class:`~fedetr.recording.Homographies`, read alone: only
+    fedetr HDF5 files hold them (None for every other file, and for one without)."""
+    from fedetr.io import detect_format
+    from fedetr.io.hdf5 import read_homographies
+
+    return read_homographies(path) if detect_format(path) == "hdf5" else None
 
 
 def _slices_of(whole: Recording) -> Callable[[int, int], Recording]:
