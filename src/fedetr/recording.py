@@ -443,6 +443,11 @@ class Recording:
         for k, (t0, t1) in enumerate(zip(bounds[:-1].tolist(), bounds[1:].tolist())):
             yield FrameInterval(None, self.events_between(t0, t1), t0, t1, k)
 
+    def sample_count(self) -> int:
+        """Events, frames and IMU samples together (0: an empty recording, which has no time span)."""
+        return len(self.events) + (0 if self.frames is None else len(self.frames)) + (
+            0 if self.imu is None else len(self.imu))
+
     def __repr__(self) -> str:
         nf = 0 if self.frames is None else len(self.frames)
         ni = 0 if self.imu is None else len(self.imu)

@@ -39,12 +39,13 @@ def describe(recording, homographies: int | None = None) -> dict:
     whole_homographies = (len(recording.homographies.t_us) if isinstance(recording, Recording)
                           and recording.homographies is not None else 0)
     n_ev = n_pos = n_imu = 0
-    ev_t, t0, t1, frame_t, repair, out = [], None, None, [], {}, None
+    ev_t, t0, t1, frame_t, repair, out, window = [], None, None, [], {}, None, None
     for rec in [recording] if isinstance(recording, Recording) else recording:
         if out is None:  # what the first piece tells of the whole
             out = {"source": None if rec.source is None else str(rec.source), "format": rec.metadata.get("format"),
                    "camera": rec.metadata.get("camera"), "sensor_size": [rec.width, rec.height],
-                   "sensor_size_from": rec.metadata.get("sensor_size_from"), "window": rec.default_event_window()}
+                   "sensor_size_from": rec.metadata.get("sensor_size_from")}
+            window = rec.default_event_window()
         n_ev += len(rec.events)
         n_pos += int(np.count_nonzero(rec.events["p"] > 0))
         n_imu += 0 if rec.imu is None else len(rec.imu)
@@ -52,7 +53,7 @@ def describe(recording, homographies: int | None = None) -> dict:
             ev_t = [ev_t[0] if ev_t else int(rec.events["t"][0]), int(rec.events["t"][-1])]
         if rec.frames is not None and len(rec.frames):
             frame_t.append((rec.frames.exposure_end_us.copy(), rec.frames.exposure_us.copy()))  # not views of the piece
-        if len(rec.events) or (rec.frames is not None and len(rec.frames)) or (rec.imu is not None and len(rec.imu)):
+        if rec.sample_count():
             t0 = rec.t_start_us if t0 is None else min(t0, rec.t_start_us)
             t1 = rec.t_end_us if t1 is None else max(t1, rec.t_end_us)
         for key, value in rec.metadata.get("event_repair", {}).items():
@@ -60,7 +61,6 @@ def describe(recording, homographies: int | None = None) -> dict:
         del rec  # before the next piece is read: one in memory at a time
     ends = np.concatenate([e for e, _ in frame_t]) if frame_t else np.zeros(0, np.int64)
     n_fr = len(ends)
-    window = out.pop("window")
     out.update({
         "event_repair": repair or None,
         "events": n_ev,

@@ -48,10 +48,6 @@ class _Piece:
     final: bool
 
 
-def _size(rec: Recording) -> int:
-    return len(rec.events) + (0 if rec.frames is None else len(rec.frames)) + (0 if rec.imu is None else len(rec.imu))
-
-
 def _own(step: FrameInterval, index_offset: int = 0) -> FrameInterval:
     """``step`` with copies of its events and frame (views would keep their whole piece in memory)."""
     return replace(step, events=step.events.copy(), frame=None if step.frame is None else step.frame.copy(),
@@ -87,7 +83,7 @@ class RecordingStream:
         self._head: _Piece | None = self._piece(self._start, _holds_a_step)  # kept for the first pass only
         rec = self._head.rec
         self.sensor_size, self.source, self.steps_follow_frames = rec.sensor_size, rec.source, rec.steps_follow_frames
-        self.t_start_us = rec.t_start_us if _size(rec) else self._start  # the range's first time stamp
+        self.t_start_us = rec.t_start_us if rec.sample_count() else self._start  # the range's first time stamp
         self._event_window = rec.default_event_window()
         self._frame_interval_us = rec.first_frame_interval_us() if rec.steps_follow_frames else None
 
@@ -116,7 +112,7 @@ class RecordingStream:
             rec = self._read(lo, hi)
             if whole_step(rec):
                 return _Piece(rec, hi, False)
-            count = _size(rec)
+            count = rec.sample_count()
             if count == before:  # its second half is empty: the recording has ended
                 return _Piece(rec, hi, True)
             before, length = count, 2 * length
@@ -143,7 +139,7 @@ class RecordingStream:
                 return
             lo = piece.hi
             del piece
-            piece = self._piece(lo, lambda rec: _size(rec) > 0)
+            piece = self._piece(lo, lambda rec: rec.sample_count() > 0)
 
     # Each loop drops its piece before reading the next, and every step holds copies (see _own), so
     # that one piece is in memory at a time.
@@ -283,7 +279,7 @@ def file_homographies(path: str | Path):
 def _slices_of(whole: Recording) -> Callable[[int, int], Recording]:
     """``read(lo, hi)``: ``whole.slice(lo, hi)``, where only the slices that hold ``whole``'s start
     report its event repair (``metadata["event_repair"]``), so that it is reported once per stream."""
-    start = whole.t_start_us if _size(whole) else None
+    start = whole.t_start_us if whole.sample_count() else None
 
     def read(lo: int, hi: int) -> Recording:
         rec = whole.slice(lo, hi)
@@ -306,7 +302,7 @@ def _start_of(path) -> int:
     probe_us = _PROBE_US
     while True:
         rec = read_recording(path, t_start_us=0, t_end_us=probe_us, relative=True)
-        if _size(rec):
+        if rec.sample_count():
             return rec.t_start_us
         probe_us *= 16
         if probe_us > 1 << 50:
