@@ -12,13 +12,15 @@ Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines              
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
 Metavision HDF5    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (a ``/CD/events`` table) no
 MVSEC data file    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (``/davis/left/events``)  no
+ROS 1 bag          ``*.bag``                  ``#ROSBAG V2.0``                       yes
 =================  =========================  ====================================  ==========
 
 An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
 ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
 ``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
 :func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones need Prophesee's plugin), an
-MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`.
+MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`, a ROS 1
+bag (rpg_dvs_ros or Prophesee event messages, images, IMU) by :func:`fedetr.io.rosbag.read_rosbag`.
 Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 :func:`fedetr.io.stream.stream_recording` reads a file as consecutive time ranges, for the detector
@@ -39,6 +41,7 @@ FORMATS = {
     ".aedat4": "aedat4",
     ".raw": "prophesee",
     ".dat": "prophesee",
+    ".bag": "rosbag",
 }
 """File extension (lower case) → format name. Folders are EC or EDS datasets; :func:`detect_format`
 tells DSEC-layout HDF5 (``dsec``) from fedetr's."""
@@ -47,8 +50,9 @@ MAGIC = {
     "hdf5": (b"\x89HDF\r\n\x1a\n",),
     "aedat4": (b"#!AER-DAT4.0",),
     "prophesee": (b"%",),
+    "rosbag": (b"#ROSBAG V2.0",),
 }
-_WRITERS = ("hdf5", "aedat4", "ec")
+_WRITERS = ("hdf5", "aedat4", "rosbag", "ec")
 
 
 def _sniff(head: bytes) -> str | None:
@@ -109,11 +113,11 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``) or an EC or EDS dataset
-            folder.
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.bag``) or an EC or EDS
+            dataset folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
-            DSEC/EDS, AEDAT4 and Prophesee RAW/DAT hold only that part in memory and stop reading
+            DSEC/EDS, AEDAT4, ROS bags and Prophesee RAW/DAT hold only that part in memory and stop reading
             after it; EC folders and Metavision HDF5 files read only that part where the sensor
             size is known without every event (EC: frames or ``sensor_size.txt``; Metavision:
             the attributes), otherwise they are read whole, then sliced.
@@ -139,6 +143,7 @@ _READERS = {
     "prophesee-hdf5": ("fedetr.io.prophesee", "read_prophesee_hdf5"),
     "mvsec": ("fedetr.io.mvsec", "read_mvsec"),
     "ec": ("fedetr.io.ec", "read_ec"),
+    "rosbag": ("fedetr.io.rosbag", "read_rosbag"),
 }
 """Format → (module, reader): ``reader(path, t_start_us=, t_end_us=, relative=)``, imported on first use."""
 
@@ -149,7 +154,7 @@ def _reader(fmt: str):
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:
-    """Write ``rec`` to ``path`` (format from the extension: ``.h5``/``.hdf5``, ``.aedat4``; a
+    """Write ``rec`` to ``path`` (format from the extension: ``.h5``/``.hdf5``, ``.aedat4``, ``.bag``; a
     path without extension, or ending in ``/``, writes an EC dataset folder).
 
     The write is atomic: on any failure nothing is left under ``path``.
@@ -158,12 +163,14 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
     fmt = FORMATS.get(path.suffix.lower(), "ec" if path.suffix == "" else None)
     if fmt not in _WRITERS:
         raise UnknownFormatError(
-            f"cannot write recordings as {path.suffix!r}; writable: .h5, .hdf5, .aedat4, or an EC "
+            f"cannot write recordings as {path.suffix!r}; writable: .h5, .hdf5, .aedat4, .bag, or an EC "
             f"folder (a path without extension)", path)
     if fmt == "hdf5":
         from fedetr.io.hdf5 import write_hdf5 as writer
     elif fmt == "aedat4":
         from fedetr.io.aedat4 import write_aedat4 as writer
+    elif fmt == "rosbag":
+        from fedetr.io.rosbag import write_rosbag as writer
     else:
         from fedetr.io.ec import write_ec as writer
     try:

@@ -207,9 +207,11 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     that part (an AEDAT4 file's packets are walked once, an EC folder's IMU and frame lists parsed once:
     :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`);
     a Prophesee RAW/DAT file is decoded once, front to back
-    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its events
+    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`); a ROS bag is opened and indexed once
+    (:class:`~fedetr.io.rosbag.RosbagRangeReader`). A file whose sensor size only its events
     tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file without size
-    attributes, an MVSEC file without images) is read whole once: pieces would each read the whole
+    attributes, an MVSEC file without images, a ROS bag whose event messages state no size and
+    which has no images) is read whole once: pieces would each read the whole
     file, or disagree on the size."""
     from fedetr.io import detect_format, read_recording
 
@@ -237,6 +239,12 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         from fedetr.io.aedat4 import Aedat4RangeReader
 
         read = Aedat4RangeReader(path)
+    elif fmt == "rosbag":
+        from fedetr.io.rosbag import RosbagRangeReader
+
+        read = RosbagRangeReader(path)
+        if read.stated_size is None:  # no message states the size: the events' extent, as below
+            read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
     elif fmt != "ec":
         read = functools.partial(_range_read, path)
         if read(t_start_us, t_start_us + 1).metadata.get("sensor_size_from") == "events":

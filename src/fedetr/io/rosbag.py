@@ -1,0 +1,478 @@
+"""ROS 1 bags (``.bag``, format 2.0) of event cameras: read, and written as rpg_dvs_ros would.
+
+What is read, from one camera's topics:
+
+* events: ``dvs_msgs/EventArray`` (rpg_dvs_ros: DAVIS, DVS; the bags of the EC, MVSEC and many other
+  datasets) or ``prophesee_event_msgs/EventArray`` (Prophesee's ROS driver): ``x, y, ts, polarity``;
+  the sensor size is the messages' ``width`` and ``height``;
+* frames: ``sensor_msgs/Image`` (``mono8``, ``mono16``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``,
+  ``8UC1``, ``16UC1``; converted to grey uint8). rpg_dvs_ros stamps a frame at libcaer's frame time,
+  the middle of its exposure, and publishes the exposure (µs) on ``<camera>/exposure``
+  (``std_msgs/Int32``): with that topic, each image takes the exposure message nearest to it in bag
+  time and its exposure is ``[stamp - e // 2, stamp - e // 2 + e)``; without it both bounds are the stamp;
+* IMU: ``sensor_msgs/Imu``, converted from m/s² and rad/s to fedetr's g and deg/s.
+
+The camera is a topic namespace (``/dvs``, ``/davis/left``): by default the namespace of the first
+event topic in sorted order (MVSEC: ``/davis/left``), else of the first image topic; frames,
+exposure and IMU come from the same namespace only (``image_raw`` first where it has several image
+topics). ``metadata["ros_topics"]`` says which were read.
+
+Times are the messages' ROS time stamps (ns since the epoch) floored to µs. The container (chunks,
+bz2/LZ4 compression, the index) is read by ``rosbags``; the messages are decoded here with numpy,
+because the generic deserialiser builds one Python object per event (minutes for a few minutes of
+DAVIS data), where a structured view of a message's bytes costs microseconds.
+
+A time-range read bisects each topic's index by the messages' own time stamps (an event message by
+the median of its first, middle and last event, so that one event whose clock jumped cannot
+mislead it) and decodes only the messages that can hold the range: events
+:data:`~fedetr.recording.REORDER_TOLERANCE_US` more on each side (they are then repaired like every
+other reader's, :func:`~fedetr.recording.time_ordered`), frames from :data:`FRAME_REACH_US` before
+(a frame is kept when its exposure ends in the range). IMU and exposure topics are read once.
+ROS 2 bags (``.db3``, ``.mcap``) are not read.
+
+:func:`write_rosbag` writes a recording as rpg_dvs_ros's topics (``<camera>/events``,
+``/image_raw``, ``/exposure``, ``/imu``; LZ4 chunks), for ROS tools (ESVO, EVO, rqt_bag) and back.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from fedetr.errors import CorruptFileError, FedetrError
+from fedetr.io.ec import events_extent
+from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
+                              ordered_start_us, time_ordered, time_slice, widened_range)
+
+EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+IMU_TYPE = "sensor_msgs/msg/Imu"
+EXPOSURE_TYPE = "std_msgs/msg/Int32"
+
+FRAME_REACH_US = 1_000_000
+"""How far before a range a frame's stamp may lie and its exposure still end inside (µs): a range
+read decodes the images stamped from that much before it (exposures up to 2 s are found)."""
+
+G = 9.80665  # m/s² per g
+
+_ROS_EVENT = np.dtype([("x", "<u2"), ("y", "<u2"), ("sec", "<u4"), ("nsec", "<u4"), ("p", "u1")])
+"""One event of an EventArray in ROS 1 serialisation: 13 packed bytes."""
+
+_GREY = {"mono8": (1, 1), "8UC1": (1, 1), "mono16": (1, 2), "16UC1": (1, 2),
+         "rgb8": (3, 1), "bgr8": (3, 1), "rgba8": (4, 1), "bgra8": (4, 1)}
+"""Image encoding → (channels, bytes per channel)."""
+
+
+def _stamp_us(sec, nsec):
+    """ROS time (seconds, nanoseconds; scalars or arrays) → int64 µs, floored."""
+    return np.asarray(sec, np.int64) * 1_000_000 + np.asarray(nsec, np.int64) // 1000
+
+
+def _after_header(data: bytes) -> tuple[int, int]:
+    """``(stamp µs, offset of the first field after it)`` of a message that starts with a std_msgs/Header."""
+    sec, nsec, n = struct.unpack_from("<III", data, 4)
+    return int(_stamp_us(sec, nsec)), 16 + n
+
+
+class RosbagRangeReader:
+    """Range reads of one bag, which open it and read its index once (also what
+    :func:`fedetr.io.stream.stream_recording` reads a bag with). ``reader(t_start_us, t_end_us)``
+    equals :func:`read_rosbag` of that range.
+
+    Args:
+        path: a ROS 1 ``.bag`` file.
+        camera: the topic namespace to read (e.g. ``"/davis/right"``); default as in the module notes.
+    """
+
+    def __init__(self, path: str | Path, camera: str | None = None):
+        from rosbags.rosbag1 import Reader, ReaderError
+
+        self.path = Path(path)
+        self.bag = Reader(self.path)
+        try:
+            self.bag.open()
+        except ReaderError as err:
+            hint = " (run `rosbag reindex` on it)" if "not indexed" in str(err) else ""
+            raise CorruptFileError(f"not a readable ROS 1 bag: {err}{hint}", self.path) from None
+        self.topics = self._choose_topics(camera)
+        self._imu = self._exposures = None
+        self.stated_size = self._stated_size()
+
+    def close(self) -> None:
+        self.bag.close()
+
+    def __enter__(self) -> "RosbagRangeReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ topics
+    def _choose_topics(self, camera: str | None) -> dict:
+        """``{"events"|"frames"|"exposure"|"imu": connection}`` of one camera's namespace."""
+        by_type: dict[str, list] = {}
+        for conn in self.bag.connections:
+            by_type.setdefault(conn.msgtype, []).append(conn)
+
+        def namespace(conn) -> str:
+            return conn.topic.rsplit("/", 1)[0] or "/"
+
+        events = sorted((c for t in EVENT_TYPES for c in by_type.get(t, [])), key=lambda c: c.topic)
+        images = sorted(by_type.get(IMAGE_TYPE, []), key=lambda c: (c.topic.rsplit("/", 1)[-1] != "image_raw", c.topic))
+        cameras = sorted({namespace(c) for c in events + images})
+        if camera is None:
+            camera = namespace(events[0]) if events else namespace(images[0]) if images else None
+        camera = None if camera is None else "/" + camera.strip("/")
+        if camera not in cameras:
+            found = ", ".join(f"{c.topic} ({c.msgtype})" for c in self.bag.connections) or "none"
+            what = f"no camera {camera!r}" if camera else "no event or image topic"
+            raise FedetrError(f"{what} in the bag (cameras: {', '.join(cameras) or 'none'}; topics: {found})",
+                              self.path)
+
+        def first(conns):
+            return next((c for c in conns if namespace(c) == camera), None)
+
+        chosen = {"events": first(events), "frames": first(images),
+                  "exposure": first(c for c in by_type.get(EXPOSURE_TYPE, []) if c.topic.endswith("/exposure")),
+                  "imu": first(sorted(by_type.get(IMU_TYPE, []), key=lambda c: c.topic))}
+        return {k: c for k, c in chosen.items() if c is not None}
+
+    # ------------------------------------------------------------------ messages
+    def _messages(self, kind: str, i0: int = 0, i1: int | None = None):
+        """Raw bytes of the ``kind`` topic's messages ``i0 .. i1 - 1`` in bag-time order."""
+        conn = self.topics[kind]
+        entries = self.bag.indexes[conn.id]  # rosbags' per-connection index, sorted by bag time
+        i1 = len(entries) if i1 is None else i1
+        if i0 >= i1:
+            return
+        start = entries[i0].time
+        stop = entries[i1].time if i1 < len(entries) else None
+        if stop is not None and stop <= start:
+            stop = start + 1
+        for _, _, data in self.bag.messages([conn], start=start, stop=stop):
+            yield data
+
+    def _bisect(self, kind: str, key, t_us: int) -> int:
+        """Index of the first message of topic ``kind`` whose ``key(bytes)`` (µs) is at least ``t_us``,
+        the messages being in time order (as a camera's are, to within the repair tolerance)."""
+        lo, hi = 0, len(self.bag.indexes[self.topics[kind].id])
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if key(next(self._messages(kind, mid, mid + 1))) < t_us:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo
+
+    def _index_range(self, kind: str, key, lo_us: int | None, hi_us: int | None, before: int = 0) -> tuple[int, int]:
+        """Messages of ``kind`` whose key lies in ``[lo_us, hi_us)``, with ``before`` more ahead of them."""
+        i0 = 0 if lo_us is None else max(0, self._bisect(kind, key, lo_us) - before)
+        i1 = len(self.bag.indexes[self.topics[kind].id]) if hi_us is None else self._bisect(kind, key, hi_us)
+        return i0, max(i0, i1)
+
+    # ------------------------------------------------------------------ events
+    def _event_block(self, data: bytes) -> tuple[np.ndarray, tuple[int, int]]:
+        """``([n] _ROS_EVENT view, (width, height))`` of one EventArray message."""
+        _, off = _after_header(data)
+        height, width, n = struct.unpack_from("<III", data, off)
+        if len(data) != off + 12 + n * _ROS_EVENT.itemsize:
+            raise CorruptFileError(f"a message of {self.topics['events'].topic} is {len(data)} bytes, not an "
+                                   f"EventArray of {n} events", self.path)
+        return np.frombuffer(data, _ROS_EVENT, n, off + 12), (int(width), int(height))
+
+    def _event_key(self, data: bytes) -> int:
+        """An event message's time for the bisection: the median of its first, middle and last event."""
+        block, _ = self._event_block(data)
+        if not len(block):
+            return _after_header(data)[0]
+        pick = block[[0, len(block) // 2, len(block) - 1]]
+        return int(np.median(_stamp_us(pick["sec"], pick["nsec"])))
+
+    def _events(self, lo_us: int | None, hi_us: int | None) -> np.ndarray:
+        """Events (file order) of the messages that can hold ``[lo_us, hi_us)``."""
+        blocks = [self._event_block(data)[0] for data in
+                  self._messages("events", *self._index_range("events", self._event_key, lo_us, hi_us, before=1))]
+        raw = np.concatenate(blocks) if blocks else np.zeros(0, _ROS_EVENT)
+        return make_events(_stamp_us(raw["sec"], raw["nsec"]), raw["x"], raw["y"], raw["p"] > 0)
+
+    def _stated_size(self) -> tuple[tuple[int, int], str] | None:
+        """``((width, height), where from)``: the first event message that states a size, else the first
+        image; None when only the events' extent can tell."""
+        for data in self._messages("events") if "events" in self.topics else ():
+            width, height = self._event_block(data)[1]
+            if width > 0 and height > 0:
+                return (width, height), "events topic"
+            break  # a driver that leaves the size out leaves it out of every message
+        first = self._first_frame()
+        return None if first is None else ((first[1].shape[1], first[1].shape[0]), "frames")
+
+    def first_event_us(self) -> int | None:
+        """Where the time-ordered event stream starts (µs, :func:`ordered_start_us` of its first
+        :data:`HEAD_EVENTS` events), or None without events."""
+        if "events" not in self.topics:
+            return None
+        head, count = [], 0
+        for data in self._messages("events"):
+            block, _ = self._event_block(data)
+            head.append(_stamp_us(block["sec"], block["nsec"]))
+            count += len(block)
+            if count >= HEAD_EVENTS:
+                break
+        return ordered_start_us(np.concatenate(head) if head else np.zeros(0, np.int64))
+
+    # ------------------------------------------------------------------ frames
+    def _image(self, data: bytes, index: int) -> tuple[int, np.ndarray]:
+        """``(stamp µs, [H, W] uint8 grey image)`` of one sensor_msgs/Image message."""
+        import cv2
+
+        topic = self.topics["frames"].topic
+        stamp, off = _after_header(data)
+        height, width, n = struct.unpack_from("<III", data, off)
+        encoding = data[off + 12:off + 12 + n].decode("ascii", "replace")
+        off += 12 + n
+        big, step, size = struct.unpack_from("<BII", data, off)
+        off += 9
+        if encoding not in _GREY:
+            raise FedetrError(f"{topic}: image encoding {encoding!r} is not supported "
+                              f"(supported: {', '.join(_GREY)})", self.path)
+        channels, depth = _GREY[encoding]
+        if size != len(data) - off or size < step * height or step < width * channels * depth:
+            raise CorruptFileError(f"{topic}: image {index} holds {size} bytes, not {height} rows of "
+                                   f"{width} {encoding} pixels", self.path)
+        rows = np.frombuffer(data, np.uint8, step * height, off).reshape(height, step)[:, :width * channels * depth]
+        if depth == 2:
+            img = (rows.view(">u2" if big else "<u2") >> 8).astype(np.uint8)
+        else:
+            img = rows
+        img = img.reshape(height, width, channels)
+        if channels > 1:
+            code = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY,
+                    "rgba8": cv2.COLOR_RGBA2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY}[encoding]
+            return stamp, cv2.cvtColor(np.ascontiguousarray(img), code)
+        return stamp, np.ascontiguousarray(img[:, :, 0])
+
+    def _exposure_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(bag time ns, exposure µs)`` of every exposure message (read once)."""
+        if self._exposures is None:
+            times, values = [], []
+            if "exposure" in self.topics:
+                for _, t_ns, data in self.bag.messages([self.topics["exposure"]]):
+                    times.append(t_ns)
+                    values.append(struct.unpack_from("<i", data)[0])
+            self._exposures = np.array(times, np.int64), np.array(values, np.int64)
+        return self._exposures
+
+    def _frames(self, lo_us: int | None, hi_us: int | None) -> Frames:
+        """The frames whose exposure ends in ``[lo_us, hi_us)``."""
+        lo = None if lo_us is None else lo_us - FRAME_REACH_US
+        i0, i1 = self._index_range("frames", lambda data: _after_header(data)[0], lo, hi_us)
+        stamps, images = [], []
+        for k, data in enumerate(self._messages("frames", i0, i1)):
+            stamp, img = self._image(data, i0 + k)
+            if images and img.shape != images[0].shape:
+                raise CorruptFileError(f"{self.topics['frames'].topic}: image {i0 + k} is {img.shape[1]}x"
+                                       f"{img.shape[0]}, the first {images[0].shape[1]}x{images[0].shape[0]}", self.path)
+            stamps.append(stamp)
+            images.append(img)
+        stamps = np.array(stamps, np.int64)
+        exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][i0:i1])
+        start = stamps - exposure // 2
+        end = start + exposure
+        keep = np.ones(len(stamps), bool) if lo_us is None else end >= lo_us
+        if hi_us is not None:
+            keep &= end < hi_us
+        keep = np.flatnonzero(keep)
+        width, height = self.stated_size[0] if self.stated_size else (0, 0)
+        stack = np.stack([images[k] for k in keep]) if len(keep) else np.zeros((0, height, width), np.uint8)
+        return Frames(stack, start[keep], end[keep])
+
+    def _first_frame(self) -> tuple[int, np.ndarray] | None:
+        """``(exposure start µs, image)`` of the first frame, or None without frames."""
+        if "frames" not in self.topics or not len(self.bag.indexes[self.topics["frames"].id]):
+            return None
+        stamp, img = self._image(next(self._messages("frames", 0, 1)), 0)
+        exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][:1])
+        return stamp - int(exposure[0]) // 2, img
+
+    def _exposures_of(self, entries) -> np.ndarray:
+        """Exposure (µs) of the images at index ``entries``: the exposure message nearest in bag time (0 without)."""
+        exp_times, exposures = self._exposure_table()
+        if not len(exp_times):
+            return np.zeros(len(entries), np.int64)
+        return exposures[_nearest(exp_times, np.array([e.time for e in entries], np.int64))]
+
+    # ------------------------------------------------------------------ IMU
+    def imu(self) -> np.ndarray:
+        """Every IMU sample of the camera (decoded once), in fedetr's units."""
+        if self._imu is None:
+            rows = []
+            for data in self._messages("imu") if "imu" in self.topics else ():
+                stamp, off = _after_header(data)
+                gyro = struct.unpack_from("<3d", data, off + 32 + 72)
+                acc = struct.unpack_from("<3d", data, off + 32 + 72 + 24 + 72)
+                rows.append((stamp, *(a / G for a in acc), *np.degrees(gyro)))
+            imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+            self._imu = imu[np.argsort(imu["t"], kind="stable")]
+        return self._imu
+
+    # ------------------------------------------------------------------ reads
+    def first_time_us(self) -> int:
+        """The recording's first time stamp (µs) over events, frame exposures and IMU."""
+        first_frame, imu = self._first_frame(), self.imu()
+        return earliest_time_us((self.first_event_us(), None if first_frame is None else first_frame[0],
+                                 imu["t"][0] if len(imu) else None), self.path)
+
+    def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+        events, repair = np.zeros(0, EVENT_DTYPE), {}
+        if "events" in self.topics:
+            events, repair = time_ordered(self._events(*widened_range(t_start_us, t_end_us)), self.path,
+                                          t_start_us, t_end_us)
+        frames = self._frames(t_start_us, t_end_us) if "frames" in self.topics else None
+        if self.stated_size is not None:
+            size, size_from = self.stated_size
+        elif len(events):  # the size then needs every event: stream_recording reads such a bag whole
+            size, size_from = events_extent(events), "events"
+        else:
+            raise CorruptFileError("no event message states the sensor size, and there are no images or "
+                                   "events in the range to tell it", self.path)
+        imu = None
+        if "imu" in self.topics:
+            imu = self.imu()
+            imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
+        meta = {"source": str(self.path), "format": "rosbag", "sensor_size_from": size_from,
+                "ros_topics": {k: c.topic for k, c in self.topics.items()}}
+        if repair:
+            meta["event_repair"] = repair
+        return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
+
+
+def _nearest(sorted_times: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Index into (non-empty) ``sorted_times`` of the nearest to each of ``times``."""
+    if len(sorted_times) == 1:
+        return np.zeros(len(times), np.int64)
+    at = np.clip(np.searchsorted(sorted_times, times), 1, len(sorted_times) - 1)
+    return np.where(times - sorted_times[at - 1] <= sorted_times[at] - times, at - 1, at)
+
+
+def read_rosbag(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
+                relative: bool = False, camera: str | None = None) -> Recording:
+    """Read one camera of a ROS 1 bag, optionally only ``[t_start_us, t_end_us)``.
+
+    Args:
+        path: a ``.bag`` file (ROS 1, format 2.0, indexed).
+        t_start_us, t_end_us: time range (µs on the bag's clock, or from its first time stamp with
+            ``relative``; None: unbounded); only the messages that can hold it are decoded.
+        camera: the topic namespace (``"/davis/right"``); default as in the module notes.
+    """
+    with RosbagRangeReader(path, camera) as reader:
+        if relative and (t_start_us is not None or t_end_us is not None):
+            t_start_us, t_end_us = offset_range(reader.first_time_us(), t_start_us, t_end_us)
+        return reader(t_start_us, t_end_us)
+
+
+EVENT_MESSAGE_US = 10_000
+"""Time span of one written EventArray message (µs): 100 messages a second (rpg_dvs_ros: 30 by default)."""
+
+_DVS_MSGS = {"dvs_msgs/msg/Event": "uint16 x\nuint16 y\ntime ts\nbool polarity\n",
+             "dvs_msgs/msg/EventArray": "std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"}
+
+
+def _ros1_types():
+    """rosbags' ROS 1 (Noetic) type store, with rpg_dvs_ros's message types registered."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    types = {}
+    for name, text in _DVS_MSGS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+def _header(seq: int, t_us: int) -> bytes:
+    """A serialised std_msgs/Header (empty frame_id) stamped ``t_us``."""
+    return struct.pack("<IIII", seq, t_us // 1_000_000, t_us % 1_000_000 * 1000, 0)
+
+
+def event_array_bytes(seq: int, events: np.ndarray, sensor_size: tuple[int, int]) -> bytes:
+    """A serialised dvs_msgs/EventArray of ``events`` (:data:`~fedetr.recording.EVENT_DTYPE`, µs ≥ 0),
+    stamped at its first event (as rpg_dvs_ros does)."""
+    block = np.empty(len(events), _ROS_EVENT)
+    t = events["t"].astype(np.int64)
+    block["x"], block["y"], block["p"] = events["x"], events["y"], events["p"] > 0
+    block["sec"], block["nsec"] = t // 1_000_000, t % 1_000_000 * 1000
+    return (_header(seq, int(t[0]) if len(t) else 0) + struct.pack("<III", sensor_size[1], sensor_size[0], len(block))
+            + block.tobytes())
+
+
+def image_bytes(seq: int, t_us: int, image: np.ndarray) -> bytes:
+    """A serialised sensor_msgs/Image: ``[H, W]`` uint8 ``mono8`` stamped ``t_us``."""
+    height, width = image.shape
+    return (_header(seq, t_us) + struct.pack("<III5sBII", height, width, 5, b"mono8", 0, width, height * width)
+            + np.ascontiguousarray(image, np.uint8).tobytes())
+
+
+def imu_bytes(seq: int, sample) -> bytes:
+    """A serialised sensor_msgs/Imu of one :data:`~fedetr.recording.IMU_DTYPE` sample (g, deg/s →
+    m/s², rad/s); no orientation (its covariance's first element -1, as rpg_dvs_ros)."""
+    t, ax, ay, az, gx, gy, gz = (sample[k] for k in IMU_DTYPE.names)
+    no_orientation = (-1.0,) + (0.0,) * 8
+    return (_header(seq, int(t)) + struct.pack("<4d9d", 0, 0, 0, 1, *no_orientation)
+            + struct.pack("<3d9d", *np.radians(np.array([gx, gy, gz], np.float64)), *(0.0,) * 9)
+            + struct.pack("<3d9d", *(np.array([ax, ay, az], np.float64) * G), *(0.0,) * 9))
+
+
+def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs",
+                 message_us: int = EVENT_MESSAGE_US) -> Path:
+    """Write ``rec`` as a ROS 1 bag with rpg_dvs_ros's topics under ``camera``, atomically.
+
+    Events go in dvs_msgs/EventArray messages of ``message_us`` each; a frame is stamped at the middle
+    of its exposure (``start + exposure // 2``, libcaer's frame time), its exposure (µs) follows on
+    ``<camera>/exposure``; IMU samples become sensor_msgs/Imu. Bag times are the messages' stamps.
+    Times must be ≥ 0 µs (ROS time is unsigned).
+    """
+    from rosbags.rosbag1 import Writer
+
+    from fedetr.atomic import atomic_output
+
+    path, camera = Path(path), "/" + camera.strip("/")
+    firsts = [rec.t_start_us] if rec.sample_count() else []
+    if firsts and firsts[0] < 0:
+        raise FedetrError("ROS bags cannot hold negative times", path)
+    store = _ros1_types()
+
+    def connection(writer, name, msgtype):
+        msgdef, md5 = store.generate_msgdef(msgtype, ros_version=1)
+        return writer.add_connection(f"{camera}/{name}", msgtype, msgdef=msgdef, md5sum=md5)
+
+    messages = []  # (time µs, order, topic, bytes), written in time order
+    ev = rec.events
+    if len(ev):
+        bounds = np.searchsorted(ev["t"], np.arange(int(ev["t"][0]), int(ev["t"][-1]) + message_us, message_us))
+        bounds = np.unique(np.append(bounds, len(ev)))
+        for seq, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+            messages.append((int(ev["t"][lo]), 0, "events", event_array_bytes(seq, ev[lo:hi], rec.sensor_size)))
+    if rec.frames is not None:
+        fr = rec.frames
+        for k in range(len(fr)):
+            start, exposure = int(fr.exposure_start_us[k]), int(fr.exposure_us[k])
+            img = fr.images[k] if fr.images.dtype == np.uint8 else np.clip(np.rint(fr.images[k]), 0, 255).astype(np.uint8)
+            stamp = start + exposure // 2
+            messages.append((stamp, 1, "image_raw", image_bytes(k, stamp, img)))
+            messages.append((stamp, 2, "exposure", struct.pack("<i", exposure)))
+    if rec.imu is not None:
+        messages.extend((int(s["t"]), 3, "imu", imu_bytes(k, s)) for k, s in enumerate(rec.imu))
+    messages.sort(key=lambda m: (m[0], m[1]))
+    types = {"events": EVENT_TYPES[0], "image_raw": IMAGE_TYPE, "exposure": EXPOSURE_TYPE, "imu": IMU_TYPE}
+    with atomic_output(path) as tmp:
+        tmp.unlink()  # rosbags creates the file itself, and never over an existing one
+        writer = Writer(tmp)
+        writer.set_compression(Writer.CompressionFormat.LZ4)
+        with writer:
+            conns = {name: connection(writer, name, types[name]) for name in types
+                     if any(m[2] == name for m in messages)}
+            for t_us, _, name, data in messages:
+                writer.write(conns[name], t_us * 1000, data)
+    return path
