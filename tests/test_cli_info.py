@@ -97,7 +97,7 @@ def test_events_repaired_on_reading_give_one_warning_line(tmp_path):
                      r"50,000 µs off dropped$", proc.stdout, re.M)
 
 
-@pytest.mark.parametrize("kind", [".aedat4", ".h5", "ec", "ec without frames or size", "dvxplorer", "prophesee"])
+@pytest.mark.parametrize("kind", [".aedat4", ".h5", ".bag", "ec", "ec without frames or size", "dvxplorer", "prophesee"])
 def test_info_read_piece_by_piece_equals_that_of_the_whole_file(tmp_path, kind):
     """`fedetr info` sums pieces (a long file never in memory whole): the same summary as the whole."""
     from conftest import PROPHESEE_EVT2

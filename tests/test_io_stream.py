@@ -102,7 +102,7 @@ def test_an_empty_stream_and_the_end_of_a_recording():
     assert hi - lo == 200_000 and calls[-2][0] == lo and lo > rec.t_end_us - 10_000
 
 
-@pytest.mark.parametrize("kind", [".aedat4", ".h5", "ec", "ec without frames or size"])
+@pytest.mark.parametrize("kind", [".aedat4", ".h5", ".bag", "ec", "ec without frames or size"])
 def test_stream_of_a_file_with_a_relative_range(tmp_path, kind):
     rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000)
     if kind == "ec without frames or size":  # the size then needs every event: the folder is read once, whole

@@ -56,6 +56,8 @@ def _file(kind, tmp_path):
         return _dv_file(rec, tmp_path / "z.aedat4", "ZSTD")
     if kind == "ec":  # read whole, then sliced
         return write_recording(rec, tmp_path / "ec")
+    if kind == "rosbag":
+        return write_recording(rec, tmp_path / "r.bag")
     if kind == "evt3":
         return _evt3(tmp_path / "r.raw")
     if kind in ("metavision", "metavision-no-size"):  # the /CD/events table, sensor size in the attributes or not
@@ -77,7 +79,7 @@ def _file(kind, tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["hdf5", "aedat4", "aedat4-zstd", "ec", "evt3", "metavision", "metavision-no-size",
-                                  "dvxplorer", "gen3"])
+                                  "rosbag", "dvxplorer", "gen3"])
 def test_ranged_read_equals_slice_of_whole(kind, tmp_path):
     path = _file(kind, tmp_path)
     full = read_recording(path)
@@ -304,11 +306,15 @@ def _patched_aedat4(path, events, disordered):
 
 
 def _file_of_disordered(kind, disordered, tmp_path):
-    """An EC folder, AEDAT4 or Metavision HDF5 file holding the events ``disordered`` in file order."""
+    """An EC folder, AEDAT4, ROS bag or Metavision HDF5 file holding the events ``disordered`` in file order."""
     import h5py
 
     from fedetr.recording import make_events
 
+    if kind == "rosbag":
+        from test_io_rosbag import bag_of_events
+
+        return bag_of_events(tmp_path / "u.bag", disordered)
     if kind == "ec":
         return _ec_text_folder(tmp_path, [f"{t / 1e6:.6f} {x} {y} {int(p > 0)}\n" for t, x, y, p in disordered.tolist()])
     if kind == "aedat4":
@@ -326,13 +332,15 @@ def _file_of_disordered(kind, disordered, tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")
-@pytest.mark.parametrize("kind", ["ec", "metavision"])
+@pytest.mark.parametrize("kind", ["ec", "metavision", "rosbag"])
 def test_a_clock_glitch_where_a_range_read_bisects_loses_no_events(kind, tmp_path):
     _, want = _events_out_of_order()
     ordered = want.copy()  # events 7 µs apart; as text, the glitched time keeps its line's length
     if kind == "ec":  # the line where the bisection's first probe lands
         text = "".join(f"{t / 1e6:.6f} {x} {y} {int(p > 0)}\n" for t, x, y, p in ordered.tolist()).encode()
         first_probe = text[:len(text) // 2].count(b"\n") + 1
+    elif kind == "rosbag":  # the middle event of the middle message of 1000 (the bisection's first)
+        first_probe = -(-len(ordered) // 1000) // 2 * 1000 + 500
     else:
         first_probe = len(ordered) // 2
     glitched = ordered.copy()
@@ -367,7 +375,7 @@ def test_clock_glitches_where_an_aedat4_range_read_looks_lose_no_events(tmp_path
 
 
 @pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")
-@pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision"])
+@pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision", "rosbag"])
 def test_stale_first_events_do_not_move_the_origin_of_relative_range_reads(kind, tmp_path):
     disordered, _ = _events_out_of_order()
     disordered["t"][:3] += 5_000_000  # left in the camera's buffer from the run before
@@ -381,7 +389,7 @@ def test_stale_first_events_do_not_move_the_origin_of_relative_range_reads(kind,
 
 
 @pytest.mark.filterwarnings("ignore::fedetr.errors.RepairedDataWarning")  # range reads repair again
-@pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision"])
+@pytest.mark.parametrize("kind", ["ec", "aedat4", "metavision", "rosbag"])
 def test_events_out_of_order_are_sorted_in_whole_and_range_reads(kind, tmp_path):
     from fedetr.errors import RepairedDataWarning
 

@@ -1,0 +1,236 @@
+"""ROS 1 bags: rpg_dvs_ros and Prophesee event messages, images with exposure, IMU; our writer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import assert_same_recording, make_recording
+from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
+from fedetr.io import detect_format, read_recording, write_recording
+from fedetr.io.rosbag import RosbagRangeReader, _ros1_types, event_array_bytes, read_rosbag
+from fedetr.recording import make_events
+
+T0_US = 1_468_939_993_000_000  # a 2016 ROS clock, as in the EC dataset's bags
+
+
+def _bag(path, messages, store=None):
+    """A bag of ``messages``: (topic, ROS 2-style msgtype, bag time ns, raw bytes or a message object)."""
+    from rosbags.rosbag1 import Writer
+
+    store = store or _types()
+    with Writer(path) as writer:
+        conns = {}
+        for topic, msgtype, t_ns, msg in messages:
+            if topic not in conns:
+                msgdef, md5 = store.generate_msgdef(msgtype, ros_version=1)
+                conns[topic] = writer.add_connection(topic, msgtype, msgdef=msgdef, md5sum=md5)
+            data = msg if isinstance(msg, (bytes, bytearray, memoryview)) else store.serialize_ros1(msg, msgtype)
+            writer.write(conns[topic], t_ns, data)
+    return path
+
+
+def _types():
+    """rosbags' ROS 1 type store with dvs_msgs and prophesee_event_msgs (the same layout) registered."""
+    from rosbags.typesys import get_types_from_msg
+
+    store = _ros1_types()
+    store.register({**get_types_from_msg("uint16 x\nuint16 y\ntime ts\nbool polarity\n", "prophesee_event_msgs/msg/Event"),
+                    **get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\n"
+                                         "prophesee_event_msgs/Event[] events\n", "prophesee_event_msgs/msg/EventArray")})
+    return store
+
+
+def _time(store, t_us):
+    return store.types["builtin_interfaces/msg/Time"](sec=t_us // 1_000_000, nanosec=t_us % 1_000_000 * 1000)
+
+
+def _header(store, seq, t_us):
+    return store.types["std_msgs/msg/Header"](seq=seq, stamp=_time(store, t_us), frame_id="cam")
+
+
+def _event_array(store, package, seq, events, size):
+    """A message object (rosbags' own serialiser writes it) of ``events``."""
+    event = store.types[f"{package}/msg/Event"]
+    items = [event(x=x, y=y, ts=_time(store, t), polarity=bool(p > 0)) for t, x, y, p in events.tolist()]
+    return store.types[f"{package}/msg/EventArray"](header=_header(store, seq, int(events["t"][0])), height=size[1],
+                                                   width=size[0], events=items)
+
+
+def _image(store, seq, t_us, encoding, pixels):
+    height, width = pixels.shape[:2]
+    data = pixels.astype(pixels.dtype.newbyteorder("<")).tobytes()
+    return store.types["sensor_msgs/msg/Image"](header=_header(store, seq, t_us), height=height, width=width,
+                                                encoding=encoding, is_bigendian=0, step=len(data) // height,
+                                                data=np.frombuffer(data, np.uint8))
+
+
+def _events(n, t0_us, size, seed):
+    rng = np.random.default_rng(seed)
+    return make_events(np.sort(rng.integers(t0_us, t0_us + 100_000, n)), rng.integers(0, size[0], n),
+                       rng.integers(0, size[1], n), rng.integers(0, 2, n))
+
+
+def test_round_trip_and_our_bytes_are_what_rosbags_deserialises(tmp_path):
+    rec = make_recording(n_events=20_000, width=96, height=72, n_frames=6, exposure_us=3_001, n_imu=120,
+                         homographies=False, t0_us=T0_US)
+    path = write_recording(rec, tmp_path / "r.bag")
+    assert detect_format(path) == "rosbag"
+    got = read_recording(path)
+    assert_same_recording(got, rec, metadata=False)  # exposure 3001 µs: the odd half survives the stamp
+    assert got.metadata["ros_topics"] == {"events": "/dvs/events", "frames": "/dvs/image_raw",
+                                          "exposure": "/dvs/exposure", "imu": "/dvs/imu"}
+    assert got.metadata["sensor_size_from"] == "events topic"
+    from rosbags.rosbag1 import Reader
+
+    store = _types()
+    with Reader(path) as bag:  # every message type as rosbags itself decodes it
+        seen = {}
+        for conn, t_ns, raw in bag.messages():
+            seen.setdefault(conn.topic, []).append((t_ns, store.deserialize_ros1(raw, conn.msgtype)))
+    arrays = [m for _, m in seen["/dvs/events"]]
+    ev = [(e.ts.sec * 1_000_000 + e.ts.nanosec // 1000, e.x, e.y, 1 if e.polarity else -1) for m in arrays for e in m.events]
+    np.testing.assert_array_equal(np.array(ev), np.stack([rec.events[k].astype(np.int64) for k in "txyp"], 1))
+    assert {(m.width, m.height) for m in arrays} == {(96, 72)}
+    images = [m for _, m in seen["/dvs/image_raw"]]
+    assert images[2].encoding == "mono8" and (images[2].width, images[2].height) == (96, 72)
+    np.testing.assert_array_equal(images[2].data.reshape(72, 96), rec.frames.images[2])
+    stamp = images[2].header.stamp
+    assert stamp.sec * 1_000_000 + stamp.nanosec // 1000 == rec.frames.exposure_start_us[2] + 1500
+    assert [m.data for _, m in seen["/dvs/exposure"]] == [3001] * 6
+    imu = seen["/dvs/imu"][7][1]
+    assert imu.linear_acceleration.x == pytest.approx(rec.imu["ax"][7] * 9.80665, rel=1e-6)
+    assert imu.angular_velocity.z == pytest.approx(np.radians(rec.imu["gz"][7]), rel=1e-6)
+    assert imu.orientation_covariance[0] == -1
+
+
+def test_two_cameras_prophesee_messages_colour_and_16_bit_images_without_exposure(tmp_path):
+    """An MVSEC-like bag written by rosbags' serialiser: left DVS events and RGB frames, right
+    Prophesee events and 16-bit frames, no exposure topic."""
+    import cv2
+
+    store = _types()
+    rng = np.random.default_rng(3)
+    left, right = _events(3000, T0_US, (346, 260), 1), _events(2000, T0_US + 5, (346, 260), 2)
+    rgb = rng.integers(0, 256, (4, 260, 346, 3), dtype=np.uint8)
+    grey16 = rng.integers(0, 65536, (4, 260, 346), dtype=np.uint16)
+    stamps = T0_US + 20_000 * np.arange(1, 5)
+    messages = []
+    for k, lo in enumerate(range(0, 3000, 1000)):
+        messages.append(("/davis/left/events", "dvs_msgs/msg/EventArray", (int(left["t"][lo]) + 3000) * 1000,
+                         _event_array(store, "dvs_msgs", k, left[lo:lo + 1000], (346, 260))))
+    messages.append(("/davis/right/events", "prophesee_event_msgs/msg/EventArray", T0_US * 1000 + 9,
+                     _event_array(store, "prophesee_event_msgs", 0, right, (346, 260))))
+    for k, t in enumerate(stamps.tolist()):
+        messages.append(("/davis/left/image_raw", "sensor_msgs/msg/Image", t * 1000 + 1, _image(store, k, t, "rgb8", rgb[k])))
+        messages.append(("/davis/right/image_raw", "sensor_msgs/msg/Image", t * 1000 + 2,
+                         _image(store, k, t, "mono16", grey16[k])))
+    messages.sort(key=lambda m: m[2])
+    path = _bag(tmp_path / "stereo.bag", messages, store)
+
+    rec = read_recording(path)
+    assert rec.metadata["ros_topics"] == {"events": "/davis/left/events", "frames": "/davis/left/image_raw"}
+    np.testing.assert_array_equal(rec.events, left)
+    np.testing.assert_array_equal(rec.frames.images, [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb])
+    np.testing.assert_array_equal(rec.frames.exposure_start_us, stamps)  # no exposure topic: start = end = stamp
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, stamps)
+    other = read_rosbag(path, camera="davis/right")
+    np.testing.assert_array_equal(other.events, right)
+    np.testing.assert_array_equal(other.frames.images, grey16 >> 8)
+    with pytest.raises(FedetrError, match=r"no camera '/davis/middle' in the bag \(cameras: /davis/left, /davis/right"):
+        read_rosbag(path, camera="/davis/middle")
+
+
+def test_a_range_read_decodes_only_the_messages_that_hold_it(tmp_path, monkeypatch):
+    rec = make_recording(n_events=200_000, width=64, height=48, n_frames=40, frame_interval_us=25_000,
+                         exposure_us=8_000, n_imu=1000, homographies=False, t0_us=T0_US)
+    path = write_recording(rec, tmp_path / "long.bag")  # 100 event messages of 10 ms
+    import fedetr.io.rosbag as rosbag
+
+    decoded = []
+    block = rosbag.RosbagRangeReader._event_block
+    monkeypatch.setattr(rosbag.RosbagRangeReader, "_event_block", lambda self, data: decoded.append(1) or block(self, data))
+    lo, hi = T0_US + 400_000, T0_US + 430_000
+    part = read_recording(path, t_start_us=lo, t_end_us=hi)
+    assert_same_recording(part, rec.slice(lo, hi), metadata=False)
+    # the size, the bisections (about log2(100) probes at each end), and 3 + 10 messages of the range and margins
+    assert len(decoded) < 40
+
+
+def test_a_size_no_message_states_comes_from_the_events_and_the_stream_reads_once(tmp_path):
+    from fedetr.io.stream import stream_recording
+
+    ev = _events(5000, T0_US, (200, 100), 4)
+    messages = [("/dvs/events", "dvs_msgs/msg/EventArray", int(ev["t"][lo]) * 1000,
+                 event_array_bytes(k, ev[lo:lo + 500], (0, 0))) for k, lo in enumerate(range(0, 5000, 500))]
+    path = _bag(tmp_path / "nosize.bag", messages)
+    whole = read_recording(path)
+    assert whole.sensor_size == (int(ev["x"].max()) + 1, int(ev["y"].max()) + 1)
+    assert whole.metadata["sensor_size_from"] == "events"
+    pieces = list(stream_recording(path, piece_us=20_000).pieces())
+    assert len(pieces) >= 4 and {p.sensor_size for p in pieces} == {whole.sensor_size}
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), whole.events)
+
+
+def test_stream_of_a_bag_opens_it_once(tmp_path, monkeypatch):
+    from rosbags.rosbag1 import Reader
+
+    from fedetr.io.stream import stream_recording
+
+    rec = make_recording(n_events=30_000, n_frames=24, frame_interval_us=12_500, exposure_us=3_000, n_imu=300,
+                         homographies=False, t0_us=T0_US)
+    path = write_recording(rec, tmp_path / "r.bag")
+    opens, open_bag = [], Reader.open
+    monkeypatch.setattr(Reader, "open", lambda self: opens.append(1) or open_bag(self))
+    stream = stream_recording(path, piece_us=30_000)
+    opened = len(opens)  # the probe for the start, and the stream's reader
+    pieces = list(stream.pieces())
+    assert len(pieces) >= 8 and len(opens) == opened <= 3
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), rec.events)
+    np.testing.assert_array_equal(np.concatenate([p.frames.exposure_end_us for p in pieces]), rec.frames.exposure_end_us)
+
+
+def test_bad_bags_give_one_clear_error(tmp_path):
+    good = write_recording(make_recording(n_events=5000, homographies=False, t0_us=T0_US), tmp_path / "good.bag")
+    raw = good.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(raw[:len(raw) // 2])  # a recording that stopped: no index at the end
+    with pytest.raises(CorruptFileError, match=r"cut\.bag: not a readable ROS 1 bag"):
+        read_recording(cut)
+    other = tmp_path / "v12.bag"
+    other.write_bytes(b"#ROSBAG V1.2\n" + raw[13:])
+    with pytest.raises(UnknownFormatError, match="not rosbag magic bytes"):
+        read_recording(other)
+    store = _types()
+    chatter = _bag(tmp_path / "chatter.bag", [("/chatter", "std_msgs/msg/String", 10**18,
+                                                store.types["std_msgs/msg/String"](data="hi"))], store)
+    with pytest.raises(FedetrError, match=r"no event or image topic in the bag .*/chatter \(std_msgs/msg/String\)"):
+        read_recording(chatter)
+    ev = _events(100, T0_US, (64, 48), 5)
+    short = _bag(tmp_path / "short.bag", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
+                                           event_array_bytes(0, ev, (64, 48))[:-5])])
+    with pytest.raises(CorruptFileError, match=r"a message of /dvs/events is \d+ bytes, not an EventArray of 100 events"):
+        read_recording(short)
+    bayer = _bag(tmp_path / "bayer.bag", [("/dvs/image_raw", "sensor_msgs/msg/Image", T0_US * 1000,
+                                           _image(store, 0, T0_US, "bayer_rggb8", np.zeros((4, 6), np.uint8)))], store)
+    with pytest.raises(FedetrError, match="image encoding 'bayer_rggb8' is not supported"):
+        read_recording(bayer)
+    with pytest.raises(FedetrError, match="ROS bags cannot hold negative times"):
+        write_recording(make_recording(t0_us=-50_000), tmp_path / "neg.bag")
+    assert not (tmp_path / "neg.bag").exists() and not list(tmp_path.glob(".neg*"))
+
+
+def test_the_range_reader_is_the_whole_reader(tmp_path):
+    rec = make_recording(n_events=8000, n_frames=8, n_imu=80, homographies=False, t0_us=T0_US)
+    path = write_recording(rec, tmp_path / "r.bag")
+    with RosbagRangeReader(path) as reader:
+        assert reader.first_time_us() == rec.t_start_us
+        assert_same_recording(reader(), read_rosbag(path))
+
+
+def bag_of_events(path, events, per_message: int = 1000, size=(64, 48)):
+    """A bag of ``events`` in file order (disordered ones too), ``per_message`` to a dvs_msgs/EventArray;
+    bag times are the recorder's clock, 1 ms apart from 1 s on, not the events'."""
+    return _bag(path, [("/dvs/events", "dvs_msgs/msg/EventArray", (1_000 + k) * 1_000_000,
+                        event_array_bytes(k, events[lo:lo + per_message], size))
+                       for k, lo in enumerate(range(0, len(events), per_message))])
