@@ -1,10 +1,11 @@
 """Recording I/O: write then read a 10 M-event AEDAT4 file (our reader vs dv-processing alone),
 HDF5 write / full read / time-range read (with frames), and optionally an EC text folder (write,
-read, a 25 ms range). For AEDAT4 also 25 ms and 1 s range reads, the packet walk that opens
+read, a 25 ms range) and a ROS 1 bag (write, read, a 25 ms range, and rosbags' generic
+deserialiser on the event messages, timed on their first 20 and scaled to all). For AEDAT4 also 25 ms and 1 s range reads, the packet walk that opens
 every read (the writer cuts 10 ms event packets, as DV's cameras do), the peak memory of a fresh
 process reading the whole file or a 1 s range, and a 25 ms range near the end of a file with frames.
 
-    .venv/bin/python benchmarks/bench_io.py [--events 10000000] [--repeats 3] [--ec] [--dir DIR]
+    .venv/bin/python benchmarks/bench_io.py [--events 10000000] [--repeats 3] [--ec] [--rosbag] [--dir DIR]
 
 Events are random (346x260, time-sorted over 10 s) with 250 frames and 10 kHz IMU; files go to a
 temporary folder (``--dir`` to choose; it must have about 1 GB free). Times are best of ``--repeats``
@@ -70,6 +71,21 @@ def peak_rss_mib(path: Path, t_start_us=None, t_end_us=None) -> float:
     return int(out.split()[-1]) / 1024
 
 
+def generic_deserialiser(path: Path, first: int = 20) -> tuple[float, float]:
+    """(wall s, CPU s) that rosbags' own deserialiser would take on every event message of the bag
+    at ``path``: timed on its ``first`` messages, scaled by the message count."""
+    from rosbags.rosbag1 import Reader
+
+    from fedetr.io.rosbag import _ros1_types
+
+    store = _ros1_types()
+    with Reader(path) as bag:
+        conn = next(c for c in bag.connections if c.topic.endswith("/events"))
+        raws = [raw for _, (_, _, raw) in zip(range(first), bag.messages([conn]))]
+        (wall, cpu), _ = timed(lambda: [store.deserialize_ros1(raw, conn.msgtype) for raw in raws])
+        return wall * conn.msgcount / len(raws), cpu * conn.msgcount / len(raws)
+
+
 def timed(fn, repeats: int = 1):
     """((best wall s, best CPU s), last result) over ``repeats`` calls."""
     wall, cpu, out = float("inf"), float("inf"), None
@@ -86,6 +102,7 @@ def main() -> None:
     ap.add_argument("--events", type=int, default=10_000_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ec", action="store_true", help="also write and read an EC text folder")
+    ap.add_argument("--rosbag", action="store_true", help="also write and read a ROS 1 bag")
     ap.add_argument("--dir", help="folder for the files (default: a temporary folder)")
     args = ap.parse_args()
     rec = synthetic(args.events)
@@ -147,10 +164,23 @@ def main() -> None:
             assert np.array_equal(part.events, rec.events_between(mid, mid + 25_000))
             rows.append((f"EC read 25 ms ({len(part.events):,} ev, {len(part.frames)} frame)", sec, None))
 
+        if args.rosbag:
+            sec, path = timed(lambda: write_recording(rec, tmp / "bench.bag"))
+            rows.append(("ROS bag write (LZ4)", sec, path.stat().st_size))
+            sec, back = timed(lambda: read_recording(path), args.repeats)
+            assert np.array_equal(back.events, rec.events) and len(back.frames) == len(rec.frames)
+            rows.append(("ROS bag read (all)", sec, None))
+            del back
+            sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 25_000), args.repeats)
+            assert np.array_equal(part.events, rec.events_between(mid, mid + 25_000))
+            rows.append((f"ROS bag read 25 ms ({len(part.events):,} ev, {len(part.frames)} frame)", sec, None))
+            rows.append(("  rosbags' generic deserialiser, events (scaled)", generic_deserialiser(path), None))
+
     print(f"{n:,} events, {len(rec.frames)} frames {W}x{H}, {len(rec.imu)} IMU samples")
     print(f"{'':<48} {'wall s':>8} {'CPU s':>8}  {'M ev/s (wall)':>13}")
     for name, (wall, cpu), size in rows:
-        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "AEDAT4+frames", "EC read 25", "  ")) \
+        rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "AEDAT4+frames", "EC read 25",
+                                                                 "ROS bag read 25", "  ")) \
             else " " * 13
         extra = f"  {size / 2**20:7.1f} MiB" if size else ""
         print(f"{name:<48} {wall:8.3f} {cpu:8.3f}  {rate}{extra}")

@@ -201,11 +201,12 @@ def test_bad_metadata_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("name", ["out.h5", "out.aedat4", "out_ec"])
+@pytest.mark.parametrize("name", ["out.h5", "out.aedat4", "out.bag", "out_ec"])
 def test_failure_mid_write_leaves_no_partial_output(tmp_path, monkeypatch, name):
     """A writer that dies after writing part of the data leaves neither the target nor a temp file."""
     import cv2
     import dv_processing as dv
+    from rosbags.rosbag1 import Writer
 
     def boom(*a, **k):
         raise Boom("disk full")
@@ -214,6 +215,9 @@ def test_failure_mid_write_leaves_no_partial_output(tmp_path, monkeypatch, name)
                         lambda self, n, *a, **k: boom() if n == "exposure_end_us" else orig_cd(self, n, *a, **k))
     monkeypatch.setattr(dv.io, "MonoCameraWriter", _failing_writer(dv.io.MonoCameraWriter))
     monkeypatch.setattr(cv2, "imwrite", lambda *a, **k: boom())
+    write = Writer.write  # the bag's first frame: its events are written already
+    monkeypatch.setattr(Writer, "write", lambda self, conn, t, data: boom() if conn.topic.endswith("image_raw")
+                        else write(self, conn, t, data))
     with pytest.raises(Boom):
         write_recording(make_recording(), tmp_path / name)
     assert list(tmp_path.iterdir()) == []

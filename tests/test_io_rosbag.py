@@ -136,6 +136,7 @@ def test_two_cameras_prophesee_messages_colour_and_16_bit_images_without_exposur
     np.testing.assert_array_equal(rec.frames.exposure_end_us, stamps)
     other = read_rosbag(path, camera="davis/right")
     np.testing.assert_array_equal(other.events, right)
+    assert other.metadata["camera"] == "/davis/right" and rec.metadata["camera"] == "/davis/left"
     np.testing.assert_array_equal(other.frames.images, grey16 >> 8)
     with pytest.raises(FedetrError, match=r"no camera '/davis/middle' in the bag \(cameras: /davis/left, /davis/right"):
         read_rosbag(path, camera="/davis/middle")

@@ -27,7 +27,8 @@ the median of its first, middle and last event, so that one event whose clock ju
 mislead it) and decodes only the messages that can hold the range: events
 :data:`~fedetr.recording.REORDER_TOLERANCE_US` more on each side (they are then repaired like every
 other reader's, :func:`~fedetr.recording.time_ordered`), frames from :data:`FRAME_REACH_US` before
-(a frame is kept when its exposure ends in the range). IMU and exposure topics are read once.
+(a frame is kept when its exposure ends in the range), IMU samples by their stamps; exposures are
+found by bag time in the index. Opening a bag reads its whole index (rosbags), some 10 µs a message.
 ROS 2 bags (``.db3``, ``.mcap``) are not read.
 
 :func:`write_rosbag` writes a recording as rpg_dvs_ros's topics (``<camera>/events``,
@@ -36,8 +37,10 @@ ROS 2 bags (``.db3``, ``.mcap``) are not read.
 
 from __future__ import annotations
 
+import heapq
 import struct
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -96,8 +99,8 @@ class RosbagRangeReader:
         except ReaderError as err:
             hint = " (run `rosbag reindex` on it)" if "not indexed" in str(err) else ""
             raise CorruptFileError(f"not a readable ROS 1 bag: {err}{hint}", self.path) from None
-        self.topics = self._choose_topics(camera)
-        self._imu = self._exposures = None
+        self.camera, self.topics = self._choose_topics(camera)
+        self._exposure_times = None
         self.stated_size = self._stated_size()
 
     def close(self) -> None:
@@ -110,8 +113,8 @@ class RosbagRangeReader:
         self.close()
 
     # ------------------------------------------------------------------ topics
-    def _choose_topics(self, camera: str | None) -> dict:
-        """``{"events"|"frames"|"exposure"|"imu": connection}`` of one camera's namespace."""
+    def _choose_topics(self, camera: str | None) -> tuple[str, dict]:
+        """``(namespace, {"events"|"frames"|"exposure"|"imu": connection})`` of one camera."""
         by_type: dict[str, list] = {}
         for conn in self.bag.connections:
             by_type.setdefault(conn.msgtype, []).append(conn)
@@ -137,22 +140,27 @@ class RosbagRangeReader:
         chosen = {"events": first(events), "frames": first(images),
                   "exposure": first(c for c in by_type.get(EXPOSURE_TYPE, []) if c.topic.endswith("/exposure")),
                   "imu": first(sorted(by_type.get(IMU_TYPE, []), key=lambda c: c.topic))}
-        return {k: c for k, c in chosen.items() if c is not None}
+        return camera, {k: c for k, c in chosen.items() if c is not None}
 
     # ------------------------------------------------------------------ messages
-    def _messages(self, kind: str, i0: int = 0, i1: int | None = None):
-        """Raw bytes of the ``kind`` topic's messages ``i0 .. i1 - 1`` in bag-time order."""
+    def _messages(self, kind: str, i0: int = 0, i1: int | None = None) -> Iterator[bytes]:
+        """Raw bytes of the ``kind`` topic's messages ``i0 .. i1 - 1`` (in bag-time order).
+
+        rosbags' ``messages(start=, stop=)`` walks a topic's index from its first entry, which makes
+        every bisection probe cost the whole index (a long bag's IMU topic holds a million entries):
+        the reader is handed that index's slice instead, for as long as it takes to start reading.
+        """
         conn = self.topics[kind]
-        entries = self.bag.indexes[conn.id]  # rosbags' per-connection index, sorted by bag time
-        i1 = len(entries) if i1 is None else i1
-        if i0 >= i1:
-            return
-        start = entries[i0].time
-        stop = entries[i1].time if i1 < len(entries) else None
-        if stop is not None and stop <= start:
-            stop = start + 1
-        for _, _, data in self.bag.messages([conn], start=start, stop=stop):
-            yield data
+        full = self.bag.indexes[conn.id]  # rosbags' per-connection index, sorted by bag time
+        messages = self.bag.messages([conn])
+        self.bag.indexes[conn.id] = full[i0:i1]
+        try:
+            first = next(messages, None)  # the generator has taken its index list by now
+        finally:
+            self.bag.indexes[conn.id] = full
+        if first is not None:
+            yield first[2]
+            yield from (data for _, _, data in messages)
 
     def _bisect(self, kind: str, key, t_us: int) -> int:
         """Index of the first message of topic ``kind`` whose ``key(bytes)`` (µs) is at least ``t_us``,
@@ -253,17 +261,6 @@ class RosbagRangeReader:
             return stamp, cv2.cvtColor(np.ascontiguousarray(img), code)
         return stamp, np.ascontiguousarray(img[:, :, 0])
 
-    def _exposure_table(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(bag time ns, exposure µs)`` of every exposure message (read once)."""
-        if self._exposures is None:
-            times, values = [], []
-            if "exposure" in self.topics:
-                for _, t_ns, data in self.bag.messages([self.topics["exposure"]]):
-                    times.append(t_ns)
-                    values.append(struct.unpack_from("<i", data)[0])
-            self._exposures = np.array(times, np.int64), np.array(values, np.int64)
-        return self._exposures
-
     def _frames(self, lo_us: int | None, hi_us: int | None) -> Frames:
         """The frames whose exposure ends in ``[lo_us, hi_us)``."""
         lo = None if lo_us is None else lo_us - FRAME_REACH_US
@@ -297,32 +294,39 @@ class RosbagRangeReader:
         return stamp - int(exposure[0]) // 2, img
 
     def _exposures_of(self, entries) -> np.ndarray:
-        """Exposure (µs) of the images at index ``entries``: the exposure message nearest in bag time (0 without)."""
-        exp_times, exposures = self._exposure_table()
-        if not len(exp_times):
+        """Exposure (µs) of the images at index ``entries``: the exposure message nearest in bag time
+        (0 without an exposure topic). Found in the topic's index; only those messages are decoded."""
+        if "exposure" not in self.topics or not len(entries):
             return np.zeros(len(entries), np.int64)
-        return exposures[_nearest(exp_times, np.array([e.time for e in entries], np.int64))]
+        if self._exposure_times is None:
+            self._exposure_times = np.array([e.time for e in self.bag.indexes[self.topics["exposure"].id]], np.int64)
+        if not len(self._exposure_times):
+            return np.zeros(len(entries), np.int64)
+        at = _nearest(self._exposure_times, np.array([e.time for e in entries], np.int64))
+        lo = int(at.min())
+        values = [struct.unpack_from("<i", data)[0] for data in self._messages("exposure", lo, int(at.max()) + 1)]
+        return np.array(values, np.int64)[at - lo]
 
     # ------------------------------------------------------------------ IMU
-    def imu(self) -> np.ndarray:
-        """Every IMU sample of the camera (decoded once), in fedetr's units."""
-        if self._imu is None:
-            rows = []
-            for data in self._messages("imu") if "imu" in self.topics else ():
-                stamp, off = _after_header(data)
-                gyro = struct.unpack_from("<3d", data, off + 32 + 72)
-                acc = struct.unpack_from("<3d", data, off + 32 + 72 + 24 + 72)
-                rows.append((stamp, *(a / G for a in acc), *np.degrees(gyro)))
-            imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
-            self._imu = imu[np.argsort(imu["t"], kind="stable")]
-        return self._imu
+    def imu(self, lo_us: int | None = None, hi_us: int | None = None) -> np.ndarray:
+        """The camera's IMU samples stamped in ``[lo_us, hi_us)`` (None: unbounded), in fedetr's units."""
+        rows = []
+        stamp = lambda data: _after_header(data)[0]  # noqa: E731
+        for data in self._messages("imu", *self._index_range("imu", stamp, lo_us, hi_us)) if "imu" in self.topics else ():
+            t, off = _after_header(data)
+            gyro = struct.unpack_from("<3d", data, off + 32 + 72)
+            acc = struct.unpack_from("<3d", data, off + 32 + 72 + 24 + 72)
+            rows.append((t, *(a / G for a in acc), *np.degrees(gyro)))
+        imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+        return imu[np.argsort(imu["t"], kind="stable")]
 
     # ------------------------------------------------------------------ reads
     def first_time_us(self) -> int:
         """The recording's first time stamp (µs) over events, frame exposures and IMU."""
-        first_frame, imu = self._first_frame(), self.imu()
+        first_frame = self._first_frame()
+        imu = [_after_header(data)[0] for _, data in zip(range(16), self._messages("imu"))] if "imu" in self.topics else []
         return earliest_time_us((self.first_event_us(), None if first_frame is None else first_frame[0],
-                                 imu["t"][0] if len(imu) else None), self.path)
+                                 min(imu, default=None)), self.path)
 
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
         events, repair = np.zeros(0, EVENT_DTYPE), {}
@@ -339,9 +343,9 @@ class RosbagRangeReader:
                                    "events in the range to tell it", self.path)
         imu = None
         if "imu" in self.topics:
-            imu = self.imu()
+            imu = self.imu(t_start_us, t_end_us)
             imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
-        meta = {"source": str(self.path), "format": "rosbag", "sensor_size_from": size_from,
+        meta = {"source": str(self.path), "format": "rosbag", "camera": self.camera, "sensor_size_from": size_from,
                 "ros_topics": {k: c.topic for k, c in self.topics.items()}}
         if repair:
             meta["event_repair"] = repair
@@ -438,8 +442,7 @@ def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs",
     from fedetr.atomic import atomic_output
 
     path, camera = Path(path), "/" + camera.strip("/")
-    firsts = [rec.t_start_us] if rec.sample_count() else []
-    if firsts and firsts[0] < 0:
+    if rec.sample_count() and rec.t_start_us < 0:
         raise FedetrError("ROS bags cannot hold negative times", path)
     store = _ros1_types()
 
@@ -447,32 +450,39 @@ def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs",
         msgdef, md5 = store.generate_msgdef(msgtype, ros_version=1)
         return writer.add_connection(f"{camera}/{name}", msgtype, msgdef=msgdef, md5sum=md5)
 
-    messages = []  # (time µs, order, topic, bytes), written in time order
-    ev = rec.events
-    if len(ev):
+    def event_messages():
+        ev = rec.events
+        if not len(ev):
+            return
         bounds = np.searchsorted(ev["t"], np.arange(int(ev["t"][0]), int(ev["t"][-1]) + message_us, message_us))
         bounds = np.unique(np.append(bounds, len(ev)))
         for seq, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
-            messages.append((int(ev["t"][lo]), 0, "events", event_array_bytes(seq, ev[lo:hi], rec.sensor_size)))
-    if rec.frames is not None:
+            yield int(ev["t"][lo]), 0, "events", event_array_bytes(seq, ev[lo:hi], rec.sensor_size)
+
+    def frame_messages():
         fr = rec.frames
-        for k in range(len(fr)):
+        for k in range(0 if fr is None else len(fr)):
             start, exposure = int(fr.exposure_start_us[k]), int(fr.exposure_us[k])
             img = fr.images[k] if fr.images.dtype == np.uint8 else np.clip(np.rint(fr.images[k]), 0, 255).astype(np.uint8)
             stamp = start + exposure // 2
-            messages.append((stamp, 1, "image_raw", image_bytes(k, stamp, img)))
-            messages.append((stamp, 2, "exposure", struct.pack("<i", exposure)))
-    if rec.imu is not None:
-        messages.extend((int(s["t"]), 3, "imu", imu_bytes(k, s)) for k, s in enumerate(rec.imu))
-    messages.sort(key=lambda m: (m[0], m[1]))
+            yield stamp, 1, "image_raw", image_bytes(k, stamp, img)
+            yield stamp, 2, "exposure", struct.pack("<i", exposure)
+
+    def imu_messages():
+        for k, sample in enumerate(() if rec.imu is None else rec.imu):
+            yield int(sample["t"]), 3, "imu", imu_bytes(k, sample)
+
+    has_frames = rec.frames is not None and len(rec.frames) > 0
+    present = {"events": len(rec.events) > 0, "image_raw": has_frames, "exposure": has_frames,
+               "imu": rec.imu is not None and len(rec.imu) > 0}
     types = {"events": EVENT_TYPES[0], "image_raw": IMAGE_TYPE, "exposure": EXPOSURE_TYPE, "imu": IMU_TYPE}
     with atomic_output(path) as tmp:
         tmp.unlink()  # rosbags creates the file itself, and never over an existing one
         writer = Writer(tmp)
         writer.set_compression(Writer.CompressionFormat.LZ4)
         with writer:
-            conns = {name: connection(writer, name, types[name]) for name in types
-                     if any(m[2] == name for m in messages)}
-            for t_us, _, name, data in messages:
+            conns = {name: connection(writer, name, types[name]) for name in types if present[name]}
+            # each stream is in time order: merged, one message at a time, never the whole bag in memory
+            for t_us, _, name, data in heapq.merge(event_messages(), frame_messages(), imu_messages()):
                 writer.write(conns[name], t_us * 1000, data)
     return path
