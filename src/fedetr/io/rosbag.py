@@ -46,7 +46,7 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.ec import events_extent
-from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
+from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
                               ordered_start_us, time_ordered, time_slice, widened_range)
 
 EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
@@ -76,7 +76,7 @@ def _stamp_us(sec, nsec):
 def _after_header(data: bytes) -> tuple[int, int]:
     """``(stamp µs, offset of the first field after it)`` of a message that starts with a std_msgs/Header."""
     sec, nsec, n = struct.unpack_from("<III", data, 4)
-    return int(_stamp_us(sec, nsec)), 16 + n
+    return sec * 1_000_000 + nsec // 1000, 16 + n
 
 
 class RosbagRangeReader:
@@ -143,24 +143,30 @@ class RosbagRangeReader:
         return camera, {k: c for k, c in chosen.items() if c is not None}
 
     # ------------------------------------------------------------------ messages
-    def _messages(self, kind: str, i0: int = 0, i1: int | None = None) -> Iterator[bytes]:
-        """Raw bytes of the ``kind`` topic's messages ``i0 .. i1 - 1`` (in bag-time order).
+    def _messages_of(self, ranges: dict[str, tuple[int, int | None]]) -> Iterator[tuple[str, bytes]]:
+        """``(kind, raw bytes)`` of the messages ``i0 .. i1 - 1`` of each topic ``kind``, all in one pass
+        in bag-time order (a bag's topics share its chunks: each chunk is decompressed once).
 
         rosbags' ``messages(start=, stop=)`` walks a topic's index from its first entry, which makes
         every bisection probe cost the whole index (a long bag's IMU topic holds a million entries):
-        the reader is handed that index's slice instead, for as long as it takes to start reading.
+        the reader is handed the indexes' slices instead, for as long as it takes to start reading.
         """
-        conn = self.topics[kind]
-        full = self.bag.indexes[conn.id]  # rosbags' per-connection index, sorted by bag time
-        messages = self.bag.messages([conn])
-        self.bag.indexes[conn.id] = full[i0:i1]
+        kinds = {self.topics[k].id: k for k in ranges}
+        messages = self.bag.messages([self.topics[k] for k in ranges])
+        full = {cid: self.bag.indexes[cid] for cid in kinds}  # rosbags' per-connection indexes, sorted by bag time
+        for cid, kind in kinds.items():
+            self.bag.indexes[cid] = full[cid][slice(*ranges[kind])]
         try:
-            first = next(messages, None)  # the generator has taken its index list by now
+            first = next(messages, None)  # the generator has taken its index lists by now
         finally:
-            self.bag.indexes[conn.id] = full
+            self.bag.indexes.update(full)
         if first is not None:
-            yield first[2]
-            yield from (data for _, _, data in messages)
+            yield kinds[first[0].id], first[2]
+            yield from ((kinds[conn.id], data) for conn, _, data in messages)
+
+    def _messages(self, kind: str, i0: int = 0, i1: int | None = None) -> Iterator[bytes]:
+        """Raw bytes of topic ``kind``'s messages ``i0 .. i1 - 1``."""
+        return (data for _, data in self._messages_of({kind: (i0, i1)}))
 
     def _bisect(self, kind: str, key, t_us: int) -> int:
         """Index of the first message of topic ``kind`` whose ``key(bytes)`` (µs) is at least ``t_us``,
@@ -197,13 +203,6 @@ class RosbagRangeReader:
             return _after_header(data)[0]
         pick = block[[0, len(block) // 2, len(block) - 1]]
         return int(np.median(_stamp_us(pick["sec"], pick["nsec"])))
-
-    def _events(self, lo_us: int | None, hi_us: int | None) -> np.ndarray:
-        """Events (file order) of the messages that can hold ``[lo_us, hi_us)``."""
-        blocks = [self._event_block(data)[0] for data in
-                  self._messages("events", *self._index_range("events", self._event_key, lo_us, hi_us, before=1))]
-        raw = np.concatenate(blocks) if blocks else np.zeros(0, _ROS_EVENT)
-        return make_events(_stamp_us(raw["sec"], raw["nsec"]), raw["x"], raw["y"], raw["p"] > 0)
 
     def _stated_size(self) -> tuple[tuple[int, int], str] | None:
         """``((width, height), where from)``: the first event message that states a size, else the first
@@ -261,20 +260,16 @@ class RosbagRangeReader:
             return stamp, cv2.cvtColor(np.ascontiguousarray(img), code)
         return stamp, np.ascontiguousarray(img[:, :, 0])
 
-    def _frames(self, lo_us: int | None, hi_us: int | None) -> Frames:
-        """The frames whose exposure ends in ``[lo_us, hi_us)``."""
-        lo = None if lo_us is None else lo_us - FRAME_REACH_US
-        i0, i1 = self._index_range("frames", lambda data: _after_header(data)[0], lo, hi_us)
-        stamps, images = [], []
-        for k, data in enumerate(self._messages("frames", i0, i1)):
-            stamp, img = self._image(data, i0 + k)
-            if images and img.shape != images[0].shape:
-                raise CorruptFileError(f"{self.topics['frames'].topic}: image {i0 + k} is {img.shape[1]}x"
-                                       f"{img.shape[0]}, the first {images[0].shape[1]}x{images[0].shape[0]}", self.path)
-            stamps.append(stamp)
-            images.append(img)
-        stamps = np.array(stamps, np.int64)
-        exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][i0:i1])
+    def _frames(self, first: int, decoded: list[tuple[int, np.ndarray]], lo_us: int | None,
+                hi_us: int | None) -> Frames:
+        """The frames whose exposure ends in ``[lo_us, hi_us)`` of the ``(stamp, image)`` list
+        ``decoded``, images ``first ..`` of the topic."""
+        shapes = {img.shape for _, img in decoded}
+        if len(shapes) > 1:
+            raise CorruptFileError(f"{self.topics['frames'].topic}: images of sizes "
+                                   f"{', '.join(f'{w}x{h}' for h, w in sorted(shapes))} in one camera", self.path)
+        stamps = np.array([stamp for stamp, _ in decoded], np.int64)
+        exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][first:first + len(decoded)])
         start = stamps - exposure // 2
         end = start + exposure
         keep = np.ones(len(stamps), bool) if lo_us is None else end >= lo_us
@@ -282,7 +277,7 @@ class RosbagRangeReader:
             keep &= end < hi_us
         keep = np.flatnonzero(keep)
         width, height = self.stated_size[0] if self.stated_size else (0, 0)
-        stack = np.stack([images[k] for k in keep]) if len(keep) else np.zeros((0, height, width), np.uint8)
+        stack = np.stack([decoded[k][1] for k in keep]) if len(keep) else np.zeros((0, height, width), np.uint8)
         return Frames(stack, start[keep], end[keep])
 
     def _first_frame(self) -> tuple[int, np.ndarray] | None:
@@ -308,17 +303,13 @@ class RosbagRangeReader:
         return np.array(values, np.int64)[at - lo]
 
     # ------------------------------------------------------------------ IMU
-    def imu(self, lo_us: int | None = None, hi_us: int | None = None) -> np.ndarray:
-        """The camera's IMU samples stamped in ``[lo_us, hi_us)`` (None: unbounded), in fedetr's units."""
-        rows = []
-        stamp = lambda data: _after_header(data)[0]  # noqa: E731
-        for data in self._messages("imu", *self._index_range("imu", stamp, lo_us, hi_us)) if "imu" in self.topics else ():
-            t, off = _after_header(data)
-            gyro = struct.unpack_from("<3d", data, off + 32 + 72)
-            acc = struct.unpack_from("<3d", data, off + 32 + 72 + 24 + 72)
-            rows.append((t, *(a / G for a in acc), *np.degrees(gyro)))
-        imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
-        return imu[np.argsort(imu["t"], kind="stable")]
+    @staticmethod
+    def _imu_row(data: bytes) -> tuple:
+        """One sensor_msgs/Imu message as an :data:`~fedetr.recording.IMU_DTYPE` row (g, deg/s)."""
+        t, off = _after_header(data)
+        gx, gy, gz = struct.unpack_from("<3d", data, off + 32 + 72)
+        ax, ay, az = struct.unpack_from("<3d", data, off + 32 + 72 + 24 + 72)
+        return t, ax / G, ay / G, az / G, np.degrees(gx), np.degrees(gy), np.degrees(gz)
 
     # ------------------------------------------------------------------ reads
     def first_time_us(self) -> int:
@@ -329,11 +320,28 @@ class RosbagRangeReader:
                                  min(imu, default=None)), self.path)
 
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
-        events, repair = np.zeros(0, EVENT_DTYPE), {}
-        if "events" in self.topics:
-            events, repair = time_ordered(self._events(*widened_range(t_start_us, t_end_us)), self.path,
-                                          t_start_us, t_end_us)
-        frames = self._frames(t_start_us, t_end_us) if "frames" in self.topics else None
+        stamp = lambda data: _after_header(data)[0]  # noqa: E731
+        ranges = {}
+        if "events" in self.topics:  # decoded with the repair margin, and the message before
+            ranges["events"] = self._index_range("events", self._event_key, *widened_range(t_start_us, t_end_us),
+                                                 before=1)
+        if "frames" in self.topics:
+            reach = None if t_start_us is None else t_start_us - FRAME_REACH_US
+            ranges["frames"] = self._index_range("frames", stamp, reach, t_end_us)
+        if "imu" in self.topics:
+            ranges["imu"] = self._index_range("imu", stamp, t_start_us, t_end_us)
+        blocks, images, rows = [], [], []
+        for kind, data in self._messages_of(ranges):
+            if kind == "events":
+                blocks.append(self._event_block(data)[0])
+            elif kind == "frames":
+                images.append(self._image(data, ranges["frames"][0] + len(images)))
+            else:
+                rows.append(self._imu_row(data))
+        raw = np.concatenate(blocks) if blocks else np.zeros(0, _ROS_EVENT)
+        events, repair = time_ordered(make_events(_stamp_us(raw["sec"], raw["nsec"]), raw["x"], raw["y"], raw["p"] > 0),
+                                      self.path, t_start_us, t_end_us)
+        frames = self._frames(ranges["frames"][0], images, t_start_us, t_end_us) if "frames" in self.topics else None
         if self.stated_size is not None:
             size, size_from = self.stated_size
         elif len(events):  # the size then needs every event: stream_recording reads such a bag whole
@@ -343,7 +351,8 @@ class RosbagRangeReader:
                                    "events in the range to tell it", self.path)
         imu = None
         if "imu" in self.topics:
-            imu = self.imu(t_start_us, t_end_us)
+            imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
+            imu = imu[np.argsort(imu["t"], kind="stable")]
             imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
         meta = {"source": str(self.path), "format": "rosbag", "camera": self.camera, "sensor_size_from": size_from,
                 "ros_topics": {k: c.topic for k, c in self.topics.items()}}
