@@ -52,6 +52,16 @@ def parse_threshold_pair(text: str, option: str) -> tuple[float, float]:
     return keep, birth
 
 
+RECORDING_KINDS = (".aedat4, .bag (ROS 1), .h5/.hdf5 (fedetr, DSEC/EDS, Metavision or MVSEC), .raw/.dat (Prophesee), "
+                   "or an EC or EDS dataset folder")
+"""What a command's recording argument may be (``fedetr.io.read_recording``'s formats), for help texts."""
+
+
+def add_recording_argument(parser: argparse.ArgumentParser) -> None:
+    """The positional ``input``: a recording file or folder."""
+    parser.add_argument("input", help=f"recording: {RECORDING_KINDS}")
+
+
 def add_device_argument(parser: argparse.ArgumentParser) -> None:
     """The ``--device`` option of the commands that run the FE-DeTr network (see :func:`parse_device`)."""
     parser.add_argument("--device", default="auto",

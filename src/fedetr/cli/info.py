@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-HELP = ("Describe a recording (.aedat4, .h5 (fedetr, DSEC/EDS, Metavision), .raw/.dat, EC or EDS folder): "
-        "sensor size, counts, time span, rates.")
+from fedetr.cli import add_recording_argument
+
+HELP = "Describe a recording (sensor size, counts, time span, rates)."
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="recording: .aedat4, .h5/.hdf5 (fedetr, DSEC/EDS or Metavision), "
-                        ".raw/.dat (Prophesee), or an EC or EDS dataset folder")
+    add_recording_argument(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from fedetr.cli import add_device_argument, parse_device
+from fedetr.cli import add_device_argument, add_recording_argument, parse_device
 
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
@@ -13,8 +13,7 @@ _METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-eve
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help="recording: .aedat4, .h5/.hdf5 (fedetr, DSEC/EDS or Metavision), "
-                        ".raw/.dat (Prophesee), or an EC or EDS dataset folder")
+    add_recording_argument(parser)
     parser.add_argument("-o", "--output", required=True, help="track file; format by extension (.csv, .txt, .h5)")
     parser.add_argument("--method", choices=_METHODS, default="fedetr", help="tracking method (default: fedetr)")
     parser.add_argument("--weights", help="fedetr methods: FE-DeTr checkpoint (the released .ckpt or ours) or a graph from "
