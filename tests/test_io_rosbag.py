@@ -235,3 +235,18 @@ def bag_of_events(path, events, per_message: int = 1000, size=(64, 48)):
     return _bag(path, [("/dvs/events", "dvs_msgs/msg/EventArray", (1_000 + k) * 1_000_000,
                         event_array_bytes(k, events[lo:lo + per_message], size))
                        for k, lo in enumerate(range(0, len(events), per_message))])
+
+
+def test_a_real_dvxplorer_recording_survives_a_bag(tmp_path):
+    """The DVXplorer AEDAT4 file (events, IMU) written as a bag and read back: the same streams."""
+    from conftest import DVXPLORER_AEDAT4
+
+    if not DVXPLORER_AEDAT4.exists():
+        pytest.skip("../shared data not available")
+    rec = read_recording(DVXPLORER_AEDAT4)
+    back = read_recording(write_recording(rec, tmp_path / "dvx.bag"))
+    assert back.sensor_size == rec.sensor_size and len(back.events) == len(rec.events) > 0
+    np.testing.assert_array_equal(back.events, rec.events)
+    np.testing.assert_array_equal(back.imu["t"], rec.imu["t"])
+    for axis in ("ax", "ay", "az", "gx", "gy", "gz"):
+        np.testing.assert_allclose(back.imu[axis], rec.imu[axis], rtol=1e-6, atol=1e-6)

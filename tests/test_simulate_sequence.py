@@ -122,6 +122,12 @@ def test_cli_writes_a_recording(tmp_path, capsys):
     rec = read_recording(out)
     assert rec.sensor_size == (64, 48) and len(rec.frames) == 4 and rec.metadata["condition"] == "hdr"
     assert rec.homographies is not None and len(rec.events) > 0
+    assert "ground-truth homographies over 0.1 s" in capsys.readouterr().out
+    bag = tmp_path / "sim.bag"  # a ROS bag, for ROS tools: the same data, without the ground truth
+    assert main(["simulate", "--condition", "hdr", "--pattern", "lines", "--duration", "0.1", "--seed", "3",
+                 "--size", "64x48", "-o", str(bag)]) == 0
+    assert "no ground truth (only .h5 files hold it)" in capsys.readouterr().out
+    np.testing.assert_array_equal(read_recording(bag).events, rec.events)
     assert main(["simulate", "--size", "64", "-o", str(tmp_path / "x.h5")]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()

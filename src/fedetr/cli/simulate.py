@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", default="346x260", help="sensor WIDTHxHEIGHT in pixels (default: 346x260)")
     parser.add_argument("--no-noise", action="store_true",
                         help="no event noise, threshold mismatch, refractory period or frame noise")
-    parser.add_argument("-o", "--output", help="output recording (.h5)")
+    parser.add_argument("-o", "--output", help="output recording: .h5 (with the ground truth), or .aedat4, .bag, "
+                        "an EC folder (without it)")
     parser.add_argument("--benchmark", choices=("full", "mini"),
                         help="instead: generate the synthetic Extreme Corner benchmark into the cache "
                              "($FEDETR_CACHE, default ~/.cache/fedetr)")
@@ -51,11 +52,13 @@ def run(args: argparse.Namespace) -> int:
     if args.duration <= 0:
         raise ConfigError(f"--duration must be positive, got {args.duration}")
     from fedetr.io import write_recording
+    from fedetr.io.stream import file_homographies
     from fedetr.simulate.sequence import simulate_recording
 
     rec = simulate_recording(args.condition, args.pattern, args.duration, args.seed, parse_size(args.size, minimum=MIN_SIZE),
                              noise=not args.no_noise, progress=sys.stderr.isatty())
     path = write_recording(rec, args.output)
-    print(f"{path}: {len(rec.events)} events, {len(rec.frames)} frames, "
-          f"{len(rec.homographies.t_us)} ground-truth homographies over {args.duration:g} s")
+    truth = (f"{len(rec.homographies.t_us)} ground-truth homographies" if file_homographies(path) is not None
+             else "no ground truth (only .h5 files hold it)")
+    print(f"{path}: {len(rec.events)} events, {len(rec.frames)} frames, {truth} over {args.duration:g} s")
     return 0
