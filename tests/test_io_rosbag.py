@@ -216,6 +216,15 @@ def test_bad_bags_give_one_clear_error(tmp_path):
                                            _image(store, 0, T0_US, "bayer_rggb8", np.zeros((4, 6), np.uint8)))], store)
     with pytest.raises(FedetrError, match="image encoding 'bayer_rggb8' is not supported"):
         read_recording(bayer)
+    header_only = _bag(tmp_path / "header.bag", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
+                                                  event_array_bytes(0, ev, (64, 48))[:14])])
+    with pytest.raises(CorruptFileError, match=r"header\.bag: a message is shorter than its own fields"):
+        read_recording(header_only)
+    damaged = bytearray(raw)  # bytes of a compressed chunk overwritten
+    damaged[len(raw) // 3:len(raw) // 3 + 64] = bytes(64)
+    (tmp_path / "damaged.bag").write_bytes(damaged)
+    with pytest.raises(FedetrError, match=r"damaged\.bag: "):
+        read_recording(tmp_path / "damaged.bag")
     with pytest.raises(FedetrError, match="ROS bags cannot hold negative times"):
         write_recording(make_recording(t0_us=-50_000), tmp_path / "neg.bag")
     assert not (tmp_path / "neg.bag").exists() and not list(tmp_path.glob(".neg*"))

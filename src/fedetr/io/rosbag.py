@@ -37,6 +37,7 @@ ROS 2 bags (``.db3``, ``.mcap``) are not read.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import struct
 from pathlib import Path
@@ -79,6 +80,18 @@ def _after_header(data: bytes) -> tuple[int, int]:
     return sec * 1_000_000 + nsec // 1000, 16 + n
 
 
+def _short_messages_are_corrupt(method):
+    """``method`` of :class:`RosbagRangeReader`, a message too short for its own fields (``struct.error``
+    while decoding it) being a :class:`CorruptFileError` naming the bag."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except struct.error as err:
+            raise CorruptFileError(f"a message is shorter than its own fields ({err})", self.path) from None
+    return wrapper
+
+
 class RosbagRangeReader:
     """Range reads of one bag, which open it and read its index once (also what
     :func:`fedetr.io.stream.stream_recording` reads a bag with). ``reader(t_start_us, t_end_us)``
@@ -99,9 +112,13 @@ class RosbagRangeReader:
         except ReaderError as err:
             hint = " (run `rosbag reindex` on it)" if "not indexed" in str(err) else ""
             raise CorruptFileError(f"not a readable ROS 1 bag: {err}{hint}", self.path) from None
-        self.camera, self.topics = self._choose_topics(camera)
-        self._exposure_times = None
-        self.stated_size = self._stated_size()
+        try:
+            self.camera, self.topics = self._choose_topics(camera)
+            self._exposure_times = None
+            self.stated_size = _short_messages_are_corrupt(RosbagRangeReader._stated_size)(self)
+        except BaseException:
+            self.close()
+            raise
 
     def close(self) -> None:
         self.bag.close()
@@ -152,7 +169,7 @@ class RosbagRangeReader:
         the reader is handed the indexes' slices instead, for as long as it takes to start reading.
         """
         kinds = {self.topics[k].id: k for k in ranges}
-        messages = self.bag.messages([self.topics[k] for k in ranges])
+        messages = self._guarded(self.bag.messages([self.topics[k] for k in ranges]))
         full = {cid: self.bag.indexes[cid] for cid in kinds}  # rosbags' per-connection indexes, sorted by bag time
         for cid, kind in kinds.items():
             self.bag.indexes[cid] = full[cid][slice(*ranges[kind])]
@@ -163,6 +180,16 @@ class RosbagRangeReader:
         if first is not None:
             yield kinds[first[0].id], first[2]
             yield from ((kinds[conn.id], data) for conn, _, data in messages)
+
+    def _guarded(self, messages: Iterator) -> Iterator:
+        """rosbags' ``messages`` with its errors on damaged chunks (its own, LZ4's, bz2's) as one
+        :class:`CorruptFileError`; a message too short for its own fields is one too."""
+        from rosbags.rosbag1 import ReaderError
+
+        try:
+            yield from messages
+        except (ReaderError, RuntimeError, OSError, ValueError, EOFError) as err:
+            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
 
     def _messages(self, kind: str, i0: int = 0, i1: int | None = None) -> Iterator[bytes]:
         """Raw bytes of topic ``kind``'s messages ``i0 .. i1 - 1``."""
@@ -312,6 +339,7 @@ class RosbagRangeReader:
         return t, ax / G, ay / G, az / G, np.degrees(gx), np.degrees(gy), np.degrees(gz)
 
     # ------------------------------------------------------------------ reads
+    @_short_messages_are_corrupt
     def first_time_us(self) -> int:
         """The recording's first time stamp (µs) over events, frame exposures and IMU."""
         first_frame = self._first_frame()
@@ -319,6 +347,7 @@ class RosbagRangeReader:
         return earliest_time_us((self.first_event_us(), None if first_frame is None else first_frame[0],
                                  min(imu, default=None)), self.path)
 
+    @_short_messages_are_corrupt
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
         stamp = lambda data: _after_header(data)[0]  # noqa: E731
         ranges = {}
