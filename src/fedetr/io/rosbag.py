@@ -74,6 +74,11 @@ def _stamp_us(sec, nsec):
     return np.asarray(sec, np.int64) * 1_000_000 + np.asarray(nsec, np.int64) // 1000
 
 
+def _events_of(block: np.ndarray) -> np.ndarray:
+    """:data:`~fedetr.recording.EVENT_DTYPE` events of a ``_ROS_EVENT`` block."""
+    return make_events(_stamp_us(block["sec"], block["nsec"]), block["x"], block["y"], block["p"] > 0)
+
+
 def _after_header(data: bytes) -> tuple[int, int]:
     """``(stamp µs, offset of the first field after it)`` of a message that starts with a std_msgs/Header."""
     sec, nsec, n = struct.unpack_from("<III", data, 4)
@@ -361,14 +366,13 @@ class RosbagRangeReader:
             ranges["imu"] = self._index_range("imu", stamp, t_start_us, t_end_us)
         blocks, images, rows = [], [], []
         for kind, data in self._messages_of(ranges):
-            if kind == "events":
-                blocks.append(self._event_block(data)[0])
+            if kind == "events":  # converted at once, so that the message's bytes are not kept
+                blocks.append(_events_of(self._event_block(data)[0]))
             elif kind == "frames":
                 images.append(self._image(data, ranges["frames"][0] + len(images)))
             else:
                 rows.append(self._imu_row(data))
-        raw = np.concatenate(blocks) if blocks else np.zeros(0, _ROS_EVENT)
-        events, repair = time_ordered(make_events(_stamp_us(raw["sec"], raw["nsec"]), raw["x"], raw["y"], raw["p"] > 0),
+        events, repair = time_ordered(np.concatenate(blocks) if blocks else _events_of(np.zeros(0, _ROS_EVENT)),
                                       self.path, t_start_us, t_end_us)
         frames = self._frames(ranges["frames"][0], images, t_start_us, t_end_us) if "frames" in self.topics else None
         if self.stated_size is not None:
