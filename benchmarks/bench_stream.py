@@ -2,10 +2,10 @@
 (:func:`fedetr.io.stream.stream_recording`, what ``fedetr track`` and ``fedetr info`` do).
 
     .venv/bin/python benchmarks/bench_stream.py [--events 40000000] [--seconds 40] [--pieces 10 2] [--dir DIR]
-        [--task steps|info] [--bag]
+        [--task steps|info] [--formats h5 aedat4 bag]
 
 Random events (346x260, time-sorted) with 25 fps frames and 1 kHz IMU are written as fedetr HDF5
-and AEDAT4 (LZ4), with ``--bag`` also as a ROS 1 bag. Each run is a fresh Python process that makes every detector step and its
+and AEDAT4 (LZ4) by default, or as any of ``--formats h5 aedat4 bag`` (bag: a ROS 1 bag). Each run is a fresh Python process that makes every detector step and its
 10-bin voxel grid (the network's input; no network, so the reading shows), or with ``--task info``
 the summary of ``fedetr info`` (:func:`fedetr.cli.info.describe`), then prints its peak
 resident memory (VmHWM, which also counts the pages of the file that the reader touched: they are
@@ -70,11 +70,12 @@ def main() -> None:
     ap.add_argument("--dir", help="folder for the files (default: a temporary folder)")
     ap.add_argument("--task", choices=["steps", "info"], default="steps",
                     help="detector steps and voxel grids, or fedetr info's summary")
-    ap.add_argument("--bag", action="store_true", help="also a ROS 1 bag")
+    ap.add_argument("--formats", nargs="+", choices=["h5", "aedat4", "bag"], default=["h5", "aedat4"],
+                    help="files to write and read (default: h5 aedat4)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         rec = synthetic(args.events, args.seconds)
-        paths = [write_recording(rec, Path(tmp) / f"r{ext}") for ext in (".h5", ".aedat4") + ((".bag",) if args.bag else ())]
+        paths = [write_recording(rec, Path(tmp) / f"r.{ext}") for ext in args.formats]
         del rec
         print(f"{args.events / 1e6:.0f} M events over {args.seconds:g} s, 346x260, 25 fps frames")
         print(f"task: {args.task}")
