@@ -207,6 +207,20 @@ def test_bad_bags_give_one_clear_error(tmp_path):
                                                 store.types["std_msgs/msg/String"](data="hi"))], store)
     with pytest.raises(FedetrError, match=r"no event or image topic in the bag .*/chatter \(std_msgs/msg/String\)"):
         read_recording(chatter)
+    from rosbags.typesys import get_types_from_msg
+
+    packets = _types()
+    packets.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
+                                        "uint64 time_base\nstring encoding\nuint8[] events\n",
+                                        "event_camera_msgs/msg/EventPacket"))
+    packet = packets.types["event_camera_msgs/msg/EventPacket"](
+        header=_header(packets, 0, T0_US), height=480, width=640, seq=0, time_base=0, encoding="evt3",
+        events=np.zeros(8, np.uint8))
+    evt3 = _bag(tmp_path / "evt3.bag", [("/event_camera/events", "event_camera_msgs/msg/EventPacket", T0_US * 1000,
+                                         packet)], packets)
+    with pytest.raises(FedetrError, match=r"/event_camera/events: event_camera_msgs/msg/EventPacket messages "
+                                          r"\(encoded event packets\) are not read"):
+        read_recording(evt3)
     ev = _events(100, T0_US, (64, 48), 5)
     short = _bag(tmp_path / "short.bag", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
                                            event_array_bytes(0, ev, (64, 48))[:-5])])

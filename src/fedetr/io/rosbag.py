@@ -29,7 +29,8 @@ mislead it) and decodes only the messages that can hold the range: events
 other reader's, :func:`~fedetr.recording.time_ordered`), frames from :data:`FRAME_REACH_US` before
 (a frame is kept when its exposure ends in the range), IMU samples by their stamps; exposures are
 found by bag time in the index. Opening a bag reads its whole index (rosbags), some 10 µs a message.
-ROS 2 bags (``.db3``, ``.mcap``) are not read.
+ROS 2 bags (``.db3``, ``.mcap``) and ``event_camera_msgs/EventPacket`` topics (encoded packets of
+metavision_driver and libcaer_driver) are not read: a bag whose events come only in such packets is an error.
 
 :func:`write_rosbag` writes a recording as rpg_dvs_ros's topics (``<camera>/events``,
 ``/image_raw``, ``/exposure``, ``/imu``; LZ4 chunks), for ROS tools (ESVO, EVO, rqt_bag) and back.
@@ -54,6 +55,8 @@ EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 IMU_TYPE = "sensor_msgs/msg/Imu"
 EXPOSURE_TYPE = "std_msgs/msg/Int32"
+PACKET_TYPE = "event_camera_msgs/msg/EventPacket"
+"""Encoded event packets (evt3, libcaer; metavision_driver, libcaer_driver): not read, and said so."""
 
 FRAME_REACH_US = 1_000_000
 """How far before a range a frame's stamp may lie and its exposure still end inside (µs): a range
@@ -145,6 +148,10 @@ class RosbagRangeReader:
             return conn.topic.rsplit("/", 1)[0] or "/"
 
         events = sorted((c for t in EVENT_TYPES for c in by_type.get(t, [])), key=lambda c: c.topic)
+        if not events and PACKET_TYPE in by_type:  # rather than the frames alone, or nothing
+            raise FedetrError(f"{', '.join(c.topic for c in by_type[PACKET_TYPE])}: {PACKET_TYPE} messages "
+                              f"(encoded event packets) are not read; fedetr reads {' and '.join(EVENT_TYPES)}",
+                              self.path)
         images = sorted(by_type.get(IMAGE_TYPE, []), key=lambda c: (c.topic.rsplit("/", 1)[-1] != "image_raw", c.topic))
         cameras = sorted({namespace(c) for c in events + images})
         if camera is None:
