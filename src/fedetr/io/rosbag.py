@@ -195,7 +195,7 @@ class RosbagRangeReader:
 
     def _guarded(self, messages: Iterator) -> Iterator:
         """rosbags' ``messages`` with its errors on damaged chunks (its own, LZ4's, bz2's) as one
-        :class:`CorruptFileError`; a message too short for its own fields is one too."""
+        :class:`CorruptFileError` naming the bag."""
         from rosbags.rosbag1 import ReaderError
 
         try:
