@@ -173,7 +173,8 @@ def test_a_size_no_message_states_comes_from_the_events_and_the_stream_reads_onc
     np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), whole.events)
 
 
-def test_stream_of_a_bag_opens_it_once(tmp_path, monkeypatch):
+@pytest.mark.parametrize("relative", [False, True])
+def test_stream_of_a_bag_opens_it_once(tmp_path, monkeypatch, relative):
     from rosbags.rosbag1 import Reader
 
     from fedetr.io.stream import stream_recording
@@ -183,10 +184,9 @@ def test_stream_of_a_bag_opens_it_once(tmp_path, monkeypatch):
     path = write_recording(rec, tmp_path / "r.bag")
     opens, open_bag = [], Reader.open
     monkeypatch.setattr(Reader, "open", lambda self: opens.append(1) or open_bag(self))
-    stream = stream_recording(path, piece_us=30_000)
-    opened = len(opens)  # the probe for the start, and the stream's reader
+    stream = stream_recording(path, piece_us=30_000, t_start_us=0 if relative else None, relative=relative)
     pieces = list(stream.pieces())
-    assert len(pieces) >= 8 and len(opens) == opened <= 3
+    assert len(pieces) >= 8 and len(opens) == 1  # the start and every piece from one reader
     np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), rec.events)
     np.testing.assert_array_equal(np.concatenate([p.frames.exposure_end_us for p in pieces]), rec.frames.exposure_end_us)
 

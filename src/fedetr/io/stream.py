@@ -203,16 +203,16 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
                      relative: bool = False, piece_us: int = PIECE_US) -> RecordingStream:
     """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range arguments.
 
-    Every piece is a range read of the file, which for AEDAT4, HDF5 files and EC folders reads only
-    that part (an AEDAT4 file's packets are walked once, an EC folder's IMU and frame lists parsed once:
-    :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`);
-    a Prophesee RAW/DAT file is decoded once, front to back
-    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`); a ROS bag is opened and indexed once
-    (:class:`~fedetr.io.rosbag.RosbagRangeReader`). A file whose sensor size only its events
-    tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file without size
-    attributes, an MVSEC file without images, a ROS bag whose event messages state no size and
-    which has no images) is read whole once: pieces would each read the whole
-    file, or disagree on the size."""
+    Every piece is a range read of the file, which for AEDAT4, HDF5 files, ROS bags and EC folders
+    reads only that part (an AEDAT4 file's packets are walked once, an EC folder's IMU and frame lists
+    parsed once, a ROS bag opened and its index read once, for where it starts too:
+    :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`,
+    :class:`~fedetr.io.rosbag.RosbagRangeReader`); a Prophesee RAW/DAT file is decoded once, front
+    to back (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its
+    events tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file
+    without size attributes, an MVSEC file without images, a ROS bag whose event messages state no
+    size and that has no images) is read whole once: pieces would each read the whole file, or
+    disagree on the size."""
     from fedetr.io import detect_format, read_recording
 
     fmt, whole = detect_format(path), None
@@ -222,8 +222,13 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         read = EcRangeReader(path)
         if not read.size_without_events:  # the size needs every event: read_ec reads the folder whole anyway
             whole = read_recording(path)
+    elif fmt == "rosbag":  # opening a bag reads its whole index: once, for the origin and every piece
+        from fedetr.io.rosbag import RosbagRangeReader
+
+        read = RosbagRangeReader(path)
     if relative or t_start_us is None:
-        origin = _start_of(path) if whole is None else whole.t_start_us
+        origin = (whole.t_start_us if whole is not None else read.first_time_us() if fmt == "rosbag"
+                  else _start_of(path))
         if relative:
             t_start_us = origin + (t_start_us or 0)
             t_end_us = None if t_end_us is None else origin + t_end_us
@@ -240,9 +245,6 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
         read = Aedat4RangeReader(path)
     elif fmt == "rosbag":
-        from fedetr.io.rosbag import RosbagRangeReader
-
-        read = RosbagRangeReader(path)
         if read.stated_size is None:  # no message states the size: the events' extent, as below
             read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
     elif fmt != "ec":
