@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 
@@ -10,8 +10,11 @@ from fedetr.errors import FedetrError
 from fedetr.recording import Recording
 from fedetr.track import TRACK_DTYPE, Tracks, concat_rows
 
+if TYPE_CHECKING:
+    from fedetr.io.stream import RecordingStream
 
-def gray_frames(recording, method: str):
+
+def gray_frames(recording: Recording | RecordingStream, method: str) -> Iterator[tuple[int, np.ndarray, int]]:
     """Yield ``(index, [H, W] uint8 frame, frame time µs)`` (time = end of exposure).
 
     ``recording``: a :class:`Recording`, or a :class:`~fedetr.io.stream.RecordingStream`, whose
