@@ -151,17 +151,17 @@ def test_repairs_are_counted_once_over_pieces(tmp_path):
 
 def test_info_of_a_long_file_reads_it_in_pieces(tmp_path, capsys, monkeypatch):
     """`fedetr info` never reads more than a piece of the file at a time."""
-    import fedetr.io.stream as stream
+    import fedetr.io
 
     rec = make_recording(n_events=50_000, n_frames=0, frame_interval_us=30_000_000, n_imu=0, homographies=False)
     path = write_recording(rec, tmp_path / "r.h5")
     reads = []
-    range_read = stream._range_read
-    def read(p, lo, hi):
-        piece = range_read(p, lo, hi)
+    range_read = fedetr.io.read_recording
+    def read(*args, **kwargs):
+        piece = range_read(*args, **kwargs)
         reads.append(len(piece.events))
         return piece
-    monkeypatch.setattr(stream, "_range_read", read)
+    monkeypatch.setattr(fedetr.io, "read_recording", read)
     info = _json(capsys, path)
     assert info["events"] == 50_000 and info["t_end_us"] == rec.t_end_us
     assert sum(n > 0 for n in reads) >= 3 and max(reads) < 20_000  # 30 s in pieces of 10 s

@@ -104,11 +104,9 @@ def test_round_trip_and_our_bytes_are_what_rosbags_deserialises(tmp_path):
     assert imu.orientation_covariance[0] == -1
 
 
-def test_two_cameras_prophesee_messages_colour_and_16_bit_images_without_exposure(tmp_path):
+def _stereo_bag(tmp_path):
     """An MVSEC-like bag written by rosbags' serialiser: left DVS events and RGB frames, right
-    Prophesee events and 16-bit frames, no exposure topic."""
-    import cv2
-
+    Prophesee events and 16-bit frames, no exposure topic. Returns the path and what it holds."""
     store = _types()
     rng = np.random.default_rng(3)
     left, right = _events(3000, T0_US, (346, 260), 1), _events(2000, T0_US + 5, (346, 260), 2)
@@ -126,7 +124,13 @@ def test_two_cameras_prophesee_messages_colour_and_16_bit_images_without_exposur
         messages.append(("/davis/right/image_raw", "sensor_msgs/msg/Image", t * 1000 + 2,
                          _image(store, k, t, "mono16", grey16[k])))
     messages.sort(key=lambda m: m[2])
-    path = _bag(tmp_path / "stereo.bag", messages, store)
+    return _bag(tmp_path / "stereo.bag", messages, store), left, right, rgb, grey16, stamps
+
+
+def test_two_cameras_prophesee_messages_colour_and_16_bit_images_without_exposure(tmp_path):
+    import cv2
+
+    path, left, right, rgb, grey16, stamps = _stereo_bag(tmp_path)
 
     rec = read_recording(path)
     assert rec.metadata["ros_topics"] == {"events": "/davis/left/events", "frames": "/davis/left/image_raw"}
@@ -273,3 +277,23 @@ def test_a_real_dvxplorer_recording_survives_a_bag(tmp_path):
     np.testing.assert_array_equal(back.imu["t"], rec.imu["t"])
     for axis in ("ax", "ay", "az", "gx", "gy", "gz"):
         np.testing.assert_allclose(back.imu[axis], rec.imu[axis], rtol=1e-6, atol=1e-6)
+
+
+def test_a_camera_is_chosen_for_streams_and_the_cli(tmp_path, capsys):
+    from fedetr.cli import main
+    from fedetr.io.stream import stream_recording
+
+    path, left, right, *_ = _stereo_bag(tmp_path)
+    pieces = list(stream_recording(path, piece_us=20_000, camera="/davis/right").pieces())
+    assert len(pieces) >= 4 and {p.metadata["camera"] for p in pieces} == {"/davis/right"}
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), right)
+    assert main(["info", str(path), "--camera", "/davis/right", "--json"]) == 0
+    import json
+
+    info = json.loads(capsys.readouterr().out)
+    assert info["camera"] == "/davis/right" and info["events"] == len(right) and info["frames"] == 4
+    other = write_recording(make_recording(n_events=500), tmp_path / "mono.h5")
+    with pytest.raises(FedetrError, match=r"a camera \('left'\) was chosen, but only MVSEC files and ROS bags"):
+        stream_recording(other, camera="left")
+    assert main(["info", str(other), "--camera", "left"]) == 2
+    assert "only MVSEC files and ROS bags hold several" in capsys.readouterr().err

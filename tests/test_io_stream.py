@@ -183,6 +183,16 @@ def test_an_mvsec_file_streams_with_one_read_where_only_events_tell_its_size(tmp
     assert len(reads) <= 3 if not n_frames else len(reads) > 5
 
 
+def test_the_right_camera_of_an_mvsec_file_streams(tmp_path):
+    from test_io_mvsec import _mvsec
+
+    path = _mvsec(tmp_path / "s_data.hdf5", n=20_000, cameras=("left", "right"))
+    right = read_recording(path, camera="right")
+    assert right.metadata["camera"] == "davis/right"
+    assert not np.array_equal(right.events, read_recording(path).events)
+    _assert_same_steps(stream_recording(path, piece_us=40_000, camera="right").intervals(), right.intervals())
+
+
 def test_ground_truth_equals_the_whole_files(tmp_path):
     """`fedetr eval --recording` reads one piece and the homographies: those of the whole file."""
     from fedetr.io.stream import read_ground_truth

@@ -58,8 +58,10 @@ RECORDING_KINDS = (".aedat4, .bag (ROS 1), .h5/.hdf5 (fedetr, DSEC/EDS, Metavisi
 
 
 def add_recording_argument(parser: argparse.ArgumentParser) -> None:
-    """The positional ``input``: a recording file or folder."""
+    """The positional ``input`` (a recording file or folder) and ``--camera``."""
     parser.add_argument("input", help=f"recording: {RECORDING_KINDS}")
+    parser.add_argument("--camera", help="which camera of an MVSEC file (left, right) or a ROS bag (its topic "
+                        "namespace, e.g. /davis/right); default the first")
 
 
 def add_device_argument(parser: argparse.ArgumentParser) -> None:

@@ -146,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
     hom = file_homographies(args.input)
     with tqdm(desc="info: reading", unit=" events", unit_scale=True, disable=None, file=sys.stderr,
               leave=False) as bar:  # piece by piece: a long recording never sits in memory whole
-        info = describe(_counted(recording_pieces(args.input), bar), 0 if hom is None else len(hom.t_us))
+        pieces = recording_pieces(args.input, camera=args.camera)
+        info = describe(_counted(pieces, bar), 0 if hom is None else len(hom.t_us))
     print(json.dumps(info, indent=2) if args.json else _table(info))
     return 0

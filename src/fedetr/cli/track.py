@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--piece must be positive, got {args.piece}")
     # one piece in memory at a time: the network's steps, the frame baselines' frames, the video's pictures
     rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
-                           piece_us=max(1, round(1e6 * args.piece)))
+                           piece_us=max(1, round(1e6 * args.piece)), camera=args.camera)
     with tqdm(desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     path = write_tracks(tracks, args.output)

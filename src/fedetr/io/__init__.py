@@ -108,8 +108,12 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
+CAMERA_FORMATS = ("mvsec", "rosbag")
+"""Formats whose files may hold several cameras (``read_recording(camera=)``)."""
+
+
 def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
-                   relative: bool = False) -> Recording:
+                   relative: bool = False, camera: str | None = None) -> Recording:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
@@ -123,6 +127,8 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
             the attributes), otherwise they are read whole, then sliced.
         relative: the range counts from the recording's first time stamp
             (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
+        camera: which camera of a file that holds several (:data:`CAMERA_FORMATS`): MVSEC
+            ``"left"``/``"right"``, a ROS bag's topic namespace (``"/davis/right"``); None: the first.
 
     Raises:
         FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
@@ -132,7 +138,16 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     fmt = detect_format(path)
     if t_start_us is not None and t_end_us is not None and t_end_us <= t_start_us:
         raise FedetrError(f"empty time range [{t_start_us}, {t_end_us}) µs requested", path)
-    return _reader(fmt)(path, t_start_us=t_start_us, t_end_us=t_end_us, relative=relative)
+    check_camera(fmt, camera, path)
+    options = {} if camera is None else {"camera": camera}
+    return _reader(fmt)(path, t_start_us=t_start_us, t_end_us=t_end_us, relative=relative, **options)
+
+
+def check_camera(fmt: str, camera: str | None, path) -> None:
+    """Raise :class:`FedetrError` when a ``camera`` is chosen in a file of format ``fmt`` that holds one."""
+    if camera is not None and fmt not in CAMERA_FORMATS:
+        raise FedetrError(f"a camera ({camera!r}) was chosen, but only MVSEC files and ROS bags hold several; "
+                          f"this is {fmt}", path)
 
 
 _READERS = {
@@ -179,4 +194,4 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
         raise FedetrError(f"cannot write: {exc.strerror or exc}", path) from None
 
 
-__all__ = ["FORMATS", "detect_format", "read_recording", "write_recording"]
+__all__ = ["CAMERA_FORMATS", "FORMATS", "check_camera", "detect_format", "read_recording", "write_recording"]

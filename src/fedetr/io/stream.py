@@ -200,8 +200,9 @@ class RecordingStream:
 
 
 def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
-                     relative: bool = False, piece_us: int = PIECE_US) -> RecordingStream:
-    """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range arguments.
+                     relative: bool = False, piece_us: int = PIECE_US, camera: str | None = None) -> RecordingStream:
+    """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range and
+    ``camera`` arguments.
 
     Every piece is a range read of the file, which for AEDAT4, HDF5 files, ROS bags and EC folders
     reads only that part (an AEDAT4 file's packets are walked once, an EC folder's IMU and frame lists
@@ -213,22 +214,24 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     without size attributes, an MVSEC file without images, a ROS bag whose event messages state no
     size and that has no images) is read whole once: pieces would each read the whole file, or
     disagree on the size."""
-    from fedetr.io import detect_format, read_recording
+    from fedetr.io import check_camera, detect_format, read_recording
 
+    read_file = functools.partial(read_recording, path, camera=camera)
     fmt, whole = detect_format(path), None
+    check_camera(fmt, camera, path)
     if fmt == "ec":
         from fedetr.io.ec import EcRangeReader
 
         read = EcRangeReader(path)
         if not read.size_without_events:  # the size needs every event: read_ec reads the folder whole anyway
-            whole = read_recording(path)
+            whole = read_file()
     elif fmt == "rosbag":  # opening a bag reads its whole index: once, for the origin and every piece
         from fedetr.io.rosbag import RosbagRangeReader
 
-        read = RosbagRangeReader(path)
+        read = RosbagRangeReader(path, camera)
     if relative or t_start_us is None:
         origin = (whole.t_start_us if whole is not None else read.first_time_us() if fmt == "rosbag"
-                  else _start_of(path))
+                  else _start_of(read_file, path))
         if relative:
             t_start_us = origin + (t_start_us or 0)
             t_end_us = None if t_end_us is None else origin + t_end_us
@@ -246,25 +249,28 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         read = Aedat4RangeReader(path)
     elif fmt == "rosbag":
         if read.stated_size is None:  # no message states the size: the events' extent, as below
-            read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
+            read = _slices_of(read_file(t_start_us=t_start_us, t_end_us=t_end_us))
     elif fmt != "ec":
-        read = functools.partial(_range_read, path)
+        def read(lo: int, hi: int) -> Recording:
+            return read_file(t_start_us=lo, t_end_us=hi)
+
         if read(t_start_us, t_start_us + 1).metadata.get("sensor_size_from") == "events":
             # (Metavision or DSEC without size attributes, MVSEC without images) a range's size would be
             # its events' extent: one read of the whole range keeps it the same for every piece
-            read = _slices_of(read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us))
+            read = _slices_of(read_file(t_start_us=t_start_us, t_end_us=t_end_us))
     return RecordingStream(read, t_start_us, t_end_us, piece_us)
 
 
-def recording_pieces(path: str | Path, piece_us: int = PIECE_US) -> Iterator[Recording]:
-    """The whole file as :meth:`RecordingStream.pieces` of :func:`stream_recording`; a file that holds
-    nothing at all (no event, frame or IMU sample to start from) as its one, empty, :class:`Recording`."""
+def recording_pieces(path: str | Path, piece_us: int = PIECE_US, camera: str | None = None) -> Iterator[Recording]:
+    """The whole file (one ``camera`` of it) as :meth:`RecordingStream.pieces` of
+    :func:`stream_recording`; a file that holds nothing at all (no event, frame or IMU sample to
+    start from) as its one, empty, :class:`Recording`."""
     from fedetr.io import read_recording
 
     try:
-        stream = stream_recording(path, piece_us=piece_us)
+        stream = stream_recording(path, piece_us=piece_us, camera=camera)
     except EmptyWindowError:
-        return iter([read_recording(path)])
+        return iter([read_recording(path, camera=camera)])
     return stream.pieces()
 
 
@@ -299,19 +305,12 @@ def _slices_of(whole: Recording) -> Callable[[int, int], Recording]:
     return read
 
 
-def _range_read(path, t_start_us: int, t_end_us: int) -> Recording:
-    from fedetr.io import read_recording
-
-    return read_recording(path, t_start_us=t_start_us, t_end_us=t_end_us)
-
-
-def _start_of(path) -> int:
-    """The recording's first time stamp (µs): the earliest of a read of its first :data:`_PROBE_US`."""
-    from fedetr.io import read_recording
-
+def _start_of(read_file: Callable[..., Recording], path) -> int:
+    """The recording's first time stamp (µs): the earliest of a read (``read_file(t_start_us=,
+    t_end_us=, relative=)``, of the file at ``path``) of its first :data:`_PROBE_US`."""
     probe_us = _PROBE_US
     while True:
-        rec = read_recording(path, t_start_us=0, t_end_us=probe_us, relative=True)
+        rec = read_file(t_start_us=0, t_end_us=probe_us, relative=True)
         if rec.sample_count():
             return rec.t_start_us
         probe_us *= 16
