@@ -162,7 +162,9 @@ def test_a_range_read_decodes_only_the_messages_that_hold_it(tmp_path, monkeypat
     assert len(decoded) < 40
 
 
-def test_a_size_no_message_states_comes_from_the_events_and_the_stream_reads_once(tmp_path):
+def test_a_size_no_message_states_comes_from_the_events_and_the_stream_reads_once(tmp_path, monkeypatch):
+    from rosbags.rosbag1 import Reader
+
     from fedetr.io.stream import stream_recording
 
     ev = _events(5000, T0_US, (200, 100), 4)
@@ -172,7 +174,10 @@ def test_a_size_no_message_states_comes_from_the_events_and_the_stream_reads_onc
     whole = read_recording(path)
     assert whole.sensor_size == (int(ev["x"].max()) + 1, int(ev["y"].max()) + 1)
     assert whole.metadata["sensor_size_from"] == "events"
+    opens, open_bag = [], Reader.open
+    monkeypatch.setattr(Reader, "open", lambda self: opens.append(1) or open_bag(self))
     pieces = list(stream_recording(path, piece_us=20_000).pieces())
+    assert len(opens) == 1  # one reader: the start, then one read of the whole range, sliced
     assert len(pieces) >= 4 and {p.sensor_size for p in pieces} == {whole.sensor_size}
     np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), whole.events)
 

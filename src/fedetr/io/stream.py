@@ -249,7 +249,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         read = Aedat4RangeReader(path)
     elif fmt == "rosbag":
         if read.stated_size is None:  # no message states the size: the events' extent, as below
-            read = _slices_of(read_file(t_start_us=t_start_us, t_end_us=t_end_us))
+            read = _slices_of(read(t_start_us, t_end_us))
     elif fmt != "ec":
         def read(lo: int, hi: int) -> Recording:
             return read_file(t_start_us=lo, t_end_us=hi)
