@@ -82,6 +82,11 @@ def _events_of(block: np.ndarray) -> np.ndarray:
     return make_events(_stamp_us(block["sec"], block["nsec"]), block["x"], block["y"], block["p"] > 0)
 
 
+def _exposure_start(stamp_us, exposure_us):
+    """Exposure start (µs) of a frame that libcaer stamps at ``start + exposure // 2`` (scalars or arrays)."""
+    return stamp_us - exposure_us // 2
+
+
 def _after_header(data: bytes) -> tuple[int, int]:
     """``(stamp µs, offset of the first field after it)`` of a message that starts with a std_msgs/Header."""
     sec, nsec, n = struct.unpack_from("<III", data, 4)
@@ -309,7 +314,7 @@ class RosbagRangeReader:
                                    f"{', '.join(f'{w}x{h}' for h, w in sorted(shapes))} in one camera", self.path)
         stamps = np.array([stamp for stamp, _ in decoded], np.int64)
         exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][first:first + len(decoded)])
-        start = stamps - exposure // 2
+        start = _exposure_start(stamps, exposure)
         end = start + exposure
         keep = np.ones(len(stamps), bool) if lo_us is None else end >= lo_us
         if hi_us is not None:
@@ -325,7 +330,7 @@ class RosbagRangeReader:
             return None
         stamp, img = self._image(next(self._messages("frames", 0, 1)), 0)
         exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][:1])
-        return stamp - int(exposure[0]) // 2, img
+        return _exposure_start(stamp, int(exposure[0])), img
 
     def _exposures_of(self, entries) -> np.ndarray:
         """Exposure (µs) of the images at index ``entries``: the exposure message nearest in bag time
