@@ -68,3 +68,21 @@ def test_pepper_noise_and_config_errors():
         StreamConfig(raw_frames=(1,))
     with pytest.raises(ConfigError):
         TrainingStream([], CFG)
+
+
+def test_event_frame_videos_feed_the_detectors_event_image():
+    from fedetr.events import event_image
+    plain = list(TrainingStream(["polygons"], CFG, seed=2, num_videos=1))
+    swapped = list(TrainingStream(["polygons"], replace(CFG, event_frame_probability=1.0), seed=2, num_videos=1))
+    untouched = list(TrainingStream(["polygons"], replace(CFG, event_frame_probability=0.0), seed=2, num_videos=1))
+    assert all(np.array_equal(w.frame, event_image(w.voxels)) for w in swapped)
+    assert not np.array_equal(swapped[0].frame, plain[0].frame)
+    # the draw happens only when the augmentation is on: a stream without it keeps its data
+    assert all(np.array_equal(a.frame, b.frame) and np.array_equal(a.voxels, b.voxels)
+               for a, b in zip(plain, untouched))
+    mixed = [next(iter(TrainingStream(["blobs"], replace(CFG, event_frame_probability=0.5), seed=2).video(v)))
+             for v in range(12)]
+    swaps = sum(np.array_equal(w.frame, event_image(w.voxels)) for w in mixed)
+    assert 0 < swaps < 12
+    with pytest.raises(ConfigError, match="event_frame_probability"):
+        StreamConfig(event_frame_probability=1.5)

@@ -2,6 +2,7 @@
 
 import csv
 import math
+from dataclasses import replace
 import os
 import subprocess
 import sys
@@ -9,13 +10,15 @@ from pathlib import Path
 
 import lightning as L
 import pytest
+from conftest import SHARED
 import torch
 from torch.utils.data import DataLoader
 
-from fedetr.nn.checkpoint import load_model
+from fedetr.nn.checkpoint import load_model, save_checkpoint
 from fedetr.train.config import load_config
 from fedetr.train.data import StreamLoader
-from fedetr.train.module import FedetrTrainModule, pair_validity
+from fedetr.errors import CheckpointError
+from fedetr.train.module import FedetrTrainModule, initialise_from, pair_validity
 from fedetr.cli import main
 from fedetr.detect import threshold_calibration
 from fedetr.train.run import LAST_CHECKPOINT, build_trainer, export_weights, train
@@ -25,6 +28,32 @@ def test_pair_validity_cuts_pairs_across_videos():
     first = torch.tensor([[True, False, True], [False, False, False]])
     valid = pair_validity(first, channels=2)
     assert valid.tolist() == [[True, True, True, False, True], [True] * 5]
+
+
+def test_fine_tuning_starts_from_the_trained_logits_of_a_calibrated_file(tmp_path):
+    cfg = load_config("tiny")
+    source = FedetrTrainModule(cfg).model.eval()
+    with torch.no_grad():
+        source.head.output.logits.bias.add_(0.3)   # any weights other than a fresh initialisation
+    scale, shift = threshold_calibration(0.35, 0.42)
+    save_checkpoint(source, tmp_path / "plain.pt")
+    calibrated = FedetrTrainModule(cfg).model.eval()
+    calibrated.load_state_dict(source.state_dict())
+    calibrated.calibrate_logits(scale, shift)
+    save_checkpoint(calibrated, tmp_path / "calibrated.pt",
+                    metadata={"logit_calibration": {"scale": scale, "shift": shift, "keep": 0.35, "birth": 0.42}})
+    frame, voxel = torch.rand(1, 1, 32, 48), torch.randn(1, 10, 32, 48)
+    with torch.no_grad():
+        want = source(frame, voxel)
+    for name in ("plain.pt", "calibrated.pt"):
+        module = FedetrTrainModule(replace(cfg, init_weights=str(tmp_path / name)))
+        with torch.no_grad():
+            got = module.model.eval()(frame, voxel)
+        assert torch.allclose(got, want, atol=1e-4), name
+    with pytest.raises(CheckpointError, match="network configuration.*fused_channels"):
+        initialise_from(FedetrTrainModule(replace(cfg, model={"fused_channels": 8})).model, tmp_path / "plain.pt")
+    with pytest.raises(CheckpointError, match="not the released checkpoint"):
+        initialise_from(source, SHARED / "weights" / "fedetr_official.ckpt")
 
 
 @pytest.fixture

@@ -20,7 +20,10 @@ at the same instants (:mod:`fedetr.simulate.corners`), for fedetr's supervised p
 Augmentations (per video, as the release): gamma ``I <- I ** gamma`` from :data:`GAMMAS` applied
 to the texture (so events and frame both see it), pepper noise on the voxel grid with probability
 0.5 (5e-4 of the empty cells get U(-1, 1)), and the release's event-noise randomisation
-(:func:`~fedetr.simulate.esim.release_params`).
+(:func:`~fedetr.simulate.esim.release_params`). fedetr adds one (off by default): with
+``event_frame_probability``, a video's frames are replaced by the event image of each window's
+voxel grid (:func:`~fedetr.events.event_image`), which is what the detector feeds in place of a
+blank frame (clipped white or black all over) or of a recording without frames.
 
 Everything is drawn from ``SeedSequence([seed, video])``: the stream is deterministic and video
 ``v`` is the same whatever came before it (give each data-loader worker its own seed).
@@ -36,7 +39,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from fedetr.errors import ConfigError
-from fedetr.events import voxel_grid
+from fedetr.events import event_image, voxel_grid
 from fedetr.recording import EVENT_DTYPE
 from fedetr.simulate.corners import CornerParams, corner_heatmaps, texture_corners
 from fedetr.simulate.esim import EventParams, EventSimulator, release_params
@@ -61,6 +64,7 @@ class StreamConfig:
         blur_ratio: range of the exposure as a fraction of the window (per video).
         gammas: gamma values drawn per video (``(1.0,)`` disables the augmentation).
         pepper_probability: chance per video of pepper noise; pepper_fraction: its density.
+        event_frame_probability: chance per video that its frames are the windows' event images.
         randomize_noise: draw the release's event-noise randomisation per video; else use ``events``.
         events: event camera when ``randomize_noise`` is False.
         motion: trajectory settings; max_flow_px: largest motion between sub-frames (pixels).
@@ -76,6 +80,7 @@ class StreamConfig:
     gammas: tuple[float, ...] = GAMMAS
     pepper_probability: float = 0.5
     pepper_fraction: float = 5e-4
+    event_frame_probability: float = 0.0
     randomize_noise: bool = True
     events: EventParams = field(default_factory=EventParams)
     motion: MotionParams = field(default_factory=MotionParams)
@@ -92,6 +97,8 @@ class StreamConfig:
             raise ConfigError(f"frames_per_video must be [min, max) with 0 < min < max, got {self.frames_per_video}")
         if not 0 < self.blur_ratio[0] <= self.blur_ratio[1] <= 1:
             raise ConfigError(f"blur_ratio must lie in (0, 1], got {self.blur_ratio}")
+        if not 0 <= self.event_frame_probability <= 1:
+            raise ConfigError(f"event_frame_probability must lie in [0, 1], got {self.event_frame_probability}")
 
 
 @dataclass
@@ -100,7 +107,8 @@ class TrainingWindow:
 
     Attributes:
         voxels: ``[bins, H, W]`` float32 voxel grid of the events in ``[t_start_us, t_end_us)``.
-        frame: ``[H, W]`` float32 blurred frame in ``[0, 1]``, exposure ending at ``t_end_us``.
+        frame: ``[H, W]`` float32 blurred frame in ``[0, 1]``, exposure ending at ``t_end_us`` (or
+            the event image of ``voxels``, see ``StreamConfig.event_frame_probability``).
         homographies: ``[N, 3, 3]`` float64 reference-image-to-sensor homographies at ``heatmap_times_us``.
         heatmap_times_us: ``[N]`` int64 instants ``t_end - (N-1-k) * (t_end - t_start) / N`` (µs).
         t_start_us, t_end_us: the window (µs, from the video's start).
@@ -175,6 +183,8 @@ class TrainingStream:
         sim.reset(render(irr, traj.homography(times[:1])[0]), int(times[0]))
         carry = np.empty(0, dtype=EVENT_DTYPE)
         n_blur = math.ceil(R * ratio)
+        # drawn last and only when enabled, so that streams without it keep their data
+        event_frames = cfg.event_frame_probability > 0 and bool(rng.uniform() < cfg.event_frame_probability)
         for w in range(n_windows):
             sub = times[1 + w * R:1 + (w + 1) * R]
             imgs = np.stack([render(irr, h) for h in traj.homography(sub)])
@@ -185,7 +195,10 @@ class TrainingStream:
             voxels = voxel_grid(events, t_start, t_end, cfg.bins, height=height, width=width, convention="released")
             if pepper:
                 _pepper(voxels, rng, cfg.pepper_fraction)
-            frame = (np.round(np.clip(imgs[-n_blur:], 0.0, 1.0) * 255.0).mean(axis=0) / 255.0).astype(np.float32)
+            if event_frames:
+                frame = event_image(voxels)
+            else:
+                frame = (np.round(np.clip(imgs[-n_blur:], 0.0, 1.0) * 255.0).mean(axis=0) / 255.0).astype(np.float32)
             k = np.arange(cfg.num_heatmaps)
             instants = np.round(t_end - (cfg.num_heatmaps - 1 - k) * (t_end - t_start) / cfg.num_heatmaps)
             instants = instants.astype(np.int64)

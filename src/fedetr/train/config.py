@@ -1,6 +1,7 @@
 """Training configuration: one YAML file (``src/fedetr/configs/*.yaml``) read into dataclasses.
 
-Sections: ``seed``, ``model`` (:class:`fedetr.nn.FeDeTrConfig` overrides), ``data``, ``loss``,
+Sections: ``seed``, ``model`` (:class:`fedetr.nn.FeDeTrConfig` overrides), ``init_weights`` (a
+fedetr weights file to fine-tune instead of a random initialisation), ``data``, ``loss``,
 ``pretrain`` (fedetr's optional supervised corner stage), ``stage_a`` (consistency + peaky, stepped
 schedule), ``stage_b`` (consistency + consistency-peaky), ``trainer``. Unknown keys and wrong types
 raise :class:`~fedetr.errors.ConfigError` naming the file and the key. Epochs are numbered from 0:
@@ -41,6 +42,8 @@ class DataConfig:
         gamma: gamma values drawn per video (release list).
         pepper_probability: chance per video of pepper noise on the voxel grid.
         pepper_rate: per empty voxel cell, chance of a U(-1, 1) value.
+        event_frame_probability: chance per video that the frame input is the event image of each
+            window, as the detector feeds for blank frames and frameless recordings (fedetr's addition).
         randomize_noise: draw the event camera noise per video (release randomisation).
         max_flow_px: largest image motion between simulator sub-frames (pixels at the training size).
             The release bounds it by 1 px at the photo's original size (COCO, ~640 px wide) before
@@ -63,6 +66,7 @@ class DataConfig:
                                                         1.2, 2.0, 2.5, 4.0, 6.0])
     pepper_probability: float = 0.5
     pepper_rate: float = 5e-4
+    event_frame_probability: float = 0.0
     randomize_noise: bool = True
     max_flow_px: float = 1.0
 
@@ -136,6 +140,7 @@ class TrainConfig:
 
     seed: int = 0
     model: dict = field(default_factory=dict)
+    init_weights: str | None = None
     data: DataConfig = field(default_factory=DataConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
@@ -245,6 +250,7 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (len(d.exposure) == 2 and 0 < d.exposure[0] <= d.exposure[1] <= 1, "data.exposure must be [lo, hi] in (0, 1]"),
         (len(d.gamma) > 0 and all(g > 0 for g in d.gamma), "data.gamma must list positive values"),
         (0 <= d.pepper_probability <= 1 and 0 <= d.pepper_rate <= 1, "pepper probabilities must lie in [0, 1]"),
+        (0 <= d.event_frame_probability <= 1, "data.event_frame_probability must lie in [0, 1]"),
         (d.num_workers >= 0, "data.num_workers must be >= 0"),
         (cfg.stage_a.epochs >= 0 and cfg.stage_b.epochs >= 0 and cfg.total_epochs >= 1, "at least one epoch"),
         (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),

@@ -42,7 +42,8 @@ def stream_config(data: DataConfig, raw_frames: int, corners: CornerParams | Non
     return StreamConfig(size=(data.width, data.height), raw_frames=(int(raw_frames),),
                         frames_per_video=tuple(data.frames_per_video), blur_ratio=tuple(data.exposure),
                         gammas=tuple(data.gamma), pepper_probability=data.pepper_probability,
-                        pepper_fraction=data.pepper_rate, randomize_noise=data.randomize_noise,
+                        pepper_fraction=data.pepper_rate, event_frame_probability=data.event_frame_probability,
+                        randomize_noise=data.randomize_noise,
                         max_flow_px=data.max_flow_px, corners=corners)
 
 

@@ -16,16 +16,51 @@ batches from the same state as an uninterrupted one.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import lightning as L
 import torch
 
+from fedetr.errors import CheckpointError
 from fedetr.nn import FeDeTr, FeDeTrConfig
+from fedetr.nn.checkpoint import load_state, read_checkpoint
 from fedetr.train.config import TrainConfig
 from fedetr.train.data import StreamLoader
 from fedetr.train.losses import FedetrLoss, corner_focal_loss
 from fedetr.train.warp import relative_homographies
 
 CHECKPOINT_KEY = "fedetr"
+
+
+IMPLEMENTATION_KEYS = ("deform", "attention")
+"""``FeDeTrConfig`` fields that choose how the network is computed, not what it computes."""
+
+
+def initialise_from(model: FeDeTr, path: str | Path) -> None:
+    """Copy the weights of the fedetr weights file ``path`` into ``model`` (fine-tuning), in place.
+
+    The file's network configuration must equal ``model``'s. A logit calibration folded into the
+    file at export (``metadata["logit_calibration"]``) is undone, so that training goes on from the
+    trained logits and a new export can calibrate afresh.
+
+    Raises:
+        CheckpointError: unreadable file, another configuration, or the authors' released
+            checkpoint (fedetr's weights must not derive from it).
+    """
+    config, state, release, metadata = read_checkpoint(path)
+    if release:
+        raise CheckpointError("init_weights must be fedetr weights, not the released checkpoint", path)
+    mine = {k: v for k, v in model.config.to_dict().items() if k not in IMPLEMENTATION_KEYS}
+    theirs = {k: v for k, v in config.to_dict().items() if k not in IMPLEMENTATION_KEYS}
+    if mine != theirs:
+        changed = sorted(k for k in mine if mine[k] != theirs.get(k))
+        raise CheckpointError(f"init_weights has another network configuration ({', '.join(changed)})", path)
+    load_state(model, state, Path(path), release=False)
+    calibration = metadata.get("logit_calibration")
+    if calibration is not None:
+        scale, shift = float(calibration["scale"]), float(calibration["shift"])
+        with torch.no_grad():
+            model.calibrate_logits(1.0 / scale, -shift / scale)
 
 
 def pair_validity(first: torch.Tensor, channels: int) -> torch.Tensor:
@@ -48,6 +83,8 @@ class FedetrTrainModule(L.LightningModule):
         self.config = config
         self.save_hyperparameters({"config": config.to_dict()})
         self.model = FeDeTr(FeDeTrConfig(**config.model))
+        if config.init_weights is not None:
+            initialise_from(self.model, config.init_weights)
         lc = config.loss
         self.loss = FedetrLoss(lc.patch, lc.stride, lc.window, lc.include_pad)
         self._next_batch = 0
