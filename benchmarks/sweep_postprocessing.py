@@ -4,7 +4,9 @@ re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condit
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
 
 Sequence sets: ``mini`` (the CI benchmark: polygons, seed 0) or ``heldout`` (the three other
-patterns with seed 1, which no default was chosen on), 0.5 s each, at ``--size`` (160x120).
+patterns with seed 1, which no default was chosen on), 0.5 s each, at ``--size`` (160x120); or
+``benchmark``: all 32 sequences of the Extreme Corner benchmark, their first 0.5 s at its own
+346x260 (the sequences of ``fedetr benchmark --duration 0.5``; about 2.5 GB of heatmaps in memory).
 
     .venv/bin/python benchmarks/sweep_postprocessing.py --weights ../shared/weights/fedetr_official.ckpt \\
         --sweep subpixel --set heldout
@@ -13,6 +15,7 @@ patterns with seed 1, which no default was chosen on), 0.5 s each, at ``--size``
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import torch
@@ -23,7 +26,7 @@ from fedetr.detect import Detector
 from fedetr.harness import BENCHMARK_INTERVAL_US
 from fedetr.metrics import gt_metrics
 from fedetr.nn.checkpoint import load_model
-from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SequenceSpec, load_sequence
+from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SequenceSpec, extreme_corner_specs, load_sequence
 from fedetr.track import Tracker, Tracks, concat_rows
 
 THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.3, 0.9)]
@@ -33,7 +36,11 @@ SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "ce
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
 
 
-def sequence_set(name: str, size: tuple[int, int]) -> list[SequenceSpec]:
+def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
+    if name == "benchmark":
+        return [replace(spec, duration_s=0.5, **({} if size is None else {"size": size}))
+                for spec in extreme_corner_specs()]
+    size = size or (160, 120)
     patterns, seed = (["polygons"], 0) if name == "mini" else ([p for p in PATTERNS if p != "polygons"], 1)
     return [SequenceSpec(c, p, seed, duration_s=0.5, size=size) for c in CONDITIONS for p in patterns]
 
@@ -65,15 +72,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     ap.add_argument("--sweep", choices=("thresholds", "subpixel"), default="thresholds")
-    ap.add_argument("--set", choices=("mini", "heldout"), default="mini", dest="sequences")
-    ap.add_argument("--size", default="160x120", help="WIDTHxHEIGHT of the sequences")
+    ap.add_argument("--set", choices=("mini", "heldout", "benchmark"), default="mini", dest="sequences")
+    ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",
                     help="(keep, birth) pairs of --sweep thresholds, e.g. 0.3/0.4 (default: the built-in list)")
     args = ap.parse_args()
     pairs = THRESHOLDS if not args.pairs else [parse_threshold_pair(p, "--pairs") for p in args.pairs]
     torch.set_num_threads(args.threads)
-    size = parse_size(args.size, minimum=MIN_SIZE)
+    size = None if args.size is None else parse_size(args.size, minimum=MIN_SIZE)
     model = load_model(args.weights)
     detector = Detector(model, threshold=min(k for k, _ in pairs), nms="local")
     runs = []
@@ -81,7 +88,8 @@ def main() -> None:
         rec = load_sequence(spec)
         runs.append((spec.condition, rec, list(detector.heatmaps(rec))))
     conditions = list(dict.fromkeys(c for c, *_ in runs))
-    print(f"{args.sequences} set, {len(runs)} sequences at {args.size}; cells: GT median px @100 ms / within 3 px / "
+    width, height = runs[0][1].sensor_size
+    print(f"{args.sequences} set, {len(runs)} sequences at {width}x{height}; cells: GT median px @100 ms / within 3 px / "
           "tracks > 0.1 s")
     print("| setting | " + " | ".join(conditions) + " |")
     print("|---|" + "---|" * len(conditions))
