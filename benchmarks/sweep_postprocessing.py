@@ -6,7 +6,9 @@ error at δt = 100 ms (px), the share of pairs within 3 px and the number of tra
 Sequence sets: ``mini`` (the CI benchmark: polygons, seed 0) or ``heldout`` (the three other
 patterns with seed 1, which no default was chosen on), 0.5 s each, at ``--size`` (160x120); or
 ``benchmark``: all 32 sequences of the Extreme Corner benchmark, their first 0.5 s at its own
-346x260 (the sequences of ``fedetr benchmark --duration 0.5``; about 2.5 GB of heatmaps in memory).
+346x260 (the sequences of ``fedetr benchmark --duration 0.5``; about 2.5 GB of heatmaps in memory);
+or ``unseen``: the same conditions and patterns with seeds 2 and 3 (the benchmark's are 0 and 1),
+kept for confirming a choice made on the others.
 
     .venv/bin/python benchmarks/sweep_postprocessing.py --weights ../shared/weights/fedetr_official.ckpt \\
         --sweep subpixel --set heldout
@@ -26,7 +28,7 @@ from fedetr.detect import Detector
 from fedetr.harness import BENCHMARK_INTERVAL_US
 from fedetr.metrics import gt_metrics
 from fedetr.nn.checkpoint import load_model
-from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SequenceSpec, extreme_corner_specs, load_sequence
+from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SEEDS, SequenceSpec, extreme_corner_specs, load_sequence
 from fedetr.track import Tracker, Tracks, concat_rows
 
 THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.3, 0.9)]
@@ -37,8 +39,9 @@ SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "ce
 
 
 def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
-    if name == "benchmark":
-        return [replace(spec, duration_s=0.5, **({} if size is None else {"size": size}))
+    if name in ("benchmark", "unseen"):
+        offset = 0 if name == "benchmark" else len(SEEDS)  # unseen: seeds 2 and 3
+        return [replace(spec, duration_s=0.5, seed=spec.seed + offset, **({} if size is None else {"size": size}))
                 for spec in extreme_corner_specs()]
     size = size or (160, 120)
     patterns, seed = (["polygons"], 0) if name == "mini" else ([p for p in PATTERNS if p != "polygons"], 1)
@@ -72,7 +75,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     ap.add_argument("--sweep", choices=("thresholds", "subpixel"), default="thresholds")
-    ap.add_argument("--set", choices=("mini", "heldout", "benchmark"), default="mini", dest="sequences")
+    ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",

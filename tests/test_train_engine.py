@@ -146,6 +146,15 @@ def test_interrupted_and_resumed_run_ends_with_the_same_weights(tmp_path):
     last = "head.output.logits."
     assert all(torch.equal(a[k], calibrated[k]) for k in a if not k.startswith(last))
     torch.testing.assert_close(calibrated[last + "bias"], scale * a[last + "bias"] + shift)
+    # a calibrated weights file re-calibrates from its trained logits, not from the calibrated ones
+    assert main(["train", "--export-only", "--resume", str(tmp_path / "calibrated.pt"), "--calibrate", "0.375/0.45",
+                 "--weights", str(tmp_path / "recalibrated.pt")]) == 0
+    payload = torch.load(tmp_path / "recalibrated.pt", weights_only=False)
+    scale, shift = threshold_calibration(0.375, 0.45)
+    assert payload["metadata"]["logit_calibration"]["keep"] == 0.375
+    assert payload["metadata"]["recalibrated_from"] == "calibrated.pt"
+    torch.testing.assert_close(payload["state_dict"][last + "bias"], scale * a[last + "bias"] + shift)
+    torch.testing.assert_close(payload["state_dict"][last + "weight"], scale * a[last + "weight"])
 
 
 def test_cli_errors_name_the_file(tmp_path, capsys):

@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, help="torch CPU threads per process (0: torch's default)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (for logs and batch jobs)")
     parser.add_argument("--export-only", action="store_true",
-                        help="do not train: export OUT/checkpoints/last.ckpt (or --resume CKPT) to --weights")
+                        help="do not train: export OUT/checkpoints/last.ckpt (or --resume CKPT, also a fedetr weights file to "
+                             "re-calibrate) to --weights")
     parser.add_argument("--calibrate", metavar="KEEP/BIRTH",
                         help="with --export-only: rescale the logits so that the detector's default thresholds (keep "
                              "0.8, birth 0.95) select what heat KEEP / BIRTH selected, e.g. 0.35/0.42")

@@ -27,9 +27,10 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from fedetr.atomic import atomic_output
 from fedetr.detect import threshold_calibration
 from fedetr.errors import CheckpointError, ConfigError
-from fedetr.nn.checkpoint import save_checkpoint
+from fedetr.nn.checkpoint import FORMAT, read_checkpoint, save_checkpoint
+from fedetr.nn.model import FeDeTr
 from fedetr.train.config import TrainConfig, config_from_dict
-from fedetr.train.module import FedetrTrainModule
+from fedetr.train.module import FedetrTrainModule, initialise_from
 
 LAST_CHECKPOINT = "checkpoints/last.ckpt"
 
@@ -127,6 +128,9 @@ def export_weights(checkpoint: str | Path, weights: str | Path,
     step, the epoch and that configuration in its metadata. ``calibrate = (keep, birth)`` folds the
     logit map of :func:`fedetr.detect.threshold_calibration` into the weights, so the detector's
     default thresholds select what ``keep`` / ``birth`` selected (recorded in the metadata).
+
+    ``checkpoint`` may also be a fedetr weights file: its own calibration is undone first, so that
+    ``calibrate`` re-calibrates the trained logits (``calibrate=None`` exports them uncalibrated).
     """
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
@@ -134,12 +138,28 @@ def export_weights(checkpoint: str | Path, weights: str | Path,
     try:
         # our own Lightning checkpoint (optimizer state, loop state): not loadable with weights_only
         ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
+        if isinstance(ckpt, dict) and ckpt.get("format") == FORMAT:
+            return _recalibrate(checkpoint, weights, calibrate)
         config = config_from_dict(ckpt["hyper_parameters"]["config"], checkpoint)
         module = FedetrTrainModule(config)
         module.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError, EOFError) as exc:
         raise CheckpointError(f"not a fedetr training checkpoint ({exc})", checkpoint) from None
-    model, metadata = module.model.eval(), _metadata(config, int(ckpt["global_step"]), int(ckpt["epoch"]))
+    return _save_calibrated(module.model.eval(), weights,
+                            _metadata(config, int(ckpt["global_step"]), int(ckpt["epoch"])), calibrate)
+
+
+def _recalibrate(source: Path, weights: str | Path, calibrate: tuple[float, float] | None) -> Path:
+    """The fedetr weights file ``source`` with its logit calibration replaced by ``calibrate``."""
+    config, _, _, metadata = read_checkpoint(source)
+    model = FeDeTr(config)
+    initialise_from(model, source)  # undoes the file's calibration
+    metadata = {k: v for k, v in metadata.items() if k != "logit_calibration"}
+    return _save_calibrated(model.eval(), weights, metadata | {"recalibrated_from": source.name}, calibrate)
+
+
+def _save_calibrated(model: FeDeTr, weights: str | Path, metadata: dict,
+                     calibrate: tuple[float, float] | None) -> Path:
     if calibrate is not None:
         scale, shift = threshold_calibration(*calibrate)
         model.calibrate_logits(scale, shift)
