@@ -104,6 +104,21 @@ def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, method, win
     _assert_csv_holds(out, want, min_tracks=5)
 
 
+def test_track_thresholds_choose_the_operating_point(tmp_path):
+    from fedetr.simulate import simulate_recording
+
+    path = write_recording(simulate_recording("normal", "polygons", 0.3, seed=1, size=(96, 72)), tmp_path / "p.h5")
+    rows = {}
+    for pair in ("0.8/0.95", "0.5/0.6"):
+        out = tmp_path / f"t{len(rows)}.h5"
+        extra = [] if pair == "0.8/0.95" else ["--thresholds", pair]  # the default, then a lower pair
+        assert main(["track", str(path), "-o", str(out), *extra]) == 0
+        tracks = read_tracks(out)
+        assert (tracks.metadata["keep_threshold"], tracks.metadata["threshold"]) == tuple(map(float, pair.split("/")))
+        rows[pair] = len(tracks)
+    assert rows["0.5/0.6"] > rows["0.8/0.95"] > 0
+
+
 def test_track_video_from_pieces(tmp_path, capsys):
     from fedetr.io.stream import stream_recording
     from fedetr.simulate import simulate_recording
@@ -159,6 +174,9 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-events", "0"], "must be positive"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--video", "{tmp}/v.mp4", "--video-substeps", "0"], "--video-substeps"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--duration", "-1"], "--duration must be positive"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.5"], "--thresholds takes KEEP/BIRTH"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.9/0.8"], "keep_threshold <= threshold"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--thresholds", "0.5/0.6"], "--thresholds"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
     (tmp_path / "bad.csv").write_text("1,2,3\n")

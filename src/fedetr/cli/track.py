@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--input-scale", type=float, help="fedetr methods: resize the network input by this factor "
                                                            "(0.25 to 4; default 1, fedetr-x2: 2); keypoints stay in "
                                                            "sensor pixels, the compute grows with its square")
+    parser.add_argument("--thresholds", metavar="KEEP/BIRTH",
+                        help="fedetr methods: heat a keypoint needs to continue / to start a track (default 0.8/0.95; "
+                             "lower for more, less precise tracks); the paper's and the release's pipelines use BIRTH")
     add_device_argument(parser)
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",
@@ -45,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from fedetr.cli import parse_threshold_pair
     from fedetr.errors import ConfigError
     from fedetr.harness import METHODS, check_weights, run_method
     from fedetr.io.stream import stream_recording
@@ -68,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
         if method.pipeline is None:
             raise ConfigError(f"--input-scale is for the FE-DeTr methods, not {args.method}")
         options["input_scale"] = args.input_scale
+    if args.thresholds is not None:  # their order and range are checked by the pipeline
+        if method.pipeline is None:
+            raise ConfigError(f"--thresholds is for the FE-DeTr methods, not {args.method}")
+        options["keep_threshold"], options["threshold"] = parse_threshold_pair(args.thresholds, "--thresholds")
     window = {"events_per_interval": args.window_events,
               "interval_us": None if args.window_ms is None else round(1000 * args.window_ms)}
     if any(v is not None for v in window.values()):  # checked by Recording.intervals
