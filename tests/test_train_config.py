@@ -43,12 +43,13 @@ def test_pretraining_epochs_come_first_and_shift_the_stages():
 
 def test_documented_experiment_config_loads():
     """docs/experiments/*.yaml, the CPU experiments of docs/MODEL_CARD.md."""
-    cfg = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_128x96.yaml")
+    experiments = Path(__file__).resolve().parents[1] / "docs" / "experiments"
+    cfg = load_config(experiments / "cpu_128x96.yaml")
     assert (cfg.data.width, cfg.data.height, cfg.data.max_flow_px) == (128, 96, 0.25)
     assert cfg.total_epochs * cfg.data.batches_per_epoch == 1750
-    earlier = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_64x96_selfsup.yaml")
+    earlier = load_config(experiments / "cpu_64x96_selfsup.yaml")
     assert (earlier.data.width, earlier.data.height, earlier.pretrain.epochs, earlier.total_epochs) == (96, 64, 0, 4)
-    finetune = load_config(Path(__file__).resolve().parents[1] / "docs" / "experiments" / "cpu_event_frames_finetune.yaml")
+    finetune = load_config(experiments / "cpu_event_frames_finetune.yaml")
     assert (finetune.init_weights, finetune.data.event_frame_probability, finetune.seed) == ("runs/step3500.pt", 0.3, 1)
     assert finetune.total_epochs * finetune.data.batches_per_epoch == 1200 and finetune.lr(0) == 1.25e-4
 
