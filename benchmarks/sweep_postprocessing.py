@@ -28,7 +28,7 @@ from fedetr.detect import Detector
 from fedetr.harness import BENCHMARK_INTERVAL_US
 from fedetr.metrics import gt_metrics
 from fedetr.nn.checkpoint import load_model
-from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SEEDS, SequenceSpec, extreme_corner_specs, load_sequence
+from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SequenceSpec, extreme_corner_specs, load_sequence
 from fedetr.track import Tracker, Tracks, concat_rows
 
 THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.3, 0.9)]
@@ -40,9 +40,9 @@ SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "ce
 
 def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
     if name in ("benchmark", "unseen"):
-        offset = 0 if name == "benchmark" else len(SEEDS)  # unseen: seeds 2 and 3
-        return [replace(spec, duration_s=0.5, seed=spec.seed + offset, **({} if size is None else {"size": size}))
-                for spec in extreme_corner_specs()]
+        seeds = None if name == "benchmark" else (2, 3)
+        return [replace(spec, duration_s=0.5, **({} if size is None else {"size": size}))
+                for spec in extreme_corner_specs(seeds=seeds)]
     size = size or (160, 120)
     patterns, seed = (["polygons"], 0) if name == "mini" else ([p for p in PATTERNS if p != "polygons"], 1)
     return [SequenceSpec(c, p, seed, duration_s=0.5, size=size) for c in CONDITIONS for p in patterns]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 import torch
 
@@ -44,3 +45,8 @@ def test_benchmark_command_writes_table_i(tmp_path, monkeypatch):
         assert len(list((out / "runs" / "shitomasi-lk").glob("*.h5"))) == 2 * (k + 1)
     assert main(["benchmark", "--mini", "--methods", "shitomasi-lk", "--out", str(out), "--resume"]) == 0
     assert _without_seconds(out / "table.csv") == table
+    # other seeds: other sequences, run afresh (stored runs are keyed by the sequence)
+    assert main(["benchmark", "--mini", "--seeds", "5", "--methods", "shitomasi-lk", "--out", str(out), "--resume"]) == 0
+    names = {s["name"] for s in json.load(open(out / "results.json"))["sequences"]}
+    assert names == {f"{c}/polygons_seed5" for c in ("overexposure", "dark", "hdr", "blur")}
+    assert _without_seconds(out / "table.csv") != table

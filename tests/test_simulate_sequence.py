@@ -100,6 +100,10 @@ def test_benchmark_specs_and_cache(tmp_path, monkeypatch):
     assert len(full) == 32 and len({s.filename for s in full}) == 32
     assert {s.condition for s in full} == {"overexposure", "dark", "hdr", "blur"}
     assert all(s.size == (346, 260) and s.duration_s == 10.0 for s in full)
+    other = extreme_corner_specs(seeds=(2, 3))  # new sequences of the same conditions and patterns
+    assert [(s.condition, s.pattern, s.seed + 2) for s in full] == [(s.condition, s.pattern, s.seed) for s in other]
+    assert not {s.filename for s in full} & {s.filename for s in other}
+    assert [s.seed for s in extreme_corner_specs(mini=True, seeds=(5,))] == [5] * 4
     monkeypatch.setenv("FEDETR_CACHE", str(tmp_path))
     spec = replace(extreme_corner_specs(mini=True)[0], duration_s=0.1, size=(64, 48))
     path = sequence_path(spec)

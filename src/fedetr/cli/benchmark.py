@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(fedetr ships and downloads none)")
     parser.add_argument("--conditions", nargs="+", help="only these conditions (overexposure dark hdr blur)")
     parser.add_argument("--limit", type=int, help="at most this many sequences per condition")
+    parser.add_argument("--seeds", type=int, nargs="+", metavar="N",
+                        help="simulation seeds of the sequences instead of the benchmark's (0 1; --mini: 0): new "
+                             "sequences of the same conditions and patterns, e.g. to check a choice made on those")
     parser.add_argument("--duration", type=float,
                         help="override the sequences' length (s): a documented shorter subset")
     parser.add_argument("--size", help="override the sensor size WIDTHxHEIGHT (e.g. 160x120)")
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if args.superpoint_weights and "superpoint" not in args.methods:
         raise ConfigError("--superpoint-weights is for the superpoint method, which is not in --methods")
     check_weights(args.methods, args.weights, superpoint_weights=args.superpoint_weights)
-    specs = extreme_corner_specs(mini=args.mini)
+    specs = extreme_corner_specs(mini=args.mini, seeds=args.seeds)
     if args.conditions:
         unknown = sorted(set(args.conditions) - {s.condition for s in specs})
         if unknown:

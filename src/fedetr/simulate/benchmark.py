@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -57,11 +58,15 @@ class SequenceSpec:
         return f"{self.condition}_{self.pattern}_seed{self.seed}_{w}x{h}_{self.duration_s:g}s_{digest}.h5"
 
 
-def extreme_corner_specs(mini: bool = False) -> list[SequenceSpec]:
-    """The benchmark's sequences: 32 (4 conditions x 4 patterns x 2 seeds, 10 s, 346x260) or the 4 of ``mini``."""
+def extreme_corner_specs(mini: bool = False, seeds: Sequence[int] | None = None) -> list[SequenceSpec]:
+    """The benchmark's sequences: 32 (4 conditions x 4 patterns x 2 seeds, 10 s, 346x260) or the 4 of ``mini``.
+
+    ``seeds`` replaces the simulation seeds (default :data:`SEEDS`, ``(0,)`` for ``mini``): other
+    seeds give new sequences of the same conditions and patterns, for checking a choice made on these.
+    """
     if mini:
-        return [SequenceSpec(c, "polygons", 0, duration_s=0.5, size=(160, 120)) for c in CONDITIONS]
-    return [SequenceSpec(c, p, s) for c in CONDITIONS for p in PATTERNS for s in SEEDS]
+        return [SequenceSpec(c, "polygons", s, duration_s=0.5, size=(160, 120)) for c in CONDITIONS for s in seeds or (0,)]
+    return [SequenceSpec(c, p, s) for c in CONDITIONS for p in PATTERNS for s in seeds or SEEDS]
 
 
 def cache_dir() -> Path:
