@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
@@ -75,7 +76,7 @@ def _without_seconds(obj):
 
 
 def test_an_interrupted_benchmark_resumes_from_its_stored_runs(mini_cache, tmp_path, monkeypatch):
-    """Stored runs are reused only when sequence, weights and version match; the tables are the same."""
+    """Stored runs are reused only when sequence, weights, version and code match; the tables are the same."""
     import fedetr.harness as harness
 
     specs = [SequenceSpec("dark", "polygons", 0, duration_s=0.075, size=(64, 48)),
@@ -96,6 +97,33 @@ def test_an_interrupted_benchmark_resumes_from_its_stored_runs(mini_cache, tmp_p
     calls.clear()
     run_benchmark(specs, methods, run_dir=runs, resume=True)  # other (the shipped) weights
     assert [names for names, _ in calls] == [["fedetr-release"], ["fedetr-release"]]
+    calls.clear()
+    monkeypatch.setattr(harness, "code_digest", lambda: "changed code, same version number")
+    run_benchmark(specs, methods, weights=WEIGHTS, run_dir=runs, resume=True)
+    assert [names for names, _ in calls] == [methods, methods]  # nothing stored by other code is reused
+
+
+def test_the_code_digest_changes_with_any_source_file(tmp_path, monkeypatch):
+    """The run store's code stamp: a copy of the package digests the same, an edited copy differently."""
+    import shutil
+
+    import fedetr
+    import fedetr.harness as harness
+
+    harness.code_digest.cache_clear()
+    installed = harness.code_digest()
+    copy = tmp_path / "fedetr"
+    shutil.copytree(Path(fedetr.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__", "*.pt"))
+    monkeypatch.setattr(fedetr, "__file__", str(copy / "__init__.py"))
+    try:
+        harness.code_digest.cache_clear()
+        assert harness.code_digest() == installed
+        with open(copy / "track.py", "a") as f:
+            f.write("# a change that keeps the version number\n")
+        harness.code_digest.cache_clear()
+        assert harness.code_digest() != installed
+    finally:
+        harness.code_digest.cache_clear()  # the installed package's digest for the other tests
 
 
 def test_every_method_on_a_micro_benchmark(mini_cache, tmp_path):

@@ -26,6 +26,7 @@ benchmark and :func:`write_tables` writes Table I as Markdown, CSV, JSON and a P
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import time
@@ -308,13 +309,31 @@ def _weights_digests(methods: Sequence[str], weights, superpoint_weights) -> dic
     return {k: _file_digest(files[k]) for k in kinds if files[k] is not None}  # no file: run_method says so
 
 
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """SHA-256 over the names and contents of fedetr's own ``.py`` files, as installed.
+
+    A stored benchmark run is reused only by the same code: between releases the version number
+    stays the same while results change (the twelfth session's blank-frame fallback did).
+    """
+    import hashlib
+
+    import fedetr
+
+    root = Path(fedetr.__file__).parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def _run_stamp(method: str, spec, digests: dict[str, str]) -> dict:
     """What a stored benchmark run depends on: method, sequence (its cache name encodes the spec and
-    the simulator version), the weights it ran with, and the fedetr version."""
+    the simulator version), the weights it ran with, and fedetr's version and code."""
     from fedetr import __version__
 
     return {"method": method, "sequence": spec.filename, "weights_sha256": digests.get(_weights_kind(method)),
-            "fedetr": __version__}
+            "fedetr": __version__, "code_sha256": code_digest()}
 
 
 def _run_path(run_dir: Path, method: str, spec) -> Path:
