@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_argument(parser)
     parser.add_argument("--resume", action="store_true",
                         help="reuse the finished runs kept in OUT/runs (same sequences, weights and fedetr "
-                             "version) and run only the others: a long benchmark survives an interruption")
+                             "version and code) and run only the others: a long benchmark survives an interruption")
 
 
 def _parse_shard(text: str) -> tuple[int, int]:
