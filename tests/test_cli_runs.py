@@ -31,7 +31,7 @@ def test_benchmark_command_writes_table_i(tmp_path, monkeypatch):
     monkeypatch.setenv("FEDETR_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "bench"
     assert main(["benchmark", "--mini", "--methods", "shitomasi-lk", "--out", str(out)]) == 0
-    assert {p.name for p in out.iterdir()} >= {"table.md", "table.csv", "results.json", "table.png"}
+    assert {p.name for p in out.iterdir()} >= {"table.md", "table.csv", "sequences.csv", "results.json", "table.png"}
     rows = list(csv.DictReader(open(out / "table.csv")))
     assert sorted(r["condition"] for r in rows) == ["blur", "dark", "hdr", "overexposure"]
     assert all(r["method"] == "shitomasi-lk" for r in rows)

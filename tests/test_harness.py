@@ -42,12 +42,19 @@ def test_mini_benchmark_table(mini_cache, tmp_path):
     res = run_benchmark(extreme_corner_specs(mini=True), ["shitomasi-lk"], track_dir=tmp_path / "tracks")
     assert list(res["conditions"]) == ["overexposure", "dark", "hdr", "blur"]
     paths = write_tables(res, tmp_path / "out")
-    assert [p.name for p in paths] == ["table.md", "table.csv", "results.json", "table.png"]
+    assert [p.name for p in paths] == ["table.md", "table.csv", "sequences.csv", "results.json", "table.png"]
     md = (tmp_path / "out" / "table.md").read_text().splitlines()
     assert len(md) == 2 + 4 and "RPE (RFM)" in md[0] and "GT median px @100 ms" in md[0]
     rows = list(csv.DictReader(open(tmp_path / "out" / "table.csv")))
     dark = [r for r in rows if r["condition"] == "dark"][0]
     assert 0 < float(dark["gt_median_px_100000"]) < 3 and int(dark["n_tracks_longer_0.1s"]) > 10
+    per_sequence = list(csv.DictReader(open(tmp_path / "out" / "sequences.csv")))
+    assert [r["name"] for r in per_sequence] == [s.name for s in extreme_corner_specs(mini=True)]
+    for r in per_sequence:  # one sequence per condition: its cells are the pooled ones
+        pooled = [t for t in rows if t["condition"] == r["condition"]][0]
+        assert r["gt_delta_t_us"] == "100000" and r["method"] == "shitomasi-lk"
+        assert (r["gt_median_px"], r["gt_within_3px"], r["n_tracks_longer_0.1s"]) == (
+            pooled["gt_median_px_100000"], pooled["gt_within_3px_100000"], pooled["n_tracks_longer_0.1s"])
     assert (tmp_path / "out" / "table.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp_path / "out" / "results.json").read_text())["interval_us"] == 25_000
     assert len(list((tmp_path / "tracks").rglob("*.csv"))) == 4

@@ -204,6 +204,19 @@ def evaluate(tracks: Tracks | Sequence[Tracks], recordings: Recording | Sequence
 
 
 # --------------------------------------------------------------------------- benchmark
+def _sequence_scores(tracks: Tracks, truth: Recording, interval_us: int) -> dict:
+    """One sequence's ground-truth cells at the δt nearest 100 ms (the pooled table's :func:`_gt_key`):
+    ``gt_median_px``, ``gt_within_3px`` (None without pairs) and ``n_tracks_longer_0.1s``; {} without
+    ground truth."""
+    if truth.homographies is None:
+        return {}
+    g = _gt_key({"interval_us": interval_us})
+    gt = gt_metrics(tracks, truth, interval_us=interval_us)
+    at = gt["per_delta_t"][g]
+    return {"gt_delta_t_us": int(g), "gt_median_px": at["median_px"], "gt_within_3px": at["within_px"]["3"],
+            "n_tracks_longer_0.1s": gt["n_tracks_longer"]}
+
+
 def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_weights=None,
                   interval_us: int = BENCHMARK_INTERVAL_US, load=None, progress: bool = False,
                   track_dir: Path | None = None, run_dir: Path | None = None, resume: bool = False,
@@ -269,7 +282,7 @@ def run_benchmark(specs, methods: Sequence[str], *, weights=None, superpoint_wei
                 write_tracks(tr, Path(track_dir) / m / f"{spec.name.replace('/', '_')}.csv")
             per_cond.setdefault(spec.condition, {}).setdefault(m, []).append((tr, truth, dt))
             seq_rows.append({"name": spec.name, "condition": spec.condition, "method": m, "seconds": dt,
-                             "n_rows": len(tr), "n_tracks": tr.n_tracks})
+                             "n_rows": len(tr), "n_tracks": tr.n_tracks, **_sequence_scores(tr, truth, interval_us)})
         bar.update()
     bar.close()
     conditions = {}
@@ -445,8 +458,20 @@ def plot_results(results: dict, path: Path) -> Path:
     return path
 
 
+def sequences_csv(results: dict) -> str:
+    """One CSV row per (sequence, method) of a benchmark: its wall time, track counts and ground-truth
+    cells (:func:`_sequence_scores`), in run order; where the pooled medians of ``table.csv`` come from."""
+    header = ["name", "condition", "method", "n_tracks", "n_tracks_longer_0.1s", "gt_delta_t_us", "gt_median_px",
+              "gt_within_3px", "seconds"]
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows([["" if row.get(k) is None else row[k] for k in header] for row in results["sequences"]])
+    return buf.getvalue()
+
+
 def write_tables(results: dict, out_dir: str | Path) -> list[Path]:
-    """Write ``table.md``, ``table.csv``, ``results.json`` and ``table.png`` into ``out_dir``."""
+    """Write ``table.md``, ``table.csv``, ``sequences.csv``, ``results.json`` and ``table.png`` into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md = out / "table.md"
@@ -460,10 +485,13 @@ def write_tables(results: dict, out_dir: str | Path) -> list[Path]:
     cpath = out / "table.csv"
     with atomic_output(cpath) as tmp:
         tmp.write_text(buf.getvalue())
+    seq_path = out / "sequences.csv"
+    with atomic_output(seq_path) as tmp:
+        tmp.write_text(sequences_csv(results))
     jpath = out / "results.json"
     with atomic_output(jpath) as tmp:
         tmp.write_text(json.dumps(results, indent=1))
-    return [md, cpath, jpath, plot_results(results, out / "table.png")]
+    return [md, cpath, seq_path, jpath, plot_results(results, out / "table.png")]
 
 
 def check_weights(methods: Sequence[str], weights, *, superpoint_weights=None) -> None:

@@ -12,7 +12,7 @@ _DEFAULT = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-events-only", "f
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output folder: table.md, table.csv, results.json, table.png, "
+    parser.add_argument("--out", required=True, help="output folder: table.md, table.csv, sequences.csv (per sequence), results.json, table.png, "
                                                      "and runs/ (every run's tracks, for --resume)")
     parser.add_argument("--mini", action="store_true", help="the 4 short 160x120 CI sequences instead of all 32")
     parser.add_argument("--methods", nargs="+", default=list(_DEFAULT),
