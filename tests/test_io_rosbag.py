@@ -1,4 +1,4 @@
-"""ROS 1 bags: rpg_dvs_ros and Prophesee event messages, images with exposure, IMU; our writer."""
+"""ROS 1 and ROS 2 bags: rpg_dvs_ros and Prophesee event messages, images with exposure, IMU; our writer."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import pytest
 from conftest import assert_same_recording, make_recording
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io import detect_format, read_recording, write_recording
-from fedetr.io.rosbag import RosbagRangeReader, _ros1_types, event_array_bytes, read_rosbag
+from fedetr.io.rosbag import (Rosbag2RangeReader, RosbagRangeReader, _ros1_types, _ros2_types, event_array_bytes,
+                               event_array_cdr, read_rosbag, write_rosbag)
 from fedetr.recording import make_events
 
 T0_US = 1_468_939_993_000_000  # a 2016 ROS clock, as in the EC dataset's bags
@@ -302,3 +303,226 @@ def test_a_camera_is_chosen_for_streams_and_the_cli(tmp_path, capsys):
         stream_recording(other, camera="left")
     assert main(["info", str(other), "--camera", "left"]) == 2
     assert "only MVSEC files and ROS bags hold several" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- ROS 2
+def _bag2(folder, messages, store, storage="sqlite3"):
+    """A ROS 2 bag folder of ``messages``: (topic, msgtype, bag time ns, a message object rosbags
+    serialises, or raw CDR bytes)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with Writer(folder, version=9, storage_plugin=StoragePlugin[storage.upper()]) as writer:
+        conns = {}
+        for topic, msgtype, t_ns, msg in messages:
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=store)
+            data = msg if isinstance(msg, bytes) else bytes(store.serialize_cdr(msg, msgtype))
+            writer.write(conns[topic], t_ns, data)
+    return folder
+
+
+def _types2():
+    """rosbags' ROS 2 type store with dvs_msgs and prophesee_event_msgs registered."""
+    from rosbags.typesys import get_types_from_msg
+
+    store = _ros2_types()
+    store.register({**get_types_from_msg("uint16 x\nuint16 y\nbuiltin_interfaces/Time ts\nbool polarity\n",
+                                         "prophesee_event_msgs/msg/Event"),
+                    **get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\n"
+                                         "prophesee_event_msgs/Event[] events\n", "prophesee_event_msgs/msg/EventArray")})
+    return store
+
+
+def _header2(store, t_us, frame_id="cam"):
+    return store.types["std_msgs/msg/Header"](stamp=_time(store, t_us), frame_id=frame_id)
+
+
+def _event_array2(store, package, events, size, frame_id):
+    """A ROS 2 message object of ``events`` (the frame_id's length moves the events' CDR alignment)."""
+    event = store.types[f"{package}/msg/Event"]
+    items = [event(x=x, y=y, ts=_time(store, t), polarity=bool(p > 0)) for t, x, y, p in events.tolist()]
+    t0 = int(events["t"][0]) if len(events) else T0_US
+    return store.types[f"{package}/msg/EventArray"](header=_header2(store, t0, frame_id), height=size[1],
+                                                   width=size[0], events=items)
+
+
+def _image2(store, t_us, encoding, pixels):
+    height, width = pixels.shape[:2]
+    data = pixels.astype(pixels.dtype.newbyteorder("<")).tobytes()
+    return store.types["sensor_msgs/msg/Image"](header=_header2(store, t_us), height=height, width=width,
+                                                encoding=encoding, is_bigendian=0, step=len(data) // height,
+                                                data=np.frombuffer(data, np.uint8))
+
+
+def test_ros2_round_trip_equals_the_source_and_the_ros1_bag(tmp_path):
+    rec = make_recording(n_events=20_000, width=96, height=72, n_frames=6, exposure_us=3_001, n_imu=120,
+                         homographies=False, t0_us=T0_US)
+    ros1 = read_recording(write_recording(rec, tmp_path / "r.bag"))
+    folder = write_rosbag(rec, tmp_path / "r2")
+    assert sorted(p.name for p in folder.iterdir()) == ["metadata.yaml", "r2.db3"]
+    assert detect_format(folder) == detect_format(folder / "r2.db3") == "rosbag2"
+    got = read_recording(folder)
+    assert_same_recording(got, rec, metadata=False)
+    assert_same_recording(got, ros1, metadata=False)
+    assert {k: v for k, v in got.metadata.items() if k not in ("source", "format")} == \
+        {k: v for k, v in ros1.metadata.items() if k not in ("source", "format")}
+    assert got.metadata["format"] == "rosbag2" and ros1.metadata["format"] == "rosbag"
+    from rosbags.rosbag2 import Reader
+
+    store = _ros2_types()
+    with Reader(folder) as bag:  # every message as rosbags itself decodes it
+        seen = {}
+        for conn, t_ns, raw in bag.messages():
+            seen.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
+    ev = [(e.ts.sec * 1_000_000 + e.ts.nanosec // 1000, e.x, e.y, 1 if e.polarity else -1)
+          for m in seen["/dvs/events"] for e in m.events]
+    np.testing.assert_array_equal(np.array(ev), np.stack([rec.events[k].astype(np.int64) for k in "txyp"], 1))
+    assert {(m.width, m.height) for m in seen["/dvs/events"]} == {(96, 72)}
+    np.testing.assert_array_equal(seen["/dvs/image_raw"][2].data.reshape(72, 96), rec.frames.images[2])
+    assert [m.data for m in seen["/dvs/exposure"]] == [3001] * 6
+    imu = seen["/dvs/imu"][7]
+    assert imu.linear_acceleration.x == pytest.approx(rec.imu["ax"][7] * 9.80665, rel=1e-6)
+    assert imu.angular_velocity.z == pytest.approx(np.radians(rec.imu["gz"][7]), rel=1e-6)
+    assert imu.orientation_covariance[0] == -1
+    with pytest.raises(FedetrError, match="already exists; ROS 2 bag folders are not overwritten"):
+        write_rosbag(rec, folder)
+
+
+def test_ros2_db3_file_and_folder_give_the_same_recording_and_mcap_too(tmp_path):
+    rec = make_recording(n_events=8000, n_frames=5, n_imu=60, homographies=False, t0_us=T0_US)
+    folder = write_rosbag(rec, tmp_path / "sq")
+    whole = read_recording(folder)
+    assert_same_recording(read_recording(folder / "sq.db3"), whole)  # metadata too, but the source
+    mcap = write_rosbag(rec, tmp_path / "mc", storage="mcap")
+    assert sorted(p.name for p in mcap.iterdir()) == ["mc.mcap", "metadata.yaml"]
+    assert_same_recording(read_recording(mcap), whole)
+    assert_same_recording(read_recording(mcap / "mc.mcap"), whole)
+    for name in ("one.db3", "one.mcap"):  # one storage file alone, by write_recording's suffix
+        single = write_recording(rec, tmp_path / name)
+        assert single.is_file() and detect_format(single) == "rosbag2"
+        assert_same_recording(read_recording(single), whole)
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_ros2_numpy_event_decoder_equals_rosbags_deserialiser(tmp_path):
+    """Messages serialised by rosbags itself (frame_ids of 0 to 3 characters, 0 to 5 events, two
+    packages, colour and 16-bit images): our decoder reads what ``deserialize_cdr`` reads, and our
+    writer's event bytes are rosbags' own."""
+    import cv2
+
+    store = _types2()
+    rng = np.random.default_rng(7)
+    left, right = _events(15, T0_US, (34, 26), 1), _events(700, T0_US + 5, (34, 26), 2)
+    rgb = rng.integers(0, 256, (2, 26, 34, 3), dtype=np.uint8)
+    grey16 = rng.integers(0, 65536, (2, 26, 34), dtype=np.uint16)
+    messages, lo = [], 0
+    for k, n in enumerate([0, 1, 2, 3, 4, 5]):  # 15 events, message k with a frame_id of k % 4 characters
+        msg = _event_array2(store, "dvs_msgs", left[lo:lo + n], (34, 26), "abc"[:k % 4])
+        messages.append(("/davis/left/events", "dvs_msgs/msg/EventArray", T0_US * 1000 + k, msg))
+        lo += n
+    messages.append(("/davis/right/events", "prophesee_event_msgs/msg/EventArray", T0_US * 1000 + 9,
+                     _event_array2(store, "prophesee_event_msgs", right, (34, 26), "")))
+    for k in range(2):
+        t = T0_US + 10_000 * (k + 1)
+        messages.append(("/davis/left/image_raw", "sensor_msgs/msg/Image", t * 1000, _image2(store, t, "rgb8", rgb[k])))
+        messages.append(("/davis/right/image_raw", "sensor_msgs/msg/Image", t * 1000 + 1,
+                         _image2(store, t, "mono16", grey16[k])))
+    folder = _bag2(tmp_path / "stereo", messages, store)
+    from rosbags.rosbag2 import Reader
+
+    with Reader(folder) as bag:
+        decoded = {}
+        for conn, _, raw in bag.messages():
+            if conn.msgtype.endswith("EventArray"):
+                m = store.deserialize_cdr(raw, conn.msgtype)
+                decoded.setdefault(conn.topic, []).extend(
+                    (e.ts.sec * 1_000_000 + e.ts.nanosec // 1000, e.x, e.y, 1 if e.polarity else -1) for e in m.events)
+    rec = read_recording(folder)
+    assert rec.metadata["camera"] == "/davis/left" and rec.sensor_size == (34, 26)
+    np.testing.assert_array_equal(np.stack([rec.events[k].astype(np.int64) for k in "txyp"], 1),
+                                  np.array(decoded["/davis/left/events"]))
+    np.testing.assert_array_equal(rec.events, left)
+    np.testing.assert_array_equal(rec.frames.images, [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in rgb])
+    other = read_recording(folder, camera="/davis/right")
+    np.testing.assert_array_equal(np.stack([other.events[k].astype(np.int64) for k in "txyp"], 1),
+                                  np.array(decoded["/davis/right/events"]))
+    np.testing.assert_array_equal(other.frames.images, grey16 >> 8)
+    for n in (1, 2, 3, 15):
+        ours = event_array_cdr(left[:n], (34, 26))
+        assert ours == bytes(store.serialize_cdr(_event_array2(store, "dvs_msgs", left[:n], (34, 26), ""),
+                                                 "dvs_msgs/msg/EventArray"))
+
+
+def test_ros2_range_reads_are_slices_of_the_whole_and_stream_from_one_reader(tmp_path, monkeypatch):
+    from fedetr.io.stream import stream_recording
+
+    rec = make_recording(n_events=200_000, width=64, height=48, n_frames=40, frame_interval_us=25_000,
+                         exposure_us=8_000, n_imu=1000, homographies=False, t0_us=T0_US)
+    for storage in ("sqlite3", "mcap"):
+        folder = write_rosbag(rec, tmp_path / storage, storage=storage)  # 100 event messages of 10 ms
+        decoded = []
+        block = Rosbag2RangeReader._event_block
+        monkeypatch.setattr(Rosbag2RangeReader, "_event_block", lambda self, data: decoded.append(1) or block(self, data))
+        lo, hi = T0_US + 400_000, T0_US + 430_000
+        assert_same_recording(read_recording(folder, t_start_us=lo, t_end_us=hi), rec.slice(lo, hi), metadata=False)
+        assert len(decoded) < 40  # as ROS 1: the size, the bisections, the messages of the range
+        assert_same_recording(read_recording(folder, t_start_us=10_000, t_end_us=60_000, relative=True),
+                              rec.slice(T0_US + 10_000, T0_US + 60_000), metadata=False)
+        monkeypatch.undo()
+    opens, init = [], Rosbag2RangeReader.__init__
+    monkeypatch.setattr(Rosbag2RangeReader, "__init__", lambda self, *a: opens.append(1) or init(self, *a))
+    pieces = list(stream_recording(tmp_path / "mcap", piece_us=100_000).pieces())
+    assert len(pieces) >= 10 and len(opens) == 1
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), rec.events)
+    np.testing.assert_array_equal(np.concatenate([p.imu for p in pieces]), rec.imu)
+
+
+def test_bad_ros2_bags_give_one_clear_error(tmp_path):
+    import shutil
+
+    good = write_rosbag(make_recording(n_events=5000, homographies=False, t0_us=T0_US), tmp_path / "good")
+    raw = (good / "good.db3").read_bytes()
+    cut = shutil.copytree(good, tmp_path / "cut")
+    (cut / "good.db3").write_bytes(raw[:len(raw) // 2])  # a recording that stopped
+    with pytest.raises(CorruptFileError, match=r"cut: not a readable ROS 2 bag: .*malformed"):
+        read_recording(cut)
+    (tmp_path / "cut.db3").write_bytes(raw[:len(raw) // 2])
+    with pytest.raises(CorruptFileError, match=r"cut\.db3: not a readable ROS 2 bag"):
+        read_recording(tmp_path / "cut.db3")
+    bare = shutil.copytree(good, tmp_path / "bare")
+    (bare / "metadata.yaml").unlink()
+    with pytest.raises(CorruptFileError, match=r"bare: a ROS 2 bag folder without metadata\.yaml"):
+        read_recording(bare)
+    mcap = write_rosbag(make_recording(n_events=500, homographies=False, t0_us=T0_US), tmp_path / "m.mcap")
+    (tmp_path / "cut.mcap").write_bytes(mcap.read_bytes()[:-100])
+    with pytest.raises(CorruptFileError, match=r"cut\.mcap: not a readable ROS 2 bag"):
+        read_recording(tmp_path / "cut.mcap")
+    (tmp_path / "text.mcap").write_text("not a bag\n")
+    with pytest.raises(UnknownFormatError, match=r"not rosbag2 magic bytes"):
+        read_recording(tmp_path / "text.mcap")
+    from rosbags.typesys import get_types_from_msg
+
+    packets = _ros2_types()
+    packets.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
+                                        "uint64 time_base\nstring encoding\nuint8[] events\n",
+                                        "event_camera_msgs/msg/EventPacket"))
+    packet = packets.types["event_camera_msgs/msg/EventPacket"](
+        header=_header2(packets, T0_US), height=480, width=640, seq=0, time_base=0, encoding="evt3",
+        events=np.zeros(8, np.uint8))
+    evt3 = _bag2(tmp_path / "evt3", [("/event_camera/events", "event_camera_msgs/msg/EventPacket", T0_US * 1000,
+                                      packet)], packets)
+    with pytest.raises(FedetrError, match=r"evt3: /event_camera/events: event_camera_msgs/msg/EventPacket messages "
+                                          r"\(encoded event packets\) are not read"):
+        read_recording(evt3)
+    ev = _events(100, T0_US, (64, 48), 5)
+    short = _bag2(tmp_path / "short", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
+                                        event_array_cdr(ev, (64, 48))[:-5])], _ros2_types())
+    with pytest.raises(CorruptFileError, match=r"a message of /dvs/events is \d+ bytes, not an EventArray of 100 events"):
+        read_recording(short)
+    big = _bag2(tmp_path / "big", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
+                                    b"\x00\x00" + event_array_cdr(ev, (64, 48))[2:])], _ros2_types())
+    with pytest.raises(CorruptFileError, match=r"big: a message is not little-endian CDR"):
+        read_recording(big)
+    with pytest.raises(FedetrError, match="ROS bags cannot hold negative times"):
+        write_rosbag(make_recording(t0_us=-50_000), tmp_path / "neg")
+    assert not (tmp_path / "neg").exists() and not list(tmp_path.glob(".neg*"))

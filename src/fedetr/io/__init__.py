@@ -13,6 +13,8 @@ Prophesee DAT      ``*.dat``                  ``% `` header lines               
 Metavision HDF5    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (a ``/CD/events`` table) no
 MVSEC data file    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (``/davis/left/events``)  no
 ROS 1 bag          ``*.bag``                  ``#ROSBAG V2.0``                       yes
+ROS 2 bag          a folder, metadata.yaml    (as its ``.db3``/``.mcap`` files)     yes
+ROS 2 storage file ``*.db3``, ``*.mcap``      ``SQLite format 3``, ``\\x89MCAP0``   yes
 =================  =========================  ====================================  ==========
 
 An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
@@ -20,7 +22,9 @@ An HDF5 file without fedetr's ``format`` attribute that holds event columns (``e
 ``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
 :func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones need Prophesee's plugin), an
 MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`, a ROS 1
-bag (rpg_dvs_ros or Prophesee event messages, images, IMU) by :func:`fedetr.io.rosbag.read_rosbag`.
+or ROS 2 bag (rpg_dvs_ros or Prophesee event messages, images, IMU; a ROS 2 bag folder holds
+``metadata.yaml``, and one of its ``.db3``/``.mcap`` files is read alone too) by
+:func:`fedetr.io.rosbag.read_rosbag`.
 Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 :func:`fedetr.io.stream.stream_recording` reads a file as consecutive time ranges, for the detector
@@ -42,17 +46,21 @@ FORMATS = {
     ".raw": "prophesee",
     ".dat": "prophesee",
     ".bag": "rosbag",
+    ".db3": "rosbag2",
+    ".mcap": "rosbag2",
 }
 """File extension (lower case) → format name. Folders are EC or EDS datasets; :func:`detect_format`
-tells DSEC-layout HDF5 (``dsec``) from fedetr's."""
+tells DSEC-layout HDF5 (``dsec``) from fedetr's. ``rosbag2``: ROS 2 storage files (a ROS 2 bag folder,
+with ``metadata.yaml``, is one too)."""
 
 MAGIC = {
     "hdf5": (b"\x89HDF\r\n\x1a\n",),
     "aedat4": (b"#!AER-DAT4.0",),
     "prophesee": (b"%",),
     "rosbag": (b"#ROSBAG V2.0",),
+    "rosbag2": (b"SQLite format 3\x00", b"\x89MCAP0\r\n"),
 }
-_WRITERS = ("hdf5", "aedat4", "rosbag", "ec")
+_WRITERS = ("hdf5", "aedat4", "rosbag", "rosbag2", "ec")
 
 
 def _sniff(head: bytes) -> str | None:
@@ -74,6 +82,8 @@ def detect_format(path: str | Path) -> str:
     if not path.exists():
         raise FedetrError("no such file or folder", path)
     if path.is_dir():
+        if (path / "metadata.yaml").is_file() or any(p.suffix in (".db3", ".mcap") for p in path.iterdir()):
+            return "rosbag2"  # (without metadata.yaml: read_rosbag says so)
         return "dsec" if (path / "events.h5").is_file() and not (path / "events.txt").exists() else "ec"
     if path.name == "events.txt":
         return "ec"
@@ -90,12 +100,12 @@ def detect_format(path: str | Path) -> str:
         hint = f" (its first bytes look like {looks})" if looks else ""
         raise UnknownFormatError(
             f"unknown recording format {path.suffix or '(no extension)'!r}{hint}; supported: "
-            f"{', '.join(sorted(FORMATS))} files and EC or EDS dataset folders", path)
+            f"{', '.join(sorted(FORMATS))} files and EC, EDS or ROS 2 bag folders", path)
     if looks != fmt:
         hint = f"; it looks like {looks}" if looks else ""
         raise UnknownFormatError(
             f"the file's first bytes {head[:12]!r} are not {fmt} magic bytes "
-            f"{MAGIC[fmt][0]!r}{hint}", path)
+            f"{' or '.join(repr(m) for m in MAGIC[fmt])}{hint}", path)
     if fmt == "hdf5":
         from fedetr.io.dsec import is_dsec
         from fedetr.io.prophesee import is_prophesee_hdf5
@@ -108,7 +118,7 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-CAMERA_FORMATS = ("mvsec", "rosbag")
+CAMERA_FORMATS = ("mvsec", "rosbag", "rosbag2")
 """Formats whose files may hold several cameras (``read_recording(camera=)``)."""
 
 
@@ -117,8 +127,8 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.bag``) or an EC or EDS
-            dataset folder.
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.bag``, ``.db3``,
+            ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
             DSEC/EDS, AEDAT4, ROS bags and Prophesee RAW/DAT hold only that part in memory and stop reading
@@ -159,6 +169,7 @@ _READERS = {
     "mvsec": ("fedetr.io.mvsec", "read_mvsec"),
     "ec": ("fedetr.io.ec", "read_ec"),
     "rosbag": ("fedetr.io.rosbag", "read_rosbag"),
+    "rosbag2": ("fedetr.io.rosbag", "read_rosbag"),
 }
 """Format → (module, reader): ``reader(path, t_start_us=, t_end_us=, relative=)``, imported on first use."""
 
@@ -169,8 +180,9 @@ def _reader(fmt: str):
 
 
 def write_recording(rec: Recording, path: str | Path) -> Path:
-    """Write ``rec`` to ``path`` (format from the extension: ``.h5``/``.hdf5``, ``.aedat4``, ``.bag``; a
-    path without extension, or ending in ``/``, writes an EC dataset folder).
+    """Write ``rec`` to ``path`` (format from the extension: ``.h5``/``.hdf5``, ``.aedat4``, ``.bag``,
+    ``.db3``/``.mcap`` (one ROS 2 storage file); a path without extension, or ending in ``/``, writes an
+    EC dataset folder; :func:`fedetr.io.rosbag.write_rosbag` writes ROS 2 bag folders).
 
     The write is atomic: on any failure nothing is left under ``path``.
     """
@@ -178,13 +190,13 @@ def write_recording(rec: Recording, path: str | Path) -> Path:
     fmt = FORMATS.get(path.suffix.lower(), "ec" if path.suffix == "" else None)
     if fmt not in _WRITERS:
         raise UnknownFormatError(
-            f"cannot write recordings as {path.suffix!r}; writable: .h5, .hdf5, .aedat4, .bag, or an EC "
-            f"folder (a path without extension)", path)
+            f"cannot write recordings as {path.suffix!r}; writable: .h5, .hdf5, .aedat4, .bag, .db3, .mcap, "
+            f"or an EC folder (a path without extension)", path)
     if fmt == "hdf5":
         from fedetr.io.hdf5 import write_hdf5 as writer
     elif fmt == "aedat4":
         from fedetr.io.aedat4 import write_aedat4 as writer
-    elif fmt == "rosbag":
+    elif fmt in ("rosbag", "rosbag2"):
         from fedetr.io.rosbag import write_rosbag as writer
     else:
         from fedetr.io.ec import write_ec as writer

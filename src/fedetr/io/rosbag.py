@@ -1,6 +1,7 @@
-"""ROS 1 bags (``.bag``, format 2.0) of event cameras: read, and written as rpg_dvs_ros would.
+"""ROS 1 bags (``.bag``, format 2.0) and ROS 2 bags (a folder of ``.db3`` or ``.mcap`` files, or one
+such file) of event cameras: read, and written as rpg_dvs_ros would.
 
-What is read, from one camera's topics:
+What is read, from one camera's topics (the same in ROS 1 and ROS 2):
 
 * events: ``dvs_msgs/EventArray`` (rpg_dvs_ros: DAVIS, DVS; the bags of the EC, MVSEC and many other
   datasets) or ``prophesee_event_msgs/EventArray`` (Prophesee's ROS driver): ``x, y, ts, polarity``;
@@ -15,31 +16,45 @@ What is read, from one camera's topics:
 The camera is a topic namespace (``/dvs``, ``/davis/left``): by default the namespace of the first
 event topic in sorted order (MVSEC: ``/davis/left``), else of the first image topic; frames,
 exposure and IMU come from the same namespace only (``image_raw`` first where it has several image
-topics). ``metadata["ros_topics"]`` says which were read.
+topics). ``metadata["ros_topics"]`` says which were read; ``metadata["format"]`` is ``rosbag`` (ROS 1)
+or ``rosbag2``.
 
-Times are the messages' ROS time stamps (ns since the epoch) floored to µs. The container (chunks,
-bz2/LZ4 compression, the index) is read by ``rosbags``; the messages are decoded here with numpy,
-because the generic deserialiser builds one Python object per event (minutes for a few minutes of
-DAVIS data), where a structured view of a message's bytes costs microseconds.
+Times are the messages' ROS time stamps (ns since the epoch) floored to µs. The container (ROS 1:
+chunks, bz2/LZ4 compression, the index; ROS 2: ``metadata.yaml``, sqlite3 or MCAP storage, zstd
+compression) is read by ``rosbags``; the messages are decoded here with numpy, because the generic
+deserialiser builds one Python object per event (minutes for a few minutes of DAVIS data), where a
+structured view of a message's bytes costs microseconds. ROS 1 messages are packed little-endian
+fields; ROS 2 messages are CDR: a 4-byte encapsulation header (little-endian only), then the same
+fields, each aligned to its size counted from the end of that header. A CDR ``dvs_msgs/Event``
+array is therefore not one stride: the first event takes 13 bytes (``x, y`` at 0, 2; ``ts`` at 4,
+8; ``polarity`` at 12) and one byte of padding, every later one 16 (``ts`` at 6 and 10 after two
+bytes of padding, ``polarity`` at 14), the last without its trailing byte (:data:`_CDR_NEXT`).
 
-A time-range read bisects each topic's index by the messages' own time stamps (an event message by
+A time-range read bisects each topic by the messages' own time stamps (an event message by
 the median of its first, middle and last event, so that one event whose clock jumped cannot
-mislead it) and decodes only the messages that can hold the range: events
+mislead it), over its messages in bag-time order (ROS 1: the bag's index; ROS 2: each topic's bag
+times, read on opening), and decodes only the messages that can hold the range: events
 :data:`~fedetr.recording.REORDER_TOLERANCE_US` more on each side (they are then repaired like every
 other reader's, :func:`~fedetr.recording.time_ordered`), frames from :data:`FRAME_REACH_US` before
 (a frame is kept when its exposure ends in the range), IMU samples by their stamps; exposures are
-found by bag time in the index. Opening a bag reads its whole index (rosbags), some 10 µs a message.
-ROS 2 bags (``.db3``, ``.mcap``) and ``event_camera_msgs/EventPacket`` topics (encoded packets of
-metavision_driver and libcaer_driver) are not read: a bag whose events come only in such packets is an error.
+found by bag time. Opening a ROS 1 bag reads its whole index (rosbags), some 10 µs a message; a
+ROS 2 bag, the chosen topics' bag times (the sqlite3 index or the MCAP message indexes).
+``event_camera_msgs/EventPacket`` topics (encoded packets of metavision_driver and libcaer_driver)
+are not read: a bag whose events come only in such packets is an error. Big-endian CDR messages and
+ROS 2 bags split over files that overlap in time are not read.
 
 :func:`write_rosbag` writes a recording as rpg_dvs_ros's topics (``<camera>/events``,
-``/image_raw``, ``/exposure``, ``/imu``; LZ4 chunks), for ROS tools (ESVO, EVO, rqt_bag) and back.
+``/image_raw``, ``/exposure``, ``/imu``), for ROS tools (ESVO, EVO, rqt_bag, ros2 bag) and back: a
+``.bag`` path as a ROS 1 bag (LZ4 chunks), any other path as a ROS 2 bag folder (sqlite3 or MCAP
+storage, rosbag2 metadata version 9), a ``.db3`` or ``.mcap`` path as that one storage file alone.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import heapq
+import os
 import struct
 from pathlib import Path
 from typing import Iterator
@@ -67,6 +82,17 @@ G = 9.80665  # m/s² per g
 _ROS_EVENT = np.dtype([("x", "<u2"), ("y", "<u2"), ("sec", "<u4"), ("nsec", "<u4"), ("p", "u1")])
 """One event of an EventArray in ROS 1 serialisation: 13 packed bytes."""
 
+_CDR_LE = b"\x00\x01\x00\x00"
+"""CDR encapsulation header of a little-endian ROS 2 message."""
+
+_CDR_EVENT = np.dtype([("x", "<u2"), ("y", "<u2"), ("sec", "<i4"), ("nsec", "<u4"), ("p", "u1")])
+"""The first event of a CDR EventArray (4-aligned: 13 packed bytes), and the packed events it decodes to."""
+
+_CDR_NEXT = np.dtype({"names": ["x", "y", "sec", "nsec", "p"], "formats": ["<u2", "<u2", "<i4", "<u4", "u1"],
+                      "offsets": [0, 2, 6, 10, 14], "itemsize": 15})
+"""Every later event of a CDR EventArray: they start at 2 mod 4, so ``ts`` takes two bytes of
+padding; 15 bytes, 16 apart (one more byte of padding, but after the last)."""
+
 _GREY = {"mono8": (1, 1), "8UC1": (1, 1), "mono16": (1, 2), "16UC1": (1, 2),
          "rgb8": (3, 1), "bgr8": (3, 1), "rgba8": (4, 1), "bgra8": (4, 1)}
 """Image encoding → (channels, bytes per channel)."""
@@ -78,7 +104,7 @@ def _stamp_us(sec, nsec):
 
 
 def _events_of(block: np.ndarray) -> np.ndarray:
-    """:data:`~fedetr.recording.EVENT_DTYPE` events of a ``_ROS_EVENT`` block."""
+    """:data:`~fedetr.recording.EVENT_DTYPE` events of a block with fields ``x, y, sec, nsec, p``."""
     return make_events(_stamp_us(block["sec"], block["nsec"]), block["x"], block["y"], block["p"] > 0)
 
 
@@ -87,15 +113,9 @@ def _exposure_start(stamp_us, exposure_us):
     return stamp_us - exposure_us // 2
 
 
-def _after_header(data: bytes) -> tuple[int, int]:
-    """``(stamp µs, offset of the first field after it)`` of a message that starts with a std_msgs/Header."""
-    sec, nsec, n = struct.unpack_from("<III", data, 4)
-    return sec * 1_000_000 + nsec // 1000, 16 + n
-
-
 def _short_messages_are_corrupt(method):
-    """``method`` of :class:`RosbagRangeReader`, a message too short for its own fields (``struct.error``
-    while decoding it) being a :class:`CorruptFileError` naming the bag."""
+    """``method`` of a bag reader, a message too short for its own fields (``struct.error`` while
+    decoding it) being a :class:`CorruptFileError` naming the bag."""
     @functools.wraps(method)
     def wrapper(self, *args, **kwargs):
         try:
@@ -105,30 +125,27 @@ def _short_messages_are_corrupt(method):
     return wrapper
 
 
-class RosbagRangeReader:
-    """Range reads of one bag, which open it and read its index once (also what
-    :func:`fedetr.io.stream.stream_recording` reads a bag with). ``reader(t_start_us, t_end_us)``
-    equals :func:`read_rosbag` of that range.
+class _BagRangeReader:
+    """What ROS 1 and ROS 2 bags share: the choice of topics, the bisections, the decoding of the
+    messages' fields (the same in both but for where the fields start, their alignment and the event
+    layout), the assembly of a :class:`Recording`. A subclass provides the container (``_open_bag``,
+    ``close``, ``_count``, ``_bag_times``, ``_messages_of``) and the serialisation (``ORIGIN``,
+    ``STAMP``, ``_align``, ``_event_view``)."""
 
-    Args:
-        path: a ROS 1 ``.bag`` file.
-        camera: the topic namespace to read (e.g. ``"/davis/right"``); default as in the module notes.
-    """
+    FORMAT = ""
+    """``metadata["format"]`` of what it reads."""
+    ORIGIN = 0
+    """Offset (bytes) of a message's first field."""
+    STAMP = struct.Struct("<III")
+    """``(sec, nsec, frame_id length)`` of a std_msgs/Header at offset 4."""
 
     def __init__(self, path: str | Path, camera: str | None = None):
-        from rosbags.rosbag1 import Reader, ReaderError
-
         self.path = Path(path)
-        self.bag = Reader(self.path)
-        try:
-            self.bag.open()
-        except ReaderError as err:
-            hint = " (run `rosbag reindex` on it)" if "not indexed" in str(err) else ""
-            raise CorruptFileError(f"not a readable ROS 1 bag: {err}{hint}", self.path) from None
+        self.bag = self._open_bag()
+        self._times: dict[str, np.ndarray] = {}
         try:
             self.camera, self.topics = self._choose_topics(camera)
-            self._exposure_times = None
-            self.stated_size = _short_messages_are_corrupt(RosbagRangeReader._stated_size)(self)
+            self.stated_size = _short_messages_are_corrupt(_BagRangeReader._stated_size)(self)
         except BaseException:
             self.close()
             raise
@@ -136,11 +153,44 @@ class RosbagRangeReader:
     def close(self) -> None:
         self.bag.close()
 
-    def __enter__(self) -> "RosbagRangeReader":
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    # ------------------------------------------------------------------ container (per subclass)
+    def _open_bag(self):
+        """The opened rosbags reader of :attr:`path` (a :class:`CorruptFileError` where it cannot open)."""
+        raise NotImplementedError
+
+    def _count(self, kind: str) -> int:
+        """Number of messages of topic ``kind``."""
+        raise NotImplementedError
+
+    def _bag_times(self, kind: str) -> np.ndarray:
+        """``[n]`` int64 bag times (ns) of topic ``kind``'s messages, in the order they are read."""
+        raise NotImplementedError
+
+    def _messages_of(self, ranges: dict[str, tuple[int, int | None]]) -> Iterator[tuple[str, bytes]]:
+        """``(kind, raw bytes)`` of the messages ``i0 .. i1 - 1`` of each topic ``kind`` (``i1`` None:
+        to the end), all in one pass in bag-time order."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ serialisation (per subclass)
+    def _align(self, off: int, size: int) -> int:
+        """``off`` (bytes) moved on to where a field of ``size`` bytes may start."""
+        return off
+
+    def _event_view(self, data: bytes, off: int, n: int) -> np.ndarray | None:
+        """``[n]`` events (fields ``x, y, sec, nsec, p``) of an EventArray whose events start at
+        ``off``, or None when ``data`` does not end with them."""
+        raise NotImplementedError
+
+    def _after_header(self, data: bytes) -> tuple[int, int]:
+        """``(stamp µs, offset of the first field after it)`` of a message that starts with a std_msgs/Header."""
+        sec, nsec, n = self.STAMP.unpack_from(data, 4)
+        return sec * 1_000_000 + nsec // 1000, 16 + n
 
     # ------------------------------------------------------------------ topics
     def _choose_topics(self, camera: str | None) -> tuple[str, dict]:
@@ -177,37 +227,6 @@ class RosbagRangeReader:
         return camera, {k: c for k, c in chosen.items() if c is not None}
 
     # ------------------------------------------------------------------ messages
-    def _messages_of(self, ranges: dict[str, tuple[int, int | None]]) -> Iterator[tuple[str, bytes]]:
-        """``(kind, raw bytes)`` of the messages ``i0 .. i1 - 1`` of each topic ``kind``, all in one pass
-        in bag-time order (a bag's topics share its chunks: each chunk is decompressed once).
-
-        rosbags' ``messages(start=, stop=)`` walks a topic's index from its first entry, which makes
-        every bisection probe cost the whole index (a long bag's IMU topic holds a million entries):
-        the reader is handed the indexes' slices instead, for as long as it takes to start reading.
-        """
-        kinds = {self.topics[k].id: k for k in ranges}
-        messages = self._guarded(self.bag.messages([self.topics[k] for k in ranges]))
-        full = {cid: self.bag.indexes[cid] for cid in kinds}  # rosbags' per-connection indexes, sorted by bag time
-        for cid, kind in kinds.items():
-            self.bag.indexes[cid] = full[cid][slice(*ranges[kind])]
-        try:
-            first = next(messages, None)  # the generator has taken its index lists by now
-        finally:
-            self.bag.indexes.update(full)
-        if first is not None:
-            yield kinds[first[0].id], first[2]
-            yield from ((kinds[conn.id], data) for conn, _, data in messages)
-
-    def _guarded(self, messages: Iterator) -> Iterator:
-        """rosbags' ``messages`` with its errors on damaged chunks (its own, LZ4's, bz2's) as one
-        :class:`CorruptFileError` naming the bag."""
-        from rosbags.rosbag1 import ReaderError
-
-        try:
-            yield from messages
-        except (ReaderError, RuntimeError, OSError, ValueError, EOFError) as err:
-            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
-
     def _messages(self, kind: str, i0: int = 0, i1: int | None = None) -> Iterator[bytes]:
         """Raw bytes of topic ``kind``'s messages ``i0 .. i1 - 1``."""
         return (data for _, data in self._messages_of({kind: (i0, i1)}))
@@ -215,7 +234,7 @@ class RosbagRangeReader:
     def _bisect(self, kind: str, key, t_us: int) -> int:
         """Index of the first message of topic ``kind`` whose ``key(bytes)`` (µs) is at least ``t_us``,
         the messages being in time order (as a camera's are, to within the repair tolerance)."""
-        lo, hi = 0, len(self.bag.indexes[self.topics[kind].id])
+        lo, hi = 0, self._count(kind)
         while lo < hi:
             mid = (lo + hi) // 2
             if key(next(self._messages(kind, mid, mid + 1))) < t_us:
@@ -227,24 +246,26 @@ class RosbagRangeReader:
     def _index_range(self, kind: str, key, lo_us: int | None, hi_us: int | None, before: int = 0) -> tuple[int, int]:
         """Messages of ``kind`` whose key lies in ``[lo_us, hi_us)``, with ``before`` more ahead of them."""
         i0 = 0 if lo_us is None else max(0, self._bisect(kind, key, lo_us) - before)
-        i1 = len(self.bag.indexes[self.topics[kind].id]) if hi_us is None else self._bisect(kind, key, hi_us)
+        i1 = self._count(kind) if hi_us is None else self._bisect(kind, key, hi_us)
         return i0, max(i0, i1)
 
     # ------------------------------------------------------------------ events
     def _event_block(self, data: bytes) -> tuple[np.ndarray, tuple[int, int]]:
-        """``([n] _ROS_EVENT view, (width, height))`` of one EventArray message."""
-        _, off = _after_header(data)
+        """``([n] events with fields x, y, sec, nsec, p, (width, height))`` of one EventArray message."""
+        _, off = self._after_header(data)
+        off = self._align(off, 4)
         height, width, n = struct.unpack_from("<III", data, off)
-        if len(data) != off + 12 + n * _ROS_EVENT.itemsize:
+        block = self._event_view(data, off + 12, n)
+        if block is None:
             raise CorruptFileError(f"a message of {self.topics['events'].topic} is {len(data)} bytes, not an "
                                    f"EventArray of {n} events", self.path)
-        return np.frombuffer(data, _ROS_EVENT, n, off + 12), (int(width), int(height))
+        return block, (int(width), int(height))
 
     def _event_key(self, data: bytes) -> int:
         """An event message's time for the bisection: the median of its first, middle and last event."""
         block, _ = self._event_block(data)
         if not len(block):
-            return _after_header(data)[0]
+            return self._after_header(data)[0]
         pick = block[[0, len(block) // 2, len(block) - 1]]
         return int(np.median(_stamp_us(pick["sec"], pick["nsec"])))
 
@@ -279,12 +300,15 @@ class RosbagRangeReader:
         import cv2
 
         topic = self.topics["frames"].topic
-        stamp, off = _after_header(data)
+        stamp, off = self._after_header(data)
+        off = self._align(off, 4)
         height, width, n = struct.unpack_from("<III", data, off)
-        encoding = data[off + 12:off + 12 + n].decode("ascii", "replace")
+        encoding = data[off + 12:off + 12 + n].rstrip(b"\0").decode("ascii", "replace")
         off += 12 + n
-        big, step, size = struct.unpack_from("<BII", data, off)
-        off += 9
+        big = struct.unpack_from("<B", data, off)[0]
+        off = self._align(off + 1, 4)
+        step, size = struct.unpack_from("<II", data, off)
+        off += 8
         if encoding not in _GREY:
             raise FedetrError(f"{topic}: image encoding {encoding!r} is not supported "
                               f"(supported: {', '.join(_GREY)})", self.path)
@@ -313,7 +337,7 @@ class RosbagRangeReader:
             raise CorruptFileError(f"{self.topics['frames'].topic}: images of sizes "
                                    f"{', '.join(f'{w}x{h}' for h, w in sorted(shapes))} in one camera", self.path)
         stamps = np.array([stamp for stamp, _ in decoded], np.int64)
-        exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][first:first + len(decoded)])
+        exposure = self._exposures_of(first, len(decoded))
         start = _exposure_start(stamps, exposure)
         end = start + exposure
         keep = np.ones(len(stamps), bool) if lo_us is None else end >= lo_us
@@ -326,31 +350,27 @@ class RosbagRangeReader:
 
     def _first_frame(self) -> tuple[int, np.ndarray] | None:
         """``(exposure start µs, image)`` of the first frame, or None without frames."""
-        if "frames" not in self.topics or not len(self.bag.indexes[self.topics["frames"].id]):
+        if "frames" not in self.topics or not self._count("frames"):
             return None
         stamp, img = self._image(next(self._messages("frames", 0, 1)), 0)
-        exposure = self._exposures_of(self.bag.indexes[self.topics["frames"].id][:1])
-        return _exposure_start(stamp, int(exposure[0])), img
+        return _exposure_start(stamp, int(self._exposures_of(0, 1)[0])), img
 
-    def _exposures_of(self, entries) -> np.ndarray:
-        """Exposure (µs) of the images at index ``entries``: the exposure message nearest in bag time
-        (0 without an exposure topic). Found in the topic's index; only those messages are decoded."""
-        if "exposure" not in self.topics or not len(entries):
-            return np.zeros(len(entries), np.int64)
-        if self._exposure_times is None:
-            self._exposure_times = np.array([e.time for e in self.bag.indexes[self.topics["exposure"].id]], np.int64)
-        if not len(self._exposure_times):
-            return np.zeros(len(entries), np.int64)
-        at = _nearest(self._exposure_times, np.array([e.time for e in entries], np.int64))
+    def _exposures_of(self, first: int, count: int) -> np.ndarray:
+        """Exposure (µs) of the images ``first .. first + count - 1``: the exposure message nearest in
+        bag time (0 without an exposure topic). Found by the bag times; only those messages are decoded."""
+        if "exposure" not in self.topics or not count or not self._count("exposure"):
+            return np.zeros(count, np.int64)
+        at = _nearest(self._bag_times("exposure"), self._bag_times("frames")[first:first + count])
         lo = int(at.min())
-        values = [struct.unpack_from("<i", data)[0] for data in self._messages("exposure", lo, int(at.max()) + 1)]
+        values = [struct.unpack_from("<i", data, self.ORIGIN)[0]
+                  for data in self._messages("exposure", lo, int(at.max()) + 1)]
         return np.array(values, np.int64)[at - lo]
 
     # ------------------------------------------------------------------ IMU
-    @staticmethod
-    def _imu_row(data: bytes) -> tuple:
+    def _imu_row(self, data: bytes) -> tuple:
         """One sensor_msgs/Imu message as an :data:`~fedetr.recording.IMU_DTYPE` row (g, deg/s)."""
-        t, off = _after_header(data)
+        t, off = self._after_header(data)
+        off = self._align(off, 8)
         gx, gy, gz = struct.unpack_from("<3d", data, off + 32 + 72)
         ax, ay, az = struct.unpack_from("<3d", data, off + 32 + 72 + 24 + 72)
         return t, ax / G, ay / G, az / G, np.degrees(gx), np.degrees(gy), np.degrees(gz)
@@ -360,13 +380,14 @@ class RosbagRangeReader:
     def first_time_us(self) -> int:
         """The recording's first time stamp (µs) over events, frame exposures and IMU."""
         first_frame = self._first_frame()
-        imu = [_after_header(data)[0] for _, data in zip(range(16), self._messages("imu"))] if "imu" in self.topics else []
+        imu = ([self._after_header(data)[0] for _, data in zip(range(16), self._messages("imu"))]
+               if "imu" in self.topics else [])
         return earliest_time_us((self.first_event_us(), None if first_frame is None else first_frame[0],
                                  min(imu, default=None)), self.path)
 
     @_short_messages_are_corrupt
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
-        stamp = lambda data: _after_header(data)[0]  # noqa: E731
+        stamp = lambda data: self._after_header(data)[0]  # noqa: E731
         ranges = {}
         if "events" in self.topics:  # decoded with the repair margin, and the message before
             ranges["events"] = self._index_range("events", self._event_key, *widened_range(t_start_us, t_end_us),
@@ -399,11 +420,226 @@ class RosbagRangeReader:
             imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
             imu = imu[np.argsort(imu["t"], kind="stable")]
             imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
-        meta = {"source": str(self.path), "format": "rosbag", "camera": self.camera, "sensor_size_from": size_from,
+        meta = {"source": str(self.path), "format": self.FORMAT, "camera": self.camera, "sensor_size_from": size_from,
                 "ros_topics": {k: c.topic for k, c in self.topics.items()}}
         if repair:
             meta["event_repair"] = repair
         return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
+
+
+class RosbagRangeReader(_BagRangeReader):
+    """Range reads of one ROS 1 bag, which open it and read its index once (also what
+    :func:`fedetr.io.stream.stream_recording` reads a bag with). ``reader(t_start_us, t_end_us)``
+    equals :func:`read_rosbag` of that range.
+
+    Args:
+        path: a ROS 1 ``.bag`` file.
+        camera: the topic namespace to read (e.g. ``"/davis/right"``); default as in the module notes.
+    """
+
+    FORMAT = "rosbag"
+
+    def _open_bag(self):
+        from rosbags.rosbag1 import Reader, ReaderError
+
+        bag = Reader(self.path)
+        try:
+            bag.open()
+        except ReaderError as err:
+            hint = " (run `rosbag reindex` on it)" if "not indexed" in str(err) else ""
+            raise CorruptFileError(f"not a readable ROS 1 bag: {err}{hint}", self.path) from None
+        return bag
+
+    def _count(self, kind: str) -> int:
+        return len(self.bag.indexes[self.topics[kind].id])
+
+    def _bag_times(self, kind: str) -> np.ndarray:
+        if kind not in self._times:
+            self._times[kind] = np.array([e.time for e in self.bag.indexes[self.topics[kind].id]], np.int64)
+        return self._times[kind]
+
+    def _messages_of(self, ranges: dict[str, tuple[int, int | None]]) -> Iterator[tuple[str, bytes]]:
+        """As the base class's, a bag's topics sharing its chunks (each chunk is decompressed once).
+
+        rosbags' ``messages(start=, stop=)`` walks a topic's index from its first entry, which makes
+        every bisection probe cost the whole index (a long bag's IMU topic holds a million entries):
+        the reader is handed the indexes' slices instead, for as long as it takes to start reading.
+        """
+        kinds = {self.topics[k].id: k for k in ranges}
+        messages = self._guarded(self.bag.messages([self.topics[k] for k in ranges]))
+        full = {cid: self.bag.indexes[cid] for cid in kinds}  # rosbags' per-connection indexes, sorted by bag time
+        for cid, kind in kinds.items():
+            self.bag.indexes[cid] = full[cid][slice(*ranges[kind])]
+        try:
+            first = next(messages, None)  # the generator has taken its index lists by now
+        finally:
+            self.bag.indexes.update(full)
+        if first is not None:
+            yield kinds[first[0].id], first[2]
+            yield from ((kinds[conn.id], data) for conn, _, data in messages)
+
+    def _guarded(self, messages: Iterator) -> Iterator:
+        """rosbags' ``messages`` with its errors on damaged chunks (its own, LZ4's, bz2's) as one
+        :class:`CorruptFileError` naming the bag."""
+        from rosbags.rosbag1 import ReaderError
+
+        try:
+            yield from messages
+        except (ReaderError, RuntimeError, OSError, ValueError, EOFError) as err:
+            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
+
+    def _event_view(self, data: bytes, off: int, n: int) -> np.ndarray | None:
+        if len(data) != off + n * _ROS_EVENT.itemsize:
+            return None
+        return np.frombuffer(data, _ROS_EVENT, n, off)
+
+
+class Rosbag2RangeReader(_BagRangeReader):
+    """Range reads of one ROS 2 bag (CDR messages), as :class:`RosbagRangeReader` of a ROS 1 bag.
+
+    Opening it reads each chosen topic's bag times: from the sqlite3 index (one query), from an MCAP
+    file's message indexes, or, for an MCAP file without them, by reading the topic once.
+
+    Args:
+        path: a ROS 2 bag folder (``metadata.yaml`` and its ``.db3`` or ``.mcap`` files), or one
+            ``.db3`` or ``.mcap`` file.
+        camera: the topic namespace to read; default as in the module notes.
+    """
+
+    FORMAT = "rosbag2"
+    ORIGIN = 4  # after the CDR encapsulation header; fields are aligned relative to it
+    STAMP = struct.Struct("<iII")  # builtin_interfaces/Time: int32 sec, uint32 nanosec
+
+    def _open_bag(self):
+        from rosbags.rosbag2 import Reader
+
+        if self.path.is_dir() and not (self.path / "metadata.yaml").is_file():
+            raise CorruptFileError("a ROS 2 bag folder without metadata.yaml (one of its .db3 or .mcap files "
+                                   "can be read alone)", self.path)
+        try:
+            bag = Reader(self.path)
+            bag.open()
+        except _damage_errors() + (FileNotFoundError,) as err:
+            raise CorruptFileError(f"not a readable ROS 2 bag: {err}", self.path) from None
+        return bag
+
+    def _count(self, kind: str) -> int:
+        return len(self._bag_times(kind))
+
+    def _bag_times(self, kind: str) -> np.ndarray:
+        if kind not in self._times:
+            conn = self.topics[kind]
+            storages = getattr(self.bag.storage, "storages", [self.bag.storage])  # a folder's, or the file
+            try:
+                parts = [_storage_times(storage, own) for storage in storages for own in storage.connections
+                         if (own.topic, own.msgtype) == (conn.topic, conn.msgtype)]
+            except _damage_errors() as err:
+                raise CorruptFileError(f"damaged bag index: {err}", self.path) from None
+            self._times[kind] = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+        return self._times[kind]
+
+    def _messages_of(self, ranges: dict[str, tuple[int, int | None]]) -> Iterator[tuple[str, bytes]]:
+        """As the base class's: one rosbags read of the bag times that span the ranges, each topic's
+        messages before its range (in time, then those of the same bag time) skipped."""
+        plan = {}  # connection id → [kind, first bag time ns, same-time messages to skip, messages to yield]
+        for kind, (i0, i1) in ranges.items():
+            times = self._bag_times(kind)
+            i1 = len(times) if i1 is None else min(i1, len(times))
+            if i0 < i1:
+                plan[self.topics[kind].id] = [kind, int(times[i0]), i0 - int(np.searchsorted(times, times[i0])),
+                                              i1 - i0, int(times[i1 - 1])]
+        if not plan:
+            return
+        left = sum(p[3] for p in plan.values())
+        messages = self._guarded(self.bag.messages([self.topics[p[0]] for p in plan.values()],
+                                                   start=min(p[1] for p in plan.values()),
+                                                   stop=max(p[4] for p in plan.values()) + 1))
+        try:
+            for conn, t_ns, data in messages:
+                p = plan[conn.id]
+                if t_ns < p[1] or not p[3]:
+                    continue
+                if p[2]:
+                    p[2] -= 1
+                    continue
+                p[3] -= 1
+                left -= 1
+                yield p[0], data
+                if not left:
+                    break
+        finally:
+            messages.close()
+
+    def _guarded(self, messages: Iterator) -> Iterator:
+        """rosbags' ``messages`` with its errors on damaged storage (sqlite3's, MCAP's, zstd's) as one
+        :class:`CorruptFileError` naming the bag."""
+        try:
+            yield from messages
+        except _damage_errors() as err:
+            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
+
+    def _after_header(self, data: bytes) -> tuple[int, int]:
+        if data[:2] != _CDR_LE[:2]:
+            raise CorruptFileError(f"a message is not little-endian CDR (it starts {bytes(data[:4])!r})", self.path)
+        return super()._after_header(data)
+
+    def _align(self, off: int, size: int) -> int:
+        return off + (-(off - self.ORIGIN) % size)
+
+    def _event_view(self, data: bytes, off: int, n: int) -> np.ndarray | None:
+        if len(data) != off + _cdr_events_size(n):
+            return None
+        block = np.empty(n, _CDR_EVENT)
+        first, rest = _cdr_event_views(data, off, n)
+        block[:1], block[1:] = first, rest  # structured assignment: field by field
+        return block
+
+
+def _damage_errors() -> tuple[type[BaseException], ...]:
+    """What rosbags' ROS 2 reader and its storages (apsw, zstd) raise on damaged files."""
+    import apsw
+    from rosbags.rosbag2 import ReaderError
+
+    return ReaderError, apsw.Error, RuntimeError, OSError, ValueError, EOFError, struct.error, IndexError, KeyError
+
+
+def _storage_times(storage, conn) -> np.ndarray:
+    """``[n]`` int64 bag times (ns, sorted) of connection ``conn``'s messages in one rosbags storage
+    (``Sqlite3Reader``: its index; ``McapReader``: its chunks' message indexes, else a read of the topic)."""
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+    if isinstance(storage, Sqlite3Reader):
+        rows = storage.dbconn.execute("SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY timestamp",
+                                      (conn.id,))
+        return np.fromiter((t for (t,) in rows), np.int64)
+    offsets = [chunk.message_index_offsets[conn.id] for chunk in storage.chunks
+               if conn.id in chunk.message_index_offsets]
+    parts = []
+    with open(storage.path, "rb") as fh:  # MCAP MessageIndex record: op 0x07, u64 record length,
+        for offset in offsets:  # u16 channel, u32 length of the (u64 log time ns, u64 offset) pairs, the pairs
+            fh.seek(offset)
+            op, _, channel, size = struct.unpack("<BQHI", fh.read(15))
+            if op != 0x07 or channel != conn.id:
+                raise ValueError(f"no MCAP message index at offset {offset}")
+            parts.append(np.frombuffer(fh.read(size), "<u8").reshape(-1, 2)[:, 0].astype(np.int64))
+    times = np.sort(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+    if len(times) != conn.msgcount:  # unindexed: read the topic once
+        times = np.fromiter((t for _, t, _ in storage.messages([conn])), np.int64)
+    return times
+
+
+def _cdr_events_size(n: int) -> int:
+    """Bytes of ``n`` CDR dvs_msgs/Event after the sequence length: 13, then 16 each (see _CDR_NEXT)."""
+    return 16 * n - 3 if n else 0
+
+
+def _cdr_event_views(buffer, off: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``([min(n, 1)] _CDR_EVENT, [max(n - 1, 0)] _CDR_NEXT)`` views of the ``n`` CDR events at byte
+    ``off`` of ``buffer`` (writable where ``buffer`` is)."""
+    first = np.ndarray((min(n, 1),), _CDR_EVENT, buffer, off)
+    if n < 2:
+        return first, np.zeros(0, _CDR_NEXT)
+    return first, np.ndarray((n - 1,), _CDR_NEXT, buffer, off + 14, (16,))
 
 
 def _nearest(sorted_times: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -414,17 +650,33 @@ def _nearest(sorted_times: np.ndarray, times: np.ndarray) -> np.ndarray:
     return np.where(times - sorted_times[at - 1] <= sorted_times[at] - times, at - 1, at)
 
 
+ROS2_SUFFIXES = {".db3": "sqlite3", ".mcap": "mcap"}
+"""Suffix of a ROS 2 storage file → its storage (a ROS 2 bag is a folder of them, with ``metadata.yaml``)."""
+
+
+def is_rosbag2(path: str | Path) -> bool:
+    """Whether ``path`` names a ROS 2 bag: a folder (with ``metadata.yaml``) or a ``.db3``/``.mcap`` file."""
+    path = Path(path)
+    return path.is_dir() or path.suffix.lower() in ROS2_SUFFIXES
+
+
+def open_rosbag(path: str | Path, camera: str | None = None) -> _BagRangeReader:
+    """A :class:`Rosbag2RangeReader` of a ROS 2 bag (:func:`is_rosbag2`), else a :class:`RosbagRangeReader`."""
+    return (Rosbag2RangeReader if is_rosbag2(path) else RosbagRangeReader)(path, camera)
+
+
 def read_rosbag(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
                 relative: bool = False, camera: str | None = None) -> Recording:
-    """Read one camera of a ROS 1 bag, optionally only ``[t_start_us, t_end_us)``.
+    """Read one camera of a ROS 1 or ROS 2 bag, optionally only ``[t_start_us, t_end_us)``.
 
     Args:
-        path: a ``.bag`` file (ROS 1, format 2.0, indexed).
+        path: a ``.bag`` file (ROS 1, format 2.0, indexed), a ROS 2 bag folder, or one ``.db3`` or
+            ``.mcap`` file of one.
         t_start_us, t_end_us: time range (µs on the bag's clock, or from its first time stamp with
             ``relative``; None: unbounded); only the messages that can hold it are decoded.
         camera: the topic namespace (``"/davis/right"``); default as in the module notes.
     """
-    with RosbagRangeReader(path, camera) as reader:
+    with open_rosbag(path, camera) as reader:
         if relative and (t_start_us is not None or t_end_us is not None):
             t_start_us, t_end_us = offset_range(reader.first_time_us(), t_start_us, t_end_us)
         return reader(t_start_us, t_end_us)
@@ -437,16 +689,27 @@ _DVS_MSGS = {"dvs_msgs/msg/Event": "uint16 x\nuint16 y\ntime ts\nbool polarity\n
              "dvs_msgs/msg/EventArray": "std_msgs/Header header\nuint32 height\nuint32 width\ndvs_msgs/Event[] events\n"}
 
 
-def _ros1_types():
-    """rosbags' ROS 1 (Noetic) type store, with rpg_dvs_ros's message types registered."""
+def _types(store_name: str):
+    """rosbags' type store ``store_name`` (a ``rosbags.typesys.Stores`` name), with rpg_dvs_ros's
+    message types registered."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC)
+    store = get_typestore(Stores[store_name])
     types = {}
     for name, text in _DVS_MSGS.items():
         types.update(get_types_from_msg(text, name))
     store.register(types)
     return store
+
+
+def _ros1_types():
+    """rosbags' ROS 1 (Noetic) type store, with rpg_dvs_ros's message types registered."""
+    return _types("ROS1_NOETIC")
+
+
+def _ros2_types():
+    """rosbags' ROS 2 (Humble) type store, with rpg_dvs_ros's message types registered."""
+    return _types("ROS2_HUMBLE")
 
 
 def _header(seq: int, t_us: int) -> bytes:
@@ -463,6 +726,22 @@ def event_array_bytes(seq: int, events: np.ndarray, sensor_size: tuple[int, int]
     block["sec"], block["nsec"] = t // 1_000_000, t % 1_000_000 * 1000
     return (_header(seq, int(t[0]) if len(t) else 0) + struct.pack("<III", sensor_size[1], sensor_size[0], len(block))
             + block.tobytes())
+
+
+def event_array_cdr(events: np.ndarray, sensor_size: tuple[int, int]) -> bytes:
+    """A CDR (ROS 2) dvs_msgs/EventArray of ``events`` (:data:`~fedetr.recording.EVENT_DTYPE`, µs),
+    stamped at its first event, empty frame_id: the bytes rosbags' ``serialize_cdr`` makes of it."""
+    t = events["t"].astype(np.int64)
+    t0 = int(t[0]) if len(t) else 0
+    head = (_CDR_LE + struct.pack("<iII", t0 // 1_000_000, t0 % 1_000_000 * 1000, 1) + b"\0\0\0\0"
+            + struct.pack("<III", sensor_size[1], sensor_size[0], len(t)))  # frame_id "" (NUL, 3 padding)
+    buffer = bytearray(len(head) + _cdr_events_size(len(t)))
+    buffer[:len(head)] = head
+    for view, lo in zip(_cdr_event_views(buffer, len(head), len(t)), (0, 1)):
+        part = slice(lo, lo + len(view))
+        view["x"], view["y"], view["p"] = events["x"][part], events["y"][part], events["p"][part] > 0
+        view["sec"], view["nsec"] = t[part] // 1_000_000, t[part] % 1_000_000 * 1000
+    return bytes(buffer)
 
 
 def image_bytes(seq: int, t_us: int, image: np.ndarray) -> bytes:
@@ -482,28 +761,62 @@ def imu_bytes(seq: int, sample) -> bytes:
             + struct.pack("<3d9d", *(np.array([ax, ay, az], np.float64) * G), *(0.0,) * 9))
 
 
-def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs",
-                 message_us: int = EVENT_MESSAGE_US) -> Path:
-    """Write ``rec`` as a ROS 1 bag with rpg_dvs_ros's topics under ``camera``, atomically.
+class _Ros2Messages:
+    """The CDR bytes of the messages :func:`write_rosbag` writes to a ROS 2 bag: events by
+    :func:`event_array_cdr`, the others by rosbags' serialiser (one message per frame or sample)."""
 
-    Events go in dvs_msgs/EventArray messages of ``message_us`` each; a frame is stamped at the middle
-    of its exposure (``start + exposure // 2``, libcaer's frame time), its exposure (µs) follows on
-    ``<camera>/exposure``; IMU samples become sensor_msgs/Imu. Bag times are the messages' stamps.
-    Times must be ≥ 0 µs (ROS time is unsigned).
-    """
-    from rosbags.rosbag1 import Writer
+    def __init__(self, store):
+        self.store, self.types = store, store.types
 
-    from fedetr.atomic import atomic_output
+    def _header(self, t_us: int):
+        time = self.types["builtin_interfaces/msg/Time"](sec=t_us // 1_000_000, nanosec=t_us % 1_000_000 * 1000)
+        return self.types["std_msgs/msg/Header"](stamp=time, frame_id="")
 
-    path, camera = Path(path), "/" + camera.strip("/")
-    if rec.sample_count() and rec.t_start_us < 0:
-        raise FedetrError("ROS bags cannot hold negative times", path)
-    store = _ros1_types()
+    def events(self, seq: int, events: np.ndarray, sensor_size: tuple[int, int]) -> bytes:
+        return event_array_cdr(events, sensor_size)
 
-    def connection(writer, name, msgtype):
-        msgdef, md5 = store.generate_msgdef(msgtype, ros_version=1)
-        return writer.add_connection(f"{camera}/{name}", msgtype, msgdef=msgdef, md5sum=md5)
+    def image(self, seq: int, t_us: int, image: np.ndarray) -> bytes:
+        height, width = image.shape
+        msg = self.types[IMAGE_TYPE](header=self._header(t_us), height=height, width=width, encoding="mono8",
+                                     is_bigendian=0, step=width, data=np.ascontiguousarray(image, np.uint8).ravel())
+        return bytes(self.store.serialize_cdr(msg, IMAGE_TYPE))
 
+    def exposure(self, exposure_us: int) -> bytes:
+        return bytes(self.store.serialize_cdr(self.types[EXPOSURE_TYPE](data=exposure_us), EXPOSURE_TYPE))
+
+    def imu(self, seq: int, sample) -> bytes:
+        vector, no_covariance = self.types["geometry_msgs/msg/Vector3"], np.zeros(9)
+        gyro = np.radians(np.array([sample["gx"], sample["gy"], sample["gz"]], np.float64))
+        accel = np.array([sample["ax"], sample["ay"], sample["az"]], np.float64) * G
+        msg = self.types[IMU_TYPE](
+            header=self._header(int(sample["t"])),
+            orientation=self.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.array([-1.0] + [0.0] * 8), angular_velocity=vector(*gyro),
+            angular_velocity_covariance=no_covariance, linear_acceleration=vector(*accel),
+            linear_acceleration_covariance=no_covariance)
+        return bytes(self.store.serialize_cdr(msg, IMU_TYPE))
+
+
+class _Ros1Messages:
+    """The ROS 1 bytes of the messages :func:`write_rosbag` writes to a ROS 1 bag."""
+
+    events = staticmethod(event_array_bytes)
+    image = staticmethod(image_bytes)
+    imu = staticmethod(imu_bytes)
+
+    @staticmethod
+    def exposure(exposure_us: int) -> bytes:
+        return struct.pack("<i", exposure_us)
+
+
+_TOPIC_TYPES = {"events": EVENT_TYPES[0], "image_raw": IMAGE_TYPE, "exposure": EXPOSURE_TYPE, "imu": IMU_TYPE}
+"""Topic (under the camera) → message type, of what :func:`write_rosbag` writes."""
+
+
+def _bag_messages(rec: Recording, message_us: int, encode) -> Iterator[tuple[int, str, bytes]]:
+    """``(bag time µs, topic name, bytes)`` of ``rec`` as rpg_dvs_ros's messages, serialised by
+    ``encode`` (:class:`_Ros1Messages`, :class:`_Ros2Messages`), in time order: each stream is,
+    and they are merged one message at a time, never the whole bag in memory."""
     def event_messages():
         ev = rec.events
         if not len(ev):
@@ -511,7 +824,7 @@ def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs",
         bounds = np.searchsorted(ev["t"], np.arange(int(ev["t"][0]), int(ev["t"][-1]) + message_us, message_us))
         bounds = np.unique(np.append(bounds, len(ev)))
         for seq, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
-            yield int(ev["t"][lo]), 0, "events", event_array_bytes(seq, ev[lo:hi], rec.sensor_size)
+            yield int(ev["t"][lo]), 0, "events", encode.events(seq, ev[lo:hi], rec.sensor_size)
 
     def frame_messages():
         fr = rec.frames
@@ -519,24 +832,102 @@ def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs",
             start, exposure = int(fr.exposure_start_us[k]), int(fr.exposure_us[k])
             img = fr.images[k] if fr.images.dtype == np.uint8 else np.clip(np.rint(fr.images[k]), 0, 255).astype(np.uint8)
             stamp = start + exposure // 2
-            yield stamp, 1, "image_raw", image_bytes(k, stamp, img)
-            yield stamp, 2, "exposure", struct.pack("<i", exposure)
+            yield stamp, 1, "image_raw", encode.image(k, stamp, img)
+            yield stamp, 2, "exposure", encode.exposure(exposure)
 
     def imu_messages():
         for k, sample in enumerate(() if rec.imu is None else rec.imu):
-            yield int(sample["t"]), 3, "imu", imu_bytes(k, sample)
+            yield int(sample["t"]), 3, "imu", encode.imu(k, sample)
 
+    for t_us, _, name, data in heapq.merge(event_messages(), frame_messages(), imu_messages()):
+        yield t_us, name, data
+
+
+def _present_topics(rec: Recording) -> list[str]:
+    """The topic names (under the camera) :func:`write_rosbag` writes for ``rec``: those it has data for."""
     has_frames = rec.frames is not None and len(rec.frames) > 0
     present = {"events": len(rec.events) > 0, "image_raw": has_frames, "exposure": has_frames,
                "imu": rec.imu is not None and len(rec.imu) > 0}
-    types = {"events": EVENT_TYPES[0], "image_raw": IMAGE_TYPE, "exposure": EXPOSURE_TYPE, "imu": IMU_TYPE}
+    return [name for name in _TOPIC_TYPES if present[name]]
+
+
+def write_rosbag(rec: Recording, path: str | Path, *, camera: str = "/dvs", message_us: int = EVENT_MESSAGE_US,
+                 storage: str = "sqlite3") -> Path:
+    """Write ``rec`` as a ROS bag with rpg_dvs_ros's topics under ``camera``, atomically.
+
+    ``path`` ending in ``.bag``: a ROS 1 bag (LZ4 chunks); in ``.db3`` or ``.mcap``: a single ROS 2
+    storage file (sqlite3, MCAP) without ``metadata.yaml`` (fedetr, rosbags and ``ros2 bag`` read it);
+    otherwise a ROS 2 bag folder holding ``metadata.yaml`` and ``<name>.db3`` or ``<name>.mcap``
+    (``storage``: ``"sqlite3"`` or ``"mcap"``), never over an existing folder.
+
+    Events go in dvs_msgs/EventArray messages of ``message_us`` each; a frame is stamped at the middle
+    of its exposure (``start + exposure // 2``, libcaer's frame time), its exposure (µs) follows on
+    ``<camera>/exposure``; IMU samples become sensor_msgs/Imu. Bag times are the messages' stamps.
+    Times must be ≥ 0 µs (ROS time is unsigned).
+    """
+    path, camera = Path(path), "/" + camera.strip("/")
+    if rec.sample_count() and rec.t_start_us < 0:
+        raise FedetrError("ROS bags cannot hold negative times", path)
+    if path.suffix.lower() == ".bag":
+        return _write_ros1(rec, path, camera, message_us)
+    if path.suffix.lower() in ROS2_SUFFIXES:  # the one storage file of a folder written beside it
+        with _staging(path) as tmp:
+            folder = _write_ros2(rec, tmp / path.stem, camera, message_us, ROS2_SUFFIXES[path.suffix.lower()])
+            os.replace(folder / f"{path.stem}{path.suffix.lower()}", path)
+        return path
+    if storage not in ("sqlite3", "mcap"):
+        raise FedetrError(f"ROS 2 storage {storage!r} is not written (written: sqlite3, mcap)", path)
+    if path.exists():
+        raise FedetrError("already exists; ROS 2 bag folders are not overwritten", path)
+    with _staging(path) as tmp:
+        _write_ros2(rec, tmp / path.name, camera, message_us, storage).rename(path)
+    return path
+
+
+@contextlib.contextmanager
+def _staging(path: Path) -> Iterator[Path]:
+    """A temporary folder beside ``path``, removed afterwards whatever happens (what is to stay is
+    renamed out of it first)."""
+    import shutil
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_ros1(rec: Recording, path: Path, camera: str, message_us: int) -> Path:
+    """:func:`write_rosbag` of a ``.bag`` path."""
+    from rosbags.rosbag1 import Writer
+
+    from fedetr.atomic import atomic_output
+
+    store = _ros1_types()
     with atomic_output(path) as tmp:
         tmp.unlink()  # rosbags creates the file itself, and never over an existing one
         writer = Writer(tmp)
         writer.set_compression(Writer.CompressionFormat.LZ4)
         with writer:
-            conns = {name: connection(writer, name, types[name]) for name in types if present[name]}
-            # each stream is in time order: merged, one message at a time, never the whole bag in memory
-            for t_us, _, name, data in heapq.merge(event_messages(), frame_messages(), imu_messages()):
+            conns = {}
+            for name in _present_topics(rec):
+                msgdef, md5 = store.generate_msgdef(_TOPIC_TYPES[name], ros_version=1)
+                conns[name] = writer.add_connection(f"{camera}/{name}", _TOPIC_TYPES[name], msgdef=msgdef, md5sum=md5)
+            for t_us, name, data in _bag_messages(rec, message_us, _Ros1Messages):
                 writer.write(conns[name], t_us * 1000, data)
     return path
+
+
+def _write_ros2(rec: Recording, folder: Path, camera: str, message_us: int, storage: str) -> Path:
+    """``rec`` as a new ROS 2 bag ``folder`` (rosbag2 version 9; ``storage`` ``"sqlite3"`` or ``"mcap"``)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    store = _ros2_types()
+    with Writer(folder, version=9, storage_plugin=StoragePlugin[storage.upper()]) as writer:
+        conns = {name: writer.add_connection(f"{camera}/{name}", _TOPIC_TYPES[name], typestore=store)
+                 for name in _present_topics(rec)}
+        for t_us, name, data in _bag_messages(rec, message_us, _Ros2Messages(store)):
+            writer.write(conns[name], t_us * 1000, data)
+    return folder

@@ -208,8 +208,9 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     reads only that part (an AEDAT4 file's packets are walked once, an EC folder's IMU and frame lists
     parsed once, a ROS bag opened and its index read once, for where it starts too:
     :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`,
-    :class:`~fedetr.io.rosbag.RosbagRangeReader`); a Prophesee RAW/DAT file is decoded once, front
-    to back (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its
+    :class:`~fedetr.io.rosbag.RosbagRangeReader`, :class:`~fedetr.io.rosbag.Rosbag2RangeReader`); a
+    Prophesee RAW/DAT file is decoded once, front to back
+    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its
     events tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file
     without size attributes, an MVSEC file without images, a ROS bag whose event messages state no
     size and that has no images) is read whole once: pieces would each read the whole file, or
@@ -218,6 +219,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
     read_file = functools.partial(read_recording, path, camera=camera)
     fmt, whole = detect_format(path), None
+    bag = fmt in ("rosbag", "rosbag2")  # ROS 1, ROS 2
     check_camera(fmt, camera, path)
     if fmt == "ec":
         from fedetr.io.ec import EcRangeReader
@@ -225,12 +227,12 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         read = EcRangeReader(path)
         if not read.size_without_events:  # the size needs every event: read_ec reads the folder whole anyway
             whole = read_file()
-    elif fmt == "rosbag":  # opening a bag reads its whole index: once, for the origin and every piece
-        from fedetr.io.rosbag import RosbagRangeReader
+    elif bag:  # opening a bag reads its index: once, for the origin and every piece
+        from fedetr.io.rosbag import open_rosbag
 
-        read = RosbagRangeReader(path, camera)
+        read = open_rosbag(path, camera)
     if relative or t_start_us is None:
-        origin = (whole.t_start_us if whole is not None else read.first_time_us() if fmt == "rosbag"
+        origin = (whole.t_start_us if whole is not None else read.first_time_us() if bag
                   else _start_of(read_file, path))
         if relative:
             t_start_us = origin + (t_start_us or 0)
@@ -247,7 +249,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
         from fedetr.io.aedat4 import Aedat4RangeReader
 
         read = Aedat4RangeReader(path)
-    elif fmt == "rosbag":
+    elif bag:
         if read.stated_size is None:  # no message states the size: the events' extent, as below
             read = _slices_of(read(t_start_us, t_end_us))
     elif fmt != "ec":
