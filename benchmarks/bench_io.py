@@ -1,7 +1,7 @@
 """Recording I/O: write then read a 10 M-event AEDAT4 file (our reader vs dv-processing alone),
 HDF5 write / full read / time-range read (with frames), and optionally an EC text folder (write,
-read, a 25 ms range) and a ROS 1 bag (write, read, a 25 ms range, and rosbags' generic
-deserialiser on the event messages, timed on their first 20 and scaled to all). For AEDAT4 also 25 ms and 1 s range reads, the packet walk that opens
+read, a 25 ms range) and ROS bags: ROS 1, ROS 2 sqlite3 and ROS 2 MCAP (write, read, a 25 ms range; for
+ROS 1 also rosbags' generic deserialiser on the event messages, timed on their first 20 and scaled to all). For AEDAT4 also 25 ms and 1 s range reads, the packet walk that opens
 every read (the writer cuts 10 ms event packets, as DV's cameras do), the peak memory of a fresh
 process reading the whole file or a 1 s range, and a 25 ms range near the end of a file with frames.
 
@@ -102,7 +102,7 @@ def main() -> None:
     ap.add_argument("--events", type=int, default=10_000_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ec", action="store_true", help="also write and read an EC text folder")
-    ap.add_argument("--rosbag", action="store_true", help="also write and read a ROS 1 bag")
+    ap.add_argument("--rosbag", action="store_true", help="also write and read ROS 1 and ROS 2 (sqlite3, MCAP) bags")
     ap.add_argument("--dir", help="folder for the files (default: a temporary folder)")
     args = ap.parse_args()
     rec = synthetic(args.events)
@@ -165,22 +165,30 @@ def main() -> None:
             rows.append((f"EC read 25 ms ({len(part.events):,} ev, {len(part.frames)} frame)", sec, None))
 
         if args.rosbag:
-            sec, path = timed(lambda: write_recording(rec, tmp / "bench.bag"))
-            rows.append(("ROS bag write (LZ4)", sec, path.stat().st_size))
-            sec, back = timed(lambda: read_recording(path), args.repeats)
-            assert np.array_equal(back.events, rec.events) and len(back.frames) == len(rec.frames)
-            rows.append(("ROS bag read (all)", sec, None))
-            del back
-            sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 25_000), args.repeats)
-            assert np.array_equal(part.events, rec.events_between(mid, mid + 25_000))
-            rows.append((f"ROS bag read 25 ms ({len(part.events):,} ev, {len(part.frames)} frame)", sec, None))
-            rows.append(("  rosbags' generic deserialiser, events (scaled)", generic_deserialiser(path), None))
+            from fedetr.io.rosbag import write_rosbag
+
+            bags = (("ROS bag", lambda: write_recording(rec, tmp / "bench.bag"), "LZ4"),
+                    ("ROS 2 bag sqlite3", lambda: write_rosbag(rec, tmp / "bench_db3", storage="sqlite3"), "folder"),
+                    ("ROS 2 bag MCAP", lambda: write_rosbag(rec, tmp / "bench_mcap", storage="mcap"), "folder"))
+            for label, write, kind in bags:
+                sec, path = timed(write)
+                files = [p for p in path.rglob("*") if p.is_file()] if path.is_dir() else [path]
+                rows.append((f"{label} write ({kind})", sec, sum(p.stat().st_size for p in files)))
+                sec, back = timed(lambda: read_recording(path), args.repeats)
+                assert np.array_equal(back.events, rec.events) and len(back.frames) == len(rec.frames)
+                rows.append((f"{label} read (all)", sec, None))
+                del back
+                sec, part = timed(lambda: read_recording(path, t_start_us=mid, t_end_us=mid + 25_000), args.repeats)
+                assert np.array_equal(part.events, rec.events_between(mid, mid + 25_000))
+                rows.append((f"{label} read 25 ms ({len(part.events):,} ev, {len(part.frames)} frame)", sec, None))
+                if label == "ROS bag":
+                    rows.append(("  rosbags' generic deserialiser, events (scaled)", generic_deserialiser(path), None))
 
     print(f"{n:,} events, {len(rec.frames)} frames {W}x{H}, {len(rec.imu)} IMU samples")
     print(f"{'':<48} {'wall s':>8} {'CPU s':>8}  {'M ev/s (wall)':>13}")
     for name, (wall, cpu), size in rows:
         rate = f"{n / wall / 1e6:13.1f}" if not name.startswith(("HDF5 read 25", "AEDAT4 read 25", "AEDAT4 read 1 s", "AEDAT4+frames", "EC read 25",
-                                                                 "ROS bag read 25", "  ")) \
+                                                                 "ROS bag read 25", "ROS 2 bag sqlite3 read 25", "ROS 2 bag MCAP read 25", "  ")) \
             else " " * 13
         extra = f"  {size / 2**20:7.1f} MiB" if size else ""
         print(f"{name:<48} {wall:8.3f} {cpu:8.3f}  {rate}{extra}")
