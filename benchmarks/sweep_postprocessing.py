@@ -1,5 +1,5 @@
 """How the default pipeline's ground-truth scores depend on its post-processing: keep / birth
-thresholds, or the sub-pixel refinement. The network runs once per sequence; each setting then
+thresholds, the sub-pixel refinement, or the tracker's gate and memory. The network runs once per sequence; each setting then
 re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
 
@@ -36,6 +36,10 @@ THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.
 SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "centroid", 2),
             ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
+TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 px", {"radius_px": 2.0}),
+           ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
+           ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
+"""(label, :class:`~fedetr.track.Tracker` options) of ``--sweep tracker``: gate radius and memory."""
 
 
 def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
@@ -48,11 +52,11 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
     return [SequenceSpec(c, p, seed, duration_s=0.5, size=size) for c in CONDITIONS for p in patterns]
 
 
-def score(detector: Detector, runs, keep: float, birth: float) -> list[str]:
-    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth)``."""
+def score(detector: Detector, runs, keep: float, birth: float, **tracker_options) -> list[str]:
+    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``."""
     by_condition: dict[str, tuple[list, list]] = {}
     for condition, rec, heatmaps in runs:
-        tracker = Tracker("fedetr", keep_score=keep, birth_score=birth)
+        tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
         rows = [tracker.update(kp.x, kp.y, kp.t, kp.score) for hm in heatmaps for kp in detector.keypoints(hm)]
         tracks, recs = by_condition.setdefault(condition, ([], []))
         tracks.append(Tracks(concat_rows(rows), rec.sensor_size))
@@ -74,7 +78,7 @@ def gt_cells(by_condition: dict[str, tuple[list, list]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel"), default="thresholds")
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "tracker"), default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
@@ -103,6 +107,10 @@ def main() -> None:
             print(f"| keep {keep} / birth {birth} | " + " | ".join(score(detector, runs, keep, birth)) + " |")
         return
     detector.threshold = 0.8
+    if args.sweep == "tracker":
+        for label, options in TRACKER:
+            print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, **options)) + " |")
+        return
     for label, mode, radius in SUBPIXEL:
         detector.subpixel, detector.subpixel_radius = mode, radius
         print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95)) + " |")
