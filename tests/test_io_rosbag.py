@@ -46,6 +46,17 @@ def _time(store, t_us):
     return store.types["builtin_interfaces/msg/Time"](sec=t_us // 1_000_000, nanosec=t_us % 1_000_000 * 1000)
 
 
+def _event_packet(store, header):
+    """An ``event_camera_msgs/EventPacket`` (8 bytes of evt3) in ``store``, its type registered there."""
+    from rosbags.typesys import get_types_from_msg
+
+    store.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
+                                      "uint64 time_base\nstring encoding\nuint8[] events\n",
+                                      "event_camera_msgs/msg/EventPacket"))
+    return store.types["event_camera_msgs/msg/EventPacket"](header=header, height=480, width=640, seq=0,
+                                                            time_base=0, encoding="evt3", events=np.zeros(8, np.uint8))
+
+
 def _header(store, seq, t_us):
     return store.types["std_msgs/msg/Header"](seq=seq, stamp=_time(store, t_us), frame_id="cam")
 
@@ -217,15 +228,8 @@ def test_bad_bags_give_one_clear_error(tmp_path):
                                                 store.types["std_msgs/msg/String"](data="hi"))], store)
     with pytest.raises(FedetrError, match=r"no event or image topic in the bag .*/chatter \(std_msgs/msg/String\)"):
         read_recording(chatter)
-    from rosbags.typesys import get_types_from_msg
-
     packets = _types()
-    packets.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
-                                        "uint64 time_base\nstring encoding\nuint8[] events\n",
-                                        "event_camera_msgs/msg/EventPacket"))
-    packet = packets.types["event_camera_msgs/msg/EventPacket"](
-        header=_header(packets, 0, T0_US), height=480, width=640, seq=0, time_base=0, encoding="evt3",
-        events=np.zeros(8, np.uint8))
+    packet = _event_packet(packets, _header(packets, 0, T0_US))
     evt3 = _bag(tmp_path / "evt3.bag", [("/event_camera/events", "event_camera_msgs/msg/EventPacket", T0_US * 1000,
                                          packet)], packets)
     with pytest.raises(FedetrError, match=r"/event_camera/events: event_camera_msgs/msg/EventPacket messages "
@@ -500,15 +504,8 @@ def test_bad_ros2_bags_give_one_clear_error(tmp_path):
     (tmp_path / "text.mcap").write_text("not a bag\n")
     with pytest.raises(UnknownFormatError, match=r"not rosbag2 magic bytes"):
         read_recording(tmp_path / "text.mcap")
-    from rosbags.typesys import get_types_from_msg
-
     packets = _ros2_types()
-    packets.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
-                                        "uint64 time_base\nstring encoding\nuint8[] events\n",
-                                        "event_camera_msgs/msg/EventPacket"))
-    packet = packets.types["event_camera_msgs/msg/EventPacket"](
-        header=_header2(packets, T0_US), height=480, width=640, seq=0, time_base=0, encoding="evt3",
-        events=np.zeros(8, np.uint8))
+    packet = _event_packet(packets, _header2(packets, T0_US))
     evt3 = _bag2(tmp_path / "evt3", [("/event_camera/events", "event_camera_msgs/msg/EventPacket", T0_US * 1000,
                                       packet)], packets)
     with pytest.raises(FedetrError, match=r"evt3: /event_camera/events: event_camera_msgs/msg/EventPacket messages "
