@@ -86,3 +86,25 @@ def test_event_frame_videos_feed_the_detectors_event_image():
     assert 0 < swaps < 12
     with pytest.raises(ConfigError, match="event_frame_probability"):
         StreamConfig(event_frame_probability=1.5)
+
+
+def test_overexposed_videos_clip_their_frames_and_keep_their_events():
+    quiet = replace(CFG, pepper_probability=0.0)  # pepper draws come after the gain's: keep the voxels comparable
+    plain = list(TrainingStream(["polygons"], quiet, seed=2, num_videos=1))
+    over = list(TrainingStream(["polygons"], replace(quiet, overexposure_probability=1.0, overexposure_gain=(8.0, 8.0)),
+                               seed=2, num_videos=1))
+    unit = list(TrainingStream(["polygons"], replace(quiet, overexposure_probability=1.0, overexposure_gain=(1.0, 1.0)),
+                               seed=2, num_videos=1))
+    assert len(plain) == len(over) == len(unit)
+    for a, b, c in zip(plain, over, unit):
+        assert np.array_equal(a.voxels, b.voxels) and np.array_equal(a.homographies, b.homographies)
+        assert np.array_equal(a.frame, c.frame)  # gain 1 changes nothing
+        assert (b.frame >= a.frame).all() and (b.frame == 1.0).mean() > (a.frame == 1.0).mean() + 0.3
+    mixed = [next(iter(TrainingStream(["blobs"], replace(quiet, overexposure_probability=0.5), seed=2).video(v)))
+             for v in range(12)]
+    reference = [next(iter(TrainingStream(["blobs"], quiet, seed=2).video(v))) for v in range(12)]
+    brighter = sum(not np.array_equal(m.frame, r.frame) for m, r in zip(mixed, reference))
+    assert 0 < brighter < 12
+    for bad in ({"overexposure_probability": -0.1}, {"overexposure_gain": (0.5, 2.0)}, {"overexposure_gain": (4.0, 2.0)}):
+        with pytest.raises(ConfigError, match="overexposure"):
+            StreamConfig(**bad)

@@ -52,6 +52,12 @@ def test_documented_experiment_config_loads():
     finetune = load_config(experiments / "cpu_event_frames_finetune.yaml")
     assert (finetune.init_weights, finetune.data.event_frame_probability, finetune.seed) == ("runs/step3500.pt", 0.3, 1)
     assert finetune.total_epochs * finetune.data.batches_per_epoch == 1200 and finetune.lr(0) == 1.25e-4
+    over = load_config(experiments / "cpu_overexposure_finetune.yaml")
+    assert (over.init_weights, over.data.overexposure_probability, over.data.overexposure_gain,
+            over.data.event_frame_probability) == ("runs/step3500.pt", 0.4, [1.5, 12.0], 0.0)
+    assert over.total_epochs * over.data.batches_per_epoch == 1200
+    with pytest.raises(ConfigError, match="overexposure_gain"):
+        load_config(experiments / "cpu_overexposure_finetune.yaml", overrides={"data": {"overexposure_gain": [0.5, 2]}})
 
 
 def test_cpu_config_is_the_shipped_recipe():

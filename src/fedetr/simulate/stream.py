@@ -23,7 +23,10 @@ to the texture (so events and frame both see it), pepper noise on the voxel grid
 (:func:`~fedetr.simulate.esim.release_params`). fedetr adds one (off by default): with
 ``event_frame_probability``, a video's frames are replaced by the event image of each window's
 voxel grid (:func:`~fedetr.events.event_image`), which is what the detector feeds in place of a
-blank frame (clipped white or black all over) or of a recording without frames.
+blank frame (clipped white or black all over) or of a recording without frames; and, with
+``overexposure_probability``, a video's frames get a gain ``g ~ log-uniform(overexposure_gain)``
+before their 8-bit clipping (an over-exposed frame camera; the events, which see log intensity,
+are unchanged). The release trains on well-exposed frames only.
 
 Everything is drawn from ``SeedSequence([seed, video])``: the stream is deterministic and video
 ``v`` is the same whatever came before it (give each data-loader worker its own seed).
@@ -65,6 +68,8 @@ class StreamConfig:
         gammas: gamma values drawn per video (``(1.0,)`` disables the augmentation).
         pepper_probability: chance per video of pepper noise; pepper_fraction: its density.
         event_frame_probability: chance per video that its frames are the windows' event images.
+        overexposure_probability: chance per video of an over-exposed frame camera;
+            overexposure_gain: ``(lo, hi)`` range of its gain, drawn log-uniformly (1: no change).
         randomize_noise: draw the release's event-noise randomisation per video; else use ``events``.
         events: event camera when ``randomize_noise`` is False.
         motion: trajectory settings; max_flow_px: largest motion between sub-frames (pixels).
@@ -81,6 +86,8 @@ class StreamConfig:
     pepper_probability: float = 0.5
     pepper_fraction: float = 5e-4
     event_frame_probability: float = 0.0
+    overexposure_probability: float = 0.0
+    overexposure_gain: tuple[float, float] = (1.5, 12.0)
     randomize_noise: bool = True
     events: EventParams = field(default_factory=EventParams)
     motion: MotionParams = field(default_factory=MotionParams)
@@ -99,6 +106,10 @@ class StreamConfig:
             raise ConfigError(f"blur_ratio must lie in (0, 1], got {self.blur_ratio}")
         if not 0 <= self.event_frame_probability <= 1:
             raise ConfigError(f"event_frame_probability must lie in [0, 1], got {self.event_frame_probability}")
+        if not 0 <= self.overexposure_probability <= 1:
+            raise ConfigError(f"overexposure_probability must lie in [0, 1], got {self.overexposure_probability}")
+        if not 1 <= self.overexposure_gain[0] <= self.overexposure_gain[1]:
+            raise ConfigError(f"overexposure_gain must be (lo, hi) with 1 <= lo <= hi, got {self.overexposure_gain}")
 
 
 @dataclass
@@ -185,6 +196,7 @@ class TrainingStream:
         n_blur = math.ceil(R * ratio)
         # drawn last and only when enabled, so that streams without it keep their data
         event_frames = cfg.event_frame_probability > 0 and bool(rng.uniform() < cfg.event_frame_probability)
+        gain = _overexposure_gain(rng, cfg) if cfg.overexposure_probability > 0 else 1.0
         for w in range(n_windows):
             sub = times[1 + w * R:1 + (w + 1) * R]
             imgs = np.stack([render(irr, h) for h in traj.homography(sub)])
@@ -198,7 +210,8 @@ class TrainingStream:
             if event_frames:
                 frame = event_image(voxels)
             else:
-                frame = (np.round(np.clip(imgs[-n_blur:], 0.0, 1.0) * 255.0).mean(axis=0) / 255.0).astype(np.float32)
+                frame = (np.round(np.clip(imgs[-n_blur:] * gain, 0.0, 1.0) * 255.0).mean(axis=0) / 255.0
+                         ).astype(np.float32)
             k = np.arange(cfg.num_heatmaps)
             instants = np.round(t_end - (cfg.num_heatmaps - 1 - k) * (t_end - t_start) / cfg.num_heatmaps)
             instants = instants.astype(np.int64)
@@ -207,6 +220,14 @@ class TrainingStream:
             yield TrainingWindow(voxels=voxels, frame=frame, homographies=homographies,
                                  heatmap_times_us=instants, t_start_us=t_start, t_end_us=t_end, first=w == 0,
                                  video=int(index), window=w, scene=scene, num_events=len(events), targets=targets)
+
+
+def _overexposure_gain(rng: np.random.Generator, cfg: StreamConfig) -> float:
+    """A video's frame gain: log-uniform in ``cfg.overexposure_gain`` with ``cfg.overexposure_probability``, else 1."""
+    if rng.uniform() >= cfg.overexposure_probability:
+        return 1.0
+    lo, hi = cfg.overexposure_gain
+    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
 
 
 def _times(rng: np.random.Generator, cfg: StreamConfig, count: int):

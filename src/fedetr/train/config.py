@@ -44,6 +44,9 @@ class DataConfig:
         pepper_rate: per empty voxel cell, chance of a U(-1, 1) value.
         event_frame_probability: chance per video that the frame input is the event image of each
             window, as the detector feeds for blank frames and frameless recordings (fedetr's addition).
+        overexposure_probability, overexposure_gain: chance per video that the frames are
+            over-exposed, by a gain drawn log-uniformly from ``[lo, hi]`` before 8-bit clipping
+            (fedetr's addition; the events are unchanged).
         randomize_noise: draw the event camera noise per video (release randomisation).
         max_flow_px: largest image motion between simulator sub-frames (pixels at the training size).
             The release bounds it by 1 px at the photo's original size (COCO, ~640 px wide) before
@@ -67,6 +70,8 @@ class DataConfig:
     pepper_probability: float = 0.5
     pepper_rate: float = 5e-4
     event_frame_probability: float = 0.0
+    overexposure_probability: float = 0.0
+    overexposure_gain: list[float] = field(default_factory=lambda: [1.5, 12.0])
     randomize_noise: bool = True
     max_flow_px: float = 1.0
 
@@ -251,6 +256,9 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (len(d.gamma) > 0 and all(g > 0 for g in d.gamma), "data.gamma must list positive values"),
         (0 <= d.pepper_probability <= 1 and 0 <= d.pepper_rate <= 1, "pepper probabilities must lie in [0, 1]"),
         (0 <= d.event_frame_probability <= 1, "data.event_frame_probability must lie in [0, 1]"),
+        (0 <= d.overexposure_probability <= 1, "data.overexposure_probability must lie in [0, 1]"),
+        (len(d.overexposure_gain) == 2 and 1 <= d.overexposure_gain[0] <= d.overexposure_gain[1],
+         "data.overexposure_gain must be [lo, hi] with 1 <= lo <= hi"),
         (d.num_workers >= 0, "data.num_workers must be >= 0"),
         (cfg.stage_a.epochs >= 0 and cfg.stage_b.epochs >= 0 and cfg.total_epochs >= 1, "at least one epoch"),
         (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),

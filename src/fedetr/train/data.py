@@ -43,6 +43,8 @@ def stream_config(data: DataConfig, raw_frames: int, corners: CornerParams | Non
                         frames_per_video=tuple(data.frames_per_video), blur_ratio=tuple(data.exposure),
                         gammas=tuple(data.gamma), pepper_probability=data.pepper_probability,
                         pepper_fraction=data.pepper_rate, event_frame_probability=data.event_frame_probability,
+                        overexposure_probability=data.overexposure_probability,
+                        overexposure_gain=tuple(data.overexposure_gain),
                         randomize_noise=data.randomize_noise,
                         max_flow_px=data.max_flow_px, corners=corners)
 
