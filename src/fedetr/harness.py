@@ -211,7 +211,7 @@ def _sequence_scores(tracks: Tracks, truth: Recording, interval_us: int) -> dict
     if truth.homographies is None:
         return {}
     g = _gt_key({"interval_us": interval_us})
-    gt = gt_metrics(tracks, truth, interval_us=interval_us)
+    gt = gt_metrics(tracks, truth, interval_us=interval_us, multipliers=(_gt_multiplier(interval_us),))
     at = gt["per_delta_t"][g]
     return {"gt_delta_t_us": int(g), "gt_median_px": at["median_px"], "gt_within_3px": at["within_px"]["3"],
             "n_tracks_longer_0.1s": gt["n_tracks_longer"]}
@@ -375,10 +375,14 @@ def _fmt(v, spec=".2f"):
     return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
 
 
+def _gt_multiplier(interval_us: int) -> float:
+    """The δt multiplier whose δt comes closest to 100 ms (the targets are stated at 100 ms)."""
+    return min(DEFAULT_MULTIPLIERS, key=lambda m: abs(delta_ts_us(interval_us, (m,))[0] - 100_000))
+
+
 def _gt_key(results: dict) -> str:
-    """The δt closest to 100 ms among the evaluated ones (the targets are stated at 100 ms)."""
-    deltas = delta_ts_us(results["interval_us"])
-    return str(min(deltas, key=lambda d: abs(d - 100_000)))
+    """The δt (µs, as a key) closest to 100 ms among the evaluated ones."""
+    return str(delta_ts_us(results["interval_us"], (_gt_multiplier(results["interval_us"]),))[0])
 
 
 def table_rows(results: dict) -> tuple[list[str], list[list]]:
@@ -463,10 +467,15 @@ def sequences_csv(results: dict) -> str:
     cells (:func:`_sequence_scores`), in run order; where the pooled medians of ``table.csv`` come from."""
     header = ["name", "condition", "method", "n_tracks", "n_tracks_longer_0.1s", "gt_delta_t_us", "gt_median_px",
               "gt_within_3px", "seconds"]
+    return _csv_text(header, [[row.get(k) for k in header] for row in results["sequences"]])
+
+
+def _csv_text(header: list[str], rows: list[list]) -> str:
+    """CSV of ``header`` and ``rows``, None written as an empty cell."""
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(header)
-    w.writerows([["" if row.get(k) is None else row[k] for k in header] for row in results["sequences"]])
+    w.writerows([["" if v is None else v for v in r] for r in rows])
     return buf.getvalue()
 
 
@@ -477,14 +486,9 @@ def write_tables(results: dict, out_dir: str | Path) -> list[Path]:
     md = out / "table.md"
     with atomic_output(md) as tmp:
         tmp.write_text(markdown_table(results))
-    header, rows = table_rows(results)
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(header)
-    w.writerows([["" if v is None else v for v in r] for r in rows])
     cpath = out / "table.csv"
     with atomic_output(cpath) as tmp:
-        tmp.write_text(buf.getvalue())
+        tmp.write_text(_csv_text(*table_rows(results)))
     seq_path = out / "sequences.csv"
     with atomic_output(seq_path) as tmp:
         tmp.write_text(sequences_csv(results))
