@@ -129,7 +129,7 @@ class _BagRangeReader:
     """What ROS 1 and ROS 2 bags share: the choice of topics, the bisections, the decoding of the
     messages' fields (the same in both but for where the fields start, their alignment and the event
     layout), the assembly of a :class:`Recording`. A subclass provides the container (``_open_bag``,
-    ``close``, ``_count``, ``_bag_times``, ``_messages_of``) and the serialisation (``ORIGIN``,
+    ``_count``, ``_bag_times``, ``_messages_of``, ``_damage_errors``) and the serialisation (``ORIGIN``,
     ``STAMP``, ``_align``, ``_event_view``)."""
 
     FORMAT = ""
@@ -176,6 +176,18 @@ class _BagRangeReader:
         """``(kind, raw bytes)`` of the messages ``i0 .. i1 - 1`` of each topic ``kind`` (``i1`` None:
         to the end), all in one pass in bag-time order."""
         raise NotImplementedError
+
+    def _damage_errors(self) -> tuple[type[BaseException], ...]:
+        """The exceptions rosbags raises while reading damaged bag data."""
+        raise NotImplementedError
+
+    def _guarded(self, messages: Iterator) -> Iterator:
+        """rosbags' ``messages`` with its errors on damaged data (:meth:`_damage_errors`) as one
+        :class:`CorruptFileError` naming the bag."""
+        try:
+            yield from messages
+        except self._damage_errors() as err:
+            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
 
     # ------------------------------------------------------------------ serialisation (per subclass)
     def _align(self, off: int, size: int) -> int:
@@ -478,15 +490,11 @@ class RosbagRangeReader(_BagRangeReader):
             yield kinds[first[0].id], first[2]
             yield from ((kinds[conn.id], data) for conn, _, data in messages)
 
-    def _guarded(self, messages: Iterator) -> Iterator:
-        """rosbags' ``messages`` with its errors on damaged chunks (its own, LZ4's, bz2's) as one
-        :class:`CorruptFileError` naming the bag."""
+    def _damage_errors(self) -> tuple[type[BaseException], ...]:
+        """What rosbags' ROS 1 reader raises on damaged chunks (its own errors, LZ4's, bz2's)."""
         from rosbags.rosbag1 import ReaderError
 
-        try:
-            yield from messages
-        except (ReaderError, RuntimeError, OSError, ValueError, EOFError) as err:
-            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
+        return ReaderError, RuntimeError, OSError, ValueError, EOFError
 
     def _event_view(self, data: bytes, off: int, n: int) -> np.ndarray | None:
         if len(data) != off + n * _ROS_EVENT.itemsize:
@@ -570,13 +578,8 @@ class Rosbag2RangeReader(_BagRangeReader):
         finally:
             messages.close()
 
-    def _guarded(self, messages: Iterator) -> Iterator:
-        """rosbags' ``messages`` with its errors on damaged storage (sqlite3's, MCAP's, zstd's) as one
-        :class:`CorruptFileError` naming the bag."""
-        try:
-            yield from messages
-        except _damage_errors() as err:
-            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
+    def _damage_errors(self) -> tuple[type[BaseException], ...]:
+        return _damage_errors()
 
     def _after_header(self, data: bytes) -> tuple[int, int]:
         if data[:2] != _CDR_LE[:2]:
