@@ -724,9 +724,8 @@ def event_array_bytes(seq: int, events: np.ndarray, sensor_size: tuple[int, int]
     """A serialised dvs_msgs/EventArray of ``events`` (:data:`~fedetr.recording.EVENT_DTYPE`, µs ≥ 0),
     stamped at its first event (as rpg_dvs_ros does)."""
     block = np.empty(len(events), _ROS_EVENT)
-    t = events["t"].astype(np.int64)
-    block["x"], block["y"], block["p"] = events["x"], events["y"], events["p"] > 0
-    block["sec"], block["nsec"] = t // 1_000_000, t % 1_000_000 * 1000
+    _fill_events(block, events)
+    t = events["t"]
     return (_header(seq, int(t[0]) if len(t) else 0) + struct.pack("<III", sensor_size[1], sensor_size[0], len(block))
             + block.tobytes())
 
@@ -741,10 +740,16 @@ def event_array_cdr(events: np.ndarray, sensor_size: tuple[int, int]) -> bytes:
     buffer = bytearray(len(head) + _cdr_events_size(len(t)))
     buffer[:len(head)] = head
     for view, lo in zip(_cdr_event_views(buffer, len(head), len(t)), (0, 1)):
-        part = slice(lo, lo + len(view))
-        view["x"], view["y"], view["p"] = events["x"][part], events["y"][part], events["p"][part] > 0
-        view["sec"], view["nsec"] = t[part] // 1_000_000, t[part] % 1_000_000 * 1000
+        _fill_events(view, events[lo:lo + len(view)])
     return bytes(buffer)
+
+
+def _fill_events(block: np.ndarray, events: np.ndarray) -> None:
+    """Write ``events`` (:data:`~fedetr.recording.EVENT_DTYPE`, µs ≥ 0) into the ``x, y, sec, nsec, p``
+    fields of ``block`` (a ROS 1 or CDR event layout), in place."""
+    t = events["t"].astype(np.int64)
+    block["x"], block["y"], block["p"] = events["x"], events["y"], events["p"] > 0
+    block["sec"], block["nsec"] = t // 1_000_000, t % 1_000_000 * 1000
 
 
 def image_bytes(seq: int, t_us: int, image: np.ndarray) -> bytes:
