@@ -5,9 +5,10 @@ import math
 import pytest
 import torch
 
-from fedetr.train.losses import (consistency_loss, corner_focal_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
+from fedetr.train.losses import (blob_shape_loss, consistency_loss, corner_focal_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
                                  pair_cosines,
                                  patch_grid_shape, peaky_loss, peaky_max_mean)
+from fedetr.simulate.corners import corner_heatmaps
 from fedetr.train.warp import relative_homographies
 
 
@@ -142,3 +143,47 @@ def test_corner_focal_loss_is_zero_for_a_confident_right_answer_and_pulls_peaks_
     assert flat.grad[0, 0, 2, 2] < 0 and (flat.grad[0, 0][target[0, 0] == 0] > 0).all()
     # no keypoint at all: normalised by one, finite
     assert math.isfinite(corner_focal_loss(torch.zeros(1, 1, 4, 4), torch.zeros(1, 1, 4, 4)).item())
+
+
+def _corner_target(x: float, y: float) -> torch.Tensor:
+    """``[1, 1, 16, 16]`` target of one corner at (x, y) px (the training targets' blob)."""
+    hm = corner_heatmaps(torch.tensor([[x, y]]).numpy().astype("float64"), torch.eye(3)[None].numpy(), 16, 16)
+    return torch.from_numpy(hm)[None]
+
+
+def _centroid_x(logits: torch.Tensor) -> float:
+    """x (px) of the heat centroid in the 7×7 window around pixel (8, 8): the pipeline's refinement."""
+    heat = torch.sigmoid(logits)[0, 0, 5:12, 5:12]
+    return float((heat.sum(0) * torch.arange(5, 12.0)).sum() / heat.sum())
+
+
+def test_blob_shape_loss_moves_a_stale_blob_to_the_sub_pixel_target_where_the_focal_loss_does_not():
+    target = _corner_target(8.4, 7.8)
+    stale = torch.logit(_corner_target(8.2, 7.8).clamp(1e-4, 1 - 1e-4))  # the blob of an instant earlier
+    assert ((stale.sigmoid() >= 1 - 1e-3) == (target >= 1)).all()  # the same saturated pixels
+    ends = {}
+    for loss_fn in (corner_focal_loss, blob_shape_loss):
+        logits = stale.clone().requires_grad_(True)
+        opt = torch.optim.Adam([logits], lr=0.05)
+        for _ in range(300):
+            opt.zero_grad()
+            loss_fn(logits, target).backward()
+            opt.step()
+        ends[loss_fn] = _centroid_x(logits.detach())
+    assert _centroid_x(stale) == pytest.approx(8.2, abs=0.02)
+    assert ends[blob_shape_loss] == pytest.approx(8.4, abs=0.01)
+    assert abs(ends[corner_focal_loss] - 8.4) > 0.05
+
+
+def test_blob_shape_loss_is_the_blob_entropy_at_its_minimum():
+    target = _corner_target(8.3, 7.8)
+    right = torch.logit(target.clamp(1e-6, 1 - 1e-6)).requires_grad_(True)
+    loss = blob_shape_loss(right, target)
+    loss.backward()
+    y = target[target > 0].clamp(1e-6, 1 - 1e-6)
+    assert loss.item() == pytest.approx((-(y * y.log() + (1 - y) * (1 - y).log())).mean().item(), abs=1e-5)
+    assert right.grad.abs().max().item() < 1e-6
+    # no blob: zero, and still differentiable
+    empty = torch.zeros(1, 1, 4, 4, requires_grad=True)
+    blob_shape_loss(empty, torch.zeros(1, 1, 4, 4)).backward()
+    assert empty.grad is not None and empty.grad.abs().max().item() == 0.0

@@ -58,6 +58,11 @@ def test_documented_experiment_config_loads():
     assert over.total_epochs * over.data.batches_per_epoch == 1200
     with pytest.raises(ConfigError, match="overexposure_gain"):
         load_config(experiments / "cpu_overexposure_finetune.yaml", overrides={"data": {"overexposure_gain": [0.5, 2]}})
+    shape = load_config(experiments / "cpu_subpixel_finetune.yaml")
+    assert (shape.init_weights, shape.pretrain.shape_weight, shape.seed, shape.lr(0)) == ("runs/step3500.pt", 2.0, 2, 1.25e-4)
+    assert shape.total_epochs * shape.data.batches_per_epoch == 1200 and over.pretrain.shape_weight == 0.0
+    with pytest.raises(ConfigError, match="shape_weight"):
+        load_config(experiments / "cpu_subpixel_finetune.yaml", overrides={"pretrain": {"shape_weight": -1}})
 
 
 def test_cpu_config_is_the_shipped_recipe():

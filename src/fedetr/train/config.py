@@ -93,13 +93,16 @@ class PretrainConfig:
     A focal loss (:func:`~fedetr.train.losses.corner_focal_loss`) between the logits and ground-truth
     corner heatmaps of the simulated plane, before the paper's self-supervised stages. ``epochs``
     (0: off); ``lr`` in its first epoch, multiplied by ``lr_gamma`` at each further one;
-    ``corners``: the target settings (:class:`~fedetr.simulate.corners.CornerParams`).
+    ``corners``: the target settings (:class:`~fedetr.simulate.corners.CornerParams`);
+    ``shape_weight``: weight of :func:`~fedetr.train.losses.blob_shape_loss` added to the focal loss
+    (0: the focal loss alone).
     """
 
     epochs: int = 0
     lr: float = 1e-3
     lr_gamma: float = 1.0
     corners: CornerParams = field(default_factory=CornerParams)
+    shape_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -263,6 +266,7 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.stage_a.epochs >= 0 and cfg.stage_b.epochs >= 0 and cfg.total_epochs >= 1, "at least one epoch"),
         (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),
         (cfg.pretrain.epochs >= 0 and cfg.pretrain.lr_gamma > 0, "pretrain.epochs must be >= 0, pretrain.lr_gamma > 0"),
+        (cfg.pretrain.shape_weight >= 0, "pretrain.shape_weight must be >= 0"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),
     ]

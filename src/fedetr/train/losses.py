@@ -14,7 +14,8 @@ map ``n + 1`` (convention of :mod:`fedetr.train.warp`).
   pushed to be peaky, inconsistent places to be dark.
 
 fedetr's supervised pretraining (not in the paper) uses :func:`corner_focal_loss` against
-ground-truth corner heatmaps instead.
+ground-truth corner heatmaps instead, optionally plus :func:`blob_shape_loss`, which makes the
+blobs' flanks, and with them the sub-pixel position of each heatmap instant, count.
 
 The total is ``L = L_consist + alpha · L_peaky`` (stage a) or ``L_consist + alpha · L_cp`` (stage b).
 Border handling: by default the average pools ignore the padding (``include_pad=False``), so a
@@ -185,6 +186,27 @@ def corner_focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float =
     pos = ((1.0 - p) ** alpha * log_p)[positive].sum()
     neg = ((1.0 - target) ** beta * p ** alpha * log_not_p)[~positive].sum()
     return -(pos + neg) / positive.sum().clamp(min=1)
+
+
+def blob_shape_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy against the target's graded values, on the target blobs only.
+
+    The focal loss counts only the saturated pixels (``y = 1``, within 0.9 px of a corner) as
+    positives and forgives the flanks, so a blob left where it was a heatmap instant earlier costs
+    almost nothing: the motion within a frame interval goes unlearned. Here every pixel with
+    ``0 < y`` must match ``y`` itself; the flank values of a σ = 1 px blob change by about 20 % for
+    a 0.2 px shift, so the heat centroid is pushed to the exact sub-pixel position of each instant.
+
+    Args:
+        logits: ``[B, C, H, W]`` network logits.
+        target: ``[B, C, H, W]`` ground truth in [0, 1] (:func:`~fedetr.simulate.corners.corner_heatmaps`).
+
+    Returns the mean over the blob pixels (0 when there are none).
+    """
+    blob = target > 0
+    if not bool(blob.any()):
+        return logits.sum() * 0.0
+    return F.binary_cross_entropy_with_logits(logits[blob], target[blob])
 
 
 @dataclass

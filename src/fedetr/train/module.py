@@ -2,7 +2,8 @@
 
 Pretraining epochs (``pretrain.epochs``, fedetr's addition) use a different loss: the focal loss
 of :func:`~fedetr.train.losses.corner_focal_loss` between the logits and the ground-truth corner
-heatmaps of the batch (``target``).
+heatmaps of the batch (``target``), plus ``pretrain.shape_weight`` times
+:func:`~fedetr.train.losses.blob_shape_loss` against the same targets.
 
 A batch holds ``T`` consecutive windows of ``B`` video streams (:mod:`fedetr.train.data`). The
 ConvLSTM state is carried from batch to batch (detached, spec/network.md (c)) and reset for the
@@ -26,7 +27,7 @@ from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.nn.checkpoint import load_state, read_checkpoint
 from fedetr.train.config import TrainConfig
 from fedetr.train.data import StreamLoader
-from fedetr.train.losses import FedetrLoss, corner_focal_loss
+from fedetr.train.losses import FedetrLoss, blob_shape_loss, corner_focal_loss
 from fedetr.train.warp import relative_homographies
 
 CHECKPOINT_KEY = "fedetr"
@@ -117,9 +118,13 @@ class FedetrTrainModule(L.LightningModule):
         lr = self.optimizers().param_groups[0]["lr"]
         epoch = self.current_epoch
         if self.config.in_pretrain(epoch):
-            total = corner_focal_loss(logits, batch["target"].flatten(1, 2).to(logits))
+            target = batch["target"].flatten(1, 2).to(logits)
+            focal = corner_focal_loss(logits, target)
+            weight = self.config.pretrain.shape_weight
+            shape = blob_shape_loss(logits, target) if weight else torch.zeros_like(focal)
+            total = focal + weight * shape
             self.log("loss", total, prog_bar=True)
-            self.log_dict({"loss_corners": total, "lr": lr})
+            self.log_dict({"loss_corners": focal, "loss_shape": shape, "lr": lr})
             return total
         heat = torch.sigmoid(logits)
         channels = heat.shape[1] // steps
