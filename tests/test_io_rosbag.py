@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import assert_same_recording, make_recording
+from test_io_event_packet import evt3_encode, libcaer_cmp_encode, libcaer_encode, random_events
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io import detect_format, read_recording, write_recording
+from fedetr.io.event_packet import EVT3_WRAP_US
 from fedetr.io.rosbag import (Rosbag2RangeReader, RosbagRangeReader, _ros1_types, _ros2_types, event_array_bytes,
                                event_array_cdr, read_rosbag, write_rosbag)
 from fedetr.recording import make_events
@@ -46,15 +48,18 @@ def _time(store, t_us):
     return store.types["builtin_interfaces/msg/Time"](sec=t_us // 1_000_000, nanosec=t_us % 1_000_000 * 1000)
 
 
-def _event_packet(store, header):
-    """An ``event_camera_msgs/EventPacket`` (8 bytes of evt3) in ``store``, its type registered there."""
+PACKET = "event_camera_msgs/msg/EventPacket"
+
+
+def _event_packet(store, header, encoding, payload, size=(640, 480), time_base=0, seq=0, big=False):
+    """An ``event_camera_msgs/EventPacket`` (event_camera_msgs' definition) in ``store``, its type
+    registered there, of ``payload`` (``[n]`` uint8)."""
     from rosbags.typesys import get_types_from_msg
 
     store.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
-                                      "uint64 time_base\nstring encoding\nuint8[] events\n",
-                                      "event_camera_msgs/msg/EventPacket"))
-    return store.types["event_camera_msgs/msg/EventPacket"](header=header, height=480, width=640, seq=0,
-                                                            time_base=0, encoding="evt3", events=np.zeros(8, np.uint8))
+                                      "uint64 time_base\nstring encoding\nbool is_bigendian\nuint8[] events\n", PACKET))
+    return store.types[PACKET](header=header, height=size[1], width=size[0], seq=seq, time_base=time_base,
+                               encoding=encoding, is_bigendian=big, events=np.asarray(payload, np.uint8))
 
 
 def _header(store, seq, t_us):
@@ -229,12 +234,11 @@ def test_bad_bags_give_one_clear_error(tmp_path):
     with pytest.raises(FedetrError, match=r"no event or image topic in the bag .*/chatter \(std_msgs/msg/String\)"):
         read_recording(chatter)
     packets = _types()
-    packet = _event_packet(packets, _header(packets, 0, T0_US))
-    evt3 = _bag(tmp_path / "evt3.bag", [("/event_camera/events", "event_camera_msgs/msg/EventPacket", T0_US * 1000,
-                                         packet)], packets)
-    with pytest.raises(FedetrError, match=r"/event_camera/events: event_camera_msgs/msg/EventPacket messages "
-                                          r"\(encoded event packets\) are not read"):
-        read_recording(evt3)
+    mono = _bag(tmp_path / "mono.bag", [("/event_camera/events", PACKET, T0_US * 1000, _event_packet(
+        packets, _header(packets, 0, T0_US), "mono", np.zeros(8, np.uint8)))], packets)
+    with pytest.raises(FedetrError, match=r"mono\.bag: /event_camera/events: EventPacket encoding 'mono' is not read "
+                                          r"\(read: evt3, libcaer_cmp, libcaer\)"):
+        read_recording(mono)
     ev = _events(100, T0_US, (64, 48), 5)
     short = _bag(tmp_path / "short.bag", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
                                            event_array_bytes(0, ev, (64, 48))[:-5])])
@@ -504,13 +508,14 @@ def test_bad_ros2_bags_give_one_clear_error(tmp_path):
     (tmp_path / "text.mcap").write_text("not a bag\n")
     with pytest.raises(UnknownFormatError, match=r"not rosbag2 magic bytes"):
         read_recording(tmp_path / "text.mcap")
-    packets = _ros2_types()
-    packet = _event_packet(packets, _header2(packets, T0_US))
-    evt3 = _bag2(tmp_path / "evt3", [("/event_camera/events", "event_camera_msgs/msg/EventPacket", T0_US * 1000,
-                                      packet)], packets)
-    with pytest.raises(FedetrError, match=r"evt3: /event_camera/events: event_camera_msgs/msg/EventPacket messages "
-                                          r"\(encoded event packets\) are not read"):
-        read_recording(evt3)
+    packets, words = _ros2_types(), np.array([0x8000, 0x6000, 0x0001, 0xB000], "<u2").view(np.uint8)
+    refused = {"big_packets": (True, FedetrError, r"big-endian EventPacket messages \(evt3\) are not read"),
+               "bad_word": (False, CorruptFileError, r"a damaged evt3 packet: word 3 \(0xb000\) is no EVT 3.0 word")}
+    for name, (big, error, match) in refused.items():
+        bag = _bag2(tmp_path / name, [("/event_camera/events", PACKET, T0_US * 1000, _event_packet(
+            packets, _header2(packets, T0_US), "evt3", words, big=big))], packets)
+        with pytest.raises(error, match=rf"{name}: /event_camera/events: {match}"):
+            read_recording(bag)
     ev = _events(100, T0_US, (64, 48), 5)
     short = _bag2(tmp_path / "short", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
                                         event_array_cdr(ev, (64, 48))[:-5])], _ros2_types())
@@ -523,3 +528,100 @@ def test_bad_ros2_bags_give_one_clear_error(tmp_path):
     with pytest.raises(FedetrError, match="ROS bags cannot hold negative times"):
         write_rosbag(make_recording(t0_us=-50_000), tmp_path / "neg")
     assert not (tmp_path / "neg").exists() and not list(tmp_path.glob(".neg*"))
+
+
+# ----------------------------------------------------------------------------- event_camera_msgs/EventPacket
+def _evt3_bag(folder, ros2: bool):
+    """A metavision_driver bag: evt3 packets cut anywhere (mid-row, mid-vector) from a stream that starts
+    mid-group, its 24-bit time wrapping, then 20 s lost (messages dropped); each message stamped at the
+    host time its first word arrived, its event's time plus 0.5 to 3 ms, in order (the host clock: the
+    sensor's + T0_US), ``time_base`` 0; frame_ids of 0 to 3 characters move the events' alignment.
+    Returns the bag and its events as fedetr reads them: sensor time + (first stamp - first sensor time)."""
+    first = random_events(3000, EVT3_WRAP_US - 60_000, 150_000, (640, 480), 11)
+    later = random_events(1500, EVT3_WRAP_US + 20_150_000, 50_000, (640, 480), 12)
+    t, x, y, p = (np.concatenate(pair) for pair in zip(first, later))
+    words, owner = evt3_encode(t, x, y, p)
+    words, owner = np.concatenate([[0x2005, 0x0003, 0x4FFF], words]), np.concatenate([[0, 0, 0], owner])
+    rng = np.random.default_rng(13)
+    cuts = np.cumsum(rng.integers(20, 60, len(words) // 20))
+    cuts = np.union1d(cuts[cuts < len(words)], np.searchsorted(owner, len(first[0])))  # the gap between messages
+    store, messages, stamp = _ros2_types() if ros2 else _types(), [], 0
+    for k, (lo, part) in enumerate(zip([0, *cuts.tolist()], np.split(words, cuts))):
+        stamp = max(stamp + 1, T0_US - int(t[0]) + int(t[owner[lo]]) + int(rng.integers(500, 3000)))
+        header = (_header2(store, stamp, "abc"[:k % 4]) if ros2 else
+                  store.types["std_msgs/msg/Header"](seq=k, stamp=_time(store, stamp), frame_id="abc"[:k % 4]))
+        messages.append(("/event_camera/events", PACKET, stamp * 1000,
+                         _event_packet(store, header, "evt3", part.astype("<u2").view(np.uint8), seq=k)))
+    path = (_bag2 if ros2 else _bag)(folder, messages, store)
+    return path, make_events(t - t[0] + messages[0][2] // 1000, x, y, p)
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_evt3_packets_read_as_events_on_the_ros_clock_and_range_reads_are_slices(tmp_path, ros2):
+    from fedetr.io.stream import stream_recording
+
+    path, expect = _evt3_bag(tmp_path / ("evt3" if ros2 else "evt3.bag"), ros2)
+    rec = read_recording(path)
+    np.testing.assert_array_equal(rec.events, expect)
+    assert rec.sensor_size == (640, 480) and rec.metadata["sensor_size_from"] == "events topic"
+    assert rec.metadata["ros_topics"] == {"events": "/event_camera/events"} and "event_repair" not in rec.metadata
+    start = int(expect["t"][0])
+    for lo, hi in [(50_000, 80_000), (20_220_000, 20_240_000), (100_000, 20_230_000)]:  # the wrap, after the gap
+        part = read_rosbag(path, t_start_us=lo, t_end_us=hi, relative=True)
+        np.testing.assert_array_equal(part.events, rec.slice(start + lo, start + hi).events)
+        assert len(part.events) > 100
+    pieces = list(stream_recording(path, t_end_us=200_000, relative=True, piece_us=20_000).pieces())
+    assert len(pieces) >= 8
+    np.testing.assert_array_equal(np.concatenate([piece.events for piece in pieces]),
+                                  rec.slice(None, start + 200_000).events)
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+def test_libcaer_packets_are_on_the_sensor_clock_of_the_drivers_imu(tmp_path, ros2):
+    """libcaer_driver: libcaer_cmp (default) and libcaer packets of ~1 ms, ``time_base`` the sensor
+    time (ns, the driver's ROS base time + the camera clock) of their first event (libcaer_cmp) or of
+    their stamps' high bits (libcaer, whose 31-bit camera clock wraps here); the header stamps are host
+    times 7 s off, which the events do not follow; IMU messages are stamped on the sensor clock."""
+    base_us = T0_US  # the driver's ROS base time, on whole µs
+    store, messages = _ros2_types() if ros2 else _types(), []
+    header = (lambda k, t_us: _header2(store, t_us)) if ros2 else (lambda k, t_us: _header(store, k, t_us))
+    cmp = random_events(4000, 5_000_000, 40_000, (640, 480), 21, order="txpy")
+    caer = random_events(3000, (1 << 31) - 20_000, 40_000, (346, 260), 22, order="txpy")
+    expect = {}
+    for camera, (t, x, y, p) in [("/dvxplorer", cmp), ("/davis", caer)]:
+        bounds = np.searchsorted(t, np.arange(int(t[0]), int(t[-1]) + 1000, 1000))
+        for k, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+            if lo == hi:
+                continue
+            ev = (t[lo:hi], x[lo:hi], y[lo:hi], p[lo:hi])
+            if camera == "/dvxplorer":
+                msg = _event_packet(store, header(k, base_us + int(t[lo]) + 7_000_000), "libcaer_cmp",
+                                    libcaer_cmp_encode(*ev), time_base=(base_us + int(t[lo])) * 1000, seq=k)
+            else:
+                msg = _event_packet(store, header(k, base_us + int(t[lo]) + 7_000_000), "libcaer", libcaer_encode(*ev),
+                                    (346, 260), (base_us + (int(t[lo]) >> 31 << 31)) * 1000, seq=k)
+            messages.append((f"{camera}/events", PACKET, (base_us + int(t[lo]) + 7_000_000) * 1000, msg))
+        expect[camera] = make_events(base_us + t, x, y, p)
+    imu_t = base_us + 5_000_000 + np.arange(0, 40_000, 5000)
+    vector = store.types["geometry_msgs/msg/Vector3"]
+    for k, t_us in enumerate(imu_t.tolist()):
+        msg = store.types["sensor_msgs/msg/Imu"](
+            header=header(k, t_us), orientation=store.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.zeros(9), angular_velocity=vector(0.0, 0.0, 0.0),
+            angular_velocity_covariance=np.zeros(9), linear_acceleration=vector(0.0, 0.0, 9.80665),
+            linear_acceleration_covariance=np.zeros(9))
+        messages.append(("/dvxplorer/imu", "sensor_msgs/msg/Imu", t_us * 1000, msg))
+    messages.sort(key=lambda m: m[2])
+    path = (_bag2 if ros2 else _bag)(tmp_path / ("caer" if ros2 else "caer.bag"), messages, store)
+    rec = read_recording(path)
+    assert rec.metadata["camera"] == "/davis" and rec.sensor_size == (346, 260)
+    np.testing.assert_array_equal(rec.events, expect["/davis"])
+    dvx = read_rosbag(path, camera="/dvxplorer")
+    np.testing.assert_array_equal(dvx.events, expect["/dvxplorer"])
+    np.testing.assert_array_equal(dvx.imu["t"], imu_t)
+    assert dvx.sensor_size == (640, 480) and dvx.metadata["ros_topics"] == {"events": "/dvxplorer/events",
+                                                                            "imu": "/dvxplorer/imu"}
+    lo, hi = base_us + 5_012_345, base_us + 5_023_456
+    part = read_rosbag(path, t_start_us=lo, t_end_us=hi, camera="/dvxplorer")
+    np.testing.assert_array_equal(part.events, dvx.slice(lo, hi).events)
+    np.testing.assert_array_equal(part.imu["t"], imu_t[(imu_t >= lo) & (imu_t < hi)])

@@ -5,7 +5,10 @@ What is read, from one camera's topics (the same in ROS 1 and ROS 2):
 
 * events: ``dvs_msgs/EventArray`` (rpg_dvs_ros: DAVIS, DVS; the bags of the EC, MVSEC and many other
   datasets) or ``prophesee_event_msgs/EventArray`` (Prophesee's ROS driver): ``x, y, ts, polarity``;
-  the sensor size is the messages' ``width`` and ``height``;
+  or ``event_camera_msgs/EventPacket`` (ROS 2's drivers: metavision_driver, libcaer_driver), encoded
+  ``evt3``, ``libcaer_cmp`` or ``libcaer`` (:mod:`fedetr.io.event_packet`; other encodings, such as
+  the deprecated ``mono``, and big-endian packets are errors); the sensor size is the messages'
+  ``width`` and ``height``;
 * frames: ``sensor_msgs/Image`` (``mono8``, ``mono16``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``,
   ``8UC1``, ``16UC1``; converted to grey uint8). rpg_dvs_ros stamps a frame at libcaer's frame time,
   the middle of its exposure, and publishes the exposure (µs) on ``<camera>/exposure``
@@ -30,18 +33,31 @@ array is therefore not one stride: the first event takes 13 bytes (``x, y`` at 0
 8; ``polarity`` at 12) and one byte of padding, every later one 16 (``ts`` at 6 and 10 after two
 bytes of padding, ``polarity`` at 14), the last without its trailing byte (:data:`_CDR_NEXT`).
 
+EventPacket events go on the clock their driver stamps its other topics with (sources: the
+drivers' READMEs and code, event_camera_msgs, event_camera_py). libcaer_driver's ``time_base`` is
+on the sensor clock, its ROS base time + the camera clock (ns; of the message's first event for
+``libcaer_cmp``, of the bits above the 31 that each ``libcaer`` event keeps), on which it stamps
+its images and IMU samples too, so these events are ``time_base`` + their offset; the header stamps
+of its packets are host arrival times, which drift away, and are not used. metavision_driver leaves
+``time_base`` 0 and stamps a message with the host time its first SDK buffer arrived; evt3 events
+carry only the 24-bit sensor time (µs, wrapping every 16.8 s). They are put on the ROS clock with one
+offset, the topic's first packet's stamp minus its first event's sensor time (event_camera_py's
+suggestion; the sensor clock's drift against the host's is not corrected), each packet's wraps
+counted from its own stamp, so that gaps in the bag keep the count and a range read gives the times
+a whole read does.
+
 A time-range read bisects each topic by the messages' own time stamps (an event message by
 the median of its first, middle and last event, so that one event whose clock jumped cannot
 mislead it), over its messages in bag-time order (ROS 1: the bag's index; ROS 2: each topic's bag
 times, read on opening), and decodes only the messages that can hold the range: events
 :data:`~fedetr.recording.REORDER_TOLERANCE_US` more on each side (they are then repaired like every
-other reader's, :func:`~fedetr.recording.time_ordered`), frames from :data:`FRAME_REACH_US` before
+other reader's, :func:`~fedetr.recording.time_ordered`; an evt3 packet decodes on from the state
+of the packets before it, which a range read decodes first, :data:`EVT3_WARMUP_MESSAGES` at most,
+until they give the time and the row), frames from :data:`FRAME_REACH_US` before
 (a frame is kept when its exposure ends in the range), IMU samples by their stamps; exposures are
 found by bag time. Opening a ROS 1 bag reads its whole index (rosbags), some 10 µs a message; a
 ROS 2 bag, the chosen topics' bag times (the sqlite3 index or the MCAP message indexes).
-``event_camera_msgs/EventPacket`` topics (encoded packets of metavision_driver and libcaer_driver)
-are not read: a bag whose events come only in such packets is an error. Big-endian CDR messages and
-ROS 2 bags split over files that overlap in time are not read.
+Big-endian CDR messages and ROS 2 bags split over files that overlap in time are not read.
 
 :func:`write_rosbag` writes a recording as rpg_dvs_ros's topics (``<camera>/events``,
 ``/image_raw``, ``/exposure``, ``/imu``), for ROS tools (ESVO, EVO, rqt_bag, ros2 bag) and back: a
@@ -63,15 +79,21 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.ec import events_extent
+from fedetr.io.event_packet import (ENCODINGS, decode_evt3, decode_libcaer, decode_libcaer_cmp, evt3_has_state,
+                                    evt3_state, evt3_to_ros_time)
 from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
                               ordered_start_us, time_ordered, time_slice, widened_range)
 
-EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray")
+PACKET_TYPE = "event_camera_msgs/msg/EventPacket"
+"""Encoded event packets (metavision_driver, libcaer_driver): decoded by :mod:`fedetr.io.event_packet`."""
+EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray", PACKET_TYPE)
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 IMU_TYPE = "sensor_msgs/msg/Imu"
 EXPOSURE_TYPE = "std_msgs/msg/Int32"
-PACKET_TYPE = "event_camera_msgs/msg/EventPacket"
-"""Encoded event packets (evt3, libcaer; metavision_driver, libcaer_driver): not read, and said so."""
+
+EVT3_WARMUP_MESSAGES = 1024
+"""At most this many evt3 packets before a range read's first one are decoded to set the decoder's
+state (time, row) as a read from the topic's start has it; fewer where they already set it."""
 
 FRAME_REACH_US = 1_000_000
 """How far before a range a frame's stamp may lie and its exposure still end inside (µs): a range
@@ -143,6 +165,8 @@ class _BagRangeReader:
         self.path = Path(path)
         self.bag = self._open_bag()
         self._times: dict[str, np.ndarray] = {}
+        self._encoding: str | None = None  # of the event packets, once read
+        self._offset_us: int | None = None  # evt3 sensor time → ROS time (µs), once found
         try:
             self.camera, self.topics = self._choose_topics(camera)
             self.stated_size = _short_messages_are_corrupt(_BagRangeReader._stated_size)(self)
@@ -215,10 +239,6 @@ class _BagRangeReader:
             return conn.topic.rsplit("/", 1)[0] or "/"
 
         events = sorted((c for t in EVENT_TYPES for c in by_type.get(t, [])), key=lambda c: c.topic)
-        if not events and PACKET_TYPE in by_type:  # rather than the frames alone, or nothing
-            raise FedetrError(f"{', '.join(c.topic for c in by_type[PACKET_TYPE])}: {PACKET_TYPE} messages "
-                              f"(encoded event packets) are not read; fedetr reads {' and '.join(EVENT_TYPES)}",
-                              self.path)
         images = sorted(by_type.get(IMAGE_TYPE, []), key=lambda c: (c.topic.rsplit("/", 1)[-1] != "image_raw", c.topic))
         cameras = sorted({namespace(c) for c in events + images})
         if camera is None:
@@ -244,12 +264,12 @@ class _BagRangeReader:
         return (data for _, data in self._messages_of({kind: (i0, i1)}))
 
     def _bisect(self, kind: str, key, t_us: int) -> int:
-        """Index of the first message of topic ``kind`` whose ``key(bytes)`` (µs) is at least ``t_us``,
+        """Index of the first message of topic ``kind`` whose ``key(index)`` (µs) is at least ``t_us``,
         the messages being in time order (as a camera's are, to within the repair tolerance)."""
         lo, hi = 0, self._count(kind)
         while lo < hi:
             mid = (lo + hi) // 2
-            if key(next(self._messages(kind, mid, mid + 1))) < t_us:
+            if key(mid) < t_us:
                 lo = mid + 1
             else:
                 hi = mid
@@ -260,6 +280,10 @@ class _BagRangeReader:
         i0 = 0 if lo_us is None else max(0, self._bisect(kind, key, lo_us) - before)
         i1 = self._count(kind) if hi_us is None else self._bisect(kind, key, hi_us)
         return i0, max(i0, i1)
+
+    def _stamp_key(self, kind: str):
+        """``key(index)``: the header stamp (µs) of topic ``kind``'s message ``index``."""
+        return lambda index: self._after_header(next(self._messages(kind, index, index + 1)))[0]
 
     # ------------------------------------------------------------------ events
     def _event_block(self, data: bytes) -> tuple[np.ndarray, tuple[int, int]]:
@@ -273,19 +297,107 @@ class _BagRangeReader:
                                    f"EventArray of {n} events", self.path)
         return block, (int(width), int(height))
 
-    def _event_key(self, data: bytes) -> int:
-        """An event message's time for the bisection: the median of its first, middle and last event."""
-        block, _ = self._event_block(data)
-        if not len(block):
+    def _event_decoder(self, first: int):
+        """``decode(bytes)``: the :data:`~fedetr.recording.EVENT_DTYPE` events of one event message,
+        for the messages ``first, first + 1, ..`` in turn (evt3 packets decode on from the state the
+        packets before ``first`` leave)."""
+        if self.topics["events"].msgtype != PACKET_TYPE:
+            return lambda data: _events_of(self._event_block(data)[0])
+        if self._encoding is None:  # the topic's first packet's ("" without one)
+            data = next(self._messages("events", 0, 1), None)
+            self._encoding = "" if data is None else self._packet(data)[3]
+        encoding = self._encoding
+        if encoding != "evt3":
+            return lambda data: self._packet_events(self._packet(data, encoding), None)
+        state, offset = self._evt3_state_before(first), self._evt3_offset()  # read before the caller's pass
+
+        def decode(data: bytes) -> np.ndarray:
+            packet = self._packet(data, encoding)
+            return evt3_to_ros_time(self._packet_events(packet, state), packet[0], offset)
+        return decode
+
+    def _event_key(self, index: int) -> int:
+        """Event message ``index``'s time for the bisection: the median of its first, middle and last
+        event, or its stamp without events."""
+        decode = self._event_decoder(index)
+        data = next(self._messages("events", index, index + 1))
+        t = decode(data)["t"]
+        if not len(t):
             return self._after_header(data)[0]
-        pick = block[[0, len(block) // 2, len(block) - 1]]
-        return int(np.median(_stamp_us(pick["sec"], pick["nsec"])))
+        return int(np.median(t[[0, len(t) // 2, len(t) - 1]]))
+
+    def _packet(self, data: bytes, encoding: str | None = None) -> tuple[int, tuple[int, int], int, str, np.ndarray]:
+        """``(stamp µs, (width, height), time_base ns, encoding, [n] uint8 payload)`` of one
+        event_camera_msgs/EventPacket message (of ``encoding``, where given, as the topic's first);
+        big-endian ones are refused."""
+        topic, given = self.topics["events"].topic, encoding
+        stamp, off = self._after_header(data)
+        off = self._align(off, 4)
+        height, width = struct.unpack_from("<II", data, off)
+        off = self._align(off + 8, 8)
+        time_base, n = struct.unpack_from("<QI", data, off + 8)
+        encoding = data[off + 20:off + 20 + n].rstrip(b"\0").decode("ascii", "replace")
+        off += 20 + n
+        (big,) = struct.unpack_from("<B", data, off)
+        off = self._align(off + 1, 4)
+        (size,) = struct.unpack_from("<I", data, off)
+        if size != len(data) - off - 4:
+            raise CorruptFileError(f"a message of {topic} is {len(data)} bytes, not an EventPacket of {size} bytes "
+                                   f"of events", self.path)
+        if big:
+            raise FedetrError(f"{topic}: big-endian EventPacket messages ({encoding}) are not read", self.path)
+        if encoding != (given or encoding):
+            raise CorruptFileError(f"{topic}: EventPacket messages of encodings {given!r} and {encoding!r} in one "
+                                   f"topic", self.path)
+        return stamp, (int(width), int(height)), time_base, encoding, np.frombuffer(data, np.uint8, size, off + 4)
+
+    def _packet_events(self, packet: tuple, state: np.ndarray | None) -> np.ndarray:
+        """The events of one :meth:`_packet`: evt3 decoded on from ``state`` (``t`` the sensor time),
+        libcaer_cmp and libcaer on the clock of their ``time_base``."""
+        _, size, time_base, encoding, payload = packet
+        topic = self.topics["events"].topic
+        if encoding not in ENCODINGS:
+            raise FedetrError(f"{topic}: EventPacket encoding {encoding!r} is not read (read: {', '.join(ENCODINGS)})",
+                              self.path)
+        try:
+            if encoding == "evt3":
+                return decode_evt3(payload, state, size)
+            return (decode_libcaer_cmp if encoding == "libcaer_cmp" else decode_libcaer)(payload, time_base, size)
+        except ValueError as err:
+            raise CorruptFileError(f"{topic}: a damaged {encoding} packet: {err}", self.path) from None
+
+    def _evt3_state_before(self, first: int) -> np.ndarray:
+        """The evt3 decoder state at event packet ``first``: the packets before it decoded from a fresh
+        state, 4, 16, 64 .. of them, until they set its time and row (or from the topic's start, or
+        :data:`EVT3_WARMUP_MESSAGES` of them)."""
+        back = 4
+        while True:
+            state, start = evt3_state(), max(0, first - back)
+            for data in self._messages("events", start, first):
+                self._packet_events(self._packet(data, "evt3"), state)
+            if not start or evt3_has_state(state) or back >= EVT3_WARMUP_MESSAGES:
+                return state
+            back *= 4
+
+    def _evt3_offset(self) -> int:
+        """µs from evt3 sensor time to ROS time: the stamp of the topic's first packet with an event
+        minus that event's sensor time, decoding from the topic's start (0 without one)."""
+        if self._offset_us is None:
+            state, self._offset_us = evt3_state(), 0
+            for data in self._messages("events"):
+                packet = self._packet(data, "evt3")
+                t = self._packet_events(packet, state)["t"]
+                if len(t):
+                    self._offset_us = packet[0] - int(t[0])
+                    break
+        return self._offset_us
 
     def _stated_size(self) -> tuple[tuple[int, int], str] | None:
         """``((width, height), where from)``: the first event message that states a size, else the first
         image; None when only the events' extent can tell."""
         for data in self._messages("events") if "events" in self.topics else ():
-            width, height = self._event_block(data)[1]
+            is_packet = self.topics["events"].msgtype == PACKET_TYPE
+            width, height = self._packet(data)[1] if is_packet else self._event_block(data)[1]
             if width > 0 and height > 0:
                 return (width, height), "events topic"
             break  # a driver that leaves the size out leaves it out of every message
@@ -297,11 +409,10 @@ class _BagRangeReader:
         :data:`HEAD_EVENTS` events), or None without events."""
         if "events" not in self.topics:
             return None
-        head, count = [], 0
+        head, count, decode = [], 0, self._event_decoder(0)
         for data in self._messages("events"):
-            block, _ = self._event_block(data)
-            head.append(_stamp_us(block["sec"], block["nsec"]))
-            count += len(block)
+            head.append(decode(data)["t"])
+            count += len(head[-1])
             if count >= HEAD_EVENTS:
                 break
         return ordered_start_us(np.concatenate(head) if head else np.zeros(0, np.int64))
@@ -399,20 +510,20 @@ class _BagRangeReader:
 
     @_short_messages_are_corrupt
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
-        stamp = lambda data: self._after_header(data)[0]  # noqa: E731
         ranges = {}
         if "events" in self.topics:  # decoded with the repair margin, and the message before
             ranges["events"] = self._index_range("events", self._event_key, *widened_range(t_start_us, t_end_us),
                                                  before=1)
         if "frames" in self.topics:
             reach = None if t_start_us is None else t_start_us - FRAME_REACH_US
-            ranges["frames"] = self._index_range("frames", stamp, reach, t_end_us)
+            ranges["frames"] = self._index_range("frames", self._stamp_key("frames"), reach, t_end_us)
         if "imu" in self.topics:
-            ranges["imu"] = self._index_range("imu", stamp, t_start_us, t_end_us)
+            ranges["imu"] = self._index_range("imu", self._stamp_key("imu"), t_start_us, t_end_us)
         blocks, images, rows = [], [], []
+        decode = self._event_decoder(ranges["events"][0]) if "events" in ranges else None
         for kind, data in self._messages_of(ranges):
             if kind == "events":  # converted at once, so that the message's bytes are not kept
-                blocks.append(_events_of(self._event_block(data)[0]))
+                blocks.append(decode(data))
             elif kind == "frames":
                 images.append(self._image(data, ranges["frames"][0] + len(images)))
             else:
