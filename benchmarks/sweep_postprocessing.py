@@ -1,5 +1,6 @@
 """How the default pipeline's ground-truth scores depend on its post-processing: keep / birth
-thresholds, the sub-pixel refinement, or the tracker's gate and memory. The network runs once per sequence; each setting then
+thresholds, the sub-pixel refinement, the tracker's gate and memory, or the offline track smoother
+(``Tracks.smoothed``, also applied to Shi-Tomasi+LK's tracks for comparison). The network runs once per sequence; each setting then
 re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
 
@@ -22,6 +23,7 @@ from dataclasses import replace
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import torch
 
+from fedetr.baselines.klt import track_shitomasi_lk
 from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
 from fedetr.detect import Detector
@@ -40,6 +42,9 @@ TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 p
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
 """(label, :class:`~fedetr.track.Tracker` options) of ``--sweep tracker``: gate radius and memory."""
+SMOOTHING = [("online filter only (default)", 0.0, 2), ("+ offline 10 ms", 10_000.0, 2), ("+ offline 20 ms", 20_000.0, 2),
+             ("+ offline 40 ms", 40_000.0, 2), ("+ offline 40 ms, linear", 40_000.0, 1)]
+"""(label, σ µs, degree) of ``--sweep smoothing``: :meth:`~fedetr.track.Tracks.smoothed` after the tracker."""
 
 
 def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
@@ -52,14 +57,16 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
     return [SequenceSpec(c, p, seed, duration_s=0.5, size=size) for c in CONDITIONS for p in patterns]
 
 
-def score(detector: Detector, runs, keep: float, birth: float, **tracker_options) -> list[str]:
-    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``."""
+def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float = 0.0, degree: int = 2,
+          **tracker_options) -> list[str]:
+    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``,
+    then ``Tracks.smoothed(smooth_us, degree)``."""
     by_condition: dict[str, tuple[list, list]] = {}
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
         rows = [tracker.update(kp.x, kp.y, kp.t, kp.score) for hm in heatmaps for kp in detector.keypoints(hm)]
         tracks, recs = by_condition.setdefault(condition, ([], []))
-        tracks.append(Tracks(concat_rows(rows), rec.sensor_size))
+        tracks.append(Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree))
         recs.append(rec)
     return gt_cells(by_condition)
 
@@ -78,7 +85,7 @@ def gt_cells(by_condition: dict[str, tuple[list, list]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "tracker"), default="thresholds")
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "tracker", "smoothing"), default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
@@ -110,6 +117,19 @@ def main() -> None:
     if args.sweep == "tracker":
         for label, options in TRACKER:
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, **options)) + " |")
+        return
+    if args.sweep == "smoothing":
+        for label, sigma_us, degree in SMOOTHING:
+            print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, sigma_us, degree)) + " |")
+        lk = [(condition, rec, track_shitomasi_lk(rec)) for condition, rec, _ in runs]
+        for label, sigma_us, degree in SMOOTHING:
+            by_condition: dict[str, tuple[list, list]] = {}
+            for condition, rec, tracks in lk:
+                cell = by_condition.setdefault(condition, ([], []))
+                cell[0].append(tracks.smoothed(sigma_us, degree))
+                cell[1].append(rec)
+            name = "Shi-Tomasi+LK" + (f" {label}" if sigma_us else "")
+            print(f"| {name} | " + " | ".join(gt_cells(by_condition)) + " |")
         return
     for label, mode, radius in SUBPIXEL:
         detector.subpixel, detector.subpixel_radius = mode, radius

@@ -32,6 +32,15 @@ def test_track_then_eval_json(rec_path, tmp_path, capsys):
     assert "Track Time" in capsys.readouterr().out
 
 
+def test_track_smooth_ms_smooths_the_tracks_offline(rec_path, tmp_path):
+    raw, smooth = tmp_path / "raw.h5", tmp_path / "smooth.h5"
+    assert main(["track", str(rec_path), "-o", str(raw), "--method", "shitomasi-lk"]) == 0
+    assert main(["track", str(rec_path), "-o", str(smooth), "--method", "shitomasi-lk", "--smooth-ms", "30"]) == 0
+    expected, got = read_tracks(raw).smoothed(30_000), read_tracks(smooth)
+    assert np.array_equal(got.rows, expected.rows) and not np.array_equal(got.rows, read_tracks(raw).rows)
+    assert got.metadata["smoothing"] == {"sigma_us": 30_000.0, "degree": 2}
+
+
 def test_track_video_and_formats(rec_path, tmp_path, capsys):
     txt = tmp_path / "t.txt"
     assert main(["track", str(rec_path), "-o", str(txt), "--method", "shitomasi-lk", "--video",
@@ -174,6 +183,7 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-events", "0"], "must be positive"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--video", "{tmp}/v.mp4", "--video-substeps", "0"], "--video-substeps"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--duration", "-1"], "--duration must be positive"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--smooth-ms", "-5"], "--smooth-ms must be >= 0"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.5"], "--thresholds takes KEEP/BIRTH"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.9/0.8"], "keep_threshold <= threshold"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--thresholds", "0.5/0.6"], "--thresholds"),

@@ -157,3 +157,40 @@ def test_closest_first_equals_the_sorted_greedy_assignment():
             if expect[pk[q]] < 0 and not taken[pj[q]]:
                 expect[pk[q]], taken[pj[q]] = pj[q], True
         np.testing.assert_array_equal(_closest_first(pk, pj, pd, nk, nt), expect)
+
+
+def test_offline_smoothing_averages_noise_along_each_track_only():
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.choice(np.arange(0, 400_000, 2500), 120, replace=False))  # irregular sampling
+    s = t * 1e-6
+    true_x, true_y = 20 + 80 * s - 150 * s ** 2, 40 + 30 * s + 200 * s ** 2  # accelerating, px
+    # a second track on the same instants, 50 px away, with other noise: the fits must not mix
+    noise = rng.normal(0.0, 0.3, (4, len(t)))
+    tracks = Tracks.from_columns(np.r_[true_x + noise[0], true_x + 50 + noise[2]], np.r_[true_y + noise[1], true_y + noise[3]],
+                                 np.r_[t, t], np.r_[np.zeros(len(t), int), np.ones(len(t), int)], sensor_size=(200, 100))
+    smooth = tracks.smoothed(20_000)
+    assert np.array_equal(smooth.rows["t"], tracks.rows["t"]) and np.array_equal(smooth.rows["id"], tracks.rows["id"])
+    assert smooth.sensor_size == (200, 100) and smooth.metadata["smoothing"] == {"sigma_us": 20_000.0, "degree": 2}
+    for i, dx in ((0, 0.0), (1, 50.0)):
+        r, raw = smooth.rows[smooth.rows["id"] == i], tracks.rows[tracks.rows["id"] == i]
+        err = lambda rows: np.hypot(rows["x"] - dx - true_x, rows["y"] - true_y).mean()  # noqa: E731
+        assert err(r) < 0.5 * err(raw)
+    # noise-free: a quadratic path is kept exactly by degree 2, a straight one by degree 1
+    exact = Tracks.from_columns(true_x, true_y, t, np.zeros(len(t), int))
+    assert np.abs(exact.smoothed(30_000).rows["x"] - true_x).max() < 1e-9
+    line = Tracks.from_columns(20 + 80 * s, 40 + 30 * s, t, np.zeros(len(t), int))
+    assert np.abs(line.smoothed(30_000, degree=1).rows["y"] - (40 + 30 * s)).max() < 1e-9
+
+
+def test_offline_smoothing_falls_back_to_what_few_rows_allow():
+    # one row: unchanged; two rows: a line through both (degree 2 falls back to 1), or their mean at degree 0
+    tracks = Tracks.from_columns([5.0, 10.0, 12.0], [1.0, 2.0, 4.0], [0, 1000, 3000], [7, 8, 8])
+    assert np.array_equal(tracks.smoothed(5000).rows["x"], tracks.rows["x"])
+    mean = tracks.smoothed(1e9, degree=0).rows
+    assert mean["x"][0] == 5.0 and np.allclose(mean["x"][1:], 11.0) and np.allclose(mean["y"][1:], 3.0)
+    # rows out of reach (beyond 3 sigma) are not used
+    assert np.array_equal(tracks.smoothed(500, degree=0).rows["x"], tracks.rows["x"])
+    assert np.array_equal(tracks.smoothed(0).rows, tracks.rows) and len(Tracks(np.empty(0, TRACK_DTYPE)).smoothed(1e4)) == 0
+    for bad in ({"sigma_us": -1.0}, {"sigma_us": float("nan")}, {"sigma_us": 1e4, "degree": 3}):
+        with pytest.raises(ConfigError, match="smoothing"):
+            tracks.smoothed(**bad)

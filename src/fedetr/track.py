@@ -18,6 +18,11 @@ track rows. Three modes:
   an alpha-beta filter (time constant 8 ms) that averages sub-pixel detection noise along the
   predicted motion. One row per detection, at the filtered position.
 
+:meth:`Tracks.smoothed` is an offline (two-sided) smoother for whole track files: each row's
+position is replaced by a local polynomial fit over the track's rows within a few time constants
+before *and after* it; it needs the whole track, so it is for recordings processed after the fact
+(SfM, mapping), not for a live pipeline.
+
 The ``paper``/``fedetr`` core is a compiled kernel with a hashed spatial grid (cell = radius), so
 one update costs O(keypoints + live tracks); hand-written because no library offers streaming
 gated assignment (a KD-tree rebuilt per instant is ~10x slower at a few hundred tracks).
@@ -91,6 +96,30 @@ class Tracks:
         np.minimum.at(first, inv, t)
         np.maximum.at(last, inv, t)
         return ids, last - first
+
+    def smoothed(self, sigma_us: float, degree: int = 2) -> "Tracks":
+        """A copy with every track's positions smoothed along time, using rows before and after each one.
+
+        Each row's ``x, y`` becomes the value at its own time of a polynomial of ``degree`` (0: a
+        weighted mean, 1: linear, 2: quadratic) fitted to the same track's rows with Gaussian weights
+        ``exp(−Δt² / 2σ²)`` over ``|Δt| ≤ 3σ``; where the rows in reach are too few or too close in
+        time for that degree, the next lower degree. Times, ids and row order are kept.
+
+        Args:
+            sigma_us: σ (µs) of the time weights; 0 returns an unchanged copy.
+            degree: 0, 1 or 2.
+        """
+        if not sigma_us >= 0 or degree not in (0, 1, 2):
+            raise ConfigError(f"smoothing needs sigma_us >= 0 and degree 0, 1 or 2, got {sigma_us!r} and {degree!r}")
+        rows = self.rows.copy()
+        if sigma_us > 0 and len(rows):
+            order = np.lexsort((rows["t"], rows["id"]))
+            r = rows[order]
+            starts = np.flatnonzero(np.r_[True, r["id"][1:] != r["id"][:-1]])
+            x, y = _local_polynomial(r["t"], r["x"], r["y"], starts, float(sigma_us), degree)
+            rows["x"][order], rows["y"][order] = x, y
+        meta = dict(self.metadata, smoothing={"sigma_us": float(sigma_us), "degree": int(degree)})
+        return Tracks(rows, self.sensor_size, meta)
 
     def shifted(self, dt_us: int) -> "Tracks":
         """A copy with every time stamp moved by ``dt_us``."""
@@ -300,6 +329,89 @@ def _track_batches(kx, ky, kt, ks, out_id, out_x, out_y, starts, ends, b, tx, ty
                                        head, nxt)
         b += 1
     return b, n_live, next_id
+
+
+@numba.njit(cache=True, nogil=True)
+def _local_polynomial(t, x, y, starts, sigma, degree):  # pragma: no cover - compiled
+    """Gaussian-weighted local polynomial fits at every row of tracks stored one after another.
+
+    ``t, x, y``: rows sorted by track then time; ``starts``: first row of each track. Returns the
+    fitted ``(x, y)``. Hand-written: no library offers a windowed, irregularly sampled, per-group
+    polynomial smoother (scipy's Savitzky-Golay needs equal spacing), and a dense fit per row is
+    O(n²) for the hour-long tracks of a real recording.
+    """
+    n = t.shape[0]
+    ox = x.copy()
+    oy = y.copy()
+    reach = 3.0 * sigma
+    ends = np.empty_like(starts)
+    ends[:-1] = starts[1:]
+    ends[-1] = n
+    A = np.empty((3, 3))
+    bx = np.empty(3)
+    by = np.empty(3)
+    for g in range(starts.shape[0]):
+        lo = starts[g]
+        hi = ends[g]
+        a = lo
+        b = lo
+        for i in range(lo, hi):
+            while t[i] - t[a] > reach:
+                a += 1
+            while b < hi and t[b] - t[i] <= reach:
+                b += 1
+            m = np.zeros(5)
+            mx = np.zeros(3)
+            my = np.zeros(3)
+            for j in range(a, b):
+                d = (t[j] - t[i]) / sigma
+                w = np.exp(-0.5 * d * d)
+                p = w
+                for k in range(5):
+                    m[k] += p
+                    if k < 3:
+                        mx[k] += p * (x[j] - x[i])
+                        my[k] += p * (y[j] - y[i])
+                    p *= d
+            for deg in range(degree, -1, -1):  # the highest degree the rows in reach support
+                size = deg + 1
+                for r in range(size):
+                    for c in range(size):
+                        A[r, c] = m[r + c]
+                    bx[r] = mx[r]
+                    by[r] = my[r]
+                ok = True
+                for c in range(size):  # Gaussian elimination with partial pivoting
+                    piv = c
+                    for r in range(c + 1, size):
+                        if abs(A[r, c]) > abs(A[piv, c]):
+                            piv = r
+                    if abs(A[piv, c]) <= 1e-9 * m[0]:
+                        ok = False
+                        break
+                    if piv != c:
+                        for k in range(size):
+                            A[c, k], A[piv, k] = A[piv, k], A[c, k]
+                        bx[c], bx[piv] = bx[piv], bx[c]
+                        by[c], by[piv] = by[piv], by[c]
+                    for r in range(c + 1, size):
+                        f = A[r, c] / A[c, c]
+                        for k in range(c, size):
+                            A[r, k] -= f * A[c, k]
+                        bx[r] -= f * bx[c]
+                        by[r] -= f * by[c]
+                if not ok:
+                    continue
+                for r in range(size - 1, -1, -1):  # back substitution; the constant term is the fit at t[i]
+                    for k in range(r + 1, size):
+                        bx[r] -= A[r, k] * bx[k]
+                        by[r] -= A[r, k] * by[k]
+                    bx[r] /= A[r, r]
+                    by[r] /= A[r, r]
+                ox[i] = x[i] + bx[0]
+                oy[i] = y[i] + by[0]
+                break
+    return ox, oy
 
 
 # --------------------------------------------------------------------------- the tracker

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: 0.5 per sensor pixel)")
     window.add_argument("--window-ms", type=float, metavar="MS",
                         help="fedetr methods, recordings without frames: detector steps of MS milliseconds")
+    parser.add_argument("--smooth-ms", type=float, default=0.0, metavar="MS",
+                        help="smooth every track offline (a local quadratic fit, Gaussian time weights of sigma MS, "
+                             "rows before and after each one: for recordings processed after the fact; default 0: off)")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--video-substeps", type=int, default=1, metavar="N",
                         help="video pictures per frame interval (10: every heatmap instant of FE-DeTr; default 1)")
@@ -83,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
             flag = "--window-events" if args.window_events is not None else "--window-ms"
             raise ConfigError(f"{flag} is for the FE-DeTr methods, not {args.method}")
         options.update(window)
+    if not args.smooth_ms >= 0:
+        raise ConfigError(f"--smooth-ms must be >= 0, got {args.smooth_ms}")
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration must be positive")
     # Counted from the recording's first time stamp; only that part is read where the format allows.
@@ -95,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
                            piece_us=max(1, round(1e6 * args.piece)), camera=args.camera)
     with tqdm(desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
+    if args.smooth_ms:
+        tracks = tracks.smoothed(1000 * args.smooth_ms)
     path = write_tracks(tracks, args.output)
     print(f"{path}: {tracks.n_tracks} tracks, {len(tracks)} rows ({args.method})")
     if args.video:
