@@ -6,7 +6,8 @@ filter) on synthetic sequences and compares, for each pair of consecutive detect
 the detected displacement ``d`` with the true one ``g`` of the same point (the ground-truth
 homography between the two instants). It prints ``Σ d·g / Σ |g|²``: 1 when the keypoints move with
 the scene, 0 when they stay put; separately for pairs inside one interval and pairs across an
-interval boundary (where a network that stays put within intervals catches up, above 1).
+interval boundary (where a network that stays put within intervals catches up, above 1), and the
+median true displacement of the steps inside an interval (px).
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/motion_within_interval.py --threads 2 [--weights PATH] \\
         [--set benchmark] [--conditions overexposure hdr]
@@ -30,8 +31,9 @@ from fedetr.simulate.benchmark import CONDITIONS, load_sequence
 from fedetr.track import Tracker, concat_rows
 
 
-def followed_motion(detector: Detector, recording) -> dict[str, tuple[float, float, int]]:
-    """``{"within" | "across": (Σ d·g, Σ |g|², steps)}`` over consecutive detections of each track (px²)."""
+def followed_motion(detector: Detector, recording) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """``({"within" | "across": [Σ d·g, Σ |g|², steps]}, |g| of the steps within an interval [S] px)``
+    over consecutive detections of each track (px², px)."""
     tracker = Tracker("fedetr", keep_score=0.8, birth_score=0.95, smoothing_us=0.0)
     rows, interval_of = [], {}
     for hm in detector.heatmaps(recording):
@@ -50,8 +52,8 @@ def followed_motion(detector: Detector, recording) -> dict[str, tuple[float, flo
     ib = np.array([interval_of[t] for t in b["t"]])
     out = {}
     for name, pick in (("within", ia == ib), ("across", ib == ia + 1)):
-        out[name] = (float((d[pick] * g[pick]).sum()), float((g[pick] ** 2).sum()), int(pick.sum()))
-    return out
+        out[name] = np.array([(d[pick] * g[pick]).sum(), (g[pick] ** 2).sum(), pick.sum()], dtype=float)
+    return out, np.hypot(*g[ia == ib].T)
 
 
 def main() -> None:
@@ -64,18 +66,23 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     detector = Detector(load_model(args.weights), threshold=0.8, nms="local")
     sums: dict[str, dict[str, np.ndarray]] = {}
+    steps: dict[str, list[np.ndarray]] = {}
     for spec in sequence_set(args.sequences, None):
         if spec.condition not in args.conditions:
             continue
-        for name, cell in followed_motion(detector, load_sequence(spec)).items():
+        cells, step_px = followed_motion(detector, load_sequence(spec))
+        for name, cell in cells.items():
             sums.setdefault(spec.condition, {}).setdefault(name, np.zeros(3))
             sums[spec.condition][name] += cell
+        steps.setdefault(spec.condition, []).append(step_px)
     print(f"{args.sequences} set; share of the true motion followed by consecutive detections (steps)")
-    print("| condition | within an interval | across an interval boundary |")
-    print("|---|---|---|")
+    print("| condition | within an interval | across an interval boundary | median true step within (px) |")
+    print("|---|---|---|---|")
     for condition, cells in sums.items():
         text = [f"{num / den:.2f} ({int(n)})" if den > 0 else "–" for num, den, n in
                 (cells["within"], cells["across"])]
+        step_px = np.concatenate(steps[condition])
+        text.append(f"{np.median(step_px):.3f}" if len(step_px) else "–")
         print(f"| {condition} | " + " | ".join(text) + " |")
 
 
