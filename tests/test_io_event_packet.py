@@ -165,26 +165,26 @@ def test_libcaer_cmp_and_libcaer_payloads():
         decode_libcaer(np.array([0, 0, 0, 0, 0, 0, 0, 0x80], np.uint8), 0, (346, 260))
 
 
-def test_evt3_decoder_equals_faery_on_real_evt3_files():
-    """Cross-check with faery's EVT 3.0 decoder on the real EVT 3.0 recordings of the shared data
-    (it holds only an EVT 2.0 one now: skipped)."""
+def test_evt3_decoder_equals_faery_on_a_real_recording_re_encoded(tmp_path):
+    """Cross-check with faery (a test extra): the shared data's real Gen3 recording (EVT 2.0, 521,252
+    events over 24-bit wraps of its 913 s sensor clock) re-encoded as EVT 3.0 by faery's writer
+    decodes to the same events with ours."""
     faery = pytest.importorskip("faery")
     from conftest import DATA
     from fedetr.io.prophesee import read_header, sensor_size_from_header
 
-    files = [f for f in sorted(DATA.glob("*.raw")) if "3.0" in read_header(f).get("evt", "")
-             or "evt3" in read_header(f).get("format", "").lower()]
-    if not files:
-        pytest.skip("no EVT 3.0 recording in the shared data (only EVT 2.0)")
-    for path in files:
-        raw, start = path.read_bytes(), 0
-        while raw.startswith(b"%", start):  # the header's lines
-            start = raw.index(b"\n", start) + 1
-        size = sensor_size_from_header(read_header(path))
-        ours = decode_evt3(np.frombuffer(raw, np.uint8, (len(raw) - start) // 2 * 2, start), evt3_state(), size)
-        with faery.evt.Decoder(path, size, None) as decoder:
-            theirs = np.concatenate([packet["events"] for packet in decoder if packet.get("events") is not None])
-        np.testing.assert_array_equal(ours["t"], theirs["t"].astype(np.int64))
-        np.testing.assert_array_equal(ours["x"], theirs["x"])
-        np.testing.assert_array_equal(ours["y"], theirs["y"])
-        np.testing.assert_array_equal(ours["p"] > 0, theirs["on"])
+    source = DATA / "prophesee_gen3_evt2.raw"
+    stream = faery.events_stream_from_file(source)
+    theirs = stream.to_array()
+    evt3 = tmp_path / "gen3_evt3.raw"
+    faery.events_stream_from_array(theirs, stream.dimensions()).to_file(evt3, version="evt3", zero_t0=False)
+    raw, start = evt3.read_bytes(), 0
+    while raw.startswith(b"%", start):  # the header's lines
+        start = raw.index(b"\n", start) + 1
+    size = sensor_size_from_header(read_header(source))
+    ours = decode_evt3(np.frombuffer(raw, np.uint8, (len(raw) - start) // 2 * 2, start), evt3_state(), size)
+    assert len(theirs) == 521_252 and int(theirs["t"][-1]) > 50 * EVT3_WRAP_US
+    np.testing.assert_array_equal(ours["t"], theirs["t"].astype(np.int64))
+    np.testing.assert_array_equal(ours["x"], theirs["x"])
+    np.testing.assert_array_equal(ours["y"], theirs["y"])
+    np.testing.assert_array_equal(ours["p"] > 0, theirs["on"])
