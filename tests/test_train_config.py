@@ -61,6 +61,8 @@ def test_documented_experiment_config_loads():
     shape = load_config(experiments / "cpu_subpixel_finetune.yaml")
     assert (shape.init_weights, shape.pretrain.shape_weight, shape.seed, shape.lr(0)) == ("runs/step3500.pt", 2.0, 2, 1.25e-4)
     assert shape.total_epochs * shape.data.batches_per_epoch == 1200 and over.pretrain.shape_weight == 0.0
+    fast = load_config(experiments / "cpu_fast_motion_finetune.yaml")
+    assert (fast.data.max_flow_px, fast.pretrain.shape_weight, fast.total_epochs * fast.data.batches_per_epoch) == (0.5, 2.0, 600)
     with pytest.raises(ConfigError, match="shape_weight"):
         load_config(experiments / "cpu_subpixel_finetune.yaml", overrides={"pretrain": {"shape_weight": -1}})
 
