@@ -79,16 +79,15 @@ def main() -> None:
     print("|---|" + "---|" * (len(conditions) + 1))
     for label, ablation, window in CONFIGS:
         t0 = time.perf_counter()
-        by_condition: dict[str, tuple[list, list]] = {}
+        scored = []
         for condition, rec in runs:
             per_pixel = window.get("events_per_pixel")
             options = (dict(events_per_interval=round(per_pixel * rec.width * rec.height)) if per_pixel
                        else dict(interval_us=window["interval_us"]))
             tracks = track_fedetr_pipelines(rec, ("fedetr",), weights=args.weights, ablation=ablation,
                                             **options)["fedetr"]
-            by_condition.setdefault(condition, ([], []))[0].append(tracks)
-            by_condition[condition][1].append(rec)
-        print(f"| {label} | " + " | ".join(gt_cells(by_condition)) + f" | {time.perf_counter() - t0:.0f} |", flush=True)
+            scored.append((condition, rec, tracks))
+        print(f"| {label} | " + " | ".join(gt_cells(scored)) + f" | {time.perf_counter() - t0:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

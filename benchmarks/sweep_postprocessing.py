@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+from typing import Iterable
 
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
 import torch
@@ -30,6 +31,7 @@ from fedetr.detect import Detector
 from fedetr.harness import BENCHMARK_INTERVAL_US
 from fedetr.metrics import gt_metrics
 from fedetr.nn.checkpoint import load_model
+from fedetr.recording import Recording
 from fedetr.simulate.benchmark import CONDITIONS, PATTERNS, SequenceSpec, extreme_corner_specs, load_sequence
 from fedetr.track import Tracker, Tracks, concat_rows
 
@@ -61,18 +63,22 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
           **tracker_options) -> list[str]:
     """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``,
     then ``Tracks.smoothed(smooth_us, degree)``."""
-    by_condition: dict[str, tuple[list, list]] = {}
+    scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
         rows = [tracker.update(kp.x, kp.y, kp.t, kp.score) for hm in heatmaps for kp in detector.keypoints(hm)]
-        tracks, recs = by_condition.setdefault(condition, ([], []))
-        tracks.append(Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree))
-        recs.append(rec)
-    return gt_cells(by_condition)
+        scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
+    return gt_cells(scored)
 
 
-def gt_cells(by_condition: dict[str, tuple[list, list]]) -> list[str]:
-    """``median px @100 ms / within 3 px / tracks > 0.1 s`` per condition, from its (tracks, recordings)."""
+def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
+    """``median px @100 ms / within 3 px / tracks > 0.1 s`` per condition (in first-seen order), pooling
+    the ``(condition, recording, tracks)`` of its sequences."""
+    by_condition: dict[str, tuple[list, list]] = {}
+    for condition, rec, tracks in scored:
+        pooled = by_condition.setdefault(condition, ([], []))
+        pooled[0].append(tracks)
+        pooled[1].append(rec)
     cells = []
     for tracks, recs in by_condition.values():
         gt = gt_metrics(tracks, recs, interval_us=BENCHMARK_INTERVAL_US)
@@ -123,13 +129,8 @@ def main() -> None:
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, sigma_us, degree)) + " |")
         lk = [(condition, rec, track_shitomasi_lk(rec)) for condition, rec, _ in runs]
         for label, sigma_us, degree in SMOOTHING:
-            by_condition: dict[str, tuple[list, list]] = {}
-            for condition, rec, tracks in lk:
-                cell = by_condition.setdefault(condition, ([], []))
-                cell[0].append(tracks.smoothed(sigma_us, degree))
-                cell[1].append(rec)
-            name = "Shi-Tomasi+LK" + (f" {label}" if sigma_us else "")
-            print(f"| {name} | " + " | ".join(gt_cells(by_condition)) + " |")
+            cells = gt_cells((condition, rec, tracks.smoothed(sigma_us, degree)) for condition, rec, tracks in lk)
+            print(f"| Shi-Tomasi+LK{f' {label}' if sigma_us else ''} | " + " | ".join(cells) + " |")
         return
     for label, mode, radius in SUBPIXEL:
         detector.subpixel, detector.subpixel_radius = mode, radius
