@@ -193,9 +193,10 @@ def blob_shape_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 
     The focal loss counts only the saturated pixels (``y = 1``, within 0.9 px of a corner) as
     positives and forgives the flanks, so a blob left where it was a heatmap instant earlier costs
-    almost nothing: the motion within a frame interval goes unlearned. Here every pixel with
-    ``0 < y`` must match ``y`` itself; the flank values of a σ = 1 px blob change by about 20 % for
-    a 0.2 px shift, so the heat centroid is pushed to the exact sub-pixel position of each instant.
+    almost nothing. Here every pixel with ``0 < y`` must match ``y`` itself; the flank values of a
+    σ = 1 px blob change by about 20 % for a 0.2 px shift, so the heat centroid is pushed to the
+    exact sub-pixel position of each instant (tests/test_losses.py). A 1200-step CPU fine-tune with
+    it did not teach our weights the motion within a frame interval (docs/MODEL_CARD.md).
 
     Args:
         logits: ``[B, C, H, W]`` network logits.
