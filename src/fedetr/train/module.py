@@ -57,6 +57,12 @@ def initialise_from(model: FeDeTr, path: str | Path) -> None:
         changed = sorted(k for k in mine if mine[k] != theirs.get(k))
         raise CheckpointError(f"init_weights has another network configuration ({', '.join(changed)})", path)
     load_state(model, state, Path(path), release=False)
+    undo_calibration(model, metadata)
+
+
+def undo_calibration(model: FeDeTr, metadata: dict) -> None:
+    """Undo, in place, the logit calibration a weights file's ``metadata["logit_calibration"]`` records
+    (folded in at export), so that ``model`` gives the trained logits again; nothing without one."""
     calibration = metadata.get("logit_calibration")
     if calibration is not None:
         scale, shift = float(calibration["scale"]), float(calibration["shift"])

@@ -27,10 +27,10 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from fedetr.atomic import atomic_output
 from fedetr.detect import threshold_calibration
 from fedetr.errors import CheckpointError, ConfigError
-from fedetr.nn.checkpoint import FORMAT, read_checkpoint, save_checkpoint
+from fedetr.nn.checkpoint import FORMAT, load_state, read_checkpoint, save_checkpoint
 from fedetr.nn.model import FeDeTr
 from fedetr.train.config import TrainConfig, config_from_dict
-from fedetr.train.module import FedetrTrainModule, initialise_from
+from fedetr.train.module import FedetrTrainModule, undo_calibration
 
 LAST_CHECKPOINT = "checkpoints/last.ckpt"
 
@@ -151,9 +151,10 @@ def export_weights(checkpoint: str | Path, weights: str | Path,
 
 def _recalibrate(source: Path, weights: str | Path, calibrate: tuple[float, float] | None) -> Path:
     """The fedetr weights file ``source`` with its logit calibration replaced by ``calibrate``."""
-    config, _, _, metadata = read_checkpoint(source)
+    config, state, _, metadata = read_checkpoint(source)
     model = FeDeTr(config)
-    initialise_from(model, source)  # undoes the file's calibration
+    load_state(model, state, source, release=False)
+    undo_calibration(model, metadata)
     metadata = {k: v for k, v in metadata.items() if k != "logit_calibration"}
     return _save_calibrated(model.eval(), weights, metadata | {"recalibrated_from": source.name}, calibrate)
 
