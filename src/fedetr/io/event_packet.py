@@ -136,6 +136,12 @@ def _decode_words(words, roles, state, along, line, pol, t):  # pragma: no cover
     return n
 
 
+def _set_bits(values: np.ndarray) -> int:
+    """How many bits are set in ``values`` (``[n]`` uint16); ``np.bitwise_count`` needs numpy 2,
+    fedetr supports numpy 1.24 on."""
+    return int(np.unpackbits(np.ascontiguousarray(values, "<u2").view(np.uint8)).sum())
+
+
 def _word_events(payload: np.ndarray, roles: np.ndarray, state: np.ndarray, name: str,
                  lines_are_rows: bool) -> tuple[np.ndarray, ...]:
     """``(t µs, x, y, polarity 0/1)`` of the 16-bit words of ``payload`` (``[n]`` uint8) run through
@@ -145,8 +151,8 @@ def _word_events(payload: np.ndarray, roles: np.ndarray, state: np.ndarray, name
     words = payload.view("<u2")
     role = roles[words >> 12]
     v = words & 0xFFF
-    cap = (int(np.count_nonzero(role == _SINGLE)) + int(np.bitwise_count(v[role == _VECT12]).sum())
-           + int(np.bitwise_count(v[role == _VECT8] & 0xFF).sum()))
+    cap = (int(np.count_nonzero(role == _SINGLE)) + _set_bits(v[role == _VECT12])
+           + _set_bits(v[role == _VECT8] & 0xFF))
     along, line, t = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
     pol = np.empty(cap, np.int64)
     n = _decode_words(words, roles, state, along, line, pol, t)
