@@ -4,7 +4,8 @@
 #   ./run.sh test [ARGS]   install with test extras and run the test suite
 #   ./run.sh ANY [ARGS]    install and run `fedetr ANY ...`
 # The environment lives in .venv (created with uv, which installs torch's ~5 GB of wheels
-# several times faster than pip). Set FEDETR_VENV to put it elsewhere.
+# several times faster than pip). Set FEDETR_VENV to put it elsewhere, and FEDETR_RESOLUTION=lowest-direct
+# to install the lowest versions pyproject.toml allows (CI tests those too, in .venv-lowest).
 set -euo pipefail
 cd "$(dirname "$0")"
 VENV="${FEDETR_VENV:-.venv}"
@@ -18,7 +19,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     # --compile-bytecode: uv writes no .pyc files by default, and where PYTHONDONTWRITEBYTECODE is
     # set (as on this project's machines) Python would then compile ~500 modules from source at every start
     # (several seconds per process on 2 cores)
-    uv pip install --quiet --compile-bytecode --python "$VENV/bin/python" -e ".[test,xfeat,onnx]"
+    uv pip install --quiet --compile-bytecode --python "$VENV/bin/python" ${FEDETR_RESOLUTION:+--resolution "$FEDETR_RESOLUTION"} \
+        -e ".[test,xfeat,onnx]"
     touch "$stamp"
 fi
 "$VENV/bin/python" -m compileall -q src >/dev/null  # the editable package itself (only what changed)

@@ -21,8 +21,9 @@ def test_warp_matches_cv2_in_the_interior():
     sx, sy = (src[:2] / src[2]).reshape(2, 48, 64)
     inside = (sx > 1) & (sx < 62) & (sy > 1) & (sy < 46)
     assert inside.sum() > 1500
-    # cv2 quantises the bilinear weights to 1/32, hence the tolerance
-    np.testing.assert_allclose(got[inside], expected[inside], atol=2e-3)
+    # cv2 quantises the bilinear weights to 1/32 (an error of up to 1/64 of a neighbour difference per
+    # axis, 2-3e-3 here depending on the OpenCV version), hence the tolerance
+    np.testing.assert_allclose(got[inside], expected[inside], atol=4e-3)
 
 
 def test_identity_and_integer_shift():
