@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from fedetr.train.losses import (blob_shape_loss, consistency_loss, corner_focal_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
-                                 pair_cosines,
+                                 heat_centroid_loss, pair_cosines, window_centroids,
                                  patch_grid_shape, peaky_loss, peaky_max_mean)
 from fedetr.simulate.corners import corner_heatmaps
 from fedetr.train.warp import relative_homographies
@@ -157,12 +157,12 @@ def _centroid_x(logits: torch.Tensor) -> float:
     return float((heat.sum(0) * torch.arange(5, 12.0)).sum() / heat.sum())
 
 
-def test_blob_shape_loss_moves_a_stale_blob_to_the_sub_pixel_target_where_the_focal_loss_does_not():
+def test_shape_and_centroid_losses_move_a_stale_blob_to_the_sub_pixel_target_where_the_focal_loss_does_not():
     target = _corner_target(8.4, 7.8)
     stale = torch.logit(_corner_target(8.2, 7.8).clamp(1e-4, 1 - 1e-4))  # the blob of an instant earlier
     assert ((stale.sigmoid() >= 1 - 1e-3) == (target >= 1)).all()  # the same saturated pixels
     ends = {}
-    for loss_fn in (corner_focal_loss, blob_shape_loss):
+    for loss_fn in (corner_focal_loss, blob_shape_loss, heat_centroid_loss):
         logits = stale.clone().requires_grad_(True)
         opt = torch.optim.Adam([logits], lr=0.05)
         for _ in range(300):
@@ -172,6 +172,7 @@ def test_blob_shape_loss_moves_a_stale_blob_to_the_sub_pixel_target_where_the_fo
         ends[loss_fn] = _centroid_x(logits.detach())
     assert _centroid_x(stale) == pytest.approx(8.2, abs=0.02)
     assert ends[blob_shape_loss] == pytest.approx(8.4, abs=0.01)
+    assert ends[heat_centroid_loss] == pytest.approx(8.4, abs=0.01)
     assert abs(ends[corner_focal_loss] - 8.4) > 0.05
 
 
@@ -186,4 +187,24 @@ def test_blob_shape_loss_is_the_blob_entropy_at_its_minimum():
     # no blob: zero, and still differentiable
     empty = torch.zeros(1, 1, 4, 4, requires_grad=True)
     blob_shape_loss(empty, torch.zeros(1, 1, 4, 4)).backward()
+    assert empty.grad is not None and empty.grad.abs().max().item() == 0.0
+
+
+def test_window_centroids_are_the_detectors_refinement():
+    from fedetr.detect import refine_subpixel
+    logits = torch.randn(1, 1, 12, 14) * 3
+    centroids = window_centroids(torch.sigmoid(logits))[0, 0]                        # [2, H, W]
+    ys, xs = torch.tensor([0, 5, 11]), torch.tensor([3, 7, 13])                      # border pixels included
+    dy, dx = refine_subpixel(logits[0, 0], ys, xs, mode="centroid")
+    assert torch.allclose(centroids[0, ys, xs], dx, atol=1e-5) and torch.allclose(centroids[1, ys, xs], dy, atol=1e-5)
+
+
+def test_heat_centroid_loss_is_the_centroid_distance_in_pixels():
+    target = _corner_target(8.3, 7.8)
+    for shift in (0.0, 0.2, 0.5):
+        moved = torch.logit(_corner_target(8.3 + shift, 7.8).clamp(1e-6, 1 - 1e-6))
+        assert heat_centroid_loss(moved, target).item() == pytest.approx(shift, abs=0.02)
+    # no target corner: zero, and still differentiable
+    empty = torch.zeros(1, 1, 4, 4, requires_grad=True)
+    heat_centroid_loss(empty, torch.zeros(1, 1, 4, 4)).backward()
     assert empty.grad is not None and empty.grad.abs().max().item() == 0.0

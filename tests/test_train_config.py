@@ -65,6 +65,10 @@ def test_documented_experiment_config_loads():
     assert (fast.data.max_flow_px, fast.pretrain.shape_weight, fast.total_epochs * fast.data.batches_per_epoch) == (0.5, 2.0, 600)
     with pytest.raises(ConfigError, match="shape_weight"):
         load_config(experiments / "cpu_subpixel_finetune.yaml", overrides={"pretrain": {"shape_weight": -1}})
+    centroid = load_config(experiments / "cpu_centroid_finetune.yaml")
+    assert (centroid.pretrain.centroid_weight, centroid.pretrain.shape_weight, centroid.init_weights) == (3.0, 0.0, "runs/step3500.pt")
+    with pytest.raises(ConfigError, match="centroid_weight"):
+        load_config(experiments / "cpu_centroid_finetune.yaml", overrides={"pretrain": {"centroid_weight": -0.5}})
 
 
 def test_cpu_config_is_the_shipped_recipe():

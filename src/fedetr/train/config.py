@@ -95,7 +95,8 @@ class PretrainConfig:
     (0: off); ``lr`` in its first epoch, multiplied by ``lr_gamma`` at each further one;
     ``corners``: the target settings (:class:`~fedetr.simulate.corners.CornerParams`);
     ``shape_weight``: weight of :func:`~fedetr.train.losses.blob_shape_loss` added to the focal loss
-    (0: the focal loss alone).
+    (0: the focal loss alone); ``centroid_weight``: the same for
+    :func:`~fedetr.train.losses.heat_centroid_loss` (per pixel of centroid error).
     """
 
     epochs: int = 0
@@ -103,6 +104,7 @@ class PretrainConfig:
     lr_gamma: float = 1.0
     corners: CornerParams = field(default_factory=CornerParams)
     shape_weight: float = 0.0
+    centroid_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,7 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),
         (cfg.pretrain.epochs >= 0 and cfg.pretrain.lr_gamma > 0, "pretrain.epochs must be >= 0, pretrain.lr_gamma > 0"),
         (cfg.pretrain.shape_weight >= 0, "pretrain.shape_weight must be >= 0"),
+        (cfg.pretrain.centroid_weight >= 0, "pretrain.centroid_weight must be >= 0"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),
     ]

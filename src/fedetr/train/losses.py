@@ -210,6 +210,46 @@ def blob_shape_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return F.binary_cross_entropy_with_logits(logits[blob], target[blob])
 
 
+def window_centroids(heat: torch.Tensor, radius: int = 3) -> torch.Tensor:
+    """Heat-weighted centroid of the ``(2 radius + 1)²`` window around every pixel, as the detector refines.
+
+    Args:
+        heat: ``[B, C, H, W]`` heat in [0, 1] (zero outside the image, as
+            :func:`fedetr.detect.refine_subpixel`).
+
+    Returns ``[B, C, 2, H, W]``: the centroid's ``(dx, dy)`` offset from each pixel (pixels).
+    """
+    batch, channels, height, width = heat.shape
+    offsets = torch.arange(-radius, radius + 1, dtype=heat.dtype, device=heat.device)
+    size = offsets.numel()
+    kernels = torch.stack([torch.ones(size, size, dtype=heat.dtype, device=heat.device),
+                           offsets.expand(size, size), offsets[:, None].expand(size, size)])[:, None]
+    sums = F.conv2d(heat.reshape(-1, 1, height, width), kernels, padding=radius)   # [BC, 3, H, W]
+    centroids = sums[:, 1:] / sums[:, :1].clamp(min=1e-6)
+    return centroids.view(batch, channels, 2, height, width)
+
+
+def heat_centroid_loss(logits: torch.Tensor, target: torch.Tensor, radius: int = 3) -> torch.Tensor:
+    """Mean distance (pixels) between the predicted and the target heat centroids at the targets' peaks.
+
+    At every saturated target pixel (``y = 1``, within 0.9 px of a corner) the 7x7 heat-weighted
+    centroid of ``sigmoid(logits)`` must equal that of the target, i.e. the sub-pixel position the
+    detector reads (:func:`fedetr.detect.refine_subpixel`) must be the corner's at that instant. The
+    focal loss hardly sees a 0.2 px shift of a blob; this loss sees nothing else.
+
+    Args:
+        logits: ``[B, C, H, W]`` network logits.
+        target: ``[B, C, H, W]`` ground truth in [0, 1] (:func:`~fedetr.simulate.corners.corner_heatmaps`).
+
+    Returns the mean Euclidean distance over the peak pixels (0 when there are none).
+    """
+    peaks = target >= 1.0
+    if not bool(peaks.any()):
+        return logits.sum() * 0.0
+    gap = window_centroids(torch.sigmoid(logits), radius) - window_centroids(target, radius)
+    return gap.square().sum(dim=2)[peaks].add(1e-6).sqrt().mean()
+
+
 @dataclass
 class LossTerms:
     """Scalar losses of one batch: ``total = consistency + alpha · peaky``."""

@@ -3,7 +3,8 @@
 Pretraining epochs (``pretrain.epochs``, fedetr's addition) use a different loss: the focal loss
 of :func:`~fedetr.train.losses.corner_focal_loss` between the logits and the ground-truth corner
 heatmaps of the batch (``target``), plus ``pretrain.shape_weight`` times
-:func:`~fedetr.train.losses.blob_shape_loss` against the same targets.
+:func:`~fedetr.train.losses.blob_shape_loss` and ``pretrain.centroid_weight`` times
+:func:`~fedetr.train.losses.heat_centroid_loss` against the same targets.
 
 A batch holds ``T`` consecutive windows of ``B`` video streams (:mod:`fedetr.train.data`). The
 ConvLSTM state is carried from batch to batch (detached, spec/network.md (c)) and reset for the
@@ -27,7 +28,7 @@ from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.nn.checkpoint import load_state, read_checkpoint
 from fedetr.train.config import TrainConfig
 from fedetr.train.data import StreamLoader
-from fedetr.train.losses import FedetrLoss, blob_shape_loss, corner_focal_loss
+from fedetr.train.losses import FedetrLoss, blob_shape_loss, corner_focal_loss, heat_centroid_loss
 from fedetr.train.warp import relative_homographies
 
 CHECKPOINT_KEY = "fedetr"
@@ -126,11 +127,12 @@ class FedetrTrainModule(L.LightningModule):
         if self.config.in_pretrain(epoch):
             target = batch["target"].flatten(1, 2).to(logits)
             focal = corner_focal_loss(logits, target)
-            weight = self.config.pretrain.shape_weight
-            shape = blob_shape_loss(logits, target) if weight else torch.zeros_like(focal)
-            total = focal + weight * shape
+            pretrain = self.config.pretrain
+            shape = blob_shape_loss(logits, target) if pretrain.shape_weight else torch.zeros_like(focal)
+            centroid = heat_centroid_loss(logits, target) if pretrain.centroid_weight else torch.zeros_like(focal)
+            total = focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
             self.log("loss", total, prog_bar=True)
-            self.log_dict({"loss_corners": focal, "loss_shape": shape, "lr": lr})
+            self.log_dict({"loss_corners": focal, "loss_shape": shape, "loss_centroid": centroid, "lr": lr})
             return total
         heat = torch.sigmoid(logits)
         channels = heat.shape[1] // steps
