@@ -235,7 +235,9 @@ def heat_centroid_loss(logits: torch.Tensor, target: torch.Tensor, radius: int =
     At every saturated target pixel (``y = 1``, within 0.9 px of a corner) the 7x7 heat-weighted
     centroid of ``sigmoid(logits)`` must equal that of the target, i.e. the sub-pixel position the
     detector reads (:func:`fedetr.detect.refine_subpixel`) must be the corner's at that instant. The
-    focal loss hardly sees a 0.2 px shift of a blob; this loss sees nothing else.
+    focal loss hardly sees a 0.2 px shift of a blob; this loss sees nothing else. A 1200-step CPU
+    fine-tune with it did not lower it (about 0.6 px throughout) nor our weights' benchmark error
+    (docs/MODEL_CARD.md).
 
     Args:
         logits: ``[B, C, H, W]`` network logits.
