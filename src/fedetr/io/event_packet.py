@@ -138,7 +138,7 @@ def _decode_words(words, roles, state, along, line, pol, t):  # pragma: no cover
 
 def _set_bits(values: np.ndarray) -> int:
     """How many bits are set in ``values`` (``[n]`` uint16); ``np.bitwise_count`` needs numpy 2,
-    fedetr supports numpy 1.26.1 on."""
+    fedetr supports numpy 1.26 on."""
     return int(np.unpackbits(np.ascontiguousarray(values, "<u2").view(np.uint8)).sum())
 
 
