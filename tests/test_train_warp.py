@@ -1,4 +1,4 @@
-"""The differentiable warp agrees with OpenCV's warpPerspective."""
+"""The differentiable warp is exact bilinear interpolation and agrees with OpenCV's warpPerspective."""
 
 import cv2
 import numpy as np
@@ -21,8 +21,15 @@ def test_warp_matches_cv2_in_the_interior():
     sx, sy = (src[:2] / src[2]).reshape(2, 48, 64)
     inside = (sx > 1) & (sx < 62) & (sy > 1) & (sy < 46)
     assert inside.sum() > 1500
-    # cv2 quantises the bilinear weights to 1/32 (an error of up to 1/64 of a neighbour difference per
-    # axis, 2-3e-3 here depending on the OpenCV version), hence the tolerance
+    # exact bilinear interpolation at the same source points (float64)
+    x, y = sx[inside], sy[inside]
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy, im = x - x0, y - y0, image.astype(np.float64)
+    exact = ((1 - fy) * ((1 - fx) * im[y0, x0] + fx * im[y0, x0 + 1])
+             + fy * ((1 - fx) * im[y0 + 1, x0] + fx * im[y0 + 1, x0 + 1]))
+    np.testing.assert_allclose(got[inside], exact, atol=1e-5)
+    # OpenCV 4 quantises the bilinear weights to 1/32 (an error of up to 1/64 of a neighbour difference
+    # per axis: 3.0e-3 with 4.10 here; 5.1 agrees to 1e-6), hence the looser tolerance
     np.testing.assert_allclose(got[inside], expected[inside], atol=4e-3)
 
 
