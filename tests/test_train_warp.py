@@ -27,7 +27,8 @@ def test_warp_matches_cv2_in_the_interior():
     fx, fy, im = x - x0, y - y0, image.astype(np.float64)
     exact = ((1 - fy) * ((1 - fx) * im[y0, x0] + fx * im[y0, x0 + 1])
              + fy * ((1 - fx) * im[y0 + 1, x0] + fx * im[y0 + 1, x0 + 1]))
-    np.testing.assert_allclose(got[inside], exact, atol=1e-5)
+    # (float32 source coordinates: 1.6e-5 off with torch 2.5, 8e-7 with 2.15)
+    np.testing.assert_allclose(got[inside], exact, atol=5e-5)
     # OpenCV 4 quantises the bilinear weights to 1/32 (an error of up to 1/64 of a neighbour difference
     # per axis: 3.0e-3 with 4.10 here; 5.1 agrees to 1e-6), hence the looser tolerance
     np.testing.assert_allclose(got[inside], expected[inside], atol=4e-3)
