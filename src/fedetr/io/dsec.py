@@ -31,7 +31,7 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io.ec import _read_lines, events_extent, load_frames_between
-from fedetr.io.hdf5 import read_hdf5_file
+from fedetr.io.hdf5 import probe_hdf5, read_hdf5_file
 from fedetr.recording import Recording, earliest_time_us, make_events, offset_range
 
 import hdf5plugin  # noqa: F401  (registers the Blosc filter of DSEC's files)
@@ -53,11 +53,7 @@ def _events_group(f: h5py.File) -> h5py.Group | None:
 
 def is_dsec(path: str | Path) -> bool:
     """Whether ``path`` is an HDF5 file with DSEC-layout events and no fedetr ``format`` attribute."""
-    try:
-        with h5py.File(path, "r") as f:
-            return "format" not in f.attrs and _events_group(f) is not None
-    except OSError:
-        return False
+    return probe_hdf5(path, lambda f: "format" not in f.attrs and _events_group(f) is not None)
 
 
 def _column(g: h5py.Group, key: str, path: Path) -> h5py.Dataset:

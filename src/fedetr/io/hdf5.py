@@ -148,6 +148,23 @@ def _first_time_us(f, path: Path) -> int:
     return earliest_time_us([c[0] if c.shape[0] else None for c in columns] + [imu], path)
 
 
+HDF5_DAMAGE = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+"""What h5py raises on a damaged file's content (RuntimeError: damaged object headers or attribute
+tables; ValueError includes json.JSONDecodeError)."""
+
+
+def probe_hdf5(path: str | Path, test: Callable) -> bool:
+    """Whether ``test(file)`` holds for ``path`` opened with h5py; False where h5py cannot open or read
+    it (the reader then names the damage)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return bool(test(f))
+    except HDF5_DAMAGE:
+        return False
+
+
 def read_hdf5_file(path: Path, read: Callable, kind: str):
     """``read(file)`` on ``path`` opened with h5py; h5py and content errors become one
     :class:`CorruptFileError` naming the file and ``kind`` (e.g. "fedetr", "DSEC")."""
@@ -160,7 +177,7 @@ def read_hdf5_file(path: Path, read: Callable, kind: str):
     try:
         with f:
             return read(f)
-    except (OSError, KeyError, ValueError, TypeError) as exc:  # json.JSONDecodeError is a ValueError
+    except HDF5_DAMAGE as exc:
         hint = "; it needs an HDF5 compression filter that is not installed" if "filter" in str(exc) else ""
         raise CorruptFileError(f"unreadable {kind} HDF5 content ({type(exc).__name__}: {exc}){hint}", path) from None
 

@@ -24,7 +24,7 @@ import numpy as np
 from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.dsec import first_at_or_after
 from fedetr.io.ec import events_extent
-from fedetr.io.hdf5 import read_hdf5_file
+from fedetr.io.hdf5 import probe_hdf5, read_hdf5_file
 from fedetr.recording import Frames, Recording, earliest_time_us, make_events, offset_range, time_slice
 
 CAMERAS = ("left", "right")
@@ -37,11 +37,7 @@ def _events_dataset(f: h5py.File, camera: str) -> h5py.Dataset | None:
 
 def is_mvsec(path: str | Path) -> bool:
     """Whether ``path`` is an HDF5 file with MVSEC's ``/davis/<camera>/events`` rows."""
-    try:
-        with h5py.File(path, "r") as f:
-            return any(_events_dataset(f, camera) is not None for camera in CAMERAS)
-    except OSError:
-        return False
+    return probe_hdf5(path, lambda f: any(_events_dataset(f, camera) is not None for camera in CAMERAS))
 
 
 class _MicrosecondTimes:

@@ -190,11 +190,9 @@ def is_prophesee_hdf5(path: str | Path) -> bool:
     """Whether ``path`` is a Metavision HDF5 event file (a ``/CD/events`` table)."""
     import h5py
 
-    try:
-        with h5py.File(path, "r") as f:
-            return isinstance(f.get("CD/events"), h5py.Dataset)
-    except OSError:
-        return False
+    from fedetr.io.hdf5 import probe_hdf5
+
+    return probe_hdf5(path, lambda f: isinstance(f.get("CD/events"), h5py.Dataset))
 
 
 def read_prophesee_hdf5(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,

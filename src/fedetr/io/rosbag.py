@@ -70,6 +70,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import heapq
+import itertools
 import os
 import struct
 from pathlib import Path
@@ -211,7 +212,7 @@ class _BagRangeReader:
         try:
             yield from messages
         except self._damage_errors() as err:
-            raise CorruptFileError(f"damaged bag data: {err}", self.path) from None
+            raise CorruptFileError(f"damaged bag data: {err or type(err).__name__}", self.path) from None
 
     # ------------------------------------------------------------------ serialisation (per subclass)
     def _align(self, off: int, size: int) -> int:
@@ -568,9 +569,9 @@ class RosbagRangeReader(_BagRangeReader):
         bag = Reader(self.path)
         try:
             bag.open()
-        except ReaderError as err:
+        except self._damage_errors() as err:
             hint = " (run `rosbag reindex` on it)" if "not indexed" in str(err) else ""
-            raise CorruptFileError(f"not a readable ROS 1 bag: {err}{hint}", self.path) from None
+            raise CorruptFileError(f"not a readable ROS 1 bag: {err or type(err).__name__}{hint}", self.path) from None
         return bag
 
     def _count(self, kind: str) -> int:
@@ -597,15 +598,21 @@ class RosbagRangeReader(_BagRangeReader):
             first = next(messages, None)  # the generator has taken its index lists by now
         finally:
             self.bag.indexes.update(full)
-        if first is not None:
-            yield kinds[first[0].id], first[2]
-            yield from ((kinds[conn.id], data) for conn, _, data in messages)
+        if first is None:
+            return
+        for conn, _, data in itertools.chain([first], messages):
+            if conn.id not in kinds:  # a damaged chunk's message naming another topic
+                raise CorruptFileError(f"damaged bag data: a message of {conn.topic} where the index lists "
+                                       f"{', '.join(self.topics[k].topic for k in ranges)}", self.path)
+            yield kinds[conn.id], data
 
     def _damage_errors(self) -> tuple[type[BaseException], ...]:
-        """What rosbags' ROS 1 reader raises on damaged chunks (its own errors, LZ4's, bz2's)."""
+        """What rosbags' ROS 1 reader raises on damaged chunks and indexes (its own errors, LZ4's, bz2's,
+        its checks' assertions, unknown connection ids, damaged record lengths)."""
         from rosbags.rosbag1 import ReaderError
 
-        return ReaderError, RuntimeError, OSError, ValueError, EOFError
+        return (ReaderError, RuntimeError, OSError, ValueError, EOFError, AssertionError, KeyError, struct.error,
+                OverflowError, MemoryError)
 
     def _event_view(self, data: bytes, off: int, n: int) -> np.ndarray | None:
         if len(data) != off + n * _ROS_EVENT.itemsize:
@@ -638,8 +645,8 @@ class Rosbag2RangeReader(_BagRangeReader):
         try:
             bag = Reader(self.path)
             bag.open()
-        except _damage_errors() + (FileNotFoundError,) as err:
-            raise CorruptFileError(f"not a readable ROS 2 bag: {err}", self.path) from None
+        except _damage_errors() + (FileNotFoundError, TypeError) as err:  # TypeError: damaged metadata
+            raise CorruptFileError(f"not a readable ROS 2 bag: {err or type(err).__name__}", self.path) from None
         return bag
 
     def _count(self, kind: str) -> int:
@@ -686,6 +693,10 @@ class Rosbag2RangeReader(_BagRangeReader):
                 yield p[0], data
                 if not left:
                     break
+            else:  # the storage ran out before the messages its index lists
+                topics = ", ".join(self.topics[p[0]].topic for p in plan.values() if p[3])
+                raise CorruptFileError(f"damaged bag: its index lists {left} more message(s) of {topics} "
+                                       "than its data holds", self.path)
         finally:
             messages.close()
 
@@ -710,11 +721,13 @@ class Rosbag2RangeReader(_BagRangeReader):
 
 
 def _damage_errors() -> tuple[type[BaseException], ...]:
-    """What rosbags' ROS 2 reader and its storages (apsw, zstd) raise on damaged files."""
+    """What rosbags' ROS 2 reader and its storages (apsw, zstd) raise on damaged files (OverflowError
+    and MemoryError: a damaged record length that it tries to read whole)."""
     import apsw
     from rosbags.rosbag2 import ReaderError
 
-    return ReaderError, apsw.Error, RuntimeError, OSError, ValueError, EOFError, struct.error, IndexError, KeyError
+    return (ReaderError, apsw.Error, RuntimeError, OSError, ValueError, EOFError, struct.error, IndexError, KeyError,
+            OverflowError, MemoryError)
 
 
 def _storage_times(storage, conn) -> np.ndarray:

@@ -151,25 +151,23 @@ def _write_hdf5(tracks: Tracks, path: Path) -> None:
 
 
 def _read_hdf5(path: Path) -> Tracks:
-    import h5py
+    from fedetr.io.hdf5 import read_hdf5_file
 
-    try:
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("format") != HDF5_FORMAT_NAME:
-                raise CorruptFileError(f"not a fedetr track file (format attribute {f.attrs.get('format')!r}, "
-                                       f"expected {HDF5_FORMAT_NAME!r})", path)
-            version = int(f.attrs.get("format_version", -1))
-            if version > HDF5_FORMAT_VERSION:
-                raise CorruptFileError(f"track file format version {version} is newer than this fedetr "
-                                       f"reads ({HDF5_FORMAT_VERSION})", path)
-            missing = [n for n in TRACK_DTYPE.names if n not in f.get("tracks", {})]
-            if missing:
-                raise CorruptFileError(f"missing dataset(s) /tracks/{', /tracks/'.join(missing)}", path)
-            cols = {n: f["tracks"][n][()] for n in TRACK_DTYPE.names}
-            size = f.attrs.get("sensor_size")
-            meta = json.loads(f.attrs.get("metadata", "{}"))
-    except OSError as exc:
-        raise CorruptFileError(f"cannot read HDF5 track file ({exc})", path) from None
+    def read(f):
+        if f.attrs.get("format") != HDF5_FORMAT_NAME:
+            raise CorruptFileError(f"not a fedetr track file (format attribute {f.attrs.get('format')!r}, "
+                                   f"expected {HDF5_FORMAT_NAME!r})", path)
+        version = int(f.attrs.get("format_version", -1))
+        if version > HDF5_FORMAT_VERSION:
+            raise CorruptFileError(f"track file format version {version} is newer than this fedetr "
+                                   f"reads ({HDF5_FORMAT_VERSION})", path)
+        missing = [n for n in TRACK_DTYPE.names if n not in f.get("tracks", {})]
+        if missing:
+            raise CorruptFileError(f"missing dataset(s) /tracks/{', /tracks/'.join(missing)}", path)
+        return ({n: f["tracks"][n][()] for n in TRACK_DTYPE.names}, f.attrs.get("sensor_size"),
+                json.loads(f.attrs.get("metadata", "{}")))
+
+    cols, size, meta = read_hdf5_file(path, read, "track")
     if len({len(c) for c in cols.values()}) != 1:
         raise CorruptFileError("the /tracks columns differ in length", path)
     meta["source"] = str(path)
