@@ -148,9 +148,10 @@ def _first_time_us(f, path: Path) -> int:
     return earliest_time_us([c[0] if c.shape[0] else None for c in columns] + [imu], path)
 
 
-HDF5_DAMAGE = (OSError, RuntimeError, KeyError, ValueError, TypeError)
+HDF5_DAMAGE = (OSError, RuntimeError, KeyError, ValueError, TypeError, AttributeError)
 """What h5py raises on a damaged file's content (RuntimeError: damaged object headers or attribute
-tables; ValueError includes json.JSONDecodeError)."""
+tables; AttributeError: a damaged link that names an object of another kind, e.g. a datatype where
+a dataset was; ValueError includes json.JSONDecodeError)."""
 
 
 def probe_hdf5(path: str | Path, test: Callable) -> bool:

@@ -564,7 +564,7 @@ class RosbagRangeReader(_BagRangeReader):
     FORMAT = "rosbag"
 
     def _open_bag(self):
-        from rosbags.rosbag1 import Reader, ReaderError
+        from rosbags.rosbag1 import Reader
 
         bag = Reader(self.path)
         try:
