@@ -69,6 +69,10 @@ def test_documented_experiment_config_loads():
     assert (centroid.pretrain.centroid_weight, centroid.pretrain.shape_weight, centroid.init_weights) == (3.0, 0.0, "runs/step3500.pt")
     with pytest.raises(ConfigError, match="centroid_weight"):
         load_config(experiments / "cpu_centroid_finetune.yaml", overrides={"pretrain": {"centroid_weight": -0.5}})
+    consist = load_config(experiments / "cpu_consistency_finetune.yaml")
+    assert (consist.pretrain.epochs, consist.stage_a.epochs, consist.stage_b.epochs, consist.init_weights) == (
+        0, 1, 0, "runs/step3500.pt")
+    assert (consist.lr(0), consist.alpha(0), consist.data.batches_per_epoch) == (5e-5, 0.25, 900)
 
 
 def test_cpu_config_is_the_shipped_recipe():
