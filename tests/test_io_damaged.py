@@ -1,5 +1,6 @@
 """Damaged files of every writable format: reading one gives a Recording or one FedetrError naming
-the file, never another exception (seeded byte flips, zeroed runs and truncations of small files)."""
+the file, never another exception (seeded byte flips, zeroed runs and truncations of small files;
+benchmarks/damaged_files.py reads more copies of more kinds, hangs and crashes counted)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ MUTANTS = 150
 """Damaged copies per format (each bug mended with this test showed within 150 of a seeded run)."""
 
 
-def _damaged(data: bytes, rng: random.Random) -> bytes:
+def damaged_copy(data: bytes, rng: random.Random) -> bytes:
     """``data`` truncated, with 1-32 flipped bits, or with a run of 64 zero bytes."""
     out = bytearray(data)
     mode = rng.choice(("truncate", "flip", "zero"))
@@ -55,7 +56,7 @@ def test_damaged_files_give_a_recording_or_one_fedetr_error(tmp_path, name):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RepairedDataWarning)
         for _ in range(MUTANTS):
-            damaged.write_bytes(_damaged(data, rng))
+            damaged.write_bytes(damaged_copy(data, rng))
             _read_both_ways(damaged)
 
 
@@ -65,7 +66,7 @@ def test_damaged_ec_event_text_gives_a_recording_or_one_fedetr_error(tmp_path):
     rng = random.Random(0)
     for k in range(MUTANTS):
         folder = shutil.copytree(source, tmp_path / f"ec{k}")
-        (folder / "events.txt").write_bytes(_damaged(text, rng))
+        (folder / "events.txt").write_bytes(damaged_copy(text, rng))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RepairedDataWarning)
             _read_both_ways(folder)
