@@ -80,7 +80,10 @@ def _worker() -> None:
             try:
                 read(path)
             except FedetrError as err:
-                answer = "fedetr" if path in str(err) else f"other FedetrError without the path: {err}"
+                if path not in str(err):
+                    answer = f"other FedetrError without the path: {err}"
+                    break
+                answer = "fedetr"
             except Exception as err:  # noqa: BLE001 - counting them is the point
                 answer = f"other {type(err).__name__}: {str(err)[:120]}"
                 break
