@@ -1,6 +1,7 @@
 """How the default pipeline's ground-truth scores depend on its post-processing: keep / birth
-thresholds, the sub-pixel refinement, the tracker's gate and memory, or the offline track smoother
-(``Tracks.smoothed``, also applied to Shi-Tomasi+LK's tracks for comparison). The network runs once per sequence; each setting then
+thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``), the tracker's gate
+and memory, or the offline track smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's
+tracks for comparison). The network runs once per sequence; each setting then
 re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
 
@@ -40,6 +41,10 @@ THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.
 SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "centroid", 2),
             ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
+FRAME = [("off (fedetr, default)", False, 7, 2.0), ("window 5 px, shift <= 1.5 px", True, 5, 1.5),
+         ("window 7 px, shift <= 2 px", True, 7, 2.0), ("window 9 px, shift <= 2.5 px", True, 9, 2.5),
+         ("window 11 px, shift <= 3 px", True, 11, 3.0)]
+"""(label, frame refinement, ``cornerSubPix`` window half-size px, largest shift px) of ``--sweep frame``."""
 TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 px", {"radius_px": 2.0}),
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
@@ -91,7 +96,8 @@ def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "tracker", "smoothing"), default="thresholds")
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "tracker", "smoothing"),
+                    default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
@@ -123,6 +129,13 @@ def main() -> None:
     if args.sweep == "tracker":
         for label, options in TRACKER:
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, **options)) + " |")
+        return
+    if args.sweep == "frame":
+        for label, on, window, shift in FRAME:
+            detector.frame_refinement, detector.frame_window_px, detector.frame_max_shift_px = on, window, shift
+            print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95)) + " |")
+        lk = gt_cells((condition, rec, track_shitomasi_lk(rec)) for condition, rec, _ in runs)
+        print("| Shi-Tomasi+LK | " + " | ".join(lk) + " |")
         return
     if args.sweep == "smoothing":
         for label, sigma_us, degree in SMOOTHING:

@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from conftest import SHARED, make_recording
-from fedetr.detect import Detector, channel_times, nms_mask, refine_subpixel, threshold_calibration
+from fedetr.detect import (Detector, channel_times, nms_mask, refine_on_frame, refine_subpixel,
+                           threshold_calibration)
 from fedetr.errors import FedetrError
 from fedetr.events import event_image, voxel_grid
 from fedetr.nn import FeDeTr
@@ -230,11 +231,57 @@ def test_input_scale_resizes_the_inputs_and_maps_keypoints_back():
     np.testing.assert_allclose([kps[0].y[0], kps[0].x[0]], [30.3 * 40 / 60 - 0.5, 37.5 * 50 / 75 - 0.5], atol=0.05)
 
 
+def _checker_corner(h, w, cx, cy, supersample=16):
+    """``[H, W]`` uint8 frame: a checkerboard X-corner (60 / 200 DN) at sub-pixel ``(cx, cy)``, area-sampled."""
+    n = supersample
+    yy, xx = np.mgrid[0:h * n, 0:w * n]
+    xs, ys = (xx + 0.5) / n - 0.5, (yy + 0.5) / n - 0.5  # pixel centres are integers
+    fine = np.where((xs < cx) == (ys < cy), 200.0, 60.0)
+    return np.rint(fine.reshape(h, n, w, n).mean(axis=(1, 3))).astype(np.uint8)
+
+
+def test_refine_on_frame_finds_the_corner_and_keeps_far_or_flat_points():
+    frame = _checker_corner(40, 50, 20.3, 15.6)
+    x, y = refine_on_frame(frame, np.array([21.0, 19.6]), np.array([15.0, 16.4]))
+    # within 0.1 px: the gradient estimate's pixel-locking bias on an area-sampled step (0.08 px here)
+    np.testing.assert_allclose(x, 20.3, atol=0.1)
+    np.testing.assert_allclose(y, 15.6, atol=0.1)
+    np.testing.assert_allclose(x[0], x[1], atol=0.01)
+    assert x.dtype == y.dtype == np.float32
+    # a point farther than max_shift_px from the corner, and a frame without texture: unchanged
+    x, y = refine_on_frame(frame, np.array([21.5]), np.array([15.0]), max_shift_px=0.5)
+    assert (x[0], y[0]) == (21.5, 15.0)
+    x, y = refine_on_frame(np.full((40, 50), 128, np.uint8), np.array([21.0]), np.array([15.0]))
+    assert (x[0], y[0]) == (21.0, 15.0)
+
+
+def test_frame_refinement_shifts_each_instant_by_its_anchor_correction():
+    """The frame-instant peak (channel 9) is 0.7 px from the frame's corner: channel 9 moves onto it,
+    and channel 0, 2 px behind (the scene moved), keeps its 2 px with the same correction."""
+    rec = make_recording(3000, width=50, height=40, n_frames=2)
+    rec.frames.images[1] = _checker_corner(40, 50, 20.3, 15.6)
+    logits = _blob(40, 50, [(15.0, 21.0, 20)])
+    logits[0] = _blob(40, 50, [(15.0, 19.0, 20)], n=1)[0]
+    plain = Detector(Scripted(logits)).keypoints(next(Detector(Scripted(logits)).heatmaps(rec)))
+    refined = list(Detector(Scripted(logits), frame_refinement=True).detect(rec))
+    np.testing.assert_allclose([plain[9].x[0], plain[9].y[0], plain[0].x[0]], [21.0, 15.0, 19.0], atol=1e-4)
+    np.testing.assert_allclose([refined[9].x[0], refined[9].y[0]], [20.3, 15.6], atol=0.1)
+    np.testing.assert_allclose([refined[0].x[0] - refined[9].x[0], refined[0].y[0] - refined[9].y[0]],
+                               [-2.0, 0.0], atol=1e-4)
+    # no frame to refine on: a blank frame goes to the network as the event image, and stays unrefined
+    rec.frames.images[1] = 255
+    hm = next(Detector(Scripted(logits), frame_refinement=True).heatmaps(rec))
+    assert hm.frame is None
+    blank = Detector(Scripted(logits), frame_refinement=True).keypoints(hm)
+    assert (blank[9].x[0], blank[9].y[0]) == (plain[9].x[0], plain[9].y[0])
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
     ({"blank_frame_std": -1.0}, "blank_frame_std"),
     ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
     ({"subpixel": True}, "sub-pixel mode"), ({"subpixel_radius": 0}, "subpixel_radius"),
+    ({"frame_window_px": 0}, "frame refinement"), ({"frame_max_shift_px": 0.0}, "frame refinement"),
 ])
 def test_bad_options(kwargs, message):
     with pytest.raises(FedetrError, match=message):

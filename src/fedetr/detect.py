@@ -22,6 +22,15 @@ Optional sub-pixel refinement (:func:`refine_subpixel`) moves each peak to the h
 centroid of its 7x7 window (default) or to the vertex of a parabola through the logits of the
 peak and its two neighbours along each axis.
 
+Optional frame refinement (``frame_refinement=True``, off by default) then corrects the keypoints
+with the interval's frame, where the network saw one: each keypoint's *anchor* is the peak of the
+frame-instant heatmap (channel N - 1) within 3 network pixels of it; OpenCV's ``cornerSubPix`` moves
+the anchor to the frame's corner (:func:`refine_on_frame`), and the keypoint takes the same shift.
+The frame corrects where the network puts the corner at the frame instant, and the other instants
+of the interval keep their motion relative to it. It helps weights whose peaks sit less precisely
+than the frame's gradients allow (ours: ground-truth error in Dark about halved, README "Frame
+refinement"), not the released weights, and it needs frames with texture that is sharp at the corner.
+
 ``input_scale`` resizes the frame (bilinear) and the voxel grid (nearest: every event cell keeps
 its value) by that factor before the network and maps the keypoints back to sensor pixels. The
 released weights were trained on 180x240 crops and draw blobs of a fixed size in network pixels;
@@ -53,6 +62,12 @@ DETECTION_THRESHOLD = 0.95
 KEEP_THRESHOLD = 0.8
 """Default lowest heat that may continue a track of fedetr's tracker (below the birth score)."""
 SUBPIXEL_MODES = ("centroid", "parabola")
+FRAME_WINDOW_PX = 7
+"""Default half-size (sensor pixels) of ``cornerSubPix``'s window in the frame refinement: 15x15."""
+FRAME_MAX_SHIFT_PX = 2.0
+"""Default largest shift (sensor pixels) the frame refinement may give a keypoint; a larger one is discarded."""
+ANCHOR_SEARCH_PX = 3
+"""How far (network pixels) from a keypoint the frame refinement looks for its frame-instant peak."""
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
 BLANK_FRAME_STD = 2.0
 """Default ``blank_frame_std`` (DN): a frame whose grey levels spread less carries no texture."""
@@ -92,12 +107,15 @@ class Heatmaps:
         t_us: ``[N]`` int64 time stamps (µs) of the channels.
         interval: the interval's index (frame index).
         sensor_size: ``(width, height)`` of the recording (pixels); None: the logits' own size.
+        frame: the interval's frame ``[H, W]`` (grey levels 0..255, sensor pixels) where the network
+            was given it; None where it got none (a blank frame, an ablation, no frames).
     """
 
     logits: torch.Tensor
     t_us: np.ndarray
     interval: int
     sensor_size: tuple[int, int] | None = None
+    frame: np.ndarray | None = None
 
     @property
     def heat(self) -> np.ndarray:
@@ -207,6 +225,38 @@ def refine_subpixel(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, mo
     raise FedetrError(f"unknown sub-pixel mode {mode!r}; choose one of {SUBPIXEL_MODES}")
 
 
+def refine_on_frame(frame: np.ndarray, x: np.ndarray, y: np.ndarray, window_px: int = FRAME_WINDOW_PX,
+                    max_shift_px: float = FRAME_MAX_SHIFT_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Move points to the frame's corner next to them: OpenCV's ``cornerSubPix``.
+
+    ``cornerSubPix`` (a well-kept implementation of Förstner's corner estimate) finds, in a
+    ``(2 window_px + 1)²`` window, the point that the image gradients around it point away from;
+    on an ideal area-sampled corner within about 0.1 px (its gradients' pixel-locking bias). Where
+    the window has no texture it leaves the point where it is.
+
+    Args:
+        frame: ``[H, W]`` grey levels (uint8 or float, 0..255).
+        x, y: ``[K]`` positions (sensor pixels, pixel centres are integers).
+        window_px: half-size of the window (pixels).
+        max_shift_px: a point moved by more than this (or to a non-finite place) keeps its position.
+
+    Returns:
+        ``(x, y)``: float32 ``[K]`` positions.
+    """
+    import cv2
+
+    x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
+    if not len(x):
+        return x, y
+    points = np.stack([x, y], axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01)
+    found = cv2.cornerSubPix(np.ascontiguousarray(frame, dtype=np.float32), points.copy(), (window_px, window_px),
+                             (-1, -1), criteria).reshape(-1, 2)
+    shift = np.hypot(found[:, 0] - x, found[:, 1] - y)
+    kept = np.isfinite(shift) & (shift <= max_shift_px)
+    return np.where(kept, found[:, 0], x), np.where(kept, found[:, 1], y)
+
+
 class Detector:
     """Stream a recording through FE-DeTr and yield keypoints per heatmap instant, in time order.
 
@@ -234,6 +284,10 @@ class Detector:
             gets the event image instead, as recordings without frames do: fed a frame clipped
             white all over, the released network fires nothing (README, "Where frames fail").
             None: never.
+        frame_refinement: correct the keypoints with the interval's frame where the network saw
+            one (module docstring; :func:`refine_on_frame`).
+        frame_window_px, frame_max_shift_px: the frame refinement's window half-size and largest
+            shift (sensor pixels).
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -241,7 +295,8 @@ class Detector:
                  nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None,
                  events_per_interval: int | None = None, input_scale: float = 1.0,
-                 blank_frame_std: float | None = BLANK_FRAME_STD):
+                 blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: bool = False,
+                 frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -256,6 +311,9 @@ class Detector:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
         if blank_frame_std is not None and not blank_frame_std >= 0:
             raise FedetrError(f"blank_frame_std must be None or >= 0 DN, got {blank_frame_std}")
+        if not (isinstance(frame_window_px, int) and frame_window_px >= 1) or not frame_max_shift_px > 0:
+            raise FedetrError(f"the frame refinement needs frame_window_px >= 1 and frame_max_shift_px > 0, got "
+                              f"{frame_window_px!r} and {frame_max_shift_px!r}")
         check_event_window(interval_us, events_per_interval)
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
@@ -271,13 +329,18 @@ class Detector:
         self.events_per_interval = events_per_interval
         self.input_scale = float(input_scale)
         self.blank_frame_std = blank_frame_std
+        self.frame_refinement = bool(frame_refinement)
+        self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
         return max(1, round(height * self.input_scale)), max(1, round(width * self.input_scale))
 
-    def _inputs(self, interval: FrameInterval, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def _inputs(self, interval: FrameInterval, height: int,
+                width: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray | None]:
+        """``(frame [1, C, H', W'], voxel [1, bins, H', W'], the recording's frame if the network gets it)``."""
         cfg = self.model.config
+        seen = None
         if self.ablation == "frames-only":
             voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
         else:
@@ -288,14 +351,15 @@ class Detector:
         elif self.ablation == "event-image" or interval.frame is None or self.is_blank(interval.frame):
             frame = event_image(voxel)
         else:
-            frame = np.asarray(interval.frame, dtype=np.float32) / cfg.frame_scale
+            seen = interval.frame
+            frame = np.asarray(seen, dtype=np.float32) / cfg.frame_scale
         frame_t = torch.from_numpy(frame)[None, None].to(self.device)
         voxel_t = torch.from_numpy(voxel)[None].to(self.device)
         size = self.network_size(height, width)
         if size != (height, width):
             frame_t = F.interpolate(frame_t, size=size, mode="bilinear", align_corners=False)
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
-        return frame_t, voxel_t
+        return frame_t, voxel_t, seen
 
     def is_blank(self, frame: np.ndarray) -> bool:
         """Whether the default pipeline replaces ``frame`` ``[H, W]`` (DN) by the event image (``blank_frame_std``)."""
@@ -322,35 +386,59 @@ class Detector:
         intervals = recording.intervals(**self.event_windows(recording))
         total = recording.interval_count()
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
-            frame, voxel = self._inputs(interval, recording.height, recording.width)
+            frame, voxel, seen = self._inputs(interval, recording.height, recording.width)
             with torch.inference_mode():
                 logits = self.model(frame, voxel)[0]
             yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index,
-                           recording.sensor_size)
+                           recording.sensor_size, seen)
 
     def keypoints(self, heatmaps: Heatmaps) -> list[Keypoints]:
         """The keypoints of every channel of one interval's heatmaps, oldest channel first (sensor pixels)."""
         logits = heatmaps.logits
         mask = nms_mask(logits, self.threshold, self.nms, self.nms_size)
-        width, height = heatmaps.sensor_size or (logits.shape[-1], logits.shape[-2])
-        sx, sy = width / logits.shape[-1], height / logits.shape[-2]  # pixel centres: (x + 0.5) * s - 0.5
+        peaks = [torch.nonzero(mask[k], as_tuple=True) for k in range(logits.shape[0])]
+        positions = [self._sensor_position(heatmaps, logits[k], ys, xs) for k, (ys, xs) in enumerate(peaks)]
+        if self.frame_refinement and heatmaps.frame is not None:
+            positions = self._refine_on_frame(heatmaps, peaks, positions)
         out = []
-        for k in range(logits.shape[0]):
-            ys, xs = torch.nonzero(mask[k], as_tuple=True)
-            score = torch.sigmoid(logits[k, ys, xs])
-            fy, fx = ys.float(), xs.float()
-            if self.subpixel is not None and len(ys):
-                dy, dx = refine_subpixel(logits[k], ys, xs, self.subpixel, self.subpixel_radius)
-                fy, fx = fy + dy, fx + dx
-            if sx != 1 or sy != 1:
-                fx, fy = (fx + 0.5) * sx - 0.5, (fy + 0.5) * sy - 0.5
+        for k, ((ys, xs), (fx, fy)) in enumerate(zip(peaks, positions)):
             count = len(ys)
-            out.append(Keypoints(x=fx.cpu().numpy().astype(np.float32), y=fy.cpu().numpy().astype(np.float32),
+            out.append(Keypoints(x=fx.astype(np.float32), y=fy.astype(np.float32),
                                  t=np.full(count, heatmaps.t_us[k], dtype=np.int64),
-                                 score=score.cpu().numpy().astype(np.float32),
+                                 score=torch.sigmoid(logits[k, ys, xs]).cpu().numpy().astype(np.float32),
                                  channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
                                  interval=heatmaps.interval))
         return out
+
+    def _sensor_position(self, heatmaps: Heatmaps, logits: torch.Tensor, ys: torch.Tensor,
+                         xs: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, y)`` sensor pixels of the peaks at integer network pixels ``(ys, xs)`` of ``logits`` ``[H', W']``,
+        refined to sub-pixel as configured."""
+        fy, fx = ys.float(), xs.float()
+        if self.subpixel is not None and len(ys):
+            dy, dx = refine_subpixel(logits, ys, xs, self.subpixel, self.subpixel_radius)
+            fy, fx = fy + dy, fx + dx
+        width, height = heatmaps.sensor_size or (logits.shape[-1], logits.shape[-2])
+        sx, sy = width / logits.shape[-1], height / logits.shape[-2]
+        if sx != 1 or sy != 1:  # pixel centres: (x + 0.5) * s - 0.5
+            fx, fy = (fx + 0.5) * sx - 0.5, (fy + 0.5) * sy - 0.5
+        return fx.cpu().numpy(), fy.cpu().numpy()
+
+    def _refine_on_frame(self, heatmaps: Heatmaps, peaks, positions):
+        """Shift each channel's positions by the frame correction of its anchor (module docstring)."""
+        counts = [len(ys) for ys, _ in peaks]
+        if not sum(counts):
+            return positions
+        last = heatmaps.logits[-1]
+        w = last.shape[-1]
+        # the arg-max of the frame-instant logits within ANCHOR_SEARCH_PX of every pixel
+        _, index = F.max_pool2d(last[None, None], 2 * ANCHOR_SEARCH_PX + 1, stride=1, padding=ANCHOR_SEARCH_PX,
+                                return_indices=True)
+        index = index[0, 0][torch.cat([ys for ys, _ in peaks]), torch.cat([xs for _, xs in peaks])]
+        ax, ay = self._sensor_position(heatmaps, last, index // w, index % w)
+        rx, ry = refine_on_frame(heatmaps.frame, ax, ay, self.frame_window_px, self.frame_max_shift_px)
+        shift_x, shift_y = np.split(rx - ax, np.cumsum(counts)[:-1]), np.split(ry - ay, np.cumsum(counts)[:-1])
+        return [(fx + dx, fy + dy) for (fx, fy), dx, dy in zip(positions, shift_x, shift_y)]
 
     def detect(self, recording: Recording, progress: bool = False) -> Iterator[Keypoints]:
         """Yield :class:`Keypoints` for every heatmap instant of ``recording`` in time order."""

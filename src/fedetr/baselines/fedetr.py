@@ -5,6 +5,9 @@
 * ``"fedetr"`` (default): true local-maximum NMS with sub-pixel refinement; keypoints above
   ``keep_threshold`` (0.8) may continue tracks, only those above ``threshold`` (0.95) start one;
   :class:`~fedetr.track.Tracker` mode ``"fedetr"``.
+* ``"refined"``: ``"fedetr"`` with the keypoints corrected on the interval's frame where the network
+  saw one (:class:`~fedetr.detect.Detector` ``frame_refinement``: ``cornerSubPix`` at the
+  frame-instant peak, the shift carried to the interval's other instants).
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
@@ -27,7 +30,7 @@ from fedetr.errors import ConfigError
 from fedetr.recording import Recording
 from fedetr.track import Tracker, Tracks, concat_rows
 
-PIPELINES = ("fedetr", "paper", "release")
+PIPELINES = ("fedetr", "refined", "paper", "release")
 
 
 @functools.lru_cache(maxsize=4)
@@ -54,8 +57,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         pipelines: names from :data:`PIPELINES` (module docstring).
         weights: checkpoint path (the released ``.ckpt`` or ours); None: the shipped weights.
         ablation: None, ``"events-only"``, ``"frames-only"`` or ``"event-image"``.
-        threshold: birth score (``fedetr``) / detection threshold (``paper``, ``release``).
-        keep_threshold: ``fedetr`` only: lowest score that may continue a track.
+        threshold: birth score (``fedetr``, ``refined``) / detection threshold (``paper``, ``release``).
+        keep_threshold: ``fedetr`` and ``refined`` only: lowest score that may continue a track.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
@@ -77,15 +80,16 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     stages = {}
     for p in pipelines:
         opts = dict(tracker_options or {})
-        if p == "fedetr":
-            det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid", **detector)
+        if p in ("fedetr", "refined"):
+            det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid",
+                           frame_refinement=p == "refined", **detector)
             opts.setdefault("keep_score", keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
             det = Detector(model, threshold=threshold, nms="block", subpixel=None, **detector)
             if p == "release":
                 opts.setdefault("window_us", recording.first_frame_interval_us())
-        stages[p] = (det, Tracker(p, **opts), [])
+        stages[p] = (det, Tracker("fedetr" if p == "refined" else p, **opts), [])
     network = next(iter(stages.values()))[0]
     if progress is not None and recording.steps_follow_frames:
         progress()  # once per frame, like the frame methods: the first frame only opens the first window
@@ -98,7 +102,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     return {p: Tracks(concat_rows(chunks), recording.sensor_size,
                       {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
                        "tracker": tracker.config, "threshold": threshold,
-                       "keep_threshold": keep_threshold if p == "fedetr" else None,
+                       "keep_threshold": keep_threshold if p in ("fedetr", "refined") else None,
                        "input_scale": input_scale})
             for p, (_, tracker, chunks) in stages.items()}
 

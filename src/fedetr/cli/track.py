@@ -8,8 +8,8 @@ from fedetr.cli import add_device_argument, add_recording_argument, parse_device
 
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
-_METHODS = ("fedetr", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-events-only", "fedetr-frames-only",
-            "fedetr-event-image", "shitomasi-lk", "xfeat", "superpoint")
+_METHODS = ("fedetr", "fedetr-refined", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-events-only",
+            "fedetr-frames-only", "fedetr-event-image", "shitomasi-lk", "xfeat", "superpoint")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
