@@ -42,7 +42,7 @@ SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "ce
             ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
 FRAME = [("off (fedetr, default)", False, 7, 2.0), ("window 5 px, shift <= 1.5 px", True, 5, 1.5),
-         ("window 7 px, shift <= 2 px", True, 7, 2.0), ("window 9 px, shift <= 2.5 px", True, 9, 2.5),
+         ("window 7 px, shift <= 2 px", True, 7, 2.0), ("window 9 px, shift <= 2.5 px (fedetr-refined)", True, 9, 2.5),
          ("window 11 px, shift <= 3 px", True, 11, 3.0)]
 """(label, frame refinement, ``cornerSubPix`` window half-size px, largest shift px) of ``--sweep frame``."""
 TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 px", {"radius_px": 2.0}),

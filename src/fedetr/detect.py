@@ -62,9 +62,9 @@ DETECTION_THRESHOLD = 0.95
 KEEP_THRESHOLD = 0.8
 """Default lowest heat that may continue a track of fedetr's tracker (below the birth score)."""
 SUBPIXEL_MODES = ("centroid", "parabola")
-FRAME_WINDOW_PX = 7
-"""Default half-size (sensor pixels) of ``cornerSubPix``'s window in the frame refinement: 15x15."""
-FRAME_MAX_SHIFT_PX = 2.0
+FRAME_WINDOW_PX = 9
+"""Default half-size (sensor pixels) of ``cornerSubPix``'s window in the frame refinement: 19x19."""
+FRAME_MAX_SHIFT_PX = 2.5
 """Default largest shift (sensor pixels) the frame refinement may give a keypoint; a larger one is discarded."""
 ANCHOR_SEARCH_PX = 3
 """How far (network pixels) from a keypoint the frame refinement looks for its frame-instant peak."""
