@@ -28,8 +28,8 @@ frame-instant heatmap (channel N - 1) within 3 network pixels of it; OpenCV's ``
 the anchor to the frame's corner (:func:`refine_on_frame`), and the keypoint takes the same shift.
 The frame corrects where the network puts the corner at the frame instant, and the other instants
 of the interval keep their motion relative to it. It helps weights whose peaks sit less precisely
-than the frame's gradients allow (ours: ground-truth error in Dark about halved, README "Frame
-refinement"), not the released weights, and it needs frames with texture that is sharp at the corner.
+than the frame's gradients allow (ours: ground-truth error in Dark cut by a third, README "Frame
+refinement"), not the released weights, and it needs frames that are sharp at the corner.
 
 ``input_scale`` resizes the frame (bilinear) and the voxel grid (nearest: every event cell keeps
 its value) by that factor before the network and maps the keypoints back to sensor pixels. The
