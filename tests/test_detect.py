@@ -268,6 +268,10 @@ def test_frame_refinement_shifts_each_instant_by_its_anchor_correction():
     np.testing.assert_allclose([refined[9].x[0], refined[9].y[0]], [20.3, 15.6], atol=0.1)
     np.testing.assert_allclose([refined[0].x[0] - refined[9].x[0], refined[0].y[0] - refined[9].y[0]],
                                [-2.0, 0.0], atol=1e-4)
+    # a network input twice the sensor size: the anchor is found in network pixels, refined in sensor pixels
+    big = _blob(80, 100, [(30.5, 42.5, 20)])  # sensor (21.0, 15.0)
+    scaled = list(Detector(Scripted(big), input_scale=2.0, frame_refinement=True).detect(rec))
+    np.testing.assert_allclose([scaled[9].x[0], scaled[9].y[0]], [refined[9].x[0], refined[9].y[0]], atol=1e-3)
     # no frame to refine on: a blank frame goes to the network as the event image, and stays unrefined
     rec.frames.images[1] = 255
     hm = next(Detector(Scripted(logits), frame_refinement=True).heatmaps(rec))
