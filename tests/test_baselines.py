@@ -204,3 +204,20 @@ def test_frame_baselines_read_a_stream_piece_by_piece(tmp_path):
         frameless = read_recording(path)
         frameless.frames = None
         track_shitomasi_lk(stream_recording(write_recording(frameless, tmp_path / "events.h5")))
+
+
+def test_frame_refinement_lowers_the_shipped_weights_error_in_the_dark():
+    """``refined`` shares ``fedetr``'s network pass and tracks, and on a simulated Dark checkerboard
+    (X-corners, what ``cornerSubPix`` locates best) the frame's corners take out part of the shipped
+    weights' placement error (0.34 -> 0.19 px; on other patterns it varies, README "Frame refinement")."""
+    from fedetr.baselines.fedetr import track_fedetr_pipelines
+    from fedetr.simulate import simulate_recording
+
+    rec = simulate_recording("dark", "checkerboard", 0.3, seed=0, size=(160, 120))
+    out = track_fedetr_pipelines(rec, ("fedetr", "refined"))
+    plain, refined = (gt_metrics(out[p], rec, interval_us=25_000) for p in ("fedetr", "refined"))
+    assert out["refined"].metadata["method"] == "fedetr-refined"
+    assert abs(refined["n_tracks_longer"] - plain["n_tracks_longer"]) <= 0.1 * plain["n_tracks_longer"]
+    at = "100000"
+    assert plain["n_tracks_longer"] >= 20
+    assert refined["per_delta_t"][at]["median_px"] < 0.8 * plain["per_delta_t"][at]["median_px"]
