@@ -31,6 +31,8 @@ from fedetr.recording import Recording
 from fedetr.track import Tracker, Tracks, concat_rows
 
 PIPELINES = ("fedetr", "refined", "paper", "release")
+OURS = ("fedetr", "refined")
+"""The pipelines with fedetr's post-processing (local maxima, sub-pixel, keep < birth) and tracker."""
 
 
 @functools.lru_cache(maxsize=4)
@@ -80,7 +82,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     stages = {}
     for p in pipelines:
         opts = dict(tracker_options or {})
-        if p in ("fedetr", "refined"):
+        if p in OURS:
             det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid",
                            frame_refinement=p == "refined", **detector)
             opts.setdefault("keep_score", keep_threshold)
@@ -89,7 +91,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
             det = Detector(model, threshold=threshold, nms="block", subpixel=None, **detector)
             if p == "release":
                 opts.setdefault("window_us", recording.first_frame_interval_us())
-        stages[p] = (det, Tracker("fedetr" if p == "refined" else p, **opts), [])
+        stages[p] = (det, Tracker("fedetr" if p in OURS else p, **opts), [])
     network = next(iter(stages.values()))[0]
     if progress is not None and recording.steps_follow_frames:
         progress()  # once per frame, like the frame methods: the first frame only opens the first window
@@ -102,7 +104,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     return {p: Tracks(concat_rows(chunks), recording.sensor_size,
                       {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
                        "tracker": tracker.config, "threshold": threshold,
-                       "keep_threshold": keep_threshold if p in ("fedetr", "refined") else None,
+                       "keep_threshold": keep_threshold if p in OURS else None,
                        "input_scale": input_scale})
             for p, (_, tracker, chunks) in stages.items()}
 
