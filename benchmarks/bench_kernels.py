@@ -7,8 +7,10 @@ At the released network's shapes for one interval:
 * attention: ``[1, 8, H*W, 2]`` queries against ``[1, 8, (H/16)*(W/16), 2]`` keys (the CMT block's
   spatial reduction), :func:`fedetr.nn.cpu_kernels.two_channel_attention` against torch's
   ``scaled_dot_product_attention``;
-* deformable convolution: the nine 16-channel 3x3 propagation steps,
-  :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``.
+* deformable convolution: the nine 3x3 propagation steps,
+  :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``, at the released
+  width (14 channels) and at the 16 channels a fused model pads them to
+  (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`).
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -51,26 +53,32 @@ def main() -> None:
     q = torch.randn(1, 8, h * w, 2, generator=g)
     k = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
     v = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
-    x = torch.randn(1, 16, h, w, generator=g).contiguous(memory_format=torch.channels_last)
-    offset = torch.randn(1, 18, h, w, generator=g) * 2
-    weight = torch.randn(16, 16, 3, 3, generator=g) * 0.1
+    offset = torch.randn(1, 18, h, w, generator=g).contiguous(memory_format=torch.channels_last) * 2
+    steps = {}
+    for channels in (14, 16):
+        x = torch.randn(1, channels, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+        steps[channels] = (x, torch.randn(channels, channels, 3, 3, generator=g) * 0.1)
     with torch.no_grad():
         attn_diff = (two_channel_attention(q, k, v) - F.scaled_dot_product_attention(q, k, v)).abs().max()
-        deform_diff = (deform_conv2d(x, offset, weight)
-                       - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
-        print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; "
-              f"{STEPS} deformable 16-channel steps")
+        deform_diff = max((deform_conv2d(x, offset, weight)
+                           - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
+                          for x, weight in steps.values())
+        print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; {STEPS} deformable steps")
         print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}")
-        print("| threads | attention: ours / SDPA ms | 9 deformable steps: ours / torchvision ms |")
-        print("|---|---|---|")
+        print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
+              "| 16 channels: ours / torchvision ms |")
+        print("|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
             sdpa = best_ms(lambda: F.scaled_dot_product_attention(q, k, v), args.repeats)
-            ours_deform = best_ms(lambda: [deform_conv2d(x, offset, weight) for _ in range(STEPS)], args.repeats)
-            tv = best_ms(lambda: [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))
-                                  for _ in range(STEPS)], args.repeats)
-            print(f"| {threads} | {ours_attn:.0f} / {sdpa:.0f} | {ours_deform:.0f} / {tv:.0f} |")
+            row = f"| {threads} | {ours_attn:.0f} / {sdpa:.0f} |"
+            for x, weight in steps.values():
+                ours = best_ms(lambda: [deform_conv2d(x, offset, weight) for _ in range(STEPS)], args.repeats)
+                tv = best_ms(lambda: [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))
+                                      for _ in range(STEPS)], args.repeats)
+                row += f" {ours:.0f} / {tv:.0f} |"
+            print(row)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ import torch
 
 from fedetr.errors import ModelInputError
 from fedetr.nn import FeDeTr, FeDeTrConfig
+from fedetr.nn.model import PROPAGATION_LANES
 
 H, W = 32, 48
 
@@ -130,10 +131,25 @@ def test_fused_model_computes_the_same_function():
     assert fast.is_fused and not any(isinstance(m, torch.nn.BatchNorm2d) for m in fast.modules()
                                      if m is not fast.fusion.transformer.ffn.expand[2]
                                      and m is not fast.fusion.transformer.ffn.depthwise[2])
+    assert all(step.weight.shape[:2] == (PROPAGATION_LANES, PROPAGATION_LANES) for step in fast.head.propagation)
+    assert fast.head.static.conv.weight.is_contiguous(memory_format=torch.channels_last)
+    padding = []
+    hooks = [step.register_forward_hook(lambda m, i, out: padding.append(out[:, 14:].abs().max()))
+             for step in fast.head.propagation]
     with torch.no_grad():
         for seed in range(3):  # three recurrent steps
             frame, voxel = _inputs(seed=seed)
-            torch.testing.assert_close(fast(frame, voxel), faithful(frame, voxel), atol=1e-4, rtol=1e-4)
+            out = fast(frame, voxel)
+            assert out.is_contiguous()
+            torch.testing.assert_close(out, faithful(frame, voxel), atol=1e-4, rtol=1e-4)
+    assert len(padding) == 27 and max(padding) == 0  # the widened channels stay zero through every step
+    for hook in hooks:
+        hook.remove()
+
+
+def test_widen_propagation_needs_folded_batchnorms():
+    with pytest.raises(RuntimeError, match="folded"):
+        FeDeTr().eval().head.widen_propagation(16)
 
 
 def test_calibrate_logits_is_an_exact_affine_map_of_the_output():

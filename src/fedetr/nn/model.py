@@ -42,6 +42,11 @@ from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
 
 
+PROPAGATION_LANES = 16
+"""A fused model pads the propagated features to a multiple of this many channels (one AVX-512
+vector of float32, two AVX2 ones)."""
+
+
 @dataclass(frozen=True)
 class FeDeTrConfig:
     """Architecture of :class:`FeDeTr`; the defaults are the released network's.
@@ -500,6 +505,7 @@ class MotionAwareHead(nn.Module):
         self.propagation = nn.ModuleList(DeformConvNormAct(s, cfg.deform) for _ in range(steps))
         self.se = SqueezeExcite(s * cfg.num_heatmaps, cfg.se_reduction)
         self.output = GroupedOutputHead(s * cfg.num_heatmaps, cfg.num_heatmaps)
+        self.static_channels = s
 
     def forward(self, fused: Tensor, event_feat: Tensor) -> Tensor:
         static = self.static(self.recurrent(fused))
@@ -507,7 +513,36 @@ class MotionAwareHead(nn.Module):
         features = [static]
         for step, offset in zip(self.propagation, offsets):
             features.append(step(features[-1], offset))
-        return self.output(self.se(torch.cat(features[::-1], dim=1)))  # [D_last, ..., D0, S]
+        s = self.static_channels  # the padding channels of a widened chain (always 0) are dropped here
+        return self.output(self.se(torch.cat([f[:, :s] for f in features[::-1]], dim=1)))  # [D_last, ..., D0, S]
+
+    @torch.no_grad()
+    def widen_propagation(self, multiple: int) -> None:
+        """Pad S and every D_i with zero channels up to a multiple of ``multiple`` (folded models only).
+
+        The static conv gets zero output channels (ReLU keeps them 0) and each deformable step zero
+        input and output channels, so the first ``static_channels`` of every feature are unchanged.
+        Why: at 14 channels the deformable gather's channel loop and its band matmul
+        ``[pixels, 9 * 14] x [9 * 14, 14]`` run partial vector widths; at 16 both run whole ones
+        (``benchmarks/bench_kernels.py``: 9 steps at 346x260 take about a quarter less).
+        """
+        conv = self.static.conv
+        s, wide = conv.out_channels, -(-conv.out_channels // multiple) * multiple
+        if wide == s:
+            return
+        if not (isinstance(self.static.norm, nn.Identity) and conv.bias is not None
+                and all(step.bias is not None for step in self.propagation)):
+            raise RuntimeError("widen_propagation() needs the BatchNorms folded (fuse() first)")
+        widened = nn.Conv2d(conv.in_channels, wide, conv.kernel_size, padding=conv.padding).to(conv.weight)
+        widened.weight.zero_()[:s] = conv.weight
+        widened.bias.zero_()[:s] = conv.bias
+        self.static.conv = widened
+        for step in self.propagation:
+            weight = step.weight.new_zeros(wide, wide, *step.weight.shape[2:])
+            weight[:s, :s] = step.weight
+            bias = step.bias.new_zeros(wide)
+            bias[:s] = step.bias
+            step.weight, step.bias = nn.Parameter(weight), nn.Parameter(bias)
 
 
 class FeDeTr(nn.Module):
@@ -533,9 +568,15 @@ class FeDeTr(nn.Module):
         tracing = torch.jit.is_tracing() or torch.compiler.is_compiling()
         if not tracing:
             self.check_inputs(frame, voxel)
-        if self.is_fused and frame.device.type == "cpu" and not tracing:
-            with flush_denormals():
-                return self._forward(frame, voxel)
+        if self.is_fused and not tracing:
+            # the fused model's weights are channels-last (see fuse()); so are its activations, and
+            # the logits go back to the usual layout, which callers may .view()
+            frame = frame.contiguous(memory_format=torch.channels_last)
+            voxel = voxel.contiguous(memory_format=torch.channels_last)
+            if frame.device.type == "cpu":
+                with flush_denormals():
+                    return self._forward(frame, voxel).contiguous()
+            return self._forward(frame, voxel).contiguous()
         return self._forward(frame, voxel)
 
     def _forward(self, frame: Tensor, voxel: Tensor) -> Tensor:
@@ -596,8 +637,11 @@ class FeDeTr(nn.Module):
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv and selects the fast implementations (our deformable conv, SDPA); on CPU
-        its forward flushes denormals (:func:`flush_denormals`). The function is unchanged up to
+        one grouped conv, widens the propagation chain to :data:`PROPAGATION_LANES` channels
+        (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
+        runs channels-last: most of its convs took about half the time that way, oneDNN on 2 cores)
+        and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
+        denormals (:func:`flush_denormals`). The function is unchanged up to
         float rounding; a fused model cannot be trained or saved.
         """
         if self.training:
@@ -612,6 +656,8 @@ class FeDeTr(nn.Module):
             if isinstance(m, SpatialReductionAttention):
                 m.impl = "sdpa"
         self.head.offsets = self.head.offsets.fused()
+        self.head.widen_propagation(PROPAGATION_LANES)
+        self.to(memory_format=torch.channels_last)
         self.config = replace(self.config, deform="gather", attention="sdpa")
         self.is_fused = True
         return self
