@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from conftest import SHARED, make_recording
-from fedetr.detect import (Detector, channel_times, nms_mask, refine_on_frame, refine_subpixel,
+from fedetr.detect import (Detector, channel_times, local_maxima, nms_mask, refine_on_frame, refine_subpixel,
                            threshold_calibration)
 from fedetr.errors import FedetrError
 from fedetr.events import event_image, voxel_grid
@@ -56,6 +56,17 @@ def test_local_nms_keeps_true_maxima_only():
     assert sorted(zip(ys.tolist(), xs.tolist())) == [(10, 10), (30, 40)]
     ys, xs = torch.nonzero(nms_mask(logits, 0.95, "local", 3), as_tuple=True)
     assert (10, 14) in set(zip(ys.tolist(), xs.tolist()))
+
+
+@pytest.mark.parametrize("limit", [-10.0, 0.0, 2.0, 3.5, 100.0], ids=["all", "half", "sparse", "few", "none"])
+@pytest.mark.parametrize("size", [3, 9])
+def test_local_maxima_equal_a_stride_one_max_pool(limit, size):
+    g = torch.Generator().manual_seed(size)
+    x = torch.randn(4, 1, 37, 53, generator=g)
+    x[1] = torch.round(x[1] * 2) / 2  # plateaus: every tie with the window's maximum is kept
+    x[2, 0, :, :5] = 5.0  # a border strip of equal maxima
+    expected = (x == torch.nn.functional.max_pool2d(x, size, stride=1, padding=size // 2)) & (x > limit)
+    assert torch.equal(local_maxima(x, size, limit), expected)
 
 
 def test_parabola_refinement_finds_the_vertex():

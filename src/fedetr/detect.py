@@ -167,7 +167,7 @@ def nms_mask(logits: torch.Tensor, threshold: float = DETECTION_THRESHOLD, mode:
     x = logits.reshape(-1, 1, *shape[-2:])
     if mode == "local":
         limit = math.log(threshold / (1.0 - threshold))  # sigmoid(l) > threshold  <=>  l > logit(threshold)
-        keep = (x == F.max_pool2d(x, size, stride=1, padding=size // 2)) & (x > limit)
+        keep = local_maxima(x, size, limit)
     else:  # on the sigmoid, as the release: its float32 saturation at 1.0 decides ties (first index wins)
         tiles, idx = F.max_pool2d(torch.sigmoid(x), size, stride=size, return_indices=True)
         keep = torch.zeros(x.numel(), dtype=torch.bool, device=x.device)
@@ -175,6 +175,33 @@ def nms_mask(logits: torch.Tensor, threshold: float = DETECTION_THRESHOLD, mode:
         chosen = (idx + offsets)[tiles > threshold]
         keep[chosen] = True
     return keep.view(shape)
+
+
+def local_maxima(x: torch.Tensor, size: int, limit: float) -> torch.Tensor:
+    """``(x > limit) & (x == max of its size x size window)`` for ``x`` ``[C, 1, H, W]``; bool, same shape.
+
+    The window is centred (odd ``size``) and reads ``-inf`` past the border, as
+    ``F.max_pool2d(x, size, stride=1, padding=size // 2)``. Why not that pool: on CPU it visits all
+    ``size²`` taps of every pixel (54 ms for 10 heatmaps at 346x260 with a 9x9 window, 2 threads,
+    a seventh of a network step), while only the pixels above ``limit`` can be kept. Their windows
+    are compared directly; where more than ``1 / size²`` of the pixels pass, a separable pool
+    (rows, then columns: the same maxima, 2 size taps a pixel) does it for all.
+    """
+    above = x > limit
+    r = size // 2
+    if int(above.sum()) * size * size > x.numel():
+        pooled = F.max_pool2d(F.max_pool2d(x, (size, 1), stride=1, padding=(r, 0)), (1, size), stride=1, padding=(0, r))
+        return above & (x == pooled)
+    c, _, h, w = x.shape
+    padded = F.pad(x, (r, r, r, r), value=-math.inf).reshape(-1)
+    ci, _, ys, xs = torch.nonzero(above, as_tuple=True)
+    row = w + 2 * r
+    taps = (torch.arange(size, device=x.device)[:, None] * row + torch.arange(size, device=x.device)).reshape(-1)
+    corner = ci * ((h + 2 * r) * row) + ys * row + xs  # the window's top-left tap in the padded maps
+    window_max = padded[corner[:, None] + taps].amax(dim=1)
+    keep = torch.zeros_like(above)
+    keep[ci, 0, ys, xs] = x[ci, 0, ys, xs] == window_max
+    return keep
 
 
 def _parabola_offsets(logits: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
