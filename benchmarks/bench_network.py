@@ -19,7 +19,8 @@ threads; needs ``fedetr[onnx]``). Neither has a per-stage profile.
 
 Roofline: every run also counts the multiply-adds of one interval of the fast (fused) model at
 each size (convolutions and linears by forward hooks; the deformable convs' kernel and bilinear
-taps; the attention's scores and weighted sums; exponentials, norms and activations not counted),
+taps; the attention's scores and weighted sums; exponentials, norms and activations not counted; nor
+the zero channels that pad the fused propagation chain to 16),
 per stage and in total, times a 2048x2048 float32 matmul on the same threads, and prints the time
 those multiply-adds take at that matmul rate: a floor that no exact float32 implementation of the
 network goes below on this machine.
@@ -122,14 +123,22 @@ def count_macs(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor)
     by_kind = {"conv/linear": 0, "deformable": 0, "attention": 0}
     by_stage = dict.fromkeys(STAGES, 0)
 
+    def live(weight: torch.Tensor, dim: int) -> int:
+        """Channels along ``dim`` (0: out, 1: in) with a nonzero weight: the zero channels that pad
+        the fused model's propagation chain to 16 are not the network's work."""
+        return int((weight.abs().sum(dim=[d for d in range(weight.ndim) if d != dim]) > 0).sum())
+
     def macs_of(mod, inputs, out) -> tuple[str, int]:
         if isinstance(mod, DeformConvNormAct):  # kernel over 9 taps x C, plus 4 bilinear corners per sample
-            return "deformable", out.numel() * mod.weight[0].numel() + 4 * inputs[0].numel() * mod.weight[0, 0].numel()
+            pixels, taps = out[:, 0].numel(), mod.weight[0, 0].numel()
+            c_out, c_in = live(mod.weight, 0), live(mod.weight, 1)
+            return "deformable", pixels * taps * c_in * (c_out + 4)
         if isinstance(mod, SpatialReductionAttention):  # q.k and sum of v per query-key pair (its convs: below)
             b, c, h, w = inputs[0].shape
             return "attention", 2 * b * c * h * w * (h // mod.reduce.stride[0]) * (w // mod.reduce.stride[1])
-        per_output = mod.weight[0].numel() if isinstance(mod, torch.nn.Conv2d) else mod.in_features
-        return "conv/linear", out.numel() * per_output
+        if isinstance(mod, torch.nn.Conv2d):
+            return "conv/linear", out[:, 0].numel() * live(mod.weight, 0) * mod.weight[0].numel()
+        return "conv/linear", out.numel() * mod.in_features
 
     def hook_for(name):
         stages = [s for s in STAGES if name == s or name.startswith(s + ".")]
