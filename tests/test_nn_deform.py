@@ -67,6 +67,18 @@ def test_float32_and_channels_last_input():
     torch.testing.assert_close(out, expected, atol=2e-4, rtol=1e-5)
 
 
+def test_offsets_as_a_channel_slice_of_a_channels_last_tensor():
+    # a fused model's nine steps read their offsets from one [B, 9 * 18, H, W] channels-last conv output
+    x, offset, weight, bias = _case(6, dtype=torch.float32, b=2, c=6, o=4, h=9, w=12)
+    all_steps = torch.cat([torch.randn_like(offset), offset, torch.randn_like(offset)], dim=1)
+    sliced = all_steps.contiguous(memory_format=torch.channels_last)[:, 18:36]
+    assert not sliced.is_contiguous() and not sliced.is_contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        torch.testing.assert_close(deform_conv2d(x, sliced, weight, bias),
+                                   torchvision.ops.deform_conv2d(x, offset, weight, bias, padding=1),
+                                   atol=2e-4, rtol=1e-5)
+
+
 @pytest.mark.parametrize("band_bytes", [1, 3 * 13 * 9 * 5 * 4, deform.BAND_BYTES])
 def test_compiled_bands_match_grid_sample(monkeypatch, band_bytes):
     # 1 byte: one image row per band; 3 rows per band (the last band is shorter); one band.

@@ -93,8 +93,10 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int
     b, c, h, w = x.shape
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
     # [B, H, W, 2 * taps], each pixel's offsets side by side: the gather reads them faster than
-    # through the strides of a channels-first slice, for a 6.5 MB copy at 346x260
-    off = offset.detach().permute(0, 2, 3, 1).contiguous().numpy()
+    # through the strides of a channels-first slice, for a 6.5 MB copy at 346x260. A channel slice
+    # of a channels-last tensor (a fused model's offsets) already is that, with a longer pixel stride.
+    off = offset.detach().permute(0, 2, 3, 1)
+    off = (off if off.stride(-1) == 1 else off.contiguous()).numpy()
     taps = kh * kw
     band = max(1, min(h, BAND_BYTES // (w * taps * c * x.element_size())))
     columns = torch.empty(band * w, taps * c, dtype=x.dtype)
