@@ -160,6 +160,8 @@ class ConvNormAct(nn.Module):
         if isinstance(self.norm, nn.BatchNorm2d):
             self.conv = fuse_conv_bn_eval(self.conv, self.norm)
             self.norm = nn.Identity()
+        if isinstance(self.act, nn.ReLU):
+            self.act.inplace = True  # the conv's fresh output: no second 50 MB map for a 140-channel ReLU
 
 
 class ChannelLayerNorm(nn.Module):
@@ -192,7 +194,7 @@ class CoarseExtractor(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.stem(x)
-        return F.relu(self.expand(self.spatial(self.reduce(x))) + self.shortcut(x))
+        return self.expand(self.spatial(self.reduce(x))).add_(self.shortcut(x)).relu_()
 
 
 class SpatialReductionAttention(nn.Module):
@@ -447,7 +449,7 @@ class DeformConvNormAct(nn.Module):
             y = torchvision.ops.deform_conv2d(x, offset, self.weight, self.bias, padding=(1, 1))
         else:
             y = deform_conv2d(x, offset, self.weight, self.bias)
-        return F.relu(self.norm(y))
+        return self.norm(y).relu_()
 
     def fold(self) -> None:
         if isinstance(self.norm, nn.BatchNorm2d):
@@ -487,8 +489,8 @@ class GroupedOutputHead(nn.Module):
         self.logits = nn.Conv2d(channels, groups, 1, groups=groups)
 
     def forward(self, x: Tensor) -> Tensor:
-        x = F.relu(x + self.expand(self.spatial(self.reduce(x))))
-        return self.logits(F.relu(self.refine(x)))
+        x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
+        return self.logits(self.refine(x).relu_())
 
 
 class MotionAwareHead(nn.Module):
