@@ -641,8 +641,8 @@ class FeDeTr(nn.Module):
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
         one grouped conv, widens the propagation chain to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
-        runs channels-last: most of its convs took about half the time that way, oneDNN on 2 cores)
-        and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
+        runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
+        VM, README "Benchmarks") and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
         denormals (:func:`flush_denormals`). The function is unchanged up to
         float rounding; a fused model cannot be trained or saved.
         """
