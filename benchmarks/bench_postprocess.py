@@ -16,27 +16,17 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
+from bench_kernels import best_ms  # this folder is on sys.path when a script of it runs
 from fedetr.detect import Detector, local_maxima, nms_mask
 from fedetr.nn.checkpoint import load_model
 from fedetr.simulate.sequence import simulate_recording
 
 CKPT = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "fedetr_official.ckpt"
-
-
-def best_ms(fn, repeats: int) -> float:
-    fn()
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best * 1e3
 
 
 def main() -> None:

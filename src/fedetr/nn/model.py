@@ -369,8 +369,11 @@ class MotionExtractor(nn.Module):
 
     def forward(self, e: Tensor) -> Tensor:
         b, c, h, w = e.shape
-        weights = self.spatial_logits(e).view(b, h * w, 1).softmax(dim=1)
-        context = torch.bmm(e.view(b, c, h * w), weights).view(b, c)
+        weights = self.spatial_logits(e).view(b, h * w, 1).softmax(dim=1).view(b, 1, h, w)
+        # A cascaded sum, not a bmm: over 19,200 pixels a bmm's float32 dot products were 3.5e-5 off
+        # (torch 2.5, channels-last), which the deformable steps grow to 1.7e-3 of heat against the
+        # release's reference; with the sum both paths stay within 2.5e-4 of it.
+        context = (e * weights).sum(dim=(2, 3))
         a = torch.sigmoid(self.channel_fc2(F.relu(self.channel_norm(self.channel_fc1(context)))))
         return self.output(e * a[:, :, None, None])
 
