@@ -578,10 +578,8 @@ class FeDeTr(nn.Module):
             # the logits go back to the usual layout, which callers may .view()
             frame = frame.contiguous(memory_format=torch.channels_last)
             voxel = voxel.contiguous(memory_format=torch.channels_last)
-            if frame.device.type == "cpu":
-                with flush_denormals():
-                    return self._forward(frame, voxel).contiguous()
-            return self._forward(frame, voxel).contiguous()
+            with flush_denormals() if frame.device.type == "cpu" else contextlib.nullcontext():
+                return self._forward(frame, voxel).contiguous()
         return self._forward(frame, voxel)
 
     def _forward(self, frame: Tensor, voxel: Tensor) -> Tensor:
