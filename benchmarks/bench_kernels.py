@@ -10,7 +10,9 @@ At the released network's shapes for one interval:
 * deformable convolution: the nine 3x3 propagation steps,
   :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``, at the released
   width (14 channels) and at the 16 channels a fused model pads them to
-  (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`).
+  (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`);
+* ConvLSTM update: :func:`fedetr.nn.cpu_kernels.lstm_residual_step` against the torch cell
+  (:func:`fedetr.nn.model.lstm_cell` plus the residual) on the released 16-channel state, channels-last.
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -25,8 +27,9 @@ import torch
 import torch.nn.functional as F
 import torchvision
 
-from fedetr.nn.cpu_kernels import two_channel_attention
+from fedetr.nn.cpu_kernels import lstm_residual_step, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
+from fedetr.nn.model import lstm_cell
 
 STEPS = 9
 """Deformable propagation steps per interval (N - 1 heatmaps)."""
@@ -58,16 +61,24 @@ def main() -> None:
     for channels in (14, 16):
         x = torch.randn(1, channels, h, w, generator=g).contiguous(memory_format=torch.channels_last)
         steps[channels] = (x, torch.randn(channels, channels, 3, 3, generator=g) * 0.1)
+    gates, cell, fused = (torch.randn(1, n, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+                          for n in (64, 16, 16))
+
+    def torch_lstm():
+        hidden, c = lstm_cell(gates, cell)
+        return fused + hidden, hidden, c
+
     with torch.no_grad():
+        lstm_diff = max((a - b).abs().max() for a, b in zip(lstm_residual_step(gates, cell, fused), torch_lstm()))
         attn_diff = (two_channel_attention(q, k, v) - F.scaled_dot_product_attention(q, k, v)).abs().max()
         deform_diff = max((deform_conv2d(x, offset, weight)
                            - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
                           for x, weight in steps.values())
         print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; {STEPS} deformable steps")
-        print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}")
+        print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}")
         print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
-              "| 16 channels: ours / torchvision ms |")
-        print("|---|---|---|---|")
+              "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms |")
+        print("|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -78,7 +89,8 @@ def main() -> None:
                 tv = best_ms(lambda: [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))
                                       for _ in range(STEPS)], args.repeats)
                 row += f" {ours:.0f} / {tv:.0f} |"
-            print(row)
+            ours_lstm = best_ms(lambda: lstm_residual_step(gates, cell, fused), args.repeats)
+            print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |")
 
 
 if __name__ == "__main__":

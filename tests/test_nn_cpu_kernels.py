@@ -1,11 +1,12 @@
-"""The compiled two-channel-head attention against exact softmax attention, and its dispatch."""
+"""The compiled kernels: two-channel-head attention against exact softmax attention, the ConvLSTM update
+against its torch formulation, and their dispatch."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
 from fedetr.nn import model
-from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, two_channel_attention
+from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, lstm_residual_step, two_channel_attention
 
 
 def _exact(q, k, v):
@@ -71,3 +72,37 @@ def test_other_head_sizes_are_refused():
     x = torch.zeros(1, 1, 4, 3)
     with pytest.raises(ValueError, match="2 channels"):
         two_channel_attention(x, x, x)
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_lstm_residual_step_matches_the_torch_cell(channels_last):
+    g = torch.Generator().manual_seed(7)
+    gates = torch.randn(2, 4 * 5, 7, 9, generator=g) * 3
+    gates[0, :, 0, 0] = torch.tensor([-200.0, 200.0, -90.0, 90.0, 0.0] * 4)  # saturated gates: 0, 1, -1, +1
+    c, x = torch.randn(2, 5, 7, 9, generator=g) * 2, torch.randn(2, 5, 7, 9, generator=g)
+    if channels_last:
+        gates, c, x = (t.contiguous(memory_format=torch.channels_last) for t in (gates, c, x))
+    y, h, c_next = lstm_residual_step(gates, c, x)
+    h_ref, c_ref = model.lstm_cell(gates, c)
+    torch.testing.assert_close(h, h_ref, atol=1e-6, rtol=0)
+    torch.testing.assert_close(c_next, c_ref, atol=1e-6, rtol=0)
+    torch.testing.assert_close(y, x + h_ref, atol=1e-6, rtol=0)
+    assert all(t.is_contiguous(memory_format=torch.channels_last) for t in (y, h, c_next))
+    with pytest.raises(ValueError, match="4F"):
+        lstm_residual_step(gates[:, 1:], c, x)
+
+
+def test_only_a_fused_model_takes_the_compiled_lstm_update(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "lstm_residual_step", lambda *a: calls.append(1) or lstm_residual_step(*a))
+    torch.manual_seed(1)
+    plain = model.FeDeTr().eval()
+    fused = model.FeDeTr().eval()
+    fused.load_state_dict(plain.state_dict())
+    fused.fuse()
+    assert not plain.head.recurrent.compiled_update and fused.head.recurrent.compiled_update
+    frame, voxel = torch.rand(1, 1, 32, 48), torch.randn(1, 10, 32, 48)
+    with torch.no_grad():
+        for _ in range(2):  # the second step runs on the state the first left
+            torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
+    assert len(calls) == 2

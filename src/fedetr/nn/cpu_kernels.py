@@ -1,6 +1,6 @@
-"""Compiled CPU inference kernel: softmax attention with heads of two channels.
+"""Compiled CPU inference kernels: softmax attention with heads of two channels, the ConvLSTM update.
 
-Why hand-written: the released CMT block has 8 heads of 2 channels over 336 keys at 346x260.
+Why hand-written (attention): the released CMT block has 8 heads of 2 channels over 336 keys at 346x260.
 Torch's fused ``scaled_dot_product_attention`` runs that as blocked GEMMs with an inner dimension
 of 2, about 300-400 ms per interval on 2 cores, where the work is really 242 M exponentials. The
 kernel here takes each query through all keys in one vectorised loop (score, polynomial ``exp``,
@@ -8,7 +8,11 @@ and the three running sums stay in registers) and never stores the ``[L, S]`` ma
 exact attention within float32 rounding; at the released shape 1.4x faster than SDPA on 2 cores
 and 2x on one (``benchmarks/bench_kernels.py``, Intel VM).
 
-Its parallel loop runs on torch's OpenMP workers (:mod:`fedetr.threads`).
+Why hand-written (ConvLSTM): its update is ten elementwise torch operations on channel slices of
+the gates, about 15 ms per 346x260 step on 2 cores; :func:`lstm_residual_step` does it in one pass
+over the pixels (2 ms, Zen 5 VM).
+
+The parallel loops run on torch's OpenMP workers (:mod:`fedetr.threads`).
 """
 
 from __future__ import annotations
@@ -141,3 +145,47 @@ def _attention(q, k, v, out, shares):  # pragma: no cover - compiled
     rows = q.shape[0] * q.shape[1]
     for t in numba.prange(shares):
         _attention_rows(q, k, v, out, rows * t // shares, rows * (t + 1) // shares)
+
+
+def lstm_residual_step(gates: Tensor, c: Tensor, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """ConvLSTM update plus residual for float32 CPU tensors, no autograd: ``(x + h', h', c')``.
+
+    ``gates`` ``[B, 4F, H, W]`` are the pre-activations in the order i, f, o, g (as
+    :func:`fedetr.nn.model.lstm_cell`); ``c`` and ``x`` are ``[B, F, H, W]``. ``c' = σ(f) c + σ(i) tanh(g)``,
+    ``h' = σ(o) tanh(c')``, within 1e-6 of the torch formulation. The outputs are new channels-last
+    tensors; channels-last inputs are read in place.
+    """
+    b, f, h, w = c.shape
+    if gates.shape != (b, 4 * f, h, w) or x.shape != c.shape:
+        raise ValueError(f"gates {tuple(gates.shape)} must be [B, 4F, H, W] for c and x {tuple(c.shape)}, "
+                         f"{tuple(x.shape)}")
+
+    def pixels(t: Tensor):  # [B * H * W, channels] view of a channels-last tensor (else a copy)
+        return t.detach().permute(0, 2, 3, 1).reshape(-1, t.shape[1]).numpy()
+
+    outputs = [torch.empty_like(c, memory_format=torch.channels_last) for _ in range(3)]
+    run_parallel(_lstm_residual, pixels(gates), pixels(c), pixels(x), *(pixels(t) for t in outputs))
+    return outputs[0], outputs[1], outputs[2]
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _sigmoid(s):  # pragma: no cover - compiled
+    """``1 / (1 + exp(-s))`` for float32 ``s``; exp's argument clamped at 88 (the result is then 0)."""
+    return np.float32(1.0) / (np.float32(1.0) + _exp(np.minimum(-s, np.float32(88.0))))
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, parallel=True)
+def _lstm_residual(gates, c, x, y_out, h_out, c_out):  # pragma: no cover - compiled
+    """Per pixel row of ``[pixels, channels]`` arrays: the update of :func:`lstm_residual_step`
+    (``tanh(s) = 2 σ(2 s) - 1``)."""
+    f = c.shape[1]
+    two = np.float32(2.0)
+    one = np.float32(1.0)
+    for i in numba.prange(c.shape[0]):
+        for k in range(f):
+            cell = (_sigmoid(gates[i, f + k]) * c[i, k]
+                    + _sigmoid(gates[i, k]) * (two * _sigmoid(two * gates[i, 3 * f + k]) - one))
+            hidden = _sigmoid(gates[i, 2 * f + k]) * (two * _sigmoid(two * cell) - one)
+            c_out[i, k] = cell
+            h_out[i, k] = hidden
+            y_out[i, k] = x[i, k] + hidden

@@ -38,7 +38,7 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, two_channel_attention
+from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, lstm_residual_step, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -108,13 +108,19 @@ def attention(q: Tensor, k: Tensor, v: Tensor, impl: str = "sdpa") -> Tensor:
     is the release's explicit formulation.
     """
     if impl == "sdpa":
-        if (q.device.type == "cpu" and q.dtype == torch.float32 and q.shape[-1] == KERNEL_HEAD_DIM
-                and not (torch.is_grad_enabled() and (q.requires_grad or k.requires_grad or v.requires_grad))
-                and not (torch.jit.is_tracing() or torch.compiler.is_compiling())):
+        if q.shape[-1] == KERNEL_HEAD_DIM and _compiled_kernel_applies(q, k, v):
             return two_channel_attention(q, k, v)
         return F.scaled_dot_product_attention(q, k, v)
     scores = torch.matmul(q, k.transpose(-1, -2) * q.shape[-1] ** -0.5)
     return torch.matmul(scores.softmax(dim=-1), v)
+
+
+def _compiled_kernel_applies(*tensors: Tensor) -> bool:
+    """Whether :mod:`fedetr.nn.cpu_kernels` can take these: float32 CPU tensors, no gradient to
+    track, no tracing or compiling (the kernels are opaque to both)."""
+    return (all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+            and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+            and not (torch.jit.is_tracing() or torch.compiler.is_compiling()))
 
 
 def lstm_cell(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
@@ -330,15 +336,21 @@ class ConvLSTMResidual(nn.Module):
         self.input_conv = ConvNormAct(channels, 4 * channels, 3, act=nn.ReLU())
         self.hidden_conv = nn.Conv2d(channels, 4 * channels, 3, padding=1)
         self.state: tuple[Tensor, Tensor] | None = None
+        self.compiled_update = False  # set by FeDeTr.fuse(): CPU float32 inference takes lstm_residual_step
 
     def forward(self, x: Tensor) -> Tensor:
         if self.state is None or self.state[0].shape != x.shape or self.state[0].device != x.device:
             zeros = torch.zeros_like(x)
             self.state = (zeros, zeros)
         h, c = self.state
-        h, c = lstm_cell(self.input_conv(x) + self.hidden_conv(h), c)
+        gates = self.input_conv(x) + self.hidden_conv(h)
+        if self.compiled_update and _compiled_kernel_applies(gates, c, x):
+            y, h, c = lstm_residual_step(gates, c, x)
+        else:
+            h, c = lstm_cell(gates, c)
+            y = x + h
         self.state = (h, c)
-        return x + h
+        return y
 
     def reset(self, mask: Tensor | None = None) -> None:
         if mask is None or self.state is None:
@@ -659,6 +671,7 @@ class FeDeTr(nn.Module):
             if isinstance(m, SpatialReductionAttention):
                 m.impl = "sdpa"
         self.head.offsets = self.head.offsets.fused()
+        self.head.recurrent.compiled_update = True
         self.head.widen_propagation(PROPAGATION_LANES)
         self.to(memory_format=torch.channels_last)
         self.config = replace(self.config, deform="gather", attention="sdpa")
