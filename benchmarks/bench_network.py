@@ -12,6 +12,10 @@ of ``--reps`` steps after one warm-up step; the two paths alternate so that a lo
 shared machine hits both. The per-stage profile times each sub-module with forward hooks
 (medians, ms). Prints the load average before and after, since other processes share the CPU.
 
+``--batch B`` steps B streams together (B recordings in one batch): the table then gives ms per
+step and the fast path's intervals/s (B per step). ``--no-profile`` drops the per-stage timer, whose
+synchronisations would serialise a GPU step: for throughput on a GPU.
+
 Optional rows: ``--compile`` (``torch.compile`` of the fast model; its deformable convs then use
 the grid-sample gather; two warm-up steps, since the first state change recompiles) and
 ``--onnx`` (the graph of ``fedetr export`` for each size, run by ONNX Runtime on ``--threads``
@@ -47,10 +51,11 @@ STAGES = ["frame_encoder", "event_encoder", "fusion", "fusion.transformer", "fus
           "head.output"]
 
 
-def _inputs(h: int, w: int, device: str, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+def _inputs(h: int, w: int, device: str, seed: int = 0, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    frame = torch.rand(1, 1, h, w, generator=g)
-    voxel = (torch.rand(1, 10, h, w, generator=g) < 0.05).float() * (torch.randint(0, 2, (1, 10, h, w), generator=g) * 2 - 1)
+    frame = torch.rand(batch, 1, h, w, generator=g)
+    voxel = ((torch.rand(batch, 10, h, w, generator=g) < 0.05).float()
+             * (torch.randint(0, 2, (batch, 10, h, w), generator=g) * 2 - 1))
     return frame.to(device), voxel.to(device)
 
 
@@ -192,6 +197,10 @@ def main() -> None:
     ap.add_argument("--no-faithful", action="store_true", help="time the fast path only")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile of the fast path")
     ap.add_argument("--onnx", action="store_true", help="also time the exported graph in ONNX Runtime (CPU)")
+    ap.add_argument("--batch", type=int, default=1,
+                    help="streams stepped together (a batch of B recordings): intervals/s = B / step time")
+    ap.add_argument("--no-profile", action="store_true",
+                    help="no per-stage timer (its synchronisations serialise a GPU step)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
@@ -200,7 +209,7 @@ def main() -> None:
     paths = {"fast": load_model(args.checkpoint, fast=True, device=args.device)}
     if not args.no_faithful:
         paths["faithful"] = load_model(args.checkpoint, fast=False, device=args.device)
-    timers = {name: StageTimer(m, args.device) for name, m in paths.items()}
+    timers = {} if args.no_profile else {name: StageTimer(m, args.device) for name, m in paths.items()}
     if args.compile:
         paths["compiled"] = CompiledPath(load_model(args.checkpoint, fast=True, device=args.device))
     counter = load_model(args.checkpoint, fast=True, device=args.device)  # the fewest multiply-adds
@@ -212,7 +221,7 @@ def main() -> None:
         h, w = (int(v) for v in size.split("x"))
         if args.onnx:
             paths["onnx"] = OnnxPath(args.checkpoint, h, w, args.threads, folder)
-        frame, voxel = _inputs(h, w, args.device)
+        frame, voxel = _inputs(h, w, args.device, batch=args.batch)
         times = {name: [] for name in paths}
         with torch.inference_mode():
             for name, m in paths.items():
@@ -239,22 +248,23 @@ def main() -> None:
         counter.reset_state()
         total = sum(macs.values())
         floor_ms = 1000 * 2 * total / (gflops * 1e9)
-        print(f"  roofline: {total / 1e9:.2f} GMAC per interval ("
+        print(f"  roofline: {total / 1e9:.2f} GMAC per {'interval' if args.batch == 1 else 'step'} ("
               + ", ".join(f"{k} {v / 1e9:.2f}" for k, v in macs.items())
               + f"); at the {gflops:.0f} GFLOP/s matmul rate at least {floor_ms:.0f} ms; "
               f"fast path {med['fast']:.0f} ms = {2 * total / (med['fast'] / 1000) / 1e9:.0f} GFLOP/s")
         print(f"  {'stage':26s}{'GMAC':>8s}{'floor ms':>10s}{'fast ms':>10s}")
         for stage in STAGES:
             print(f"  {stage:26s}{stage_macs[stage] / 1e9:8.2f}{2e3 * stage_macs[stage] / (gflops * 1e9):10.1f}"
-                  f"{profiles['fast'].get(stage, float('nan')):10.1f}")
+                  f"{profiles.get('fast', {}).get(stage, float('nan')):10.1f}")
     print(f"\nload average after {os.getloadavg()}")
-    print("\n| size (WxH) | " + " | ".join(f"{n} ms/interval" for n in paths) + " |")
-    print("|---|" + "---|" * len(paths))
+    step = "ms/interval" if args.batch == 1 else f"ms/step of {args.batch}"
+    print("\n| size (WxH) | " + " | ".join(f"{n} {step}" for n in paths) + " | fast intervals/s |")
+    print("|---|" + "---|" * (len(paths) + 1))
     for size, med in rows:
         h, w = size.split("x")
         cells = [f"{med[n]:.0f}" + (f" ({med['faithful'] / med[n]:.1f}x)" if "faithful" in med and n != "faithful" else "")
                  for n in paths]
-        print(f"| {w}x{h} | " + " | ".join(cells) + " |")
+        print(f"| {w}x{h} | " + " | ".join(cells) + f" | {1000 * args.batch / med['fast']:.1f} |")
 
 
 if __name__ == "__main__":
