@@ -167,7 +167,7 @@ class ConvNormAct(nn.Module):
             self.conv = fuse_conv_bn_eval(self.conv, self.norm)
             self.norm = nn.Identity()
         if isinstance(self.act, nn.ReLU):
-            self.act.inplace = True  # the conv's fresh output: no second 50 MB map for a 140-channel ReLU
+            self.act.inplace = True  # on the conv's fresh output: no second feature map allocated
 
 
 class ChannelLayerNorm(nn.Module):
