@@ -5,8 +5,9 @@ import math
 import pytest
 import torch
 
+from fedetr.errors import ModelInputError
 from fedetr.train.losses import (blob_shape_loss, consistency_loss, corner_focal_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
-                                 heat_centroid_loss, pair_cosines, window_centroids,
+                                 frame_instant_warp_loss, heat_centroid_loss, pair_cosines, window_centroids,
                                  patch_grid_shape, peaky_loss, peaky_max_mean)
 from fedetr.simulate.corners import corner_heatmaps
 from fedetr.train.warp import relative_homographies
@@ -208,3 +209,53 @@ def test_heat_centroid_loss_is_the_centroid_distance_in_pixels():
     empty = torch.zeros(1, 1, 4, 4, requires_grad=True)
     heat_centroid_loss(empty, torch.zeros(1, 1, 4, 4)).backward()
     assert empty.grad is not None and empty.grad.abs().max().item() == 0.0
+
+
+def _moving_window(step_px: float, instants: int = 10, height: int = 40, width: int = 56):
+    """One window whose instant k shows two blobs moved by ``(k - 9) * step_px`` in x, its homographies
+    ``[1, 1, N, 3, 3]`` and the heat of a window that holds the frame instant's blobs still."""
+    moves = torch.stack([_shift((k - instants + 1) * step_px, 0.0) for k in range(instants)]).double()
+    centres = [(20.0, 15.0), (38.0, 26.0)]
+    moving = torch.stack([_blobs(height, width, [(x + (k - instants + 1) * step_px, y) for x, y in centres])
+                          for k in range(instants)])
+    still = moving[-1:].expand(instants, height, width)
+    return moves[None, None], moving[None] * 0.9 + 0.01, still[None] * 0.9 + 0.01
+
+
+def test_frame_instant_warp_loss_is_zero_for_heat_that_moves_with_the_scene():
+    homographies, moving, _ = _moving_window(0.5)
+    assert frame_instant_warp_loss(torch.logit(moving), homographies).item() < 5e-3  # bilinear warp only
+    still_scene, _, frozen = _moving_window(0.0)
+    assert frame_instant_warp_loss(torch.logit(frozen), still_scene).item() == pytest.approx(0.0, abs=1e-4)
+
+
+def test_frame_instant_warp_loss_punishes_heat_held_at_the_frame_instant_and_moves_it():
+    homographies, moving, still = _moving_window(0.5)
+    held = torch.logit(still).requires_grad_(True)
+    loss = frame_instant_warp_loss(held, homographies)
+    assert loss.item() > 0.3
+    loss.backward()
+    assert held.grad[0, -1].abs().max().item() == 0.0  # the frame instant is the teacher, not trained
+    assert held.grad[0, :-1].abs().max().item() > 0
+    logits = torch.logit(still).clone().requires_grad_(True)
+    opt = torch.optim.Adam([logits], lr=0.05)
+    for _ in range(200):
+        opt.zero_grad()
+        frame_instant_warp_loss(logits, homographies).backward()
+        opt.step()
+    heat = torch.sigmoid(logits.detach())[0, 0]
+    xs = torch.arange(heat.shape[1], dtype=torch.float32)
+    row = heat[15]
+    window = (xs - 15.5).abs() <= 4  # the first blob, 4.5 px left of its frame-instant place (20)
+    assert float((row[window] * xs[window]).sum() / row[window].sum()) == pytest.approx(15.5, abs=0.3)
+
+
+def test_frame_instant_warp_loss_takes_several_windows_and_checks_shapes():
+    homographies, moving, still = _moving_window(0.5)
+    two = torch.cat([torch.logit(moving), torch.logit(still)], dim=1)
+    both = frame_instant_warp_loss(two, torch.cat([homographies, homographies], dim=1))
+    alone = frame_instant_warp_loss(torch.logit(still), homographies)
+    assert both.item() == pytest.approx((alone.item() + frame_instant_warp_loss(torch.logit(moving), homographies).item()) / 2,
+                                        rel=1e-5)
+    with pytest.raises(ModelInputError, match="windows"):
+        frame_instant_warp_loss(two[:, :15], torch.cat([homographies, homographies], dim=1))

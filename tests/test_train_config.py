@@ -73,6 +73,14 @@ def test_documented_experiment_config_loads():
     assert (consist.pretrain.epochs, consist.stage_a.epochs, consist.stage_b.epochs, consist.init_weights) == (
         0, 1, 0, "runs/step3500.pt")
     assert (consist.lr(0), consist.alpha(0), consist.data.batches_per_epoch) == (5e-5, 0.25, 900)
+    warp = load_config(experiments / "cpu_warp_finetune.yaml")
+    assert (warp.pretrain.warp_weight, warp.trainable, warp.init_weights) == (
+        4.0, ["head.motion", "head.offsets", "head.propagation"], "src/fedetr/weights/fedetr_default.pt")
+    assert load_config("tiny").trainable is None
+    with pytest.raises(ConfigError, match="warp_weight"):
+        load_config(experiments / "cpu_warp_finetune.yaml", overrides={"pretrain": {"warp_weight": -1}})
+    with pytest.raises(ConfigError, match=r"trainable\[0\] must be str"):
+        load_config(experiments / "cpu_warp_finetune.yaml", overrides={"trainable": [3]})
 
 
 def test_cpu_config_is_the_shipped_recipe():

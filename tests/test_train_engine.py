@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader
 from fedetr.nn.checkpoint import load_model, save_checkpoint
 from fedetr.train.config import load_config
 from fedetr.train.data import StreamLoader
-from fedetr.errors import CheckpointError
+from fedetr.errors import CheckpointError, ConfigError
 from fedetr.train.module import FedetrTrainModule, initialise_from, pair_validity
 from fedetr.cli import main
 from fedetr.detect import threshold_calibration
@@ -91,6 +91,29 @@ def test_corner_pretraining_learns_on_a_fixed_batch(tmp_path, one_thread):
     corners = [float(r["loss_corners"]) for r in rows if r.get("loss_corners")]
     assert len(corners) == 6 and all(math.isfinite(v) for v in corners)
     assert corners[-1] < corners[0] - 1e-2
+
+
+def test_trainable_prefixes_train_only_those_weights_and_keep_the_frozen_statistics(tmp_path, one_thread):
+    cfg = load_config("tiny", overrides={"pretrain": {"epochs": 1, "warp_weight": 1.0}, "stage_a": {"epochs": 0},
+                                         "stage_b": {"epochs": 0}, "trainer": {"checkpoint_every_n_steps": 100},
+                                         "trainable": ["head.offsets", "head.propagation"]})
+    batch = next(iter(StreamLoader(cfg.data, seed=0, epoch=0, raw_frames=10, corners=cfg.pretrain.corners)))
+    L.seed_everything(0, verbose=False)
+    module = FedetrTrainModule(cfg)
+    before = {k: v.clone() for k, v in module.model.state_dict().items()}
+    build_trainer(cfg, tmp_path).fit(module, train_dataloaders=DataLoader([batch] * 3, batch_size=None))
+    after = module.model.state_dict()
+    changed = {k for k in before if not torch.equal(before[k], after[k])}
+    trained = {k for k in changed if not k.endswith(("running_mean", "running_var", "num_batches_tracked"))}
+    assert trained and all(k.startswith(("head.offsets.", "head.propagation.")) for k in trained)
+    assert any(k.startswith("head.offsets.") for k in trained)
+    # the frozen BatchNorms kept their statistics; the trained steps' own BatchNorms updated theirs
+    assert all(k.startswith("head.propagation.") for k in changed - trained) and changed - trained
+    rows = list(csv.DictReader(open(next(tmp_path.glob("logs/version_*/metrics.csv")))))
+    warp = [float(r["loss_warp"]) for r in rows if r.get("loss_warp")]
+    assert len(warp) == 3 and all(math.isfinite(v) and v >= 0 for v in warp)
+    with pytest.raises(ConfigError, match="'head.motoin' names no parameter"):
+        FedetrTrainModule(replace(cfg, trainable=["head.motoin"]))
 
 
 class _Crash(L.Callback):

@@ -96,7 +96,9 @@ class PretrainConfig:
     ``corners``: the target settings (:class:`~fedetr.simulate.corners.CornerParams`);
     ``shape_weight``: weight of :func:`~fedetr.train.losses.blob_shape_loss` added to the focal loss
     (0: the focal loss alone); ``centroid_weight``: the same for
-    :func:`~fedetr.train.losses.heat_centroid_loss` (per pixel of centroid error).
+    :func:`~fedetr.train.losses.heat_centroid_loss` (per pixel of centroid error); ``warp_weight``:
+    the same for :func:`~fedetr.train.losses.frame_instant_warp_loss` (each instant against the
+    frame instant's heat moved by the true motion).
     """
 
     epochs: int = 0
@@ -105,6 +107,7 @@ class PretrainConfig:
     corners: CornerParams = field(default_factory=CornerParams)
     shape_weight: float = 0.0
     centroid_weight: float = 0.0
+    warp_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -146,11 +149,17 @@ class TrainerConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The whole training run (see the module docstring)."""
+    """The whole training run (see the module docstring).
+
+    ``trainable``: null (train every weight) or the name prefixes of the parameters to train
+    (``"head.motion"``, ``"head.offsets"``, ...); the others, and their BatchNorm statistics, stay
+    as ``init_weights`` gives them (fine-tuning one part of the network).
+    """
 
     seed: int = 0
     model: dict = field(default_factory=dict)
     init_weights: str | None = None
+    trainable: list[str] | None = None
     data: DataConfig = field(default_factory=DataConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
@@ -212,6 +221,9 @@ def _convert(value: Any, hint: Any, where: str, source: str | None) -> Any:
             raise ConfigError(f"{where} must be a mapping, got {value!r}", source)
         return dict(value)
     options = get_args(hint) or (hint,)
+    lists = [t for t in options if get_origin(t) is list]
+    if lists and value is not None:  # e.g. list[str] | None
+        return _convert(value, lists[0], where, source)
     if value is None:
         if type(None) in options:
             return None
@@ -270,6 +282,8 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.pretrain.epochs >= 0 and cfg.pretrain.lr_gamma > 0, "pretrain.epochs must be >= 0, pretrain.lr_gamma > 0"),
         (cfg.pretrain.shape_weight >= 0, "pretrain.shape_weight must be >= 0"),
         (cfg.pretrain.centroid_weight >= 0, "pretrain.centroid_weight must be >= 0"),
+        (cfg.pretrain.warp_weight >= 0, "pretrain.warp_weight must be >= 0"),
+        (cfg.trainable is None or len(cfg.trainable) > 0, "trainable must be null or list parameter name prefixes"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),
     ]

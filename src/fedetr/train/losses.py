@@ -252,6 +252,47 @@ def heat_centroid_loss(logits: torch.Tensor, target: torch.Tensor, radius: int =
     return gap.square().sum(dim=2)[peaks].add(1e-6).sqrt().mean()
 
 
+def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor) -> torch.Tensor:
+    """Each instant's heat against the frame instant's own heat, moved there by the true homography.
+
+    The network's last heatmap of a window (``N - 1``, the frame instant) is where it sees the frame;
+    the other instants differ from it only by the scene's motion. Here heatmap ``k`` must equal
+    ``sigmoid(logits[N - 1])`` (detached: the teacher) warped from instant ``N - 1`` to instant
+    ``k`` by the ground-truth homography. Why (fedetr's addition): the focal loss against corner
+    targets left our weights' keypoints where the frame shows them for the whole window
+    (docs/MODEL_CARD.md); this term is zero only when every instant moves with the events, and a
+    blob left a few pixels behind costs its whole mass. The per-pixel binary cross-entropy less the
+    teacher's own entropy (a KL divergence, 0 where prediction and teacher agree), summed over the
+    pixels the warp keeps inside the image and divided by the teacher's heat mass there.
+
+    Args:
+        logits: ``[B, T * N, H, W]`` logits of ``T`` windows of ``N`` instants (time order).
+        homographies: ``[B, T, N, 3, 3]`` reference-to-image pixel homographies of the instants.
+
+    Returns the mean over the ``T`` windows (0 for a window without heat).
+    """
+    batch, windows, n = homographies.shape[:3]
+    height, width = logits.shape[-2:]
+    if logits.shape[1] != windows * n:
+        raise ModelInputError(f"logits {tuple(logits.shape)} do not hold {windows} windows of {n} instants")
+    maps = logits.view(batch, windows, n, height, width)
+    total = logits.sum() * 0.0
+    for t in range(windows):
+        a = homographies[:, t].double()
+        moves = (a[:, :-1] @ torch.linalg.inv(a[:, -1:])).reshape(-1, 3, 3).to(logits.dtype)  # N-1 -> k
+        teacher = torch.sigmoid(maps[:, t, -1:].detach()).expand(batch, n - 1, height, width)
+        moved = warp_perspective(teacher.reshape(-1, 1, height, width), moves)
+        inside = warp_perspective(torch.ones_like(moved), moves) > 0.999
+        target = moved.view(batch, n - 1, height, width).clamp(1e-6, 1 - 1e-6)
+        inside = inside.view_as(target)
+        cross = F.binary_cross_entropy_with_logits(maps[:, t, :-1], target, reduction="none")
+        entropy = -(target * target.log() + (1 - target) * (1 - target).log())
+        mass = target[inside].sum()
+        if float(mass) > 0:
+            total = total + (cross - entropy)[inside].sum() / mass
+    return total / windows
+
+
 @dataclass
 class LossTerms:
     """Scalar losses of one batch: ``total = consistency + alpha · peaky``."""

@@ -4,7 +4,10 @@ Pretraining epochs (``pretrain.epochs``, fedetr's addition) use a different loss
 of :func:`~fedetr.train.losses.corner_focal_loss` between the logits and the ground-truth corner
 heatmaps of the batch (``target``), plus ``pretrain.shape_weight`` times
 :func:`~fedetr.train.losses.blob_shape_loss` and ``pretrain.centroid_weight`` times
-:func:`~fedetr.train.losses.heat_centroid_loss` against the same targets.
+:func:`~fedetr.train.losses.heat_centroid_loss` against the same targets, and ``pretrain.warp_weight``
+times :func:`~fedetr.train.losses.frame_instant_warp_loss` (the instants against the frame
+instant's heat, moved by the true homographies). With ``trainable`` set, only the parameters
+under those name prefixes train (:func:`freeze_all_but`).
 
 A batch holds ``T`` consecutive windows of ``B`` video streams (:mod:`fedetr.train.data`). The
 ConvLSTM state is carried from batch to batch (detached, spec/network.md (c)) and reset for the
@@ -23,12 +26,13 @@ from pathlib import Path
 import lightning as L
 import torch
 
-from fedetr.errors import CheckpointError
+from fedetr.errors import CheckpointError, ConfigError
 from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.nn.checkpoint import load_state, read_checkpoint
 from fedetr.train.config import TrainConfig
 from fedetr.train.data import StreamLoader
-from fedetr.train.losses import FedetrLoss, blob_shape_loss, corner_focal_loss, heat_centroid_loss
+from fedetr.train.losses import (FedetrLoss, blob_shape_loss, corner_focal_loss, frame_instant_warp_loss,
+                                 heat_centroid_loss)
 from fedetr.train.warp import relative_homographies
 
 CHECKPOINT_KEY = "fedetr"
@@ -71,6 +75,24 @@ def undo_calibration(model: FeDeTr, metadata: dict) -> None:
             model.calibrate_logits(1.0 / scale, -shift / scale)
 
 
+def freeze_all_but(model: torch.nn.Module, prefixes: list[str]) -> list[torch.nn.Module]:
+    """Turn off the gradients of every parameter of ``model`` whose name starts with none of
+    ``prefixes``; returns the BatchNorm layers left without a trainable parameter (to keep in eval
+    mode, so that their running statistics stay as loaded).
+
+    Raises:
+        ConfigError: a prefix that names no parameter.
+    """
+    names = [name for name, _ in model.named_parameters()]
+    for prefix in prefixes:
+        if not any(name.startswith(prefix) for name in names):
+            raise ConfigError(f"trainable: {prefix!r} names no parameter of the network")
+    for name, parameter in model.named_parameters():
+        parameter.requires_grad_(any(name.startswith(prefix) for prefix in prefixes))
+    return [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
+            and not any(p.requires_grad for p in m.parameters())]
+
+
 def pair_validity(first: torch.Tensor, channels: int) -> torch.Tensor:
     """``[B, T]`` new-video flags → ``[B, T·channels − 1]`` validity of consecutive heatmap pairs.
 
@@ -93,6 +115,7 @@ class FedetrTrainModule(L.LightningModule):
         self.model = FeDeTr(FeDeTrConfig(**config.model))
         if config.init_weights is not None:
             initialise_from(self.model, config.init_weights)
+        self._frozen_norms = [] if config.trainable is None else freeze_all_but(self.model, config.trainable)
         lc = config.loss
         self.loss = FedetrLoss(lc.patch, lc.stride, lc.window, lc.include_pad)
         self._next_batch = 0
@@ -130,9 +153,13 @@ class FedetrTrainModule(L.LightningModule):
             pretrain = self.config.pretrain
             shape = blob_shape_loss(logits, target) if pretrain.shape_weight else torch.zeros_like(focal)
             centroid = heat_centroid_loss(logits, target) if pretrain.centroid_weight else torch.zeros_like(focal)
-            total = focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
+            warp = (frame_instant_warp_loss(logits, batch["homography"]) if pretrain.warp_weight
+                    else torch.zeros_like(focal))
+            total = (focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
+                     + pretrain.warp_weight * warp)
             self.log("loss", total, prog_bar=True)
-            self.log_dict({"loss_corners": focal, "loss_shape": shape, "loss_centroid": centroid, "lr": lr})
+            self.log_dict({"loss_corners": focal, "loss_shape": shape, "loss_centroid": centroid, "loss_warp": warp,
+                           "lr": lr})
             return total
         heat = torch.sigmoid(logits)
         channels = heat.shape[1] // steps
@@ -144,7 +171,7 @@ class FedetrTrainModule(L.LightningModule):
         return terms.total
 
     def configure_optimizers(self):
-        return torch.optim.Adam(self.model.parameters(), lr=self.config.lr(0))
+        return torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad], lr=self.config.lr(0))
 
     def on_train_batch_start(self, batch: dict, batch_idx: int) -> None:
         # The schedule is a function of the epoch, applied at every batch rather than by an
@@ -153,6 +180,8 @@ class FedetrTrainModule(L.LightningModule):
         rate = self.config.lr(self.current_epoch)
         for group in self.optimizers().param_groups:
             group["lr"] = rate
+        for norm in self._frozen_norms:  # Lightning puts the whole model in train mode at each epoch
+            norm.eval()
 
     # ------------------------------------------------------------------ exact resume
     def on_save_checkpoint(self, checkpoint: dict) -> None:
