@@ -259,3 +259,7 @@ def test_frame_instant_warp_loss_takes_several_windows_and_checks_shapes():
                                         rel=1e-5)
     with pytest.raises(ModelInputError, match="windows"):
         frame_instant_warp_loss(two[:, :15], torch.cat([homographies, homographies], dim=1))
+    # a calibration compares the heat of the mapped logits (what the detector reads after export)
+    raw = torch.logit(still) * 0.4 - 1.0
+    assert frame_instant_warp_loss(raw, homographies, (2.5, 2.5)).item() == pytest.approx(
+        frame_instant_warp_loss(raw * 2.5 + 2.5, homographies).item(), rel=1e-6)

@@ -79,6 +79,9 @@ def test_documented_experiment_config_loads():
     assert load_config("tiny").trainable is None
     with pytest.raises(ConfigError, match="warp_weight"):
         load_config(experiments / "cpu_warp_finetune.yaml", overrides={"pretrain": {"warp_weight": -1}})
+    assert warp.pretrain.warp_calibrate == [0.375, 0.45]
+    with pytest.raises(ConfigError, match="warp_calibrate"):
+        load_config(experiments / "cpu_warp_finetune.yaml", overrides={"pretrain": {"warp_calibrate": [0.5, 0.4]}})
     with pytest.raises(ConfigError, match=r"trainable\[0\] must be str"):
         load_config(experiments / "cpu_warp_finetune.yaml", overrides={"trainable": [3]})
 

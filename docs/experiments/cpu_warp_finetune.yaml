@@ -25,6 +25,7 @@ pretrain:
   lr: 3.0e-4
   lr_gamma: 0.5
   warp_weight: 4.0
+  warp_calibrate: [0.375, 0.45]
 stage_a:
   epochs: 0
 stage_b:

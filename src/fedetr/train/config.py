@@ -98,7 +98,9 @@ class PretrainConfig:
     (0: the focal loss alone); ``centroid_weight``: the same for
     :func:`~fedetr.train.losses.heat_centroid_loss` (per pixel of centroid error); ``warp_weight``:
     the same for :func:`~fedetr.train.losses.frame_instant_warp_loss` (each instant against the
-    frame instant's heat moved by the true motion).
+    frame instant's heat moved by the true motion); ``warp_calibrate``: null, or ``[keep, birth]``:
+    that loss then compares the heat the detector reads after an export with
+    ``--calibrate KEEP/BIRTH`` (:func:`fedetr.detect.threshold_calibration`).
     """
 
     epochs: int = 0
@@ -108,6 +110,7 @@ class PretrainConfig:
     shape_weight: float = 0.0
     centroid_weight: float = 0.0
     warp_weight: float = 0.0
+    warp_calibrate: list[float] | None = None
 
 
 @dataclass(frozen=True)
@@ -283,6 +286,9 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.pretrain.shape_weight >= 0, "pretrain.shape_weight must be >= 0"),
         (cfg.pretrain.centroid_weight >= 0, "pretrain.centroid_weight must be >= 0"),
         (cfg.pretrain.warp_weight >= 0, "pretrain.warp_weight must be >= 0"),
+        (cfg.pretrain.warp_calibrate is None or (len(cfg.pretrain.warp_calibrate) == 2
+                                                 and 0 < cfg.pretrain.warp_calibrate[0] < cfg.pretrain.warp_calibrate[1] < 1),
+         "pretrain.warp_calibrate must be null or [keep, birth] with 0 < keep < birth < 1"),
         (cfg.trainable is None or len(cfg.trainable) > 0, "trainable must be null or list parameter name prefixes"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),

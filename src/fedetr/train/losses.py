@@ -252,7 +252,8 @@ def heat_centroid_loss(logits: torch.Tensor, target: torch.Tensor, radius: int =
     return gap.square().sum(dim=2)[peaks].add(1e-6).sqrt().mean()
 
 
-def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor) -> torch.Tensor:
+def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
+                            calibration: tuple[float, float] = (1.0, 0.0)) -> torch.Tensor:
     """Each instant's heat against the frame instant's own heat, moved there by the true homography.
 
     The network's last heatmap of a window (``N - 1``, the frame instant) is where it sees the frame;
@@ -268,6 +269,11 @@ def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor) ->
     Args:
         logits: ``[B, T * N, H, W]`` logits of ``T`` windows of ``N`` instants (time order).
         homographies: ``[B, T, N, 3, 3]`` reference-to-image pixel homographies of the instants.
+        calibration: ``(scale, shift)``: the loss compares the heat of ``scale · logits + shift``,
+            the heat the detector reads once the weights are exported with that logit calibration
+            (:func:`fedetr.detect.threshold_calibration`). Weights whose trained heat is low and
+            broad see a shifted blob there as the detector does: at our weights' calibration a
+            blob held at the frame instant costs 20 times more than on the raw heat.
 
     Returns the mean over the ``T`` windows (0 for a window without heat).
     """
@@ -275,7 +281,8 @@ def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor) ->
     height, width = logits.shape[-2:]
     if logits.shape[1] != windows * n:
         raise ModelInputError(f"logits {tuple(logits.shape)} do not hold {windows} windows of {n} instants")
-    maps = logits.view(batch, windows, n, height, width)
+    scale, shift = calibration
+    maps = logits.view(batch, windows, n, height, width) * scale + shift
     total = logits.sum() * 0.0
     for t in range(windows):
         a = homographies[:, t].double()

@@ -26,6 +26,7 @@ from pathlib import Path
 import lightning as L
 import torch
 
+from fedetr.detect import threshold_calibration
 from fedetr.errors import CheckpointError, ConfigError
 from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.nn.checkpoint import load_state, read_checkpoint
@@ -153,7 +154,9 @@ class FedetrTrainModule(L.LightningModule):
             pretrain = self.config.pretrain
             shape = blob_shape_loss(logits, target) if pretrain.shape_weight else torch.zeros_like(focal)
             centroid = heat_centroid_loss(logits, target) if pretrain.centroid_weight else torch.zeros_like(focal)
-            warp = (frame_instant_warp_loss(logits, batch["homography"]) if pretrain.warp_weight
+            levels = pretrain.warp_calibrate
+            calibration = (1.0, 0.0) if levels is None else threshold_calibration(*levels)
+            warp = (frame_instant_warp_loss(logits, batch["homography"], calibration) if pretrain.warp_weight
                     else torch.zeros_like(focal))
             total = (focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
                      + pretrain.warp_weight * warp)
