@@ -263,3 +263,17 @@ def test_frame_instant_warp_loss_takes_several_windows_and_checks_shapes():
     raw = torch.logit(still) * 0.4 - 1.0
     assert frame_instant_warp_loss(raw, homographies, (2.5, 2.5)).item() == pytest.approx(
         frame_instant_warp_loss(raw * 2.5 + 2.5, homographies).item(), rel=1e-6)
+
+
+def test_a_frozen_teachers_frame_instant_teaches_every_instant_the_frame_instant_included():
+    homographies, moving, still = _moving_window(0.5)
+    teacher = torch.logit(moving)
+    assert frame_instant_warp_loss(teacher, homographies, teacher=teacher).item() < 5e-3
+    drifted = torch.logit(moving).clone()
+    drifted[:, -1] -= 2.0  # the frame instant's heat sank: the teacher's pulls it back
+    drifted.requires_grad_(True)
+    loss = frame_instant_warp_loss(drifted, homographies, teacher=teacher)
+    loss.backward()
+    assert loss.item() > 0.05 and drifted.grad[0, -1].abs().max().item() > 0
+    with pytest.raises(ModelInputError, match="teacher"):
+        frame_instant_warp_loss(teacher, homographies, teacher=teacher[:, :5])

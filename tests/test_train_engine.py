@@ -94,7 +94,8 @@ def test_corner_pretraining_learns_on_a_fixed_batch(tmp_path, one_thread):
 
 
 def test_trainable_prefixes_train_only_those_weights_and_keep_the_frozen_statistics(tmp_path, one_thread):
-    cfg = load_config("tiny", overrides={"pretrain": {"epochs": 1, "warp_weight": 1.0}, "stage_a": {"epochs": 0},
+    cfg = load_config("tiny", overrides={"pretrain": {"epochs": 1, "warp_weight": 1.0, "warp_teacher": "initial"},
+                                         "stage_a": {"epochs": 0},
                                          "stage_b": {"epochs": 0}, "trainer": {"checkpoint_every_n_steps": 100},
                                          "trainable": ["head.offsets", "head.propagation"]})
     batch = next(iter(StreamLoader(cfg.data, seed=0, epoch=0, raw_frames=10, corners=cfg.pretrain.corners)))
@@ -112,6 +113,11 @@ def test_trainable_prefixes_train_only_those_weights_and_keep_the_frozen_statist
     rows = list(csv.DictReader(open(next(tmp_path.glob("logs/version_*/metrics.csv")))))
     warp = [float(r["loss_warp"]) for r in rows if r.get("loss_warp")]
     assert len(warp) == 3 and all(math.isfinite(v) and v >= 0 for v in warp)
+    # the frozen teacher is no part of the weights, and a checkpoint keeps its recurrent state
+    assert set(after) == set(before) and not any("teacher" in k for k in after)
+    state = torch.load(tmp_path / LAST_CHECKPOINT, weights_only=False)["fedetr"]["teacher_state"]
+    assert len(state) == 1 and state[0][0].shape == module.model.recurrent_state[0][None].shape
+    assert all(torch.equal(v, before[k]) for k, v in module._teacher[0].state_dict().items())  # the starting weights
     with pytest.raises(ConfigError, match="'head.motoin' names no parameter"):
         FedetrTrainModule(replace(cfg, trainable=["head.motoin"]))
 

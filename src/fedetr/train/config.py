@@ -100,7 +100,9 @@ class PretrainConfig:
     the same for :func:`~fedetr.train.losses.frame_instant_warp_loss` (each instant against the
     frame instant's heat moved by the true motion); ``warp_calibrate``: null, or ``[keep, birth]``:
     that loss then compares the heat the detector reads after an export with
-    ``--calibrate KEEP/BIRTH`` (:func:`fedetr.detect.threshold_calibration`).
+    ``--calibrate KEEP/BIRTH`` (:func:`fedetr.detect.threshold_calibration`); ``warp_teacher``:
+    ``"self"`` (the trained network's own frame instant teaches the other instants) or
+    ``"initial"`` (a frozen copy of the starting weights teaches all instants, the frame instant included).
     """
 
     epochs: int = 0
@@ -111,6 +113,7 @@ class PretrainConfig:
     centroid_weight: float = 0.0
     warp_weight: float = 0.0
     warp_calibrate: list[float] | None = None
+    warp_teacher: str = "self"
 
 
 @dataclass(frozen=True)
@@ -289,6 +292,7 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.pretrain.warp_calibrate is None or (len(cfg.pretrain.warp_calibrate) == 2
                                                  and 0 < cfg.pretrain.warp_calibrate[0] < cfg.pretrain.warp_calibrate[1] < 1),
          "pretrain.warp_calibrate must be null or [keep, birth] with 0 < keep < birth < 1"),
+        (cfg.pretrain.warp_teacher in ("self", "initial"), "pretrain.warp_teacher must be self or initial"),
         (cfg.trainable is None or len(cfg.trainable) > 0, "trainable must be null or list parameter name prefixes"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),

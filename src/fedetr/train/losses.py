@@ -253,16 +253,16 @@ def heat_centroid_loss(logits: torch.Tensor, target: torch.Tensor, radius: int =
 
 
 def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
-                            calibration: tuple[float, float] = (1.0, 0.0)) -> torch.Tensor:
-    """Each instant's heat against the frame instant's own heat, moved there by the true homography.
+                            calibration: tuple[float, float] = (1.0, 0.0),
+                            teacher: torch.Tensor | None = None) -> torch.Tensor:
+    """Each instant's heat against the frame instant's heat, moved there by the true homography.
 
     The network's last heatmap of a window (``N - 1``, the frame instant) is where it sees the frame;
-    the other instants differ from it only by the scene's motion. Here heatmap ``k`` must equal
-    ``sigmoid(logits[N - 1])`` (detached: the teacher) warped from instant ``N - 1`` to instant
-    ``k`` by the ground-truth homography. Why (fedetr's addition): the focal loss against corner
-    targets left our weights' keypoints where the frame shows them for the whole window
-    (docs/MODEL_CARD.md); this term is zero only when every instant moves with the events, and a
-    blob left a few pixels behind costs its whole mass. The per-pixel binary cross-entropy less the
+    the other instants differ from it only by the scene's motion. Here heatmap ``k`` must equal the
+    frame instant's heat warped from instant ``N - 1`` to instant ``k`` by the ground-truth
+    homography. Why (fedetr's addition): the focal loss against corner targets left our weights'
+    keypoints where the frame shows them for the whole window (docs/MODEL_CARD.md); this term is
+    zero only when every instant moves with the events. The per-pixel binary cross-entropy less the
     teacher's own entropy (a KL divergence, 0 where prediction and teacher agree), summed over the
     pixels the warp keeps inside the image and divided by the teacher's heat mass there.
 
@@ -274,25 +274,31 @@ def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
             (:func:`fedetr.detect.threshold_calibration`). Weights whose trained heat is low and
             broad see a shifted blob there as the detector does: at our weights' calibration a
             blob held at the frame instant costs 20 times more than on the raw heat.
+        teacher: None (the frame instant of ``logits`` itself, detached, is the teacher of the
+            other ``N - 1`` instants), or ``[B, T * N, H, W]`` logits of another network (a frozen
+            copy of the starting weights): its frame instant is the teacher of all ``N`` instants,
+            the frame instant included (identity warp), so that it cannot drift either.
 
     Returns the mean over the ``T`` windows (0 for a window without heat).
     """
     batch, windows, n = homographies.shape[:3]
     height, width = logits.shape[-2:]
-    if logits.shape[1] != windows * n:
-        raise ModelInputError(f"logits {tuple(logits.shape)} do not hold {windows} windows of {n} instants")
+    for name, t in (("logits", logits), ("teacher", teacher)):
+        if t is not None and (t.ndim != 4 or t.shape[1] != windows * n):
+            raise ModelInputError(f"{name} {tuple(t.shape)} do not hold {windows} windows of {n} instants")
     scale, shift = calibration
     maps = logits.view(batch, windows, n, height, width) * scale + shift
+    source = (maps if teacher is None else teacher.view(batch, windows, n, height, width) * scale + shift).detach()
+    taught = n - 1 if teacher is None else n
     total = logits.sum() * 0.0
     for t in range(windows):
         a = homographies[:, t].double()
-        moves = (a[:, :-1] @ torch.linalg.inv(a[:, -1:])).reshape(-1, 3, 3).to(logits.dtype)  # N-1 -> k
-        teacher = torch.sigmoid(maps[:, t, -1:].detach()).expand(batch, n - 1, height, width)
-        moved = warp_perspective(teacher.reshape(-1, 1, height, width), moves)
-        inside = warp_perspective(torch.ones_like(moved), moves) > 0.999
-        target = moved.view(batch, n - 1, height, width).clamp(1e-6, 1 - 1e-6)
-        inside = inside.view_as(target)
-        cross = F.binary_cross_entropy_with_logits(maps[:, t, :-1], target, reduction="none")
+        moves = (a[:, :taught] @ torch.linalg.inv(a[:, -1:])).reshape(-1, 3, 3).to(logits.dtype)  # N-1 -> k
+        frame_heat = torch.sigmoid(source[:, t, -1:]).expand(batch, taught, height, width)
+        moved = warp_perspective(frame_heat.reshape(-1, 1, height, width), moves)
+        inside = (warp_perspective(torch.ones_like(moved), moves) > 0.999).view(batch, taught, height, width)
+        target = moved.view(batch, taught, height, width).clamp(1e-6, 1 - 1e-6)
+        cross = F.binary_cross_entropy_with_logits(maps[:, t, :taught], target, reduction="none")
         entropy = -(target * target.log() + (1 - target) * (1 - target).log())
         mass = target[inside].sum()
         if float(mass) > 0:

@@ -21,6 +21,7 @@ batches from the same state as an uninterrupted one.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import lightning as L
@@ -117,6 +118,10 @@ class FedetrTrainModule(L.LightningModule):
         if config.init_weights is not None:
             initialise_from(self.model, config.init_weights)
         self._frozen_norms = [] if config.trainable is None else freeze_all_but(self.model, config.trainable)
+        # the warp loss's frozen teacher: a list, so that it is no submodule (neither trained nor exported)
+        pretrain = config.pretrain
+        self._teacher = ([copy.deepcopy(self.model).eval().requires_grad_(False)]
+                         if pretrain.warp_weight and pretrain.warp_teacher == "initial" else [])
         lc = config.loss
         self.loss = FedetrLoss(lc.patch, lc.stride, lc.window, lc.include_pad)
         self._next_batch = 0
@@ -139,12 +144,18 @@ class FedetrTrainModule(L.LightningModule):
         frames, voxels, first = batch["frame"], batch["voxel"], batch["first"]
         steps = first.shape[1]
         self.model.detach_state()
-        logits = []
+        networks = [self.model] + [m.to(frames.device) for m in self._teacher]
+        logits, taught = [], []
         for t in range(steps):
             if bool(first[:, t].any()):
-                self.model.reset_state(first[:, t])
+                for network in networks:
+                    network.reset_state(first[:, t])
             logits.append(self.model(frames[:, t], voxels[:, t]))
+            if self._teacher:
+                with torch.no_grad():
+                    taught.append(networks[1](frames[:, t], voxels[:, t]))
         logits = torch.cat(logits, dim=1).float()                              # [B, T*C, H, W]
+        teacher = torch.cat(taught, dim=1).float() if taught else None
         self._next_batch = int(batch["index"][0]) + 1
         lr = self.optimizers().param_groups[0]["lr"]
         epoch = self.current_epoch
@@ -156,7 +167,7 @@ class FedetrTrainModule(L.LightningModule):
             centroid = heat_centroid_loss(logits, target) if pretrain.centroid_weight else torch.zeros_like(focal)
             levels = pretrain.warp_calibrate
             calibration = (1.0, 0.0) if levels is None else threshold_calibration(*levels)
-            warp = (frame_instant_warp_loss(logits, batch["homography"], calibration) if pretrain.warp_weight
+            warp = (frame_instant_warp_loss(logits, batch["homography"], calibration, teacher) if pretrain.warp_weight
                     else torch.zeros_like(focal))
             total = (focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
                      + pretrain.warp_weight * warp)
@@ -187,15 +198,19 @@ class FedetrTrainModule(L.LightningModule):
             norm.eval()
 
     # ------------------------------------------------------------------ exact resume
+    def _gathered_state(self, network: FeDeTr) -> list[torch.Tensor] | None:
+        """``network``'s recurrent state of every process's streams (``[world_size, ...]`` each)."""
+        state = network.recurrent_state
+        if state is None:
+            return None
+        return [self.all_gather(s.detach()).cpu() if self.trainer.world_size > 1 else s.detach().cpu()[None]
+                for s in state]
+
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        state = self.model.recurrent_state
-        gathered = None
-        if state is not None:
-            # every process holds the state of its own streams; the checkpoint keeps all of them
-            gathered = [self.all_gather(s.detach()).cpu() if self.trainer.world_size > 1 else s.detach().cpu()[None]
-                        for s in state]
         checkpoint[CHECKPOINT_KEY] = {"epoch": self.current_epoch, "next_batch": self._next_batch,
-                                      "world_size": self.trainer.world_size, "recurrent_state": gathered}
+                                      "world_size": self.trainer.world_size,
+                                      "recurrent_state": self._gathered_state(self.model),
+                                      "teacher_state": [self._gathered_state(m) for m in self._teacher]}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         self._restored = checkpoint.get(CHECKPOINT_KEY)
@@ -209,3 +224,5 @@ class FedetrTrainModule(L.LightningModule):
             return
         rank = self.global_rank
         self.model.recurrent_state = tuple(s[rank].to(self.device) for s in restored["recurrent_state"])
+        for network, state in zip(self._teacher, restored.get("teacher_state", [])):
+            network.to(self.device).recurrent_state = None if state is None else tuple(s[rank].to(self.device) for s in state)
