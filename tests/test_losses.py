@@ -277,3 +277,11 @@ def test_a_frozen_teachers_frame_instant_teaches_every_instant_the_frame_instant
     assert loss.item() > 0.05 and drifted.grad[0, -1].abs().max().item() > 0
     with pytest.raises(ModelInputError, match="teacher"):
         frame_instant_warp_loss(teacher, homographies, teacher=teacher[:, :5])
+    # teacher_peak: a still teacher whose heat peaks mid-window teaches that level at the frame instant's place
+    level = torch.linspace(0.4, 1.0, 10).view(1, 10, 1, 1)
+    held = torch.logit((still - 0.01) / 0.9 * level * 0.9 + 0.01)
+    peak_taught = frame_instant_warp_loss(torch.logit(moving), homographies, teacher=held.flip(1), teacher_peak=True)
+    frame_taught = frame_instant_warp_loss(torch.logit(moving), homographies, teacher=held.flip(1))
+    assert peak_taught.item() < 5e-3 < frame_taught.item()
+    with pytest.raises(ModelInputError, match="needs a teacher"):
+        frame_instant_warp_loss(teacher, homographies, teacher_peak=True)

@@ -26,7 +26,7 @@ pretrain:
   lr_gamma: 0.5
   warp_weight: 4.0
   warp_calibrate: [0.375, 0.45]
-  warp_teacher: initial
+  warp_teacher: initial-peak
 stage_a:
   epochs: 0
 stage_b:

@@ -102,7 +102,9 @@ class PretrainConfig:
     that loss then compares the heat the detector reads after an export with
     ``--calibrate KEEP/BIRTH`` (:func:`fedetr.detect.threshold_calibration`); ``warp_teacher``:
     ``"self"`` (the trained network's own frame instant teaches the other instants) or
-    ``"initial"`` (a frozen copy of the starting weights teaches all instants, the frame instant included).
+    ``"initial"`` (a frozen copy of the starting weights teaches all instants, the frame instant
+    included) or ``"initial-peak"`` (the same, with the copy's highest heat over the window's
+    instants as its frame instant's; ``teacher_peak`` of the loss).
     """
 
     epochs: int = 0
@@ -292,7 +294,8 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.pretrain.warp_calibrate is None or (len(cfg.pretrain.warp_calibrate) == 2
                                                  and 0 < cfg.pretrain.warp_calibrate[0] < cfg.pretrain.warp_calibrate[1] < 1),
          "pretrain.warp_calibrate must be null or [keep, birth] with 0 < keep < birth < 1"),
-        (cfg.pretrain.warp_teacher in ("self", "initial"), "pretrain.warp_teacher must be self or initial"),
+        (cfg.pretrain.warp_teacher in ("self", "initial", "initial-peak"),
+         "pretrain.warp_teacher must be self, initial or initial-peak"),
         (cfg.trainable is None or len(cfg.trainable) > 0, "trainable must be null or list parameter name prefixes"),
         (cfg.loss.window % 2 == 1, "loss.window must be odd"),
         (cfg.trainer.checkpoint_every_n_steps >= 1, "trainer.checkpoint_every_n_steps must be >= 1"),

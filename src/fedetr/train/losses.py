@@ -254,7 +254,7 @@ def heat_centroid_loss(logits: torch.Tensor, target: torch.Tensor, radius: int =
 
 def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
                             calibration: tuple[float, float] = (1.0, 0.0),
-                            teacher: torch.Tensor | None = None) -> torch.Tensor:
+                            teacher: torch.Tensor | None = None, teacher_peak: bool = False) -> torch.Tensor:
     """Each instant's heat against the frame instant's heat, moved there by the true homography.
 
     The network's last heatmap of a window (``N - 1``, the frame instant) is where it sees the frame;
@@ -278,11 +278,17 @@ def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
             other ``N - 1`` instants), or ``[B, T * N, H, W]`` logits of another network (a frozen
             copy of the starting weights): its frame instant is the teacher of all ``N`` instants,
             the frame instant included (identity warp), so that it cannot drift either.
+        teacher_peak: with ``teacher``, take per pixel its highest heat over the window's instants
+            as its frame instant's: for a teacher that holds its keypoints still (all instants
+            where the frame shows the corner) and whose heat peaks at other instants than the
+            frame's, as our step-3500 weights (docs/MODEL_CARD.md, "Fine-tuning the motion path").
 
     Returns the mean over the ``T`` windows (0 for a window without heat).
     """
     batch, windows, n = homographies.shape[:3]
     height, width = logits.shape[-2:]
+    if teacher_peak and teacher is None:
+        raise ModelInputError("teacher_peak needs a teacher")
     for name, t in (("logits", logits), ("teacher", teacher)):
         if t is not None and (t.ndim != 4 or t.shape[1] != windows * n):
             raise ModelInputError(f"{name} {tuple(t.shape)} do not hold {windows} windows of {n} instants")
@@ -294,7 +300,8 @@ def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
     for t in range(windows):
         a = homographies[:, t].double()
         moves = (a[:, :taught] @ torch.linalg.inv(a[:, -1:])).reshape(-1, 3, 3).to(logits.dtype)  # N-1 -> k
-        frame_heat = torch.sigmoid(source[:, t, -1:]).expand(batch, taught, height, width)
+        frame_logits = source[:, t].amax(dim=1, keepdim=True) if teacher_peak else source[:, t, -1:]
+        frame_heat = torch.sigmoid(frame_logits).expand(batch, taught, height, width)
         moved = warp_perspective(frame_heat.reshape(-1, 1, height, width), moves)
         inside = (warp_perspective(torch.ones_like(moved), moves) > 0.999).view(batch, taught, height, width)
         target = moved.view(batch, taught, height, width).clamp(1e-6, 1 - 1e-6)

@@ -121,7 +121,7 @@ class FedetrTrainModule(L.LightningModule):
         # the warp loss's frozen teacher: a list, so that it is no submodule (neither trained nor exported)
         pretrain = config.pretrain
         self._teacher = ([copy.deepcopy(self.model).eval().requires_grad_(False)]
-                         if pretrain.warp_weight and pretrain.warp_teacher == "initial" else [])
+                         if pretrain.warp_weight and pretrain.warp_teacher != "self" else [])
         lc = config.loss
         self.loss = FedetrLoss(lc.patch, lc.stride, lc.window, lc.include_pad)
         self._next_batch = 0
@@ -167,8 +167,9 @@ class FedetrTrainModule(L.LightningModule):
             centroid = heat_centroid_loss(logits, target) if pretrain.centroid_weight else torch.zeros_like(focal)
             levels = pretrain.warp_calibrate
             calibration = (1.0, 0.0) if levels is None else threshold_calibration(*levels)
-            warp = (frame_instant_warp_loss(logits, batch["homography"], calibration, teacher) if pretrain.warp_weight
-                    else torch.zeros_like(focal))
+            warp = (frame_instant_warp_loss(logits, batch["homography"], calibration, teacher,
+                                            teacher_peak=pretrain.warp_teacher == "initial-peak")
+                    if pretrain.warp_weight else torch.zeros_like(focal))
             total = (focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
                      + pretrain.warp_weight * warp)
             self.log("loss", total, prog_bar=True)
