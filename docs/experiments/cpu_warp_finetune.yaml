@@ -1,10 +1,11 @@
-# Fine-tuning of the shipped weights' motion path only (trainable: the motion extractor, the offset
-# predictors and the deformable steps; everything else frozen) with the frame-instant warp loss
-# (pretrain.warp_weight, see fedetr.train.losses.frame_instant_warp_loss) beside the focal loss, at 128x96
-# on the 2-core CPU: each heatmap instant must be the frame instant's heat moved by the true motion
-# (docs/MODEL_CARD.md, "Fine-tuning the motion path").
-#   fedetr train --config docs/experiments/cpu_warp_finetune.yaml --out runs/ft_warp
-#   fedetr train --out runs/ft_warp --export-only --calibrate 0.375/0.45 --weights runs/ft_warp.pt
+# EXPERIMENT, not shipped (docs/MODEL_CARD.md, "Fine-tuning the motion path"): the shipped weights' motion
+# path only (trainable: the motion extractor, the offset predictors and the deformable steps; everything
+# else frozen) with the frame-instant warp loss (pretrain.warp_weight, fedetr.train.losses.frame_instant_warp_loss)
+# beside the focal loss, 128x96 on the 2-core CPU. The model card's four rows are this file with
+# pretrain.warp_teacher: self / initial / initial-peak and warp_calibrate: null or [0.375, 0.45], stopped
+# at 400 or 600 steps (--max-steps):
+#   fedetr train --config docs/experiments/cpu_warp_finetune.yaml --out runs/ft_warp --max-steps 400
+#   fedetr train --out runs/ft_warp --export-only --calibrate 0.375/0.45 --weights runs/ft_warp400.pt
 seed: 6
 init_weights: src/fedetr/weights/fedetr_default.pt
 trainable: [head.motion, head.offsets, head.propagation]
