@@ -3,7 +3,7 @@
 # else frozen) with the frame-instant warp loss (pretrain.warp_weight, fedetr.train.losses.frame_instant_warp_loss)
 # beside the focal loss, 128x96 on the 2-core CPU. The model card's four rows are this file with
 # pretrain.warp_teacher: self / initial / initial-peak and warp_calibrate: null or [0.375, 0.45], stopped
-# at 400 or 600 steps (--max-steps):
+# at 400 or 600 steps (--max-steps); its last row adds head.se and head.output to trainable:
 #   fedetr train --config docs/experiments/cpu_warp_finetune.yaml --out runs/ft_warp --max-steps 400
 #   fedetr train --out runs/ft_warp --export-only --calibrate 0.375/0.45 --weights runs/ft_warp400.pt
 seed: 6
