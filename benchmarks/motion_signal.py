@@ -4,7 +4,9 @@ For simulated training windows (``configs`` data settings below, seed 11) it pri
 motion between a window's first and last (frame) instant, and per weights file: each instant's
 highest heat (mean over windows) and :func:`fedetr.train.losses.frame_instant_warp_loss` of the
 network's own heatmaps against that of its frame-instant heat copied to every instant (a network
-that holds its keypoints still), on the raw heat and at a logit calibration.
+that holds its keypoints still), on the raw heat and at a logit calibration, and how much of the true
+motion the deformable steps' mean tap offsets carry (``Σ o·f / Σ |f|²`` over steps and pixels, 1 when
+they sample along the motion, 0 when not) with :func:`fedetr.train.losses.offset_flow_loss`.
 
     .venv/bin/python benchmarks/motion_signal.py [--weights W ...] [--calibrate 0.375/0.45] [--batches 8]
 
@@ -26,7 +28,8 @@ from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.nn.checkpoint import DEFAULT_WEIGHTS, load_model, read_checkpoint
 from fedetr.train.config import DataConfig
 from fedetr.train.data import StreamLoader
-from fedetr.train.losses import frame_instant_warp_loss
+from fedetr.train.losses import frame_instant_warp_loss, offset_flow_loss
+from fedetr.train.warp import pixel_grid
 from fedetr.train.module import initialise_from
 
 
@@ -62,21 +65,34 @@ def main() -> None:
             motion.append(np.hypot(*(p[:, :2] / p[:, 2:] - corners[:, :2]).T).mean())
     print(f"motion from the first to the frame instant: median {np.median(motion):.2f} px, "
           f"90th percentile {np.percentile(motion, 90):.2f} px ({len(motion)} windows)")
-    print("| weights | highest heat per instant (calibrated) | warp loss raw: network / held | calibrated: network / held |")
-    print("|---|---|---|---|")
+    print("| weights | highest heat per instant (calibrated) | warp loss raw: network / held | calibrated: network / held "
+          "| offsets: share of the motion, offset_flow_loss (px) |")
+    print("|---|---|---|---|---|")
     for path in args.weights:
         model = raw_network(path)
-        peaks, losses = torch.zeros(10), {key: [] for key in ("raw", "raw held", "cal", "cal held")}
-        count = 0
+        captured = []
+        model.head.offsets.register_forward_hook(lambda module, inputs, out: captured.append(out))
+        peaks, losses = torch.zeros(10), {key: [] for key in ("raw", "raw held", "cal", "cal held", "flow")}
+        count, along, squared = 0, 0.0, 0.0
         with torch.no_grad():
             for batch in windows():
                 model.reset_state()
                 for t in range(batch["first"].shape[1]):
                     if bool(batch["first"][:, t].any()):
                         model.reset_state(batch["first"][:, t])
+                    captured.clear()
                     logits = model(batch["frame"][:, t], batch["voxel"][:, t])
                     if t == 0:  # the recurrent state's first window
                         continue
+                    a = batch["homography"][:, t].double()
+                    losses["flow"].append(float(offset_flow_loss(captured[0], a)))
+                    points = pixel_grid(*logits.shape[-2:], dtype=torch.float64)
+                    for i, offset in enumerate(captured[0]):  # step i samples instant N-1-i for instant N-2-i
+                        q = points @ (a[:, -1 - i] @ torch.linalg.inv(a[:, -2 - i])).transpose(1, 2)
+                        flow = (q[..., :2] / q[..., 2:] - points[:, :2]).float()
+                        mean_tap = offset.view(offset.shape[0], -1, 2, *offset.shape[-2:]).mean(1).flip(1)
+                        along += float((mean_tap.flatten(2).transpose(1, 2) * flow).sum())
+                        squared += float(flow.square().sum())
                     held = logits[:, -1:].expand_as(logits)
                     h = batch["homography"][:, t:t + 1]
                     for key, l in (("raw", logits), ("raw held", held)):
@@ -86,7 +102,8 @@ def main() -> None:
                     count += logits.shape[0]
         mean = {k: np.mean(v) for k, v in losses.items()}
         heat = " ".join(f"{float(v) / count:.2f}" for v in peaks)
-        print(f"| {path} | {heat} | {mean['raw']:.3f} / {mean['raw held']:.3f} | {mean['cal']:.3f} / {mean['cal held']:.3f} |")
+        print(f"| {path} | {heat} | {mean['raw']:.3f} / {mean['raw held']:.3f} | {mean['cal']:.3f} / {mean['cal held']:.3f} "
+              f"| {along / squared:.2f}, {mean['flow']:.3f} |")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import torch
 
 from fedetr.errors import ModelInputError
 from fedetr.train.losses import (blob_shape_loss, consistency_loss, corner_focal_loss, consistency_peaky_loss, consistency_peaky_terms, fedetr_loss,
-                                 frame_instant_warp_loss, heat_centroid_loss, pair_cosines, window_centroids,
+                                 frame_instant_warp_loss, heat_centroid_loss, offset_flow_loss, pair_cosines, window_centroids,
                                  patch_grid_shape, peaky_loss, peaky_max_mean)
 from fedetr.simulate.corners import corner_heatmaps
 from fedetr.train.warp import relative_homographies
@@ -285,3 +285,17 @@ def test_a_frozen_teachers_frame_instant_teaches_every_instant_the_frame_instant
     assert peak_taught.item() < 5e-3 < frame_taught.item()
     with pytest.raises(ModelInputError, match="needs a teacher"):
         frame_instant_warp_loss(teacher, homographies, teacher_peak=True)
+
+
+def test_offset_flow_loss_is_the_distance_of_the_mean_tap_offset_from_the_motion():
+    # the scene moves 0.3 px right and 0.1 px down per instant: the earlier instant's point p is at p + (0.3, 0.1) later
+    homographies = torch.stack([_shift(0.3 * k, 0.1 * k) for k in range(10)]).double()[None]
+    zero = [torch.zeros(1, 18, 12, 16) for _ in range(9)]
+    assert offset_flow_loss(zero, homographies).item() == pytest.approx(math.hypot(0.3, 0.1), rel=1e-4)
+    spread = torch.randn(1, 9, 2, 12, 16)
+    spread -= spread.mean(dim=1, keepdim=True)  # taps spread around their mean: free
+    carried = [(spread + torch.tensor([0.1, 0.3]).view(1, 1, 2, 1, 1)).view(1, 18, 12, 16) for _ in range(9)]
+    assert offset_flow_loss(carried, homographies).item() == pytest.approx(0.0, abs=1e-5)
+    assert offset_flow_loss(zero, torch.eye(3, dtype=torch.float64).expand(1, 10, 3, 3)).item() == pytest.approx(0.0, abs=1e-5)
+    with pytest.raises(ModelInputError, match="offset maps"):
+        offset_flow_loss(zero[:5], homographies)

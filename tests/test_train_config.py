@@ -80,6 +80,10 @@ def test_documented_experiment_config_loads():
     with pytest.raises(ConfigError, match="warp_weight"):
         load_config(experiments / "cpu_warp_finetune.yaml", overrides={"pretrain": {"warp_weight": -1}})
     assert warp.pretrain.warp_calibrate == [0.375, 0.45]
+    flow = load_config(experiments / "cpu_flow_finetune.yaml")
+    assert (flow.pretrain.flow_weight, flow.pretrain.warp_weight, flow.trainable) == (10.0, 0.0, ["head.motion", "head.offsets"])
+    with pytest.raises(ConfigError, match="flow_weight"):
+        load_config(experiments / "cpu_flow_finetune.yaml", overrides={"pretrain": {"flow_weight": -2}})
     with pytest.raises(ConfigError, match="warp_calibrate"):
         load_config(experiments / "cpu_warp_finetune.yaml", overrides={"pretrain": {"warp_calibrate": [0.5, 0.4]}})
     with pytest.raises(ConfigError, match=r"trainable\[0\] must be str"):

@@ -94,7 +94,8 @@ def test_corner_pretraining_learns_on_a_fixed_batch(tmp_path, one_thread):
 
 
 def test_trainable_prefixes_train_only_those_weights_and_keep_the_frozen_statistics(tmp_path, one_thread):
-    cfg = load_config("tiny", overrides={"pretrain": {"epochs": 1, "warp_weight": 1.0, "warp_teacher": "initial"},
+    cfg = load_config("tiny", overrides={"pretrain": {"epochs": 1, "warp_weight": 1.0, "warp_teacher": "initial",
+                                                      "flow_weight": 1.0},
                                          "stage_a": {"epochs": 0},
                                          "stage_b": {"epochs": 0}, "trainer": {"checkpoint_every_n_steps": 100},
                                          "trainable": ["head.offsets", "head.propagation"]})
@@ -113,6 +114,8 @@ def test_trainable_prefixes_train_only_those_weights_and_keep_the_frozen_statist
     rows = list(csv.DictReader(open(next(tmp_path.glob("logs/version_*/metrics.csv")))))
     warp = [float(r["loss_warp"]) for r in rows if r.get("loss_warp")]
     assert len(warp) == 3 and all(math.isfinite(v) and v >= 0 for v in warp)
+    flow = [float(r["loss_flow"]) for r in rows if r.get("loss_flow")]
+    assert len(flow) == 3 and all(math.isfinite(v) and v > 0 for v in flow)
     # the frozen teacher is no part of the weights, and a checkpoint keeps its recurrent state
     assert set(after) == set(before) and not any("teacher" in k for k in after)
     state = torch.load(tmp_path / LAST_CHECKPOINT, weights_only=False)["fedetr"]["teacher_state"]

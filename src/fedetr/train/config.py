@@ -104,7 +104,9 @@ class PretrainConfig:
     ``"self"`` (the trained network's own frame instant teaches the other instants) or
     ``"initial"`` (a frozen copy of the starting weights teaches all instants, the frame instant
     included) or ``"initial-peak"`` (the same, with the copy's highest heat over the window's
-    instants as its frame instant's; ``teacher_peak`` of the loss).
+    instants as its frame instant's; ``teacher_peak`` of the loss); ``flow_weight``: weight of
+    :func:`~fedetr.train.losses.offset_flow_loss` (the deformable steps' mean offsets against the
+    true image motion, pixels).
     """
 
     epochs: int = 0
@@ -116,6 +118,7 @@ class PretrainConfig:
     warp_weight: float = 0.0
     warp_calibrate: list[float] | None = None
     warp_teacher: str = "self"
+    flow_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -290,7 +293,8 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (cfg.pretrain.epochs >= 0 and cfg.pretrain.lr_gamma > 0, "pretrain.epochs must be >= 0, pretrain.lr_gamma > 0"),
         (cfg.pretrain.shape_weight >= 0, "pretrain.shape_weight must be >= 0"),
         (cfg.pretrain.centroid_weight >= 0, "pretrain.centroid_weight must be >= 0"),
-        (cfg.pretrain.warp_weight >= 0, "pretrain.warp_weight must be >= 0"),
+        (cfg.pretrain.warp_weight >= 0 and cfg.pretrain.flow_weight >= 0,
+         "pretrain.warp_weight and pretrain.flow_weight must be >= 0"),
         (cfg.pretrain.warp_calibrate is None or (len(cfg.pretrain.warp_calibrate) == 2
                                                  and 0 < cfg.pretrain.warp_calibrate[0] < cfg.pretrain.warp_calibrate[1] < 1),
          "pretrain.warp_calibrate must be null or [keep, birth] with 0 < keep < birth < 1"),

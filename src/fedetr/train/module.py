@@ -34,7 +34,7 @@ from fedetr.nn.checkpoint import load_state, read_checkpoint
 from fedetr.train.config import TrainConfig
 from fedetr.train.data import StreamLoader
 from fedetr.train.losses import (FedetrLoss, blob_shape_loss, corner_focal_loss, frame_instant_warp_loss,
-                                 heat_centroid_loss)
+                                 heat_centroid_loss, offset_flow_loss)
 from fedetr.train.warp import relative_homographies
 
 CHECKPOINT_KEY = "fedetr"
@@ -122,6 +122,9 @@ class FedetrTrainModule(L.LightningModule):
         pretrain = config.pretrain
         self._teacher = ([copy.deepcopy(self.model).eval().requires_grad_(False)]
                          if pretrain.warp_weight and pretrain.warp_teacher != "self" else [])
+        self._offsets: list[list[torch.Tensor]] = []  # the deformable steps' offsets of each window of a batch
+        if pretrain.flow_weight:
+            self.model.head.offsets.register_forward_hook(lambda module, inputs, out: self._offsets.append(out))
         lc = config.loss
         self.loss = FedetrLoss(lc.patch, lc.stride, lc.window, lc.include_pad)
         self._next_batch = 0
@@ -145,6 +148,7 @@ class FedetrTrainModule(L.LightningModule):
         steps = first.shape[1]
         self.model.detach_state()
         networks = [self.model] + [m.to(frames.device) for m in self._teacher]
+        self._offsets.clear()
         logits, taught = [], []
         for t in range(steps):
             if bool(first[:, t].any()):
@@ -170,11 +174,13 @@ class FedetrTrainModule(L.LightningModule):
             warp = (frame_instant_warp_loss(logits, batch["homography"], calibration, teacher,
                                             teacher_peak=pretrain.warp_teacher == "initial-peak")
                     if pretrain.warp_weight else torch.zeros_like(focal))
+            flow = (torch.stack([offset_flow_loss(o, batch["homography"][:, t]) for t, o in enumerate(self._offsets)]).mean()
+                    if pretrain.flow_weight else torch.zeros_like(focal))
             total = (focal + pretrain.shape_weight * shape + pretrain.centroid_weight * centroid
-                     + pretrain.warp_weight * warp)
+                     + pretrain.warp_weight * warp + pretrain.flow_weight * flow)
             self.log("loss", total, prog_bar=True)
             self.log_dict({"loss_corners": focal, "loss_shape": shape, "loss_centroid": centroid, "loss_warp": warp,
-                           "lr": lr})
+                           "loss_flow": flow, "lr": lr})
             return total
         heat = torch.sigmoid(logits)
         channels = heat.shape[1] // steps
