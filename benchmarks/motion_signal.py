@@ -28,8 +28,7 @@ from fedetr.nn import FeDeTr, FeDeTrConfig
 from fedetr.nn.checkpoint import DEFAULT_WEIGHTS, load_model, read_checkpoint
 from fedetr.train.config import DataConfig
 from fedetr.train.data import StreamLoader
-from fedetr.train.losses import frame_instant_warp_loss, offset_flow_loss
-from fedetr.train.warp import pixel_grid
+from fedetr.train.losses import deformable_step_motion, frame_instant_warp_loss, mean_tap_offsets, offset_flow_loss
 from fedetr.train.module import initialise_from
 
 
@@ -84,14 +83,10 @@ def main() -> None:
                     logits = model(batch["frame"][:, t], batch["voxel"][:, t])
                     if t == 0:  # the recurrent state's first window
                         continue
-                    a = batch["homography"][:, t].double()
+                    a = batch["homography"][:, t]
                     losses["flow"].append(float(offset_flow_loss(captured[0], a)))
-                    points = pixel_grid(*logits.shape[-2:], dtype=torch.float64)
-                    for i, offset in enumerate(captured[0]):  # step i samples instant N-1-i for instant N-2-i
-                        q = points @ (a[:, -1 - i] @ torch.linalg.inv(a[:, -2 - i])).transpose(1, 2)
-                        flow = (q[..., :2] / q[..., 2:] - points[:, :2]).float()
-                        mean_tap = offset.view(offset.shape[0], -1, 2, *offset.shape[-2:]).mean(1).flip(1)
-                        along += float((mean_tap.flatten(2).transpose(1, 2) * flow).sum())
+                    for offset, flow in zip(captured[0], deformable_step_motion(a, *logits.shape[-2:])):
+                        along += float((mean_tap_offsets(offset) * flow).sum())
                         squared += float(flow.square().sum())
                     held = logits[:, -1:].expand_as(logits)
                     h = batch["homography"][:, t:t + 1]

@@ -313,16 +313,38 @@ def frame_instant_warp_loss(logits: torch.Tensor, homographies: torch.Tensor,
     return total / windows
 
 
+def deformable_step_motion(homographies: torch.Tensor, height: int, width: int) -> list[torch.Tensor]:
+    """The true image motion each deformable step should sample along: ``N - 1`` tensors ``[B, H*W, 2]``.
+
+    Deformable step ``i`` (``i = 0 .. N - 2``) builds the feature of instant ``N - 2 - i`` by sampling
+    that of instant ``N - 1 - i`` (:class:`fedetr.nn.model.MotionAwareHead`): the point at pixel ``p``
+    of the earlier instant is at ``H p`` in the later one, and entry ``i`` is ``H p - p`` as
+    ``(dx, dy)`` pixels for every pixel ``p`` (row-major). ``homographies``: ``[B, N, 3, 3]``
+    reference-to-image pixel homographies of the window's instants.
+    """
+    n = homographies.shape[1]
+    points = pixel_grid(height, width, device=homographies.device, dtype=torch.float64)    # [H*W, 3]
+    a = homographies.double()
+    motion = []
+    for i in range(n - 1):
+        moved = points @ (a[:, n - 1 - i] @ torch.linalg.inv(a[:, n - 2 - i])).transpose(1, 2)   # [B, H*W, 3]
+        motion.append((moved[..., :2] / moved[..., 2:] - points[:, :2]).float())
+    return motion
+
+
+def mean_tap_offsets(offset: torch.Tensor) -> torch.Tensor:
+    """``[B, 2 * taps, H, W]`` (Δy, Δx) per tap -> ``[B, H*W, 2]`` their mean as ``(dx, dy)`` (pixels)."""
+    batch, _, height, width = offset.shape
+    return offset.view(batch, -1, 2, height, width).mean(dim=1).flip(1).flatten(2).transpose(1, 2)
+
+
 def offset_flow_loss(offsets: list[torch.Tensor], homographies: torch.Tensor) -> torch.Tensor:
     """Mean distance (pixels) between each deformable step's mean tap offset and the true image motion.
 
-    Deformable step ``i`` (``i = 0 .. N - 2``) builds the feature of instant ``N - 2 - i`` by sampling
-    that of instant ``N - 1 - i`` (:class:`fedetr.nn.model.MotionAwareHead`). Where the scene moves,
-    the point at pixel ``p`` of the earlier instant is at ``H p`` in the later one, so a step that
-    carries the features with the motion samples, on average over its taps, ``H p - p`` away. Why
-    (fedetr's addition): supervising that motion directly gives the motion path a signal no heatmap
-    loss can hedge against (docs/MODEL_CARD.md, "Fine-tuning the motion path"). The taps' spread
-    around their mean stays free.
+    A step that carries the features with the scene samples, on average over its taps, along
+    :func:`deformable_step_motion`. Why (fedetr's addition): supervising that motion directly gives
+    the motion path a signal no heatmap loss can hedge against (docs/MODEL_CARD.md, "Fine-tuning the
+    motion path"). The taps' spread around their mean stays free.
 
     Args:
         offsets: ``N - 1`` tensors ``[B, 2 * taps, H, W]`` (Δy, Δx per tap, pixels), step order.
@@ -330,20 +352,13 @@ def offset_flow_loss(offsets: list[torch.Tensor], homographies: torch.Tensor) ->
 
     Returns the mean over steps and pixels of the Euclidean error (pixels).
     """
-    batch, n = homographies.shape[:2]
+    n = homographies.shape[1]
     if len(offsets) != n - 1:
         raise ModelInputError(f"{len(offsets)} offset maps for a window of {n} instants (want {n - 1})")
-    height, width = offsets[0].shape[-2:]
-    points = pixel_grid(height, width, device=offsets[0].device, dtype=torch.float64)    # [H*W, 3]
-    a = homographies.double()
+    motion = deformable_step_motion(homographies.to(offsets[0].device), *offsets[0].shape[-2:])
     total = offsets[0].sum() * 0.0
-    for i, offset in enumerate(offsets):
-        later, earlier = n - 1 - i, n - 2 - i
-        moved = points @ (a[:, later] @ torch.linalg.inv(a[:, earlier])).transpose(1, 2)   # [B, H*W, 3]
-        flow = (moved[..., :2] / moved[..., 2:] - points[:, :2]).to(offset.dtype)        # (dx, dy)
-        mean_tap = offset.view(batch, -1, 2, height, width).mean(dim=1)                  # (Δy, Δx)
-        predicted = mean_tap.flip(1).flatten(2).transpose(1, 2)                          # [B, H*W, (dx, dy)]
-        total = total + (predicted - flow).square().sum(-1).add(1e-12).sqrt().mean()
+    for offset, flow in zip(offsets, motion):
+        total = total + (mean_tap_offsets(offset) - flow.to(offset.dtype)).square().sum(-1).add(1e-12).sqrt().mean()
     return total / len(offsets)
 
 
