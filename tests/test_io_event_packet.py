@@ -1,4 +1,4 @@
-"""EventPacket payloads (evt3, libcaer_cmp, libcaer): decoded as an independent small encoder of the
+"""EventPacket payloads (evt3, libcaer_cmp, libcaer, mono): decoded as an independent small encoder of the
 documented word layouts (here) writes them, word by word and across packet boundaries."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fedetr.io.event_packet import (EVT3_WRAP_US, decode_evt3, decode_libcaer, decode_libcaer_cmp, evt3_has_state,
-                                    evt3_state)
+from fedetr.io.event_packet import (EVT3_WRAP_US, decode_evt3, decode_libcaer, decode_libcaer_cmp, decode_mono,
+                                    evt3_has_state, evt3_state)
 from fedetr.recording import make_events
 
 
@@ -89,6 +89,14 @@ def libcaer_encode(camera_us, x, y, p) -> np.ndarray:
     raw["data"] = (x.astype(np.uint32) << 17) | (y.astype(np.uint32) << 2) | (p.astype(np.uint32) << 1) | 1
     raw["ts"] = camera_us % (1 << 31)
     return raw.view(np.uint8)
+
+
+def mono_encode(dt_ns, x, y, p) -> np.ndarray:
+    """mono payload (event_camera_msgs' README): per event one little-endian uint64
+    ``p << 63 | y << 48 | x << 32 | dt`` (ns after the packet's stamp)."""
+    packed = ((p.astype(np.uint64) << np.uint64(63)) | (y.astype(np.uint64) << np.uint64(48))
+              | (x.astype(np.uint64) << np.uint64(32)) | dt_ns.astype(np.uint64))
+    return packed.astype("<u8").view(np.uint8)
 
 
 def random_events(n: int, t0: int, span_us: int, size: tuple[int, int], seed: int, order: str = "typx"):
@@ -188,3 +196,18 @@ def test_evt3_decoder_equals_faery_on_a_real_recording_re_encoded(tmp_path):
     np.testing.assert_array_equal(ours["x"], theirs["x"])
     np.testing.assert_array_equal(ours["y"], theirs["y"])
     np.testing.assert_array_equal(ours["p"] > 0, theirs["on"])
+
+
+def test_mono_payload_on_the_clock_of_the_stamp():
+    stamp_ns = 1_700_000_000_123_456_789  # a header stamp with a sub-µs part
+    t, x, y, p = random_events(2000, 0, 4_000_000, (1280, 720), 4)  # µs after the stamp, > 2^31 ns: the full 32 bits
+    dt = t * 1000 + 333
+    np.testing.assert_array_equal(decode_mono(mono_encode(dt, x, y, p), stamp_ns, (1280, 720)),
+                                  make_events((stamp_ns + dt) // 1000, x, y, p))
+    # events outside the message's size are dropped; x and y take their full 16 and 15 bits
+    wide = mono_encode(np.array([5, 6, 7]), np.array([3, 65535, 4]), np.array([2, 1, 32767]), np.array([1, 0, 1]))
+    np.testing.assert_array_equal(decode_mono(wide, 0, (640, 480)), make_events(np.array([0]), np.array([3]),
+                                                                                  np.array([2]), np.array([1])))
+    assert decode_mono(wide, 0, (0, 0))["y"].tolist() == [2, 1, 32767]
+    with pytest.raises(ValueError, match="12 bytes, not whole 8-byte mono events"):
+        decode_mono(np.zeros(12, np.uint8), 0, (640, 480))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import assert_same_recording, make_recording
-from test_io_event_packet import evt3_encode, libcaer_cmp_encode, libcaer_encode, random_events
+from test_io_event_packet import evt3_encode, libcaer_cmp_encode, libcaer_encode, mono_encode, random_events
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
 from fedetr.io import detect_format, read_recording, write_recording
 from fedetr.io.event_packet import EVT3_WRAP_US
@@ -51,15 +51,15 @@ def _time(store, t_us):
 PACKET = "event_camera_msgs/msg/EventPacket"
 
 
-def _event_packet(store, header, encoding, payload, size=(640, 480), time_base=0, seq=0, big=False):
-    """An ``event_camera_msgs/EventPacket`` (event_camera_msgs' definition) in ``store``, its type
-    registered there, of ``payload`` (``[n]`` uint8)."""
+def _event_packet(store, header, encoding, payload, size=(640, 480), time_base=0, seq=0, big=False, msgtype=PACKET):
+    """An ``event_camera_msgs/EventPacket`` (event_camera_msgs' definition; or the same fields as
+    ``msgtype``) in ``store``, its type registered there, of ``payload`` (``[n]`` uint8)."""
     from rosbags.typesys import get_types_from_msg
 
     store.register(get_types_from_msg("std_msgs/Header header\nuint32 height\nuint32 width\nuint64 seq\n"
-                                      "uint64 time_base\nstring encoding\nbool is_bigendian\nuint8[] events\n", PACKET))
-    return store.types[PACKET](header=header, height=size[1], width=size[0], seq=seq, time_base=time_base,
-                               encoding=encoding, is_bigendian=big, events=np.asarray(payload, np.uint8))
+                                      "uint64 time_base\nstring encoding\nbool is_bigendian\nuint8[] events\n", msgtype))
+    return store.types[msgtype](header=header, height=size[1], width=size[0], seq=seq, time_base=time_base,
+                                encoding=encoding, is_bigendian=big, events=np.asarray(payload, np.uint8))
 
 
 def _header(store, seq, t_us):
@@ -234,11 +234,12 @@ def test_bad_bags_give_one_clear_error(tmp_path):
     with pytest.raises(FedetrError, match=r"no event or image topic in the bag .*/chatter \(std_msgs/msg/String\)"):
         read_recording(chatter)
     packets = _types()
-    mono = _bag(tmp_path / "mono.bag", [("/event_camera/events", PACKET, T0_US * 1000, _event_packet(
-        packets, _header(packets, 0, T0_US), "mono", np.zeros(8, np.uint8)))], packets)
-    with pytest.raises(FedetrError, match=r"mono\.bag: /event_camera/events: EventPacket encoding 'mono' is not read "
-                                          r"\(read: evt3, libcaer_cmp, libcaer\)"):
-        read_recording(mono)
+    trigger = _bag(tmp_path / "trigger.bag", [("/event_camera/events", PACKET, T0_US * 1000, _event_packet(
+        packets, _header(packets, 0, T0_US), "trigger", np.zeros(8, np.uint8)))], packets)
+    with pytest.raises(FedetrError, match=r"trigger\.bag: /event_camera/events: EventPacket encoding 'trigger' \(external "
+                                          r"trigger pulses, no camera events\) is not read \(read: evt3, libcaer_cmp, "
+                                          r"libcaer, mono\)"):
+        read_recording(trigger)
     ev = _events(100, T0_US, (64, 48), 5)
     short = _bag(tmp_path / "short.bag", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
                                            event_array_bytes(0, ev, (64, 48))[:-5])])
@@ -574,6 +575,32 @@ def test_evt3_packets_read_as_events_on_the_ros_clock_and_range_reads_are_slices
     assert len(pieces) >= 8
     np.testing.assert_array_equal(np.concatenate([piece.events for piece in pieces]),
                                   rec.slice(None, start + 200_000).events)
+
+
+@pytest.mark.parametrize("ros2", [False, True])
+@pytest.mark.parametrize("msgtype", [PACKET, "event_array_msgs/msg/EventArray"])
+def test_mono_packets_are_on_the_ros_clock_of_their_stamps(tmp_path, ros2, msgtype):
+    """The drivers' earlier ``mono`` packets, also under the type's earlier name: each stamped with the
+    ROS time of its first event, whose sensor time is ``time_base`` (ns, another clock); events ``dt``
+    ns after the stamp, sub-µs parts included."""
+    store, messages = _ros2_types() if ros2 else _types(), []
+    header = (lambda k, t_us: _header2(store, t_us)) if ros2 else (lambda k, t_us: _header(store, k, t_us))
+    t, x, y, p = random_events(3000, 0, 40_000, (640, 480), 23)
+    bounds = np.searchsorted(t, np.arange(0, int(t[-1]) + 2000, 2000))
+    for k, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+        if lo == hi:
+            continue
+        stamp_us = T0_US + int(t[lo])
+        dt_ns = (t[lo:hi] - t[lo]) * 1000 + 400
+        msg = _event_packet(store, header(k, stamp_us), "mono", mono_encode(dt_ns, x[lo:hi], y[lo:hi], p[lo:hi]),
+                            time_base=(9_000_000 + int(t[lo])) * 1000, seq=k, msgtype=msgtype)
+        messages.append(("/prophesee/events", msgtype, stamp_us * 1000, msg))
+    path = (_bag2 if ros2 else _bag)(tmp_path / ("mono" if ros2 else "mono.bag"), messages, store)
+    rec = read_recording(path)
+    np.testing.assert_array_equal(rec.events, make_events(T0_US + t, x, y, p))
+    assert rec.sensor_size == (640, 480) and rec.metadata["ros_topics"] == {"events": "/prophesee/events"}
+    lo, hi = T0_US + 12_345, T0_US + 23_456
+    np.testing.assert_array_equal(read_rosbag(path, t_start_us=lo, t_end_us=hi).events, rec.slice(lo, hi).events)
 
 
 @pytest.mark.parametrize("ros2", [False, True])

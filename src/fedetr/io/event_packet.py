@@ -1,10 +1,12 @@
 """Payloads of ``event_camera_msgs/EventPacket`` messages: the encodings of the ROS drivers
 metavision_driver (Prophesee, ``evt3``) and libcaer_driver (DAVIS, DVXplorer: ``libcaer_cmp``,
-the default, or ``libcaer``), decoded with numpy and one compiled loop over 16-bit words.
+the default, or ``libcaer``), and the ``mono`` encoding of their earlier versions, decoded with
+numpy and one compiled loop over 16-bit words.
 
 Facts from the public sources of ros-event-camera on GitHub (read, not copied): event_camera_msgs
 (``msg_ros2/EventPacket.msg``, README), event_camera_codecs (``evt3_types.h``, ``evt3_decoder.h``,
-``libcaer_cmp_types.h``, ``libcaer_cmp_decoder.h``, ``libcaer_decoder.h``, ``decoder_factory.h``),
+``libcaer_cmp_types.h``, ``libcaer_cmp_decoder.h``, ``libcaer_decoder.h``, ``mono_decoder.h``,
+``mono_encoder.h``, ``decoder_factory.h``),
 metavision_driver (``src/driver_ros2.cpp``, README), libcaer_driver (``src/message_converter.cpp``,
 ``include/libcaer_driver/compression_tokens.hpp``, ``src/driver.cpp``, README); and Prophesee's
 EVT 3.0 page.
@@ -41,6 +43,12 @@ EVT 3.0 page.
   up are damage (6, VECT_12, is named in the codec's types, but neither written by the driver nor
   decoded by the codec). Each message starts at time 0 with an ADDR_X word: nothing runs on
   between messages.
+* ``mono`` (the encoding of the drivers' earlier ``event_array_msgs/EventArray`` messages, the same
+  fields): one little-endian uint64 per event, bits 31-0 ``dt`` (ns), 47-32 x, 62-48 y, 63
+  polarity. ``time_base + dt`` is the sensor time, ``header.stamp + dt`` the ROS time (event_camera_msgs'
+  README; metavision_driver stamps a message with the ROS time of the sensor time in its
+  ``time_base``): decoded on the ROS clock, the evt3 packets' clock.
+* ``trigger``: external trigger pulses (no camera events): refused by the reader.
 * ``libcaer``: libcaer's polarity events as they are, 8 bytes each: uint32 ``data`` (bit 1
   polarity, bits 16-2 y, bits 31-17 x; bit 0, libcaer's valid mark, is ignored, as by the codec)
   and int32 time stamp (µs, 31 bits); the time is ``time_base`` ns + stamp µs, plus 2^31 µs for
@@ -56,7 +64,7 @@ import numpy as np
 
 from fedetr.recording import make_events
 
-ENCODINGS = ("evt3", "libcaer_cmp", "libcaer")
+ENCODINGS = ("evt3", "libcaer_cmp", "libcaer", "mono")
 """The ``encoding`` values decoded here."""
 
 EVT3_WRAP_US = 1 << 24
@@ -215,3 +223,15 @@ def decode_libcaer(payload: np.ndarray, time_base_ns: int, sensor_size: tuple[in
     data = raw["data"].astype(np.int64)
     return _events_inside(time_base_ns // 1000 + ts + wraps, (data >> 17) & 0x7FFF, (data >> 2) & 0x7FFF,
                           (data >> 1) & 1, sensor_size)
+
+
+def decode_mono(payload: np.ndarray, stamp_ns: int, sensor_size: tuple[int, int]) -> np.ndarray:
+    """``[n]`` events of one mono packet (``[m]`` uint8), ``t`` µs on the ROS clock: ``(stamp_ns + dt) // 1000``.
+    A ``ValueError`` for a size that is not whole 8-byte events."""
+    if len(payload) % 8:
+        raise ValueError(f"{len(payload)} bytes, not whole 8-byte mono events")
+    raw = payload.view("<u8").astype(np.uint64)
+    dt = (raw & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    return _events_inside((stamp_ns + dt) // 1000, ((raw >> np.uint64(32)) & np.uint64(0xFFFF)).astype(np.int64),
+                          ((raw >> np.uint64(48)) & np.uint64(0x7FFF)).astype(np.int64),
+                          (raw >> np.uint64(63)).astype(np.int64), sensor_size)

@@ -6,8 +6,9 @@ What is read, from one camera's topics (the same in ROS 1 and ROS 2):
 * events: ``dvs_msgs/EventArray`` (rpg_dvs_ros: DAVIS, DVS; the bags of the EC, MVSEC and many other
   datasets) or ``prophesee_event_msgs/EventArray`` (Prophesee's ROS driver): ``x, y, ts, polarity``;
   or ``event_camera_msgs/EventPacket`` (ROS 2's drivers: metavision_driver, libcaer_driver), encoded
-  ``evt3``, ``libcaer_cmp`` or ``libcaer`` (:mod:`fedetr.io.event_packet`; other encodings, such as
-  the deprecated ``mono``, and big-endian packets are errors); the sensor size is the messages'
+  ``evt3``, ``libcaer_cmp``, ``libcaer`` or the deprecated ``mono``, also under the type's earlier
+  name ``event_array_msgs/EventArray`` (:mod:`fedetr.io.event_packet`; other encodings, such as
+  ``trigger``, and big-endian packets are errors); the sensor size is the messages'
   ``width`` and ``height``;
 * frames: ``sensor_msgs/Image`` (``mono8``, ``mono16``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``,
   ``8UC1``, ``16UC1``; converted to grey uint8). rpg_dvs_ros stamps a frame at libcaer's frame time,
@@ -44,7 +45,9 @@ carry only the 24-bit sensor time (µs, wrapping every 16.8 s). They are put on 
 offset, the topic's first packet's stamp minus its first event's sensor time (event_camera_py's
 suggestion; the sensor clock's drift against the host's is not corrected), each packet's wraps
 counted from its own stamp, so that gaps in the bag keep the count and a range read gives the times
-a whole read does.
+a whole read does. ``mono`` packets (the drivers' earlier ``event_array_msgs/EventArray``, the same
+fields) carry each event's ns after the packet's header stamp, the ROS time of its sensor time
+``time_base``: they go on the ROS clock too.
 
 A time-range read bisects each topic by the messages' own time stamps (an event message by
 the median of its first, middle and last event, so that one event whose clock jumped cannot
@@ -80,14 +83,16 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.ec import events_extent
-from fedetr.io.event_packet import (ENCODINGS, decode_evt3, decode_libcaer, decode_libcaer_cmp, evt3_has_state,
-                                    evt3_state, evt3_to_ros_time)
+from fedetr.io.event_packet import (ENCODINGS, decode_evt3, decode_libcaer, decode_libcaer_cmp, decode_mono,
+                                    evt3_has_state, evt3_state, evt3_to_ros_time)
 from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
                               ordered_start_us, time_ordered, time_slice, widened_range)
 
 PACKET_TYPE = "event_camera_msgs/msg/EventPacket"
 """Encoded event packets (metavision_driver, libcaer_driver): decoded by :mod:`fedetr.io.event_packet`."""
-EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray", PACKET_TYPE)
+PACKET_TYPES = (PACKET_TYPE, "event_array_msgs/msg/EventArray")
+"""EventPacket and its earlier name (the same fields; the drivers' versions before event_camera_msgs)."""
+EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray", *PACKET_TYPES)
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 IMU_TYPE = "sensor_msgs/msg/Imu"
 EXPOSURE_TYPE = "std_msgs/msg/Int32"
@@ -302,7 +307,7 @@ class _BagRangeReader:
         """``decode(bytes)``: the :data:`~fedetr.recording.EVENT_DTYPE` events of one event message,
         for the messages ``first, first + 1, ..`` in turn (evt3 packets decode on from the state the
         packets before ``first`` leave)."""
-        if self.topics["events"].msgtype != PACKET_TYPE:
+        if self.topics["events"].msgtype not in PACKET_TYPES:
             return lambda data: _events_of(self._event_block(data)[0])
         if self._encoding is None:  # the topic's first packet's ("" without one)
             data = next(self._messages("events", 0, 1), None)
@@ -330,7 +335,8 @@ class _BagRangeReader:
     def _packet(self, data: bytes, encoding: str | None = None) -> tuple[int, tuple[int, int], int, str, np.ndarray]:
         """``(stamp µs, (width, height), time_base ns, encoding, [n] uint8 payload)`` of one
         event_camera_msgs/EventPacket message (of ``encoding``, where given, as the topic's first);
-        big-endian ones are refused."""
+        big-endian ones are refused. For a mono packet, ``time_base`` is the header stamp (ns), the
+        base of its events' ROS times (:func:`~fedetr.io.event_packet.decode_mono`)."""
         topic, given = self.topics["events"].topic, encoding
         stamp, off = self._after_header(data)
         off = self._align(off, 4)
@@ -350,20 +356,25 @@ class _BagRangeReader:
         if encoding != (given or encoding):
             raise CorruptFileError(f"{topic}: EventPacket messages of encodings {given!r} and {encoding!r} in one "
                                    f"topic", self.path)
+        if encoding == "mono":
+            sec, nsec, _ = self.STAMP.unpack_from(data, 4)
+            time_base = sec * 1_000_000_000 + nsec
         return stamp, (int(width), int(height)), time_base, encoding, np.frombuffer(data, np.uint8, size, off + 4)
 
     def _packet_events(self, packet: tuple, state: np.ndarray | None) -> np.ndarray:
         """The events of one :meth:`_packet`: evt3 decoded on from ``state`` (``t`` the sensor time),
-        libcaer_cmp and libcaer on the clock of their ``time_base``."""
+        libcaer_cmp and libcaer on the clock of their ``time_base``, mono on the ROS clock of its stamp."""
         _, size, time_base, encoding, payload = packet
         topic = self.topics["events"].topic
         if encoding not in ENCODINGS:
-            raise FedetrError(f"{topic}: EventPacket encoding {encoding!r} is not read (read: {', '.join(ENCODINGS)})",
-                              self.path)
+            what = " (external trigger pulses, no camera events)" if encoding == "trigger" else ""
+            raise FedetrError(f"{topic}: EventPacket encoding {encoding!r}{what} is not read "
+                              f"(read: {', '.join(ENCODINGS)})", self.path)
+        decoders = {"libcaer_cmp": decode_libcaer_cmp, "libcaer": decode_libcaer, "mono": decode_mono}
         try:
             if encoding == "evt3":
                 return decode_evt3(payload, state, size)
-            return (decode_libcaer_cmp if encoding == "libcaer_cmp" else decode_libcaer)(payload, time_base, size)
+            return decoders[encoding](payload, time_base, size)
         except ValueError as err:
             raise CorruptFileError(f"{topic}: a damaged {encoding} packet: {err}", self.path) from None
 
@@ -397,7 +408,7 @@ class _BagRangeReader:
         """``((width, height), where from)``: the first event message that states a size, else the first
         image; None when only the events' extent can tell."""
         for data in self._messages("events") if "events" in self.topics else ():
-            is_packet = self.topics["events"].msgtype == PACKET_TYPE
+            is_packet = self.topics["events"].msgtype in PACKET_TYPES
             width, height = self._packet(data)[1] if is_packet else self._event_block(data)[1]
             if width > 0 and height > 0:
                 return (width, height), "events topic"
