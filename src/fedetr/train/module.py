@@ -146,24 +146,25 @@ class FedetrTrainModule(L.LightningModule):
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         frames, voxels, first = batch["frame"], batch["voxel"], batch["first"]
         steps = first.shape[1]
+        epoch = self.current_epoch
+        pretraining = self.config.in_pretrain(epoch)
         self.model.detach_state()
-        networks = [self.model] + [m.to(frames.device) for m in self._teacher]
+        teachers = self._teacher if pretraining else []  # only the pretraining losses use one
         self._offsets.clear()
         logits, taught = [], []
         for t in range(steps):
             if bool(first[:, t].any()):
-                for network in networks:
+                for network in [self.model, *teachers]:
                     network.reset_state(first[:, t])
             logits.append(self.model(frames[:, t], voxels[:, t]))
-            if self._teacher:
+            for network in teachers:
                 with torch.no_grad():
-                    taught.append(networks[1](frames[:, t], voxels[:, t]))
+                    taught.append(network(frames[:, t], voxels[:, t]))
         logits = torch.cat(logits, dim=1).float()                              # [B, T*C, H, W]
         teacher = torch.cat(taught, dim=1).float() if taught else None
         self._next_batch = int(batch["index"][0]) + 1
         lr = self.optimizers().param_groups[0]["lr"]
-        epoch = self.current_epoch
-        if self.config.in_pretrain(epoch):
+        if pretraining:
             target = batch["target"].flatten(1, 2).to(logits)
             focal = corner_focal_loss(logits, target)
             pretrain = self.config.pretrain
@@ -223,6 +224,8 @@ class FedetrTrainModule(L.LightningModule):
         self._restored = checkpoint.get(CHECKPOINT_KEY)
 
     def on_train_start(self) -> None:
+        for network in self._teacher:  # not a submodule: Lightning does not move it
+            network.to(self.device)
         restored = self._restored
         if restored is None or restored["recurrent_state"] is None:
             return
@@ -232,4 +235,4 @@ class FedetrTrainModule(L.LightningModule):
         rank = self.global_rank
         self.model.recurrent_state = tuple(s[rank].to(self.device) for s in restored["recurrent_state"])
         for network, state in zip(self._teacher, restored.get("teacher_state", [])):
-            network.to(self.device).recurrent_state = None if state is None else tuple(s[rank].to(self.device) for s in state)
+            network.recurrent_state = None if state is None else tuple(s[rank].to(self.device) for s in state)
