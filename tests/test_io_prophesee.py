@@ -100,16 +100,8 @@ def test_metavision_hdf5(tmp_path):
 
 
 def test_metavision_hdf5_errors(tmp_path):
-    import h5py
+    from fedetr.errors import CorruptFileError
 
-    from fedetr.errors import CorruptFileError, FedetrError
-
-    ecf = tmp_path / "ecf.hdf5"
-    with h5py.File(ecf, "w") as f:  # ECF-compressed, as Metavision writes it (no codec here)
-        f.create_dataset("CD/events", shape=(10,), dtype=_CD_DTYPE, chunks=(10,), compression=0x8ECF,
-                         allow_unknown_filter=True)
-    with pytest.raises(FedetrError, match="ecf.hdf5: .*hdf5_ecf plugin is not installed"):
-        read_recording(ecf)
     bad = _metavision_hdf5(tmp_path / "bad.hdf5", np.zeros(3, [("x", "<u2"), ("t", "<i8")]))
     with pytest.raises(CorruptFileError, match="bad.hdf5: /CD/events lacks the field"):
         read_recording(bad)

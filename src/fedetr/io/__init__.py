@@ -20,7 +20,7 @@ ROS 2 storage file ``*.db3``, ``*.mcap``      ``SQLite format 3``, ``\\x89MCAP0`
 An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
 ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
 ``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
-:func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones need Prophesee's plugin), an
+:func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones decoded by :mod:`fedetr.io.ecf`), an
 MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`, a ROS 1
 or ROS 2 bag (rpg_dvs_ros or Prophesee event messages, images, IMU; a ROS 2 bag folder holds
 ``metadata.yaml``, and one of its ``.db3``/``.mcap`` files is read alone too) by

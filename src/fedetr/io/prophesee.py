@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
+from fedetr.io.ecf import EcfTable, is_ecf_table
 from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, Recording, offset_range, ordered_start_us, time_ordered, time_slice,
                               widened_range)
 
@@ -182,10 +183,6 @@ def _packets(path: Path, header: dict[str, str]):
                                path) from None
 
 
-ECF_FILTER_ID = 0x8ECF
-"""HDF5 filter id of Prophesee's ECF codec (the ``hdf5_ecf`` plugin, not on PyPI)."""
-
-
 def is_prophesee_hdf5(path: str | Path) -> bool:
     """Whether ``path`` is a Metavision HDF5 event file (a ``/CD/events`` table)."""
     import h5py
@@ -200,8 +197,9 @@ def read_prophesee_hdf5(path: str | Path, *, t_start_us: int | None = None, t_en
     """Read a Metavision HDF5 event file: the ``/CD/events`` table (x, y, p 0/1, t µs), optionally
     only ``[t_start_us, t_end_us)`` (µs; from the first event with ``relative``; None: unbounded).
 
-    Metavision compresses it with its ECF codec: h5py reads it only with Prophesee's ``hdf5_ecf``
-    plugin on ``HDF5_PLUGIN_PATH``; without it the error says so. The sensor size comes from the
+    Metavision compresses it with its ECF codec: where Prophesee's ``hdf5_ecf`` plugin is not
+    installed, the chunks are decoded here (:mod:`fedetr.io.ecf`; a range read decodes only the
+    chunks that may hold the range). The sensor size comes from the
     root attributes (``geometry`` ``WxH``, ``width``/``height`` or the camera generation, as in RAW
     headers), else from the events' extent (``metadata["sensor_size_from"]``). A range read bisects
     the time-sorted table and reads only the range's rows, where the attributes give the size
@@ -218,23 +216,23 @@ def read_prophesee_hdf5(path: str | Path, *, t_start_us: int | None = None, t_en
         missing = [k for k in ("x", "y", "p", "t") if k not in (table.dtype.names or ())]
         if missing:
             raise CorruptFileError(f"/CD/events lacks the field(s) {', '.join(missing)}", path)
-        filters = table.id.get_create_plist()
-        if any(filters.get_filter(i)[0] == ECF_FILTER_ID for i in range(filters.get_nfilters())):
-            if not filters.all_filters_avail():
-                raise FedetrError("this Metavision HDF5 file is ECF-compressed and Prophesee's hdf5_ecf plugin is "
-                                  "not installed: install it and set HDF5_PLUGIN_PATH, or convert the file to "
-                                  "RAW/DAT with Metavision", path)
+        ecf = EcfTable(table, path) if is_ecf_table(table) and not table.id.get_create_plist().all_filters_avail() \
+            else None
         attrs = {k.lower(): (v.decode() if isinstance(v, bytes) else str(v)) for k, v in f.attrs.items()}
-        n = len(table)
-        bisect = (t_start_us is not None or t_end_us is not None) and sensor_size_from_header(attrs) and n > 0
+        bisect = (t_start_us is not None or t_end_us is not None) and sensor_size_from_header(attrs) and len(table) > 0
         if not bisect:
-            return table[()], attrs, None
-        t = table.fields("t")
-        start, end = offset_range(ordered_start_us(t[:HEAD_EVENTS]), t_start_us, t_end_us) if relative else (t_start_us, t_end_us)
+            return (ecf.decode() if ecf else table[()]), attrs, None
+        start, end = t_start_us, t_end_us
+        if relative:
+            head = ecf.head_times(HEAD_EVENTS) if ecf else table.fields("t")[:HEAD_EVENTS]
+            start, end = offset_range(ordered_start_us(head), t_start_us, t_end_us)
         lo_us, hi_us = widened_range(start, end)  # events slightly out of order are sorted in below
+        rows = ecf.between(lo_us, hi_us) if ecf else table  # ECF: the decoded chunks that may hold the range
+        t = rows["t"] if ecf else table.fields("t")
+        n = len(rows)
         lo = 0 if lo_us is None else first_at_or_after(t, lo_us, 0, n)
         hi = n if hi_us is None else max(lo, first_at_or_after(t, hi_us, lo, n))
-        return table[lo:hi], attrs, (start, end)
+        return rows[lo:hi], attrs, (start, end)
 
     rows, attrs, bisected_range = read_hdf5_file(path, read, "Metavision")
     events = np.empty(len(rows), dtype=EVENT_DTYPE)
