@@ -61,8 +61,7 @@ class EcfTable:
         if plist.get_nfilters() != 1:
             raise CorruptFileError("/CD/events has other HDF5 filters beside ECF; fedetr decodes ECF alone", path)
         self.table, self.path, self.rows = table, path, len(table)
-        infos = sorted((table.id.get_chunk_info(i) for i in range(table.id.get_num_chunks())),
-                       key=lambda info: info.chunk_offset[0])
+        infos = sorted(_chunk_infos(table), key=lambda info: info.chunk_offset[0])
         expected = -(-self.rows // table.chunks[0])
         if len(infos) < expected:
             raise CorruptFileError(f"{expected - len(infos)} of the {expected} chunks of /CD/events are not stored "
@@ -128,6 +127,17 @@ class EcfTable:
             raise CorruptFileError(f"ECF chunk {i} of /CD/events is damaged (its runs end early or overrun "
                                    f"its {count} events)", self.path)
         return events[:wanted]
+
+
+def _chunk_infos(table) -> list:
+    """The stored chunks' ``StoreInfo`` (offset, filter mask, byte offset, size). ``chunk_iter``
+    (HDF5 1.14) takes 0.08 s for 60 000 chunks; ``get_chunk_info(i)`` walks the index at every call,
+    224 s for the same file, so it is only the fallback of older libraries."""
+    if hasattr(table.id, "chunk_iter"):
+        infos: list = []
+        table.id.chunk_iter(infos.append)
+        return infos
+    return [table.id.get_chunk_info(i) for i in range(table.id.get_num_chunks())]
 
 
 def decoded_count(buf: np.ndarray) -> int:
