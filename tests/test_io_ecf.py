@@ -175,3 +175,24 @@ def test_damaged_ecf_files(tmp_path):
     with pytest.raises(CorruptFileError, match="bad.hdf5: ECF chunk 1 of /CD/events is damaged"):
         read_recording(path)
     assert len(read_recording(path, t_end_us=int(ev["t"][400])).events) == 400  # a range before the damage reads
+
+
+def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
+    import random
+    import warnings
+
+    from fedetr.errors import RepairedDataWarning
+    from test_io_damaged import MUTANTS, _read_both_ways, damaged_copy
+
+    ev = _events(3000, seed=5)
+    ev["x"] %= 346
+    ev["y"] %= 260
+    ev["t"] = 1_000_000 + np.sort(np.random.default_rng(1).integers(0, 200_000, 3000))
+    data = _ecf_hdf5(tmp_path / "source.hdf5", ev, 1024, MODES, raw_chunk=1, geometry="346x260").read_bytes()
+    rng = random.Random("ecf")
+    damaged = tmp_path / "damaged.hdf5"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RepairedDataWarning)
+        for _ in range(MUTANTS):
+            damaged.write_bytes(damaged_copy(data, rng))
+            _read_both_ways(damaged)
