@@ -32,6 +32,15 @@ KERNEL_HEAD_DIM = 2
 _LOG2E = np.float32(1.4426950408889634)
 
 
+def compiled_kernel_applies(*tensors: Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
+    """Whether the compiled CPU kernels (here and :mod:`fedetr.nn.deform`'s gather) can take these:
+    CPU tensors of ``dtypes``, no gradient to track, no tracing or compiling (the kernels are opaque
+    to both)."""
+    return (all(t.device.type == "cpu" and t.dtype in dtypes for t in tensors)
+            and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
+            and not (torch.jit.is_tracing() or torch.compiler.is_compiling()))
+
+
 def two_channel_attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
     """``softmax(q kᵀ / sqrt(2)) v`` for float32 CPU tensors ``[B, heads, L, 2]`` / ``[B, heads, S, 2]``.
 

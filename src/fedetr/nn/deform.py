@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from fedetr.nn.cpu_kernels import compiled_kernel_applies
 from fedetr.threads import run_parallel
 
 
@@ -46,9 +47,7 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
     b, c, h, w = x.shape
     o, _, kh, kw = weight.shape
     kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
-    needs_grad = torch.is_grad_enabled() and (x.requires_grad or offset.requires_grad)
-    if (x.device.type == "cpu" and not needs_grad and x.dtype in (torch.float32, torch.float64)
-            and not (torch.jit.is_tracing() or torch.compiler.is_compiling())):
+    if compiled_kernel_applies(x, offset, dtypes=(torch.float32, torch.float64)):
         out = _deform_compiled(x, offset.to(x.dtype), kernel, kh, kw)  # [B, H, W, O]
         if bias is not None:
             out += bias

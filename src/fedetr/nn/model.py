@@ -38,7 +38,7 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, lstm_residual_step, two_channel_attention
+from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, compiled_kernel_applies, lstm_residual_step, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -108,19 +108,11 @@ def attention(q: Tensor, k: Tensor, v: Tensor, impl: str = "sdpa") -> Tensor:
     is the release's explicit formulation.
     """
     if impl == "sdpa":
-        if q.shape[-1] == KERNEL_HEAD_DIM and _compiled_kernel_applies(q, k, v):
+        if q.shape[-1] == KERNEL_HEAD_DIM and compiled_kernel_applies(q, k, v):
             return two_channel_attention(q, k, v)
         return F.scaled_dot_product_attention(q, k, v)
     scores = torch.matmul(q, k.transpose(-1, -2) * q.shape[-1] ** -0.5)
     return torch.matmul(scores.softmax(dim=-1), v)
-
-
-def _compiled_kernel_applies(*tensors: Tensor) -> bool:
-    """Whether :mod:`fedetr.nn.cpu_kernels` can take these: float32 CPU tensors, no gradient to
-    track, no tracing or compiling (the kernels are opaque to both)."""
-    return (all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
-            and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
-            and not (torch.jit.is_tracing() or torch.compiler.is_compiling()))
 
 
 def lstm_cell(gates: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
@@ -344,7 +336,7 @@ class ConvLSTMResidual(nn.Module):
             self.state = (zeros, zeros)
         h, c = self.state
         gates = self.input_conv(x) + self.hidden_conv(h)
-        if self.compiled_update and _compiled_kernel_applies(gates, c, x):
+        if self.compiled_update and compiled_kernel_applies(gates, c, x):
             y, h, c = lstm_residual_step(gates, c, x)
         else:
             h, c = lstm_cell(gates, c)
