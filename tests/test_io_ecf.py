@@ -174,6 +174,10 @@ def test_damaged_ecf_files(tmp_path):
         ds.id.write_direct_chunk((1000,), ecf_encode(ev[1000:2000], "masked")[:200])
     with pytest.raises(CorruptFileError, match="bad.hdf5: ECF chunk 1 of /CD/events is damaged"):
         read_recording(path)
+    with h5py.File(path, "a") as f:
+        f["CD/events"].id.write_direct_chunk((1000,), ecf_encode(ev[1000:1900], "xp"))
+    with pytest.raises(CorruptFileError, match="bad.hdf5: ECF chunk 1 of /CD/events holds 900 events for its 1000 rows"):
+        read_recording(path)
     assert len(read_recording(path, t_end_us=int(ev["t"][400])).events) == 400  # a range before the damage reads
 
 

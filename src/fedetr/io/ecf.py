@@ -122,6 +122,9 @@ class EcfTable:
         count = decoded_count(buf)
         if count < 0 or count > MAX_BLOCK_EVENTS:
             raise CorruptFileError(f"ECF chunk {i} of /CD/events is damaged (no valid block header)", self.path)
+        if count < wanted:
+            raise CorruptFileError(f"ECF chunk {i} of /CD/events holds {count} events for its {wanted} rows",
+                                   self.path)
         events = decode_block(buf, count)
         if events is None:
             raise CorruptFileError(f"ECF chunk {i} of /CD/events is damaged (its runs end early or overrun "
