@@ -88,3 +88,22 @@ def test_compiled_bands_match_grid_sample(monkeypatch, band_bytes):
         compiled = deform_conv2d(x, offset, weight, bias)
     sampled = deform_conv2d(x.requires_grad_(True), offset, weight, bias)
     torch.testing.assert_close(compiled, sampled.detach(), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("c, o", [(16, 16), (32, 16), (16, 48)])
+def test_fused_taps_float32_multiples_of_16(monkeypatch, c, o):
+    # float32 and 16-channel blocks: each tap multiplied into the output in registers, no columns
+    def no_gather(*args):
+        raise AssertionError("the column gather ran")
+
+    monkeypatch.setattr(deform, "_gather", no_gather)
+    x, offset, weight, bias = _case(7, dtype=torch.float32, b=2, c=c, o=o, h=10, w=13)
+    all_steps = torch.cat([offset, torch.randn_like(offset)], dim=1).contiguous(memory_format=torch.channels_last)
+    expected = torchvision.ops.deform_conv2d(x.double(), offset.double(), weight.double(), bias.double(), padding=1)
+    with torch.no_grad():
+        for off in (offset, all_steps[:, :18]):
+            out = deform_conv2d(x.contiguous(memory_format=torch.channels_last), off, weight, bias)
+            assert out.is_contiguous(memory_format=torch.channels_last)
+            torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
+        no_bias = deform_conv2d(x, offset, weight)
+    torch.testing.assert_close(no_bias.double(), expected - bias.double().view(1, o, 1, 1), atol=1e-4, rtol=1e-5)

@@ -7,9 +7,13 @@ builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two p
 * :func:`_columns_grid_sample` (any device, differentiable in input and offsets): one
   ``grid_sample`` call with one (batch, tap) pair per sample, so that its batch-parallel CPU
   kernel uses every thread;
-* :func:`_deform_compiled` (CPU inference): a numba gather over channels-last features, several
-  times faster than ``grid_sample``, in bands of rows whose columns stay in cache, used when no
-  gradient is needed. Its parallel loop runs on torch's OpenMP workers (:mod:`fedetr.threads`).
+* :func:`_deform_compiled` (CPU inference, no gradient): numba kernels over channels-last
+  features, several times faster than ``grid_sample``. Float32 with channel counts in multiples of
+  16 (a fused model's propagation chain, :meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`)
+  go through :func:`_fused_taps`, which samples each tap and multiplies it into the output in
+  AVX-512-wide registers (no columns, no matmul: 30 % less time per step than the gather below);
+  others are gathered into columns in bands of rows that stay in cache, then one matmul per band.
+  The parallel loops run on torch's OpenMP workers (:mod:`fedetr.threads`).
 
 The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and ``2k + 1`` is Δx of
 kernel tap ``k = row * kw + col``; a sample at (y, x) reads bilinearly from the zero-padded input,
@@ -23,6 +27,9 @@ import math
 import numba
 import numpy as np
 import torch
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 import torch.nn.functional as F
 from torch import Tensor
 
@@ -48,10 +55,7 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
     o, _, kh, kw = weight.shape
     kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
     if compiled_kernel_applies(x, offset, dtypes=(torch.float32, torch.float64)):
-        out = _deform_compiled(x, offset.to(x.dtype), kernel, kh, kw)  # [B, H, W, O]
-        if bias is not None:
-            out += bias
-        return out.permute(0, 3, 1, 2)
+        return _deform_compiled(x, offset.to(x.dtype), kernel, bias, kh, kw).permute(0, 3, 1, 2)
     out = torch.matmul(kernel, _columns_grid_sample(x, offset, kh, kw).transpose(1, 2))  # [B, O, H*W]
     if bias is not None:
         out = out + bias.view(1, o, 1)
@@ -82,24 +86,31 @@ BAND_BYTES = 4 << 20
 """Size of the column buffer of one band of image rows in :func:`_deform_compiled` (stays in cache)."""
 
 
-def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int) -> Tensor:
-    """``[B, H, W, O]`` deformable convolution by the numba gather (CPU, no autograd).
+def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | None, kh: int, kw: int) -> Tensor:
+    """``[B, H, W, O]`` deformable convolution by the numba kernels (CPU, no autograd).
 
-    Works in bands of image rows: the gather fills one band's columns ``[rows * W, taps * C]``
-    (a reused buffer of about :data:`BAND_BYTES`, rows split over torch's threads) and one matmul
-    with ``kernel`` ``[O, taps * C]`` writes the band's outputs, while the columns are still in cache.
+    Float32 with ``C`` and ``O`` multiples of :data:`LANES`: :func:`_fused_taps`. Otherwise in bands
+    of image rows: the gather fills one band's columns ``[rows * W, taps * C]`` (a reused buffer of
+    about :data:`BAND_BYTES`, rows split over torch's threads) and one matmul with ``kernel``
+    ``[O, taps * C]`` writes the band's outputs, while the columns are still in cache.
     """
     b, c, h, w = x.shape
+    o = kernel.shape[0]
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
-    # [B, H, W, 2 * taps], each pixel's offsets side by side: the gather reads them faster than
+    # [B, H, W, 2 * taps], each pixel's offsets side by side: the kernels read them faster than
     # through the strides of a channels-first slice, for a 6.5 MB copy at 346x260. A channel slice
     # of a channels-last tensor (a fused model's offsets) already is that, with a longer pixel stride.
     off = offset.detach().permute(0, 2, 3, 1)
     off = (off if off.stride(-1) == 1 else off.contiguous()).numpy()
+    out = torch.empty(b, h, w, o, dtype=x.dtype)
+    if x.dtype == torch.float32 and c % LANES == 0 and o % LANES == 0:
+        taps_first = kernel.detach().t().contiguous().numpy()  # [taps * C, O]
+        shift = (bias.detach() if bias is not None else torch.zeros(o)).contiguous().numpy()
+        run_parallel(_fused_taps, features, off, taps_first, shift, kh, kw, out.numpy(), 4 * torch.get_num_threads())
+        return out
     taps = kh * kw
     band = max(1, min(h, BAND_BYTES // (w * taps * c * x.element_size())))
     columns = torch.empty(band * w, taps * c, dtype=x.dtype)
-    out = torch.empty(b, h, w, kernel.shape[0], dtype=x.dtype)
     weight_t = kernel.t()
     for n in range(b):
         for top in range(0, h, band):
@@ -107,7 +118,43 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, kh: int, kw: int
             cols = columns[: rows * w]
             run_parallel(_gather, features, off, kh, kw, cols.view(rows, w, taps, c).numpy(), n, top)
             torch.matmul(cols, weight_t, out=out[n, top:top + rows].view(rows * w, -1))
+    if bias is not None:
+        out += bias
     return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _tap_corners(offset, n, y, x, k, dy, dx, h, w, real):  # pragma: no cover - compiled
+    """Where tap ``k`` (kernel position ``dy, dx`` from the centre) of pixel ``(y, x)`` samples:
+    ``(inside, ya, yb, xa, xb, w0, w1, w2, w3)``, the rows and columns of its four corners and
+    their bilinear weights (rounded to ``real``). Outside ``(-1, h) x (-1, w)`` the sample is 0
+    (``inside`` False); a corner outside the image gets weight 0 and a clamped, valid index."""
+    py = y + dy + np.float64(offset[n, y, x, 2 * k])
+    px = x + dx + np.float64(offset[n, y, x, 2 * k + 1])
+    zero = real(0.0)
+    if not (py > -1.0 and py < h and px > -1.0 and px < w):
+        return False, 0, 0, 0, 0, zero, zero, zero, zero
+    fy = math.floor(py)
+    fx = math.floor(px)
+    ly = py - fy
+    lx = px - fx
+    y0 = int(fy)
+    x0 = int(fx)
+    w0 = real((1.0 - ly) * (1.0 - lx))
+    w1 = real((1.0 - ly) * lx)
+    w2 = real(ly * (1.0 - lx))
+    w3 = real(ly * lx)
+    if y0 >= 0 and x0 >= 0 and y0 + 1 < h and x0 + 1 < w:  # all four inside: most taps
+        return True, y0, y0 + 1, x0, x0 + 1, w0, w1, w2, w3
+    if y0 < 0:
+        w0 = w1 = zero
+    if y0 + 1 >= h:
+        w2 = w3 = zero
+    if x0 < 0:
+        w0 = w2 = zero
+    if x0 + 1 >= w:
+        w1 = w3 = zero
+    return True, max(y0, 0), min(y0 + 1, h - 1), max(x0, 0), min(x0 + 1, w - 1), w0, w1, w2, w3
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -119,31 +166,94 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
     """
     _, h, w, c = features.shape
     real = features.dtype.type  # the corner weights are rounded to the features' precision
-    zero = real(0.0)
     for r in numba.prange(out.shape[0]):
         y = top + r
         for x in range(w):
             k = 0
             for ky in range(kh):
                 for kx in range(kw):
-                    py = y + (ky - kh // 2) + np.float64(offset[n, y, x, 2 * k])
-                    px = x + (kx - kw // 2) + np.float64(offset[n, y, x, 2 * k + 1])
-                    if not (py > -1.0 and py < h and px > -1.0 and px < w):
+                    inside, ya, yb, xa, xb, w0, w1, w2, w3 = _tap_corners(offset, n, y, x, k, ky - kh // 2,
+                                                                          kx - kw // 2, h, w, real)
+                    if not inside:
                         out[r, x, k, :] = 0.0
-                        k += 1
-                        continue
-                    y0 = int(math.floor(py))
-                    x0 = int(math.floor(px))
-                    ly = py - y0
-                    lx = px - x0
-                    # Corners outside the image get weight 0 and a clamped (valid) index: no branches below.
-                    w0 = real((1.0 - ly) * (1.0 - lx)) if y0 >= 0 and x0 >= 0 else zero
-                    w1 = real((1.0 - ly) * lx) if y0 >= 0 and x0 + 1 < w else zero
-                    w2 = real(ly * (1.0 - lx)) if y0 + 1 < h and x0 >= 0 else zero
-                    w3 = real(ly * lx) if y0 + 1 < h and x0 + 1 < w else zero
-                    ya, yb = max(y0, 0), min(y0 + 1, h - 1)
-                    xa, xb = max(x0, 0), min(x0 + 1, w - 1)
-                    for ch in range(c):
-                        out[r, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
-                                            + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
+                    else:
+                        for ch in range(c):
+                            out[r, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
+                                                + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
                     k += 1
+
+
+LANES = 16
+"""Float32 lanes of one AVX-512 register: the channel block of :func:`_fused_taps`."""
+_VECTOR = ir.VectorType(ir.FloatType(), LANES)
+
+
+@intrinsic
+def _blend_and_apply(typingctx, acc, acc_at, feat, i0, i1, i2, i3, w0, w1, w2, w3, kern, kern_at, kern_stride):
+    """``acc[acc_at:+16] += v @ kern[rows]``, ``v = w0 feat[i0:+16] + ... + w3 feat[i3:+16]`` the
+    bilinear sample of 16 channels, row ``j`` of ``kern`` (16 outputs) at ``kern_at + j * kern_stride``
+    (flat float32 arrays; indices are in range by construction: no checks). As LLVM vectors, so that
+    the 16 channels stay in one register: numba's own vectoriser leaves 16-long loops scalar (its
+    SLP pass is off, and the loop vectoriser's 64-wide body skips a loop of 16)."""
+    sig = types.void(acc, acc_at, feat, i0, i1, i2, i3, w0, w1, w2, w3, kern, kern_at, kern_stride)
+
+    def codegen(context, builder, signature, args):
+        acc_p, feat_p, kern_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                 for i in (0, 2, 11))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
+        contract = ("contract",)  # fused multiply-adds allowed
+
+        def load(base, index):
+            return builder.load(builder.bitcast(builder.gep(base, [index]), _VECTOR.as_pointer()), align=4)
+
+        def splat(scalar):
+            lane0 = builder.insert_element(ir.Constant(_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
+            return builder.shuffle_vector(lane0, ir.Constant(_VECTOR, ir.Undefined), broadcast)
+
+        sample = builder.fmul(load(feat_p, args[3]), splat(args[7]), flags=contract)
+        for index, weight in zip(args[4:7], args[8:11]):
+            sample = builder.fadd(sample, builder.fmul(load(feat_p, index), splat(weight), flags=contract),
+                                  flags=contract)
+        total = load(acc_p, args[1])
+        for j in range(LANES):
+            row = load(kern_p, builder.add(args[12], builder.mul(args[13], ir.Constant(i64, j))))
+            channel = splat(builder.extract_element(sample, ir.Constant(i32, j)))
+            total = builder.fadd(total, builder.fmul(channel, row, flags=contract), flags=contract)
+        builder.store(total, builder.bitcast(builder.gep(acc_p, [args[1]]), _VECTOR.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _fused_taps(features, offset, kernel, bias, kh, kw, out, shares):  # pragma: no cover - compiled
+    """``out[n, y, x] = bias + sum_k kernel_k^T sample_k(y, x)`` for float32 ``features``
+    ``[B, H, W, C]``, ``kernel`` ``[taps * C, O]`` (tap-major), ``C`` and ``O`` multiples of
+    :data:`LANES`; image rows in ``shares`` contiguous shares (one per parallel task)."""
+    b, h, w, c = features.shape
+    o = out.shape[3]
+    flat = features.reshape(-1)
+    weights = kernel.reshape(-1)
+    rows = b * h
+    for share in numba.prange(shares):
+        acc = np.empty(o, np.float32)
+        for row in range(rows * share // shares, rows * (share + 1) // shares):
+            n = row // h
+            y = row % h
+            for x in range(w):
+                acc[:] = bias
+                k = 0
+                for ky in range(kh):
+                    for kx in range(kw):
+                        inside, ya, yb, xa, xb, w0, w1, w2, w3 = _tap_corners(offset, n, y, x, k, ky - kh // 2,
+                                                                              kx - kw // 2, h, w, np.float32)
+                        if inside:
+                            top, bottom = (n * h + ya) * w, (n * h + yb) * w
+                            i0, i1, i2, i3 = (top + xa) * c, (top + xb) * c, (bottom + xa) * c, (bottom + xb) * c
+                            for cb in range(0, c, LANES):
+                                for ob in range(0, o, LANES):
+                                    _blend_and_apply(acc, ob, flat, i0 + cb, i1 + cb, i2 + cb, i3 + cb, w0, w1, w2, w3,
+                                                     weights, (k * c + cb) * o + ob, o)
+                        k += 1
+                out[n, y, x, :] = acc
