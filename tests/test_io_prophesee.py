@@ -105,3 +105,61 @@ def test_metavision_hdf5_errors(tmp_path):
     bad = _metavision_hdf5(tmp_path / "bad.hdf5", np.zeros(3, [("x", "<u2"), ("t", "<i8")]))
     with pytest.raises(CorruptFileError, match="bad.hdf5: /CD/events lacks the field"):
         read_recording(bad)
+
+
+def _event_stream(path, n=20_000, size=(304, 240), t0=1_000_000):
+    rng = np.random.default_rng(7)
+    ev = np.zeros(n, faery.EVENTS_DTYPE)
+    ev["t"] = t0 + np.sort(rng.integers(0, 300_000, n))
+    ev["x"], ev["y"], ev["on"] = rng.integers(0, size[0], n), rng.integers(0, size[1], n), rng.random(n) < 0.5
+    faery.events_stream_from_array(ev, dimensions=size).to_file(path, zero_t0=False)
+    return ev
+
+
+def test_event_stream_file(tmp_path):
+    from fedetr.io.stream import stream_recording
+
+    path = tmp_path / "rec.es"
+    ev = _event_stream(path)
+    rec = read_recording(path)
+    assert rec.sensor_size == (304, 240) and rec.metadata["format"].startswith("event-stream-")
+    np.testing.assert_array_equal(rec.events["t"], ev["t"])
+    np.testing.assert_array_equal(rec.events["x"], ev["x"])
+    np.testing.assert_array_equal(rec.events["y"], ev["y"])  # top-left origin, as written
+    np.testing.assert_array_equal(rec.events["p"], np.where(ev["on"], 1, -1))
+    part = read_recording(path, t_start_us=1_100_000, t_end_us=1_150_000)
+    np.testing.assert_array_equal(part.events["t"], ev["t"][(ev["t"] >= 1_100_000) & (ev["t"] < 1_150_000)])
+    relative = read_recording(path, t_start_us=100_000 - int(ev["t"][0] - 1_000_000), t_end_us=150_000
+                              - int(ev["t"][0] - 1_000_000), relative=True)
+    np.testing.assert_array_equal(relative.events["t"], part.events["t"])
+    pieces = list(stream_recording(path, piece_us=40_000).pieces())
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), rec.events)
+
+
+def test_damaged_event_stream_file(tmp_path):
+    from fedetr.errors import CorruptFileError
+
+    path = tmp_path / "rec.es"
+    _event_stream(path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.es"
+    cut.write_bytes(data[:14])  # the magic and part of the version
+    with pytest.raises(CorruptFileError, match="cut.es: faery cannot decode this Event Stream file"):
+        read_recording(cut)
+
+
+def test_damaged_event_stream_copies_give_a_recording_or_one_fedetr_error(tmp_path):
+    import random
+    import warnings
+
+    from fedetr.errors import RepairedDataWarning
+    from test_io_damaged import MUTANTS, _read_both_ways, damaged_copy
+
+    _event_stream(tmp_path / "source.es", n=3000)
+    data = (tmp_path / "source.es").read_bytes()
+    rng, damaged = random.Random("es"), tmp_path / "damaged.es"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RepairedDataWarning)
+        for _ in range(MUTANTS):
+            damaged.write_bytes(damaged_copy(data, rng))
+            _read_both_ways(damaged)

@@ -10,6 +10,7 @@ EC dataset folder  a folder with events.txt   (text; every line parsed)         
 EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
+Event Stream       ``*.es`` (DVS, ATIS)        ``Event Stream``                       no
 Metavision HDF5    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (a ``/CD/events`` table) no
 MVSEC data file    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (``/davis/left/events``)  no
 ROS 1 bag          ``*.bag``                  ``#ROSBAG V2.0``                       yes
@@ -25,7 +26,7 @@ MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read
 or ROS 2 bag (rpg_dvs_ros or Prophesee event messages, images, IMU; a ROS 2 bag folder holds
 ``metadata.yaml``, and one of its ``.db3``/``.mcap`` files is read alone too) by
 :func:`fedetr.io.rosbag.read_rosbag`.
-Prophesee RAW/DAT files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
+Prophesee RAW/DAT and Event Stream files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 :func:`fedetr.io.stream.stream_recording` reads a file as consecutive time ranges, for the detector
 to run over a long recording with one piece in memory.
@@ -45,6 +46,7 @@ FORMATS = {
     ".aedat4": "aedat4",
     ".raw": "prophesee",
     ".dat": "prophesee",
+    ".es": "event-stream",
     ".bag": "rosbag",
     ".db3": "rosbag2",
     ".mcap": "rosbag2",
@@ -57,6 +59,7 @@ MAGIC = {
     "hdf5": (b"\x89HDF\r\n\x1a\n",),
     "aedat4": (b"#!AER-DAT4.0",),
     "prophesee": (b"%",),
+    "event-stream": (b"Event Stream",),
     "rosbag": (b"#ROSBAG V2.0",),
     "rosbag2": (b"SQLite format 3\x00", b"\x89MCAP0\r\n"),
 }
@@ -127,7 +130,7 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.bag``, ``.db3``,
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.es``, ``.bag``, ``.db3``,
             ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
@@ -165,6 +168,7 @@ _READERS = {
     "dsec": ("fedetr.io.dsec", "read_dsec"),
     "aedat4": ("fedetr.io.aedat4", "read_aedat4"),
     "prophesee": ("fedetr.io.prophesee", "read_prophesee"),
+    "event-stream": ("fedetr.io.prophesee", "read_prophesee"),
     "prophesee-hdf5": ("fedetr.io.prophesee", "read_prophesee_hdf5"),
     "mvsec": ("fedetr.io.mvsec", "read_mvsec"),
     "ec": ("fedetr.io.ec", "read_ec"),

@@ -1,4 +1,5 @@
-"""Prophesee event files: EVT 2.0 / 2.1 / 3.0 ``.raw`` and ``.dat``, decoded by faery.
+"""Prophesee event files: EVT 2.0 / 2.1 / 3.0 ``.raw`` and ``.dat``, decoded by faery; so are
+Event Stream ``.es`` files (the ICNS format of faery and Sepia: DVS and ATIS cameras).
 
 faery is an optional dependency (``pip install 'fedetr[prophesee]'``). Time stamps are kept
 absolute (faery's decoders do not shift them; nothing here subtracts the first one), so they
@@ -67,14 +68,15 @@ def _faery():
     try:
         import faery
     except ImportError:
-        raise FedetrError("reading Prophesee files needs faery: pip install 'fedetr[prophesee]' "
+        raise FedetrError("reading Prophesee RAW/DAT and Event Stream files needs faery: pip install 'fedetr[prophesee]' "
                           "(or pip install faery)") from None
     return faery
 
 
 def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
                    relative: bool = False) -> Recording:
-    """Read a Prophesee ``.raw`` (EVT 2/2.1/3) or ``.dat`` file, optionally only ``[t_start_us, t_end_us)``.
+    """Read a Prophesee ``.raw`` (EVT 2/2.1/3) or ``.dat`` file, or an Event Stream ``.es`` file,
+    optionally only ``[t_start_us, t_end_us)``.
 
     With a time range (µs, the file's clock, or from its first event with ``relative``; None:
     unbounded) only its events are kept, and decoding stops at the first packet past its end (the
@@ -103,7 +105,7 @@ class PropheseeRangeReader:
 
     def _restart(self) -> None:
         self._packets = _packets(self.path, self.header)
-        self.version, self.dims, _ = next(self._packets)
+        self.format, self.dims, _ = next(self._packets)
         if self.dims is None:
             raise CorruptFileError("the header does not give the sensor size", self.path)
         self._kept: list[np.ndarray] = []  # decoded packets not wholly before the last range
@@ -145,7 +147,7 @@ class PropheseeRangeReader:
             pos += len(b)
         events, repair = time_ordered(events, self.path, t_start_us, t_end_us)
         header = self.header
-        meta = {"source": str(self.path), "format": f"prophesee-{self.version}", "camera": header.get("plugin_name")
+        meta = {"source": str(self.path), "format": self.format, "camera": header.get("plugin_name")
                 or header.get("camera_integrator_name"), "header": header}
         if repair:
             meta["event_repair"] = repair
@@ -153,34 +155,54 @@ class PropheseeRangeReader:
 
 
 def _packets(path: Path, header: dict[str, str]):
-    """Yield (format version, sensor dimensions, events) per non-empty packet, decoded by faery,
-    after one (version, dimensions, None) as soon as the decoder has read the header.
+    """Yield (format name, sensor dimensions, events) per non-empty packet, decoded by faery,
+    after one (format name, dimensions, None) as soon as the decoder has read the header.
 
     faery's errors become one :class:`FedetrError` naming the file.
     """
     faery = _faery()
-    size = sensor_size_from_header(header)
-    is_dat = path.suffix.lower() == ".dat"
+    suffix = path.suffix.lower()
     try:
+        if suffix == ".es":
+            yield from _event_stream_packets(faery, path)
+            return
+        size = sensor_size_from_header(header)
+        is_dat = suffix == ".dat"
         dec = faery.dat.Decoder(path, size, None) if is_dat else faery.evt.Decoder(path, size, None)
         with dec as decoder:
-            version, dims = decoder.version, decoder.dimensions
+            name, dims = f"prophesee-{decoder.version}", decoder.dimensions
             if is_dat and decoder.event_type != "cd":
                 raise FedetrError(f"DAT file holds {decoder.event_type!r} events, not 'cd' (change detection)", path)
-            yield version, dims, None
+            yield name, dims, None
             for packet in decoder:
                 ev = packet if is_dat else packet.get("events")
                 if ev is not None and len(ev):
-                    yield version, dims, ev
+                    yield name, dims, ev
     except FedetrError:
         raise
-    except RuntimeError as exc:
+    except (RuntimeError, OSError) as exc:  # faery's errors (its Event Stream decoder raises OSError too)
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if "no size information" in msg:
             raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
                               "unknown plugin)", path) from None
-        raise CorruptFileError(f"faery cannot decode this Prophesee file (truncated or corrupt?): {msg}",
+        kind = "Event Stream" if suffix == ".es" else "Prophesee"
+        raise CorruptFileError(f"faery cannot decode this {kind} file (truncated or corrupt?): {msg}",
                                path) from None
+
+
+def _event_stream_packets(faery, path: Path):
+    """:func:`_packets` of an Event Stream ``.es`` file (DVS or ATIS; times as stored, from 0 µs).
+
+    faery's stream turns the format's bottom-left origin into the usual top-left one and drops
+    ATIS exposure measurements (grey levels), keeping the change detection events."""
+    with faery.es.Decoder(path, 0) as decoder:
+        kind, dims, name = decoder.event_type, decoder.dimensions, f"event-stream-{decoder.version}"
+    if kind not in ("dvs", "atis"):
+        raise FedetrError(f"Event Stream file holds {kind!r} events, not DVS or ATIS change detection", path)
+    yield name, dims, None
+    for ev in faery.events_stream_from_file(path):
+        if len(ev):
+            yield name, dims, ev
 
 
 def is_prophesee_hdf5(path: str | Path) -> bool:

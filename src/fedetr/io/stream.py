@@ -241,7 +241,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
             t_start_us = origin
     if whole is not None:
         read = _slices_of(whole)
-    elif fmt == "prophesee":
+    elif fmt in ("prophesee", "event-stream"):
         from fedetr.io.prophesee import PropheseeRangeReader
 
         read = PropheseeRangeReader(path)
