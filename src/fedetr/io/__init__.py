@@ -134,7 +134,7 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
             ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
-            DSEC/EDS, AEDAT4, ROS bags and Prophesee RAW/DAT hold only that part in memory and stop reading
+            DSEC/EDS, AEDAT4, ROS bags, Prophesee RAW/DAT and Event Stream files hold only that part in memory and stop reading
             after it; EC folders and Metavision HDF5 files read only that part where the sensor
             size is known without every event (EC: frames or ``sensor_size.txt``; Metavision:
             the attributes), otherwise they are read whole, then sliced.
