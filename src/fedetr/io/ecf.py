@@ -186,49 +186,26 @@ def _decode(buf, t, x, y, p):  # pragma: no cover - compiled
     if pos < 0:
         return -1
     if (head >> 1) & 1:  # y, x, p packed in 24 bits, 4 events per 3 uint32
-        groups = (n + 3) // 4
-        if pos + 12 * groups > size:
+        values = np.empty(n, np.int64)
+        pos = _unpack_quads(buf, pos, values, 4)
+        if pos < 0:
             return -1
-        for g in range(groups):
-            w0, w1, w2 = _u32(buf, pos), _u32(buf, pos + 4), _u32(buf, pos + 8)
-            pos += 12
-            values = (w0 >> 8, (w0 & 0xFF) | ((w1 >> 16) << 8), (w1 & 0xFFFF) | ((w2 >> 24) << 16), w2 & 0xFFFFFF)
-            for j in range(4):
-                i = 4 * g + j
-                if i < n:
-                    y[i] = (values[j] >> 12) & 0x7FF
-                    x[i] = (values[j] >> 1) & 0x7FF
-                    p[i] = values[j] & 1
+        for i in range(n):
+            y[i] = (values[i] >> 12) & 0x7FF
+            x[i] = (values[i] >> 1) & 0x7FF
+            p[i] = values[i] & 1
         return pos
-    i = 0
-    while i < n:  # y runs
-        if pos + 2 > size:
-            return -1
-        v = _u16(buf, pos)
-        pos += 2
-        run = v & 31
-        if run == 31:
-            if pos + 2 > size:
-                return -1
-            run = _u16(buf, pos)
-            pos += 2
-        if i + run > n:
-            return -1
-        y[i:i + run] = v >> 5
-        i += run
+    pos = _decode_runs(buf, pos, y, 2, 5)  # y runs: uint16 words y << 5 | length
+    if pos < 0:
+        return -1
     if head & 1:  # x, p packed in 12 bits, 4 events per 3 uint16
-        groups = (n + 3) // 4
-        if pos + 6 * groups > size:
+        values = np.empty(n, np.int64)
+        pos = _unpack_quads(buf, pos, values, 2)
+        if pos < 0:
             return -1
-        for g in range(groups):
-            w0, w1, w2 = _u16(buf, pos), _u16(buf, pos + 2), _u16(buf, pos + 4)
-            pos += 6
-            values = (w0 >> 4, (w0 & 0xF) | ((w1 >> 8) << 4), (w1 & 0xFF) | ((w2 >> 12) << 8), w2 & 0xFFF)
-            for j in range(4):
-                i = 4 * g + j
-                if i < n:
-                    x[i] = values[j] >> 1
-                    p[i] = values[j] & 1
+        for i in range(n):
+            x[i] = values[i] >> 1
+            p[i] = values[i] & 1
         return pos
     i = 0
     while i < n:  # x with a mask of the next five columns
@@ -243,21 +220,55 @@ def _decode(buf, t, x, y, p):  # pragma: no cover - compiled
             if i < n and (v >> (4 - j)) & 1:  # bits past the count are the encoder's padding
                 x[i] = base + j + 1
                 i += 1
+    return _decode_runs(buf, pos, p, 1, 7)  # p runs: bytes p << 7 | length
+
+
+@numba.njit(cache=True, nogil=True)
+def _unpack_quads(buf, pos, values, word_bytes):  # pragma: no cover - compiled
+    """Fill ``values`` from groups of three little-endian words of ``word_bytes`` bytes, each group
+    four values of three quarters of a word, most significant first; the position after, or -1."""
+    n = values.shape[0]
+    groups = (n + 3) // 4
+    if pos + 3 * word_bytes * groups > buf.shape[0]:
+        return -1
+    q = 2 * word_bytes  # bits per quarter word
+    low, mid, high = (1 << q) - 1, (1 << 2 * q) - 1, (1 << 3 * q) - 1
+    for g in range(groups):
+        if word_bytes == 4:
+            w0, w1, w2 = _u32(buf, pos), _u32(buf, pos + 4), _u32(buf, pos + 8)
+        else:
+            w0, w1, w2 = _u16(buf, pos), _u16(buf, pos + 2), _u16(buf, pos + 4)
+        pos += 3 * word_bytes
+        quad = (w0 >> q, (w0 & low) | ((w1 >> 2 * q) << q), (w1 & mid) | ((w2 >> 3 * q) << 2 * q), w2 & high)
+        for j in range(4):
+            if 4 * g + j < n:
+                values[4 * g + j] = quad[j]
+    return pos
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_runs(buf, pos, out, word_bytes, length_bits):  # pragma: no cover - compiled
+    """Fill ``out`` from run words at ``buf[pos:]``: ``word_bytes`` little-endian bytes holding
+    ``value << length_bits | length``, where the largest length says a ``uint16`` length follows.
+    The position after the runs, or -1 if they end early or overrun ``out``."""
+    size = buf.shape[0]
+    n = out.shape[0]
+    escape = (1 << length_bits) - 1
     i = 0
-    while i < n:  # p runs
-        if pos + 1 > size:
+    while i < n:
+        if pos + word_bytes > size:
             return -1
-        v = np.int64(buf[pos])
-        pos += 1
-        run = v & 127
-        if run == 127:
+        v = _u16(buf, pos) if word_bytes == 2 else np.int64(buf[pos])
+        pos += word_bytes
+        run = v & escape
+        if run == escape:
             if pos + 2 > size:
                 return -1
             run = _u16(buf, pos)
             pos += 2
         if i + run > n:
             return -1
-        p[i:i + run] = v >> 7
+        out[i:i + run] = v >> length_bits
         i += run
     return pos
 
