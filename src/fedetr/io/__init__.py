@@ -11,6 +11,7 @@ EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)    
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
 Event Stream       ``*.es`` (DVS, ATIS)        ``Event Stream``                       no
+event list (text)  ``*.csv``, ``*.txt``       (text; every line parsed)             no
 Metavision HDF5    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (a ``/CD/events`` table) no
 MVSEC data file    ``*.hdf5``, ``*.h5``       as fedetr HDF5 (``/davis/left/events``)  no
 ROS 1 bag          ``*.bag``                  ``#ROSBAG V2.0``                       yes
@@ -47,6 +48,8 @@ FORMATS = {
     ".raw": "prophesee",
     ".dat": "prophesee",
     ".es": "event-stream",
+    ".csv": "text",
+    ".txt": "text",
     ".bag": "rosbag",
     ".db3": "rosbag2",
     ".mcap": "rosbag2",
@@ -99,6 +102,11 @@ def detect_format(path: str | Path) -> str:
     if not head:
         raise CorruptFileError("the file is empty", path)
     looks = _sniff(head)
+    if fmt == "text":  # no magic bytes: the reader parses every line
+        if looks is None:
+            return fmt
+        raise UnknownFormatError(f"expected an event list in text, but the file's first bytes look like {looks}",
+                                 path)
     if fmt is None:
         hint = f" (its first bytes look like {looks})" if looks else ""
         raise UnknownFormatError(
@@ -169,6 +177,7 @@ _READERS = {
     "aedat4": ("fedetr.io.aedat4", "read_aedat4"),
     "prophesee": ("fedetr.io.prophesee", "read_prophesee"),
     "event-stream": ("fedetr.io.prophesee", "read_prophesee"),
+    "text": ("fedetr.io.text", "read_events_text"),
     "prophesee-hdf5": ("fedetr.io.prophesee", "read_prophesee_hdf5"),
     "mvsec": ("fedetr.io.mvsec", "read_mvsec"),
     "ec": ("fedetr.io.ec", "read_ec"),
