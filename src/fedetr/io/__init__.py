@@ -138,14 +138,15 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.es``, ``.bag``, ``.db3``,
-            ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.es``, ``.csv``,
+            ``.txt``, ``.bag``, ``.db3``, ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
-            DSEC/EDS, AEDAT4, ROS bags, Prophesee RAW/DAT and Event Stream files hold only that part in memory and stop reading
-            after it; EC folders and Metavision HDF5 files read only that part where the sensor
-            size is known without every event (EC: frames or ``sensor_size.txt``; Metavision:
-            the attributes), otherwise they are read whole, then sliced.
+            DSEC/EDS, AEDAT4, ROS bags, Prophesee RAW/DAT and Event Stream files hold only that
+            part in memory and stop reading after it; EC folders and Metavision HDF5 files read
+            only that part where the sensor size is known without every event (EC: frames or
+            ``sensor_size.txt``; Metavision: the attributes), otherwise they are read whole, then
+            sliced; so are event lists in text.
         relative: the range counts from the recording's first time stamp
             (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
         camera: which camera of a file that holds several (:data:`CAMERA_FORMATS`): MVSEC

@@ -68,8 +68,8 @@ def _faery():
     try:
         import faery
     except ImportError:
-        raise FedetrError("reading Prophesee RAW/DAT and Event Stream files needs faery: pip install 'fedetr[prophesee]' "
-                          "(or pip install faery)") from None
+        raise FedetrError("reading Prophesee RAW/DAT and Event Stream files needs faery: "
+                          "pip install 'fedetr[prophesee]' (or pip install faery)") from None
     return faery
 
 
@@ -91,7 +91,8 @@ def read_prophesee(path: str | Path, *, t_start_us: int | None = None, t_end_us:
 
 
 class PropheseeRangeReader:
-    """Range reads of one Prophesee RAW/DAT file that decode it once while the ranges move forward.
+    """Range reads of one Prophesee RAW/DAT or Event Stream file that decode it once while the ranges
+    move forward.
 
     faery's decoder cannot seek: a read whose range starts before the previous one's decodes the
     file again from its start. The decoded packets that reach a range are kept for the next read

@@ -209,9 +209,9 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     parsed once, a ROS bag opened and its index read once, for where it starts too:
     :class:`~fedetr.io.aedat4.Aedat4RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`,
     :class:`~fedetr.io.rosbag.RosbagRangeReader`, :class:`~fedetr.io.rosbag.Rosbag2RangeReader`); a
-    Prophesee RAW/DAT file is decoded once, front to back
-    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`). A file whose sensor size only its
-    events tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file
+    Prophesee RAW/DAT or Event Stream file is decoded once, front to back
+    (:class:`~fedetr.io.prophesee.PropheseeRangeReader`), and an event list in text parsed once. A
+    file whose sensor size only its events tell (an EC folder without frames or ``sensor_size.txt``, a Metavision or DSEC file
     without size attributes, an MVSEC file without images, a ROS bag whose event messages state no
     size and that has no images) is read whole once: pieces would each read the whole file, or
     disagree on the size."""
