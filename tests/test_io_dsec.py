@@ -318,3 +318,40 @@ def test_eds_missing_files(tmp_path):
     assert "images_timestamps.txt is missing" in _raises(FedetrError, folder)
     (tmp_path / "empty").mkdir()
     assert "events.h5 is missing" in _raises(UnknownFormatError, tmp_path / "empty")
+
+
+def _m3ed(path, cols, resolution=(1280, 720)):
+    """An M3ED data file: the left event camera in prophesee/left (t int64 µs from 0, p int8,
+    ms_map_idx, calib/resolution), its right twin and an OVC camera group that are not read."""
+    with h5py.File(path, "w") as f:
+        for side in ("left", "right"):
+            g = f.create_group(f"prophesee/{side}")
+            for key, dtype in (("x", np.uint16), ("y", np.uint16), ("t", np.int64), ("p", np.int8)):
+                g.create_dataset(key, data=(cols[key] if side == "left" else cols[key][:10]).astype(dtype))
+            g["ms_map_idx"] = _ms_to_idx(cols["t"] if side == "left" else cols["t"][:10])
+            g["calib/resolution"] = np.array(resolution, np.int64)
+        f["ovc/left/data"] = np.zeros((2, 8, 10), np.uint8)
+        f["ovc/ts"] = np.array([0, 40_000], np.int64)
+    return path
+
+
+def test_m3ed_file(tmp_path, monkeypatch):
+    n = 200_000
+    cols = _columns(n=n, span_us=2_000_000, width=1280, height=720)
+    path = _m3ed(tmp_path / "car_urban_day_data.h5", cols)
+    assert detect_format(path) == "dsec"
+    rec = read_recording(path)
+    assert rec.sensor_size == (1280, 720) and rec.metadata["sensor_size_from"] == "attributes"
+    np.testing.assert_array_equal(rec.events["t"], cols["t"])
+    np.testing.assert_array_equal(rec.events["x"], cols["x"])
+    read = []
+    getitem = h5py.Dataset.__getitem__
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", lambda self, key, **kw: read.append(
+        np.size(out := getitem(self, key, **kw))) or out)
+    part = read_recording(path, t_start_us=1_000_000, t_end_us=1_001_000)  # through ms_map_idx
+    assert 50 < len(part.events) < 200 and sum(read) < 4 * len(part.events) + 300, sum(read)
+    np.testing.assert_array_equal(part.events["t"], cols["t"][(cols["t"] >= 1_000_000) & (cols["t"] < 1_001_000)])
+    monkeypatch.undo()
+    with h5py.File(path, "a") as f:
+        f["prophesee/left/calib/resolution"][...] = np.array([0, 720])
+    assert "calib/resolution must be two positive integers" in _raises(CorruptFileError, path)

@@ -19,8 +19,8 @@ ROS 2 bag          a folder, metadata.yaml    (as its ``.db3``/``.mcap`` files) 
 ROS 2 storage file ``*.db3``, ``*.mcap``      ``SQLite format 3``, ``\\x89MCAP0``   yes
 =================  =========================  ====================================  ==========
 
-An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ... or
-``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
+An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ...,
+M3ED's ``prophesee/left/x`` ... or ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
 ``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
 :func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones decoded by :mod:`fedetr.io.ecf`), an
 MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`, a ROS 1

@@ -6,6 +6,9 @@ An events file holds ``events/x``, ``events/y`` (pixels), ``events/t`` (µs, rel
 after each millisecond of ``t``) and an optional scalar ``t_offset`` (µs). The columns may also
 sit at the root (``/x`` ...) or be spelled ``xs``, ``ys``, ``ts``, ``ps``; ``ms_to_idx``,
 ``t_offset`` and ``width``/``height`` attributes are looked up at the root, then in the events group.
+M3ED data files keep the left event camera's columns in ``prophesee/left`` (read here; its index
+is ``ms_map_idx``, its size ``calib/resolution``; the frames of M3ED's other cameras are not
+pixel-aligned with the events and are not read).
 
 An EDS folder holds ``events.h5``, ``images/*.png`` (in name order) and ``images_timestamps.txt``
 (one timestamp in µs per line, on the events' clock after ``t_offset``); calibration, ground truth
@@ -17,8 +20,8 @@ and the rest are ignored. The path of a folder's ``events.h5`` reads the events 
   bisection on ``t`` (single-element reads down to one block of :data:`BISECT_BLOCK` events).
 * EDS frames carry one timestamp and no exposure: both exposure bounds are set to it.
 * The sensor size is the ``sensor_size`` argument, else the frames' size, else the
-  ``width``/``height`` attributes, else the extent of the events read;
-  ``metadata["sensor_size_from"]`` says which (``argument``, ``frames``, ``attributes``, ``events``).
+  ``width``/``height`` attributes (or M3ED's ``calib/resolution``), else the extent of the events
+  read; ``metadata["sensor_size_from"]`` says which (``argument``, ``frames``, ``attributes``, ``events``).
 * DSEC's files are Blosc-compressed: ``hdf5plugin`` (a dependency) registers that filter.
 """
 
@@ -42,10 +45,15 @@ BISECT_BLOCK = 4096
 """Events read at once at the end of a bisection on ``t``."""
 
 
+M3ED_EVENTS = "prophesee/left"
+"""Where an M3ED data file (Chaney et al., CVPRW 2023) keeps the events of its left event camera."""
+
+
 def _events_group(f: h5py.File) -> h5py.Group | None:
-    """The group holding the event columns (``events`` or the root), or None."""
-    if isinstance(f.get("events"), h5py.Group):
-        return f["events"]
+    """The group holding the event columns (``events``, M3ED's :data:`M3ED_EVENTS` or the root), or None."""
+    for name in ("events", M3ED_EVENTS):
+        if isinstance(f.get(name), h5py.Group):
+            return f[name]
     if any(isinstance(f.get(name), h5py.Dataset) for name in COLUMNS["t"]):
         return f
     return None
@@ -128,7 +136,7 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
         raise CorruptFileError(f"event columns have different lengths {lengths}", path)
     n = len(cols["t"])
     offset = _t_offset(_lookup(f, g, "t_offset"), path)
-    ms_ds = _lookup(f, g, "ms_to_idx")
+    ms_ds = next((ds for name in ("ms_to_idx", "ms_map_idx") if (ds := _lookup(f, g, name)) is not None), None)
     if relative:
         base = earliest_time_us((int(cols["t"][0]) + offset if n else None, first_frame_us), path)
         t_start_us, t_end_us = offset_range(base, t_start_us, t_end_us)
@@ -140,8 +148,19 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
             raise CorruptFileError(f"{cols[key].name} holds values {int(col.min())}..{int(col.max())}, "
                                    f"outside {'0/1' if key == 'p' else f'0..{top}'}", path)
     size = next(((int(w.attrs["width"]), int(w.attrs["height"])) for w in (f, g)
-                 if "width" in w.attrs and "height" in w.attrs), None)
+                 if "width" in w.attrs and "height" in w.attrs), None) or _calib_resolution(g, path)
     return make_events(t.astype(np.int64) + offset, x, y, p), offset, size, (t_start_us, t_end_us)
+
+
+def _calib_resolution(g: h5py.Group, path: Path) -> tuple[int, int] | None:
+    """``(width, height)`` from M3ED's ``calib/resolution`` beside the events, or None."""
+    ds = g.get("calib/resolution")
+    if not isinstance(ds, h5py.Dataset):
+        return None
+    v = np.asarray(ds[()]).reshape(-1)
+    if v.size != 2 or v.dtype.kind not in "iu" or v.min() <= 0:
+        raise CorruptFileError(f"{ds.name} must be two positive integers (width, height), got {v!r}", path)
+    return int(v[0]), int(v[1])
 
 
 def _eds_frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
