@@ -58,6 +58,7 @@ def test_faery_csv_gives_the_sensor_size(tmp_path):
 @pytest.mark.parametrize("text, message", [
     ("", "the file is empty"),
     ("# only a comment\n", "no event lines"),
+    ("timestamp,x,y,polarity\n", "no events and no sensor size"),
     ("x,y,t,id\n1,2,3,4\n", "names no column for p: p / pol / polarity / on"),
     ("1,2,3\n4,5,6\n", "line 1: 3 fields and no header line"),
     ("5,1,1,1\n4,2,2,0\n", "four integer columns in no order known here"),
@@ -65,10 +66,14 @@ def test_faery_csv_gives_the_sensor_size(tmp_path):
     ("t,x,y,p\n1,2.5,3,1\n", "x, y whole pixels"),
 ])
 def test_bad_text_files(tmp_path, text, message):
+    import warnings
+
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    with pytest.raises(CorruptFileError, match=f"bad.csv: .*{message}"):
-        read_recording(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing but the one error
+        with pytest.raises(CorruptFileError, match=f"bad.csv: .*{message}"):
+            read_recording(path)
 
 
 def test_a_binary_file_named_csv(tmp_path):

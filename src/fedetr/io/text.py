@@ -17,6 +17,7 @@ file is parsed (numpy's ``loadtxt``), then cut to the range asked for.
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -136,8 +137,10 @@ def _headerless_order(head: np.ndarray, path: Path) -> dict[str, int]:
 def _load(path: Path, separator: str | None, *, skip: int, columns: int) -> np.ndarray:
     """``[lines, columns]`` float64 of the file's lines after the first ``skip`` (comments skipped)."""
     try:
-        data = np.loadtxt(path, delimiter=separator, comments="#", skiprows=skip, usecols=range(columns),
-                          dtype=np.float64, ndmin=2)
+        with warnings.catch_warnings():  # a header alone: an empty table, said by the caller
+            warnings.filterwarnings("ignore", "loadtxt: input contained no data")
+            data = np.loadtxt(path, delimiter=separator, comments="#", skiprows=skip, usecols=range(columns),
+                              dtype=np.float64, ndmin=2)
     except ValueError as exc:
         raise CorruptFileError(f"cannot parse as event lines: {exc}", path) from None
     return data
