@@ -9,8 +9,8 @@ At the released network's shapes for one interval:
   ``scaled_dot_product_attention``;
 * deformable convolution: the nine 3x3 propagation steps,
   :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``, at the released
-  width (14 channels) and at the 16 channels a fused model pads them to
-  (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`);
+  width (14 channels: our column gather and band matmul) and at the 16 channels a fused model pads
+  them to (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`; our fused-taps kernel);
 * ConvLSTM update: :func:`fedetr.nn.cpu_kernels.lstm_residual_step` against the torch cell
   (:func:`fedetr.nn.model.lstm_cell` plus the residual) on the released 16-channel state, channels-last.
 
