@@ -251,3 +251,56 @@ def test_a_frame_stream_without_frames_counts_as_none(tmp_path):
     stream._read = lambda lo, hi, read=stream._read: reads.append(hi - lo) or read(lo, hi)
     steps = list(stream.intervals(interval_us=10_000))
     assert len(steps) == len(list(back.intervals(interval_us=10_000))) and max(reads) <= 100_000
+
+
+def _stereo(path, n=3000):
+    """A stereo AEDAT4 file (dv-processing's StereoCameraWriter): cameras LEFT and RIGHT, events,
+    one frame and IMU each; RIGHT's events are shifted by 100 px and its frame is brighter."""
+    import gc
+
+    import dv_processing as dv
+
+    writer = dv.io.StereoCameraWriter(str(path), dv.io.MonoCameraWriter.DAVISConfig("LEFT", (346, 260)),
+                                      dv.io.MonoCameraWriter.DAVISConfig("RIGHT", (346, 260)))
+    sides = {}
+    for name, shift in (("left", 0), ("right", 100)):
+        side = getattr(writer, name)
+        t = 1_000_000 + np.arange(n, dtype=np.int64) * 20
+        ev = make_events(t, (np.arange(n) + shift) % 346, (np.arange(n) * 7) % 260, np.arange(n) % 2)
+        side.writeEvents(_event_store(ev))
+        side.writeFrame(dv.Frame(1_000_000, np.full((260, 346), 60 + shift, np.uint8)))
+        side.writeImu(dv.IMU(1_000_500, 20.0, 0.5 + shift, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        sides[name] = ev
+        del side
+    del writer
+    gc.collect()
+    return sides
+
+
+def test_stereo_file_reads_the_chosen_camera(tmp_path, capsys):
+    from fedetr.cli import main
+    from fedetr.errors import FedetrError
+    from fedetr.io.stream import stream_recording
+
+    path = tmp_path / "stereo.aedat4"
+    sides = _stereo(path)
+    first = read_recording(path)
+    assert first.metadata["camera"] == "LEFT"
+    np.testing.assert_array_equal(first.events, sides["left"])
+    assert first.frames.images.mean() == 60 and first.imu["ax"][0] == pytest.approx(0.5)
+    right = read_recording(path, camera="RIGHT")
+    assert right.metadata["camera"] == "RIGHT"
+    np.testing.assert_array_equal(right.events, sides["right"])
+    assert right.frames.images.mean() == 160 and right.imu["ax"][0] == pytest.approx(100.5)
+    part = read_recording(path, camera="RIGHT", t_start_us=1_010_000, t_end_us=1_020_000)
+    np.testing.assert_array_equal(part.events, right.slice(1_010_000, 1_020_000).events)
+    pieces = list(stream_recording(path, piece_us=15_000, camera="RIGHT").pieces())
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), sides["right"])
+    with pytest.raises(FedetrError, match="stereo.aedat4: no camera 'MIDDLE' in this AEDAT4 file "
+                                          r"\(its cameras: LEFT, RIGHT\)"):
+        read_recording(path, camera="MIDDLE")
+    assert main(["info", str(path), "--camera", "RIGHT", "--json"]) == 0
+    import json
+
+    info = json.loads(capsys.readouterr().out)
+    assert info["events"] == len(sides["right"])

@@ -129,7 +129,7 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-CAMERA_FORMATS = ("mvsec", "rosbag", "rosbag2")
+CAMERA_FORMATS = ("aedat4", "mvsec", "rosbag", "rosbag2")
 """Formats whose files may hold several cameras (``read_recording(camera=)``)."""
 
 
@@ -150,7 +150,8 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         relative: the range counts from the recording's first time stamp
             (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
         camera: which camera of a file that holds several (:data:`CAMERA_FORMATS`): MVSEC
-            ``"left"``/``"right"``, a ROS bag's topic namespace (``"/davis/right"``); None: the first.
+            ``"left"``/``"right"``, a ROS bag's topic namespace (``"/davis/right"``), an AEDAT4
+            file's camera name (``"DAVIS346_00000499"``, a stereo recording); None: the first.
 
     Raises:
         FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
@@ -168,7 +169,8 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
 def check_camera(fmt: str, camera: str | None, path) -> None:
     """Raise :class:`FedetrError` when a ``camera`` is chosen in a file of format ``fmt`` that holds one."""
     if camera is not None and fmt not in CAMERA_FORMATS:
-        raise FedetrError(f"a camera ({camera!r}) was chosen, but only MVSEC files and ROS bags hold several; "
+        raise FedetrError(f"a camera ({camera!r}) was chosen, but only AEDAT4 and MVSEC files and ROS bags hold "
+                          "several; "
                           f"this is {fmt}", path)
 
 

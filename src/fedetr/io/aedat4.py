@@ -762,8 +762,11 @@ def _dv_message(exc: Exception) -> str:
 
 
 def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
-                relative: bool = False) -> Recording:
-    """Read events, frames and IMU of a single-camera AEDAT4 file, optionally only ``[t_start_us, t_end_us)``.
+                relative: bool = False, camera: str | None = None) -> Recording:
+    """Read events, frames and IMU of one camera of an AEDAT4 file, optionally only ``[t_start_us, t_end_us)``.
+
+    ``camera``: the camera's name in a file of several (a stereo recording: DV names each stream's
+    camera, e.g. ``"DAVIS346_00000499"``); None: the first, as dv-processing opens it.
 
     Events and IMU of LZ4 and uncompressed files are decoded here (:func:`decode_events`, which
     takes less CPU time than dv-processing's event reader: benchmarks/bench_io.py); frames, and
@@ -778,7 +781,7 @@ def read_aedat4(path: str | Path, *, t_start_us: int | None = None, t_end_us: in
             return f.read(*offset_range(f.first_time_us(), t_start_us, t_end_us))
         return f.read(t_start_us, t_end_us)
 
-    return _with_open(path, read)
+    return _with_open(path, read, camera=camera)
 
 
 class Aedat4RangeReader:
@@ -786,8 +789,8 @@ class Aedat4RangeReader:
     (for a long file the walk is most of a short range's time; :func:`fedetr.io.stream.stream_recording`
     reads a file this way). ``reader(t_start_us, t_end_us)`` equals :func:`read_aedat4` of that range."""
 
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
+    def __init__(self, path: str | Path, camera: str | None = None):
+        self.path, self.camera = Path(path), camera
         self._cont = scan_container(self.path, skip_native=True)
         self._imu: np.ndarray | None = None  # all IMU samples, decoded at the first read
 
@@ -797,18 +800,25 @@ class Aedat4RangeReader:
             if "imu" in f.streams:
                 self._imu = f.imu()
             return rec
-        return _with_open(self.path, read, self._cont, self._imu)
+        return _with_open(self.path, read, self._cont, self._imu, self.camera)
 
 
-def _with_open(path: str | Path, read, cont: Container | None = None, imu: np.ndarray | None = None):
+def _with_open(path: str | Path, read, cont: Container | None = None, imu: np.ndarray | None = None,
+               camera: str | None = None):
     """``read(_OpenFile)`` on the checked (``cont``: already), opened file (``imu``: its IMU samples,
-    already decoded); dv-processing's errors become one :class:`CorruptFileError` naming the file."""
+    already decoded), for ``camera`` (None: the first); dv-processing's errors become one
+    :class:`CorruptFileError` naming the file."""
     dv = _dv()
     path = Path(path)
     if cont is None:
         cont = scan_container(path, skip_native=True)
+    if camera is not None:
+        cameras = sorted({a["source"] for a in cont.streams().values() if "source" in a})
+        if camera not in cameras:
+            raise FedetrError(f"no camera {camera!r} in this AEDAT4 file (its cameras: "
+                              f"{', '.join(cameras) or 'none named'})", path)
     try:
-        rec = dv.io.MonoCameraRecording(str(path))
+        rec = dv.io.MonoCameraRecording(str(path)) if camera is None else dv.io.MonoCameraRecording(str(path), camera)
     except RuntimeError as exc:
         raise CorruptFileError(f"dv-processing cannot open this AEDAT4 file: {_dv_message(exc)}", path) from None
     try:
@@ -825,13 +835,15 @@ _STREAM_TYPES = {"events": "EVTS", "frames": "FRME", "imu": "IMUS"}
 
 class _OpenFile:
     """An opened AEDAT4 file: dv-processing's reader, our packet layout, and the stream read for
-    each kind ("events", "frames", "imu"): the one with dv's default name (the kind itself), else
-    the lowest-numbered stream of that type (e.g. an "undistortedEvents" or "accumulatedFrames" output).
-    ``self.streams[kind]`` is ``(stream id, stream name)``."""
+    each kind ("events", "frames", "imu") among the streams of the camera dv-processing opened: the
+    one with dv's default name (the kind itself), else the lowest-numbered stream of that type
+    (e.g. an "undistortedEvents" or "accumulatedFrames" output). ``self.streams[kind]`` is
+    ``(stream id, stream name)``."""
 
     def __init__(self, rec, cont: Container, path: Path, imu: np.ndarray | None = None):
         self.rec, self.cont, self.path = rec, cont, path
-        attrs = cont.streams()
+        camera = rec.getCameraName()  # a stereo file's streams name their camera in "source"
+        attrs = {sid: a for sid, a in cont.streams().items() if a.get("source", camera) == camera}
         self.streams = {}
         for kind, type_id in _STREAM_TYPES.items():
             sid = _stream_of_type(attrs, type_id, kind)

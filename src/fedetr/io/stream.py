@@ -250,7 +250,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     elif fmt == "aedat4":
         from fedetr.io.aedat4 import Aedat4RangeReader
 
-        read = Aedat4RangeReader(path)
+        read = Aedat4RangeReader(path, camera)
     elif bag:
         if read.stated_size is None:  # no message states the size: the events' extent, as below
             read = _slices_of(read(t_start_us, t_end_us))
