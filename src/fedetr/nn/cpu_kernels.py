@@ -33,7 +33,7 @@ _LOG2E = np.float32(1.4426950408889634)
 
 
 def compiled_kernel_applies(*tensors: Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
-    """Whether the compiled CPU kernels (here and :mod:`fedetr.nn.deform`'s gather) can take these:
+    """Whether the compiled CPU kernels (here and :mod:`fedetr.nn.deform`'s) can take these:
     CPU tensors of ``dtypes``, no gradient to track, no tracing or compiling (the kernels are opaque
     to both)."""
     return (all(t.device.type == "cpu" and t.dtype in dtypes for t in tensors)

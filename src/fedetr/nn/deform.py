@@ -1,8 +1,8 @@
-"""Deformable convolution (DCNv1): a bilinear gather of the kernel taps plus one matmul.
+"""Deformable convolution (DCNv1): a bilinear gather of the kernel taps and their product with the kernel.
 
 Why hand-written: ``torchvision.ops.deform_conv2d`` on CPU runs its im2col loop on one thread
-(about 206 ms per 14-channel call at 346x260, nine calls per network step). Here the gather
-builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two paths exist:
+(about 206 ms per 14-channel call at 346x260, nine calls per network step). Here the taps are
+sampled in parallel and multiplied by the kernel in one pass or one matmul. Two paths exist:
 
 * :func:`_columns_grid_sample` (any device, differentiable in input and offsets): one
   ``grid_sample`` call with one (batch, tap) pair per sample, so that its batch-parallel CPU
@@ -11,8 +11,9 @@ builds the columns ``[B, H*W, taps*C]`` and one matmul applies the kernel. Two p
   features, several times faster than ``grid_sample``. Float32 with channel counts in multiples of
   16 (a fused model's propagation chain, :meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`)
   go through :func:`_fused_taps`, which samples each tap and multiplies it into the output in
-  AVX-512-wide registers (no columns, no matmul: 30 % less time per step than the gather below);
-  others are gathered into columns in bands of rows that stay in cache, then one matmul per band.
+  AVX-512-wide registers (no columns, no matmul: about a third less time per step than the
+  gather below); others are gathered into columns ``[B, H*W, taps*C]`` in bands of rows that stay
+  in cache, then one matmul per band applies the kernel.
   The parallel loops run on torch's OpenMP workers (:mod:`fedetr.threads`).
 
 The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and ``2k + 1`` is Δx of
@@ -27,10 +28,10 @@ import math
 import numba
 import numpy as np
 import torch
+import torch.nn.functional as F
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
-import torch.nn.functional as F
 from torch import Tensor
 
 from fedetr.nn.cpu_kernels import compiled_kernel_applies
