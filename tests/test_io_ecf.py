@@ -104,13 +104,13 @@ def test_damaged_blocks_are_reported(mode):
     assert decode_block(block, len(ev) - 7) is None  # runs overrun the count
 
 
-def _ecf_hdf5_blocks(path, rows, chunk, blocks, t0s=None, masks=None, **attrs):
+def _ecf_hdf5_blocks(path, rows, chunk, blocks, t0s=None, masks=None, userblock=0, **attrs):
     """A Metavision event file of ``rows`` events whose /CD/events chunks are ``blocks`` (bytes as
     stored; None: the chunk is not written), written raw as Metavision does; ``t0s`` replaces each
     block's first time stamp (bytes 4-11), ``masks`` gives the chunks' filter masks (1: unfiltered)."""
     import h5py
 
-    with h5py.File(path, "w") as f:
+    with h5py.File(path, "w", userblock_size=userblock) as f:
         ds = f.create_dataset("CD/events", shape=(rows,), dtype=CD_DTYPE, chunks=(chunk,),
                               compression=ECF_FILTER_ID, allow_unknown_filter=True)
         for k, block in enumerate(blocks):
@@ -124,7 +124,7 @@ def _ecf_hdf5_blocks(path, rows, chunk, blocks, t0s=None, masks=None, **attrs):
     return path
 
 
-def _ecf_hdf5(path, events, chunk, modes, raw_chunk=None, drop_chunk=None, **attrs):
+def _ecf_hdf5(path, events, chunk, modes, raw_chunk=None, drop_chunk=None, userblock=0, **attrs):
     """``events`` as ECF chunks of ``chunk`` events, the layouts ``modes`` in turn (the last chunk is
     full, its tail past the table's end); ``raw_chunk`` stored unfiltered, ``drop_chunk`` not written."""
     blocks, masks = [], []
@@ -138,14 +138,15 @@ def _ecf_hdf5(path, events, chunk, modes, raw_chunk=None, drop_chunk=None, **att
         blocks.append(None if k == drop_chunk else raw.tobytes() if k == raw_chunk
                       else ecf_encode(part, modes[k % len(modes)]))
         masks.append(int(k == raw_chunk))
-    return _ecf_hdf5_blocks(path, len(events), chunk, blocks, masks=masks, **attrs)
+    return _ecf_hdf5_blocks(path, len(events), chunk, blocks, masks=masks, userblock=userblock, **attrs)
 
 
-def test_metavision_ecf_file(tmp_path):
+@pytest.mark.parametrize("userblock", [0, 512])
+def test_metavision_ecf_file(tmp_path, userblock):
     ev = _events(2500, seed=3)
     ev["x"] %= 1280
     ev["y"] %= 720
-    path = _ecf_hdf5(tmp_path / "rec.hdf5", ev, 1000, MODES, raw_chunk=1, geometry="1280x720")
+    path = _ecf_hdf5(tmp_path / "rec.hdf5", ev, 1000, MODES, raw_chunk=1, userblock=userblock, geometry="1280x720")
     rec = read_recording(path)
     assert rec.sensor_size == (1280, 720) and rec.metadata["format"] == "prophesee-hdf5"
     np.testing.assert_array_equal(rec.events["t"], ev["t"])

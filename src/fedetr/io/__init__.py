@@ -76,6 +76,20 @@ def _sniff(head: bytes) -> str | None:
     return None
 
 
+def _hdf5_after_user_block(path: Path) -> bool:
+    """Whether the HDF5 signature follows a user block (at byte 512, 1024, 2048, ...: HDF5's rule)."""
+    signature, offset = MAGIC["hdf5"][0], 512
+    with open(path, "rb") as fh:
+        while True:
+            fh.seek(offset)
+            head = fh.read(len(signature))
+            if len(head) < len(signature):
+                return False
+            if head == signature:
+                return True
+            offset *= 2
+
+
 def detect_format(path: str | Path) -> str:
     """The format of ``path`` from its extension, confirmed by its first bytes.
 
@@ -112,6 +126,8 @@ def detect_format(path: str | Path) -> str:
         raise UnknownFormatError(
             f"unknown recording format {path.suffix or '(no extension)'!r}{hint}; supported: "
             f"{', '.join(sorted(FORMATS))} files and EC, EDS or ROS 2 bag folders", path)
+    if fmt == "hdf5" and looks is None and _hdf5_after_user_block(path):
+        looks = fmt
     if looks != fmt:
         hint = f"; it looks like {looks}" if looks else ""
         raise UnknownFormatError(

@@ -67,7 +67,7 @@ class EcfTable:
             raise CorruptFileError(f"{expected - len(infos)} of the {expected} chunks of /CD/events are not stored "
                                    "(the writing stopped early?)", path)
         self.chunk_rows = np.array([info.chunk_offset[0] for info in infos], dtype=np.int64)
-        self._byte_offsets = [info.byte_offset for info in infos]
+        self._byte_offsets = [info.byte_offset for info in infos]  # from the file's start (a user block too)
         self._masks = [info.filter_mask for info in infos]
 
     def __len__(self) -> int:
