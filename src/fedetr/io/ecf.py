@@ -67,8 +67,9 @@ class EcfTable:
             raise CorruptFileError(f"{expected - len(infos)} of the {expected} chunks of /CD/events are not stored "
                                    "(the writing stopped early?)", path)
         self.chunk_rows = np.array([info.chunk_offset[0] for info in infos], dtype=np.int64)
-        self._byte_offsets = [info.byte_offset for info in infos]  # from the file's start (a user block too)
         self._masks = [info.filter_mask for info in infos]
+        shift = _address_shift(table, path, infos[0]) if infos else 0
+        self._byte_offsets = [info.byte_offset + shift for info in infos]
 
     def __len__(self) -> int:
         return len(self.chunk_rows)
@@ -130,6 +131,20 @@ class EcfTable:
             raise CorruptFileError(f"ECF chunk {i} of /CD/events is damaged (its runs end early or overrun "
                                    f"its {count} events)", self.path)
         return events[:wanted]
+
+
+def _address_shift(table, path: Path, info) -> int:
+    """What to add to a chunk address to find it in the file: 0, or the user block's size where the
+    HDF5 library counts addresses from the end of a user block (1.12.2, in h5py 3.9's wheel, does;
+    1.14's count from the file's start). Told by the first chunk's bytes, read both ways."""
+    _, data = table.id.read_direct_chunk(info.chunk_offset)
+    head = bytes(data[:16])
+    with open(path, "rb") as fh:
+        for shift in dict.fromkeys((0, table.file.userblock_size)):
+            fh.seek(info.byte_offset + shift)
+            if fh.read(len(head)) == head:
+                return shift
+    raise CorruptFileError("the chunks of /CD/events are not where the HDF5 index puts them", path)
 
 
 def _chunk_infos(table) -> list:
