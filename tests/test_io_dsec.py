@@ -16,6 +16,7 @@ from fedetr.cli import main
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, UnknownFormatError
 from fedetr.io import detect_format, read_recording, write_recording
 from fedetr.io.dsec import read_dsec
+from fedetr.io.stream import stream_recording
 from fedetr.recording import EVENT_DTYPE
 
 OFFSET = 1_600_000_000_000_000  # µs, a DSEC-like absolute start
@@ -352,6 +353,14 @@ def test_m3ed_file(tmp_path, monkeypatch):
     assert 50 < len(part.events) < 200 and sum(read) < 4 * len(part.events) + 300, sum(read)
     np.testing.assert_array_equal(part.events["t"], cols["t"][(cols["t"] >= 1_000_000) & (cols["t"] < 1_001_000)])
     monkeypatch.undo()
+    right = read_recording(path, camera="right")
+    assert right.metadata["camera"] == "right"
+    np.testing.assert_array_equal(right.events["t"], cols["t"][:10])
+    assert len(list(stream_recording(path, camera="right", piece_us=1_000).pieces())) >= 1
+    assert "no event camera 'middle' in this file (its cameras: left, right)" in _raises(
+        FedetrError, path, camera="middle")
+    assert "its cameras: none: it holds one event stream" in _raises(FedetrError, _dsec(tmp_path / "one.h5"),
+                                                                     camera="right")
     with h5py.File(path, "a") as f:
         f["prophesee/left/calib/resolution"][...] = np.array([0, 720])
     assert "calib/resolution must be two positive integers" in _raises(CorruptFileError, path)

@@ -308,10 +308,10 @@ def test_a_camera_is_chosen_for_streams_and_the_cli(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["camera"] == "/davis/right" and info["events"] == len(right) and info["frames"] == 4
     other = write_recording(make_recording(n_events=500), tmp_path / "mono.h5")
-    with pytest.raises(FedetrError, match=r"a camera \('left'\) was chosen, but only AEDAT4 and MVSEC files and ROS bags"):
+    with pytest.raises(FedetrError, match=r"a camera \('left'\) was chosen, but only AEDAT4, M3ED and MVSEC files and ROS bags"):
         stream_recording(other, camera="left")
     assert main(["info", str(other), "--camera", "left"]) == 2
-    assert "only AEDAT4 and MVSEC files and ROS bags hold several" in capsys.readouterr().err
+    assert "only AEDAT4, M3ED and MVSEC files and ROS bags hold several" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- ROS 2

@@ -61,8 +61,8 @@ RECORDING_KINDS = (".aedat4, .bag (ROS 1), .db3/.mcap or a folder (ROS 2), .h5/.
 def add_recording_argument(parser: argparse.ArgumentParser) -> None:
     """The positional ``input`` (a recording file or folder) and ``--camera``."""
     parser.add_argument("input", help=f"recording: {RECORDING_KINDS}")
-    parser.add_argument("--camera", help="which camera of an MVSEC file (left, right), a ROS bag (its topic "
-                        "namespace, e.g. /davis/right) or a stereo AEDAT4 file (its camera name, e.g. "
+    parser.add_argument("--camera", help="which camera of an MVSEC or M3ED file (left, right), a ROS bag (its "
+                        "topic namespace, e.g. /davis/right) or a stereo AEDAT4 file (its camera name, e.g. "
                         "DAVIS346_00000499); default the first")
 
 

@@ -145,7 +145,7 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-CAMERA_FORMATS = ("aedat4", "mvsec", "rosbag", "rosbag2")
+CAMERA_FORMATS = ("aedat4", "dsec", "mvsec", "rosbag", "rosbag2")
 """Formats whose files may hold several cameras (``read_recording(camera=)``)."""
 
 
@@ -166,8 +166,9 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         relative: the range counts from the recording's first time stamp
             (:attr:`Recording.t_start_us` of the whole file), e.g. ``t_start_us=2_000_000`` is 2 s in.
         camera: which camera of a file that holds several (:data:`CAMERA_FORMATS`): MVSEC
-            ``"left"``/``"right"``, a ROS bag's topic namespace (``"/davis/right"``), an AEDAT4
-            file's camera name (``"DAVIS346_00000499"``, a stereo recording); None: the first.
+            ``"left"``/``"right"``, an M3ED file's ``"left"``/``"right"`` event camera, a ROS bag's
+            topic namespace (``"/davis/right"``), an AEDAT4 file's camera name
+            (``"DAVIS346_00000499"``, a stereo recording); None: the first.
 
     Raises:
         FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
@@ -185,8 +186,8 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
 def check_camera(fmt: str, camera: str | None, path) -> None:
     """Raise :class:`FedetrError` when a ``camera`` is chosen in a file of format ``fmt`` that holds one."""
     if camera is not None and fmt not in CAMERA_FORMATS:
-        raise FedetrError(f"a camera ({camera!r}) was chosen, but only AEDAT4 and MVSEC files and ROS bags hold "
-                          "several; "
+        raise FedetrError(f"a camera ({camera!r}) was chosen, but only AEDAT4, M3ED and MVSEC files and ROS bags "
+                          "hold several; "
                           f"this is {fmt}", path)
 
 

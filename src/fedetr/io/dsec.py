@@ -6,9 +6,9 @@ An events file holds ``events/x``, ``events/y`` (pixels), ``events/t`` (µs, rel
 after each millisecond of ``t``) and an optional scalar ``t_offset`` (µs). The columns may also
 sit at the root (``/x`` ...) or be spelled ``xs``, ``ys``, ``ts``, ``ps``; ``ms_to_idx``,
 ``t_offset`` and ``width``/``height`` attributes are looked up at the root, then in the events group.
-M3ED data files keep the left event camera's columns in ``prophesee/left`` (read here; its index
-is ``ms_map_idx``, its size ``calib/resolution``; the frames of M3ED's other cameras are not
-pixel-aligned with the events and are not read).
+M3ED data files keep each event camera's columns in ``prophesee/left`` and ``prophesee/right``
+(``camera=``, default ``left``; the index is ``ms_map_idx``, the size ``calib/resolution``; the
+frames of M3ED's other cameras are not pixel-aligned with the events and are not read).
 
 An EDS folder holds ``events.h5``, ``images/*.png`` (in name order) and ``images_timestamps.txt``
 (one timestamp in µs per line, on the events' clock after ``t_offset``); calibration, ground truth
@@ -45,15 +45,25 @@ BISECT_BLOCK = 4096
 """Events read at once at the end of a bisection on ``t``."""
 
 
-M3ED_EVENTS = "prophesee/left"
-"""Where an M3ED data file (Chaney et al., CVPRW 2023) keeps the events of its left event camera."""
+M3ED_CAMERAS = "prophesee"
+"""The group of an M3ED data file (Chaney et al., CVPRW 2023) that holds one group per event camera
+(``left``, ``right``)."""
 
 
-def _events_group(f: h5py.File) -> h5py.Group | None:
-    """The group holding the event columns (``events``, M3ED's :data:`M3ED_EVENTS` or the root), or None."""
-    for name in ("events", M3ED_EVENTS):
-        if isinstance(f.get(name), h5py.Group):
-            return f[name]
+def _events_group(f: h5py.File, camera: str | None = None, path: Path | None = None) -> h5py.Group | None:
+    """The group holding the event columns (``events``, an M3ED camera's, by default ``left``, or
+    the root), or None. A ``camera`` that is not in the file is an error naming those it has."""
+    cameras = f.get(M3ED_CAMERAS)
+    if camera is not None:
+        names = sorted(cameras) if isinstance(cameras, h5py.Group) else []
+        if camera not in names:
+            raise FedetrError(f"no event camera {camera!r} in this file (its cameras: "
+                              f"{', '.join(names) or 'none: it holds one event stream'})", path)
+        return cameras[camera]
+    if isinstance(f.get("events"), h5py.Group):
+        return f["events"]
+    if isinstance(cameras, h5py.Group) and isinstance(cameras.get("left"), h5py.Group):
+        return cameras["left"]
     if any(isinstance(f.get(name), h5py.Dataset) for name in COLUMNS["t"]):
         return f
     return None
@@ -122,12 +132,12 @@ def _bound(t_ds: h5py.Dataset, ms_ds: h5py.Dataset | None, value: int, n: int) -
 
 
 def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
-                 first_frame_us: int | None = None, relative: bool = False):
+                 first_frame_us: int | None = None, relative: bool = False, camera: str | None = None):
     """Events in ``[t_start_us, t_end_us)``, ``t_offset``, the ``(width, height)`` attributes and the
     range on the file's clock.
 
     ``relative``: the range counts from the first event or ``first_frame_us``, whichever is earlier."""
-    g = _events_group(f)
+    g = _events_group(f, camera, path)
     if g is None:
         raise UnknownFormatError("HDF5 file has no DSEC-layout events (events/x, y, t, p)", path)
     cols = {key: _column(g, key, path) for key in COLUMNS}
@@ -194,7 +204,8 @@ def _eds_frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
 
 
 def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
-              relative: bool = False, sensor_size: tuple[int, int] | None = None) -> Recording:
+              relative: bool = False, sensor_size: tuple[int, int] | None = None,
+              camera: str | None = None) -> Recording:
     """Read a DSEC-layout events file or an EDS folder, optionally only ``[t_start_us, t_end_us)``.
 
     Args:
@@ -203,6 +214,7 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
             timestamp lies inside.
         relative: the range counts from the recording's first time stamp (first event or frame).
         sensor_size: ``(width, height)`` in pixels, overriding the frames, attributes and extent.
+        camera: an M3ED file's event camera (``"left"``, ``"right"``); None: ``left``.
     """
     path = Path(path)
     folder = path if path.is_dir() else None
@@ -213,7 +225,8 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     first_frame_us = None if frame_list is None else int(frame_list[1][0])
     relative = relative and (t_start_us is not None or t_end_us is not None)
     events, offset, attr_size, (t_start_us, t_end_us) = read_hdf5_file(
-        events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us, first_frame_us, relative), "DSEC")
+        events_path, lambda f: _read_events(f, events_path, t_start_us, t_end_us, first_frame_us, relative, camera),
+        "DSEC")
     frames = None if frame_list is None else load_frames_between(*frame_list, t_start_us, t_end_us)
     if sensor_size is not None:
         size, size_from = sensor_size, "argument"
@@ -228,4 +241,6 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
                           "read); pass sensor_size", path)
     meta = {"source": str(path), "format": "eds" if folder else "dsec", "t_offset_us": offset,
             "sensor_size_from": size_from}
+    if camera is not None:
+        meta["camera"] = camera
     return Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
