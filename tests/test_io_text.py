@@ -63,6 +63,7 @@ def test_faery_csv_gives_the_sensor_size(tmp_path):
     ("1,2,3\n4,5,6\n", "line 1: 3 fields and no header line"),
     ("5,1,1,1\n4,2,2,0\n", "four integer columns in no order known here"),
     ("t,x,y,p\n1,2,3,1\n2,abc,3,1\n", "cannot parse as event lines"),
+    ("t,x,y,p\n1,2\n", "cannot parse as event lines"),
     ("t,x,y,p\n1,2.5,3,1\n", "x, y whole pixels"),
 ])
 def test_bad_text_files(tmp_path, text, message):

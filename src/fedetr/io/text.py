@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError
+from fedetr.io.ec import events_extent
 from fedetr.recording import Recording, make_events, time_ordered
 
 _NAMES = {"t": ("t", "ts", "timestamp", "time"), "x": ("x",), "y": ("y",), "p": ("p", "pol", "polarity", "on")}
@@ -47,7 +48,8 @@ def read_events_text(path: str | Path, *, t_start_us: int | None = None, t_end_u
     if any(re.search(r"[a-zA-Z]", f) for f in fields):
         columns, scale, size = _header_columns(fields, path)
         data = _load(path, separator, skip=first_no, columns=max(columns.values()) + 1)
-        decimal = any("." in _split(text, separator)[columns["t"]] for _, text in lines[1:2])
+        values = _split(lines[1][1], separator) if len(lines) > 1 else []
+        decimal = len(values) > columns["t"] and "." in values[columns["t"]]
     else:
         if len(fields) != 4:
             raise CorruptFileError(f"line {first_no}: {len(fields)} fields and no header line naming them "
@@ -70,8 +72,7 @@ def read_events_text(path: str | Path, *, t_start_us: int | None = None, t_end_u
     meta = {"source": str(path), "format": "text", "sensor_size_from": "header" if size else "events"}
     if repair:
         meta["event_repair"] = repair
-    extent = (int(events["x"].max()) + 1, int(events["y"].max()) + 1) if len(events) else None
-    rec = Recording(events=events, sensor_size=size or extent, metadata=meta)
+    rec = Recording(events=events, sensor_size=size or events_extent(events), metadata=meta)
     return rec.cut(t_start_us, t_end_us, relative=relative)
 
 
