@@ -47,17 +47,21 @@ def _read_both_ways(path) -> None:
         assert isinstance(got, Recording) or all(isinstance(p, Recording) for p in got)
 
 
-@pytest.mark.parametrize("name", ["a.h5", "a.aedat4", "a.bag", "a.db3", "a.mcap"])
-def test_damaged_files_give_a_recording_or_one_fedetr_error(tmp_path, name):
-    source = write_recording(make_recording(n_events=3000), tmp_path / "source" / name)
-    data = source.read_bytes()
-    rng = random.Random(name)
-    damaged = tmp_path / name
+def read_damaged_copies(data: bytes, damaged, seed: str) -> None:
+    """Write :data:`MUTANTS` seeded damaged copies of ``data`` to ``damaged`` in turn and read each
+    both ways (:func:`_read_both_ways`)."""
+    rng = random.Random(seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RepairedDataWarning)
         for _ in range(MUTANTS):
             damaged.write_bytes(damaged_copy(data, rng))
             _read_both_ways(damaged)
+
+
+@pytest.mark.parametrize("name", ["a.h5", "a.aedat4", "a.bag", "a.db3", "a.mcap"])
+def test_damaged_files_give_a_recording_or_one_fedetr_error(tmp_path, name):
+    source = write_recording(make_recording(n_events=3000), tmp_path / "source" / name)
+    read_damaged_copies(source.read_bytes(), tmp_path / name, name)
 
 
 def test_damaged_ec_event_text_gives_a_recording_or_one_fedetr_error(tmp_path):

@@ -183,21 +183,11 @@ def test_damaged_ecf_files(tmp_path):
 
 
 def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
-    import random
-    import warnings
-
-    from fedetr.errors import RepairedDataWarning
-    from test_io_damaged import MUTANTS, _read_both_ways, damaged_copy
+    from test_io_damaged import read_damaged_copies
 
     ev = _events(3000, seed=5)
     ev["x"] %= 346
     ev["y"] %= 260
     ev["t"] = 1_000_000 + np.sort(np.random.default_rng(1).integers(0, 200_000, 3000))
     data = _ecf_hdf5(tmp_path / "source.hdf5", ev, 1024, MODES, raw_chunk=1, geometry="346x260").read_bytes()
-    rng = random.Random("ecf")
-    damaged = tmp_path / "damaged.hdf5"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RepairedDataWarning)
-        for _ in range(MUTANTS):
-            damaged.write_bytes(damaged_copy(data, rng))
-            _read_both_ways(damaged)
+    read_damaged_copies(data, tmp_path / "damaged.hdf5", "ecf")

@@ -149,17 +149,7 @@ def test_damaged_event_stream_file(tmp_path):
 
 
 def test_damaged_event_stream_copies_give_a_recording_or_one_fedetr_error(tmp_path):
-    import random
-    import warnings
-
-    from fedetr.errors import RepairedDataWarning
-    from test_io_damaged import MUTANTS, _read_both_ways, damaged_copy
+    from test_io_damaged import read_damaged_copies
 
     _event_stream(tmp_path / "source.es", n=3000)
-    data = (tmp_path / "source.es").read_bytes()
-    rng, damaged = random.Random("es"), tmp_path / "damaged.es"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RepairedDataWarning)
-        for _ in range(MUTANTS):
-            damaged.write_bytes(damaged_copy(data, rng))
-            _read_both_ways(damaged)
+    read_damaged_copies((tmp_path / "source.es").read_bytes(), tmp_path / "damaged.es", "es")

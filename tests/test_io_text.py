@@ -85,17 +85,8 @@ def test_a_binary_file_named_csv(tmp_path):
 
 
 def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
-    import random
-    import warnings
-
-    from fedetr.errors import RepairedDataWarning
-    from test_io_damaged import MUTANTS, _read_both_ways, damaged_copy
+    from test_io_damaged import read_damaged_copies
 
     t, x, y, p = _events(2000)
     data = ("timestamp,x,y,polarity\n" + "\n".join(f"{a},{b},{c},{d}" for a, b, c, d in zip(t, x, y, p))).encode()
-    rng, damaged = random.Random("csv"), tmp_path / "damaged.csv"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RepairedDataWarning)
-        for _ in range(MUTANTS):
-            damaged.write_bytes(damaged_copy(data, rng))
-            _read_both_ways(damaged)
+    read_damaged_copies(data, tmp_path / "damaged.csv", "csv")
