@@ -6,6 +6,7 @@ format             path                       magic bytes checked               
 fedetr HDF5        ``*.h5``, ``*.hdf5``        ``\\x89HDF\\r\\n\\x1a\\n``              yes
 DSEC/EDS HDF5      ``*.h5``, ``*.hdf5``       as fedetr HDF5 (no ``format`` attr)   no
 AEDAT4 (iniVation) ``*.aedat4``               ``#!AER-DAT4.0``                       yes
+AEDAT 3.1 (cAER)   ``*.aedat`` (polarity only) ``#!AER-DAT3``                        no
 EC dataset folder  a folder with events.txt   (text; every line parsed)             yes
 EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
@@ -45,6 +46,7 @@ FORMATS = {
     ".h5": "hdf5",
     ".hdf5": "hdf5",
     ".aedat4": "aedat4",
+    ".aedat": "aedat3",
     ".raw": "prophesee",
     ".dat": "prophesee",
     ".es": "event-stream",
@@ -61,6 +63,7 @@ with ``metadata.yaml``, is one too)."""
 MAGIC = {
     "hdf5": (b"\x89HDF\r\n\x1a\n",),
     "aedat4": (b"#!AER-DAT4.0",),
+    "aedat3": (b"#!AER-DAT3", b"#!AER-DAT2", b"#!AER-DAT1"),  # (jAER's 1.0 / 2.0: refused by the reader, by name)
     "prophesee": (b"%",),
     "event-stream": (b"Event Stream",),
     "rosbag": (b"#ROSBAG V2.0",),
@@ -154,7 +157,7 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.raw``, ``.dat``, ``.es``, ``.csv``,
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.aedat``, ``.raw``, ``.dat``, ``.es``, ``.csv``,
             ``.txt``, ``.bag``, ``.db3``, ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
@@ -195,6 +198,7 @@ _READERS = {
     "hdf5": ("fedetr.io.hdf5", "read_hdf5"),
     "dsec": ("fedetr.io.dsec", "read_dsec"),
     "aedat4": ("fedetr.io.aedat4", "read_aedat4"),
+    "aedat3": ("fedetr.io.aedat3", "read_aedat3"),
     "prophesee": ("fedetr.io.prophesee", "read_prophesee"),
     "event-stream": ("fedetr.io.prophesee", "read_prophesee"),
     "text": ("fedetr.io.text", "read_events_text"),
