@@ -2,7 +2,8 @@
 
 Each copy is truncated, has 1-32 flipped bits or a run of 64 zeroed bytes (the damage of
 tests/test_io_damaged.py, more copies and more kinds: the shared real AEDAT4 and Prophesee files,
-track files, weights). A reader may return data or raise one FedetrError naming the file; anything
+track files, weights, and the formats fedetr reads but does not write, made by the tests' writers:
+an ECF-compressed Metavision HDF5 file, an Event Stream file, a CSV event list, an AEDAT 3.1 file). A reader may return data or raise one FedetrError naming the file; anything
 else is a finding. The reads run in a worker process, so that a hang or a crash inside a C library
 (libhdf5 can do both) is counted too: the worker is then restarted for the next copy.
 
@@ -31,6 +32,8 @@ KINDS = {  # kind: (file name, how it is read)
     "prophesee-raw": ("prophesee_gen3_evt2.raw", "recording"),
     "tracks-h5": ("t.h5", "tracks"), "tracks-csv": ("t.csv", "tracks"), "tracks-txt": ("t.txt", "tracks"),
     "weights": ("fedetr_default.pt", "weights"),
+    "metavision-ecf": ("a.hdf5", "recording"), "event-stream": ("a.es", "recording"),
+    "csv": ("a.csv", "recording"), "aedat3": ("a.aedat", "recording"),
 }
 
 
@@ -57,9 +60,46 @@ def _sources(folder: Path, kinds: list[str]) -> dict[str, Path]:
             out[kind] = Path(fedetr.__file__).parent / "weights" / name
         elif how == "tracks":
             out[kind] = write_tracks(tracks, folder / name)
+        elif kind in _OTHER_SOURCES:  # formats fedetr reads but does not write: the tests' writers
+            out[kind] = _OTHER_SOURCES[kind](folder / name)
         else:
             out[kind] = write_recording(rec, folder / name)
     return out
+
+
+def _ecf_source(path: Path) -> Path:
+    from test_io_ecf import MODES, _ecf_hdf5, _events
+
+    ev = _events(3000, seed=5)
+    ev["x"] %= 346
+    ev["y"] %= 260
+    return _ecf_hdf5(path, ev, 1024, MODES, raw_chunk=1, geometry="346x260")
+
+
+def _event_stream_source(path: Path) -> Path:
+    from test_io_prophesee import _event_stream
+
+    _event_stream(path, n=3000)
+    return path
+
+
+def _csv_source(path: Path) -> Path:
+    from test_io_text import _events
+
+    t, x, y, p = _events(2000)
+    path.write_text("timestamp,x,y,polarity\n" + "\n".join(f"{a},{b},{c},{d}" for a, b, c, d in zip(t, x, y, p)))
+    return path
+
+
+def _aedat3_source(path: Path) -> Path:
+    from test_io_aedat3 import _file
+
+    _file(path, n=2000)
+    return path
+
+
+_OTHER_SOURCES = {"metavision-ecf": _ecf_source, "event-stream": _event_stream_source, "csv": _csv_source,
+                  "aedat3": _aedat3_source}
 
 
 def _worker() -> None:
