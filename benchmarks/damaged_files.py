@@ -84,10 +84,9 @@ def _event_stream_source(path: Path) -> Path:
 
 
 def _csv_source(path: Path) -> Path:
-    from test_io_text import _events
+    from test_io_text import dv_csv
 
-    t, x, y, p = _events(2000)
-    path.write_text("timestamp,x,y,polarity\n" + "\n".join(f"{a},{b},{c},{d}" for a, b, c, d in zip(t, x, y, p)))
+    dv_csv(path)
     return path
 
 

@@ -14,6 +14,13 @@ def _events(n=500, seed=0):
     return t, rng.integers(0, 346, n), rng.integers(0, 260, n), rng.integers(0, 2, n)
 
 
+def dv_csv(path, n=2000):
+    """``n`` events as DV's CSV export writes them (``timestamp,x,y,polarity``, µs); their columns."""
+    t, x, y, p = _events(n)
+    path.write_text("timestamp,x,y,polarity\n" + "\n".join(f"{a},{b},{c},{d}" for a, b, c, d in zip(t, x, y, p)) + "\n")
+    return t, x, y, p
+
+
 def _check(rec, t, x, y, p):
     np.testing.assert_array_equal(rec.events["t"], t)
     np.testing.assert_array_equal(rec.events["x"], x)
@@ -87,6 +94,5 @@ def test_a_binary_file_named_csv(tmp_path):
 def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
     from test_io_damaged import read_damaged_copies
 
-    t, x, y, p = _events(2000)
-    data = ("timestamp,x,y,polarity\n" + "\n".join(f"{a},{b},{c},{d}" for a, b, c, d in zip(t, x, y, p))).encode()
-    read_damaged_copies(data, tmp_path / "damaged.csv", "csv")
+    dv_csv(tmp_path / "source.csv")
+    read_damaged_copies((tmp_path / "source.csv").read_bytes(), tmp_path / "damaged.csv", "csv")

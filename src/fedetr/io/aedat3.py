@@ -48,17 +48,17 @@ def read_aedat3(path: str | Path, *, t_start_us: int | None = None, t_end_us: in
         if pos + _PACKET_HEADER.itemsize > len(data):
             raise CorruptFileError(f"a packet header at byte {pos} is cut short (truncated file?)", path)
         head = data[pos:pos + _PACKET_HEADER.itemsize].view(_PACKET_HEADER)[0]
-        size, capacity, number = int(head["size"]), int(head["capacity"]), int(head["number"])
+        event_bytes, capacity, number = int(head["size"]), int(head["capacity"]), int(head["number"])
         body = pos + _PACKET_HEADER.itemsize
-        end = body + size * capacity
-        if size <= 0 or capacity < 0 or not 0 <= number <= capacity:
-            raise CorruptFileError(f"the packet at byte {pos} has event size {size}, capacity {capacity} and "
+        end = body + event_bytes * capacity
+        if event_bytes <= 0 or capacity < 0 or not 0 <= number <= capacity:
+            raise CorruptFileError(f"the packet at byte {pos} has event size {event_bytes}, capacity {capacity} and "
                                    f"number {number}", path)
         if end > len(data):
             raise CorruptFileError(f"the packet at byte {pos} runs past the end of the file (truncated?)", path)
         if head["type"] == POLARITY_EVENT:
-            if size != 8 or head["ts_offset"] != 4:
-                raise CorruptFileError(f"polarity events of {size} bytes with the time stamp at byte "
+            if event_bytes != 8 or head["ts_offset"] != 4:
+                raise CorruptFileError(f"polarity events of {event_bytes} bytes with the time stamp at byte "
                                        f"{int(head['ts_offset'])} in the packet at byte {pos} (expected 8 and 4)", path)
             words = data[body:body + 8 * number].copy().view("<u4").reshape(number, 2)
             word, stamp = words[:, 0], words[:, 1].astype(np.int64)
