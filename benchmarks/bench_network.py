@@ -9,7 +9,8 @@ nothing fused), i.e. the release's computation. Fast path: ``load_model(ckpt, fa
 the released weights and run one recurrent step per "interval" on random inputs (frame in [0, 1],
 a sparse {-1, 0, 1} voxel grid), state carried over as in streaming. Times are wall-clock medians
 of ``--reps`` steps after one warm-up step; the two paths alternate so that a load change on a
-shared machine hits both. The per-stage profile times each sub-module with forward hooks
+shared machine hits both. Each path's median minor page faults per step are printed beside its
+times (a step that allocates fresh memory faults it in page by page). The per-stage profile times each sub-module with forward hooks
 (medians, ms). Prints the load average before and after, since other processes share the CPU.
 
 ``--batch B`` steps B streams together (B recordings in one batch): the table then gives ms per
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import tempfile
 import time
@@ -179,12 +181,14 @@ def matmul_gflops(device: str, n: int = 2048, reps: int = 10) -> float:
     return 2 * n ** 3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def _step_ms(model, frame, voxel, sync) -> float:
+def _step(model, frame, voxel, sync) -> tuple[float, int]:
+    """Wall time (ms) and minor page faults of this process (all threads) of one step."""
     sync()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     t = time.perf_counter()
     model(frame, voxel)
     sync()
-    return 1000 * (time.perf_counter() - t)
+    return 1000 * (time.perf_counter() - t), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
 
 
 def main() -> None:
@@ -223,6 +227,7 @@ def main() -> None:
             paths["onnx"] = OnnxPath(args.checkpoint, h, w, args.threads, folder)
         frame, voxel = _inputs(h, w, args.device, batch=args.batch)
         times = {name: [] for name in paths}
+        faults = {name: [] for name in paths}
         with torch.inference_mode():
             for name, m in paths.items():
                 m.reset_state()
@@ -233,10 +238,14 @@ def main() -> None:
                         t.clear()
             for _ in range(args.reps):
                 for name, m in paths.items():
-                    times[name].append(_step_ms(m, frame, voxel, sync))
+                    ms, n_faults = _step(m, frame, voxel, sync)
+                    times[name].append(ms)
+                    faults[name].append(n_faults)
         med = {name: statistics.median(v) for name, v in times.items()}
         rows.append((size, med))
         print(f"\n{w}x{h}: " + ", ".join(f"{n} {med[n]:.0f} ms (runs {[round(x) for x in times[n]]})" for n in med))
+        print("  minor page faults per step (median): "
+              + ", ".join(f"{n} {statistics.median(v):.0f}" for n, v in faults.items()))
         if "faithful" in med:
             print("  speed-up over faithful: " + ", ".join(f"{n} {med['faithful'] / med[n]:.1f}x" for n in med
                                                          if n != "faithful"))
@@ -256,7 +265,8 @@ def main() -> None:
         for stage in STAGES:
             print(f"  {stage:26s}{stage_macs[stage] / 1e9:8.2f}{2e3 * stage_macs[stage] / (gflops * 1e9):10.1f}"
                   f"{profiles.get('fast', {}).get(stage, float('nan')):10.1f}")
-    print(f"\nload average after {os.getloadavg()}")
+    print(f"\nload average after {os.getloadavg()}; peak resident memory "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GiB")
     step = "ms/interval" if args.batch == 1 else f"ms/step of {args.batch}"
     print("\n| size (WxH) | " + " | ".join(f"{n} {step}" for n in paths) + " | fast intervals/s |")
     print("|---|" + "---|" * (len(paths) + 1))

@@ -17,8 +17,11 @@ def _keep_freed_memory() -> None:
     glibc serves blocks above its mmap threshold (128 KiB, adapting up to 32 MiB) with fresh
     mmaps and trims the heap top when more than 128 KiB is free, so every large tensor of every
     network step is page-faulted in again: on the 2-core VM a 346x260 step took 1191 ms instead
-    of 1040 ms (``benchmarks/bench_network.py``). Here the threshold is fixed at its 32 MiB maximum and trimming is off, so
-    a long run's resident memory stays at its peak. ``FEDETR_MALLOC_TUNING=0`` leaves glibc as is.
+    of 1040 ms (``benchmarks/bench_network.py``). Here no block comes from mmap and trimming is off,
+    so large tensors are reused from the heap, and a long run's resident memory stays at its peak.
+    (With the threshold at its 32 MiB maximum, as until the twenty-sixth session, the 50 MB
+    features of a 346x260 step were still mapped afresh: 25 000 - 49 000 page faults per step,
+    12 % of its time on the Zen 5 VM.) ``FEDETR_MALLOC_TUNING=0`` leaves glibc as is.
     """
     if os.environ.get("FEDETR_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
         return
@@ -29,10 +32,10 @@ def _keep_freed_memory() -> None:
         mallopt = libc.mallopt
     except (OSError, AttributeError):  # not glibc (e.g. musl)
         return
-    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
-    mallopt(m_mmap_threshold, 32 << 20)
+    m_trim_threshold, m_top_pad, m_mmap_max = -1, -2, -4
+    mallopt(m_mmap_max, 0)  # no block from mmap: blocks above 32 MiB, too, are reused from the heap
     mallopt(m_trim_threshold, -1)  # never trim
-    mallopt(m_top_pad, 512 << 20)  # grow the heap in big steps: large tensors then come from it, not from mmap
+    mallopt(m_top_pad, 512 << 20)  # grow the heap in big steps
 
 
 _keep_freed_memory()
