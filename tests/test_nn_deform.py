@@ -90,14 +90,15 @@ def test_compiled_bands_match_grid_sample(monkeypatch, band_bytes):
     torch.testing.assert_close(compiled, sampled.detach(), atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("c, o", [(16, 16), (32, 16), (16, 48)])
-def test_fused_taps_float32_multiples_of_16(monkeypatch, c, o):
-    # float32 and 16-channel blocks: each tap multiplied into the output in registers, no columns
+@pytest.mark.parametrize("c, o, w", [(16, 16, 13), (32, 16, 13), (16, 48, 13), (16, 16, 2), (16, 16, 8)])
+def test_fused_taps_float32_multiples_of_16(monkeypatch, c, o, w):
+    # float32 and 16-channel blocks: each tap multiplied into the output in registers, no columns;
+    # rows in blocks of 4 pixels (13: a last block of 1, 2: one short block, 8: whole blocks)
     def no_gather(*args):
         raise AssertionError("the column gather ran")
 
     monkeypatch.setattr(deform, "_gather", no_gather)
-    x, offset, weight, bias = _case(7, dtype=torch.float32, b=2, c=c, o=o, h=10, w=13)
+    x, offset, weight, bias = _case(7, dtype=torch.float32, b=2, c=c, o=o, h=10, w=w)
     all_steps = torch.cat([offset, torch.randn_like(offset)], dim=1).contiguous(memory_format=torch.channels_last)
     expected = torchvision.ops.deform_conv2d(x.double(), offset.double(), weight.double(), bias.double(), padding=1)
     with torch.no_grad():

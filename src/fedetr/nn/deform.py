@@ -11,8 +11,8 @@ sampled in parallel and multiplied by the kernel in one pass or one matmul. Two 
   features, several times faster than ``grid_sample``. Float32 with channel counts in multiples of
   16 (a fused model's propagation chain, :meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`)
   go through :func:`_fused_taps`, which samples each tap and multiplies it into the output in
-  AVX-512-wide registers (no columns, no matmul: about a third less time per step than the
-  gather below); others are gathered into columns ``[B, H*W, taps*C]`` in bands of rows that stay
+  AVX-512-wide registers, four pixels at a time (no columns, no matmul: about half the time per
+  step of the gather below); others are gathered into columns ``[B, H*W, taps*C]`` in bands of rows that stay
   in cache, then one matmul per band applies the kernel.
   The parallel loops run on torch's OpenMP workers (:mod:`fedetr.threads`).
 
@@ -186,42 +186,60 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
 
 LANES = 16
 """Float32 lanes of one AVX-512 register: the channel block of :func:`_fused_taps`."""
+PIXELS = 4
+"""Pixels of one image row that :func:`_fused_taps` takes through the taps together."""
 _VECTOR = ir.VectorType(ir.FloatType(), LANES)
 
 
 @intrinsic
-def _blend_and_apply(typingctx, acc, acc_at, feat, i0, i1, i2, i3, w0, w1, w2, w3, kern, kern_at, kern_stride):
-    """``acc[acc_at:+16] += v @ kern[rows]``, ``v = w0 feat[i0:+16] + ... + w3 feat[i3:+16]`` the
-    bilinear sample of 16 channels, row ``j`` of ``kern`` (16 outputs) at ``kern_at + j * kern_stride``
-    (flat float32 arrays; indices are in range by construction: no checks). As LLVM vectors, so that
-    the 16 channels stay in one register: numba's own vectoriser leaves 16-long loops scalar (its
-    SLP pass is off, and the loop vectoriser's 64-wide body skips a loop of 16)."""
-    sig = types.void(acc, acc_at, feat, i0, i1, i2, i3, w0, w1, w2, w3, kern, kern_at, kern_stride)
+def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride):
+    """For each of :data:`PIXELS` pixels ``p``: ``acc[acc_at + p * acc_stride:+16] += v_p @ kern[rows]``,
+    ``v_p = sum_q weights[4p + q] feat[corners[4p + q] + feat_at:+16]`` the bilinear sample of 16
+    channels from its four corners, row ``j`` of ``kern`` (16 outputs) at ``kern_at + j * kern_stride``
+    (flat float32 arrays, int64 ``corners``; indices are in range by construction: no checks).
+
+    As LLVM vectors, so that the 16 channels stay in one register: numba's own vectoriser leaves
+    16-long loops scalar (its SLP pass is off, and the loop vectoriser's 64-wide body skips a loop of
+    16). The pixels share each kernel row's load and, above all, run independent chains of
+    multiply-adds: one pixel's 16 dependent adds per tap left the core waiting on each result
+    (``benchmarks/bench_kernels.py``: 9 steps at 346x260 97 - 109 ms one pixel at a time, 69 - 88
+    four; Zen 5 VM).
+    """
+    sig = types.void(acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride)
 
     def codegen(context, builder, signature, args):
-        acc_p, feat_p, kern_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
-                                 for i in (0, 2, 11))
+        acc_p, feat_p, corners_p, weights_p, kern_p = (
+            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3, 5, 6, 7))
         i32, i64 = ir.IntType(32), ir.IntType(64)
         broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
         contract = ("contract",)  # fused multiply-adds allowed
 
-        def load(base, index):
-            return builder.load(builder.bitcast(builder.gep(base, [index]), _VECTOR.as_pointer()), align=4)
+        def vector_at(base, index):
+            return builder.bitcast(builder.gep(base, [index]), _VECTOR.as_pointer())
 
         def splat(scalar):
             lane0 = builder.insert_element(ir.Constant(_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
             return builder.shuffle_vector(lane0, ir.Constant(_VECTOR, ir.Undefined), broadcast)
 
-        sample = builder.fmul(load(feat_p, args[3]), splat(args[7]), flags=contract)
-        for index, weight in zip(args[4:7], args[8:11]):
-            sample = builder.fadd(sample, builder.fmul(load(feat_p, index), splat(weight), flags=contract),
-                                  flags=contract)
-        total = load(acc_p, args[1])
+        samples, totals, acc_ptrs = [], [], []
+        for p in range(PIXELS):
+            sample = None
+            for q in range(4 * p, 4 * p + 4):
+                corner = builder.add(builder.load(builder.gep(corners_p, [ir.Constant(i64, q)])), args[4])
+                term = builder.fmul(builder.load(vector_at(feat_p, corner), align=4),
+                                    splat(builder.load(builder.gep(weights_p, [ir.Constant(i64, q)]))), flags=contract)
+                sample = term if sample is None else builder.fadd(sample, term, flags=contract)
+            samples.append(sample)
+            acc_ptrs.append(vector_at(acc_p, builder.add(args[1], builder.mul(args[2], ir.Constant(i64, p)))))
+            totals.append(builder.load(acc_ptrs[-1], align=4))
         for j in range(LANES):
-            row = load(kern_p, builder.add(args[12], builder.mul(args[13], ir.Constant(i64, j))))
-            channel = splat(builder.extract_element(sample, ir.Constant(i32, j)))
-            total = builder.fadd(total, builder.fmul(channel, row, flags=contract), flags=contract)
-        builder.store(total, builder.bitcast(builder.gep(acc_p, [args[1]]), _VECTOR.as_pointer()), align=4)
+            row = builder.load(vector_at(kern_p, builder.add(args[8], builder.mul(args[9], ir.Constant(i64, j)))),
+                               align=4)
+            for p in range(PIXELS):
+                channel = splat(builder.extract_element(samples[p], ir.Constant(i32, j)))
+                totals[p] = builder.fadd(totals[p], builder.fmul(channel, row, flags=contract), flags=contract)
+        for total, ptr in zip(totals, acc_ptrs):
+            builder.store(total, ptr, align=4)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -231,30 +249,46 @@ def _blend_and_apply(typingctx, acc, acc_at, feat, i0, i1, i2, i3, w0, w1, w2, w
 def _fused_taps(features, offset, kernel, bias, kh, kw, out, shares):  # pragma: no cover - compiled
     """``out[n, y, x] = bias + sum_k kernel_k^T sample_k(y, x)`` for float32 ``features``
     ``[B, H, W, C]``, ``kernel`` ``[taps * C, O]`` (tap-major), ``C`` and ``O`` multiples of
-    :data:`LANES`; image rows in ``shares`` contiguous shares (one per parallel task)."""
+    :data:`LANES`; image rows in ``shares`` contiguous shares (one per parallel task), each row
+    in blocks of :data:`PIXELS` pixels (the last block of a row repeats its last pixel, unstored).
+
+    A tap that samples outside the image gets four zero corner weights (on valid corners): the
+    features must be finite, as every activation of the network is.
+    """
     b, h, w, c = features.shape
     o = out.shape[3]
     flat = features.reshape(-1)
     weights = kernel.reshape(-1)
     rows = b * h
     for share in numba.prange(shares):
-        acc = np.empty(o, np.float32)
+        acc = np.empty(PIXELS * o, np.float32)
+        corners = np.empty(4 * PIXELS, np.int64)
+        corner_weights = np.empty(4 * PIXELS, np.float32)
         for row in range(rows * share // shares, rows * (share + 1) // shares):
             n = row // h
             y = row % h
-            for x in range(w):
-                acc[:] = bias
+            for x0 in range(0, w, PIXELS):
+                for p in range(PIXELS):
+                    acc[p * o:(p + 1) * o] = bias
                 k = 0
                 for ky in range(kh):
                     for kx in range(kw):
-                        inside, ya, yb, xa, xb, w0, w1, w2, w3 = _tap_corners(offset, n, y, x, k, ky - kh // 2,
-                                                                              kx - kw // 2, h, w, np.float32)
-                        if inside:
+                        for p in range(PIXELS):
+                            _, ya, yb, xa, xb, w0, w1, w2, w3 = _tap_corners(
+                                offset, n, y, min(x0 + p, w - 1), k, ky - kh // 2, kx - kw // 2, h, w, np.float32)
                             top, bottom = (n * h + ya) * w, (n * h + yb) * w
-                            i0, i1, i2, i3 = (top + xa) * c, (top + xb) * c, (bottom + xa) * c, (bottom + xb) * c
-                            for cb in range(0, c, LANES):
-                                for ob in range(0, o, LANES):
-                                    _blend_and_apply(acc, ob, flat, i0 + cb, i1 + cb, i2 + cb, i3 + cb, w0, w1, w2, w3,
-                                                     weights, (k * c + cb) * o + ob, o)
+                            corners[4 * p] = (top + xa) * c
+                            corners[4 * p + 1] = (top + xb) * c
+                            corners[4 * p + 2] = (bottom + xa) * c
+                            corners[4 * p + 3] = (bottom + xb) * c
+                            corner_weights[4 * p] = w0
+                            corner_weights[4 * p + 1] = w1
+                            corner_weights[4 * p + 2] = w2
+                            corner_weights[4 * p + 3] = w3
+                        for cb in range(0, c, LANES):
+                            for ob in range(0, o, LANES):
+                                _blend_and_apply(acc, ob, o, flat, cb, corners, corner_weights, weights,
+                                                 (k * c + cb) * o + ob, o)
                         k += 1
-                out[n, y, x, :] = acc
+                for p in range(min(PIXELS, w - x0)):
+                    out[n, y, x0 + p, :] = acc[p * o:(p + 1) * o]
