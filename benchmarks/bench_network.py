@@ -26,9 +26,11 @@ Roofline: every run also counts the multiply-adds of one interval of the fast (f
 each size (convolutions and linears by forward hooks; the deformable convs' kernel and bilinear
 taps; the attention's scores and weighted sums; exponentials, norms and activations not counted; nor
 the zero channels that pad the fused propagation chain to 16),
-per stage and in total, times a 2048x2048 float32 matmul on the same threads, and prints the time
-those multiply-adds take at that matmul rate: a floor that no exact float32 implementation of the
-network goes below on this machine.
+per stage and in total, times a 2048x2048 float32 matmul and a dense 3x3 64->64 convolution on the
+same threads, and prints the time those multiply-adds take at the faster of the two rates: about
+the floor of an exact float32 implementation on this machine. (Until the twenty-sixth session only
+the matmul was timed; on the Zen 5 VM MKL's matmul runs at 160 GFLOP/s and oneDNN's dense
+convolutions at about 400, so that "floor" was 2.5x too high.)
 """
 
 from __future__ import annotations
@@ -181,6 +183,23 @@ def matmul_gflops(device: str, n: int = 2048, reps: int = 10) -> float:
     return 2 * n ** 3 * reps / (time.perf_counter() - t) / 1e9
 
 
+def conv_gflops(device: str, size: int = 256, channels: int = 64, reps: int = 5) -> float:
+    """float32 rate (GFLOP/s) of a dense 3x3 ``channels -> channels`` convolution, channels-last,
+    ``size x size`` pixels, on the current threads: on x86 CPUs oneDNN's AVX-512 convolutions can
+    run well above MKL's matmul (on the Zen 5 VM about 400 against 160 GFLOP/s)."""
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    x = torch.randn(1, channels, size, size, device=device).contiguous(memory_format=torch.channels_last)
+    w = torch.randn(channels, channels, 3, 3, device=device).contiguous(memory_format=torch.channels_last)
+    for _ in range(2):
+        torch.nn.functional.conv2d(x, w, padding=1)
+    sync()
+    t = time.perf_counter()
+    for _ in range(reps):
+        torch.nn.functional.conv2d(x, w, padding=1)
+    sync()
+    return 2 * channels * channels * 9 * size * size * reps / (time.perf_counter() - t) / 1e9
+
+
 def _step(model, frame, voxel, sync) -> tuple[float, int]:
     """Wall time (ms) and minor page faults of this process (all threads) of one step."""
     sync()
@@ -217,8 +236,10 @@ def main() -> None:
     if args.compile:
         paths["compiled"] = CompiledPath(load_model(args.checkpoint, fast=True, device=args.device))
     counter = load_model(args.checkpoint, fast=True, device=args.device)  # the fewest multiply-adds
-    gflops = matmul_gflops(args.device)
-    print(f"float32 2048x2048 matmul: {gflops:.0f} GFLOP/s on {args.threads} threads")
+    matmul_rate, conv_rate = matmul_gflops(args.device), conv_gflops(args.device)
+    gflops = max(matmul_rate, conv_rate)  # the roofline's rate: the faster of the two
+    print(f"float32 2048x2048 matmul: {matmul_rate:.0f} GFLOP/s, dense 3x3 64->64 convolution (256x256, "
+          f"channels-last): {conv_rate:.0f} GFLOP/s on {args.threads} threads")
     rows = []
     folder = Path(tempfile.mkdtemp(prefix="fedetr-bench-"))
     for size in args.sizes:
@@ -259,7 +280,7 @@ def main() -> None:
         floor_ms = 1000 * 2 * total / (gflops * 1e9)
         print(f"  roofline: {total / 1e9:.2f} GMAC per {'interval' if args.batch == 1 else 'step'} ("
               + ", ".join(f"{k} {v / 1e9:.2f}" for k, v in macs.items())
-              + f"); at the {gflops:.0f} GFLOP/s matmul rate at least {floor_ms:.0f} ms; "
+              + f"); at {gflops:.0f} GFLOP/s at least {floor_ms:.0f} ms; "
               f"fast path {med['fast']:.0f} ms = {2 * total / (med['fast'] / 1000) / 1e9:.0f} GFLOP/s")
         print(f"  {'stage':26s}{'GMAC':>8s}{'floor ms':>10s}{'fast ms':>10s}")
         for stage in STAGES:
