@@ -1,4 +1,4 @@
-"""The fast path's two hand-written CPU kernels against the library operators they replace.
+"""The fast path's hand-written CPU kernels against the library operators they replace.
 
     .venv/bin/python benchmarks/bench_kernels.py [--size 260x346] [--threads 1 2] [--repeats 3]
 
@@ -12,7 +12,9 @@ At the released network's shapes for one interval:
   width (14 channels: our column gather and band matmul) and at the 16 channels a fused model pads
   them to (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`; our fused-taps kernel);
 * ConvLSTM update: :func:`fedetr.nn.cpu_kernels.lstm_residual_step` against the torch cell
-  (:func:`fedetr.nn.model.lstm_cell` plus the residual) on the released 16-channel state, channels-last.
+  (:func:`fedetr.nn.model.lstm_cell` plus the residual) on the released 16-channel state, channels-last;
+* the output head's tail: :func:`fedetr.nn.cpu_kernels.grouped_conv_relu_logits` against its three
+  torch layers (3x3 conv of 10 groups of 14 channels, ReLU, grouped 1x1 conv to 10 logits), channels-last.
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -27,7 +29,7 @@ import torch
 import torch.nn.functional as F
 import torchvision
 
-from fedetr.nn.cpu_kernels import lstm_residual_step, two_channel_attention
+from fedetr.nn.cpu_kernels import grouped_conv_relu_logits, lstm_residual_step, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
 from fedetr.nn.model import lstm_cell
 
@@ -64,6 +66,14 @@ def main() -> None:
     gates, cell, fused = (torch.randn(1, n, h, w, generator=g).contiguous(memory_format=torch.channels_last)
                           for n in (64, 16, 16))
 
+    tail_input = torch.randn(1, 140, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+    tail = (torch.randn(140, 14, 3, 3, generator=g) * 0.1, torch.randn(140, generator=g),
+            torch.randn(10, 14, 1, 1, generator=g), torch.randn(10, generator=g))
+
+    def torch_tail():
+        return F.conv2d(F.conv2d(tail_input, tail[0], tail[1], padding=1, groups=10).relu_(), tail[2], tail[3],
+                        groups=10)
+
     def torch_lstm():
         hidden, c = lstm_cell(gates, cell)
         return fused + hidden, hidden, c
@@ -75,10 +85,12 @@ def main() -> None:
                            - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
                           for x, weight in steps.values())
         print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; {STEPS} deformable steps")
-        print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}")
+        tail_diff = (grouped_conv_relu_logits(tail_input, *tail) - torch_tail()).abs().max()
+        print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}, "
+              f"output tail {tail_diff:.1e}")
         print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
-              "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms |")
-        print("|---|---|---|---|---|")
+              "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms |")
+        print("|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -90,7 +102,9 @@ def main() -> None:
                                       for _ in range(STEPS)], args.repeats)
                 row += f" {ours:.0f} / {tv:.0f} |"
             ours_lstm = best_ms(lambda: lstm_residual_step(gates, cell, fused), args.repeats)
-            print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |")
+            ours_tail = best_ms(lambda: grouped_conv_relu_logits(tail_input, *tail), args.repeats)
+            print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |"
+                  f" {ours_tail:.1f} / {best_ms(torch_tail, args.repeats):.1f} |")
 
 
 if __name__ == "__main__":

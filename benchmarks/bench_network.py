@@ -236,6 +236,7 @@ def main() -> None:
     if args.compile:
         paths["compiled"] = CompiledPath(load_model(args.checkpoint, fast=True, device=args.device))
     counter = load_model(args.checkpoint, fast=True, device=args.device)  # the fewest multiply-adds
+    counter.head.output.compiled_tail = False  # its kernel bypasses the two convs' hooks; same work
     matmul_rate, conv_rate = matmul_gflops(args.device), conv_gflops(args.device)
     gflops = max(matmul_rate, conv_rate)  # the roofline's rate: the faster of the two
     print(f"float32 2048x2048 matmul: {matmul_rate:.0f} GFLOP/s, dense 3x3 64->64 convolution (256x256, "

@@ -1,12 +1,13 @@
 """The compiled kernels: two-channel-head attention against exact softmax attention, the ConvLSTM update
-against its torch formulation, and their dispatch."""
+and the output head's grouped conv + ReLU + 1x1 against their torch formulations, and their dispatch."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
 from fedetr.nn import model
-from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, lstm_residual_step, two_channel_attention
+from fedetr.nn.cpu_kernels import (CONV_PIXELS, GROUP_LANES, KERNEL_HEAD_DIM, grouped_conv_relu_logits,
+                                  lstm_residual_step, two_channel_attention)
 
 
 def _exact(q, k, v):
@@ -106,3 +107,59 @@ def test_only_a_fused_model_takes_the_compiled_lstm_update(monkeypatch):
         for _ in range(2):  # the second step runs on the state the first left
             torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
     assert len(calls) == 2
+
+
+def _grouped_tail_case(seed, b, groups, per_group, outputs, h, w):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(b, groups * per_group, h, w, generator=g)
+    weight = torch.randn(groups * outputs, per_group, 3, 3, generator=g) * 0.3
+    bias = torch.randn(groups * outputs, generator=g)
+    head_weight = torch.randn(groups, outputs, 1, 1, generator=g)
+    head_bias = torch.randn(groups, generator=g)
+    expected = F.conv2d(F.conv2d(x.double(), weight.double(), bias.double(), padding=1, groups=groups).relu(),
+                        head_weight.double(), head_bias.double(), groups=groups)
+    return x, weight, bias, head_weight, head_bias, expected
+
+
+@pytest.mark.parametrize("b, groups, per_group, outputs, h, w", [
+    (1, 10, 14, 14, 9, 2 * CONV_PIXELS),      # the released head's groups; whole pixel blocks
+    (2, 3, 5, 4, 7, CONV_PIXELS + 3),         # batch > 1, fewer outputs than inputs, a short last block
+    (1, 2, GROUP_LANES, GROUP_LANES, 1, 3),   # one row (both neighbours padding), whole lanes
+    (1, 1, 1, 1, 2, 1),                       # one group, one channel, one column
+])
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_grouped_conv_relu_logits_matches_the_torch_layers(b, groups, per_group, outputs, h, w, channels_last):
+    x, weight, bias, head_weight, head_bias, expected = _grouped_tail_case(h * w, b, groups, per_group, outputs, h, w)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    out = grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias)
+    assert out.shape == (b, groups, h, w)
+    torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
+
+
+def test_grouped_conv_relu_logits_refuses_more_channels_than_lanes():
+    for inputs, outputs in ((3, GROUP_LANES + 1), (GROUP_LANES + 1, 3)):
+        x, weight, bias, head_weight, head_bias, _ = _grouped_tail_case(0, 1, 2, inputs, outputs, 4, 4)
+        with pytest.raises(ValueError, match="at most 16 inputs and outputs"):
+            grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias)
+    x, weight, bias, head_weight, head_bias, _ = _grouped_tail_case(0, 1, 2, 3, 4, 4, 4)
+    with pytest.raises(ValueError, match="not 2 groups"):
+        grouped_conv_relu_logits(x[:, 1:], weight[:, :, :2], bias, head_weight, head_bias)
+
+
+def test_only_a_fused_model_takes_the_compiled_output_tail(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "grouped_conv_relu_logits", lambda *a: calls.append(1) or grouped_conv_relu_logits(*a))
+    torch.manual_seed(2)
+    plain = model.FeDeTr().eval()
+    fused = model.FeDeTr().eval()
+    fused.load_state_dict(plain.state_dict())
+    fused.fuse()
+    assert not plain.head.output.compiled_tail and fused.head.output.compiled_tail
+    frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
+    assert calls == [1]
+    fused.reset_state()
+    fused(frame, voxel)  # with autograd on, the torch layers
+    assert calls == [1]

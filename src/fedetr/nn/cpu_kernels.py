@@ -198,3 +198,188 @@ def _lstm_residual(gates, c, x, y_out, h_out, c_out):  # pragma: no cover - comp
             c_out[i, k] = cell
             h_out[i, k] = hidden
             y_out[i, k] = x[i, k] + hidden
+
+
+GROUP_LANES = 16
+"""Most inputs and outputs per group that :func:`grouped_conv_relu_logits` takes: one AVX-512 vector
+of float32."""
+CONV_PIXELS = 8
+"""Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together."""
+_LANE_VECTOR = ir.VectorType(ir.FloatType(), GROUP_LANES)
+
+
+def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor,
+                             head_bias: Tensor) -> Tensor:
+    """``conv1x1(relu(conv3x3(x)))``, both grouped in ``G`` groups, for float32 CPU tensors, no autograd.
+
+    Why hand-written: these are the output head's last layers, and oneDNN runs a 3x3 conv of 10
+    groups of 14 channels at about a third of its rate for dense convolutions (it has only 14
+    outputs to share each input load), then writes the 140-channel result (50 MB at 346x260) for
+    the ReLU and the 1x1 conv to read again. Here :data:`CONV_PIXELS` pixels go through the taps
+    together: each kernel row is loaded once for all of them, each input value is one broadcast
+    operand of a multiply-add, and a pixel's group outputs stay in one register up to its logit.
+
+    Args:
+        x: ``[B, G * C, H, W]`` (channels-last is read in place).
+        weight: ``[G * K, C, 3, 3]``, ``C`` and ``K`` at most 16 per group; bias: ``[G * K]``.
+        head_weight: ``[G, K, 1, 1]``; head_bias: ``[G]``.
+
+    Returns:
+        ``[B, G, H, W]`` logits (channels-last memory), zero padding ("same"), equal to the torch
+        layers within float32 rounding.
+    """
+    b, channels, h, w = x.shape
+    groups = head_weight.shape[0]
+    per_group, outputs = channels // groups, weight.shape[0] // groups
+    if (channels != groups * per_group or weight.shape != (groups * outputs, per_group, 3, 3)
+            or bias.shape != (groups * outputs,) or head_weight.shape != (groups, outputs, 1, 1)
+            or head_bias.shape != (groups,) or max(per_group, outputs) > GROUP_LANES):
+        raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, head {tuple(head_weight.shape)}: "
+                         f"not {groups} groups of at most {GROUP_LANES} inputs and outputs")
+    kernel = weight.new_zeros(groups, per_group, 9, GROUP_LANES)  # [G, C, tap, 16]: zero outputs pad the vector
+    kernel[..., :outputs] = weight.detach().view(groups, outputs, per_group, 9).permute(0, 2, 3, 1)
+    vectors = weight.new_zeros(groups, 2, GROUP_LANES)  # per group: the conv's bias, the 1x1 head's weights
+    vectors[:, 0, :outputs] = bias.detach().view(groups, outputs)
+    vectors[:, 1, :outputs] = head_weight.detach().view(groups, outputs)
+    out = torch.empty(b, h, w, groups)
+    run_parallel(_grouped_conv_logits, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.numpy(),
+                 vectors.numpy(), head_bias.detach().contiguous().numpy(), out.numpy(), 4 * torch.get_num_threads())
+    return out.permute(0, 3, 1, 2)
+
+
+@intrinsic
+def _copy_lanes(typingctx, dst, dst_at, src, src_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = src[src_at:+16]`` (flat float32 arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, src, src_at)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2))
+        value = builder.load(builder.bitcast(builder.gep(src_p, [args[3]]), _LANE_VECTOR.as_pointer()), align=4)
+        builder.store(value, builder.bitcast(builder.gep(dst_p, [args[1]]), _LANE_VECTOR.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at, channels, vectors, vectors_at,
+                       head_bias):  # pragma: no cover - compiled
+    """``logits[p] = head_bias + head . relu(bias + sum_{c, tap} band[row_ky + 16 (p + kx) + c] kern[c, tap])``
+    for the :data:`CONV_PIXELS` pixels ``p`` of a block: ``band`` holds the three image rows of the
+    block (from ``row0``, ``row1``, ``row2``, one 16-float slot per column, the block's left
+    neighbour first), ``kern`` the group's ``[C, 9, 16]`` rows at ``kern_at``, ``vectors`` its bias
+    and head vectors at ``vectors_at``. LLVM vector code, a loop over the ``channels`` inputs with the
+    pixels' accumulators in registers (numba's own loops of 16 stay scalar: see
+    :func:`fedetr.nn.deform._blend_and_apply`)."""
+    sig = types.void(logits, band, row0, row1, row2, kern, kern_at, channels, vectors, vectors_at, head_bias)
+
+    def codegen(context, builder, signature, args):
+        logits_p, band_p, kern_p, vectors_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                               for i in (0, 1, 5, 8))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        broadcast = ir.Constant(ir.VectorType(i32, GROUP_LANES), [0] * GROUP_LANES)
+        contract = ("contract",)
+
+        def vector(base, index):
+            return builder.load(builder.bitcast(builder.gep(base, [index]), _LANE_VECTOR.as_pointer()), align=4)
+
+        bias = vector(vectors_p, args[9])
+        head = vector(vectors_p, builder.add(args[9], ir.Constant(i64, GROUP_LANES)))
+        rows = [builder.gep(band_p, [args[i]]) for i in (2, 3, 4)]
+        entry = builder.block
+        loop = builder.append_basic_block("channels")
+        done = builder.append_basic_block("logits")
+        builder.branch(loop)
+        builder.position_at_end(loop)
+        c = builder.phi(i64)
+        c.add_incoming(ir.Constant(i64, 0), entry)
+        sums = []
+        for _ in range(CONV_PIXELS):
+            phi = builder.phi(_LANE_VECTOR)
+            phi.add_incoming(bias, entry)
+            sums.append(phi)
+        totals = list(sums)
+        kern_row = builder.add(args[6], builder.mul(c, ir.Constant(i64, 9 * GROUP_LANES)))
+        for tap in range(9):
+            ky, kx = divmod(tap, 3)
+            row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * GROUP_LANES)))
+            for p in range(CONV_PIXELS):
+                scalar = builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * GROUP_LANES))]))
+                lane0 = builder.insert_element(ir.Constant(_LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
+                value = builder.shuffle_vector(lane0, ir.Constant(_LANE_VECTOR, ir.Undefined), broadcast)
+                totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
+        following = builder.add(c, ir.Constant(i64, 1))
+        c.add_incoming(following, loop)
+        for phi, total in zip(sums, totals):
+            phi.add_incoming(total, loop)
+        builder.cbranch(builder.icmp_signed("<", following, args[7]), loop, done)
+        builder.position_at_end(done)
+        zero = ir.Constant(_LANE_VECTOR, [0.0] * GROUP_LANES)
+        for p, total in enumerate(totals):
+            terms = builder.fmul(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), head)
+            width = GROUP_LANES
+            while width > 1:  # pairwise sum of the 16 products
+                width //= 2
+                low = builder.shuffle_vector(terms, terms, ir.Constant(ir.VectorType(i32, width), list(range(width))))
+                high = builder.shuffle_vector(terms, terms,
+                                              ir.Constant(ir.VectorType(i32, width), list(range(width, 2 * width))))
+                terms = builder.fadd(low, high)
+            logit = builder.fadd(builder.extract_element(terms, ir.Constant(i32, 0)), args[10])
+            builder.store(logit, builder.gep(logits_p, [ir.Constant(i64, p)]))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _grouped_conv_logits(features, kernel, vectors, head_bias, out, shares):  # pragma: no cover - compiled
+    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]``, ``kernel`` ``[G, C, 9, 16]``,
+    ``vectors`` ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; image rows in ``shares`` contiguous shares.
+
+    Each share keeps three image rows in a ring ``band`` ``[3, G, W + 2 + CONV_PIXELS, 16]``: every
+    pixel's group channels in a 16-float slot, a zero column on either side (the padding), spare
+    zero columns after them for a row's last, shorter block (never written: only columns 1 to W
+    take data). A row is copied in once, when the share reaches it, and serves three output rows.
+    """
+    b, h, w, channels = features.shape
+    groups, per_group = kernel.shape[0], kernel.shape[1]
+    flat = features.reshape(-1)
+    weights = kernel.reshape(-1)
+    vector_rows = vectors.reshape(-1)
+    columns = w + 2 + CONV_PIXELS
+    slot = groups * columns * GROUP_LANES  # one image row of the ring
+    rows = b * h
+    for share in numba.prange(shares):
+        band = np.zeros(3 * slot, np.float32)
+        held = np.full(3, -1, np.int64)  # which (image, row) each ring slot holds
+        logits = np.empty(CONV_PIXELS, np.float32)
+        for row in range(rows * share // shares, rows * (share + 1) // shares):
+            n = row // h
+            y = row % h
+            for yy in range(y - 1, y + 2):
+                ring = (yy + 3) % 3
+                key = n * (h + 2) + yy + 1
+                if held[ring] == key:
+                    continue
+                held[ring] = key
+                for g in range(groups):
+                    at = ring * slot + g * columns * GROUP_LANES
+                    if yy < 0 or yy >= h:
+                        band[at:at + columns * GROUP_LANES] = 0.0
+                        continue
+                    for x in range(w):
+                        source = ((n * h + yy) * w + x) * channels + g * per_group
+                        target = at + (x + 1) * GROUP_LANES
+                        if source + GROUP_LANES <= flat.shape[0]:
+                            _copy_lanes(band, target, flat, source)
+                        else:  # the last pixel's last group: only its own channels are there
+                            for j in range(per_group):
+                                band[target + j] = flat[source + j]
+            for x0 in range(0, w, CONV_PIXELS):
+                for g in range(groups):
+                    offset = g * columns * GROUP_LANES + x0 * GROUP_LANES
+                    _conv_block_logits(logits, band, ((y + 2) % 3) * slot + offset, ((y + 3) % 3) * slot + offset,
+                                       ((y + 4) % 3) * slot + offset, weights, g * per_group * 9 * GROUP_LANES,
+                                       per_group, vector_rows, g * 2 * GROUP_LANES, head_bias[g])
+                    for p in range(min(CONV_PIXELS, w - x0)):
+                        out[n, y, x0 + p, g] = logits[p]

@@ -38,7 +38,8 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import KERNEL_HEAD_DIM, compiled_kernel_applies, lstm_residual_step, two_channel_attention
+from fedetr.nn.cpu_kernels import (GROUP_LANES, KERNEL_HEAD_DIM, compiled_kernel_applies, grouped_conv_relu_logits,
+                                   lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -494,9 +495,14 @@ class GroupedOutputHead(nn.Module):
         self.expand = ConvNormAct(mid, channels, 1, groups=groups)
         self.refine = nn.Conv2d(channels, channels, 3, padding=1, groups=groups)
         self.logits = nn.Conv2d(channels, groups, 1, groups=groups)
+        self.compiled_tail = False  # set by FeDeTr.fuse(): CPU float32 inference takes grouped_conv_relu_logits
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
+        if (self.compiled_tail and compiled_kernel_applies(x)
+                and max(self.refine.in_channels, self.refine.out_channels) <= GROUP_LANES * self.refine.groups):
+            return grouped_conv_relu_logits(x, self.refine.weight, self.refine.bias, self.logits.weight,
+                                            self.logits.bias)
         return self.logits(self.refine(x).relu_())
 
 
@@ -644,7 +650,9 @@ class FeDeTr(nn.Module):
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv, widens the propagation chain to :data:`PROPAGATION_LANES` channels
+        one grouped conv, gives the output head's last layers to the compiled kernel
+        (:func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, CPU float32 inference only), widens
+        the propagation chain to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
         runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
         VM, README "Benchmarks") and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
@@ -664,6 +672,7 @@ class FeDeTr(nn.Module):
                 m.impl = "sdpa"
         self.head.offsets = self.head.offsets.fused()
         self.head.recurrent.compiled_update = True
+        self.head.output.compiled_tail = True
         self.head.widen_propagation(PROPAGATION_LANES)
         self.to(memory_format=torch.channels_last)
         self.config = replace(self.config, deform="gather", attention="sdpa")
