@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 
 from fedetr.nn import model
-from fedetr.nn.cpu_kernels import (CONV_PIXELS, GROUP_LANES, KERNEL_HEAD_DIM, grouped_conv_relu_logits,
+from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, grouped_conv_relu_logits,
                                   lstm_residual_step, two_channel_attention)
 
 
@@ -93,14 +93,19 @@ def test_lstm_residual_step_matches_the_torch_cell(channels_last):
         lstm_residual_step(gates[:, 1:], c, x)
 
 
-def test_only_a_fused_model_takes_the_compiled_lstm_update(monkeypatch):
-    calls = []
-    monkeypatch.setattr(model, "lstm_residual_step", lambda *a: calls.append(1) or lstm_residual_step(*a))
-    torch.manual_seed(1)
+def _plain_and_fused(seed: int) -> tuple[model.FeDeTr, model.FeDeTr]:
+    """A seeded eval model and its fused copy."""
+    torch.manual_seed(seed)
     plain = model.FeDeTr().eval()
     fused = model.FeDeTr().eval()
     fused.load_state_dict(plain.state_dict())
-    fused.fuse()
+    return plain, fused.fuse()
+
+
+def test_only_a_fused_model_takes_the_compiled_lstm_update(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "lstm_residual_step", lambda *a: calls.append(1) or lstm_residual_step(*a))
+    plain, fused = _plain_and_fused(1)
     assert not plain.head.recurrent.compiled_update and fused.head.recurrent.compiled_update
     frame, voxel = torch.rand(1, 1, 32, 48), torch.randn(1, 10, 32, 48)
     with torch.no_grad():
@@ -124,7 +129,7 @@ def _grouped_tail_case(seed, b, groups, per_group, outputs, h, w):
 @pytest.mark.parametrize("b, groups, per_group, outputs, h, w", [
     (1, 10, 14, 14, 9, 2 * CONV_PIXELS),      # the released head's groups; whole pixel blocks
     (2, 3, 5, 4, 7, CONV_PIXELS + 3),         # batch > 1, fewer outputs than inputs, a short last block
-    (1, 2, GROUP_LANES, GROUP_LANES, 1, 3),   # one row (both neighbours padding), whole lanes
+    (1, 2, LANES, LANES, 1, 3),   # one row (both neighbours padding), whole lanes
     (1, 1, 1, 1, 2, 1),                       # one group, one channel, one column
 ])
 @pytest.mark.parametrize("channels_last", [True, False])
@@ -138,23 +143,21 @@ def test_grouped_conv_relu_logits_matches_the_torch_layers(b, groups, per_group,
 
 
 def test_grouped_conv_relu_logits_refuses_more_channels_than_lanes():
-    for inputs, outputs in ((3, GROUP_LANES + 1), (GROUP_LANES + 1, 3)):
+    for inputs, outputs in ((3, LANES + 1), (LANES + 1, 3)):
         x, weight, bias, head_weight, head_bias, _ = _grouped_tail_case(0, 1, 2, inputs, outputs, 4, 4)
         with pytest.raises(ValueError, match="at most 16 inputs and outputs"):
             grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias)
     x, weight, bias, head_weight, head_bias, _ = _grouped_tail_case(0, 1, 2, 3, 4, 4, 4)
     with pytest.raises(ValueError, match="not 2 groups"):
         grouped_conv_relu_logits(x[:, 1:], weight[:, :, :2], bias, head_weight, head_bias)
+    with pytest.raises(ValueError, match="float32 CPU"):
+        grouped_conv_relu_logits(x.double(), weight.double(), bias.double(), head_weight.double(), head_bias.double())
 
 
 def test_only_a_fused_model_takes_the_compiled_output_tail(monkeypatch):
     calls = []
     monkeypatch.setattr(model, "grouped_conv_relu_logits", lambda *a: calls.append(1) or grouped_conv_relu_logits(*a))
-    torch.manual_seed(2)
-    plain = model.FeDeTr().eval()
-    fused = model.FeDeTr().eval()
-    fused.load_state_dict(plain.state_dict())
-    fused.fuse()
+    plain, fused = _plain_and_fused(2)
     assert not plain.head.output.compiled_tail and fused.head.output.compiled_tail
     frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
     with torch.no_grad():

@@ -27,6 +27,12 @@ from torch import Tensor
 
 from fedetr.threads import run_parallel
 
+LANES = 16
+"""Float32 lanes of one AVX-512 register: the channel block of the vector kernels here
+(:func:`grouped_conv_relu_logits`: at most this many inputs and outputs per group) and in
+:mod:`fedetr.nn.deform`."""
+LANE_VECTOR = ir.VectorType(ir.FloatType(), LANES)
+"""The LLVM type of such a register, for the kernels' intrinsics."""
 KERNEL_HEAD_DIM = 2
 """Heads of this many channels use :func:`two_channel_attention`; others torch's SDPA."""
 _LOG2E = np.float32(1.4426950408889634)
@@ -200,12 +206,8 @@ def _lstm_residual(gates, c, x, y_out, h_out, c_out):  # pragma: no cover - comp
             y_out[i, k] = x[i, k] + hidden
 
 
-GROUP_LANES = 16
-"""Most inputs and outputs per group that :func:`grouped_conv_relu_logits` takes: one AVX-512 vector
-of float32."""
 CONV_PIXELS = 8
 """Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together."""
-_LANE_VECTOR = ir.VectorType(ir.FloatType(), GROUP_LANES)
 
 
 def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor,
@@ -233,12 +235,14 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     per_group, outputs = channels // groups, weight.shape[0] // groups
     if (channels != groups * per_group or weight.shape != (groups * outputs, per_group, 3, 3)
             or bias.shape != (groups * outputs,) or head_weight.shape != (groups, outputs, 1, 1)
-            or head_bias.shape != (groups,) or max(per_group, outputs) > GROUP_LANES):
+            or head_bias.shape != (groups,) or max(per_group, outputs) > LANES):
         raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, head {tuple(head_weight.shape)}: "
-                         f"not {groups} groups of at most {GROUP_LANES} inputs and outputs")
-    kernel = weight.new_zeros(groups, per_group, 9, GROUP_LANES)  # [G, C, tap, 16]: zero outputs pad the vector
+                         f"not {groups} groups of at most {LANES} inputs and outputs")
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, weight, bias, head_weight, head_bias)):
+        raise ValueError("grouped_conv_relu_logits takes float32 CPU tensors")
+    kernel = weight.new_zeros(groups, per_group, 9, LANES)  # [G, C, tap, 16]: zero outputs pad the vector
     kernel[..., :outputs] = weight.detach().view(groups, outputs, per_group, 9).permute(0, 2, 3, 1)
-    vectors = weight.new_zeros(groups, 2, GROUP_LANES)  # per group: the conv's bias, the 1x1 head's weights
+    vectors = weight.new_zeros(groups, 2, LANES)  # per group: the conv's bias, the 1x1 head's weights
     vectors[:, 0, :outputs] = bias.detach().view(groups, outputs)
     vectors[:, 1, :outputs] = head_weight.detach().view(groups, outputs)
     out = torch.empty(b, h, w, groups)
@@ -254,8 +258,8 @@ def _copy_lanes(typingctx, dst, dst_at, src, src_at):  # pragma: no cover - comp
 
     def codegen(context, builder, signature, args):
         dst_p, src_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2))
-        value = builder.load(builder.bitcast(builder.gep(src_p, [args[3]]), _LANE_VECTOR.as_pointer()), align=4)
-        builder.store(value, builder.bitcast(builder.gep(dst_p, [args[1]]), _LANE_VECTOR.as_pointer()), align=4)
+        value = builder.load(builder.bitcast(builder.gep(src_p, [args[3]]), LANE_VECTOR.as_pointer()), align=4)
+        builder.store(value, builder.bitcast(builder.gep(dst_p, [args[1]]), LANE_VECTOR.as_pointer()), align=4)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -277,14 +281,14 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
         logits_p, band_p, kern_p, vectors_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
                                                for i in (0, 1, 5, 8))
         i32, i64 = ir.IntType(32), ir.IntType(64)
-        broadcast = ir.Constant(ir.VectorType(i32, GROUP_LANES), [0] * GROUP_LANES)
+        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
         contract = ("contract",)
 
         def vector(base, index):
-            return builder.load(builder.bitcast(builder.gep(base, [index]), _LANE_VECTOR.as_pointer()), align=4)
+            return builder.load(builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer()), align=4)
 
         bias = vector(vectors_p, args[9])
-        head = vector(vectors_p, builder.add(args[9], ir.Constant(i64, GROUP_LANES)))
+        head = vector(vectors_p, builder.add(args[9], ir.Constant(i64, LANES)))
         rows = [builder.gep(band_p, [args[i]]) for i in (2, 3, 4)]
         entry = builder.block
         loop = builder.append_basic_block("channels")
@@ -295,18 +299,18 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
         c.add_incoming(ir.Constant(i64, 0), entry)
         sums = []
         for _ in range(CONV_PIXELS):
-            phi = builder.phi(_LANE_VECTOR)
+            phi = builder.phi(LANE_VECTOR)
             phi.add_incoming(bias, entry)
             sums.append(phi)
         totals = list(sums)
-        kern_row = builder.add(args[6], builder.mul(c, ir.Constant(i64, 9 * GROUP_LANES)))
+        kern_row = builder.add(args[6], builder.mul(c, ir.Constant(i64, 9 * LANES)))
         for tap in range(9):
             ky, kx = divmod(tap, 3)
-            row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * GROUP_LANES)))
+            row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * LANES)))
             for p in range(CONV_PIXELS):
-                scalar = builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * GROUP_LANES))]))
-                lane0 = builder.insert_element(ir.Constant(_LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
-                value = builder.shuffle_vector(lane0, ir.Constant(_LANE_VECTOR, ir.Undefined), broadcast)
+                scalar = builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))]))
+                lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
+                value = builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
                 totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
         following = builder.add(c, ir.Constant(i64, 1))
         c.add_incoming(following, loop)
@@ -314,10 +318,10 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
             phi.add_incoming(total, loop)
         builder.cbranch(builder.icmp_signed("<", following, args[7]), loop, done)
         builder.position_at_end(done)
-        zero = ir.Constant(_LANE_VECTOR, [0.0] * GROUP_LANES)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
         for p, total in enumerate(totals):
             terms = builder.fmul(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), head)
-            width = GROUP_LANES
+            width = LANES
             while width > 1:  # pairwise sum of the 16 products
                 width //= 2
                 low = builder.shuffle_vector(terms, terms, ir.Constant(ir.VectorType(i32, width), list(range(width))))
@@ -347,7 +351,7 @@ def _grouped_conv_logits(features, kernel, vectors, head_bias, out, shares):  # 
     weights = kernel.reshape(-1)
     vector_rows = vectors.reshape(-1)
     columns = w + 2 + CONV_PIXELS
-    slot = groups * columns * GROUP_LANES  # one image row of the ring
+    slot = groups * columns * LANES  # one image row of the ring
     rows = b * h
     for share in numba.prange(shares):
         band = np.zeros(3 * slot, np.float32)
@@ -363,23 +367,23 @@ def _grouped_conv_logits(features, kernel, vectors, head_bias, out, shares):  # 
                     continue
                 held[ring] = key
                 for g in range(groups):
-                    at = ring * slot + g * columns * GROUP_LANES
+                    at = ring * slot + g * columns * LANES
                     if yy < 0 or yy >= h:
-                        band[at:at + columns * GROUP_LANES] = 0.0
+                        band[at:at + columns * LANES] = 0.0
                         continue
                     for x in range(w):
                         source = ((n * h + yy) * w + x) * channels + g * per_group
-                        target = at + (x + 1) * GROUP_LANES
-                        if source + GROUP_LANES <= flat.shape[0]:
+                        target = at + (x + 1) * LANES
+                        if source + LANES <= flat.shape[0]:
                             _copy_lanes(band, target, flat, source)
                         else:  # the last pixel's last group: only its own channels are there
                             for j in range(per_group):
                                 band[target + j] = flat[source + j]
             for x0 in range(0, w, CONV_PIXELS):
                 for g in range(groups):
-                    offset = g * columns * GROUP_LANES + x0 * GROUP_LANES
+                    offset = g * columns * LANES + x0 * LANES
                     _conv_block_logits(logits, band, ((y + 2) % 3) * slot + offset, ((y + 3) % 3) * slot + offset,
-                                       ((y + 4) % 3) * slot + offset, weights, g * per_group * 9 * GROUP_LANES,
-                                       per_group, vector_rows, g * 2 * GROUP_LANES, head_bias[g])
+                                       ((y + 4) % 3) * slot + offset, weights, g * per_group * 9 * LANES,
+                                       per_group, vector_rows, g * 2 * LANES, head_bias[g])
                     for p in range(min(CONV_PIXELS, w - x0)):
                         out[n, y, x0 + p, g] = logits[p]

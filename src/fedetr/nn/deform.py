@@ -34,7 +34,7 @@ from numba import types
 from numba.extending import intrinsic
 from torch import Tensor
 
-from fedetr.nn.cpu_kernels import compiled_kernel_applies
+from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies
 from fedetr.threads import run_parallel
 
 
@@ -184,11 +184,8 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
                     k += 1
 
 
-LANES = 16
-"""Float32 lanes of one AVX-512 register: the channel block of :func:`_fused_taps`."""
 PIXELS = 4
 """Pixels of one image row that :func:`_fused_taps` takes through the taps together."""
-_VECTOR = ir.VectorType(ir.FloatType(), LANES)
 
 
 @intrinsic
@@ -215,11 +212,11 @@ def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners,
         contract = ("contract",)  # fused multiply-adds allowed
 
         def vector_at(base, index):
-            return builder.bitcast(builder.gep(base, [index]), _VECTOR.as_pointer())
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
         def splat(scalar):
-            lane0 = builder.insert_element(ir.Constant(_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
-            return builder.shuffle_vector(lane0, ir.Constant(_VECTOR, ir.Undefined), broadcast)
+            lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
+            return builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
 
         samples, totals, acc_ptrs = [], [], []
         for p in range(PIXELS):

@@ -38,12 +38,12 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import (GROUP_LANES, KERNEL_HEAD_DIM, compiled_kernel_applies, grouped_conv_relu_logits,
+from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, grouped_conv_relu_logits,
                                    lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
-PROPAGATION_LANES = 16
+PROPAGATION_LANES = LANES
 """A fused model pads the propagated features to a multiple of this many channels (one AVX-512
 vector of float32, two AVX2 ones)."""
 
@@ -500,7 +500,7 @@ class GroupedOutputHead(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
         if (self.compiled_tail and compiled_kernel_applies(x)
-                and max(self.refine.in_channels, self.refine.out_channels) <= GROUP_LANES * self.refine.groups):
+                and max(self.refine.in_channels, self.refine.out_channels) <= LANES * self.refine.groups):
             return grouped_conv_relu_logits(x, self.refine.weight, self.refine.bias, self.logits.weight,
                                             self.logits.bias)
         return self.logits(self.refine(x).relu_())
