@@ -185,8 +185,8 @@ def matmul_gflops(device: str, n: int = 2048, reps: int = 10) -> float:
 
 def conv_gflops(device: str, size: int = 256, channels: int = 64, reps: int = 5) -> float:
     """float32 rate (GFLOP/s) of a dense 3x3 ``channels -> channels`` convolution, channels-last,
-    ``size x size`` pixels, on the current threads: on x86 CPUs oneDNN's AVX-512 convolutions can
-    run well above MKL's matmul (on the Zen 5 VM about 400 against 160 GFLOP/s)."""
+    ``size x size`` pixels, on the current threads: oneDNN's convolutions can run well above MKL's
+    matmul (on the Zen 5 VM 367 - 431 against 160 - 167 GFLOP/s)."""
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     x = torch.randn(1, channels, size, size, device=device).contiguous(memory_format=torch.channels_last)
     w = torch.randn(channels, channels, 3, 3, device=device).contiguous(memory_format=torch.channels_last)
