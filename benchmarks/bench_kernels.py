@@ -14,7 +14,9 @@ At the released network's shapes for one interval:
 * ConvLSTM update: :func:`fedetr.nn.cpu_kernels.lstm_residual_step` against the torch cell
   (:func:`fedetr.nn.model.lstm_cell` plus the residual) on the released 16-channel state, channels-last;
 * the output head's tail: :func:`fedetr.nn.cpu_kernels.grouped_conv_relu_logits` against its three
-  torch layers (3x3 conv of 10 groups of 14 channels, ReLU, grouped 1x1 conv to 10 logits), channels-last.
+  torch layers (3x3 conv of 10 groups of 14 channels, ReLU, grouped 1x1 conv to 10 logits), channels-last;
+* the IRFFN's activations: :func:`fedetr.nn.cpu_kernels.gelu_affine_` twice (GELU + eval BN, then
+  GELU + BN + residual) against torch's ``bn(gelu(t))`` and ``y + bn(gelu(u))`` on its 64-channel map.
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -29,7 +31,7 @@ import torch
 import torch.nn.functional as F
 import torchvision
 
-from fedetr.nn.cpu_kernels import grouped_conv_relu_logits, lstm_residual_step, two_channel_attention
+from fedetr.nn.cpu_kernels import gelu_affine_, grouped_conv_relu_logits, lstm_residual_step, two_channel_attention
 from fedetr.nn.deform import deform_conv2d
 from fedetr.nn.model import lstm_cell
 
@@ -74,6 +76,18 @@ def main() -> None:
         return F.conv2d(F.conv2d(tail_input, tail[0], tail[1], padding=1, groups=10).relu_(), tail[2], tail[3],
                         groups=10)
 
+    ffn_in, ffn_mid = (torch.randn(1, 64, h, w, generator=g).contiguous(memory_format=torch.channels_last) * 2
+                       for _ in range(2))
+    ffn_scale, ffn_shift = torch.rand(64, generator=g) + 0.5, torch.randn(64, generator=g)
+
+    def torch_ffn():
+        y = F.gelu(ffn_in) * ffn_scale.view(1, -1, 1, 1) + ffn_shift.view(1, -1, 1, 1)
+        return y + (F.gelu(ffn_mid) * ffn_scale.view(1, -1, 1, 1) + ffn_shift.view(1, -1, 1, 1))
+
+    def our_ffn():  # on copies: the kernel writes in place
+        y = gelu_affine_(ffn_in.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift)
+        return gelu_affine_(ffn_mid.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift, residual=y)
+
     def torch_lstm():
         hidden, c = lstm_cell(gates, cell)
         return fused + hidden, hidden, c
@@ -86,11 +100,13 @@ def main() -> None:
                           for x, weight in steps.values())
         print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; {STEPS} deformable steps")
         tail_diff = (grouped_conv_relu_logits(tail_input, *tail) - torch_tail()).abs().max()
+        ffn_diff = (our_ffn() - torch_ffn()).abs().max()
         print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}, "
-              f"output tail {tail_diff:.1e}")
+              f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}")
         print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
-              "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms |")
-        print("|---|---|---|---|---|---|")
+              "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
+              "| IRFFN activations (with the copies): ours / torch ms |")
+        print("|---|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -104,7 +120,8 @@ def main() -> None:
             ours_lstm = best_ms(lambda: lstm_residual_step(gates, cell, fused), args.repeats)
             ours_tail = best_ms(lambda: grouped_conv_relu_logits(tail_input, *tail), args.repeats)
             print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |"
-                  f" {ours_tail:.1f} / {best_ms(torch_tail, args.repeats):.1f} |")
+                  f" {ours_tail:.1f} / {best_ms(torch_tail, args.repeats):.1f} |"
+                  f" {best_ms(our_ffn, args.repeats):.1f} / {best_ms(torch_ffn, args.repeats):.1f} |")
 
 
 if __name__ == "__main__":

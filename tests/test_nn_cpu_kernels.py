@@ -1,12 +1,13 @@
 """The compiled kernels: two-channel-head attention against exact softmax attention, the ConvLSTM update
-and the output head's grouped conv + ReLU + 1x1 against their torch formulations, and their dispatch."""
+the output head's grouped conv + ReLU + 1x1 and the IRFFN's GELU + BN (+ residual) against their torch
+formulations, and their dispatch."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
 from fedetr.nn import model
-from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, grouped_conv_relu_logits,
+from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, gelu_affine_, grouped_conv_relu_logits,
                                   lstm_residual_step, two_channel_attention)
 
 
@@ -166,3 +167,46 @@ def test_only_a_fused_model_takes_the_compiled_output_tail(monkeypatch):
     fused.reset_state()
     fused(frame, voxel)  # with autograd on, the torch layers
     assert calls == [1]
+
+
+@pytest.mark.parametrize("residual", [False, True])
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_gelu_affine_matches_torch(residual, channels_last):
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(2, 24, 7, 9, generator=g) * 4  # GELU's whole range: erf saturates beyond |x| ~ 4
+    x.view(-1)[:5] = torch.tensor([0.0, -0.0, 30.0, -30.0, 1e-8])
+    scale, shift = torch.randn(24, generator=g), torch.randn(24, generator=g)
+    extra = torch.randn(2, 24, 7, 9, generator=g) if residual else None
+    expected = F.gelu(x.double()) * scale.double().view(1, -1, 1, 1) + shift.double().view(1, -1, 1, 1)
+    if residual:
+        expected = expected + extra.double()
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    out = gelu_affine_(x, scale, shift, residual=extra)
+    torch.testing.assert_close(out.double(), expected, atol=3e-6, rtol=1e-6)
+    assert (out.data_ptr() == x.data_ptr()) == channels_last  # in place when it can be
+
+
+def test_gelu_affine_refuses_bad_shapes_and_dtypes():
+    x = torch.randn(1, 4, 3, 3)
+    with pytest.raises(ValueError, match="scale and shift"):
+        gelu_affine_(x, torch.ones(3), torch.zeros(4))
+    with pytest.raises(ValueError, match="residual of its shape"):
+        gelu_affine_(x, torch.ones(4), torch.zeros(4), residual=torch.zeros(1, 4, 3, 2))
+    with pytest.raises(ValueError, match="float32 CPU"):
+        gelu_affine_(x.double(), torch.ones(4), torch.zeros(4))
+
+
+def test_only_a_fused_model_takes_the_compiled_ffn_activations(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "gelu_affine_", lambda *a, **k: calls.append(1) or gelu_affine_(*a, **k))
+    plain, fused = _plain_and_fused(3)
+    for m in (plain, fused):  # BN statistics away from the identity
+        for norm in (m.fusion.transformer.ffn.expand[2], m.fusion.transformer.ffn.depthwise[2]):
+            norm.running_mean.copy_(torch.linspace(-1, 1, norm.num_features))
+            norm.running_var.copy_(torch.linspace(0.5, 2, norm.num_features))
+    assert not plain.fusion.transformer.ffn.compiled_activations and fused.fusion.transformer.ffn.compiled_activations
+    frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
+    assert calls == [1, 1]

@@ -206,6 +206,69 @@ def _lstm_residual(gates, c, x, y_out, h_out, c_out):  # pragma: no cover - comp
             y_out[i, k] = x[i, k] + hidden
 
 
+def gelu_affine_(x: Tensor, scale: Tensor, shift: Tensor, residual: Tensor | None = None) -> Tensor:
+    """``GELU(x) * scale + shift (+ residual)`` per channel, written into ``x``, for float32 CPU
+    tensors, no autograd (an eval BatchNorm after a GELU, CMT's IRFFN twice).
+
+    ``x`` and ``residual`` are ``[B, C, H, W]`` channels-last (others: ``x`` is copied to it first,
+    and the copy returned), ``scale`` and ``shift`` ``[C]``. GELU is the exact (erf) form with erf
+    after Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7) on our polynomial exp: within
+    2e-6 of torch's. Why hand-written: torch runs the GELU, the BN and the addition as three passes
+    over the 64-channel map, each writing a new 23 MB tensor at 346x260 (4.3 ms for the first two
+    against 1.7 in one pass, scratch, Zen 5 VM).
+    """
+    c = x.shape[1]
+    if (x.ndim != 4 or scale.shape != (c,) or shift.shape != (c,)
+            or (residual is not None and residual.shape != x.shape)):
+        raise ValueError(f"x {tuple(x.shape)} needs [C] scale and shift and a residual of its shape, got "
+                         f"{tuple(scale.shape)}, {tuple(shift.shape)}, "
+                         f"{None if residual is None else tuple(residual.shape)}")
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, scale, shift, *([residual] * (residual is not None)))):
+        raise ValueError("gelu_affine_ takes float32 CPU tensors")
+    x = x.contiguous(memory_format=torch.channels_last)
+    if residual is not None:
+        residual = residual.contiguous(memory_format=torch.channels_last)
+
+    def pixels(t: Tensor):  # [B * H * W, C] view of a channels-last tensor
+        return t.detach().permute(0, 2, 3, 1).view(-1, c).numpy()
+
+    extra = pixels(residual) if residual is not None else np.zeros((0, c), np.float32)
+    run_parallel(_gelu_affine, pixels(x), scale.detach().contiguous().numpy(), shift.detach().contiguous().numpy(),
+                 extra, 4 * torch.get_num_threads())
+    return x
+
+
+_ERF_P = np.float32(0.3275911)
+_ERF_A = tuple(np.float32(a) for a in (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429))
+_SQRT_HALF = np.float32(0.7071067811865476)
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract", "nsz"}, inline="always")
+def _gelu(x):  # pragma: no cover - compiled
+    """``x / 2 (1 + erf(x / sqrt 2))`` for float32 ``x``; erf by Abramowitz and Stegun 7.1.26."""
+    z = abs(x) * _SQRT_HALF
+    t = np.float32(1.0) / (np.float32(1.0) + _ERF_P * z)
+    a1, a2, a3, a4, a5 = _ERF_A
+    erf = np.float32(1.0) - t * (a1 + t * (a2 + t * (a3 + t * (a4 + t * a5)))) * _exp(-z * z)
+    return np.float32(0.5) * x * (np.float32(1.0) + (erf if x >= 0 else -erf))
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract", "nsz"}, parallel=True)
+def _gelu_affine(x, scale, shift, residual, shares):  # pragma: no cover - compiled
+    """:func:`gelu_affine_` on ``[pixels, C]`` arrays, pixels in ``shares`` contiguous shares; an empty
+    ``residual`` adds nothing."""
+    n, c = x.shape
+    add = residual.shape[0] > 0
+    for share in numba.prange(shares):
+        for i in range(n * share // shares, n * (share + 1) // shares):
+            if add:
+                for k in range(c):
+                    x[i, k] = _gelu(x[i, k]) * scale[k] + shift[k] + residual[i, k]
+            else:
+                for k in range(c):
+                    x[i, k] = _gelu(x[i, k]) * scale[k] + shift[k]
+
+
 CONV_PIXELS = 8
 """Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together."""
 

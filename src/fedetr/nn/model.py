@@ -38,8 +38,8 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, grouped_conv_relu_logits,
-                                   lstm_residual_step, two_channel_attention)
+from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, gelu_affine_,
+                                   grouped_conv_relu_logits, lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -238,10 +238,20 @@ class InvertedResidualFFN(nn.Module):
         self.depthwise = nn.Sequential(nn.Conv2d(hidden, hidden, 3, padding=1, groups=hidden), nn.GELU(),
                                        nn.BatchNorm2d(hidden))
         self.project = ConvNormAct(hidden, channels, 1)
+        self.compiled_activations = False  # set by FeDeTr.fuse(): CPU float32 inference takes gelu_affine_
 
     def forward(self, x: Tensor) -> Tensor:
+        if self.compiled_activations and compiled_kernel_applies(x):
+            y = gelu_affine_(self.expand[0](x), *_batch_norm_affine(self.expand[2]))
+            return self.project(gelu_affine_(self.depthwise[0](y), *_batch_norm_affine(self.depthwise[2]), residual=y))
         y = self.expand(x)
         return self.project(y + self.depthwise(y))
+
+
+def _batch_norm_affine(norm: nn.BatchNorm2d) -> tuple[Tensor, Tensor]:
+    """An eval BatchNorm as ``(scale, shift)``: ``norm(x) = x * scale + shift`` per channel."""
+    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+    return scale, norm.bias - norm.running_mean * scale
 
 
 class CMTBlock(nn.Module):
@@ -650,8 +660,9 @@ class FeDeTr(nn.Module):
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv, gives the output head's last layers to the compiled kernel
-        (:func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, CPU float32 inference only), widens
+        one grouped conv, gives the output head's last layers and the IRFFN's activations to compiled
+        kernels (:func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`,
+        :func:`~fedetr.nn.cpu_kernels.gelu_affine_`; CPU float32 inference only), widens
         the propagation chain to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
         runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
@@ -673,6 +684,7 @@ class FeDeTr(nn.Module):
         self.head.offsets = self.head.offsets.fused()
         self.head.recurrent.compiled_update = True
         self.head.output.compiled_tail = True
+        self.fusion.transformer.ffn.compiled_activations = True
         self.head.widen_propagation(PROPAGATION_LANES)
         self.to(memory_format=torch.channels_last)
         self.config = replace(self.config, deform="gather", attention="sdpa")
