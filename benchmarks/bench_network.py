@@ -13,6 +13,10 @@ shared machine hits both. Each path's median minor page faults per step are prin
 times (a step that allocates fresh memory faults it in page by page). The per-stage profile times each sub-module with forward hooks
 (medians, ms). Prints the load average before and after, since other processes share the CPU.
 
+``--conv-rates`` also times every convolution of the fast model (its compiled output tail off, so
+that the tail's two convolutions run) with forward hooks and prints each one's GFLOP/s, slowest
+first: which layers run far below the dense-convolution rate.
+
 ``--batch B`` steps B streams together (B recordings in one batch): the table then gives ms per
 step and the fast path's intervals/s (B per step). ``--no-profile`` drops the per-stage timer, whose
 synchronisations would serialise a GPU step: for throughput on a GPU.
@@ -92,6 +96,43 @@ class StageTimer:
 
     def medians_ms(self) -> dict[str, float]:
         return {k: 1000 * statistics.median(v) for k, v in self.times.items() if v}
+
+
+def conv_rates(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor, reps: int, sync) -> list[tuple]:
+    """``(name, shape, median ms, GFLOP/s)`` of every ``Conv2d`` call of ``reps`` steps of ``model``
+    (forward hooks; the multiply-adds of the conv as it runs, padded channels included), slowest first."""
+    times: dict[str, list[float]] = {}
+    work: dict[str, tuple[str, int]] = {}
+    starts: dict[str, float] = {}
+
+    def start(name):
+        def hook(*_):
+            sync()
+            starts[name] = time.perf_counter()
+        return hook
+
+    def stop(name):
+        def hook(mod, inputs, out):
+            sync()
+            times.setdefault(name, []).append(time.perf_counter() - starts[name])
+            work[name] = (f"{mod.in_channels}->{mod.out_channels} {mod.kernel_size[0]}x{mod.kernel_size[1]}"
+                          f" g{mod.groups}", out.numel() * mod.weight[0].numel())
+        return hook
+
+    hooks = []
+    for name, mod in model.named_modules():
+        if isinstance(mod, torch.nn.Conv2d):
+            hooks += [mod.register_forward_pre_hook(start(name)), mod.register_forward_hook(stop(name))]
+    model.reset_state()
+    with torch.inference_mode():
+        for _ in range(reps + 1):
+            model(frame, voxel)
+    for hook in hooks:
+        hook.remove()
+    model.reset_state()
+    rows = [(name, work[name][0], 1000 * statistics.median(v[1:]), 2 * work[name][1] / statistics.median(v[1:]) / 1e9)
+            for name, v in times.items()]
+    return sorted(rows, key=lambda row: -row[2])
 
 
 class CompiledPath:
@@ -222,6 +263,8 @@ def main() -> None:
     ap.add_argument("--onnx", action="store_true", help="also time the exported graph in ONNX Runtime (CPU)")
     ap.add_argument("--batch", type=int, default=1,
                     help="streams stepped together (a batch of B recordings): intervals/s = B / step time")
+    ap.add_argument("--conv-rates", action="store_true",
+                    help="also time every convolution of the fast model (its compiled output tail off) with its GFLOP/s")
     ap.add_argument("--no-profile", action="store_true",
                     help="no per-stage timer (its synchronisations serialise a GPU step)")
     args = ap.parse_args()
@@ -287,6 +330,10 @@ def main() -> None:
         for stage in STAGES:
             print(f"  {stage:26s}{stage_macs[stage] / 1e9:8.2f}{2e3 * stage_macs[stage] / (gflops * 1e9):10.1f}"
                   f"{profiles.get('fast', {}).get(stage, float('nan')):10.1f}")
+        if args.conv_rates:
+            print(f"  {'convolution (fast model, median ms)':44s}{'shape':>22s}{'ms':>8s}{'GFLOP/s':>9s}")
+            for name, shape, ms, rate in conv_rates(counter, frame, voxel, args.reps, sync):
+                print(f"  {name:44s}{shape:>22s}{ms:8.2f}{rate:9.0f}")
     print(f"\nload average after {os.getloadavg()}; peak resident memory "
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GiB")
     step = "ms/interval" if args.batch == 1 else f"ms/step of {args.batch}"

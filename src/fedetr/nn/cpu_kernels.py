@@ -278,9 +278,11 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     """``conv1x1(relu(conv3x3(x)))``, both grouped in ``G`` groups, for float32 CPU tensors, no autograd.
 
     Why hand-written: these are the output head's last layers, and oneDNN runs a 3x3 conv of 10
-    groups of 14 channels at about a third of its rate for dense convolutions (it has only 14
-    outputs to share each input load), then writes the 140-channel result (50 MB at 346x260) for
-    the ReLU and the 1x1 conv to read again. Here :data:`CONV_PIXELS` pixels go through the taps
+    groups of 14 channels at about a third of its rate for dense convolutions (119 - 141 against
+    367 - 431 GFLOP/s on the Zen 5 VM: ``benchmarks/bench_network.py --conv-rates``), then writes the 140-channel result (50 MB at
+    346x260) for the ReLU and the 1x1 conv to read again. With 14 outputs per group, a vector of
+    outputs takes one input value per multiply-add, so the kernel shares each kernel row across
+    pixels instead. Here :data:`CONV_PIXELS` pixels go through the taps
     together: each kernel row is loaded once for all of them, each input value is one broadcast
     operand of a multiply-add, and a pixel's group outputs stay in one register up to its logit.
 

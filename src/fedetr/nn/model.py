@@ -225,7 +225,9 @@ class SpatialReductionAttention(nn.Module):
         k = (self.key(summary) + self.key_position(summary)).view(b, self.heads, d, -1).transpose(-1, -2).contiguous()
         v = self.value(summary).view(b, self.heads, d, -1).transpose(-1, -2).contiguous()
         out = attention(q, k, v, self.impl)  # [B, heads, H*W, d]; channel = head * d + j
-        return self.proj(out.transpose(-1, -2).reshape(b, c, h, w))
+        # into channels-last memory (one copy, as the channels-first reshape was): the 1x1 proj conv
+        # ran 3x slower on a channels-first input beside channels-last weights (fast model)
+        return self.proj(out.permute(0, 2, 1, 3).reshape(b, h, w, c).permute(0, 3, 1, 2))
 
 
 class InvertedResidualFFN(nn.Module):
