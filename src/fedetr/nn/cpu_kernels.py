@@ -279,10 +279,10 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
 
     Why hand-written: these are the output head's last layers, and oneDNN runs a 3x3 conv of 10
     groups of 14 channels at about half its rate for the network's dense 3x3 convolutions (119
-    against 260 - 351 GFLOP/s on the Zen 5 VM: ``benchmarks/bench_network.py --conv-rates``), then writes the 140-channel result (50 MB at
-    346x260) for the ReLU and the 1x1 conv to read again. With 14 outputs per group, a vector of
-    outputs takes one input value per multiply-add, so the kernel shares each kernel row across
-    pixels instead. Here :data:`CONV_PIXELS` pixels go through the taps
+    against 260 - 351 GFLOP/s on the Zen 5 VM: ``benchmarks/bench_network.py --conv-rates``),
+    then writes the 140-channel result (50 MB at 346x260) for the ReLU and the 1x1 conv to read
+    again. With 14 outputs per group, a vector of outputs takes one input value per multiply-add,
+    so the kernel shares each kernel row across pixels instead. Here :data:`CONV_PIXELS` pixels go through the taps
     together: each kernel row is loaded once for all of them, each input value is one broadcast
     operand of a multiply-add, and a pixel's group outputs stay in one register up to its logit.
 
