@@ -20,8 +20,9 @@ def _keep_freed_memory() -> None:
     of 1040 ms (``benchmarks/bench_network.py``). Here no block comes from mmap and trimming is off,
     so large tensors are reused from the heap, and a long run's resident memory stays at its peak.
     (With the threshold at its 32 MiB maximum, as until the twenty-sixth session, the 50 MB
-    features of a 346x260 step were still mapped afresh: 25 000 - 49 000 page faults per step,
-    12 % of its time on the Zen 5 VM.) ``FEDETR_MALLOC_TUNING=0`` leaves glibc as is.
+    features of a 346x260 step were still mapped afresh on most runs: 24 600 - 63 400 page faults
+    per step, as ``benchmarks/bench_network.py`` prints them.) ``FEDETR_MALLOC_TUNING=0`` leaves
+    glibc as is.
     """
     if os.environ.get("FEDETR_MALLOC_TUNING", "1") == "0" or not sys.platform.startswith("linux"):
         return

@@ -162,6 +162,11 @@ def _attention(q, k, v, out, shares):  # pragma: no cover - compiled
         _attention_rows(q, k, v, out, rows * t // shares, rows * (t + 1) // shares)
 
 
+def _pixels(t: Tensor) -> np.ndarray:
+    """``[B * H * W, C]`` numpy view of a channels-last ``[B, C, H, W]`` tensor (of others, a copy)."""
+    return t.detach().permute(0, 2, 3, 1).reshape(-1, t.shape[1]).numpy()
+
+
 def lstm_residual_step(gates: Tensor, c: Tensor, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """ConvLSTM update plus residual for float32 CPU tensors, no autograd: ``(x + h', h', c')``.
 
@@ -174,12 +179,8 @@ def lstm_residual_step(gates: Tensor, c: Tensor, x: Tensor) -> tuple[Tensor, Ten
     if gates.shape != (b, 4 * f, h, w) or x.shape != c.shape:
         raise ValueError(f"gates {tuple(gates.shape)} must be [B, 4F, H, W] for c and x {tuple(c.shape)}, "
                          f"{tuple(x.shape)}")
-
-    def pixels(t: Tensor):  # [B * H * W, channels] view of a channels-last tensor (else a copy)
-        return t.detach().permute(0, 2, 3, 1).reshape(-1, t.shape[1]).numpy()
-
     outputs = [torch.empty_like(c, memory_format=torch.channels_last) for _ in range(3)]
-    run_parallel(_lstm_residual, pixels(gates), pixels(c), pixels(x), *(pixels(t) for t in outputs))
+    run_parallel(_lstm_residual, _pixels(gates), _pixels(c), _pixels(x), *(_pixels(t) for t in outputs))
     return outputs[0], outputs[1], outputs[2]
 
 
@@ -214,26 +215,22 @@ def gelu_affine_(x: Tensor, scale: Tensor, shift: Tensor, residual: Tensor | Non
     and the copy returned), ``scale`` and ``shift`` ``[C]``. GELU is the exact (erf) form with erf
     after Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7) on our polynomial exp: within
     2e-6 of torch's. Why hand-written: torch runs the GELU, the BN and the addition as three passes
-    over the 64-channel map, each writing a new 23 MB tensor at 346x260 (4.3 ms for the first two
-    against 1.7 in one pass, scratch, Zen 5 VM).
+    over the 64-channel map, each writing a new 23 MB tensor at 346x260 (both IRFFN uses 6.0 - 10.2
+    ms against 4.0 - 4.9 here on 2 threads, ``benchmarks/bench_kernels.py``, Zen 5 VM).
     """
-    c = x.shape[1]
-    if (x.ndim != 4 or scale.shape != (c,) or shift.shape != (c,)
+    c = x.shape[1] if x.ndim == 4 else -1
+    if (c < 0 or scale.shape != (c,) or shift.shape != (c,)
             or (residual is not None and residual.shape != x.shape)):
         raise ValueError(f"x {tuple(x.shape)} needs [C] scale and shift and a residual of its shape, got "
                          f"{tuple(scale.shape)}, {tuple(shift.shape)}, "
                          f"{None if residual is None else tuple(residual.shape)}")
-    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, scale, shift, *([residual] * (residual is not None)))):
+    tensors = [x, scale, shift] + ([residual] if residual is not None else [])
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
         raise ValueError("gelu_affine_ takes float32 CPU tensors")
-    x = x.contiguous(memory_format=torch.channels_last)
-    if residual is not None:
-        residual = residual.contiguous(memory_format=torch.channels_last)
-
-    def pixels(t: Tensor):  # [B * H * W, C] view of a channels-last tensor
-        return t.detach().permute(0, 2, 3, 1).view(-1, c).numpy()
-
-    extra = pixels(residual) if residual is not None else np.zeros((0, c), np.float32)
-    run_parallel(_gelu_affine, pixels(x), scale.detach().contiguous().numpy(), shift.detach().contiguous().numpy(),
+    x = x.contiguous(memory_format=torch.channels_last)  # then _pixels is a view: written in place
+    extra = (_pixels(residual.contiguous(memory_format=torch.channels_last)) if residual is not None
+             else np.zeros((0, c), np.float32))
+    run_parallel(_gelu_affine, _pixels(x), scale.detach().contiguous().numpy(), shift.detach().contiguous().numpy(),
                  extra, 4 * torch.get_num_threads())
     return x
 
