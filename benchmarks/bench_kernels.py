@@ -11,8 +11,9 @@ At the released network's shapes for one interval:
   :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``, at the released
   width (14 channels: our column gather and band matmul) and at the 16 channels a fused model pads
   them to (:meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`; our fused-taps kernel);
-* ConvLSTM update: :func:`fedetr.nn.cpu_kernels.lstm_residual_step` against the torch cell
-  (:func:`fedetr.nn.model.lstm_cell` plus the residual) on the released 16-channel state, channels-last;
+* ConvLSTM update: :func:`fedetr.nn.cpu_kernels.lstm_residual_step` (with the input gates' ReLU and
+  the gates' sum) against the torch cell (:func:`fedetr.nn.model.lstm_cell` after the same ReLU and sum,
+  plus the residual) on the released 16-channel state, channels-last;
 * the output head's tail: :func:`fedetr.nn.cpu_kernels.grouped_conv_relu_logits` against its three
   torch layers (3x3 conv of 10 groups of 14 channels, ReLU, grouped 1x1 conv to 10 logits), channels-last;
 * the IRFFN's activations: :func:`fedetr.nn.cpu_kernels.gelu_affine_` twice (GELU + eval BN, then
@@ -65,8 +66,8 @@ def main() -> None:
     for channels in (14, 16):
         x = torch.randn(1, channels, h, w, generator=g).contiguous(memory_format=torch.channels_last)
         steps[channels] = (x, torch.randn(channels, channels, 3, 3, generator=g) * 0.1)
-    gates, cell, fused = (torch.randn(1, n, h, w, generator=g).contiguous(memory_format=torch.channels_last)
-                          for n in (64, 16, 16))
+    input_gates, hidden_gates, cell, fused = (
+        torch.randn(1, n, h, w, generator=g).contiguous(memory_format=torch.channels_last) for n in (64, 64, 16, 16))
 
     tail_input = torch.randn(1, 140, h, w, generator=g).contiguous(memory_format=torch.channels_last)
     tail = (torch.randn(140, 14, 3, 3, generator=g) * 0.1, torch.randn(140, generator=g),
@@ -89,11 +90,11 @@ def main() -> None:
         return gelu_affine_(ffn_mid.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift, residual=y)
 
     def torch_lstm():
-        hidden, c = lstm_cell(gates, cell)
+        hidden, c = lstm_cell(input_gates.relu() + hidden_gates, cell)
         return fused + hidden, hidden, c
 
     with torch.no_grad():
-        lstm_diff = max((a - b).abs().max() for a, b in zip(lstm_residual_step(gates, cell, fused), torch_lstm()))
+        lstm_diff = max((a - b).abs().max() for a, b in zip(lstm_residual_step(input_gates, hidden_gates, cell, fused), torch_lstm()))
         attn_diff = (two_channel_attention(q, k, v) - F.scaled_dot_product_attention(q, k, v)).abs().max()
         deform_diff = max((deform_conv2d(x, offset, weight)
                            - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
@@ -117,7 +118,7 @@ def main() -> None:
                 tv = best_ms(lambda: [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))
                                       for _ in range(STEPS)], args.repeats)
                 row += f" {ours:.0f} / {tv:.0f} |"
-            ours_lstm = best_ms(lambda: lstm_residual_step(gates, cell, fused), args.repeats)
+            ours_lstm = best_ms(lambda: lstm_residual_step(input_gates, hidden_gates, cell, fused), args.repeats)
             ours_tail = best_ms(lambda: grouped_conv_relu_logits(tail_input, *tail), args.repeats)
             print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |"
                   f" {ours_tail:.1f} / {best_ms(torch_tail, args.repeats):.1f} |"

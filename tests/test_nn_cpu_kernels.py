@@ -79,19 +79,24 @@ def test_other_head_sizes_are_refused():
 @pytest.mark.parametrize("channels_last", [True, False])
 def test_lstm_residual_step_matches_the_torch_cell(channels_last):
     g = torch.Generator().manual_seed(7)
-    gates = torch.randn(2, 4 * 5, 7, 9, generator=g) * 3
-    gates[0, :, 0, 0] = torch.tensor([-200.0, 200.0, -90.0, 90.0, 0.0] * 4)  # saturated gates: 0, 1, -1, +1
+    input_gates, hidden_gates = (torch.randn(2, 4 * 5, 7, 9, generator=g) * 3 for _ in range(2))
+    # saturated gates (0, 1, -1, +1) from either part; a negative input part counts as 0 (its ReLU)
+    input_gates[0, :, 0, 0] = torch.tensor([-5.0, 200.0, 0.0, 90.0, -1.0] * 4)
+    hidden_gates[0, :, 0, 0] = torch.tensor([-200.0, 0.0, -90.0, 0.0, 0.0] * 4)
     c, x = torch.randn(2, 5, 7, 9, generator=g) * 2, torch.randn(2, 5, 7, 9, generator=g)
     if channels_last:
-        gates, c, x = (t.contiguous(memory_format=torch.channels_last) for t in (gates, c, x))
-    y, h, c_next = lstm_residual_step(gates, c, x)
-    h_ref, c_ref = model.lstm_cell(gates, c)
+        input_gates, hidden_gates, c, x = (t.contiguous(memory_format=torch.channels_last)
+                                           for t in (input_gates, hidden_gates, c, x))
+    y, h, c_next = lstm_residual_step(input_gates, hidden_gates, c, x)
+    h_ref, c_ref = model.lstm_cell(input_gates.relu() + hidden_gates, c)
     torch.testing.assert_close(h, h_ref, atol=1e-6, rtol=0)
     torch.testing.assert_close(c_next, c_ref, atol=1e-6, rtol=0)
     torch.testing.assert_close(y, x + h_ref, atol=1e-6, rtol=0)
     assert all(t.is_contiguous(memory_format=torch.channels_last) for t in (y, h, c_next))
     with pytest.raises(ValueError, match="4F"):
-        lstm_residual_step(gates[:, 1:], c, x)
+        lstm_residual_step(input_gates[:, 1:], hidden_gates[:, 1:], c, x)
+    with pytest.raises(ValueError, match="4F"):
+        lstm_residual_step(input_gates, hidden_gates[:1], c, x)
 
 
 def _plain_and_fused(seed: int) -> tuple[model.FeDeTr, model.FeDeTr]:

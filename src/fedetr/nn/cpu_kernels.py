@@ -167,20 +167,24 @@ def _pixels(t: Tensor) -> np.ndarray:
     return t.detach().permute(0, 2, 3, 1).reshape(-1, t.shape[1]).numpy()
 
 
-def lstm_residual_step(gates: Tensor, c: Tensor, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def lstm_residual_step(input_gates: Tensor, hidden_gates: Tensor, c: Tensor,
+                       x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """ConvLSTM update plus residual for float32 CPU tensors, no autograd: ``(x + h', h', c')``.
 
-    ``gates`` ``[B, 4F, H, W]`` are the pre-activations in the order i, f, o, g (as
-    :func:`fedetr.nn.model.lstm_cell`); ``c`` and ``x`` are ``[B, F, H, W]``. ``c' = σ(f) c + σ(i) tanh(g)``,
-    ``h' = σ(o) tanh(c')``, within 1e-6 of the torch formulation. The outputs are new channels-last
-    tensors; channels-last inputs are read in place.
+    The gate pre-activations are ``relu(input_gates) + hidden_gates`` (the input conv's ReLU and
+    the sum of the two gate convs taken into the pass: two fewer passes over the 64-channel maps),
+    each ``[B, 4F, H, W]``, in the order i, f, o, g (as :func:`fedetr.nn.model.lstm_cell`); ``c``
+    and ``x`` are ``[B, F, H, W]``. ``c' = σ(f) c + σ(i) tanh(g)``, ``h' = σ(o) tanh(c')``, within
+    1e-6 of the torch formulation. The outputs are new channels-last tensors; channels-last inputs
+    are read in place.
     """
     b, f, h, w = c.shape
-    if gates.shape != (b, 4 * f, h, w) or x.shape != c.shape:
-        raise ValueError(f"gates {tuple(gates.shape)} must be [B, 4F, H, W] for c and x {tuple(c.shape)}, "
-                         f"{tuple(x.shape)}")
+    if input_gates.shape != (b, 4 * f, h, w) or hidden_gates.shape != input_gates.shape or x.shape != c.shape:
+        raise ValueError(f"gates {tuple(input_gates.shape)}, {tuple(hidden_gates.shape)} must be [B, 4F, H, W] "
+                         f"for c and x {tuple(c.shape)}, {tuple(x.shape)}")
     outputs = [torch.empty_like(c, memory_format=torch.channels_last) for _ in range(3)]
-    run_parallel(_lstm_residual, _pixels(gates), _pixels(c), _pixels(x), *(_pixels(t) for t in outputs))
+    run_parallel(_lstm_residual, _pixels(input_gates), _pixels(hidden_gates), _pixels(c), _pixels(x),
+                 *(_pixels(t) for t in outputs))
     return outputs[0], outputs[1], outputs[2]
 
 
@@ -191,17 +195,21 @@ def _sigmoid(s):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True, parallel=True)
-def _lstm_residual(gates, c, x, y_out, h_out, c_out):  # pragma: no cover - compiled
+def _lstm_residual(input_gates, hidden_gates, c, x, y_out, h_out, c_out):  # pragma: no cover - compiled
     """Per pixel row of ``[pixels, channels]`` arrays: the update of :func:`lstm_residual_step`
     (``tanh(s) = 2 σ(2 s) - 1``)."""
     f = c.shape[1]
     two = np.float32(2.0)
     one = np.float32(1.0)
+    zero = np.float32(0.0)
     for i in numba.prange(c.shape[0]):
         for k in range(f):
-            cell = (_sigmoid(gates[i, f + k]) * c[i, k]
-                    + _sigmoid(gates[i, k]) * (two * _sigmoid(two * gates[i, 3 * f + k]) - one))
-            hidden = _sigmoid(gates[i, 2 * f + k]) * (two * _sigmoid(two * cell) - one)
+            i_gate = max(input_gates[i, k], zero) + hidden_gates[i, k]
+            f_gate = max(input_gates[i, f + k], zero) + hidden_gates[i, f + k]
+            o_gate = max(input_gates[i, 2 * f + k], zero) + hidden_gates[i, 2 * f + k]
+            g_gate = max(input_gates[i, 3 * f + k], zero) + hidden_gates[i, 3 * f + k]
+            cell = _sigmoid(f_gate) * c[i, k] + _sigmoid(i_gate) * (two * _sigmoid(two * g_gate) - one)
+            hidden = _sigmoid(o_gate) * (two * _sigmoid(two * cell) - one)
             c_out[i, k] = cell
             h_out[i, k] = hidden
             y_out[i, k] = x[i, k] + hidden

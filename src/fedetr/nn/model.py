@@ -348,11 +348,11 @@ class ConvLSTMResidual(nn.Module):
             zeros = torch.zeros_like(x)
             self.state = (zeros, zeros)
         h, c = self.state
-        gates = self.input_conv(x) + self.hidden_conv(h)
-        if self.compiled_update and compiled_kernel_applies(gates, c, x):
-            y, h, c = lstm_residual_step(gates, c, x)
+        if self.compiled_update and compiled_kernel_applies(x, h, c):
+            # the input conv's ReLU and the gates' sum run inside the kernel
+            y, h, c = lstm_residual_step(self.input_conv.norm(self.input_conv.conv(x)), self.hidden_conv(h), c, x)
         else:
-            h, c = lstm_cell(gates, c)
+            h, c = lstm_cell(self.input_conv(x) + self.hidden_conv(h), c)
             y = x + h
         self.state = (h, c)
         return y
