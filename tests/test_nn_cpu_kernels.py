@@ -146,6 +146,17 @@ def test_grouped_conv_relu_logits_matches_the_torch_layers(b, groups, per_group,
     out = grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias)
     assert out.shape == (b, groups, h, w)
     torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
+    # with a residual: the conv reads relu(x + residual * scale), per sample and channel
+    g = torch.Generator().manual_seed(b * groups)
+    residual = torch.randn(x.shape, generator=g)
+    scale = torch.rand(b, x.shape[1], generator=g) * 2 - 0.5  # some negative: the ReLU has work to do
+    if channels_last:
+        residual = residual.contiguous(memory_format=torch.channels_last)
+    summed = (x.double() + residual.double() * scale.double()[:, :, None, None]).relu()
+    expected = F.conv2d(F.conv2d(summed, weight.double(), bias.double(), padding=1, groups=groups).relu(),
+                        head_weight.double(), head_bias.double(), groups=groups)
+    out = grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, residual=residual, residual_scale=scale)
+    torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
 
 
 def test_grouped_conv_relu_logits_refuses_more_channels_than_lanes():
@@ -158,20 +169,39 @@ def test_grouped_conv_relu_logits_refuses_more_channels_than_lanes():
         grouped_conv_relu_logits(x[:, 1:], weight[:, :, :2], bias, head_weight, head_bias)
     with pytest.raises(ValueError, match="float32 CPU"):
         grouped_conv_relu_logits(x.double(), weight.double(), bias.double(), head_weight.double(), head_bias.double())
+    with pytest.raises(ValueError, match="go together"):
+        grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, residual=x)
+    with pytest.raises(ValueError, match="go together"):
+        grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, residual=x, residual_scale=torch.ones(1, 5))
+    with pytest.raises(ValueError, match="float32 CPU"):
+        grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, residual=x.double(),
+                                 residual_scale=torch.ones(1, 6))
 
 
 def test_only_a_fused_model_takes_the_compiled_output_tail(monkeypatch):
     calls = []
-    monkeypatch.setattr(model, "grouped_conv_relu_logits", lambda *a: calls.append(1) or grouped_conv_relu_logits(*a))
+    monkeypatch.setattr(model, "grouped_conv_relu_logits",
+                        lambda *a, **k: calls.append(1) or grouped_conv_relu_logits(*a, **k))
     plain, fused = _plain_and_fused(2)
     assert not plain.head.output.compiled_tail and fused.head.output.compiled_tail
-    frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    # a batch of two different samples: each gets its own SE scale folded into the first conv (the
+    # excitation weights made large, so that the two samples' scales differ well beyond the tolerance)
+    for m in (plain, fused):
+        m.head.se.excite.weight.data.mul_(300)
+    frame, voxel = torch.rand(2, 1, 24, 40), torch.randn(2, 10, 24, 40)
+    voxel[1] *= 3
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
-    assert calls == [1]
+        assert calls == [1]
+        for sample in range(2):  # and each sample alone gives what it gave in the batch
+            fused.reset_state()
+            plain.reset_state()
+            torch.testing.assert_close(fused(frame[sample:sample + 1], voxel[sample:sample + 1]),
+                                       plain(frame[sample:sample + 1], voxel[sample:sample + 1]), atol=1e-4, rtol=1e-4)
+    assert calls == [1, 1, 1]
     fused.reset_state()
     fused(frame, voxel)  # with autograd on, the torch layers
-    assert calls == [1]
+    assert calls == [1, 1, 1]
 
 
 @pytest.mark.parametrize("residual", [False, True])

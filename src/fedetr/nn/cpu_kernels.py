@@ -278,9 +278,13 @@ CONV_PIXELS = 8
 """Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together."""
 
 
-def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor,
-                             head_bias: Tensor) -> Tensor:
+def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor, head_bias: Tensor,
+                             residual: Tensor | None = None, residual_scale: Tensor | None = None) -> Tensor:
     """``conv1x1(relu(conv3x3(x)))``, both grouped in ``G`` groups, for float32 CPU tensors, no autograd.
+
+    With a ``residual``, the 3x3 conv reads ``relu(x + residual * residual_scale)`` (the output
+    head's bottleneck sum, its ReLU and the squeeze-excitation scale of its input), formed as the
+    kernel copies each image row in: three passes over 140-channel maps fewer.
 
     Why hand-written: these are the output head's last layers, and oneDNN runs a 3x3 conv of 10
     groups of 14 channels at about half its rate for the network's dense 3x3 convolutions (119
@@ -295,6 +299,8 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
         x: ``[B, G * C, H, W]`` (channels-last is read in place).
         weight: ``[G * K, C, 3, 3]``, ``C`` and ``K`` at most 16 per group; bias: ``[G * K]``.
         head_weight: ``[G, K, 1, 1]``; head_bias: ``[G]``.
+        residual: optional, ``x``'s shape (channels-last is read in place);
+        residual_scale: ``[B, G * C]``, with ``residual`` (per sample and channel).
 
     Returns:
         ``[B, G, H, W]`` logits (channels-last memory), zero padding ("same"), equal to the torch
@@ -308,16 +314,27 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
             or head_bias.shape != (groups,) or max(per_group, outputs) > LANES):
         raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, head {tuple(head_weight.shape)}: "
                          f"not {groups} groups of at most {LANES} inputs and outputs")
-    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, weight, bias, head_weight, head_bias)):
+    if (residual is None) != (residual_scale is None) or (
+            residual is not None and (residual.shape != x.shape or residual_scale.shape != (b, channels))):
+        raise ValueError(f"residual and residual_scale go together, as {tuple(x.shape)} and {(b, channels)}")
+    tensors = (x, weight, bias, head_weight, head_bias) + ((residual, residual_scale) if residual is not None else ())
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
         raise ValueError("grouped_conv_relu_logits takes float32 CPU tensors")
     kernel = weight.new_zeros(groups, per_group, 9, LANES)  # [G, C, tap, 16]: zero outputs pad the vector
     kernel[..., :outputs] = weight.detach().view(groups, outputs, per_group, 9).permute(0, 2, 3, 1)
     vectors = weight.new_zeros(groups, 2, LANES)  # per group: the conv's bias, the 1x1 head's weights
     vectors[:, 0, :outputs] = bias.detach().view(groups, outputs)
     vectors[:, 1, :outputs] = head_weight.detach().view(groups, outputs)
+    scales = x.new_zeros(b if residual is not None else 0, groups, LANES)  # per group, 16 lanes
+    if residual is not None:
+        scales[..., :per_group] = residual_scale.detach().view(b, groups, per_group)
+        residual = residual.detach().permute(0, 2, 3, 1).contiguous().numpy()
+    else:
+        residual = np.zeros((0, 0, 0, 0), np.float32)
     out = torch.empty(b, h, w, groups)
-    run_parallel(_grouped_conv_logits, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.numpy(),
-                 vectors.numpy(), head_bias.detach().contiguous().numpy(), out.numpy(), 4 * torch.get_num_threads())
+    run_parallel(_grouped_conv_logits, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), residual,
+                 scales.numpy(), kernel.numpy(), vectors.numpy(), head_bias.detach().contiguous().numpy(), out.numpy(),
+                 4 * torch.get_num_threads())
     return out.permute(0, 3, 1, 2)
 
 
@@ -330,6 +347,31 @@ def _copy_lanes(typingctx, dst, dst_at, src, src_at):  # pragma: no cover - comp
         dst_p, src_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2))
         value = builder.load(builder.bitcast(builder.gep(src_p, [args[3]]), LANE_VECTOR.as_pointer()), align=4)
         builder.store(value, builder.bitcast(builder.gep(dst_p, [args[1]]), LANE_VECTOR.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _residual_relu_lanes(typingctx, dst, dst_at, src, residual, src_at, scale, scale_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = max(src[src_at:+16] + residual[src_at:+16] * scale[scale_at:+16], 0)``
+    (flat float32 arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, src, residual, src_at, scale, scale_at)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p, res_p, scale_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                        for i in (0, 2, 3, 5))
+
+        def vector(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        total = builder.fadd(builder.load(vector(src_p, args[4]), align=4),
+                             builder.fmul(builder.load(vector(res_p, args[4]), align=4),
+                                          builder.load(vector(scale_p, args[6]), align=4), flags=("contract",)),
+                             flags=("contract",))
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        builder.store(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), vector(dst_p, args[1]),
+                      align=4)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -406,9 +448,12 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _grouped_conv_logits(features, kernel, vectors, head_bias, out, shares):  # pragma: no cover - compiled
-    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]``, ``kernel`` ``[G, C, 9, 16]``,
-    ``vectors`` ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; image rows in ``shares`` contiguous shares.
+def _grouped_conv_logits(features, residual, scales, kernel, vectors, head_bias, out,
+                         shares):  # pragma: no cover - compiled
+    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]`` (plus ``residual`` of that
+    shape times ``scales`` ``[B, G, 16]``, ReLU'd, unless ``residual`` is empty), ``kernel``
+    ``[G, C, 9, 16]``, ``vectors`` ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; image rows in
+    ``shares`` contiguous shares.
 
     Each share keeps three image rows in a ring ``band`` ``[3, G, W + 2 + CONV_PIXELS, 16]``: every
     pixel's group channels in a 16-float slot, a zero column on either side (the padding), spare
@@ -418,6 +463,9 @@ def _grouped_conv_logits(features, kernel, vectors, head_bias, out, shares):  # 
     b, h, w, channels = features.shape
     groups, per_group = kernel.shape[0], kernel.shape[1]
     flat = features.reshape(-1)
+    with_residual = residual.size > 0
+    flat_residual = residual.reshape(-1)
+    flat_scales = scales.reshape(-1)
     weights = kernel.reshape(-1)
     vector_rows = vectors.reshape(-1)
     columns = w + 2 + CONV_PIXELS
@@ -444,11 +492,17 @@ def _grouped_conv_logits(features, kernel, vectors, head_bias, out, shares):  # 
                     for x in range(w):
                         source = ((n * h + yy) * w + x) * channels + g * per_group
                         target = at + (x + 1) * LANES
-                        if source + LANES <= flat.shape[0]:
-                            _copy_lanes(band, target, flat, source)
-                        else:  # the last pixel's last group: only its own channels are there
+                        scale_at = (n * groups + g) * LANES
+                        if source + LANES > flat.shape[0]:  # the last pixel's last group: only its own channels
                             for j in range(per_group):
-                                band[target + j] = flat[source + j]
+                                value = flat[source + j]
+                                if with_residual:
+                                    value = max(value + flat_residual[source + j] * flat_scales[scale_at + j], 0.0)
+                                band[target + j] = value
+                        elif with_residual:
+                            _residual_relu_lanes(band, target, flat, flat_residual, source, flat_scales, scale_at)
+                        else:
+                            _copy_lanes(band, target, flat, source)
             for x0 in range(0, w, CONV_PIXELS):
                 for g in range(groups):
                     offset = g * columns * LANES + x0 * LANES

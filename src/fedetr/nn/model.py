@@ -480,7 +480,11 @@ class DeformConvNormAct(nn.Module):
 
 
 class SqueezeExcite(nn.Module):
-    """Channel attention: global average pool, Linear-ReLU-Linear (no biases), sigmoid, rescale."""
+    """Channel attention weights: global average pool, Linear-ReLU-Linear (no biases), sigmoid.
+
+    ``[B, C, H, W] -> [B, C]`` in (0, 1); the consumer rescales its input's channels by them
+    (:class:`GroupedOutputHead`, which on its compiled path never writes the rescaled map).
+    """
 
     def __init__(self, channels: int, reduction: int):
         super().__init__()
@@ -488,15 +492,15 @@ class SqueezeExcite(nn.Module):
         self.excite = nn.Linear(channels // reduction, channels, bias=False)
 
     def forward(self, x: Tensor) -> Tensor:
-        s = torch.sigmoid(self.excite(F.relu(self.squeeze(x.mean(dim=(2, 3))))))
-        return x * s[:, :, None, None]
+        return torch.sigmoid(self.excite(F.relu(self.squeeze(x.mean(dim=(2, 3))))))
 
 
 class GroupedOutputHead(nn.Module):
     """Per-instant logits: everything grouped (``groups`` = N), so logit g sees only feature group g.
 
     Grouped bottleneck (1x1 halve, 3x3, 1x1 restore, identity, ReLU), 3x3 conv + ReLU, 1x1 to one
-    logit per group. ``[B, N * C, H, W] -> [B, N, H, W]``.
+    logit per group. ``[B, N * C, H, W] -> [B, N, H, W]``, the input's channels first rescaled by
+    ``channel_scale`` ``[B, N * C]`` if given (the SE weights).
     """
 
     def __init__(self, channels: int, groups: int):
@@ -509,13 +513,31 @@ class GroupedOutputHead(nn.Module):
         self.logits = nn.Conv2d(channels, groups, 1, groups=groups)
         self.compiled_tail = False  # set by FeDeTr.fuse(): CPU float32 inference takes grouped_conv_relu_logits
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
+    def forward(self, x: Tensor, channel_scale: Tensor | None = None) -> Tensor:
         if (self.compiled_tail and compiled_kernel_applies(x)
                 and max(self.refine.in_channels, self.refine.out_channels) <= LANES * self.refine.groups):
-            return grouped_conv_relu_logits(x, self.refine.weight, self.refine.bias, self.logits.weight,
-                                            self.logits.bias)
+            # the scale goes into the first conv's weights and the kernel's residual: the scaled
+            # map, the residual sum and its ReLU are never written (three 140-channel passes)
+            scale = channel_scale if channel_scale is not None else x.new_ones(x.shape[:2])
+            bottleneck = self.expand(self.spatial(self._scaled_reduce(x, scale)))
+            return grouped_conv_relu_logits(bottleneck, self.refine.weight, self.refine.bias, self.logits.weight,
+                                            self.logits.bias, residual=x, residual_scale=scale)
+        if channel_scale is not None:
+            x = x * channel_scale[:, :, None, None]
+        x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
         return self.logits(self.refine(x).relu_())
+
+    def _scaled_reduce(self, x: Tensor, scale: Tensor) -> Tensor:
+        """``self.reduce(x * scale[:, :, None, None])`` with the scale in the conv's weights, one conv per sample."""
+        conv = self.reduce.conv
+        out_channels, per_group = conv.weight.shape[:2]
+        groups = conv.groups
+        # weight [o, j] of group g multiplies input channel g * per_group + j
+        per_weight = scale.view(-1, groups, 1, per_group).expand(-1, groups, out_channels // groups, per_group)
+        samples = [self.reduce.act(self.reduce.norm(F.conv2d(
+            x[n:n + 1], conv.weight * per_weight[n].reshape(out_channels, per_group, 1, 1), conv.bias,
+            groups=groups))) for n in range(x.shape[0])]
+        return samples[0] if len(samples) == 1 else torch.cat(samples)
 
 
 class MotionAwareHead(nn.Module):
@@ -541,7 +563,8 @@ class MotionAwareHead(nn.Module):
         for step, offset in zip(self.propagation, offsets):
             features.append(step(features[-1], offset))
         s = self.static_channels  # the padding channels of a widened chain (always 0) are dropped here
-        return self.output(self.se(torch.cat([f[:, :s] for f in features[::-1]], dim=1)))  # [D_last, ..., D0, S]
+        stacked = torch.cat([f[:, :s] for f in features[::-1]], dim=1)  # [D_last, ..., D0, S]
+        return self.output(stacked, self.se(stacked))
 
     @torch.no_grad()
     def widen_propagation(self, multiple: int) -> None:
