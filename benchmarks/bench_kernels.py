@@ -17,7 +17,9 @@ At the released network's shapes for one interval:
 * the output head's tail: :func:`fedetr.nn.cpu_kernels.grouped_conv_relu_logits` against its three
   torch layers (3x3 conv of 10 groups of 14 channels, ReLU, grouped 1x1 conv to 10 logits), channels-last;
 * the IRFFN's activations: :func:`fedetr.nn.cpu_kernels.gelu_affine_` twice (GELU + eval BN, then
-  GELU + BN + residual) against torch's ``bn(gelu(t))`` and ``y + bn(gelu(u))`` on its 64-channel map.
+  GELU + BN + residual) against torch's ``bn(gelu(t))`` and ``y + bn(gelu(u))`` on its 64-channel map;
+* the CMT block's norms: :func:`fedetr.nn.cpu_kernels.layer_norm_chain` three times (two LayerNorms,
+  then sum + LayerNorm twice) against torch's four LayerNorms and two sums on its 16-channel map.
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -32,9 +34,10 @@ import torch
 import torch.nn.functional as F
 import torchvision
 
-from fedetr.nn.cpu_kernels import gelu_affine_, grouped_conv_relu_logits, lstm_residual_step, two_channel_attention
+from fedetr.nn.cpu_kernels import (gelu_affine_, grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step,
+                                  two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
-from fedetr.nn.model import lstm_cell
+from fedetr.nn.model import channel_layer_norm, lstm_cell
 
 STEPS = 9
 """Deformable propagation steps per interval (N - 1 heatmaps)."""
@@ -89,6 +92,22 @@ def main() -> None:
         y = gelu_affine_(ffn_in.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift)
         return gelu_affine_(ffn_mid.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift, residual=y)
 
+    cmt_map, attn_out, ffn_out = (torch.randn(1, 16, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+                                  for _ in range(3))
+    cmt_norms = [(torch.rand(16, generator=g) + 0.5, torch.randn(16, generator=g), 1e-5) for _ in range(4)]
+
+    def torch_norms():
+        x = channel_layer_norm(cmt_map, *cmt_norms[0])
+        channel_layer_norm(x, *cmt_norms[1])
+        x = x + attn_out
+        channel_layer_norm(x, *cmt_norms[2])
+        return channel_layer_norm(x + ffn_out, *cmt_norms[3])
+
+    def our_norms():
+        x, _ = layer_norm_chain(cmt_map, None, cmt_norms[:2])
+        x, _ = layer_norm_chain(x, attn_out, cmt_norms[2:3])
+        return layer_norm_chain(x, ffn_out, cmt_norms[3:], keep_sum=False)[0]
+
     def torch_lstm():
         hidden, c = lstm_cell(input_gates.relu() + hidden_gates, cell)
         return fused + hidden, hidden, c
@@ -102,12 +121,13 @@ def main() -> None:
         print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; {STEPS} deformable steps")
         tail_diff = (grouped_conv_relu_logits(tail_input, *tail) - torch_tail()).abs().max()
         ffn_diff = (our_ffn() - torch_ffn()).abs().max()
+        norms_diff = (our_norms() - torch_norms()).abs().max()
         print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}, "
-              f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}")
+              f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}, CMT norms {norms_diff:.1e}")
         print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
-              "| IRFFN activations (with the copies): ours / torch ms |")
-        print("|---|---|---|---|---|---|---|")
+              "| IRFFN activations (with the copies): ours / torch ms | CMT norms: ours / torch ms |")
+        print("|---|---|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -122,7 +142,8 @@ def main() -> None:
             ours_tail = best_ms(lambda: grouped_conv_relu_logits(tail_input, *tail), args.repeats)
             print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |"
                   f" {ours_tail:.1f} / {best_ms(torch_tail, args.repeats):.1f} |"
-                  f" {best_ms(our_ffn, args.repeats):.1f} / {best_ms(torch_ffn, args.repeats):.1f} |")
+                  f" {best_ms(our_ffn, args.repeats):.1f} / {best_ms(torch_ffn, args.repeats):.1f} |"
+                  f" {best_ms(our_norms, args.repeats):.1f} / {best_ms(torch_norms, args.repeats):.1f} |")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from fedetr.nn import model
 from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, gelu_affine_, grouped_conv_relu_logits,
-                                  lstm_residual_step, two_channel_attention)
+                                  layer_norm_chain, lstm_residual_step, two_channel_attention)
 
 
 def _exact(q, k, v):
@@ -245,3 +245,56 @@ def test_only_a_fused_model_takes_the_compiled_ffn_activations(monkeypatch):
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
     assert calls == [1, 1]
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_layer_norm_chain_matches_torch(channels_last):
+    g = torch.Generator().manual_seed(11)
+    x = torch.randn(2, LANES, 5, 7, generator=g) * 3 + 2
+    x[0, :, 0, 0] = 4.0  # a constant pixel: variance 0, the output is the bias
+    residual = torch.randn(2, LANES, 5, 7, generator=g)
+    if channels_last:
+        x, residual = (t.contiguous(memory_format=torch.channels_last) for t in (x, residual))
+    norms = [(torch.randn(LANES, generator=g), torch.randn(LANES, generator=g), eps) for eps in (1e-5, 1e-3)]
+
+    def ln(t, norm):
+        return model.channel_layer_norm(t.double(), norm[0].double(), norm[1].double(), norm[2])
+
+    first, second = layer_norm_chain(x, None, norms)
+    torch.testing.assert_close(first.double(), ln(x, norms[0]), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(second.double(), ln(ln(x, norms[0]).float(), norms[1]), atol=1e-5, rtol=1e-5)
+    total, normed = layer_norm_chain(x, residual, norms[1:])
+    torch.testing.assert_close(total, x + residual, atol=0, rtol=0)
+    torch.testing.assert_close(normed.double(), ln(x + residual, norms[1]), atol=1e-5, rtol=1e-5)
+    (alone,) = layer_norm_chain(x, residual, norms[1:], keep_sum=False)
+    torch.testing.assert_close(alone, normed, atol=0, rtol=0)
+    assert all(t.is_contiguous(memory_format=torch.channels_last) for t in (first, second, total, alone))
+
+
+def test_layer_norm_chain_refusals():
+    x = torch.randn(1, LANES, 3, 3)
+    norm = (torch.ones(LANES), torch.zeros(LANES), 1e-5)
+    for args in ((x[:, 1:], None, [norm]), (x, x[:, :, 1:], [norm]), (x, None, []), (x[0], None, [norm])):
+        with pytest.raises(ValueError, match="takes"):
+            layer_norm_chain(*args)
+    with pytest.raises(ValueError, match="float32 CPU"):
+        layer_norm_chain(x.double(), None, [norm])
+    with pytest.raises(ValueError, match="weight and bias"):
+        layer_norm_chain(x, None, [(torch.ones(3), torch.zeros(3), 1e-5)])
+
+
+def test_only_a_fused_model_takes_the_compiled_norms(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "layer_norm_chain", lambda *a, **k: calls.append(1) or layer_norm_chain(*a, **k))
+    plain, fused = _plain_and_fused(3)
+    for ours, theirs in zip(plain.fusion.transformer.modules(), fused.fusion.transformer.modules()):
+        if isinstance(ours, model.ChannelLayerNorm):  # norms that are not the identity, the same in both
+            ours.weight.data.uniform_(0.5, 1.5)
+            ours.bias.data.uniform_(-0.5, 0.5)
+            theirs.weight.data.copy_(ours.weight)
+            theirs.bias.data.copy_(ours.bias)
+    assert not plain.fusion.transformer.compiled_norms and fused.fusion.transformer.compiled_norms
+    frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
+    assert calls == [1, 1, 1]

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 from torch import Tensor
 
@@ -273,6 +274,123 @@ def _gelu_affine(x, scale, shift, residual, shares):  # pragma: no cover - compi
                 for k in range(c):
                     x[i, k] = _gelu(x[i, k]) * scale[k] + shift[k]
 
+
+def layer_norm_chain(x: Tensor, residual: Tensor | None, norms: list[tuple[Tensor, Tensor, float]],
+                     keep_sum: bool = True) -> list[Tensor]:
+    """``s = x (+ residual)``, then ``y_1 = LN_1(s)``, ``y_j = LN_j(y_{j-1})``: per-pixel LayerNorms
+    over the 16 channels of float32 CPU tensors (no autograd), in one pass over the pixels.
+
+    Args:
+        x, residual: ``[B, 16, H, W]`` (channels-last is read in place); ``residual`` may be None.
+        norms: ``(weight [16], bias [16], eps)`` of each LayerNorm in turn (biased variance, as
+            :func:`fedetr.nn.model.channel_layer_norm`).
+        keep_sum: return ``s`` too (only with a residual).
+
+    Returns:
+        ``[s,] y_1, ..., y_k``, new channels-last tensors, within float32 rounding of torch's.
+
+    Why hand-written: the CMT block runs four LayerNorms and two residual sums on its 16-channel
+    map, six torch passes (about 7 ms per 346x260 step on the Zen 5 VM, most of it each LayerNorm's
+    permuted layout); three passes here (``benchmarks/bench_kernels.py``).
+    """
+    if x.ndim != 4 or x.shape[1] != LANES or (residual is not None and residual.shape != x.shape) or not norms:
+        raise ValueError(f"layer_norm_chain takes [B, {LANES}, H, W] tensors and at least one norm, got "
+                         f"{tuple(x.shape)}" + (f" and {tuple(residual.shape)}" if residual is not None else ""))
+    tensors = [x] + ([residual] if residual is not None else []) + [t for w, b, _ in norms for t in (w, b)]
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
+        raise ValueError("layer_norm_chain takes float32 CPU tensors")
+    if any(w.shape != (LANES,) or b.shape != (LANES,) for w, b, _ in norms):
+        raise ValueError(f"each norm needs a [{LANES}] weight and bias")
+    params = torch.stack([torch.stack([w.detach(), b.detach(), torch.full((LANES,), float(eps))])
+                          for w, b, eps in norms]).numpy()  # [k, 3, 16]: weight, bias, eps (splat)
+    keep = keep_sum and residual is not None
+    outputs = torch.empty(len(norms) + keep, x.shape[0], x.shape[2], x.shape[3], LANES)
+    extra = _pixels(residual) if residual is not None else np.zeros((0, LANES), np.float32)
+    run_parallel(_layer_norm_chain, _pixels(x), extra, params, outputs.view(len(outputs), -1).numpy(), keep,
+                 4 * torch.get_num_threads())
+    return [out.permute(0, 3, 1, 2) for out in outputs]
+
+
+@intrinsic
+def _add_lanes(typingctx, dst, dst_at, a, a_at, b, b_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = a[a_at:+16] + b[b_at:+16]`` (flat float32 arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, a, a_at, b, b_at)
+
+    def codegen(context, builder, signature, args):
+        dst_p, a_p, b_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 4))
+
+        def vector(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        total = builder.fadd(builder.load(vector(a_p, args[3]), align=4), builder.load(vector(b_p, args[5]), align=4))
+        builder.store(total, vector(dst_p, args[1]), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _layer_norm_lanes(typingctx, dst, dst_at, src, src_at, params, params_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = LN(src[src_at:+16])``, ``params[params_at:+48]`` the norm's weight, bias
+    and eps (splat): mean and biased variance by butterfly sums of the 16 lanes, all in registers
+    (flat float32 arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, src, src_at, params, params_at)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p, params_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                  for i in (0, 2, 4))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+
+        def vector(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        def lane_mean(v):  # every lane: the mean of v's 16 lanes
+            width = 1
+            while width < LANES:
+                swapped = ir.Constant(ir.VectorType(i32, LANES), [j ^ width for j in range(LANES)])
+                v = builder.fadd(v, builder.shuffle_vector(v, v, swapped))
+                width *= 2
+            return builder.fmul(v, ir.Constant(LANE_VECTOR, [1.0 / LANES] * LANES))
+
+        value = builder.load(vector(src_p, args[3]), align=4)
+        centred = builder.fsub(value, lane_mean(value))
+        variance = lane_mean(builder.fmul(centred, centred))
+        weight, bias, eps = (builder.load(vector(params_p, builder.add(args[5], ir.Constant(i64, j * LANES))),
+                                          align=4) for j in range(3))
+        sqrt = cgutils.get_or_insert_function(builder.module, ir.FunctionType(LANE_VECTOR, [LANE_VECTOR]),
+                                              f"llvm.sqrt.v{LANES}f32")
+        scale = builder.fdiv(weight, builder.call(sqrt, [builder.fadd(variance, eps)]))
+        builder.store(builder.fadd(builder.fmul(centred, scale), bias), vector(dst_p, args[1]), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _layer_norm_chain(x, residual, params, outputs, keep_sum, shares):  # pragma: no cover - compiled
+    """:func:`layer_norm_chain` on ``[pixels, 16]`` arrays into ``outputs`` ``[m, pixels * 16]`` (the
+    sum first if ``keep_sum``), pixels in ``shares`` contiguous shares; an empty ``residual`` adds nothing."""
+    n = x.shape[0]
+    flat = x.reshape(-1)
+    extra = residual.reshape(-1)
+    add = residual.shape[0] > 0
+    norms = params.shape[0]
+    first = 1 if keep_sum else 0
+    flat_params = params.reshape(-1)
+    for share in numba.prange(shares):
+        total = np.empty(LANES, np.float32)
+        for i in range(n * share // shares, n * (share + 1) // shares):
+            at = i * LANES
+            if add and keep_sum:
+                _add_lanes(outputs[0], at, flat, at, extra, at)
+                _layer_norm_lanes(outputs[first], at, outputs[0], at, flat_params, 0)
+            elif add:
+                _add_lanes(total, 0, flat, at, extra, at)
+                _layer_norm_lanes(outputs[first], at, total, 0, flat_params, 0)
+            else:
+                _layer_norm_lanes(outputs[first], at, flat, at, flat_params, 0)
+            for j in range(1, norms):
+                _layer_norm_lanes(outputs[first + j], at, outputs[first + j - 1], at, flat_params, 3 * LANES * j)
 
 CONV_PIXELS = 8
 """Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together."""

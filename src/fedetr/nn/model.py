@@ -39,7 +39,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, gelu_affine_,
-                                   grouped_conv_relu_logits, lstm_residual_step, two_channel_attention)
+                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step,
+                                   two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -268,12 +269,22 @@ class CMTBlock(nn.Module):
         self.ffn = InvertedResidualFFN(channels, ffn_ratio)
         self.norm_out = ChannelLayerNorm(channels)
         self.apply(_cmt_init)
+        self.compiled_norms = False  # set by FeDeTr.fuse(): CPU float32 inference takes layer_norm_chain
 
     def forward(self, x: Tensor) -> Tensor:
+        if self.compiled_norms and x.shape[1] == LANES and compiled_kernel_applies(x):
+            # the norms and residual sums in three passes: (norm_in, attn_norm), (+ attn, ffn_norm), (+ ffn, norm_out)
+            x, normed = layer_norm_chain(x, None, [_norm_args(self.norm_in), _norm_args(self.attn_norm)])
+            x, normed = layer_norm_chain(x, self.attn(normed), [_norm_args(self.ffn_norm)])
+            return layer_norm_chain(x, self.ffn(normed), [_norm_args(self.norm_out)], keep_sum=False)[0]
         x = self.norm_in(x)
         x = x + self.attn(self.attn_norm(x))
         x = x + self.ffn(self.ffn_norm(x))
         return self.norm_out(x)
+
+
+def _norm_args(norm: ChannelLayerNorm) -> tuple[Tensor, Tensor, float]:
+    return norm.weight, norm.bias, norm.eps
 
 
 def _cmt_init(m: nn.Module) -> None:
@@ -685,9 +696,11 @@ class FeDeTr(nn.Module):
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv, gives the output head's last layers and the IRFFN's activations to compiled
-        kernels (:func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`,
-        :func:`~fedetr.nn.cpu_kernels.gelu_affine_`; CPU float32 inference only), widens
+        one grouped conv, gives the ConvLSTM update, the output head's last layers, the IRFFN's
+        activations and the CMT block's norms to compiled kernels
+        (:func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
+        :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.gelu_affine_`,
+        :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`; CPU float32 inference only), widens
         the propagation chain to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
         runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
@@ -710,6 +723,7 @@ class FeDeTr(nn.Module):
         self.head.recurrent.compiled_update = True
         self.head.output.compiled_tail = True
         self.fusion.transformer.ffn.compiled_activations = True
+        self.fusion.transformer.compiled_norms = True
         self.head.widen_propagation(PROPAGATION_LANES)
         self.to(memory_format=torch.channels_last)
         self.config = replace(self.config, deform="gather", attention="sdpa")
