@@ -189,24 +189,27 @@ PIXELS = 4
 
 
 @intrinsic
-def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride):
+def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride,
+                     samples):
     """For each of :data:`PIXELS` pixels ``p``: ``acc[acc_at + p * acc_stride:+16] += v_p @ kern[rows]``,
     ``v_p = sum_q weights[4p + q] feat[corners[4p + q] + feat_at:+16]`` the bilinear sample of 16
     channels from its four corners, row ``j`` of ``kern`` (16 outputs) at ``kern_at + j * kern_stride``
-    (flat float32 arrays, int64 ``corners``; indices are in range by construction: no checks).
+    (flat float32 arrays, int64 ``corners``, ``samples`` a scratch of ``16 * PIXELS`` floats; indices
+    are in range by construction: no checks).
 
     As LLVM vectors, so that the 16 channels stay in one register: numba's own vectoriser leaves
     16-long loops scalar (its SLP pass is off, and the loop vectoriser's 64-wide body skips a loop of
     16). The pixels share each kernel row's load and, above all, run independent chains of
     multiply-adds: one pixel's 16 dependent adds per tap left the core waiting on each result
     (``benchmarks/bench_kernels.py``: 9 steps at 346x260 97 - 109 ms one pixel at a time, 69 - 88
-    four; Zen 5 VM).
+    four; Zen 5 VM). Each sample goes through ``samples`` so that its channels enter the
+    multiply-adds as broadcast loads (load ports) rather than 16 register shuffles (one shuffle unit).
     """
-    sig = types.void(acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride)
+    sig = types.void(acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride, samples)
 
     def codegen(context, builder, signature, args):
-        acc_p, feat_p, corners_p, weights_p, kern_p = (
-            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3, 5, 6, 7))
+        acc_p, feat_p, corners_p, weights_p, kern_p, samples_p = (
+            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3, 5, 6, 7, 10))
         i32, i64 = ir.IntType(32), ir.IntType(64)
         broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
         contract = ("contract",)  # fused multiply-adds allowed
@@ -218,7 +221,7 @@ def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners,
             lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
             return builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
 
-        samples, totals, acc_ptrs = [], [], []
+        totals, acc_ptrs = [], []
         for p in range(PIXELS):
             sample = None
             for q in range(4 * p, 4 * p + 4):
@@ -226,14 +229,14 @@ def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners,
                 term = builder.fmul(builder.load(vector_at(feat_p, corner), align=4),
                                     splat(builder.load(builder.gep(weights_p, [ir.Constant(i64, q)]))), flags=contract)
                 sample = term if sample is None else builder.fadd(sample, term, flags=contract)
-            samples.append(sample)
+            builder.store(sample, vector_at(samples_p, ir.Constant(i64, p * LANES)), align=4)
             acc_ptrs.append(vector_at(acc_p, builder.add(args[1], builder.mul(args[2], ir.Constant(i64, p)))))
             totals.append(builder.load(acc_ptrs[-1], align=4))
         for j in range(LANES):
             row = builder.load(vector_at(kern_p, builder.add(args[8], builder.mul(args[9], ir.Constant(i64, j)))),
                                align=4)
             for p in range(PIXELS):
-                channel = splat(builder.extract_element(samples[p], ir.Constant(i32, j)))
+                channel = splat(builder.load(builder.gep(samples_p, [ir.Constant(i64, p * LANES + j)])))
                 totals[p] = builder.fadd(totals[p], builder.fmul(channel, row, flags=contract), flags=contract)
         for total, ptr in zip(totals, acc_ptrs):
             builder.store(total, ptr, align=4)
@@ -261,6 +264,7 @@ def _fused_taps(features, offset, kernel, bias, kh, kw, out, shares):  # pragma:
         acc = np.empty(PIXELS * o, np.float32)
         corners = np.empty(4 * PIXELS, np.int64)
         corner_weights = np.empty(4 * PIXELS, np.float32)
+        samples = np.empty(PIXELS * LANES, np.float32)
         for row in range(rows * share // shares, rows * (share + 1) // shares):
             n = row // h
             y = row % h
@@ -285,7 +289,7 @@ def _fused_taps(features, offset, kernel, bias, kh, kw, out, shares):  # pragma:
                         for cb in range(0, c, LANES):
                             for ob in range(0, o, LANES):
                                 _blend_and_apply(acc, ob, o, flat, cb, corners, corner_weights, weights,
-                                                 (k * c + cb) * o + ob, o)
+                                                 (k * c + cb) * o + ob, o, samples)
                         k += 1
                 for p in range(min(PIXELS, w - x0)):
                     out[n, y, x0 + p, :] = acc[p * o:(p + 1) * o]
