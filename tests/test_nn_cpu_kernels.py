@@ -31,6 +31,12 @@ def test_matches_exact_attention(b, heads, length, keys, spread):
     out = two_channel_attention(q, k, v)
     torch.testing.assert_close(out, _exact(q, k, v), atol=2e-6, rtol=1e-5)
     torch.testing.assert_close(out, F.scaled_dot_product_attention(q, k, v), atol=1e-5, rtol=1e-5)
+    # the output's memory is [B, L, heads, 2]: a channels-last map of heads * 2 channels
+    assert out.transpose(1, 2).is_contiguous()
+    # queries read in place from a pixel-major map (a channels-last conv output), any strides
+    pixel_major = q.transpose(1, 2).contiguous().transpose(1, 2)
+    assert pixel_major.is_contiguous() == (heads == 1 or length == 1)
+    torch.testing.assert_close(two_channel_attention(pixel_major, k, v), out, atol=0, rtol=0)
 
 
 def test_loose_shift_bound_falls_back_to_the_true_maximum():

@@ -51,17 +51,19 @@ def compiled_kernel_applies(*tensors: Tensor, dtypes: tuple[torch.dtype, ...] = 
 def two_channel_attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
     """``softmax(q kᵀ / sqrt(2)) v`` for float32 CPU tensors ``[B, heads, L, 2]`` / ``[B, heads, S, 2]``.
 
-    No autograd. Returns a new contiguous ``[B, heads, L, 2]``.
+    No autograd. ``q`` is read in place whatever its strides (a channels-last 1x1 conv's output
+    viewed as ``[B, heads, L, 2]``, channel ``head * 2 + j``, needs no copy). Returns
+    ``[B, heads, L, 2]`` in ``[B, L, heads, 2]`` memory: the channels-last map ``[B, heads * 2, H, W]``
+    of the attention output, again without a copy.
     """
     b, heads, length, d = q.shape
     if d != KERNEL_HEAD_DIM or k.shape[-1] != d or v.shape[-1] != d:
         raise ValueError(f"heads must have {KERNEL_HEAD_DIM} channels, got q {tuple(q.shape)}, "
                          f"k {tuple(k.shape)}, v {tuple(v.shape)}")
-    qn = q.detach().reshape(b * heads, length, d).contiguous().numpy()
     kn = (k.detach() * d ** -0.5).reshape(b * heads, -1, d).contiguous().numpy()
     vn = v.detach().reshape(b * heads, -1, d).contiguous().numpy()
-    out = torch.empty(b, heads, length, d, dtype=q.dtype)
-    run_parallel(_attention, qn, kn, vn, out.view(b * heads, length, d).numpy(), torch.get_num_threads())
+    out = torch.empty(b, length, heads, d, dtype=q.dtype).transpose(1, 2)
+    run_parallel(_attention, q.detach().numpy(), kn, vn, out.numpy(), torch.get_num_threads())
     return out
 
 
@@ -116,13 +118,14 @@ def _weighted_sums(q0, q1, k0, k1, v0, v1, shift):  # pragma: no cover - compile
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _attention_rows(q, k, v, out, row_start, row_stop):  # pragma: no cover - compiled
-    """``out[r, i] = softmax_j(q[r, i] . k[r, j]) v[r]`` for rows ``row_start <= r * L + i < row_stop``.
+    """``out[b, h, i] = softmax_j(q[b, h, i] . k[r, j]) v[r]``, ``r = b * heads + h``, for the rows
+    ``row_start <= r * L + i < row_stop`` (``q`` and ``out`` ``[B, heads, L, 2]`` of any strides).
 
     The softmax shift is the cheap upper bound ``sum_c max_j q_c k_jc`` of the scores (exact
     arithmetic for any shift that neither overflows nor underflows the largest term); when the
     weights sum below 1e-20 the bound was too loose and the query is redone with the true maximum.
     """
-    length = q.shape[1]
+    heads, length = q.shape[1], q.shape[2]
     n_keys = k.shape[1]
     k0 = np.empty(n_keys, np.float32)
     k1 = np.empty(n_keys, np.float32)
@@ -133,6 +136,7 @@ def _attention_rows(q, k, v, out, row_start, row_stop):  # pragma: no cover - co
     for row in range(row_start, row_stop):
         r = row // length
         i = row % length
+        n, head = r // heads, r % heads
         if r != current:  # a new (batch, head): its keys and values as channel planes
             for j in range(n_keys):
                 k0[j] = k[r, j, 0]
@@ -141,8 +145,8 @@ def _attention_rows(q, k, v, out, row_start, row_stop):  # pragma: no cover - co
                 v1[j] = v[r, j, 1]
             k0_max, k0_min, k1_max, k1_min = k0.max(), k0.min(), k1.max(), k1.min()
             current = r
-        q0 = q[r, i, 0]
-        q1 = q[r, i, 1]
+        q0 = q[n, head, i, 0]
+        q1 = q[n, head, i, 1]
         shift = q0 * (k0_max if q0 >= 0 else k0_min) + q1 * (k1_max if q1 >= 0 else k1_min)
         total, acc0, acc1 = _weighted_sums(q0, q1, k0, k1, v0, v1, shift)
         if total < np.float32(1e-20):
@@ -151,14 +155,14 @@ def _attention_rows(q, k, v, out, row_start, row_stop):  # pragma: no cover - co
                 shift = max(shift, q0 * k0[j] + q1 * k1[j])
             total, acc0, acc1 = _weighted_sums(q0, q1, k0, k1, v0, v1, shift)
         inv = np.float32(1.0) / total
-        out[r, i, 0] = acc0 * inv
-        out[r, i, 1] = acc1 * inv
+        out[n, head, i, 0] = acc0 * inv
+        out[n, head, i, 1] = acc1 * inv
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _attention(q, k, v, out, shares):  # pragma: no cover - compiled
     """:func:`_attention_rows` over all rows in ``shares`` contiguous shares (one per thread)."""
-    rows = q.shape[0] * q.shape[1]
+    rows = q.shape[0] * q.shape[1] * q.shape[2]
     for t in numba.prange(shares):
         _attention_rows(q, k, v, out, rows * t // shares, rows * (t + 1) // shares)
 

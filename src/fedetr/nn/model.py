@@ -112,7 +112,8 @@ def attention(q: Tensor, k: Tensor, v: Tensor, impl: str = "sdpa") -> Tensor:
     if impl == "sdpa":
         if q.shape[-1] == KERNEL_HEAD_DIM and compiled_kernel_applies(q, k, v):
             return two_channel_attention(q, k, v)
-        return F.scaled_dot_product_attention(q, k, v)
+        # contiguous: SDPA's CPU kernel is about 4x slower on transposed views
+        return F.scaled_dot_product_attention(q.contiguous(), k, v)
     scores = torch.matmul(q, k.transpose(-1, -2) * q.shape[-1] ** -0.5)
     return torch.matmul(scores.softmax(dim=-1), v)
 
@@ -221,14 +222,15 @@ class SpatialReductionAttention(nn.Module):
         b, c, h, w = x.shape
         d = c // self.heads
         summary = self.reduce_norm(self.reduce(x))
-        # Contiguous [B, heads, L, d]: SDPA's CPU kernel is about 4x slower on transposed views.
-        q = self.query(x).view(b, self.heads, d, h * w).transpose(-1, -2).contiguous()
+        # [B, heads, L, d] views, channel = head * d + j: of channels-last maps (fast model), no copies
+        q = self.query(x).permute(0, 2, 3, 1).reshape(b, h * w, self.heads, d).transpose(1, 2)
         k = (self.key(summary) + self.key_position(summary)).view(b, self.heads, d, -1).transpose(-1, -2).contiguous()
         v = self.value(summary).view(b, self.heads, d, -1).transpose(-1, -2).contiguous()
-        out = attention(q, k, v, self.impl)  # [B, heads, H*W, d]; channel = head * d + j
-        # into channels-last memory (one copy, as the channels-first reshape was): the 1x1 proj conv
-        # ran 3x slower on a channels-first input beside channels-last weights (fast model)
-        return self.proj(out.permute(0, 2, 1, 3).reshape(b, h, w, c).permute(0, 3, 1, 2))
+        out = attention(q, k, v, self.impl)  # [B, heads, H*W, d]
+        # into channels-last memory (no copy after our kernel, whose output is laid out so; one
+        # after SDPA): the 1x1 proj conv ran 3x slower on a channels-first input beside channels-last
+        # weights (fast model)
+        return self.proj(out.transpose(1, 2).reshape(b, h, w, c).permute(0, 3, 1, 2))
 
 
 class InvertedResidualFFN(nn.Module):
