@@ -2,9 +2,9 @@
 
     .venv/bin/python benchmarks/bench_fast_paths.py [--size 260x346] [--pairs 25] [--checkpoint PATH]
 
-A fused model (:meth:`fedetr.nn.model.FeDeTr.fuse`) hands four parts of its forward to compiled
-kernels, each behind a flag: the ConvLSTM update, the CMT block's norms, the IRFFN's activations and
-the output head's tail. For each, the module that holds it runs on its own input (recorded from one
+A fused model (:meth:`fedetr.nn.model.FeDeTr.fuse`) hands five parts of its forward to compiled
+kernels, each behind a flag: the ConvLSTM update, the CMT block's norms, the IRFFN's activations,
+the output head's tail and the offset predictors' grouped conv. For each, the module that holds it runs on its own input (recorded from one
 network step on seeded inputs, released weights) with the flag on and off, interleaved ``--pairs``
 times, so that a noisy host slows both alike. Prints the median and fastest ms of each and in how
 many pairs the compiled path was faster. 2 threads.
@@ -27,6 +27,7 @@ PATHS = [  # (label, module timed, module holding the flag, flag)
     ("CMT norms and sums", "fusion.transformer", "fusion.transformer", "compiled_norms"),
     ("IRFFN activations", "fusion.transformer.ffn", "fusion.transformer.ffn", "compiled_activations"),
     ("output head tail (with SE scale and residual)", "head.output", "head.output", "compiled_tail"),
+    ("offset predictors' grouped conv (planar)", "head.offsets", "head.offsets", "compiled_conv"),
 ]
 
 

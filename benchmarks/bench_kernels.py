@@ -20,6 +20,8 @@ At the released network's shapes for one interval:
   GELU + BN + residual) against torch's ``bn(gelu(t))`` and ``y + bn(gelu(u))`` on its 64-channel map;
 * the CMT block's norms: :func:`fedetr.nn.cpu_kernels.layer_norm_chain` three times (two LayerNorms,
   then sum + LayerNorm twice) against torch's four LayerNorms and two sums on its 16-channel map.
+* the offset predictors' grouped conv: :func:`fedetr.nn.cpu_kernels.grouped_conv3x3_planar` against
+  oneDNN's ``conv2d`` (63 channels in 9 groups to 162 offsets, 3x3), channels-last input.
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -34,8 +36,8 @@ import torch
 import torch.nn.functional as F
 import torchvision
 
-from fedetr.nn.cpu_kernels import (gelu_affine_, grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step,
-                                  two_channel_attention)
+from fedetr.nn.cpu_kernels import (gelu_affine_, grouped_conv3x3_planar, grouped_conv_relu_logits, layer_norm_chain,
+                                  lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 from fedetr.nn.model import channel_layer_norm, lstm_cell
 
@@ -108,6 +110,13 @@ def main() -> None:
         x, _ = layer_norm_chain(x, attn_out, cmt_norms[2:3])
         return layer_norm_chain(x, ffn_out, cmt_norms[3:], keep_sum=False)[0]
 
+    motion = torch.randn(1, 63, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+    offsets_conv = ((torch.randn(162, 7, 3, 3, generator=g) * 0.1).contiguous(memory_format=torch.channels_last),
+                    torch.randn(162, generator=g))
+
+    def torch_offsets():
+        return F.conv2d(motion, *offsets_conv, padding=1, groups=9)
+
     def torch_lstm():
         hidden, c = lstm_cell(input_gates.relu() + hidden_gates, cell)
         return fused + hidden, hidden, c
@@ -122,12 +131,15 @@ def main() -> None:
         tail_diff = (grouped_conv_relu_logits(tail_input, *tail) - torch_tail()).abs().max()
         ffn_diff = (our_ffn() - torch_ffn()).abs().max()
         norms_diff = (our_norms() - torch_norms()).abs().max()
+        offsets_diff = (grouped_conv3x3_planar(motion, *offsets_conv) - torch_offsets()).abs().max()
         print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}, "
-              f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}, CMT norms {norms_diff:.1e}")
+              f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}, CMT norms {norms_diff:.1e}, "
+              f"offsets conv {offsets_diff:.1e}")
         print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
-              "| IRFFN activations (with the copies): ours / torch ms | CMT norms: ours / torch ms |")
-        print("|---|---|---|---|---|---|---|---|")
+              "| IRFFN activations (with the copies): ours / torch ms | CMT norms: ours / torch ms "
+              "| offsets conv: ours / oneDNN ms |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -143,7 +155,9 @@ def main() -> None:
             print(row + f" {ours_lstm:.1f} / {best_ms(torch_lstm, args.repeats):.1f} |"
                   f" {ours_tail:.1f} / {best_ms(torch_tail, args.repeats):.1f} |"
                   f" {best_ms(our_ffn, args.repeats):.1f} / {best_ms(torch_ffn, args.repeats):.1f} |"
-                  f" {best_ms(our_norms, args.repeats):.1f} / {best_ms(torch_norms, args.repeats):.1f} |")
+                  f" {best_ms(our_norms, args.repeats):.1f} / {best_ms(torch_norms, args.repeats):.1f} |"
+                  f" {best_ms(lambda: grouped_conv3x3_planar(motion, *offsets_conv), args.repeats):.1f}"
+                  f" / {best_ms(torch_offsets, args.repeats):.1f} |")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ import torch
 import torch.nn.functional as F
 
 from fedetr.nn import model
-from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, gelu_affine_, grouped_conv_relu_logits,
+from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, gelu_affine_,
+                                  grouped_conv3x3_planar, grouped_conv_relu_logits,
                                   layer_norm_chain, lstm_residual_step, two_channel_attention)
 
 
@@ -304,3 +305,53 @@ def test_only_a_fused_model_takes_the_compiled_norms(monkeypatch):
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
     assert calls == [1, 1, 1]
+
+
+@pytest.mark.parametrize("b, groups, per_group, per_output, h, w", [
+    (1, 9, 7, 18, 5, 2 * LANES + 3),            # the fused offset predictor's groups; a last, overlapping block
+    (2, 3, 4, PLANAR_CHUNK + 2, 3, LANES),      # batch > 1, a partial output chunk, one block per row
+    (1, 1, 1, 1, 1, LANES + 1),                 # one row (both neighbours padding), one channel
+])
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_grouped_conv3x3_planar_matches_torch(b, groups, per_group, per_output, h, w, channels_last):
+    g = torch.Generator().manual_seed(h * w)
+    x = torch.randn(b, groups * per_group, h, w, generator=g)
+    weight = torch.randn(groups * per_output, per_group, 3, 3, generator=g)
+    bias = torch.randn(groups * per_output, generator=g)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    out = grouped_conv3x3_planar(x, weight, bias)
+    assert out.is_contiguous() and out.shape == (b, groups * per_output, h, w)
+    expected = F.conv2d(x.double(), weight.double(), bias.double(), padding=1, groups=groups)
+    torch.testing.assert_close(out.double(), expected, atol=2e-5, rtol=1e-5)
+
+
+def test_grouped_conv3x3_planar_refusals():
+    x, weight, bias = torch.randn(1, 6, 4, LANES), torch.randn(9, 2, 3, 3), torch.randn(9)
+    for args in ((x[..., 1:], weight, bias), (x, weight[..., :1], bias), (x[:, 1:], weight, bias),
+                 (x, weight, bias[1:]), (x, weight[:8], bias[:8])):
+        with pytest.raises(ValueError, match="not a grouped 3x3 conv"):
+            grouped_conv3x3_planar(*args)
+    with pytest.raises(ValueError, match="float32 CPU"):
+        grouped_conv3x3_planar(x.double(), weight.double(), bias.double())
+
+
+def test_only_a_fused_model_takes_the_planar_offset_conv(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "grouped_conv3x3_planar",
+                        lambda *a: calls.append(1) or grouped_conv3x3_planar(*a))
+    plain, fused = _plain_and_fused(4)
+    frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
+        assert calls == [1]
+    assert calls == [1]
+    # an image narrower than one block of pixels (a config whose attention allows it): the torch conv
+    torch.manual_seed(4)
+    small = model.FeDeTr(model.FeDeTrConfig(attention_reduction=8)).eval()
+    narrow = (frame[..., :LANES - 1], voxel[..., :LANES - 1])
+    with torch.no_grad():
+        expected = small(*narrow)
+        small.reset_state()
+        torch.testing.assert_close(small.fuse()(*narrow), expected, atol=1e-4, rtol=1e-4)
+    assert calls == [1]

@@ -633,3 +633,169 @@ def _grouped_conv_logits(features, residual, scales, kernel, vectors, head_bias,
                                        per_group, vector_rows, g * 2 * LANES, head_bias[g])
                     for p in range(min(CONV_PIXELS, w - x0)):
                         out[n, y, x0 + p, g] = logits[p]
+
+
+PLANAR_CHUNK = 9
+"""Output channels of one group that :func:`grouped_conv3x3_planar` accumulates together (one
+register each, for :data:`LANES` pixels)."""
+
+
+def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """Grouped 3x3 conv ("same" zero padding) into a planar (NCHW) map, for float32 CPU tensors, no autograd.
+
+    Why hand-written: the fused offset predictor (9 groups of 7 motion channels to 18 offsets) ran
+    in oneDNN at about 90 GFLOP/s, a fifth of its dense 3x3 rate, because a vector of 16 output
+    channels spans groups. Here the vector lanes are 16 pixels of one image row: every multiply-add
+    is a whole one (a run of 16 inputs of one channel times one broadcast weight), the image rows
+    are transposed once into a ring of three planar rows, and the output comes out planar, one
+    run of pixels per offset channel, as the deformable kernel reads it (``bench_kernels.py``).
+
+    Args:
+        x: ``[B, G * C, H, W]`` (channels-last is read in place), ``W >= 16``.
+        weight: ``[G * K, C, 3, 3]``; bias: ``[G * K]``.
+
+    Returns:
+        ``[B, G * K, H, W]`` contiguous, equal to ``F.conv2d(x, weight, bias, padding=1, groups=G)``
+        within float32 rounding.
+    """
+    b, channels, h, w = x.shape
+    outputs, per_group = weight.shape[:2]
+    groups = channels // per_group if per_group else 0
+    if (weight.ndim != 4 or weight.shape[2:] != (3, 3) or groups == 0 or channels != groups * per_group
+            or outputs % groups or bias.shape != (outputs,) or w < LANES):
+        raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, bias {tuple(bias.shape)}: "
+                         f"not a grouped 3x3 conv on an image at least {LANES} wide")
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, weight, bias)):
+        raise ValueError("grouped_conv3x3_planar takes float32 CPU tensors")
+    per_output = outputs // groups
+    chunks = -(-per_output // PLANAR_CHUNK)
+    # [G, chunk, C, tap, PLANAR_CHUNK]: one (channel, tap)'s weights of a chunk side by side; zero
+    # weights pad the last chunk (its padding outputs are never stored)
+    kernel = weight.new_zeros(groups, chunks * PLANAR_CHUNK, per_group, 9)
+    kernel[:, :per_output] = weight.detach().view(groups, per_output, per_group, 9)
+    kernel = kernel.view(groups, chunks, PLANAR_CHUNK, per_group, 9).permute(0, 1, 3, 4, 2).contiguous()
+    shifts = bias.new_zeros(groups, chunks * PLANAR_CHUNK)
+    shifts[:, :per_output] = bias.detach().view(groups, per_output)
+    out = torch.empty(b, outputs, h, w)
+    run_parallel(_grouped_conv_planar, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.numpy(),
+                 shifts.numpy(), per_output, out.numpy(), 4 * torch.get_num_threads())
+    return out
+
+
+@intrinsic
+def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern,
+                       kern_at, shifts, shifts_at):  # pragma: no cover - compiled
+    """``out[out_at + j * plane:+16] = shifts[shifts_at + j] + sum_{c, tap} band[row_ky + c * row_len + kx:+16]
+    kern[kern_at + (9 c + tap) * PLANAR_CHUNK + j]`` for the chunk's outputs ``j < outputs`` (at most
+    :data:`PLANAR_CHUNK`): 16 pixels of a row, ``band`` the three planar input rows (from ``row0``,
+    ``row1``, ``row2``, column 0 the left padding). LLVM vector code, a loop over the ``channels``
+    inputs with the chunk's accumulators in registers."""
+    sig = types.void(out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern, kern_at, shifts,
+                     shifts_at)
+
+    def codegen(context, builder, signature, args):
+        out_p, band_p, kern_p, shifts_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                           for i in (0, 4, 10, 12))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
+        contract = ("contract",)
+
+        def splat(scalar):
+            lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
+            return builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
+
+        def vector_at(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        starts = [splat(builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
+                  for j in range(PLANAR_CHUNK)]
+        entry = builder.block
+        loop = builder.append_basic_block("channels")
+        done = builder.append_basic_block("store")
+        builder.branch(loop)
+        builder.position_at_end(loop)
+        c = builder.phi(i64)
+        c.add_incoming(ir.Constant(i64, 0), entry)
+        sums = []
+        for start in starts:
+            phi = builder.phi(LANE_VECTOR)
+            phi.add_incoming(start, entry)
+            sums.append(phi)
+        totals = list(sums)
+        channel_at = builder.mul(c, args[8])
+        kern_c = builder.add(args[11], builder.mul(c, ir.Constant(i64, 9 * PLANAR_CHUNK)))
+        for tap in range(9):
+            ky, kx = divmod(tap, 3)
+            at = builder.add(builder.add(args[5 + ky], channel_at), ir.Constant(i64, kx))
+            value = builder.load(vector_at(band_p, at), align=4)
+            for j in range(PLANAR_CHUNK):
+                weight = builder.load(builder.gep(kern_p, [builder.add(kern_c, ir.Constant(i64, tap * PLANAR_CHUNK + j))]))
+                totals[j] = builder.fadd(totals[j], builder.fmul(value, splat(weight), flags=contract), flags=contract)
+        following = builder.add(c, ir.Constant(i64, 1))
+        c.add_incoming(following, loop)
+        for phi, total in zip(sums, totals):
+            phi.add_incoming(total, loop)
+        builder.cbranch(builder.icmp_signed("<", following, args[9]), loop, done)
+        builder.position_at_end(done)
+        for j, total in enumerate(totals):
+            with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):
+                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, j)))
+                builder.store(total, vector_at(out_p, at), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _grouped_conv_planar(features, kernel, shifts, per_output, out, shares):  # pragma: no cover - compiled
+    """:func:`grouped_conv3x3_planar` on ``features`` ``[B, H, W, G * C]``, ``kernel``
+    ``[G, chunks, C, 9, PLANAR_CHUNK]``, ``shifts`` ``[G, chunks * PLANAR_CHUNK]`` into ``out``
+    ``[B, G * per_output, H, W]``; image rows in ``shares`` contiguous shares.
+
+    Each share keeps three image rows in a ring ``band`` ``[3, G * C, W + 2]`` of planar rows, a zero
+    column on either side (the padding). A row's last block of 16 pixels starts at ``W - 16``,
+    overlapping the one before it (the same values written twice).
+    """
+    b, h, w, channels = features.shape
+    groups, chunks, per_group = kernel.shape[0], kernel.shape[1], kernel.shape[2]
+    flat_kernel = kernel.reshape(-1)
+    flat_shifts = shifts.reshape(-1)
+    flat_out = out.reshape(-1)
+    row_len = w + 2
+    slot = channels * row_len  # one image row of the ring
+    plane = h * w
+    rows = b * h
+    for share in numba.prange(shares):
+        band = np.zeros(3 * slot, np.float32)
+        held = np.full(3, -1, np.int64)  # which (image, row) each ring slot holds
+        for row in range(rows * share // shares, rows * (share + 1) // shares):
+            n = row // h
+            y = row % h
+            for yy in range(y - 1, y + 2):
+                ring = (yy + 3) % 3
+                key = n * (h + 2) + yy + 1
+                if held[ring] == key:
+                    continue
+                held[ring] = key
+                at = ring * slot
+                if yy < 0 or yy >= h:
+                    band[at:at + slot] = 0.0
+                    continue
+                for x in range(w):  # pixel by pixel: half the time of channel by channel (strided loads)
+                    for c in range(channels):
+                        band[at + c * row_len + x + 1] = features[n, yy, x, c]
+            top, middle, bottom = ((y + 2) % 3) * slot, ((y + 3) % 3) * slot, ((y + 4) % 3) * slot
+            for g in range(groups):
+                for chunk in range(chunks):
+                    first = chunk * PLANAR_CHUNK
+                    count = min(PLANAR_CHUNK, per_output - first)
+                    out_channel = n * groups * per_output + g * per_output + first
+                    kern_at = (g * chunks + chunk) * per_group * 9 * PLANAR_CHUNK
+                    input_at = g * per_group * row_len
+                    for x0 in range(0, w, LANES):
+                        x0 = min(x0, w - LANES)
+                        _planar_conv_block(flat_out, out_channel * plane + y * w + x0, plane, count, band,
+                                           top + input_at + x0, middle + input_at + x0, bottom + input_at + x0,
+                                           row_len, per_group, flat_kernel, kern_at, flat_shifts,
+                                           g * chunks * PLANAR_CHUNK + first)
+

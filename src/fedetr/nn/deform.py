@@ -98,11 +98,9 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | N
     b, c, h, w = x.shape
     o = kernel.shape[0]
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
-    # [B, H, W, 2 * taps], each pixel's offsets side by side: the kernels read them faster than
-    # through the strides of a channels-first slice, for a 6.5 MB copy at 346x260. A channel slice
-    # of a channels-last tensor (a fused model's offsets) already is that, with a longer pixel stride.
-    off = offset.detach().permute(0, 2, 3, 1)
-    off = (off if off.stride(-1) == 1 else off.contiguous()).numpy()
+    # [B, 2 * taps, H, W] read in place, whatever the strides: a channel slice of the fused offset
+    # predictor's planar output (a run of pixels of one tap side by side) or of a channels-last map
+    off = offset.detach().numpy()
     out = torch.empty(b, h, w, o, dtype=x.dtype)
     if x.dtype == torch.float32 and c % LANES == 0 and o % LANES == 0:
         taps_first = kernel.detach().t().contiguous().numpy()  # [taps * C, O]
@@ -130,8 +128,8 @@ def _tap_corners(offset, n, y, x, k, dy, dx, h, w, real):  # pragma: no cover - 
     ``(inside, ya, yb, xa, xb, w0, w1, w2, w3)``, the rows and columns of its four corners and
     their bilinear weights (rounded to ``real``). Outside ``(-1, h) x (-1, w)`` the sample is 0
     (``inside`` False); a corner outside the image gets weight 0 and a clamped, valid index."""
-    py = y + dy + np.float64(offset[n, y, x, 2 * k])
-    px = x + dx + np.float64(offset[n, y, x, 2 * k + 1])
+    py = y + dy + np.float64(offset[n, 2 * k, y, x])
+    px = x + dx + np.float64(offset[n, 2 * k + 1, y, x])
     zero = real(0.0)
     if not (py > -1.0 and py < h and px > -1.0 and px < w):
         return False, 0, 0, 0, 0, zero, zero, zero, zero

@@ -39,8 +39,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, gelu_affine_,
-                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step,
-                                   two_channel_attention)
+                                   grouped_conv3x3_planar, grouped_conv_relu_logits, layer_norm_chain,
+                                   lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -436,6 +436,9 @@ class FusedOffsetPredictors(nn.Module):
 
     Each step's 1x1 conv is composed into its 3x3 conv (there is no activation between them), and
     group g of the grouped conv holds step ``steps - 1 - g``, the step that reads channel block g.
+    For CPU float32 inference (``compiled_conv``, the default) the conv is
+    :func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`, whose planar offsets the deformable
+    kernel reads in place.
     """
 
     def __init__(self, source: OffsetPredictors):
@@ -453,9 +456,13 @@ class FusedOffsetPredictors(nn.Module):
             self.conv.weight.copy_(torch.cat(weights))
             self.conv.bias.copy_(torch.cat(biases))
         self.conv.to(first.weight.device)
+        self.compiled_conv = True
 
     def forward(self, motion: Tensor) -> list[Tensor]:
-        out = self.conv(motion)
+        if self.compiled_conv and motion.shape[3] >= LANES and compiled_kernel_applies(motion):
+            out = grouped_conv3x3_planar(motion, self.conv.weight, self.conv.bias)
+        else:
+            out = self.conv(motion)
         n = out.shape[1] // self.steps
         return [out[:, (self.steps - 1 - i) * n:(self.steps - i) * n] for i in range(self.steps)]
 
