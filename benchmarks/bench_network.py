@@ -13,8 +13,8 @@ shared machine hits both. Each path's median minor page faults per step are prin
 times (a step that allocates fresh memory faults it in page by page). The per-stage profile times each sub-module with forward hooks
 (medians, ms). Prints the load average before and after, since other processes share the CPU.
 
-``--conv-rates`` also times every convolution of the fast model (its compiled output tail off, so
-that the tail's two convolutions run) with forward hooks and prints each one's GFLOP/s, slowest
+``--conv-rates`` also times every convolution of the fast model (its compiled output tail and
+offsets conv off, so that those convolutions run in torch) with forward hooks and prints each one's GFLOP/s, slowest
 first: which layers run far below the dense-convolution rate.
 
 ``--batch B`` steps B streams together (B recordings in one batch): the table then gives ms per
@@ -279,7 +279,9 @@ def main() -> None:
     if args.compile:
         paths["compiled"] = CompiledPath(load_model(args.checkpoint, fast=True, device=args.device))
     counter = load_model(args.checkpoint, fast=True, device=args.device)  # the fewest multiply-adds
-    counter.head.output.compiled_tail = False  # its kernel bypasses the two convs' hooks; same work
+    # the compiled kernels that replace convolutions bypass their hooks; the torch layers do the same work
+    counter.head.output.compiled_tail = False
+    counter.head.offsets.compiled_conv = False
     matmul_rate, conv_rate = matmul_gflops(args.device), conv_gflops(args.device)
     gflops = max(matmul_rate, conv_rate)  # the roofline's rate: the faster of the two
     print(f"float32 2048x2048 matmul: {matmul_rate:.0f} GFLOP/s, dense 3x3 64->64 convolution (256x256, "
