@@ -90,21 +90,39 @@ def test_compiled_bands_match_grid_sample(monkeypatch, band_bytes):
     torch.testing.assert_close(compiled, sampled.detach(), atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("c, o, w", [(16, 16, 13), (32, 16, 13), (16, 48, 13), (16, 16, 2), (16, 16, 8)])
+@pytest.mark.parametrize("c, o, w", [(16, 16, 21), (32, 16, 16), (16, 48, 37)])
 def test_fused_taps_float32_multiples_of_16(monkeypatch, c, o, w):
-    # float32 and 16-channel blocks: each tap multiplied into the output in registers, no columns;
-    # rows in blocks of 4 pixels (13: a last block of 1, 2: one short block, 8: whole blocks)
+    # float32, 16-channel blocks, rows of at least 16 pixels: each tap multiplied into the output in
+    # registers, no columns; rows in blocks of 16 pixels (16: one block, 21 and 37: a last block that
+    # overlaps the one before it)
     def no_gather(*args):
         raise AssertionError("the column gather ran")
 
     monkeypatch.setattr(deform, "_gather", no_gather)
     x, offset, weight, bias = _case(7, dtype=torch.float32, b=2, c=c, o=o, h=10, w=w)
-    all_steps = torch.cat([offset, torch.randn_like(offset)], dim=1).contiguous(memory_format=torch.channels_last)
-    expected = torchvision.ops.deform_conv2d(x.double(), offset.double(), weight.double(), bias.double(), padding=1)
+    offset[0, :, 0, :6] = torch.tensor([float("nan"), float("inf"), -float("inf"), 1e30, -1.0, -0.999]).view(1, 6)
+    both = torch.cat([torch.randn_like(offset), offset], dim=1)
+    outside = torch.nan_to_num(offset, nan=1e30)  # a NaN offset samples 0, as one far outside (torchvision: undefined)
+    expected = torchvision.ops.deform_conv2d(x.double(), outside.double(), weight.double(), bias.double(), padding=1)
+    tv32 = torchvision.ops.deform_conv2d(x, outside, weight, bias, padding=1)
     with torch.no_grad():
-        for off in (offset, all_steps[:, :18]):
+        # plain, a channel slice of a planar map (the fused offset predictor's), of a channels-last map
+        for off in (offset, both[:, 18:], both.contiguous(memory_format=torch.channels_last)[:, 18:]):
             out = deform_conv2d(x.contiguous(memory_format=torch.channels_last), off, weight, bias)
             assert out.is_contiguous(memory_format=torch.channels_last)
             torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
+            torch.testing.assert_close(out, tv32, atol=1e-5, rtol=1e-5)  # float32 coordinates, as torchvision's
         no_bias = deform_conv2d(x, offset, weight)
     torch.testing.assert_close(no_bias.double(), expected - bias.double().view(1, o, 1, 1), atol=1e-4, rtol=1e-5)
+
+
+def test_rows_narrower_than_a_block_take_the_column_gather(monkeypatch):
+    calls = []
+    gather = deform._gather
+    monkeypatch.setattr(deform, "_gather", lambda *a: calls.append(1) or gather(*a))
+    x, offset, weight, bias = _case(8, dtype=torch.float32, b=1, c=16, o=16, h=6, w=15)
+    expected = torchvision.ops.deform_conv2d(x.double(), offset.double(), weight.double(), bias.double(), padding=1)
+    with torch.no_grad():
+        out = deform_conv2d(x.contiguous(memory_format=torch.channels_last), offset, weight, bias)
+    assert calls
+    torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)

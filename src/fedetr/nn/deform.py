@@ -10,10 +10,12 @@ sampled in parallel and multiplied by the kernel in one pass or one matmul. Two 
 * :func:`_deform_compiled` (CPU inference, no gradient): numba kernels over channels-last
   features, several times faster than ``grid_sample``. Float32 with channel counts in multiples of
   16 (a fused model's propagation chain, :meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`)
-  go through :func:`_fused_taps`, which samples each tap and multiplies it into the output in
-  AVX-512-wide registers, four pixels at a time (no columns, no matmul: about half the time per
-  step of the gather below); others are gathered into columns ``[B, H*W, taps*C]`` in bands of rows that stay
-  in cache, then one matmul per band applies the kernel.
+  and rows of at least 16 pixels go through :func:`_fused_taps`: the bilinear corners of 16 pixels
+  of a tap at once, in float32 like ``torchvision``'s (:func:`_block_corners`), then each sample
+  multiplied into the output in AVX-512-wide registers, four pixels at a time (no columns, no
+  matmul: about half the time per step of the gather below); others are gathered into columns
+  ``[B, H*W, taps*C]`` in bands of rows that stay in cache (corners in float64), then one matmul
+  per band applies the kernel.
   The parallel loops run on torch's OpenMP workers (:mod:`fedetr.threads`).
 
 The semantics are torchvision's (and mmcv's): offset channel ``2k`` is Δy and ``2k + 1`` is Δx of
@@ -31,6 +33,7 @@ import torch
 import torch.nn.functional as F
 from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 from torch import Tensor
 
@@ -90,7 +93,9 @@ BAND_BYTES = 4 << 20
 def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | None, kh: int, kw: int) -> Tensor:
     """``[B, H, W, O]`` deformable convolution by the numba kernels (CPU, no autograd).
 
-    Float32 with ``C`` and ``O`` multiples of :data:`LANES`: :func:`_fused_taps`. Otherwise in bands
+    Float32 with ``C`` and ``O`` multiples of :data:`LANES` and ``W >= 16``: :func:`_fused_taps`
+    (offsets whose pixels are not side by side in memory, such as a channels-last map's, are copied
+    into planar memory first). Otherwise in bands
     of image rows: the gather fills one band's columns ``[rows * W, taps * C]`` (a reused buffer of
     about :data:`BAND_BYTES`, rows split over torch's threads) and one matmul with ``kernel``
     ``[O, taps * C]`` writes the band's outputs, while the columns are still in cache.
@@ -98,15 +103,18 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | N
     b, c, h, w = x.shape
     o = kernel.shape[0]
     features = x.detach().permute(0, 2, 3, 1).contiguous().numpy()  # [B, H, W, C]; free if channels-last
-    # [B, 2 * taps, H, W] read in place, whatever the strides: a channel slice of the fused offset
-    # predictor's planar output (a run of pixels of one tap side by side) or of a channels-last map
-    off = offset.detach().numpy()
+    # [B, 2 * taps, H, W] read in place: by the fused taps a channel slice of the fused offset
+    # predictor's planar output (16 pixels of one tap are one vector load), by the gather any strides
     out = torch.empty(b, h, w, o, dtype=x.dtype)
-    if x.dtype == torch.float32 and c % LANES == 0 and o % LANES == 0:
+    if (x.dtype == torch.float32 and c % LANES == 0 and o % LANES == 0 and w >= LANES
+            and b * h * w * c < 2 ** 31):  # the block corners are int32 feature indices
+        planar = offset.detach() if offset.stride(3) == 1 else offset.detach().contiguous()
         taps_first = kernel.detach().t().contiguous().numpy()  # [taps * C, O]
         shift = (bias.detach() if bias is not None else torch.zeros(o)).contiguous().numpy()
-        run_parallel(_fused_taps, features, off, taps_first, shift, kh, kw, out.numpy(), 4 * torch.get_num_threads())
+        run_parallel(_fused_taps, features, _flat_span(planar), np.array(planar.stride(), np.int64), taps_first,
+                     shift, kh, kw, out.numpy(), 4 * torch.get_num_threads())
         return out
+    off = offset.detach().numpy()
     taps = kh * kw
     band = max(1, min(h, BAND_BYTES // (w * taps * c * x.element_size())))
     columns = torch.empty(band * w, taps * c, dtype=x.dtype)
@@ -182,18 +190,103 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
                     k += 1
 
 
+def _flat_span(t: Tensor) -> np.ndarray:
+    """The 1-D numpy view of the storage from ``t``'s first element to its last (any non-negative
+    strides): the kernels index it with ``t.stride()``."""
+    span = 1 + sum((size - 1) * stride for size, stride in zip(t.shape, t.stride()))
+    return torch.as_strided(t, (span,), (1,)).numpy()
+
+
 PIXELS = 4
-"""Pixels of one image row that :func:`_fused_taps` takes through the taps together."""
+"""Pixels of one image row that :func:`_blend_and_apply` takes through a tap together."""
+_LANE_INTS = ir.VectorType(ir.IntType(32), LANES)
 
 
 @intrinsic
-def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride,
-                     samples):
-    """For each of :data:`PIXELS` pixels ``p``: ``acc[acc_at + p * acc_stride:+16] += v_p @ kern[rows]``,
-    ``v_p = sum_q weights[4p + q] feat[corners[4p + q] + feat_at:+16]`` the bilinear sample of 16
-    channels from its four corners, row ``j`` of ``kern`` (16 outputs) at ``kern_at + j * kern_stride``
-    (flat float32 arrays, int64 ``corners``, ``samples`` a scratch of ``16 * PIXELS`` floats; indices
-    are in range by construction: no checks).
+def _block_corners(typingctx, offset, dy_at, dx_at, tap_y, tap_x, h, w, c, image_row, corners,
+                   weights):  # pragma: no cover - compiled
+    """Where one tap of 16 pixels of a row samples: ``corners[q * 16 + i]`` (int32 flat indices of
+    the features ``[B, H, W, C]``) and ``weights[q * 16 + i]`` of the four bilinear corners ``q`` of
+    pixel ``i``, as :func:`_tap_corners` decides them, in float32 as ``torchvision`` computes them.
+
+    ``offset[dy_at + i]``, ``offset[dx_at + i]`` are the pixels' Δy and Δx; ``tap_y = y + dy`` and
+    ``tap_x = x0 + dx`` the tap's position for the first pixel ``x0``; ``image_row = n * H``.
+    LLVM vector code on 16 lanes (one pixel per lane): the scalar corners took about half of each
+    step's time.
+    """
+    sig = types.void(offset, dy_at, dx_at, tap_y, tap_x, h, w, c, image_row, corners, weights)
+
+    def codegen(context, builder, signature, args):
+        off_p, corners_p, weights_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                       for i in (0, 9, 10))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        same = ir.Constant(_LANE_INTS, [0] * LANES)
+
+        def vector_at(base, index, vector_type):
+            return builder.bitcast(builder.gep(base, [index]), vector_type.as_pointer())
+
+        def splat(scalar, vector_type):
+            lane0 = builder.insert_element(ir.Constant(vector_type, ir.Undefined), scalar, ir.Constant(i32, 0))
+            return builder.shuffle_vector(lane0, ir.Constant(vector_type, ir.Undefined), same)
+
+        def ints(arg):
+            return splat(builder.trunc(arg, i32), _LANE_INTS)
+
+        def floats(value):
+            return ir.Constant(LANE_VECTOR, [value] * LANES)
+
+        def pick(condition, a, b):
+            return builder.select(condition, a, b)
+
+        floor = cgutils.get_or_insert_function(builder.module, ir.FunctionType(LANE_VECTOR, [LANE_VECTOR]),
+                                               f"llvm.floor.v{LANES}f32")
+        h_, w_ = ints(args[5]), ints(args[6])
+        ys = builder.sitofp(ints(args[3]), LANE_VECTOR)
+        xs = builder.sitofp(builder.add(ints(args[4]), ir.Constant(_LANE_INTS, list(range(LANES)))), LANE_VECTOR)
+        py = builder.fadd(ys, builder.load(vector_at(off_p, args[1], LANE_VECTOR), align=4))
+        px = builder.fadd(xs, builder.load(vector_at(off_p, args[2], LANE_VECTOR), align=4))
+        # outside (-1, H) x (-1, W) (NaN included: ordered compares) the sample is 0
+        inside = builder.and_(
+            builder.and_(builder.fcmp_ordered(">", py, floats(-1.0)),
+                         builder.fcmp_ordered("<", py, builder.sitofp(h_, LANE_VECTOR))),
+            builder.and_(builder.fcmp_ordered(">", px, floats(-1.0)),
+                         builder.fcmp_ordered("<", px, builder.sitofp(w_, LANE_VECTOR))))
+        py, px = pick(inside, py, floats(0.0)), pick(inside, px, floats(0.0))
+        fy, fx = builder.call(floor, [py]), builder.call(floor, [px])
+        ly, lx = builder.fsub(py, fy), builder.fsub(px, fx)
+        hy, hx = builder.fsub(floats(1.0), ly), builder.fsub(floats(1.0), lx)
+        y0, x0 = builder.fptosi(fy, _LANE_INTS), builder.fptosi(fx, _LANE_INTS)
+        one = ir.Constant(_LANE_INTS, [1] * LANES)
+        y1, x1 = builder.add(y0, one), builder.add(x0, one)
+        top_valid = builder.and_(inside, builder.icmp_signed(">=", y0, same))
+        bottom_valid = builder.and_(inside, builder.icmp_signed("<", y1, h_))
+        left_valid, right_valid = builder.icmp_signed(">=", x0, same), builder.icmp_signed("<", x1, w_)
+        # a corner outside the image: weight 0 on a clamped, valid index
+        rows = [builder.mul(builder.add(ints(args[8]), row), w_) for row in (
+            pick(top_valid, y0, same), pick(builder.icmp_signed("<", y1, h_), y1, builder.sub(h_, one)))]
+        cols = [pick(left_valid, x0, same), pick(right_valid, x1, builder.sub(w_, one))]
+        valid = [(top_valid, hy), (bottom_valid, ly)]
+        across = [(left_valid, hx), (right_valid, lx)]
+        for q in range(4):
+            (row_ok, wy), (col_ok, wx) = valid[q // 2], across[q % 2]
+            index = builder.mul(builder.add(rows[q // 2], cols[q % 2]), ints(args[7]))
+            weight = pick(builder.and_(row_ok, col_ok), builder.fmul(wy, wx), floats(0.0))
+            builder.store(index, vector_at(corners_p, ir.Constant(i64, q * LANES), _LANE_INTS), align=4)
+            builder.store(weight, vector_at(weights_p, ir.Constant(i64, q * LANES), LANE_VECTOR), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights, corner_at, kern, kern_at,
+                     kern_stride, samples):  # pragma: no cover - compiled
+    """For each of :data:`PIXELS` pixels ``p``: ``acc[p * acc_stride:+16] += v_p @ kern[rows]``,
+    ``v_p = sum_q w feat[corner + feat_at:+16]`` the bilinear sample of 16 channels from its four
+    corners (``corner``, ``w`` at ``corner_at + q * 16 + p`` of ``corners``, int32, and ``weights``,
+    as :func:`_block_corners` writes them), row ``j`` of ``kern`` (16 outputs) at
+    ``kern_at + j * kern_stride`` (flat float32 arrays, ``samples`` a scratch of ``16 * PIXELS``
+    floats; indices are in range by construction: no checks).
 
     As LLVM vectors, so that the 16 channels stay in one register: numba's own vectoriser leaves
     16-long loops scalar (its SLP pass is off, and the loop vectoriser's 64-wide body skips a loop of
@@ -203,11 +296,11 @@ def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners,
     four; Zen 5 VM). Each sample goes through ``samples`` so that its channels enter the
     multiply-adds as broadcast loads (load ports) rather than 16 register shuffles (one shuffle unit).
     """
-    sig = types.void(acc, acc_at, acc_stride, feat, feat_at, corners, weights, kern, kern_at, kern_stride, samples)
+    sig = types.void(acc, acc_stride, feat, feat_at, corners, weights, corner_at, kern, kern_at, kern_stride, samples)
 
     def codegen(context, builder, signature, args):
         acc_p, feat_p, corners_p, weights_p, kern_p, samples_p = (
-            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3, 5, 6, 7, 10))
+            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 4, 5, 7, 10))
         i32, i64 = ir.IntType(32), ir.IntType(64)
         broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
         contract = ("contract",)  # fused multiply-adds allowed
@@ -222,13 +315,14 @@ def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners,
         totals, acc_ptrs = [], []
         for p in range(PIXELS):
             sample = None
-            for q in range(4 * p, 4 * p + 4):
-                corner = builder.add(builder.load(builder.gep(corners_p, [ir.Constant(i64, q)])), args[4])
+            for q in range(4):
+                at = builder.add(args[6], ir.Constant(i64, q * LANES + p))
+                corner = builder.add(builder.sext(builder.load(builder.gep(corners_p, [at])), i64), args[3])
                 term = builder.fmul(builder.load(vector_at(feat_p, corner), align=4),
-                                    splat(builder.load(builder.gep(weights_p, [ir.Constant(i64, q)]))), flags=contract)
+                                    splat(builder.load(builder.gep(weights_p, [at]))), flags=contract)
                 sample = term if sample is None else builder.fadd(sample, term, flags=contract)
             builder.store(sample, vector_at(samples_p, ir.Constant(i64, p * LANES)), align=4)
-            acc_ptrs.append(vector_at(acc_p, builder.add(args[1], builder.mul(args[2], ir.Constant(i64, p)))))
+            acc_ptrs.append(vector_at(acc_p, builder.mul(args[1], ir.Constant(i64, p))))
             totals.append(builder.load(acc_ptrs[-1], align=4))
         for j in range(LANES):
             row = builder.load(vector_at(kern_p, builder.add(args[8], builder.mul(args[9], ir.Constant(i64, j)))),
@@ -244,11 +338,14 @@ def _blend_and_apply(typingctx, acc, acc_at, acc_stride, feat, feat_at, corners,
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _fused_taps(features, offset, kernel, bias, kh, kw, out, shares):  # pragma: no cover - compiled
+def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, out, shares):  # pragma: no cover - compiled
     """``out[n, y, x] = bias + sum_k kernel_k^T sample_k(y, x)`` for float32 ``features``
-    ``[B, H, W, C]``, ``kernel`` ``[taps * C, O]`` (tap-major), ``C`` and ``O`` multiples of
-    :data:`LANES`; image rows in ``shares`` contiguous shares (one per parallel task), each row
-    in blocks of :data:`PIXELS` pixels (the last block of a row repeats its last pixel, unstored).
+    ``[B, H, W, C]``, ``offset`` the flat span of a ``[B, 2 * taps, H, W]`` tensor with
+    ``offset_strides`` (unit pixel stride), ``kernel`` ``[taps * C, O]`` (tap-major), ``C`` and
+    ``O`` multiples of :data:`LANES`, ``W >= 16``; image rows in ``shares`` contiguous shares
+    (one per parallel task), each row in blocks of 16 pixels (the last block starts at ``W - 16``,
+    overlapping the one before it: the same values written twice), each tap's corners for the whole
+    block at once (:func:`_block_corners`), then applied :data:`PIXELS` pixels at a time.
 
     A tap that samples outside the image gets four zero corner weights (on valid corners): the
     features must be finite, as every activation of the network is.
@@ -257,37 +354,31 @@ def _fused_taps(features, offset, kernel, bias, kh, kw, out, shares):  # pragma:
     o = out.shape[3]
     flat = features.reshape(-1)
     weights = kernel.reshape(-1)
+    batch_stride, channel_stride, row_stride = offset_strides[0], offset_strides[1], offset_strides[2]
     rows = b * h
     for share in numba.prange(shares):
-        acc = np.empty(PIXELS * o, np.float32)
-        corners = np.empty(4 * PIXELS, np.int64)
-        corner_weights = np.empty(4 * PIXELS, np.float32)
+        acc = np.empty(LANES * o, np.float32)
+        corners = np.empty(4 * LANES, np.int32)
+        corner_weights = np.empty(4 * LANES, np.float32)
         samples = np.empty(PIXELS * LANES, np.float32)
         for row in range(rows * share // shares, rows * (share + 1) // shares):
             n = row // h
             y = row % h
-            for x0 in range(0, w, PIXELS):
-                for p in range(PIXELS):
+            for block in range(0, w, LANES):
+                x0 = min(block, w - LANES)
+                for p in range(LANES):
                     acc[p * o:(p + 1) * o] = bias
                 k = 0
                 for ky in range(kh):
                     for kx in range(kw):
-                        for p in range(PIXELS):
-                            _, ya, yb, xa, xb, w0, w1, w2, w3 = _tap_corners(
-                                offset, n, y, min(x0 + p, w - 1), k, ky - kh // 2, kx - kw // 2, h, w, np.float32)
-                            top, bottom = (n * h + ya) * w, (n * h + yb) * w
-                            corners[4 * p] = (top + xa) * c
-                            corners[4 * p + 1] = (top + xb) * c
-                            corners[4 * p + 2] = (bottom + xa) * c
-                            corners[4 * p + 3] = (bottom + xb) * c
-                            corner_weights[4 * p] = w0
-                            corner_weights[4 * p + 1] = w1
-                            corner_weights[4 * p + 2] = w2
-                            corner_weights[4 * p + 3] = w3
-                        for cb in range(0, c, LANES):
-                            for ob in range(0, o, LANES):
-                                _blend_and_apply(acc, ob, o, flat, cb, corners, corner_weights, weights,
-                                                 (k * c + cb) * o + ob, o, samples)
+                        dy_at = n * batch_stride + 2 * k * channel_stride + y * row_stride + x0
+                        _block_corners(offset, dy_at, dy_at + channel_stride, y + ky - kh // 2, x0 + kx - kw // 2,
+                                       h, w, c, n * h, corners, corner_weights)
+                        for first in range(0, LANES, PIXELS):
+                            for cb in range(0, c, LANES):
+                                for ob in range(0, o, LANES):
+                                    _blend_and_apply(acc[first * o + ob:], o, flat, cb, corners, corner_weights, first,
+                                                     weights, (k * c + cb) * o + ob, o, samples)
                         k += 1
-                for p in range(min(PIXELS, w - x0)):
+                for p in range(LANES):
                     out[n, y, x0 + p, :] = acc[p * o:(p + 1) * o]
