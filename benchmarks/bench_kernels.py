@@ -66,7 +66,7 @@ def main() -> None:
     q = torch.randn(1, 8, h * w, 2, generator=g)
     k = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
     v = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
-    offset = torch.randn(1, 18, h, w, generator=g).contiguous(memory_format=torch.channels_last) * 2
+    offset = torch.randn(1, 18, h, w, generator=g) * 2  # planar, as the fused offset conv writes them
     steps = {}
     for channels in (14, 16):
         x = torch.randn(1, channels, h, w, generator=g).contiguous(memory_format=torch.channels_last)

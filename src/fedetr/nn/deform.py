@@ -295,6 +295,7 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
     (``benchmarks/bench_kernels.py``: 9 steps at 346x260 97 - 109 ms one pixel at a time, 69 - 88
     four; Zen 5 VM). Each sample goes through ``samples`` so that its channels enter the
     multiply-adds as broadcast loads (load ports) rather than 16 register shuffles (one shuffle unit).
+    Eight pixels at a time were as fast as four (interleaved in one process, 346x260).
     """
     sig = types.void(acc, acc_stride, feat, feat_at, corners, weights, corner_at, kern, kern_at, kern_stride, samples)
 
