@@ -49,7 +49,8 @@ def test_loose_shift_bound_falls_back_to_the_true_maximum():
     v = torch.tensor([[1.0, 2.0], [3.0, 6.0], [-4.0, 5.0]]).view(1, 1, 3, 2)
     q = torch.ones(1, 1, 3, 2)
     out = two_channel_attention(q, k, v)
-    torch.testing.assert_close(out, _exact(q, k, v), atol=1e-6, rtol=1e-6)
+    # scores of keys of 80 carry float32 rounding of about 4e-6 (a relative 3e-6 in the weights)
+    torch.testing.assert_close(out, _exact(q, k, v), atol=1e-5, rtol=1e-5)
     assert not torch.allclose(out, v.mean(dim=2, keepdim=True).expand_as(out), atol=0.1)
 
 

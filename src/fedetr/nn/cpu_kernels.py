@@ -60,7 +60,7 @@ def two_channel_attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
     if d != KERNEL_HEAD_DIM or k.shape[-1] != d or v.shape[-1] != d:
         raise ValueError(f"heads must have {KERNEL_HEAD_DIM} channels, got q {tuple(q.shape)}, "
                          f"k {tuple(k.shape)}, v {tuple(v.shape)}")
-    kn = (k.detach() * d ** -0.5).reshape(b * heads, -1, d).contiguous().numpy()
+    kn = (k.detach() * (d ** -0.5 * float(_LOG2E))).reshape(b * heads, -1, d).contiguous().numpy()  # log2 units
     vn = v.detach().reshape(b * heads, -1, d).contiguous().numpy()
     out = torch.empty(b, length, heads, d, dtype=q.dtype).transpose(1, 2)
     run_parallel(_attention, q.detach().numpy(), kn, vn, out.numpy(), torch.get_num_threads())
@@ -82,34 +82,44 @@ def _pow2(typingctx, n):  # pragma: no cover - compiled
     return sig, codegen
 
 
+_EXP2_POLY = tuple(np.float32(c) for c in (1.326697038645984e-3, 9.67545974552153e-3, 5.5507426160022556e-2,
+                                            2.4022121753561676e-1, 6.931469491610642e-1, 1.000000071029699))
+"""``2^f`` on ``[-1/2, 1/2]``, degree 5, highest first: a least-squares fit of the relative error on
+Chebyshev nodes, below 2.3e-7 in float32 (the degree-6 Taylor polynomial it replaced: 1.0e-7,
+one multiply-add more per exponential)."""
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _exp2(y):  # pragma: no cover - compiled
+    """``2^y`` for float32 ``y <= 127``, relative error below 3e-7; 0 below about -126.
+
+    ``y = n + f`` with ``n = round(y)`` (one rounding instruction), ``|f| <= 1/2``, ``2^f`` by
+    :data:`_EXP2_POLY`. ``y`` is clamped at -126 (the smallest normal exponent), which only matters
+    for terms 1e-38 below the largest.
+    """
+    y = np.maximum(y, np.float32(-126.0))
+    n = np.rint(y)
+    f = y - n
+    c5, c4, c3, c2, c1, c0 = _EXP2_POLY
+    p = ((((c5 * f + c4) * f + c3) * f + c2) * f + c1) * f + c0
+    return p * _pow2(np.int32(n))
+
+
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
 def _exp(s):  # pragma: no cover - compiled
-    """``exp(s)`` for float32 ``s <= 88``, relative error below 2e-7; 0 below about -87.
-
-    ``exp(s) = 2^y``, ``y = s log2(e)`` split as ``n + f`` with ``n = round(y)``, ``|f| <= 1/2``;
-    ``2^f`` by its degree-6 Taylor polynomial. ``y`` is clamped at -126 (the smallest normal
-    exponent), which only matters for terms 1e-38 below the largest.
-    """
-    y = np.maximum(s * _LOG2E, np.float32(-126.0))
-    n = np.floor(y + np.float32(0.5))
-    f = y - n
-    p = np.float32(1.5403530393381606e-4)
-    p = p * f + np.float32(1.3333558146428443e-3)
-    p = p * f + np.float32(9.6181291076284772e-3)
-    p = p * f + np.float32(5.5504108664821580e-2)
-    p = p * f + np.float32(2.4022650695910071e-1)
-    p = p * f + np.float32(6.9314718055994531e-1)
-    return (p * f + np.float32(1.0)) * _pow2(np.int32(n))
+    """``exp(s)`` for float32 ``s <= 88`` by :func:`_exp2`; 0 below about -87."""
+    return _exp2(s * _LOG2E)
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
 def _weighted_sums(q0, q1, k0, k1, v0, v1, shift):  # pragma: no cover - compiled
-    """``(Σ e_j, Σ e_j v0_j, Σ e_j v1_j)`` with ``e_j = exp(q0 k0_j + q1 k1_j - shift)``."""
+    """``(Σ e_j, Σ e_j v0_j, Σ e_j v1_j)`` with ``e_j = 2^(q0 k0_j + q1 k1_j - shift)`` (the keys
+    carry the factor log2(e): one multiplication per key fewer)."""
     total = np.float32(0.0)
     acc0 = np.float32(0.0)
     acc1 = np.float32(0.0)
     for j in range(k0.shape[0]):
-        e = _exp(q0 * k0[j] + q1 * k1[j] - shift)
+        e = _exp2(q0 * k0[j] + q1 * k1[j] - shift)
         total += e
         acc0 += e * v0[j]
         acc1 += e * v1[j]
