@@ -124,15 +124,15 @@ def main() -> None:
     with torch.no_grad():
         lstm_diff = max((a - b).abs().max() for a, b in zip(lstm_residual_step(input_gates, hidden_gates, cell, fused), torch_lstm()))
         attn_diff = (two_channel_attention(q, k, v) - F.scaled_dot_product_attention(q, k, v)).abs().max()
-        deform_diff = max((deform_conv2d(x, offset, weight)
-                           - torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))).abs().max()
-                          for x, weight in steps.values())
+        # 14 channels: the column gather (float64 corners); 16: the fused taps (float32, as torchvision's)
+        deform_diff = " / ".join(f"{(deform_conv2d(x, offset, weight) - tv).abs().max():.1e}" for x, weight in steps.values()
+                                 for tv in [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))])
         print(f"{w}x{h}: attention {q.shape[2]} queries x {k.shape[2]} keys x 8 heads; {STEPS} deformable steps")
         tail_diff = (grouped_conv_relu_logits(tail_input, *tail) - torch_tail()).abs().max()
         ffn_diff = (our_ffn() - torch_ffn()).abs().max()
         norms_diff = (our_norms() - torch_norms()).abs().max()
         offsets_diff = (grouped_conv3x3_planar(motion, *offsets_conv) - torch_offsets()).abs().max()
-        print(f"largest difference: attention {attn_diff:.1e}, deformable {deform_diff:.1e}, ConvLSTM {lstm_diff:.1e}, "
+        print(f"largest difference: attention {attn_diff:.1e}, deformable (14 / 16 channels) {deform_diff}, ConvLSTM {lstm_diff:.1e}, "
               f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}, CMT norms {norms_diff:.1e}, "
               f"offsets conv {offsets_diff:.1e}")
         print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
