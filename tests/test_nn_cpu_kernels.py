@@ -165,6 +165,20 @@ def test_grouped_conv_relu_logits_matches_the_torch_layers(b, groups, per_group,
                         head_weight.double(), head_bias.double(), groups=groups)
     out = grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, residual=residual, residual_scale=scale)
     torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
+    # with the expansion too: x is then the grouped 1x1 conv's input (here 3 channels per group)
+    inputs = torch.randn(b, groups * 3, *x.shape[2:], generator=g)
+    expand_weight, expand_bias = torch.randn(x.shape[1], 3, 1, 1, generator=g), torch.randn(x.shape[1], generator=g)
+    if channels_last:
+        inputs = inputs.contiguous(memory_format=torch.channels_last)
+    expanded = F.conv2d(inputs.double(), expand_weight.double(), expand_bias.double(), groups=groups)
+    for extra in (None, residual):
+        summed = expanded if extra is None else (expanded + extra.double() * scale.double()[:, :, None, None]).relu()
+        expected = F.conv2d(F.conv2d(summed, weight.double(), bias.double(), padding=1, groups=groups).relu(),
+                            head_weight.double(), head_bias.double(), groups=groups)
+        out = grouped_conv_relu_logits(inputs, weight, bias, head_weight, head_bias, residual=extra,
+                                       residual_scale=None if extra is None else scale,
+                                       expand=(expand_weight, expand_bias))
+        torch.testing.assert_close(out.double(), expected, atol=1e-4, rtol=1e-5)
 
 
 def test_grouped_conv_relu_logits_refuses_more_channels_than_lanes():
@@ -177,6 +191,8 @@ def test_grouped_conv_relu_logits_refuses_more_channels_than_lanes():
         grouped_conv_relu_logits(x[:, 1:], weight[:, :, :2], bias, head_weight, head_bias)
     with pytest.raises(ValueError, match="float32 CPU"):
         grouped_conv_relu_logits(x.double(), weight.double(), bias.double(), head_weight.double(), head_bias.double())
+    with pytest.raises(ValueError, match="does not take x"):
+        grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, expand=(torch.ones(6, 2, 1, 1), torch.ones(6)))
     with pytest.raises(ValueError, match="go together"):
         grouped_conv_relu_logits(x, weight, bias, head_weight, head_bias, residual=x)
     with pytest.raises(ValueError, match="go together"):

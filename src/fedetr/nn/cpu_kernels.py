@@ -411,12 +411,15 @@ CONV_PIXELS = 8
 
 
 def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor, head_bias: Tensor,
-                             residual: Tensor | None = None, residual_scale: Tensor | None = None) -> Tensor:
-    """``conv1x1(relu(conv3x3(x)))``, both grouped in ``G`` groups, for float32 CPU tensors, no autograd.
+                             residual: Tensor | None = None, residual_scale: Tensor | None = None,
+                             expand: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """``conv1x1(relu(conv3x3(t)))``, both grouped in ``G`` groups, for float32 CPU tensors, no autograd.
 
-    With a ``residual``, the 3x3 conv reads ``relu(x + residual * residual_scale)`` (the output
-    head's bottleneck sum, its ReLU and the squeeze-excitation scale of its input), formed as the
-    kernel copies each image row in: three passes over 140-channel maps fewer.
+    ``t`` is ``x``, or with ``expand = (weight, bias)`` the grouped 1x1 conv of ``x`` by them; with a
+    ``residual``, ``relu(t + residual * residual_scale)``. That is the output head from its
+    bottleneck's last conv on (the expansion, the sum with the block's input, its ReLU and the
+    squeeze-excitation scale of that input), formed as the kernel takes each image row in: the
+    140-channel maps in between (50 MB each at 346x260) are never written.
 
     Why hand-written: these are the output head's last layers, and oneDNN runs a 3x3 conv of 10
     groups of 14 channels at about half its rate for the network's dense 3x3 convolutions (119
@@ -428,28 +431,38 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     operand of a multiply-add, and a pixel's group outputs stay in one register up to its logit.
 
     Args:
-        x: ``[B, G * C, H, W]`` (channels-last is read in place).
+        x: ``[B, G * C, H, W]``, or ``[B, G * M, H, W]`` with ``expand`` (channels-last is read in place).
         weight: ``[G * K, C, 3, 3]``, ``C`` and ``K`` at most 16 per group; bias: ``[G * K]``.
         head_weight: ``[G, K, 1, 1]``; head_bias: ``[G]``.
-        residual: optional, ``x``'s shape (channels-last is read in place);
+        residual: optional, ``[B, G * C, H, W]`` (channels-last is read in place);
         residual_scale: ``[B, G * C]``, with ``residual`` (per sample and channel).
+        expand: optional ``([G * C, M, 1, 1], [G * C])``.
 
     Returns:
         ``[B, G, H, W]`` logits (channels-last memory), zero padding ("same"), equal to the torch
         layers within float32 rounding.
     """
-    b, channels, h, w = x.shape
+    b, in_channels, h, w = x.shape
     groups = head_weight.shape[0]
-    per_group, outputs = channels // groups, weight.shape[0] // groups
+    channels = groups * weight.shape[1]
+    per_group, outputs, per_input = weight.shape[1], weight.shape[0] // groups, in_channels // groups
+    if expand is not None and (expand[0].shape != (channels, per_input, 1, 1) or expand[1].shape != (channels,)
+                               or in_channels != groups * per_input):
+        raise ValueError(f"expand {tuple(expand[0].shape)}, {tuple(expand[1].shape)} does not take x "
+                         f"{tuple(x.shape)} to {groups} groups of {per_group} channels")
+    if expand is None and in_channels != channels:
+        raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, head {tuple(head_weight.shape)}: "
+                         f"not {groups} groups of at most {LANES} inputs and outputs")
     if (channels != groups * per_group or weight.shape != (groups * outputs, per_group, 3, 3)
             or bias.shape != (groups * outputs,) or head_weight.shape != (groups, outputs, 1, 1)
             or head_bias.shape != (groups,) or max(per_group, outputs) > LANES):
         raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, head {tuple(head_weight.shape)}: "
                          f"not {groups} groups of at most {LANES} inputs and outputs")
     if (residual is None) != (residual_scale is None) or (
-            residual is not None and (residual.shape != x.shape or residual_scale.shape != (b, channels))):
-        raise ValueError(f"residual and residual_scale go together, as {tuple(x.shape)} and {(b, channels)}")
-    tensors = (x, weight, bias, head_weight, head_bias) + ((residual, residual_scale) if residual is not None else ())
+            residual is not None and (residual.shape != (b, channels, h, w) or residual_scale.shape != (b, channels))):
+        raise ValueError(f"residual and residual_scale go together, as {(b, channels, h, w)} and {(b, channels)}")
+    tensors = ((x, weight, bias, head_weight, head_bias) + ((residual, residual_scale) if residual is not None else ())
+               + (tuple(expand) if expand is not None else ()))
     if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
         raise ValueError("grouped_conv_relu_logits takes float32 CPU tensors")
     kernel = weight.new_zeros(groups, per_group, 9, LANES)  # [G, C, tap, 16]: zero outputs pad the vector
@@ -463,10 +476,16 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
         residual = residual.detach().permute(0, 2, 3, 1).contiguous().numpy()
     else:
         residual = np.zeros((0, 0, 0, 0), np.float32)
+    # per group: the expansion's [M, 16] weight rows (one per input) and its 16-lane bias
+    expand_rows = x.new_zeros(groups if expand is not None else 0, per_input, LANES)
+    expand_bias = x.new_zeros(groups if expand is not None else 0, LANES)
+    if expand is not None:
+        expand_rows[..., :per_group] = expand[0].detach().view(groups, per_group, per_input).transpose(1, 2)
+        expand_bias[:, :per_group] = expand[1].detach().view(groups, per_group)
     out = torch.empty(b, h, w, groups)
     run_parallel(_grouped_conv_logits, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), residual,
-                 scales.numpy(), kernel.numpy(), vectors.numpy(), head_bias.detach().contiguous().numpy(), out.numpy(),
-                 4 * torch.get_num_threads())
+                 scales.numpy(), expand_rows.numpy(), expand_bias.numpy(), kernel.numpy(), vectors.numpy(),
+                 head_bias.detach().contiguous().numpy(), out.numpy(), 4 * torch.get_num_threads())
     return out.permute(0, 3, 1, 2)
 
 
@@ -485,25 +504,68 @@ def _copy_lanes(typingctx, dst, dst_at, src, src_at):  # pragma: no cover - comp
 
 
 @intrinsic
-def _residual_relu_lanes(typingctx, dst, dst_at, src, residual, src_at, scale, scale_at):  # pragma: no cover - compiled
-    """``dst[dst_at:+16] = max(src[src_at:+16] + residual[src_at:+16] * scale[scale_at:+16], 0)``
-    (flat float32 arrays, in range by construction)."""
-    sig = types.void(dst, dst_at, src, residual, src_at, scale, scale_at)
+def _residual_relu_lanes(typingctx, dst, dst_at, src, src_at, residual, residual_at, scale,
+                         scale_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = max(src[src_at:+16] + residual[residual_at:+16] * scale[scale_at:+16], 0)``
+    (flat float32 arrays, in range by construction; ``src`` may be ``dst``)."""
+    sig = types.void(dst, dst_at, src, src_at, residual, residual_at, scale, scale_at)
 
     def codegen(context, builder, signature, args):
         dst_p, src_p, res_p, scale_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
-                                        for i in (0, 2, 3, 5))
+                                        for i in (0, 2, 4, 6))
 
         def vector(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
-        total = builder.fadd(builder.load(vector(src_p, args[4]), align=4),
-                             builder.fmul(builder.load(vector(res_p, args[4]), align=4),
-                                          builder.load(vector(scale_p, args[6]), align=4), flags=("contract",)),
+        total = builder.fadd(builder.load(vector(src_p, args[3]), align=4),
+                             builder.fmul(builder.load(vector(res_p, args[5]), align=4),
+                                          builder.load(vector(scale_p, args[7]), align=4), flags=("contract",)),
                              flags=("contract",))
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
         builder.store(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), vector(dst_p, args[1]),
                       align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _expand_lanes(typingctx, dst, dst_at, src, src_at, count, rows, rows_at, bias, bias_at):  # pragma: no cover
+    """``dst[dst_at:+16] = bias[bias_at:+16] + sum_{j < count} src[src_at + j] rows[rows_at + 16 j:+16]``:
+    one pixel's grouped 1x1 conv into a 16-lane slot (flat float32 arrays, in range by construction,
+    ``count >= 1``)."""
+    sig = types.void(dst, dst_at, src, src_at, count, rows, rows_at, bias, bias_at)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p, rows_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                        for i in (0, 2, 5, 7))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
+
+        def vector(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        start = builder.load(vector(bias_p, args[8]), align=4)
+        entry = builder.block
+        loop = builder.append_basic_block("inputs")
+        done = builder.append_basic_block("store")
+        builder.branch(loop)
+        builder.position_at_end(loop)
+        j = builder.phi(i64)
+        j.add_incoming(ir.Constant(i64, 0), entry)
+        total = builder.phi(LANE_VECTOR)
+        total.add_incoming(start, entry)
+        scalar = builder.load(builder.gep(src_p, [builder.add(args[3], j)]))
+        lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
+        value = builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
+        row = builder.load(vector(rows_p, builder.add(args[6], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
+        following_total = builder.fadd(total, builder.fmul(value, row, flags=("contract",)), flags=("contract",))
+        following = builder.add(j, ir.Constant(i64, 1))
+        j.add_incoming(following, loop)
+        total.add_incoming(following_total, loop)
+        builder.cbranch(builder.icmp_signed("<", following, args[4]), loop, done)
+        builder.position_at_end(done)
+        builder.store(following_total, vector(dst_p, args[1]), align=4)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -580,24 +642,31 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _grouped_conv_logits(features, residual, scales, kernel, vectors, head_bias, out,
+def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, kernel, vectors, head_bias, out,
                          shares):  # pragma: no cover - compiled
-    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]`` (plus ``residual`` of that
-    shape times ``scales`` ``[B, G, 16]``, ReLU'd, unless ``residual`` is empty), ``kernel``
-    ``[G, C, 9, 16]``, ``vectors`` ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; image rows in
-    ``shares`` contiguous shares.
+    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]`` (or ``[B, H, W, G * M]``
+    taken through ``expand_rows`` ``[G, M, 16]`` and ``expand_bias`` ``[G, 16]`` unless those are
+    empty; plus ``residual`` ``[B, H, W, G * C]`` times ``scales`` ``[B, G, 16]``, ReLU'd, unless
+    ``residual`` is empty), ``kernel`` ``[G, C, 9, 16]``, ``vectors`` ``[G, 2, 16]`` into ``out``
+    ``[B, H, W, G]``; image rows in ``shares`` contiguous shares.
 
     Each share keeps three image rows in a ring ``band`` ``[3, G, W + 2 + CONV_PIXELS, 16]``: every
     pixel's group channels in a 16-float slot, a zero column on either side (the padding), spare
     zero columns after them for a row's last, shorter block (never written: only columns 1 to W
     take data). A row is copied in once, when the share reaches it, and serves three output rows.
     """
-    b, h, w, channels = features.shape
+    b, h, w, in_channels = features.shape
     groups, per_group = kernel.shape[0], kernel.shape[1]
+    channels = groups * per_group
     flat = features.reshape(-1)
     with_residual = residual.size > 0
     flat_residual = residual.reshape(-1)
     flat_scales = scales.reshape(-1)
+    with_expand = expand_rows.size > 0
+    per_input = in_channels // groups
+    flat_rows = expand_rows.reshape(-1)
+    flat_expand_bias = expand_bias.reshape(-1)
+    total = b * h * w * channels
     weights = kernel.reshape(-1)
     vector_rows = vectors.reshape(-1)
     columns = w + 2 + CONV_PIXELS
@@ -622,18 +691,27 @@ def _grouped_conv_logits(features, residual, scales, kernel, vectors, head_bias,
                         band[at:at + columns * LANES] = 0.0
                         continue
                     for x in range(w):
-                        source = ((n * h + yy) * w + x) * channels + g * per_group
+                        pixel = (n * h + yy) * w + x
+                        source = pixel * channels + g * per_group  # t's (and the residual's) group channels
                         target = at + (x + 1) * LANES
                         scale_at = (n * groups + g) * LANES
-                        if source + LANES > flat.shape[0]:  # the last pixel's last group: only its own channels
+                        last = source + LANES > total  # a 16-lane read of t or the residual would overrun
+                        if with_expand:
+                            _expand_lanes(band, target, flat, pixel * in_channels + g * per_input, per_input,
+                                          flat_rows, g * per_input * LANES, flat_expand_bias, g * LANES)
+                        if last:  # the last pixel's last group: only its own channels are there
                             for j in range(per_group):
-                                value = flat[source + j]
+                                value = band[target + j] if with_expand else flat[source + j]
                                 if with_residual:
                                     value = max(value + flat_residual[source + j] * flat_scales[scale_at + j], 0.0)
                                 band[target + j] = value
+                        elif with_residual and with_expand:
+                            _residual_relu_lanes(band, target, band, target, flat_residual, source, flat_scales,
+                                                 scale_at)
                         elif with_residual:
-                            _residual_relu_lanes(band, target, flat, flat_residual, source, flat_scales, scale_at)
-                        else:
+                            _residual_relu_lanes(band, target, flat, source, flat_residual, source, flat_scales,
+                                                 scale_at)
+                        elif not with_expand:
                             _copy_lanes(band, target, flat, source)
             for x0 in range(0, w, CONV_PIXELS):
                 for g in range(groups):

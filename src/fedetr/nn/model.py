@@ -537,11 +537,15 @@ class GroupedOutputHead(nn.Module):
         if (self.compiled_tail and compiled_kernel_applies(x)
                 and max(self.refine.in_channels, self.refine.out_channels) <= LANES * self.refine.groups):
             # the scale goes into the first conv's weights and the kernel's residual: the scaled
-            # map, the residual sum and its ReLU are never written (three 140-channel passes)
+            # map, the expansion, the residual sum and its ReLU are never written (140-channel maps)
             scale = channel_scale if channel_scale is not None else x.new_ones(x.shape[:2])
-            bottleneck = self.expand(self.spatial(self._scaled_reduce(x, scale)))
-            return grouped_conv_relu_logits(bottleneck, self.refine.weight, self.refine.bias, self.logits.weight,
-                                            self.logits.bias, residual=x, residual_scale=scale)
+            bottleneck = self.spatial(self._scaled_reduce(x, scale))
+            if isinstance(self.expand.norm, nn.Identity):  # folded: the expansion runs in the kernel too
+                return grouped_conv_relu_logits(bottleneck, self.refine.weight, self.refine.bias, self.logits.weight,
+                                                self.logits.bias, residual=x, residual_scale=scale,
+                                                expand=(self.expand.conv.weight, self.expand.conv.bias))
+            return grouped_conv_relu_logits(self.expand(bottleneck), self.refine.weight, self.refine.bias,
+                                            self.logits.weight, self.logits.bias, residual=x, residual_scale=scale)
         if channel_scale is not None:
             x = x * channel_scale[:, :, None, None]
         x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
