@@ -34,6 +34,40 @@ LANES = 16
 :mod:`fedetr.nn.deform`."""
 LANE_VECTOR = ir.VectorType(ir.FloatType(), LANES)
 """The LLVM type of such a register, for the kernels' intrinsics."""
+
+
+def splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType = LANE_VECTOR) -> ir.Value:
+    """LLVM IR: ``scalar`` in every lane of a ``vector_type`` (a broadcast; from memory, one operand)."""
+    lane0 = builder.insert_element(ir.Constant(vector_type, ir.Undefined), scalar, ir.Constant(ir.IntType(32), 0))
+    same = ir.Constant(ir.VectorType(ir.IntType(32), vector_type.count), [0] * vector_type.count)
+    return builder.shuffle_vector(lane0, ir.Constant(vector_type, ir.Undefined), same)
+
+
+def accumulating_loop(builder: ir.IRBuilder, count: ir.Value, starts: list[ir.Value], body) -> list[ir.Value]:
+    """LLVM IR of ``for i in range(count): values = body(i, values)`` from ``values = starts``
+    (``count >= 1``, int64), the values in registers (phi nodes); returns the last values, the
+    builder positioned after the loop."""
+    i64 = ir.IntType(64)
+    entry = builder.block
+    loop = builder.append_basic_block("loop")
+    done = builder.append_basic_block("after")
+    builder.branch(loop)
+    builder.position_at_end(loop)
+    index = builder.phi(i64)
+    index.add_incoming(ir.Constant(i64, 0), entry)
+    phis = []
+    for start in starts:
+        phi = builder.phi(start.type)
+        phi.add_incoming(start, entry)
+        phis.append(phi)
+    values = body(index, list(phis))
+    following = builder.add(index, ir.Constant(i64, 1))
+    index.add_incoming(following, builder.block)
+    for phi, value in zip(phis, values):
+        phi.add_incoming(value, builder.block)
+    builder.cbranch(builder.icmp_signed("<", following, count), loop, done)
+    builder.position_at_end(done)
+    return values
 KERNEL_HEAD_DIM = 2
 """Heads of this many channels use :func:`two_channel_attention`; others torch's SDPA."""
 _LOG2E = np.float32(1.4426950408889634)
@@ -539,32 +573,18 @@ def _expand_lanes(typingctx, dst, dst_at, src, src_at, count, rows, rows_at, bia
     def codegen(context, builder, signature, args):
         dst_p, src_p, rows_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
                                         for i in (0, 2, 5, 7))
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
+        i64 = ir.IntType(64)
 
         def vector(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
-        start = builder.load(vector(bias_p, args[8]), align=4)
-        entry = builder.block
-        loop = builder.append_basic_block("inputs")
-        done = builder.append_basic_block("store")
-        builder.branch(loop)
-        builder.position_at_end(loop)
-        j = builder.phi(i64)
-        j.add_incoming(ir.Constant(i64, 0), entry)
-        total = builder.phi(LANE_VECTOR)
-        total.add_incoming(start, entry)
-        scalar = builder.load(builder.gep(src_p, [builder.add(args[3], j)]))
-        lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
-        value = builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
-        row = builder.load(vector(rows_p, builder.add(args[6], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
-        following_total = builder.fadd(total, builder.fmul(value, row, flags=("contract",)), flags=("contract",))
-        following = builder.add(j, ir.Constant(i64, 1))
-        j.add_incoming(following, loop)
-        total.add_incoming(following_total, loop)
-        builder.cbranch(builder.icmp_signed("<", following, args[4]), loop, done)
-        builder.position_at_end(done)
+        def add_input(j, totals):
+            value = splat(builder, builder.load(builder.gep(src_p, [builder.add(args[3], j)])))
+            row = builder.load(vector(rows_p, builder.add(args[6], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
+            return [builder.fadd(totals[0], builder.fmul(value, row, flags=("contract",)), flags=("contract",))]
+
+        (following_total,) = accumulating_loop(builder, args[4], [builder.load(vector(bias_p, args[8]), align=4)],
+                                               add_input)
         builder.store(following_total, vector(dst_p, args[1]), align=4)
         return context.get_dummy_value()
 
@@ -587,7 +607,6 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
         logits_p, band_p, kern_p, vectors_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
                                                for i in (0, 1, 5, 8))
         i32, i64 = ir.IntType(32), ir.IntType(64)
-        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
         contract = ("contract",)
 
         def vector(base, index):
@@ -596,34 +615,18 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
         bias = vector(vectors_p, args[9])
         head = vector(vectors_p, builder.add(args[9], ir.Constant(i64, LANES)))
         rows = [builder.gep(band_p, [args[i]]) for i in (2, 3, 4)]
-        entry = builder.block
-        loop = builder.append_basic_block("channels")
-        done = builder.append_basic_block("logits")
-        builder.branch(loop)
-        builder.position_at_end(loop)
-        c = builder.phi(i64)
-        c.add_incoming(ir.Constant(i64, 0), entry)
-        sums = []
-        for _ in range(CONV_PIXELS):
-            phi = builder.phi(LANE_VECTOR)
-            phi.add_incoming(bias, entry)
-            sums.append(phi)
-        totals = list(sums)
-        kern_row = builder.add(args[6], builder.mul(c, ir.Constant(i64, 9 * LANES)))
-        for tap in range(9):
-            ky, kx = divmod(tap, 3)
-            row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * LANES)))
-            for p in range(CONV_PIXELS):
-                scalar = builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))]))
-                lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
-                value = builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
-                totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
-        following = builder.add(c, ir.Constant(i64, 1))
-        c.add_incoming(following, loop)
-        for phi, total in zip(sums, totals):
-            phi.add_incoming(total, loop)
-        builder.cbranch(builder.icmp_signed("<", following, args[7]), loop, done)
-        builder.position_at_end(done)
+
+        def add_channel(c, totals):
+            kern_row = builder.add(args[6], builder.mul(c, ir.Constant(i64, 9 * LANES)))
+            for tap in range(9):
+                ky, kx = divmod(tap, 3)
+                row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * LANES)))
+                for p in range(CONV_PIXELS):
+                    value = splat(builder, builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))])))
+                    totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
+            return totals
+
+        totals = accumulating_loop(builder, args[7], [bias] * CONV_PIXELS, add_channel)
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
         for p, total in enumerate(totals):
             terms = builder.fmul(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), head)
@@ -639,6 +642,19 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ring_slot(held, n, yy, h):  # pragma: no cover - compiled
+    """``(slot, fill)``: where image row ``yy`` (-1 to ``h``, the padding rows included) of image
+    ``n`` sits in a ring of three rows, and whether the caller must fill it (then marked held in
+    ``held`` [3], which records each slot's row)."""
+    ring = (yy + 3) % 3
+    key = n * (h + 2) + yy + 1
+    if held[ring] == key:
+        return ring, False
+    held[ring] = key
+    return ring, True
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -680,11 +696,9 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
             n = row // h
             y = row % h
             for yy in range(y - 1, y + 2):
-                ring = (yy + 3) % 3
-                key = n * (h + 2) + yy + 1
-                if held[ring] == key:
+                ring, fill = _ring_slot(held, n, yy, h)
+                if not fill:
                     continue
-                held[ring] = key
                 for g in range(groups):
                     at = ring * slot + g * columns * LANES
                     if yy < 0 or yy >= h:
@@ -784,47 +798,29 @@ def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1,
     def codegen(context, builder, signature, args):
         out_p, band_p, kern_p, shifts_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
                                            for i in (0, 4, 10, 12))
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
+        i64 = ir.IntType(64)
         contract = ("contract",)
-
-        def splat(scalar):
-            lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
-            return builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
 
         def vector_at(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
-        starts = [splat(builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
+        starts = [splat(builder, builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
                   for j in range(PLANAR_CHUNK)]
-        entry = builder.block
-        loop = builder.append_basic_block("channels")
-        done = builder.append_basic_block("store")
-        builder.branch(loop)
-        builder.position_at_end(loop)
-        c = builder.phi(i64)
-        c.add_incoming(ir.Constant(i64, 0), entry)
-        sums = []
-        for start in starts:
-            phi = builder.phi(LANE_VECTOR)
-            phi.add_incoming(start, entry)
-            sums.append(phi)
-        totals = list(sums)
-        channel_at = builder.mul(c, args[8])
-        kern_c = builder.add(args[11], builder.mul(c, ir.Constant(i64, 9 * PLANAR_CHUNK)))
-        for tap in range(9):
-            ky, kx = divmod(tap, 3)
-            at = builder.add(builder.add(args[5 + ky], channel_at), ir.Constant(i64, kx))
-            value = builder.load(vector_at(band_p, at), align=4)
-            for j in range(PLANAR_CHUNK):
-                weight = builder.load(builder.gep(kern_p, [builder.add(kern_c, ir.Constant(i64, tap * PLANAR_CHUNK + j))]))
-                totals[j] = builder.fadd(totals[j], builder.fmul(value, splat(weight), flags=contract), flags=contract)
-        following = builder.add(c, ir.Constant(i64, 1))
-        c.add_incoming(following, loop)
-        for phi, total in zip(sums, totals):
-            phi.add_incoming(total, loop)
-        builder.cbranch(builder.icmp_signed("<", following, args[9]), loop, done)
-        builder.position_at_end(done)
+
+        def add_channel(c, totals):
+            channel_at = builder.mul(c, args[8])
+            kern_c = builder.add(args[11], builder.mul(c, ir.Constant(i64, 9 * PLANAR_CHUNK)))
+            for tap in range(9):
+                ky, kx = divmod(tap, 3)
+                at = builder.add(builder.add(args[5 + ky], channel_at), ir.Constant(i64, kx))
+                value = builder.load(vector_at(band_p, at), align=4)
+                for j in range(PLANAR_CHUNK):
+                    weight = builder.load(builder.gep(kern_p, [builder.add(kern_c, ir.Constant(i64, tap * PLANAR_CHUNK + j))]))
+                    totals[j] = builder.fadd(totals[j], builder.fmul(value, splat(builder, weight), flags=contract),
+                                             flags=contract)
+            return totals
+
+        totals = accumulating_loop(builder, args[9], starts, add_channel)
         for j, total in enumerate(totals):
             with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):
                 at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, j)))
@@ -860,11 +856,9 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, out, shares):  # 
             n = row // h
             y = row % h
             for yy in range(y - 1, y + 2):
-                ring = (yy + 3) % 3
-                key = n * (h + 2) + yy + 1
-                if held[ring] == key:
+                ring, fill = _ring_slot(held, n, yy, h)
+                if not fill:
                     continue
-                held[ring] = key
                 at = ring * slot
                 if yy < 0 or yy >= h:
                     band[at:at + slot] = 0.0

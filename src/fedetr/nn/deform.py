@@ -37,7 +37,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from torch import Tensor
 
-from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies
+from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies, splat
 from fedetr.threads import run_parallel
 
 
@@ -225,12 +225,8 @@ def _block_corners(typingctx, offset, dy_at, dx_at, tap_y, tap_x, h, w, c, image
         def vector_at(base, index, vector_type):
             return builder.bitcast(builder.gep(base, [index]), vector_type.as_pointer())
 
-        def splat(scalar, vector_type):
-            lane0 = builder.insert_element(ir.Constant(vector_type, ir.Undefined), scalar, ir.Constant(i32, 0))
-            return builder.shuffle_vector(lane0, ir.Constant(vector_type, ir.Undefined), same)
-
         def ints(arg):
-            return splat(builder.trunc(arg, i32), _LANE_INTS)
+            return splat(builder, builder.trunc(arg, i32), _LANE_INTS)
 
         def floats(value):
             return ir.Constant(LANE_VECTOR, [value] * LANES)
@@ -302,16 +298,11 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
     def codegen(context, builder, signature, args):
         acc_p, feat_p, corners_p, weights_p, kern_p, samples_p = (
             context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 4, 5, 7, 10))
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        broadcast = ir.Constant(ir.VectorType(i32, LANES), [0] * LANES)
+        i64 = ir.IntType(64)
         contract = ("contract",)  # fused multiply-adds allowed
 
         def vector_at(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
-
-        def splat(scalar):
-            lane0 = builder.insert_element(ir.Constant(LANE_VECTOR, ir.Undefined), scalar, ir.Constant(i32, 0))
-            return builder.shuffle_vector(lane0, ir.Constant(LANE_VECTOR, ir.Undefined), broadcast)
 
         totals, acc_ptrs = [], []
         for p in range(PIXELS):
@@ -320,7 +311,7 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
                 at = builder.add(args[6], ir.Constant(i64, q * LANES + p))
                 corner = builder.add(builder.sext(builder.load(builder.gep(corners_p, [at])), i64), args[3])
                 term = builder.fmul(builder.load(vector_at(feat_p, corner), align=4),
-                                    splat(builder.load(builder.gep(weights_p, [at]))), flags=contract)
+                                    splat(builder, builder.load(builder.gep(weights_p, [at]))), flags=contract)
                 sample = term if sample is None else builder.fadd(sample, term, flags=contract)
             builder.store(sample, vector_at(samples_p, ir.Constant(i64, p * LANES)), align=4)
             acc_ptrs.append(vector_at(acc_p, builder.mul(args[1], ir.Constant(i64, p))))
@@ -329,7 +320,7 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
             row = builder.load(vector_at(kern_p, builder.add(args[8], builder.mul(args[9], ir.Constant(i64, j)))),
                                align=4)
             for p in range(PIXELS):
-                channel = splat(builder.load(builder.gep(samples_p, [ir.Constant(i64, p * LANES + j)])))
+                channel = splat(builder, builder.load(builder.gep(samples_p, [ir.Constant(i64, p * LANES + j)])))
                 totals[p] = builder.fadd(totals[p], builder.fmul(channel, row, flags=contract), flags=contract)
         for total, ptr in zip(totals, acc_ptrs):
             builder.store(total, ptr, align=4)
