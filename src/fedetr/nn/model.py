@@ -362,7 +362,7 @@ class ConvLSTMResidual(nn.Module):
             self.state = (zeros, zeros)
         h, c = self.state
         if self.compiled_update and compiled_kernel_applies(x, h, c):
-            # the input conv's ReLU and the gates' sum run inside the kernel
+            # the input conv's activation (a ReLU) and the gates' sum run inside the kernel
             y, h, c = lstm_residual_step(self.input_conv.norm(self.input_conv.conv(x)), self.hidden_conv(h), c, x)
         else:
             h, c = lstm_cell(self.input_conv(x) + self.hidden_conv(h), c)
@@ -534,18 +534,16 @@ class GroupedOutputHead(nn.Module):
         self.compiled_tail = False  # set by FeDeTr.fuse(): CPU float32 inference takes grouped_conv_relu_logits
 
     def forward(self, x: Tensor, channel_scale: Tensor | None = None) -> Tensor:
-        if (self.compiled_tail and compiled_kernel_applies(x)
+        if (self.compiled_tail and compiled_kernel_applies(x) and isinstance(self.expand.norm, nn.Identity)
                 and max(self.refine.in_channels, self.refine.out_channels) <= LANES * self.refine.groups):
-            # the scale goes into the first conv's weights and the kernel's residual: the scaled
-            # map, the expansion, the residual sum and its ReLU are never written (140-channel maps)
+            # the scale goes into the first conv's weights and the kernel's residual; the expansion
+            # (its BN folded) runs in the kernel: the scaled map, the expansion, the residual sum and
+            # its ReLU are never written (140-channel maps)
             scale = channel_scale if channel_scale is not None else x.new_ones(x.shape[:2])
             bottleneck = self.spatial(self._scaled_reduce(x, scale))
-            if isinstance(self.expand.norm, nn.Identity):  # folded: the expansion runs in the kernel too
-                return grouped_conv_relu_logits(bottleneck, self.refine.weight, self.refine.bias, self.logits.weight,
-                                                self.logits.bias, residual=x, residual_scale=scale,
-                                                expand=(self.expand.conv.weight, self.expand.conv.bias))
-            return grouped_conv_relu_logits(self.expand(bottleneck), self.refine.weight, self.refine.bias,
-                                            self.logits.weight, self.logits.bias, residual=x, residual_scale=scale)
+            return grouped_conv_relu_logits(bottleneck, self.refine.weight, self.refine.bias, self.logits.weight,
+                                            self.logits.bias, residual=x, residual_scale=scale,
+                                            expand=(self.expand.conv.weight, self.expand.conv.bias))
         if channel_scale is not None:
             x = x * channel_scale[:, :, None, None]
         x = self.expand(self.spatial(self.reduce(x))).add_(x).relu_()
@@ -709,9 +707,10 @@ class FeDeTr(nn.Module):
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
         Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv, gives the ConvLSTM update, the output head's last layers, the IRFFN's
-        activations and the CMT block's norms to compiled kernels
-        (:func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
+        one grouped conv, gives that conv, the ConvLSTM update, the output head's bottleneck end and
+        last layers, the IRFFN's activations and the CMT block's norms to compiled kernels
+        (:func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`,
+        :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
         :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.gelu_affine_`,
         :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`; CPU float32 inference only), widens
         the propagation chain to :data:`PROPAGATION_LANES` channels
