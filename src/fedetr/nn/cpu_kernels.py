@@ -41,14 +41,14 @@ LANE_VECTOR = ir.VectorType(ir.FloatType(), LANES)
 """The LLVM type of such a register, for the kernels' intrinsics."""
 
 
-def splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType = LANE_VECTOR) -> ir.Value:
+def _splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType = LANE_VECTOR) -> ir.Value:
     """LLVM IR: ``scalar`` in every lane of a ``vector_type`` (a broadcast; from memory, one operand)."""
     lane0 = builder.insert_element(ir.Constant(vector_type, ir.Undefined), scalar, ir.Constant(ir.IntType(32), 0))
     same = ir.Constant(ir.VectorType(ir.IntType(32), vector_type.count), [0] * vector_type.count)
     return builder.shuffle_vector(lane0, ir.Constant(vector_type, ir.Undefined), same)
 
 
-def accumulating_loop(builder: ir.IRBuilder, count: ir.Value, starts: list[ir.Value], body) -> list[ir.Value]:
+def _accumulating_loop(builder: ir.IRBuilder, count: ir.Value, starts: list[ir.Value], body) -> list[ir.Value]:
     """LLVM IR of ``for i in range(count): values = body(i, values)`` from ``values = starts``
     (``count >= 1``, int64), the values in registers (phi nodes); returns the last values, the
     builder positioned after the loop."""
@@ -584,11 +584,11 @@ def _expand_lanes(typingctx, dst, dst_at, src, src_at, count, rows, rows_at, bia
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
         def add_input(j, totals):
-            value = splat(builder, builder.load(builder.gep(src_p, [builder.add(args[3], j)])))
+            value = _splat(builder, builder.load(builder.gep(src_p, [builder.add(args[3], j)])))
             row = builder.load(vector(rows_p, builder.add(args[6], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
             return [builder.fadd(totals[0], builder.fmul(value, row, flags=("contract",)), flags=("contract",))]
 
-        (following_total,) = accumulating_loop(builder, args[4], [builder.load(vector(bias_p, args[8]), align=4)],
+        (following_total,) = _accumulating_loop(builder, args[4], [builder.load(vector(bias_p, args[8]), align=4)],
                                                add_input)
         builder.store(following_total, vector(dst_p, args[1]), align=4)
         return context.get_dummy_value()
@@ -627,11 +627,11 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
                 ky, kx = divmod(tap, 3)
                 row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * LANES)))
                 for p in range(CONV_PIXELS):
-                    value = splat(builder, builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))])))
+                    value = _splat(builder, builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))])))
                     totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
             return totals
 
-        totals = accumulating_loop(builder, args[7], [bias] * CONV_PIXELS, add_channel)
+        totals = _accumulating_loop(builder, args[7], [bias] * CONV_PIXELS, add_channel)
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
         for p, total in enumerate(totals):
             terms = builder.fmul(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), head)
@@ -809,7 +809,7 @@ def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1,
         def vector_at(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
-        starts = [splat(builder, builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
+        starts = [_splat(builder, builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
                   for j in range(PLANAR_CHUNK)]
 
         def add_channel(c, totals):
@@ -821,11 +821,11 @@ def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1,
                 value = builder.load(vector_at(band_p, at), align=4)
                 for j in range(PLANAR_CHUNK):
                     weight = builder.load(builder.gep(kern_p, [builder.add(kern_c, ir.Constant(i64, tap * PLANAR_CHUNK + j))]))
-                    totals[j] = builder.fadd(totals[j], builder.fmul(value, splat(builder, weight), flags=contract),
+                    totals[j] = builder.fadd(totals[j], builder.fmul(value, _splat(builder, weight), flags=contract),
                                              flags=contract)
             return totals
 
-        totals = accumulating_loop(builder, args[9], starts, add_channel)
+        totals = _accumulating_loop(builder, args[9], starts, add_channel)
         for j, total in enumerate(totals):
             with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):
                 at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, j)))

@@ -37,7 +37,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from torch import Tensor
 
-from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies, splat
+from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies
 from fedetr.threads import run_parallel
 
 
@@ -197,6 +197,15 @@ def _flat_span(t: Tensor) -> np.ndarray:
     return torch.as_strided(t, (span,), (1,)).numpy()
 
 
+def _splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType = LANE_VECTOR) -> ir.Value:
+    """LLVM IR: ``scalar`` in every lane of a ``vector_type``. The twin of
+    :func:`fedetr.nn.cpu_kernels._splat`, kept here on purpose: numba's on-disk cache keys a kernel on
+    its own source file, so IR written by another module's helper could go stale after an edit."""
+    lane0 = builder.insert_element(ir.Constant(vector_type, ir.Undefined), scalar, ir.Constant(ir.IntType(32), 0))
+    same = ir.Constant(ir.VectorType(ir.IntType(32), vector_type.count), [0] * vector_type.count)
+    return builder.shuffle_vector(lane0, ir.Constant(vector_type, ir.Undefined), same)
+
+
 PIXELS = 4
 """Pixels of one image row that :func:`_blend_and_apply` takes through a tap together."""
 _LANE_INTS = ir.VectorType(ir.IntType(32), LANES)
@@ -226,7 +235,7 @@ def _block_corners(typingctx, offset, dy_at, dx_at, tap_y, tap_x, h, w, c, image
             return builder.bitcast(builder.gep(base, [index]), vector_type.as_pointer())
 
         def ints(arg):
-            return splat(builder, builder.trunc(arg, i32), _LANE_INTS)
+            return _splat(builder, builder.trunc(arg, i32), _LANE_INTS)
 
         def floats(value):
             return ir.Constant(LANE_VECTOR, [value] * LANES)
@@ -311,7 +320,7 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
                 at = builder.add(args[6], ir.Constant(i64, q * LANES + p))
                 corner = builder.add(builder.sext(builder.load(builder.gep(corners_p, [at])), i64), args[3])
                 term = builder.fmul(builder.load(vector_at(feat_p, corner), align=4),
-                                    splat(builder, builder.load(builder.gep(weights_p, [at]))), flags=contract)
+                                    _splat(builder, builder.load(builder.gep(weights_p, [at]))), flags=contract)
                 sample = term if sample is None else builder.fadd(sample, term, flags=contract)
             builder.store(sample, vector_at(samples_p, ir.Constant(i64, p * LANES)), align=4)
             acc_ptrs.append(vector_at(acc_p, builder.mul(args[1], ir.Constant(i64, p))))
@@ -320,7 +329,7 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
             row = builder.load(vector_at(kern_p, builder.add(args[8], builder.mul(args[9], ir.Constant(i64, j)))),
                                align=4)
             for p in range(PIXELS):
-                channel = splat(builder, builder.load(builder.gep(samples_p, [ir.Constant(i64, p * LANES + j)])))
+                channel = _splat(builder, builder.load(builder.gep(samples_p, [ir.Constant(i64, p * LANES + j)])))
                 totals[p] = builder.fadd(totals[p], builder.fmul(channel, row, flags=contract), flags=contract)
         for total, ptr in zip(totals, acc_ptrs):
             builder.store(total, ptr, align=4)
