@@ -38,7 +38,7 @@ def load_base_network(tree: Path):
         source = (tree / "src" / "fedetr" / "nn" / f"{name}.py").read_text()
         for other in BASE_MODULES:  # its imports of its own kernels point at its own copies
             source = source.replace(f"from fedetr.nn.{other} import", f"from fedetr_base_{other} import")
-        path = Path(fedetr.__file__).parent.parent.parent / ".bench_against" / f"fedetr_base_{name}.py"
+        path = Path(__file__).resolve().parents[1] / ".bench_against" / f"fedetr_base_{name}.py"
         path.parent.mkdir(exist_ok=True)
         path.write_text(source)  # a file of its own: numba caches its kernels apart from this tree's
         spec = importlib.util.spec_from_file_location(f"fedetr_base_{name}", path)
