@@ -284,53 +284,77 @@ def _block_corners(typingctx, offset, dy_at, dx_at, tap_y, tap_x, h, w, c, image
 
 
 @intrinsic
-def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights, corner_at, kern, kern_at,
-                     kern_stride, samples):  # pragma: no cover - compiled
-    """For each of :data:`PIXELS` pixels ``p``: ``acc[p * acc_stride:+16] += v_p @ kern[rows]``,
-    ``v_p = sum_q w feat[corner + feat_at:+16]`` the bilinear sample of 16 channels from its four
-    corners (``corner``, ``w`` at ``corner_at + q * 16 + p`` of ``corners``, int32, and ``weights``,
-    as :func:`_block_corners` writes them), row ``j`` of ``kern`` (16 outputs) at
-    ``kern_at + j * kern_stride`` (flat float32 arrays, ``samples`` a scratch of ``16 * PIXELS``
-    floats; indices are in range by construction: no checks).
+def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights, first, taps, kern, kern_at,
+                     kern_tap_stride, kern_stride, samples):  # pragma: no cover - compiled
+    """For each of :data:`PIXELS` pixels ``p`` and each tap ``t < taps``:
+    ``acc[p * acc_stride:+16] += v_pt @ kern[rows of t]``, ``v_pt = sum_q w feat[corner + feat_at:+16]``
+    the bilinear sample of 16 channels from its four corners (``corner``, ``w`` at
+    ``64 t + 16 q + first + p`` of ``corners``, int32, and ``weights``, as :func:`_block_corners`
+    writes them for tap ``t``), row ``j`` of ``kern`` (16 outputs) at
+    ``kern_at + t * kern_tap_stride + j * kern_stride`` (flat float32 arrays, ``samples`` a scratch of
+    ``16 * PIXELS`` floats; indices are in range by construction: no checks).
 
     As LLVM vectors, so that the 16 channels stay in one register: numba's own vectoriser leaves
     16-long loops scalar (its SLP pass is off, and the loop vectoriser's 64-wide body skips a loop of
-    16). The pixels share each kernel row's load and, above all, run independent chains of
-    multiply-adds: one pixel's 16 dependent adds per tap left the core waiting on each result
-    (``benchmarks/bench_kernels.py``: 9 steps at 346x260 97 - 109 ms one pixel at a time, 69 - 88
-    four; Zen 5 VM). Each sample goes through ``samples`` so that its channels enter the
-    multiply-adds as broadcast loads (load ports) rather than 16 register shuffles (one shuffle unit).
-    Eight pixels at a time were as fast as four (interleaved in one process, 346x260).
+    16). The pixels share each kernel row's load and run independent chains of multiply-adds (one
+    pixel's 16 dependent adds per tap left the core waiting on each result: ``bench_kernels.py``, 9
+    steps at 346x260 97 - 109 ms one pixel at a time, 69 - 88 four; Zen 5 VM); their totals stay in
+    registers through all the taps (a loop here, not one call per tap with the totals going through
+    memory: the 9 steps at 346x260 61.6 -> 47.3 ms, ``benchmarks/bench_against.py`` against 92aecd4,
+    Zen 5 VM). Each sample goes through ``samples``
+    so that its channels enter the multiply-adds as broadcast loads rather than register shuffles.
+    Eight pixels at a time were as fast as four.
     """
-    sig = types.void(acc, acc_stride, feat, feat_at, corners, weights, corner_at, kern, kern_at, kern_stride, samples)
+    sig = types.void(acc, acc_stride, feat, feat_at, corners, weights, first, taps, kern, kern_at, kern_tap_stride,
+                     kern_stride, samples)
 
     def codegen(context, builder, signature, args):
         acc_p, feat_p, corners_p, weights_p, kern_p, samples_p = (
-            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 4, 5, 7, 10))
+            context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 4, 5, 8, 12))
         i64 = ir.IntType(64)
         contract = ("contract",)  # fused multiply-adds allowed
 
         def vector_at(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
-        totals, acc_ptrs = [], []
+        acc_ptrs = [vector_at(acc_p, builder.mul(args[1], ir.Constant(i64, p))) for p in range(PIXELS)]
+        starts = [builder.load(ptr, align=4) for ptr in acc_ptrs]
+        entry = builder.block
+        loop = builder.append_basic_block("taps")
+        done = builder.append_basic_block("store")
+        builder.branch(loop)
+        builder.position_at_end(loop)
+        tap = builder.phi(i64)
+        tap.add_incoming(ir.Constant(i64, 0), entry)
+        phis = []
+        for start in starts:
+            phi = builder.phi(LANE_VECTOR)
+            phi.add_incoming(start, entry)
+            phis.append(phi)
+        totals = list(phis)
+        corner_base = builder.add(builder.mul(tap, ir.Constant(i64, 4 * LANES)), args[6])
+        kern_base = builder.add(args[9], builder.mul(tap, args[10]))
         for p in range(PIXELS):
             sample = None
             for q in range(4):
-                at = builder.add(args[6], ir.Constant(i64, q * LANES + p))
+                at = builder.add(corner_base, ir.Constant(i64, q * LANES + p))
                 corner = builder.add(builder.sext(builder.load(builder.gep(corners_p, [at])), i64), args[3])
                 term = builder.fmul(builder.load(vector_at(feat_p, corner), align=4),
                                     _splat(builder, builder.load(builder.gep(weights_p, [at]))), flags=contract)
                 sample = term if sample is None else builder.fadd(sample, term, flags=contract)
             builder.store(sample, vector_at(samples_p, ir.Constant(i64, p * LANES)), align=4)
-            acc_ptrs.append(vector_at(acc_p, builder.mul(args[1], ir.Constant(i64, p))))
-            totals.append(builder.load(acc_ptrs[-1], align=4))
         for j in range(LANES):
-            row = builder.load(vector_at(kern_p, builder.add(args[8], builder.mul(args[9], ir.Constant(i64, j)))),
+            row = builder.load(vector_at(kern_p, builder.add(kern_base, builder.mul(args[11], ir.Constant(i64, j)))),
                                align=4)
             for p in range(PIXELS):
                 channel = _splat(builder, builder.load(builder.gep(samples_p, [ir.Constant(i64, p * LANES + j)])))
                 totals[p] = builder.fadd(totals[p], builder.fmul(channel, row, flags=contract), flags=contract)
+        following = builder.add(tap, ir.Constant(i64, 1))
+        tap.add_incoming(following, builder.block)
+        for phi, total in zip(phis, totals):
+            phi.add_incoming(total, builder.block)
+        builder.cbranch(builder.icmp_signed("<", following, args[7]), loop, done)
+        builder.position_at_end(done)
         for total, ptr in zip(totals, acc_ptrs):
             builder.store(total, ptr, align=4)
         return context.get_dummy_value()
@@ -345,22 +369,23 @@ def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, out, sha
     ``offset_strides`` (unit pixel stride), ``kernel`` ``[taps * C, O]`` (tap-major), ``C`` and
     ``O`` multiples of :data:`LANES`, ``W >= 16``; image rows in ``shares`` contiguous shares
     (one per parallel task), each row in blocks of 16 pixels (the last block starts at ``W - 16``,
-    overlapping the one before it: the same values written twice), each tap's corners for the whole
-    block at once (:func:`_block_corners`), then applied :data:`PIXELS` pixels at a time.
+    overlapping the one before it: the same values written twice), all taps' corners for the whole
+    block first (:func:`_block_corners`), then :data:`PIXELS` pixels at a time through all the taps.
 
     A tap that samples outside the image gets four zero corner weights (on valid corners): the
     features must be finite, as every activation of the network is.
     """
     b, h, w, c = features.shape
     o = out.shape[3]
+    taps = kh * kw
     flat = features.reshape(-1)
     weights = kernel.reshape(-1)
     batch_stride, channel_stride, row_stride = offset_strides[0], offset_strides[1], offset_strides[2]
     rows = b * h
     for share in numba.prange(shares):
         acc = np.empty(LANES * o, np.float32)
-        corners = np.empty(4 * LANES, np.int32)
-        corner_weights = np.empty(4 * LANES, np.float32)
+        corners = np.empty(4 * LANES * taps, np.int32)  # per tap, as _block_corners writes them
+        corner_weights = np.empty(4 * LANES * taps, np.float32)
         samples = np.empty(PIXELS * LANES, np.float32)
         for row in range(rows * share // shares, rows * (share + 1) // shares):
             n = row // h
@@ -374,12 +399,12 @@ def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, out, sha
                     for kx in range(kw):
                         dy_at = n * batch_stride + 2 * k * channel_stride + y * row_stride + x0
                         _block_corners(offset, dy_at, dy_at + channel_stride, y + ky - kh // 2, x0 + kx - kw // 2,
-                                       h, w, c, n * h, corners, corner_weights)
-                        for first in range(0, LANES, PIXELS):
-                            for cb in range(0, c, LANES):
-                                for ob in range(0, o, LANES):
-                                    _blend_and_apply(acc[first * o + ob:], o, flat, cb, corners, corner_weights, first,
-                                                     weights, (k * c + cb) * o + ob, o, samples)
+                                       h, w, c, n * h, corners[k * 4 * LANES:], corner_weights[k * 4 * LANES:])
                         k += 1
+                for first in range(0, LANES, PIXELS):
+                    for cb in range(0, c, LANES):
+                        for ob in range(0, o, LANES):
+                            _blend_and_apply(acc[first * o + ob:], o, flat, cb, corners, corner_weights, first, taps,
+                                             weights, cb * o + ob, c * o, o, samples)
                 for p in range(LANES):
                     out[n, y, x0 + p, :] = acc[p * o:(p + 1) * o]
