@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from fedetr.nn import model
+from fedetr.nn import cpu_kernels, model
 from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, gelu_affine_,
                                   grouped_conv3x3_planar, grouped_conv_relu_logits,
                                   layer_norm_chain, lstm_residual_step, two_channel_attention)
@@ -61,6 +61,87 @@ def test_large_scores_stay_accurate():
     k = k[:, :, :40]
     v = v[:, :, :40]
     torch.testing.assert_close(two_channel_attention(q, k, v), _exact(q, k, v), atol=1e-4, rtol=1e-4)
+
+
+def _smooth_queries(b, heads, side, spread, generator):
+    """Queries that vary smoothly over a ``side x side`` map (as a conv's output does), ``[b, heads, side², 2]``."""
+    y, x = torch.meshgrid(torch.linspace(-1, 1, side), torch.linspace(-1, 1, side), indexing="ij")
+    phase = torch.rand(b, heads, 2, 2, generator=generator) * 3
+    field = torch.stack([torch.sin(phase[..., 0, :1, None] * x + phase[..., 0, 1:, None] * y),
+                         torch.cos(phase[..., 1, :1, None] * x - phase[..., 1, 1:, None] * y)], -1)
+    return spread * field.reshape(b, heads, side * side, 2)
+
+
+def _expanded(q, k, v):
+    """(whether the expansion took it, its output: zeros if not) for ``[B, heads, n, 2]`` inputs."""
+    b, heads, length, d = q.shape
+    out = torch.zeros(b, length, heads, d).transpose(1, 2)
+    used = cpu_kernels._expanded_attention(q, (k * d ** -0.5).reshape(b * heads, -1, d),
+                                           v.reshape(b * heads, -1, d).contiguous(), out)
+    return used, out
+
+
+@pytest.mark.parametrize("b, heads, side, keys, spread", [
+    (1, 8, 64, 64, 2.0),    # the released block's layout, a smaller map (28 - 197 cells per head)
+    (2, 3, 48, 48, 2.0),    # batch > 1, odd sizes (49 - 144 cells)
+])
+def test_expansion_matches_exact_attention(b, heads, side, keys, spread):
+    g = torch.Generator().manual_seed(side)
+    q = _smooth_queries(b, heads, side, spread, g)
+    k, v = (torch.randn(b, heads, keys, KERNEL_HEAD_DIM, generator=g) * s for s in (1.0, 2.0))
+    k = k + torch.tensor([3.0, -2.0])  # an offset common to all keys: the softmax does not see it
+    used, out = _expanded(q, k, v)
+    assert used  # these spreads fit in few cells
+    exact = _exact(q, k, v)
+    torch.testing.assert_close(out, exact, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(two_channel_attention(q, k, v), out)
+    torch.testing.assert_close(two_channel_attention(q, k, v, expansion=False), exact, atol=2e-6, rtol=1e-5)
+    # queries read in place from a pixel-major map
+    pixel_major = q.transpose(1, 2).contiguous().transpose(1, 2)
+    torch.testing.assert_close(two_channel_attention(pixel_major, k, v), out, atol=1e-6, rtol=1e-6)
+
+
+def test_expansion_truncation_stays_within_its_bound():
+    # keys spread evenly on a circle, values of one sign: with |δ . k'| up to EXPANSION_REACH in
+    # every cell, the relative error stays at the documented bound (2.6e-7 for each of the sums
+    # F_0 and F_1, so about 5e-7 for their ratio) plus float32 rounding (measured: 1.3e-6)
+    g = torch.Generator().manual_seed(11)
+    angles = torch.arange(60) * (6.283185 / 60)
+    k = torch.stack([angles.cos(), angles.sin()], -1).view(1, 1, 60, 2) * 2.0
+    v = torch.rand(1, 1, 60, 2, generator=g) + 1.0
+    q = _smooth_queries(1, 1, 64, 3.0, g)
+    used, out = _expanded(q, k, v)
+    assert used
+    exact = _exact(q, k, v).double()
+    assert ((out - exact).abs() / exact).max() < 2e-6
+
+
+def test_expansion_with_equal_keys_is_the_mean():
+    g = torch.Generator().manual_seed(12)
+    q = _smooth_queries(1, 2, 32, 5.0, g)
+    k = torch.full((1, 2, 40, 2), 0.7)
+    v = torch.randn(1, 2, 40, 2, generator=g)
+    used, out = _expanded(q, k, v)
+    assert used  # one cell per head
+    torch.testing.assert_close(out, v.mean(2, keepdim=True).expand_as(out), atol=1e-6, rtol=1e-5)
+
+
+def test_expansion_declines_where_the_direct_loop_is_due():
+    g = torch.Generator().manual_seed(13)
+    q = _smooth_queries(1, 2, 64, 2.0, g)
+    k, v = (torch.randn(1, 2, 40, 2, generator=g) for _ in range(2))
+    assert _expanded(q, k, v)[0]
+    scattered = torch.randn(1, 2, 4096, 2, generator=g) * 50  # more cells than they save
+    not_finite = q.clone()
+    not_finite[0, 1, 500, 0] = float("nan")
+    # scattered queries, 20 keys (too few to pay for a cell), a NaN query, an infinite key
+    for queries, keys, values in ((scattered, k, v), (q, k[:, :, :20], v[:, :, :20]), (not_finite, k, v),
+                                  (q, k.clone().index_fill_(2, torch.tensor([3]), float("inf")), v)):
+        used, out = _expanded(queries, keys, values)
+        assert not used and (out == 0).all()
+        # the public function then takes the direct loop
+        torch.testing.assert_close(two_channel_attention(queries, keys, values),
+                                   two_channel_attention(queries, keys, values, expansion=False), equal_nan=True)
 
 
 def test_attention_dispatch_keeps_autograd_and_other_heads_on_sdpa():

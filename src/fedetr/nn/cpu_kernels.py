@@ -7,11 +7,13 @@ code directly (:data:`LANES`): numba's own loops of 16 channels compile to scala
 
 Why hand-written (attention): the released CMT block has 8 heads of 2 channels over 336 keys at 346x260.
 Torch's fused ``scaled_dot_product_attention`` runs that as blocked GEMMs with an inner dimension
-of 2, about 300-400 ms per interval on 2 cores, where the work is really 242 M exponentials. The
-kernel here takes each query through all keys in one vectorised loop (score, polynomial ``exp``,
-and the three running sums stay in registers) and never stores the ``[L, S]`` matrix: equal to
-exact attention within float32 rounding; at the released shape 1.4x faster than SDPA on 2 cores
-and 2x on one (``benchmarks/bench_kernels.py``, Intel VM).
+of 2, about 300-400 ms per interval on 2 cores, where the work is really 242 M exponentials. With
+two channels per head, each head's output is a smooth function of a 2-vector, and the queries of a
+conv map cluster in that plane: :func:`two_channel_attention` sums the softmax of each cell of
+nearby queries by a Taylor expansion about the cell's centre (one pass over the keys per cell,
+then 108 multiply-adds per query; truncation below 2.6e-7 relative), where that is cheaper than
+the direct loop, which takes each query through all keys (score, polynomial ``exp``, running sums
+in registers, never the ``[L, S]`` matrix).
 
 Why hand-written (ConvLSTM): its update is ten elementwise torch operations on channel slices of
 the gates, about 15 ms per 346x260 step on 2 cores; :func:`lstm_residual_step` does it in one pass
@@ -87,23 +89,286 @@ def compiled_kernel_applies(*tensors: Tensor, dtypes: tuple[torch.dtype, ...] = 
             and not (torch.jit.is_tracing() or torch.compiler.is_compiling()))
 
 
-def two_channel_attention(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+EXPANSION_DEGREE = 7
+"""Degree ``p`` of the Taylor expansion by which :func:`two_channel_attention` sums each query's
+softmax (see there)."""
+EXPANSION_REACH = 0.5
+"""The largest ``|δ · k'|`` the expansion is used for (``δ`` a query's offset from its cell's
+centre, ``k'`` a key less the keys' centre, both scaled by ``d^-1/2``): the truncation error of
+every exponential is then below ``e^(2ρ) ρ^(p+1) / (p+1)!`` of it, 2.6e-7 at ``ρ = 0.5, p = 7``
+(float32 rounding: 6e-8)."""
+
+
+def _monomial_tree(degree: int) -> tuple[tuple[int, int, float], ...]:
+    """The monomials ``x^a y^b``, ``a + b <= degree``, by total degree, each as ``(parent, axis, 1 / n)``:
+    monomial ``t`` is monomial ``parent`` times coordinate ``axis`` (0: x, 1: y), whose power in it
+    is ``n``; the product of the factors down the tree is the Taylor term's ``1 / (a! b!)``. Entry 0,
+    the constant, is ``(0, 0, 1.0)``."""
+    index = {}
+    for n in range(degree + 1):
+        for b in range(n + 1):
+            index[(n - b, b)] = len(index)
+    tree = [(0, 0, 1.0)]
+    for a, b in list(index)[1:]:
+        tree.append((index[(a - 1, b)], 0, 1.0 / a) if a else (index[(a, b - 1)], 1, 1.0 / b))
+    return tuple(tree)
+
+
+_MONOMIALS = _monomial_tree(EXPANSION_DEGREE)
+_MONOMIAL_ARRAYS = (np.array([m[0] for m in _MONOMIALS], np.int64), np.array([m[1] for m in _MONOMIALS], np.int64),
+                    np.array([m[2] for m in _MONOMIALS], np.float32))
+""":data:`_MONOMIALS` as (parents, axes, factors) arrays for the compiled code."""
+_MOMENT_VECTORS = -(-3 * len(_MONOMIALS) // LANES)
+"""16-lane vectors in one key's (and one cell's) row of moments: the monomials times 1, v0, v1."""
+
+
+def two_channel_attention(q: Tensor, k: Tensor, v: Tensor, expansion: bool = True) -> Tensor:
     """``softmax(q kᵀ / sqrt(2)) v`` for float32 CPU tensors ``[B, heads, L, 2]`` / ``[B, heads, S, 2]``.
 
     No autograd. ``q`` is read in place whatever its strides (a channels-last 1x1 conv's output
     viewed as ``[B, heads, L, 2]``, channel ``head * 2 + j``, needs no copy). Returns
     ``[B, heads, L, 2]`` in ``[B, L, heads, 2]`` memory: the channels-last map ``[B, heads * 2, H, W]``
     of the attention output, again without a copy.
+
+    With two channels a head's output is a smooth function of the 2-vector ``q`` alone:
+    ``F(q) = sum_j e^(q . k_j) (1, v_j)``, the output ``(F_1 / F_0, F_2 / F_0)``. With ``expansion``
+    (where it is cheaper) the queries of a head are binned into square cells of query space, each
+    small enough that ``|δ . k'_j| <= EXPANSION_REACH`` for every query offset ``δ`` from the cell's
+    centre ``c`` and every key ``k'_j`` less the keys' centre (which the softmax does not see). Then
+    ``F(c + δ) = sum_{a+b<=p} δ0^a δ1^b M_ab(c)``, ``M_ab(c) = sum_j e^(c . k'_j) k'0^a k'1^b / (a! b!) (1, v_j)``
+    up to the truncation bound of :data:`EXPANSION_REACH` (relative, every term positive): per cell,
+    one pass over the keys (``S`` exponentials and ``36 x 3`` multiply-adds each); per query, ``36 x 3``
+    multiply-adds instead of ``S`` exponentials. At 346x260 about 1 800 cells replace 720 000 query
+    rows of 336 exponentials (``benchmarks/bench_kernels.py``). Non-finite inputs, spreads that need
+    too many cells, and few keys take the direct loop: every query through every key, polynomial
+    ``exp``, equal to exact attention within float32 rounding.
     """
     b, heads, length, d = q.shape
     if d != KERNEL_HEAD_DIM or k.shape[-1] != d or v.shape[-1] != d:
         raise ValueError(f"heads must have {KERNEL_HEAD_DIM} channels, got q {tuple(q.shape)}, "
                          f"k {tuple(k.shape)}, v {tuple(v.shape)}")
-    kn = (k.detach() * (d ** -0.5 * float(_LOG2E))).reshape(b * heads, -1, d).contiguous().numpy()  # log2 units
-    vn = v.detach().reshape(b * heads, -1, d).contiguous().numpy()
+    keys = (k.detach() * d ** -0.5).reshape(b * heads, -1, d).float()
+    values = v.detach().reshape(b * heads, -1, d).contiguous()
     out = torch.empty(b, length, heads, d, dtype=q.dtype).transpose(1, 2)
-    run_parallel(_attention, q.detach().numpy(), kn, vn, out.numpy(), torch.get_num_threads())
+    if not (expansion and _expanded_attention(q.detach(), keys, values, out)):
+        run_parallel(_attention, q.detach().numpy(), (keys * float(_LOG2E)).contiguous().numpy(),  # log2 units
+                     values.numpy(), out.numpy(), torch.get_num_threads())
     return out
+
+
+def _expanded_attention(q: Tensor, keys: Tensor, values: Tensor, out: Tensor) -> bool:
+    """:func:`two_channel_attention` by the expansion into ``out``, ``keys`` scaled; False (``out``
+    untouched) where the direct loop is cheaper or the inputs are not all finite."""
+    rows, n_keys, _ = keys.shape
+    length = q.shape[2]
+    # a cell costs about what 8 queries cost the direct loop, a query about 20 keys' worth
+    cell_limit = int(length * (1.0 - 20.0 / n_keys) / 8) if n_keys > 20 else 0
+    if cell_limit < 1 or not (torch.isfinite(keys).all() and torch.isfinite(values).all()):
+        return False
+    table = np.zeros((rows, n_keys, _MOMENT_VECTORS * LANES), np.float32)
+    centred = np.empty((rows, n_keys, 2), np.float32)
+    order = np.empty((rows, length), np.int32)
+    starts = np.empty((rows, cell_limit + 1), np.int32)
+    centres = np.empty((rows, cell_limit, 2), np.float32)
+    counts = np.empty(rows, np.int64)
+    run_parallel(_expansion_cells, q.numpy(), keys.contiguous().numpy(), values.numpy(), _MONOMIAL_ARRAYS,
+                 cell_limit, table, centred, order, starts, centres, counts)
+    if (counts < 1).any():
+        return False
+    sizes = np.concatenate([np.diff(starts[r, :counts[r] + 1]) for r in range(rows)])
+    first = np.concatenate([[0], np.cumsum(counts)])
+    # shares of about equal work: a cell's pass over the keys is worth about 20 blocks of 16 queries
+    work = np.cumsum(sizes + 20 * LANES)
+    shares = 4 * torch.get_num_threads()
+    bounds = np.searchsorted(work, work[-1] * np.arange(shares + 1) / shares, side="left")
+    bounds[-1] = len(sizes)
+    run_parallel(_expanded_rows, q.numpy(), centred, table, order, starts, centres, first, bounds, out.numpy())
+    return True
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _expansion_cells(q, keys, values, monomials, cell_limit, table, centred, order, starts, centres,
+                     counts):  # pragma: no cover - compiled
+    """Per row ``r = b * heads + h``: the keys ``keys[r]`` ``[S, 2]`` less their bounding box's centre
+    into ``centred[r]``, and their moment rows ``table[r, j] = (P_t, P_t v0_j, P_t v1_j)`` with
+    ``P_t = k'0^a k'1^b / (a! b!)`` (``monomials`` = :data:`_MONOMIAL_ARRAYS`); the queries ``q``
+    ``[B, heads, L, 2]`` binned into square cells over their bounding box, of side
+    ``EXPANSION_REACH * sqrt(2) / max |k'|``: ``counts[r]`` occupied cells (in first-query order),
+    their ``centres[r, c]`` and queries ``order[r, starts[r, c]:starts[r, c + 1]]`` (raster order).
+    ``counts[r] = 0`` where a query is not finite, or more than ``cell_limit`` cells (or a grid of
+    more than 4 L) would be needed."""
+    parents, axes, factors = monomials
+    terms = parents.shape[0]
+    n_keys = keys.shape[1]
+    heads, length = q.shape[1], q.shape[2]
+    for r in numba.prange(q.shape[0] * heads):
+        middle0 = (keys[r, :, 0].max() + keys[r, :, 0].min()) * np.float32(0.5)
+        middle1 = (keys[r, :, 1].max() + keys[r, :, 1].min()) * np.float32(0.5)
+        reach = np.float32(0.0)
+        for j in range(n_keys):
+            centred[r, j, 0] = keys[r, j, 0] - middle0
+            centred[r, j, 1] = keys[r, j, 1] - middle1
+            reach = max(reach, np.sqrt(centred[r, j, 0] ** 2 + centred[r, j, 1] ** 2))
+            table[r, j, 0] = 1.0
+            for t in range(1, terms):
+                table[r, j, t] = table[r, j, parents[t]] * centred[r, j, axes[t]] * factors[t]
+            for t in range(terms):
+                table[r, j, terms + t] = table[r, j, t] * values[r, j, 0]
+                table[r, j, 2 * terms + t] = table[r, j, t] * values[r, j, 1]
+        # cells of side EXPANSION_REACH * sqrt(2) / max |k'|, so |δ| . max |k'| <= EXPANSION_REACH
+        # (all keys equal: one cell)
+        per_side = np.float32(reach / (EXPANSION_REACH * np.sqrt(2.0)))  # cells per unit of query space
+        n, h = r // heads, r % heads
+        counts[r] = 0
+        low0 = high0 = q[n, h, 0, 0]
+        low1 = high1 = q[n, h, 0, 1]
+        finite = True
+        for i in range(length):
+            a, b = q[n, h, i, 0], q[n, h, i, 1]
+            finite &= np.isfinite(a) and np.isfinite(b)
+            low0, high0, low1, high1 = min(low0, a), max(high0, a), min(low1, b), max(high1, b)
+        span0, span1 = (high0 - low0) * per_side, (high1 - low1) * per_side
+        if not (finite and span0 < 4 * length and span1 < 4 * length
+                and (int(span0) + 1) * (int(span1) + 1) <= 4 * length):
+            continue
+        across = int(span1) + 1
+        grid = np.full((int(span0) + 1) * across, -1, np.int32)
+        cell = np.empty(length, np.int32)
+        size = np.zeros(cell_limit, np.int32)
+        count = 0
+        for i in range(length):
+            i0 = min(int((q[n, h, i, 0] - low0) * per_side), int(span0))
+            i1 = min(int((q[n, h, i, 1] - low1) * per_side), int(span1))
+            at = i0 * across + i1
+            if grid[at] < 0:
+                if count == cell_limit:
+                    count = -1
+                    break
+                grid[at] = count
+                centres[r, count, 0] = low0 + (i0 + 0.5) / per_side if per_side > 0 else low0
+                centres[r, count, 1] = low1 + (i1 + 0.5) / per_side if per_side > 0 else low1
+                count += 1
+            cell[i] = grid[at]
+            size[grid[at]] += 1
+        if count < 0:
+            continue
+        starts[r, 0] = 0
+        for c in range(count):
+            starts[r, c + 1] = starts[r, c] + size[c]
+        fill = starts[r, :count].copy()
+        for i in range(length):
+            order[r, fill[cell[i]]] = i
+            fill[cell[i]] += 1
+        counts[r] = count
+
+
+@intrinsic
+def _moment_sums(typingctx, moments, weights, table, table_at, count):  # pragma: no cover - compiled
+    """``moments[:V * 16] = sum_{j < count} weights[j] table[table_at + j * V * 16:+V * 16]``, ``V`` =
+    :data:`_MOMENT_VECTORS` (one cell's moments from its keys' weights; LLVM vector code, the sums in
+    registers; ``count >= 1``)."""
+    sig = types.void(moments, weights, table, table_at, count)
+
+    def codegen(context, builder, signature, args):
+        moments_p, weights_p, table_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                         for i in (0, 1, 2))
+        i64 = ir.IntType(64)
+        row = _MOMENT_VECTORS * LANES
+
+        def vector_at(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        def add_key(j, totals):
+            weight = _splat(builder, builder.load(builder.gep(weights_p, [j])))
+            at = builder.add(args[3], builder.mul(j, ir.Constant(i64, row)))
+            return [builder.fadd(total, builder.fmul(weight, builder.load(
+                vector_at(table_p, builder.add(at, ir.Constant(i64, s * LANES))), align=4), flags=("contract",)),
+                flags=("contract",)) for s, total in enumerate(totals)]
+
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        totals = _accumulating_loop(builder, args[4], [zero] * _MOMENT_VECTORS, add_key)
+        for s, total in enumerate(totals):
+            builder.store(total, vector_at(moments_p, ir.Constant(i64, s * LANES)), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _expansion_block(typingctx, result, offsets, moments):  # pragma: no cover - compiled
+    """16 queries of one cell: ``offsets`` ``[2 * 16]`` their ``δ0`` then ``δ1`` lanes, ``moments`` the
+    cell's; ``result[:16]``, ``result[16:32]`` = ``F_1 / F_0``, ``F_2 / F_0`` (LLVM vector code: the
+    monomials and the three sums in registers, :data:`_MONOMIALS` unrolled)."""
+    sig = types.void(result, offsets, moments)
+
+    def codegen(context, builder, signature, args):
+        result_p, offsets_p, moments_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                          for i in (0, 1, 2))
+        i64 = ir.IntType(64)
+        contract = ("contract",)
+
+        def vector_at(base, index):
+            return builder.bitcast(builder.gep(base, [ir.Constant(i64, index)]), LANE_VECTOR.as_pointer())
+
+        def moment(index):
+            return _splat(builder, builder.load(builder.gep(moments_p, [ir.Constant(i64, index)])))
+
+        count = len(_MONOMIALS)
+        delta = [builder.load(vector_at(offsets_p, axis * LANES), align=4) for axis in (0, 1)]
+        terms = [None]
+        sums = [moment(part * count) for part in range(3)]  # the constant monomial
+        for t, (parent, axis, _) in enumerate(_MONOMIALS[1:], start=1):
+            term = delta[axis] if parent == 0 else builder.fmul(terms[parent], delta[axis])
+            terms.append(term)
+            sums = [builder.fadd(s, builder.fmul(term, moment(part * count + t), flags=contract), flags=contract)
+                    for part, s in enumerate(sums)]
+        for part in (1, 2):
+            builder.store(builder.fdiv(sums[part], sums[0]), vector_at(result_p, (part - 1) * LANES), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, fastmath=True)  # inputs known finite
+def _expanded_rows(q, keys, table, order, starts, centres, first, bounds, out):  # pragma: no cover - compiled
+    """The expansion of :func:`two_channel_attention` for the cells ``bounds[s] <= g < bounds[s + 1]``
+    of each share ``s`` (cells numbered over all rows: row ``r`` has ``first[r] <= g < first[r + 1]``):
+    the cell's weights ``e^(c . k'_j - max)`` and moments, then its queries 16 at a time."""
+    heads = q.shape[1]
+    n_keys = keys.shape[1]
+    row_length = table.shape[2]
+    flat_table = table.reshape(-1)
+    for share in numba.prange(bounds.shape[0] - 1):
+        weights = np.empty(n_keys, np.float32)
+        moments = np.empty(row_length, np.float32)
+        offsets = np.zeros(2 * LANES, np.float32)
+        result = np.empty(2 * LANES, np.float32)
+        if bounds[share] == bounds[share + 1]:
+            continue
+        r = np.searchsorted(first, bounds[share], side="right") - 1
+        for g in range(bounds[share], bounds[share + 1]):
+            while first[r + 1] <= g:
+                r += 1
+            c = g - first[r]
+            n, h = r // heads, r % heads
+            c0, c1 = centres[r, c, 0], centres[r, c, 1]
+            for j in range(n_keys):
+                weights[j] = c0 * keys[r, j, 0] + c1 * keys[r, j, 1]
+            top = weights.max()
+            for j in range(n_keys):
+                weights[j] = _exp(weights[j] - top)
+            _moment_sums(moments, weights, flat_table, r * n_keys * row_length, n_keys)
+            for block in range(starts[r, c], starts[r, c + 1], LANES):
+                filled = min(LANES, starts[r, c + 1] - block)
+                for p in range(filled):
+                    i = order[r, block + p]
+                    offsets[p] = q[n, h, i, 0] - c0
+                    offsets[LANES + p] = q[n, h, i, 1] - c1
+                _expansion_block(result, offsets, moments)
+                for p in range(filled):
+                    i = order[r, block + p]
+                    out[n, h, i, 0] = result[p]
+                    out[n, h, i, 1] = result[LANES + p]
 
 
 @intrinsic
