@@ -5,8 +5,10 @@
 At the released network's shapes for one interval:
 
 * attention: ``[1, 8, H*W, 2]`` queries against ``[1, 8, (H/16)*(W/16), 2]`` keys (the CMT block's
-  spatial reduction), :func:`fedetr.nn.cpu_kernels.two_channel_attention` against torch's
-  ``scaled_dot_product_attention``;
+  spatial reduction), :func:`fedetr.nn.cpu_kernels.two_channel_attention` (its expansion over
+  cells of query space, and its direct loop) against torch's ``scaled_dot_product_attention``; the
+  queries vary smoothly over the map, as the query conv's do (a random 1/16-scale map, bilinearly
+  upsampled, in channels-last memory), the keys are random;
 * deformable convolution: the nine 3x3 propagation steps,
   :func:`fedetr.nn.deform.deform_conv2d` against ``torchvision.ops.deform_conv2d``, at the released
   width (14 channels: our column gather and band matmul) and at the 16 channels a fused model pads
@@ -63,7 +65,9 @@ def main() -> None:
     args = parser.parse_args()
     h, w = (int(v) for v in args.size.split("x"))
     g = torch.Generator().manual_seed(0)
-    q = torch.randn(1, 8, h * w, 2, generator=g)
+    coarse = torch.randn(1, 16, h // 16 + 1, w // 16 + 1, generator=g) * 1.5
+    q = (F.interpolate(coarse, size=(h, w), mode="bilinear", align_corners=True)
+         .permute(0, 2, 3, 1).reshape(1, h * w, 8, 2).transpose(1, 2))  # the network's layout
     k = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
     v = torch.randn(1, 8, (h // 16) * (w // 16), 2, generator=g)
     offset = torch.randn(1, 18, h, w, generator=g) * 2  # planar, as the fused offset conv writes them
@@ -123,7 +127,9 @@ def main() -> None:
 
     with torch.no_grad():
         lstm_diff = max((a - b).abs().max() for a, b in zip(lstm_residual_step(input_gates, hidden_gates, cell, fused), torch_lstm()))
-        attn_diff = (two_channel_attention(q, k, v) - F.scaled_dot_product_attention(q, k, v)).abs().max()
+        attn_diff = " / ".join(f"{(two_channel_attention(q, k, v, expansion=e) - exact).abs().max():.1e}"
+                               for exact in [F.scaled_dot_product_attention(q.double(), k.double(), v.double())]
+                               for e in (True, False))
         # 14 channels: the column gather (float64 corners); 16: the fused taps (float32, as torchvision's)
         deform_diff = " / ".join(f"{(deform_conv2d(x, offset, weight) - tv).abs().max():.1e}" for x, weight in steps.values()
                                  for tv in [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))])
@@ -132,19 +138,20 @@ def main() -> None:
         ffn_diff = (our_ffn() - torch_ffn()).abs().max()
         norms_diff = (our_norms() - torch_norms()).abs().max()
         offsets_diff = (grouped_conv3x3_planar(motion, *offsets_conv) - torch_offsets()).abs().max()
-        print(f"largest difference: attention {attn_diff:.1e}, deformable (14 / 16 channels) {deform_diff}, ConvLSTM {lstm_diff:.1e}, "
+        print(f"largest difference (from float64 / torch float32): attention (expansion / direct) {attn_diff}, deformable (14 / 16 channels) {deform_diff}, ConvLSTM {lstm_diff:.1e}, "
               f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}, CMT norms {norms_diff:.1e}, "
               f"offsets conv {offsets_diff:.1e}")
-        print("| threads | attention: ours / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
+        print("| threads | attention: expansion / direct loop / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
               "| IRFFN activations (with the copies): ours / torch ms | CMT norms: ours / torch ms "
               "| offsets conv: ours / oneDNN ms |")
         print("|---|---|---|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
-            ours_attn = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
+            expanded = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
+            direct = best_ms(lambda: two_channel_attention(q, k, v, expansion=False), args.repeats)
             sdpa = best_ms(lambda: F.scaled_dot_product_attention(q, k, v), args.repeats)
-            row = f"| {threads} | {ours_attn:.0f} / {sdpa:.0f} |"
+            row = f"| {threads} | {expanded:.1f} / {direct:.0f} / {sdpa:.0f} |"
             for x, weight in steps.values():
                 ours = best_ms(lambda: [deform_conv2d(x, offset, weight) for _ in range(STEPS)], args.repeats)
                 tv = best_ms(lambda: [torchvision.ops.deform_conv2d(x, offset, weight, padding=(1, 1))

@@ -423,6 +423,9 @@ def test_grouped_conv3x3_planar_matches_torch(b, groups, per_group, per_output, 
     assert out.is_contiguous() and out.shape == (b, groups * per_output, h, w)
     expected = F.conv2d(x.double(), weight.double(), bias.double(), padding=1, groups=groups)
     torch.testing.assert_close(out.double(), expected, atol=2e-5, rtol=1e-5)
+    assert (expected < 0).any()
+    torch.testing.assert_close(grouped_conv3x3_planar(x, weight, bias, relu=True).double(), expected.relu(),
+                               atol=2e-5, rtol=1e-5)
 
 
 def test_grouped_conv3x3_planar_refusals():
@@ -435,16 +438,21 @@ def test_grouped_conv3x3_planar_refusals():
         grouped_conv3x3_planar(x.double(), weight.double(), bias.double())
 
 
-def test_only_a_fused_model_takes_the_planar_offset_conv(monkeypatch):
-    calls = []
+def test_only_a_fused_model_takes_the_planar_convs(monkeypatch):
+    calls = []  # (output channels, relu) per call
     monkeypatch.setattr(model, "grouped_conv3x3_planar",
-                        lambda *a: calls.append(1) or grouped_conv3x3_planar(*a))
+                        lambda *a, **kw: calls.append((a[1].shape[0], kw.get("relu", False)))
+                        or grouped_conv3x3_planar(*a, **kw))
     plain, fused = _plain_and_fused(4)
     frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    cfg = plain.config
+    offsets = 18 * (cfg.num_heatmaps - 1)
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
-        assert calls == [1]
-    assert calls == [1]
+        # the offset predictors, then the output head's grouped 3x3 (with its ReLU)
+        assert calls == [(offsets, False), (cfg.static_channels * cfg.num_heatmaps // 2, True)]
+        plain(frame, voxel)
+    assert len(calls) == 2
     # an image narrower than one block of pixels (a config whose attention allows it): the torch conv
     torch.manual_seed(4)
     small = model.FeDeTr(model.FeDeTrConfig(attention_reduction=8)).eval()
@@ -453,4 +461,4 @@ def test_only_a_fused_model_takes_the_planar_offset_conv(monkeypatch):
         expected = small(*narrow)
         small.reset_state()
         torch.testing.assert_close(small.fuse()(*narrow), expected, atol=1e-4, rtol=1e-4)
-    assert calls == [1]
+    assert len(calls) == 2

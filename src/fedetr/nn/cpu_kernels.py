@@ -735,7 +735,8 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     operand of a multiply-add, and a pixel's group outputs stay in one register up to its logit.
 
     Args:
-        x: ``[B, G * C, H, W]``, or ``[B, G * M, H, W]`` with ``expand`` (channels-last is read in place).
+        x: ``[B, G * C, H, W]`` (channels-last is read in place), or ``[B, G * M, H, W]`` with ``expand``
+            (planar is read in place).
         weight: ``[G * K, C, 3, 3]``, ``C`` and ``K`` at most 16 per group; bias: ``[G * K]``.
         head_weight: ``[G, K, 1, 1]``; head_bias: ``[G]``.
         residual: optional, ``[B, G * C, H, W]`` (channels-last is read in place);
@@ -787,7 +788,9 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
         expand_rows[..., :per_group] = expand[0].detach().view(groups, per_group, per_input).transpose(1, 2)
         expand_bias[:, :per_group] = expand[1].detach().view(groups, per_group)
     out = torch.empty(b, h, w, groups)
-    run_parallel(_grouped_conv_logits, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), residual,
+    # the expansion reads its input planar (as grouped_conv3x3_planar writes it), the conv channels-last
+    features = x.detach().contiguous() if expand is not None else x.detach().permute(0, 2, 3, 1).contiguous()
+    run_parallel(_grouped_conv_logits, features.numpy(), residual,
                  scales.numpy(), expand_rows.numpy(), expand_bias.numpy(), kernel.numpy(), vectors.numpy(),
                  head_bias.detach().contiguous().numpy(), out.numpy(), 4 * torch.get_num_threads())
     return out.permute(0, 3, 1, 2)
@@ -834,26 +837,27 @@ def _residual_relu_lanes(typingctx, dst, dst_at, src, src_at, residual, residual
 
 
 @intrinsic
-def _expand_lanes(typingctx, dst, dst_at, src, src_at, count, rows, rows_at, bias, bias_at):  # pragma: no cover
-    """``dst[dst_at:+16] = bias[bias_at:+16] + sum_{j < count} src[src_at + j] rows[rows_at + 16 j:+16]``:
+def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, rows_at, bias,
+                  bias_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = bias[bias_at:+16] + sum_{j < count} src[src_at + j src_stride] rows[rows_at + 16 j:+16]``:
     one pixel's grouped 1x1 conv into a 16-lane slot (flat float32 arrays, in range by construction,
-    ``count >= 1``)."""
-    sig = types.void(dst, dst_at, src, src_at, count, rows, rows_at, bias, bias_at)
+    ``count >= 1``; ``src_stride`` 1 for a channels-last source, the plane for a planar one)."""
+    sig = types.void(dst, dst_at, src, src_at, src_stride, count, rows, rows_at, bias, bias_at)
 
     def codegen(context, builder, signature, args):
         dst_p, src_p, rows_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
-                                        for i in (0, 2, 5, 7))
+                                        for i in (0, 2, 6, 8))
         i64 = ir.IntType(64)
 
         def vector(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
         def add_input(j, totals):
-            value = _splat(builder, builder.load(builder.gep(src_p, [builder.add(args[3], j)])))
-            row = builder.load(vector(rows_p, builder.add(args[6], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
+            value = _splat(builder, builder.load(builder.gep(src_p, [builder.add(args[3], builder.mul(j, args[4]))])))
+            row = builder.load(vector(rows_p, builder.add(args[7], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
             return [builder.fadd(totals[0], builder.fmul(value, row, flags=("contract",)), flags=("contract",))]
 
-        (following_total,) = _accumulating_loop(builder, args[4], [builder.load(vector(bias_p, args[8]), align=4)],
+        (following_total,) = _accumulating_loop(builder, args[5], [builder.load(vector(bias_p, args[9]), align=4)],
                                                add_input)
         builder.store(following_total, vector(dst_p, args[1]), align=4)
         return context.get_dummy_value()
@@ -930,7 +934,7 @@ def _ring_slot(held, n, yy, h):  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, kernel, vectors, head_bias, out,
                          shares):  # pragma: no cover - compiled
-    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]`` (or ``[B, H, W, G * M]``
+    """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]`` (or planar ``[B, G * M, H, W]``
     taken through ``expand_rows`` ``[G, M, 16]`` and ``expand_bias`` ``[G, 16]`` unless those are
     empty; plus ``residual`` ``[B, H, W, G * C]`` times ``scales`` ``[B, G, 16]``, ReLU'd, unless
     ``residual`` is empty), ``kernel`` ``[G, C, 9, 16]``, ``vectors`` ``[G, 2, 16]`` into ``out``
@@ -941,14 +945,16 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
     zero columns after them for a row's last, shorter block (never written: only columns 1 to W
     take data). A row is copied in once, when the share reaches it, and serves three output rows.
     """
-    b, h, w, in_channels = features.shape
+    b, h, w = out.shape[:3]
     groups, per_group = kernel.shape[0], kernel.shape[1]
     channels = groups * per_group
+    with_expand = expand_rows.size > 0
+    in_channels = features.shape[1] if with_expand else channels
+    plane = h * w
     flat = features.reshape(-1)
     with_residual = residual.size > 0
     flat_residual = residual.reshape(-1)
     flat_scales = scales.reshape(-1)
-    with_expand = expand_rows.size > 0
     per_input = in_channels // groups
     flat_rows = expand_rows.reshape(-1)
     flat_expand_bias = expand_bias.reshape(-1)
@@ -980,9 +986,10 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                         target = at + (x + 1) * LANES
                         scale_at = (n * groups + g) * LANES
                         last = source + LANES > total  # a 16-lane read of t or the residual would overrun
-                        if with_expand:
-                            _expand_lanes(band, target, flat, pixel * in_channels + g * per_input, per_input,
-                                          flat_rows, g * per_input * LANES, flat_expand_bias, g * LANES)
+                        if with_expand:  # from the planar map
+                            _expand_lanes(band, target, flat, (n * in_channels + g * per_input) * plane + yy * w + x,
+                                          plane, per_input, flat_rows, g * per_input * LANES, flat_expand_bias,
+                                          g * LANES)
                         if last:  # the last pixel's last group: only its own channels are there
                             for j in range(per_group):
                                 value = band[target + j] if with_expand else flat[source + j]
@@ -1012,8 +1019,9 @@ PLANAR_CHUNK = 9
 register each, for :data:`LANES` pixels)."""
 
 
-def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
-    """Grouped 3x3 conv ("same" zero padding) into a planar (NCHW) map, for float32 CPU tensors, no autograd.
+def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor, relu: bool = False) -> Tensor:
+    """Grouped 3x3 conv ("same" zero padding), ReLU'd if ``relu``, into a planar (NCHW) map, for float32
+    CPU tensors, no autograd.
 
     Why hand-written: the fused offset predictor (9 groups of 7 motion channels to 18 offsets) ran
     in oneDNN at about 90 GFLOP/s, a fifth of its dense 3x3 rate, because a vector of 16 output
@@ -1028,7 +1036,7 @@ def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
 
     Returns:
         ``[B, G * K, H, W]`` contiguous, equal to ``F.conv2d(x, weight, bias, padding=1, groups=G)``
-        within float32 rounding.
+        (then ``relu``) within float32 rounding.
     """
     b, channels, h, w = x.shape
     outputs, per_group = weight.shape[:2]
@@ -1050,20 +1058,20 @@ def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
     shifts[:, :per_output] = bias.detach().view(groups, per_output)
     out = torch.empty(b, outputs, h, w)
     run_parallel(_grouped_conv_planar, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.numpy(),
-                 shifts.numpy(), per_output, out.numpy(), 4 * torch.get_num_threads())
+                 shifts.numpy(), per_output, relu, out.numpy(), 4 * torch.get_num_threads())
     return out
 
 
 @intrinsic
 def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern,
-                       kern_at, shifts, shifts_at):  # pragma: no cover - compiled
+                       kern_at, shifts, shifts_at, relu):  # pragma: no cover - compiled
     """``out[out_at + j * plane:+16] = shifts[shifts_at + j] + sum_{c, tap} band[row_ky + c * row_len + kx:+16]
     kern[kern_at + (9 c + tap) * PLANAR_CHUNK + j]`` for the chunk's outputs ``j < outputs`` (at most
     :data:`PLANAR_CHUNK`): 16 pixels of a row, ``band`` the three planar input rows (from ``row0``,
     ``row1``, ``row2``, column 0 the left padding). LLVM vector code, a loop over the ``channels``
-    inputs with the chunk's accumulators in registers."""
+    inputs with the chunk's accumulators in registers; ``max(., 0)`` where ``relu``."""
     sig = types.void(out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern, kern_at, shifts,
-                     shifts_at)
+                     shifts_at, relu)
 
     def codegen(context, builder, signature, args):
         out_p, band_p, kern_p, shifts_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
@@ -1091,7 +1099,11 @@ def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1,
             return totals
 
         totals = _accumulating_loop(builder, args[9], starts, add_channel)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        relu = args[14] if args[14].type == ir.IntType(1) else builder.icmp_unsigned(
+            "!=", args[14], ir.Constant(args[14].type, 0))
         for j, total in enumerate(totals):
+            total = builder.select(relu, builder.select(builder.fcmp_ordered(">", total, zero), total, zero), total)
             with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):
                 at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, j)))
                 builder.store(total, vector_at(out_p, at), align=4)
@@ -1101,7 +1113,7 @@ def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1,
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _grouped_conv_planar(features, kernel, shifts, per_output, out, shares):  # pragma: no cover - compiled
+def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares):  # pragma: no cover - compiled
     """:func:`grouped_conv3x3_planar` on ``features`` ``[B, H, W, G * C]``, ``kernel``
     ``[G, chunks, C, 9, PLANAR_CHUNK]``, ``shifts`` ``[G, chunks * PLANAR_CHUNK]`` into ``out``
     ``[B, G * per_output, H, W]``; image rows in ``shares`` contiguous shares.
@@ -1149,5 +1161,5 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, out, shares):  # 
                         _planar_conv_block(flat_out, out_channel * plane + y * w + x0, plane, count, band,
                                            top + input_at + x0, middle + input_at + x0, bottom + input_at + x0,
                                            row_len, per_group, flat_kernel, kern_at, flat_shifts,
-                                           g * chunks * PLANAR_CHUNK + first)
+                                           g * chunks * PLANAR_CHUNK + first, relu)
 

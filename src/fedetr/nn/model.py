@@ -540,7 +540,13 @@ class GroupedOutputHead(nn.Module):
             # (its BN folded) runs in the kernel: the scaled map, the expansion, the residual sum and
             # its ReLU are never written (140-channel maps)
             scale = channel_scale if channel_scale is not None else x.new_ones(x.shape[:2])
-            bottleneck = self.spatial(self._scaled_reduce(x, scale))
+            reduced = self._scaled_reduce(x, scale)
+            spatial = self.spatial
+            if isinstance(spatial.norm, nn.Identity) and isinstance(spatial.act, nn.ReLU) and x.shape[3] >= LANES:
+                # groups of 7 channels: oneDNN's vectors of 16 output channels straddle groups
+                bottleneck = grouped_conv3x3_planar(reduced, spatial.conv.weight, spatial.conv.bias, relu=True)
+            else:
+                bottleneck = spatial(reduced)
             return grouped_conv_relu_logits(bottleneck, self.refine.weight, self.refine.bias, self.logits.weight,
                                             self.logits.bias, residual=x, residual_scale=scale,
                                             expand=(self.expand.conv.weight, self.expand.conv.bias))
