@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from fedetr.nn import cpu_kernels, model
 from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, gelu_affine_,
-                                  grouped_conv3x3_planar, grouped_conv_relu_logits,
+                                  grouped_conv1x1_relu, grouped_conv3x3_planar, grouped_conv_relu_logits,
                                   layer_norm_chain, lstm_residual_step, two_channel_attention)
 
 
@@ -436,6 +436,37 @@ def test_grouped_conv3x3_planar_refusals():
             grouped_conv3x3_planar(*args)
     with pytest.raises(ValueError, match="float32 CPU"):
         grouped_conv3x3_planar(x.double(), weight.double(), bias.double())
+
+
+@pytest.mark.parametrize("b, groups, per_group, outputs, h, w", [
+    (1, 10, 14, 7, 13, 21),  # the output head's first conv; the last two groups' stores go through the scratch
+    (2, 10, 14, 7, 5, 7),    # per-sample weights
+    (1, 3, 5, 16, 4, 4),     # whole vectors of outputs: every store direct
+    (3, 2, 3, 9, 3, 5),      # the last group's 16-lane store would reach the next pixel
+])
+def test_grouped_conv1x1_relu_matches_torch(b, groups, per_group, outputs, h, w):
+    g = torch.Generator().manual_seed(h * w + b)
+    x = torch.randn(b, groups * per_group, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+    weight = torch.randn(b, groups * outputs, per_group, generator=g)
+    bias = torch.randn(groups * outputs, generator=g)
+    out = grouped_conv1x1_relu(x, weight, bias)
+    assert out.shape == (b, groups * outputs, h, w) and out.is_contiguous(memory_format=torch.channels_last)
+    expected = torch.cat([F.conv2d(x[n:n + 1].double(), weight[n, :, :, None, None].double(), bias.double(),
+                                   groups=groups) for n in range(b)])
+    assert (expected < 0).any() and (expected > 0).any()
+    torch.testing.assert_close(out.double(), expected.relu(), atol=1e-5, rtol=1e-5)
+    # a planar input is read the same
+    torch.testing.assert_close(grouped_conv1x1_relu(x.contiguous(), weight, bias), out)
+
+
+def test_grouped_conv1x1_relu_refusals():
+    x, weight, bias = torch.randn(1, 6, 4, 4), torch.randn(1, 9, 2), torch.randn(9)
+    for args in ((x[:, 1:], weight, bias), (x, weight[:, :8], bias[:8]), (x, weight, bias[1:]),
+                 (x, weight[0], bias), (x, torch.randn(2, 9, 2), bias), (x, torch.randn(1, 51, 2), torch.randn(51))):
+        with pytest.raises(ValueError, match="not a grouped 1x1 conv"):
+            grouped_conv1x1_relu(*args)
+    with pytest.raises(ValueError, match="float32 CPU"):
+        grouped_conv1x1_relu(x.double(), weight.double(), bias.double())
 
 
 def test_only_a_fused_model_takes_the_planar_convs(monkeypatch):

@@ -80,6 +80,13 @@ KERNEL_HEAD_DIM = 2
 _LOG2E = np.float32(1.4426950408889634)
 
 
+def _truth(builder: ir.IRBuilder, flag: ir.Value) -> ir.Value:
+    """LLVM IR: a boolean argument (``i1``, or an integer) as ``i1``."""
+    if flag.type == ir.IntType(1):
+        return flag
+    return builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
+
+
 def compiled_kernel_applies(*tensors: Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
     """Whether the compiled CPU kernels (here and :mod:`fedetr.nn.deform`'s) can take these:
     CPU tensors of ``dtypes``, no gradient to track, no tracing or compiling (the kernels are opaque
@@ -837,12 +844,13 @@ def _residual_relu_lanes(typingctx, dst, dst_at, src, src_at, residual, residual
 
 
 @intrinsic
-def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, rows_at, bias,
-                  bias_at):  # pragma: no cover - compiled
-    """``dst[dst_at:+16] = bias[bias_at:+16] + sum_{j < count} src[src_at + j src_stride] rows[rows_at + 16 j:+16]``:
-    one pixel's grouped 1x1 conv into a 16-lane slot (flat float32 arrays, in range by construction,
-    ``count >= 1``; ``src_stride`` 1 for a channels-last source, the plane for a planar one)."""
-    sig = types.void(dst, dst_at, src, src_at, src_stride, count, rows, rows_at, bias, bias_at)
+def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, rows_at, bias, bias_at,
+                  relu):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = bias[bias_at:+16] + sum_{j < count} src[src_at + j src_stride] rows[rows_at + 16 j:+16]``
+    (then ``max(., 0)`` where ``relu``): one pixel's grouped 1x1 conv into a 16-lane slot (flat
+    float32 arrays, in range by construction, ``count >= 1``; ``src_stride`` 1 for a channels-last
+    source, the plane for a planar one)."""
+    sig = types.void(dst, dst_at, src, src_at, src_stride, count, rows, rows_at, bias, bias_at, relu)
 
     def codegen(context, builder, signature, args):
         dst_p, src_p, rows_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
@@ -857,9 +865,11 @@ def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, 
             row = builder.load(vector(rows_p, builder.add(args[7], builder.mul(j, ir.Constant(i64, LANES)))), align=4)
             return [builder.fadd(totals[0], builder.fmul(value, row, flags=("contract",)), flags=("contract",))]
 
-        (following_total,) = _accumulating_loop(builder, args[5], [builder.load(vector(bias_p, args[9]), align=4)],
-                                               add_input)
-        builder.store(following_total, vector(dst_p, args[1]), align=4)
+        (total,) = _accumulating_loop(builder, args[5], [builder.load(vector(bias_p, args[9]), align=4)], add_input)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        total = builder.select(_truth(builder, args[10]), builder.select(builder.fcmp_ordered(">", total, zero),
+                                                                          total, zero), total)
+        builder.store(total, vector(dst_p, args[1]), align=4)
         return context.get_dummy_value()
 
     return sig, codegen
@@ -989,7 +999,7 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                         if with_expand:  # from the planar map
                             _expand_lanes(band, target, flat, (n * in_channels + g * per_input) * plane + yy * w + x,
                                           plane, per_input, flat_rows, g * per_input * LANES, flat_expand_bias,
-                                          g * LANES)
+                                          g * LANES, False)
                         if last:  # the last pixel's last group: only its own channels are there
                             for j in range(per_group):
                                 value = band[target + j] if with_expand else flat[source + j]
@@ -1012,6 +1022,73 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                                        per_group, vector_rows, g * 2 * LANES, head_bias[g])
                     for p in range(min(CONV_PIXELS, w - x0)):
                         out[n, y, x0 + p, g] = logits[p]
+
+
+def grouped_conv1x1_relu(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """``relu(conv1x1(x))`` in ``G`` groups with weights of its own for each sample, for float32 CPU
+    tensors, no autograd.
+
+    Why hand-written: the output head's first conv (10 groups of 14 channels to 7 each, the SE
+    scale folded into its weights per sample) ran in oneDNN at about a tenth of its dense rate (7 ms
+    at 346x260 on the Zen 5 VM, plus a ReLU pass), its vectors of output channels straddling groups.
+    Here each pixel's group is one 16-lane register of outputs, 14 broadcast multiply-adds, ReLU'd
+    as it is stored.
+
+    Args:
+        x: ``[B, G * C, H, W]`` (channels-last is read in place).
+        weight: ``[B, G * K, C]``, ``K <= 16``: sample ``b``'s weights; bias: ``[G * K]``.
+
+    Returns:
+        ``[B, G * K, H, W]`` channels-last, equal to ``relu(F.conv2d(x[b:b+1], weight[b, ..., None, None],
+        bias, groups=G))`` per sample within float32 rounding.
+    """
+    b, channels, h, w = x.shape
+    per_group = weight.shape[2] if weight.ndim == 3 else 0
+    groups = channels // per_group if per_group else 0
+    outputs = weight.shape[1] // groups if groups else 0
+    if (weight.ndim != 3 or weight.shape[0] != b or groups * per_group != channels or outputs * groups != weight.shape[1]
+            or not 0 < outputs <= LANES or bias.shape != (weight.shape[1],)):
+        raise ValueError(f"x {tuple(x.shape)}, weight {tuple(weight.shape)}, bias {tuple(bias.shape)}: not a "
+                         f"grouped 1x1 conv with per-sample weights of at most {LANES} outputs per group")
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, weight, bias)):
+        raise ValueError("grouped_conv1x1_relu takes float32 CPU tensors")
+    rows = weight.new_zeros(b, groups, per_group, LANES)  # [B, G, C, 16]: input c's weights to the group's outputs
+    rows[..., :outputs] = weight.detach().view(b, groups, outputs, per_group).transpose(2, 3)
+    shifts = bias.new_zeros(groups, LANES)
+    shifts[:, :outputs] = bias.detach().view(groups, outputs)
+    flat = np.empty(b * h * w * groups * outputs + LANES, np.float32)  # the spare lanes take the last stores' spill
+    run_parallel(_grouped_conv1x1_relu, x.detach().permute(0, 2, 3, 1).reshape(b * h * w, channels).contiguous().numpy(),
+                 rows.numpy(), shifts.numpy(), outputs, flat, 4 * torch.get_num_threads())
+    return torch.from_numpy(flat)[:-LANES].view(b, h, w, groups * outputs).permute(0, 3, 1, 2)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _grouped_conv1x1_relu(pixels, rows, shifts, outputs, out, shares):  # pragma: no cover - compiled
+    """:func:`grouped_conv1x1_relu` on ``pixels`` ``[B * H * W, G * C]``, ``rows`` ``[B, G, C, 16]``,
+    ``shifts`` ``[G, 16]`` into flat ``out`` (``[B * H * W, G * outputs]`` and 16 spare floats); pixels
+    in ``shares`` contiguous shares. A group's 16-lane store also covers the next groups' first
+    channels, which their own stores overwrite; a group whose store would reach the next pixel (in
+    another share, perhaps) goes through a scratch slot."""
+    n_pixels, channels = pixels.shape
+    b, groups, per_group = rows.shape[0], rows.shape[1], rows.shape[2]
+    per_image = n_pixels // b
+    width = groups * outputs
+    flat_pixels = pixels.reshape(-1)
+    flat_rows = rows.reshape(-1)
+    flat_shifts = shifts.reshape(-1)
+    for share in numba.prange(shares):
+        scratch = np.empty(LANES, np.float32)
+        for p in range(n_pixels * share // shares, n_pixels * (share + 1) // shares):
+            n = p // per_image
+            for g in range(groups):
+                source, weights = p * channels + g * per_group, (n * groups + g) * per_group * LANES
+                if g * outputs + LANES <= width:
+                    _expand_lanes(out, p * width + g * outputs, flat_pixels, source, 1, per_group, flat_rows, weights,
+                                  flat_shifts, g * LANES, True)
+                else:
+                    _expand_lanes(scratch, 0, flat_pixels, source, 1, per_group, flat_rows, weights, flat_shifts,
+                                  g * LANES, True)
+                    out[p * width + g * outputs:p * width + (g + 1) * outputs] = scratch[:outputs]
 
 
 PLANAR_CHUNK = 9
@@ -1100,8 +1177,7 @@ def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1,
 
         totals = _accumulating_loop(builder, args[9], starts, add_channel)
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-        relu = args[14] if args[14].type == ir.IntType(1) else builder.icmp_unsigned(
-            "!=", args[14], ir.Constant(args[14].type, 0))
+        relu = _truth(builder, args[14])
         for j, total in enumerate(totals):
             total = builder.select(relu, builder.select(builder.fcmp_ordered(">", total, zero), total, zero), total)
             with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):

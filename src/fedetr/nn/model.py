@@ -39,8 +39,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, gelu_affine_,
-                                   grouped_conv3x3_planar, grouped_conv_relu_logits, layer_norm_chain,
-                                   lstm_residual_step, two_channel_attention)
+                                   grouped_conv1x1_relu, grouped_conv3x3_planar, grouped_conv_relu_logits,
+                                   layer_norm_chain, lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -556,15 +556,17 @@ class GroupedOutputHead(nn.Module):
         return self.logits(self.refine(x).relu_())
 
     def _scaled_reduce(self, x: Tensor, scale: Tensor) -> Tensor:
-        """``self.reduce(x * scale[:, :, None, None])`` with the scale in the conv's weights, one conv per sample."""
+        """``self.reduce(x * scale[:, :, None, None])`` with the scale in the conv's weights, per sample."""
         conv = self.reduce.conv
         out_channels, per_group = conv.weight.shape[:2]
         groups = conv.groups
         # weight [o, j] of group g multiplies input channel g * per_group + j
         per_weight = scale.view(-1, groups, 1, per_group).expand(-1, groups, out_channels // groups, per_group)
-        samples = [self.reduce.act(self.reduce.norm(F.conv2d(
-            x[n:n + 1], conv.weight * per_weight[n].reshape(out_channels, per_group, 1, 1), conv.bias,
-            groups=groups))) for n in range(x.shape[0])]
+        weights = conv.weight.flatten(1) * per_weight.reshape(-1, out_channels, per_group)  # [B, out, per_group]
+        if isinstance(self.reduce.norm, nn.Identity) and isinstance(self.reduce.act, nn.ReLU) and conv.bias is not None:
+            return grouped_conv1x1_relu(x, weights, conv.bias)
+        samples = [self.reduce.act(self.reduce.norm(F.conv2d(x[n:n + 1], weights[n, :, :, None, None], conv.bias,
+                                                             groups=groups))) for n in range(x.shape[0])]
         return samples[0] if len(samples) == 1 else torch.cat(samples)
 
 
