@@ -1,9 +1,10 @@
 """Compiled CPU inference kernels of the fast model (float32, no autograd), one per part of it.
 
 Softmax attention with heads of two channels, the ConvLSTM update, the IRFFN's activations, the
-CMT block's LayerNorms, the grouped offset conv (planar output) and the output head's end: each
-function says why torch's own layers are slower there. The LLVM-vector intrinsics write 16-lane
-code directly (:data:`LANES`): numba's own loops of 16 channels compile to scalar code.
+CMT block's LayerNorms, the grouped 3x3 convs with planar output (offsets, output head), the output
+head's first grouped 1x1 and its end: each function says why torch's own layers are slower there.
+The LLVM-vector intrinsics write 16-lane code directly (:data:`LANES`): numba's own loops of 16
+channels compile to scalar code.
 
 Why hand-written (attention): the released CMT block has 8 heads of 2 channels over 336 keys at 346x260.
 Torch's fused ``scaled_dot_product_attention`` runs that as blocked GEMMs with an inner dimension

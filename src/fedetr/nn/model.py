@@ -563,7 +563,8 @@ class GroupedOutputHead(nn.Module):
         # weight [o, j] of group g multiplies input channel g * per_group + j
         per_weight = scale.view(-1, groups, 1, per_group).expand(-1, groups, out_channels // groups, per_group)
         weights = conv.weight.flatten(1) * per_weight.reshape(-1, out_channels, per_group)  # [B, out, per_group]
-        if isinstance(self.reduce.norm, nn.Identity) and isinstance(self.reduce.act, nn.ReLU) and conv.bias is not None:
+        if (isinstance(self.reduce.norm, nn.Identity) and isinstance(self.reduce.act, nn.ReLU) and conv.bias is not None
+                and out_channels // groups <= LANES):
             return grouped_conv1x1_relu(x, weights, conv.bias)
         samples = [self.reduce.act(self.reduce.norm(F.conv2d(x[n:n + 1], weights[n, :, :, None, None], conv.bias,
                                                              groups=groups))) for n in range(x.shape[0])]
