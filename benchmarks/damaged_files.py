@@ -3,7 +3,7 @@
 Each copy is truncated, has 1-32 flipped bits or a run of 64 zeroed bytes (the damage of
 tests/test_io_damaged.py, more copies and more kinds: the shared real AEDAT4 and Prophesee files,
 track files, weights, and the formats fedetr reads but does not write, made by the tests' writers:
-an ECF-compressed Metavision HDF5 file, an Event Stream file, a CSV event list, an AEDAT 3.1 file). A reader may return data or raise one FedetrError naming the file; anything
+an ECF-compressed Metavision HDF5 file, an Event Stream file, a CSV event list, an AEDAT 3.1 file, an AEDAT 2.0 file). A reader may return data or raise one FedetrError naming the file; anything
 else is a finding. The reads run in a worker process, so that a hang or a crash inside a C library
 (libhdf5 can do both) is counted too: the worker is then restarted for the next copy.
 
@@ -33,7 +33,7 @@ KINDS = {  # kind: (file name, how it is read)
     "tracks-h5": ("t.h5", "tracks"), "tracks-csv": ("t.csv", "tracks"), "tracks-txt": ("t.txt", "tracks"),
     "weights": ("fedetr_default.pt", "weights"),
     "metavision-ecf": ("a.hdf5", "recording"), "event-stream": ("a.es", "recording"),
-    "csv": ("a.csv", "recording"), "aedat3": ("a.aedat", "recording"),
+    "csv": ("a.csv", "recording"), "aedat3": ("a.aedat", "recording"), "aedat2": ("b.aedat", "recording"),
 }
 
 
@@ -97,8 +97,15 @@ def _aedat3_source(path: Path) -> Path:
     return path
 
 
+def _aedat2_source(path: Path) -> Path:
+    from test_io_aedat2 import _davis_file
+
+    _davis_file(path, n=1000)
+    return path
+
+
 _OTHER_SOURCES = {"metavision-ecf": _ecf_source, "event-stream": _event_stream_source, "csv": _csv_source,
-                  "aedat3": _aedat3_source}
+                  "aedat3": _aedat3_source, "aedat2": _aedat2_source}
 
 
 def _worker() -> None:

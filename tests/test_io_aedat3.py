@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fedetr.errors import CorruptFileError, UnknownFormatError
+from fedetr.errors import CorruptFileError
 from fedetr.io import read_recording
 from fedetr.io.stream import stream_recording
 
@@ -75,7 +75,6 @@ def test_sensor_size_from_the_camera(tmp_path, camera, size):
 
 
 @pytest.mark.parametrize("data, error, message", [
-    (b"#!AER-DAT2.0\r\n# jAER\r\n" + bytes(16), UnknownFormatError, r"AER-DAT2.0 \(jAER\) files are not read"),
     (HEADER.format(camera="DVS128").encode()[:-5], CorruptFileError, "no #!END-HEADER line"),
     (HEADER.format(camera="DVS128").encode() + bytes(20), CorruptFileError, "packet header at byte .* is cut short"),
     (HEADER.format(camera="DVS128").encode() + _polarity([1, 2], [3, 4], [5, 6], [1, 0])[:-3], CorruptFileError,

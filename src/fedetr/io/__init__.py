@@ -7,6 +7,7 @@ fedetr HDF5        ``*.h5``, ``*.hdf5``        ``\\x89HDF\\r\\n\\x1a\\n``       
 DSEC/EDS HDF5      ``*.h5``, ``*.hdf5``       as fedetr HDF5 (no ``format`` attr)   no
 AEDAT4 (iniVation) ``*.aedat4``               ``#!AER-DAT4.0``                       yes
 AEDAT 3.1 (cAER)   ``*.aedat`` (polarity only) ``#!AER-DAT3``                        no
+AEDAT 1.0 / 2.0    ``*.aedat``, ``*.aedat2``  ``#!AER-DAT1``, ``#!AER-DAT2``           no
 EC dataset folder  a folder with events.txt   (text; every line parsed)             yes
 EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no
 Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
@@ -47,6 +48,7 @@ FORMATS = {
     ".hdf5": "hdf5",
     ".aedat4": "aedat4",
     ".aedat": "aedat3",
+    ".aedat2": "aedat2",
     ".raw": "prophesee",
     ".dat": "prophesee",
     ".es": "event-stream",
@@ -57,13 +59,15 @@ FORMATS = {
     ".mcap": "rosbag2",
 }
 """File extension (lower case) → format name. Folders are EC or EDS datasets; :func:`detect_format`
-tells DSEC-layout HDF5 (``dsec``) from fedetr's. ``rosbag2``: ROS 2 storage files (a ROS 2 bag folder,
+tells DSEC-layout HDF5 (``dsec``) from fedetr's, and a ``.aedat`` file's version (``aedat3`` or
+jAER's ``aedat2``) from its first line. ``rosbag2``: ROS 2 storage files (a ROS 2 bag folder,
 with ``metadata.yaml``, is one too)."""
 
 MAGIC = {
     "hdf5": (b"\x89HDF\r\n\x1a\n",),
     "aedat4": (b"#!AER-DAT4.0",),
-    "aedat3": (b"#!AER-DAT3", b"#!AER-DAT2", b"#!AER-DAT1"),  # (jAER's 1.0 / 2.0: refused by the reader, by name)
+    "aedat3": (b"#!AER-DAT3",),
+    "aedat2": (b"#!AER-DAT2", b"#!AER-DAT1"),
     "prophesee": (b"%",),
     "event-stream": (b"Event Stream",),
     "rosbag": (b"#ROSBAG V2.0",),
@@ -129,6 +133,8 @@ def detect_format(path: str | Path) -> str:
         raise UnknownFormatError(
             f"unknown recording format {path.suffix or '(no extension)'!r}{hint}; supported: "
             f"{', '.join(sorted(FORMATS))} files and EC, EDS or ROS 2 bag folders", path)
+    if fmt == "aedat3" and looks == "aedat2":  # .aedat: cAER's 3.1 or jAER's 1.0 / 2.0
+        fmt = looks
     if fmt == "hdf5" and looks is None and _hdf5_after_user_block(path):
         looks = fmt
     if looks != fmt:
@@ -157,7 +163,7 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.aedat``, ``.raw``, ``.dat``, ``.es``, ``.csv``,
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.aedat``, ``.aedat2``, ``.raw``, ``.dat``, ``.es``, ``.csv``,
             ``.txt``, ``.bag``, ``.db3``, ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
@@ -199,6 +205,7 @@ _READERS = {
     "dsec": ("fedetr.io.dsec", "read_dsec"),
     "aedat4": ("fedetr.io.aedat4", "read_aedat4"),
     "aedat3": ("fedetr.io.aedat3", "read_aedat3"),
+    "aedat2": ("fedetr.io.aedat2", "read_aedat2"),
     "prophesee": ("fedetr.io.prophesee", "read_prophesee"),
     "event-stream": ("fedetr.io.prophesee", "read_prophesee"),
     "text": ("fedetr.io.text", "read_events_text"),

@@ -12,7 +12,7 @@ Only polarity events are read: frame, IMU and other packets are skipped and coun
 here). Invalid events (bit 0 clear) are dropped. The sensor size comes from the camera named
 in the header's ``#Source`` line (DVS128 128x128, DAVIS240 240x180, DAVIS346 346x260, DVXplorer
 640x480, DVXplorer Lite 320x240), else the events' extent. The file is read whole, then cut to
-the range asked for. AEDAT 2.0 (jAER) files are refused by name.
+the range asked for. AEDAT 1.0 / 2.0 (jAER) files are read by :mod:`fedetr.io.aedat2`.
 """
 
 from __future__ import annotations
@@ -86,9 +86,6 @@ def _header(data: np.ndarray, path: Path) -> tuple[dict[str, str], int]:
     """``({key: value}, index of the first packet)`` of the ``#`` header lines (keys lower case;
     ``#Source 1: DAVIS346`` gives ``source``)."""
     raw = data[:1 << 20].tobytes()
-    if raw.startswith(b"#!AER-DAT2") or raw.startswith(b"#!AER-DAT1"):
-        raise UnknownFormatError(f"{raw[2:12].decode('ascii', 'replace').strip()} (jAER) files are not read; "
-                                 "only AEDAT 3.1 (cAER) and AEDAT4 (DV)", path)
     if not raw.startswith(b"#!AER-DAT3"):
         raise UnknownFormatError("not an AEDAT 3 file (no #!AER-DAT3 line)", path)
     end = raw.find(_END)

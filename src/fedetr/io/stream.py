@@ -221,7 +221,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     fmt, whole = detect_format(path), None
     bag = fmt in ("rosbag", "rosbag2")  # ROS 1, ROS 2
     check_camera(fmt, camera, path)
-    if fmt in ("text", "aedat3"):  # read whole at every read: once
+    if fmt in ("text", "aedat3", "aedat2"):  # read whole at every read: once
         whole = read_file()
     elif fmt == "ec":
         from fedetr.io.ec import EcRangeReader
