@@ -1,4 +1,6 @@
-"""AEDAT 3.1 (cAER) files: polarity packets read, other packets skipped, bad files refused."""
+"""AEDAT 3.x (cAER) files: polarity, frame and IMU6 packets read, other packets skipped, bad files refused.
+
+The files are written here from libcaer's event structs (the AEDAT 3.1 description), independently of the reader."""
 
 import numpy as np
 import pytest
@@ -26,18 +28,52 @@ def _polarity(t, x, y, p, valid=None, overflow=0, spare=0) -> bytes:
     return _packet(1, events, 8, len(t), overflow, len(t) + spare)
 
 
+def _frame(info, t, pixels, position=(0, 0), slot=None):
+    """One frame event: ``info`` (its channel count at bits 1-3), start / end of frame and exposure
+    ``t`` (4 µs time stamps), ``pixels`` [H, W, C] uint16, padded to ``slot`` bytes."""
+    h, w, _ = pixels.shape
+    head = np.array([info, *t, w, h, *position], "<i4").tobytes()
+    event = head + pixels.astype("<u2").tobytes()
+    return event + bytes((slot or len(event)) - len(event))
+
+
+def _frames_packet(size, rng, t0=0):
+    """A frame packet: a grey frame of the whole sensor, an invalid one, a region-of-interest one,
+    a colour one. Returns (packet, [(exposure start, end, uint8 image)] of the frames read)."""
+    w, h = size
+    grey = rng.integers(0, 65536, (h, w, 1))
+    colour = rng.integers(0, 65536, (h, w, 3))
+    slot = 36 + 2 * 3 * w * h
+    t = np.array([[10, 900, 20, 800], [0, 0, 0, 0], [1000, 1900, 1020, 1800], [2000, 2900, 2020, 2800]]) + t0
+    events = (_frame(1 | 1 << 1, t[0], grey, slot=slot) + _frame(0 | 1 << 1, t[1], grey, slot=slot)
+              + _frame(1 | 1 << 1 | 1 << 7, t[2], grey, slot=slot) + _frame(1 | 3 << 1, t[3], colour, slot=slot))
+    want = [(t0 + 20, t0 + 800, (grey[..., 0] >> 8).astype(np.uint8)),
+            (t0 + 2020, t0 + 2800, (colour.mean(axis=2).astype(np.uint32) >> 8).astype(np.uint8))]
+    return _packet(2, events, slot, 4), want
+
+
+def _imu_packet(t0=3000):
+    """Three IMU6 events from ``t0`` µs (the second invalid). Returns (packet, the valid samples' rows)."""
+    rows = [(1, t0, 0.5, -1.0, 0.25, 10.0, -20.0, 30.0, 25.0), (0, t0 + 100, 9, 9, 9, 9, 9, 9, 9),
+            (1, t0 + 200, 0.0, 1.0, 0.0, -1.5, 0.0, 2.5, 26.0)]
+    table = np.array(rows, dtype=[("i", "<u4"), ("t", "<i4")] + [(k, "<f4") for k in "abcdefg"])
+    return _packet(3, table.tobytes(), 36, 3), [rows[0], rows[2]]
+
+
 def _file(path, camera="DAVIS346B", n=3000, seed=0, size=(346, 260)):
-    """Two polarity packets (the second after a time-stamp overflow), a frame packet and an IMU
-    packet between them, some invalid events. Returns the valid events' columns."""
+    """Two polarity packets (the second after a time-stamp overflow), a frame packet (frames of
+    ``size``), an IMU packet and a special-event packet between them, some invalid events. Returns
+    the valid events' columns."""
     rng = np.random.default_rng(seed)
     half = n // 2  # 50 s before and 50 s after the 31-bit time stamp wraps (35.8 min)
     t = np.concatenate([(1 << 31) - 50_000_000 + np.sort(rng.integers(0, 50_000_000, half)),
                         np.sort(rng.integers(0, 50_000_000, n - half))]).astype(np.int64)
     x, y, p = rng.integers(0, size[0], n), rng.integers(0, size[1], n), rng.integers(0, 2, n)
     valid = rng.random(n) > 0.05
-    body = (_polarity(t[:half], x[:half], y[:half], p[:half], valid[:half], spare=7)
-            + _packet(2, bytes(36 + 8 * 6 * 2), 36 + 8 * 6 * 2, 1)  # a frame event (skipped)
-            + _packet(3, bytes(36 * 2), 36, 2)  # IMU6 events (skipped)
+    frames, _ = _frames_packet(size, rng, t0=(1 << 31) - 40_000_000)
+    body = (_polarity(t[:half], x[:half], y[:half], p[:half], valid[:half], spare=7) + frames
+            + _imu_packet((1 << 31) - 30_000_000)[0]
+            + _packet(0, bytes(16), 8, 2)  # special events (skipped)
             + _polarity(t[half:], x[half:], y[half:], p[half:], valid[half:], overflow=1))
     path.write_bytes(HEADER.format(camera=camera).encode() + body)
     t = t + np.where(np.arange(n) >= half, 1 << 31, 0)
@@ -49,7 +85,8 @@ def test_aedat3_file(tmp_path):
     t, x, y, p = _file(path)
     rec = read_recording(path)
     assert rec.metadata["format"] == "aedat3" and rec.metadata["camera"] == "DAVIS346B"
-    assert rec.sensor_size == (346, 260) and rec.metadata["skipped_packets"] == 2
+    assert rec.sensor_size == (346, 260) and rec.metadata["skipped_packets"] == 1
+    assert len(rec.frames.images) == 2 and rec.metadata["frames_left_out"] == 1 and len(rec.imu) == 2
     np.testing.assert_array_equal(rec.events["t"], t)  # the second packet's times above 2^31 µs
     np.testing.assert_array_equal(rec.events["x"], x)
     np.testing.assert_array_equal(rec.events["y"], y)
@@ -62,16 +99,39 @@ def test_aedat3_file(tmp_path):
     np.testing.assert_array_equal(np.concatenate([q.events for q in pieces]), rec.events)
 
 
+@pytest.mark.parametrize("version", ["3.1", "3.0"])
+def test_frames_and_imu(tmp_path, version):
+    """Frames of the whole sensor with their exposure (colour ones grey), region-of-interest and
+    invalid ones left out, IMU6 samples; AEDAT 3.0's frames counted their rows from the bottom."""
+    rng = np.random.default_rng(1)
+    frames, want = _frames_packet((16, 12), rng)
+    imu, rows = _imu_packet()
+    path = tmp_path / "frames.aedat"
+    header = HEADER.format(camera="SomeSensor").replace("3.1", version).encode()
+    path.write_bytes(header + _polarity([5, 6], [1, 2], [3, 4], [1, 0]) + frames + imu)
+    rec = read_recording(path)
+    assert rec.sensor_size == (16, 12) and rec.metadata["sensor_size_from"] == "frames"
+    assert len(rec.frames.images) == 2 and rec.metadata["frames_left_out"] == 1  # (the invalid one dropped)
+    for k, (start, end, image) in enumerate(want):
+        assert (rec.frames.exposure_start_us[k], rec.frames.exposure_end_us[k]) == (start, end)
+        np.testing.assert_array_equal(rec.frames.images[k], image if version == "3.1" else image[::-1])
+    np.testing.assert_array_equal(rec.imu["t"], [3000, 3200])
+    for name, column in zip(("ax", "ay", "az", "gx", "gy", "gz"), range(2, 8)):
+        np.testing.assert_array_equal(rec.imu[name], np.float32([r[column] for r in rows]))
+
+
 @pytest.mark.parametrize("camera, size", [("DVS128", (128, 128)), ("DVXplorer Lite", (320, 240)),
                                           ("DVXplorer", (640, 480)), ("SomeSensor", None)])
 def test_sensor_size_from_the_camera(tmp_path, camera, size):
     path = tmp_path / "rec.aedat"
     _, x, y, _ = _file(path, camera=camera, size=(100, 90))
     rec = read_recording(path)
-    if size is None:
-        assert rec.sensor_size == (int(x.max()) + 1, int(y.max()) + 1) and rec.metadata["sensor_size_from"] == "events"
-    else:
+    if size is None:  # the frames' size
+        assert rec.sensor_size == (100, 90) and rec.metadata["sensor_size_from"] == "frames"
+        assert len(rec.frames.images) == 2
+    else:  # the frames are not the camera's size: left out
         assert rec.sensor_size == size and rec.metadata["sensor_size_from"] == "camera"
+        assert rec.frames is None and rec.metadata["frames_left_out"] == 3
 
 
 @pytest.mark.parametrize("data, error, message", [
@@ -81,6 +141,12 @@ def test_sensor_size_from_the_camera(tmp_path, camera, size):
      "runs past the end of the file"),
     (HEADER.format(camera="DVS128").encode() + _packet(1, bytes(24), 12, 2), CorruptFileError,
      "polarity events of 12 bytes"),
+    (HEADER.format(camera="DVS128").encode() + _packet(2, bytes(24), 24, 1), CorruptFileError,
+     r"frame events of 24 bytes .* \(expected at least 36"),
+    (HEADER.format(camera="DVS128").encode() + _packet(2, _frame(1 | 1 << 1, (0,) * 4, np.zeros((4, 4, 1)))[:40], 40, 1),
+     CorruptFileError, "has 1 channels of 4x4 pixels, more than its 40 bytes hold"),
+    (HEADER.format(camera="DVS128").encode() + _packet(3, bytes(40), 40, 1), CorruptFileError,
+     "IMU6 events of 40 bytes"),
 ])
 def test_bad_aedat3_files(tmp_path, data, error, message):
     path = tmp_path / "bad.aedat"

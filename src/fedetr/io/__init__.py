@@ -6,7 +6,7 @@ format             path                       magic bytes checked               
 fedetr HDF5        ``*.h5``, ``*.hdf5``        ``\\x89HDF\\r\\n\\x1a\\n``              yes
 DSEC/EDS HDF5      ``*.h5``, ``*.hdf5``       as fedetr HDF5 (no ``format`` attr)   no
 AEDAT4 (iniVation) ``*.aedat4``               ``#!AER-DAT4.0``                       yes
-AEDAT 3.1 (cAER)   ``*.aedat`` (polarity only) ``#!AER-DAT3``                        no
+AEDAT 3.x (cAER)   ``*.aedat``                ``#!AER-DAT3``                         no
 AEDAT 1.0 / 2.0    ``*.aedat``, ``*.aedat2``  ``#!AER-DAT1``, ``#!AER-DAT2``           no
 EC dataset folder  a folder with events.txt   (text; every line parsed)             yes
 EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no

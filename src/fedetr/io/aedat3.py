@@ -1,18 +1,29 @@
-"""AEDAT 3.1 files (iniVation's cAER and early DV: DVS128, DAVIS, DVXplorer): polarity events.
+"""AEDAT 3.x files (iniVation's cAER and early DV: DVS128, DAVIS, DVXplorer): polarity events,
+frames, IMU samples.
 
-Layout (iniVation's AEDAT 3.1 description): ``#`` header lines from ``#!AER-DAT3.1`` to
-``#!END-HEADER``, then packets, each a 28-byte little-endian header (int16 event type, int16
-source, int32 event size, int32 time-stamp offset, int32 time-stamp overflow, int32 capacity,
-int32 number, int32 valid) and ``capacity * size`` bytes of events. A polarity event (type 1) is
-a uint32 (bit 0 valid, bit 1 polarity, bits 2-16 y, bits 17-31 x) and an int32 time stamp (µs),
-31 bits, above which the packet's overflow counter goes: ``t = overflow << 31 | timestamp``.
+Layout (iniVation's AEDAT 3.1 description, libcaer's event structs): ``#`` header lines from
+``#!AER-DAT3.1`` to ``#!END-HEADER``, then packets, each a 28-byte little-endian header (int16
+event type, int16 source, int32 event size, int32 time-stamp offset, int32 time-stamp overflow,
+int32 capacity, int32 number, int32 valid) and ``capacity * size`` bytes of events. Every event
+starts with a uint32 whose bit 0 marks it valid (invalid events are dropped), and its int32 time
+stamps (µs) have 31 bits, above which the packet's overflow counter goes:
+``t = overflow << 31 | timestamp``.
 
-Only polarity events are read: frame, IMU and other packets are skipped and counted in
-``metadata["skipped_packets"]`` (their layouts could not be checked against a recorded file
-here). Invalid events (bit 0 clear) are dropped. The sensor size comes from the camera named
-in the header's ``#Source`` line (DVS128 128x128, DAVIS240 240x180, DAVIS346 346x260, DVXplorer
-640x480, DVXplorer Lite 320x240), else the events' extent. The file is read whole, then cut to
-the range asked for. AEDAT 1.0 / 2.0 (jAER) files are read by :mod:`fedetr.io.aedat2`.
+* A polarity event (type 1) is that uint32 (bit 1 polarity, bits 2-16 y, bits 17-31 x) and a time stamp.
+* A frame event (type 2): the uint32 (bits 1-3 colour channels, bits 7-13 region of interest), the
+  int32 start and end of frame and of exposure, lengths x and y, positions x and y, then
+  ``channels * lengths`` uint16 pixels (16-bit normalised), row by row from the top (AEDAT 3.0,
+  libcaer 1, counted rows from the bottom: flipped). Frames of region 0 covering the whole sensor
+  are kept (colour ones as their channels' mean), as uint8 (the top 8 bits), with their exposure;
+  others are counted in ``metadata["frames_left_out"]``.
+* An IMU6 event (type 3): the uint32, a time stamp, accelerometer x, y, z (g), gyroscope x, y, z
+  (°/s) and temperature as float32.
+
+Other packets (special events, ...) are skipped and counted in ``metadata["skipped_packets"]``.
+The sensor size comes from the camera named in the header's ``#Source`` line (DVS128 128x128,
+DAVIS240 240x180, DAVIS346 346x260, DVXplorer 640x480, DVXplorer Lite 320x240), else the frames',
+else the events' extent. The file is read whole, then cut to the range asked for. AEDAT 1.0 / 2.0
+(jAER) files are read by :mod:`fedetr.io.aedat2`.
 """
 
 from __future__ import annotations
@@ -24,10 +35,14 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
 from fedetr.io.ec import events_extent
-from fedetr.recording import Recording, make_events, time_ordered
+from fedetr.recording import IMU_DTYPE, Frames, Recording, make_events, time_ordered
 
-POLARITY_EVENT = 1
-"""The event type of polarity packets."""
+POLARITY_EVENT, FRAME_EVENT, IMU6_EVENT = 1, 2, 3
+"""The event types of polarity, frame and IMU6 packets."""
+_FRAME_HEAD = np.dtype([("info", "<u4"), ("start_frame", "<i4"), ("end_frame", "<i4"), ("start_exposure", "<i4"),
+                        ("end_exposure", "<i4"), ("width", "<i4"), ("height", "<i4"), ("x", "<i4"), ("y", "<i4")])
+_IMU6 = np.dtype([("info", "<u4"), ("t", "<i4"), ("ax", "<f4"), ("ay", "<f4"), ("az", "<f4"), ("gx", "<f4"),
+                  ("gy", "<f4"), ("gz", "<f4"), ("temperature", "<f4")])
 _PACKET_HEADER = np.dtype([("type", "<i2"), ("source", "<i2"), ("size", "<i4"), ("ts_offset", "<i4"),
                            ("ts_overflow", "<i4"), ("capacity", "<i4"), ("number", "<i4"), ("valid", "<i4")])
 _CAMERA_SIZES = (("dvxplorer lite", (320, 240)), ("dvxplorer_lite", (320, 240)), ("dvxplorer", (640, 480)),
@@ -43,7 +58,7 @@ def read_aedat3(path: str | Path, *, t_start_us: int | None = None, t_end_us: in
     path = Path(path)
     data = np.fromfile(path, np.uint8)
     header, start = _header(data, path)
-    parts, skipped, pos = [], 0, start
+    parts, frames, imu, skipped, pos = [], [], [], 0, start
     while pos < len(data):
         if pos + _PACKET_HEADER.itemsize > len(data):
             raise CorruptFileError(f"a packet header at byte {pos} is cut short (truncated file?)", path)
@@ -56,30 +71,113 @@ def read_aedat3(path: str | Path, *, t_start_us: int | None = None, t_end_us: in
                                    f"number {number}", path)
         if end > len(data):
             raise CorruptFileError(f"the packet at byte {pos} runs past the end of the file (truncated?)", path)
-        if head["type"] == POLARITY_EVENT:
-            if event_bytes != 8 or head["ts_offset"] != 4:
-                raise CorruptFileError(f"polarity events of {event_bytes} bytes with the time stamp at byte "
-                                       f"{int(head['ts_offset'])} in the packet at byte {pos} (expected 8 and 4)", path)
-            words = data[body:body + 8 * number].copy().view("<u4").reshape(number, 2)
-            word, stamp = words[:, 0], words[:, 1].astype(np.int64)
-            keep = (word & 1).astype(bool)
-            parts.append(np.stack([(int(head["ts_overflow"]) << 31) | (stamp[keep] & 0x7FFFFFFF),
-                                   (word[keep] >> 17) & 0x7FFF, (word[keep] >> 2) & 0x7FFF,
-                                   (word[keep] >> 1) & 1]))
+        kind, overflow = int(head["type"]), int(head["ts_overflow"]) << 31
+        if kind in _EXPECTED:
+            expected, name = _EXPECTED[kind]
+            fits = event_bytes >= expected if kind == FRAME_EVENT else event_bytes == expected
+            if not fits or head["ts_offset"] != 4:
+                raise CorruptFileError(f"{name} events of {event_bytes} bytes with the time stamp at byte "
+                                       f"{int(head['ts_offset'])} in the packet at byte {pos} (expected "
+                                       f"{'at least ' if kind == FRAME_EVENT else ''}{expected} and 4)", path)
+            events = data[body:body + event_bytes * number]
+            if kind == POLARITY_EVENT:
+                parts.append(_polarity_events(events, overflow))
+            elif kind == FRAME_EVENT:
+                frames += _frame_events(events, event_bytes, number, overflow, pos, path)
+            else:
+                imu.append(_imu6_events(events, overflow))
         else:
             skipped += 1
         pos = end
     t, x, y, p = np.concatenate(parts, axis=1) if parts else np.zeros((4, 0), np.int64)
     events, repair = time_ordered(make_events(t, x, y, p), path)
+    whole = [f[2].shape[1::-1] for f in frames if f[3] == 0 and f[4] == (0, 0)]
     size = _camera_size(header.get("source", ""))
+    size_from = "camera" if size else "frames" if whole else "events"
+    size = size or (whole[0] if whole else None)
     if size is None and not len(events):
-        raise CorruptFileError("no polarity events and no camera of a known size in the header", path)
+        raise CorruptFileError("no polarity events or frames, and no camera of a known size in the header", path)
+    size = size or events_extent(events)
+    kept, left_out = _whole_frames(frames, size, bottom_up=_version(data) < (3, 1))
     meta = {"source": str(path), "format": "aedat3", "camera": header.get("source") or None,
-            "sensor_size_from": "camera" if size else "events", "skipped_packets": skipped}
+            "sensor_size_from": size_from, "skipped_packets": skipped, "frames_left_out": left_out}
     if repair:
         meta["event_repair"] = repair
-    rec = Recording(events=events, sensor_size=size or events_extent(events), metadata=meta)
+    samples = np.concatenate(imu) if imu else None
+    if samples is not None and len(samples) and np.any(np.diff(samples["t"]) < 0):
+        samples = samples[np.argsort(samples["t"], kind="stable")]
+    rec = Recording(events=events, sensor_size=size, frames=kept, imu=samples, metadata=meta)
     return rec.cut(t_start_us, t_end_us, relative=relative)
+
+
+_EXPECTED = {POLARITY_EVENT: (8, "polarity"), FRAME_EVENT: (_FRAME_HEAD.itemsize, "frame"),
+             IMU6_EVENT: (_IMU6.itemsize, "IMU6")}
+"""Event type → (event size in bytes, the least for frames; name)."""
+
+
+def _polarity_events(events: np.ndarray, overflow: int) -> np.ndarray:
+    """``[4, n]`` int64 ``t, x, y, p`` of the valid polarity events among ``events`` (raw bytes)."""
+    words = events.copy().view("<u4").reshape(-1, 2)
+    word, stamp = words[:, 0], words[:, 1].astype(np.int64)
+    keep = (word & 1).astype(bool)
+    return np.stack([overflow | (stamp[keep] & 0x7FFFFFFF), (word[keep] >> 17) & 0x7FFF, (word[keep] >> 2) & 0x7FFF,
+                     (word[keep] >> 1) & 1])
+
+
+def _frame_events(events, event_bytes, number, overflow, pos, path) -> list[tuple]:
+    """``[(start of exposure µs, end of exposure µs, pixels [H, W] or [H, W, C] uint16, region, (x, y))]``
+    of the valid frame events of a packet at byte ``pos``."""
+    out = []
+    for k in range(number):
+        raw = events[k * event_bytes:(k + 1) * event_bytes]
+        head = raw[:_FRAME_HEAD.itemsize].view(_FRAME_HEAD)[0]
+        info = int(head["info"])
+        if not info & 1:
+            continue
+        channels, width, height = (info >> 1) & 7, int(head["width"]), int(head["height"])
+        count = channels * width * height
+        if channels < 1 or width < 1 or height < 1 or _FRAME_HEAD.itemsize + 2 * count > event_bytes:
+            raise CorruptFileError(f"frame {k} of the packet at byte {pos} has {channels} channels of "
+                                   f"{width}x{height} pixels, more than its {event_bytes} bytes hold", path)
+        pixels = raw[_FRAME_HEAD.itemsize:_FRAME_HEAD.itemsize + 2 * count].copy().view("<u2")
+        out.append((overflow | (int(head["start_exposure"]) & 0x7FFFFFFF),
+                    overflow | (int(head["end_exposure"]) & 0x7FFFFFFF),
+                    pixels.reshape(height, width, channels), (info >> 7) & 0x7F, (int(head["x"]), int(head["y"]))))
+    return out
+
+
+def _whole_frames(frames: list[tuple], size: tuple[int, int], bottom_up: bool) -> tuple[Frames | None, int]:
+    """``(Frames, frames left out)``: frames of region 0 covering the ``size`` sensor, uint8 grey,
+    in order of exposure end (one per end); AEDAT 3.0's bottom-up rows flipped."""
+    keep = [f for f in frames if f[3] == 0 and f[4] == (0, 0) and f[2].shape[:2] == (size[1], size[0])
+            and f[1] >= f[0]]
+    keep.sort(key=lambda f: f[1])
+    keep = [f for i, f in enumerate(keep) if i == 0 or f[1] > keep[i - 1][1]]
+    if not keep:
+        return None, len(frames)
+    images = np.stack([(f[2].mean(axis=2) if f[2].shape[2] > 1 else f[2][..., 0]) for f in keep])
+    images = (images.astype(np.uint32) >> 8).astype(np.uint8)
+    if bottom_up:
+        images = images[:, ::-1].copy()
+    return (Frames(images, np.array([f[0] for f in keep], np.int64), np.array([f[1] for f in keep], np.int64)),
+            len(frames) - len(keep))
+
+
+def _imu6_events(events: np.ndarray, overflow: int) -> np.ndarray:
+    """:data:`IMU_DTYPE` samples of the valid IMU6 events among ``events`` (raw bytes)."""
+    table = events.copy().view(_IMU6)
+    table = table[(table["info"] & 1).astype(bool)]
+    out = np.empty(len(table), IMU_DTYPE)
+    out["t"] = overflow | (table["t"].astype(np.int64) & 0x7FFFFFFF)
+    for name in ("ax", "ay", "az", "gx", "gy", "gz"):
+        out[name] = table[name]
+    return out
+
+
+def _version(data: np.ndarray) -> tuple[int, int]:
+    """``(major, minor)`` of the ``#!AER-DAT3.x`` line (``(3, 1)`` when unreadable)."""
+    m = re.match(rb"#!AER-DAT(\d+)\.(\d+)", data[:32].tobytes())
+    return (int(m.group(1)), int(m.group(2))) if m else (3, 1)
 
 
 def _header(data: np.ndarray, path: Path) -> tuple[dict[str, str], int]:
