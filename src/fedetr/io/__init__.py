@@ -29,7 +29,7 @@ MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read
 or ROS 2 bag (rpg_dvs_ros or Prophesee event messages, images, IMU; a ROS 2 bag folder holds
 ``metadata.yaml``, and one of its ``.db3``/``.mcap`` files is read alone too) by
 :func:`fedetr.io.rosbag.read_rosbag`.
-Prophesee RAW/DAT and Event Stream files need the optional extra ``fedetr[prophesee]`` (faery). Every error is a
+Prophesee RAW/DAT and Event Stream files are decoded by faery. Every error is a
 :class:`~fedetr.errors.FedetrError` whose message starts with the file's path. Writes are atomic.
 :func:`fedetr.io.stream.stream_recording` reads a file as consecutive time ranges, for the detector
 to run over a long recording with one piece in memory.

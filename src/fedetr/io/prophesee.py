@@ -1,7 +1,7 @@
 """Prophesee event files: EVT 2.0 / 2.1 / 3.0 ``.raw`` and ``.dat``, decoded by faery; so are
 Event Stream ``.es`` files (the ICNS format of faery and Sepia: DVS and ATIS cameras).
 
-faery is an optional dependency (``pip install 'fedetr[prophesee]'``). Time stamps are kept
+faery (a dependency of fedetr, imported on first use) decodes them. Time stamps are kept
 absolute (faery's decoders do not shift them; nothing here subtracts the first one), so they
 match the camera's trigger and IMU clocks. Trigger events are ignored.
 
@@ -68,8 +68,8 @@ def _faery():
     try:
         import faery
     except ImportError:
-        raise FedetrError("reading Prophesee RAW/DAT and Event Stream files needs faery: "
-                          "pip install 'fedetr[prophesee]' (or pip install faery)") from None
+        raise FedetrError("reading Prophesee RAW/DAT and Event Stream files needs faery, which does not "
+                          "import here: pip install faery") from None
     return faery
 
 
