@@ -885,10 +885,7 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
     neighbour first), ``kern`` the group's ``[C, 9, 16]`` rows at ``kern_at``, ``vectors`` its bias
     and head vectors at ``vectors_at``. LLVM vector code, a loop over the ``channels`` inputs with the
     pixels' accumulators in registers (numba's own loops of 16 stay scalar: see
-    :func:`fedetr.nn.deform._blend_and_apply`). Two accumulators per pixel (kernel rows 0 and 2,
-    row 1), summed at the end: with one, each pixel's nine multiply-adds per input wait on each
-    other (the output head 36.6 -> 31.2 ms at 346x260, ``benchmarks/bench_against.py`` against
-    52238d5, Zen 5 VM; three accumulators 33.4 -> 32.0)."""
+    :func:`fedetr.nn.deform._blend_and_apply`)."""
     sig = types.void(logits, band, row0, row1, row2, kern, kern_at, channels, vectors, vectors_at, head_bias)
 
     def codegen(context, builder, signature, args):
@@ -911,13 +908,11 @@ def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at,
                 row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * LANES)))
                 for p in range(CONV_PIXELS):
                     value = _splat(builder, builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))])))
-                    k = p + CONV_PIXELS * (ky % 2)  # two chains per pixel: rows 0 and 2, row 1
-                    totals[k] = builder.fadd(totals[k], builder.fmul(value, row, flags=contract), flags=contract)
+                    totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
             return totals
 
+        totals = _accumulating_loop(builder, args[7], [bias] * CONV_PIXELS, add_channel)
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-        chains = _accumulating_loop(builder, args[7], [bias] * CONV_PIXELS + [zero] * CONV_PIXELS, add_channel)
-        totals = [builder.fadd(a, b) for a, b in zip(chains[:CONV_PIXELS], chains[CONV_PIXELS:])]
         for p, total in enumerate(totals):
             terms = builder.fmul(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), head)
             width = LANES
