@@ -143,8 +143,8 @@ def test_sensor_size_from_the_camera(tmp_path, camera, size):
      "polarity events of 12 bytes"),
     (HEADER.format(camera="DVS128").encode() + _packet(2, bytes(24), 24, 1), CorruptFileError,
      r"frame events of 24 bytes .* \(expected at least 36"),
-    (HEADER.format(camera="DVS128").encode() + _packet(2, _frame(1 | 1 << 1, (0,) * 4, np.zeros((4, 4, 1)))[:40], 40, 1),
-     CorruptFileError, "has 1 channels of 4x4 pixels, more than its 40 bytes hold"),
+    (HEADER.format(camera="DVS128").encode() + _packet(2, _frame(3, (0,) * 4, np.zeros((4, 4, 1)))[:40], 40, 1),
+     CorruptFileError, "has 1 channels of 4x4 pixels, more than its 40 bytes hold"),  # info 3: valid, 1 channel
     (HEADER.format(camera="DVS128").encode() + _packet(3, bytes(40), 40, 1), CorruptFileError,
      "IMU6 events of 40 bytes"),
 ])

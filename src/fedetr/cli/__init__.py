@@ -52,9 +52,9 @@ def parse_threshold_pair(text: str, option: str) -> tuple[float, float]:
     return keep, birth
 
 
-RECORDING_KINDS = (".aedat4, .aedat (AEDAT 3.1), .bag (ROS 1), .db3/.mcap or a folder (ROS 2), .h5/.hdf5 (fedetr, DSEC/EDS, Metavision "
-                   "or MVSEC), .raw/.dat (Prophesee), .es (Event Stream), .csv/.txt (event lists), or an EC or EDS "
-                   "dataset folder")
+RECORDING_KINDS = (".aedat4, .aedat (AEDAT 3.x, jAER 1.0 / 2.0), .aedat2, .bag (ROS 1), .db3/.mcap or a folder "
+                   "(ROS 2), .h5/.hdf5 (fedetr, DSEC/EDS, Metavision or MVSEC), .raw/.dat (Prophesee), .es (Event "
+                   "Stream), .csv/.txt (event lists), or an EC or EDS dataset folder")
 """What a command's recording argument may be (``fedetr.io.read_recording``'s formats), for help texts."""
 
 

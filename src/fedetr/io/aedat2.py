@@ -26,9 +26,9 @@ signal read is 0: a saturated pixel), scaled to 0..255. Its exposure ends at the
 it starts at the last pixel's reset read (global shutter: every reset read comes before the first
 signal read) or at the first one (rolling shutter). Frames missing a pixel's reset or signal read
 (the recording's first and last, a region of interest), or whose exposure would not end after the
-previous frame's, are left out and counted in ``metadata["frames_left_out"]``. IMU samples are scaled by jAER's defaults (the full scale is not
-in the file): 8192 LSB/g, 65.5 LSB/(°/s), with jAER's camera-frame signs (``ax``, ``gx``, ``gz``
-negated), as DV writes them into AEDAT4.
+previous frame's, are left out and counted in ``metadata["frames_left_out"]``. IMU samples are
+scaled by jAER's defaults (the full scale is not in the file): 8192 LSB/g, 65.5 LSB/(°/s), with
+jAER's camera-frame signs (``ax``, ``gx``, ``gz`` negated), as DV writes them into AEDAT4.
 
 The sensor size comes from the ``AEChip`` class name (DAVIS240 / SBret10 240x180, DAVIS346
 346x260, DAVIS640 640x480, DAVIS208 208x192, DAVIS128 and DVS128 128x128). Without a known name
