@@ -101,6 +101,40 @@ def test_davis_events_frames_and_imu(tmp_path):
     np.testing.assert_array_equal(np.concatenate([q.events for q in pieces]), rec.events)
 
 
+def _same(a, b):
+    np.testing.assert_array_equal(a.events, b.events)
+    assert (a.frames is None) == (b.frames is None)
+    if a.frames is not None:
+        np.testing.assert_array_equal(a.frames.images, b.frames.images)
+        np.testing.assert_array_equal(a.frames.exposure_start_us, b.frames.exposure_start_us)
+        np.testing.assert_array_equal(a.frames.exposure_end_us, b.frames.exposure_end_us)
+    np.testing.assert_array_equal(a.imu, b.imu)
+
+
+def test_chunks_decode_as_the_whole_file(tmp_path, monkeypatch):
+    """Decoded in chunks of 997 records (frames and IMU samples across chunk edges), whole and in
+    ranges, the file reads as decoded in one chunk; a range read equals that part of the whole."""
+    from fedetr.io import aedat2
+
+    path = tmp_path / "rec.aedat"
+    want = _davis_file(path)
+    whole = read_recording(path)
+    monkeypatch.setattr(aedat2, "CHUNK_RECORDS", 997)
+    chunked = read_recording(path)
+    _same(chunked, whole)
+    assert chunked.metadata == whole.metadata and len(chunked.frames.images) == 2
+    reader = aedat2.Aedat2RangeReader(path)
+    assert len(reader._lowest) > 100 and reader.first_time_us() == whole.t_start_us
+    lo, hi = int(want["frame_t0"][1]) + 10_000, int(want["t"][-1]) - 5_000  # the second frame ends in it
+    _same(read_recording(path, t_start_us=lo, t_end_us=hi), whole.slice(lo, hi))
+    assert len(read_recording(path, t_start_us=lo, t_end_us=hi).frames.images) == 1
+    _same(read_recording(path, t_start_us=20_000, t_end_us=90_000, relative=True),
+          whole.cut(20_000, 90_000, relative=True))
+    pieces = list(stream_recording(path, piece_us=30_000).pieces())
+    np.testing.assert_array_equal(np.concatenate([q.events for q in pieces]), whole.events)
+    assert sum(len(q.frames.images) for q in pieces if q.frames is not None) == 2
+
+
 def test_rolling_shutter_frame_and_saturated_pixels(tmp_path):
     size = (240, 180)
     image = np.full((180, 240), 200)

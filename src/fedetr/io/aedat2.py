@@ -34,7 +34,8 @@ The sensor size comes from the ``AEChip`` class name (DAVIS240 / SBret10 240x180
 346x260, DAVIS640 640x480, DAVIS208 208x192, DAVIS128 and DVS128 128x128). Without a known name
 (v2e writes none) the layout is DVS128 when every address is below 2^15 and DAVIS otherwise, the
 size the smallest DAVIS sensor holding every address (240x180, 346x260, 640x480), else their extent;
-``metadata["sensor_size_from"]`` says which. The file is read whole, then cut to the range asked for.
+``metadata["sensor_size_from"]`` says which. The file is memory-mapped and decoded in chunks
+(:class:`Aedat2RangeReader`): a range read decodes only the chunks that reach into it.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
-from fedetr.recording import IMU_DTYPE, Frames, Recording, make_events, time_ordered
+from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
+                              ordered_start_us, time_ordered, time_slice, widened_range)
 
 _CHIPS = (("davis346", (346, 260), "davis"), ("davi346", (346, 260), "davis"), ("davis240", (240, 180), "davis"),
           ("sbret10", (240, 180), "davis"), ("davis640", (640, 480), "davis"), ("davis208", (208, 192), "davis"),
@@ -61,56 +63,187 @@ _IMU_LSB = {"a": 8192.0, "g": 65.5}
 """jAER's default IMU scale: LSB per g (accelerometer, ±4 g) and per °/s (gyroscope, ±500 °/s)."""
 
 
+CHUNK_RECORDS = 1 << 22
+"""Records decoded together (32 MiB of an AEDAT 2.0 file): a file is never held in memory whole."""
+FRAME_REACH_US = 1_000_000
+"""How far before a range a range read starts decoding (µs), for the frames whose exposure ends in
+the range: their reset reads came before it (a frame whose reads began earlier is missed)."""
+
+
 def read_aedat2(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
                 relative: bool = False) -> Recording:
     """Read the events, APS frames and IMU samples of an AEDAT 1.0 / 2.0 file (see the module
-    docstring), optionally only ``[t_start_us, t_end_us)`` (µs; from the first time stamp with
-    ``relative``; None: unbounded)."""
-    path = Path(path)
-    data = np.fromfile(path, np.uint8)
-    version, chip, start = _header(data, path)
-    record = np.dtype([("a", ">u4" if version >= 2 else ">u2"), ("t", ">i4")])
-    body = len(data) - start
-    if body % record.itemsize:
-        raise CorruptFileError(f"the records after the header ({body} bytes) are not a whole number of "
-                               f"{record.itemsize}-byte records (truncated file?)", path)
-    records = data[start:].view(record)
-    if not len(records):
-        raise CorruptFileError("no records after the header", path)
-    address, stamp = records["a"].astype(np.int64), _unwrapped(records["t"].astype(np.int64))
-    size, layout = _camera(chip)
-    if layout is None:
-        layout = "dvs128" if version < 2 or not np.any(address >> 15) else "davis"
-    meta = {"source": str(path), "format": "aedat2", "version": f"{version}.0", "camera": chip or None,
-            "sensor_size_from": "camera" if size else "events"}
-    if layout == "dvs128":
-        size = size or (128, 128)
-        t, x, y, p = stamp, 127 - ((address >> 1) & 0x7F), 127 - ((address >> 8) & 0x7F), 1 - (address & 1)
+    docstring), optionally only ``[t_start_us, t_end_us)`` (µs; from the recording's first time stamp
+    with ``relative``; None: unbounded)."""
+    reader = Aedat2RangeReader(path)
+    if relative:
+        t_start_us, t_end_us = offset_range(reader.first_time_us(), t_start_us or 0, t_end_us)
+    return reader(t_start_us, t_end_us)
+
+
+class Aedat2RangeReader:
+    """Range reads of one AEDAT 1.0 / 2.0 file, memory-mapped: opening it reads the header and
+    walks the records once in chunks of :data:`CHUNK_RECORDS` (each chunk's time span, the 32-bit
+    wraps before it, and where the file names no known camera, the address layout and extent);
+    ``reader(t_start_us, t_end_us)`` (µs, None: unbounded) then decodes only the chunks that reach
+    into the range and those :data:`FRAME_REACH_US` before it (a frame's reads start before its
+    exposure ends)."""
+
+    def __init__(self, path: str | Path):
+        self.path = path = Path(path)
+        try:
+            data = np.memmap(path, np.uint8, mode="r")
+        except ValueError:  # an empty file
+            raise CorruptFileError("the file is empty", path) from None
+        version, chip, start = _header(data, path)
+        record = np.dtype([("a", ">u4" if version >= 2 else ">u2"), ("t", ">i4")])
+        body = len(data) - start
+        if body % record.itemsize:
+            raise CorruptFileError(f"the records after the header ({body} bytes) are not a whole number of "
+                                   f"{record.itemsize}-byte records (truncated file?)", path)
+        self.records = data[start:].view(record)
+        if not len(self.records):
+            raise CorruptFileError("no records after the header", path)
+        size, layout = _camera(chip)
+        self._wraps, self._lowest, self._highest = [], [], []  # per chunk
+        wraps, previous, high, extent = 0, int(self.records["t"][0]), False, (0, 0)
+        for first in range(0, len(self.records), CHUNK_RECORDS):
+            self._wraps.append((wraps, previous))
+            part = self.records[first:first + CHUNK_RECORDS]
+            t, wraps, previous = _unwrapped(part["t"].astype(np.int64), wraps, previous)
+            self._lowest.append(int(t.min()))
+            self._highest.append(int(t.max()))
+            if layout is None or size is None:
+                address = part["a"].astype(np.int64)
+                high = high or bool(np.any(address >> 15))
+                pixels = address[(address >> 31 == 0) & (address & 0x400 == 0) | (address >> 31 == 1)
+                                 & (address & 0xC00 != 0xC00)]
+                if len(pixels):
+                    extent = (max(extent[0], int((pixels >> 12 & 0x3FF).max()) + 1),
+                              max(extent[1], int((pixels >> 22 & 0x1FF).max()) + 1))
+        self.layout = layout or ("dvs128" if version < 2 or not high else "davis")
+        if size is None and self.layout == "dvs128":
+            size = (128, 128)
+        if size is None and extent == (0, 0):
+            raise CorruptFileError("no events or APS samples, and no camera of a known size in the header", path)
+        self.size = size or next((s for s in _DAVIS_SIZES if extent[0] <= s[0] and extent[1] <= s[1]), extent)
+        self.metadata = {"source": str(path), "format": "aedat2", "version": f"{version}.0", "camera": chip or None,
+                         "sensor_size_from": "camera" if size else "events"}
+        self._first_time_us: int | None = None
+
+    def first_time_us(self) -> int:
+        """The recording's first time stamp (µs): the earliest of its first events' (as
+        :func:`~fedetr.recording.ordered_start_us` judges them), IMU samples' and frame exposures'.
+        Chunks are decoded from the start until no later one can hold anything earlier."""
+        if self._first_time_us is None:
+            part, chunks = _Decoded(self), len(self._lowest)
+            for k in range(chunks):
+                part.add(k, final=k == chunks - 1)
+                events = np.concatenate(part.t)[:HEAD_EVENTS] if part.t else np.zeros(0, np.int64)
+                candidates = [ordered_start_us(events), min((f[0] for f in part.frames), default=None),
+                              min((int(i["t"].min()) for i in part.imu if len(i)), default=None)]
+                if k == chunks - 1:
+                    break
+                known = [c for c in candidates if c is not None]
+                pending = part.pending_us()
+                if (len(events) >= HEAD_EVENTS and known and self._lowest[k + 1] >= min(known)
+                        and (pending is None or pending >= min(known))):
+                    break
+            self._first_time_us = earliest_time_us(candidates, self.path)
+        return self._first_time_us
+
+    def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+        lo, hi = widened_range(t_start_us, t_end_us)
+        reach = [k for k in range(len(self._lowest))
+                 if (lo is None or self._highest[k] >= lo) and (hi is None or self._lowest[k] < hi)]
+        part = _Decoded(self)
+        if reach:
+            first, last = reach[0], reach[-1]
+            while first > 0 and self._highest[first - 1] >= lo - FRAME_REACH_US:
+                first -= 1
+            for k in range(first, last + 1):
+                part.add(k, final=k == last)
+        return part.recording(t_start_us, t_end_us)
+
+
+class _Decoded:
+    """What consecutive chunks of an :class:`Aedat2RangeReader`'s file hold, decoded one after
+    another: the APS samples of a frame not yet complete and the IMU words of a sample not yet whole
+    are carried over to the next chunk."""
+
+    def __init__(self, reader: Aedat2RangeReader):
+        self.reader = reader
+        self.t, self.x, self.y, self.p = [], [], [], []  # polarity events, per chunk
+        self.frames: list[tuple[int, int, np.ndarray]] = []  # (exposure start, end µs, image)
+        self.imu: list[np.ndarray] = []
+        self.frames_left_out = self.external = 0
+        self._aps = np.zeros((2, 0), np.int64)  # time, address of the samples since the last frame start
+        self._imu_tail = np.zeros((2, 0), np.int64)  # address, time of the chunk's last six records
+
+    def pending_us(self) -> int | None:
+        """The time of the earliest APS sample carried over (None: none)."""
+        return int(self._aps[0].min()) if self._aps.shape[1] else None
+
+    def add(self, k: int, final: bool) -> None:
+        """Decode chunk ``k``; ``final``: no chunk follows it here (its last frame is taken if complete)."""
+        reader = self.reader
+        w, h = reader.size
+        part = reader.records[k * CHUNK_RECORDS:(k + 1) * CHUNK_RECORDS]
+        address = part["a"].astype(np.int64)
+        stamp = _unwrapped(part["t"].astype(np.int64), *reader._wraps[k])[0]
+        if reader.layout == "dvs128":
+            self._keep(stamp, 127 - (address >> 1 & 0x7F), 127 - (address >> 8 & 0x7F), 1 - (address & 1))
+            return
+        dvs = address >> 31 == 0
+        polarity = dvs & (address & 0x400 == 0)
+        aps = ~dvs & (address & 0xC00 != 0xC00)
+        self.external += int(np.count_nonzero(dvs & ~polarity))
+        a = address[polarity]
+        self._keep(stamp[polarity], w - 1 - (a >> 12 & 0x3FF), h - 1 - (a >> 22 & 0x1FF), a >> 11 & 1)
+        samples = np.concatenate([self._aps, np.stack([stamp[aps], address[aps]])], axis=1)
+        frames, left_out, rest = _frames(samples[0], samples[1], reader.size, final)
+        self._aps = samples[:, rest:]
+        for frame in frames:  # each exposure ends after the one before
+            if self.frames and frame[1] <= self.frames[-1][1]:
+                left_out += 1
+            else:
+                self.frames.append(frame)
+        self.frames_left_out += left_out
+        records = np.concatenate([self._imu_tail, np.stack([np.where(~dvs & ~aps, address, -1), stamp])], axis=1)
+        self.imu.append(_imu(records[0], records[1]))
+        self._imu_tail = records[:, -6:]
+
+    def _keep(self, t, x, y, p) -> None:
+        w, h = self.reader.size
+        outside = (x < 0) | (x >= w) | (y < 0) | (y >= h)
+        if np.any(outside):
+            first = int(np.argmax(outside))
+            raise CorruptFileError(f"{int(np.count_nonzero(outside))} events lie outside the {w}x{h} sensor, the "
+                                   f"first at ({int(x[first])}, {int(y[first])})", self.reader.path)
+        for column, values in zip((self.t, self.x, self.y, self.p), (t, x, y, p)):
+            column.append(values)
+
+    def recording(self, t_start_us: int | None, t_end_us: int | None) -> Recording:
+        """The decoded chunks' :class:`Recording` in ``[t_start_us, t_end_us)`` (µs, None: unbounded)."""
+        reader = self.reader
+        columns = [np.concatenate(c) if c else np.zeros(0, np.int64) for c in (self.t, self.x, self.y, self.p)]
+        events, repair = time_ordered(make_events(*columns), reader.path, t_start_us, t_end_us)
+        meta = dict(reader.metadata)
+        if repair:
+            meta["event_repair"] = repair
         frames = imu = None
-    else:
-        dvs = (address >> 31) == 0
-        polarity = dvs & ((address & 0x400) == 0)
-        aps = ~dvs & ((address & 0xC00) != 0xC00)
-        size = size or _davis_size(address[polarity | aps], path)
-        w, h = size
-        raw_x, raw_y = (address >> 12) & 0x3FF, (address >> 22) & 0x1FF
-        t, x, y, p = (stamp[polarity], w - 1 - raw_x[polarity], h - 1 - raw_y[polarity],
-                      (address[polarity] >> 11) & 1)
-        frames, meta["frames_left_out"] = _frames(stamp[aps], raw_x[aps], raw_y[aps], address[aps], size, path)
-        imu = _imu(address, stamp, ~dvs & ~aps)
-        meta["external_input_events"] = int(np.count_nonzero(dvs & ~polarity))
-    outside = (x < 0) | (x >= size[0]) | (y < 0) | (y >= size[1])
-    if np.any(outside):
-        first = int(np.argmax(outside))
-        raise CorruptFileError(f"{int(np.count_nonzero(outside))} events lie outside the {size[0]}x{size[1]} "
-                               f"sensor, the first at ({int(x[first])}, {int(y[first])})", path)
-    events, repair = time_ordered(make_events(t, x, y, p), path)
-    if repair:
-        meta["event_repair"] = repair
-    if imu is not None and len(imu) and np.any(np.diff(imu["t"]) < 0):
-        imu = imu[np.argsort(imu["t"], kind="stable")]
-    rec = Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
-    return rec.cut(t_start_us, t_end_us, relative=relative)
+        if reader.layout == "davis":
+            meta.update(frames_left_out=self.frames_left_out, external_input_events=self.external)
+            ends = np.array([f[1] for f in self.frames], np.int64)
+            inside = self.frames[time_slice(ends, t_start_us, t_end_us)]
+            if inside:
+                frames = Frames(np.stack([f[2] for f in inside]), np.array([f[0] for f in inside], np.int64),
+                                np.array([f[1] for f in inside], np.int64))
+            samples = np.concatenate(self.imu) if self.imu else np.zeros(0, IMU_DTYPE)
+            if len(samples):
+                samples = samples[np.argsort(samples["t"], kind="stable")]
+                imu = samples[time_slice(samples["t"], t_start_us, t_end_us)]
+        return Recording(events=events, sensor_size=reader.size, frames=frames, imu=imu, metadata=meta)
 
 
 def _header(data: np.ndarray, path: Path) -> tuple[int, str, int]:
@@ -140,73 +273,67 @@ def _camera(chip: str) -> tuple[tuple[int, int] | None, str | None]:
     return next(((size, layout) for name, size, layout in _CHIPS if name in key), (None, None))
 
 
-def _davis_size(address: np.ndarray, path: Path) -> tuple[int, int]:
-    """The smallest DAVIS sensor holding the x and y fields of every DVS / APS ``address``, else their extent."""
-    if not len(address):
-        raise CorruptFileError("no events or APS samples, and no camera of a known size in the header", path)
-    extent = int(((address >> 12) & 0x3FF).max()) + 1, int(((address >> 22) & 0x1FF).max()) + 1
-    return next((s for s in _DAVIS_SIZES if extent[0] <= s[0] and extent[1] <= s[1]), extent)
+def _unwrapped(stamp: np.ndarray, wraps: int, previous: int) -> tuple[np.ndarray, int, int]:
+    """``(t, wraps, last)``: int64 µs of 32-bit time stamps that follow ``wraps`` wraps and the stamp
+    ``previous``, 2^32 added after each step back of more than 2^31 (a wrap); the wraps after them and
+    their last stamp."""
+    count = wraps + np.cumsum(np.diff(stamp, prepend=previous) < -(1 << 31))
+    return stamp + (count << 32), int(count[-1]), int(stamp[-1])
 
 
-def _unwrapped(stamp: np.ndarray) -> np.ndarray:
-    """int64 µs of 32-bit time stamps: 2^32 added after each step back of more than 2^31 (a wrap)."""
-    steps = np.diff(stamp, prepend=stamp[:1])
-    return stamp + (np.cumsum(steps < -(1 << 31)) << 32)
-
-
-def _frames(t, raw_x, raw_y, address, size, path) -> tuple[Frames | None, int]:
-    """``(frames, frames left out)`` of the APS samples (file order; see the module docstring)."""
+def _frames(t: np.ndarray, address: np.ndarray, size: tuple[int, int], final: bool) -> tuple[list, int, int]:
+    """``(frames, left out, rest)`` of APS samples (time µs, address; file order; see the module
+    docstring): ``[(exposure start µs, exposure end µs, [H, W] uint8)]`` of the complete frames from
+    each reset read of the first pixel read out to the next (the last one too where ``final``), how
+    many were incomplete, and the index of the first sample still to be taken with the next chunk's."""
     w, h = size
-    inside = (raw_x < w) & (raw_y < h)
-    t, raw_x, raw_y, address = t[inside], raw_x[inside], raw_y[inside], address[inside]
-    read, adc = (address >> 10) & 3, address & 0x3FF
+    raw_x, raw_y, read, adc = address >> 12 & 0x3FF, address >> 22 & 0x1FF, address >> 10 & 3, address & 0x3FF
     first = (raw_x == w - 1) & (raw_y == h - 1)
     starts = np.flatnonzero((read == 0) & first)
-    images, exposure_start, exposure_end, left_out = [], [], [], 0
-    for begin, end in zip(starts, np.append(starts[1:], len(t))):
+    if not len(starts):  # a frame's first reset read may follow: carry up to two frames' samples
+        return [], 0, len(t) if final or len(t) > 4 * w * h else 0
+    ends = np.append(starts[1:], len(t)) if final else starts[1:]
+    frames, left_out = [], 0
+    for begin, end in zip(starts, ends):
         part = slice(begin, end)
-        pixel = (h - 1 - raw_y[part]) * w + raw_x[part]
-        resets, signals = read[part] == 0, read[part] == 1
-        signal_first = np.flatnonzero(signals & first[part])
+        inside = (raw_x[part] < w) & (raw_y[part] < h)
+        pixel = ((h - 1 - raw_y[part]) * w + raw_x[part])[inside]
+        resets, signals = (read[part] == 0)[inside], (read[part] == 1)[inside]
+        signal_first = np.flatnonzero(signals & first[part][inside])
         if (not len(signal_first) or np.bincount(pixel[resets], minlength=w * h).min() == 0
                 or np.bincount(pixel[signals], minlength=w * h).min() == 0):
             left_out += 1
             continue
+        levels, times = adc[part][inside], t[part][inside]
         reset_level, signal_level = np.zeros(w * h, np.int64), np.zeros(w * h, np.int64)
-        reset_level[pixel[resets]] = adc[part][resets]
-        signal_level[pixel[signals]] = adc[part][signals]
+        reset_level[pixel[resets]] = levels[resets]
+        signal_level[pixel[signals]] = levels[signals]
         level = np.clip(reset_level - signal_level, 0, _APS_FULL_SCALE)
         level[(reset_level < 384) | (signal_level == 0)] = _APS_FULL_SCALE  # saturated (libcaer's rule)
-        times = t[part]
         reset_at = np.flatnonzero(resets)
         global_shutter = reset_at[-1] < np.flatnonzero(signals)[0]
-        last_reset = reset_at[np.flatnonzero((raw_x[part][resets] == 0) & (raw_y[part][resets] == 0))]
+        last_reset = reset_at[(pixel[resets] == (h - 1) * w)]  # raw (0, 0): image row H-1, column 0
         opened = times[last_reset[-1]] if global_shutter and len(last_reset) else times[0]
         closed = times[signal_first[0]]
-        if closed < opened or (exposure_end and closed <= exposure_end[-1]):
+        if closed < opened:
             left_out += 1
             continue
-        images.append(np.round(level * (255 / _APS_FULL_SCALE)).astype(np.uint8).reshape(h, w))
-        exposure_start.append(opened)
-        exposure_end.append(closed)
-    if not images:
-        return None, left_out
-    return Frames(np.stack(images), np.array(exposure_start, np.int64), np.array(exposure_end, np.int64)), left_out
+        image = np.round(level * (255 / _APS_FULL_SCALE)).astype(np.uint8).reshape(h, w)
+        frames.append((int(opened), int(closed), image))
+    return frames, left_out, int(ends[-1]) if len(ends) else int(starts[0])
 
 
-def _imu(address: np.ndarray, stamp: np.ndarray, is_imu: np.ndarray) -> np.ndarray | None:
-    """:data:`IMU_DTYPE` samples of the runs of seven consecutive IMU words with type codes 0-6
-    (time: the first word's), or None when the file has no IMU word."""
-    if not np.any(is_imu):
-        return None
-    code = np.where(is_imu, (address >> 28) & 7, -1)
+def _imu(words: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """:data:`IMU_DTYPE` samples of the runs of seven consecutive IMU words (``words``: the
+    addresses, -1 for other records) with type codes 0-6; time: the first word's."""
+    code = np.where(words >= 0, words >> 28 & 7, -1)
     first = np.flatnonzero(code == 0)
     first = first[first + 6 < len(code)]
-    whole = np.all([code[first + k] == k for k in range(7)], axis=0) if len(first) else np.zeros(0, bool)
-    first = first[whole]
+    if len(first):
+        first = first[np.all([code[first + k] == k for k in range(7)], axis=0)]
     imu = np.empty(len(first), IMU_DTYPE)
-    imu["t"] = stamp[first]
+    imu["t"] = times[first]
     for name, k in _IMU_CODES.items():
-        raw = ((address[first + k] >> 12) & 0xFFFF).astype(np.uint16).view(np.int16).astype(np.float32)
+        raw = (words[first + k] >> 12 & 0xFFFF).astype(np.uint16).view(np.int16).astype(np.float32)
         imu[name] = _IMU_SIGNS[name] * raw / _IMU_LSB[name[0]]
     return imu
