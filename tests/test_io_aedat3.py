@@ -118,6 +118,14 @@ def test_frames_and_imu(tmp_path, version):
     np.testing.assert_array_equal(rec.imu["t"], [3000, 3200])
     for name, column in zip(("ax", "ay", "az", "gx", "gy", "gz"), range(2, 8)):
         np.testing.assert_array_equal(rec.imu[name], np.float32([r[column] for r in rows]))
+    part = read_recording(path, t_start_us=1000, t_end_us=3100)  # the colour frame's exposure ends at 2800
+    np.testing.assert_array_equal(part.frames.exposure_end_us, [2800])
+    np.testing.assert_array_equal(part.imu["t"], [3000])
+    assert len(part.events) == 0 and part.sensor_size == rec.sensor_size
+    relative = read_recording(path, t_start_us=10, t_end_us=3000, relative=True)  # from 5 µs (the first event)
+    cut = rec.cut(10, 3000, relative=True)
+    np.testing.assert_array_equal(relative.frames.exposure_end_us, cut.frames.exposure_end_us)
+    np.testing.assert_array_equal(relative.imu, cut.imu)
 
 
 @pytest.mark.parametrize("camera, size", [("DVS128", (128, 128)), ("DVXplorer Lite", (320, 240)),

@@ -136,6 +136,12 @@ few ms at most; DAVIS recordings also hold single events whose clock jumped 0.1 
 _MOST_DROPPED = 1e-3  # more events than this share (or than 1) that far off: the file is not repairable
 
 
+FRAME_REACH_US = 1_000_000
+"""How far before a range (µs) a reader of a file whose frames are stored as their samples or
+start times decodes, for the frames whose exposure ends in the range (AEDAT 2.0 and 3.x): their
+reads began before it. A frame whose reads began earlier than this is missed."""
+
+
 def widened_range(t_start_us: int | None, t_end_us: int | None,
                   margin_us: int = REORDER_TOLERANCE_US) -> tuple[int | None, int | None]:
     """``[t_start_us, t_end_us)`` widened by ``margin_us`` on both sides (µs; None stays unbounded):

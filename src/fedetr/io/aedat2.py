@@ -46,8 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
-from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
-                              ordered_start_us, time_ordered, time_slice, widened_range)
+from fedetr.recording import (FRAME_REACH_US, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events,
+                              offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
 
 _CHIPS = (("davis346", (346, 260), "davis"), ("davi346", (346, 260), "davis"), ("davis240", (240, 180), "davis"),
           ("sbret10", (240, 180), "davis"), ("davis640", (640, 480), "davis"), ("davis208", (208, 192), "davis"),
@@ -65,9 +65,6 @@ _IMU_LSB = {"a": 8192.0, "g": 65.5}
 
 CHUNK_RECORDS = 1 << 22
 """Records decoded together (32 MiB of an AEDAT 2.0 file): a file is never held in memory whole."""
-FRAME_REACH_US = 1_000_000
-"""How far before a range a range read starts decoding (µs), for the frames whose exposure ends in
-the range: their reset reads came before it (a frame whose reads began earlier is missed)."""
 
 
 def read_aedat2(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
@@ -86,8 +83,8 @@ class Aedat2RangeReader:
     walks the records once in chunks of :data:`CHUNK_RECORDS` (each chunk's time span, the 32-bit
     wraps before it, and where the file names no known camera, the address layout and extent);
     ``reader(t_start_us, t_end_us)`` (µs, None: unbounded) then decodes only the chunks that reach
-    into the range and those :data:`FRAME_REACH_US` before it (a frame's reads start before its
-    exposure ends)."""
+    into the range and those :data:`~fedetr.recording.FRAME_REACH_US` before it (a frame's reads
+    start before its exposure ends)."""
 
     def __init__(self, path: str | Path):
         self.path = path = Path(path)

@@ -22,8 +22,9 @@ stamps (µs) have 31 bits, above which the packet's overflow counter goes:
 Other packets (special events, ...) are skipped and counted in ``metadata["skipped_packets"]``.
 The sensor size comes from the camera named in the header's ``#Source`` line (DVS128 128x128,
 DAVIS240 240x180, DAVIS346 346x260, DVXplorer 640x480, DVXplorer Lite 320x240), else the frames',
-else the events' extent. The file is read whole, then cut to the range asked for. AEDAT 1.0 / 2.0
-(jAER) files are read by :mod:`fedetr.io.aedat2`.
+else the events' extent. The file is memory-mapped and its packet headers walked once
+(:class:`Aedat3RangeReader`): a range read decodes only the packets that reach into it. AEDAT 1.0 /
+2.0 (jAER) files are read by :mod:`fedetr.io.aedat2`.
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
-from fedetr.io.ec import events_extent
-from fedetr.recording import IMU_DTYPE, Frames, Recording, make_events, time_ordered
+from fedetr.recording import (FRAME_REACH_US, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events,
+                              offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
 
 POLARITY_EVENT, FRAME_EVENT, IMU6_EVENT = 1, 2, 3
 """The event types of polarity, frame and IMU6 packets."""
@@ -53,61 +54,146 @@ _END = b"#!END-HEADER\r\n"
 
 def read_aedat3(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
                 relative: bool = False) -> Recording:
-    """Read the polarity events of an AEDAT 3.1 file (see the module docstring), optionally only
-    ``[t_start_us, t_end_us)`` (µs; from the first event with ``relative``; None: unbounded)."""
-    path = Path(path)
-    data = np.fromfile(path, np.uint8)
-    header, start = _header(data, path)
-    parts, frames, imu, skipped, pos = [], [], [], 0, start
-    while pos < len(data):
-        if pos + _PACKET_HEADER.itemsize > len(data):
-            raise CorruptFileError(f"a packet header at byte {pos} is cut short (truncated file?)", path)
-        head = data[pos:pos + _PACKET_HEADER.itemsize].view(_PACKET_HEADER)[0]
-        event_bytes, capacity, number = int(head["size"]), int(head["capacity"]), int(head["number"])
-        body = pos + _PACKET_HEADER.itemsize
-        end = body + event_bytes * capacity
-        if event_bytes <= 0 or capacity < 0 or not 0 <= number <= capacity:
-            raise CorruptFileError(f"the packet at byte {pos} has event size {event_bytes}, capacity {capacity} and "
-                                   f"number {number}", path)
-        if end > len(data):
-            raise CorruptFileError(f"the packet at byte {pos} runs past the end of the file (truncated?)", path)
-        kind, overflow = int(head["type"]), int(head["ts_overflow"]) << 31
-        if kind in _EXPECTED:
-            expected, name = _EXPECTED[kind]
-            fits = event_bytes >= expected if kind == FRAME_EVENT else event_bytes == expected
-            if not fits or head["ts_offset"] != 4:
-                raise CorruptFileError(f"{name} events of {event_bytes} bytes with the time stamp at byte "
-                                       f"{int(head['ts_offset'])} in the packet at byte {pos} (expected "
-                                       f"{'at least ' if kind == FRAME_EVENT else ''}{expected} and 4)", path)
-            events = data[body:body + event_bytes * number]
-            if kind == POLARITY_EVENT:
-                parts.append(_polarity_events(events, overflow))
-            elif kind == FRAME_EVENT:
-                frames += _frame_events(events, event_bytes, number, overflow, pos, path)
+    """Read the polarity events, frames and IMU samples of an AEDAT 3.x file (see the module
+    docstring), optionally only ``[t_start_us, t_end_us)`` (µs; from the recording's first time
+    stamp with ``relative``; None: unbounded)."""
+    reader = Aedat3RangeReader(path)
+    if relative:
+        t_start_us, t_end_us = offset_range(reader.first_time_us(), t_start_us or 0, t_end_us)
+    return reader(t_start_us, t_end_us)
+
+
+class Aedat3RangeReader:
+    """Range reads of one AEDAT 3.x file, memory-mapped: opening it walks and checks the packet
+    headers once (each packet's kind, place and span of time stamps; the sensor size where the
+    header names no known camera); ``reader(t_start_us, t_end_us)`` (µs, None: unbounded) then
+    decodes only the packets that reach into the range (frame packets from
+    :data:`~fedetr.recording.FRAME_REACH_US` before it: a frame's time stamp is its start)."""
+
+    def __init__(self, path: str | Path):
+        self.path = path = Path(path)
+        try:
+            self.data = data = np.memmap(path, np.uint8, mode="r")
+        except ValueError:  # an empty file
+            raise CorruptFileError("the file is empty", path) from None
+        header, start = _header(data, path)
+        self.bottom_up = _version(data) < (3, 1)
+        # per packet read: kind, first event's byte, event size, number, overflow, first and last time stamp (µs)
+        self.packets: list[tuple[int, int, int, int, int, int, int]] = []
+        skipped, pos = 0, start
+        while pos < len(data):
+            if pos + _PACKET_HEADER.itemsize > len(data):
+                raise CorruptFileError(f"a packet header at byte {pos} is cut short (truncated file?)", path)
+            head = data[pos:pos + _PACKET_HEADER.itemsize].view(_PACKET_HEADER)[0]
+            event_bytes, capacity, number = int(head["size"]), int(head["capacity"]), int(head["number"])
+            body = pos + _PACKET_HEADER.itemsize
+            end = body + event_bytes * capacity
+            if event_bytes <= 0 or capacity < 0 or not 0 <= number <= capacity:
+                raise CorruptFileError(f"the packet at byte {pos} has event size {event_bytes}, capacity {capacity} "
+                                       f"and number {number}", path)
+            if end > len(data):
+                raise CorruptFileError(f"the packet at byte {pos} runs past the end of the file (truncated?)", path)
+            kind, overflow = int(head["type"]), int(head["ts_overflow"]) << 31
+            if kind in _EXPECTED:
+                expected, name = _EXPECTED[kind]
+                fits = event_bytes >= expected if kind == FRAME_EVENT else event_bytes == expected
+                if not fits or head["ts_offset"] != 4:
+                    raise CorruptFileError(f"{name} events of {event_bytes} bytes with the time stamp at byte "
+                                           f"{int(head['ts_offset'])} in the packet at byte {pos} (expected "
+                                           f"{'at least ' if kind == FRAME_EVENT else ''}{expected} and 4)", path)
+                info, stamp = (np.ndarray((number,), fmt, data, body + at, (event_bytes,)) for fmt, at in
+                               (("<u4", 0), ("<i4", 4)))
+                stamps = overflow | (stamp[(info & 1).astype(bool)].astype(np.int64) & 0x7FFFFFFF)
+                if len(stamps):
+                    self.packets.append((kind, body, event_bytes, number, overflow, int(stamps.min()),
+                                         int(stamps.max())))
             else:
-                imu.append(_imu6_events(events, overflow))
-        else:
-            skipped += 1
-        pos = end
-    t, x, y, p = np.concatenate(parts, axis=1) if parts else np.zeros((4, 0), np.int64)
-    events, repair = time_ordered(make_events(t, x, y, p), path)
-    whole = [f[2].shape[1::-1] for f in frames if f[3] == 0 and f[4] == (0, 0)]
-    size = _camera_size(header.get("source", ""))
-    size_from = "camera" if size else "frames" if whole else "events"
-    size = size or (whole[0] if whole else None)
-    if size is None and not len(events):
-        raise CorruptFileError("no polarity events or frames, and no camera of a known size in the header", path)
-    size = size or events_extent(events)
-    kept, left_out = _whole_frames(frames, size, bottom_up=_version(data) < (3, 1))
-    meta = {"source": str(path), "format": "aedat3", "camera": header.get("source") or None,
-            "sensor_size_from": size_from, "skipped_packets": skipped, "frames_left_out": left_out}
-    if repair:
-        meta["event_repair"] = repair
-    samples = np.concatenate(imu) if imu else None
-    if samples is not None and len(samples) and np.any(np.diff(samples["t"]) < 0):
-        samples = samples[np.argsort(samples["t"], kind="stable")]
-    rec = Recording(events=events, sensor_size=size, frames=kept, imu=samples, metadata=meta)
-    return rec.cut(t_start_us, t_end_us, relative=relative)
+                skipped += 1
+            pos = end
+        camera = header.get("source") or None
+        size = _camera_size(camera or "")
+        size_from = "camera" if size else None
+        if size is None:
+            whole = next((f[2].shape[1::-1] for f in self._decoded(FRAME_EVENT) if f[3] == 0 and f[4] == (0, 0)),
+                         None)
+            size, size_from = (whole, "frames") if whole else (self._extent(), "events")
+        if size is None:
+            raise CorruptFileError("no polarity events or frames, and no camera of a known size in the header", path)
+        self.size = size
+        self.metadata = {"source": str(path), "format": "aedat3", "camera": camera, "sensor_size_from": size_from,
+                         "skipped_packets": skipped}
+        self._first_time_us: int | None = None
+
+    def _decoded(self, kind: int, packets=None):
+        """The decoded events of each valid packet of ``kind`` (of ``packets``, default all)."""
+        for k, body, event_bytes, number, overflow, _, _ in self.packets if packets is None else packets:
+            if k != kind:
+                continue
+            events = self.data[body:body + event_bytes * number]
+            if kind == POLARITY_EVENT:
+                yield _polarity_events(events, overflow)
+            elif kind == FRAME_EVENT:
+                yield from _frame_events(events, event_bytes, number, overflow, body - _PACKET_HEADER.itemsize,
+                                         self.path)
+            else:
+                yield _imu6_events(events, overflow)
+
+    def _extent(self) -> tuple[int, int] | None:
+        """The smallest sensor holding every polarity event (None without events)."""
+        extent = None
+        for t, x, y, _ in self._decoded(POLARITY_EVENT):
+            if len(t):
+                extent = (max(extent[0] if extent else 0, int(x.max()) + 1),
+                          max(extent[1] if extent else 0, int(y.max()) + 1))
+        return extent
+
+    def first_time_us(self) -> int:
+        """The recording's first time stamp (µs): the earliest of its first events' (as
+        :func:`~fedetr.recording.ordered_start_us` judges them), IMU samples' and kept frames'."""
+        if self._first_time_us is None:
+            head, count = [], 0
+            for t, *_ in self._decoded(POLARITY_EVENT):
+                head.append(t)
+                count += len(t)
+                if count >= HEAD_EVENTS:
+                    break
+            frames = (self._kept([f])[0] for f in self._decoded(FRAME_EVENT))
+            first_frame = next((kept.exposure_start_us[0] for kept in frames if kept is not None), None)
+            imu = [p[5] for p in self.packets if p[0] == IMU6_EVENT]
+            self._first_time_us = earliest_time_us(
+                [ordered_start_us(np.concatenate(head)[:HEAD_EVENTS]) if head else None, first_frame,
+                 min(imu, default=None)], self.path)
+        return self._first_time_us
+
+    def _kept(self, frames: list[tuple]) -> tuple[Frames | None, int]:
+        """:func:`_whole_frames` of decoded ``frames`` for this file."""
+        return _whole_frames(frames, self.size, bottom_up=self.bottom_up)
+
+    def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
+        lo, hi = widened_range(t_start_us, t_end_us)
+
+        def reaches(packet) -> bool:
+            kind, first, last = packet[0], packet[5], packet[6]
+            start = lo if lo is None or kind != FRAME_EVENT else lo - FRAME_REACH_US
+            return (start is None or last >= start) and (hi is None or first < hi)
+
+        packets = [p for p in self.packets if reaches(p)]
+        parts = list(self._decoded(POLARITY_EVENT, packets))
+        t, x, y, p = np.concatenate(parts, axis=1) if parts else np.zeros((4, 0), np.int64)
+        events, repair = time_ordered(make_events(t, x, y, p), self.path, t_start_us, t_end_us)
+        frames, left_out = self._kept(list(self._decoded(FRAME_EVENT, packets)))
+        if frames is not None:
+            frames = frames.take(time_slice(frames.exposure_end_us, t_start_us, t_end_us))
+            frames = frames if len(frames.images) else None
+        imu = list(self._decoded(IMU6_EVENT, packets))
+        samples = np.concatenate(imu) if imu else None
+        if samples is not None:
+            samples = samples[np.argsort(samples["t"], kind="stable")]
+            samples = samples[time_slice(samples["t"], t_start_us, t_end_us)]
+        meta = dict(self.metadata, frames_left_out=left_out)
+        if repair:
+            meta["event_repair"] = repair
+        return Recording(events=events, sensor_size=self.size, frames=frames, imu=samples, metadata=meta)
 
 
 _EXPECTED = {POLARITY_EVENT: (8, "polarity"), FRAME_EVENT: (_FRAME_HEAD.itemsize, "frame"),

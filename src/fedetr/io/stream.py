@@ -204,11 +204,12 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     """A :class:`RecordingStream` over a file, with :func:`~fedetr.io.read_recording`'s range and
     ``camera`` arguments.
 
-    Every piece is a range read of the file, which for AEDAT4, AEDAT 2.0, HDF5 files, ROS bags and EC
-    folders reads only that part (an AEDAT4 file's packets are walked once, an AEDAT 2.0 file's records
-    once, an EC folder's IMU and frame lists parsed once, a ROS bag opened and its index read once, for
-    where it starts too: :class:`~fedetr.io.aedat4.Aedat4RangeReader`,
-    :class:`~fedetr.io.aedat2.Aedat2RangeReader`, :class:`~fedetr.io.ec.EcRangeReader`,
+    Every piece is a range read of the file, which for AEDAT4, AEDAT 3.x and 2.0, HDF5 files, ROS bags and EC
+    folders reads only that part (an AEDAT4 or AEDAT 3.x file's packets are walked once, an AEDAT 2.0
+    file's records once, an EC folder's IMU and frame lists parsed once, a ROS bag opened and its index
+    read once, for where it starts too: :class:`~fedetr.io.aedat4.Aedat4RangeReader`,
+    :class:`~fedetr.io.aedat3.Aedat3RangeReader`, :class:`~fedetr.io.aedat2.Aedat2RangeReader`,
+    :class:`~fedetr.io.ec.EcRangeReader`,
     :class:`~fedetr.io.rosbag.RosbagRangeReader`, :class:`~fedetr.io.rosbag.Rosbag2RangeReader`); a
     Prophesee RAW/DAT or Event Stream file is decoded once, front to back
     (:class:`~fedetr.io.prophesee.PropheseeRangeReader`), and an event list in text parsed once. A
@@ -222,12 +223,13 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     fmt, whole = detect_format(path), None
     bag = fmt in ("rosbag", "rosbag2")  # ROS 1, ROS 2
     check_camera(fmt, camera, path)
-    if fmt in ("text", "aedat3"):  # read whole at every read: once
+    if fmt == "text":  # parsed whole at every read: once
         whole = read_file()
-    elif fmt == "aedat2":  # opening it walks the file once, for the origin and every piece
+    elif fmt in ("aedat2", "aedat3"):  # opening one walks the file once, for the origin and every piece
         from fedetr.io.aedat2 import Aedat2RangeReader
+        from fedetr.io.aedat3 import Aedat3RangeReader
 
-        read = Aedat2RangeReader(path)
+        read = (Aedat2RangeReader if fmt == "aedat2" else Aedat3RangeReader)(path)
     elif fmt == "ec":
         from fedetr.io.ec import EcRangeReader
 
@@ -239,7 +241,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
 
         read = open_rosbag(path, camera)
     if relative or t_start_us is None:
-        origin = (whole.t_start_us if whole is not None else read.first_time_us() if bag or fmt == "aedat2"
+        origin = (whole.t_start_us if whole is not None else read.first_time_us() if bag or fmt in ("aedat2", "aedat3")
                   else _start_of(read_file, path))
         if relative:
             t_start_us = origin + (t_start_us or 0)
@@ -259,7 +261,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     elif bag:
         if read.stated_size is None:  # no message states the size: the events' extent, as below
             read = _slices_of(read(t_start_us, t_end_us))
-    elif fmt not in ("ec", "aedat2"):
+    elif fmt not in ("ec", "aedat2", "aedat3"):
         def read(lo: int, hi: int) -> Recording:
             return read_file(t_start_us=lo, t_end_us=hi)
 
