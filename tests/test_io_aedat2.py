@@ -162,6 +162,7 @@ def test_dvs128_files(tmp_path, version):
     rec = read_recording(path)
     assert rec.sensor_size == (128, 128) and rec.frames is None and rec.imu is None
     assert rec.metadata["version"] == f"{version}.0"
+    assert rec.metadata["sensor_size_from"] == ("camera" if version == 2 else "layout")  # 1.0: no AEChip line
     np.testing.assert_array_equal(rec.events["x"], x)
     np.testing.assert_array_equal(rec.events["y"], y)
     np.testing.assert_array_equal(rec.events["p"], np.where(p > 0, 1, -1))

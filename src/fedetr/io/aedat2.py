@@ -32,10 +32,11 @@ jAER's camera-frame signs (``ax``, ``gx``, ``gz`` negated), as DV writes them in
 
 The sensor size comes from the ``AEChip`` class name (DAVIS240 / SBret10 240x180, DAVIS346
 346x260, DAVIS640 640x480, DAVIS208 208x192, DAVIS128 and DVS128 128x128). Without a known name
-(v2e writes none) the layout is DVS128 when every address is below 2^15 and DAVIS otherwise, the
-size the smallest DAVIS sensor holding every address (240x180, 346x260, 640x480), else their extent;
-``metadata["sensor_size_from"]`` says which. The file is memory-mapped and decoded in chunks
-(:class:`Aedat2RangeReader`): a range read decodes only the chunks that reach into it.
+(v2e writes none) the layout is DVS128 (128x128) when every address is below 2^15 and DAVIS
+otherwise, the size the smallest DAVIS sensor holding every address (240x180, 346x260, 640x480), else
+their extent; ``metadata["sensor_size_from"]`` says which (``camera``, ``layout`` or ``events``).
+The file is memory-mapped and decoded in chunks (:class:`Aedat2RangeReader`): a range read decodes
+only the chunks that reach into it.
 """
 
 from __future__ import annotations
@@ -65,6 +66,9 @@ _IMU_LSB = {"a": 8192.0, "g": 65.5}
 
 CHUNK_RECORDS = 1 << 22
 """Records decoded together (32 MiB of an AEDAT 2.0 file): a file is never held in memory whole."""
+_ORIGIN_CHUNKS = 4
+"""Chunks whose events suffice to judge where a recording starts when they hold fewer than
+:data:`~fedetr.recording.HEAD_EVENTS` (a file of frames and few events)."""
 
 
 def read_aedat2(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
@@ -119,13 +123,14 @@ class Aedat2RangeReader:
                     extent = (max(extent[0], int((pixels >> 12 & 0x3FF).max()) + 1),
                               max(extent[1], int((pixels >> 22 & 0x1FF).max()) + 1))
         self.layout = layout or ("dvs128" if version < 2 or not high else "davis")
+        size_from = "camera" if size else "layout" if self.layout == "dvs128" else "events"
         if size is None and self.layout == "dvs128":
             size = (128, 128)
         if size is None and extent == (0, 0):
             raise CorruptFileError("no events or APS samples, and no camera of a known size in the header", path)
         self.size = size or next((s for s in _DAVIS_SIZES if extent[0] <= s[0] and extent[1] <= s[1]), extent)
         self.metadata = {"source": str(path), "format": "aedat2", "version": f"{version}.0", "camera": chip or None,
-                         "sensor_size_from": "camera" if size else "events"}
+                         "sensor_size_from": size_from}
         self._first_time_us: int | None = None
 
     def first_time_us(self) -> int:
@@ -143,8 +148,8 @@ class Aedat2RangeReader:
                     break
                 known = [c for c in candidates if c is not None]
                 pending = part.pending_us()
-                if (len(events) >= HEAD_EVENTS and known and self._lowest[k + 1] >= min(known)
-                        and (pending is None or pending >= min(known))):
+                if ((len(events) >= HEAD_EVENTS or k + 1 >= _ORIGIN_CHUNKS) and known
+                        and self._lowest[k + 1] >= min(known) and (pending is None or pending >= min(known))):
                     break
             self._first_time_us = earliest_time_us(candidates, self.path)
         return self._first_time_us
