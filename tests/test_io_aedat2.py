@@ -197,6 +197,49 @@ def test_bad_aedat2_files(tmp_path, data, error, message):
         read_recording(path)
 
 
+def _write_davis240(rec, path):
+    """``rec`` (240x180, 8-bit frames) as a jAER DAVIS240C AEDAT 2.0 file: its events, and its frames
+    as global-shutter reads (every reset read of 1023 at the exposure's start, every signal read of
+    ``1023 - level`` at its end, ``level`` the grey level in 10 bits)."""
+    w, h = rec.sensor_size
+    ev = rec.events
+    records = [(_dvs(ev["x"].astype(np.int64), ev["y"].astype(np.int64), (ev["p"] > 0).astype(np.int64), (w, h)),
+                ev["t"])]
+    cols, rows = np.meshgrid(np.arange(w - 1, -1, -1), np.arange(h - 1, -1, -1), indexing="ij")
+    raw_x, raw_y = cols.ravel(), rows.ravel()  # (W-1, H-1) read first
+    base = (1 << 31) | (raw_y << 22) | (raw_x << 12)
+    for image, start, end in zip(rec.frames.images, rec.frames.exposure_start_us, rec.frames.exposure_end_us):
+        level = np.round(image[h - 1 - raw_y, raw_x].astype(np.float64) * 1023 / 255).astype(np.int64)
+        records.append((np.concatenate([base | 1023, base | (1 << 10) | (1023 - level)]),
+                        np.concatenate([np.full(w * h, start), np.full(w * h, end)])))
+    address = np.concatenate([a for a, _ in records])
+    t = np.concatenate([t for _, t in records])
+    order = np.argsort(t, kind="stable")
+    _write(path, list(zip(address[order].tolist(), t[order].tolist())))
+
+
+def test_fedetr_track_reads_a_jaer_file_as_its_source(tmp_path):
+    """A simulated recording written as a DAVIS240C AEDAT 2.0 file: the same events, frames and
+    exposures come back, and ``fedetr track`` finds the same tracks in it as in the HDF5 file."""
+    from fedetr.cli import main
+    from fedetr.io import write_recording
+    from fedetr.simulate import simulate_recording
+
+    rec = simulate_recording("normal", "polygons", 0.15, seed=3, size=(240, 180))
+    source = write_recording(rec, tmp_path / "source.h5")
+    jaer = tmp_path / "davis240.aedat"
+    _write_davis240(rec, jaer)
+    back = read_recording(jaer)
+    np.testing.assert_array_equal(back.events, rec.events)
+    np.testing.assert_array_equal(back.frames.images, rec.frames.images)
+    np.testing.assert_array_equal(back.frames.exposure_start_us, rec.frames.exposure_start_us)
+    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
+    for path in (source, jaer):
+        assert main(["track", str(path), "-o", str(tmp_path / f"{path.stem}.csv")]) == 0
+    tracks = (tmp_path / "davis240.csv").read_text()
+    assert tracks == (tmp_path / "source.csv").read_text() and len(tracks.splitlines()) > 100
+
+
 def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
     from test_io_damaged import read_damaged_copies
 
