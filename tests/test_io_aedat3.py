@@ -2,6 +2,7 @@
 
 The files are written here from libcaer's event structs (the AEDAT 3.1 description), independently of the reader."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -48,7 +49,7 @@ def _frames_packet(size, rng, t0=0):
     events = (_frame(1 | 1 << 1, t[0], grey, slot=slot) + _frame(0 | 1 << 1, t[1], grey, slot=slot)
               + _frame(1 | 1 << 1 | 1 << 7, t[2], grey, slot=slot) + _frame(1 | 3 << 1, t[3], colour, slot=slot))
     want = [(t0 + 20, t0 + 800, (grey[..., 0] >> 8).astype(np.uint8)),
-            (t0 + 2020, t0 + 2800, (colour.mean(axis=2).astype(np.uint32) >> 8).astype(np.uint8))]
+            (t0 + 2020, t0 + 2800, (cv2.cvtColor(colour.astype(np.uint16), cv2.COLOR_RGB2GRAY) >> 8).astype(np.uint8))]
     return _packet(2, events, slot, 4), want
 
 

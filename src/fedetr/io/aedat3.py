@@ -14,8 +14,8 @@ stamps (µs) have 31 bits, above which the packet's overflow counter goes:
   int32 start and end of frame and of exposure, lengths x and y, positions x and y, then
   ``channels * lengths`` uint16 pixels (16-bit normalised), row by row from the top (AEDAT 3.0,
   libcaer 1, counted rows from the bottom: flipped). Frames of region 0 covering the whole sensor
-  are kept (colour ones as their channels' mean), as uint8 (the top 8 bits), with their exposure;
-  others are counted in ``metadata["frames_left_out"]``.
+  are kept (RGB / RGBA ones converted to grey as OpenCV does), as uint8 (the top 8 bits), with their
+  exposure; others (and frames of other channel counts) are counted in ``metadata["frames_left_out"]``.
 * An IMU6 event (type 3): the uint32, a time stamp, accelerometer x, y, z (g), gyroscope x, y, z
   (°/s) and temperature as float32.
 
@@ -32,6 +32,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
@@ -196,6 +197,8 @@ class Aedat3RangeReader:
         return Recording(events=events, sensor_size=self.size, frames=frames, imu=samples, metadata=meta)
 
 
+_CHANNEL_COUNTS = (1, 3, 4)
+"""libcaer's frame channel layouts: grey, RGB, RGBA (frames of another count are left out)."""
 _EXPECTED = {POLARITY_EVENT: (8, "polarity"), FRAME_EVENT: (_FRAME_HEAD.itemsize, "frame"),
              IMU6_EVENT: (_IMU6.itemsize, "IMU6")}
 """Event type → (event size in bytes, the least for frames; name)."""
@@ -236,17 +239,26 @@ def _whole_frames(frames: list[tuple], size: tuple[int, int], bottom_up: bool) -
     """``(Frames, frames left out)``: frames of region 0 covering the ``size`` sensor, uint8 grey,
     in order of exposure end (one per end); AEDAT 3.0's bottom-up rows flipped."""
     keep = [f for f in frames if f[3] == 0 and f[4] == (0, 0) and f[2].shape[:2] == (size[1], size[0])
-            and f[1] >= f[0]]
+            and f[2].shape[2] in _CHANNEL_COUNTS and f[1] >= f[0]]
     keep.sort(key=lambda f: f[1])
     keep = [f for i, f in enumerate(keep) if i == 0 or f[1] > keep[i - 1][1]]
     if not keep:
         return None, len(frames)
-    images = np.stack([(f[2].mean(axis=2) if f[2].shape[2] > 1 else f[2][..., 0]) for f in keep])
-    images = (images.astype(np.uint32) >> 8).astype(np.uint8)
+    images = np.stack([_grey(f[2]) for f in keep]) >> 8
+    images = images.astype(np.uint8)
     if bottom_up:
         images = images[:, ::-1].copy()
     return (Frames(images, np.array([f[0] for f in keep], np.int64), np.array([f[1] for f in keep], np.int64)),
             len(frames) - len(keep))
+
+
+def _grey(pixels: np.ndarray) -> np.ndarray:
+    """``[H, W]`` uint16 grey levels of a frame's ``[H, W, C]`` uint16 pixels: libcaer's RGB or RGBA
+    channels converted as OpenCV converts them (as the AEDAT4 reader converts DV's colour frames)."""
+    if pixels.shape[2] == 1:
+        return pixels[..., 0]
+    code = cv2.COLOR_RGB2GRAY if pixels.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
+    return cv2.cvtColor(np.ascontiguousarray(pixels), code)
 
 
 def _imu6_events(events: np.ndarray, overflow: int) -> np.ndarray:
