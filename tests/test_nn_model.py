@@ -147,6 +147,26 @@ def test_fused_model_computes_the_same_function():
         hook.remove()
 
 
+@pytest.mark.parametrize("size", [(5, 7), (3, 3), (16, 20)])
+def test_composed_fusion_mix_equals_the_gated_branches(size):
+    """The fused model's merge conv with the gates and 1x1 mixes in its weights (per sample; the
+    mixes' biases through the zero padding of the border rows and columns) equals the branches
+    gated, mixed and merged apart."""
+    torch.manual_seed(5)
+    fusion = FeDeTr().eval().fuse().fusion
+    for layer in (fusion.frame_mix, fusion.event_mix, fusion.merge):
+        layer.bias.data.normal_()  # biases that show at the border
+    g = torch.Generator().manual_seed(1)
+    a, b = (torch.rand(2, 32, *size, generator=g).contiguous(memory_format=torch.channels_last) for _ in range(2))
+    frame_scale, event_scale = torch.rand(2, 32, generator=g) + 0.5, torch.rand(2, 32, generator=g) + 0.5
+    with torch.no_grad():
+        composed = fusion._composed_merge(torch.cat([a, b], dim=1), frame_scale, event_scale)
+        plain = fusion.merge(torch.cat([fusion.frame_mix(a * frame_scale[:, :, None, None]),
+                                        fusion.event_mix(b * event_scale[:, :, None, None])], dim=1))
+    torch.testing.assert_close(composed, plain, atol=1e-5, rtol=1e-5)
+    assert fusion.composed_mix  # what the fused model's forward takes
+
+
 def test_widen_propagation_needs_folded_batchnorms():
     with pytest.raises(RuntimeError, match="folded"):
         FeDeTr().eval().head.widen_propagation(16)

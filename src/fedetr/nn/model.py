@@ -325,13 +325,47 @@ class FusionFeatureExtractor(nn.Module):
         self.transformer = CMTBlock(cfg.fused_channels, cfg.attention_heads, cfg.attention_reduction,
                                     cfg.ffn_ratio, cfg.attention)
         self.output = ConvNormAct(cfg.fused_channels, cfg.fused_channels, 3, act=nn.ReLU())
+        self.composed_mix = False  # set by FeDeTr.fuse(): the gates and 1x1 mixes go into the merge's weights
 
     def forward(self, frame_feat: Tensor, event_feat: Tensor) -> Tensor:
-        k_frame = self.frame_gate(frame_feat.mean(dim=(2, 3)))[:, :, None, None]
-        k_event = self.event_gate(event_feat.mean(dim=(2, 3)))[:, :, None, None]
-        frame_branch = self.frame_mix(self.frame_proj(frame_feat) * (1 + k_event))
-        event_branch = self.event_mix(self.event_proj(event_feat) * (1 + k_frame))
-        return self.output(self.transformer(self.merge(torch.cat([frame_branch, event_branch], dim=1))))
+        k_frame = self.frame_gate(frame_feat.mean(dim=(2, 3)))
+        k_event = self.event_gate(event_feat.mean(dim=(2, 3)))
+        frame_proj, event_proj = self.frame_proj(frame_feat), self.event_proj(event_feat)
+        if self.composed_mix and min(frame_proj.shape[2:]) >= 3:
+            merged = self._composed_merge(torch.cat([frame_proj, event_proj], dim=1), 1 + k_event, 1 + k_frame)
+        else:
+            frame_branch = self.frame_mix(frame_proj * (1 + k_event)[:, :, None, None])
+            event_branch = self.event_mix(event_proj * (1 + k_frame)[:, :, None, None])
+            merged = self.merge(torch.cat([frame_branch, event_branch], dim=1))
+        return self.output(self.transformer(merged))
+
+    def _composed_merge(self, projected: Tensor, frame_scale: Tensor, event_scale: Tensor) -> Tensor:
+        """``merge(cat(frame_mix(a * frame_scale), event_mix(b * event_scale)))`` for ``projected =
+        cat(a, b)`` ``[B, 2 * fusion, H, W]`` (H, W >= 3), scales ``[B, fusion]``: one 3x3 conv per
+        sample whose weights hold the gates and the 1x1 mixes (no gated or mixed map is written).
+
+        The mixes' biases pass through the merge's zero padding, so their share of the output is
+        constant inside and different on the border rows and columns: the conv adds the inside
+        value, the eight border cases (from the merge of a constant 3x3 map) are added after."""
+        merge, frame_mix, event_mix = self.merge, self.frame_mix, self.event_mix
+        h, w = projected.shape[2:]
+        mix_bias = torch.cat([frame_mix.bias, event_mix.bias])
+        border = F.conv2d(mix_bias.view(1, -1, 1, 1).expand(1, -1, 3, 3), merge.weight, merge.bias, padding=1)
+        inside = border[0, :, 1, 1]
+        border = border - inside.view(1, -1, 1, 1)  # [1, out, 3, 3], 0 at its centre
+        samples = []
+        for n in range(projected.shape[0]):
+            mix = torch.block_diag(frame_mix.weight[:, :, 0, 0] * frame_scale[n],
+                                   event_mix.weight[:, :, 0, 0] * event_scale[n])
+            weight = torch.einsum("omyx,mc->ocyx", merge.weight, mix).contiguous(memory_format=torch.channels_last)
+            samples.append(F.conv2d(projected[n:n + 1], weight, inside, padding=1))
+        out = samples[0] if len(samples) == 1 else torch.cat(samples)
+        spans = (slice(0, 1), slice(1, -1), slice(-1, None))
+        for i, rows in enumerate(spans):
+            for j, cols in enumerate(spans):
+                if (i, j) != (1, 1):
+                    out[:, :, rows, cols] += border[:, :, i:i + 1, j:j + 1]
+        return out
 
 
 def _pooled_linear(cin: int, cout: int, taps: int) -> nn.Linear:
@@ -715,8 +749,9 @@ class FeDeTr(nn.Module):
     def fuse(self) -> "FeDeTr":
         """Turn this eval-mode model into its fast inference form, in place; returns ``self``.
 
-        Folds every BatchNorm that follows a conv into it, replaces the nine offset predictors by
-        one grouped conv, gives that conv, the ConvLSTM update, the output head's bottleneck end and
+        Folds every BatchNorm that follows a conv into it, composes the fusion's gates and 1x1
+        mixes into its merge conv (per sample, :meth:`FusionFeatureExtractor._composed_merge`),
+        replaces the nine offset predictors by one grouped conv, gives that conv, the ConvLSTM update, the output head's bottleneck end and
         last layers, the IRFFN's activations and the CMT block's norms to compiled kernels
         (:func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`,
         :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
@@ -743,6 +778,7 @@ class FeDeTr(nn.Module):
         self.head.offsets = self.head.offsets.fused()
         self.head.recurrent.compiled_update = True
         self.head.output.compiled_tail = True
+        self.fusion.composed_mix = True
         self.fusion.transformer.ffn.compiled_activations = True
         self.fusion.transformer.compiled_norms = True
         self.head.widen_propagation(PROPAGATION_LANES)
