@@ -12,11 +12,11 @@ Addresses, by the camera's layout:
 * **DVS128** (``Tmpdiff128``, ``DVS128``; every AEDAT 1.0 file): polarity bit 0 (0 is ON), x bits
   1-7, y bits 8-14.
 * **DAVIS**: bit 31 clear is a DVS word (bit 10 set: an external-input event, skipped and counted
-  in ``metadata["external_input_events"]``; else
-  polarity bit 11, 1 is ON, x bits 12-21, y bits 22-30); bit 31 set with bits 10-11 both set is
-  one of the seven words of an IMU sample (type code bits 28-30: accelerometer x, y, z,
-  temperature, gyroscope x, y, z; an int16 at bits 12-27); else an APS sample (ADC value bits
-  0-9, read bits 10-11: 0 reset, 1 signal, x bits 12-21, y bits 22-30).
+  in ``metadata["external_input_events"]``; else polarity bit 11, 1 is ON, x bits 12-21, y bits
+  22-30); bit 31 set with bits 10-11 both set is one of the seven words of an IMU sample (type
+  code bits 28-30: accelerometer x, y, z, temperature, gyroscope x, y, z; an int16 at bits 12-27);
+  else an APS sample (ADC value bits 0-9, read bits 10-11: 0 reset, 1 signal, x bits 12-21, y bits
+  22-30).
 
 jAER's origin is the bottom-left pixel and its DVS x addresses run right to left, so events are
 ``(W-1-x, H-1-y)`` of their address fields here (top-left origin, as every fedetr recording), APS
