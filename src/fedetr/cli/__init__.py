@@ -16,7 +16,7 @@ import warnings
 from fedetr import __version__
 from fedetr.errors import FedetrError, RepairedDataWarning
 
-COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train", "export"]
+COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train", "export", "convert"]
 """Sub-command names; ``fedetr.cli.<name>`` implements each (``eval`` lives in ``evaluate``)."""
 
 _MODULES = {"eval": "evaluate"}
@@ -64,6 +64,25 @@ def add_recording_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera", help="which camera of an MVSEC or M3ED file (left, right), a ROS bag (its "
                         "topic namespace, e.g. /davis/right) or a stereo AEDAT4 file (its camera name, e.g. "
                         "DAVIS346_00000499); default the first")
+
+
+def add_time_range_arguments(parser: argparse.ArgumentParser, what: str = "process") -> None:
+    """``--start`` and ``--duration`` (seconds, from the recording's first time stamp; see :func:`time_range`)."""
+    parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
+    parser.add_argument("--duration", type=float, help=f"length in seconds to {what}")
+
+
+def time_range(args: argparse.Namespace) -> tuple[int | None, int | None]:
+    """``(t_start_us, t_end_us)`` of ``--start`` / ``--duration``, counted from the recording's first
+    time stamp (``relative=True`` reads; None: unbounded). Raises :class:`~fedetr.errors.ConfigError`
+    for a duration that is not positive."""
+    from fedetr.errors import ConfigError
+
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError("--duration must be positive")
+    t0 = None if args.start is None else int(1e6 * args.start)
+    t1 = None if args.duration is None else int(1e6 * (args.start or 0.0)) + int(1e6 * args.duration)
+    return t0, t1
 
 
 def add_device_argument(parser: argparse.ArgumentParser) -> None:

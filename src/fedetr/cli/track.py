@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from fedetr.cli import add_device_argument, add_recording_argument, parse_device
+from fedetr.cli import add_device_argument, add_recording_argument, add_time_range_arguments, parse_device, time_range
 
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
@@ -39,8 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--video-substeps", type=int, default=1, metavar="N",
                         help="video pictures per frame interval (10: every heatmap instant of FE-DeTr; default 1)")
-    parser.add_argument("--start", type=float, help="start time in seconds from the recording's beginning")
-    parser.add_argument("--duration", type=float, help="length in seconds to process")
+    add_time_range_arguments(parser)
     parser.add_argument("--piece", type=float, default=10.0, metavar="S",
                         help="read the recording S seconds at a time, so that memory holds one piece, not the "
                              "whole file (default 10)")
@@ -88,11 +87,7 @@ def run(args: argparse.Namespace) -> int:
         options.update(window)
     if not args.smooth_ms >= 0:
         raise ConfigError(f"--smooth-ms must be >= 0, got {args.smooth_ms}")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError("--duration must be positive")
-    # Counted from the recording's first time stamp; only that part is read where the format allows.
-    t0 = None if args.start is None else int(1e6 * args.start)
-    t1 = None if args.duration is None else int(1e6 * (args.start or 0.0)) + int(1e6 * args.duration)
+    t0, t1 = time_range(args)  # only that part is read where the format allows
     if args.piece <= 0:
         raise ConfigError(f"--piece must be positive, got {args.piece}")
     # one piece in memory at a time: the network's steps, the frame baselines' frames, the video's pictures
