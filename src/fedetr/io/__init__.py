@@ -163,12 +163,14 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
     """Read any supported recording into a :class:`~fedetr.recording.Recording`.
 
     Args:
-        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.aedat``, ``.aedat2``, ``.raw``, ``.dat``, ``.es``, ``.csv``,
-            ``.txt``, ``.bag``, ``.db3``, ``.mcap``), an EC or EDS dataset folder, or a ROS 2 bag folder.
+        path: a file (``.h5``, ``.hdf5``, ``.aedat4``, ``.aedat``, ``.aedat2``, ``.raw``, ``.dat``, ``.es``,
+            ``.csv``, ``.txt``, ``.bag``, ``.db3``, ``.mcap``), an EC or EDS dataset folder, or a ROS 2
+            bag folder.
         t_start_us, t_end_us: keep only ``[t_start_us, t_end_us)`` (µs, on the file's own clock;
             None: unbounded), as :meth:`Recording.slice` of the whole file would. fedetr HDF5,
             DSEC/EDS, AEDAT4, ROS bags, Prophesee RAW/DAT and Event Stream files hold only that
-            part in memory and stop reading after it; EC folders and Metavision HDF5 files read
+            part in memory and stop reading after it; AEDAT 3.x and 2.0 files (memory-mapped)
+            decode only the packets or chunks that reach into it; EC folders and Metavision HDF5 files read
             only that part where the sensor size is known without every event (EC: frames or
             ``sensor_size.txt``; Metavision: the attributes), otherwise they are read whole, then
             sliced; so are event lists in text.
