@@ -221,23 +221,29 @@ def _write_davis240(rec, path):
 def test_fedetr_track_reads_a_jaer_file_as_its_source(tmp_path):
     """A simulated recording written as a DAVIS240C AEDAT 2.0 file: the same events, frames and
     exposures come back, and ``fedetr track`` finds the same tracks in it as in the HDF5 file."""
-    from fedetr.cli import main
-    from fedetr.io import write_recording
     from fedetr.simulate import simulate_recording
 
     rec = simulate_recording("normal", "polygons", 0.15, seed=3, size=(240, 180))
-    source = write_recording(rec, tmp_path / "source.h5")
-    jaer = tmp_path / "davis240.aedat"
-    _write_davis240(rec, jaer)
-    back = read_recording(jaer)
+    _write_davis240(rec, tmp_path / "davis240.aedat")
+    reads_back_and_tracks_alike(rec, tmp_path / "davis240.aedat", tmp_path)
+
+
+def reads_back_and_tracks_alike(rec, written, folder) -> None:
+    """``written`` (a file made from ``rec``) reads back as ``rec`` (events, frames, exposures), and
+    ``fedetr track`` finds the same tracks in it as in ``rec`` written as fedetr HDF5 (in ``folder``)."""
+    from fedetr.cli import main
+    from fedetr.io import write_recording
+
+    back = read_recording(written)
     np.testing.assert_array_equal(back.events, rec.events)
     np.testing.assert_array_equal(back.frames.images, rec.frames.images)
     np.testing.assert_array_equal(back.frames.exposure_start_us, rec.frames.exposure_start_us)
     np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
-    for path in (source, jaer):
-        assert main(["track", str(path), "-o", str(tmp_path / f"{path.stem}.csv")]) == 0
-    tracks = (tmp_path / "davis240.csv").read_text()
-    assert tracks == (tmp_path / "source.csv").read_text() and len(tracks.splitlines()) > 100
+    source = write_recording(rec, folder / "source.h5")
+    for path, out in ((source, "source.csv"), (written, "written.csv")):
+        assert main(["track", str(path), "-o", str(folder / out)]) == 0
+    tracks = (folder / "written.csv").read_text()
+    assert tracks == (folder / "source.csv").read_text() and len(tracks.splitlines()) > 100
 
 
 def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):

@@ -168,12 +168,10 @@ def test_fedetr_track_reads_a_cAER_file_as_its_source(tmp_path):
     """A simulated recording written as a cAER DAVIS240 AEDAT 3.1 file (polarity packets of 4096
     events, one frame per packet, 16-bit pixels): the same events, frames and exposures come back,
     and ``fedetr track`` finds the same tracks in it as in the HDF5 file."""
-    from fedetr.cli import main
-    from fedetr.io import write_recording
     from fedetr.simulate import simulate_recording
+    from test_io_aedat2 import reads_back_and_tracks_alike
 
     rec = simulate_recording("normal", "polygons", 0.15, seed=3, size=(240, 180))
-    source = write_recording(rec, tmp_path / "source.h5")
     ev = rec.events
     packets = [(int(ev["t"][k]), _polarity(ev["t"][k:k + 4096], ev["x"][k:k + 4096], ev["y"][k:k + 4096],
                                             (ev["p"][k:k + 4096] > 0).astype(np.uint32)))
@@ -185,15 +183,7 @@ def test_fedetr_track_reads_a_cAER_file_as_its_source(tmp_path):
     cAER = tmp_path / "davis240.aedat"
     body = b"".join(p for _, p in sorted(packets, key=lambda q: q[0]))
     cAER.write_bytes(HEADER.format(camera="DAVIS240C").encode() + body)
-    back = read_recording(cAER)
-    np.testing.assert_array_equal(back.events, rec.events)
-    np.testing.assert_array_equal(back.frames.images, rec.frames.images)
-    np.testing.assert_array_equal(back.frames.exposure_start_us, rec.frames.exposure_start_us)
-    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
-    for path in (source, cAER):
-        assert main(["track", str(path), "-o", str(tmp_path / f"{path.stem}.csv")]) == 0
-    tracks = (tmp_path / "davis240.csv").read_text()
-    assert tracks == (tmp_path / "source.csv").read_text() and len(tracks.splitlines()) > 100
+    reads_back_and_tracks_alike(rec, cAER, tmp_path)
 
 
 def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
