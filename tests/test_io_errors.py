@@ -59,6 +59,21 @@ def test_empty_file(tmp_path):
     assert "empty" in _raises(CorruptFileError, p)
 
 
+LFS = "version https://git-lfs.github.com/spec/v1\noid sha256:{}\nsize 1191471\n".format("ab" * 32)
+
+
+@pytest.mark.parametrize("name", ["sample.aedat4", "sample.raw", "sample.h5", "sample.csv", "sample.aedat",
+                                  "events.txt", "seq/events.txt", "eds/events.h5"])
+def test_git_lfs_pointer(tmp_path, name):
+    """A clone without git-lfs leaves pointer files: said so, not a format or parse error."""
+    p = tmp_path / name
+    p.parent.mkdir(exist_ok=True)
+    p.write_text(LFS)
+    where = p.parent if "/" in name else p
+    msg = _raises(UnknownFormatError, where)
+    assert "Git LFS pointer (" + str(len(LFS)) + " bytes)" in msg and "git lfs pull" in msg, msg
+
+
 @needs_shared
 @pytest.mark.parametrize("n", [20, 5000, 500_000])
 def test_truncated_aedat4(tmp_path, n):

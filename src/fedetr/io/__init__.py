@@ -83,6 +83,16 @@ def _sniff(head: bytes) -> str | None:
     return None
 
 
+LFS_POINTER = b"version https://git-lfs"
+"""How a Git LFS pointer file begins: what a clone without ``git lfs`` leaves in place of the data."""
+
+
+def _refuse_lfs_pointer(path: Path, head: bytes) -> None:
+    if head.startswith(LFS_POINTER):
+        raise UnknownFormatError(f"a Git LFS pointer ({path.stat().st_size} bytes), not the recording itself: "
+                                 "fetch the data with `git lfs pull`", path)
+
+
 def _hdf5_after_user_block(path: Path) -> bool:
     """Whether the HDF5 signature follows a user block (at byte 512, 1024, 2048, ...: HDF5's rule)."""
     signature, offset = MAGIC["hdf5"][0], 512
@@ -111,15 +121,20 @@ def detect_format(path: str | Path) -> str:
     if path.is_dir():
         if (path / "metadata.yaml").is_file() or any(p.suffix in (".db3", ".mcap") for p in path.iterdir()):
             return "rosbag2"  # (without metadata.yaml: read_rosbag says so)
+        for name in ("events.txt", "events.h5"):
+            if (path / name).is_file():
+                with open(path / name, "rb") as fh:
+                    _refuse_lfs_pointer(path / name, fh.read(len(LFS_POINTER)))
         return "dsec" if (path / "events.h5").is_file() and not (path / "events.txt").exists() else "ec"
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(LFS_POINTER))
+    except OSError as exc:
+        raise FedetrError(f"cannot read: {exc.strerror or exc}", path) from None
+    _refuse_lfs_pointer(path, head)
     if path.name == "events.txt":
         return "ec"
     fmt = FORMATS.get(path.suffix.lower())
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(16)
-    except OSError as exc:
-        raise FedetrError(f"cannot read: {exc.strerror or exc}", path) from None
     if not head:
         raise CorruptFileError("the file is empty", path)
     looks = _sniff(head)
