@@ -168,6 +168,37 @@ def test_streams_with_other_names(tmp_path):
     assert back.t_start_us == rec.t_start_us
 
 
+def test_region_of_interest_frames_are_left_out_with_a_warning(tmp_path):
+    """A frame smaller than the sensor (a DAVIS region of interest) is left out and counted, not an error."""
+    import dv_processing as dv
+
+    from fedetr.errors import RepairedDataWarning
+
+    rec = make_recording(n_events=2_000, width=346, height=260, n_frames=4, n_imu=0)
+    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_roi")
+    cfg.addEventStream(rec.sensor_size)
+    cfg.addFrameStream(rec.sensor_size)
+    path = tmp_path / "roi.aedat4"
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    store = dv.EventStore()
+    for tup in zip(*(rec.events[k].tolist() for k in "txy"), (rec.events["p"] > 0).tolist()):
+        store.push_back(tup)
+    writer.writeEvents(store)
+    fr = rec.frames
+    for k in range(len(fr)):
+        start = int(fr.exposure_start_us[k])
+        image = fr.images[k][20:120, 30:230].copy() if k in (1, 2) else fr.images[k]
+        writer.writeFrame(dv.Frame(start, int(fr.exposure_end_us[k]) - start, 30 * (k in (1, 2)),
+                                   20 * (k in (1, 2)), image, dv.FrameSource.SENSOR))
+    del writer
+    with pytest.warns(RepairedDataWarning, match=r"2 frame\(s\) left out \(2 of 200x100\), not the sensor's 346x260"):
+        back = read_recording(path)
+    assert back.metadata["frames_left_out"] == 2
+    np.testing.assert_array_equal(back.frames.images, rec.frames.images[[0, 3]])
+    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us[[0, 3]])
+    np.testing.assert_array_equal(back.events, rec.events)
+
+
 def test_packet_walk_of_a_file_with_thousands_of_packets(tmp_path):
     """The compiled packet walk: more packets than its first table holds (1024), every payload
     chained to the next header, decoded-size bounds at least the true sizes, and a range read

@@ -52,4 +52,4 @@ class ConfigError(FedetrError):
 
 
 class RepairedDataWarning(UserWarning):
-    """A file's data needed a repair on reading (events out of time order); the message says what."""
+    """A file's data needed a repair on reading (events out of time order, frames left out); the message says what."""

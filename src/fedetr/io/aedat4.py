@@ -11,12 +11,14 @@ of ZSTD files, go through dv-processing. The results equal dv-processing's, bit 
 
 Triggers and any other stream are ignored. A frame's exposure runs from the frame's timestamp
 (dv-processing: "start of exposure") for its ``exposure`` duration. Colour frames are converted
-to grey (BGR to GRAY, as the FE-DeTr release does).
+to grey (BGR to GRAY, as the FE-DeTr release does). Frames that do not cover the whole sensor (a
+region of interest) are left out, counted in ``metadata["frames_left_out"]``, with one warning.
 """
 
 from __future__ import annotations
 
 import struct
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -28,7 +30,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
-from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError
+from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, RepairedDataWarning
 from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range,
                               ordered_start_us, time_ordered, time_slice, widened_range)
 
@@ -941,8 +943,8 @@ class _OpenFile:
                 self._imu = np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
         return self._imu
 
-    def _grey(self, f, size: tuple[int, int], index: int) -> np.ndarray:
-        """The grey uint8 image ``[H, W]`` of dv frame ``f`` (the ``index``-th read), checked against ``size``."""
+    def _grey(self, f, size: tuple[int, int]) -> np.ndarray | None:
+        """The grey uint8 image ``[H, W]`` of dv frame ``f``; None where it is not ``size`` (a region of interest)."""
         img = f.image
         if img.ndim == 3:
             if img.shape[2] == 1:
@@ -952,11 +954,7 @@ class _OpenFile:
 
                 code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
                 img = cv2.cvtColor(img, code)
-        width, height = size
-        if img.shape != (height, width):
-            raise InvalidRecordingError(f"frame {index} is {img.shape[1]}x{img.shape[0]}, "
-                                        f"expected {width}x{height}", self.path)
-        return img
+        return img if img.shape == (size[1], size[0]) else None
 
     @staticmethod
     def _exposure(f) -> tuple[int, int]:
@@ -997,15 +995,25 @@ class _OpenFile:
             # inside it. Otherwise the frames are read one after another from the file's start.
             window = None if t_start_us is None else self._frames_reaching(t_start_us, t_end_us)
             source = window if window is not None else iter(lambda: self._next("frames"), None)
-            images, starts, ends = [], [], []
-            for index, f in enumerate(source):
+            images, starts, ends, left_out = [], [], [], {}
+            for f in source:
                 start, end = self._exposure(f)
                 if t_end_us is not None and start >= t_end_us:
                     break
                 if (t_start_us is None or end >= t_start_us) and (t_end_us is None or end < t_end_us):
-                    images.append(self._grey(f, (width, height), index))
+                    image = self._grey(f, (width, height))
+                    if image is None:
+                        shape = f"{f.image.shape[1]}x{f.image.shape[0]}"
+                        left_out[shape] = left_out.get(shape, 0) + 1
+                        continue
+                    images.append(image)
                     starts.append(start)
                     ends.append(end)
+            if left_out:  # the network needs whole frames; events-only detection goes on without them
+                sizes = ", ".join(f"{n} of {shape}" for shape, n in left_out.items())
+                warnings.warn(f"{self.path}: {sum(left_out.values())} frame(s) left out ({sizes}), "
+                              f"not the sensor's {width}x{height} (a region of interest)", RepairedDataWarning,
+                              stacklevel=2)
             stack = np.stack(images) if images else np.zeros((0, height, width), np.uint8)
             frames = Frames(stack, np.array(starts, np.int64), np.array(ends, np.int64))
         imu = None
@@ -1016,6 +1024,8 @@ class _OpenFile:
                 "streams": list(self.rec.getStreamNames())}
         if repair:
             meta["event_repair"] = repair
+        if frames is not None:
+            meta["frames_left_out"] = sum(left_out.values())
         return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
 
     def first_time_us(self) -> int:
