@@ -199,6 +199,36 @@ def test_region_of_interest_frames_are_left_out_with_a_warning(tmp_path):
     np.testing.assert_array_equal(back.events, rec.events)
 
 
+def test_a_repeated_frame_is_dropped_with_a_warning(tmp_path):
+    import dv_processing as dv
+
+    from fedetr.errors import RepairedDataWarning
+
+    rec = make_recording(n_events=2_000, width=64, height=48, n_frames=3, n_imu=0)
+    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_repeat")
+    cfg.addEventStream(rec.sensor_size)
+    cfg.addFrameStream(rec.sensor_size)
+    path = tmp_path / "repeat.aedat4"
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    fr = rec.frames
+    for k in (0, 1, 1, 2):
+        start = int(fr.exposure_start_us[k])
+        writer.writeFrame(dv.Frame(start, int(fr.exposure_end_us[k]) - start, 0, 0, fr.images[k],
+                                   dv.FrameSource.SENSOR))
+    del writer
+    with pytest.warns(RepairedDataWarning, match=r"1 frame\(s\) ending at the same µs as an earlier one were dropped"):
+        back = read_recording(path)
+    assert back.metadata["frame_repair"] == {"time_breaks": 0, "dropped": 1}
+    np.testing.assert_array_equal(back.frames.images, rec.frames.images)
+    np.testing.assert_array_equal(back.frames.exposure_end_us, rec.frames.exposure_end_us)
+    from fedetr.cli.info import describe
+    from fedetr.io.stream import stream_recording
+
+    with pytest.warns(RepairedDataWarning):  # fedetr info: the pieces' repairs add up
+        info = describe(stream_recording(path, piece_us=15_000).pieces())
+    assert info["frame_repair"] == {"time_breaks": 0, "dropped": 1} and info["frames"] == 3
+
+
 def test_packet_walk_of_a_file_with_thousands_of_packets(tmp_path):
     """The compiled packet walk: more packets than its first table holds (1024), every payload
     chained to the next header, decoded-size bounds at least the true sizes, and a range read

@@ -47,6 +47,20 @@ def test_reads_events_and_frames(tmp_path):
     assert rec.sensor_size == (346, 260) and rec.metadata["camera"] == "davis/left"
 
 
+def test_a_repeated_image_time_is_read_once_with_a_warning(tmp_path):
+    from fedetr.errors import RepairedDataWarning
+
+    path = _mvsec(tmp_path / "repeat_data.hdf5")
+    with h5py.File(path, "r+") as f:
+        ts = f["davis/left/image_raw_ts"]
+        ts[2] = ts[1]
+        images = f["davis/left/image_raw"][()]
+    with pytest.warns(RepairedDataWarning, match=r"1 frame\(s\) ending at the same µs as an earlier one were dropped"):
+        rec = read_recording(path)
+    assert rec.metadata["frame_repair"] == {"time_breaks": 0, "dropped": 1}
+    np.testing.assert_array_equal(rec.frames.images, images[[0, 1, 3, 4]])
+
+
 def test_polarity_0_1_cameras_and_size_from_events(tmp_path):
     path = _mvsec(tmp_path / "s.hdf5", n_frames=0, cameras=("left", "right"), polarity=(0, 1))
     left, right = read_recording(path), read_mvsec(path, camera="right")

@@ -163,6 +163,30 @@ def test_two_cameras_prophesee_messages_colour_and_16_bit_images_without_exposur
         read_rosbag(path, camera="/davis/middle")
 
 
+def test_repeated_and_late_images_are_put_in_order_with_a_warning(tmp_path):
+    """Header stamps decide: an image published twice is read once, one stamped earlier than the
+    image before it in the bag is sorted into place."""
+    from fedetr.errors import RepairedDataWarning
+
+    store = _types()
+    events = _events(1000, T0_US, (64, 48), 4)
+    grey = np.random.default_rng(5).integers(0, 256, (3, 48, 64), dtype=np.uint8)
+    stamps = T0_US + 20_000 * np.arange(1, 4)
+    order = [(0, 0), (2, 1), (1, 2), (1, 3)]  # (image, bag slot): image 2 arrives early, image 1 twice
+    messages = [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000, _event_array(store, "dvs_msgs", 0, events,
+                                                                                      (64, 48)))]
+    messages += [("/dvs/image_raw", "sensor_msgs/msg/Image", (T0_US + 10_000 * (slot + 1)) * 1000,
+                  _image(store, slot, int(stamps[k]), "mono8", grey[k])) for k, slot in order]
+    path = _bag(tmp_path / "repeats.bag", messages, store)
+    with pytest.warns(RepairedDataWarning, match=r"repeats.bag: frame times went back at 1 place\(s\) and were sorted; "
+                                                 r"1 frame\(s\) ending at the same µs as an earlier one were dropped"):
+        rec = read_recording(path)
+    assert rec.metadata["frame_repair"] == {"time_breaks": 1, "dropped": 1}
+    np.testing.assert_array_equal(rec.frames.images, grey)
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, stamps)
+    np.testing.assert_array_equal(rec.events, events)
+
+
 def test_a_range_read_decodes_only_the_messages_that_hold_it(tmp_path, monkeypatch):
     rec = make_recording(n_events=200_000, width=64, height=48, n_frames=40, frame_interval_us=25_000,
                          exposure_us=8_000, n_imu=1000, homographies=False, t0_us=T0_US)

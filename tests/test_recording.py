@@ -8,7 +8,7 @@ import pytest
 from conftest import make_recording
 from fedetr.errors import ConfigError, EmptyWindowError, InvalidRecordingError, RepairedDataWarning
 from fedetr.recording import (EVENT_DTYPE, IMU_DTYPE, REORDER_TOLERANCE_US, Frames, Homographies, Recording,
-                              make_events, time_ordered, widened_range)
+                              frames_in_order, make_events, time_ordered, widened_range)
 
 
 def test_event_dtype_and_make_events():
@@ -139,6 +139,23 @@ def _clock(n=4000, step_us=25):
     """``n`` events 25 µs apart, x = index (mod 4096), so that each event can be told apart."""
     idx = np.arange(n)
     return make_events(1_000_000 + idx * step_us, idx % 4096, idx // 4096, np.where(idx % 3, 1, -1))
+
+
+def test_frames_in_order_sorts_and_drops_repeated_frames(recwarn):
+    images = np.arange(6, dtype=np.uint8)[:, None, None] * np.ones((1, 3, 4), np.uint8)
+    ends = np.array([100, 200, 200, 400, 300, 500])  # frame 2 repeats frame 1's time, 4 comes late
+    frames = Frames(images, ends - 10, ends)
+    with pytest.warns(RepairedDataWarning, match=r"^cam.bag: frame times went back at 1 place\(s\) and were sorted; "
+                                                 r"1 frame\(s\) ending at the same µs as an earlier one were dropped$"):
+        out, repair = frames_in_order(frames, "cam.bag")
+    assert repair == {"time_breaks": 1, "dropped": 1}
+    np.testing.assert_array_equal(out.exposure_end_us, [100, 200, 300, 400, 500])
+    np.testing.assert_array_equal(out.exposure_start_us, [90, 190, 290, 390, 490])
+    np.testing.assert_array_equal(out.images[:, 0, 0], [0, 1, 4, 3, 5])  # the first of the two at 200 µs kept
+    recwarn.clear()
+    ordered = out.take(slice(None))
+    again, repair = frames_in_order(ordered, "cam.bag")
+    assert again is ordered and repair == {} and not recwarn.list
 
 
 def test_time_ordered_leaves_sorted_events_alone(recwarn):

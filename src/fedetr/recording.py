@@ -237,6 +237,32 @@ def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None,
                                                              "tolerance_us": tolerance_us}
 
 
+def frames_in_order(frames: Frames, source=None) -> tuple[Frames, dict]:
+    """Frames as read from a file, in order of exposure end, one per end time.
+
+    Recorded frame streams can hold a frame twice (a republished image, merged bag topics) or out of
+    order (header stamps against arrival order). Frames are sorted by exposure end (stable); of
+    frames ending at the same µs the first read is kept. A repair is reported as one
+    :class:`RepairedDataWarning` naming ``source``.
+
+    Returns:
+        ``(frames, repair)``: ``frames`` unchanged and ``{}`` where none was needed, else
+        ``{"time_breaks": places where the end time went back, "dropped": frames dropped}``.
+    """
+    ends = frames.exposure_end_us
+    if len(ends) < 2 or np.all(ends[1:] > ends[:-1]):
+        return frames, {}
+    order = np.argsort(ends, kind="stable")
+    keep = order[np.r_[True, ends[order][1:] > ends[order][:-1]]]
+    repair = {"time_breaks": int(np.count_nonzero(ends[1:] < ends[:-1])), "dropped": len(ends) - len(keep)}
+    done = ([f"frame times went back at {repair['time_breaks']} place(s) and were sorted"]
+            if repair["time_breaks"] else []) + (
+        [f"{repair['dropped']} frame(s) ending at the same µs as an earlier one were dropped"]
+        if repair["dropped"] else [])
+    warnings.warn(f"{source}: {'; '.join(done)}", RepairedDataWarning, stacklevel=2)
+    return frames.take(keep), repair
+
+
 def earliest_time_us(candidates, source=None) -> int:
     """The earliest of ``candidates`` (first time stamps of a recording's streams, µs; None for an
     empty stream): the recording's start. Raises :class:`EmptyWindowError` when every one is None."""

@@ -28,7 +28,7 @@ def describe(recording, homographies: int | None = None) -> dict:
     ``frames``, ``imu``, ``homographies`` (samples), ``t_start_us``, ``t_end_us``, ``duration_s``,
     ``event_rate_hz`` (events per second over the event span), ``positive_events``,
     ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
-    ``camera``, ``event_repair`` (summed over the pieces, each repaired on its own read), and
+    ``camera``, ``event_repair`` and ``frame_repair`` (summed over the pieces, each repaired on its own read), and
     ``detector_window_events`` (the FE-DeTr detector's default step of a recording without frames;
     None with frames). Time fields are None for an empty recording; frame fields are None without frames.
     """
@@ -39,7 +39,7 @@ def describe(recording, homographies: int | None = None) -> dict:
     whole_homographies = (len(recording.homographies.t_us) if isinstance(recording, Recording)
                           and recording.homographies is not None else 0)
     n_ev = n_pos = n_imu = 0
-    ev_t, t0, t1, frame_t, repair, out, window = [], None, None, [], {}, None, None
+    ev_t, t0, t1, frame_t, repair, frame_repair, out, window = [], None, None, [], {}, {}, None, None
     for rec in [recording] if isinstance(recording, Recording) else recording:
         if out is None:  # what the first piece tells of the whole
             out = {"source": None if rec.source is None else str(rec.source), "format": rec.metadata.get("format"),
@@ -58,11 +58,14 @@ def describe(recording, homographies: int | None = None) -> dict:
             t1 = rec.t_end_us if t1 is None else max(t1, rec.t_end_us)
         for key, value in rec.metadata.get("event_repair", {}).items():
             repair[key] = value if key == "tolerance_us" else repair.get(key, 0) + value
+        for key, value in rec.metadata.get("frame_repair", {}).items():
+            frame_repair[key] = frame_repair.get(key, 0) + value
         del rec  # before the next piece is read: one in memory at a time
     ends = np.concatenate([e for e, _ in frame_t]) if frame_t else np.zeros(0, np.int64)
     n_fr = len(ends)
     out.update({
         "event_repair": repair or None,
+        "frame_repair": frame_repair or None,
         "events": n_ev,
         "frames": n_fr,
         "imu": n_imu,
@@ -114,6 +117,10 @@ def _table(info: dict) -> str:
         r = info["event_repair"]
         rows.append(("event order", f"repaired on reading: time went back at {r['time_breaks']:,} places (sorted), "
                                     f"{r['dropped']:,} events more than {r['tolerance_us']:,} µs off dropped"))
+    if info["frame_repair"]:
+        r = info["frame_repair"]
+        rows.append(("frame order", f"repaired on reading: time went back at {r['time_breaks']:,} places (sorted), "
+                                    f"{r['dropped']:,} frames ending at an earlier frame's time dropped"))
     if info["frames"]:
         rows.append(("frame rate", "-" if info["frame_rate_hz"] is None else f"{info['frame_rate_hz']:.3f} Hz"))
         e = info["exposure_us"]

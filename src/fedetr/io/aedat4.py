@@ -31,8 +31,8 @@ from numba.extending import intrinsic
 
 from fedetr.atomic import atomic_output
 from fedetr.errors import CorruptFileError, FedetrError, InvalidRecordingError, RepairedDataWarning
-from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, offset_range,
-                              ordered_start_us, time_ordered, time_slice, widened_range)
+from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, frames_in_order,
+                              offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
 
 _DV_EVENT_DTYPE = np.dtype({"names": ["timestamp", "x", "y", "polarity"], "formats": ["<i8", "<i2", "<i2", "i1"],
                             "offsets": [0, 8, 10, 12], "itemsize": 16})
@@ -1015,7 +1015,8 @@ class _OpenFile:
                               f"not the sensor's {width}x{height} (a region of interest)", RepairedDataWarning,
                               stacklevel=2)
             stack = np.stack(images) if images else np.zeros((0, height, width), np.uint8)
-            frames = Frames(stack, np.array(starts, np.int64), np.array(ends, np.int64))
+            frames, frame_repair = frames_in_order(Frames(stack, np.array(starts, np.int64),
+                                                          np.array(ends, np.int64)), self.path)
         imu = None
         if "imu" in self.streams:
             imu = self.imu()
@@ -1026,6 +1027,8 @@ class _OpenFile:
             meta["event_repair"] = repair
         if frames is not None:
             meta["frames_left_out"] = sum(left_out.values())
+            if frame_repair:
+                meta["frame_repair"] = frame_repair
         return Recording(events=events, sensor_size=(width, height), frames=frames, imu=imu, metadata=meta)
 
     def first_time_us(self) -> int:

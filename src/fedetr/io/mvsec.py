@@ -25,7 +25,8 @@ from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.dsec import first_at_or_after
 from fedetr.io.ec import events_extent
 from fedetr.io.hdf5 import probe_hdf5, read_hdf5_file
-from fedetr.recording import Frames, Recording, earliest_time_us, make_events, offset_range, time_slice
+from fedetr.recording import (Frames, Recording, earliest_time_us, frames_in_order, make_events, offset_range,
+                              time_slice)
 
 CAMERAS = ("left", "right")
 
@@ -111,5 +112,9 @@ def read_mvsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int
             raise CorruptFileError("no events and no images to tell the sensor size", path)
         size, size_from = events_extent(events), "events"
     meta = {"source": str(path), "format": "mvsec", "camera": f"davis/{cam}", "sensor_size_from": size_from}
+    if frames is not None:
+        frames, frame_repair = frames_in_order(frames, path)
+        if frame_repair:
+            meta["frame_repair"] = frame_repair
     rec = Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
     return rec if ranged else rec.cut(t_start_us, t_end_us, relative=relative)

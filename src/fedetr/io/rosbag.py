@@ -85,8 +85,8 @@ from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.ec import events_extent
 from fedetr.io.event_packet import (ENCODINGS, decode_evt3, decode_libcaer, decode_libcaer_cmp, decode_mono,
                                     evt3_has_state, evt3_state, evt3_to_ros_time)
-from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events, offset_range,
-                              ordered_start_us, time_ordered, time_slice, widened_range)
+from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, frames_in_order,
+                              make_events, offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
 
 PACKET_TYPE = "event_camera_msgs/msg/EventPacket"
 """Encoded event packets (metavision_driver, libcaer_driver): decoded by :mod:`fedetr.io.event_packet`."""
@@ -542,7 +542,10 @@ class _BagRangeReader:
                 rows.append(self._imu_row(data))
         events, repair = time_ordered(np.concatenate(blocks) if blocks else _events_of(np.zeros(0, _ROS_EVENT)),
                                       self.path, t_start_us, t_end_us)
-        frames = self._frames(ranges["frames"][0], images, t_start_us, t_end_us) if "frames" in self.topics else None
+        frames = frame_repair = None
+        if "frames" in self.topics:
+            frames, frame_repair = frames_in_order(self._frames(ranges["frames"][0], images, t_start_us, t_end_us),
+                                                   self.path)
         if self.stated_size is not None:
             size, size_from = self.stated_size
         elif len(events):  # the size then needs every event: stream_recording reads such a bag whole
@@ -559,6 +562,8 @@ class _BagRangeReader:
                 "ros_topics": {k: c.topic for k, c in self.topics.items()}}
         if repair:
             meta["event_repair"] = repair
+        if frame_repair:
+            meta["frame_repair"] = frame_repair
         return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)
 
 
