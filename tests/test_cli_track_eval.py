@@ -157,6 +157,31 @@ def test_track_a_real_recording_without_frames(tmp_path, capsys):
     assert "tracks" in capsys.readouterr().out
 
 
+def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):
+    """The DVXplorer's hot pixels (about 1 kHz each) look like corners to our shipped weights on the
+    event image; by default the network does not see their events."""
+    from fedetr.io import read_recording
+
+    path = DATA / "dvxplorer_events_only.aedat4"
+    hot = np.argwhere(read_recording(path).hot_pixels())[:, ::-1]  # (x, y)
+    assert len(hot) > 50
+
+    def on_hot_pixels(*extra):
+        out = tmp_path / "t.h5"  # with the tracks' metadata
+        assert main(["track", str(path), "-o", str(out), *extra]) == 0
+        rows = read_tracks(out).rows
+        ids = np.unique(rows["id"])
+        centres = [(rows["x"][rows["id"] == i].mean(), rows["y"][rows["id"] == i].mean()) for i in ids]
+        near = sum(np.hypot(*(hot - c).T).min() < 2 for c in centres)
+        return near, len(ids)
+
+    near, total = on_hot_pixels("--keep-hot-pixels")
+    assert near > 40 and near > total / 3  # many of the shipped weights' tracks sit on hot pixels
+    near, total = on_hot_pixels()
+    assert near <= 5 and total > 20  # (81 hot pixels: 1.3 % of the sensor lies within 2 px of one)
+    assert read_tracks(tmp_path / "t.h5").metadata["hot_pixels"] == len(hot)
+
+
 def test_track_offers_every_harness_method():
     from fedetr.cli.track import _METHODS
     from fedetr.harness import METHODS
@@ -167,6 +192,7 @@ def test_track_offers_every_harness_method():
 @pytest.mark.parametrize("argv, needle", [
     (["track", "{rec}", "-o", "{tmp}/t.json", "--method", "shitomasi-lk"], "unknown track file extension"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--weights", "x.ckpt"], "--weights"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--keep-hot-pixels"], "--keep-hot-pixels"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--weights", "{tmp}/missing.ckpt"], "no such weights"),
     (["eval", "--tracks", "{tmp}/bad.csv"], "bad.csv"),
     (["eval", "--tracks", "{tmp}/bad.csv", "{tmp}/bad.csv", "--gt-tracks", "{tmp}/bad.csv"], "--gt-tracks"),

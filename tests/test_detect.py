@@ -173,6 +173,43 @@ def test_recordings_without_frames_get_event_images_and_event_count_windows():
     assert all(f.abs().sum() == 0 for f, _ in model.calls)
 
 
+def test_hot_pixels_are_dropped_before_the_voxel_grid():
+    """``hot_pixels="auto"`` (the default): the network sees the voxel grid of the recording without
+    its hot pixels' events; None keeps them; a mask of the sensor's size is used as given."""
+    from dataclasses import replace
+
+    from fedetr.recording import make_events
+
+    rec = make_recording(4000, width=50, height=40, n_frames=4, frame_interval_us=10_000)
+    t = np.linspace(rec.t_start_us, rec.frames.exposure_end_us[-1] - 1, 300).astype(np.int64)
+    hot = make_events(t, np.full(300, 7), np.full(300, 33), np.ones(300))  # 7 kHz at (7, 33)
+    both = np.concatenate([rec.events, hot])
+    noisy = replace(rec, events=both[np.argsort(both["t"], kind="stable")])
+    assert np.argwhere(noisy.hot_pixels()).tolist() == [[33, 7]]
+
+    def voxels(recording, **options):
+        model = Scripted(_blob(40, 50, []))
+        detector = Detector(model, **options)
+        list(detector.heatmaps(recording))
+        return [v for _, v in model.calls], detector.hot_pixel_mask
+
+    at_hot = (rec.events["x"] == 7) & (rec.events["y"] == 33)
+    clean, none_found = voxels(replace(rec, events=rec.events[~at_hot]))  # what the scene fired elsewhere
+    assert len(clean) == 3 and not none_found.any()
+    dropped, mask = voxels(noisy)
+    assert mask.sum() == 1 and mask[33, 7]
+    for a, b in zip(dropped, clean):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    kept, mask = voxels(noisy, hot_pixels=None)
+    assert mask is None and all(v[0, :, 33, 7].sum() > 20 for v in kept)
+    given = np.zeros((40, 50), bool)
+    given[33, 7] = True
+    for a, b in zip(voxels(noisy, hot_pixels=given)[0], clean):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with pytest.raises(FedetrError, match="the hot-pixel mask is 40x50, the sensor 50x40"):
+        voxels(noisy, hot_pixels=given.T.copy())
+
+
 @pytest.mark.parametrize("options, problem", [(dict(interval_us=5, events_per_interval=5), "not both"),
                                               (dict(events_per_interval=0), "positive")])
 def test_event_window_errors(options, problem):
@@ -297,6 +334,7 @@ def test_frame_refinement_shifts_each_instant_by_its_anchor_correction():
     ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
     ({"subpixel": True}, "sub-pixel mode"), ({"subpixel_radius": 0}, "subpixel_radius"),
     ({"frame_window_px": 0}, "frame refinement"), ({"frame_max_shift_px": 0.0}, "frame refinement"),
+    ({"hot_pixels": "on"}, "hot_pixels"), ({"hot_pixels": np.zeros((4, 4))}, "hot_pixels"),
 ])
 def test_bad_options(kwargs, message):
     with pytest.raises(FedetrError, match=message):

@@ -1,4 +1,4 @@
-"""Voxel grid (paper Eq. 1 and the released bin-centred variant) against a slow reference loop."""
+"""Voxel grid (paper Eq. 1 and the released bin-centred variant) against a slow reference loop; hot pixels."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fedetr.errors import EmptyWindowError, FedetrError
-from fedetr.events import event_image, voxel_grid, voxel_grid_torch
+from fedetr.events import event_image, hot_pixels, voxel_grid, voxel_grid_torch
 from fedetr.recording import make_events
 
 
@@ -165,3 +165,33 @@ def test_event_image_counts_normalised_by_the_percentile():
     sparse = np.zeros((1, 10, 10), np.float32)
     sparse[0, 0, 0] = 0.5  # 99th percentile below one event: the scale is one event
     assert event_image(sparse)[0, 0] == 0.5
+
+
+def _scene_with_hot_pixels(width=64, height=48, seed=0):
+    """Events of an edge sweeping right over the sensor (every pixel fires 4 times, its neighbours
+    as often) and of three hot pixels (a corner, a border and an inner one, 200 events each)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:height, 0:width]
+    x = np.repeat(xx.ravel(), 4)
+    y = np.repeat(yy.ravel(), 4)
+    t = x * 10_000 + rng.integers(0, 10_000, len(x))  # the edge crosses column x at x * 10 ms
+    hot = [(0, 0), (width - 1, 20), (30, 17)]
+    hx = np.repeat([h[0] for h in hot], 200)
+    hy = np.repeat([h[1] for h in hot], 200)
+    ht = rng.integers(0, width * 10_000, len(hx))
+    order = np.argsort(np.r_[t, ht], kind="stable")
+    events = make_events(np.r_[t, ht][order], np.r_[x, hx][order], np.r_[y, hy][order], np.ones(len(order)))
+    return events, hot
+
+
+def test_hot_pixels_stand_out_from_their_neighbours():
+    events, hot = _scene_with_hot_pixels()
+    mask = hot_pixels(events, (64, 48))
+    assert mask.shape == (48, 64) and mask.dtype == bool
+    assert sorted(map(tuple, np.argwhere(mask)[:, ::-1])) == sorted(hot)
+    scene = events[~mask[events["y"], events["x"]]]
+    assert not hot_pixels(scene, (64, 48)).any()  # an edge sweeping over every pixel is no hot pixel
+    assert not hot_pixels(events[:0], (64, 48)).any()
+    lone = make_events(np.arange(11), np.full(11, 5), np.full(11, 6), np.ones(11))  # 11 events, silent neighbours
+    assert np.argwhere(hot_pixels(lone, (64, 48))).tolist() == [[6, 5]]
+    assert not hot_pixels(lone[:10], (64, 48)).any()  # not more than 10 x (0 + 1)

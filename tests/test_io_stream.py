@@ -44,6 +44,26 @@ def test_frame_steps_equal_those_of_the_whole_recording():
         stream.intervals(interval_us=5_000)
 
 
+@pytest.mark.parametrize("piece_us", [30_000, 500_000])
+def test_hot_pixels_of_a_stream_are_those_of_the_whole_recording(piece_us):
+    """The first piece holds the span (500 ms) or not (30 ms: a read of the span)."""
+    rec = make_recording(n_events=20_000, n_frames=0, frame_interval_us=200_000)
+    from_start = make_events(np.arange(rec.t_start_us, rec.t_start_us + 200_000, 1000), np.full(200, 3),
+                             np.full(200, 4), np.ones(200))  # hot from the start
+    later = make_events(np.arange(rec.t_start_us + 120_000, rec.t_start_us + 200_000, 400), np.full(200, 40),
+                        np.full(200, 30), np.ones(200))  # hot after 120 ms only
+    both = np.concatenate([rec.events, from_start, later])
+    from dataclasses import replace
+
+    rec = replace(rec, events=both[np.argsort(both["t"], kind="stable")])
+    read, calls = _reads(rec)
+    stream = RecordingStream(read, rec.t_start_us, piece_us=piece_us)
+    for span in (100_000, None):
+        np.testing.assert_array_equal(stream.hot_pixels(span), rec.hot_pixels(span))
+    assert np.argwhere(rec.hot_pixels(100_000)).tolist() == [[4, 3]]
+    assert np.argwhere(rec.hot_pixels()).tolist() == [[4, 3], [30, 40]]  # the default span: 2 s
+
+
 def test_frame_steps_across_a_gap_between_frames_and_up_to_a_range_end():
     rec = make_recording(n_events=20_000, n_frames=30, frame_interval_us=10_000, exposure_us=3_000)
     keep = np.r_[0:10, 18:30]  # 80 ms without frames: pieces of 30 ms grow to hold the next one

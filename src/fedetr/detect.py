@@ -315,6 +315,10 @@ class Detector:
             one (module docstring; :func:`refine_on_frame`).
         frame_window_px, frame_max_shift_px: the frame refinement's window half-size and largest
             shift (sensor pixels).
+        hot_pixels: events of these pixels are dropped before the voxel grid: ``"auto"`` (default)
+            those :meth:`Recording.hot_pixels <fedetr.recording.Recording.hot_pixels>` finds in
+            the recording's first 2 s, a ``[H, W]`` bool mask of the sensor, or None (keep every
+            event). :attr:`hot_pixel_mask` holds the last recording's mask.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -323,7 +327,8 @@ class Detector:
                  device: str | torch.device = "cpu", interval_us: int | None = None,
                  events_per_interval: int | None = None, input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: bool = False,
-                 frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX):
+                 frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
+                 hot_pixels: str | np.ndarray | None = "auto"):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -341,6 +346,9 @@ class Detector:
         if not (isinstance(frame_window_px, int) and frame_window_px >= 1) or not frame_max_shift_px > 0:
             raise FedetrError(f"the frame refinement needs frame_window_px >= 1 and frame_max_shift_px > 0, got "
                               f"{frame_window_px!r} and {frame_max_shift_px!r}")
+        if not (hot_pixels is None or isinstance(hot_pixels, np.ndarray) and hot_pixels.dtype == bool
+                and hot_pixels.ndim == 2 or isinstance(hot_pixels, str) and hot_pixels == "auto"):
+            raise FedetrError(f"hot_pixels must be 'auto', None or an [H, W] bool mask, got {hot_pixels!r}")
         check_event_window(interval_us, events_per_interval)
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
@@ -358,6 +366,8 @@ class Detector:
         self.blank_frame_std = blank_frame_std
         self.frame_refinement = bool(frame_refinement)
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
+        self.hot_pixels = hot_pixels
+        self.hot_pixel_mask: np.ndarray | None = None
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
@@ -371,7 +381,10 @@ class Detector:
         if self.ablation == "frames-only":
             voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
         else:
-            voxel = voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
+            events, hot = interval.events, self.hot_pixel_mask
+            if hot is not None:
+                events = events[~hot[events["y"], events["x"]]]
+            voxel = voxel_grid(events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
                                height=height, width=width, convention=cfg.voxel_convention)
         if self.ablation == "events-only":
             frame = np.zeros((height, width), dtype=np.float32)
@@ -387,6 +400,17 @@ class Detector:
             frame_t = F.interpolate(frame_t, size=size, mode="bilinear", align_corners=False)
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
         return frame_t, voxel_t, seen
+
+    def _hot_pixel_mask(self, recording: Recording) -> np.ndarray | None:
+        """The ``[H, W]`` mask of the pixels whose events are dropped (None: none are)."""
+        if self.hot_pixels is None or self.ablation == "frames-only":
+            return None
+        if isinstance(self.hot_pixels, str):
+            return recording.hot_pixels()
+        if self.hot_pixels.shape != (recording.height, recording.width):
+            raise FedetrError(f"the hot-pixel mask is {self.hot_pixels.shape[1]}x{self.hot_pixels.shape[0]}, the "
+                              f"sensor {recording.width}x{recording.height}", recording.source)
+        return self.hot_pixels
 
     def is_blank(self, frame: np.ndarray) -> bool:
         """Whether the default pipeline replaces ``frame`` ``[H, W]`` (DN) by the event image (``blank_frame_std``)."""
@@ -410,6 +434,7 @@ class Detector:
         ``recording`` may also be a :class:`~fedetr.io.stream.RecordingStream`: the same steps, read piece by piece."""
         self.model.reset_state()
         n = self.model.config.num_heatmaps
+        self.hot_pixel_mask = self._hot_pixel_mask(recording)
         intervals = recording.intervals(**self.event_windows(recording))
         total = recording.interval_count()
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):

@@ -87,6 +87,35 @@ def voxel_grid(events: np.ndarray, t_start: int, t_end: int, bins: int = 10, *, 
     return out.reshape(bins, height, width).astype(np.float32)
 
 
+HOT_PIXEL_RATIO = 10.0
+"""A pixel is hot when its event count exceeds this many times its neighbours' mean count plus one."""
+HOT_PIXEL_SPAN_US = 2_000_000
+"""How much of a recording (µs from its start) :meth:`fedetr.recording.Recording.hot_pixels` judges."""
+
+
+def hot_pixels(events: np.ndarray, sensor_size: tuple[int, int], ratio: float = HOT_PIXEL_RATIO) -> np.ndarray:
+    """``[H, W]`` bool: the pixels that fire far more events than the pixels around them.
+
+    A pixel is hot when its count ``c`` exceeds ``ratio * (m + 1)``, ``m`` the mean count of the
+    other pixels of its 5x5 neighbourhood that lie on the sensor. Scene edges sweep over many
+    neighbouring pixels, so their counts stay close to their neighbours'; a hot pixel (a DVXplorer's
+    fire at about 1 kHz, their neighbours at a few Hz) stands alone, and the network's input would
+    show it as a bright dot, which our weights take for a corner. ``sensor_size`` is
+    ``(width, height)``.
+    """
+    import cv2
+
+    width, height = sensor_size
+    counts = np.bincount(events["y"].astype(np.int64) * width + events["x"],
+                         minlength=width * height).reshape(height, width).astype(np.float64)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    neighbours = (box(counts) - counts) / np.maximum(box(np.ones_like(counts)) - 1, 1)
+    return counts > ratio * (neighbours + 1)
+
+
 def event_image(voxel: np.ndarray, percentile: float = 99.0) -> np.ndarray:
     """``[H, W]`` float32 event-count image in [0, 1], the frame input of recordings without frames.
 

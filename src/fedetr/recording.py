@@ -396,6 +396,14 @@ class Recording:
         """Events with ``t_start_us <= t < t_end_us``: a view found by binary search."""
         return self.events[time_slice(self.events["t"], t_start_us, t_end_us)]
 
+    def hot_pixels(self, span_us: int | None = None) -> np.ndarray:
+        """``[H, W]`` bool: :func:`fedetr.events.hot_pixels` of the events of the recording's first
+        ``span_us`` (µs from :attr:`t_start_us`; None: :data:`~fedetr.events.HOT_PIXEL_SPAN_US`)."""
+        from fedetr.events import HOT_PIXEL_SPAN_US, hot_pixels
+
+        start = self.t_start_us if self.sample_count() else 0
+        return hot_pixels(self.events_between(start, start + (span_us or HOT_PIXEL_SPAN_US)), self.sensor_size)
+
     def slice(self, t_start_us: int, t_end_us: int) -> "Recording":
         """The part of every stream in ``[t_start_us, t_end_us)``; frames are kept if their exposure ends inside."""
         frames = imu = None

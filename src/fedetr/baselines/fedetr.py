@@ -17,7 +17,9 @@
 the event-count image in place of the frame, and ``input_scale`` resizes the network input (see
 :class:`fedetr.detect.Detector`). Without an ablation, every pipeline shares the detector's
 blank-frame fallback (a frame with no texture is replaced by the event image): it changes the
-network's input, not the pipelines, and the release fires nothing on a frame clipped white.
+network's input, not the pipelines, and the release fires nothing on a frame clipped white. So does
+the hot-pixel filter (``hot_pixels``): the network does not see the events of pixels that fire far
+more than their neighbours (:func:`fedetr.events.hot_pixels`).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                            keep_threshold: float = KEEP_THRESHOLD, device: str = "cpu",
                            tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
-                           progress=None) -> dict[str, Tracks]:
+                           hot_pixels="auto", progress=None) -> dict[str, Tracks]:
     """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
 
     The pipelines differ only after the network (NMS, thresholds, tracker), so sharing its
@@ -66,6 +68,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         interval_us, events_per_interval: recordings without frames: the detector's event window
             (µs or events; default :data:`~fedetr.recording.EVENTS_PER_PIXEL` per sensor pixel).
+        hot_pixels: pixels whose events the network does not see (:class:`~fedetr.detect.Detector`):
+            ``"auto"`` (found in the first 2 s), a ``[H, W]`` bool mask, or None.
         progress: optional callable called once per frame (once per window without frames).
 
     Returns:
@@ -78,7 +82,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         raise ConfigError(f"need 0 < keep_threshold <= threshold < 1, got {keep_threshold} and {threshold}")
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
-                    events_per_interval=events_per_interval)
+                    events_per_interval=events_per_interval, hot_pixels=hot_pixels)
     stages = {}
     for p in pipelines:
         opts = dict(tracker_options or {})
@@ -101,11 +105,12 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                 chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score))
         if progress is not None:
             progress()
+    hot = None if network.hot_pixel_mask is None else int(network.hot_pixel_mask.sum())
     return {p: Tracks(concat_rows(chunks), recording.sensor_size,
                       {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
                        "tracker": tracker.config, "threshold": threshold,
                        "keep_threshold": keep_threshold if p in OURS else None,
-                       "input_scale": input_scale})
+                       "input_scale": input_scale, "hot_pixels": hot})
             for p, (_, tracker, chunks) in stages.items()}
 
 

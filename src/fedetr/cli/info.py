@@ -29,17 +29,20 @@ def describe(recording, homographies: int | None = None) -> dict:
     ``event_rate_hz`` (events per second over the event span), ``positive_events``,
     ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
     ``camera``, ``event_repair`` and ``frame_repair`` (summed over the pieces, each repaired on its own read), and
-    ``detector_window_events`` (the FE-DeTr detector's default step of a recording without frames;
+    ``hot_pixels`` (how many :meth:`Recording.hot_pixels <fedetr.recording.Recording.hot_pixels>`
+    finds in the first 2 s, whose events the FE-DeTr detector drops), ``detector_window_events`` (the FE-DeTr detector's default step of a recording without frames;
     None with frames). Time fields are None for an empty recording; frame fields are None without frames.
     """
     import numpy as np
 
+    from fedetr.events import HOT_PIXEL_SPAN_US, hot_pixels
     from fedetr.recording import Recording
 
     whole_homographies = (len(recording.homographies.t_us) if isinstance(recording, Recording)
                           and recording.homographies is not None else 0)
     n_ev = n_pos = n_imu = 0
     ev_t, t0, t1, frame_t, repair, frame_repair, out, window = [], None, None, [], {}, {}, None, None
+    head_events = []  # the events of the first HOT_PIXEL_SPAN_US, as Recording.hot_pixels judges them
     for rec in [recording] if isinstance(recording, Recording) else recording:
         if out is None:  # what the first piece tells of the whole
             out = {"source": None if rec.source is None else str(rec.source), "format": rec.metadata.get("format"),
@@ -56,6 +59,7 @@ def describe(recording, homographies: int | None = None) -> dict:
         if rec.sample_count():
             t0 = rec.t_start_us if t0 is None else min(t0, rec.t_start_us)
             t1 = rec.t_end_us if t1 is None else max(t1, rec.t_end_us)
+            head_events.append(rec.events_between(t0, t0 + HOT_PIXEL_SPAN_US).copy())
         for key, value in rec.metadata.get("event_repair", {}).items():
             repair[key] = value if key == "tolerance_us" else repair.get(key, 0) + value
         for key, value in rec.metadata.get("frame_repair", {}).items():
@@ -66,6 +70,7 @@ def describe(recording, homographies: int | None = None) -> dict:
     out.update({
         "event_repair": repair or None,
         "frame_repair": frame_repair or None,
+        "hot_pixels": int(hot_pixels(np.concatenate(head_events), out["sensor_size"]).sum()) if head_events else 0,
         "events": n_ev,
         "frames": n_fr,
         "imu": n_imu,
@@ -91,6 +96,8 @@ def describe(recording, homographies: int | None = None) -> dict:
 
 
 def _table(info: dict) -> str:
+    from fedetr.events import HOT_PIXEL_RATIO, HOT_PIXEL_SPAN_US
+
     def fmt_rate(v, unit):
         if v is None:
             return "-"
@@ -113,6 +120,9 @@ def _table(info: dict) -> str:
     else:
         rows.append(("time span", f"{info['t_start_us']} .. {info['t_end_us']} µs ({info['duration_s']:.6f} s)"))
     rows.append(("event rate", fmt_rate(info["event_rate_hz"], "ev/s")))
+    if info["hot_pixels"]:
+        rows.append(("hot pixels", f"{info['hot_pixels']:,} (over {HOT_PIXEL_RATIO:g}x their neighbours' event count "
+                                   f"in the first {HOT_PIXEL_SPAN_US / 1e6:g} s; the FE-DeTr methods drop their events)"))
     if info["event_repair"]:
         r = info["event_repair"]
         rows.append(("event order", f"repaired on reading: time went back at {r['time_breaks']:,} places (sorted), "

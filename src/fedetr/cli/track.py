@@ -26,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--thresholds", metavar="KEEP/BIRTH",
                         help="fedetr methods: heat a keypoint needs to continue / to start a track (default 0.8/0.95; "
                              "lower for more, less precise tracks); the paper's and the release's pipelines use BIRTH")
+    parser.add_argument("--keep-hot-pixels", action="store_true",
+                        help="fedetr methods: let the network see every pixel's events (default: events of pixels "
+                             "that fire over 10x their neighbours' rate in the first 2 s are dropped)")
     add_device_argument(parser)
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",
@@ -78,6 +81,10 @@ def run(args: argparse.Namespace) -> int:
         if method.pipeline is None:
             raise ConfigError(f"--thresholds is for the FE-DeTr methods, not {args.method}")
         options["keep_threshold"], options["threshold"] = parse_threshold_pair(args.thresholds, "--thresholds")
+    if args.keep_hot_pixels:
+        if method.pipeline is None:
+            raise ConfigError(f"--keep-hot-pixels is for the FE-DeTr methods, not {args.method}")
+        options["hot_pixels"] = None
     window = {"events_per_interval": args.window_events,
               "interval_us": None if args.window_ms is None else round(1000 * args.window_ms)}
     if any(v is not None for v in window.values()):  # checked by Recording.intervals

@@ -98,6 +98,17 @@ class RecordingStream:
         """As :meth:`Recording.first_frame_interval_us` of the whole range."""
         return int(default_us) if self._frame_interval_us is None else self._frame_interval_us
 
+    def hot_pixels(self, span_us: int | None = None) -> np.ndarray:
+        """As :meth:`Recording.hot_pixels` of the whole range: from the first piece where it holds
+        the span, else from a read of the span."""
+        from fedetr.events import HOT_PIXEL_SPAN_US, hot_pixels
+
+        end = self.t_start_us + (span_us or HOT_PIXEL_SPAN_US)
+        head = self._head
+        rec = head.rec if head is not None and (head.final or head.hi >= end) else self._read(
+            self.t_start_us, end if self._end is None else min(end, self._end))
+        return hot_pixels(rec.events_between(self.t_start_us, end), self.sensor_size)
+
     def interval_count(self) -> None:
         """How many steps there are: unknown before the end is read, so None."""
         return None
