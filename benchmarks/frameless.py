@@ -8,7 +8,8 @@ tracks) and runs the default ``fedetr`` pipeline with:
   :func:`fedetr.events.event_image` of the window's voxel grid);
 * detector steps of 25 ms (the former default) or of a fixed event count, 0.25 / 0.5 (the
   default, ``fedetr.recording.EVENTS_PER_PIXEL``) / 1 event per sensor pixel (0.1 and 2 were
-  worse still on the held-out set).
+  worse still on the held-out set), each at most 200 ms (``MAX_EVENT_WINDOW_US``), or 100 / 50 ms,
+  or without a longest window.
 
 Cells: ground-truth median error (px) at δt = 100 ms / share within 3 px / tracks longer than
 0.1 s, per condition. The default was chosen on ``--set heldout`` (patterns and seed the
@@ -34,6 +35,7 @@ from fedetr.cli import parse_size
 from fedetr.cli.simulate import MIN_SIZE
 from fedetr.detect import Detector
 from fedetr.io import read_recording
+from fedetr.recording import MAX_EVENT_WINDOW_US
 from fedetr.simulate.benchmark import load_sequence
 from sweep_postprocessing import gt_cells, sequence_set  # benchmarks/ is on sys.path when run as a script
 
@@ -41,8 +43,11 @@ CONFIGS = [("zeros, 25 ms", "events-only", dict(interval_us=25_000)),
            ("zeros, 0.5 ev/px", "events-only", dict(events_per_pixel=0.5)),
            ("event image, 25 ms", None, dict(interval_us=25_000)),
            ("event image, 0.25 ev/px", None, dict(events_per_pixel=0.25)),
-           ("event image, 0.5 ev/px (default)", None, dict(events_per_pixel=0.5)),
-           ("event image, 1 ev/px", None, dict(events_per_pixel=1.0))]
+           ("event image, 0.5 ev/px, at most 200 ms (default)", None, dict(events_per_pixel=0.5)),
+           ("event image, 1 ev/px", None, dict(events_per_pixel=1.0)),
+           ("event image, 0.5 ev/px, no longest window", None, dict(events_per_pixel=0.5, max_ms=None)),
+           ("event image, 0.5 ev/px, at most 100 ms", None, dict(events_per_pixel=0.5, max_ms=100)),
+           ("event image, 0.5 ev/px, at most 50 ms", None, dict(events_per_pixel=0.5, max_ms=50))]
 """(label, ablation, window) per table row."""
 
 
@@ -82,7 +87,9 @@ def main() -> None:
         scored = []
         for condition, rec in runs:
             per_pixel = window.get("events_per_pixel")
-            options = (dict(events_per_interval=round(per_pixel * rec.width * rec.height)) if per_pixel
+            max_ms = window.get("max_ms", MAX_EVENT_WINDOW_US / 1000)
+            options = (dict(events_per_interval=round(per_pixel * rec.width * rec.height),
+                            max_interval_us=None if max_ms is None else round(1000 * max_ms)) if per_pixel
                        else dict(interval_us=window["interval_us"]))
             tracks = track_fedetr_pipelines(rec, ("fedetr",), weights=args.weights, ablation=ablation,
                                             **options)["fedetr"]

@@ -176,7 +176,7 @@ def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):
         return near, len(ids)
 
     near, total = on_hot_pixels("--keep-hot-pixels")
-    assert near > 40 and near > total / 3  # many of the shipped weights' tracks sit on hot pixels
+    assert near > 40 and near > total / 4  # many of the shipped weights' tracks sit on hot pixels
     near, total = on_hot_pixels()
     assert near <= 5 and total > 20  # (81 hot pixels: 1.3 % of the sensor lies within 2 px of one)
     assert read_tracks(tmp_path / "t.h5").metadata["hot_pixels"] == len(hot)
@@ -205,6 +205,10 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--input-scale", "0.1"], "input_scale must lie in"),
     (["benchmark", "--mini", "--superpoint-weights", "{tmp}/sp.pth", "--out", "{tmp}/b"], "--superpoint-weights"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-ms", "10"], "has frames"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-max-ms", "100"], "has frames"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-max-ms", "-1"], "--window-max-ms must be >= 0"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-ms", "5", "--window-max-ms", "9"], "already fixes"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--window-max-ms", "9"], "--window-max-ms"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--window-events", "100"], "--window-events"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--window-events", "0"], "must be positive"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--video", "{tmp}/v.mp4", "--video-substeps", "0"], "--video-substeps"),

@@ -39,7 +39,8 @@ def test_frame_steps_equal_those_of_the_whole_recording():
     assert stream.steps_follow_frames and stream.sensor_size == rec.sensor_size
     assert stream.first_frame_interval_us() == rec.first_frame_interval_us() == 10_000
     _assert_same_steps(stream.intervals(), rec.intervals())
-    assert len(calls) > 10 and max(hi - lo for lo, hi in calls) <= 70_000  # never the whole recording
+    # never the whole recording: the reads past its end (which tell that it ended) hold nothing more
+    assert len(calls) > 10 and max(min(hi, rec.t_end_us + 1) - lo for lo, hi in calls) <= 70_000
     with pytest.raises(ConfigError, match="detector steps follow them"):
         stream.intervals(interval_us=5_000)
 
@@ -86,7 +87,9 @@ def _event_only(gap_at=None, gap_us=0):
 
 
 @pytest.mark.parametrize("window", [{"interval_us": 7_000}, {"events_per_interval": 997},
-                                    {"events_per_interval": 50}, {}])
+                                    {"events_per_interval": 50}, {},
+                                    {"events_per_interval": 997, "max_interval_us": 9_000},
+                                    {"events_per_interval": 5000, "max_interval_us": 25_000}])
 def test_event_windows_equal_those_of_the_whole_recording(window):
     rec = _event_only(gap_at=1_150_000, gap_us=60_000)  # 60 ms without events, across a piece boundary
     read, calls = _reads(rec)
@@ -96,18 +99,22 @@ def test_event_windows_equal_those_of_the_whole_recording(window):
         window = {"events_per_interval": stream.default_event_window()}
     got = list(stream.intervals(**window))
     _assert_same_steps(got, rec.intervals(**window))
-    if "interval_us" in window:
+    if "interval_us" in window or "max_interval_us" in window:
         assert any(not len(step.events) for step in got)  # the gap's empty windows are kept
-    assert max(hi - lo for lo, hi in calls) <= 160_000
+    if "max_interval_us" in window:
+        lengths = [step.t_end_us - step.t_start_us for step in got]
+        assert max(lengths) == window["max_interval_us"] and min(lengths) < window["max_interval_us"]
+    assert max(min(hi, rec.t_end_us + 1) - lo for lo, hi in calls) <= 160_000
 
 
 def test_ties_at_a_piece_boundary_split_as_in_the_whole_recording():
     t = np.repeat(np.arange(1_000_000, 1_200_000, 1_000), 13)  # 13 events per time stamp
     rec = Recording(make_events(t, t % 64, t % 48, t % 2 == 0), (64, 48))
-    for n in (5, 13, 20, 64):
+    for n, cap in ((5, None), (13, None), (20, None), (64, None), (64, 3_000), (20, 2_000), (200, 7_000)):
         read, _ = _reads(rec)
-        _assert_same_steps(RecordingStream(read, 1_000_000, piece_us=9_500).intervals(events_per_interval=n),
-                           rec.intervals(events_per_interval=n))
+        _assert_same_steps(RecordingStream(read, 1_000_000, piece_us=9_500).intervals(events_per_interval=n,
+                                                                                     max_interval_us=cap),
+                           rec.intervals(events_per_interval=n, max_interval_us=cap))
 
 
 def test_an_empty_stream_and_the_end_of_a_recording():
@@ -118,8 +125,16 @@ def test_an_empty_stream_and_the_end_of_a_recording():
     rec = _event_only()
     read, calls = _reads(rec)
     list(RecordingStream(read, rec.t_start_us, piece_us=100_000).intervals(interval_us=10_000))
-    lo, hi = calls[-1]  # after the last event: one read, then one of twice its length, found empty
-    assert hi - lo == 200_000 and calls[-2][0] == lo and lo > rec.t_end_us - 10_000
+    lo, hi = calls[-1]  # after the last event: reads of doubling length, until one of 20 s finds 10 s empty
+    last_reads = [c for c in calls if c[0] == lo]
+    assert [h - lo for _, h in last_reads] == [100_000 * 2 ** k for k in range(9)] and lo > rec.t_end_us - 10_000
+    # a gap of 3 s (longer than the pieces, shorter than END_GAP_US) is read across, not taken for the end
+    gap = _event_only(gap_at=1_200_000, gap_us=3_000_000)
+    read, _ = _reads(gap)
+    for window in ({"interval_us": 10_000}, {"events_per_interval": 500}, {"events_per_interval": 500,
+                                                                             "max_interval_us": 40_000}):
+        _assert_same_steps(RecordingStream(read, gap.t_start_us, piece_us=100_000).intervals(**window),
+                           gap.intervals(**window))
 
 
 @pytest.mark.parametrize("kind", [".aedat4", ".h5", ".bag", "ec", "ec without frames or size"])

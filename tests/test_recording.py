@@ -84,9 +84,30 @@ def test_intervals_of_fixed_event_count():
     assert [s.index for s in steps] == [0, 1, 2, 3] and all(s.frame is None for s in steps)
 
 
+def test_windows_of_events_cut_at_the_longest_window():
+    t = np.array([0, 1, 2, 3, 30, 31, 32, 33, 34])
+    rec = Recording(events=make_events(t + 1000, np.zeros(9), np.zeros(9), np.ones(9)), sensor_size=(4, 4))
+    steps = list(rec.intervals(events_per_interval=2, max_interval_us=10))
+    # 2 events, then 10 µs twice where events are slow (the second window empty), then 2 events again
+    assert [(s.t_start_us - 1000, s.t_end_us - 1000) for s in steps] == [(0, 2), (2, 12), (12, 22), (22, 32),
+                                                                          (32, 34), (34, 35)]
+    assert [len(s.events) for s in steps] == [2, 2, 0, 2, 2, 1]
+    # a longest window no window reaches changes nothing
+    dense = Recording(events=make_events(np.arange(0, 5000, 3), np.zeros(1667), np.zeros(1667), np.ones(1667)),
+                      sensor_size=(4, 4))
+    for n in (1, 7, 100):
+        plain = [(s.t_start_us, s.t_end_us) for s in dense.intervals(events_per_interval=n)]
+        assert plain == [(s.t_start_us, s.t_end_us) for s in dense.intervals(events_per_interval=n,
+                                                                             max_interval_us=3 * n)]
+        assert [(s.t_start_us, s.t_end_us) for s in dense.intervals(events_per_interval=n, max_interval_us=3 * n - 1)
+                ] != plain
+
+
 @pytest.mark.parametrize("options, problem", [(dict(interval_us=10, events_per_interval=5), "not both"),
                                               (dict(interval_us=0), "positive"),
-                                              (dict(events_per_interval=-1), "positive")])
+                                              (dict(events_per_interval=-1), "positive"),
+                                              (dict(max_interval_us=10), "give that too"),
+                                              (dict(events_per_interval=5, max_interval_us=0), "positive")])
 def test_interval_options_errors(options, problem):
     rec = make_recording(n_frames=0, n_events=100)
     with pytest.raises(ConfigError, match=problem):

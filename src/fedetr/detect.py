@@ -54,7 +54,7 @@ from fedetr.errors import FedetrError
 from fedetr.events import event_image, voxel_grid
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
-from fedetr.recording import FrameInterval, Recording, check_event_window
+from fedetr.recording import MAX_EVENT_WINDOW_US, FrameInterval, Recording, check_event_window
 
 NMS_MODES = ("local", "block")
 DETECTION_THRESHOLD = 0.95
@@ -304,6 +304,8 @@ class Detector:
         events_per_interval: recordings without frames: detector steps of this many events.
             Neither given: :meth:`Recording.default_event_window
             <fedetr.recording.Recording.default_event_window>` (see :meth:`event_windows`); both given is an error, as is either for a recording with frames.
+        max_interval_us: recordings without frames: a window of events is cut after this many µs
+            (default :data:`~fedetr.recording.MAX_EVENT_WINDOW_US`; None: never).
         input_scale: resize factor of the network input (module docstring); keypoints are returned
             in sensor pixels either way, ``nms_size`` counts network pixels.
         blank_frame_std: without an ablation, an interval whose frame's grey levels (DN) have a
@@ -325,7 +327,8 @@ class Detector:
                  threshold: float = DETECTION_THRESHOLD, nms: str = "local",
                  nms_size: int = 9, subpixel: str | None = "centroid", subpixel_radius: int = 3, ablation: str | None = None,
                  device: str | torch.device = "cpu", interval_us: int | None = None,
-                 events_per_interval: int | None = None, input_scale: float = 1.0,
+                 events_per_interval: int | None = None, max_interval_us: int | None = MAX_EVENT_WINDOW_US,
+                 input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: bool = False,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
                  hot_pixels: str | np.ndarray | None = "auto"):
@@ -350,6 +353,7 @@ class Detector:
                 and hot_pixels.ndim == 2 or isinstance(hot_pixels, str) and hot_pixels == "auto"):
             raise FedetrError(f"hot_pixels must be 'auto', None or an [H, W] bool mask, got {hot_pixels!r}")
         check_event_window(interval_us, events_per_interval)
+        check_event_window(None, 1, max_interval_us)
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
         self.device = torch.device(device)
@@ -362,6 +366,7 @@ class Detector:
         self.ablation = ablation
         self.interval_us = interval_us
         self.events_per_interval = events_per_interval
+        self.max_interval_us = max_interval_us
         self.input_scale = float(input_scale)
         self.blank_frame_std = blank_frame_std
         self.frame_refinement = bool(frame_refinement)
@@ -422,11 +427,15 @@ class Detector:
 
         A window of fixed event count keeps the network's input equally dense whatever the event
         rate (a fixed 25 ms of a DVXplorer's 0.2 Mev/s at 320x240 is 0.06 events per pixel), and
-        shortens with fast motion.
+        shortens with fast motion; ``max_interval_us`` cuts it where events come slowly (an HD
+        sensor seeing a small scene: 0.5 events per pixel of a 1280x720 sensor at 0.1 Mev/s take 4 s).
         """
-        if not recording.steps_follow_frames and self.interval_us is None and self.events_per_interval is None:
-            return {"events_per_interval": recording.default_event_window()}
-        return {"interval_us": self.interval_us, "events_per_interval": self.events_per_interval}
+        if recording.steps_follow_frames:
+            return {"interval_us": self.interval_us, "events_per_interval": self.events_per_interval}
+        if self.interval_us is not None:
+            return {"interval_us": self.interval_us}
+        return {"events_per_interval": self.events_per_interval or recording.default_event_window(),
+                "max_interval_us": self.max_interval_us}
 
     def heatmaps(self, recording: Recording, progress: bool = False) -> Iterator[Heatmaps]:
         """Run the network over every interval of ``recording`` (state reset first); yield :class:`Heatmaps`.

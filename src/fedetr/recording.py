@@ -42,15 +42,65 @@ def make_events(t, x, y, p) -> np.ndarray:
 EVENTS_PER_PIXEL = 0.5
 """Default detector window of recordings without frames, in events per sensor pixel: the best of
 0.1 / 0.25 / 0.5 / 1 / 2 on synthetic sequences without frames (``benchmarks/frameless.py``)."""
+MAX_EVENT_WINDOW_US = 200_000
+"""Longest detector window of recordings without frames (µs): a window of :data:`EVENTS_PER_PIXEL`
+events is cut there when the events come slowly (a large sensor that sees a small or slow scene)."""
 
 
-def check_event_window(interval_us: int | None, events_per_interval: int | None) -> None:
-    """Raise :class:`ConfigError` unless at most one of the two event-window options is given, positive."""
+def check_event_window(interval_us: int | None, events_per_interval: int | None,
+                       max_interval_us: int | None = None) -> None:
+    """Raise :class:`ConfigError` unless at most one of the two event-window options is given, positive
+    (``max_interval_us`` only with ``events_per_interval``)."""
     if interval_us is not None and events_per_interval is not None:
         raise ConfigError("give interval_us or events_per_interval, not both")
-    if any(v is not None and v <= 0 for v in (interval_us, events_per_interval)):
+    if max_interval_us is not None and events_per_interval is None:
+        raise ConfigError("max_interval_us caps windows of events_per_interval events; give that too")
+    if any(v is not None and v <= 0 for v in (interval_us, events_per_interval, max_interval_us)):
         raise ConfigError(f"event windows must be positive, got interval_us={interval_us}, "
-                          f"events_per_interval={events_per_interval}")
+                          f"events_per_interval={events_per_interval}, max_interval_us={max_interval_us}")
+
+
+def count_window_bounds(t: np.ndarray, start_us: int, skip: int, n: int, max_us: int | None,
+                        known_until_us: int | None) -> tuple[list[int], int]:
+    """Bounds ``[start_us, b1, b2, ...]`` (µs) of consecutive windows of ``n`` events, each cut at
+    ``max_us`` if it would last longer (None: never), over sorted event times ``t`` (µs) that hold
+    every event from ``start_us`` up to ``known_until_us`` (None: to the recording's end, where the
+    last window ends after the last event).
+
+    Counting starts ``skip`` events after the first event at or after ``start_us``: a window's end is
+    the time of its ``n``-th event after its first, so events tied with it open the next window,
+    which counts on from that event (a window without events of its own, all tied, is dropped). A
+    window cut at ``max_us`` ends where no event need be, and the next counts afresh. Returns the
+    bounds and the ``skip`` at the last one, where the windows of a later read go on.
+    """
+    bounds, b = [int(start_us)], int(start_us)
+    j = int(np.searchsorted(t, b, side="left")) + int(skip)
+    if max_us is None:  # every n-th event from the j-th: one vectorised pass
+        at = np.arange(j, len(t), n)
+        ends = t[at[1:]] if known_until_us is not None or not len(at) else np.append(t[at[1:]], t[-1] + 1)
+        bounds += np.unique(ends[ends > b]).tolist()
+        return bounds, (int(at[-1]) if len(at) else j) - int(np.searchsorted(t, bounds[-1], side="left"))
+    while True:
+        count = int(t[j + n]) if j + n < len(t) else None
+        cap = None if max_us is None else b + int(max_us)
+        if count is not None and (cap is None or count <= cap):
+            if count > b:
+                bounds.append(count)
+                b = count
+            j += n
+            continue
+        last = int(t[-1]) if len(t) else None
+        # cut at the cap where the n-th event comes later and an event at or after the cap shows
+        # that the recording goes on (else a later read, or the recording's end, decides)
+        if cap is not None and (count is not None or (last is not None and cap <= last)):
+            bounds.append(cap)
+            b, j = cap, int(np.searchsorted(t, cap, side="left"))
+            continue
+        if known_until_us is None and last is not None and b <= last:  # the last window, up to the last event
+            bounds.append(last + 1)
+            j = len(t)
+        break
+    return bounds, j - int(np.searchsorted(t, bounds[-1], side="left"))
 
 
 @dataclass
@@ -452,18 +502,19 @@ class Recording:
             return int(ends[1] - ends[0])
         return int(default_us)
 
-    def intervals(self, interval_us: int | None = None,
-                  events_per_interval: int | None = None) -> Iterator[FrameInterval]:
+    def intervals(self, interval_us: int | None = None, events_per_interval: int | None = None,
+                  max_interval_us: int | None = None) -> Iterator[FrameInterval]:
         """Iterate over detector steps.
 
         With frames: one step per frame after the first, with the release's window from the end
-        of the previous exposure to the end of the current one (spec/network.md (b)); the two
-        window options are for recordings without frames and raise :class:`ConfigError` here.
+        of the previous exposure to the end of the current one (spec/network.md (b)); the window
+        options are for recordings without frames and raise :class:`ConfigError` here.
         Without frames (event-only cameras), with ``frame=None``: consecutive windows from the
-        first event, each of ``events_per_interval`` events (ties in time stay in one window) or
-        else of ``interval_us`` µs (default 25,000).
+        first event, each of ``events_per_interval`` events (ties in time stay in one window), cut
+        at ``max_interval_us`` µs if given (:func:`count_window_bounds`), or else of ``interval_us``
+        µs (default 25,000).
         """
-        check_event_window(interval_us, events_per_interval)
+        check_event_window(interval_us, events_per_interval, max_interval_us)
         if self.steps_follow_frames:
             if interval_us is not None or events_per_interval is not None:
                 raise ConfigError("the recording has frames, so its detector steps follow them; event windows "
@@ -475,7 +526,7 @@ class Recording:
             raise EmptyWindowError("no frames and no events to make detector steps from", self.source)
         t = self.events["t"]
         if events_per_interval is not None:
-            bounds = np.unique(np.append(t[::int(events_per_interval)], t[-1] + 1))
+            bounds = np.array(count_window_bounds(t, int(t[0]), 0, int(events_per_interval), max_interval_us, None)[0])
         else:
             step = int(interval_us or 25_000)
             bounds = np.arange(int(t[0]), int(t[-1]) + step + 1, step)

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector
 from fedetr.errors import ConfigError
-from fedetr.recording import Recording
+from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
 
 PIPELINES = ("fedetr", "refined", "paper", "release")
@@ -49,7 +49,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                            keep_threshold: float = KEEP_THRESHOLD, device: str = "cpu",
                            tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
-                           hot_pixels="auto", progress=None) -> dict[str, Tracks]:
+                           max_interval_us: int | None = MAX_EVENT_WINDOW_US, hot_pixels="auto",
+                           progress=None) -> dict[str, Tracks]:
     """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
 
     The pipelines differ only after the network (NMS, thresholds, tracker), so sharing its
@@ -68,6 +69,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         interval_us, events_per_interval: recordings without frames: the detector's event window
             (µs or events; default :data:`~fedetr.recording.EVENTS_PER_PIXEL` per sensor pixel).
+        max_interval_us: recordings without frames: windows of events end after this many µs
+            (default :data:`~fedetr.recording.MAX_EVENT_WINDOW_US`; None: never).
         hot_pixels: pixels whose events the network does not see (:class:`~fedetr.detect.Detector`):
             ``"auto"`` (found in the first 2 s), a ``[H, W]`` bool mask, or None.
         progress: optional callable called once per frame (once per window without frames).
@@ -82,7 +85,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         raise ConfigError(f"need 0 < keep_threshold <= threshold < 1, got {keep_threshold} and {threshold}")
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
-                    events_per_interval=events_per_interval, hot_pixels=hot_pixels)
+                    events_per_interval=events_per_interval, max_interval_us=max_interval_us, hot_pixels=hot_pixels)
     stages = {}
     for p in pipelines:
         opts = dict(tracker_options or {})

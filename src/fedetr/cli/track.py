@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: 0.5 per sensor pixel)")
     window.add_argument("--window-ms", type=float, metavar="MS",
                         help="fedetr methods, recordings without frames: detector steps of MS milliseconds")
+    parser.add_argument("--window-max-ms", type=float, metavar="MS",
+                        help="fedetr methods, recordings without frames: a step of events ends after MS milliseconds "
+                             "at most (default 200; 0: never)")
     parser.add_argument("--smooth-ms", type=float, default=0.0, metavar="MS",
                         help="smooth every track offline (a local quadratic fit, Gaussian time weights of sigma MS, "
                              "rows before and after each one: for recordings processed after the fact; default 0: off)")
@@ -87,9 +90,16 @@ def run(args: argparse.Namespace) -> int:
         options["hot_pixels"] = None
     window = {"events_per_interval": args.window_events,
               "interval_us": None if args.window_ms is None else round(1000 * args.window_ms)}
-    if any(v is not None for v in window.values()):  # checked by Recording.intervals
+    if args.window_max_ms is not None:
+        if args.window_ms is not None:
+            raise ConfigError("--window-max-ms cuts steps of events; --window-ms already fixes their length")
+        if not args.window_max_ms >= 0:
+            raise ConfigError(f"--window-max-ms must be >= 0, got {args.window_max_ms}")
+        window["max_interval_us"] = round(1000 * args.window_max_ms) or None
+    if any(v is not None for v in window.values()) or "max_interval_us" in window:  # checked by Recording.intervals
         if method.pipeline is None:
-            flag = "--window-events" if args.window_events is not None else "--window-ms"
+            flag = next(f for f, v in (("--window-events", args.window_events), ("--window-ms", args.window_ms),
+                                       ("--window-max-ms", args.window_max_ms)) if v is not None)
             raise ConfigError(f"{flag} is for the FE-DeTr methods, not {args.method}")
         options.update(window)
     if not args.smooth_ms >= 0:
@@ -100,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
     # one piece in memory at a time: the network's steps, the frame baselines' frames, the video's pictures
     rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
                            piece_us=max(1, round(1e6 * args.piece)), camera=args.camera)
+    if args.window_max_ms is not None and rec.steps_follow_frames:
+        raise ConfigError("the recording has frames, so its detector steps follow them; --window-max-ms is for "
+                          "recordings without frames", args.input)
     with tqdm(desc=f"track {args.method}", unit="frame", disable=None, file=sys.stderr) as bar:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     if args.smooth_ms:

@@ -31,10 +31,14 @@ from typing import Callable, Iterator
 import numpy as np
 
 from fedetr.errors import EmptyWindowError
-from fedetr.recording import FrameInterval, Recording, time_slice
+from fedetr.recording import FrameInterval, Recording, count_window_bounds, time_slice
 
 PIECE_US = 10_000_000
 """Default length of the time ranges a :class:`RecordingStream` reads (µs)."""
+
+END_GAP_US = 10_000_000
+"""A stream read from the file's clock has ended after this long without an event, frame or IMU
+sample (µs): shorter gaps are read across."""
 
 _PROBE_US = 1_000_000  # longer than any frame's exposure: a read of this long from the start holds the first time stamp
 
@@ -54,7 +58,7 @@ def _own(step: FrameInterval, index_offset: int = 0) -> FrameInterval:
                    index=step.index + index_offset)
 
 
-def _holds_a_step(rec: Recording) -> bool:
+def _holds_a_step(rec: Recording, hi: int) -> bool:
     """Whether the first piece tells how steps are made: two frames, or events without a frame stream."""
     return len(rec.frames) >= 2 if rec.frames is not None else len(rec.events) > 0
 
@@ -113,30 +117,32 @@ class RecordingStream:
         """How many steps there are: unknown before the end is read, so None."""
         return None
 
-    def _piece(self, lo: int, whole_step: Callable[[Recording], bool]) -> _Piece:
-        """The piece from ``lo`` (µs), doubled until ``whole_step(rec)`` holds or the end is reached."""
+    def _piece(self, lo: int, whole_step: Callable[[Recording, int], bool]) -> _Piece:
+        """The piece from ``lo`` (µs), doubled until ``whole_step(rec, hi)`` holds for the read of
+        ``[lo, hi)`` or the end is reached: a read whose second half, :data:`END_GAP_US` or longer,
+        holds nothing (a shorter gap in a recording is not taken for its end)."""
         length, before = self.piece_us, -1
         while True:
             hi = lo + length
             if self._end is not None and hi >= self._end:
                 return _Piece(self._read(lo, self._end), self._end, True)
             rec = self._read(lo, hi)
-            if whole_step(rec):
+            if whole_step(rec, hi):
                 return _Piece(rec, hi, False)
             count = rec.sample_count()
-            if count == before:  # its second half is empty: the recording has ended
+            if count == before and length >= 2 * END_GAP_US:
                 return _Piece(rec, hi, True)
             before, length = count, 2 * length
 
-    def intervals(self, interval_us: int | None = None,
-                  events_per_interval: int | None = None) -> Iterator[FrameInterval]:
+    def intervals(self, interval_us: int | None = None, events_per_interval: int | None = None,
+                  max_interval_us: int | None = None) -> Iterator[FrameInterval]:
         """The detector steps of :meth:`Recording.intervals` of the whole range, read piece by piece."""
         first, self._head = self._head or self._piece(self._start, _holds_a_step), None
-        next(first.rec.intervals(interval_us, events_per_interval), None)  # the same checks and errors
+        next(first.rec.intervals(interval_us, events_per_interval, max_interval_us), None)  # the same checks
         if self.steps_follow_frames:
             return self._frame_steps(first)
         if events_per_interval is not None:
-            return self._count_windows(first, int(events_per_interval))
+            return self._count_windows(first, int(events_per_interval), max_interval_us)
         return self._time_windows(first, int(interval_us or 25_000))
 
     def pieces(self) -> Iterator[Recording]:
@@ -150,7 +156,7 @@ class RecordingStream:
                 return
             lo = piece.hi
             del piece
-            piece = self._piece(lo, lambda rec: rec.sample_count() > 0)
+            piece = self._piece(lo, lambda rec, hi: rec.sample_count() > 0)
 
     # Each loop drops its piece before reading the next, and every step holds copies (see _own), so
     # that one piece is in memory at a time.
@@ -164,7 +170,7 @@ class RecordingStream:
                 return
             base, lo = base + len(frames) - 1, int(frames.exposure_end_us[-1])
             del piece, frames
-            piece = self._piece(lo, lambda rec: len(rec.frames) >= 2)
+            piece = self._piece(lo, lambda rec, hi: len(rec.frames) >= 2)
 
     def _time_windows(self, piece: _Piece, step_us: int) -> Iterator[FrameInterval]:
         """Windows ``[origin + k step, origin + (k + 1) step)`` from the first event up to the one
@@ -188,26 +194,26 @@ class RecordingStream:
                     yield _own(FrameInterval(None, piece.rec.events_between(t0, t0 + step_us), t0, t0 + step_us, k))
                 k += 1
             del piece, events
-            piece = self._piece(origin + k * step_us, lambda rec: len(rec.events) > 0)
+            piece = self._piece(origin + k * step_us, lambda rec, hi: len(rec.events) > 0)
 
-    def _count_windows(self, piece: _Piece, n: int) -> Iterator[FrameInterval]:
-        """Windows of ``n`` events counted from the first (ties in time in one window), as
-        :meth:`Recording.intervals`; ``skip`` events at a piece's start time come before its first bound."""
-        skip, k = 0, 0
+    def _count_windows(self, piece: _Piece, n: int, max_us: int | None) -> Iterator[FrameInterval]:
+        """Windows of ``n`` events counted from the first (ties in time in one window), each cut at
+        ``max_us`` (None: never), as :meth:`Recording.intervals`: :func:`count_window_bounds` of each
+        piece, going on from where the last one stopped."""
+        start, skip, k = int(piece.rec.events["t"][0]), 0, 0
         while True:
             events = piece.rec.events
             t = events["t"]
-            at = np.arange(skip, len(t), n)
-            bounds = np.unique(np.append(t[at], t[-1] + 1)) if piece.final else np.unique(t[at])
-            for t0, t1 in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+            bounds, skip = count_window_bounds(t, start, skip, n, max_us, None if piece.final else piece.hi)
+            for t0, t1 in zip(bounds[:-1], bounds[1:]):
                 yield _own(FrameInterval(None, events[time_slice(t, t0, t1)], t0, t1, k))
                 k += 1
             if piece.final:
                 return
-            start = int(bounds[-1])
-            skip = int(at[-1]) - int(np.searchsorted(t, start, side="left"))
+            start = bounds[-1]
             del piece, events, t
-            piece = self._piece(start, lambda rec, s=skip: len(np.unique(rec.events["t"][s::n])) >= 2)
+            piece = self._piece(start, lambda rec, hi, b=start, s=skip: len(
+                count_window_bounds(rec.events["t"], b, s, n, max_us, hi)[0]) >= 2)
 
 
 def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
