@@ -59,8 +59,10 @@ def real_recording(path: str, weights: str | None) -> None:
         counts = [sum(len(k) for k in detector.keypoints(hm)) for hm in detector.heatmaps(rec)]
         tracks = track_fedetr_pipelines(rec, ("fedetr",), weights=weights, ablation=ablation)["fedetr"]
         _, life = tracks.lifetimes_us()
-        print(f"{label}: windows of {detector.event_windows(rec)['events_per_interval']} events; keypoints per "
-              f"window {counts}; {tracks.n_tracks} tracks, mean life {life.mean() / 1e3 if len(life) else 0:.0f} ms")
+        window = detector.event_windows(rec)
+        print(f"{label}: windows of {window['events_per_interval']} events, at most "
+              f"{window['max_interval_us'] / 1e3:g} ms; keypoints per window {counts}; {tracks.n_tracks} tracks, "
+              f"mean life {life.mean() / 1e3 if len(life) else 0:.0f} ms")
 
 
 def main() -> None:

@@ -14,8 +14,8 @@ FE-DeTr pipelines (:mod:`fedetr.baselines.fedetr`) run over it unchanged, with o
   first event is carried over, so that ties split as in the whole recording).
 
 A piece grows (doubles) until it holds a whole step; a recording ends at its range's end, or where
-``piece_us`` or more hold no event, frame or IMU sample (event cameras' noise makes that the end of
-the file in practice). The first piece grows until it holds two frames, or events where the file has
+:data:`END_GAP_US` (10 s) or more hold no event, frame or IMU sample (event cameras' noise makes
+that the end of the file in practice). The first piece grows until it holds two frames, or events where the file has
 no frame stream: a file whose frame stream holds a single frame is therefore read whole, as its
 steps are then event windows. (An AEDAT4 frame stream that holds no frame at all, as a DAVIS
 recorded with its frames off writes, counts as none.)
@@ -148,7 +148,7 @@ class RecordingStream:
     def pieces(self) -> Iterator[Recording]:
         """The whole range as consecutive reads ``[lo, hi)`` of about ``piece_us`` (µs), in time order:
         every event, frame (by its exposure end) and IMU sample is in exactly one of them (an empty read
-        doubles, and two empty ones end the recording, as for :meth:`intervals`)."""
+        doubles; the recording ends as for :meth:`intervals`)."""
         piece, self._head = self._head or self._piece(self._start, _holds_a_step), None
         while True:
             yield piece.rec
