@@ -60,9 +60,9 @@ def main() -> None:
             for label, option in (("on (default)", "auto"), ("off", None)):
                 t0 = time.perf_counter()
                 tracks = track_fedetr(rec, weights=None if weights == "default" else weights, hot_pixels=option)
-                print(f"| {path.split('/')[-1]} | {weights.split('/')[-1]} | {len(hot_xy)} (found in {found_s * 1e3:.1f} ms)"
-                      f" | {label} | {tracks.n_tracks} | {len(tracks)} | {on_hot_pixels(tracks, hot_xy)} "
-                      f"| {time.perf_counter() - t0:.1f} |", flush=True)
+                print(f"| {path.split('/')[-1]} | {weights.split('/')[-1]} | {len(hot_xy)} "
+                      f"(found in {found_s * 1e3:.1f} ms) | {label} | {tracks.n_tracks} | {len(tracks)} | "
+                      f"{on_hot_pixels(tracks, hot_xy)} | {time.perf_counter() - t0:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -163,7 +163,8 @@ def test_recordings_without_frames_get_event_images_and_event_count_windows():
     for frame, voxel in model.calls:
         np.testing.assert_array_equal(frame[0, 0].numpy(), event_image(voxel[0].numpy()))
     detector = Detector(Scripted(_blob(40, 50, [])))
-    assert detector.event_windows(events_only) == {"events_per_interval": 1000, "max_interval_us": 200_000}  # 0.5 x 50 x 40
+    # 0.5 x 50 x 40 events, at most 200 ms
+    assert detector.event_windows(events_only) == {"events_per_interval": 1000, "max_interval_us": 200_000}
     steps = list(detector.heatmaps(events_only))
     assert len(steps) == 3  # 3000 events in windows of 1000
     with_frames = make_recording(300, width=50, height=40, n_frames=3)

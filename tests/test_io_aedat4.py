@@ -168,29 +168,35 @@ def test_streams_with_other_names(tmp_path):
     assert back.t_start_us == rec.t_start_us
 
 
-def test_region_of_interest_frames_are_left_out_with_a_warning(tmp_path):
-    """A frame smaller than the sensor (a DAVIS region of interest) is left out and counted, not an error."""
+def _dv_frames_file(path, rec, frames):
+    """An AEDAT4 file (dv-processing's writer, camera "DAVIS346_test") of ``rec``'s events and the
+    dv frames ``frames``: ``(k, image, x, y)``, frame k's exposure with ``image`` at position (x, y)."""
     import dv_processing as dv
 
-    from fedetr.errors import RepairedDataWarning
-
-    rec = make_recording(n_events=2_000, width=346, height=260, n_frames=4, n_imu=0)
-    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_roi")
+    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_test")
     cfg.addEventStream(rec.sensor_size)
     cfg.addFrameStream(rec.sensor_size)
-    path = tmp_path / "roi.aedat4"
     writer = dv.io.MonoCameraWriter(str(path), cfg)
     store = dv.EventStore()
     for tup in zip(*(rec.events[k].tolist() for k in "txy"), (rec.events["p"] > 0).tolist()):
         store.push_back(tup)
     writer.writeEvents(store)
     fr = rec.frames
-    for k in range(len(fr)):
+    for k, image, x, y in frames:
         start = int(fr.exposure_start_us[k])
-        image = fr.images[k][20:120, 30:230].copy() if k in (1, 2) else fr.images[k]
-        writer.writeFrame(dv.Frame(start, int(fr.exposure_end_us[k]) - start, 30 * (k in (1, 2)),
-                                   20 * (k in (1, 2)), image, dv.FrameSource.SENSOR))
+        writer.writeFrame(dv.Frame(start, int(fr.exposure_end_us[k]) - start, x, y, image, dv.FrameSource.SENSOR))
     del writer
+    return path
+
+
+def test_region_of_interest_frames_are_left_out_with_a_warning(tmp_path):
+    """A frame smaller than the sensor (a DAVIS region of interest) is left out and counted, not an error."""
+    from fedetr.errors import RepairedDataWarning
+
+    rec = make_recording(n_events=2_000, width=346, height=260, n_frames=4, n_imu=0)
+    images = rec.frames.images
+    frames = [(k, images[k][20:120, 30:230].copy(), 30, 20) if k in (1, 2) else (k, images[k], 0, 0) for k in range(4)]
+    path = _dv_frames_file(tmp_path / "roi.aedat4", rec, frames)
     with pytest.warns(RepairedDataWarning, match=r"2 frame\(s\) left out \(2 of 200x100\), not the sensor's 346x260"):
         back = read_recording(path)
     assert back.metadata["frames_left_out"] == 2
@@ -200,22 +206,10 @@ def test_region_of_interest_frames_are_left_out_with_a_warning(tmp_path):
 
 
 def test_a_repeated_frame_is_dropped_with_a_warning(tmp_path):
-    import dv_processing as dv
-
     from fedetr.errors import RepairedDataWarning
 
     rec = make_recording(n_events=2_000, width=64, height=48, n_frames=3, n_imu=0)
-    cfg = dv.io.MonoCameraWriter.Config("DAVIS346_repeat")
-    cfg.addEventStream(rec.sensor_size)
-    cfg.addFrameStream(rec.sensor_size)
-    path = tmp_path / "repeat.aedat4"
-    writer = dv.io.MonoCameraWriter(str(path), cfg)
-    fr = rec.frames
-    for k in (0, 1, 1, 2):
-        start = int(fr.exposure_start_us[k])
-        writer.writeFrame(dv.Frame(start, int(fr.exposure_end_us[k]) - start, 0, 0, fr.images[k],
-                                   dv.FrameSource.SENSOR))
-    del writer
+    path = _dv_frames_file(tmp_path / "repeat.aedat4", rec, [(k, rec.frames.images[k], 0, 0) for k in (0, 1, 1, 2)])
     with pytest.warns(RepairedDataWarning, match=r"1 frame\(s\) ending at the same µs as an earlier one were dropped"):
         back = read_recording(path)
     assert back.metadata["frame_repair"] == {"time_breaks": 0, "dropped": 1}

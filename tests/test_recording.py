@@ -166,8 +166,8 @@ def test_frames_in_order_sorts_and_drops_repeated_frames(recwarn):
     images = np.arange(6, dtype=np.uint8)[:, None, None] * np.ones((1, 3, 4), np.uint8)
     ends = np.array([100, 200, 200, 400, 300, 500])  # frame 2 repeats frame 1's time, 4 comes late
     frames = Frames(images, ends - 10, ends)
-    with pytest.warns(RepairedDataWarning, match=r"^cam.bag: frame times went back at 1 place\(s\) and were sorted; "
-                                                 r"1 frame\(s\) ending at the same µs as an earlier one were dropped$"):
+    with pytest.warns(RepairedDataWarning, match=r"^cam.bag: frame times went back at 1 place\(s\) and were sorted; 1 "
+                                                 r"frame\(s\) ending at the same µs as an earlier one were dropped$"):
         out, repair = frames_in_order(frames, "cam.bag")
     assert repair == {"time_breaks": 1, "dropped": 1}
     np.testing.assert_array_equal(out.exposure_end_us, [100, 200, 300, 400, 500])

@@ -30,7 +30,8 @@ def describe(recording, homographies: int | None = None) -> dict:
     ``frame_rate_hz`` (from the exposure ends), ``exposure_us`` ({min, median, max}) and
     ``camera``, ``event_repair`` and ``frame_repair`` (summed over the pieces, each repaired on its own read), and
     ``hot_pixels`` (how many :meth:`Recording.hot_pixels <fedetr.recording.Recording.hot_pixels>`
-    finds in the first 2 s, whose events the FE-DeTr detector drops), ``detector_window_events`` (the FE-DeTr detector's default step of a recording without frames;
+    finds in the first 2 s, whose events the FE-DeTr detector drops), ``detector_window_events``
+    (the FE-DeTr detector's default step of a recording without frames;
     None with frames). Time fields are None for an empty recording; frame fields are None without frames.
     """
     import numpy as np
@@ -121,8 +122,9 @@ def _table(info: dict) -> str:
         rows.append(("time span", f"{info['t_start_us']} .. {info['t_end_us']} µs ({info['duration_s']:.6f} s)"))
     rows.append(("event rate", fmt_rate(info["event_rate_hz"], "ev/s")))
     if info["hot_pixels"]:
-        rows.append(("hot pixels", f"{info['hot_pixels']:,} (over {HOT_PIXEL_RATIO:g}x their neighbours' event count "
-                                   f"in the first {HOT_PIXEL_SPAN_US / 1e6:g} s; the FE-DeTr methods drop their events)"))
+        rows.append(("hot pixels", f"{info['hot_pixels']:,} (over {HOT_PIXEL_RATIO:g}x their neighbours' event "
+                                   f"count in the first {HOT_PIXEL_SPAN_US / 1e6:g} s; the FE-DeTr methods drop "
+                                   "their events)"))
     if info["event_repair"]:
         r = info["event_repair"]
         rows.append(("event order", f"repaired on reading: time went back at {r['time_breaks']:,} places (sorted), "
