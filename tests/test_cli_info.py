@@ -45,7 +45,7 @@ def test_real_file_table_and_json(capsys):
     assert main(["info", str(DVXPLORER_AEDAT4)]) == 0
     out = capsys.readouterr().out
     assert "320 x 240" in out and "111,954" in out and "IMU samples" in out
-    assert "detector step  38,400 events" in out and "about 202 ms" in out
+    assert "detector step  38,400 events, at most 200 ms" in out and "about 202 ms" in out
 
 
 def test_empty_recording(tmp_path, capsys):

@@ -98,6 +98,7 @@ def describe(recording, homographies: int | None = None) -> dict:
 
 def _table(info: dict) -> str:
     from fedetr.events import HOT_PIXEL_RATIO, HOT_PIXEL_SPAN_US
+    from fedetr.recording import MAX_EVENT_WINDOW_US
 
     def fmt_rate(v, unit):
         if v is None:
@@ -138,9 +139,10 @@ def _table(info: dict) -> str:
         e = info["exposure_us"]
         rows.append(("exposure", f"min {e['min']} / median {e['median']:g} / max {e['max']} µs"))
     if info["detector_window_events"] is not None:
-        n, rate = info["detector_window_events"], info["event_rate_hz"]
+        n, rate, cap_ms = info["detector_window_events"], info["event_rate_hz"], MAX_EVENT_WINDOW_US / 1e3
         span = f", about {1e3 * n / rate:.0f} ms at this event rate" if rate else ""
-        rows.append(("detector step", f"{n:,} events (no frames; fedetr track --window-events / --window-ms){span}"))
+        rows.append(("detector step", f"{n:,} events, at most {cap_ms:g} ms (no frames; fedetr track --window-events "
+                                      f"/ --window-ms / --window-max-ms){span}"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
