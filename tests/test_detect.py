@@ -336,6 +336,7 @@ def test_frame_refinement_shifts_each_instant_by_its_anchor_correction():
     ({"subpixel": True}, "sub-pixel mode"), ({"subpixel_radius": 0}, "subpixel_radius"),
     ({"frame_window_px": 0}, "frame refinement"), ({"frame_max_shift_px": 0.0}, "frame refinement"),
     ({"hot_pixels": "on"}, "hot_pixels"), ({"hot_pixels": np.zeros((4, 4))}, "hot_pixels"),
+    ({"max_interval_us": 0}, "max_interval_us"),
 ])
 def test_bad_options(kwargs, message):
     with pytest.raises(FedetrError, match=message):

@@ -353,7 +353,8 @@ class Detector:
                 and hot_pixels.ndim == 2 or isinstance(hot_pixels, str) and hot_pixels == "auto"):
             raise FedetrError(f"hot_pixels must be 'auto', None or an [H, W] bool mask, got {hot_pixels!r}")
         check_event_window(interval_us, events_per_interval)
-        check_event_window(None, 1, max_interval_us)
+        if max_interval_us is not None and not max_interval_us > 0:
+            raise FedetrError(f"max_interval_us must be None or positive, got {max_interval_us}")
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
         self.device = torch.device(device)

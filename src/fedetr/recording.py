@@ -80,19 +80,19 @@ def count_window_bounds(t: np.ndarray, start_us: int, skip: int, n: int, max_us:
         ends = t[at[1:]] if known_until_us is not None or not len(at) else np.append(t[at[1:]], t[-1] + 1)
         bounds += np.unique(ends[ends > b]).tolist()
         return bounds, (int(at[-1]) if len(at) else j) - int(np.searchsorted(t, bounds[-1], side="left"))
+    last = int(t[-1]) if len(t) else None
     while True:
         count = int(t[j + n]) if j + n < len(t) else None
-        cap = None if max_us is None else b + int(max_us)
-        if count is not None and (cap is None or count <= cap):
+        cap = b + int(max_us)
+        if count is not None and count <= cap:
             if count > b:
                 bounds.append(count)
                 b = count
             j += n
             continue
-        last = int(t[-1]) if len(t) else None
         # cut at the cap where the n-th event comes later and an event at or after the cap shows
         # that the recording goes on (else a later read, or the recording's end, decides)
-        if cap is not None and (count is not None or (last is not None and cap <= last)):
+        if count is not None or (last is not None and cap <= last):
             bounds.append(cap)
             b, j = cap, int(np.searchsorted(t, cap, side="left"))
             continue

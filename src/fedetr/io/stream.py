@@ -15,8 +15,8 @@ FE-DeTr pipelines (:mod:`fedetr.baselines.fedetr`) run over it unchanged, with o
 
 A piece grows (doubles) until it holds a whole step; a recording ends at its range's end, or where
 :data:`END_GAP_US` (10 s) or more hold no event, frame or IMU sample (event cameras' noise makes
-that the end of the file in practice). The first piece grows until it holds two frames, or events where the file has
-no frame stream: a file whose frame stream holds a single frame is therefore read whole, as its
+that the end of the file in practice). The first piece grows until it holds two frames, or events
+where the file has no frame stream: a file whose frame stream holds a single frame is therefore read whole, as its
 steps are then event windows. (An AEDAT4 frame stream that holds no frame at all, as a DAVIS
 recorded with its frames off writes, counts as none.)
 """
