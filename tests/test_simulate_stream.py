@@ -108,3 +108,27 @@ def test_overexposed_videos_clip_their_frames_and_keep_their_events():
     for bad in ({"overexposure_probability": -0.1}, {"overexposure_gain": (0.5, 2.0)}, {"overexposure_gain": (4.0, 2.0)}):
         with pytest.raises(ConfigError, match="overexposure"):
             StreamConfig(**bad)
+
+
+def test_hot_pixel_videos_add_on_events_at_a_few_pixels_only():
+    quiet = replace(CFG, pepper_probability=0.0)  # pepper draws come after the hot pixels': keep the voxels comparable
+    plain = list(TrainingStream(["polygons"], quiet, seed=2, num_videos=1))
+    hot = list(TrainingStream(["polygons"], replace(quiet, hot_pixel_probability=1.0, hot_pixel_fraction=(2e-3, 2e-3),
+                                                    hot_pixel_hz=(1000.0, 1000.0)), seed=2, num_videos=1))
+    assert len(plain) == len(hot)
+    for a, b in zip(plain, hot):
+        assert np.array_equal(a.frame, b.frame) and np.array_equal(a.homographies, b.homographies)
+        extra = (b.voxels - a.voxels).sum(axis=0)  # each hot pixel's ON events, nothing elsewhere
+        changed = np.abs(b.voxels - a.voxels).sum(axis=0) > 0
+        assert 15 < changed.sum() < 80 and (extra[changed] > 0).all()  # 2e-3 of 160x120 pixels: 38
+        # up to 1 kHz each (the simulator stamps at most one hot event per pixel and sub-frame of 1.3 ms)
+        most = changed.sum() * 1000 * (b.t_end_us - b.t_start_us) / 1e6
+        assert 0.4 * most < b.num_events - a.num_events <= 1.05 * most
+    mixed = [next(iter(TrainingStream(["blobs"], replace(quiet, hot_pixel_probability=0.5), seed=2).video(v)))
+             for v in range(12)]
+    reference = [next(iter(TrainingStream(["blobs"], quiet, seed=2).video(v))) for v in range(12)]
+    with_hot = sum(not np.array_equal(m.voxels, r.voxels) for m, r in zip(mixed, reference))
+    assert 0 < with_hot < 12
+    for bad in ({"hot_pixel_probability": 2.0}, {"hot_pixel_fraction": (0.0, 1e-3)}, {"hot_pixel_hz": (100.0, 10.0)}):
+        with pytest.raises(ConfigError, match="hot pixels"):
+            StreamConfig(**bad)

@@ -58,6 +58,14 @@ def test_documented_experiment_config_loads():
     assert over.total_epochs * over.data.batches_per_epoch == 1200
     with pytest.raises(ConfigError, match="overexposure_gain"):
         load_config(experiments / "cpu_overexposure_finetune.yaml", overrides={"data": {"overexposure_gain": [0.5, 2]}})
+    hot = load_config(experiments / "cpu_128x96.yaml", overrides={"data": {"hot_pixel_probability": 0.5}})
+    from fedetr.train.data import stream_config
+
+    streamed = stream_config(hot.data, 46)
+    assert (streamed.hot_pixel_probability, streamed.hot_pixel_fraction, streamed.hot_pixel_hz) == (
+        0.5, (1e-4, 2e-3), (50.0, 2000.0))
+    with pytest.raises(ConfigError, match="hot_pixel"):
+        load_config(experiments / "cpu_128x96.yaml", overrides={"data": {"hot_pixel_hz": [0, 100]}})
     shape = load_config(experiments / "cpu_subpixel_finetune.yaml")
     assert (shape.init_weights, shape.pretrain.shape_weight, shape.seed, shape.lr(0)) == ("runs/step3500.pt", 2.0, 2, 1.25e-4)
     assert shape.total_epochs * shape.data.batches_per_epoch == 1200 and over.pretrain.shape_weight == 0.0

@@ -26,7 +26,10 @@ voxel grid (:func:`~fedetr.events.event_image`), which is what the detector feed
 blank frame (clipped white or black all over) or of a recording without frames; and, with
 ``overexposure_probability``, a video's frames get a gain ``g ~ log-uniform(overexposure_gain)``
 before their 8-bit clipping (an over-exposed frame camera; the events, which see log intensity,
-are unchanged). The release trains on well-exposed frames only.
+are unchanged); and, with ``hot_pixel_probability``, a video's event camera has hot pixels (a
+few in 10,000 pixels firing ON events at 50 Hz to 2 kHz, as real DVXplorers do; the detector drops
+them at run time, see :func:`fedetr.events.hot_pixels`, but weights that ignore them need no
+filter). The release trains on well-exposed frames only.
 
 Everything is drawn from ``SeedSequence([seed, video])``: the stream is deterministic and video
 ``v`` is the same whatever came before it (give each data-loader worker its own seed).
@@ -70,6 +73,9 @@ class StreamConfig:
         event_frame_probability: chance per video that its frames are the windows' event images.
         overexposure_probability: chance per video of an over-exposed frame camera;
             overexposure_gain: ``(lo, hi)`` range of its gain, drawn log-uniformly (1: no change).
+        hot_pixel_probability: chance per video of an event camera with hot pixels, a share of
+            its pixels drawn log-uniformly from ``hot_pixel_fraction`` (lo, hi), each firing ON
+            events at a rate drawn log-uniformly from ``hot_pixel_hz`` (lo, hi) Hz.
         randomize_noise: draw the release's event-noise randomisation per video; else use ``events``.
         events: event camera when ``randomize_noise`` is False.
         motion: trajectory settings; max_flow_px: largest motion between sub-frames (pixels).
@@ -88,6 +94,9 @@ class StreamConfig:
     event_frame_probability: float = 0.0
     overexposure_probability: float = 0.0
     overexposure_gain: tuple[float, float] = (1.5, 12.0)
+    hot_pixel_probability: float = 0.0
+    hot_pixel_fraction: tuple[float, float] = (1e-4, 2e-3)
+    hot_pixel_hz: tuple[float, float] = (50.0, 2000.0)
     randomize_noise: bool = True
     events: EventParams = field(default_factory=EventParams)
     motion: MotionParams = field(default_factory=MotionParams)
@@ -110,6 +119,11 @@ class StreamConfig:
             raise ConfigError(f"overexposure_probability must lie in [0, 1], got {self.overexposure_probability}")
         if not 1 <= self.overexposure_gain[0] <= self.overexposure_gain[1]:
             raise ConfigError(f"overexposure_gain must be (lo, hi) with 1 <= lo <= hi, got {self.overexposure_gain}")
+        if not (0 <= self.hot_pixel_probability <= 1 and 0 < self.hot_pixel_fraction[0] <= self.hot_pixel_fraction[1]
+                <= 1 and 0 < self.hot_pixel_hz[0] <= self.hot_pixel_hz[1]):
+            raise ConfigError(f"hot pixels need a probability in [0, 1], a fraction range (lo, hi) in (0, 1] and a "
+                              f"rate range (lo, hi) > 0 Hz, got {self.hot_pixel_probability}, "
+                              f"{self.hot_pixel_fraction}, {self.hot_pixel_hz}")
 
 
 @dataclass
@@ -197,6 +211,8 @@ class TrainingStream:
         # drawn last and only when enabled, so that streams without it keep their data
         event_frames = cfg.event_frame_probability > 0 and bool(rng.uniform() < cfg.event_frame_probability)
         gain = _overexposure_gain(rng, cfg) if cfg.overexposure_probability > 0 else 1.0
+        if cfg.hot_pixel_probability > 0 and rng.uniform() < cfg.hot_pixel_probability:
+            sim.hot_rate = _hot_pixel_rates(rng, cfg, (height, width))
         for w in range(n_windows):
             sub = times[1 + w * R:1 + (w + 1) * R]
             imgs = np.stack([render(irr, h) for h in traj.homography(sub)])
@@ -226,8 +242,19 @@ def _overexposure_gain(rng: np.random.Generator, cfg: StreamConfig) -> float:
     """A video's frame gain: log-uniform in ``cfg.overexposure_gain`` with ``cfg.overexposure_probability``, else 1."""
     if rng.uniform() >= cfg.overexposure_probability:
         return 1.0
-    lo, hi = cfg.overexposure_gain
-    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    return float(_log_uniform(rng, cfg.overexposure_gain))
+
+
+def _log_uniform(rng: np.random.Generator, bounds: tuple[float, float], size=None):
+    lo, hi = bounds
+    return np.exp(rng.uniform(np.log(lo), np.log(hi), size))
+
+
+def _hot_pixel_rates(rng: np.random.Generator, cfg: StreamConfig, shape: tuple[int, int]) -> np.ndarray:
+    """``[H, W]`` float32 ON-event rates (Hz) of a camera with hot pixels: ``cfg.hot_pixel_fraction``
+    and ``cfg.hot_pixel_hz`` drawn log-uniformly, 0 elsewhere (the simulator's ``hot_rate``)."""
+    hot = rng.uniform(size=shape) < _log_uniform(rng, cfg.hot_pixel_fraction)
+    return np.where(hot, _log_uniform(rng, cfg.hot_pixel_hz, shape), 0.0).astype(np.float32)
 
 
 def _times(rng: np.random.Generator, cfg: StreamConfig, count: int):

@@ -47,6 +47,9 @@ class DataConfig:
         overexposure_probability, overexposure_gain: chance per video that the frames are
             over-exposed, by a gain drawn log-uniformly from ``[lo, hi]`` before 8-bit clipping
             (fedetr's addition; the events are unchanged).
+        hot_pixel_probability, hot_pixel_fraction, hot_pixel_hz: chance per video that the event
+            camera has hot pixels, their share of the pixels and their ON-event rates (Hz), each
+            drawn log-uniformly from ``[lo, hi]`` (fedetr's addition).
         randomize_noise: draw the event camera noise per video (release randomisation).
         max_flow_px: largest image motion between simulator sub-frames (pixels at the training size).
             The release bounds it by 1 px at the photo's original size (COCO, ~640 px wide) before
@@ -72,6 +75,9 @@ class DataConfig:
     event_frame_probability: float = 0.0
     overexposure_probability: float = 0.0
     overexposure_gain: list[float] = field(default_factory=lambda: [1.5, 12.0])
+    hot_pixel_probability: float = 0.0
+    hot_pixel_fraction: list[float] = field(default_factory=lambda: [1e-4, 2e-3])
+    hot_pixel_hz: list[float] = field(default_factory=lambda: [50.0, 2000.0])
     randomize_noise: bool = True
     max_flow_px: float = 1.0
 
@@ -287,6 +293,9 @@ def _validate(cfg: TrainConfig, source: str | None) -> TrainConfig:
         (0 <= d.overexposure_probability <= 1, "data.overexposure_probability must lie in [0, 1]"),
         (len(d.overexposure_gain) == 2 and 1 <= d.overexposure_gain[0] <= d.overexposure_gain[1],
          "data.overexposure_gain must be [lo, hi] with 1 <= lo <= hi"),
+        (0 <= d.hot_pixel_probability <= 1 and len(d.hot_pixel_fraction) == 2 and len(d.hot_pixel_hz) == 2
+         and 0 < d.hot_pixel_fraction[0] <= d.hot_pixel_fraction[1] <= 1 and 0 < d.hot_pixel_hz[0] <= d.hot_pixel_hz[1],
+         "data.hot_pixel_probability must lie in [0, 1], hot_pixel_fraction and hot_pixel_hz be [lo, hi] > 0"),
         (d.num_workers >= 0, "data.num_workers must be >= 0"),
         (cfg.stage_a.epochs >= 0 and cfg.stage_b.epochs >= 0 and cfg.total_epochs >= 1, "at least one epoch"),
         (cfg.stage_a.lr > 0 and cfg.stage_b.lr > 0 and cfg.pretrain.lr > 0, "learning rates must be positive"),

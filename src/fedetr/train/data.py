@@ -45,6 +45,8 @@ def stream_config(data: DataConfig, raw_frames: int, corners: CornerParams | Non
                         pepper_fraction=data.pepper_rate, event_frame_probability=data.event_frame_probability,
                         overexposure_probability=data.overexposure_probability,
                         overexposure_gain=tuple(data.overexposure_gain),
+                        hot_pixel_probability=data.hot_pixel_probability,
+                        hot_pixel_fraction=tuple(data.hot_pixel_fraction), hot_pixel_hz=tuple(data.hot_pixel_hz),
                         randomize_noise=data.randomize_noise,
                         max_flow_px=data.max_flow_px, corners=corners)
 
