@@ -338,6 +338,52 @@ def test_a_camera_is_chosen_for_streams_and_the_cli(tmp_path, capsys):
     assert "only AEDAT4, M3ED and MVSEC files and ROS bags hold several" in capsys.readouterr().err
 
 
+def _compressed(store, header, image, ext):
+    import cv2
+
+    ok, data = cv2.imencode(ext, image)
+    assert ok
+    kind = ("mono8" if image.ndim == 2 else "bgr8") + f"; {ext[1:]} compressed "
+    return store.types["sensor_msgs/msg/CompressedImage"](header=header, format=kind, data=data.ravel())
+
+
+def test_compressed_images_are_read_where_a_camera_has_no_raw_ones(tmp_path):
+    """image_transport's <topic>/compressed: PNG frames read exactly, JPEG colour ones to grey; a
+    raw image topic of the same camera is preferred."""
+    import cv2
+
+    store = _types()
+    events = _events(1000, T0_US, (64, 48), 6)
+    rng = np.random.default_rng(7)
+    grey = rng.integers(0, 256, (3, 48, 64), dtype=np.uint8)
+    stamps = T0_US + 20_000 * np.arange(1, 4)
+    base = [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000, _event_array(store, "dvs_msgs", 0, events,
+                                                                                  (64, 48)))]
+    png = [("/dvs/image_raw/compressed", "sensor_msgs/msg/CompressedImage", int(t) * 1000 + 1,
+            _compressed(store, _header(store, k, int(t)), grey[k], ".png")) for k, t in enumerate(stamps)]
+    rec = read_recording(_bag(tmp_path / "png.bag", base + png, store))
+    assert rec.metadata["ros_topics"]["frames"] == "/dvs/image_raw/compressed"
+    np.testing.assert_array_equal(rec.frames.images, grey)
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, stamps)
+    np.testing.assert_array_equal(rec.events, events)
+    raw = [("/dvs/image_raw", "sensor_msgs/msg/Image", int(t) * 1000 + 2,
+            _image(store, k, int(t), "mono8", 255 - grey[k])) for k, t in enumerate(stamps)]
+    both = read_recording(_bag(tmp_path / "both.bag", sorted(base + png + raw, key=lambda m: m[2]), store))
+    assert both.metadata["ros_topics"]["frames"] == "/dvs/image_raw"
+    np.testing.assert_array_equal(both.frames.images, 255 - grey)
+    colour = rng.integers(0, 256, (3, 48, 64, 3), dtype=np.uint8)
+    jpeg = [("/dvs/image_raw/compressed", "sensor_msgs/msg/CompressedImage", int(t) * 1000 + 1,
+             _compressed(store, _header(store, k, int(t)), colour[k], ".jpg")) for k, t in enumerate(stamps)]
+    back = read_recording(_bag(tmp_path / "jpeg.bag", base + jpeg, store))
+    for k in range(3):
+        decoded = cv2.imdecode(cv2.imencode(".jpg", colour[k])[1], cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(back.frames.images[k], cv2.cvtColor(decoded, cv2.COLOR_BGR2GRAY))
+    broken = [(topic, kind, t, store.types[kind](header=m.header, format=m.format, data=m.data[:40]))
+              for topic, kind, t, m in png]
+    with pytest.raises(CorruptFileError, match="compressed image 0 .* OpenCV can decode"):
+        read_recording(_bag(tmp_path / "broken.bag", base + broken, store))
+
+
 # ----------------------------------------------------------------------------- ROS 2
 def _bag2(folder, messages, store, storage="sqlite3"):
     """A ROS 2 bag folder of ``messages``: (topic, msgtype, bag time ns, a message object rosbags
@@ -419,6 +465,21 @@ def test_ros2_round_trip_equals_the_source_and_the_ros1_bag(tmp_path):
     assert imu.orientation_covariance[0] == -1
     with pytest.raises(FedetrError, match="already exists; ROS 2 bag folders are not overwritten"):
         write_rosbag(rec, folder)
+
+
+@pytest.mark.parametrize("frame_id", ["cam", "camera_left"])  # two alignments of the CDR fields after the header
+def test_ros2_compressed_images(tmp_path, frame_id):
+    store = _types2()
+    events = _events(800, T0_US, (64, 48), 8)
+    grey = np.random.default_rng(9).integers(0, 256, (2, 48, 64), dtype=np.uint8)
+    stamps = T0_US + 20_000 * np.arange(1, 3)
+    messages = [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
+                 _event_array2(store, "dvs_msgs", events, (64, 48), frame_id))]
+    messages += [("/dvs/image_raw/compressed", "sensor_msgs/msg/CompressedImage", int(t) * 1000 + 1,
+                  _compressed(store, _header2(store, int(t), frame_id), grey[k], ".png")) for k, t in enumerate(stamps)]
+    rec = read_recording(_bag2(tmp_path / "bag2", messages, store, storage="mcap"))
+    np.testing.assert_array_equal(rec.frames.images, grey)
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, stamps)
 
 
 def test_ros2_db3_file_and_folder_give_the_same_recording_and_mcap_too(tmp_path):

@@ -11,7 +11,9 @@ What is read, from one camera's topics (the same in ROS 1 and ROS 2):
   ``trigger``, and big-endian packets are errors); the sensor size is the messages'
   ``width`` and ``height``;
 * frames: ``sensor_msgs/Image`` (``mono8``, ``mono16``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``,
-  ``8UC1``, ``16UC1``; converted to grey uint8). rpg_dvs_ros stamps a frame at libcaer's frame time,
+  ``8UC1``, ``16UC1``; converted to grey uint8), or, where the camera has no raw image topic,
+  image_transport's ``sensor_msgs/CompressedImage`` (``<topic>/compressed``, JPEG or PNG decoded
+  by OpenCV). rpg_dvs_ros stamps a frame at libcaer's frame time,
   the middle of its exposure, and publishes the exposure (µs) on ``<camera>/exposure``
   (``std_msgs/Int32``): with that topic, each image takes the exposure message nearest to it in bag
   time and its exposure is ``[stamp - e // 2, stamp - e // 2 + e)``; without it both bounds are the stamp;
@@ -94,6 +96,9 @@ PACKET_TYPES = (PACKET_TYPE, "event_array_msgs/msg/EventArray")
 """EventPacket and its earlier name (the same fields; the drivers' versions before event_camera_msgs)."""
 EVENT_TYPES = ("dvs_msgs/msg/EventArray", "prophesee_event_msgs/msg/EventArray", *PACKET_TYPES)
 IMAGE_TYPE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+"""image_transport's compressed images (``<image topic>/compressed``, JPEG or PNG): read where a
+camera has no raw image topic."""
 IMU_TYPE = "sensor_msgs/msg/Imu"
 EXPOSURE_TYPE = "std_msgs/msg/Int32"
 
@@ -242,10 +247,15 @@ class _BagRangeReader:
             by_type.setdefault(conn.msgtype, []).append(conn)
 
         def namespace(conn) -> str:
-            return conn.topic.rsplit("/", 1)[0] or "/"
+            topic = conn.topic
+            if conn.msgtype == COMPRESSED_IMAGE_TYPE and topic.endswith("/compressed"):  # /dvs/image_raw/compressed
+                topic = topic[:-len("/compressed")]
+            return topic.rsplit("/", 1)[0] or "/"
 
         events = sorted((c for t in EVENT_TYPES for c in by_type.get(t, [])), key=lambda c: c.topic)
-        images = sorted(by_type.get(IMAGE_TYPE, []), key=lambda c: (c.topic.rsplit("/", 1)[-1] != "image_raw", c.topic))
+        images = sorted(by_type.get(IMAGE_TYPE, []) + by_type.get(COMPRESSED_IMAGE_TYPE, []),
+                        key=lambda c: (c.msgtype != IMAGE_TYPE, c.topic.removesuffix("/compressed").rsplit("/", 1)[-1]
+                                       != "image_raw", c.topic))
         cameras = sorted({namespace(c) for c in events + images})
         if camera is None:
             camera = namespace(events[0]) if events else namespace(images[0]) if images else None
@@ -431,10 +441,12 @@ class _BagRangeReader:
 
     # ------------------------------------------------------------------ frames
     def _image(self, data: bytes, index: int) -> tuple[int, np.ndarray]:
-        """``(stamp µs, [H, W] uint8 grey image)`` of one sensor_msgs/Image message."""
+        """``(stamp µs, [H, W] uint8 grey image)`` of one sensor_msgs/Image (or CompressedImage) message."""
         import cv2
 
         topic = self.topics["frames"].topic
+        if self.topics["frames"].msgtype == COMPRESSED_IMAGE_TYPE:
+            return self._compressed_image(data, index)
         stamp, off = self._after_header(data)
         off = self._align(off, 4)
         height, width, n = struct.unpack_from("<III", data, off)
@@ -462,6 +474,31 @@ class _BagRangeReader:
                     "rgba8": cv2.COLOR_RGBA2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY}[encoding]
             return stamp, cv2.cvtColor(np.ascontiguousarray(img), code)
         return stamp, np.ascontiguousarray(img[:, :, 0])
+
+    def _compressed_image(self, data: bytes, index: int) -> tuple[int, np.ndarray]:
+        """``(stamp µs, [H, W] uint8 grey image)`` of one sensor_msgs/CompressedImage message (decoded by
+        OpenCV; colour to grey as OpenCV converts BGR, 16 bits to 8)."""
+        import cv2
+
+        topic = self.topics["frames"].topic
+        stamp, off = self._after_header(data)
+        off = self._align(off, 4)
+        n = struct.unpack_from("<I", data, off)[0]
+        kind = data[off + 4:off + 4 + n].rstrip(b"\0").decode("ascii", "replace")
+        off = self._align(off + 4 + n, 4)
+        size = struct.unpack_from("<I", data, off)[0]
+        off += 4
+        if size != len(data) - off:
+            raise CorruptFileError(f"{topic}: compressed image {index} holds {len(data) - off} bytes, its "
+                                   f"header says {size}", self.path)
+        img = cv2.imdecode(np.frombuffer(data, np.uint8, size, off), cv2.IMREAD_UNCHANGED)
+        if img is None or img.dtype not in (np.uint8, np.uint16) or img.ndim == 3 and img.shape[2] not in (1, 3, 4):
+            raise CorruptFileError(f"{topic}: compressed image {index} ({kind!r}) is not an 8- or 16-bit grey or "
+                                   "colour image OpenCV can decode", self.path)
+        if img.ndim == 3:
+            img = img[:, :, 0] if img.shape[2] == 1 else cv2.cvtColor(
+                img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        return stamp, (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else img
 
     def _frames(self, first: int, decoded: list[tuple[int, np.ndarray]], lo_us: int | None,
                 hi_us: int | None) -> Frames:
