@@ -211,6 +211,35 @@ def test_hot_pixels_are_dropped_before_the_voxel_grid():
         voxels(noisy, hot_pixels=given.T.copy())
 
 
+def test_pixels_turning_hot_later_are_dropped_alike_whole_and_piece_by_piece():
+    """A pixel that turns hot 3 s into an 8 s recording passes the first 2 s judgement; the
+    detector drops its events from 4 s on (after the span [2, 4) s), read whole or in 0.7 s pieces."""
+    from dataclasses import replace
+
+    from fedetr.io.stream import RecordingStream
+    from fedetr.recording import make_events
+
+    rec = make_recording(40_000, width=50, height=40, n_frames=0, frame_interval_us=8_000_000, t0_us=0)
+    t = np.arange(3_000_000, 8_000_000, 1000)
+    hot = make_events(t, np.full(len(t), 7), np.full(len(t), 33), np.ones(len(t)))  # 1 kHz from 3 s
+    both = np.concatenate([rec.events, hot])
+    rec = replace(rec, events=both[np.argsort(both["t"], kind="stable")])
+    assert not rec.hot_pixels().any()
+
+    def voxels(recording):
+        model = Scripted(_blob(40, 50, []))
+        detector = Detector(model, interval_us=250_000)
+        steps = [hm.t_us[-1] for hm in detector.heatmaps(recording)]
+        return steps, [v[0, :, 33, 7].sum().item() for _, v in model.calls], detector.hot_pixel_mask
+
+    ends, at_hot, mask = voxels(rec)
+    stream = RecordingStream(lambda lo, hi: rec.slice(lo, hi), rec.t_start_us, piece_us=700_000)
+    assert voxels(stream)[:2] == (ends, at_hot)
+    late = np.array(ends) > ends[0] - 250_000 + 4_000_000  # spans from the first step's start
+    assert all(v > 200 for v in np.array(at_hot)[~late & (np.array(ends) > 3_250_000)])
+    assert not any(np.array(at_hot)[late]) and np.argwhere(mask).tolist() == [[33, 7]]
+
+
 @pytest.mark.parametrize("options, problem", [(dict(interval_us=5, events_per_interval=5), "not both"),
                                               (dict(events_per_interval=0), "positive")])
 def test_event_window_errors(options, problem):

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fedetr.errors import EmptyWindowError, FedetrError
-from fedetr.events import event_image, hot_pixels, voxel_grid, voxel_grid_torch
+from fedetr.events import HotPixelFilter, event_image, hot_pixels, voxel_grid, voxel_grid_torch
 from fedetr.recording import make_events
 
 
@@ -195,3 +195,47 @@ def test_hot_pixels_stand_out_from_their_neighbours():
     lone = make_events(np.arange(11), np.full(11, 5), np.full(11, 6), np.ones(11))  # 11 events, silent neighbours
     assert np.argwhere(hot_pixels(lone, (64, 48))).tolist() == [[6, 5]]
     assert not hot_pixels(lone[:10], (64, 48)).any()  # not more than 10 x (0 + 1)
+
+
+def _pixel_events(x, y, t_from_us, t_to_us, hz):
+    t = np.arange(t_from_us, t_to_us, 1_000_000 // hz)
+    return make_events(t, np.full(len(t), x), np.full(len(t), y), np.ones(len(t)))
+
+
+def test_hot_pixel_filter_catches_pixels_that_turn_hot_later():
+    """Spans of 2 s: a pixel hot from 3 s is dropped from the window after the span [2, 4) s on; one
+    hot only during [2, 4) s (a flash) is dropped during [4, 6) s and let through again from 6 s;
+    one of the initial mask stays dropped after it cools down; a fixed mask is never re-judged."""
+    rng = np.random.default_rng(1)
+    n = 40_000  # the scene: 40,000 events over 8 s on a 64x48 sensor, about 1.6 Hz a pixel
+    scene = make_events(np.sort(rng.integers(0, 8_000_000, n)), rng.integers(0, 64, n), rng.integers(0, 48, n),
+                        np.ones(n))
+    scene = scene[~np.isin(scene["x"], [10, 20, 30]) | (scene["x"] != scene["y"])]  # the three pixels fire alone
+    late = _pixel_events(10, 10, 3_000_000, 8_000_000, 1000)
+    flash = np.concatenate([_pixel_events(20, 20, 0, 2_000_000, 2), _pixel_events(20, 20, 2_000_000, 4_000_000, 500),
+                            _pixel_events(20, 20, 4_000_000, 8_000_000, 2)])
+    cooled = _pixel_events(30, 30, 0, 8_000_000, 2)
+    both = np.concatenate([scene, late, flash, cooled])
+    events = both[np.argsort(both["t"], kind="stable")]
+    initial = np.zeros((48, 64), bool)
+    initial[30, 30] = True
+
+    def kept_per_window(f):
+        out = []
+        for lo in range(0, 8_000_000, 100_000):  # windows of 100 ms
+            window = events[(events["t"] >= lo) & (events["t"] < lo + 100_000)]
+            kept = f(window, lo, lo + 100_000)
+            out.append({p: int(((kept["x"] == p) & (kept["y"] == p)).sum()) for p in (10, 20, 30)})
+        return out
+
+    f = HotPixelFilter((64, 48), initial)
+    got = kept_per_window(f)
+    assert all(w[10] == 0 for w in got[40:]) and sum(w[10] for w in got[30:40]) == 1000
+    assert sum(w[20] for w in got[:40]) == 4 + 1000 and sum(w[20] for w in got[40:60]) == 0
+    assert sum(w[20] for w in got[60:]) == 4
+    assert sum(w[30] for w in got) == 0
+    assert sorted(map(tuple, np.argwhere(f.ever_hot))) == [(10, 10), (20, 20), (30, 30)]
+    fixed = HotPixelFilter((64, 48), initial, span_us=None)
+    got = kept_per_window(fixed)
+    assert sum(w[10] for w in got) == 5000 and sum(w[30] for w in got) == 0
+    assert np.argwhere(fixed.ever_hot).tolist() == [[30, 30]]

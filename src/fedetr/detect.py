@@ -51,7 +51,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from fedetr.errors import FedetrError
-from fedetr.events import event_image, voxel_grid
+from fedetr.events import HotPixelFilter, event_image, voxel_grid
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
 from fedetr.recording import MAX_EVENT_WINDOW_US, FrameInterval, Recording, check_event_window
@@ -319,8 +319,10 @@ class Detector:
             shift (sensor pixels).
         hot_pixels: events of these pixels are dropped before the voxel grid: ``"auto"`` (default)
             those :meth:`Recording.hot_pixels <fedetr.recording.Recording.hot_pixels>` finds in
-            the recording's first 2 s, a ``[H, W]`` bool mask of the sensor, or None (keep every
-            event). :attr:`hot_pixel_mask` holds the last recording's mask.
+            the recording's first 2 s and those found hot in each later 2 s, from the next 2 s on
+            (:class:`~fedetr.events.HotPixelFilter`), a ``[H, W]`` bool mask of the sensor
+            (throughout), or None (keep every event). :attr:`hot_pixel_mask` holds the pixels
+            judged hot in the last recording.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -373,7 +375,7 @@ class Detector:
         self.frame_refinement = bool(frame_refinement)
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
         self.hot_pixels = hot_pixels
-        self.hot_pixel_mask: np.ndarray | None = None
+        self._hot_pixel_filter: HotPixelFilter | None = None
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
@@ -387,9 +389,9 @@ class Detector:
         if self.ablation == "frames-only":
             voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
         else:
-            events, hot = interval.events, self.hot_pixel_mask
-            if hot is not None:
-                events = events[~hot[events["y"], events["x"]]]
+            events = interval.events
+            if self._hot_pixel_filter is not None:
+                events = self._hot_pixel_filter(events, interval.t_start_us, interval.t_end_us)
             voxel = voxel_grid(events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
                                height=height, width=width, convention=cfg.voxel_convention)
         if self.ablation == "events-only":
@@ -407,16 +409,21 @@ class Detector:
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
         return frame_t, voxel_t, seen
 
-    def _hot_pixel_mask(self, recording: Recording) -> np.ndarray | None:
-        """The ``[H, W]`` mask of the pixels whose events are dropped (None: none are)."""
+    @property
+    def hot_pixel_mask(self) -> np.ndarray | None:
+        """``[H, W]`` bool: the pixels judged hot in the last recording so far (None: no filter)."""
+        return None if self._hot_pixel_filter is None else self._hot_pixel_filter.ever_hot
+
+    def _hot_pixel_filter_for(self, recording: Recording) -> HotPixelFilter | None:
+        """The filter of the hot pixels' events of ``recording`` (None: every event is kept)."""
         if self.hot_pixels is None or self.ablation == "frames-only":
             return None
         if isinstance(self.hot_pixels, str):
-            return recording.hot_pixels()
+            return HotPixelFilter(recording.sensor_size, recording.hot_pixels())
         if self.hot_pixels.shape != (recording.height, recording.width):
             raise FedetrError(f"the hot-pixel mask is {self.hot_pixels.shape[1]}x{self.hot_pixels.shape[0]}, the "
                               f"sensor {recording.width}x{recording.height}", recording.source)
-        return self.hot_pixels
+        return HotPixelFilter(recording.sensor_size, self.hot_pixels, span_us=None)
 
     def is_blank(self, frame: np.ndarray) -> bool:
         """Whether the default pipeline replaces ``frame`` ``[H, W]`` (DN) by the event image (``blank_frame_std``)."""
@@ -444,7 +451,7 @@ class Detector:
         ``recording`` may also be a :class:`~fedetr.io.stream.RecordingStream`: the same steps, read piece by piece."""
         self.model.reset_state()
         n = self.model.config.num_heatmaps
-        self.hot_pixel_mask = self._hot_pixel_mask(recording)
+        self._hot_pixel_filter = self._hot_pixel_filter_for(recording)
         intervals = recording.intervals(**self.event_windows(recording))
         total = recording.interval_count()
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):

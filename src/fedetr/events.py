@@ -90,7 +90,28 @@ def voxel_grid(events: np.ndarray, t_start: int, t_end: int, bins: int = 10, *, 
 HOT_PIXEL_RATIO = 10.0
 """A pixel is hot when its event count exceeds this many times its neighbours' mean count plus one."""
 HOT_PIXEL_SPAN_US = 2_000_000
-"""How much of a recording (µs from its start) :meth:`fedetr.recording.Recording.hot_pixels` judges."""
+"""How much of a recording (µs) one judgement of its hot pixels counts: the first span
+(:meth:`fedetr.recording.Recording.hot_pixels`), then every span again (:class:`HotPixelFilter`)."""
+
+
+def event_counts(events: np.ndarray, sensor_size: tuple[int, int]) -> np.ndarray:
+    """``[H, W]`` int64: how many of ``events`` each pixel fired; ``sensor_size`` is ``(width, height)``."""
+    width, height = sensor_size
+    return np.bincount(events["y"].astype(np.int64) * width + events["x"],
+                       minlength=width * height).reshape(height, width)
+
+
+def hot_pixels_of_counts(counts: np.ndarray, ratio: float = HOT_PIXEL_RATIO) -> np.ndarray:
+    """``[H, W]`` bool: the pixels of ``counts`` ``[H, W]`` (events per pixel) that :func:`hot_pixels` finds."""
+    import cv2
+
+    counts = np.asarray(counts, dtype=np.float64)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    neighbours = (box(counts) - counts) / np.maximum(box(np.ones_like(counts)) - 1, 1)
+    return counts > ratio * (neighbours + 1)
 
 
 def hot_pixels(events: np.ndarray, sensor_size: tuple[int, int], ratio: float = HOT_PIXEL_RATIO) -> np.ndarray:
@@ -103,17 +124,54 @@ def hot_pixels(events: np.ndarray, sensor_size: tuple[int, int], ratio: float = 
     show it as a bright dot, which our weights take for a corner. ``sensor_size`` is
     ``(width, height)``.
     """
-    import cv2
+    return hot_pixels_of_counts(event_counts(events, sensor_size), ratio)
 
-    width, height = sensor_size
-    counts = np.bincount(events["y"].astype(np.int64) * width + events["x"],
-                         minlength=width * height).reshape(height, width).astype(np.float64)
 
-    def box(a: np.ndarray) -> np.ndarray:
-        return cv2.boxFilter(a, -1, (5, 5), normalize=False, borderType=cv2.BORDER_CONSTANT)
+class HotPixelFilter:
+    """Drop the events of hot pixels from consecutive windows of a recording, re-judged as it goes.
 
-    neighbours = (box(counts) - counts) / np.maximum(box(np.ones_like(counts)) - 1, 1)
-    return counts > ratio * (neighbours + 1)
+    A window's events are filtered by ``initial`` (the hot pixels of the recording's first span,
+    :meth:`Recording.hot_pixels <fedetr.recording.Recording.hot_pixels>`) together with the hot
+    pixels of the last whole span of ``span_us`` the filter has counted before the window (every
+    event, dropped or not, is counted). A pixel that turns hot later is so caught one to two spans
+    after it starts, and one that fired hard during a single span only (a short flash) is let
+    through again a span later. The filter only looks back, so a recording read piece by piece and
+    read whole are filtered alike.
+
+    Args:
+        sensor_size: ``(width, height)``.
+        initial: ``[H, W]`` bool mask applied throughout (None: none).
+        span_us: length of a counted span (µs); None: ``initial`` alone, never re-judged.
+        ratio: :func:`hot_pixels_of_counts`' ratio.
+    """
+
+    def __init__(self, sensor_size: tuple[int, int], initial: np.ndarray | None = None,
+                 span_us: int | None = HOT_PIXEL_SPAN_US, ratio: float = HOT_PIXEL_RATIO):
+        width, height = sensor_size
+        self.sensor_size, self.span_us, self.ratio = (width, height), span_us, float(ratio)
+        self.initial = np.zeros((height, width), bool) if initial is None else np.asarray(initial, bool)
+        self.mask = self.initial.copy()
+        """``[H, W]`` bool: the pixels whose events the next window loses."""
+        self.ever_hot = self.mask.copy()
+        """``[H, W]`` bool: every pixel judged hot so far."""
+        self._counts = np.zeros((height, width), np.int64)
+        self._span_start: int | None = None
+
+    def __call__(self, events: np.ndarray, t_start_us: int, t_end_us: int) -> np.ndarray:
+        """The events of the window ``[t_start_us, t_end_us)`` (µs, after the previous window's) without
+        those of hot pixels."""
+        at_hot = self.mask[events["y"], events["x"]]
+        if self.span_us is None:
+            return events[~at_hot]
+        self._counts += event_counts(events, self.sensor_size)
+        if self._span_start is None:
+            self._span_start = int(t_start_us)
+        if t_end_us - self._span_start >= self.span_us:
+            self.mask = self.initial | hot_pixels_of_counts(self._counts, self.ratio)
+            self.ever_hot |= self.mask
+            self._counts[:] = 0
+            self._span_start = int(t_end_us)
+        return events[~at_hot]
 
 
 def event_image(voxel: np.ndarray, percentile: float = 99.0) -> np.ndarray:

@@ -72,7 +72,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         max_interval_us: recordings without frames: windows of events end after this many µs
             (default :data:`~fedetr.recording.MAX_EVENT_WINDOW_US`; None: never).
         hot_pixels: pixels whose events the network does not see (:class:`~fedetr.detect.Detector`):
-            ``"auto"`` (found in the first 2 s), a ``[H, W]`` bool mask, or None.
+            ``"auto"`` (found in the first 2 s, then in every 2 s again), a ``[H, W]`` bool mask, or None.
         progress: optional callable called once per frame (once per window without frames).
 
     Returns:
