@@ -63,7 +63,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     read_recording(args.recordings[0]).hot_pixels()  # OpenCV's first call loads it: not timed
     spans = {}
-    print("| recording | weights | hot pixels (first 2 s / any 2 s) | filter | tracks | rows | tracks on hot pixels | s |")
+    print("| recording | weights | hot pixels (first 2 s / any 2 s) | filter | tracks | rows | tracks on hot pixels "
+          "| s |")
     print("|---|---|---|---|---|---|---|---|")
     for path in args.recordings:
         end = None if args.duration is None else round(args.duration * 1e6)

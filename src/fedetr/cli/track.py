@@ -28,8 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "lower for more, less precise tracks); the paper's and the release's pipelines use BIRTH")
     parser.add_argument("--keep-hot-pixels", action="store_true",
                         help="fedetr methods: let the network see every pixel's events (default: events of pixels "
-                             "that fire over 10x their neighbours' rate in the first 2 s, or in any later 2 s from the next "
-                             "2 s on, are dropped)")
+                             "that fire over 10x their neighbours' rate in the first 2 s, or in any later 2 s from "
+                             "the next 2 s on, are dropped)")
     add_device_argument(parser)
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",
