@@ -251,3 +251,20 @@ def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
 
     _davis_file(tmp_path / "source.aedat", size=(240, 180), n=1000)
     read_damaged_copies((tmp_path / "source.aedat").read_bytes(), tmp_path / "damaged.aedat", "aedat2")
+
+
+@pytest.mark.parametrize("chip, averaged", [("eu.seebetter.ini.chips.davis.Davis346BColor", True),
+                                            ("eu.seebetter.ini.chips.davis.Davis346B", False)])
+def test_a_colour_davis_frame_is_averaged_to_grey(tmp_path, chip, averaged):
+    """A colour DAVIS's frame is its raw mosaic (here RGGB, gains 1.3 / 1.0 / 0.6): averaged to the
+    scene's grey levels; a mono DAVIS346's frame is kept as read."""
+    from test_io_aedat3 import _mosaic_scene
+
+    mosaic, _, grey = _mosaic_scene((346, 260))
+    levels = np.clip(np.rint(mosaic / 65535 * 1023 * 0.5), 0, 1023).astype(np.int64)  # 10-bit CDS levels
+    path = tmp_path / "colour.aedat"
+    _write(path, _aps_frame(levels, 1000, (346, 260)) + _aps_frame(levels, 500_000, (346, 260)), chip=chip)
+    rec = read_recording(path)
+    want = (grey / 65535 * 1023 * 0.5 * 255 / 1023)[2:-2, 2:-2]
+    error = np.abs(rec.frames.images[0][2:-2, 2:-2].astype(float) - want).mean()
+    assert (error < 1.0) if averaged else (error > 5), error

@@ -191,3 +191,37 @@ def test_damaged_copies_give_a_recording_or_one_fedetr_error(tmp_path):
 
     _file(tmp_path / "source.aedat", n=2000)
     read_damaged_copies((tmp_path / "source.aedat").read_bytes(), tmp_path / "damaged.aedat", "aedat3")
+
+
+def _mosaic_scene(size=(64, 48)):
+    """A smooth grey scene (16-bit) and its raw mosaic through an RGGB filter whose red, green and
+    blue pixels pass 1.3, 1.0 and 0.6 of the light; returns (mosaic [H, W], the grey levels a
+    demosaic gives (OpenCV's weights 0.299, 0.587, 0.114) and those of the pattern-free average
+    (a quarter red, half green, a quarter blue) [H, W], all float)."""
+    w, h = size
+    yy, xx = np.mgrid[0:h, 0:w]
+    scene = 20000 + 15000 * np.sin(xx / 9.0) * np.cos(yy / 7.0)
+    gain = np.ones((h, w))
+    gain[0::2, 0::2], gain[1::2, 1::2] = 1.3, 0.6
+    return scene * gain, scene * (0.299 * 1.3 + 0.587 * 1.0 + 0.114 * 0.6), scene * (1.3 / 4 + 1 / 2 + 0.6 / 4)
+
+
+@pytest.mark.parametrize("colour_filter", [1, 5])
+def test_a_colour_davis_mosaic_is_demosaiced_to_grey(tmp_path, colour_filter):
+    """A one-channel frame with libcaer's colour filter 1 (RGBG, OpenCV's BayerBG: red at the top
+    left) is demosaiced; filter 5 (a white pixel in the mosaic, no OpenCV demosaic) averaged by the
+    pattern-free binomial filter; filter 0 (mono) kept as stored, checker and all."""
+    mosaic, demosaiced, averaged = _mosaic_scene()
+    want = (demosaiced if colour_filter == 1 else averaged)[2:-2, 2:-2] / 256
+    pixels = np.clip(mosaic, 0, 65535).astype(np.uint16)[..., None]
+    frames = {}
+    for code in (colour_filter, 0):
+        frame = _frame(1 | 1 << 1 | code << 4, (100, 900, 100, 900), pixels)
+        path = tmp_path / f"filter{code}.aedat"
+        path.write_bytes(HEADER.format(camera="a test camera").encode()  # unknown: the size from the frames
+                         + _polarity([5, 6], [1, 2], [1, 2], [0, 1]) + _packet(2, frame, len(frame), 1))
+        rec = read_recording(path)
+        assert rec.sensor_size == (64, 48) and rec.frames.images.shape == (1, 48, 64)
+        frames[code] = rec.frames.images[0].astype(float)[2:-2, 2:-2]
+    raw_error, error = np.abs(frames[0] - want).mean(), np.abs(frames[colour_filter] - want).mean()
+    assert raw_error > 10 and error < 1.5, (raw_error, error)

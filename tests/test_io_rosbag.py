@@ -269,10 +269,10 @@ def test_bad_bags_give_one_clear_error(tmp_path):
                                            event_array_bytes(0, ev, (64, 48))[:-5])])
     with pytest.raises(CorruptFileError, match=r"a message of /dvs/events is \d+ bytes, not an EventArray of 100 events"):
         read_recording(short)
-    bayer = _bag(tmp_path / "bayer.bag", [("/dvs/image_raw", "sensor_msgs/msg/Image", T0_US * 1000,
-                                           _image(store, 0, T0_US, "bayer_rggb8", np.zeros((4, 6), np.uint8)))], store)
-    with pytest.raises(FedetrError, match="image encoding 'bayer_rggb8' is not supported"):
-        read_recording(bayer)
+    yuv = _bag(tmp_path / "yuv.bag", [("/dvs/image_raw", "sensor_msgs/msg/Image", T0_US * 1000,
+                                       _image(store, 0, T0_US, "yuv422", np.zeros((4, 12), np.uint8)))], store)
+    with pytest.raises(FedetrError, match="image encoding 'yuv422' is not supported"):
+        read_recording(yuv)
     header_only = _bag(tmp_path / "header.bag", [("/dvs/events", "dvs_msgs/msg/EventArray", T0_US * 1000,
                                                   event_array_bytes(0, ev, (64, 48))[:14])])
     with pytest.raises(CorruptFileError, match=r"header\.bag: a message is shorter than its own fields"):
@@ -737,3 +737,28 @@ def test_libcaer_packets_are_on_the_sensor_clock_of_the_drivers_imu(tmp_path, ro
     part = read_rosbag(path, t_start_us=lo, t_end_us=hi, camera="/dvxplorer")
     np.testing.assert_array_equal(part.events, dvx.slice(lo, hi).events)
     np.testing.assert_array_equal(part.imu["t"], imu_t[(imu_t >= lo) & (imu_t < hi)])
+
+
+def test_bayer_mosaics_are_demosaiced_to_grey(tmp_path):
+    """``bayer_rggb8`` and ``bayer_grbg16`` images (a colour camera's raw mosaic; GRBG is RGGB one
+    column on) come out as the scene's grey levels, not as the mosaic's pixel-to-pixel checker."""
+    from test_io_aedat3 import _mosaic_scene
+
+    store = _types()
+    mosaic, demosaiced, _ = _mosaic_scene((65, 48))
+    events = _events(500, T0_US, (64, 48), 1)
+    images = [("bayer_rggb8", mosaic[:, :64] / 256, demosaiced[:, :64] / 256),
+              ("bayer_grbg16", mosaic[:, 1:], demosaiced[:, 1:] / 256)]
+    messages = [("/cam/events", "dvs_msgs/msg/EventArray", T0_US * 1000, _event_array(store, "dvs_msgs", 0, events,
+                                                                                     (64, 48)))]
+    for k, (encoding, raw, _) in enumerate(images):
+        pixels = np.clip(np.rint(raw), 0, 65535).astype(np.uint8 if encoding.endswith("8") else np.uint16)
+        t = T0_US + 20_000 * (k + 1)
+        messages.append(("/cam/image_raw", "sensor_msgs/msg/Image", t * 1000, _image(store, k, t, encoding, pixels)))
+    rec = read_recording(_bag(tmp_path / "bayer.bag", messages, store))
+    assert rec.frames.images.shape == (2, 48, 64)
+    for got, (encoding, raw, want) in zip(rec.frames.images, images):
+        inner = np.s_[2:-2, 2:-2]
+        error = np.abs(got[inner].astype(float) - want[inner]).mean()
+        as_stored = np.rint(raw / (256 if encoding.endswith("16") else 1))[inner]
+        assert error < 1.5 and np.abs(as_stored - want[inner]).mean() > 10  # the mosaic itself is far off

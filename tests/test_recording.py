@@ -236,3 +236,20 @@ def test_homographies_interpolate_and_compose():
     assert hom.at(50)[0, 2] == pytest.approx(5.0)
     assert hom.at([50, 150]).shape == (2, 3, 3)
     assert hom.between(50, 150)[0, 2] == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("pattern", ["RGGB", "BGGR", "GRBG", "GBRG", None])
+def test_a_mosaic_of_one_colour_gives_its_grey_level(pattern):
+    """Red 180, green 120, blue 72 through each mosaic (its top-left 2x2 block read row by row):
+    OpenCV's grey, 0.299 R + 0.587 G + 0.114 B = 132, at every pixel; without a pattern the
+    binomial average R / 4 + G / 2 + B / 4 = 123."""
+    from fedetr.recording import mosaic_to_grey
+
+    value = {"R": 180, "G": 120, "B": 72}
+    block = np.array([[value[c] for c in (pattern or "RGGB")[:2]], [value[c] for c in (pattern or "RGGB")[2:]]])
+    mosaic = np.tile(block, (12, 16)).astype(np.uint8)
+    grey = mosaic_to_grey(mosaic, pattern)
+    assert grey.dtype == np.uint8 and grey.shape == (24, 32)
+    np.testing.assert_array_equal(grey[2:-2, 2:-2], 132 if pattern else 123)
+    wide = mosaic_to_grey(mosaic.astype(np.uint16) << 8, pattern)
+    assert wide.dtype == np.uint16 and abs(int(wide[10, 10]) - (132 if pattern else 123) * 256) < 256

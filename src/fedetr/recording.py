@@ -287,6 +287,32 @@ def time_ordered(events: np.ndarray, source=None, t_start_us: int | None = None,
                                                              "tolerance_us": tolerance_us}
 
 
+BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
+"""Colour filter mosaics by their top-left 2x2 block read row by row (ROS's ``bayer_rggb8`` is ``"RGGB"``)."""
+
+
+def mosaic_to_grey(mosaic: np.ndarray, pattern: str | None = None) -> np.ndarray:
+    """``[H, W]`` grey levels (same dtype, uint8 or uint16) of a colour sensor's raw ``[H, W]`` mosaic.
+
+    With a known ``pattern`` (:data:`BAYER_PATTERNS`) OpenCV demosaics it and converts the colour to
+    grey. With ``pattern=None`` (a colour camera whose mosaic the file does not tell, or one with
+    white pixels) a binomial 3x3 filter, ``[1 2 1]^T [1 2 1] / 16``, averages every 2x2 block of any
+    mosaic alike: a quarter red, half green, a quarter blue at every pixel, slightly blurred. Left as
+    it is, the mosaic's pixel-to-pixel checker would look like texture everywhere.
+    """
+    import cv2
+
+    mosaic = np.ascontiguousarray(mosaic)
+    if pattern is None:
+        kernel = np.array([1.0, 2.0, 1.0]) / 4.0
+        grey = cv2.sepFilter2D(mosaic.astype(np.float32), -1, kernel, kernel, borderType=cv2.BORDER_REFLECT_101)
+        return np.clip(np.rint(grey), 0, np.iinfo(mosaic.dtype).max).astype(mosaic.dtype)
+    # OpenCV names a mosaic by the second row's second and third pixels: RGGB is its "BayerBG"
+    code = {"RGGB": cv2.COLOR_BayerBG2GRAY, "BGGR": cv2.COLOR_BayerRG2GRAY, "GRBG": cv2.COLOR_BayerGB2GRAY,
+            "GBRG": cv2.COLOR_BayerGR2GRAY}[pattern]
+    return cv2.cvtColor(mosaic, code)
+
+
 def frames_in_order(frames: Frames, source=None) -> tuple[Frames, dict]:
     """Frames as read from a file, in order of exposure end, one per end time.
 

@@ -27,7 +27,9 @@ signal read is 0: a saturated pixel), scaled to 0..255. Its exposure ends at the
 it starts at the last pixel's reset read (global shutter: every reset read comes before the first
 signal read) or at the first one (rolling shutter). Frames missing a pixel's reset or signal read
 (the recording's first and last, a region of interest), or whose exposure would not end after the
-previous frame's, are left out and counted in ``metadata["frames_left_out"]``. IMU samples are
+previous frame's, are left out and counted in ``metadata["frames_left_out"]``. A colour DAVIS's
+frames (an ``AEChip`` name with ``Color`` or ``RGBW``) are its raw mosaic, averaged to grey by
+:func:`fedetr.recording.mosaic_to_grey` without a pattern. IMU samples are
 scaled by jAER's defaults (the full scale is not in the file): 8192 LSB/g, 65.5 LSB/(°/s), with
 jAER's camera-frame signs (``ax``, ``gx``, ``gz`` negated), as DV writes them into AEDAT4.
 
@@ -49,7 +51,7 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
 from fedetr.recording import (FRAME_REACH_US, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events,
-                              offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
+                              mosaic_to_grey, offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
 
 _CHIPS = (("davis346", (346, 260), "davis"), ("davi346", (346, 260), "davis"), ("davis240", (240, 180), "davis"),
           ("sbret10", (240, 180), "davis"), ("davis640", (640, 480), "davis"), ("davis208", (208, 192), "davis"),
@@ -130,6 +132,9 @@ class Aedat2RangeReader:
         if size is None and extent == (0, 0):
             raise CorruptFileError("no events or APS samples, and no camera of a known size in the header", path)
         self.size = size or next((s for s in _DAVIS_SIZES if extent[0] <= s[0] and extent[1] <= s[1]), extent)
+        # a colour DAVIS (jAER's Davis346BColor, DavisRGBW640, ...): its frames are the raw mosaic, whose
+        # layout in jAER's flipped read-out the file does not tell, so it is averaged to grey pattern-free
+        self.colour = any(word in chip.lower().rsplit(".", 1)[-1] for word in ("color", "colour", "rgbw"))
         self.metadata = {"source": str(path), "format": "aedat2", "version": f"{version}.0", "camera": chip or None,
                          "sensor_size_from": size_from}
         self._first_time_us: int | None = None
@@ -240,7 +245,8 @@ class _Decoded:
             ends = np.array([f[1] for f in self.frames], np.int64)
             inside = self.frames[time_slice(ends, t_start_us, t_end_us)]
             if inside:
-                frames = Frames(np.stack([f[2] for f in inside]), np.array([f[0] for f in inside], np.int64),
+                images = np.stack([mosaic_to_grey(f[2]) if reader.colour else f[2] for f in inside])
+                frames = Frames(images, np.array([f[0] for f in inside], np.int64),
                                 np.array([f[1] for f in inside], np.int64))
             samples = np.concatenate(self.imu) if self.imu else np.zeros(0, IMU_DTYPE)
             if len(samples):

@@ -10,12 +10,14 @@ stamps (µs) have 31 bits, above which the packet's overflow counter goes:
 ``t = overflow << 31 | timestamp``.
 
 * A polarity event (type 1) is that uint32 (bit 1 polarity, bits 2-16 y, bits 17-31 x) and a time stamp.
-* A frame event (type 2): the uint32 (bits 1-3 colour channels, bits 7-13 region of interest), the
-  int32 start and end of frame and of exposure, lengths x and y, positions x and y, then
-  ``channels * lengths`` uint16 pixels (16-bit normalised), row by row from the top (AEDAT 3.0,
-  libcaer 1, counted rows from the bottom: flipped). Frames of region 0 covering the whole sensor
-  are kept (RGB / RGBA ones converted to grey as OpenCV does), as uint8 (the top 8 bits), with their
-  exposure; others (and frames of other channel counts) are counted in ``metadata["frames_left_out"]``.
+* A frame event (type 2): the uint32 (bits 1-3 colour channels, bits 4-6 colour filter, bits 7-13
+  region of interest), the int32 start and end of frame and of exposure, lengths x and y, positions
+  x and y, then ``channels * lengths`` uint16 pixels (16-bit normalised), row by row from the top
+  (AEDAT 3.0, libcaer 1, counted rows from the bottom: flipped). Frames of region 0 covering the
+  whole sensor are kept (RGB / RGBA ones converted to grey as OpenCV does; a colour DAVIS's
+  one-channel raw Bayer mosaic, told by the colour filter, demosaiced to grey,
+  :func:`fedetr.recording.mosaic_to_grey`), as uint8 (the top 8 bits), with their exposure; others
+  (and frames of other channel counts) are counted in ``metadata["frames_left_out"]``.
 * An IMU6 event (type 3): the uint32, a time stamp, accelerometer x, y, z (g), gyroscope x, y, z
   (°/s) and temperature as float32.
 
@@ -37,7 +39,7 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
 from fedetr.recording import (FRAME_REACH_US, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events,
-                              offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
+                              mosaic_to_grey, offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
 
 POLARITY_EVENT, FRAME_EVENT, IMU6_EVENT = 1, 2, 3
 """The event types of polarity, frame and IMU6 packets."""
@@ -214,7 +216,7 @@ def _polarity_events(events: np.ndarray, overflow: int) -> np.ndarray:
 
 
 def _frame_events(events, event_bytes, number, overflow, pos, path) -> list[tuple]:
-    """``[(start of exposure µs, end of exposure µs, pixels [H, W] or [H, W, C] uint16, region, (x, y))]``
+    """``[(start of exposure µs, end of exposure µs, pixels [H, W, C] uint16, region, (x, y), colour filter)]``
     of the valid frame events of a packet at byte ``pos``."""
     out = []
     for k in range(number):
@@ -231,7 +233,8 @@ def _frame_events(events, event_bytes, number, overflow, pos, path) -> list[tupl
         pixels = raw[_FRAME_HEAD.itemsize:_FRAME_HEAD.itemsize + 2 * count].copy().view("<u2")
         out.append((overflow | (int(head["start_exposure"]) & 0x7FFFFFFF),
                     overflow | (int(head["end_exposure"]) & 0x7FFFFFFF),
-                    pixels.reshape(height, width, channels), (info >> 7) & 0x7F, (int(head["x"]), int(head["y"]))))
+                    pixels.reshape(height, width, channels), (info >> 7) & 0x7F, (int(head["x"]), int(head["y"])),
+                    (info >> 4) & 7))
     return out
 
 
@@ -244,7 +247,7 @@ def _whole_frames(frames: list[tuple], size: tuple[int, int], bottom_up: bool) -
     keep = [f for i, f in enumerate(keep) if i == 0 or f[1] > keep[i - 1][1]]
     if not keep:
         return None, len(frames)
-    images = np.stack([_grey(f[2]) for f in keep]) >> 8
+    images = np.stack([_grey(f[2], f[5]) for f in keep]) >> 8
     images = images.astype(np.uint8)
     if bottom_up:
         images = images[:, ::-1].copy()
@@ -252,11 +255,17 @@ def _whole_frames(frames: list[tuple], size: tuple[int, int], bottom_up: bool) -
             len(frames) - len(keep))
 
 
-def _grey(pixels: np.ndarray) -> np.ndarray:
+_MOSAICS = {1: "RGGB", 2: "GRBG", 3: "GBRG", 4: "BGGR", 5: None, 6: None, 7: None}
+"""libcaer's colour filter codes (RGBG, GRGB, GBGR, BGRG, as libcaer's own OpenCV demosaic reads them;
+5-7 hold white pixels: no OpenCV demosaic) → :func:`~fedetr.recording.mosaic_to_grey`'s pattern."""
+
+
+def _grey(pixels: np.ndarray, colour_filter: int) -> np.ndarray:
     """``[H, W]`` uint16 grey levels of a frame's ``[H, W, C]`` uint16 pixels: libcaer's RGB or RGBA
-    channels converted as OpenCV converts them (as the AEDAT4 reader converts DV's colour frames)."""
+    channels converted as OpenCV converts them (as the AEDAT4 reader converts DV's colour frames),
+    a one-channel mosaic of a colour filter (``colour_filter`` 1-7) demosaiced."""
     if pixels.shape[2] == 1:
-        return pixels[..., 0]
+        return pixels[..., 0] if colour_filter == 0 else mosaic_to_grey(pixels[..., 0], _MOSAICS[colour_filter])
     code = cv2.COLOR_RGB2GRAY if pixels.shape[2] == 3 else cv2.COLOR_RGBA2GRAY
     return cv2.cvtColor(np.ascontiguousarray(pixels), code)
 

@@ -11,7 +11,8 @@ What is read, from one camera's topics (the same in ROS 1 and ROS 2):
   ``trigger``, and big-endian packets are errors); the sensor size is the messages'
   ``width`` and ``height``;
 * frames: ``sensor_msgs/Image`` (``mono8``, ``mono16``, ``rgb8``, ``bgr8``, ``rgba8``, ``bgra8``,
-  ``8UC1``, ``16UC1``; converted to grey uint8), or, where the camera has no raw image topic,
+  ``8UC1``, ``16UC1``, a colour camera's raw ``bayer_rggb8`` / ``bggr8`` / ``grbg8`` / ``gbrg8`` and
+  their 16-bit mosaics; converted to grey uint8), or, where the camera has no raw image topic,
   image_transport's ``sensor_msgs/CompressedImage`` (``<topic>/compressed``, JPEG or PNG decoded
   by OpenCV). rpg_dvs_ros stamps a frame at libcaer's frame time,
   the middle of its exposure, and publishes the exposure (µs) on ``<camera>/exposure``
@@ -87,8 +88,9 @@ from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.ec import events_extent
 from fedetr.io.event_packet import (ENCODINGS, decode_evt3, decode_libcaer, decode_libcaer_cmp, decode_mono,
                                     evt3_has_state, evt3_state, evt3_to_ros_time)
-from fedetr.recording import (HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, frames_in_order,
-                              make_events, offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
+from fedetr.recording import (BAYER_PATTERNS, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us,
+                              frames_in_order, make_events, mosaic_to_grey, offset_range, ordered_start_us,
+                              time_ordered, time_slice, widened_range)
 
 PACKET_TYPE = "event_camera_msgs/msg/EventPacket"
 """Encoded event packets (metavision_driver, libcaer_driver): decoded by :mod:`fedetr.io.event_packet`."""
@@ -127,8 +129,9 @@ _CDR_NEXT = np.dtype({"names": ["x", "y", "sec", "nsec", "p"], "formats": ["<u2"
 padding; 15 bytes, 16 apart (one more byte of padding, but after the last)."""
 
 _GREY = {"mono8": (1, 1), "8UC1": (1, 1), "mono16": (1, 2), "16UC1": (1, 2),
-         "rgb8": (3, 1), "bgr8": (3, 1), "rgba8": (4, 1), "bgra8": (4, 1)}
-"""Image encoding → (channels, bytes per channel)."""
+         "rgb8": (3, 1), "bgr8": (3, 1), "rgba8": (4, 1), "bgra8": (4, 1),
+         **{f"bayer_{p.lower()}{bits}": (1, bits // 8) for p in BAYER_PATTERNS for bits in (8, 16)}}
+"""Image encoding → (channels, bytes per channel); ``bayer_*`` are a colour camera's raw mosaic."""
 
 
 def _stamp_us(sec, nsec):
@@ -469,6 +472,8 @@ class _BagRangeReader:
         else:
             img = rows
         img = img.reshape(height, width, channels)
+        if encoding.startswith("bayer_"):
+            return stamp, mosaic_to_grey(img[:, :, 0], encoding[6:10].upper())
         if channels > 1:
             code = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY,
                     "rgba8": cv2.COLOR_RGBA2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY}[encoding]
