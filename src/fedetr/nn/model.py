@@ -760,7 +760,7 @@ class FeDeTr(nn.Module):
         the propagation chain to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
         runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
-        VM, README "Benchmarks") and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
+        VM, docs/performance.md) and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
         denormals (:func:`flush_denormals`). The function is unchanged up to
         float rounding; a fused model cannot be trained or saved.
         """
