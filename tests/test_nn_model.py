@@ -137,8 +137,9 @@ def test_fused_model_computes_the_same_function():
     hooks = [step.register_forward_hook(lambda m, i, out: padding.append(out[:, 14:].abs().max()))
              for step in fast.head.propagation]
     with torch.no_grad():
-        for seed in range(3):  # three recurrent steps
-            frame, voxel = _inputs(seed=seed)
+        for seed in range(3):  # three recurrent steps of a batch of two (the per-sample weights)
+            frame, voxel = _inputs(b=2, seed=seed)
+            frame[1], voxel[1] = frame[1] ** 3, voxel[1] * torch.linspace(0, 4, W)  # unlike the first sample
             out = fast(frame, voxel)
             assert out.is_contiguous()
             torch.testing.assert_close(out, faithful(frame, voxel), atol=1e-4, rtol=1e-4)

@@ -420,7 +420,8 @@ class MotionExtractor(nn.Module):
     """Motion features M ``[B, steps * per_step, H, W]`` from the event feature E.
 
     Spatial softmax pooling gives a context vector; a two-layer channel MLP (LayerNorm, ReLU)
-    with a sigmoid gives channel weights a; ``M = conv3x3(E * a)`` (no bias).
+    with a sigmoid gives channel weights a; ``M = conv3x3(E * a)`` (no bias). With ``scaled_conv``
+    (set by :meth:`FeDeTr.fuse`) a goes into the conv's weights, per sample, and ``E * a`` is never written.
     """
 
     def __init__(self, channels: int, out_channels: int):
@@ -430,6 +431,7 @@ class MotionExtractor(nn.Module):
         self.channel_norm = nn.LayerNorm(channels)
         self.channel_fc2 = nn.Linear(channels, channels, bias=False)
         self.output = nn.Conv2d(channels, out_channels, 3, padding=1, bias=False)
+        self.scaled_conv = False
 
     def forward(self, e: Tensor) -> Tensor:
         b, c, h, w = e.shape
@@ -439,6 +441,10 @@ class MotionExtractor(nn.Module):
         # release's reference; with the sum both paths stay within 2.5e-4 of it.
         context = (e * weights).sum(dim=(2, 3))
         a = torch.sigmoid(self.channel_fc2(F.relu(self.channel_norm(self.channel_fc1(context)))))
+        if self.scaled_conv:
+            weight = self.output.weight
+            samples = [F.conv2d(e[n:n + 1], weight * a[n, None, :, None, None], padding=1) for n in range(b)]
+            return samples[0] if b == 1 else torch.cat(samples)
         return self.output(e * a[:, :, None, None])
 
 
@@ -777,6 +783,7 @@ class FeDeTr(nn.Module):
                 m.impl = "sdpa"
         self.head.offsets = self.head.offsets.fused()
         self.head.recurrent.compiled_update = True
+        self.head.motion.scaled_conv = True
         self.head.output.compiled_tail = True
         self.fusion.composed_mix = True
         self.fusion.transformer.ffn.compiled_activations = True
