@@ -221,3 +221,24 @@ def test_frame_refinement_lowers_the_shipped_weights_error_in_the_dark():
     at = "100000"
     assert plain["n_tracks_longer"] >= 20
     assert refined["per_delta_t"][at]["median_px"] < 0.8 * plain["per_delta_t"][at]["median_px"]
+
+
+def test_shitomasi_lk_tracks_given_points_with_their_ids():
+    """Query points (two at the first frame, one from the sixth): Lucas-Kanade follows exactly those,
+    with their ids and no Shi-Tomasi corners, along the true homography."""
+    from fedetr.track import TRACK_DTYPE
+
+    rec = planar_recording()
+    ends = rec.frames.exposure_end_us
+    auto = track_shitomasi_lk(rec, max_corners=30)
+    starts = auto.rows[auto.rows["t"] == ends[0]][:3]  # three corners LK can follow
+    points = np.zeros(3, TRACK_DTYPE)
+    points["x"], points["y"], points["id"] = starts["x"], starts["y"], [11, 12, 13]
+    points["t"] = [ends[0], ends[0], ends[5] - 1]
+    late = rec.homographies.between(np.array([ends[0]]), np.array([ends[5]]))[0] @ [starts["x"][2], starts["y"][2], 1]
+    points["x"][2], points["y"][2] = late[0] / late[2], late[1] / late[2]
+    tr = track_shitomasi_lk(rec, points=points)
+    assert set(tr.ids.tolist()) == {11, 12, 13}
+    assert tr.rows[tr.rows["id"] == 13]["t"].min() == ends[5]  # from the first frame at or after its time
+    g = gt_metrics(tr, rec, interval_us=25_000)
+    assert g["per_delta_t"]["100000"]["median_px"] < 0.3

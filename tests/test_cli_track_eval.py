@@ -217,9 +217,17 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.5"], "--thresholds takes KEEP/BIRTH"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.9/0.8"], "keep_threshold <= threshold"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--thresholds", "0.5/0.6"], "--thresholds"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--points", "{tmp}/bad.csv"], "bad.csv"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--points", "{tmp}/empty.csv"], "empty.csv: the query point file holds no rows"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--points-radius", "8"], "--points-radius needs --points"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--points", "{tmp}/pts.csv", "--points-radius",
+      "8"], "not shitomasi-lk"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--points", "{tmp}/pts.csv", "--points-radius", "0"], "radius_px > 0"),
 ])
 def test_bad_input_is_one_line_exit_2(rec_path, tmp_path, capsys, argv, needle):
     (tmp_path / "bad.csv").write_text("1,2,3\n")
+    (tmp_path / "empty.csv").write_text("x,y,t,id\n")
+    (tmp_path / "pts.csv").write_text("x,y,t,id\n40,30,5000,0\n")
     argv = [a.format(rec=rec_path, tmp=tmp_path) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
@@ -258,3 +266,52 @@ def test_device_option(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(fedetr_baseline, "_model", lambda w, d: devices.append(d) or model(w, d))
     assert main(["track", str(path), "-o", str(tmp_path / "t.csv"), "--device", "cpu"]) == 0
     assert devices == ["cpu"]
+
+
+def _ground_truth_tracks(rec, first_frame, n=15):
+    """EC-style ground truth: Shi-Tomasi corners of one frame, moved by the true homography to every
+    later frame's time."""
+    import cv2
+
+    from fedetr.track import Tracks
+
+    ends = rec.frames.exposure_end_us[first_frame:]
+    corners = cv2.goodFeaturesToTrack(rec.frames.images[first_frame], n, 0.05, 12).reshape(-1, 2)
+    H = rec.homographies.between(np.full(len(ends), ends[0]), ends)  # [frames, 3, 3]
+    moved = np.einsum("fij,pj->pfi", H, np.column_stack([corners, np.ones(len(corners))]))
+    return Tracks.from_columns((moved[..., 0] / moved[..., 2]).ravel(), (moved[..., 1] / moved[..., 2]).ravel(),
+                               np.tile(ends, len(corners)), np.repeat(np.arange(len(corners)), len(ends)))
+
+
+def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
+    """`fedetr track --points GT` tracks the ground truth's starting points under their ids (FE-DeTr:
+    each follows the track beside it; Shi-Tomasi+LK: flow on the points themselves), and `fedetr
+    eval --gt-tracks` scores them: both well above points that stay where they started. Points on
+    another clock than the recording's are one clear error."""
+    from fedetr.io.tracks import write_tracks
+    from fedetr.metrics import ec_feature_age
+    from fedetr.simulate import simulate_recording
+    from fedetr.track import Tracks, query_points
+
+    rec = simulate_recording("normal", "checkerboard", 0.6, seed=1, size=(160, 120))
+    path = write_recording(rec, tmp_path / "sim.h5")
+    gt = _ground_truth_tracks(rec, first_frame=6)
+    write_tracks(gt, tmp_path / "gt.txt")
+    start, times = query_points(gt), np.unique(gt.rows["t"])
+    still = Tracks.from_columns(np.tile(start["x"], len(times)), np.tile(start["y"], len(times)),
+                                np.repeat(times, len(start)), np.tile(start["id"], len(times)))
+    least_fa = ec_feature_age(still, gt)["fa"] + 0.15  # 0.73 + 0.15: the slow scene moves a few px only
+    for method in ("fedetr", "shitomasi-lk"):
+        pred = tmp_path / f"{method}.txt"
+        assert main(["track", str(path), "--points", str(tmp_path / "gt.txt"), "--method", method, "-o", str(pred)]) == 0
+        got = read_tracks(pred)
+        assert set(got.ids.tolist()) == set(gt.ids.tolist())
+        capsys.readouterr()
+        assert main(["eval", "--tracks", str(pred), "--gt-tracks", str(tmp_path / "gt.txt"), "--json"]) == 0
+        res = json.loads(capsys.readouterr().out)
+        assert res["fa"] >= max(least_fa, 0.9) and res["efa"] >= 0.85, (method, res)  # (0.99, 1.0; 0.99, 0.93)
+    late = gt.shifted(100_000_000)
+    write_tracks(late, tmp_path / "late.txt")
+    assert main(["track", str(path), "--points", str(tmp_path / "late.txt"), "-o", str(tmp_path / "x.txt")]) == 2
+    err = capsys.readouterr().err
+    assert "late.txt: " in err and "the query points' time span" in err and not (tmp_path / "x.txt").exists()

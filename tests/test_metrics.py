@@ -127,6 +127,15 @@ def test_feature_age_rule():
     assert agg["efa"] == pytest.approx((0.5 * 1.0 + 1.0 * 0.5) / 2)
 
 
+def test_ec_predictions_are_truncated_to_integers_as_the_protocol_writes_them():
+    """A prediction 0.9 px right of an integer ground truth: truncated (the protocol's ``%i`` track
+    files, the default) it is exact; kept as floats it fails a 0.5 px threshold from the start."""
+    gt = Tracks.from_columns(np.full(5, 10.0), np.full(5, 20.0), np.arange(5) * 10_000, np.zeros(5))
+    pred = Tracks.from_columns(np.full(5, 10.9), np.full(5, 20.0), np.arange(5) * 10_000, np.zeros(5))
+    assert ec_feature_age(pred, gt, thresholds=[0.5])["fa"] == 1.0
+    assert ec_feature_age(pred, gt, thresholds=[0.5], integer_coords=False)["fa"] == 0.0
+
+
 @pytest.mark.skipif(not EC_GT, reason="../shared/data/ec_gt_tracks is not present")
 def test_ec_ground_truth_against_itself_gives_one():
     gts = [read_tracks(p) for p in EC_GT]

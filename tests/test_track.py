@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fedetr.errors import ConfigError, FedetrError
-from fedetr.track import TRACK_DTYPE, Tracker, Tracks, track_keypoints
+from fedetr.track import TRACK_DTYPE, Tracker, Tracks, follow_points, query_points, track_keypoints
 
 STEP = 2509  # µs between heatmap instants (the release's 10 sub-steps of 25.09 ms)
 
@@ -194,3 +194,29 @@ def test_offline_smoothing_falls_back_to_what_few_rows_allow():
     for bad in ({"sigma_us": -1.0}, {"sigma_us": float("nan")}, {"sigma_us": 1e4, "degree": 3}):
         with pytest.raises(ConfigError, match="smoothing"):
             tracks.smoothed(**bad)
+
+
+def test_query_points_move_as_the_track_beside_them():
+    """A point 1.5 px beside a corner's track takes its motion (its own offset kept), from the row
+    nearest its time on; where the track breaks (a missed detection, a new id) the track that
+    starts next to its end carries on; a nearer track wins; a point no track passes keeps its row."""
+    t = np.arange(0, 200_000, 10_000)
+    x, y = 50 + t / 10_000.0, np.full(len(t), 31.0)  # 1 px right per 10 ms
+    ids = np.where(t < 100_000, 7, 9)
+    seen = t != 100_000
+    other = Tracks.from_columns(np.full(len(t), 47.0), y, t, np.full(len(t), 5))  # a still corner 4.7 px away
+    tracks = Tracks(np.concatenate([Tracks.from_columns(x[seen], y[seen], t[seen], ids[seen]).rows, other.rows]))
+    points = Tracks.from_columns([51.5, 10.0, 51.5], [29.5, 10.0, 29.5], [10_000, 10_000, 150_000], [3, 4, 3])
+    np.testing.assert_array_equal(query_points(points)["id"], [3, 4])  # the first row of each id
+    got = follow_points(tracks, points)
+    three = got.rows[got.rows["id"] == 3]
+    np.testing.assert_array_equal(three["t"], t[seen & (t >= 10_000)])
+    np.testing.assert_allclose(three["x"] - 51.5, (three["t"] - 10_000) / 10_000.0)  # the corner's motion
+    np.testing.assert_allclose(three["y"], 29.5)
+    four = got.rows[got.rows["id"] == 4]
+    assert len(four) == 1 and four["x"][0] == 10.0
+    assert got.metadata["query_points"]["points"] == 2
+    tight = follow_points(tracks, points, radius_px=1.0)  # 2.1 px from the corner's track: too far
+    assert len(tight) == 2
+    with pytest.raises(ConfigError, match="radius_px > 0"):
+        follow_points(tracks, points, radius_px=0)

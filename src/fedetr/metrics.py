@@ -246,14 +246,16 @@ def _by_id(tracks: Tracks) -> dict[int, np.ndarray]:
 
 
 def ec_feature_age(pred: Tracks, gt: Tracks, *, thresholds: Sequence[float] = EC_THRESHOLDS_PX,
-                   crop_to_prediction: bool = True, shift_to_gt: bool = True) -> dict:
+                   crop_to_prediction: bool = True, shift_to_gt: bool = True, integer_coords: bool = True) -> dict:
     """EC/EDS feature age of one sequence (deep_ev_tracker ``compute_tracking_errors``, synchronous).
 
     Predictions are matched to GT tracks by id. ``shift_to_gt`` moves the prediction's time axis
     so that its first time equals the GT's; ``crop_to_prediction`` keeps only GT samples up to the
     prediction's last time (the protocol's synchronous mode). The prediction is linearly
     interpolated at the GT times. A GT id without a prediction counts as age 0 (the protocol
-    initialises every method at every GT track, so this does not arise there).
+    initialises every method at every GT track, so this does not arise there). ``integer_coords``
+    truncates the prediction's coordinates as the protocol's track files do (``np.savetxt`` with
+    ``%i``, for predictions and ground truth alike).
     """
     if not len(gt):
         raise FedetrError("the ground-truth track file is empty", gt.metadata.get("source"))
@@ -269,8 +271,9 @@ def ec_feature_age(pred: Tracks, gt: Tracks, *, thresholds: Sequence[float] = EC
         if crop_to_prediction:
             g = g[g["t"] <= p["t"][-1]]
         tg = g["t"].astype(np.float64)
-        px = np.interp(tg, p["t"], p["x"])
-        py = np.interp(tg, p["t"], p["y"])
+        x, y = (np.trunc(p["x"]), np.trunc(p["y"])) if integer_coords else (p["x"], p["y"])
+        px = np.interp(tg, p["t"], x)
+        py = np.interp(tg, p["t"], y)
         ages.append(feature_age(tg, np.hypot(px - g["x"], py - g["y"]), thresholds))
     return aggregate_feature_age(np.array(ages), thresholds)
 

@@ -18,6 +18,9 @@ track rows. Three modes:
   an alpha-beta filter (time constant 8 ms) that averages sub-pixel detection noise along the
   predicted motion. One row per detection, at the filtered position.
 
+:func:`follow_points` turns any method's tracks into tracks of given query points (the EC/EDS
+feature-tracking protocol starts every method at the ground truth's points).
+
 :meth:`Tracks.smoothed` is an offline (two-sided) smoother for whole track files: each row's
 position is replaced by a local polynomial fit over the track's rows within a few time constants
 before *and after* it; it needs the whole track, so it is for recordings processed after the fact
@@ -575,6 +578,82 @@ class Tracker:
         chunks = [self.update(b["x"], b["y"], b["t"], b["score"] if "score" in b.dtype.names else None)
                   for b in batches]
         return Tracks(concat_rows(chunks), metadata={"tracker": dict(self.config)})
+
+
+FOLLOW_RADIUS_PX = 5.0
+""":func:`follow_points`: how far (px) a track may pass from a query point, or start from where the
+followed track ended, to be followed (the release tracker's distance tolerance)."""
+FOLLOW_WINDOW_US = 60_000
+""":func:`follow_points`: how long (µs) before or after a point's time a track's row may be, and how
+long after the followed track's end the next one may start (the fedetr tracker's memory)."""
+
+
+def query_points(points: Tracks) -> np.ndarray:
+    """The first row of each id of ``points`` (a track file; ground-truth tracks give their start): ``[P]``
+    :data:`TRACK_DTYPE` rows, by id."""
+    r = points.rows[np.lexsort((points.rows["t"], points.rows["id"]))]
+    return r[np.r_[True, r["id"][1:] != r["id"][:-1]]] if len(r) else r
+
+
+def follow_points(tracks: Tracks, points: Tracks, *, radius_px: float = FOLLOW_RADIUS_PX,
+                  window_us: int = FOLLOW_WINDOW_US) -> Tracks:
+    """Tracks of given query points made from any method's ``tracks``: each point moves as the track beside it.
+
+    Each query point (the first row of each id of ``points``: position px, time µs) takes the track
+    whose row nearest in time to the point's, within ``window_us``, lies nearest to it, within
+    ``radius_px``, and moves by that track's displacement since that row: ``p(t) = p0 + q(t) - q(ta)``.
+    Where the followed track ends, the track that starts within ``window_us`` after the end and
+    ``radius_px`` of its last position, nearest to it, takes over with the same offset (a detector
+    re-finds a corner under a new id after missing it). A detector's keypoint need not sit exactly
+    on a ground-truth point (a frame's KLT feature), so the point keeps its own position and takes
+    only the motion.
+
+    Returns:
+        :class:`Tracks` with the query points' ids: a row at each point itself, then one per row
+        of the tracks it follows after that row's time. A point no track passes near has its first
+        row only.
+    """
+    if not radius_px > 0 or not window_us > 0:
+        raise ConfigError(f"follow_points needs radius_px > 0 and window_us > 0, got {radius_px!r} and {window_us!r}")
+    seeds = query_points(points)
+    r = tracks.rows[np.lexsort((tracks.rows["t"], tracks.rows["id"]))]
+    starts = np.flatnonzero(np.r_[True, r["id"][1:] != r["id"][:-1]]) if len(r) else np.zeros(0, np.int64)
+    ends = np.r_[starts[1:], len(r)].astype(np.int64)
+    first_t, last_t = r["t"][starts], r["t"][ends - 1]
+    out = [seeds.copy()]
+    for seed in seeds:
+        near = np.flatnonzero((first_t <= seed["t"] + window_us) & (last_t >= seed["t"] - window_us))
+        best, best_d, anchor = -1, np.inf, -1
+        for k in near:  # the row of track k nearest in time to the point
+            rows = r[starts[k]:ends[k]]
+            i = int(np.abs(rows["t"] - seed["t"]).argmin())
+            d = float(np.hypot(rows["x"][i] - seed["x"], rows["y"][i] - seed["y"]))
+            if abs(int(rows["t"][i]) - int(seed["t"])) <= window_us and d <= radius_px and d < best_d:
+                best, best_d, anchor = k, d, starts[k] + i
+        if best < 0:
+            continue
+        dx, dy = seed["x"] - r["x"][anchor], seed["y"] - r["y"][anchor]
+        used, k, lo = {best}, best, anchor
+        while True:
+            rows = r[lo:ends[k]]
+            rows = rows[rows["t"] > seed["t"]]
+            moved = rows.copy()
+            moved["x"] += dx
+            moved["y"] += dy
+            moved["id"] = seed["id"]
+            out.append(moved)
+            end_t, end_x, end_y = last_t[k], r["x"][ends[k] - 1], r["y"][ends[k] - 1]
+            gap = (first_t > end_t) & (first_t <= end_t + window_us)
+            d = np.where(gap, np.hypot(r["x"][starts] - end_x, r["y"][starts] - end_y), np.inf)
+            d[list(used)] = np.inf
+            k = int(np.argmin(d)) if len(d) else -1
+            if k < 0 or d[k] > radius_px:
+                break
+            used.add(k)
+            lo = starts[k]
+    meta = dict(tracks.metadata, query_points={"source": points.metadata.get("source"), "points": int(len(seeds)),
+                                               "radius_px": float(radius_px), "window_us": int(window_us)})
+    return Tracks(concat_rows(out), tracks.sensor_size, meta)
 
 
 def track_keypoints(keypoints: np.ndarray, mode: str = "fedetr", **options) -> Tracks:

@@ -30,7 +30,7 @@ def _detect(img: np.ndarray, existing: np.ndarray, n: int, *, quality_level: flo
 def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_level: float = 0.01,
                        min_distance: float = 7.0, block_size: int = 7, win_size: int = 21, max_level: int = 0,
                        fb_threshold_px: float = 1.0, redetect_below: float = 0.8, border_px: float = 2.0,
-                       progress=None) -> Tracks:
+                       points: np.ndarray | None = None, progress=None) -> Tracks:
     """Track Shi-Tomasi corners through the frames with pyramidal-free Lucas-Kanade flow.
 
     Args:
@@ -42,6 +42,10 @@ def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_
         redetect_below: when fewer than this share of ``max_corners`` survive, new corners away
             from the live ones are added (new ids).
         border_px: points closer to the image border are dropped.
+        points: query points instead of Shi-Tomasi corners (:data:`~fedetr.track.TRACK_DTYPE` rows, e.g.
+            :func:`~fedetr.track.query_points` of ground-truth tracks): each starts at the first frame
+            at or after its time, at its own position and with its own id, and nothing else is detected
+            (KLT as the EC/EDS feature-tracking protocol runs it).
         progress: optional callable called once per frame (e.g. a tqdm ``update``).
 
     Returns:
@@ -53,6 +57,7 @@ def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_
     lk = dict(winSize=(win_size, win_size), maxLevel=max_level, criteria=crit)
     w, h = recording.sensor_size
     chunks, prev, pts, ids, next_id = [], None, np.empty((0, 2), np.float32), np.empty(0, np.int64), 0
+    waiting = None if points is None else points[np.argsort(points["t"], kind="stable")]
     for _, img, t in gray_frames(recording, "shitomasi-lk"):
         if prev is not None and len(pts):
             fwd, st, _ = cv2.calcOpticalFlowPyrLK(prev, img, pts.reshape(-1, 1, 2), None, **lk)
@@ -62,7 +67,12 @@ def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_
             ok &= (fwd[:, 0] >= border_px) & (fwd[:, 0] < w - 1 - border_px)
             ok &= (fwd[:, 1] >= border_px) & (fwd[:, 1] < h - 1 - border_px)
             pts, ids = fwd[ok], ids[ok]
-        if len(pts) < redetect_below * max_corners:
+        if waiting is not None:
+            due = waiting["t"] <= t
+            pts = np.vstack([pts, np.column_stack([waiting["x"][due], waiting["y"][due]])]).astype(np.float32)
+            ids = np.concatenate([ids, waiting["id"][due]])
+            waiting = waiting[~due]
+        elif len(pts) < redetect_below * max_corners:
             new = _detect(img, pts, max_corners - len(pts), quality_level=quality_level,
                           min_distance=min_distance, block_size=block_size)
             pts = np.vstack([pts, new]).astype(np.float32)

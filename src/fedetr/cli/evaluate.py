@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="frame interval I; δt = I x {1,2,4,6,8} (default 25091, the release's; 25000 for Blur)")
     parser.add_argument("--window-us", type=int, help="pairing window (default: the release's I/10)")
     parser.add_argument("--no-integer", action="store_true",
-                        help="do not truncate coordinates to integers first (the release does)")
+                        help="do not truncate coordinates to integers first (the release's metrics and the "
+                             "EC/EDS protocol's track files do)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if args.gt_tracks:
         from fedetr.metrics import ec_benchmark
 
-        res = ec_benchmark(preds, [read_tracks(p) for p in args.gt_tracks])
+        res = ec_benchmark(preds, [read_tracks(p) for p in args.gt_tracks], integer_coords=not args.no_integer)
         if args.json:
             print(json.dumps(res, indent=1))
         else:

@@ -43,6 +43,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smooth-ms", type=float, default=0.0, metavar="MS",
                         help="smooth every track offline (a local quadratic fit, Gaussian time weights of sigma MS, "
                              "rows before and after each one: for recordings processed after the fact; default 0: off)")
+    parser.add_argument("--points", metavar="TRACKS",
+                        help="track these query points instead: the first row of each id of this track file (e.g. "
+                             "EC/EDS ground-truth tracks, id t x y), keeping its id (the FE-DeTr methods, xfeat and "
+                             "superpoint: each point moves as the track passing nearest to it; shitomasi-lk: "
+                             "Lucas-Kanade on the points themselves); without --start/--duration only the file's "
+                             "time span is read, from 1 s before its first point")
+    parser.add_argument("--points-radius", type=float, metavar="PX",
+                        help="--points, all methods but shitomasi-lk: how far a track may pass from a point to carry "
+                             "it (default 5 px: the same corner; more: a neighbour's motion, fewer points lost)")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--video-substeps", type=int, default=1, metavar="N",
                         help="video pictures per frame interval (10: every heatmap instant of FE-DeTr; default 1)")
@@ -50,6 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--piece", type=float, default=10.0, metavar="S",
                         help="read the recording S seconds at a time, so that memory holds one piece, not the "
                              "whole file (default 10)")
+
+
+POINTS_LEAD_US = 1_000_000
+"""``--points`` without ``--start``: the read starts this long before the first query point (µs), so that
+the network's recurrent state has settled and the frame methods have a frame before it."""
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,11 +120,32 @@ def run(args: argparse.Namespace) -> int:
     if not args.smooth_ms >= 0:
         raise ConfigError(f"--smooth-ms must be >= 0, got {args.smooth_ms}")
     t0, t1 = time_range(args)  # only that part is read where the format allows
+    relative, points = True, None
+    if args.points:
+        from fedetr.io.tracks import read_tracks
+        from fedetr.track import query_points
+
+        points = read_tracks(args.points)
+        if not len(points):
+            raise ConfigError("the query point file holds no rows", args.points)
+        if args.start is None and args.duration is None:  # the points' own span, on the recording's clock
+            relative, t0, t1 = False, int(points.rows["t"].min()) - POINTS_LEAD_US, int(points.rows["t"].max()) + 1
+        if args.method == "shitomasi-lk":
+            if args.points_radius is not None:
+                raise ConfigError("--points-radius is for the methods whose tracks carry the points, not shitomasi-lk "
+                                  "(it tracks the points themselves)")
+            options["points"] = query_points(points)
+    elif args.points_radius is not None:
+        raise ConfigError("--points-radius needs --points")
     if args.piece <= 0:
         raise ConfigError(f"--piece must be positive, got {args.piece}")
     # one piece in memory at a time: the network's steps, the frame baselines' frames, the video's pictures
-    rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=True,
+    rec = stream_recording(args.input, t_start_us=t0, t_end_us=t1, relative=relative,
                            piece_us=max(1, round(1e6 * args.piece)), camera=args.camera)
+    if not relative and rec.empty:
+        raise ConfigError(f"{args.input} holds nothing from {t0 / 1e6:.6f} s to {t1 / 1e6:.6f} s, the query points' "
+                          "time span (from 1 s before the first): their times must be on the recording's clock",
+                          args.points)
     if args.window_max_ms is not None and rec.steps_follow_frames:
         raise ConfigError("the recording has frames, so its detector steps follow them; --window-max-ms is for "
                           "recordings without frames", args.input)
@@ -118,6 +153,11 @@ def run(args: argparse.Namespace) -> int:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     if args.smooth_ms:
         tracks = tracks.smoothed(1000 * args.smooth_ms)
+    if points is not None and args.method != "shitomasi-lk":
+        from fedetr.track import follow_points
+
+        tracks = follow_points(tracks, points, **({} if args.points_radius is None else
+                                                   {"radius_px": args.points_radius}))
     path = write_tracks(tracks, args.output)
     print(f"{path}: {tracks.n_tracks} tracks, {len(tracks)} rows ({args.method})")
     if args.video:

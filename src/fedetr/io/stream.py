@@ -69,7 +69,8 @@ class RecordingStream:
     Offers what the detector and :func:`fedetr.viz.overlay_frames` use of a :class:`Recording`:
     ``sensor_size``, ``width``, ``height``, ``source``, ``t_start_us``, ``steps_follow_frames``, :meth:`default_event_window`, :meth:`first_frame_interval_us`,
     :meth:`interval_count` (None: unknown before the end) and :meth:`intervals`; :meth:`pieces` hands
-    out the reads themselves (``fedetr info`` sums them).
+    out the reads themselves (``fedetr info`` sums them); ``empty`` says that the range holds no
+    events, frames or IMU samples at all.
 
     Args:
         read: ``read(lo, hi)`` → the :class:`Recording` of ``[lo, hi)`` (µs on the file's clock), as
@@ -87,6 +88,7 @@ class RecordingStream:
         self._head: _Piece | None = self._piece(self._start, _holds_a_step)  # kept for the first pass only
         rec = self._head.rec
         self.sensor_size, self.source, self.steps_follow_frames = rec.sensor_size, rec.source, rec.steps_follow_frames
+        self.empty = not rec.sample_count()  # the first piece grows to the end where the range holds nothing
         self.t_start_us = rec.t_start_us if rec.sample_count() else self._start  # the range's first time stamp
         self._event_window = rec.default_event_window()
         self._frame_interval_us = rec.first_frame_interval_us() if rec.steps_follow_frames else None
