@@ -25,20 +25,18 @@ import numpy as np
 from fedetr.cli import main as cli
 from fedetr.io import write_recording
 from fedetr.io.tracks import read_tracks, write_tracks
-from fedetr.metrics import ec_feature_age
+from fedetr.metrics import ec_feature_age, ground_truth_point_tracks
 from fedetr.simulate import simulate_recording
 from fedetr.track import Tracks, query_points
 
 
 def ground_truth_tracks(rec, first_frame: int, n: int = 20) -> Tracks:
     """Shi-Tomasi corners of frame ``first_frame`` moved by the true homography to each later frame's time."""
-    ends = rec.frames.exposure_end_us[first_frame:]
     corners = cv2.goodFeaturesToTrack(rec.frames.images[first_frame], n, 0.05, 12)
     corners = np.empty((0, 2)) if corners is None else corners.reshape(-1, 2)
-    H = rec.homographies.between(np.full(len(ends), ends[0]), ends)
-    moved = np.einsum("fij,pj->pfi", H, np.column_stack([corners, np.ones(len(corners))]))
-    return Tracks.from_columns((moved[..., 0] / moved[..., 2]).ravel(), (moved[..., 1] / moved[..., 2]).ravel(),
-                               np.tile(ends, len(corners)), np.repeat(np.arange(len(corners)), len(ends)))
+    ends = rec.frames.exposure_end_us
+    return ground_truth_point_tracks(corners[:, 0], corners[:, 1], int(ends[first_frame]), ends, rec.homographies,
+                                     rec.sensor_size)
 
 
 def still(gt: Tracks) -> Tracks:

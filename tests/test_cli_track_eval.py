@@ -218,7 +218,8 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--thresholds", "0.9/0.8"], "keep_threshold <= threshold"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--thresholds", "0.5/0.6"], "--thresholds"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--points", "{tmp}/bad.csv"], "bad.csv"),
-    (["track", "{rec}", "-o", "{tmp}/t.csv", "--points", "{tmp}/empty.csv"], "empty.csv: the query point file holds no rows"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--points", "{tmp}/empty.csv"],
+     "empty.csv: the query point file holds no rows"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--points-radius", "8"], "--points-radius needs --points"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--points", "{tmp}/pts.csv", "--points-radius",
       "8"], "not shitomasi-lk"),
@@ -273,14 +274,12 @@ def _ground_truth_tracks(rec, first_frame, n=15):
     later frame's time."""
     import cv2
 
-    from fedetr.track import Tracks
+    from fedetr.metrics import ground_truth_point_tracks
 
-    ends = rec.frames.exposure_end_us[first_frame:]
     corners = cv2.goodFeaturesToTrack(rec.frames.images[first_frame], n, 0.05, 12).reshape(-1, 2)
-    H = rec.homographies.between(np.full(len(ends), ends[0]), ends)  # [frames, 3, 3]
-    moved = np.einsum("fij,pj->pfi", H, np.column_stack([corners, np.ones(len(corners))]))
-    return Tracks.from_columns((moved[..., 0] / moved[..., 2]).ravel(), (moved[..., 1] / moved[..., 2]).ravel(),
-                               np.tile(ends, len(corners)), np.repeat(np.arange(len(corners)), len(ends)))
+    ends = rec.frames.exposure_end_us
+    return ground_truth_point_tracks(corners[:, 0], corners[:, 1], ends[first_frame], ends, rec.homographies,
+                                     rec.sensor_size)
 
 
 def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
@@ -303,7 +302,8 @@ def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
     least_fa = ec_feature_age(still, gt)["fa"] + 0.15  # 0.73 + 0.15: the slow scene moves a few px only
     for method in ("fedetr", "shitomasi-lk"):
         pred = tmp_path / f"{method}.txt"
-        assert main(["track", str(path), "--points", str(tmp_path / "gt.txt"), "--method", method, "-o", str(pred)]) == 0
+        argv = ["track", str(path), "--points", str(tmp_path / "gt.txt"), "--method", method, "-o", str(pred)]
+        assert main(argv) == 0
         got = read_tracks(pred)
         assert set(got.ids.tolist()) == set(gt.ids.tolist())
         capsys.readouterr()

@@ -146,3 +146,19 @@ def test_ec_ground_truth_against_itself_gives_one():
     noisy["y"] += np.random.default_rng(1).normal(0, 2, len(noisy))
     r = ec_feature_age(Tracks(noisy), gts[0])
     assert 0.6 < r["fa"] < 0.95
+
+
+def test_ground_truth_point_tracks_follow_the_homography_until_the_border():
+    """A shift of 1 px per ms to the right: a point 2.5 px from the right border leaves after 2 ms,
+    one in the middle stays; times before the start are not used."""
+    from fedetr.metrics import ground_truth_point_tracks
+
+    t = np.arange(0, 10_000, 1000)
+    H = np.tile(np.eye(3), (len(t), 1, 1))
+    H[:, 0, 2] = t / 1000.0
+    gt = ground_truth_point_tracks([37.5, 10.0], [5.0, 5.0], 2000, t, Homographies(t, H), (40, 30))
+    first, second = gt.rows[gt.rows["id"] == 0], gt.rows[gt.rows["id"] == 1]
+    np.testing.assert_array_equal(first["t"], [2000, 3000, 4000])  # 37.5, 38.5, 39.5; 40.5 is off the sensor
+    np.testing.assert_allclose(first["x"], [37.5, 38.5, 39.5])
+    np.testing.assert_array_equal(second["t"], t[2:])
+    np.testing.assert_allclose(second["x"], 10.0 + (t[2:] - 2000) / 1000.0)

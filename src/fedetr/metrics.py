@@ -28,7 +28,7 @@ import numpy as np
 
 from fedetr.errors import FedetrError
 from fedetr.recording import Homographies
-from fedetr.track import Tracks
+from fedetr.track import Tracks, concat_rows
 
 DEFAULT_INTERVAL_US = 25_091
 """The release's ``--time_interval`` for the normal sequences (25,000 for its Blur sequences)."""
@@ -324,6 +324,31 @@ def gt_pairs(tracks: Tracks, homographies: Homographies, delta_t_us: int, tolera
     return err, order[src]
 
 
+def _moved_on_sensor(homographies: Homographies, t0_us: int, times_us: np.ndarray, x: float, y: float,
+                     sensor_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(x [T], y [T], n)``: the point ``(x, y)`` at ``t0_us`` moved by the true homography to each of
+    ``times_us`` ``[T]`` (px), and how many of the first positions lie on the sensor."""
+    w, h = sensor_size
+    q = np.einsum("nij,j->ni", homographies.between(np.full(len(times_us), t0_us), times_us), np.array([x, y, 1.0]))
+    gx, gy = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+    inside = (gx >= 0) & (gx < w) & (gy >= 0) & (gy < h)
+    return gx, gy, int(np.argmin(inside)) if not inside.all() else len(times_us)
+
+
+def ground_truth_point_tracks(x, y, t0_us: int, times_us, homographies: Homographies,
+                              sensor_size: tuple[int, int]) -> Tracks:
+    """Ground-truth tracks of points ``(x, y)`` ``[P]`` (px) at ``t0_us``: each moved by the true
+    homography to every one of ``times_us`` (µs, from ``t0_us`` on), until it leaves the sensor; ids
+    ``0 .. P-1``. EC-style ground truth for a simulated recording (``benchmarks/query_points.py``)."""
+    times = np.asarray(times_us, np.int64)
+    times = times[times >= t0_us]
+    chunks = []
+    for i, (px, py) in enumerate(zip(np.atleast_1d(x), np.atleast_1d(y))):
+        gx, gy, n = _moved_on_sensor(homographies, int(t0_us), times, float(px), float(py), sensor_size)
+        chunks.append(Tracks.from_columns(gx[:n], gy[:n], times[:n], np.full(n, i)).rows)
+    return Tracks(concat_rows(chunks), sensor_size)
+
+
 def gt_feature_ages(tracks: Tracks, homographies: Homographies, sensor_size: tuple[int, int], *,
                     step_us: int = DEFAULT_INTERVAL_US, thresholds: Sequence[float] = EC_THRESHOLDS_PX,
                     min_gt_samples: int = 3) -> np.ndarray:
@@ -345,11 +370,7 @@ def gt_feature_ages(tracks: Tracks, homographies: Homographies, sensor_size: tup
         tg = np.arange(t0, t_end + 1, int(step_us), dtype=np.int64)
         if len(tg) < min_gt_samples:
             continue
-        H = homographies.between(np.full(len(tg), t0), tg)
-        q = np.einsum("nij,j->ni", H, np.array([p["x"][0], p["y"][0], 1.0]))
-        gx, gy = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
-        inside = (gx >= 0) & (gx < w) & (gy >= 0) & (gy < h)
-        n_in = int(np.argmin(inside)) if not inside.all() else len(tg)
+        gx, gy, n_in = _moved_on_sensor(homographies, t0, tg, p["x"][0], p["y"][0], (w, h))
         if n_in < min_gt_samples:
             continue
         tg, gx, gy = tg[:n_in], gx[:n_in], gy[:n_in]
