@@ -315,3 +315,31 @@ def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
     assert main(["track", str(path), "--points", str(tmp_path / "late.txt"), "-o", str(tmp_path / "x.txt")]) == 2
     err = capsys.readouterr().err
     assert "late.txt: " in err and "the query points' time span" in err and not (tmp_path / "x.txt").exists()
+
+
+def test_undistort_writes_tracks_in_the_undistorted_image(rec_path, tmp_path):
+    """`--undistort calib.txt`: the tracks come out as `undistort_points` of the sensor's; query points
+    are taken in the undistorted image (Lucas-Kanade gets them distorted to the sensor and its
+    tracks undistorted back: each starts exactly at its point); a bad calibration is one error."""
+    from fedetr.io.ec import read_ec_calibration
+    from fedetr.io.tracks import write_tracks
+    from fedetr.track import Tracks, undistort_tracks
+
+    calib = tmp_path / "calib.txt"
+    calib.write_text("150.0 151.0 80.5 60.2 -0.3 0.1 0.0005 -0.0004 0.0\n")
+    raw, flat = tmp_path / "raw.h5", tmp_path / "flat.h5"
+    assert main(["track", str(rec_path), "-o", str(raw), "--method", "shitomasi-lk"]) == 0
+    assert main(["track", str(rec_path), "-o", str(flat), "--method", "shitomasi-lk", "--undistort", str(calib)]) == 0
+    want = undistort_tracks(read_tracks(raw), *read_ec_calibration(calib))
+    np.testing.assert_allclose(read_tracks(flat).rows["x"], want.rows["x"], atol=1e-9)
+    pts = undistort_tracks(Tracks(read_tracks(raw).rows[:3]), *read_ec_calibration(calib))  # three first corners
+    write_tracks(Tracks.from_columns(pts.rows["x"], pts.rows["y"], pts.rows["t"], [5, 6, 7]), tmp_path / "q.txt")
+    out = tmp_path / "q_out.h5"
+    assert main(["track", str(rec_path), "-o", str(out), "--method", "shitomasi-lk",
+                 "--points", str(tmp_path / "q.txt"), "--undistort", str(calib)]) == 0
+    got, given = read_tracks(out), read_tracks(tmp_path / "q.txt")  # (the text file's 3 decimals)
+    for pid in [5, 6, 7]:
+        mine, point = got.rows[got.rows["id"] == pid], given.rows[given.rows["id"] == pid]
+        np.testing.assert_allclose([mine["x"][0], mine["y"][0]], [point["x"][0], point["y"][0]], atol=1e-4)
+    calib.write_text("150 151 80\n")
+    assert main(["track", str(rec_path), "-o", str(tmp_path / "x.txt"), "--undistort", str(calib)]) == 2

@@ -220,3 +220,24 @@ def test_query_points_move_as_the_track_beside_them():
     assert len(tight) == 2
     with pytest.raises(ConfigError, match="radius_px > 0"):
         follow_points(tracks, points, radius_px=0)
+
+
+def test_undistortion_round_trips_and_moves_points_outwards():
+    """An EC DAVIS240C calibration (barrel distortion): a corner pixel moves outwards when undistorted,
+    the principal point stays; distorting gives the sensor pixels back; tracks keep their times and ids."""
+    from fedetr.track import distort_points, undistort_points, undistort_tracks
+
+    K = np.array([[199.09, 0, 132.19], [0, 198.83, 110.71], [0, 0, 1.0]])
+    D = np.array([-0.368, 0.151, -0.0003, -0.0008, 0.0])
+    x, y = np.array([5.0, 132.19, 230.0]), np.array([5.0, 110.71, 170.0])
+    ux, uy = undistort_points(x, y, K, D)
+    assert ux[0] < -20 and uy[0] < -20 and ux[2] > 240  # away from the centre
+    np.testing.assert_allclose([ux[1], uy[1]], [132.19, 110.71], atol=1e-9)
+    np.testing.assert_allclose(distort_points(ux, uy, K, D), [x, y], atol=1e-6)
+    tracks = Tracks.from_columns(x, y, [0, 10, 20], [1, 2, 3])
+    out = undistort_tracks(tracks, K, D)
+    np.testing.assert_allclose(out.rows["x"], ux)
+    assert out.rows["id"].tolist() == [1, 2, 3] and "undistorted" in out.metadata
+    back = undistort_tracks(out, K, D, inverse=True)
+    np.testing.assert_allclose(back.rows["x"], x, atol=1e-6)
+    assert "undistorted" not in back.metadata

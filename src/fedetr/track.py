@@ -580,6 +580,50 @@ class Tracker:
         return Tracks(concat_rows(chunks), metadata={"tracker": dict(self.config)})
 
 
+def undistort_points(x, y, camera_matrix: np.ndarray, distortion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, y)`` ``[N]`` sensor pixels of a lens with OpenCV ``distortion`` coefficients → the
+    pixels of the undistorted image with the same ``camera_matrix`` ``[3, 3]`` (``cv2.undistortPointsIter``)."""
+    import cv2
+
+    pts = np.column_stack([np.asarray(x, np.float64), np.asarray(y, np.float64)]).reshape(-1, 1, 2)
+    if not len(pts):
+        return np.empty(0), np.empty(0)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)  # the default 5 steps miss by
+    # 0.5 px at an EC sensor's corners; OpenCV 4 takes the criteria in undistortPointsIter, OpenCV 5 in undistortPoints
+    undistort = getattr(cv2, "undistortPointsIter", cv2.undistortPoints)
+    out = undistort(pts, camera_matrix, distortion, R=None, P=camera_matrix, criteria=criteria).reshape(-1, 2)
+    return out[:, 0], out[:, 1]
+
+
+def distort_points(x, y, camera_matrix: np.ndarray, distortion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of :func:`undistort_points`: undistorted pixels → sensor pixels (``cv2.projectPoints``)."""
+    import cv2
+
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if not len(x):
+        return np.empty(0), np.empty(0)
+    k_inv = np.linalg.inv(camera_matrix)
+    rays = np.column_stack([x, y, np.ones(len(x))]) @ k_inv.T
+    out, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera_matrix, distortion)
+    return out[:, 0, 0], out[:, 0, 1]
+
+
+def undistort_tracks(tracks: Tracks, camera_matrix: np.ndarray, distortion: np.ndarray,
+                     inverse: bool = False) -> Tracks:
+    """A copy of ``tracks`` in the pixels of the undistorted image (:func:`undistort_points`; the EC/EDS
+    ground truth is given there); ``inverse``: from there back to the sensor's (:func:`distort_points`)."""
+    rows = tracks.rows.copy()
+    move = distort_points if inverse else undistort_points
+    rows["x"], rows["y"] = move(rows["x"], rows["y"], camera_matrix, distortion)
+    meta = dict(tracks.metadata)
+    if inverse:
+        meta.pop("undistorted", None)
+    else:
+        meta["undistorted"] = {"camera_matrix": np.asarray(camera_matrix).tolist(),
+                               "distortion": np.asarray(distortion).tolist()}
+    return Tracks(rows, tracks.sensor_size, meta)
+
+
 FOLLOW_RADIUS_PX = 5.0
 """:func:`follow_points`: how far (px) a track may pass from a query point, or start from where the
 followed track ended, to be followed (the release tracker's distance tolerance)."""

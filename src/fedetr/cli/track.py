@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points-radius", type=float, metavar="PX",
                         help="--points, all methods but shitomasi-lk: how far a track may pass from a point to carry "
                              "it (default 5 px: the same corner; more: a neighbour's motion, fewer points lost)")
+    parser.add_argument("--undistort", metavar="CALIB",
+                        help="write the tracks in the pixels of the undistorted image of this EC calib.txt (fx fy cx "
+                             "cy k1 k2 p1 p2 [k3]), where the EC/EDS ground truth lies; --points are taken there too")
     parser.add_argument("--video", help="also write an overlay video of the tracks (.mp4)")
     parser.add_argument("--video-substeps", type=int, default=1, metavar="N",
                         help="video pictures per frame interval (10: every heatmap instant of FE-DeTr; default 1)")
@@ -120,7 +123,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.smooth_ms >= 0:
         raise ConfigError(f"--smooth-ms must be >= 0, got {args.smooth_ms}")
     t0, t1 = time_range(args)  # only that part is read where the format allows
-    relative, points = True, None
+    relative, points, lens = True, None, None
+    if args.undistort:
+        from fedetr.io.ec import read_ec_calibration
+
+        lens = read_ec_calibration(args.undistort)  # (camera matrix, distortion)
     if args.points:
         from fedetr.io.tracks import read_tracks
         from fedetr.track import query_points
@@ -134,7 +141,12 @@ def run(args: argparse.Namespace) -> int:
             if args.points_radius is not None:
                 raise ConfigError("--points-radius is for the methods whose tracks carry the points, not shitomasi-lk "
                                   "(it tracks the points themselves)")
-            options["points"] = query_points(points)
+            seeds = query_points(points)
+            if lens is not None:  # Lucas-Kanade runs on the sensor's own pixels
+                from fedetr.track import distort_points
+
+                seeds["x"], seeds["y"] = distort_points(seeds["x"], seeds["y"], *lens)
+            options["points"] = seeds
     elif args.points_radius is not None:
         raise ConfigError("--points-radius needs --points")
     if args.piece <= 0:
@@ -153,6 +165,10 @@ def run(args: argparse.Namespace) -> int:
         tracks = run_method(args.method, rec, weights=args.weights, progress=bar.update, **options)
     if args.smooth_ms:
         tracks = tracks.smoothed(1000 * args.smooth_ms)
+    if lens is not None:
+        from fedetr.track import undistort_tracks
+
+        tracks = undistort_tracks(tracks, *lens)
     if points is not None and args.method != "shitomasi-lk":
         from fedetr.track import follow_points
 
@@ -163,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
     if args.video:
         from fedetr.viz import overlay_frames, write_overlay_video
 
-        pictures = overlay_frames(rec, {args.method: tracks}, substeps=args.video_substeps, progress=True)
+        shown = tracks if lens is None else undistort_tracks(tracks, *lens, inverse=True)  # on the frames' pixels
+        pictures = overlay_frames(rec, {args.method: shown}, substeps=args.video_substeps, progress=True)
         n_frames = write_overlay_video(args.video, pictures)
         print(f"{args.video}: {n_frames} frames")
     return 0

@@ -3,7 +3,8 @@
 A folder holds ``events.txt`` (one ``t x y p`` line per event, ``t`` in seconds, ``p`` 0/1),
 optionally ``images.txt`` (``t path`` lines, paths relative to the folder, usually
 ``images/frame_XXXXXXXX.png``) and ``imu.txt`` (``t ax ay az gx gy gz``, m/s² and rad/s).
-``calib.txt``, ``groundtruth.txt`` and the rest are ignored.
+``calib.txt`` (:func:`read_ec_calibration`, for ``fedetr track --undistort``), ``groundtruth.txt`` and
+the rest are not read with the recording.
 
 * Times are parsed exactly from their decimal text and rounded to whole microseconds.
 * EC frames carry one timestamp and no exposure: both exposure bounds are set to it.
@@ -387,6 +388,21 @@ def _read_imu(folder: Path) -> np.ndarray | None:
     for j, name in enumerate(("gx", "gy", "gz")):
         imu[name] = np.degrees(vals[:, 3 + j])
     return imu
+
+
+def read_ec_calibration(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(camera matrix [3, 3], distortion [5])`` of an EC ``calib.txt``: ``fx fy cx cy k1 k2 p1 p2 [k3]``
+    (pixels; OpenCV's radial-tangential model, the one deep_ev_tracker undistorts the EC sequences with)."""
+    path = Path(path)
+    try:
+        values = [float(v) for v in path.read_text().split()]
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise CorruptFileError(f"not an EC calibration (fx fy cx cy k1 k2 p1 p2 [k3]): {exc}", path) from None
+    if len(values) not in (8, 9) or not np.all(np.isfinite(values)) or values[0] <= 0 or values[1] <= 0:
+        raise CorruptFileError(f"an EC calibration holds fx fy cx cy k1 k2 p1 p2 [k3] (fx, fy > 0), not "
+                               f"{len(values)} numbers {values[:9]}", path)
+    fx, fy, cx, cy = values[:4]
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), np.array((values[4:] + [0.0])[:5])
 
 
 def _is_number(text: str) -> bool:
