@@ -69,6 +69,37 @@ POINTS_LEAD_US = 1_000_000
 the network's recurrent state has settled and the frame methods have a frame before it."""
 
 
+def _points_and_lens(args: argparse.Namespace, options: dict):
+    """``(query point tracks or None, (camera matrix, distortion) or None)`` of ``--points`` and
+    ``--undistort``; Lucas-Kanade's points go into ``options`` (distorted onto the sensor)."""
+    from fedetr.errors import ConfigError
+
+    lens = None
+    if args.undistort:
+        from fedetr.io.ec import read_ec_calibration
+
+        lens = read_ec_calibration(args.undistort)
+    if not args.points:
+        if args.points_radius is not None:
+            raise ConfigError("--points-radius needs --points")
+        return None, lens
+    from fedetr.io.tracks import read_tracks
+    from fedetr.track import distort_points, query_points
+
+    points = read_tracks(args.points)
+    if not len(points):
+        raise ConfigError("the query point file holds no rows", args.points)
+    if args.method == "shitomasi-lk":
+        if args.points_radius is not None:
+            raise ConfigError("--points-radius is for the methods whose tracks carry the points, not shitomasi-lk "
+                              "(it tracks the points themselves)")
+        seeds = query_points(points)
+        if lens is not None:  # Lucas-Kanade runs on the sensor's own pixels
+            seeds["x"], seeds["y"] = distort_points(seeds["x"], seeds["y"], *lens)
+        options["points"] = seeds
+    return points, lens
+
+
 def run(args: argparse.Namespace) -> int:
     import sys
 
@@ -123,32 +154,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.smooth_ms >= 0:
         raise ConfigError(f"--smooth-ms must be >= 0, got {args.smooth_ms}")
     t0, t1 = time_range(args)  # only that part is read where the format allows
-    relative, points, lens = True, None, None
-    if args.undistort:
-        from fedetr.io.ec import read_ec_calibration
-
-        lens = read_ec_calibration(args.undistort)  # (camera matrix, distortion)
-    if args.points:
-        from fedetr.io.tracks import read_tracks
-        from fedetr.track import query_points
-
-        points = read_tracks(args.points)
-        if not len(points):
-            raise ConfigError("the query point file holds no rows", args.points)
-        if args.start is None and args.duration is None:  # the points' own span, on the recording's clock
-            relative, t0, t1 = False, int(points.rows["t"].min()) - POINTS_LEAD_US, int(points.rows["t"].max()) + 1
-        if args.method == "shitomasi-lk":
-            if args.points_radius is not None:
-                raise ConfigError("--points-radius is for the methods whose tracks carry the points, not shitomasi-lk "
-                                  "(it tracks the points themselves)")
-            seeds = query_points(points)
-            if lens is not None:  # Lucas-Kanade runs on the sensor's own pixels
-                from fedetr.track import distort_points
-
-                seeds["x"], seeds["y"] = distort_points(seeds["x"], seeds["y"], *lens)
-            options["points"] = seeds
-    elif args.points_radius is not None:
-        raise ConfigError("--points-radius needs --points")
+    points, lens = _points_and_lens(args, options)
+    relative = True
+    if points is not None and args.start is None and args.duration is None:  # the points' span, recording's clock
+        relative, t0, t1 = False, int(points.rows["t"].min()) - POINTS_LEAD_US, int(points.rows["t"].max()) + 1
     if args.piece <= 0:
         raise ConfigError(f"--piece must be positive, got {args.piece}")
     # one piece in memory at a time: the network's steps, the frame baselines' frames, the video's pictures
