@@ -55,7 +55,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=1.0)
     parser.add_argument("--size", default="240x180", help="WxH")
     parser.add_argument("--weights", help="FE-DeTr weights (default: the shipped ones)")
-    parser.add_argument("--radius", type=float, help="fedetr track --points-radius (default 5 px)")
+    parser.add_argument("--radius", type=float, help="fedetr track --points-radius (default 12 px)")
     args = parser.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
     folder = Path(tempfile.mkdtemp())

@@ -218,8 +218,11 @@ def test_query_points_move_as_the_track_beside_them():
     assert got.metadata["query_points"]["points"] == 2
     tight = follow_points(tracks, points, radius_px=1.0)  # 2.1 px from the corner's track: too far
     assert len(tight) == 2
-    with pytest.raises(ConfigError, match="radius_px > 0"):
-        follow_points(tracks, points, radius_px=0)
+    unchained = follow_points(tracks, points, chain_radius_px=1.0)  # the re-found corner starts 2 px on
+    assert unchained.rows[unchained.rows["id"] == 3]["t"].max() == 90_000
+    for bad in ({"radius_px": 0}, {"chain_radius_px": -1.0}, {"window_us": 0}):
+        with pytest.raises(ConfigError, match="radius_px > 0"):
+            follow_points(tracks, points, **bad)
 
 
 def test_undistortion_round_trips_and_moves_points_outwards():

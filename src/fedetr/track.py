@@ -624,9 +624,13 @@ def undistort_tracks(tracks: Tracks, camera_matrix: np.ndarray, distortion: np.n
     return Tracks(rows, tracks.sensor_size, meta)
 
 
-FOLLOW_RADIUS_PX = 5.0
-""":func:`follow_points`: how far (px) a track may pass from a query point, or start from where the
-followed track ended, to be followed (the release tracker's distance tolerance)."""
+FOLLOW_RADIUS_PX = 12.0
+""":func:`follow_points`: how far (px) a track may pass from a query point to carry it: the nearest
+one does, so a point beside a corner takes that corner's track, and one that a detector's keypoints
+miss (a frame's KLT feature on an edge) a neighbouring corner's motion."""
+CHAIN_RADIUS_PX = 5.0
+""":func:`follow_points`: how far (px) from where the carrying track ended the next one may start (the
+same corner re-found; the release tracker's distance tolerance)."""
 FOLLOW_WINDOW_US = 60_000
 """:func:`follow_points`: how long (µs) before or after a point's time a track's row may be, and how
 long after the followed track's end the next one may start (the fedetr tracker's memory)."""
@@ -640,15 +644,15 @@ def query_points(points: Tracks) -> np.ndarray:
 
 
 def follow_points(tracks: Tracks, points: Tracks, *, radius_px: float = FOLLOW_RADIUS_PX,
-                  window_us: int = FOLLOW_WINDOW_US) -> Tracks:
+                  chain_radius_px: float = CHAIN_RADIUS_PX, window_us: int = FOLLOW_WINDOW_US) -> Tracks:
     """Tracks of given query points made from any method's ``tracks``: each point moves as the track beside it.
 
     Each query point (the first row of each id of ``points``: position px, time µs) takes the track
     whose row nearest in time to the point's, within ``window_us``, lies nearest to it, within
     ``radius_px``, and moves by that track's displacement since that row: ``p(t) = p0 + q(t) - q(ta)``.
     Where the followed track ends, the track that starts within ``window_us`` after the end and
-    ``radius_px`` of its last position, nearest to it, takes over with the same offset (a detector
-    re-finds a corner under a new id after missing it). A detector's keypoint need not sit exactly
+    ``chain_radius_px`` of its last position, nearest to it, takes over with the same offset (a
+    detector re-finds a corner under a new id after missing it). A detector's keypoint need not sit exactly
     on a ground-truth point (a frame's KLT feature), so the point keeps its own position and takes
     only the motion.
 
@@ -657,8 +661,9 @@ def follow_points(tracks: Tracks, points: Tracks, *, radius_px: float = FOLLOW_R
         of the tracks it follows after that row's time. A point no track passes near has its first
         row only.
     """
-    if not radius_px > 0 or not window_us > 0:
-        raise ConfigError(f"follow_points needs radius_px > 0 and window_us > 0, got {radius_px!r} and {window_us!r}")
+    if not radius_px > 0 or not chain_radius_px > 0 or not window_us > 0:
+        raise ConfigError(f"follow_points needs radius_px > 0, chain_radius_px > 0 and window_us > 0, got "
+                          f"{radius_px!r}, {chain_radius_px!r} and {window_us!r}")
     seeds = query_points(points)
     r = tracks.rows[np.lexsort((tracks.rows["t"], tracks.rows["id"]))]
     starts = np.flatnonzero(np.r_[True, r["id"][1:] != r["id"][:-1]]) if len(r) else np.zeros(0, np.int64)
@@ -691,12 +696,13 @@ def follow_points(tracks: Tracks, points: Tracks, *, radius_px: float = FOLLOW_R
             d = np.where(gap, np.hypot(r["x"][starts] - end_x, r["y"][starts] - end_y), np.inf)
             d[list(used)] = np.inf
             k = int(np.argmin(d)) if len(d) else -1
-            if k < 0 or d[k] > radius_px:
+            if k < 0 or d[k] > chain_radius_px:
                 break
             used.add(k)
             lo = starts[k]
     meta = dict(tracks.metadata, query_points={"source": points.metadata.get("source"), "points": int(len(seeds)),
-                                               "radius_px": float(radius_px), "window_us": int(window_us)})
+                                               "radius_px": float(radius_px), "chain_radius_px": float(chain_radius_px),
+                                               "window_us": int(window_us)})
     return Tracks(concat_rows(out), tracks.sensor_size, meta)
 
 

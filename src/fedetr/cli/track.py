@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "time span is read, from 1 s before its first point")
     parser.add_argument("--points-radius", type=float, metavar="PX",
                         help="--points, all methods but shitomasi-lk: how far a track may pass from a point to carry "
-                             "it (default 5 px: the same corner; more: a neighbour's motion, fewer points lost)")
+                             "it (default 12 px: the nearest one does, the point's own corner or a neighbour's)")
     parser.add_argument("--undistort", metavar="CALIB",
                         help="write the tracks in the pixels of the undistorted image of this EC calib.txt (fx fy cx "
                              "cy k1 k2 p1 p2 [k3]), where the EC/EDS ground truth lies; --points are taken there too")
