@@ -88,3 +88,16 @@ def test_no_tracks_round_trip(tmp_path, name):
     assert len(back) == 0 and back.n_tracks == 0
     if name == "t.csv":
         assert path.read_text().strip() == "x,y,t,id"
+
+
+def test_a_first_line_of_nan_is_a_bad_row_not_a_header(tmp_path):
+    """``nan`` parses as a number: a first line holding one is data, refused as non-finite (it was
+    taken for a header, and the file read as empty)."""
+    from fedetr.errors import CorruptFileError
+
+    path = tmp_path / "t.txt"
+    path.write_text("0 0.3 nan 5\n1 0.4 2 3\n")
+    with pytest.raises(CorruptFileError, match="line 1: non-finite value"):
+        read_tracks(path)
+    path.write_text("id t x y\n0 0.3 1 5\n")
+    assert len(read_tracks(path)) == 1

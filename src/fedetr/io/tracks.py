@@ -44,7 +44,8 @@ def track_format(path: str | Path) -> str:
 
 
 def _parse_table(path: Path, n_cols: int, delimiter: str | None, names: str) -> np.ndarray:
-    """Numeric ``[N, n_cols]`` float64 table; a first line with letters is a header."""
+    """Numeric ``[N, n_cols]`` float64 table; a first line with a field that is not a number is a header
+    (``nan`` and ``inf`` are numbers there, refused as non-finite values)."""
     try:
         lines = path.read_text().splitlines()
     except UnicodeDecodeError as exc:
@@ -52,7 +53,11 @@ def _parse_table(path: Path, n_cols: int, delimiter: str | None, names: str) -> 
     first = next((i for i, ln in enumerate(lines) if ln.strip()), None)
     if first is None:
         return np.empty((0, n_cols))
-    start = first + 1 if any(c.isalpha() for c in lines[first].replace("e", "").replace("E", "")) else first
+    try:  # numbers (nan and inf too: refused below), else a header
+        np.array(lines[first].split(delimiter), dtype=np.float64)
+        start = first
+    except ValueError:
+        start = first + 1
     body = [(i, ln) for i, ln in enumerate(lines[start:], start + 1) if ln.strip() and not ln.startswith("#")]
     if not body:  # a header only: no tracks
         return np.empty((0, n_cols))
