@@ -153,3 +153,92 @@ def test_damaged_event_stream_copies_give_a_recording_or_one_fedetr_error(tmp_pa
 
     _event_stream(tmp_path / "source.es", n=3000)
     read_damaged_copies((tmp_path / "source.es").read_bytes(), tmp_path / "damaged.es", "es")
+
+
+def _evt21_file(path, events, swap, size=(640, 480), extra_words=()):
+    """An EVT 2.1 file from ``events`` ``[(t, x, y, on)]`` (time order), written from Prophesee's
+    description of the format: a TIME_HIGH word when t >> 6 changes, one CD word per run of events
+    sharing t, y and polarity within 32 columns; ``swap``: an IMX636's order (two little-endian
+    32-bit halves, the high one first) instead of a GenX320's (one little-endian 64-bit word)."""
+    words, high, k = [], None, 0
+    while k < len(events):
+        t, x0, y, on = events[k]
+        mask, k = 1, k + 1
+        while k < len(events) and events[k][0] == t and events[k][2] == y and events[k][3] == on \
+                and 0 < events[k][1] - x0 < 32 and not mask >> (events[k][1] - x0) & 1:
+            mask |= 1 << (events[k][1] - x0)
+            k += 1
+        if (t >> 6) != high:
+            high = t >> 6
+            words.append(8 << 60 | (high & 0x0FFFFFFF) << 32)
+        words.append(int(on) << 60 | (t & 63) << 54 | x0 << 43 | y << 32 | mask)
+    words += list(extra_words)
+    arr = np.array(words, dtype=np.uint64)
+    if swap:
+        arr = ((arr & np.uint64(0xFFFFFFFF)) << np.uint64(32)) | (arr >> np.uint64(32))
+    head = f"% camera_integrator_name Prophesee\n% evt 2.1\n% format EVT21;height={size[1]};width={size[0]}\n% end\n"
+    path.write_bytes(head.encode() + arr.astype("<u8").tobytes())
+
+
+@pytest.mark.parametrize("swap", [False, True], ids=["genx320-order", "imx636-order"])
+def test_evt21_files_are_decoded_in_either_word_order(tmp_path, swap):
+    """faery 0.7 panics on EVT 2.1; fedetr decodes it: events in runs of up to 32 pixels, times across
+    the 2^34 µs wrap of the time stamp, trigger and other words skipped, both byte orders."""
+    rng = np.random.default_rng(4)
+    rows = set()
+    for t in np.sort((1 << 34) - 400_000 + rng.integers(0, 800_000, 1000)):  # crosses the wrap at 2^34 µs
+        x0, y, on = int(rng.integers(0, 600)), int(rng.integers(0, 480)), bool(rng.integers(0, 2))
+        for dx in np.flatnonzero(rng.random(32) < 0.3):  # a run of up to 32 pixels in one word
+            rows.add((int(t), min(x0 + int(dx), 639), y, on))
+    rows = sorted(rows, key=lambda r: (r[0], r[2], r[3], r[1]))  # (t, y, polarity, x): runs together
+    extra = [0xA << 60 | 3 << 40 | 1 << 32, 0xE << 60 | 12345]  # a trigger and an "others" word
+    _evt21_file(tmp_path / "g.raw", rows, swap, extra_words=extra)
+    rec = read_recording(tmp_path / "g.raw")
+    assert rec.metadata["format"] == "prophesee-evt2.1" and rec.sensor_size == (640, 480)
+    got = sorted(zip(rec.events["t"].tolist(), rec.events["x"].tolist(), rec.events["y"].tolist(),
+                     (rec.events["p"] > 0).tolist()))
+    assert got == sorted(rows) and len(rows) > 8000  # about 9.6 events a word
+    part = read_recording(tmp_path / "g.raw", t_start_us=rows[1000][0], t_end_us=rows[5000][0])
+    assert len(part.events) == sum(rows[1000][0] <= r[0] < rows[5000][0] for r in rows)
+
+
+def test_evt21_damage_is_one_clear_error(tmp_path):
+    """A CD word whose run reaches past the sensor's edge: one error naming its byte."""
+    from fedetr.errors import CorruptFileError
+
+    _evt21_file(tmp_path / "bad.raw", [(100, 630, 5, True)], False, extra_words=[1 << 60 | 620 << 43 | 1 << 31])
+    with pytest.raises(CorruptFileError, match=r"bad\.raw: the EVT 2\.1 word at byte \d+ holds events off the 640x480"):
+        read_recording(tmp_path / "bad.raw")
+
+
+def test_damaged_evt21_copies_give_a_recording_or_one_fedetr_error(tmp_path):
+    from test_io_damaged import read_damaged_copies
+
+    rows = [(5000 + 37 * i, (11 * i) % 600, (7 * i) % 480, bool(i % 3)) for i in range(3000)]
+    _evt21_file(tmp_path / "source.raw", rows, True)
+    read_damaged_copies((tmp_path / "source.raw").read_bytes(), tmp_path / "damaged.raw", "evt21")
+
+
+def test_a_panic_in_faery_is_one_clear_error(tmp_path, monkeypatch):
+    """faery's Rust panics reach Python as pyo3's PanicException, a BaseException that no reader
+    would catch: it becomes one CorruptFileError naming the file."""
+    class PanicException(BaseException):  # pyo3_runtime.PanicException's name and base
+        pass
+
+    def panicking(*args, **kwargs):
+        raise PanicException("not yet implemented: something")
+
+    monkeypatch.setattr(faery.evt, "Decoder", panicking)
+    path = tmp_path / "x.raw"
+    path.write_bytes(b"% evt 3.0\n% format EVT3;height=720;width=1280\n% end\n" + bytes(64))
+    from fedetr.errors import CorruptFileError
+
+    with pytest.raises(CorruptFileError, match=r"x\.raw: faery cannot decode this file \(it stopped: not yet"):
+        read_recording(path)
+
+
+def test_evt21_is_told_by_any_of_its_header_lines():
+    from fedetr.io.evt21 import is_evt21
+
+    assert is_evt21({"evt": "2.1"}) and is_evt21({"version": "2.1"}) and is_evt21({"format": "EVT21;height=320"})
+    assert is_evt21({"format": "evt2.1"}) and not is_evt21({"evt": "3.0", "format": "EVT3;width=1"})

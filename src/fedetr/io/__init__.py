@@ -10,7 +10,7 @@ AEDAT 3.x (cAER)   ``*.aedat``                ``#!AER-DAT3``                    
 AEDAT 1.0 / 2.0    ``*.aedat``, ``*.aedat2``  ``#!AER-DAT1``, ``#!AER-DAT2``           no
 EC dataset folder  a folder with events.txt   (text; every line parsed)             yes
 EDS folder         a folder with events.h5    (as DSEC/EDS HDF5; PNG frames)        no
-Prophesee RAW      ``*.raw`` (EVT2, EVT3)      ``% `` header lines                    no
+Prophesee RAW      ``*.raw`` (EVT2/2.1/3)      ``% `` header lines                    no
 Prophesee DAT      ``*.dat``                  ``% `` header lines                    no
 Event Stream       ``*.es`` (DVS, ATIS)        ``Event Stream``                       no
 event list (text)  ``*.csv``, ``*.txt``       (text; every line parsed)             no

@@ -1,5 +1,6 @@
-"""Prophesee event files: EVT 2.0 / 2.1 / 3.0 ``.raw`` and ``.dat``, decoded by faery; so are
-Event Stream ``.es`` files (the ICNS format of faery and Sepia: DVS and ATIS cameras).
+"""Prophesee event files: EVT 2.0 / 3.0 ``.raw`` and ``.dat``, decoded by faery (EVT 2.1 ``.raw`` by
+:mod:`fedetr.io.evt21`: faery's decoder does not implement it); so are Event Stream ``.es`` files (the
+ICNS format of faery and Sepia: DVS and ATIS cameras).
 
 faery (a dependency of fedetr, imported on first use) decodes them. Time stamps are kept
 absolute (faery's decoders do not shift them; nothing here subtracts the first one), so they
@@ -19,6 +20,8 @@ import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError
 from fedetr.io.ecf import EcfTable, is_ecf_table
+from fedetr.io.evt21 import is_evt21
+from fedetr.io.evt21 import packets as evt21_packets
 from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, Recording, offset_range, ordered_start_us, time_ordered, time_slice,
                               widened_range)
 
@@ -168,6 +171,13 @@ def _packets(path: Path, header: dict[str, str]):
             yield from _event_stream_packets(faery, path)
             return
         size = sensor_size_from_header(header)
+        if suffix != ".dat" and is_evt21(header):  # faery 0.7 panics on EVT 2.1: decoded here
+            if size is None:
+                raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
+                                  "unknown plugin)", path)
+            yield "prophesee-evt2.1", size, None
+            yield from (("prophesee-evt2.1", size, ev) for ev in evt21_packets(path, size))
+            return
         is_dat = suffix == ".dat"
         dec = faery.dat.Decoder(path, size, None) if is_dat else faery.evt.Decoder(path, size, None)
         with dec as decoder:
@@ -188,6 +198,11 @@ def _packets(path: Path, header: dict[str, str]):
                               "unknown plugin)", path) from None
         kind = "Event Stream" if suffix == ".es" else "Prophesee"
         raise CorruptFileError(f"faery cannot decode this {kind} file (truncated or corrupt?): {msg}",
+                               path) from None
+    except BaseException as exc:  # a Rust panic in faery is a BaseException (pyo3's PanicException)
+        if type(exc).__name__ != "PanicException":
+            raise
+        raise CorruptFileError(f"faery cannot decode this file (it stopped: {str(exc).splitlines()[0][:120]})",
                                path) from None
 
 
