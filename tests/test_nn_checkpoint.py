@@ -37,6 +37,21 @@ def test_release_weights_reproduce_the_reference(reference, fast):
             np.testing.assert_allclose(torch.sigmoid(logits).numpy(), reference["step1_fresh_state"], atol=1e-3, rtol=0)
 
 
+@pytest.mark.parametrize("size", [(37, 53), (130, 173), (19, 16)])
+def test_fast_path_matches_the_faithful_one_at_odd_sizes(size):
+    """The released weights at sizes whose widths are no multiple of the kernels' 16 lanes (173 is
+    346 / 2, a DAVIS346's width halved) nor of the attention's 16-pixel reduction: heatmaps of three
+    recurrent steps within 1e-3 (1.2e-4 measured)."""
+    faithful, fast = load_model(RELEASE, fast=False), load_model(RELEASE, fast=True)
+    g = torch.Generator().manual_seed(size[0])
+    with torch.inference_mode():
+        for _ in range(3):
+            frame = torch.rand(1, 1, *size, generator=g)
+            voxel = torch.randint(-2, 3, (1, 10, *size), generator=g).float()
+            torch.testing.assert_close(torch.sigmoid(fast(frame, voxel)), torch.sigmoid(faithful(frame, voxel)),
+                                       atol=1e-3, rtol=0)
+
+
 def test_release_keys_map_one_to_one_onto_ours():
     _, state, is_release, meta = read_checkpoint(RELEASE)
     assert is_release and len(state) == 254 and meta["global_step"] == 125
