@@ -1,0 +1,95 @@
+"""The EC / EDS feature-tracking benchmark (deep_ev_tracker's protocol) over your copies of the data.
+
+For each ground-truth file ``<sequence>_<first>_<last>.gt.txt`` (``../shared/data/ec_gt_tracks``
+holds the 9) the sequence folder ``<sequence>`` is looked up under the ``--data`` folders (an EC
+sequence: ``events.txt``, ``images.txt``, ``images/``, ``calib.txt``; an EDS one: ``events.h5``,
+``images/``, ``images_timestamps.txt``), each method tracks the ground truth's starting points
+(``fedetr track SEQ --points GT --method M [--undistort SEQ/calib.txt]``, the EC folders'
+``calib.txt`` taking the tracks into the undistorted pixels the ground truth lies in), and
+``fedetr eval --gt-tracks`` scores them: FA and EFA per sequence, and their unweighted means over
+EC and over EDS (the protocol's dataset values). Sequences whose folder is not found are listed
+and left out. Usage::
+
+    .venv/bin/python benchmarks/ec_eds.py --data ~/data/ec ~/data/eds --out results/ec_eds \\
+        [--gt ../shared/data/ec_gt_tracks] [--methods fedetr shitomasi-lk] [--weights W]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
+import numpy as np
+
+from fedetr.cli import main as cli
+from fedetr.io.tracks import read_tracks
+from fedetr.metrics import ec_feature_age
+
+EC_SEQUENCES = ("shapes_translation", "shapes_rotation", "shapes_6dof", "boxes_translation", "boxes_rotation")
+"""The EC sequences of the benchmark (the rest of the 9 are EDS's)."""
+
+
+def sequence_name(gt: Path) -> str:
+    """``shapes_6dof_485_565.gt.txt`` → ``shapes_6dof``."""
+    m = re.fullmatch(r"(.+)_\d+_\d+\.gt\.txt", gt.name)
+    if not m:
+        raise SystemExit(f"{gt}: not a <sequence>_<first>_<last>.gt.txt ground-truth file")
+    return m.group(1)
+
+
+def find_sequence(name: str, roots: list[Path]) -> Path | None:
+    """The first ``root/name`` folder that exists."""
+    return next((root / name for root in roots if (root / name).is_dir()), None)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", nargs="+", type=Path, required=True, help="folders holding the sequence folders")
+    parser.add_argument("--gt", type=Path, default=Path(__file__).parents[1] / ".." / "shared" / "data" / "ec_gt_tracks")
+    parser.add_argument("--out", type=Path, required=True, help="folder for the predicted track files")
+    parser.add_argument("--methods", nargs="+", default=["fedetr", "shitomasi-lk"])
+    parser.add_argument("--weights", help="FE-DeTr weights for the fedetr methods (default: the shipped ones)")
+    args = parser.parse_args()
+    gts = sorted(args.gt.glob("*.gt.txt"))
+    if not gts:
+        raise SystemExit(f"no *.gt.txt files in {args.gt}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    scores: dict[str, dict[str, list]] = {m: {"EC": [], "EDS": []} for m in args.methods}
+    print("| sequence | set | " + " | ".join(f"{m} FA / EFA" for m in args.methods) + " |")
+    print("|---|---|" + "---|" * len(args.methods))
+    missing = []
+    for gt_path in gts:
+        name = sequence_name(gt_path)
+        folder = find_sequence(name, args.data)
+        if folder is None:
+            missing.append(name)
+            continue
+        dataset = "EC" if name in EC_SEQUENCES else "EDS"
+        gt = read_tracks(gt_path)
+        cells = []
+        for method in args.methods:
+            pred = args.out / method / f"{gt_path.name[:-len('.gt.txt')]}.txt"
+            pred.parent.mkdir(exist_ok=True)
+            argv = ["track", str(folder), "--points", str(gt_path), "--method", method, "-o", str(pred)]
+            if (folder / "calib.txt").is_file():
+                argv += ["--undistort", str(folder / "calib.txt")]
+            if args.weights and method.startswith("fedetr"):
+                argv += ["--weights", args.weights]
+            if cli(argv) != 0:
+                raise SystemExit(f"fedetr {' '.join(argv)} failed")
+            res = ec_feature_age(read_tracks(pred), gt)
+            scores[method][dataset].append((res["fa"], res["efa"]))
+            cells.append(f"{res['fa']:.3f} / {res['efa']:.3f}")
+        print(f"| {gt_path.name[:-len('.gt.txt')]} | {dataset} | " + " | ".join(cells) + " |", flush=True)
+    for dataset in ("EC", "EDS"):
+        if any(scores[m][dataset] for m in args.methods):
+            means = [np.mean(scores[m][dataset], axis=0) for m in args.methods]
+            print(f"| mean | {dataset} | " + " | ".join(f"{fa:.3f} / {efa:.3f}" for fa, efa in means) + " |")
+    if missing:
+        print(f"not found under {', '.join(map(str, args.data))}: {', '.join(missing)}")
+
+
+if __name__ == "__main__":
+    main()
