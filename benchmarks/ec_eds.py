@@ -47,7 +47,8 @@ def find_sequence(name: str, roots: list[Path]) -> Path | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", nargs="+", type=Path, required=True, help="folders holding the sequence folders")
-    parser.add_argument("--gt", type=Path, default=Path(__file__).parents[1] / ".." / "shared" / "data" / "ec_gt_tracks")
+    parser.add_argument("--gt", type=Path, default=Path(__file__).parents[2] / "shared" / "data" / "ec_gt_tracks",
+                        help="folder of the *.gt.txt files (default ../shared/data/ec_gt_tracks)")
     parser.add_argument("--out", type=Path, required=True, help="folder for the predicted track files")
     parser.add_argument("--methods", nargs="+", default=["fedetr", "shitomasi-lk"])
     parser.add_argument("--weights", help="FE-DeTr weights for the fedetr methods (default: the shipped ones)")
