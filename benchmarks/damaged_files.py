@@ -34,6 +34,7 @@ KINDS = {  # kind: (file name, how it is read)
     "weights": ("fedetr_default.pt", "weights"),
     "metavision-ecf": ("a.hdf5", "recording"), "event-stream": ("a.es", "recording"),
     "csv": ("a.csv", "recording"), "aedat3": ("a.aedat", "recording"), "aedat2": ("b.aedat", "recording"),
+    "evt21": ("a.raw", "recording"),
 }
 
 
@@ -104,8 +105,15 @@ def _aedat2_source(path: Path) -> Path:
     return path
 
 
+def _evt21_source(path: Path) -> Path:
+    from test_io_prophesee import _evt21_file
+
+    _evt21_file(path, [(5000 + 37 * i, (11 * i) % 600, (7 * i) % 480, bool(i % 3)) for i in range(3000)], True)
+    return path
+
+
 _OTHER_SOURCES = {"metavision-ecf": _ecf_source, "event-stream": _event_stream_source, "csv": _csv_source,
-                  "aedat3": _aedat3_source, "aedat2": _aedat2_source}
+                  "aedat3": _aedat3_source, "aedat2": _aedat2_source, "evt21": _evt21_source}
 
 
 def _worker() -> None:
