@@ -3,8 +3,9 @@
 Each copy is truncated, has 1-32 flipped bits or a run of 64 zeroed bytes (the damage of
 tests/test_io_damaged.py, more copies and more kinds: the shared real AEDAT4 and Prophesee files,
 track files, weights, and the formats fedetr reads but does not write, made by the tests' writers:
-an ECF-compressed Metavision HDF5 file, an Event Stream file, a CSV event list, an AEDAT 3.1 file, an AEDAT 2.0 file). A reader may return data or raise one FedetrError naming the file; anything
-else is a finding. The reads run in a worker process, so that a hang or a crash inside a C library
+an ECF-compressed Metavision HDF5 file, an Event Stream file, a CSV event list, an AEDAT 3.1 file,
+an AEDAT 2.0 file, a Prophesee EVT 2.1 file). A reader may return data or raise one FedetrError
+naming the file; anything else is a finding. The reads run in a worker process, so that a hang or a crash inside a C library
 (libhdf5 can do both) is counted too: the worker is then restarted for the next copy.
 
     .venv/bin/python benchmarks/damaged_files.py --copies 200 [--kinds h5 bag ...] [--seed 0]
