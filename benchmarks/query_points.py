@@ -19,24 +19,14 @@ import tempfile
 from pathlib import Path
 
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
-import cv2
 import numpy as np
 
 from fedetr.cli import main as cli
 from fedetr.io import write_recording
 from fedetr.io.tracks import read_tracks, write_tracks
-from fedetr.metrics import ec_feature_age, ground_truth_point_tracks
+from fedetr.metrics import ec_feature_age, frame_corner_tracks
 from fedetr.simulate import simulate_recording
 from fedetr.track import Tracks, query_points
-
-
-def ground_truth_tracks(rec, first_frame: int, n: int = 20) -> Tracks:
-    """Shi-Tomasi corners of frame ``first_frame`` moved by the true homography to each later frame's time."""
-    corners = cv2.goodFeaturesToTrack(rec.frames.images[first_frame], n, 0.05, 12)
-    corners = np.empty((0, 2)) if corners is None else corners.reshape(-1, 2)
-    ends = rec.frames.exposure_end_us
-    return ground_truth_point_tracks(corners[:, 0], corners[:, 1], int(ends[first_frame]), ends, rec.homographies,
-                                     rec.sensor_size)
 
 
 def still(gt: Tracks) -> Tracks:
@@ -66,7 +56,7 @@ def main() -> None:
         for pattern in args.patterns:
             rec = simulate_recording(condition, pattern, args.duration, seed=args.seed, size=size)
             rec_path = write_recording(rec, folder / f"{condition}_{pattern}.h5")
-            gt = ground_truth_tracks(rec, first_frame=len(rec.frames.images) // 4)
+            gt = frame_corner_tracks(rec)
             gt_path = write_tracks(gt, folder / f"{condition}_{pattern}.gt.txt")
             gt = read_tracks(gt_path)  # as the protocol's files hold it
             cells = {"still": ec_feature_age(still(gt), gt)}

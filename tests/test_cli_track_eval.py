@@ -269,19 +269,6 @@ def test_device_option(monkeypatch, tmp_path, capsys):
     assert devices == ["cpu"]
 
 
-def _ground_truth_tracks(rec, first_frame, n=15):
-    """EC-style ground truth: Shi-Tomasi corners of one frame, moved by the true homography to every
-    later frame's time."""
-    import cv2
-
-    from fedetr.metrics import ground_truth_point_tracks
-
-    corners = cv2.goodFeaturesToTrack(rec.frames.images[first_frame], n, 0.05, 12).reshape(-1, 2)
-    ends = rec.frames.exposure_end_us
-    return ground_truth_point_tracks(corners[:, 0], corners[:, 1], ends[first_frame], ends, rec.homographies,
-                                     rec.sensor_size)
-
-
 def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
     """`fedetr track --points GT` tracks the ground truth's starting points under their ids (FE-DeTr:
     each follows the track beside it; Shi-Tomasi+LK: flow on the points themselves), and `fedetr
@@ -294,7 +281,9 @@ def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
 
     rec = simulate_recording("normal", "checkerboard", 0.6, seed=1, size=(160, 120))
     path = write_recording(rec, tmp_path / "sim.h5")
-    gt = _ground_truth_tracks(rec, first_frame=6)
+    from fedetr.metrics import frame_corner_tracks
+
+    gt = frame_corner_tracks(rec, first_frame=6, n=15)
     write_tracks(gt, tmp_path / "gt.txt")
     start, times = query_points(gt), np.unique(gt.rows["t"])
     still = Tracks.from_columns(np.tile(start["x"], len(times)), np.tile(start["y"], len(times)),

@@ -135,3 +135,25 @@ def test_cli_writes_a_recording(tmp_path, capsys):
     assert main(["simulate", "--size", "64", "-o", str(tmp_path / "x.h5")]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_cli_writes_ec_style_ground_truth_tracks(tmp_path, capsys):
+    """`--gt-tracks`: Shi-Tomasi corners of the frame a quarter of the way in, at every later frame's
+    time where the true homography takes them; a bad extension fails before anything is written."""
+    from fedetr.io.tracks import read_tracks
+
+    out, gt_path = tmp_path / "sim.h5", tmp_path / "gt.txt"
+    assert main(["simulate", "--pattern", "checkerboard", "--duration", "0.4", "--size", "96x72", "-o", str(out),
+                 "--gt-tracks", str(gt_path)]) == 0
+    rec, gt = read_recording(out), read_tracks(gt_path)
+    ends = rec.frames.exposure_end_us
+    assert gt.n_tracks >= 5 and f"{gt.n_tracks} ground-truth tracks" in capsys.readouterr().out
+    assert set(np.unique(gt.rows["t"]).tolist()) <= set(ends[len(ends) // 4:].tolist())
+    first = gt.rows[gt.rows["t"] == ends[len(ends) // 4]]
+    later = gt.rows[gt.rows["t"] == ends[-1]]
+    for track_id in later["id"]:  # every one where the homography takes its start (3 decimals in the file)
+        p, q = first[first["id"] == track_id][0], later[later["id"] == track_id][0]
+        h = rec.homographies.between(np.array([ends[len(ends) // 4]]), np.array([ends[-1]]))[0] @ [p["x"], p["y"], 1]
+        assert abs(h[0] / h[2] - q["x"]) < 2e-3 and abs(h[1] / h[2] - q["y"]) < 2e-3
+    assert main(["simulate", "--duration", "0.1", "-o", str(tmp_path / "y.h5"), "--gt-tracks", "gt.json"]) == 2
+    assert "unknown track file extension" in capsys.readouterr().err and not (tmp_path / "y.h5").exists()

@@ -349,6 +349,24 @@ def ground_truth_point_tracks(x, y, t0_us: int, times_us, homographies: Homograp
     return Tracks(concat_rows(chunks), sensor_size)
 
 
+def frame_corner_tracks(recording, first_frame: int | None = None, n: int = 20) -> Tracks:
+    """EC-style ground truth of a simulated ``recording`` (frames and ``homographies``): up to ``n``
+    Shi-Tomasi corners of frame ``first_frame`` (default: the one a quarter of the way in; quality
+    0.05, 12 px apart), moved by the true homography to every later frame's exposure end
+    (:func:`ground_truth_point_tracks`). For ``fedetr track --points`` and ``fedetr eval --gt-tracks``."""
+    import cv2
+
+    if recording.frames is None or recording.homographies is None or not len(recording.frames):
+        raise FedetrError("ground-truth tracks need a recording with frames and true homographies (fedetr "
+                          "simulate)", recording.source)
+    ends = recording.frames.exposure_end_us
+    k = len(ends) // 4 if first_frame is None else int(first_frame)
+    corners = cv2.goodFeaturesToTrack(recording.frames.images[k], n, 0.05, 12)
+    corners = np.empty((0, 2)) if corners is None else corners.reshape(-1, 2)
+    return ground_truth_point_tracks(corners[:, 0], corners[:, 1], int(ends[k]), ends, recording.homographies,
+                                     recording.sensor_size)
+
+
 def gt_feature_ages(tracks: Tracks, homographies: Homographies, sensor_size: tuple[int, int], *,
                     step_us: int = DEFAULT_INTERVAL_US, thresholds: Sequence[float] = EC_THRESHOLDS_PX,
                     min_gt_samples: int = 3) -> np.ndarray:

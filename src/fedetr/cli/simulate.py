@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no event noise, threshold mismatch, refractory period or frame noise")
     parser.add_argument("-o", "--output", help="output recording: .h5 (with the ground truth), or .aedat4, .bag, "
                         "an EC folder (without it)")
+    parser.add_argument("--gt-tracks", metavar="TRACKS",
+                        help="also write EC-style ground-truth tracks (.txt id t x y, .csv or .h5): Shi-Tomasi "
+                             "corners of the frame a quarter of the way in, moved by the true homography to every "
+                             "later frame (for fedetr track --points and fedetr eval --gt-tracks)")
     parser.add_argument("--benchmark", choices=("full", "mini"),
                         help="instead: generate the synthetic Extreme Corner benchmark into the cache "
                              "($FEDETR_CACHE, default ~/.cache/fedetr)")
@@ -49,6 +53,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.output:
         raise ConfigError("give -o/--output FILE.h5 (or --benchmark)")
+    if args.gt_tracks:
+        from fedetr.io.tracks import track_format
+
+        track_format(args.gt_tracks)  # a bad extension fails before the simulation
     if args.duration <= 0:
         raise ConfigError(f"--duration must be positive, got {args.duration}")
     from fedetr.io import write_recording
@@ -61,4 +69,10 @@ def run(args: argparse.Namespace) -> int:
     truth = (f"{len(rec.homographies.t_us)} ground-truth homographies" if file_homographies(path) is not None
              else "no ground truth (only .h5 files hold it)")
     print(f"{path}: {len(rec.events)} events, {len(rec.frames)} frames, {truth} over {args.duration:g} s")
+    if args.gt_tracks:
+        from fedetr.io.tracks import write_tracks
+        from fedetr.metrics import frame_corner_tracks
+
+        gt = frame_corner_tracks(rec)
+        print(f"{write_tracks(gt, args.gt_tracks)}: {gt.n_tracks} ground-truth tracks, {len(gt)} rows")
     return 0
