@@ -38,19 +38,6 @@ def is_evt21(header: dict[str, str]) -> bool:
     return "2.1" in (header.get("evt", "").strip(), header.get("version", "").strip()) or fmt in ("evt21", "evt2.1")
 
 
-def data_offset(path: Path) -> int:
-    """Byte offset of the first word: after the ``%`` header lines."""
-    offset = 0
-    with open(path, "rb") as fh:
-        for line in fh:
-            if not line.startswith(b"%"):
-                break
-            offset += len(line)
-            if line[1:].strip() == b"end":
-                break
-    return offset
-
-
 @numba.njit(cache=True, nogil=True)
 def _halves_swapped(w):  # pragma: no cover - compiled
     return ((w & np.uint64(0xFFFFFFFF)) << np.uint64(32)) | (w >> np.uint64(32))
@@ -136,11 +123,11 @@ def _leading_zeros(v):  # pragma: no cover - compiled
     return n
 
 
-def packets(path: Path, dims: tuple[int, int]):
-    """Yield the events of an EVT 2.1 file in :data:`PACKET_DTYPE` arrays, :data:`CHUNK_WORDS` words at
-    a time, in file order. A trailing partial word (a cut file) is left out; an event off the
-    ``dims`` (width, height) sensor is a :class:`CorruptFileError` naming its byte."""
-    start = data_offset(path)
+def packets(path: Path, dims: tuple[int, int], start: int):
+    """Yield the events of an EVT 2.1 file whose words start at byte ``start`` (after the header,
+    :func:`fedetr.io.prophesee.header_and_size`) in :data:`PACKET_DTYPE` arrays, :data:`CHUNK_WORDS`
+    words at a time, in file order. A trailing partial word (a cut file) is left out; an event off
+    the ``dims`` (width, height) sensor is a :class:`CorruptFileError` naming its byte."""
     size = path.stat().st_size
     count = (size - start) // 8
     if count <= 0:

@@ -31,18 +31,26 @@ _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (12
 
 def read_header(path: Path, limit: int = 1 << 16) -> dict[str, str]:
     """The ``% key value`` header lines at the start of a Prophesee file."""
+    return header_and_size(path, limit)[0]
+
+
+def header_and_size(path: Path, limit: int = 1 << 16) -> tuple[dict[str, str], int]:
+    """``(`` :func:`read_header` ``, bytes the header lines take)``: the data starts after its
+    ``% end`` line, or at the first line that does not start with ``%``."""
     header: dict[str, str] = {}
     with open(path, "rb") as fh:
         data = fh.read(limit)
+    size = 0
     for raw in data.split(b"\n"):
         if not raw.startswith(b"%"):
             break
+        size += len(raw) + 1
         line = raw[1:].strip().decode("latin-1")
         if line == "end":
             break
         key, _, value = line.partition(" ")
         header[key.lower()] = value.strip()
-    return header
+    return header, size
 
 
 def sensor_size_from_header(header: dict[str, str]) -> tuple[int, int] | None:
@@ -176,7 +184,7 @@ def _packets(path: Path, header: dict[str, str]):
                 raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
                                   "unknown plugin)", path)
             yield "prophesee-evt2.1", size, None
-            yield from (("prophesee-evt2.1", size, ev) for ev in evt21_packets(path, size))
+            yield from (("prophesee-evt2.1", size, ev) for ev in evt21_packets(path, size, header_and_size(path)[1]))
             return
         is_dat = suffix == ".dat"
         dec = faery.dat.Decoder(path, size, None) if is_dat else faery.evt.Decoder(path, size, None)
