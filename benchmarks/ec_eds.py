@@ -5,10 +5,13 @@ holds the 9) the sequence folder ``<sequence>`` is looked up under the ``--data`
 sequence: ``events.txt``, ``images.txt``, ``images/``, ``calib.txt``; an EDS one: ``events.h5``,
 ``images/``, ``images_timestamps.txt``), each method tracks the ground truth's starting points
 (``fedetr track SEQ --points GT --method M [--undistort SEQ/calib.txt]``, the EC folders'
-``calib.txt`` taking the tracks into the undistorted pixels the ground truth lies in), and
+``calib.txt`` taking the tracks into the undistorted pixels the ground truth lies in; an EDS folder
+is read in deep_ev_tracker's corrected view, ``events_corrected.h5`` and ``images_corrected/``, the
+one pixel-aligned pair of its two cameras and the ground truth's pixels: ``--camera corrected``), and
 ``fedetr eval --gt-tracks`` scores them: FA and EFA per sequence, and their unweighted means over
-EC and over EDS (the protocol's dataset values). Sequences whose folder is not found are listed
-and left out. Usage::
+EC and over EDS (the protocol's dataset values). Sequences whose folder is not found, and EDS
+folders without the corrected view (run deep_ev_tracker's ``eds_rectify_events_and_frames.py``
+first), are listed and left out. Usage::
 
     .venv/bin/python benchmarks/ec_eds.py --data ~/data/ec ~/data/eds --out results/ec_eds \\
         [--gt ../shared/data/ec_gt_tracks] [--methods fedetr shitomasi-lk] [--weights W]
@@ -24,6 +27,8 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 
 from fedetr.cli import main as cli
+from fedetr.io.dsec import EDS_VIEWS
+from fedetr.io.ec import missing_view_files
 from fedetr.io.tracks import read_tracks
 from fedetr.metrics import ec_feature_age
 
@@ -60,7 +65,7 @@ def main() -> None:
     scores: dict[str, dict[str, list]] = {m: {"EC": [], "EDS": []} for m in args.methods}
     print("| sequence | set | " + " | ".join(f"{m} FA / EFA" for m in args.methods) + " |")
     print("|---|---|" + "---|" * len(args.methods))
-    missing = []
+    missing, unrectified = [], []
     for gt_path in gts:
         name = sequence_name(gt_path)
         folder = find_sequence(name, args.data)
@@ -68,13 +73,18 @@ def main() -> None:
             missing.append(name)
             continue
         dataset = "EC" if name in EC_SEQUENCES else "EDS"
+        if dataset == "EDS" and missing_view_files(folder, EDS_VIEWS["corrected"]):
+            unrectified.append(name)
+            continue
         gt = read_tracks(gt_path)
         cells = []
         for method in args.methods:
             pred = args.out / method / f"{gt_path.name[:-len('.gt.txt')]}.txt"
             pred.parent.mkdir(exist_ok=True)
             argv = ["track", str(folder), "--points", str(gt_path), "--method", method, "-o", str(pred)]
-            if (folder / "calib.txt").is_file():
+            if dataset == "EDS":
+                argv += ["--camera", "corrected"]
+            elif (folder / "calib.txt").is_file():
                 argv += ["--undistort", str(folder / "calib.txt")]
             if args.weights and method.startswith("fedetr"):
                 argv += ["--weights", args.weights]
@@ -90,6 +100,9 @@ def main() -> None:
             print(f"| mean | {dataset} | " + " | ".join(f"{fa:.3f} / {efa:.3f}" for fa, efa in means) + " |")
     if missing:
         print(f"not found under {', '.join(map(str, args.data))}: {', '.join(missing)}")
+    if unrectified:
+        print(f"EDS folders without events_corrected.h5 and images_corrected/ (left out: their frames and events "
+              f"are not pixel-aligned, nor in the ground truth's pixels): {', '.join(unrectified)}")
 
 
 if __name__ == "__main__":

@@ -364,3 +364,54 @@ def test_m3ed_file(tmp_path, monkeypatch):
     with h5py.File(path, "a") as f:
         f["prophesee/left/calib/resolution"][...] = np.array([0, 720])
     assert "calib/resolution must be two positive integers" in _raises(CorruptFileError, path)
+
+
+# ------------------------------------------------- EDS folders rectified by deep_ev_tracker
+def _rectified(folder, shift=0.4):
+    """Add deep_ev_tracker's corrected view to an EDS folder: events_corrected.h5 (root columns, float
+    x and y, as eds_rectify_events_and_frames.py writes them) and images_corrected/ (another grey level)."""
+    with h5py.File(folder / "events.h5") as f:
+        cols = {key: np.asarray(f["events"][key]) for key in "xytp"}
+    with h5py.File(folder / "events_corrected.h5", "w") as f:
+        for key in "xy":
+            f[key] = np.minimum(cols[key].astype(np.float32) + shift, 29)
+        f["t"], f["p"] = cols["t"].astype(np.int64) + OFFSET, cols["p"]
+    (folder / "images_corrected").mkdir()
+    for k, image in enumerate(sorted((folder / "images").glob("*.png"))):
+        cv2.imwrite(str(folder / "images_corrected" / image.name), np.full((30, 40), 10 * k, np.uint8))
+    return cols
+
+
+@pytest.mark.parametrize("shift", [0.4, 0.6])
+def test_eds_folder_reads_its_corrected_view_where_it_has_one(tmp_path, shift):
+    folder = _eds(tmp_path / "seq")
+    raw = read_recording(folder)
+    cols = _rectified(folder, shift)
+    rec = read_recording(folder)
+    assert rec.metadata["camera"] == "corrected" and "camera" not in raw.metadata
+    np.testing.assert_array_equal(rec.events["x"], np.minimum(np.rint(cols["x"] + np.float32(shift)), 29))
+    np.testing.assert_array_equal(rec.events["t"], raw.events["t"])
+    np.testing.assert_array_equal(rec.frames.images[:, 0, 0], [0, 10, 20])
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, raw.frames.exposure_end_us)
+    again = read_recording(folder, camera="raw")
+    np.testing.assert_array_equal(again.events, raw.events)
+    np.testing.assert_array_equal(again.frames.images, raw.frames.images)
+    part = read_recording(folder, t_start_us=OFFSET + 15_000, t_end_us=OFFSET + 30_001, camera="corrected")
+    np.testing.assert_array_equal(part.events, rec.slice(OFFSET + 15_000, OFFSET + 30_001).events)
+    pieces = list(stream_recording(folder, piece_us=7_000).pieces())
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), rec.events)
+
+
+def test_eds_views_that_are_not_there_are_one_error(tmp_path):
+    folder = _eds(tmp_path / "seq")
+    msg = _raises(FedetrError, folder, reader=functools.partial(read_recording, camera="corrected"))
+    assert "has no corrected view: events_corrected.h5 and images_corrected/ missing" in msg
+    msg = _raises(FedetrError, folder, reader=functools.partial(read_recording, camera="left"))
+    assert "an EDS folder's views are 'raw' and 'corrected', not 'left'" in msg
+    _rectified(folder)
+    with h5py.File(folder / "events_corrected.h5", "r+") as f:
+        x = f["x"][()]
+        x[7] = np.nan
+        del f["x"]
+        f["x"] = x
+    assert "/x holds a non-finite coordinate (at event 7" in _raises(CorruptFileError, folder, reader=read_recording)

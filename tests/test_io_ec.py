@@ -109,3 +109,96 @@ def test_imu_times_parse_exactly_in_bulk(tmp_path):
                                     2_000, 2, 1_250_000]
     with pytest.raises(CorruptFileError, match="line 2: '-1.0' is not a non-negative time"):
         _seconds_to_us_many(["1.0", "-1.0"], [1, 2], tmp_path / "imu.txt")
+
+
+# ------------------------------------------------------ folders prepared by deep_ev_tracker
+def _one_column_times(folder):
+    """Rewrite images.txt as deep_ev_tracker's rectify_ec.py does: its times alone, ``np.savetxt``'s format."""
+    times = [float(line.split()[0]) for line in (folder / "images.txt").read_text().splitlines()]
+    np.savetxt(folder / "images.txt", times)
+
+
+def _corrected_view(folder):
+    """Add undistorted copies as deep_ev_tracker writes them: events_corrected.txt, images_corrected/."""
+    (folder / "events_corrected.txt").write_text("0.100000000 5 6 1\n0.700000000 7 8 0\n1.500000000 9 9 1\n")
+    (folder / "images_corrected").mkdir()
+    for k, name in enumerate(sorted(p.name for p in (folder / "images").glob("*.png"))):
+        cv2.imwrite(str(folder / "images_corrected" / name), np.full((180, 240), 40 + 100 * k, np.uint8))
+    return folder
+
+
+def test_one_column_images_txt_times_the_frames_in_name_order(tmp_path):
+    folder = _tiny_ec(tmp_path / "seq")
+    listed = read_recording(folder)
+    _one_column_times(folder)
+    assert (folder / "images.txt").read_text().startswith("5.000000000000000000e-01\n")
+    rec = read_recording(folder)
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, [500_000, 1_000_000])
+    np.testing.assert_array_equal(rec.frames.images, listed.frames.images)
+    np.testing.assert_array_equal(rec.events, listed.events)
+    part = read_recording(folder, t_start_us=600_000, t_end_us=1_500_000)
+    np.testing.assert_array_equal(part.frames.images, listed.frames.images[1:])
+
+
+def test_images_txt_whose_frames_do_not_match_is_one_error(tmp_path):
+    from fedetr.errors import CorruptFileError
+
+    folder = _tiny_ec(tmp_path / "seq")
+    (folder / "images.txt").write_text("0.5\n")  # two frames, one time (prepare_ec_subseq drops the first)
+    with pytest.raises(CorruptFileError, match=r"images.txt: holds 1 times \(one per line\) but images/ holds 2 PNG"):
+        read_recording(folder)
+    (folder / "images.txt").write_text("0.5 images/frame_00000000.png\n1.0\n")
+    with pytest.raises(CorruptFileError, match=r"line 2: expected 't path' or 't' on every line, got '1.0'"):
+        read_recording(folder)
+
+
+@pytest.mark.parametrize("one_column", [False, True])
+def test_corrected_view(tmp_path, one_column):
+    from fedetr.io.stream import stream_recording
+
+    folder = _corrected_view(_tiny_ec(tmp_path / "seq"))
+    if one_column:
+        _one_column_times(folder)
+    raw = read_recording(folder)
+    assert "camera" not in raw.metadata and raw.events["x"][0] == 10
+    rec = read_recording(folder, camera="corrected")
+    assert rec.metadata["camera"] == "corrected"
+    np.testing.assert_array_equal(rec.events["t"], [100_000, 700_000, 1_500_000])
+    np.testing.assert_array_equal(rec.events["x"], [5, 7, 9])
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, [500_000, 1_000_000])
+    np.testing.assert_array_equal(rec.frames.images[:, 0, 0], [40, 140])
+    np.testing.assert_array_equal(rec.imu, raw.imu)
+    part = read_recording(folder, t_start_us=600_000, t_end_us=1_200_000, camera="corrected")
+    np.testing.assert_array_equal(part.events["x"], [7])
+    np.testing.assert_array_equal(part.frames.images[:, 0, 0], [140])
+    pieces = list(stream_recording(folder, piece_us=400_000, camera="corrected").pieces())
+    np.testing.assert_array_equal(np.concatenate([p.events for p in pieces]), rec.events)
+
+
+def test_views_that_are_not_there_are_one_error(tmp_path):
+    from fedetr.errors import FedetrError
+
+    folder = _tiny_ec(tmp_path / "seq")
+    with pytest.raises(FedetrError, match=r"seq: has no corrected view: events_corrected.txt and images_corrected/ "
+                                          r"missing \(deep_ev_tracker's rectify_ec.py writes them\)"):
+        read_recording(folder, camera="corrected")
+    with pytest.raises(FedetrError, match=r"an EC folder's views are 'raw' and 'corrected', not 'left'"):
+        read_recording(folder, camera="left")
+    _corrected_view(folder)
+    (folder / "images_corrected" / "frame_00000001.png").unlink()
+    with pytest.raises(FedetrError, match=r"line 2: image 'images_corrected/frame_00000001.png' is missing"):
+        read_recording(folder, camera="corrected")
+
+
+def test_cli_reads_a_chosen_view(tmp_path, capsys):
+    import json
+
+    from fedetr.cli import main
+
+    folder = _corrected_view(_tiny_ec(tmp_path / "seq"))
+    assert main(["info", str(folder), "--camera", "corrected", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["camera"] == "corrected" and info["events"] == 3 and info["frames"] == 2
+    assert main(["info", str(folder), "--camera", "right"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("seq: an EC folder's views are 'raw' and 'corrected', not 'right'") and "\n" not in err

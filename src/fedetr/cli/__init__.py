@@ -63,7 +63,9 @@ def add_recording_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help=f"recording: {RECORDING_KINDS}")
     parser.add_argument("--camera", help="which camera of an MVSEC or M3ED file (left, right), a ROS bag (its "
                         "topic namespace, e.g. /davis/right) or a stereo AEDAT4 file (its camera name, e.g. "
-                        "DAVIS346_00000499); default the first")
+                        "DAVIS346_00000499), default the first; of an EC or EDS folder its view: raw (the sensor's "
+                        "files) or corrected (deep_ev_tracker's undistorted copies, in the EC/EDS ground truth's "
+                        "pixels; an EDS folder's default where it has them)")
 
 
 def add_time_range_arguments(parser: argparse.ArgumentParser, what: str = "process") -> None:

@@ -169,8 +169,8 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-CAMERA_FORMATS = ("aedat4", "dsec", "mvsec", "rosbag", "rosbag2")
-"""Formats whose files may hold several cameras (``read_recording(camera=)``)."""
+CAMERA_FORMATS = ("aedat4", "dsec", "ec", "mvsec", "rosbag", "rosbag2")
+"""Formats whose files may hold several cameras or views (``read_recording(camera=)``)."""
 
 
 def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
@@ -194,7 +194,11 @@ def read_recording(path: str | Path, *, t_start_us: int | None = None, t_end_us:
         camera: which camera of a file that holds several (:data:`CAMERA_FORMATS`): MVSEC
             ``"left"``/``"right"``, an M3ED file's ``"left"``/``"right"`` event camera, a ROS bag's
             topic namespace (``"/davis/right"``), an AEDAT4 file's camera name
-            (``"DAVIS346_00000499"``, a stereo recording); None: the first.
+            (``"DAVIS346_00000499"``, a stereo recording); None: the first. In an EC or EDS folder the
+            view: ``"raw"`` (the sensor's files) or ``"corrected"`` (deep_ev_tracker's undistorted
+            copies, :data:`fedetr.io.ec.VIEWS`, :data:`fedetr.io.dsec.EDS_VIEWS`); None: an EC folder's
+            ``raw``, an EDS folder's ``corrected`` where it has one (its raw frames and events come from
+            two cameras, not pixel-aligned).
 
     Raises:
         FedetrError: (a subclass naming the file) for an unknown format, a corrupt or truncated
@@ -213,7 +217,7 @@ def check_camera(fmt: str, camera: str | None, path) -> None:
     """Raise :class:`FedetrError` when a ``camera`` is chosen in a file of format ``fmt`` that holds one."""
     if camera is not None and fmt not in CAMERA_FORMATS:
         raise FedetrError(f"a camera ({camera!r}) was chosen, but only AEDAT4, M3ED and MVSEC files and ROS bags "
-                          "hold several; "
+                          "hold several cameras, EC and EDS folders views (raw, corrected); "
                           f"this is {fmt}", path)
 
 

@@ -12,9 +12,16 @@ frames of M3ED's other cameras are not pixel-aligned with the events and are not
 
 An EDS folder holds ``events.h5``, ``images/*.png`` (in name order) and ``images_timestamps.txt``
 (one timestamp in µs per line, on the events' clock after ``t_offset``); calibration, ground truth
-and the rest are ignored. The path of a folder's ``events.h5`` reads the events alone.
+and the rest are ignored. The path of a folder's ``events.h5`` reads the events alone. EDS's frames
+and events come from two cameras behind a beam splitter, each with its own lens: ``images/`` and
+``events.h5`` are not pixel-aligned. deep_ev_tracker's ``eds_rectify_events_and_frames.py`` maps both
+into one undistorted view, ``images_corrected/`` and ``events_corrected.h5`` (columns at the root,
+``x`` and ``y`` as floats), the pixels of the EC/EDS protocol's ground truth: a folder that holds
+them is read from them (``camera="corrected"``, :data:`EDS_VIEWS`); ``camera="raw"`` reads the
+unaligned pair.
 
-* Times are ``t + t_offset``; polarity 0/1 becomes -1/+1.
+* Times are ``t + t_offset``; polarity 0/1 becomes -1/+1; coordinates stored as floats (a rectified
+  file's) are rounded to the nearest pixel, as deep_ev_tracker rounds them.
 * A time-range read touches only what it returns: each bound comes from two entries of
   ``ms_to_idx`` and a search in the events of one millisecond or, without ``ms_to_idx``, from a
   bisection on ``t`` (single-element reads down to one block of :data:`BISECT_BLOCK` events).
@@ -33,7 +40,7 @@ import h5py
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
-from fedetr.io.ec import _read_lines, events_extent, load_frames_between
+from fedetr.io.ec import _read_lines, events_extent, load_frames_between, missing_view_files
 from fedetr.io.hdf5 import probe_hdf5, read_hdf5_file
 from fedetr.recording import Recording, earliest_time_us, make_events, offset_range
 
@@ -44,6 +51,9 @@ COLUMNS = {"x": ("x", "xs"), "y": ("y", "ys"), "t": ("t", "ts"), "p": ("p", "ps"
 BISECT_BLOCK = 4096
 """Events read at once at the end of a bisection on ``t``."""
 
+
+EDS_VIEWS = {"raw": ("events.h5", "images"), "corrected": ("events_corrected.h5", "images_corrected")}
+"""An EDS folder's views (``camera=``) → (events file, image folder)."""
 
 M3ED_CAMERAS = "prophesee"
 """The group of an M3ED data file (Chaney et al., CVPRW 2023) that holds one group per event camera
@@ -81,7 +91,7 @@ def _column(g: h5py.Group, key: str, path: Path) -> h5py.Dataset:
         raise CorruptFileError(f"missing {names[0]} (or {', '.join(names[1:])})", path)
     if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
         raise CorruptFileError(f"{ds.name} is not a 1-D dataset", path)
-    if ds.dtype.kind not in ("iub" if key == "p" else "iu"):
+    if ds.dtype.kind not in {"p": "iub", "t": "iu"}.get(key, "iuf"):
         raise CorruptFileError(f"{ds.name} has dtype {ds.dtype}, expected integers", path)
     return ds
 
@@ -153,6 +163,7 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
     lo = 0 if t_start_us is None else _bound(cols["t"], ms_ds, int(t_start_us) - offset, n)
     hi = n if t_end_us is None else _bound(cols["t"], ms_ds, int(t_end_us) - offset, n)
     x, y, t, p = (cols[key][lo:max(lo, hi)] for key in "xytp")
+    x, y = (_whole_pixels(col, cols[key].name, path) for key, col in (("x", x), ("y", y)))
     for key, col, top in (("x", x, 65535), ("y", y, 65535), ("p", p, 1)):
         if len(col) and (int(col.min()) < (-1 if key == "p" else 0) or int(col.max()) > top):
             raise CorruptFileError(f"{cols[key].name} holds values {int(col.min())}..{int(col.max())}, "
@@ -160,6 +171,16 @@ def _read_events(f: h5py.File, path: Path, t_start_us, t_end_us,
     size = next(((int(w.attrs["width"]), int(w.attrs["height"])) for w in (f, g)
                  if "width" in w.attrs and "height" in w.attrs), None) or _calib_resolution(g, path)
     return make_events(t.astype(np.int64) + offset, x, y, p), offset, size, (t_start_us, t_end_us)
+
+
+def _whole_pixels(col: np.ndarray, name: str, path: Path) -> np.ndarray:
+    """Float coordinates rounded to the nearest pixel (integers as they are); a non-finite one is an error."""
+    if col.dtype.kind != "f":
+        return col
+    if not np.isfinite(col).all():
+        raise CorruptFileError(f"{name} holds a non-finite coordinate (at event {int(np.argmin(np.isfinite(col)))} "
+                               "of the range read)", path)
+    return np.rint(col).astype(np.int64)
 
 
 def _calib_resolution(g: h5py.Group, path: Path) -> tuple[int, int] | None:
@@ -173,13 +194,14 @@ def _calib_resolution(g: h5py.Group, path: Path) -> tuple[int, int] | None:
     return int(v[0]), int(v[1])
 
 
-def _eds_frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
-    """The PNG frames of an EDS folder and their timestamps (µs, strictly increasing), or None."""
+def _eds_frame_list(folder: Path, view: str = "raw") -> tuple[list[Path], np.ndarray] | None:
+    """The PNG frames of an EDS folder's view and their timestamps (µs, strictly increasing), or None."""
     listing = folder / "images_timestamps.txt"
-    paths = sorted((folder / "images").glob("*.png"))
+    image_dir = EDS_VIEWS[view][1]
+    paths = sorted((folder / image_dir).glob("*.png"))
     if not listing.exists():
         if paths:
-            raise FedetrError(f"images/ holds {len(paths)} PNG frames but images_timestamps.txt is missing",
+            raise FedetrError(f"{image_dir}/ holds {len(paths)} PNG frames but images_timestamps.txt is missing",
                               folder)
         return None
     times = []
@@ -191,7 +213,7 @@ def _eds_frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
             raise CorruptFileError(f"line {no}: expected one timestamp in µs, got {' '.join(fields)[:80]!r}",
                                    listing) from None
     if len(times) != len(paths):
-        raise CorruptFileError(f"holds {len(times)} timestamps but images/ holds {len(paths)} PNG frames",
+        raise CorruptFileError(f"holds {len(times)} timestamps but {image_dir}/ holds {len(paths)} PNG frames",
                                listing)
     if not paths:
         return None
@@ -214,14 +236,16 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
             timestamp lies inside.
         relative: the range counts from the recording's first time stamp (first event or frame).
         sensor_size: ``(width, height)`` in pixels, overriding the frames, attributes and extent.
-        camera: an M3ED file's event camera (``"left"``, ``"right"``); None: ``left``.
+        camera: an M3ED file's event camera (``"left"``, ``"right"``); None: ``left``. An EDS folder's
+            view (:data:`EDS_VIEWS`); None: ``corrected`` where the folder has it, else ``raw``.
     """
     path = Path(path)
     folder = path if path.is_dir() else None
-    events_path = path / "events.h5" if folder else path
-    if folder and not events_path.is_file():
-        raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
-    frame_list = None if folder is None else _eds_frame_list(folder)
+    events_path, view = path, None
+    if folder:
+        view, camera = _eds_view(folder, camera), None
+        events_path = folder / EDS_VIEWS[view][0]
+    frame_list = None if folder is None else _eds_frame_list(folder, view)
     first_frame_us = None if frame_list is None else int(frame_list[1][0])
     relative = relative and (t_start_us is not None or t_end_us is not None)
     events, offset, attr_size, (t_start_us, t_end_us) = read_hdf5_file(
@@ -241,6 +265,22 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
                           "read); pass sensor_size", path)
     meta = {"source": str(path), "format": "eds" if folder else "dsec", "t_offset_us": offset,
             "sensor_size_from": size_from}
-    if camera is not None:
-        meta["camera"] = camera
+    if camera is not None or view == "corrected":
+        meta["camera"] = camera or view
     return Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
+
+
+def _eds_view(folder: Path, camera: str | None) -> str:
+    """The view of an EDS folder to read (:data:`EDS_VIEWS`): ``camera``, or by default ``corrected``
+    where the folder holds it."""
+    if not (folder / "events.h5").is_file():
+        raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
+    missing = missing_view_files(folder, EDS_VIEWS["corrected"])
+    if camera is None:
+        return "raw" if missing else "corrected"
+    if camera not in EDS_VIEWS:
+        raise FedetrError(f"an EDS folder's views are {' and '.join(map(repr, EDS_VIEWS))}, not {camera!r}", folder)
+    if camera == "corrected" and missing:
+        raise FedetrError(f"has no corrected view: {' and '.join(missing)} missing (deep_ev_tracker's "
+                          "eds_rectify_events_and_frames.py writes them)", folder)
+    return camera

@@ -6,6 +6,12 @@ optionally ``images.txt`` (``t path`` lines, paths relative to the folder, usual
 ``calib.txt`` (:func:`read_ec_calibration`, for ``fedetr track --undistort``), ``groundtruth.txt`` and
 the rest are not read with the recording.
 
+deep_ev_tracker's preparation of a folder (``rectify_ec.py``, ``prepare_ec_subseq.py``) rewrites
+``images.txt`` as one column of times (``np.savetxt``): those are the times of the PNG frames of
+``images/`` in name order. It also adds undistorted copies, ``events_corrected.txt`` and
+``images_corrected/``, in the pixels of the EC/EDS protocol's ground truth: ``camera="corrected"``
+(:data:`VIEWS`) reads those instead of the sensor's ``events.txt`` and ``images/``.
+
 * Times are parsed exactly from their decimal text and rounded to whole microseconds.
 * EC frames carry one timestamp and no exposure: both exposure bounds are set to it.
 * IMU values are converted to fedetr's units (g and deg/s) and back when writing.
@@ -28,6 +34,9 @@ from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, IMU_DTYPE, Frames, Recor
 G = 9.80665
 """Standard gravity (m/s² per g)."""
 EC_SENSOR = (240, 180)
+VIEWS = {"raw": ("events.txt", "images"), "corrected": ("events_corrected.txt", "images_corrected")}
+"""An EC folder's views (``camera=``) → (events file, image folder): ``raw`` (the default) the sensor's,
+``corrected`` deep_ev_tracker's undistorted copies (events rounded to whole pixels, as it writes them)."""
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -336,20 +345,35 @@ def load_frames_between(paths: list[Path], times_us: np.ndarray, t_start_us=None
     return load_frames(paths[sel], times_us[sel])
 
 
-def _frame_list(folder: Path) -> tuple[list[Path], np.ndarray] | None:
-    """The images listed in ``images.txt`` and their times (µs), or None without the file."""
+def _frame_list(folder: Path, view: str = "raw") -> tuple[list[Path], np.ndarray] | None:
+    """The images listed in ``images.txt`` and their times (µs), or None without the file.
+
+    ``t path`` lines name each image (in the ``corrected`` view the file of that name in
+    ``images_corrected/``); lines of one time each are the times of the view's PNG frames in name order."""
     listing = folder / "images.txt"
+    image_dir = folder / VIEWS[view][1]
     if not listing.exists():
+        if view != "raw" and any(image_dir.glob("*.png")):
+            raise FedetrError(f"{image_dir.name}/ holds PNG frames but images.txt (their times) is missing", folder)
         return None
     rows = _read_lines(listing)
+    width = len(rows[0][1]) if rows else 2
     for no, fields in rows:
-        if len(fields) != 2:
-            raise CorruptFileError(f"line {no}: expected 't path', got {' '.join(fields)[:80]!r}", listing)
+        if len(fields) not in (1, 2) or len(fields) != width:
+            raise CorruptFileError(f"line {no}: expected 't path' or 't' on every line, got "
+                                   f"{' '.join(fields)[:80]!r}", listing)
     times = _seconds_to_us_many([f[0] for _, f in rows], [no for no, _ in rows], listing)
-    paths = [folder / fields[1] for _, fields in rows]
-    for (no, fields), image in zip(rows, paths):
+    if width == 1:
+        paths = sorted(image_dir.glob("*.png"))
+        if len(paths) != len(rows):
+            raise CorruptFileError(f"holds {len(rows)} times (one per line) but {image_dir.name}/ holds {len(paths)} "
+                                   "PNG frames", listing)
+        return paths, times
+    names = [fields[1] if view == "raw" else f"{image_dir.name}/{Path(fields[1]).name}" for _, fields in rows]
+    paths = [folder / name for name in names]
+    for (no, _), name, image in zip(rows, names, paths):
         if not image.is_file():
-            raise FedetrError(f"line {no}: image {fields[1]!r} is missing", listing)
+            raise FedetrError(f"line {no}: image {name!r} is missing", listing)
     return paths, times
 
 
@@ -414,15 +438,16 @@ def _is_number(text: str) -> bool:
 
 
 def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | None = None,
-            relative: bool = False) -> Recording:
+            relative: bool = False, camera: str | None = None) -> Recording:
     """Read an EC dataset folder (or the path of its ``events.txt``), optionally only
-    ``[t_start_us, t_end_us)`` (µs; from the first time stamp with ``relative``; None: unbounded).
+    ``[t_start_us, t_end_us)`` (µs; from the first time stamp with ``relative``; None: unbounded);
+    ``camera``: the folder's view (:data:`VIEWS`, default ``raw``).
 
     A range read equals :meth:`Recording.slice` of the whole folder. Where the sensor size is known
     without the events (frames, ``sensor_size.txt``) it parses only the range's lines of the
-    time-sorted ``events.txt`` and decodes only its images; otherwise it reads everything, then slices.
+    time-sorted events file and decodes only its images; otherwise it reads everything, then slices.
     """
-    folder, ev_path, frame_list, imu = _open_folder(path)
+    folder, ev_path, frame_list, imu = _open_folder(path, camera)
     has_frames = frame_list is not None and len(frame_list[0]) > 0
     if (t_start_us is not None or t_end_us is not None) and _size_without_events(folder, frame_list):
         if relative:
@@ -430,21 +455,34 @@ def read_ec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int | 
             base = earliest_time_us((ordered_start_us(head), frame_list[1][0] if has_frames else None,
                                      imu["t"][0] if imu is not None and len(imu) else None), folder)
             t_start_us, t_end_us = offset_range(base, t_start_us, t_end_us)
-        return _assemble(folder, read_events_txt_range(ev_path, *widened_range(t_start_us, t_end_us)), frame_list,
-                         imu, t_start_us, t_end_us)
-    return _assemble(folder, read_events_txt(ev_path), frame_list, imu).cut(t_start_us, t_end_us, relative=relative)
+        return _assemble(folder, ev_path, read_events_txt_range(ev_path, *widened_range(t_start_us, t_end_us)),
+                         frame_list, imu, t_start_us, t_end_us)
+    return _assemble(folder, ev_path, read_events_txt(ev_path), frame_list, imu).cut(t_start_us, t_end_us,
+                                                                                     relative=relative)
 
 
-def _open_folder(path: str | Path):
-    """``(folder, events.txt path, frame list or None, IMU samples or None)`` of an EC folder (or of
-    the path of its ``events.txt``)."""
+def _open_folder(path: str | Path, camera: str | None = None):
+    """``(folder, events file, frame list or None, IMU samples or None)`` of an EC folder (or of
+    the path of its ``events.txt``) in the view ``camera`` (:data:`VIEWS`; None: ``raw``)."""
     folder = Path(path)
     if folder.name == "events.txt" and folder.is_file():
         folder = folder.parent
-    ev_path = folder / "events.txt"
-    if not ev_path.is_file():
+    view = "raw" if camera is None else camera
+    if view not in VIEWS:
+        raise FedetrError(f"an EC folder's views are {' and '.join(map(repr, VIEWS))}, not {camera!r}", folder)
+    ev_path = folder / VIEWS[view][0]
+    if not (folder / "events.txt").is_file():
         raise UnknownFormatError("is not an EC dataset folder: events.txt is missing", folder)
-    return folder, ev_path, _frame_list(folder), _read_imu(folder)
+    missing = [] if view == "raw" else missing_view_files(folder, VIEWS[view])
+    if missing:
+        raise FedetrError(f"has no {view} view: {' and '.join(missing)} missing (deep_ev_tracker's rectify_ec.py "
+                          "writes them)", folder)
+    return folder, ev_path, _frame_list(folder, view), _read_imu(folder)
+
+
+def missing_view_files(folder: Path, view: tuple[str, str]) -> list[str]:
+    """Which of a view's ``(events file, image folder)`` ``folder`` lacks (the folder with a ``/``)."""
+    return [name for name in (view[0], view[1] + "/") if not (folder / name).exists()]
 
 
 def _size_without_events(folder: Path, frame_list) -> bool:
@@ -458,18 +496,20 @@ class EcRangeReader:
     :func:`fedetr.io.stream.stream_recording` reads a folder this way). ``reader(t_start_us, t_end_us)``
     equals :func:`read_ec` of that range where the folder has frames or ``sensor_size.txt``."""
 
-    def __init__(self, path: str | Path):
-        self.folder, self._events_txt, self._frame_list, self._imu = _open_folder(path)
+    def __init__(self, path: str | Path, camera: str | None = None):
+        self.folder, self._events_txt, self._frame_list, self._imu = _open_folder(path, camera)
         self.size_without_events = _size_without_events(self.folder, self._frame_list)
 
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
         events = read_events_txt_range(self._events_txt, *widened_range(t_start_us, t_end_us))
-        return _assemble(self.folder, events, self._frame_list, self._imu, t_start_us, t_end_us)
+        return _assemble(self.folder, self._events_txt, events, self._frame_list, self._imu, t_start_us, t_end_us)
 
 
-def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None, t_end_us=None) -> Recording:
-    """The Recording of ``events`` (in file order) and the frames and IMU samples of ``[t_start_us, t_end_us)``."""
-    events, repair = time_ordered(events, folder / "events.txt", t_start_us, t_end_us)
+def _assemble(folder: Path, ev_path: Path, events: np.ndarray, frame_list, imu, t_start_us=None,
+              t_end_us=None) -> Recording:
+    """The Recording of ``events`` (of ``ev_path``, in file order) and the frames and IMU samples of
+    ``[t_start_us, t_end_us)``."""
+    events, repair = time_ordered(events, ev_path, t_start_us, t_end_us)
     frames = None if frame_list is None else load_frames_between(*frame_list, t_start_us, t_end_us)
     if imu is not None:
         imu = imu[time_slice(imu["t"], t_start_us, t_end_us)]
@@ -487,6 +527,8 @@ def _assemble(folder: Path, events: np.ndarray, frame_list, imu, t_start_us=None
     else:
         size, size_from = events_extent(events), "events"
     meta = {"source": str(folder), "format": "ec", "sensor_size_from": size_from}
+    if ev_path.name != VIEWS["raw"][0]:
+        meta["camera"] = next(view for view, (name, _) in VIEWS.items() if name == ev_path.name)
     if repair:
         meta["event_repair"] = repair
     return Recording(events=events, sensor_size=size, frames=frames, imu=imu, metadata=meta)

@@ -252,7 +252,7 @@ def stream_recording(path: str | Path, *, t_start_us: int | None = None, t_end_u
     elif fmt == "ec":
         from fedetr.io.ec import EcRangeReader
 
-        read = EcRangeReader(path)
+        read = EcRangeReader(path, camera)
         if not read.size_without_events:  # the size needs every event: read_ec reads the folder whole anyway
             whole = read_file()
     elif bag:  # opening a bag reads its index: once, for the origin and every piece
