@@ -89,8 +89,9 @@ def main() -> None:
     base_stages, our_stages = timers["base"].medians_ms(), timers["this tree"].medians_ms()
     print("| stage | base ms | this tree ms |")
     print("|---|---|---|")
-    for stage in STAGES:
-        print(f"| {stage} | {base_stages[stage]:.1f} | {our_stages[stage]:.1f} |")
+    for stage in STAGES:  # a stage one tree does not run as a module (folded into another) shows "–"
+        cells = [f"{stages[stage]:.1f}" if stage in stages else "–" for stages in (base_stages, our_stages)]
+        print(f"| {stage} | {cells[0]} | {cells[1]} |")
 
 
 if __name__ == "__main__":
