@@ -111,7 +111,7 @@ def test_bad_shapes_raise(model, frame_shape, voxel_shape, message):
         model(torch.zeros(frame_shape), torch.zeros(voxel_shape))
 
 
-@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_non_finite_inputs_raise(model, bad):
     frame, voxel = _inputs()
     voxel[0, 3, 5, 5] = bad
@@ -120,6 +120,15 @@ def test_non_finite_inputs_raise(model, bad):
     frame[0, 0, 1, 1] = bad
     with pytest.raises(ModelInputError, match="frame holds NaN"):
         model(frame, voxel)
+
+
+def test_finite_inputs_whose_sum_overflows_pass_and_opposite_infinities_do_not(model):
+    frame, voxel = _inputs()
+    voxel[0, :2, 0, 0] = 3e38  # finite, but the float32 sum overflows to inf
+    model.check_inputs(frame, voxel)
+    voxel[0, :2, 0, 0] = torch.tensor([float("inf"), -float("inf")])  # the sum is NaN
+    with pytest.raises(ModelInputError, match="voxel holds NaN"):
+        model.check_inputs(frame, voxel)
 
 
 def test_fused_model_computes_the_same_function():

@@ -716,7 +716,10 @@ class FeDeTr(nn.Module):
         if frame.shape[2] < r or frame.shape[3] < r:
             raise ModelInputError(f"images must be at least {r}x{r} pixels, got {frame.shape[3]}x{frame.shape[2]}")
         for name, t in (("frame", frame), ("voxel", voxel)):
-            if not bool(torch.isfinite(t).all()):
+            # a finite sum means finite values (a NaN or inf would carry into it): one pass over the
+            # input, where torch.isfinite is four (1.1 ms a 346x260 step); only an overflowing sum of
+            # finite values needs the full check
+            if not (bool(torch.isfinite(t.sum())) or bool(torch.isfinite(t).all())):
                 raise ModelInputError(f"{name} holds NaN or infinite values")
 
     def reset_state(self, mask: Tensor | None = None) -> None:
