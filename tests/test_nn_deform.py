@@ -116,6 +116,24 @@ def test_fused_taps_float32_multiples_of_16(monkeypatch, c, o, w):
     torch.testing.assert_close(no_bias.double(), expected - bias.double().view(1, o, 1, 1), atol=1e-4, rtol=1e-5)
 
 
+@pytest.mark.parametrize("c, o, w, dtype", [(16, 16, 21, torch.float32), (16, 32, 37, torch.float32),
+                                             (16, 16, 15, torch.float32), (3, 4, 9, torch.float64)])
+def test_relu_and_channel_sums_on_every_path(c, o, w, dtype):
+    # the fused taps (w 21, 37: a last block overlapping the one before, counted once), the column
+    # gather (a row narrower than a block; float64), and the differentiable path
+    x, offset, weight, bias = _case(9, dtype=dtype, b=2, c=c, o=o, h=6, w=w)
+    expected = torchvision.ops.deform_conv2d(x.double(), offset.double(), weight.double(), bias.double(),
+                                             padding=1).relu()
+    for grad in (False, True):
+        sums = torch.full((2, o), float("nan"), dtype=torch.float64)
+        with torch.set_grad_enabled(grad):
+            out = deform_conv2d(x.clone().requires_grad_(grad), offset, weight, bias, relu=True, channel_sums=sums)
+        torch.testing.assert_close(out.detach().double(), expected, atol=1e-4, rtol=1e-5)
+        torch.testing.assert_close(sums, expected.sum(dim=(2, 3)), atol=1e-3, rtol=1e-6)
+    with pytest.raises(ValueError, match="channel_sums must be a float64 tensor of shape"):
+        deform_conv2d(x, offset, weight, bias, channel_sums=torch.zeros(2, o))
+
+
 def test_rows_narrower_than_a_block_take_the_column_gather(monkeypatch):
     calls = []
     gather = deform._gather

@@ -41,7 +41,8 @@ from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies
 from fedetr.threads import run_parallel
 
 
-def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None = None, *, relu: bool = False,
+                  channel_sums: Tensor | None = None) -> Tensor:
     """Deformable convolution, stride 1, dilation 1, "same" padding, one offset group.
 
     Args:
@@ -49,6 +50,10 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
         offset: ``[B, 2 * kh * kw, H, W]`` sampling offsets in pixels, (Δy, Δx) per tap.
         weight: ``[O, C, kh, kw]`` kernel (odd kh, kw).
         bias: optional ``[O]``.
+        relu: apply a ReLU to the result (the compiled kernels as they store it).
+        channel_sums: optional float64 ``[B, O]`` tensor that receives each output channel's sum over
+            the pixels (of the ReLU'd result with ``relu``): the fused-taps kernel adds them up as it
+            stores the outputs, so that a squeeze-excitation needs no pass over them.
 
     Returns:
         ``[B, O, H, W]``; equals ``torchvision.ops.deform_conv2d(x, offset, weight, bias,
@@ -57,13 +62,20 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
     """
     b, c, h, w = x.shape
     o, _, kh, kw = weight.shape
+    if channel_sums is not None and (channel_sums.shape != (b, o) or channel_sums.dtype != torch.float64):
+        raise ValueError(f"channel_sums must be a float64 tensor of shape {(b, o)}, got {channel_sums.dtype} "
+                         f"{tuple(channel_sums.shape)}")
     kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
     if compiled_kernel_applies(x, offset, dtypes=(torch.float32, torch.float64)):
-        return _deform_compiled(x, offset.to(x.dtype), kernel, bias, kh, kw).permute(0, 3, 1, 2)
-    out = torch.matmul(kernel, _columns_grid_sample(x, offset, kh, kw).transpose(1, 2))  # [B, O, H*W]
+        y = _deform_compiled(x, offset.to(x.dtype), kernel, bias, kh, kw, relu, channel_sums).permute(0, 3, 1, 2)
+        return y
+    y = torch.matmul(kernel, _columns_grid_sample(x, offset, kh, kw).transpose(1, 2))  # [B, O, H*W]
     if bias is not None:
-        out = out + bias.view(1, o, 1)
-    return out.view(b, o, h, w)
+        y = y + bias.view(1, o, 1)
+    y = y.view(b, o, h, w).relu() if relu else y.view(b, o, h, w)
+    if channel_sums is not None:
+        channel_sums.copy_(y.detach().sum(dim=(2, 3), dtype=torch.float64))
+    return y
 
 
 def _columns_grid_sample(x: Tensor, offset: Tensor, kh: int, kw: int) -> Tensor:
@@ -90,8 +102,10 @@ BAND_BYTES = 4 << 20
 """Size of the column buffer of one band of image rows in :func:`_deform_compiled` (stays in cache)."""
 
 
-def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | None, kh: int, kw: int) -> Tensor:
-    """``[B, H, W, O]`` deformable convolution by the numba kernels (CPU, no autograd).
+def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | None, kh: int, kw: int,
+                     relu: bool = False, channel_sums: Tensor | None = None) -> Tensor:
+    """``[B, H, W, O]`` deformable convolution by the numba kernels (CPU, no autograd), ReLU'd where
+    ``relu``, its channels' sums into ``channel_sums`` ``[B, O]`` (float64) if given.
 
     Float32 with ``C`` and ``O`` multiples of :data:`LANES` and ``W >= 16``: :func:`_fused_taps`
     (offsets whose pixels are not side by side in memory, such as a channels-last map's, are copied
@@ -111,8 +125,12 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | N
         planar = offset.detach() if offset.stride(3) == 1 else offset.detach().contiguous()
         taps_first = kernel.detach().t().contiguous().numpy()  # [taps * C, O]
         shift = (bias.detach() if bias is not None else torch.zeros(o)).contiguous().numpy()
+        shares = 4 * torch.get_num_threads()
+        sums = np.zeros((shares, b, o) if channel_sums is not None else (0, 0, 0), np.float64)
         run_parallel(_fused_taps, features, _flat_span(planar), np.array(planar.stride(), np.int64), taps_first,
-                     shift, kh, kw, out.numpy(), 4 * torch.get_num_threads())
+                     shift, kh, kw, relu, out.numpy(), sums, shares)
+        if channel_sums is not None:
+            channel_sums.copy_(torch.from_numpy(sums.sum(axis=0)))
         return out
     off = offset.detach().numpy()
     taps = kh * kw
@@ -127,6 +145,10 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | N
             torch.matmul(cols, weight_t, out=out[n, top:top + rows].view(rows * w, -1))
     if bias is not None:
         out += bias
+    if relu:
+        out.relu_()
+    if channel_sums is not None:
+        channel_sums.copy_(out.sum(dim=(1, 2), dtype=torch.float64))
     return out
 
 
@@ -363,9 +385,40 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
     return sig, codegen
 
 
+@intrinsic
+def _store_lanes(typingctx, dst, dst_at, src, src_at, relu, sums, sums_at, add):  # pragma: no cover - compiled
+    """``v = src[src_at:+16]`` (``max(v, 0)`` where ``relu``) stored at ``dst[dst_at:+16]``, and added
+    to ``sums[sums_at:+16]`` where ``add`` (flat float32 arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, src, src_at, relu, sums, sums_at, add)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p, sums_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                for i in (0, 2, 5))
+
+        def vector_at(base, index):
+            return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+        def truth(flag):
+            return builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
+
+        value = builder.load(vector_at(src_p, args[3]), align=4)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        rectified = builder.select(builder.fcmp_ordered(">", value, zero), value, zero)
+        value = builder.select(truth(args[4]), rectified, value)
+        builder.store(value, vector_at(dst_p, args[1]), align=4)
+        with builder.if_then(truth(args[7])):
+            total = vector_at(sums_p, args[6])
+            builder.store(builder.fadd(builder.load(total, align=4), value), total, align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, out, shares):  # pragma: no cover - compiled
-    """``out[n, y, x] = bias + sum_k kernel_k^T sample_k(y, x)`` for float32 ``features``
+def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, relu, out, sums,
+                shares):  # pragma: no cover - compiled
+    """``out[n, y, x] = bias + sum_k kernel_k^T sample_k(y, x)`` (ReLU'd where ``relu``; each share's
+    channel sums per image into ``sums`` ``[shares, B, O]`` float64 unless it is empty) for float32 ``features``
     ``[B, H, W, C]``, ``offset`` the flat span of a ``[B, 2 * taps, H, W]`` tensor with
     ``offset_strides`` (unit pixel stride), ``kernel`` ``[taps * C, O]`` (tap-major), ``C`` and
     ``O`` multiples of :data:`LANES`, ``W >= 16``; image rows in ``shares`` contiguous shares
@@ -383,8 +436,11 @@ def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, out, sha
     weights = kernel.reshape(-1)
     batch_stride, channel_stride, row_stride = offset_strides[0], offset_strides[1], offset_strides[2]
     rows = b * h
+    flat_out = out.reshape(-1)
+    with_sums = sums.size > 0
     for share in numba.prange(shares):
         acc = np.empty(LANES * o, np.float32)
+        row_sums = np.zeros(o, np.float32)  # float32 over one row, float64 across rows
         corners = np.empty(4 * LANES * taps, np.int32)  # per tap, as _block_corners writes them
         corner_weights = np.empty(4 * LANES * taps, np.float32)
         samples = np.empty(PIXELS * LANES, np.float32)
@@ -408,4 +464,11 @@ def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, out, sha
                             _blend_and_apply(acc[first * o + ob:], o, flat, cb, corners, corner_weights, first, taps,
                                              weights, cb * o + ob, c * o, o, samples)
                 for p in range(LANES):
-                    out[n, y, x0 + p, :] = acc[p * o:(p + 1) * o]
+                    at = ((n * h + y) * w + x0 + p) * o
+                    counted = with_sums and x0 + p >= block  # the last block's overlap is already counted
+                    for ob in range(0, o, LANES):
+                        _store_lanes(flat_out, at + ob, acc, p * o + ob, relu, row_sums, ob, counted)
+            if with_sums:
+                for j in range(o):
+                    sums[share, n, j] += row_sums[j]
+                    row_sums[j] = 0.0

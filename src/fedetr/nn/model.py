@@ -522,14 +522,22 @@ class DeformConvNormAct(nn.Module):
         self.register_parameter("bias", None)
         self.norm: nn.Module = nn.BatchNorm2d(channels)
 
-    def forward(self, x: Tensor, offset: Tensor) -> Tensor:
+    def forward(self, x: Tensor, offset: Tensor, channel_sums: Tensor | None = None) -> Tensor:
+        """``[B, C, H, W]`` features and ``[B, 18, H, W]`` offsets to ``[B, C, H, W]``; the output's
+        channel sums over the pixels go into ``channel_sums`` (float64 ``[B, C]``) if given (a folded
+        "gather" step: from the kernel, with its ReLU, as it stores the output)."""
+        if self.impl == "gather" and isinstance(self.norm, nn.Identity):
+            return deform_conv2d(x, offset, self.weight, self.bias, relu=True, channel_sums=channel_sums)
         if self.impl == "torchvision":
             import torchvision  # only the faithful path needs it (and its import is slow)
 
             y = torchvision.ops.deform_conv2d(x, offset, self.weight, self.bias, padding=(1, 1))
         else:
             y = deform_conv2d(x, offset, self.weight, self.bias)
-        return self.norm(y).relu_()
+        y = self.norm(y).relu_()
+        if channel_sums is not None:
+            channel_sums.copy_(y.detach().sum(dim=(2, 3), dtype=torch.float64))
+        return y
 
     def fold(self) -> None:
         if isinstance(self.norm, nn.BatchNorm2d):
@@ -552,7 +560,11 @@ class SqueezeExcite(nn.Module):
         self.excite = nn.Linear(channels // reduction, channels, bias=False)
 
     def forward(self, x: Tensor) -> Tensor:
-        return torch.sigmoid(self.excite(F.relu(self.squeeze(x.mean(dim=(2, 3))))))
+        return self.of_means(x.mean(dim=(2, 3)))
+
+    def of_means(self, means: Tensor) -> Tensor:
+        """The weights ``[B, C]`` from the input's channel means ``[B, C]``."""
+        return torch.sigmoid(self.excite(F.relu(self.squeeze(means))))
 
 
 class GroupedOutputHead(nn.Module):
@@ -626,16 +638,26 @@ class MotionAwareHead(nn.Module):
         self.se = SqueezeExcite(s * cfg.num_heatmaps, cfg.se_reduction)
         self.output = GroupedOutputHead(s * cfg.num_heatmaps, cfg.num_heatmaps)
         self.static_channels = s
+        self.sums_in_steps = False  # set by FeDeTr.fuse(): the SE's means from the deformable steps' channel sums
 
     def forward(self, fused: Tensor, event_feat: Tensor) -> Tensor:
         static = self.static(self.recurrent(fused))
         offsets = self.offsets(self.motion(event_feat))
         features = [static]
-        for step, offset in zip(self.propagation, offsets):
-            features.append(step(features[-1], offset))
+        # fused: the SE's means come from the channel sums the deformable kernel adds up as it stores
+        # each step's output, not from a pass over the 140-channel map (2.3 ms at 346x260)
+        sums = static.new_zeros(len(self.propagation) + 1, *static.shape[:2], dtype=torch.float64) \
+            if self.sums_in_steps else None
+        for i, (step, offset) in enumerate(zip(self.propagation, offsets)):
+            features.append(step(features[-1], offset, None if sums is None else sums[i + 1]))
         s = self.static_channels  # the padding channels of a widened chain (always 0) are dropped here
         stacked = torch.cat([f[:, :s] for f in features[::-1]], dim=1)  # [D_last, ..., D0, S]
-        return self.output(stacked, self.se(stacked))
+        if sums is None:
+            return self.output(stacked, self.se(stacked))
+        sums[0] = static.sum(dim=(2, 3), dtype=torch.float64)
+        pixels = static.shape[2] * static.shape[3]
+        means = sums.flip(0)[:, :, :s].transpose(0, 1).reshape(stacked.shape[0], -1) / pixels  # [B, N * s]
+        return self.output(stacked, self.se.of_means(means.to(stacked.dtype)))
 
     @torch.no_grad()
     def widen_propagation(self, multiple: int) -> None:
@@ -760,7 +782,9 @@ class FeDeTr(nn.Module):
 
         Folds every BatchNorm that follows a conv into it, composes the fusion's gates and 1x1
         mixes into its merge conv (per sample, :meth:`FusionFeatureExtractor._composed_merge`),
-        replaces the nine offset predictors by one grouped conv, gives that conv, the ConvLSTM update, the output head's bottleneck end and
+        replaces the nine offset predictors by one grouped conv, takes the SE's means from the channel
+        sums the deformable kernel adds up as it stores each step's output (its ReLU there too),
+        gives that conv, the ConvLSTM update, the output head's bottleneck end and
         last layers, the IRFFN's activations and the CMT block's norms to compiled kernels
         (:func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`,
         :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
@@ -787,6 +811,7 @@ class FeDeTr(nn.Module):
         self.head.offsets = self.head.offsets.fused()
         self.head.recurrent.compiled_update = True
         self.head.motion.scaled_conv = True
+        self.head.sums_in_steps = True
         self.head.output.compiled_tail = True
         self.fusion.composed_mix = True
         self.fusion.transformer.ffn.compiled_activations = True
