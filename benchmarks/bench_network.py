@@ -98,6 +98,12 @@ class StageTimer:
         return {k: 1000 * statistics.median(v) for k, v in self.times.items() if v}
 
 
+def _cell(profile: dict[str, float], stage: str) -> str:
+    """A stage's median ms in a 10-wide column; "–" where the model does not run it as a module (the
+    fast path's SE: its means come from the deformable kernel, its two small layers inside the head)."""
+    return f"{profile[stage]:10.1f}" if stage in profile else f"{'–':>10s}"
+
+
 def conv_rates(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor, reps: int, sync) -> list[tuple]:
     """``(name, shape, median ms, GFLOP/s)`` of every ``Conv2d`` call of ``reps`` steps of ``model``
     (forward hooks; the multiply-adds of the conv as it runs, padded channels included), slowest first."""
@@ -319,7 +325,7 @@ def main() -> None:
         profiles = {name: timer.medians_ms() for name, timer in timers.items()}
         print(f"  {'stage (median ms)':26s}" + "".join(f"{n:>10s}" for n in profiles))
         for stage in STAGES:
-            print(f"  {stage:26s}" + "".join(f"{p.get(stage, float('nan')):10.1f}" for p in profiles.values()))
+            print(f"  {stage:26s}" + "".join(_cell(p, stage) for p in profiles.values()))
         macs, stage_macs = count_macs(counter, frame, voxel)
         counter.reset_state()
         total = sum(macs.values())
@@ -331,7 +337,7 @@ def main() -> None:
         print(f"  {'stage':26s}{'GMAC':>8s}{'floor ms':>10s}{'fast ms':>10s}")
         for stage in STAGES:
             print(f"  {stage:26s}{stage_macs[stage] / 1e9:8.2f}{2e3 * stage_macs[stage] / (gflops * 1e9):10.1f}"
-                  f"{profiles.get('fast', {}).get(stage, float('nan')):10.1f}")
+                  f"{_cell(profiles.get('fast', {}), stage)}")
         if args.conv_rates:
             print(f"  {'convolution (fast model, median ms)':44s}{'shape':>22s}{'ms':>8s}{'GFLOP/s':>9s}")
             for name, shape, ms, rate in conv_rates(counter, frame, voxel, args.reps, sync):
