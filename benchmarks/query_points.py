@@ -24,16 +24,8 @@ import numpy as np
 from fedetr.cli import main as cli
 from fedetr.io import write_recording
 from fedetr.io.tracks import read_tracks, write_tracks
-from fedetr.metrics import ec_feature_age, frame_corner_tracks
+from fedetr.metrics import ec_feature_age, frame_corner_tracks, still_point_tracks
 from fedetr.simulate import simulate_recording
-from fedetr.track import Tracks, query_points
-
-
-def still(gt: Tracks) -> Tracks:
-    """The query points kept where they start, at every ground-truth time."""
-    start, times = query_points(gt), np.unique(gt.rows["t"])
-    return Tracks.from_columns(np.tile(start["x"], len(times)), np.tile(start["y"], len(times)),
-                               np.repeat(times, len(start)), np.tile(start["id"], len(times)))
 
 
 def main() -> None:
@@ -59,7 +51,7 @@ def main() -> None:
             gt = frame_corner_tracks(rec)
             gt_path = write_tracks(gt, folder / f"{condition}_{pattern}.gt.txt")
             gt = read_tracks(gt_path)  # as the protocol's files hold it
-            cells = {"still": ec_feature_age(still(gt), gt)}
+            cells = {"still": ec_feature_age(still_point_tracks(gt), gt)}
             for method in args.methods:
                 pred = folder / f"{condition}_{pattern}.{method}.txt"
                 extra = ["--weights", args.weights] if args.weights and method.startswith("fedetr") else []

@@ -275,20 +275,15 @@ def test_query_points_give_the_ec_protocols_feature_age(tmp_path, capsys):
     eval --gt-tracks` scores them: both well above points that stay where they started. Points on
     another clock than the recording's are one clear error."""
     from fedetr.io.tracks import write_tracks
-    from fedetr.metrics import ec_feature_age
+    from fedetr.metrics import ec_feature_age, frame_corner_tracks, still_point_tracks
     from fedetr.simulate import simulate_recording
-    from fedetr.track import Tracks, query_points
 
     rec = simulate_recording("normal", "checkerboard", 0.6, seed=1, size=(160, 120))
     path = write_recording(rec, tmp_path / "sim.h5")
-    from fedetr.metrics import frame_corner_tracks
 
     gt = frame_corner_tracks(rec, first_frame=6, n=15)
     write_tracks(gt, tmp_path / "gt.txt")
-    start, times = query_points(gt), np.unique(gt.rows["t"])
-    still = Tracks.from_columns(np.tile(start["x"], len(times)), np.tile(start["y"], len(times)),
-                                np.repeat(times, len(start)), np.tile(start["id"], len(times)))
-    least_fa = ec_feature_age(still, gt)["fa"] + 0.15  # 0.73 + 0.15: the slow scene moves a few px only
+    least_fa = ec_feature_age(still_point_tracks(gt), gt)["fa"] + 0.15  # 0.73 + 0.15: the slow scene moves a few px only
     for method in ("fedetr", "shitomasi-lk"):
         pred = tmp_path / f"{method}.txt"
         argv = ["track", str(path), "--points", str(tmp_path / "gt.txt"), "--method", method, "-o", str(pred)]

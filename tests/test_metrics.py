@@ -162,3 +162,16 @@ def test_ground_truth_point_tracks_follow_the_homography_until_the_border():
     np.testing.assert_allclose(first["x"], [37.5, 38.5, 39.5])
     np.testing.assert_array_equal(second["t"], t[2:])
     np.testing.assert_allclose(second["x"], 10.0 + (t[2:] - 2000) / 1000.0)
+
+
+def test_still_point_tracks_keep_each_query_point_at_every_ground_truth_time():
+    from fedetr.metrics import still_point_tracks
+
+    gt = Tracks.from_columns(np.array([10.0, 11.0, 12.0, 50.0, 52.0]), np.array([5.0, 5.0, 6.0, 7.0, 9.0]),
+                             np.array([100, 200, 300, 200, 300]), np.array([0, 0, 0, 1, 1]))
+    still = still_point_tracks(gt)
+    for track_id, x, y in ((0, 10.0, 5.0), (1, 50.0, 7.0)):
+        rows = still.rows[still.rows["id"] == track_id]
+        np.testing.assert_array_equal(rows["t"], [100, 200, 300])
+        assert set(rows["x"]) == {x} and set(rows["y"]) == {y}
+    assert ec_feature_age(still, gt)["fa"] < ec_feature_age(gt, gt)["fa"] == 1.0

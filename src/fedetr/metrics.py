@@ -245,6 +245,17 @@ def _by_id(tracks: Tracks) -> dict[int, np.ndarray]:
     return dict(zip(ids.tolist(), np.split(r, start[1:])))
 
 
+def still_point_tracks(gt: Tracks) -> Tracks:
+    """The query points of ``gt`` (:func:`fedetr.track.query_points`) kept where they start, at every
+    ground-truth time: the floor of :func:`ec_feature_age`, which any tracker should beat by as much
+    as the scene moves."""
+    from fedetr.track import query_points
+
+    start, times = query_points(gt), np.unique(gt.rows["t"])
+    return Tracks.from_columns(np.tile(start["x"], len(times)), np.tile(start["y"], len(times)),
+                               np.repeat(times, len(start)), np.tile(start["id"], len(times)))
+
+
 def ec_feature_age(pred: Tracks, gt: Tracks, *, thresholds: Sequence[float] = EC_THRESHOLDS_PX,
                    crop_to_prediction: bool = True, shift_to_gt: bool = True, integer_coords: bool = True) -> dict:
     """EC/EDS feature age of one sequence (deep_ev_tracker ``compute_tracking_errors``, synchronous).
