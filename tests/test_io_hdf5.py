@@ -103,10 +103,28 @@ def test_time_range_read_touches_only_a_few_chunks(tmp_path, monkeypatch):
 def test_file_layout_is_chunked_compressed_and_versioned(tmp_path):
     path = write_recording(make_recording(n_events=200_000), tmp_path / "r.h5")
     with h5py.File(path) as f:
-        assert f.attrs["format"] == "fedetr-recording" and f.attrs["format_version"] == 1
+        assert f.attrs["format"] == b"fedetr-recording" and f.attrs["format_version"] == 1
+        # no string in the global heap (libhdf5 spins on a damaged entry); checksummed 1.8 objects
+        for name in ("format", "metadata"):
+            kind = f.attrs.get_id(name).get_type()
+            assert not kind.is_variable_str() and kind.get_cset() == h5py.h5t.CSET_UTF8
+        assert f.id.get_create_plist().get_version()[0] == 2  # the superblock of libver v108
         assert list(f.attrs["sensor_size"]) == [64, 48]
         for name in "txyp":
             ds = f["events"][name]
             assert ds.chunks is not None and ds.compression == "gzip"
         assert f["frames/images"].chunks == (1, 48, 64)
         assert f["homographies/H"].shape == (21, 3, 3)
+
+
+def test_recordings_of_earlier_versions_with_variable_length_strings_read_the_same(tmp_path):
+    rec = make_recording(metadata={"camera": "DAVIS346", "note": "ünïcode"})
+    path = write_recording(rec, tmp_path / "r.h5")
+    new = read_recording(path)
+    with h5py.File(path, "r+") as f:
+        for name in ("format", "metadata"):
+            f.attrs[name] = f.attrs[name].decode()
+        assert f.attrs.get_id("metadata").get_type().is_variable_str()
+    old = read_recording(path)
+    np.testing.assert_array_equal(old.events, new.events)
+    assert old.metadata == new.metadata and new.metadata["note"] == "ünïcode"

@@ -101,3 +101,26 @@ def test_a_first_line_of_nan_is_a_bad_row_not_a_header(tmp_path):
         read_tracks(path)
     path.write_text("id t x y\n0 0.3 1 5\n")
     assert len(read_tracks(path)) == 1
+
+
+def test_hdf5_strings_are_stored_inline_and_earlier_files_still_read(tracks, tmp_path):
+    """Fixed-length UTF-8 attributes (libhdf5 spins on a damaged global-heap string) in the 1.8 object
+    format; a file of earlier fedetr versions, with variable-length strings, reads the same."""
+    import h5py
+
+    tracks = Tracks.from_columns(tracks.rows["x"], tracks.rows["y"], tracks.rows["t"], tracks.rows["id"],
+                                 sensor_size=(64, 48), metadata={"method": "fedetr", "note": "ünïcode"})
+    path = write_tracks(tracks, tmp_path / "t.h5")
+    with h5py.File(path) as f:
+        for name in ("format", "metadata"):
+            assert not f.attrs.get_id(name).get_type().is_variable_str()
+        assert f.id.get_create_plist().get_version()[0] == 2
+    back = read_tracks(path)
+    assert back.metadata["note"] == "ünïcode"
+    with h5py.File(path, "r+") as f:  # as fedetr wrote them before: variable-length strings
+        for name in ("format", "metadata"):
+            f.attrs[name] = f.attrs[name].decode()
+        assert f.attrs.get_id("format").get_type().is_variable_str()
+    old = read_tracks(path)
+    np.testing.assert_array_equal(old.rows, back.rows)
+    assert old.metadata == back.metadata

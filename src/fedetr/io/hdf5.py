@@ -10,6 +10,14 @@ Layout (format ``fedetr-recording``, version :data:`FORMAT_VERSION`)::
     /imu                   compound IMU_DTYPE table
     /homographies/t_us, /homographies/H                 [K] int64, [K, 3, 3] float64
 
+The files are written in HDF5's 1.8 object format (``libver="v108"``, readable by HDF5 1.8 of 2008
+and later), whose object headers carry checksums, with every string a fixed-length UTF-8 value
+stored in its attribute or dataset (:func:`create_file`, :func:`utf8_text`), not a variable-length
+one in the file's global heap: libhdf5 (2.0, h5py 3.16) spins forever reading a variable-length
+string whose heap entry is damaged (about one damaged copy in 300 to 1000 of our files did that:
+``benchmarks/damaged_files.py``). Files of earlier fedetr versions (variable-length strings) read
+as before.
+
 A time-range read touches only what it returns: the event bounds come from a binary search in
 ``block_t0`` (one int64 per :data:`EVENT_CHUNK` events) followed by a search inside one chunk of
 ``t`` per bound, so reading 1 ms of a one-hour file decompresses two or three chunks of ``t``
@@ -50,23 +58,47 @@ def _json_default(obj):
     raise TypeError(f"metadata value of type {type(obj).__name__} is not JSON-serialisable")
 
 
-def write_hdf5(rec: Recording, path: str | Path) -> Path:
-    """Write ``rec`` to ``path`` atomically (nothing is left under ``path`` on failure)."""
+def create_file(path: Path):
+    """An ``h5py.File`` created at ``path`` in the 1.8 object format (checksummed object headers)."""
     import h5py
 
+    return h5py.File(path, "w", libver=("v108", "latest"))
+
+
+def utf8_text(text: str) -> np.ndarray:
+    """``text`` as a fixed-length UTF-8 HDF5 string (a 0-d array whose dtype h5py maps to one),
+    stored inline where it is written, no global heap entry to damage: ``attrs[name] = utf8_text(t)``,
+    ``create_dataset(name, data=utf8_text(t))``."""
+    import h5py
+
+    data = text.encode("utf-8")
+    return np.array(data, dtype=h5py.string_dtype("utf-8", max(len(data), 1)))
+
+
+def read_text(value) -> str | None:
+    """A string attribute or dataset value as ``str``: fixed-length bytes (decoded as UTF-8) or a
+    variable-length string (earlier files); None stays None."""
+    if isinstance(value, np.ndarray) and value.shape == ():
+        value = value[()]
+    return value.decode("utf-8") if isinstance(value, bytes) else value
+
+
+def write_hdf5(rec: Recording, path: str | Path) -> Path:
+    """Write ``rec`` to ``path`` atomically (nothing is left under ``path`` on failure)."""
     path = Path(path)
     try:
         meta_json = json.dumps(rec.metadata, default=_json_default)
     except (TypeError, ValueError) as exc:
         raise FedetrError(f"cannot store the recording's metadata: {exc}", path) from None
-    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
-        f.attrs["format"] = FORMAT_NAME
+    with atomic_output(path) as tmp, create_file(tmp) as f:
+        f.attrs["format"] = utf8_text(FORMAT_NAME)
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["sensor_size"] = np.array(rec.sensor_size, dtype=np.int64)
-        if len(meta_json.encode()) <= _MAX_ATTR_BYTES:
-            f.attrs["metadata"] = meta_json
+        meta = utf8_text(meta_json)
+        if meta.nbytes <= _MAX_ATTR_BYTES:
+            f.attrs["metadata"] = meta
         else:
-            f.create_dataset("metadata_json", data=meta_json)
+            f.create_dataset("metadata_json", data=meta)
         ev = rec.events
         g = f.create_group("events")
         n = len(ev)
@@ -184,9 +216,10 @@ def read_hdf5_file(path: Path, read: Callable, kind: str):
 
 
 def _check_format(f, path: Path) -> None:
-    if f.attrs.get("format") != FORMAT_NAME:
+    found = read_text(f.attrs.get("format"))
+    if found != FORMAT_NAME:
         raise UnknownFormatError(f"HDF5 file is not a fedetr recording (format attribute "
-                                 f"{f.attrs.get('format')!r}, expected {FORMAT_NAME!r})", path)
+                                 f"{found!r}, expected {FORMAT_NAME!r})", path)
     version = int(f.attrs.get("format_version", -1))
     if version > FORMAT_VERSION or version < 1:
         raise UnknownFormatError(f"fedetr HDF5 format version {version} is not supported "
@@ -198,10 +231,7 @@ def _read_open(f, path: Path, t_start_us, t_end_us, relative: bool) -> Recording
     if relative and (t_start_us is not None or t_end_us is not None):
         t_start_us, t_end_us = offset_range(_first_time_us(f, path), t_start_us, t_end_us)
     w, h = (int(v) for v in f.attrs["sensor_size"])
-    meta_json = f.attrs["metadata"] if "metadata" in f.attrs else f["metadata_json"][()]
-    if isinstance(meta_json, bytes):
-        meta_json = meta_json.decode()
-    metadata = json.loads(meta_json)
+    metadata = json.loads(read_text(f.attrs["metadata"] if "metadata" in f.attrs else f["metadata_json"][()]))
     if not isinstance(metadata, dict):
         raise CorruptFileError("the metadata attribute is not a JSON object", path)
 

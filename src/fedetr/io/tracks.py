@@ -141,14 +141,14 @@ def write_tracks(tracks: Tracks, path: str | Path, *, header: bool = True, integ
 
 
 def _write_hdf5(tracks: Tracks, path: Path) -> None:
-    import h5py
+    from fedetr.io.hdf5 import create_file, utf8_text
 
-    with h5py.File(path, "w") as f:
-        f.attrs["format"] = HDF5_FORMAT_NAME
+    with create_file(path) as f:  # the 1.8 object format and fixed-length strings, as recordings
+        f.attrs["format"] = utf8_text(HDF5_FORMAT_NAME)
         f.attrs["format_version"] = HDF5_FORMAT_VERSION
         if tracks.sensor_size is not None:
             f.attrs["sensor_size"] = np.array(tracks.sensor_size, dtype=np.int64)
-        f.attrs["metadata"] = json.dumps(tracks.metadata, default=str)
+        f.attrs["metadata"] = utf8_text(json.dumps(tracks.metadata, default=str))
         g = f.create_group("tracks")
         for name in TRACK_DTYPE.names:
             g.create_dataset(name, data=np.ascontiguousarray(tracks.rows[name]), compression="gzip",
@@ -156,11 +156,12 @@ def _write_hdf5(tracks: Tracks, path: Path) -> None:
 
 
 def _read_hdf5(path: Path) -> Tracks:
-    from fedetr.io.hdf5 import read_hdf5_file
+    from fedetr.io.hdf5 import read_hdf5_file, read_text
 
     def read(f):
-        if f.attrs.get("format") != HDF5_FORMAT_NAME:
-            raise CorruptFileError(f"not a fedetr track file (format attribute {f.attrs.get('format')!r}, "
+        found = read_text(f.attrs.get("format"))
+        if found != HDF5_FORMAT_NAME:
+            raise CorruptFileError(f"not a fedetr track file (format attribute {found!r}, "
                                    f"expected {HDF5_FORMAT_NAME!r})", path)
         version = int(f.attrs.get("format_version", -1))
         if version > HDF5_FORMAT_VERSION:
@@ -170,7 +171,7 @@ def _read_hdf5(path: Path) -> Tracks:
         if missing:
             raise CorruptFileError(f"missing dataset(s) /tracks/{', /tracks/'.join(missing)}", path)
         return ({n: f["tracks"][n][()] for n in TRACK_DTYPE.names}, f.attrs.get("sensor_size"),
-                json.loads(f.attrs.get("metadata", "{}")))
+                json.loads(read_text(f.attrs.get("metadata", "{}"))))
 
     cols, size, meta = read_hdf5_file(path, read, "track")
     if len({len(c) for c in cols.values()}) != 1:
