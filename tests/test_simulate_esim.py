@@ -179,3 +179,23 @@ print(len(events), torch.get_num_threads())
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     n_events, threads = map(int, out.split())
     assert n_events > 0 and threads == 1
+
+
+def test_a_given_hot_pixel_map_replaces_the_drawn_one():
+    from fedetr.errors import ConfigError
+
+    times = np.arange(0, 500_001, 1000, dtype=np.int64)
+    imgs = np.full((len(times), H, W), 0.5, np.float32)
+    rates = np.zeros((H, W), np.float32)
+    rates[3, 5], rates[7, 2] = 200.0, 40.0
+    params = EventParams(hot_pixel_fraction=0.1, hot_pixel_hz=100.0, refractory_us=0.0)
+    sim = EventSimulator(W, H, params, seed=0, hot_rate=rates)
+    sim.reset(imgs[0], times[0])
+    ev = np.concatenate([sim.simulate(imgs[a:a + 100], times[a:a + 100]) for a in range(1, len(times), 100)])
+    assert set(zip(ev["y"].tolist(), ev["x"].tolist())) == {(3, 5), (7, 2)} and np.all(ev["p"] == 1)
+    assert abs(np.count_nonzero((ev["y"] == 3) & (ev["x"] == 5)) - 100) <= 1  # 200 Hz over 0.5 s
+    assert abs(np.count_nonzero((ev["y"] == 7) & (ev["x"] == 2)) - 20) <= 1
+    drawn = EventSimulator(W, H, params, seed=0)
+    np.testing.assert_array_equal(drawn.c_on, sim.c_on)  # the seed's other draws are the same
+    with pytest.raises(ConfigError, match="hot_rate must be a"):
+        EventSimulator(W, H, params, hot_rate=np.zeros((H + 1, W)))

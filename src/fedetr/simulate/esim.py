@@ -268,11 +268,15 @@ class EventSimulator:
         width, height: sensor size (pixels).
         params: :class:`EventParams`.
         seed: seeds the per-pixel thresholds, the hot-pixel map and the noise draws.
+        hot_rate: optional ``[H, W]`` ON-event rates (Hz) of hot pixels, 0 elsewhere, in place of the
+            map drawn from ``params.hot_pixel_fraction`` and ``hot_pixel_hz`` (which is still drawn,
+            so that the other draws of a seed stay the same).
     """
 
     _STATE = ("log_prev", "ref", "last_t", "s0", "s1", "hot_phase")
 
-    def __init__(self, width: int, height: int, params: EventParams = EventParams(), seed: int = 0):
+    def __init__(self, width: int, height: int, params: EventParams = EventParams(), seed: int = 0,
+                 hot_rate: np.ndarray | None = None):
         self.width, self.height, self.params = int(width), int(height), params
         rng = np.random.default_rng(seed)
         lo, hi = params.threshold_min, params.threshold_max
@@ -281,6 +285,12 @@ class EventSimulator:
         self.c_off = np.clip(rng.normal(params.threshold_off, params.threshold_sigma, shape), lo, hi).astype(np.float32)
         hot = rng.uniform(size=shape) < params.hot_pixel_fraction
         self.hot_rate = np.where(hot, params.hot_pixel_hz, 0.0).astype(np.float32)
+        if hot_rate is not None:
+            hot_rate = np.asarray(hot_rate, np.float32)
+            if hot_rate.shape != shape or not (np.isfinite(hot_rate).all() and (hot_rate >= 0).all()):
+                raise ConfigError(f"hot_rate must be a [{self.height}, {self.width}] map of finite rates >= 0 Hz, "
+                                  f"got shape {hot_rate.shape}")
+            self.hot_rate = hot_rate
         self._seed = np.uint64(rng.integers(0, 2**63))
         self._cap = 256  # events per row and call the output buffers hold
         self._out = None

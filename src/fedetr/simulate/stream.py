@@ -204,15 +204,16 @@ class TrainingStream:
         corners = None if cfg.corners is None else texture_corners(texture, cfg.corners)
         irr = ((ALBEDO_FLOOR + (1.0 - ALBEDO_FLOOR) * texture) ** gamma).astype(np.float32)
         times, traj = _times(rng, cfg, n_windows * R + 1)
-        sim = EventSimulator(width, height, eparams, seed=int(rng.integers(2**31)))
+        sim_seed = int(rng.integers(2**31))
+        # drawn last and only when enabled, so that streams without them keep their data
+        event_frames = cfg.event_frame_probability > 0 and bool(rng.uniform() < cfg.event_frame_probability)
+        gain = _overexposure_gain(rng, cfg) if cfg.overexposure_probability > 0 else 1.0
+        hot_rate = (_hot_pixel_rates(rng, cfg, (height, width))
+                    if cfg.hot_pixel_probability > 0 and rng.uniform() < cfg.hot_pixel_probability else None)
+        sim = EventSimulator(width, height, eparams, seed=sim_seed, hot_rate=hot_rate)
         sim.reset(render(irr, traj.homography(times[:1])[0]), int(times[0]))
         carry = np.empty(0, dtype=EVENT_DTYPE)
         n_blur = math.ceil(R * ratio)
-        # drawn last and only when enabled, so that streams without it keep their data
-        event_frames = cfg.event_frame_probability > 0 and bool(rng.uniform() < cfg.event_frame_probability)
-        gain = _overexposure_gain(rng, cfg) if cfg.overexposure_probability > 0 else 1.0
-        if cfg.hot_pixel_probability > 0 and rng.uniform() < cfg.hot_pixel_probability:
-            sim.hot_rate = _hot_pixel_rates(rng, cfg, (height, width))
         for w in range(n_windows):
             sub = times[1 + w * R:1 + (w + 1) * R]
             imgs = np.stack([render(irr, h) for h in traj.homography(sub)])
