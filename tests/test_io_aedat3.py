@@ -225,3 +225,23 @@ def test_a_colour_davis_mosaic_is_demosaiced_to_grey(tmp_path, colour_filter):
         frames[code] = rec.frames.images[0].astype(float)[2:-2, 2:-2]
     raw_error, error = np.abs(frames[0] - want).mean(), np.abs(frames[colour_filter] - want).mean()
     assert raw_error > 10 and error < 1.5, (raw_error, error)
+
+
+def test_frames_out_of_order_or_twice_are_sorted_and_one_kept_with_a_repair(tmp_path):
+    """Three whole frames ending at 800, 500 and 500 µs (a repeated and an earlier one): read in order
+    of exposure end, the first of each end kept, as every reader does (``frames_in_order``)."""
+    from fedetr.errors import RepairedDataWarning
+
+    rng = np.random.default_rng(2)
+    images = [rng.integers(0, 65536, (12, 16, 1)) for _ in range(3)]
+    times = [[10, 900, 20, 800], [0, 600, 100, 500], [0, 600, 200, 500]]
+    events = b"".join(_frame(1 | 1 << 1, t, image) for t, image in zip(times, images))
+    path = tmp_path / "order.aedat"
+    path.write_bytes(HEADER.format(camera="SomeSensor").encode() + _polarity([5, 6], [1, 2], [3, 4], [1, 0])
+                     + _packet(2, events, len(events) // 3, 3))
+    with pytest.warns(RepairedDataWarning, match="order.aedat: frame times went back at 1 place"):
+        rec = read_recording(path)
+    np.testing.assert_array_equal(rec.frames.exposure_end_us, [500, 800])
+    np.testing.assert_array_equal(rec.frames.exposure_start_us, [100, 20])
+    np.testing.assert_array_equal(rec.frames.images[0], (images[1][..., 0] >> 8).astype(np.uint8))
+    assert rec.metadata["frame_repair"] == {"time_breaks": 1, "dropped": 1} and rec.metadata["frames_left_out"] == 0

@@ -38,8 +38,9 @@ import cv2
 import numpy as np
 
 from fedetr.errors import CorruptFileError, UnknownFormatError
-from fedetr.recording import (FRAME_REACH_US, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, make_events,
-                              mosaic_to_grey, offset_range, ordered_start_us, time_ordered, time_slice, widened_range)
+from fedetr.recording import (FRAME_REACH_US, HEAD_EVENTS, IMU_DTYPE, Frames, Recording, earliest_time_us, frames_in_order,
+                              make_events, mosaic_to_grey, offset_range, ordered_start_us, time_ordered, time_slice,
+                              widened_range)
 
 POLARITY_EVENT, FRAME_EVENT, IMU6_EVENT = 1, 2, 3
 """The event types of polarity, frame and IMU6 packets."""
@@ -168,9 +169,9 @@ class Aedat3RangeReader:
                  min(imu, default=None)], self.path)
         return self._first_time_us
 
-    def _kept(self, frames: list[tuple]) -> tuple[Frames | None, int]:
+    def _kept(self, frames: list[tuple]) -> tuple[Frames | None, int, dict]:
         """:func:`_whole_frames` of decoded ``frames`` for this file."""
-        return _whole_frames(frames, self.size, bottom_up=self.bottom_up)
+        return _whole_frames(frames, self.size, bottom_up=self.bottom_up, source=self.path)
 
     def __call__(self, t_start_us: int | None = None, t_end_us: int | None = None) -> Recording:
         lo, hi = widened_range(t_start_us, t_end_us)
@@ -184,7 +185,7 @@ class Aedat3RangeReader:
         parts = list(self._decoded(POLARITY_EVENT, packets))
         t, x, y, p = np.concatenate(parts, axis=1) if parts else np.zeros((4, 0), np.int64)
         events, repair = time_ordered(make_events(t, x, y, p), self.path, t_start_us, t_end_us)
-        frames, left_out = self._kept(list(self._decoded(FRAME_EVENT, packets)))
+        frames, left_out, frame_repair = self._kept(list(self._decoded(FRAME_EVENT, packets)))
         if frames is not None:
             frames = frames.take(time_slice(frames.exposure_end_us, t_start_us, t_end_us))
             frames = frames if len(frames.images) else None
@@ -196,6 +197,8 @@ class Aedat3RangeReader:
         meta = dict(self.metadata, frames_left_out=left_out)
         if repair:
             meta["event_repair"] = repair
+        if frame_repair:
+            meta["frame_repair"] = frame_repair
         return Recording(events=events, sensor_size=self.size, frames=frames, imu=samples, metadata=meta)
 
 
@@ -238,21 +241,22 @@ def _frame_events(events, event_bytes, number, overflow, pos, path) -> list[tupl
     return out
 
 
-def _whole_frames(frames: list[tuple], size: tuple[int, int], bottom_up: bool) -> tuple[Frames | None, int]:
-    """``(Frames, frames left out)``: frames of region 0 covering the ``size`` sensor, uint8 grey,
-    in order of exposure end (one per end); AEDAT 3.0's bottom-up rows flipped."""
+def _whole_frames(frames: list[tuple], size: tuple[int, int], bottom_up: bool,
+                  source=None) -> tuple[Frames | None, int, dict]:
+    """``(Frames, frames left out, repair)``: frames of region 0 covering the ``size`` sensor, uint8
+    grey, in order of exposure end, one per end (:func:`~fedetr.recording.frames_in_order`, whose
+    ``repair`` it returns); AEDAT 3.0's bottom-up rows flipped."""
     keep = [f for f in frames if f[3] == 0 and f[4] == (0, 0) and f[2].shape[:2] == (size[1], size[0])
             and f[2].shape[2] in _CHANNEL_COUNTS and f[1] >= f[0]]
-    keep.sort(key=lambda f: f[1])
-    keep = [f for i, f in enumerate(keep) if i == 0 or f[1] > keep[i - 1][1]]
     if not keep:
-        return None, len(frames)
+        return None, len(frames), {}
     images = np.stack([_grey(f[2], f[5]) for f in keep]) >> 8
     images = images.astype(np.uint8)
     if bottom_up:
         images = images[:, ::-1].copy()
-    return (Frames(images, np.array([f[0] for f in keep], np.int64), np.array([f[1] for f in keep], np.int64)),
-            len(frames) - len(keep))
+    ordered, repair = frames_in_order(Frames(images, np.array([f[0] for f in keep], np.int64),
+                                             np.array([f[1] for f in keep], np.int64)), source)
+    return ordered, len(frames) - len(keep), repair
 
 
 _MOSAICS = {1: "RGGB", 2: "GRBG", 3: "GBRG", 4: "BGGR", 5: None, 6: None, 7: None}
