@@ -646,8 +646,9 @@ class MotionAwareHead(nn.Module):
         features = [static]
         # fused: the SE's means come from the channel sums the deformable kernel adds up as it stores
         # each step's output, not from a pass over the 140-channel map (2.3 ms at 346x260)
+        # (not while tracing or exporting: the sums are written into a buffer, outside the graph)
         sums = static.new_zeros(len(self.propagation) + 1, *static.shape[:2], dtype=torch.float64) \
-            if self.sums_in_steps else None
+            if self.sums_in_steps and compiled_kernel_applies(static) else None
         for i, (step, offset) in enumerate(zip(self.propagation, offsets)):
             features.append(step(features[-1], offset, None if sums is None else sums[i + 1]))
         s = self.static_channels  # the padding channels of a widened chain (always 0) are dropped here
