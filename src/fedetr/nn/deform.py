@@ -67,8 +67,7 @@ def deform_conv2d(x: Tensor, offset: Tensor, weight: Tensor, bias: Tensor | None
                          f"{tuple(channel_sums.shape)}")
     kernel = weight.permute(0, 2, 3, 1).reshape(o, kh * kw * c)  # tap-major, channel-minor, like columns
     if compiled_kernel_applies(x, offset, dtypes=(torch.float32, torch.float64)):
-        y = _deform_compiled(x, offset.to(x.dtype), kernel, bias, kh, kw, relu, channel_sums).permute(0, 3, 1, 2)
-        return y
+        return _deform_compiled(x, offset.to(x.dtype), kernel, bias, kh, kw, relu, channel_sums).permute(0, 3, 1, 2)
     y = torch.matmul(kernel, _columns_grid_sample(x, offset, kh, kw).transpose(1, 2))  # [B, O, H*W]
     if bias is not None:
         y = y + bias.view(1, o, 1)
