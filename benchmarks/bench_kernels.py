@@ -24,6 +24,8 @@ At the released network's shapes for one interval:
   then sum + LayerNorm twice) against torch's four LayerNorms and two sums on its 16-channel map.
 * the offset predictors' grouped conv: :func:`fedetr.nn.cpu_kernels.grouped_conv3x3_planar` against
   oneDNN's ``conv2d`` (63 channels in 9 groups to 162 offsets, 3x3), channels-last input.
+* the network's input check: :meth:`fedetr.nn.model.FeDeTr.check_inputs` (one sum per input)
+  against ``torch.isfinite(t).all()`` of the frame and the voxel grid.
 
 Prints the best of ``--repeats`` wall times (ms) per thread count and the largest difference of
 the outputs. Inputs are seeded random tensors (offsets of a few pixels, as the network predicts).
@@ -41,7 +43,7 @@ import torchvision
 from fedetr.nn.cpu_kernels import (gelu_affine_, grouped_conv3x3_planar, grouped_conv_relu_logits, layer_norm_chain,
                                   lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
-from fedetr.nn.model import channel_layer_norm, lstm_cell
+from fedetr.nn.model import FeDeTr, channel_layer_norm, lstm_cell
 
 STEPS = 9
 """Deformable propagation steps per interval (N - 1 heatmaps)."""
@@ -121,6 +123,12 @@ def main() -> None:
     def torch_offsets():
         return F.conv2d(motion, *offsets_conv, padding=1, groups=9)
 
+    checked = FeDeTr()
+    frame, voxel = torch.rand(1, 1, h, w, generator=g), torch.randn(1, 10, h, w, generator=g)
+
+    def isfinite_check():
+        return [bool(torch.isfinite(t).all()) for t in (frame, voxel)]
+
     def torch_lstm():
         hidden, c = lstm_cell(input_gates.relu() + hidden_gates, cell)
         return fused + hidden, hidden, c
@@ -144,8 +152,8 @@ def main() -> None:
         print("| threads | attention: expansion / direct loop / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
               "| IRFFN activations (with the copies): ours / torch ms | CMT norms: ours / torch ms "
-              "| offsets conv: ours / oneDNN ms |")
-        print("|---|---|---|---|---|---|---|---|---|")
+              "| offsets conv: ours / oneDNN ms | input check: ours / isfinite ms |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             expanded = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -164,7 +172,9 @@ def main() -> None:
                   f" {best_ms(our_ffn, args.repeats):.1f} / {best_ms(torch_ffn, args.repeats):.1f} |"
                   f" {best_ms(our_norms, args.repeats):.1f} / {best_ms(torch_norms, args.repeats):.1f} |"
                   f" {best_ms(lambda: grouped_conv3x3_planar(motion, *offsets_conv), args.repeats):.1f}"
-                  f" / {best_ms(torch_offsets, args.repeats):.1f} |")
+                  f" / {best_ms(torch_offsets, args.repeats):.1f} |"
+                  f" {best_ms(lambda: checked.check_inputs(frame, voxel), args.repeats):.2f}"
+                  f" / {best_ms(isfinite_check, args.repeats):.2f} |")
 
 
 if __name__ == "__main__":

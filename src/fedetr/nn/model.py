@@ -740,8 +740,8 @@ class FeDeTr(nn.Module):
             raise ModelInputError(f"images must be at least {r}x{r} pixels, got {frame.shape[3]}x{frame.shape[2]}")
         for name, t in (("frame", frame), ("voxel", voxel)):
             # a finite sum means finite values (a NaN or inf would carry into it): one pass over the
-            # input, where torch.isfinite is four (1.1 ms a 346x260 step); only an overflowing sum of
-            # finite values needs the full check
+            # input where torch.isfinite is four (0.08 against 1.26 ms at 346x260,
+            # benchmarks/bench_kernels.py); only an overflowing sum of finite values needs the full check
             if not (bool(torch.isfinite(t.sum())) or bool(torch.isfinite(t).all())):
                 raise ModelInputError(f"{name} holds NaN or infinite values")
 
