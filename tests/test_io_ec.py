@@ -202,3 +202,18 @@ def test_cli_reads_a_chosen_view(tmp_path, capsys):
     assert main(["info", str(folder), "--camera", "right"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith("seq: an EC folder's views are 'raw' and 'corrected', not 'right'") and "\n" not in err
+
+
+def test_png_frames_compare_numbers_as_numbers(tmp_path):
+    from fedetr.io.ec import png_frames
+
+    for name in ("frame_10.png", "frame_9.png", "frame_100.png", "frame_0.png", "notes.txt", "a.png"):
+        (tmp_path / name).write_bytes(b"")
+    assert [p.name for p in png_frames(tmp_path)] == ["a.png", "frame_0.png", "frame_9.png", "frame_10.png",
+                                                       "frame_100.png"]
+    padded = tmp_path / "padded"
+    padded.mkdir()
+    names = [f"frame_{k:08d}.png" for k in (12, 3, 100, 0)]
+    for name in names:
+        (padded / name).write_bytes(b"")
+    assert [p.name for p in png_frames(padded)] == sorted(names)

@@ -10,7 +10,7 @@ M3ED data files keep each event camera's columns in ``prophesee/left`` and ``pro
 (``camera=``, default ``left``; the index is ``ms_map_idx``, the size ``calib/resolution``; the
 frames of M3ED's other cameras are not pixel-aligned with the events and are not read).
 
-An EDS folder holds ``events.h5``, ``images/*.png`` (in name order) and ``images_timestamps.txt``
+An EDS folder holds ``events.h5``, ``images/*.png`` (in name order, numbers as numbers) and ``images_timestamps.txt``
 (one timestamp in µs per line, on the events' clock after ``t_offset``); calibration, ground truth
 and the rest are ignored. The path of a folder's ``events.h5`` reads the events alone. EDS's frames
 and events come from two cameras behind a beam splitter, each with its own lens: ``images/`` and
@@ -40,7 +40,7 @@ import h5py
 import numpy as np
 
 from fedetr.errors import CorruptFileError, FedetrError, UnknownFormatError
-from fedetr.io.ec import _read_lines, events_extent, load_frames_between, missing_view_files
+from fedetr.io.ec import _read_lines, events_extent, load_frames_between, missing_view_files, png_frames
 from fedetr.io.hdf5 import probe_hdf5, read_hdf5_file
 from fedetr.recording import Recording, earliest_time_us, make_events, offset_range
 
@@ -198,7 +198,7 @@ def _eds_frame_list(folder: Path, view: str = "raw") -> tuple[list[Path], np.nda
     """The PNG frames of an EDS folder's view and their timestamps (µs, strictly increasing), or None."""
     listing = folder / "images_timestamps.txt"
     image_dir = EDS_VIEWS[view][1]
-    paths = sorted((folder / image_dir).glob("*.png"))
+    paths = png_frames(folder / image_dir)
     if not listing.exists():
         if paths:
             raise FedetrError(f"{image_dir}/ holds {len(paths)} PNG frames but images_timestamps.txt is missing",

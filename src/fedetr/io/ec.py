@@ -8,7 +8,7 @@ the rest are not read with the recording.
 
 deep_ev_tracker's preparation of a folder (``rectify_ec.py``, ``prepare_ec_subseq.py``) rewrites
 ``images.txt`` as one column of times (``np.savetxt``): those are the times of the PNG frames of
-``images/`` in name order. It also adds undistorted copies, ``events_corrected.txt`` and
+``images/`` in name order (:func:`png_frames`). It also adds undistorted copies, ``events_corrected.txt`` and
 ``images_corrected/``, in the pixels of the EC/EDS protocol's ground truth: ``camera="corrected"``
 (:data:`VIEWS`) reads those instead of the sensor's ``events.txt`` and ``images/``.
 
@@ -22,6 +22,7 @@ deep_ev_tracker's preparation of a folder (``rectify_ec.py``, ``prepare_ec_subse
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numba
@@ -345,6 +346,15 @@ def load_frames_between(paths: list[Path], times_us: np.ndarray, t_start_us=None
     return load_frames(paths[sel], times_us[sel])
 
 
+def png_frames(folder: Path) -> list[Path]:
+    """The PNG files of ``folder`` in name order, numbers compared as numbers (``frame_9`` before
+    ``frame_10``; zero-padded names, as EC's and EDS's, sort as they would as text)."""
+    def key(path: Path):
+        return [(0, int(part), "") if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", path.name)]
+
+    return sorted(folder.glob("*.png"), key=key)
+
+
 def _frame_list(folder: Path, view: str = "raw") -> tuple[list[Path], np.ndarray] | None:
     """The images listed in ``images.txt`` and their times (µs), or None without the file.
 
@@ -364,7 +374,7 @@ def _frame_list(folder: Path, view: str = "raw") -> tuple[list[Path], np.ndarray
                                    f"{' '.join(fields)[:80]!r}", listing)
     times = _seconds_to_us_many([f[0] for _, f in rows], [no for no, _ in rows], listing)
     if width == 1:
-        paths = sorted(image_dir.glob("*.png"))
+        paths = png_frames(image_dir)
         if len(paths) != len(rows):
             raise CorruptFileError(f"holds {len(rows)} times (one per line) but {image_dir.name}/ holds {len(paths)} "
                                    "PNG frames", listing)
