@@ -3,7 +3,8 @@
 For each ground-truth file ``<sequence>_<first>_<last>.gt.txt`` (``../shared/data/ec_gt_tracks``
 holds the 9) the sequence folder ``<sequence>`` is looked up under the ``--data`` folders (an EC
 sequence: ``events.txt``, ``images.txt``, ``images/``, ``calib.txt``; an EDS one: ``events.h5``,
-``images/``, ``images_timestamps.txt``), each method tracks the ground truth's starting points
+``images/``, ``images_timestamps.txt``; or, for EDS, deep_ev_tracker's sub-sequence folder
+``<sequence>_<first>_<last>``, preferred where it is found), each method tracks the ground truth's starting points
 (``fedetr track SEQ --points GT --method M [--undistort SEQ/calib.txt]``, the EC folders'
 ``calib.txt`` taking the tracks into the undistorted pixels the ground truth lies in; an EDS folder
 is read in deep_ev_tracker's corrected view, ``events_corrected.h5`` and ``images_corrected/``, the
@@ -27,7 +28,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 
 from fedetr.cli import main as cli
-from fedetr.io.dsec import EDS_VIEWS
+from fedetr.io.dsec import EDS_VIEWS, subsequence_events
 from fedetr.io.ec import missing_view_files
 from fedetr.io.tracks import read_tracks
 from fedetr.metrics import ec_feature_age
@@ -44,8 +45,15 @@ def sequence_name(gt: Path) -> str:
     return m.group(1)
 
 
-def find_sequence(name: str, roots: list[Path]) -> Path | None:
-    """The first ``root/name`` folder that exists."""
+def find_sequence(gt: Path, roots: list[Path]) -> Path | None:
+    """The folder to track for ground-truth file ``gt``: for an EDS sequence deep_ev_tracker's
+    sub-sequence folder ``root/<sequence>_<first>_<last>`` where one holds its events, else the first
+    ``root/<sequence>`` folder that exists (EC's sub-sequence folders hold time surfaces only)."""
+    name, stem = sequence_name(gt), gt.name[:-len(".gt.txt")]
+    if name not in EC_SEQUENCES:
+        sub = next((root / stem for root in roots if subsequence_events(root / stem) is not None), None)
+        if sub is not None:
+            return sub
     return next((root / name for root in roots if (root / name).is_dir()), None)
 
 
@@ -68,12 +76,13 @@ def main() -> None:
     missing, unrectified = [], []
     for gt_path in gts:
         name = sequence_name(gt_path)
-        folder = find_sequence(name, args.data)
+        folder = find_sequence(gt_path, args.data)
         if folder is None:
             missing.append(name)
             continue
         dataset = "EC" if name in EC_SEQUENCES else "EDS"
-        if dataset == "EDS" and missing_view_files(folder, EDS_VIEWS["corrected"]):
+        if dataset == "EDS" and subsequence_events(folder) is None and missing_view_files(folder,
+                                                                                       EDS_VIEWS["corrected"]):
             unrectified.append(name)
             continue
         gt = read_tracks(gt_path)

@@ -415,3 +415,32 @@ def test_eds_views_that_are_not_there_are_one_error(tmp_path):
         del f["x"]
         f["x"] = x
     assert "/x holds a non-finite coordinate (at event 7" in _raises(CorruptFileError, folder, reader=read_recording)
+
+
+def test_eds_subsequence_folder_of_deep_ev_tracker(tmp_path):
+    """``prepare_eds_subseq.py``'s folder: images_corrected/, images_timestamps.txt and the
+    sub-sequence's events in events/<dt>/time_surfaces_v2_5/events.h5 (root columns, uint16 x, y),
+    beside the time surfaces: read in its corrected view, the only one it holds."""
+    folder = tmp_path / "peanuts_light_160_386"
+    (folder / "images_corrected").mkdir(parents=True)
+    for k in range(3):
+        cv2.imwrite(str(folder / "images_corrected" / f"frame_{k:010d}.png"), np.full((30, 40), 50 * k, np.uint8))
+    (folder / "images_timestamps.txt").write_text("".join(f"{OFFSET + 10_000 * (k + 1)}\n" for k in range(3)))
+    surfaces = folder / "events" / "0.0200" / "time_surfaces_v2_5"
+    surfaces.mkdir(parents=True)
+    cols = _columns(n=500, span_us=30_000)
+    with h5py.File(surfaces / "events.h5", "w") as f:
+        f["x"], f["y"], f["p"] = cols["x"], cols["y"], cols["p"]
+        f["t"] = cols["t"].astype(np.int64) + OFFSET + 5_000
+    with h5py.File(surfaces / "0000000.h5", "w") as f:
+        f["time_surface"] = np.zeros((30, 40, 10), np.float32)
+    assert detect_format(folder) == "dsec"
+    rec = read_recording(folder)
+    assert rec.metadata["camera"] == "corrected" and rec.metadata["format"] == "eds" and rec.sensor_size == (40, 30)
+    np.testing.assert_array_equal(rec.events["x"], cols["x"])
+    np.testing.assert_array_equal(rec.events["t"], cols["t"].astype(np.int64) + OFFSET + 5_000)
+    np.testing.assert_array_equal(rec.frames.images[:, 0, 0], [0, 50, 100])
+    pieces = list(stream_recording(folder, piece_us=8_000).pieces())
+    np.testing.assert_array_equal(np.concatenate([q.events for q in pieces]), rec.events)
+    msg = _raises(FedetrError, folder, reader=functools.partial(read_recording, camera="raw"))
+    assert "an EDS sub-sequence folder holds its corrected view only, not 'raw'" in msg

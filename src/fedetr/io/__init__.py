@@ -22,8 +22,9 @@ ROS 2 storage file ``*.db3``, ``*.mcap``      ``SQLite format 3``, ``\\x89MCAP0`
 =================  =========================  ====================================  ==========
 
 An HDF5 file without fedetr's ``format`` attribute that holds event columns (``events/x`` ...,
-M3ED's ``prophesee/left/x`` ... or ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a folder holding ``events.h5`` and no
-``events.txt``. A Metavision HDF5 event file (``/CD/events``) is read by
+M3ED's ``prophesee/left/x`` ... or ``/x`` ...) is read as DSEC/EDS (:mod:`fedetr.io.dsec`); so is a
+folder holding ``events.h5`` and no ``events.txt``, or deep_ev_tracker's EDS sub-sequence folder
+(``events/<dt>/<representation>/events.h5``). A Metavision HDF5 event file (``/CD/events``) is read by
 :func:`fedetr.io.prophesee.read_prophesee_hdf5` (ECF-compressed ones decoded by :mod:`fedetr.io.ecf`), an
 MVSEC data file (``/davis/<camera>/events`` rows) by :func:`fedetr.io.mvsec.read_mvsec`, a ROS 1
 or ROS 2 bag (rpg_dvs_ros or Prophesee event messages, images, IMU; a ROS 2 bag folder holds
@@ -125,7 +126,11 @@ def detect_format(path: str | Path) -> str:
             if (path / name).is_file():
                 with open(path / name, "rb") as fh:
                     _refuse_lfs_pointer(path / name, fh.read(len(LFS_POINTER)))
-        return "dsec" if (path / "events.h5").is_file() and not (path / "events.txt").exists() else "ec"
+        if (path / "events.txt").exists():
+            return "ec"
+        from fedetr.io.dsec import subsequence_events
+
+        return "dsec" if (path / "events.h5").is_file() or subsequence_events(path) is not None else "ec"
     try:
         with open(path, "rb") as fh:
             head = fh.read(len(LFS_POINTER))

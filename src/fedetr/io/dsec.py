@@ -18,7 +18,10 @@ and events come from two cameras behind a beam splitter, each with its own lens:
 into one undistorted view, ``images_corrected/`` and ``events_corrected.h5`` (columns at the root,
 ``x`` and ``y`` as floats), the pixels of the EC/EDS protocol's ground truth: a folder that holds
 them is read from them (``camera="corrected"``, :data:`EDS_VIEWS`); ``camera="raw"`` reads the
-unaligned pair.
+unaligned pair. A sub-sequence folder that deep_ev_tracker's ``prepare_eds_subseq.py`` makes (the
+EC/EDS benchmark's ``<sequence>_<first>_<last>``) holds the corrected view only:
+``images_corrected/``, ``images_timestamps.txt`` and the sub-sequence's events in
+``events/<dt>/<representation>/events.h5`` (:func:`subsequence_events`), beside its time surfaces.
 
 * Times are ``t + t_offset``; polarity 0/1 becomes -1/+1; coordinates stored as floats (a rectified
   file's) are rounded to the nearest pixel, as deep_ev_tracker rounds them.
@@ -243,8 +246,7 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     folder = path if path.is_dir() else None
     events_path, view = path, None
     if folder:
-        view, camera = _eds_view(folder, camera), None
-        events_path = folder / EDS_VIEWS[view][0]
+        (events_path, view), camera = _eds_events(folder, camera), None
     frame_list = None if folder is None else _eds_frame_list(folder, view)
     first_frame_us = None if frame_list is None else int(frame_list[1][0])
     relative = relative and (t_start_us is not None or t_end_us is not None)
@@ -270,11 +272,29 @@ def read_dsec(path: str | Path, *, t_start_us: int | None = None, t_end_us: int 
     return Recording(events=events, sensor_size=size, frames=frames, metadata=meta)
 
 
-def _eds_view(folder: Path, camera: str | None) -> str:
-    """The view of an EDS folder to read (:data:`EDS_VIEWS`): ``camera``, or by default ``corrected``
-    where the folder holds it."""
+def subsequence_events(folder: Path) -> Path | None:
+    """The events file of a deep_ev_tracker EDS sub-sequence folder, ``events/<dt>/<representation>/
+    events.h5`` (the first in name order: each time-surface folder holds the same crop), or None."""
+    return next(iter(sorted(folder.glob("events/*/*/events.h5"))), None)
+
+
+def _eds_events(folder: Path, camera: str | None) -> tuple[Path, str]:
+    """``(events file, view)`` of an EDS folder (:data:`EDS_VIEWS`): ``camera``, or by default
+    ``corrected`` where the folder holds it; a sub-sequence folder's own events file in its only view."""
     if not (folder / "events.h5").is_file():
-        raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
+        cropped = subsequence_events(folder)
+        if cropped is None or not (folder / EDS_VIEWS["corrected"][1]).is_dir():
+            raise UnknownFormatError("is not an EDS folder: events.h5 is missing", folder)
+        if camera not in (None, "corrected"):
+            raise FedetrError(f"an EDS sub-sequence folder holds its corrected view only, not {camera!r}", folder)
+        return cropped, "corrected"
+    view = _eds_view(folder, camera)
+    return folder / EDS_VIEWS[view][0], view
+
+
+def _eds_view(folder: Path, camera: str | None) -> str:
+    """The view of an EDS folder with ``events.h5`` to read: ``camera``, or ``corrected`` where the
+    folder holds it, else ``raw``."""
     missing = missing_view_files(folder, EDS_VIEWS["corrected"])
     if camera is None:
         return "raw" if missing else "corrected"
