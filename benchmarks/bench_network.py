@@ -51,7 +51,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import torch
 
 from fedetr.nn.checkpoint import load_model
-from fedetr.nn.model import DeformConvNormAct, SpatialReductionAttention
+from fedetr.nn.model import DeformConvNormAct, FusionFeatureExtractor, MotionExtractor, SpatialReductionAttention
 
 CKPT = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "fedetr_official.ckpt"
 STAGES = ["frame_encoder", "event_encoder", "fusion", "fusion.transformer", "fusion.transformer.attn",
@@ -194,6 +194,13 @@ def count_macs(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor)
             return "attention", 2 * b * c * h * w * (h // mod.reduce.stride[0]) * (w // mod.reduce.stride[1])
         if isinstance(mod, torch.nn.Conv2d):
             return "conv/linear", out[:, 0].numel() * live(mod.weight, 0) * mod.weight[0].numel()
+        # fused paths that run a conv module's weights through F.conv2d (per sample), so its own hook
+        # never fires: the motion conv with the channel weights folded in, the fusion's composed merge
+        fused = {MotionExtractor: "scaled_conv", FusionFeatureExtractor: "composed_mix"}
+        if type(mod) in fused:
+            conv = mod.output if isinstance(mod, MotionExtractor) else mod.merge
+            return "conv/linear", (out[:, 0].numel() * live(conv.weight, 0) * conv.weight[0].numel()
+                                   if getattr(mod, fused[type(mod)]) and min(out.shape[2:]) >= 3 else 0)
         return "conv/linear", out.numel() * mod.in_features
 
     def hook_for(name):
@@ -206,7 +213,8 @@ def count_macs(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor)
                 by_stage[s] += n
         return hook
 
-    counted = (torch.nn.Conv2d, torch.nn.Linear, DeformConvNormAct, SpatialReductionAttention)
+    counted = (torch.nn.Conv2d, torch.nn.Linear, DeformConvNormAct, SpatialReductionAttention, MotionExtractor,
+               FusionFeatureExtractor)
     hooks = [mod.register_forward_hook(hook_for(name)) for name, mod in model.named_modules()
              if isinstance(mod, counted)]
     with torch.inference_mode():

@@ -41,7 +41,6 @@ FORMAT_NAME = "fedetr-recording"
 FORMAT_VERSION = 1
 EVENT_CHUNK = 1 << 16
 """Events per HDF5 chunk, and the stride of the coarse time index."""
-HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _COMPRESSION = dict(compression="gzip", compression_opts=1, shuffle=True)
 _MAX_ATTR_BYTES = 60_000  # HDF5 compact attributes must stay below 64 KiB
 
