@@ -56,7 +56,7 @@ def test_fast_path_matches_the_faithful_one_on_a_davis346_recording():
     """At the full 346x260 of a DAVIS346, where the attention has 336 keys and other kernel paths
     run than at the small sizes above: three recurrent steps of a simulated recording (frames and
     voxel grids as the detector makes them), heatmaps within 1e-3 (3.4e-4 measured) and the
-    keypoint masks of the true local-maximum NMS equal (to 99.9 %)."""
+    keypoint masks of the true local-maximum NMS and of the release's block NMS equal (to 99.9 %)."""
     from fedetr.events import voxel_grid
     from fedetr.simulate import simulate_recording
 
@@ -69,9 +69,10 @@ def test_fast_path_matches_the_faithful_one_on_a_davis346_recording():
                                                 height=rec.height, width=rec.width))[None]
             expected, got = faithful(frame, voxel)[0], fast(frame, voxel)[0]
             torch.testing.assert_close(torch.sigmoid(got), torch.sigmoid(expected), atol=1e-3, rtol=0)
-            masks = nms_mask(got, 0.95, "local", 9), nms_mask(expected, 0.95, "local", 9)
-            assert int(masks[1].sum()) > 100  # a scene with corners, not a blank test
-            assert (masks[0] == masks[1]).float().mean() >= 0.999
+            for mode in ("local", "block"):
+                masks = nms_mask(got, 0.95, mode, 9), nms_mask(expected, 0.95, mode, 9)
+                assert int(masks[1].sum()) > 100  # a scene with corners, not a blank test
+                assert (masks[0] == masks[1]).float().mean() >= 0.999
 
 
 def test_release_keys_map_one_to_one_onto_ours():
