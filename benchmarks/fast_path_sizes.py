@@ -59,9 +59,10 @@ def main() -> None:
                 t2 = time.perf_counter()
                 masks = nms_mask(got, 0.95, "local", 9), nms_mask(expected, 0.95, "local", 9)
                 heat = (torch.sigmoid(got) - torch.sigmoid(expected)).abs().max().item()
+                equal = (masks[0] == masks[1]).float().mean().item()
                 print(f"| {size} | {step} | {heat:.1e} | {(got - expected).abs().max().item():.1e} | "
-                      f"{int(masks[0].sum())} / {int(masks[1].sum())} | {(masks[0] == masks[1]).float().mean().item():.4%} "
-                      f"| {t2 - t1:.2f} | {t1 - t0:.1f} |", flush=True)
+                      f"{int(masks[0].sum())} / {int(masks[1].sum())} | {equal:.4%} | {t2 - t1:.2f} | {t1 - t0:.1f} |",
+                      flush=True)
 
 
 if __name__ == "__main__":
