@@ -49,9 +49,11 @@ def main() -> None:
         rec = simulate_recording("normal", "polygons", 0.05 * (args.steps + 1), seed=3, size=(width, height))
         with torch.inference_mode():
             for step, interval in enumerate(list(rec.intervals())[:args.steps]):
-                frame = torch.from_numpy(np.asarray(interval.frame, np.float32) / 255)[None, None]
-                voxel = torch.from_numpy(voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, 10,
-                                                    height=height, width=width))[None]
+                cfg = fast.config
+                frame = torch.from_numpy(np.asarray(interval.frame, np.float32) / cfg.frame_scale)[None, None]
+                voxel = torch.from_numpy(voxel_grid(interval.events, interval.t_start_us, interval.t_end_us,
+                                                    cfg.event_bins, height=height, width=width,
+                                                    convention=cfg.voxel_convention))[None]
                 t0 = time.perf_counter()
                 expected = reference(frame, voxel)[0]
                 t1 = time.perf_counter()

@@ -54,19 +54,21 @@ def test_fast_path_matches_the_faithful_one_at_odd_sizes(size):
 
 def test_fast_path_matches_the_faithful_one_on_a_davis346_recording():
     """At the full 346x260 of a DAVIS346, where the attention has 336 keys and other kernel paths
-    run than at the small sizes above: three recurrent steps of a simulated recording (frames and
-    voxel grids as the detector makes them), heatmaps within 1e-3 (3.4e-4 measured) and the
+    run than at the small sizes above: three recurrent steps of a simulated recording (its frames
+    and voxel grids as the weights' config asks), heatmaps within 1e-3 (3.4e-4 measured) and the
     keypoint masks of the true local-maximum NMS and of the release's block NMS equal (to 99.9 %)."""
     from fedetr.events import voxel_grid
     from fedetr.simulate import simulate_recording
 
     rec = simulate_recording("normal", "polygons", 0.15, seed=3, size=(346, 260))
     faithful, fast = load_model(RELEASE, fast=False), load_model(RELEASE, fast=True)
+    cfg = fast.config
     with torch.inference_mode():
         for interval in list(rec.intervals())[:3]:
-            frame = torch.from_numpy(np.asarray(interval.frame, np.float32) / 255)[None, None]
-            voxel = torch.from_numpy(voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, 10,
-                                                height=rec.height, width=rec.width))[None]
+            frame = torch.from_numpy(np.asarray(interval.frame, np.float32) / cfg.frame_scale)[None, None]
+            voxel = torch.from_numpy(voxel_grid(interval.events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
+                                                height=rec.height, width=rec.width,
+                                                convention=cfg.voxel_convention))[None]
             expected, got = faithful(frame, voxel)[0], fast(frame, voxel)[0]
             torch.testing.assert_close(torch.sigmoid(got), torch.sigmoid(expected), atol=1e-3, rtol=0)
             for mode in ("local", "block"):
