@@ -54,6 +54,10 @@ from fedetr.nn.checkpoint import load_model
 from fedetr.nn.model import DeformConvNormAct, FusionFeatureExtractor, MotionExtractor, SpatialReductionAttention
 
 CKPT = Path(__file__).resolve().parents[1].parent / "shared" / "weights" / "fedetr_official.ckpt"
+FUSED_CONVS = {MotionExtractor: ("scaled_conv", "output"), FusionFeatureExtractor: ("composed_mix", "merge")}
+"""Modules whose fused path runs a conv's weights through ``F.conv2d`` (per sample) past that conv's
+hook: module type -> (the flag of that path, the conv): the motion conv with the channel weights
+folded in, the fusion's composed merge."""
 STAGES = ["frame_encoder", "event_encoder", "fusion", "fusion.transformer", "fusion.transformer.attn",
           "head.recurrent", "head.static", "head.motion", "head.offsets", "head.propagation", "head.se",
           "head.output"]
@@ -194,13 +198,11 @@ def count_macs(model: torch.nn.Module, frame: torch.Tensor, voxel: torch.Tensor)
             return "attention", 2 * b * c * h * w * (h // mod.reduce.stride[0]) * (w // mod.reduce.stride[1])
         if isinstance(mod, torch.nn.Conv2d):
             return "conv/linear", out[:, 0].numel() * live(mod.weight, 0) * mod.weight[0].numel()
-        # fused paths that run a conv module's weights through F.conv2d (per sample), so its own hook
-        # never fires: the motion conv with the channel weights folded in, the fusion's composed merge
-        fused = {MotionExtractor: "scaled_conv", FusionFeatureExtractor: "composed_mix"}
-        if type(mod) in fused:
-            conv = mod.output if isinstance(mod, MotionExtractor) else mod.merge
+        if type(mod) in FUSED_CONVS:  # its conv's own hook never fires on the fused path
+            flag, conv_name = FUSED_CONVS[type(mod)]
+            conv = getattr(mod, conv_name)
             return "conv/linear", (out[:, 0].numel() * live(conv.weight, 0) * conv.weight[0].numel()
-                                   if getattr(mod, fused[type(mod)]) and min(out.shape[2:]) >= 3 else 0)
+                                   if getattr(mod, flag) and min(out.shape[2:]) >= 3 else 0)
         return "conv/linear", out.numel() * mod.in_features
 
     def hook_for(name):
