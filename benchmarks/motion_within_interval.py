@@ -10,7 +10,7 @@ interval boundary (where a network that stays put within intervals catches up, a
 median true displacement of the steps inside an interval (px).
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/motion_within_interval.py --threads 2 [--weights PATH] \\
-        [--set benchmark] [--conditions overexposure hdr]
+        [--set benchmark] [--conditions overexposure hdr] [--frame-refinement snap|shift]
 
 Sequence sets as in ``sweep_postprocessing.py`` (default ``benchmark``: the 32 sequences of the
 Extreme Corner benchmark, their first 0.5 s at 346x260).
@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from sweep_postprocessing import sequence_set  # benchmarks/ is on sys.path when run as a script
-from fedetr.detect import Detector
+from fedetr.detect import FRAME_REFINEMENTS, Detector
 from fedetr.nn.checkpoint import load_model
 from fedetr.simulate.benchmark import CONDITIONS, load_sequence
 from fedetr.track import Tracker, concat_rows
@@ -62,9 +62,11 @@ def main() -> None:
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="benchmark", dest="sequences")
     ap.add_argument("--conditions", nargs="+", choices=CONDITIONS, default=list(CONDITIONS))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--frame-refinement", choices=FRAME_REFINEMENTS,
+                    help="correct the keypoints on the frame (fedetr-refined: snap) before measuring")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    detector = Detector(load_model(args.weights), threshold=0.8, nms="local")
+    detector = Detector(load_model(args.weights), threshold=0.8, nms="local", frame_refinement=args.frame_refinement)
     sums: dict[str, dict[str, np.ndarray]] = {}
     steps: dict[str, list[np.ndarray]] = {}
     for spec in sequence_set(args.sequences, None):

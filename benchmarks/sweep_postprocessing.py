@@ -41,10 +41,12 @@ THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.
 SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "centroid", 2),
             ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
-FRAME = [("off (fedetr, default)", False, 7, 2.0), ("window 5 px, shift <= 1.5 px", True, 5, 1.5),
-         ("window 7 px, shift <= 2 px", True, 7, 2.0), ("window 9 px, shift <= 2.5 px (fedetr-refined)", True, 9, 2.5),
-         ("window 11 px, shift <= 3 px", True, 11, 3.0)]
-"""(label, frame refinement, ``cornerSubPix`` window half-size px, largest shift px) of ``--sweep frame``."""
+FRAME = [("off (fedetr, default)", None, 7, 2.0), ("snap, window 5 px, shift <= 1.5 px", "snap", 5, 1.5),
+         ("snap, window 7 px, shift <= 2 px", "snap", 7, 2.0),
+         ("snap, window 9 px, shift <= 2.5 px (fedetr-refined)", "snap", 9, 2.5),
+         ("snap, window 11 px, shift <= 3 px", "snap", 11, 3.0),
+         ("shift, window 9 px, shift <= 2.5 px", "shift", 9, 2.5)]
+"""(label, frame refinement mode, ``cornerSubPix`` window half-size px, largest shift px) of ``--sweep frame``."""
 TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 px", {"radius_px": 2.0}),
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
@@ -131,8 +133,8 @@ def main() -> None:
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, **options)) + " |")
         return
     if args.sweep == "frame":
-        for label, on, window, shift in FRAME:
-            detector.frame_refinement, detector.frame_window_px, detector.frame_max_shift_px = on, window, shift
+        for label, mode, window, shift in FRAME:
+            detector.frame_refinement, detector.frame_window_px, detector.frame_max_shift_px = mode, window, shift
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95)) + " |")
         lk = gt_cells((condition, rec, track_shitomasi_lk(rec)) for condition, rec, _ in runs)
         print("| Shi-Tomasi+LK | " + " | ".join(lk) + " |")

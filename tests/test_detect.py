@@ -334,33 +334,50 @@ def test_refine_on_frame_finds_the_corner_and_keeps_far_or_flat_points():
 
 
 def test_frame_refinement_shifts_each_instant_by_its_anchor_correction():
-    """The frame-instant peak (channel 9) is 0.7 px from the frame's corner: channel 9 moves onto it,
-    and channel 0, 2 px behind (the scene moved), keeps its 2 px with the same correction."""
+    """``"shift"``: the frame-instant peak (channel 9) is 0.7 px from the frame's corner: channel 9
+    moves onto it, and channel 0, 2 px behind (the scene moved), keeps its 2 px with the same correction."""
     rec = make_recording(3000, width=50, height=40, n_frames=2)
     rec.frames.images[1] = _checker_corner(40, 50, 20.3, 15.6)
     logits = _blob(40, 50, [(15.0, 21.0, 20)])
     logits[0] = _blob(40, 50, [(15.0, 19.0, 20)], n=1)[0]
     plain = Detector(Scripted(logits)).keypoints(next(Detector(Scripted(logits)).heatmaps(rec)))
-    refined = list(Detector(Scripted(logits), frame_refinement=True).detect(rec))
+    refined = list(Detector(Scripted(logits), frame_refinement="shift").detect(rec))
     np.testing.assert_allclose([plain[9].x[0], plain[9].y[0], plain[0].x[0]], [21.0, 15.0, 19.0], atol=1e-4)
     np.testing.assert_allclose([refined[9].x[0], refined[9].y[0]], [20.3, 15.6], atol=0.1)
     np.testing.assert_allclose([refined[0].x[0] - refined[9].x[0], refined[0].y[0] - refined[9].y[0]],
                                [-2.0, 0.0], atol=1e-4)
     # a network input twice the sensor size: the anchor is found in network pixels, refined in sensor pixels
     big = _blob(80, 100, [(30.5, 42.5, 20)])  # sensor (21.0, 15.0)
-    scaled = list(Detector(Scripted(big), input_scale=2.0, frame_refinement=True).detect(rec))
+    scaled = list(Detector(Scripted(big), input_scale=2.0, frame_refinement="shift").detect(rec))
     np.testing.assert_allclose([scaled[9].x[0], scaled[9].y[0]], [refined[9].x[0], refined[9].y[0]], atol=1e-3)
     # no frame to refine on: a blank frame goes to the network as the event image, and stays unrefined
     rec.frames.images[1] = 255
-    hm = next(Detector(Scripted(logits), frame_refinement=True).heatmaps(rec))
-    assert hm.frame is None
-    blank = Detector(Scripted(logits), frame_refinement=True).keypoints(hm)
-    assert (blank[9].x[0], blank[9].y[0]) == (plain[9].x[0], plain[9].y[0])
+    for mode in ("shift", "snap"):
+        hm = next(Detector(Scripted(logits), frame_refinement=mode).heatmaps(rec))
+        assert hm.frame is None
+        blank = Detector(Scripted(logits), frame_refinement=mode).keypoints(hm)
+        assert (blank[9].x[0], blank[9].y[0], blank[0].x[0]) == (plain[9].x[0], plain[9].y[0], plain[0].x[0])
+
+
+def test_frame_refinement_snaps_each_instant_to_the_frame_corner():
+    """``"snap"`` (also ``True``): channel 9, 0.7 px from the frame's corner, and channel 0, 1.4 px from it,
+    both move onto the corner; a keypoint farther than ``frame_max_shift_px`` stays where it is."""
+    rec = make_recording(3000, width=50, height=40, n_frames=2)
+    rec.frames.images[1] = _checker_corner(40, 50, 20.3, 15.6)
+    logits = _blob(40, 50, [(15.0, 21.0, 20)])
+    logits[0] = _blob(40, 50, [(15.0, 19.0, 20)], n=1)[0]
+    for mode in ("snap", True):
+        refined = list(Detector(Scripted(logits), frame_refinement=mode).detect(rec))
+        for k in (0, 9):
+            np.testing.assert_allclose([refined[k].x[0], refined[k].y[0]], [20.3, 15.6], atol=0.1)
+    near = list(Detector(Scripted(logits), frame_refinement="snap", frame_max_shift_px=1.0).detect(rec))
+    np.testing.assert_allclose([near[9].x[0], near[9].y[0]], [20.3, 15.6], atol=0.1)
+    assert (near[0].x[0], near[0].y[0]) == (19.0, 15.0)
 
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
-    ({"blank_frame_std": -1.0}, "blank_frame_std"),
+    ({"blank_frame_std": -1.0}, "blank_frame_std"), ({"frame_refinement": "nearest"}, "unknown frame refinement"),
     ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
     ({"subpixel": True}, "sub-pixel mode"), ({"subpixel_radius": 0}, "subpixel_radius"),
     ({"frame_window_px": 0}, "frame refinement"), ({"frame_max_shift_px": 0.0}, "frame refinement"),

@@ -22,14 +22,22 @@ Optional sub-pixel refinement (:func:`refine_subpixel`) moves each peak to the h
 centroid of its 7x7 window (default) or to the vertex of a parabola through the logits of the
 peak and its two neighbours along each axis.
 
-Optional frame refinement (``frame_refinement=True``, off by default) then corrects the keypoints
-with the interval's frame, where the network saw one: each keypoint's *anchor* is the peak of the
-frame-instant heatmap (channel N - 1) within 3 network pixels of it; OpenCV's ``cornerSubPix`` moves
-the anchor to the frame's corner (:func:`refine_on_frame`), and the keypoint takes the same shift.
-The frame corrects where the network puts the corner at the frame instant, and the other instants
-of the interval keep their motion relative to it. It helps weights whose peaks sit less precisely
-than the frame's gradients allow (ours: ground-truth error in Dark cut by a third, README "Frame
-refinement"), not the released weights, and it needs frames that are sharp at the corner.
+Optional frame refinement (``frame_refinement``, off by default) then corrects the keypoints with
+the interval's frame, where the network saw one, by OpenCV's ``cornerSubPix``
+(:func:`refine_on_frame`), in one of two ways (:data:`FRAME_REFINEMENTS`):
+
+* ``"snap"`` (``True`` too): each keypoint moves to the frame's corner next to it. Every instant of
+  the interval then sits where the frame shows the corner: right for weights whose heatmaps hold a
+  corner still within an interval (fedetr's shipped weights, README "Frame refinement"), whose
+  offsets between instants are noise rather than motion;
+* ``"shift"``: each keypoint's *anchor* is the peak of the frame-instant heatmap (channel N - 1)
+  within 3 network pixels of it; the anchor moves to the frame's corner and the keypoint takes the
+  same shift, so the other instants keep the network's motion relative to the frame instant: for
+  weights that follow the motion within an interval (the released ones).
+
+Either helps weights whose peaks sit less precisely than the frame's gradients allow (ours:
+ground-truth error in Dark halved), not the released weights, and needs frames that are
+sharp at the corner.
 
 ``input_scale`` resizes the frame (bilinear) and the voxel grid (nearest: every event cell keeps
 its value) by that factor before the network and maps the keypoints back to sensor pixels. The
@@ -62,6 +70,8 @@ DETECTION_THRESHOLD = 0.95
 KEEP_THRESHOLD = 0.8
 """Default lowest heat that may continue a track of fedetr's tracker (below the birth score)."""
 SUBPIXEL_MODES = ("centroid", "parabola")
+FRAME_REFINEMENTS = ("snap", "shift")
+"""The frame refinement's modes (module docstring); ``True`` means ``"snap"``."""
 FRAME_WINDOW_PX = 9
 """Default half-size (sensor pixels) of ``cornerSubPix``'s window in the frame refinement: 19x19."""
 FRAME_MAX_SHIFT_PX = 2.5
@@ -314,7 +324,8 @@ class Detector:
             white all over, the released network fires nothing (README, "Where frames fail").
             None: never.
         frame_refinement: correct the keypoints with the interval's frame where the network saw
-            one (module docstring; :func:`refine_on_frame`).
+            one: ``"snap"`` (or True) or ``"shift"`` (module docstring; :func:`refine_on_frame`);
+            None or False: not at all.
         frame_window_px, frame_max_shift_px: the frame refinement's window half-size and largest
             shift (sensor pixels).
         hot_pixels: events of these pixels are dropped before the voxel grid: ``"auto"`` (default)
@@ -331,7 +342,7 @@ class Detector:
                  device: str | torch.device = "cpu", interval_us: int | None = None,
                  events_per_interval: int | None = None, max_interval_us: int | None = MAX_EVENT_WINDOW_US,
                  input_scale: float = 1.0,
-                 blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: bool = False,
+                 blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: str | bool | None = None,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
                  hot_pixels: str | np.ndarray | None = "auto"):
         if ablation not in ABLATIONS:
@@ -348,6 +359,11 @@ class Detector:
             raise FedetrError(f"the detection threshold must lie in (0, 1), got {threshold}")
         if blank_frame_std is not None and not blank_frame_std >= 0:
             raise FedetrError(f"blank_frame_std must be None or >= 0 DN, got {blank_frame_std}")
+        if frame_refinement is True:
+            frame_refinement = "snap"
+        if frame_refinement not in (None, False) + FRAME_REFINEMENTS:
+            raise FedetrError(f"unknown frame refinement {frame_refinement!r}; choose one of {FRAME_REFINEMENTS} "
+                              "or None")
         if not (isinstance(frame_window_px, int) and frame_window_px >= 1) or not frame_max_shift_px > 0:
             raise FedetrError(f"the frame refinement needs frame_window_px >= 1 and frame_max_shift_px > 0, got "
                               f"{frame_window_px!r} and {frame_max_shift_px!r}")
@@ -372,7 +388,7 @@ class Detector:
         self.max_interval_us = max_interval_us
         self.input_scale = float(input_scale)
         self.blank_frame_std = blank_frame_std
-        self.frame_refinement = bool(frame_refinement)
+        self.frame_refinement = frame_refinement or None
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
         self.hot_pixels = hot_pixels
         self._hot_pixel_filter: HotPixelFilter | None = None
@@ -494,7 +510,11 @@ class Detector:
         return fx.cpu().numpy(), fy.cpu().numpy()
 
     def _refine_on_frame(self, heatmaps: Heatmaps, peaks, positions):
-        """Shift each channel's positions by the frame correction of its anchor (module docstring)."""
+        """Each channel's positions corrected on the frame: snapped to its corners, or shifted by the
+        correction of their anchors (module docstring)."""
+        if self.frame_refinement == "snap":
+            return [refine_on_frame(heatmaps.frame, fx, fy, self.frame_window_px, self.frame_max_shift_px)
+                    for fx, fy in positions]
         counts = [len(ys) for ys, _ in peaks]
         if not sum(counts):
             return positions

@@ -5,8 +5,8 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
 =====================  ==========================================================================
 ``fedetr``             FE-DeTr detector (sub-pixel, true local-maximum NMS) + our tracker
                        (``Tracker("fedetr")``: predicted motion, one-to-one, keep < birth score)
-``fedetr-refined``     ``fedetr`` with each keypoint corrected on the frame (``cornerSubPix`` at its
-                       frame-instant peak; :class:`~fedetr.detect.Detector` ``frame_refinement``)
+``fedetr-refined``     ``fedetr`` with each keypoint moved to the frame's corner next to it
+                       (``cornerSubPix``; :class:`~fedetr.detect.Detector` ``frame_refinement="snap"``)
 ``fedetr-paper``       the release's detector (block NMS, > 0.95) + the paper's tracker (4 px, 12 ms)
 ``fedetr-release``     the release's pipeline: 9x9 block NMS > 0.95 + ``Tracker("release")``
 ``fedetr-x2``          ``fedetr`` with the network input upsampled 2x (``input_scale=2``)
@@ -98,7 +98,7 @@ def _baseline(name: str):
 
 METHODS: dict[str, Method] = {m.name: m for m in [
     _fedetr("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker (default)", "fedetr", None),
-    _fedetr("fedetr-refined", "fedetr, keypoints corrected on the frame (cornerSubPix at the frame-instant peak)",
+    _fedetr("fedetr-refined", "fedetr, keypoints moved to the frame's corner next to them (cornerSubPix)",
             "refined", None),
     _fedetr("fedetr-paper", "FE-DeTr, block NMS > 0.95 + the paper's nearest-neighbour tracker (4 px, 12 ms)",
             "paper", None),

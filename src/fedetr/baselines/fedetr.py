@@ -6,8 +6,8 @@
   ``keep_threshold`` (0.8) may continue tracks, only those above ``threshold`` (0.95) start one;
   :class:`~fedetr.track.Tracker` mode ``"fedetr"``.
 * ``"refined"``: ``"fedetr"`` with the keypoints corrected on the interval's frame where the network
-  saw one (:class:`~fedetr.detect.Detector` ``frame_refinement``: ``cornerSubPix`` at the
-  frame-instant peak, the shift carried to the interval's other instants).
+  saw one (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``: each keypoint moved to the
+  frame's corner next to it by ``cornerSubPix``).
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
@@ -91,7 +91,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         opts = dict(tracker_options or {})
         if p in OURS:
             det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid",
-                           frame_refinement=p == "refined", **detector)
+                           frame_refinement="snap" if p == "refined" else None, **detector)
             opts.setdefault("keep_score", keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
