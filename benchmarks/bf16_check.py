@@ -5,7 +5,8 @@ fast as float32. This script prints (1) float32 against bfloat16 time of convolu
 network's shapes at 346x260, channels-last, and (2) how far the released network's heatmaps move
 on the reference input (5 recurrent steps, 120x160) when every convolution, linear layer and
 matrix product runs in bfloat16 (``torch.autocast``; the deformable convolution stays float32, as
-torchvision has no bfloat16 kernel for it), against the issue's tolerance of 1e-3.
+torchvision has no bfloat16 kernel for it), against the issue's tolerance of 1e-3, and (3) the
+same with one module at a time in bfloat16 (the top two levels of the module tree).
 
     .venv/bin/python benchmarks/bf16_check.py [--threads 2] [--weights ../shared/weights/fedetr_official.ckpt]
 """
@@ -67,18 +68,46 @@ def float32_deform_conv2d(x, offset, weight, bias=None, **kwargs):
                              **kwargs)
 
 
+def heat_differences(model, ref: dict) -> list[np.ndarray]:
+    """``[H, W]`` heatmap differences from the reference, step by step, from a zero state."""
+    model.reset_state()
+    out = []
+    with torch.inference_mode():
+        for step in range(len(ref["frames"])):
+            logits = model(torch.from_numpy(ref["frames"][step]), torch.from_numpy(ref["voxels"][step]))[0].float()
+            out.append((torch.sigmoid(logits).numpy(), logits))
+    return [(np.abs(heat - ref["heatmaps"][step]), logits) for step, (heat, logits) in enumerate(out)]
+
+
+def in_bfloat16(module: torch.nn.Module):
+    """Wrap ``module.forward`` in bfloat16 autocast (float32 out); returns the original forward."""
+    forward = module.forward
+
+    def wrapped(*args, **kwargs):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = forward(*args, **kwargs)
+        return torch.utils._pytree.tree_map(lambda v: v.float() if torch.is_tensor(v) else v, out)
+    module.forward = wrapped
+    return forward
+
+
 def reference_drift(weights: Path) -> None:
     ref = dict(np.load(SHARED / "reference" / "official_io_120x160.npz"))
     model = load_model(weights, fast=False)
     torchvision.ops.deform_conv2d = float32_deform_conv2d
     print("released network in bfloat16 autocast on the reference input (heatmaps against the release's):")
-    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-        for step in range(5):
-            logits = model(torch.from_numpy(ref["frames"][step]), torch.from_numpy(ref["voxels"][step]))[0].float()
-            diff = np.abs(torch.sigmoid(logits).numpy() - ref["heatmaps"][step])
-            same = (nms_mask(logits, 0.95, "block", 9).numpy() == ref["keypoint_mask"][step].astype(bool)).mean()
-            print(f"  step {step}: largest heat difference {diff.max():.3f}, {100 * (diff > 1e-3).mean():.1f} % of "
-                  f"pixels beyond 1e-3, block-NMS mask {100 * same:.3f} % equal")
+    forward = in_bfloat16(model)
+    for step, (diff, logits) in enumerate(heat_differences(model, ref)):
+        same = (nms_mask(logits, 0.95, "block", 9).numpy() == ref["keypoint_mask"][step].astype(bool)).mean()
+        print(f"  step {step}: largest heat difference {diff.max():.3f}, {100 * (diff > 1e-3).mean():.1f} % of "
+              f"pixels beyond 1e-3, block-NMS mask {100 * same:.3f} % equal")
+    model.forward = forward
+    print("one module at a time in bfloat16 (largest heat difference over the 5 steps):")
+    for name, module in model.named_modules():
+        if name and name.count(".") <= 1:
+            forward = in_bfloat16(module)
+            print(f"  {name:28s} {max(d.max() for d, _ in heat_differences(model, ref)):.2e}")
+            module.forward = forward
     torchvision.ops.deform_conv2d = DEFORM_CONV2D
 
 
