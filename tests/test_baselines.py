@@ -209,7 +209,7 @@ def test_frame_baselines_read_a_stream_piece_by_piece(tmp_path):
 def test_frame_refinement_lowers_the_shipped_weights_error_in_the_dark():
     """``refined`` shares ``fedetr``'s network pass and tracks, and on a simulated Dark checkerboard
     (X-corners, what ``cornerSubPix`` locates best) the frame's corners take out part of the shipped
-    weights' placement error (0.33 -> 0.13 px; on other patterns it varies, README "Frame refinement")."""
+    weights' placement error (0.33 -> 0.14 px; on other patterns it varies, README "Frame refinement")."""
     from fedetr.baselines.fedetr import track_fedetr_pipelines
     from fedetr.simulate import simulate_recording
 

@@ -375,6 +375,34 @@ def test_frame_refinement_snaps_each_instant_to_the_frame_corner():
     assert (near[0].x[0], near[0].y[0]) == (19.0, 15.0)
 
 
+def test_snapped_keypoints_move_with_the_frame_corners_within_an_interval(monkeypatch):
+    """A corner 2 px further right in each next frame (10 ms apart, 2 ms exposures): from the second
+    interval on, every snapped instant is carried from the frame's mid-exposure to its own time at
+    0.2 px/ms; the first interval has no earlier frame, and a corner farther than
+    FRAME_MOTION_RADIUS_PX from the previous frame's is not carried."""
+    from fedetr import detect
+
+    rec = make_recording(3000, width=50, height=40, n_frames=3)
+    rec.frames.images[1] = _checker_corner(40, 50, 20.3, 15.6)
+    rec.frames.images[2] = _checker_corner(40, 50, 22.3, 15.6)
+    logits = _blob(40, 50, [(15.0, 21.0, 20)])
+    detector = Detector(Scripted(logits), frame_refinement="snap")
+    first, second = [detector.keypoints(hm) for hm in detector.heatmaps(rec)]
+    assert first[0].x[0] == first[9].x[0] and abs(first[9].x[0] - 20.3) < 0.1
+    # channel k at t_end - (9 - k) ms, the frame at t_end - 1 ms: x = 22.3 + 0.2 * (k - 8)
+    np.testing.assert_allclose([second[0].x[0], second[8].x[0], second[9].x[0]], [20.7, 22.3, 22.5], atol=0.1)
+    np.testing.assert_allclose(second[0].y[0], second[9].y[0], atol=1e-3)
+    hm = list(detector.heatmaps(rec))[1]
+    assert hm.frame_time_us == rec.frames.exposure_end_us[2] - 1000
+    detector.keypoints(list(detector.heatmaps(rec))[0])
+    again = [detector.keypoints(hm)[0].x[0] for _ in range(2)]  # the same heatmaps twice: the same keypoints
+    assert again[0] == again[1] == second[0].x[0]
+    monkeypatch.setattr(detect, "FRAME_MOTION_RADIUS_PX", 1.5)
+    near = Detector(Scripted(logits), frame_refinement="snap")
+    near_second = [near.keypoints(hm) for hm in near.heatmaps(rec)][1]
+    assert near_second[0].x[0] == near_second[9].x[0]
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"nms": "soft"}, "unknown NMS mode"), ({"ablation": "none"}, "unknown ablation"),
     ({"blank_frame_std": -1.0}, "blank_frame_std"), ({"frame_refinement": "nearest"}, "unknown frame refinement"),

@@ -26,10 +26,13 @@ Optional frame refinement (``frame_refinement``, off by default) then corrects t
 the interval's frame, where the network saw one, by OpenCV's ``cornerSubPix``
 (:func:`refine_on_frame`), in one of two ways (:data:`FRAME_REFINEMENTS`):
 
-* ``"snap"`` (``True`` too): each keypoint moves to the frame's corner next to it. Every instant of
-  the interval then sits where the frame shows the corner: right for weights whose heatmaps hold a
-  corner still within an interval (fedetr's shipped weights, README "Frame refinement"), whose
-  offsets between instants are noise rather than motion;
+* ``"snap"`` (``True`` too): each keypoint moves to the frame's corner next to it, which is where
+  the corner was at the middle of the frame's exposure; from there it is carried to its own
+  instant at the corner's velocity since the previous interval's frame (the nearest corner snapped
+  there, if within :data:`FRAME_MOTION_RADIUS_PX`; else it stays). Right for weights whose heatmaps
+  hold a corner still within an interval (fedetr's shipped weights, README "Frame refinement"),
+  whose offsets between instants are noise rather than motion: the motion within the interval then
+  comes from the frames, not from the events;
 * ``"shift"``: each keypoint's *anchor* is the peak of the frame-instant heatmap (channel N - 1)
   within 3 network pixels of it; the anchor moves to the frame's corner and the keypoint takes the
   same shift, so the other instants keep the network's motion relative to the frame instant: for
@@ -78,6 +81,8 @@ FRAME_MAX_SHIFT_PX = 2.5
 """Default largest shift (sensor pixels) the frame refinement may give a keypoint; a larger one is discarded."""
 ANCHOR_SEARCH_PX = 3
 """How far (network pixels) from a keypoint the frame refinement looks for its frame-instant peak."""
+FRAME_MOTION_RADIUS_PX = 5.0
+"""How far (sensor pixels) a snapped corner may lie from the previous frame's nearest one to take its motion."""
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
 BLANK_FRAME_STD = 2.0
 """Default ``blank_frame_std`` (DN): a frame whose grey levels spread less carries no texture."""
@@ -119,6 +124,7 @@ class Heatmaps:
         sensor_size: ``(width, height)`` of the recording (pixels); None: the logits' own size.
         frame: the interval's frame ``[H, W]`` (grey levels 0..255, sensor pixels) where the network
             was given it; None where it got none (a blank frame, an ablation, no frames).
+        frame_time_us: the middle of that frame's exposure (µs), where there is one.
     """
 
     logits: torch.Tensor
@@ -126,6 +132,7 @@ class Heatmaps:
     interval: int
     sensor_size: tuple[int, int] | None = None
     frame: np.ndarray | None = None
+    frame_time_us: int | None = None
 
     @property
     def heat(self) -> np.ndarray:
@@ -392,6 +399,8 @@ class Detector:
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
         self.hot_pixels = hot_pixels
         self._hot_pixel_filter: HotPixelFilter | None = None
+        # interval -> (frame time µs, [K, 2] snapped corners px), for the interval last refined and the one before
+        self._frame_corners: dict[int, tuple[int, np.ndarray]] = {}
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
@@ -466,6 +475,7 @@ class Detector:
 
         ``recording`` may also be a :class:`~fedetr.io.stream.RecordingStream`: the same steps, read piece by piece."""
         self.model.reset_state()
+        self._frame_corners = {}
         n = self.model.config.num_heatmaps
         self._hot_pixel_filter = self._hot_pixel_filter_for(recording)
         intervals = recording.intervals(**self.event_windows(recording))
@@ -475,7 +485,7 @@ class Detector:
             with torch.inference_mode():
                 logits = self.model(frame, voxel)[0]
             yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index,
-                           recording.sensor_size, seen)
+                           recording.sensor_size, seen, None if seen is None else interval.frame_time_us)
 
     def keypoints(self, heatmaps: Heatmaps) -> list[Keypoints]:
         """The keypoints of every channel of one interval's heatmaps, oldest channel first (sensor pixels)."""
@@ -513,8 +523,7 @@ class Detector:
         """Each channel's positions corrected on the frame: snapped to its corners, or shifted by the
         correction of their anchors (module docstring)."""
         if self.frame_refinement == "snap":
-            return [refine_on_frame(heatmaps.frame, fx, fy, self.frame_window_px, self.frame_max_shift_px)
-                    for fx, fy in positions]
+            return self._snap_to_frame(heatmaps, positions)
         counts = [len(ys) for ys, _ in peaks]
         if not sum(counts):
             return positions
@@ -528,6 +537,40 @@ class Detector:
         rx, ry = refine_on_frame(heatmaps.frame, ax, ay, self.frame_window_px, self.frame_max_shift_px)
         shift_x, shift_y = np.split(rx - ax, np.cumsum(counts)[:-1]), np.split(ry - ay, np.cumsum(counts)[:-1])
         return [(fx + dx, fy + dy) for (fx, fy), dx, dy in zip(positions, shift_x, shift_y)]
+
+    def _snap_to_frame(self, heatmaps: Heatmaps, positions):
+        """Each channel's positions moved to the frame's corners, then carried from the frame's time to
+        their channel's at the velocity of the corner since the previous interval's frame (module docstring)."""
+        snapped = [refine_on_frame(heatmaps.frame, fx, fy, self.frame_window_px, self.frame_max_shift_px)
+                   for fx, fy in positions]
+        moved = [(sx != fx) | (sy != fy) for (sx, sy), (fx, fy) in zip(snapped, positions)]
+        if heatmaps.frame_time_us is None:
+            return snapped
+        i = heatmaps.interval
+        corners = np.unique(np.concatenate([np.stack([sx[m], sy[m]], axis=1) for (sx, sy), m in zip(snapped, moved)]),
+                            axis=0)  # the instants of an interval mostly snap to the same corners
+        self._frame_corners[i] = (heatmaps.frame_time_us, corners)
+        self._frame_corners = {k: self._frame_corners[k] for k in (i - 1, i) if k in self._frame_corners}
+        if i - 1 not in self._frame_corners or not len(self._frame_corners[i - 1][1]):
+            return snapped
+        from scipy.spatial import cKDTree
+
+        t_before, before = self._frame_corners[i - 1]
+        tree = cKDTree(before)
+        out = []
+        for (sx, sy), m, t_us in zip(snapped, moved, heatmaps.t_us):
+            here = np.stack([sx[m], sy[m]], axis=1)
+            if len(here):
+                distance, nearest = tree.query(here, distance_upper_bound=FRAME_MOTION_RADIUS_PX)
+                found = np.isfinite(distance)
+                step = np.zeros_like(here)  # [K, 2] px since the previous frame; 0 without a corner within reach
+                step[found] = here[found] - before[nearest[found]]
+                carry = step * np.float32((t_us - heatmaps.frame_time_us) / (heatmaps.frame_time_us - t_before))
+                sx, sy = sx.copy(), sy.copy()
+                sx[m] += carry[:, 0]
+                sy[m] += carry[:, 1]
+            out.append((sx, sy))
+        return out
 
     def detect(self, recording: Recording, progress: bool = False) -> Iterator[Keypoints]:
         """Yield :class:`Keypoints` for every heatmap instant of ``recording`` in time order."""

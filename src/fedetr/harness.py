@@ -6,7 +6,8 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
 ``fedetr``             FE-DeTr detector (sub-pixel, true local-maximum NMS) + our tracker
                        (``Tracker("fedetr")``: predicted motion, one-to-one, keep < birth score)
 ``fedetr-refined``     ``fedetr`` with each keypoint moved to the frame's corner next to it
-                       (``cornerSubPix``; :class:`~fedetr.detect.Detector` ``frame_refinement="snap"``)
+                       (``cornerSubPix``) and carried to its instant at that corner's velocity
+                       since the previous frame (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``)
 ``fedetr-paper``       the release's detector (block NMS, > 0.95) + the paper's tracker (4 px, 12 ms)
 ``fedetr-release``     the release's pipeline: 9x9 block NMS > 0.95 + ``Tracker("release")``
 ``fedetr-x2``          ``fedetr`` with the network input upsampled 2x (``input_scale=2``)

@@ -359,7 +359,8 @@ class FrameInterval:
     """One detector step: a frame and the events of its window ``[t_start_us, t_end_us)``.
 
     ``frame`` is ``[H, W]`` (None for event-only recordings); ``t_end_us`` is the end of the frame's
-    exposure; ``index`` is the frame's index in the recording.
+    exposure; ``index`` is the frame's index in the recording; ``frame_time_us`` the middle of the
+    frame's exposure (µs; None without a frame), the instant its image shows.
     """
 
     frame: np.ndarray | None
@@ -367,6 +368,7 @@ class FrameInterval:
     t_start_us: int
     t_end_us: int
     index: int
+    frame_time_us: int | None = None
 
 
 @dataclass
@@ -512,10 +514,11 @@ class Recording:
         events from the end of the previous exposure to the end of its own (spec/network.md (b))."""
         if self.frames is None:
             return
-        ends = self.frames.exposure_end_us
+        starts, ends = self.frames.exposure_start_us, self.frames.exposure_end_us
         for k in range(1, len(ends)):
             t0, t1 = int(ends[k - 1]), int(ends[k])
-            yield FrameInterval(self.frames.images[k], self.events_between(t0, t1), t0, t1, k)
+            yield FrameInterval(self.frames.images[k], self.events_between(t0, t1), t0, t1, k,
+                                (int(starts[k]) + t1) // 2)
 
     def interval_count(self) -> int | None:
         """How many steps :meth:`intervals` makes with frames; None without (it depends on the window)."""

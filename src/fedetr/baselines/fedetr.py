@@ -7,7 +7,8 @@
   :class:`~fedetr.track.Tracker` mode ``"fedetr"``.
 * ``"refined"``: ``"fedetr"`` with the keypoints corrected on the interval's frame where the network
   saw one (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``: each keypoint moved to the
-  frame's corner next to it by ``cornerSubPix``).
+  frame's corner next to it by ``cornerSubPix``, then carried to its instant at the corner's velocity
+  since the previous frame).
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
