@@ -543,9 +543,9 @@ class Detector:
         their channel's at the velocity of the corner since the previous interval's frame (module docstring)."""
         snapped = [refine_on_frame(heatmaps.frame, fx, fy, self.frame_window_px, self.frame_max_shift_px)
                    for fx, fy in positions]
-        moved = [(sx != fx) | (sy != fy) for (sx, sy), (fx, fy) in zip(snapped, positions)]
         if heatmaps.frame_time_us is None:
             return snapped
+        moved = [(sx != fx) | (sy != fy) for (sx, sy), (fx, fy) in zip(snapped, positions)]
         i = heatmaps.interval
         corners = np.unique(np.concatenate([np.stack([sx[m], sy[m]], axis=1) for (sx, sy), m in zip(snapped, moved)]),
                             axis=0)  # the instants of an interval mostly snap to the same corners
