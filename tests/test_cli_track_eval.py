@@ -94,7 +94,8 @@ def test_eval_ec_feature_age(capsys):
     assert res["fa"] == pytest.approx(1.0) and res["efa"] == pytest.approx(1.0) and len(res["sequences"]) == 2
 
 
-@pytest.mark.parametrize("method, window", [("fedetr", []), ("fedetr", ["--window-ms", "20"]), ("shitomasi-lk", [])])
+@pytest.mark.parametrize("method, window", [("fedetr", []), ("fedetr", ["--window-ms", "20"]), ("shitomasi-lk", []),
+                                            ("fedetr-refined", [])])  # its snap carries corners across pieces
 def test_track_reads_pieces_and_equals_the_whole_recording(tmp_path, method, window):
     from fedetr.harness import run_method
     from fedetr.io import read_recording

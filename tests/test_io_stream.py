@@ -24,7 +24,8 @@ def _assert_same_steps(got, want):
     got, want = list(got), list(want)
     assert len(got) == len(want) > 0
     for a, b in zip(got, want):
-        assert (a.t_start_us, a.t_end_us, a.index) == (b.t_start_us, b.t_end_us, b.index)
+        assert (a.t_start_us, a.t_end_us, a.index, a.frame_time_us) == (b.t_start_us, b.t_end_us, b.index,
+                                                                         b.frame_time_us)
         np.testing.assert_array_equal(a.events, b.events)
         if b.frame is None:
             assert a.frame is None
