@@ -7,7 +7,8 @@ import pytest
 from conftest import DATA
 from fedetr.io.tracks import read_tracks
 from fedetr.metrics import (aggregate_feature_age, delta_ts_us, ec_benchmark, ec_feature_age, evaluate_pair,
-                            feature_age, gt_metrics, homography_metrics, release_window_us, track_time_s)
+                            feature_age, gt_metrics, gt_pair_vectors, homography_metrics, release_window_us,
+                            track_time_s)
 from fedetr.errors import FedetrError
 from fedetr.recording import Homographies, Recording, make_events
 from fedetr.track import Tracks
@@ -114,6 +115,27 @@ def test_gt_metrics_perfect_versus_static(hom):
     assert perfect["n_tracks_longer"] == 40
     assert perfect["feature_age"]["fa"] == pytest.approx(1.0)
     assert static["feature_age"]["fa"] < 0.8
+
+
+def test_gt_pair_vectors_point_from_the_true_position_to_the_track():
+    hom = _homographies(300_000)
+    tracks = _planar_tracks(hom, n=5, duration_us=300_000)
+    err, src, dst = gt_pair_vectors(tracks, hom, 100_000, 2_000)
+    assert len(err) and np.abs(err).max() < 1e-6
+    rows = tracks.rows
+    assert np.all(rows["id"][src] == rows["id"][dst])
+    assert np.all(np.abs(rows["t"][dst] - rows["t"][src] - 100_000) <= 2_000)
+    shifted = rows.copy()
+    shifted["x"][shifted["t"] >= 150_000] += 1.0  # every track one pixel right from 150 ms on
+    err, src, dst = gt_pair_vectors(Tracks(shifted), hom, 100_000, 2_000)
+    crossing = (rows["t"][src] < 150_000) & (rows["t"][dst] >= 150_000)
+    assert crossing.any() and (~crossing).any()
+    np.testing.assert_allclose(err[crossing], np.tile([1.0, 0.0], (crossing.sum(), 1)), atol=1e-6)
+    np.testing.assert_allclose(err[rows["t"][dst] < 150_000], 0.0, atol=1e-6)
+    both = rows["t"][src] >= 150_000  # both ends shifted: only the homography's non-translation part remains
+    assert both.any() and np.abs(err[both]).max() < 0.05
+    empty = gt_pair_vectors(Tracks(rows[:0]), hom, 100_000, 2_000)
+    assert empty[0].shape == (0, 2) and len(empty[1]) == len(empty[2]) == 0
 
 
 def test_feature_age_rule():

@@ -300,16 +300,18 @@ def ec_benchmark(preds: Sequence[Tracks], gts: Sequence[Tracks], **options) -> d
 
 
 # --------------------------------------------------------------------------- ground-truth metrics
-def gt_pairs(tracks: Tracks, homographies: Homographies, delta_t_us: int, tolerance_us: int) -> tuple[np.ndarray, np.ndarray]:
-    """Ground-truth errors of every record and the same track's record ``δt`` later.
+def gt_pair_vectors(tracks: Tracks, homographies: Homographies, delta_t_us: int,
+                    tolerance_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ground-truth error vectors of every record and the same track's record ``δt`` later.
 
     For each record ``(p, t)``, the record of the same id nearest to ``t + δt`` is taken if it is
-    within ``tolerance_us``; the error is ``‖π(H_gt(t→t')·p) − p'‖`` with its actual time ``t'``.
-    Returns ``(errors [P] px, source record indices [P])``.
+    within ``tolerance_us``; the error is ``p' − π(H_gt(t→t')·p)`` with its actual time ``t'``.
+    Returns ``(errors [P, 2] px, source record indices [P], destination record indices [P])``, the
+    indices into ``tracks.rows``.
     """
     r = tracks.rows
     if not len(r):
-        return np.empty(0), np.empty(0, np.int64)
+        return np.empty((0, 2)), np.empty(0, np.int64), np.empty(0, np.int64)
     order = np.lexsort((r["t"], r["id"]))
     s = r[order]
     _, rank = np.unique(s["id"], return_inverse=True)
@@ -327,12 +329,20 @@ def gt_pairs(tracks: Tracks, homographies: Homographies, delta_t_us: int, tolera
     src = np.flatnonzero(ok)
     dst = pick[ok]
     if not len(src):
-        return np.empty(0), np.empty(0, np.int64)
+        return np.empty((0, 2)), np.empty(0, np.int64), np.empty(0, np.int64)
     H = homographies.between(s["t"][src], s["t"][dst])
     p = np.stack([s["x"][src], s["y"][src], np.ones(len(src))], axis=-1)
     q = np.einsum("nij,nj->ni", H, p)
-    err = np.hypot(q[:, 0] / q[:, 2] - s["x"][dst], q[:, 1] / q[:, 2] - s["y"][dst])
-    return err, order[src]
+    err = np.stack([s["x"][dst] - q[:, 0] / q[:, 2], s["y"][dst] - q[:, 1] / q[:, 2]], axis=-1)
+    return err, order[src], order[dst]
+
+
+def gt_pairs(tracks: Tracks, homographies: Homographies, delta_t_us: int,
+             tolerance_us: int) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth errors ``[P]`` px of every record and the same track's record ``δt`` later, and the
+    source record indices ``[P]`` (:func:`gt_pair_vectors`)."""
+    err, src, _ = gt_pair_vectors(tracks, homographies, delta_t_us, tolerance_us)
+    return np.hypot(err[:, 0], err[:, 1]), src
 
 
 def _moved_on_sensor(homographies: Homographies, t0_us: int, times_us: np.ndarray, x: float, y: float,
