@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import PROPHESEE_EVT2
+from fedetr.errors import FedetrError
 from fedetr.io import read_recording
 from fedetr.io.prophesee import read_header, sensor_size_from_header
 
@@ -43,6 +44,7 @@ def test_evt3_and_dat_round_trip_with_absolute_time(tmp_path):
         enc.write({"events": ev})
     rec = read_recording(tmp_path / "a.raw")
     assert rec.sensor_size == (1280, 720) and rec.metadata["format"] == "prophesee-evt3"
+    assert rec.metadata["sensor_size_from"] == "header"
     np.testing.assert_array_equal(rec.events["t"], ev["t"])
     np.testing.assert_array_equal(rec.events["p"], np.where(ev["on"], 1, -1))
     dat = np.zeros(len(ev), dtype=[("t", "=u8"), ("x", "=u2"), ("y", "=u2"), ("payload", "u1")])
@@ -68,6 +70,36 @@ def test_evt3_and_dat_round_trip_with_absolute_time(tmp_path):
 ])
 def test_sensor_size_from_header(header, size):
     assert sensor_size_from_header(header) == size
+
+
+def _early_dat(path, t, x, y, p):
+    """A DAT file as Chronocam's early software wrote them (the N-CARS dataset's): event type 0
+    (``Event2d``), a header without any size line; words of 32-bit t (µs) and x | y << 14 | p << 28."""
+    words = np.empty((len(t), 2), "<u4")
+    words[:, 0] = t
+    words[:, 1] = np.asarray(x, np.uint32) | np.asarray(y, np.uint32) << 14 | np.asarray(p, np.uint32) << 28
+    path.write_bytes(b"% Data file containing N9Chronocam7Event2dE events.\n% Version 2\n% Date 2017-10-31 11:29:21\n"
+                     + bytes([0, 8]) + words.tobytes())
+    return path
+
+
+def test_a_dat_header_without_a_size_takes_the_events_extent(tmp_path):
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.integers(0, 100_000, 2000))
+    x, y, p = rng.integers(0, 78, 2000), rng.integers(0, 42, 2000), rng.integers(0, 2, 2000)
+    x[7], y[9] = 77, 41  # the extent: 78 x 42
+    rec = read_recording(_early_dat(tmp_path / "ncars.dat", t, x, y, p))
+    assert rec.sensor_size == (78, 42) and rec.metadata["sensor_size_from"] == "events"
+    assert rec.metadata["format"] == "prophesee-dat2"
+    np.testing.assert_array_equal(rec.events["t"], t)
+    np.testing.assert_array_equal(rec.events["x"], x)
+    np.testing.assert_array_equal(rec.events["y"], y)
+    np.testing.assert_array_equal(rec.events["p"], np.where(p > 0, 1, -1))
+    part = read_recording(tmp_path / "ncars.dat", t_start_us=int(t[500]), t_end_us=int(t[1500]))
+    assert part.sensor_size == (78, 42) and len(part.events) == np.sum((t >= t[500]) & (t < t[1500]))
+    with pytest.raises(FedetrError, match="no events to take it from") as err:
+        read_recording(_early_dat(tmp_path / "empty.dat", [], [], [], []))
+    assert "empty.dat" in str(err.value)
 
 
 _CD_DTYPE = np.dtype([("x", "<u2"), ("y", "<u2"), ("p", "<i2"), ("t", "<i8")])

@@ -8,7 +8,10 @@ match the camera's trigger and IMU clocks. Trigger events are ignored.
 
 The sensor size comes from the header (``% geometry WxH`` or ``% format ...;width=W;height=H``);
 headers of older cameras have neither, and then the plugin name decides (Gen3/Gen3.1: 640x480,
-Gen4/IMX636: 1280x720, GenX320: 320x320).
+Gen4/IMX636: 1280x720, GenX320: 320x320). A header that says nothing of the size (the DAT files of
+the N-CARS dataset, written by Chronocam's early software) gets the events' extent, found by one
+more decoding pass over the file (``metadata["sensor_size_from"]``: ``"header"`` or ``"events"``).
+DAT files hold change detection events as type 0 (``Event2d``, early files) or 12 (``EventCD``).
 """
 
 from __future__ import annotations
@@ -25,6 +28,10 @@ from fedetr.io.evt21 import packets as evt21_packets
 from fedetr.recording import (EVENT_DTYPE, HEAD_EVENTS, Recording, offset_range, ordered_start_us, time_ordered, time_slice,
                               widened_range)
 
+_CODE_LIMITS = {".dat": (1 << 14, 1 << 14), ".raw": (1 << 11, 1 << 11)}
+"""Largest sensor each container's address fields can describe: the size an extent pass decodes with."""
+_CD_TYPES = ("cd", "2d")
+"""faery's names of the DAT event types that hold change detection events (12 and 0)."""
 _PLUGIN_SIZES = (("genx320", (320, 320)), ("imx636", (1280, 720)), ("gen41", (1280, 720)),
                  ("gen4", (1280, 720)), ("imx8", (320, 320)), ("gen31", (640, 480)), ("gen3", (640, 480)))
 
@@ -160,16 +167,19 @@ class PropheseeRangeReader:
         events, repair = time_ordered(events, self.path, t_start_us, t_end_us)
         header = self.header
         meta = {"source": str(self.path), "format": self.format, "camera": header.get("plugin_name")
-                or header.get("camera_integrator_name"), "header": header}
+                or header.get("camera_integrator_name"), "header": header,
+                "sensor_size_from": "header" if self.path.suffix.lower() == ".es" or sensor_size_from_header(header)
+                else "events"}
         if repair:
             meta["event_repair"] = repair
         return Recording(events=events, sensor_size=(int(self.dims[0]), int(self.dims[1])), metadata=meta)
 
 
-def _packets(path: Path, header: dict[str, str]):
+def _packets(path: Path, header: dict[str, str], size: tuple[int, int] | None = None):
     """Yield (format name, sensor dimensions, events) per non-empty packet, decoded by faery,
     after one (format name, dimensions, None) as soon as the decoder has read the header.
 
+    The dimensions are ``size``, else the header's, else the events' extent (:func:`_events_extent`).
     faery's errors become one :class:`FedetrError` naming the file.
     """
     faery = _faery()
@@ -178,11 +188,8 @@ def _packets(path: Path, header: dict[str, str]):
         if suffix == ".es":
             yield from _event_stream_packets(faery, path)
             return
-        size = sensor_size_from_header(header)
+        size = size or sensor_size_from_header(header) or _events_extent(path, header)
         if suffix != ".dat" and is_evt21(header):  # faery 0.7 panics on EVT 2.1: decoded here
-            if size is None:
-                raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, "
-                                  "unknown plugin)", path)
             yield "prophesee-evt2.1", size, None
             yield from (("prophesee-evt2.1", size, ev) for ev in evt21_packets(path, size, header_and_size(path)[1]))
             return
@@ -190,7 +197,7 @@ def _packets(path: Path, header: dict[str, str]):
         dec = faery.dat.Decoder(path, size, None) if is_dat else faery.evt.Decoder(path, size, None)
         with dec as decoder:
             name, dims = f"prophesee-{decoder.version}", decoder.dimensions
-            if is_dat and decoder.event_type != "cd":
+            if is_dat and decoder.event_type not in _CD_TYPES:
                 raise FedetrError(f"DAT file holds {decoder.event_type!r} events, not 'cd' (change detection)", path)
             yield name, dims, None
             for packet in decoder:
@@ -212,6 +219,19 @@ def _packets(path: Path, header: dict[str, str]):
             raise
         raise CorruptFileError(f"faery cannot decode this file (it stopped: {str(exc).splitlines()[0][:120]})",
                                path) from None
+
+
+def _events_extent(path: Path, header: dict[str, str]) -> tuple[int, int]:
+    """``(1 + largest x, 1 + largest y)`` of a RAW/DAT file's events (pixels), decoded once at the
+    largest size its format can address: for headers that do not give the sensor size."""
+    width = height = 0
+    for _, _, events in _packets(path, header, _CODE_LIMITS.get(path.suffix.lower(), _CODE_LIMITS[".raw"])):
+        if events is not None:
+            width, height = max(width, int(events["x"].max()) + 1), max(height, int(events["y"].max()) + 1)
+    if not width:
+        raise FedetrError("the header does not give the sensor size (no 'geometry' or 'format' line, unknown "
+                          "plugin) and the file holds no events to take it from", path)
+    return width, height
 
 
 def _event_stream_packets(faery, path: Path):
