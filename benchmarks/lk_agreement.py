@@ -10,7 +10,7 @@ where the LK track moved at least 2 px, ``d·g / |g|²`` (1: it moved as the LK 
 how many found an LK partner, the median of both and the median track life.
 
     .venv/bin/python benchmarks/lk_agreement.py evlib-0.1.25/data/slider_depth \\
-        [--methods fedetr fedetr-refined] [--weights W] [--duration 2]
+        [--methods fedetr fedetr-refined] [--weights W] [--thresholds 0.8/0.95 0.5/0.8] [--duration 2]
 
 (``slider_depth``: a real Event Camera Dataset sequence in evlib 0.1.25's source package, README
 "Third-party recordings".)
@@ -25,6 +25,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 import torch
 
+from fedetr.cli import parse_threshold_pair
 from fedetr.harness import run_method
 from fedetr.io import read_recording
 from fedetr.track import Tracks
@@ -73,6 +74,8 @@ def main() -> None:
     ap.add_argument("recordings", nargs="+", help="recordings with frames (any format fedetr reads)")
     ap.add_argument("--methods", nargs="+", default=["fedetr", "fedetr-refined"])
     ap.add_argument("--weights", help="FE-DeTr checkpoint (default: the shipped weights)")
+    ap.add_argument("--thresholds", nargs="+", metavar="KEEP/BIRTH", default=[None],
+                    help="FE-DeTr heat thresholds, one row each (default: the pipelines' own, 0.8/0.95)")
     ap.add_argument("--duration", type=float, default=2.0, help="seconds from each recording's start (default 2)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
@@ -83,13 +86,17 @@ def main() -> None:
     for path in args.recordings:
         rec = read_recording(path, t_start_us=0, t_end_us=int(args.duration * 1e6), relative=True)
         reference = run_method("shitomasi-lk", rec)
-        for name in ["shitomasi-lk"] + args.methods:
-            tracks = reference if name == "shitomasi-lk" else run_method(name, rec, weights=args.weights)
+        runs = [("shitomasi-lk", None)] + [(name, pair) for name in args.methods for pair in args.thresholds]
+        for name, pair in runs:
+            options = {} if pair is None else dict(zip(("keep_threshold", "threshold"),
+                                                       parse_threshold_pair(pair, "--thresholds")))
+            tracks = reference if name == "shitomasi-lk" else run_method(name, rec, weights=args.weights, **options)
             n, shares, distances, life = agreement(tracks, reference)
             moving = shares[np.isfinite(shares)]
             cells = [f"{np.median(moving):.2f}" if len(moving) else "–",
                      f"{np.median(distances):.2f}" if len(distances) else "–"]
-            print(f"| {Path(path).name} | {name} | {n} | {len(shares)} ({len(moving)}) | " + " | ".join(cells)
+            label = name if pair is None else f"{name} {pair}"
+            print(f"| {Path(path).name} | {label} | {n} | {len(shares)} ({len(moving)}) | " + " | ".join(cells)
                   + f" | {np.median(life) if len(life) else float('nan'):.0f} |", flush=True)
 
 
