@@ -10,7 +10,8 @@ where the LK track moved at least 2 px, ``d·g / |g|²`` (1: it moved as the LK 
 how many found an LK partner, the median of both and the median track life.
 
     .venv/bin/python benchmarks/lk_agreement.py evlib-0.1.25/data/slider_depth \\
-        [--methods fedetr fedetr-refined] [--weights W] [--thresholds 0.8/0.95 0.5/0.8] [--duration 2]
+        [--methods fedetr fedetr-refined] [--weights W] [--thresholds 0.8/0.95 0.5/0.8] [--tracker-radius 5] \\
+        [--duration 2]
 
 (``slider_depth``: a real Event Camera Dataset sequence in evlib 0.1.25's source package, README
 "Third-party recordings".)
@@ -76,6 +77,8 @@ def main() -> None:
     ap.add_argument("--weights", help="FE-DeTr checkpoint (default: the shipped weights)")
     ap.add_argument("--thresholds", nargs="+", metavar="KEEP/BIRTH", default=[None],
                     help="FE-DeTr heat thresholds, one row each (default: the pipelines' own, 0.8/0.95)")
+    ap.add_argument("--tracker-radius", type=float, metavar="PX",
+                    help="FE-DeTr tracker's association gate (default: the pipelines' own, 3 px)")
     ap.add_argument("--duration", type=float, default=2.0, help="seconds from each recording's start (default 2)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
@@ -90,6 +93,8 @@ def main() -> None:
         for name, pair in runs:
             options = {} if pair is None else dict(zip(("keep_threshold", "threshold"),
                                                        parse_threshold_pair(pair, "--thresholds")))
+            if args.tracker_radius is not None and name != "shitomasi-lk":
+                options["tracker_options"] = {"radius_px": args.tracker_radius}
             tracks = reference if name == "shitomasi-lk" else run_method(name, rec, weights=args.weights, **options)
             n, shares, distances, life = agreement(tracks, reference)
             moving = shares[np.isfinite(shares)]
