@@ -8,7 +8,7 @@ import pytest
 from conftest import PROPHESEE_EVT2
 from fedetr.errors import FedetrError
 from fedetr.io import read_recording
-from fedetr.io.prophesee import read_header, sensor_size_from_header
+from fedetr.io.prophesee import PropheseeRangeReader, read_header, sensor_size_from_header
 
 faery = pytest.importorskip("faery")
 
@@ -97,6 +97,9 @@ def test_a_dat_header_without_a_size_takes_the_events_extent(tmp_path):
     np.testing.assert_array_equal(rec.events["p"], np.where(p > 0, 1, -1))
     part = read_recording(tmp_path / "ncars.dat", t_start_us=int(t[500]), t_end_us=int(t[1500]))
     assert part.sensor_size == (78, 42) and len(part.events) == np.sum((t >= t[500]) & (t < t[1500]))
+    reader = PropheseeRangeReader(tmp_path / "ncars.dat")
+    later, earlier = reader(int(t[1500]), None), reader(None, int(t[500]))  # the second read decodes again
+    assert later.sensor_size == earlier.sensor_size == (78, 42) and len(earlier.events) == np.sum(t < t[500])
     with pytest.raises(FedetrError, match="no events to take it from") as err:
         read_recording(_early_dat(tmp_path / "empty.dat", [], [], [], []))
     assert "empty.dat" in str(err.value)

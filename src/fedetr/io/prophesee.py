@@ -120,10 +120,11 @@ class PropheseeRangeReader:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.header = read_header(self.path)
+        self.dims = None
         self._restart()
 
     def _restart(self) -> None:
-        self._packets = _packets(self.path, self.header)
+        self._packets = _packets(self.path, self.header, self.dims)  # a size from the events' extent is found once
         self.format, self.dims, _ = next(self._packets)
         if self.dims is None:
             raise CorruptFileError("the header does not give the sensor size", self.path)
