@@ -85,6 +85,10 @@ def test_documented_experiment_config_loads():
     assert (warp.pretrain.warp_weight, warp.trainable, warp.init_weights) == (
         4.0, ["head.motion", "head.offsets", "head.propagation"], "src/fedetr/weights/fedetr_default.pt")
     assert load_config("tiny").trainable is None
+    photos = load_config(experiments / "cpu_photos_finetune.yaml")
+    assert (photos.data.scenes, photos.init_weights, photos.seed, photos.lr(0)) == (
+        "runs/photos", "src/fedetr/weights/fedetr_default.pt", 1, 1.25e-4)
+    assert photos.total_epochs * photos.data.batches_per_epoch == 1200
     with pytest.raises(ConfigError, match="warp_weight"):
         load_config(experiments / "cpu_warp_finetune.yaml", overrides={"pretrain": {"warp_weight": -1}})
     assert warp.pretrain.warp_calibrate == [0.375, 0.45]
