@@ -83,7 +83,7 @@ def _early_dat(path, t, x, y, p):
     return path
 
 
-def test_a_dat_header_without_a_size_takes_the_events_extent(tmp_path):
+def test_a_header_without_a_size_takes_the_events_extent(tmp_path):
     rng = np.random.default_rng(3)
     t = np.sort(rng.integers(0, 100_000, 2000))
     x, y, p = rng.integers(0, 78, 2000), rng.integers(0, 42, 2000), rng.integers(0, 2, 2000)
@@ -100,6 +100,16 @@ def test_a_dat_header_without_a_size_takes_the_events_extent(tmp_path):
     reader = PropheseeRangeReader(tmp_path / "ncars.dat")
     later, earlier = reader(int(t[1500]), None), reader(None, int(t[500]))  # the second read decodes again
     assert later.sensor_size == earlier.sensor_size == (78, 42) and len(earlier.events) == np.sum(t < t[500])
+    ev = _faery_events()
+    with faery.evt.Encoder(tmp_path / "sized.raw", "evt3", False, (1280, 720), True) as enc:
+        enc.write({"events": ev})
+    lines = (tmp_path / "sized.raw").read_bytes().split(b"\n")  # the same file without its size lines
+    (tmp_path / "unsized.raw").write_bytes(b"\n".join(line for line in lines if not line.startswith((b"% format",
+                                                                                                   b"% geometry"))))
+    unsized = read_recording(tmp_path / "unsized.raw")
+    assert unsized.sensor_size == (int(ev["x"].max()) + 1, int(ev["y"].max()) + 1)
+    assert unsized.metadata["sensor_size_from"] == "events" and unsized.metadata["format"] == "prophesee-evt3"
+    np.testing.assert_array_equal(unsized.events, read_recording(tmp_path / "sized.raw").events)
     with pytest.raises(FedetrError, match="no events to take it from") as err:
         read_recording(_early_dat(tmp_path / "empty.dat", [], [], [], []))
     assert "empty.dat" in str(err.value)
