@@ -61,11 +61,11 @@ def pair_errors(tracks: Tracks, recording) -> tuple[np.ndarray, np.ndarray]:
 
 def slipping_share(tracks: Tracks, recording) -> float:
     """Share of the tracks longer than 0.1 s (moving >= 2 px) that cover < 1/2 of their true motion."""
-    r = tracks.rows[np.lexsort((tracks.rows["t"], tracks.rows["id"]))]
-    first = np.r_[0, np.flatnonzero(r["id"][1:] != r["id"][:-1]) + 1]
-    last = np.r_[first[1:] - 1, len(r) - 1]
-    long = r["t"][last] - r["t"][first] >= LONG_US
-    a, b = r[first[long]], r[last[long]]
+    per_track = [g for g in tracks.by_id().values() if g["t"][-1] - g["t"][0] >= LONG_US]
+    if not per_track:
+        return float("nan")
+    a = np.concatenate([g[:1] for g in per_track])
+    b = np.concatenate([g[-1:] for g in per_track])
     H = recording.homographies.between(a["t"], b["t"])
     q = np.einsum("nij,nj->ni", H, np.stack([a["x"], a["y"], np.ones(len(a))], axis=-1))
     true = q[:, :2] / q[:, 2:] - np.stack([a["x"], a["y"]], axis=-1)
@@ -90,15 +90,7 @@ def split_at_gaps(tracks: Tracks, gap_us: int) -> Tracks:
 
 
 def long_tracks(tracks: Tracks) -> int:
-    r = tracks.rows
-    if not len(r):
-        return 0
-    ids, inverse = np.unique(r["id"], return_inverse=True)
-    t0 = np.full(len(ids), np.iinfo(np.int64).max)
-    t1 = np.full(len(ids), np.iinfo(np.int64).min)
-    np.minimum.at(t0, inverse, r["t"])
-    np.maximum.at(t1, inverse, r["t"])
-    return int((t1 - t0 >= LONG_US).sum())
+    return int((tracks.lifetimes_us()[1] >= LONG_US).sum())
 
 
 def _along_across(parts: np.ndarray) -> str:

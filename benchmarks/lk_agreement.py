@@ -36,19 +36,13 @@ MATCH_PX = 3.0
 MOVED_PX = 2.0
 
 
-def by_id(tracks: Tracks) -> list[np.ndarray]:
-    """Each track's rows in time order."""
-    r = tracks.rows[np.lexsort((tracks.rows["t"], tracks.rows["id"]))]
-    return np.split(r, np.flatnonzero(r["id"][1:] != r["id"][:-1]) + 1) if len(r) else []
-
-
 def agreement(tracks: Tracks, reference: Tracks) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """``(long tracks, share of the partner's displacement [M] (NaN: the partner moved < 2 px), end distance
     [M] px, life [L] ms)``."""
-    partners = by_id(reference)
+    partners = list(reference.by_id().values())
     starts = np.array([p["t"][0] for p in partners])
     ends = np.array([p["t"][-1] for p in partners])
-    long = [g for g in by_id(tracks) if g["t"][-1] - g["t"][0] >= LONG_US]
+    long = [g for g in tracks.by_id().values() if g["t"][-1] - g["t"][0] >= LONG_US]
     shares, distances = [], []
     for g in long:
         t0 = g["t"][0]

@@ -239,12 +239,6 @@ def aggregate_feature_age(fa: np.ndarray, thresholds: Sequence[float] = EC_THRES
             "fa_per_tau": per_tau.tolist(), "thresholds_px": [float(v) for v in thresholds], "n_tracks": int(len(fa))}
 
 
-def _by_id(tracks: Tracks) -> dict[int, np.ndarray]:
-    r = tracks.rows[np.lexsort((tracks.rows["t"], tracks.rows["id"]))]
-    ids, start = np.unique(r["id"], return_index=True)
-    return dict(zip(ids.tolist(), np.split(r, start[1:])))
-
-
 def still_point_tracks(gt: Tracks) -> Tracks:
     """The query points of ``gt`` (:func:`fedetr.track.query_points`) kept where they start, at every
     ground-truth time: the floor of :func:`ec_feature_age`, which any tracker should beat by as much
@@ -272,9 +266,9 @@ def ec_feature_age(pred: Tracks, gt: Tracks, *, thresholds: Sequence[float] = EC
         raise FedetrError("the ground-truth track file is empty", gt.metadata.get("source"))
     if shift_to_gt and len(pred):
         pred = pred.shifted(int(gt.rows["t"][0]) - int(pred.rows["t"][0]))
-    p_by = _by_id(pred)
+    p_by = pred.by_id()
     ages = []
-    for i, g in _by_id(gt).items():
+    for i, g in gt.by_id().items():
         p = p_by.get(i)
         if p is None:
             ages.append(np.zeros(len(thresholds)))
@@ -404,7 +398,7 @@ def gt_feature_ages(tracks: Tracks, homographies: Homographies, sensor_size: tup
         return np.empty((0, len(thresholds)))
     t_end = min(int(homographies.t_us[-1]), int(tracks.rows["t"][-1]))
     ages = []
-    for p in _by_id(tracks).values():
+    for p in tracks.by_id().values():
         t0 = int(p["t"][0])
         tg = np.arange(t0, t_end + 1, int(step_us), dtype=np.int64)
         if len(tg) < min_gt_samples:

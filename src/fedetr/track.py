@@ -90,6 +90,12 @@ class Tracks:
     def n_tracks(self) -> int:
         return len(self.ids)
 
+    def by_id(self) -> dict[int, np.ndarray]:
+        """Each track's rows in time order: ``{id: [M] TRACK_DTYPE rows}``, ids ascending."""
+        r = self.rows[np.lexsort((self.rows["t"], self.rows["id"]))]
+        ids, start = np.unique(r["id"], return_index=True)
+        return dict(zip(ids.tolist(), np.split(r, start[1:])))
+
     def lifetimes_us(self) -> tuple[np.ndarray, np.ndarray]:
         """``(ids, t_last - t_first)`` per track, in µs."""
         ids, inv = np.unique(self.rows["id"], return_inverse=True)
