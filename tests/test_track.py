@@ -141,7 +141,8 @@ def test_tracks_container():
     assert ids.tolist() == [0, 1] and life.tolist() == [0, 10]
     assert t.shifted(5).rows["t"].tolist() == [15, 25, 35]
     per_track = t.by_id()
-    assert list(per_track) == [0, 1] and per_track[1]["t"].tolist() == [20, 30] and per_track[1]["x"].tolist() == [3.0, 1.0]
+    assert list(per_track) == [0, 1] and per_track[1]["t"].tolist() == [20, 30]
+    assert per_track[1]["x"].tolist() == [3.0, 1.0]
     assert Tracks(t.rows[:0]).by_id() == {}
 
 
