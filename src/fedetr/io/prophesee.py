@@ -126,8 +126,6 @@ class PropheseeRangeReader:
     def _restart(self) -> None:
         self._packets = _packets(self.path, self.header, self.dims)  # a size from the events' extent is found once
         self.format, self.dims, _ = next(self._packets)
-        if self.dims is None:
-            raise CorruptFileError("the header does not give the sensor size", self.path)
         self._kept: list[np.ndarray] = []  # decoded packets not wholly before the last range
         self._done, self._lo = False, None
 
