@@ -223,6 +223,39 @@ def test_frame_refinement_lowers_the_shipped_weights_error_in_the_dark():
     assert refined["per_delta_t"][at]["median_px"] < 0.5 * plain["per_delta_t"][at]["median_px"]
 
 
+def test_refined_starts_tracks_from_keypoints_on_a_frame_corner_at_the_corner_threshold(monkeypatch):
+    """Two keypoints of heat 0.9 (below the birth score 0.95): the one beside the frame's corner is moved
+    onto it and starts a track in ``refined`` (corner threshold 0.85); the one on flat frame, and both in
+    ``fedetr``, do not. A birth score below the corner threshold lowers it too."""
+    import math
+
+    from conftest import make_recording
+    from fedetr.baselines import fedetr as pipelines
+    from test_detect import Scripted, _blob, _checker_corner
+
+    rec = make_recording(3000, width=50, height=40, n_frames=2)
+    rec.frames.images[1] = _checker_corner(40, 50, 20.3, 15.6)
+    rec.frames.images[1][:, 38:] = 200  # flat where the second keypoint is
+    amp = 10 + math.log(0.9 / 0.1)
+    model = Scripted(_blob(40, 50, [(15.0, 21.0, amp), (20.0, 44.0, amp)]))
+    monkeypatch.setattr(pipelines, "_model", lambda weights, device: model)
+
+    def births(**options):  # pipeline -> [K, 2] first position of each track
+        out = pipelines.track_fedetr_pipelines(rec, ("fedetr", "refined"), hot_pixels=None, **options)
+        return {p: np.array([[g["x"][0], g["y"][0]] for g in t.by_id().values()]).reshape(-1, 2)
+                for p, t in out.items()}
+
+    default = births()
+    assert len(default["fedetr"]) == 0 and len(default["refined"]) == 1
+    np.testing.assert_allclose(default["refined"][0], [20.3, 15.6], atol=0.1)
+    assert [len(b) for b in births(corner_threshold=0.95).values()] == [0, 0]
+    assert [len(b) for b in births(threshold=0.85, keep_threshold=0.8).values()] == [2, 2]
+    out = pipelines.track_fedetr_pipelines(rec, ("refined",), hot_pixels=None, corner_threshold=0.9)
+    assert out["refined"].metadata["corner_threshold"] == 0.9
+    with pytest.raises(FedetrError, match="corner_threshold"):
+        pipelines.track_fedetr_pipelines(rec, ("refined",), corner_threshold=1.0)
+
+
 def test_shitomasi_lk_tracks_given_points_with_their_ids():
     """Query points (two at the first frame, one from the sixth): Lucas-Kanade follows exactly those,
     with their ids and no Shi-Tomasi corners, along the true homography."""

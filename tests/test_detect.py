@@ -370,9 +370,13 @@ def test_frame_refinement_snaps_each_instant_to_the_frame_corner():
         refined = list(Detector(Scripted(logits), frame_refinement=mode).detect(rec))
         for k in (0, 9):
             np.testing.assert_allclose([refined[k].x[0], refined[k].y[0]], [20.3, 15.6], atol=0.1)
+            assert refined[k].on_frame_corner.tolist() == [True]
     near = list(Detector(Scripted(logits), frame_refinement="snap", frame_max_shift_px=1.0).detect(rec))
     np.testing.assert_allclose([near[9].x[0], near[9].y[0]], [20.3, 15.6], atol=0.1)
     assert (near[0].x[0], near[0].y[0]) == (19.0, 15.0)
+    assert near[9].on_frame_corner.tolist() == [True] and near[0].on_frame_corner.tolist() == [False]
+    plain = list(Detector(Scripted(logits)).detect(rec))
+    assert not any(k.on_frame_corner.any() for k in plain) and plain[0].on_frame_corner.dtype == bool
 
 
 def test_snapped_keypoints_move_with_the_frame_corners_within_an_interval(monkeypatch):

@@ -92,6 +92,22 @@ def test_keep_and_birth_thresholds():
         Tracker("fedetr", keep_score=0.9, birth_score=0.5)
 
 
+def test_per_keypoint_birth_scores_and_batches_with_nothing_kept():
+    tr = Tracker("fedetr", keep_score=0.5, birth_score=0.95)
+    a = tr.update([10.0, 40.0, 70.0], [10.0, 10.0, 10.0], [0, 0, 0], score=[0.9, 0.9, 0.9],
+                  birth_score=[0.85, 0.95, 0.9])
+    assert a["x"].tolist() == [10.0, 70.0]  # each keypoint against its own birth score
+    # a batch whose keypoints all score below keep_score emits nothing and leaves the tracks as they were
+    assert len(tr.update([10.0], [10.0], [STEP], score=[0.1])) == 0
+    b = tr.update([10.2, 70.1], [10.0, 10.0], [2 * STEP, 2 * STEP], score=[0.6, 0.6])
+    assert b["id"].tolist() == a["id"].tolist()
+    assert len(tr.update([40.0], [40.0], [3 * STEP], score=[0.9], birth_score=0.9)) == 1  # a scalar for all
+    with pytest.raises(FedetrError, match="differ in length"):
+        tr.update([1.0, 2.0], [1.0, 2.0], [4 * STEP, 4 * STEP], score=[0.9, 0.9], birth_score=[0.9])
+    with pytest.raises(ConfigError, match="no birth score"):
+        Tracker("release").update([1.0], [1.0], [0], birth_score=[0.9])
+
+
 def test_release_mode_reemits_stale_corners_until_expiry():
     tr = Tracker("release", window_us=10 * STEP)
     tr.update([10.0, 50.0], [10.0, 10.0], [0, 0])

@@ -99,6 +99,8 @@ class Keypoints:
         channel: int64 heatmap channel (0 oldest, N - 1 the interval end), equal for all entries.
         time_us: the heatmap's time stamp (µs), also when K = 0.
         interval: index of the recording interval (frame index) the heatmap belongs to.
+        on_frame_corner: bool, True where the frame refinement moved the keypoint to a corner of the
+            frame (all False without refinement, on blank frames and where no corner is near).
     """
 
     x: np.ndarray
@@ -108,6 +110,7 @@ class Keypoints:
     channel: np.ndarray
     time_us: int
     interval: int
+    on_frame_corner: np.ndarray
 
     def __len__(self) -> int:
         return len(self.x)
@@ -493,16 +496,17 @@ class Detector:
         mask = nms_mask(logits, self.threshold, self.nms, self.nms_size)
         peaks = [torch.nonzero(mask[k], as_tuple=True) for k in range(logits.shape[0])]
         positions = [self._sensor_position(heatmaps, logits[k], ys, xs) for k, (ys, xs) in enumerate(peaks)]
+        refined = positions
         if self.frame_refinement and heatmaps.frame is not None:
-            positions = self._refine_on_frame(heatmaps, peaks, positions)
+            refined = self._refine_on_frame(heatmaps, peaks, positions)
         out = []
-        for k, ((ys, xs), (fx, fy)) in enumerate(zip(peaks, positions)):
+        for k, ((ys, xs), (fx, fy), (rx, ry)) in enumerate(zip(peaks, positions, refined)):
             count = len(ys)
-            out.append(Keypoints(x=fx.astype(np.float32), y=fy.astype(np.float32),
+            out.append(Keypoints(x=rx.astype(np.float32), y=ry.astype(np.float32),
                                  t=np.full(count, heatmaps.t_us[k], dtype=np.int64),
                                  score=torch.sigmoid(logits[k, ys, xs]).cpu().numpy().astype(np.float32),
                                  channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
-                                 interval=heatmaps.interval))
+                                 interval=heatmaps.interval, on_frame_corner=(rx != fx) | (ry != fy)))
         return out
 
     def _sensor_position(self, heatmaps: Heatmaps, logits: torch.Tensor, ys: torch.Tensor,

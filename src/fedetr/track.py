@@ -216,12 +216,12 @@ def _closest_first(pk, pj, pd, nk, n_tracks):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_batch(kx, ky, kt, ks, out_id, out_x, out_y,
+def _track_batch(kx, ky, kt, ks, kb, out_id, out_x, out_y,
                  tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
-                 radius, window, one_to_one, predict, birth, tau_p, tau_v, head, nxt):  # pragma: no cover
+                 radius, window, one_to_one, predict, tau_p, tau_v, head, nxt):  # pragma: no cover
     """Associate one batch of keypoints (one time stamp) with the live tracks, in place.
 
-    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores; ``out_id`` receives the id (-1: dropped),
+    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores, ``kb`` the score each needs to start a track; ``out_id`` receives the id (-1: dropped),
     ``out_x, out_y`` the emitted position (the filtered one for the keypoint updating a track).
     Track state follows an alpha-beta filter whose gains depend on the time since the last
     detection: ``1 - exp(-dt / tau)`` with time constants ``tau_p`` (position; 0: raw detections)
@@ -307,7 +307,7 @@ def _track_batch(kx, ky, kt, ks, out_id, out_x, out_y,
     for k in range(nk):
         if match[k] >= 0:
             continue
-        if ks[k] < birth:
+        if ks[k] < kb[k]:
             out_id[k] = -1
             continue
         tx[n_live] = kx[k]; ty[n_live] = ky[k]; tt[n_live] = kt[k]
@@ -319,8 +319,8 @@ def _track_batch(kx, ky, kt, ks, out_id, out_x, out_y,
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_batches(kx, ky, kt, ks, out_id, out_x, out_y, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn,
-                   n_live, next_id, radius, window, one_to_one, predict, birth, tau_p, tau_v,
+def _track_batches(kx, ky, kt, ks, kb, out_id, out_x, out_y, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn,
+                   n_live, next_id, radius, window, one_to_one, predict, tau_p, tau_v,
                    head, nxt):  # pragma: no cover
     """Run :func:`_track_batch` over batches ``b, b+1, ...`` while the track arrays have room.
 
@@ -332,9 +332,9 @@ def _track_batches(kx, ky, kt, ks, out_id, out_x, out_y, starts, ends, b, tx, ty
         hi = ends[b]
         if n_live + (hi - lo) > cap:
             break
-        n_live, next_id = _track_batch(kx[lo:hi], ky[lo:hi], kt[lo:hi], ks[lo:hi], out_id[lo:hi],
+        n_live, next_id = _track_batch(kx[lo:hi], ky[lo:hi], kt[lo:hi], ks[lo:hi], kb[lo:hi], out_id[lo:hi],
                                        out_x[lo:hi], out_y[lo:hi], tx, ty, tt, tvx, tvy, tid, tn, n_live,
-                                       next_id, radius, window, one_to_one, predict, birth, tau_p, tau_v,
+                                       next_id, radius, window, one_to_one, predict, tau_p, tau_v,
                                        head, nxt)
         b += 1
     return b, n_live, next_id
@@ -502,35 +502,44 @@ class Tracker:
         self._nxt = np.empty(capacity, np.int64)
         self._head = np.empty(1 << _HASH_BITS, np.int64)
 
-    def update(self, x, y, t, score=None) -> np.ndarray:
+    def update(self, x, y, t, score=None, birth_score=None) -> np.ndarray:
         """Feed keypoints (``[K]`` columns: px, px, µs, optional score); returns new track rows.
 
-        Keypoints are grouped into batches of equal time stamp, processed in time order; a time
-        before the last one of an earlier update raises :class:`FedetrError`. Returns a
+        ``birth_score``: optional ``[K]`` score each keypoint needs to start a track, in place of the
+        tracker's ``birth_score`` (``paper``/``fedetr``; e.g. lower for keypoints that a frame corner
+        confirms). Keypoints are grouped into batches of equal time stamp, processed in time order; a
+        time before the last one of an earlier update raises :class:`FedetrError`. Returns a
         :data:`TRACK_DTYPE` array: for ``paper``/``fedetr`` one row per kept keypoint (at its
         filtered position, its own time); for ``release`` every stored corner after each batch,
-        stamped with the batch time. An update without keypoints changes nothing and emits nothing.
+        stamped with the batch time. An update without keypoints (or none scoring ``keep_score``)
+        changes nothing and emits nothing.
         """
         x = np.ascontiguousarray(x, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64)
         t = np.ascontiguousarray(t, dtype=np.int64)
         s = np.ones(len(x)) if score is None else np.ascontiguousarray(score, dtype=np.float64)
-        if not (len(x) == len(y) == len(t) == len(s)):
-            raise FedetrError("keypoint columns x, y, t, score differ in length")
+        births = np.asarray(self.birth_score if birth_score is None else birth_score, dtype=np.float64)
+        births = np.full(len(x), float(births)) if births.ndim == 0 else np.ascontiguousarray(births)
+        if not (len(x) == len(y) == len(t) == len(s) == len(births)):
+            raise FedetrError("keypoint columns x, y, t, score, birth_score differ in length")
+        if birth_score is not None and self.mode == "release":
+            raise ConfigError("the release tracker has no birth score")
         if not len(x):
             return np.empty(0, TRACK_DTYPE)
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
             raise FedetrError("keypoint coordinates must be finite")
         if np.any(np.diff(t) < 0):
             order = np.argsort(t, kind="stable")
-            x, y, t, s = x[order], y[order], t[order], s[order]
+            x, y, t, s, births = x[order], y[order], t[order], s[order], births[order]
         if t[0] < self._last_t:
             raise FedetrError(f"keypoint time {t[0]} µs is before the previous update's {self._last_t} µs")
         self._last_t = int(t[-1])
         if self.mode == "release":
             return self._update_release(x, y, t)
         keep = s >= self.keep_score
-        x, y, t, s = x[keep], y[keep], t[keep], s[keep]
+        if not keep.any():  # an empty batch would reach the compiled core without a time stamp
+            return np.empty(0, TRACK_DTYPE)
+        x, y, t, s, births = x[keep], y[keep], t[keep], s[keep], births[keep]
         bounds = np.flatnonzero(np.diff(t)) + 1
         starts = np.concatenate(([0], bounds))
         ends = np.concatenate((bounds, [len(t)]))
@@ -542,8 +551,8 @@ class Tracker:
             if need > len(self._state[0]):
                 self._alloc(2 * need)
             b, self._n_live, self.next_id = _track_batches(
-                x, y, t, s, ids, ox, oy, starts, ends, b, *self._state, self._n_live, self.next_id,
-                self.radius_px, self.window_us, self.one_to_one, self.predict, self.birth_score,
+                x, y, t, s, births, ids, ox, oy, starts, ends, b, *self._state, self._n_live, self.next_id,
+                self.radius_px, self.window_us, self.one_to_one, self.predict,
                 self.smoothing_us, self.velocity_smoothing_us, self._head, self._nxt)
         ok = ids >= 0
         rows = np.empty(int(ok.sum()), TRACK_DTYPE)

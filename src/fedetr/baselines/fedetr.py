@@ -8,7 +8,8 @@
 * ``"refined"``: ``"fedetr"`` with the keypoints corrected on the interval's frame where the network
   saw one (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``: each keypoint moved to the
   frame's corner next to it by ``cornerSubPix``, then carried to its instant at the corner's velocity
-  since the previous frame).
+  since the previous frame); a keypoint that the frame confirms (moved to one of its corners) starts a
+  track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``.
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
@@ -28,12 +29,16 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+import numpy as np
+
 from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector
 from fedetr.errors import ConfigError
 from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
 
 PIPELINES = ("fedetr", "refined", "paper", "release")
+CORNER_THRESHOLD = 0.85
+"""Default birth score of the ``refined`` pipeline's keypoints on a frame corner (README, "Frame refinement")."""
 OURS = ("fedetr", "refined")
 """The pipelines with fedetr's post-processing (local maxima, sub-pixel, keep < birth) and tracker."""
 
@@ -47,7 +52,8 @@ def _model(weights: str | None, device: str):
 
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
                            ablation: str | None = None, threshold: float = DETECTION_THRESHOLD,
-                           keep_threshold: float = KEEP_THRESHOLD, device: str = "cpu",
+                           keep_threshold: float = KEEP_THRESHOLD, corner_threshold: float = CORNER_THRESHOLD,
+                           device: str = "cpu",
                            tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
                            max_interval_us: int | None = MAX_EVENT_WINDOW_US, hot_pixels="auto",
@@ -65,6 +71,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         ablation: None, ``"events-only"``, ``"frames-only"`` or ``"event-image"``.
         threshold: birth score (``fedetr``, ``refined``) / detection threshold (``paper``, ``release``).
         keep_threshold: ``fedetr`` and ``refined`` only: lowest score that may continue a track.
+        corner_threshold: ``refined`` only: birth score of keypoints moved to a frame corner, used as
+            ``min(threshold, max(keep_threshold, corner_threshold))``.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
@@ -84,6 +92,9 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         raise ConfigError(f"unknown FE-DeTr pipeline(s) {unknown}; choose from {', '.join(PIPELINES)}")
     if not 0 < keep_threshold <= threshold < 1:
         raise ConfigError(f"need 0 < keep_threshold <= threshold < 1, got {keep_threshold} and {threshold}")
+    if not 0 < corner_threshold < 1:
+        raise ConfigError(f"need 0 < corner_threshold < 1, got {corner_threshold}")
+    corner_birth = min(threshold, max(keep_threshold, corner_threshold))
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
                     events_per_interval=events_per_interval, max_interval_us=max_interval_us, hot_pixels=hot_pixels)
@@ -106,7 +117,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     for hm in network.heatmaps(recording):
         for det, tracker, chunks in stages.values():
             for kp in det.keypoints(hm):
-                chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score))
+                births = np.where(kp.on_frame_corner, corner_birth, tracker.birth_score) if det.frame_refinement else None
+                chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births))
         if progress is not None:
             progress()
     hot = None if network.hot_pixel_mask is None else int(network.hot_pixel_mask.sum())
@@ -114,6 +126,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                       {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
                        "tracker": tracker.config, "threshold": threshold,
                        "keep_threshold": keep_threshold if p in OURS else None,
+                       "corner_threshold": corner_birth if p == "refined" else None,
                        "input_scale": input_scale, "hot_pixels": hot})
             for p, (_, tracker, chunks) in stages.items()}
 
