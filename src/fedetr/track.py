@@ -221,8 +221,9 @@ def _track_batch(kx, ky, kt, ks, kb, out_id, out_x, out_y,
                  radius, window, one_to_one, predict, tau_p, tau_v, head, nxt):  # pragma: no cover
     """Associate one batch of keypoints (one time stamp) with the live tracks, in place.
 
-    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores, ``kb`` the score each needs to start a track; ``out_id`` receives the id (-1: dropped),
-    ``out_x, out_y`` the emitted position (the filtered one for the keypoint updating a track).
+    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores, ``kb`` the score each needs to start a track;
+    ``out_id`` receives the id (-1: dropped), ``out_x, out_y`` the emitted position (the filtered one
+    for the keypoint updating a track).
     Track state follows an alpha-beta filter whose gains depend on the time since the last
     detection: ``1 - exp(-dt / tau)`` with time constants ``tau_p`` (position; 0: raw detections)
     and ``tau_v`` (velocity), so sparse detections are trusted more than dense ones.
