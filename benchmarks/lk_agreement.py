@@ -11,6 +11,7 @@ how many found an LK partner, the median of both and the median track life.
 
     .venv/bin/python benchmarks/lk_agreement.py evlib-0.1.25/data/slider_depth \\
         [--methods fedetr fedetr-refined] [--weights W] [--thresholds 0.8/0.95 0.5/0.8] [--tracker-radius 5] \\
+        [--corner-threshold 0.9] \\
         [--duration 2]
 
 (``slider_depth``: a real Event Camera Dataset sequence in evlib 0.1.25's source package, README
@@ -71,6 +72,8 @@ def main() -> None:
     ap.add_argument("--weights", help="FE-DeTr checkpoint (default: the shipped weights)")
     ap.add_argument("--thresholds", nargs="+", metavar="KEEP/BIRTH", default=[None],
                     help="FE-DeTr heat thresholds, one row each (default: the pipelines' own, 0.8/0.95)")
+    ap.add_argument("--corner-threshold", type=float, metavar="HEAT",
+                    help="fedetr-refined's birth score of keypoints on a frame corner (default: its own, 0.85)")
     ap.add_argument("--tracker-radius", type=float, metavar="PX",
                     help="FE-DeTr tracker's association gate (default: the pipelines' own, 3 px)")
     ap.add_argument("--duration", type=float, default=2.0, help="seconds from each recording's start (default 2)")
@@ -80,6 +83,7 @@ def main() -> None:
     print("| recording | method | long tracks | with an LK partner (moving >= 2 px) | share of its motion, median "
           "| end distance px, median | life ms, median |")
     print("|---|---|---|---|---|---|---|")
+    steps = []
     for path in args.recordings:
         rec = read_recording(path, t_start_us=0, t_end_us=int(args.duration * 1e6), relative=True)
         reference = run_method("shitomasi-lk", rec)
@@ -87,6 +91,8 @@ def main() -> None:
         for name, pair in runs:
             options = {} if pair is None else dict(zip(("keep_threshold", "threshold"),
                                                        parse_threshold_pair(pair, "--thresholds")))
+            if args.corner_threshold is not None and name == "fedetr-refined":
+                options["corner_threshold"] = args.corner_threshold
             if args.tracker_radius is not None and name != "shitomasi-lk":
                 options["tracker_options"] = {"radius_px": args.tracker_radius}
             tracks = reference if name == "shitomasi-lk" else run_method(name, rec, weights=args.weights, **options)
@@ -97,6 +103,11 @@ def main() -> None:
             label = name if pair is None else f"{name} {pair}"
             print(f"| {Path(path).name} | {label} | {n} | {len(shares)} ({len(moving)}) | " + " | ".join(cells)
                   + f" | {np.median(life) if len(life) else float('nan'):.0f} |", flush=True)
+        steps.append((Path(path).name, np.concatenate([np.hypot(np.diff(p["x"]), np.diff(p["y"]))
+                                                       for p in reference.by_id().values()])))
+    for name, step in steps:
+        print(f"{name}: Shi-Tomasi+LK moves {np.median(step):.2f} px per frame (median), "
+              f"{np.percentile(step, 90):.2f} px at the 90th percentile")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """How the default pipeline's ground-truth scores depend on its post-processing: keep / birth
-thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``), the tracker's gate
-and memory, or the offline track smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's
+thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) and its corner
+births, the tracker's gate and memory, or the offline track smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's
 tracks for comparison). The network runs once per sequence; each setting then
 re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
@@ -23,6 +23,7 @@ from dataclasses import replace
 from typing import Iterable
 
 import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch starts)
+import numpy as np
 import torch
 
 from fedetr.baselines.klt import track_shitomasi_lk
@@ -43,10 +44,16 @@ SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "ce
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
 FRAME = [("off (fedetr, default)", None, 7, 2.0), ("snap, window 5 px, shift <= 1.5 px", "snap", 5, 1.5),
          ("snap, window 7 px, shift <= 2 px", "snap", 7, 2.0),
-         ("snap, window 9 px, shift <= 2.5 px (fedetr-refined)", "snap", 9, 2.5),
+         ("snap, window 9 px, shift <= 2.5 px (fedetr-refined's)", "snap", 9, 2.5),
          ("snap, window 11 px, shift <= 3 px", "snap", 11, 3.0),
          ("shift, window 9 px, shift <= 2.5 px", "shift", 9, 2.5)]
-"""(label, frame refinement mode, ``cornerSubPix`` window half-size px, largest shift px) of ``--sweep frame``."""
+"""(label, frame refinement mode, ``cornerSubPix`` window half-size px, largest shift px) of ``--sweep frame``
+(every keypoint with birth 0.95)."""
+BIRTHS = [("fedetr, birth 0.95", None, 0.95, None), ("snap, birth 0.95", "snap", 0.95, None),
+          ("snap, birth 0.9 for every keypoint", "snap", 0.9, None), ("snap, corner births 0.9", "snap", 0.95, 0.9),
+          ("snap, corner births 0.85 (fedetr-refined)", "snap", 0.95, 0.85),
+          ("snap, corner births 0.8", "snap", 0.95, 0.8)]
+"""(label, frame refinement, birth, birth of keypoints on a frame corner) of ``--sweep births`` (keep 0.8)."""
 TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 px", {"radius_px": 2.0}),
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
@@ -67,13 +74,15 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
 
 
 def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float = 0.0, degree: int = 2,
-          **tracker_options) -> list[str]:
-    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``,
-    then ``Tracks.smoothed(smooth_us, degree)``."""
+          corner: float | None = None, **tracker_options) -> list[str]:
+    """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``
+    (``corner``: the birth score of keypoints on a frame corner), then ``Tracks.smoothed(smooth_us, degree)``."""
     scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
-        rows = [tracker.update(kp.x, kp.y, kp.t, kp.score) for hm in heatmaps for kp in detector.keypoints(hm)]
+        rows = [tracker.update(kp.x, kp.y, kp.t, kp.score,
+                               None if corner is None else np.where(kp.on_frame_corner, corner, birth))
+                for hm in heatmaps for kp in detector.keypoints(hm)]
         scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
     return gt_cells(scored)
 
@@ -98,7 +107,7 @@ def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "tracker", "smoothing"),
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "tracker", "smoothing"),
                     default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
@@ -128,6 +137,11 @@ def main() -> None:
             print(f"| keep {keep} / birth {birth} | " + " | ".join(score(detector, runs, keep, birth)) + " |")
         return
     detector.threshold = 0.8
+    if args.sweep == "births":
+        for label, mode, birth, corner in BIRTHS:
+            detector.frame_refinement = mode
+            print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, birth, corner=corner)) + " |")
+        return
     if args.sweep == "tracker":
         for label, options in TRACKER:
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, 0.95, **options)) + " |")
