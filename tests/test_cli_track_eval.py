@@ -155,7 +155,11 @@ def test_track_a_real_recording_without_frames(tmp_path, capsys):
     assert main(argv) == 0
     tracks = read_tracks(out)
     assert tracks.n_tracks > 20 and len(np.unique(tracks.rows["t"])) >= 40  # about 5 windows x 10 heatmaps
-    assert "tracks" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "tracks" in printed and "(fedetr-refined)" in printed  # the default method
+    # it has no frame to refine on here: fedetr's tracks
+    assert main(argv[:2] + ["-o", str(tmp_path / "plain.csv")] + argv[4:] + ["--method", "fedetr"]) == 0
+    np.testing.assert_array_equal(read_tracks(tmp_path / "plain.csv").rows, tracks.rows)
 
 
 def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):

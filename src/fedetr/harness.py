@@ -98,10 +98,10 @@ def _baseline(name: str):
 
 
 METHODS: dict[str, Method] = {m.name: m for m in [
-    _fedetr("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker (default)", "fedetr", None),
+    _fedetr("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker", "fedetr", None),
     _fedetr("fedetr-refined", "fedetr, keypoints moved to the frame's corner next to them (cornerSubPix) and "
-            "carried at its motion since the previous frame; those on a corner start tracks from 0.85 of heat",
-            "refined", None),
+            "carried at its motion since the previous frame; those on a corner start tracks from 0.85 of heat "
+            "(default)", "refined", None),
     _fedetr("fedetr-paper", "FE-DeTr, block NMS > 0.95 + the paper's nearest-neighbour tracker (4 px, 12 ms)",
             "paper", None),
     _fedetr("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", "release", None),

@@ -16,6 +16,10 @@ import warnings
 from fedetr import __version__
 from fedetr.errors import FedetrError, RepairedDataWarning
 
+DEFAULT_METHOD = "fedetr-refined"
+"""What ``fedetr track`` and ``fedetr demo`` run: on recordings with frames it keeps more tracks than ``fedetr``,
+which follow the scene better (README, "Frame refinement"); without frames the two give the same tracks."""
+
 COMMANDS = ["demo", "info", "simulate", "track", "eval", "benchmark", "train", "export", "convert"]
 """Sub-command names; ``fedetr.cli.<name>`` implements each (``eval`` lives in ``evaluate``)."""
 

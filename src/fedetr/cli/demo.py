@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fedetr.cli import add_device_argument, parse_device, parse_size
+from fedetr.cli import DEFAULT_METHOD, add_device_argument, parse_device, parse_size
 from fedetr.errors import ConfigError
 
 HELP = "Simulate Dark/Overexposure/Blur sequences, compare FE-DeTr with Shi-Tomasi+LK, write videos and a table."
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     load_network(args.weights)  # fail before any work: no shipped weights, or a bad --weights file
     out.mkdir(parents=True, exist_ok=True)
     scale = args.scale or (2 if args.size[0] <= 320 else 1)
-    methods = {"FE-DeTr": "fedetr", "Shi-Tomasi+LK": "shitomasi-lk"}
+    methods = {"FE-DeTr": DEFAULT_METHOD, "Shi-Tomasi+LK": "shitomasi-lk"}
     results = {"interval_us": harness.BENCHMARK_INTERVAL_US, "methods": list(methods), "conditions": {}}
     scenes, written = [], []
     for cond in CONDITIONS:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from fedetr.cli import add_device_argument, add_recording_argument, add_time_range_arguments, parse_device, time_range
+from fedetr.cli import (DEFAULT_METHOD, add_device_argument, add_recording_argument, add_time_range_arguments,
+                        parse_device, time_range)
 
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
@@ -15,7 +16,8 @@ _METHODS = ("fedetr", "fedetr-refined", "fedetr-paper", "fedetr-release", "fedet
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_recording_argument(parser)
     parser.add_argument("-o", "--output", required=True, help="track file; format by extension (.csv, .txt, .h5)")
-    parser.add_argument("--method", choices=_METHODS, default="fedetr", help="tracking method (default: fedetr)")
+    parser.add_argument("--method", choices=_METHODS, default=DEFAULT_METHOD,
+                        help=f"tracking method (default: {DEFAULT_METHOD})")
     parser.add_argument("--weights", help="fedetr methods: FE-DeTr checkpoint (the released .ckpt or ours) or a graph from "
                                           "fedetr export (.onnx, ONNX Runtime); "
                                           "superpoint: your own SuperPoint superpoint_v1.pth (required; "
