@@ -1,4 +1,4 @@
-"""How the default pipeline's ground-truth scores depend on its post-processing: keep / birth
+"""How the ``fedetr`` pipeline's ground-truth scores depend on its post-processing: keep / birth
 thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) and its corner
 births, the tracker's gate and memory, or the offline track smoother (``Tracks.smoothed``, also
 applied to Shi-Tomasi+LK's tracks for comparison). The network runs once per sequence; each setting
@@ -42,7 +42,7 @@ THRESHOLDS = [(0.8, 0.95), (0.8, 0.9), (0.6, 0.85), (0.5, 0.95), (0.5, 0.8), (0.
 SUBPIXEL = [("none", None, 3), ("parabola", "parabola", 3), ("centroid 5x5", "centroid", 2),
             ("centroid 7x7 (default)", "centroid", 3), ("centroid 9x9", "centroid", 4)]
 """(label, mode, centroid radius) of ``--sweep subpixel``; the radius matters for the centroid only."""
-FRAME = [("off (fedetr, default)", None, 7, 2.0), ("snap, window 5 px, shift <= 1.5 px", "snap", 5, 1.5),
+FRAME = [("off (fedetr)", None, 7, 2.0), ("snap, window 5 px, shift <= 1.5 px", "snap", 5, 1.5),
          ("snap, window 7 px, shift <= 2 px", "snap", 7, 2.0),
          ("snap, window 9 px, shift <= 2.5 px (fedetr-refined's)", "snap", 9, 2.5),
          ("snap, window 11 px, shift <= 3 px", "snap", 11, 3.0),

@@ -117,8 +117,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     for hm in network.heatmaps(recording):
         for det, tracker, chunks in stages.values():
             for kp in det.keypoints(hm):
-                births = None if det.frame_refinement is None else np.where(kp.on_frame_corner, corner_birth,
-                                                                            tracker.birth_score)
+                births = None if det.frame_refinement is None else np.where(
+                    kp.on_frame_corner, min(corner_birth, tracker.birth_score), tracker.birth_score)
                 chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births))
         if progress is not None:
             progress()
