@@ -9,7 +9,8 @@ a simulated checkerboard recording (normal condition, seed 0), keeps its heatmap
 interval (best of ``--repeats``, ms): the true local-maximum NMS (:func:`fedetr.detect.local_maxima`,
 only the pixels above the threshold compare their windows) against the stride-1
 ``F.max_pool2d`` it replaces, the release's block NMS, and the whole ``Detector.keypoints``
-(NMS, centroid refinement, sensor coordinates). It checks that both local NMS give the same mask.
+(NMS, centroid refinement, sensor coordinates), also with the frame refinement of ``fedetr-refined``
+(``frame_refinement="snap"``: ``cornerSubPix`` and the carry). It checks that both local NMS give the same mask.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ def main() -> None:
     maps = [h for _, h in zip(range(args.intervals), detector.heatmaps(recording))]
     limit = math.log(detector.threshold / (1 - detector.threshold))
     rows = {"local NMS, ours": [], "local NMS, stride-1 max_pool2d": [], "block NMS (release)": [],
-            "Detector.keypoints (all of it)": []}
+            "Detector.keypoints (all of it)": [], "Detector.keypoints, frame refinement (snap)": []}
+    snapping = Detector(detector.model, frame_refinement="snap")
     for h in maps:
         x = h.logits.reshape(-1, 1, *h.logits.shape[-2:])
         reference = (x == F.max_pool2d(x, 9, stride=1, padding=4)) & (x > limit)
@@ -54,6 +56,7 @@ def main() -> None:
             lambda: (x == F.max_pool2d(x, 9, stride=1, padding=4)) & (x > limit), args.repeats))
         rows["block NMS (release)"].append(best_ms(lambda: nms_mask(h.logits, 0.95, "block", 9), args.repeats))
         rows["Detector.keypoints (all of it)"].append(best_ms(lambda: detector.keypoints(h), args.repeats))
+        rows["Detector.keypoints, frame refinement (snap)"].append(best_ms(lambda: snapping.keypoints(h), args.repeats))
     above = sum(int((m.logits > limit).sum()) for m in maps) / len(maps)
     print(f"{width}x{height}, {len(maps)} intervals of 10 heatmaps, {args.threads} threads; "
           f"{above:.0f} pixels per interval above the threshold {detector.threshold}")
