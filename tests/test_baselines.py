@@ -256,6 +256,38 @@ def test_refined_starts_tracks_from_keypoints_on_a_frame_corner_at_the_corner_th
         pipelines.track_fedetr_pipelines(rec, ("refined",), corner_threshold=1.0)
 
 
+def test_corners_keeps_only_keypoints_on_a_frame_corner_where_the_network_saw_a_frame(monkeypatch):
+    """The two keypoints of the test above, birth 0.85 so that both start tracks in ``refined``: ``corners``
+    keeps the one that the frame moved onto its corner and drops the one on flat frame; on a blank frame
+    (replaced by the event image: no frame to confirm anything) it keeps both, as ``refined`` does."""
+    import math
+
+    from conftest import make_recording
+    from fedetr.baselines import fedetr as pipelines
+    from test_detect import Scripted, _blob, _checker_corner
+
+    rec = make_recording(3000, width=50, height=40, n_frames=2)
+    rec.frames.images[1] = _checker_corner(40, 50, 20.3, 15.6)
+    rec.frames.images[1][:, 38:] = 200
+    amp = 10 + math.log(0.9 / 0.1)
+    model = Scripted(_blob(40, 50, [(15.0, 21.0, amp), (20.0, 44.0, amp)]))
+    monkeypatch.setattr(pipelines, "_model", lambda weights, device: model)
+
+    def first_rows():
+        out = pipelines.track_fedetr_pipelines(rec, ("refined", "corners"), hot_pixels=None, threshold=0.85)
+        assert out["corners"].metadata["method"] == "fedetr-corners"
+        return {p: np.array(sorted([g["x"][0], g["y"][0]] for g in t.by_id().values())).reshape(-1, 2)
+                for p, t in out.items()}
+
+    on_frame = first_rows()
+    assert len(on_frame["refined"]) == 2 and len(on_frame["corners"]) == 1
+    np.testing.assert_allclose(on_frame["corners"][0], [20.3, 15.6], atol=0.1)
+    rec.frames.images[1][:] = 255  # clipped white: blank
+    blank = first_rows()
+    assert len(blank["corners"]) == 2
+    np.testing.assert_array_equal(blank["corners"], blank["refined"])
+
+
 def test_shitomasi_lk_tracks_given_points_with_their_ids():
     """Query points (two at the first frame, one from the sixth): Lucas-Kanade follows exactly those,
     with their ids and no Shi-Tomasi corners, along the true homography."""

@@ -52,7 +52,7 @@ quantisation of the positions, at 4x the cost (README, "Input scale").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterator
 
@@ -114,6 +114,11 @@ class Keypoints:
 
     def __len__(self) -> int:
         return len(self.x)
+
+    def subset(self, keep: np.ndarray) -> "Keypoints":
+        """The keypoints where ``keep`` (``[K]`` bool) is True, in their order."""
+        return replace(self, x=self.x[keep], y=self.y[keep], t=self.t[keep], score=self.score[keep],
+                       channel=self.channel[keep], on_frame_corner=self.on_frame_corner[keep])
 
 
 @dataclass

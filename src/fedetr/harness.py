@@ -8,6 +8,8 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
 ``fedetr-refined``     ``fedetr`` with each keypoint moved to the frame's corner next to it
                        (``cornerSubPix``) and carried to its instant at that corner's velocity
                        since the previous frame (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``)
+``fedetr-corners``     ``fedetr-refined`` keeping, where the network saw a frame, only the keypoints
+                       moved to one of its corners (fewer, more precise tracks)
 ``fedetr-paper``       the release's detector (block NMS, > 0.95) + the paper's tracker (4 px, 12 ms)
 ``fedetr-release``     the release's pipeline: 9x9 block NMS > 0.95 + ``Tracker("release")``
 ``fedetr-x2``          ``fedetr`` with the network input upsampled 2x (``input_scale=2``)
@@ -102,6 +104,8 @@ METHODS: dict[str, Method] = {m.name: m for m in [
     _fedetr("fedetr-refined", "fedetr, keypoints moved to the frame's corner next to them (cornerSubPix) and "
             "carried at its motion since the previous frame; those on a corner start tracks from 0.85 of heat "
             "(default)", "refined", None),
+    _fedetr("fedetr-corners", "fedetr-refined keeping, on frames the network saw, only the keypoints on a frame "
+            "corner: fewer, more precise tracks", "corners", None),
     _fedetr("fedetr-paper", "FE-DeTr, block NMS > 0.95 + the paper's nearest-neighbour tracker (4 px, 12 ms)",
             "paper", None),
     _fedetr("fedetr-release", "the release's pipeline: block NMS 9, > 0.95, CornerTracker 5 px", "release", None),

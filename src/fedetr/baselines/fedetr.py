@@ -10,6 +10,10 @@
   frame's corner next to it by ``cornerSubPix``, then carried to its instant at the corner's velocity
   since the previous frame); a keypoint that the frame confirms (moved to one of its corners) starts a
   track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``.
+* ``"corners"``: ``"refined"`` keeping, on the intervals whose frame the network saw, only the
+  keypoints that the frame refinement moved to a frame corner: fewer tracks, each one confirmed by
+  the frame, whose corner localises it. Intervals without a frame (blank frames, event cameras) keep
+  every keypoint, as ``"refined"`` does.
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
@@ -36,10 +40,13 @@ from fedetr.errors import ConfigError
 from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
 
-PIPELINES = ("fedetr", "refined", "paper", "release")
+PIPELINES = ("fedetr", "refined", "corners", "paper", "release")
 CORNER_THRESHOLD = 0.85
-"""Default birth score of the ``refined`` pipeline's keypoints on a frame corner (README, "Frame refinement")."""
-OURS = ("fedetr", "refined")
+"""Default birth score of the ``refined`` and ``corners`` pipelines' keypoints on a frame corner (README,
+"Frame refinement")."""
+SNAPPED = ("refined", "corners")
+"""The pipelines that move keypoints to the frame's corners."""
+OURS = ("fedetr",) + SNAPPED
 """The pipelines with fedetr's post-processing (local maxima, sub-pixel, keep < birth) and tracker."""
 
 
@@ -71,7 +78,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         ablation: None, ``"events-only"``, ``"frames-only"`` or ``"event-image"``.
         threshold: birth score (``fedetr``, ``refined``) / detection threshold (``paper``, ``release``).
         keep_threshold: ``fedetr`` and ``refined`` only: lowest score that may continue a track.
-        corner_threshold: ``refined`` only: birth score of keypoints moved to a frame corner, used as
+        corner_threshold: ``refined`` and ``corners``: birth score of keypoints moved to a frame corner, used as
             ``min(threshold, max(keep_threshold, corner_threshold))``.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
@@ -103,20 +110,22 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         opts = dict(tracker_options or {})
         if p in OURS:
             det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid",
-                           frame_refinement="snap" if p == "refined" else None, **detector)
+                           frame_refinement="snap" if p in SNAPPED else None, **detector)
             opts.setdefault("keep_score", keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
             det = Detector(model, threshold=threshold, nms="block", subpixel=None, **detector)
             if p == "release":
                 opts.setdefault("window_us", recording.first_frame_interval_us())
-        stages[p] = (det, Tracker("fedetr" if p in OURS else p, **opts), [])
+        stages[p] = (det, Tracker("fedetr" if p in OURS else p, **opts), p == "corners", [])
     network = next(iter(stages.values()))[0]
     if progress is not None and recording.steps_follow_frames:
         progress()  # once per frame, like the frame methods: the first frame only opens the first window
     for hm in network.heatmaps(recording):
-        for det, tracker, chunks in stages.values():
+        for det, tracker, corners_only, chunks in stages.values():
             for kp in det.keypoints(hm):
+                if corners_only and hm.frame is not None:
+                    kp = kp.subset(kp.on_frame_corner)
                 births = None if det.frame_refinement is None else np.where(
                     kp.on_frame_corner, min(corner_birth, tracker.birth_score), tracker.birth_score)
                 chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births))
@@ -127,9 +136,9 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                       {"method": "fedetr" if p == "fedetr" else f"fedetr-{p}", "ablation": ablation,
                        "tracker": tracker.config, "threshold": threshold,
                        "keep_threshold": keep_threshold if p in OURS else None,
-                       "corner_threshold": corner_birth if p == "refined" else None,
+                       "corner_threshold": corner_birth if p in SNAPPED else None,
                        "input_scale": input_scale, "hot_pixels": hot})
-            for p, (_, tracker, chunks) in stages.items()}
+            for p, (_, tracker, _, chunks) in stages.items()}
 
 
 def track_fedetr(recording: Recording, *, pipeline: str = "fedetr", **options) -> Tracks:
