@@ -9,8 +9,8 @@ from fedetr.cli import (DEFAULT_METHOD, add_device_argument, add_recording_argum
 
 HELP = "Track keypoints in a recording and write a track file (.csv x,y,t,id / .txt id t x y / .h5)."
 
-_METHODS = ("fedetr", "fedetr-refined", "fedetr-corners", "fedetr-paper", "fedetr-release", "fedetr-x2", "fedetr-events-only",
-            "fedetr-frames-only", "fedetr-event-image", "shitomasi-lk", "xfeat", "superpoint")
+_METHODS = ("fedetr", "fedetr-refined", "fedetr-corners", "fedetr-paper", "fedetr-release", "fedetr-x2",
+            "fedetr-events-only", "fedetr-frames-only", "fedetr-event-image", "shitomasi-lk", "xfeat", "superpoint")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,8 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                            "sensor pixels, the compute grows with its square")
     parser.add_argument("--thresholds", metavar="KEEP/BIRTH",
                         help="fedetr methods: heat a keypoint needs to continue / to start a track (default 0.8/0.95; "
-                             "lower for more, less precise tracks; fedetr-refined, fedetr-corners: a keypoint on a frame corner "
-                             "starts one from min(0.85, BIRTH)); the paper's and the release's pipelines use BIRTH")
+                             "lower for more, less precise tracks; fedetr-refined, fedetr-corners: a keypoint on a "
+                             "frame corner starts one from min(0.85, BIRTH)); the paper's and the release's pipelines use BIRTH")
     parser.add_argument("--keep-hot-pixels", action="store_true",
                         help="fedetr methods: let the network see every pixel's events (default: events of pixels "
                              "that fire over 10x their neighbours' rate in the first 2 s, or in any later 2 s from "
