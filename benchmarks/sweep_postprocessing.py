@@ -1,6 +1,6 @@
 """How the ``fedetr`` pipeline's ground-truth scores depend on its post-processing: keep / birth
 thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) and its corner
-births, the tracker's gate and memory, or the offline track smoother (``Tracks.smoothed``, also
+births, ``fedetr-corners`` with other tracker settings on blank-frame intervals, the tracker's gate and memory, or the offline track smoother (``Tracks.smoothed``, also
 applied to Shi-Tomasi+LK's tracks for comparison). The network runs once per sequence; each setting
 then re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
@@ -58,6 +58,15 @@ TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 p
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
 """(label, :class:`~fedetr.track.Tracker` options) of ``--sweep tracker``: gate radius and memory."""
+BLANK = [("fedetr-corners", {}), ("blank: memory 10 ms", {"window_us": 10_000}),
+         ("blank: memory 15 ms", {"window_us": 15_000}), ("blank: memory 30 ms", {"window_us": 30_000}),
+         ("blank: keep 0.9 / birth 0.98", {"keep": 0.9, "birth": 0.98}),
+         ("blank: keep 0.85 / birth 0.97", {"keep": 0.85, "birth": 0.97}),
+         ("blank: gate 2 px", {"radius_px": 2.0}), ("blank: gate 1.5 px", {"radius_px": 1.5})]
+"""(label, settings on blank-frame intervals) of ``--sweep blank``: ``fedetr-corners`` (corner births 0.85, only
+keypoints on a frame corner where the network saw a frame) with another tracker memory (µs), gate (px) or keep /
+birth score for the intervals whose frame was blank (the event image), set on the tracker before each of their
+batches; the other intervals keep the defaults (60 ms, 3 px, 0.8 / 0.95)."""
 SMOOTHING = [("online filter only (default)", 0.0, 2), ("+ offline 10 ms", 10_000.0, 2), ("+ offline 20 ms", 20_000.0, 2),
              ("+ offline 40 ms", 40_000.0, 2), ("+ offline 40 ms, linear", 40_000.0, 1)]
 """(label, σ µs, degree) of ``--sweep smoothing``: :meth:`~fedetr.track.Tracks.smoothed` after the tracker."""
@@ -74,15 +83,26 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
 
 
 def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float = 0.0, degree: int = 2,
-          corner: float | None = None, **tracker_options) -> list[str]:
+          corner: float | None = None, corners_only: bool = False, blank: dict | None = None,
+          **tracker_options) -> list[str]:
     """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``
-    (``corner``: the birth score of keypoints on a frame corner), then ``Tracks.smoothed(smooth_us, degree)``."""
+    (``corner``: the birth score of keypoints on a frame corner; ``corners_only``: on frames, only those, as
+    ``fedetr-corners``; ``blank``: the settings of ``BLANK`` on blank-frame intervals), then
+    ``Tracks.smoothed(smooth_us, degree)``."""
     scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
-        rows = [tracker.update(kp.x, kp.y, kp.t, kp.score,
-                               None if corner is None else np.where(kp.on_frame_corner, corner, birth))
-                for hm in heatmaps for kp in detector.keypoints(hm)]
+        defaults = {"window_us": tracker.window_us, "radius_px": tracker.radius_px}
+        rows = []
+        for hm in heatmaps:
+            settings = {"keep": keep, "birth": birth, **defaults, **((blank or {}) if hm.frame is None else {})}
+            tracker.window_us, tracker.radius_px = int(settings["window_us"]), float(settings["radius_px"])
+            for kp in detector.keypoints(hm):
+                kp = kp.subset(kp.score > settings["keep"])
+                if corners_only and hm.frame is not None:
+                    kp = kp.subset(kp.on_frame_corner)
+                births = None if corner is None else np.where(kp.on_frame_corner, corner, settings["birth"])
+                rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births))
         scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
     return gt_cells(scored)
 
@@ -107,7 +127,7 @@ def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "tracker", "smoothing"),
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "blank", "tracker", "smoothing"),
                     default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
@@ -141,6 +161,12 @@ def main() -> None:
         for label, mode, birth, corner in BIRTHS:
             detector.frame_refinement = mode
             print(f"| {label} | " + " | ".join(score(detector, runs, 0.8, birth, corner=corner)) + " |")
+        return
+    if args.sweep == "blank":
+        detector.frame_refinement = "snap"
+        for label, blank in BLANK:
+            cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=True, blank=blank)
+            print(f"| {label} | " + " | ".join(cells) + " |")
         return
     if args.sweep == "tracker":
         for label, options in TRACKER:
