@@ -76,8 +76,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         pipelines: names from :data:`PIPELINES` (module docstring).
         weights: checkpoint path (the released ``.ckpt`` or ours); None: the shipped weights.
         ablation: None, ``"events-only"``, ``"frames-only"`` or ``"event-image"``.
-        threshold: birth score (``fedetr``, ``refined``) / detection threshold (``paper``, ``release``).
-        keep_threshold: ``fedetr`` and ``refined`` only: lowest score that may continue a track.
+        threshold: birth score (``fedetr``, ``refined``, ``corners``) / detection threshold (``paper``, ``release``).
+        keep_threshold: ``fedetr``, ``refined`` and ``corners`` only: lowest score that may continue a track.
         corner_threshold: ``refined`` and ``corners``: birth score of keypoints moved to a frame corner, used as
             ``min(threshold, max(keep_threshold, corner_threshold))``.
         device: torch device of the network.
@@ -117,14 +117,14 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
             det = Detector(model, threshold=threshold, nms="block", subpixel=None, **detector)
             if p == "release":
                 opts.setdefault("window_us", recording.first_frame_interval_us())
-        stages[p] = (det, Tracker("fedetr" if p in OURS else p, **opts), p == "corners", [])
+        stages[p] = (det, Tracker("fedetr" if p in OURS else p, **opts), [])
     network = next(iter(stages.values()))[0]
     if progress is not None and recording.steps_follow_frames:
         progress()  # once per frame, like the frame methods: the first frame only opens the first window
     for hm in network.heatmaps(recording):
-        for det, tracker, corners_only, chunks in stages.values():
+        for p, (det, tracker, chunks) in stages.items():
             for kp in det.keypoints(hm):
-                if corners_only and hm.frame is not None:
+                if p == "corners" and hm.frame is not None:
                     kp = kp.subset(kp.on_frame_corner)
                 births = None if det.frame_refinement is None else np.where(
                     kp.on_frame_corner, min(corner_birth, tracker.birth_score), tracker.birth_score)
@@ -138,7 +138,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                        "keep_threshold": keep_threshold if p in OURS else None,
                        "corner_threshold": corner_birth if p in SNAPPED else None,
                        "input_scale": input_scale, "hot_pixels": hot})
-            for p, (_, tracker, _, chunks) in stages.items()}
+            for p, (_, tracker, chunks) in stages.items()}
 
 
 def track_fedetr(recording: Recording, *, pipeline: str = "fedetr", **options) -> Tracks:
