@@ -276,6 +276,8 @@ def test_corners_keeps_only_keypoints_on_a_frame_corner_where_the_network_saw_a_
     def first_rows():
         out = pipelines.track_fedetr_pipelines(rec, ("refined", "corners"), hot_pixels=None, threshold=0.85)
         assert out["corners"].metadata["method"] == "fedetr-corners"
+        assert out["corners"].metadata["frame_window_us"] == 90_000
+        assert out["refined"].metadata["frame_window_us"] is None
         return {p: np.array(sorted([g["x"][0], g["y"][0]] for g in t.by_id().values())).reshape(-1, 2)
                 for p, t in out.items()}
 

@@ -108,6 +108,25 @@ def test_per_keypoint_birth_scores_and_batches_with_nothing_kept():
         Tracker("release").update([1.0], [1.0], [0], birth_score=[0.9])
 
 
+def test_a_window_per_update_bridges_a_longer_gap_for_that_update_only():
+    """The default 60 ms memory ends a track after a 70 ms gap; ``window_us=90 ms`` on the update
+    after the gap continues it, and a later update without one uses the tracker's memory again."""
+    def gap_then(window_us):
+        tr = Tracker("fedetr")
+        first = tr.update([10.0], [10.0], [0], score=[0.99])
+        after = tr.update([10.1], [10.0], [70_000], score=[0.99], window_us=window_us)
+        return tr, first["id"][0], after
+    tr, first, after = gap_then(None)
+    assert len(after) == 1 and after["id"][0] != first  # a new track
+    tr, first, after = gap_then(90_000)
+    assert after["id"].tolist() == [first]
+    assert tr.update([10.2], [10.0], [140_000], score=[0.99])["id"][0] != first  # 70 ms again, default memory
+    with pytest.raises(ConfigError, match="window"):
+        Tracker("release").update([1.0], [1.0], [0], window_us=10_000)
+    with pytest.raises(ConfigError, match="positive"):
+        Tracker("fedetr").update([1.0], [1.0], [0], window_us=0)
+
+
 def test_release_mode_reemits_stale_corners_until_expiry():
     tr = Tracker("release", window_us=10 * STEP)
     tr.update([10.0, 50.0], [10.0, 10.0], [0, 0])

@@ -11,9 +11,10 @@
   since the previous frame); a keypoint that the frame confirms (moved to one of its corners) starts a
   track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``.
 * ``"corners"``: ``"refined"`` keeping, on the intervals whose frame the network saw, only the
-  keypoints that the frame refinement moved to a frame corner: fewer tracks, each one confirmed by
-  the frame, whose corner localises it. Intervals without a frame (blank frames, event cameras) keep
-  every keypoint, as ``"refined"`` does.
+  keypoints that the frame refinement moved to a frame corner, and bridging gaps of up to
+  :data:`CORNERS_WINDOW_US` (90 ms) there: fewer tracks, each one confirmed by the frame, whose
+  corner localises it. Intervals without a frame (blank frames, event cameras) keep every keypoint
+  and the tracker's 60 ms, as ``"refined"`` does.
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
@@ -44,6 +45,10 @@ PIPELINES = ("fedetr", "refined", "corners", "paper", "release")
 CORNER_THRESHOLD = 0.85
 """Default birth score of the ``refined`` and ``corners`` pipelines' keypoints on a frame corner (README,
 "Frame refinement")."""
+CORNERS_WINDOW_US = 90_000
+"""The ``corners`` pipeline's tracker memory (µs) on intervals with a frame (on the others the tracker's,
+60 ms): its confirmed keypoints come in sparser instants and are safe to bridge further (README,
+"Frame-confirmed keypoints")."""
 SNAPPED = ("refined", "corners")
 """The pipelines that move keypoints to the frame's corners."""
 OURS = ("fedetr",) + SNAPPED
@@ -81,7 +86,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         corner_threshold: ``refined`` and ``corners``: birth score of keypoints moved to a frame corner, used as
             ``min(threshold, max(keep_threshold, corner_threshold))``.
         device: torch device of the network.
-        tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines).
+        tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines; a ``window_us``
+            there is also ``corners``' memory on intervals with a frame).
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         interval_us, events_per_interval: recordings without frames: the detector's event window
             (µs or events; default :data:`~fedetr.recording.EVENTS_PER_PIXEL` per sensor pixel).
@@ -102,6 +108,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     if not 0 < corner_threshold < 1:
         raise ConfigError(f"need 0 < corner_threshold < 1, got {corner_threshold}")
     corner_birth = min(threshold, max(keep_threshold, corner_threshold))
+    corners_window = (tracker_options or {}).get("window_us", CORNERS_WINDOW_US)
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
                     events_per_interval=events_per_interval, max_interval_us=max_interval_us, hot_pixels=hot_pixels)
@@ -123,12 +130,14 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         progress()  # once per frame, like the frame methods: the first frame only opens the first window
     for hm in network.heatmaps(recording):
         for p, (det, tracker, chunks) in stages.items():
+            confirming = p == "corners" and hm.frame is not None
             for kp in det.keypoints(hm):
-                if p == "corners" and hm.frame is not None:
+                if confirming:
                     kp = kp.subset(kp.on_frame_corner)
                 births = None if det.frame_refinement is None else np.where(
                     kp.on_frame_corner, min(corner_birth, tracker.birth_score), tracker.birth_score)
-                chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births))
+                chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births,
+                                             corners_window if confirming else None))
         if progress is not None:
             progress()
     hot = None if network.hot_pixel_mask is None else int(network.hot_pixel_mask.sum())
@@ -137,6 +146,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                        "tracker": tracker.config, "threshold": threshold,
                        "keep_threshold": keep_threshold if p in OURS else None,
                        "corner_threshold": corner_birth if p in SNAPPED else None,
+                       "frame_window_us": corners_window if p == "corners" else None,
                        "input_scale": input_scale, "hot_pixels": hot})
             for p, (_, tracker, chunks) in stages.items()}
 
