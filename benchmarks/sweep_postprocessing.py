@@ -27,6 +27,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 import torch
 
+from fedetr.baselines.fedetr import CORNERS_WINDOW_US
 from fedetr.baselines.klt import track_shitomasi_lk
 from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
@@ -65,9 +66,9 @@ BLANK = [("fedetr-corners", {}), ("blank: memory 10 ms", {"window_us": 10_000}),
          ("blank: keep 0.85 / birth 0.97", {"keep": 0.85, "birth": 0.97}),
          ("blank: gate 2 px", {"radius_px": 2.0}), ("blank: gate 1.5 px", {"radius_px": 1.5})]
 """(label, settings on blank-frame intervals) of ``--sweep blank``: ``fedetr-corners`` (corner births 0.85, only
-keypoints on a frame corner where the network saw a frame) with another tracker memory (µs), gate (px) or keep /
-birth score for the intervals whose frame was blank (the event image), set on the tracker before each of their
-batches; the other intervals keep the defaults (60 ms, 3 px, 0.8 / 0.95)."""
+keypoints on a frame corner where the network saw a frame, 90 ms memory there) with another tracker memory (µs),
+gate (px) or keep / birth score for the intervals whose frame was blank (the event image); their defaults are
+60 ms, 3 px, 0.8 / 0.95."""
 SMOOTHING = [("online filter only (default)", 0.0, 2), ("+ offline 10 ms", 10_000.0, 2), ("+ offline 20 ms", 20_000.0, 2),
              ("+ offline 40 ms", 40_000.0, 2), ("+ offline 40 ms, linear", 40_000.0, 1)]
 """(label, σ µs, degree) of ``--sweep smoothing``: :meth:`~fedetr.track.Tracks.smoothed` after the tracker."""
@@ -93,17 +94,20 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
     scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
-        defaults = {"window_us": tracker.window_us, "radius_px": tracker.radius_px}
+        radius_px = tracker.radius_px
         rows = []
         for hm in heatmaps:
-            settings = {"keep": keep, "birth": birth, **defaults, **((blank or {}) if hm.frame is None else {})}
-            tracker.window_us, tracker.radius_px = int(settings["window_us"]), float(settings["radius_px"])
+            confirming = corners_only and hm.frame is not None
+            settings = {"keep": keep, "birth": birth, "radius_px": radius_px,
+                        "window_us": CORNERS_WINDOW_US if confirming else None,
+                        **((blank or {}) if hm.frame is None else {})}
+            tracker.radius_px = float(settings["radius_px"])  # the gate has no per-update argument
             for kp in detector.keypoints(hm):
                 kp = kp.subset(kp.score > settings["keep"])
-                if corners_only and hm.frame is not None:
+                if confirming:
                     kp = kp.subset(kp.on_frame_corner)
                 births = None if corner is None else np.where(kp.on_frame_corner, corner, settings["birth"])
-                rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births))
+                rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births, settings["window_us"]))
         scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
     return gt_cells(scored)
 
