@@ -62,6 +62,7 @@ TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 p
 """(label, :class:`~fedetr.track.Tracker` options) of ``--sweep tracker``: gate radius and memory."""
 BLANK = [("fedetr-corners", {}), ("blank: memory 10 ms", {"window_us": 10_000}),
          ("blank: memory 15 ms", {"window_us": 15_000}), ("blank: memory 30 ms", {"window_us": 30_000}),
+         ("blank: memory 90 ms (as on frames)", {"window_us": 90_000}),
          ("blank: keep 0.9 / birth 0.98", {"keep": 0.9, "birth": 0.98}),
          ("blank: keep 0.85 / birth 0.97", {"keep": 0.85, "birth": 0.97}),
          ("blank: gate 2 px", {"radius_px": 2.0}), ("blank: gate 1.5 px", {"radius_px": 1.5})]
