@@ -164,7 +164,8 @@ def test_track_a_real_recording_without_frames(tmp_path, capsys):
 
 def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):
     """The DVXplorer's hot pixels (about 1 kHz each) look like corners to our shipped weights on the
-    event image; by default the network does not see their events."""
+    event image; by default the network does not see their events, and the keypoints left on a lone
+    bright pixel of the event image are dropped too (``--min-event-pixels``)."""
     from fedetr.io import read_recording
 
     path = DATA / "dvxplorer_events_only.aedat4"
@@ -180,10 +181,14 @@ def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):
         near = sum(np.hypot(*(hot - c).T).min() < 2 for c in centres)
         return near, len(ids)
 
-    near, total = on_hot_pixels("--keep-hot-pixels")
+    near, total = on_hot_pixels("--keep-hot-pixels", "--min-event-pixels", "0")
     assert near > 40 and near > total / 4  # many of the shipped weights' tracks sit on hot pixels
-    near, total = on_hot_pixels()
-    assert near <= 5 and total > 20  # (81 hot pixels: 1.3 % of the sensor lies within 2 px of one)
+    assert read_tracks(tmp_path / "t.h5").metadata["min_event_pixels"] == 0
+    alone, _ = on_hot_pixels("--keep-hot-pixels")
+    assert alone < near / 2  # a hot pixel is mostly a lone bright pixel of the event image
+    for extra in ((), ("--min-event-pixels", "0")):
+        near, total = on_hot_pixels(*extra)
+        assert near <= 5 and total > 20  # (81 hot pixels: 1.3 % of the sensor lies within 2 px of one)
     assert read_tracks(tmp_path / "t.h5").metadata["hot_pixels"] == len(hot)
 
 
@@ -198,6 +203,9 @@ def test_track_offers_every_harness_method():
     (["track", "{rec}", "-o", "{tmp}/t.json", "--method", "shitomasi-lk"], "unknown track file extension"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--weights", "x.ckpt"], "--weights"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "shitomasi-lk", "--keep-hot-pixels"], "--keep-hot-pixels"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--method", "fedetr-release", "--min-event-pixels", "3"],
+     "--min-event-pixels is for fedetr's own pipelines"),
+    (["track", "{rec}", "-o", "{tmp}/t.csv", "--min-event-pixels", "30"], "min_event_pixels must be"),
     (["track", "{rec}", "-o", "{tmp}/t.csv", "--weights", "{tmp}/missing.ckpt"], "no such weights"),
     (["eval", "--tracks", "{tmp}/bad.csv"], "bad.csv"),
     (["eval", "--tracks", "{tmp}/bad.csv", "{tmp}/bad.csv", "--gt-tracks", "{tmp}/bad.csv"], "--gt-tracks"),

@@ -1,5 +1,7 @@
 """Detector: interval streaming, channel time stamps, NMS modes, sub-pixel refinement, ablations."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -172,6 +174,41 @@ def test_recordings_without_frames_get_event_images_and_event_count_windows():
     model = Scripted(_blob(40, 50, []))
     list(Detector(model, ablation="events-only").detect(events_only))  # the ablation keeps zero frames
     assert all(f.abs().sum() == 0 for f, _ in model.calls)
+
+
+def test_keypoints_on_isolated_events_of_an_event_image_are_dropped():
+    """Where the network gets the event image, a keypoint needs ``min_event_pixels`` (default 5) pixels
+    with events in its 5x5 window: of two peaks, the one on an L of events stays, the one on a lone
+    event goes; ``min_event_pixels=0`` keeps both, and so does a frame the network saw."""
+    from conftest import make_events
+
+    t0 = 1_000_000
+    xs = np.r_[np.arange(20, 31), np.full(10, 20), 40]  # an L with its corner at (20, 15), a lone event at (40, 30)
+    ys = np.r_[np.full(11, 15), np.arange(16, 26), 30]
+    n = len(xs)
+    events = make_events(t0 + np.arange(n) * 100, xs, ys, np.ones(n, int))
+    rec = replace(make_recording(0, width=50, height=40, n_frames=0), events=events)
+    logits = _blob(40, 50, [(15, 20, 20), (30, 40, 20)])
+
+    def kept(recording, **options):
+        window = {} if recording.frames is not None else {"interval_us": 10_000}
+        detector = Detector(Scripted(logits), hot_pixels=None, **window, **options)
+        hms = list(detector.heatmaps(recording))
+        last = detector.keypoints(hms[0])[9]
+        return sorted(zip(np.rint(last.x).astype(int).tolist(), np.rint(last.y).astype(int).tolist())), hms[0]
+
+    points, hm = kept(rec)
+    assert points == [(20, 15)]
+    assert hm.event_pixels[15, 20] == 5 and hm.event_pixels[30, 40] == 1  # the L's 3 + 2 pixels within 2 px
+    assert kept(rec, min_event_pixels=0)[0] == [(20, 15), (40, 30)]
+    assert kept(rec, min_event_pixels=6)[0] == []
+    frames = make_recording(10, width=50, height=40, n_frames=2, t0_us=t0 - 10_000).frames  # ending at t0, t0 + 10 ms
+    with_frame = replace(rec, frames=frames)
+    points, hm = kept(with_frame)
+    assert hm.event_pixels is None and points == [(20, 15), (40, 30)]
+    for bad in (-1, 26, 2.5):
+        with pytest.raises(FedetrError, match="min_event_pixels"):
+            Detector(Scripted(logits), min_event_pixels=bad)
 
 
 def test_hot_pixels_are_dropped_before_the_voxel_grid():

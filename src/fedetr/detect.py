@@ -86,6 +86,12 @@ FRAME_MOTION_RADIUS_PX = 5.0
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
 BLANK_FRAME_STD = 2.0
 """Default ``blank_frame_std`` (DN): a frame whose grey levels spread less carries no texture."""
+EVENT_SUPPORT_PX = 2
+"""Half-size (sensor pixels) of the window in which :class:`Detector` counts the pixels with events
+around a keypoint of an event image: 5x5."""
+MIN_EVENT_PIXELS = 5
+"""Default ``min_event_pixels``: a keypoint of an event image needs this many pixels with events in its
+5x5 window (README, "Keypoints on isolated events")."""
 
 
 @dataclass
@@ -133,6 +139,9 @@ class Heatmaps:
         frame: the interval's frame ``[H, W]`` (grey levels 0..255, sensor pixels) where the network
             was given it; None where it got none (a blank frame, an ablation, no frames).
         frame_time_us: the middle of that frame's exposure (µs), where there is one.
+        event_pixels: ``[H, W]`` uint8 where the network's frame input was the event image (sensor
+            pixels): how many pixels of each pixel's 5x5 window (:data:`EVENT_SUPPORT_PX`) have
+            events in the interval; None where it got a frame or a zero frame.
     """
 
     logits: torch.Tensor
@@ -141,6 +150,7 @@ class Heatmaps:
     sensor_size: tuple[int, int] | None = None
     frame: np.ndarray | None = None
     frame_time_us: int | None = None
+    event_pixels: np.ndarray | None = None
 
     @property
     def heat(self) -> np.ndarray:
@@ -152,6 +162,15 @@ def channel_times(t_start_us: int, t_end_us: int, n: int) -> np.ndarray:
     """``[n]`` int64 µs stamps ``t_end - (n - 1 - k) * (t_end - t_start) / n`` for k = 0..n-1."""
     k = np.arange(n)
     return t_end_us - np.rint((n - 1 - k) * (t_end_us - t_start_us) / n).astype(np.int64)
+
+
+def count_event_pixels(active: np.ndarray) -> np.ndarray:
+    """``[H, W]`` uint8: how many pixels of each pixel's ``(2 * EVENT_SUPPORT_PX + 1)``-square window are
+    ``active`` (``[H, W]`` bool, e.g. had events); the window is cut at the border."""
+    import cv2
+
+    size = 2 * EVENT_SUPPORT_PX + 1
+    return cv2.boxFilter(active.astype(np.uint8), -1, (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
 
 def threshold_calibration(keep: float, birth: float, to_keep: float = KEEP_THRESHOLD,
@@ -349,6 +368,11 @@ class Detector:
             (:class:`~fedetr.events.HotPixelFilter`), a ``[H, W]`` bool mask of the sensor
             (throughout), or None (keep every event). :attr:`hot_pixel_mask` holds the pixels
             judged hot in the last recording.
+        min_event_pixels: where the network's frame input is the event image (blank frames,
+            recordings without frames, the ``"event-image"`` ablation), a keypoint is kept only
+            if at least this many pixels of its 5x5 window had events in the interval: a lone
+            noise event is a bright dot in the event image, and the network fires on it (README,
+            "Keypoints on isolated events"). None or 0: keep them all.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -359,7 +383,7 @@ class Detector:
                  input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: str | bool | None = None,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
-                 hot_pixels: str | np.ndarray | None = "auto"):
+                 hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | None = MIN_EVENT_PIXELS):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -390,6 +414,10 @@ class Detector:
             raise FedetrError(f"max_interval_us must be None or positive, got {max_interval_us}")
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
+        window = (2 * EVENT_SUPPORT_PX + 1) ** 2
+        if min_event_pixels is not None and not (isinstance(min_event_pixels, (int, np.integer))
+                                                 and 0 <= min_event_pixels <= window):
+            raise FedetrError(f"min_event_pixels must be None or an integer in [0, {window}], got {min_event_pixels!r}")
         self.device = torch.device(device)
         if not isinstance(model, (FeDeTr, OnnxStep)):
             model = load_network(model, device=self.device)
@@ -406,6 +434,7 @@ class Detector:
         self.frame_refinement = frame_refinement or None
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
         self.hot_pixels = hot_pixels
+        self.min_event_pixels = int(min_event_pixels or 0)
         self._hot_pixel_filter: HotPixelFilter | None = None
         # interval -> (frame time µs, [K, 2] snapped corners px), for the interval last refined and the one before
         self._frame_corners: dict[int, tuple[int, np.ndarray]] = {}
@@ -415,10 +444,11 @@ class Detector:
         return max(1, round(height * self.input_scale)), max(1, round(width * self.input_scale))
 
     def _inputs(self, interval: FrameInterval, height: int,
-                width: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray | None]:
-        """``(frame [1, C, H', W'], voxel [1, bins, H', W'], the recording's frame if the network gets it)``."""
+                width: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray | None, np.ndarray | None]:
+        """``(frame [1, C, H', W'], voxel [1, bins, H', W'], the recording's frame if the network gets it,
+        the event pixels of :class:`Heatmaps` where its frame input is the event image)``."""
         cfg = self.model.config
-        seen = None
+        seen = event_pixels = None
         if self.ablation == "frames-only":
             voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
         else:
@@ -431,6 +461,7 @@ class Detector:
             frame = np.zeros((height, width), dtype=np.float32)
         elif self.ablation == "event-image" or interval.frame is None or self.is_blank(interval.frame):
             frame = event_image(voxel)
+            event_pixels = count_event_pixels(frame > 0)
         else:
             seen = interval.frame
             frame = np.asarray(seen, dtype=np.float32) / cfg.frame_scale
@@ -440,7 +471,7 @@ class Detector:
         if size != (height, width):
             frame_t = F.interpolate(frame_t, size=size, mode="bilinear", align_corners=False)
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
-        return frame_t, voxel_t, seen
+        return frame_t, voxel_t, seen, event_pixels
 
     @property
     def hot_pixel_mask(self) -> np.ndarray | None:
@@ -489,11 +520,12 @@ class Detector:
         intervals = recording.intervals(**self.event_windows(recording))
         total = recording.interval_count()
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
-            frame, voxel, seen = self._inputs(interval, recording.height, recording.width)
+            frame, voxel, seen, event_pixels = self._inputs(interval, recording.height, recording.width)
             with torch.inference_mode():
                 logits = self.model(frame, voxel)[0]
             yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index,
-                           recording.sensor_size, seen, None if seen is None else interval.frame_time_us)
+                           recording.sensor_size, seen, None if seen is None else interval.frame_time_us,
+                           event_pixels)
 
     def keypoints(self, heatmaps: Heatmaps) -> list[Keypoints]:
         """The keypoints of every channel of one interval's heatmaps, oldest channel first (sensor pixels)."""
@@ -507,11 +539,17 @@ class Detector:
         out = []
         for k, ((ys, xs), (fx, fy), (rx, ry)) in enumerate(zip(peaks, positions, refined)):
             count = len(ys)
-            out.append(Keypoints(x=rx.astype(np.float32), y=ry.astype(np.float32),
-                                 t=np.full(count, heatmaps.t_us[k], dtype=np.int64),
-                                 score=torch.sigmoid(logits[k, ys, xs]).cpu().numpy().astype(np.float32),
-                                 channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
-                                 interval=heatmaps.interval, on_frame_corner=(rx != fx) | (ry != fy)))
+            kp = Keypoints(x=rx.astype(np.float32), y=ry.astype(np.float32),
+                           t=np.full(count, heatmaps.t_us[k], dtype=np.int64),
+                           score=torch.sigmoid(logits[k, ys, xs]).cpu().numpy().astype(np.float32),
+                           channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
+                           interval=heatmaps.interval, on_frame_corner=(rx != fx) | (ry != fy))
+            if self.min_event_pixels and heatmaps.event_pixels is not None and count:
+                h, w = heatmaps.event_pixels.shape
+                col = np.clip(np.rint(kp.x), 0, w - 1).astype(np.intp)
+                row = np.clip(np.rint(kp.y), 0, h - 1).astype(np.intp)
+                kp = kp.subset(heatmaps.event_pixels[row, col] >= self.min_event_pixels)
+            out.append(kp)
         return out
 
     def _sensor_position(self, heatmaps: Heatmaps, logits: torch.Tensor, ys: torch.Tensor,

@@ -34,6 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fedetr methods: let the network see every pixel's events (default: events of pixels "
                              "that fire over 10x their neighbours' rate in the first 2 s, or in any later 2 s from "
                              "the next 2 s on, are dropped)")
+    parser.add_argument("--min-event-pixels", type=int, metavar="N",
+                        help="fedetr methods, where the network gets the event image (recordings without frames, "
+                             "blank frames): drop keypoints with fewer than N pixels with events in their 5x5 window, "
+                             "lone noise events (default 5; 0: keep them all)")
     add_device_argument(parser)
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",
@@ -109,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
+    from fedetr.baselines.fedetr import OURS
     from fedetr.cli import parse_threshold_pair
     from fedetr.errors import ConfigError
     from fedetr.harness import METHODS, check_weights, run_method
@@ -141,6 +146,10 @@ def run(args: argparse.Namespace) -> int:
         if method.pipeline is None:
             raise ConfigError(f"--keep-hot-pixels is for the FE-DeTr methods, not {args.method}")
         options["hot_pixels"] = None
+    if args.min_event_pixels is not None:  # its range is checked by the Detector
+        if method.pipeline not in OURS:
+            raise ConfigError(f"--min-event-pixels is for fedetr's own pipelines, not {args.method}")
+        options["min_event_pixels"] = args.min_event_pixels
     window = {"events_per_interval": args.window_events,
               "interval_us": None if args.window_ms is None else round(1000 * args.window_ms)}
     if args.window_max_ms is not None:
