@@ -177,7 +177,7 @@ def test_recordings_without_frames_get_event_images_and_event_count_windows():
 
 
 def test_keypoints_on_isolated_events_of_an_event_image_are_dropped():
-    """Where the network gets the event image, a keypoint needs ``min_event_pixels`` (default 5) pixels
+    """Where the network gets the event image, a keypoint needs ``min_event_pixels`` (5 for our weights) pixels
     with events in its 5x5 window: of two peaks, the one on an L of events stays, the one on a lone
     event goes; ``min_event_pixels=0`` keeps both, and so does a frame the network saw."""
     from conftest import make_events
@@ -206,9 +206,16 @@ def test_keypoints_on_isolated_events_of_an_event_image_are_dropped():
     with_frame = replace(rec, frames=frames)
     points, hm = kept(with_frame)
     assert hm.event_pixels is None and points == [(20, 15), (40, 30)]
-    for bad in (-1, 26, 2.5):
+    for bad in (-1, 26, 2.5, "on"):
         with pytest.raises(FedetrError, match="min_event_pixels"):
             Detector(Scripted(logits), min_event_pixels=bad)
+
+
+def test_the_released_weights_keep_keypoints_on_isolated_events_by_default():
+    """``min_event_pixels="auto"``: 5 for our weights (they fire on lone events), 0 for the release's."""
+    assert Detector(None).min_event_pixels == 5
+    assert Detector(SHARED / "weights" / "fedetr_official.ckpt").min_event_pixels == 0
+    assert Detector(SHARED / "weights" / "fedetr_official.ckpt", min_event_pixels=5).min_event_pixels == 5
 
 
 def test_hot_pixels_are_dropped_before_the_voxel_grid():

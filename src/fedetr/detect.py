@@ -63,6 +63,7 @@ from tqdm import tqdm
 
 from fedetr.errors import FedetrError
 from fedetr.events import HotPixelFilter, event_image, voxel_grid
+from fedetr.nn.checkpoint import is_release_model
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
 from fedetr.recording import MAX_EVENT_WINDOW_US, FrameInterval, Recording, check_event_window
@@ -90,8 +91,8 @@ EVENT_SUPPORT_PX = 2
 """Half-size (sensor pixels) of the window in which :class:`Detector` counts the pixels with events
 around a keypoint of an event image: 5x5."""
 MIN_EVENT_PIXELS = 5
-"""Default ``min_event_pixels``: a keypoint of an event image needs this many pixels with events in its
-5x5 window (README, "Keypoints on isolated events")."""
+"""``min_event_pixels="auto"`` for any weights but the release's: a keypoint of an event image needs this
+many pixels with events in its 5x5 window (README, "Keypoints on isolated events")."""
 
 
 @dataclass
@@ -371,8 +372,10 @@ class Detector:
         min_event_pixels: where the network's frame input is the event image (blank frames,
             recordings without frames, the ``"event-image"`` ablation), a keypoint is kept only
             if at least this many pixels of its 5x5 window had events in the interval: a lone
-            noise event is a bright dot in the event image, and the network fires on it (README,
-            "Keypoints on isolated events"). None or 0: keep them all.
+            noise event is a bright dot in the event image, and our shipped weights fire on it
+            (README, "Keypoints on isolated events"). ``"auto"`` (default): :data:`MIN_EVENT_PIXELS`,
+            but 0 for the released weights, which hardly fire there and lose tracks to the rule.
+            None or 0: keep them all.
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -383,7 +386,7 @@ class Detector:
                  input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: str | bool | None = None,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
-                 hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | None = MIN_EVENT_PIXELS):
+                 hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | str | None = "auto"):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -415,9 +418,10 @@ class Detector:
         if not 0.25 <= input_scale <= 4.0:
             raise FedetrError(f"input_scale must lie in [0.25, 4], got {input_scale}")
         window = (2 * EVENT_SUPPORT_PX + 1) ** 2
-        if min_event_pixels is not None and not (isinstance(min_event_pixels, (int, np.integer))
-                                                 and 0 <= min_event_pixels <= window):
-            raise FedetrError(f"min_event_pixels must be None or an integer in [0, {window}], got {min_event_pixels!r}")
+        if not (min_event_pixels is None or isinstance(min_event_pixels, str) and min_event_pixels == "auto"
+                or isinstance(min_event_pixels, (int, np.integer)) and 0 <= min_event_pixels <= window):
+            raise FedetrError(f"min_event_pixels must be 'auto', None or an integer in [0, {window}], got "
+                              f"{min_event_pixels!r}")
         self.device = torch.device(device)
         if not isinstance(model, (FeDeTr, OnnxStep)):
             model = load_network(model, device=self.device)
@@ -434,6 +438,8 @@ class Detector:
         self.frame_refinement = frame_refinement or None
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
         self.hot_pixels = hot_pixels
+        if min_event_pixels == "auto":
+            min_event_pixels = 0 if is_release_model(self.model) else MIN_EVENT_PIXELS
         self.min_event_pixels = int(min_event_pixels or 0)
         self._hot_pixel_filter: HotPixelFilter | None = None
         # interval -> (frame time µs, [K, 2] snapped corners px), for the interval last refined and the one before

@@ -28,7 +28,7 @@ network's input, not the pipelines, and the release fires nothing on a frame cli
 the hot-pixel filter (``hot_pixels``): the network does not see the events of pixels that fire far
 more than their neighbours (:func:`fedetr.events.hot_pixels`). Where the network's frame input is the
 event image, fedetr's pipelines (not the paper's or the release's) drop the keypoints on isolated
-events (``min_event_pixels``, :class:`~fedetr.detect.Detector`).
+events with any weights but the released ones (``min_event_pixels``, :class:`~fedetr.detect.Detector`).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, MIN_EVENT_PIXELS, Detector
+from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector
 from fedetr.errors import ConfigError
 from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
@@ -71,7 +71,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                            tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
                            max_interval_us: int | None = MAX_EVENT_WINDOW_US, hot_pixels="auto",
-                           min_event_pixels: int | None = MIN_EVENT_PIXELS, progress=None) -> dict[str, Tracks]:
+                           min_event_pixels: int | str | None = "auto", progress=None) -> dict[str, Tracks]:
     """Run the network once over ``recording`` and track its heatmaps with several ``pipelines``.
 
     The pipelines differ only after the network (NMS, thresholds, tracker), so sharing its
@@ -99,7 +99,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
             ``"auto"`` (found in the first 2 s, then in every 2 s again), a ``[H, W]`` bool mask, or None.
         min_event_pixels: ``fedetr``, ``refined`` and ``corners``: where the network's frame input is the
             event image, keypoints with fewer pixels with events in their 5x5 window are dropped
-            (:class:`~fedetr.detect.Detector`; None or 0: none); the paper's and the release's pipelines keep them.
+            (:class:`~fedetr.detect.Detector`; ``"auto"``: 5, none for the released weights; None or 0:
+            none); the paper's and the release's pipelines keep them.
         progress: optional callable called once per frame (once per window without frames).
 
     Returns:
@@ -154,8 +155,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                        "corner_threshold": corner_birth if p in SNAPPED else None,
                        "frame_window_us": corners_window if p == "corners" else None,
                        "input_scale": input_scale, "hot_pixels": hot,
-                       "min_event_pixels": (min_event_pixels or 0) if p in OURS else None})
-            for p, (_, tracker, chunks) in stages.items()}
+                       "min_event_pixels": det.min_event_pixels if p in OURS else None})
+            for p, (det, tracker, chunks) in stages.items()}
 
 
 def track_fedetr(recording: Recording, *, pipeline: str = "fedetr", **options) -> Tracks:

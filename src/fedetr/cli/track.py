@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-event-pixels", type=int, metavar="N",
                         help="fedetr methods, where the network gets the event image (recordings without frames, "
                              "blank frames): drop keypoints with fewer than N pixels with events in their 5x5 window, "
-                             "lone noise events (default 5; 0: keep them all)")
+                             "lone noise events (default 5, with the released weights 0; 0: keep them all)")
     add_device_argument(parser)
     window = parser.add_mutually_exclusive_group()
     window.add_argument("--window-events", type=int, metavar="N",

@@ -172,6 +172,15 @@ def _config(raw, path: Path) -> FeDeTrConfig:
         raise CheckpointError(f"invalid config: {exc}", path) from None
 
 
+RELEASE_SOURCE = "FE-DeTr release (Lightning checkpoint)"
+"""``checkpoint_metadata["source"]`` of a model loaded from the authors' released checkpoint."""
+
+
+def is_release_model(model) -> bool:
+    """Whether ``model`` (a :class:`FeDeTr` from :func:`load_model`) holds the authors' released weights."""
+    return (getattr(model, "checkpoint_metadata", None) or {}).get("source") == RELEASE_SOURCE
+
+
 def read_checkpoint(path: str | Path) -> tuple[FeDeTrConfig, dict, bool, dict]:
     """Parse a checkpoint file: ``(config, state_dict, is_release, metadata)``; nothing is built."""
     path = Path(path)
@@ -186,7 +195,7 @@ def read_checkpoint(path: str | Path) -> tuple[FeDeTrConfig, dict, bool, dict]:
         return _config(data.get("config", {}), path), state, False, dict(data.get("metadata") or {})
     state = data.get("state_dict")
     if isinstance(state, dict) and state and all(isinstance(k, str) and k.startswith("model.") for k in state):
-        meta = {"source": "FE-DeTr release (Lightning checkpoint)", "epoch": data.get("epoch"),
+        meta = {"source": RELEASE_SOURCE, "epoch": data.get("epoch"),
                 "global_step": data.get("global_step"), "hyper_parameters": data.get("hyper_parameters")}
         return FeDeTrConfig(), {k[len("model."):]: v for k, v in state.items()}, True, meta
     raise CheckpointError(f"neither a fedetr checkpoint (format {FORMAT!r}) nor the FE-DeTr release's "
