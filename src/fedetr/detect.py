@@ -18,6 +18,10 @@ Keypoints are heat = sigmoid(logit) above ``threshold`` after non-maximum suppre
 * ``nms="block"``: the release's post-processing, the arg-max of each non-overlapping
   ``nms_size x nms_size`` tile (rows and columns past the last whole tile are never selected).
 
+Where the network's frame input is the event image, a keypoint is kept only if enough pixels of
+its 5x5 window had events (``min_event_pixels``: by default 5, but none for the released weights):
+our shipped weights fire on lone noise events, bright dots of the event image.
+
 Optional sub-pixel refinement (:func:`refine_subpixel`) moves each peak to the heat-weighted
 centroid of its 7x7 window (default) or to the vertex of a parabola through the logits of the
 peak and its two neighbours along each axis.
