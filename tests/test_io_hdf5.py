@@ -117,6 +117,23 @@ def test_file_layout_is_chunked_compressed_and_versioned(tmp_path):
         assert f["homographies/H"].shape == (21, 3, 3)
 
 
+def test_recording_and_track_files_store_no_time_stamps(tmp_path):
+    """No object of our HDF5 files records when it was written, so the same content gives the same
+    bytes at any time (h5py 3.9 with HDF5 1.12 stamps groups unless told not to)."""
+    from fedetr.io.tracks import write_tracks
+    from fedetr.track import TRACK_DTYPE, Tracks
+
+    rec_path = write_recording(make_recording(n_events=2000), tmp_path / "r.h5")
+    tracks_path = write_tracks(Tracks(np.zeros(3, TRACK_DTYPE), (64, 48)), tmp_path / "t.h5")
+    for path in (rec_path, tracks_path):
+        with h5py.File(path) as f:
+            objects = [f["/"]]
+            f.visititems(lambda name, obj: objects.append(obj))
+            assert len(objects) > 4
+            for obj in objects:
+                assert not obj.id.get_create_plist().get_obj_track_times(), (path.name, obj.name)
+
+
 def test_recordings_of_earlier_versions_with_variable_length_strings_read_the_same(tmp_path):
     rec = make_recording(metadata={"camera": "DAVIS346", "note": "ünïcode"})
     path = write_recording(rec, tmp_path / "r.h5")

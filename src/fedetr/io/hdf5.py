@@ -27,6 +27,7 @@ plus the chunks of the events returned.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Callable
 
@@ -58,10 +59,25 @@ def _json_default(obj):
 
 
 def create_file(path: Path):
-    """An ``h5py.File`` created at ``path`` in the 1.8 object format (checksummed object headers)."""
+    """An ``h5py.File`` created at ``path`` in the 1.8 object format (checksummed object headers),
+    whose root group stores no time stamps (:func:`create_group` for the others): the same content
+    gives the same bytes, whenever it is written (h5py 3.9's HDF5 1.12 stamps groups by default)."""
     import h5py
 
-    return h5py.File(path, "w", libver=("v108", "latest"))
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_V18, h5py.h5f.LIBVER_LATEST)
+    fcpl = h5py.h5p.create(h5py.h5p.FILE_CREATE)
+    fcpl.set_obj_track_times(False)
+    return h5py.File(h5py.h5f.create(os.fsencode(path), h5py.h5f.ACC_TRUNC, fapl=fapl, fcpl=fcpl))
+
+
+def create_group(parent, name: str):
+    """``parent.create_group(name)`` without time stamps (see :func:`create_file`)."""
+    import h5py
+
+    gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+    gcpl.set_obj_track_times(False)
+    return h5py.Group(h5py.h5g.create(parent.id, name.encode("utf-8"), gcpl=gcpl))
 
 
 def utf8_text(text: str) -> np.ndarray:
@@ -99,7 +115,7 @@ def write_hdf5(rec: Recording, path: str | Path) -> Path:
         else:
             f.create_dataset("metadata_json", data=meta)
         ev = rec.events
-        g = f.create_group("events")
+        g = create_group(f, "events")
         n = len(ev)
         chunk = (min(EVENT_CHUNK, n),) if n else None
         for name, dt in (("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")):
@@ -111,7 +127,7 @@ def write_hdf5(rec: Recording, path: str | Path) -> Path:
         g.create_dataset("block_t0", data=np.ascontiguousarray(ev["t"][::EVENT_CHUNK], dtype=np.int64))
         g.attrs["block_size"] = EVENT_CHUNK
         if rec.frames is not None:
-            fg = f.create_group("frames")
+            fg = create_group(f, "frames")
             imgs = np.ascontiguousarray(rec.frames.images)
             if len(imgs):
                 fg.create_dataset("images", data=imgs, chunks=(1,) + imgs.shape[1:], **_COMPRESSION)
@@ -122,7 +138,7 @@ def write_hdf5(rec: Recording, path: str | Path) -> Path:
         if rec.imu is not None:
             f.create_dataset("imu", data=np.asarray(rec.imu, dtype=IMU_DTYPE))
         if rec.homographies is not None:
-            hg = f.create_group("homographies")
+            hg = create_group(f, "homographies")
             hg.create_dataset("t_us", data=np.asarray(rec.homographies.t_us, dtype=np.int64))
             hg.create_dataset("H", data=np.asarray(rec.homographies.H, dtype=np.float64), **_COMPRESSION)
     return path

@@ -141,7 +141,7 @@ def write_tracks(tracks: Tracks, path: str | Path, *, header: bool = True, integ
 
 
 def _write_hdf5(tracks: Tracks, path: Path) -> None:
-    from fedetr.io.hdf5 import create_file, utf8_text
+    from fedetr.io.hdf5 import create_file, create_group, utf8_text
 
     with create_file(path) as f:  # the 1.8 object format and fixed-length strings, as recordings
         f.attrs["format"] = utf8_text(HDF5_FORMAT_NAME)
@@ -149,7 +149,7 @@ def _write_hdf5(tracks: Tracks, path: Path) -> None:
         if tracks.sensor_size is not None:
             f.attrs["sensor_size"] = np.array(tracks.sensor_size, dtype=np.int64)
         f.attrs["metadata"] = utf8_text(json.dumps(tracks.metadata, default=str))
-        g = f.create_group("tracks")
+        g = create_group(f, "tracks")
         for name in TRACK_DTYPE.names:
             g.create_dataset(name, data=np.ascontiguousarray(tracks.rows[name]), compression="gzip",
                              compression_opts=1)
