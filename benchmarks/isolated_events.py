@@ -48,10 +48,7 @@ def real_recordings(paths: list[str], ks: list[int], steps: int, weights: str | 
         for hm in itertools.islice(detector.heatmaps(rec), steps):
             if hm.event_pixels is None:
                 continue  # the network saw this step's frame
-            h, w = hm.event_pixels.shape
-            for kp in detector.keypoints(hm):
-                support.append(hm.event_pixels[np.clip(np.rint(kp.y).astype(int), 0, h - 1),
-                                               np.clip(np.rint(kp.x).astype(int), 0, w - 1)])
+            support += [hm.event_pixels_at(kp.x, kp.y) for kp in detector.keypoints(hm)]
         support = np.concatenate(support) if support else np.zeros(0, np.uint8)
         cells = []
         for k in ks:

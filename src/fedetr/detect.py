@@ -157,6 +157,13 @@ class Heatmaps:
     frame_time_us: int | None = None
     event_pixels: np.ndarray | None = None
 
+    def event_pixels_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``[K]`` :attr:`event_pixels` at the pixels nearest to ``(x, y)`` (``[K]`` sensor pixels; clipped to
+        the sensor); needs :attr:`event_pixels`."""
+        h, w = self.event_pixels.shape
+        rows = np.clip(np.rint(y), 0, h - 1).astype(np.intp)
+        return self.event_pixels[rows, np.clip(np.rint(x), 0, w - 1).astype(np.intp)]
+
     @property
     def heat(self) -> np.ndarray:
         """``[N, H, W]`` float32 sigmoid heatmaps (host memory)."""
@@ -555,10 +562,7 @@ class Detector:
                            channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
                            interval=heatmaps.interval, on_frame_corner=(rx != fx) | (ry != fy))
             if self.min_event_pixels and heatmaps.event_pixels is not None and count:
-                h, w = heatmaps.event_pixels.shape
-                col = np.clip(np.rint(kp.x), 0, w - 1).astype(np.intp)
-                row = np.clip(np.rint(kp.y), 0, h - 1).astype(np.intp)
-                kp = kp.subset(heatmaps.event_pixels[row, col] >= self.min_event_pixels)
+                kp = kp.subset(heatmaps.event_pixels_at(kp.x, kp.y) >= self.min_event_pixels)
             out.append(kp)
         return out
 
