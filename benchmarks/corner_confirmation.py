@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from sweep_postprocessing import sequence_set  # benchmarks/ is on sys.path when run as a script
-from fedetr.detect import FRAME_WINDOW_PX, KEEP_THRESHOLD, Detector
+from fedetr.detect import FRAME_WINDOW_PX, KEEP_THRESHOLD, Detector, values_at
 from fedetr.io import read_recording
 from fedetr.nn.checkpoint import load_model
 from fedetr.simulate.benchmark import load_sequence
@@ -35,9 +35,7 @@ def window_std(frame: np.ndarray, x: np.ndarray, y: np.ndarray, half: int = FRAM
     f = frame.astype(np.float32)
     size = (2 * half + 1, 2 * half + 1)
     mean, mean_sq = cv2.boxFilter(f, -1, size), cv2.boxFilter(f * f, -1, size)
-    std = np.sqrt(np.maximum(mean_sq - mean * mean, 0))
-    h, w = f.shape
-    return std[np.clip(np.round(y).astype(int), 0, h - 1), np.clip(np.round(x).astype(int), 0, w - 1)]
+    return values_at(np.sqrt(np.maximum(mean_sq - mean * mean, 0)), x, y)
 
 
 def confirmation(detector: Detector, recording, intervals: int) -> str:

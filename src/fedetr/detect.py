@@ -158,11 +158,8 @@ class Heatmaps:
     event_pixels: np.ndarray | None = None
 
     def event_pixels_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """``[K]`` :attr:`event_pixels` at the pixels nearest to ``(x, y)`` (``[K]`` sensor pixels; clipped to
-        the sensor); needs :attr:`event_pixels`."""
-        h, w = self.event_pixels.shape
-        rows = np.clip(np.rint(y), 0, h - 1).astype(np.intp)
-        return self.event_pixels[rows, np.clip(np.rint(x), 0, w - 1).astype(np.intp)]
+        """``[K]`` :attr:`event_pixels` at ``(x, y)`` (:func:`values_at`); needs :attr:`event_pixels`."""
+        return values_at(self.event_pixels, x, y)
 
     @property
     def heat(self) -> np.ndarray:
@@ -174,6 +171,12 @@ def channel_times(t_start_us: int, t_end_us: int, n: int) -> np.ndarray:
     """``[n]`` int64 µs stamps ``t_end - (n - 1 - k) * (t_end - t_start) / n`` for k = 0..n-1."""
     k = np.arange(n)
     return t_end_us - np.rint((n - 1 - k) * (t_end_us - t_start_us) / n).astype(np.int64)
+
+
+def values_at(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``[K]`` values of ``image`` ``[H, W]`` at the pixels nearest to ``(x, y)`` (``[K]`` pixels, clipped to it)."""
+    h, w = image.shape
+    return image[np.clip(np.rint(y), 0, h - 1).astype(np.intp), np.clip(np.rint(x), 0, w - 1).astype(np.intp)]
 
 
 def count_event_pixels(active: np.ndarray) -> np.ndarray:
