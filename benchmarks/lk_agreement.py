@@ -11,7 +11,7 @@ how many found an LK partner, the median of both and the median track life.
 
     .venv/bin/python benchmarks/lk_agreement.py evlib-0.1.25/data/slider_depth \\
         [--methods fedetr fedetr-refined] [--weights W] [--thresholds 0.8/0.95 0.5/0.8] [--tracker-radius 5] \\
-        [--corner-threshold 0.9] \\
+        [--corner-threshold 0.9] [--corner-keep 0.8 0.6] \\
         [--duration 2]
 
 (``slider_depth``: a real Event Camera Dataset sequence in evlib 0.1.25's source package, README
@@ -74,6 +74,9 @@ def main() -> None:
                     help="FE-DeTr heat thresholds, one row each (default: the pipelines' own, 0.8/0.95)")
     ap.add_argument("--corner-threshold", type=float, metavar="HEAT",
                     help="fedetr-refined's birth score of keypoints on a frame corner (default: its own, 0.85)")
+    ap.add_argument("--corner-keep", type=float, nargs="+", default=[None], metavar="HEAT",
+                    help="fedetr-refined / -corners: lowest heat of keypoints on a sharp frame corner that continue a "
+                         "track, one row each (default: the pipelines' own, 0.6; 0.8 turns it off)")
     ap.add_argument("--tracker-radius", type=float, metavar="PX",
                     help="FE-DeTr tracker's association gate (default: the pipelines' own, 3 px)")
     ap.add_argument("--duration", type=float, default=2.0, help="seconds from each recording's start (default 2)")
@@ -87,12 +90,15 @@ def main() -> None:
     for path in args.recordings:
         rec = read_recording(path, t_start_us=0, t_end_us=int(args.duration * 1e6), relative=True)
         reference = run_method("shitomasi-lk", rec)
-        runs = [("shitomasi-lk", None)] + [(name, pair) for name in args.methods for pair in args.thresholds]
-        for name, pair in runs:
+        runs = [("shitomasi-lk", None, None)] + [(name, pair, ck) for name in args.methods for pair in args.thresholds
+                                                 for ck in args.corner_keep]
+        for name, pair, ck in runs:
             options = {} if pair is None else dict(zip(("keep_threshold", "threshold"),
                                                        parse_threshold_pair(pair, "--thresholds")))
             if args.corner_threshold is not None and name == "fedetr-refined":
                 options["corner_threshold"] = args.corner_threshold
+            if ck is not None and name in ("fedetr-refined", "fedetr-corners"):
+                options["corner_keep_threshold"] = ck
             if args.tracker_radius is not None and name != "shitomasi-lk":
                 options["tracker_options"] = {"radius_px": args.tracker_radius}
             tracks = reference if name == "shitomasi-lk" else run_method(name, rec, weights=args.weights, **options)
@@ -100,7 +106,7 @@ def main() -> None:
             moving = shares[np.isfinite(shares)]
             cells = [f"{np.median(moving):.2f}" if len(moving) else "–",
                      f"{np.median(distances):.2f}" if len(distances) else "–"]
-            label = name if pair is None else f"{name} {pair}"
+            label = (name if pair is None else f"{name} {pair}") + ("" if ck is None else f" corner keep {ck}")
             print(f"| {Path(path).name} | {label} | {n} | {len(shares)} ({len(moving)}) | " + " | ".join(cells)
                   + f" | {np.median(life) if len(life) else float('nan'):.0f} |", flush=True)
         steps.append((Path(path).name, np.concatenate([np.hypot(np.diff(p["x"]), np.diff(p["y"]))

@@ -290,6 +290,42 @@ def test_corners_keeps_only_keypoints_on_a_frame_corner_where_the_network_saw_a_
     np.testing.assert_array_equal(blank["corners"], blank["refined"])
 
 
+def test_refined_and_corners_continue_tracks_on_a_sharp_corner_from_the_corner_keep_threshold(monkeypatch):
+    """A keypoint on a still frame corner and one on flat frame, heat 0.97 in the first interval (both start
+    tracks) and 0.7 in the next two: on the sharp corner ``refined`` and ``corners`` continue the track (corner
+    keep 0.6); on flat frame, in ``fedetr``, or with a corner keep of 0.8, the 0.7 keypoints continue nothing."""
+    import math
+
+    from conftest import make_recording
+    from fedetr.baselines import fedetr as pipelines
+    from test_detect import Scripted, _blob, _quadrant_corner
+
+    class Fading(Scripted):  # the first call's logits, then the second's
+        def forward(self, frame, voxel):
+            self.calls.append(None)
+            return self.logits[min(len(self.calls), 2) - 1][None]
+
+    rec = make_recording(3000, width=50, height=40, n_frames=4)
+    rec.frames.images[:] = _quadrant_corner(40, 50, 20.3, 15.6)
+    rec.frames.images[:, :, 38:] = 200  # flat where the second keypoint is
+    peaks = [(15.0, 21.0), (20.0, 44.0)]
+    heat = [_blob(40, 50, [(y, x, 10 + math.log(h / (1 - h))) for y, x in peaks]) for h in (0.97, 0.7)]
+    monkeypatch.setattr(pipelines, "_model", lambda weights, device: Fading(heat))
+
+    def rows_per_track(**options):  # pipeline -> rows of each track, by its first x
+        out = pipelines.track_fedetr_pipelines(rec, ("fedetr", "refined", "corners"), hot_pixels=None, **options)
+        return {p: sorted((round(float(g["x"][0])), len(g)) for g in t.by_id().values()) for p, t in out.items()}, out
+
+    counts, out = rows_per_track()
+    assert counts == {"fedetr": [(21, 10), (44, 10)], "refined": [(20, 30), (44, 10)], "corners": [(20, 30)]}
+    assert out["refined"].metadata["corner_keep_threshold"] == 0.6
+    assert out["fedetr"].metadata["corner_keep_threshold"] is None
+    counts, _ = rows_per_track(corner_keep_threshold=0.8)
+    assert counts["refined"] == [(20, 10), (44, 10)] and counts["corners"] == [(20, 10)]
+    with pytest.raises(FedetrError, match="corner_keep_threshold"):
+        pipelines.track_fedetr_pipelines(rec, ("refined",), corner_keep_threshold=0.0)
+
+
 def test_shitomasi_lk_tracks_given_points_with_their_ids():
     """Query points (two at the first frame, one from the sixth): Lucas-Kanade follows exactly those,
     with their ids and no Shi-Tomasi corners, along the true homography."""

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from conftest import SHARED, make_recording
-from fedetr.detect import (Detector, channel_times, local_maxima, nms_mask, refine_on_frame, refine_subpixel,
-                           threshold_calibration)
+from fedetr.detect import (Detector, channel_times, corner_isotropy, local_maxima, nms_mask, refine_on_frame,
+                           refine_subpixel, threshold_calibration)
 from fedetr.errors import FedetrError
 from fedetr.events import event_image, voxel_grid
 from fedetr.nn import FeDeTr
@@ -449,6 +449,45 @@ def test_snapped_keypoints_move_with_the_frame_corners_within_an_interval(monkey
     near = Detector(Scripted(logits), frame_refinement="snap")
     near_second = [near.keypoints(hm) for hm in near.heatmaps(rec)][1]
     assert near_second[0].x[0] == near_second[9].x[0]
+
+
+def test_corner_isotropy_is_high_at_a_corner_and_low_on_an_edge_or_flat_frame():
+    corner = corner_isotropy(_checker_corner(40, 50, 20.3, 15.6))
+    edge = corner_isotropy(np.where(np.arange(50) < 25, 60, 200).astype(np.uint8)[None].repeat(40, 0))
+    assert corner.shape == (40, 50) and corner.dtype == np.float32
+    assert corner[16, 20] > 0.9 and edge[20, 25] < 0.01 and corner[5, 5] == 0.0  # flat: no gradient at all
+
+
+def _quadrant_corner(h, w, cx, cy, smear_px=1):
+    """``[H, W]`` uint8 frame: the corner of a bright quadrant (200 DN right of ``cx`` and below ``cy``, 60 DN
+    elsewhere), area-sampled, smeared along x by a ``smear_px`` box as by motion blur."""
+    import cv2
+
+    n = 16
+    yy, xx = np.mgrid[0:h * n, 0:w * n]
+    xs, ys = (xx + 0.5) / n - 0.5, (yy + 0.5) / n - 0.5
+    fine = np.where((xs > cx) & (ys > cy), 200.0, 60.0)
+    return cv2.blur(np.rint(fine.reshape(h, n, w, n).mean(axis=(1, 3))).astype(np.uint8), (smear_px, 1))
+
+
+def test_snapped_keypoints_on_a_sharp_corner():
+    """``on_sharp_corner``: a corner 2 px further right in each next frame (0.2 px/ms) is sharp from the second
+    interval on with 2 ms exposures (0.4 px of motion during one), not with 8 ms (1.6 px), not smeared along
+    x (its gradients then mostly point one way), not in the first interval (no earlier frame: speed
+    unknown), and never without the ``"snap"`` refinement; the snap moves it onto the corner in every case."""
+    def intervals(exposure_us=2000, smear_px=1, refinement="snap"):
+        rec = make_recording(3000, width=50, height=40, n_frames=3, exposure_us=exposure_us)
+        rec.frames.images[1] = _quadrant_corner(40, 50, 20.3, 15.6, smear_px)
+        rec.frames.images[2] = _quadrant_corner(40, 50, 22.3, 15.6, smear_px)
+        detector = Detector(Scripted(_blob(40, 50, [(15.0, 21.0, 20)])), frame_refinement=refinement)
+        return [detector.keypoints(hm) for hm in detector.heatmaps(rec)]
+
+    first, second = intervals()
+    assert [k.on_sharp_corner.tolist() for k in first + second] == [[False]] * 10 + [[True]] * 10
+    for case in (intervals(exposure_us=8000), intervals(smear_px=11), intervals(refinement="shift")):
+        assert case[1][9].on_frame_corner.tolist() == [True]
+        assert not any(k.on_sharp_corner.any() for k in case[0] + case[1])
+    assert first[0].on_sharp_corner.dtype == bool
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -88,6 +88,13 @@ ANCHOR_SEARCH_PX = 3
 """How far (network pixels) from a keypoint the frame refinement looks for its frame-instant peak."""
 FRAME_MOTION_RADIUS_PX = 5.0
 """How far (sensor pixels) a snapped corner may lie from the previous frame's nearest one to take its motion."""
+SHARP_CORNER_WINDOW_PX = 7
+"""Side (pixels) of the window of the frame's structure tensor in :func:`corner_isotropy`."""
+SHARP_CORNER_ISOTROPY = 0.5
+"""Least :func:`corner_isotropy` of the frame at a keypoint on a sharp corner (:attr:`Keypoints.on_sharp_corner`)."""
+SHARP_CORNER_MAX_BLUR_PX = 1.0
+"""Most motion (pixels) of a sharp corner during its frame's exposure: its speed since the previous frame times the
+exposure (:attr:`Keypoints.on_sharp_corner`)."""
 ABLATIONS = (None, "events-only", "frames-only", "event-image")
 BLANK_FRAME_STD = 2.0
 """Default ``blank_frame_std`` (DN): a frame whose grey levels spread less carries no texture."""
@@ -112,6 +119,10 @@ class Keypoints:
         interval: index of the recording interval (frame index) the heatmap belongs to.
         on_frame_corner: bool, True where the frame refinement moved the keypoint to a corner of the
             frame (all False without refinement, on blank frames and where no corner is near).
+        on_sharp_corner: bool, True where that corner is sharp: the frame's structure tensor there is
+            isotropic (:func:`corner_isotropy` at least :data:`SHARP_CORNER_ISOTROPY`, not a straight or
+            motion-smeared edge) and the corner moved at most :data:`SHARP_CORNER_MAX_BLUR_PX` during the
+            frame's exposure (its speed since the previous frame; unknown: not sharp). ``"snap"`` refinement only.
     """
 
     x: np.ndarray
@@ -122,6 +133,7 @@ class Keypoints:
     time_us: int
     interval: int
     on_frame_corner: np.ndarray
+    on_sharp_corner: np.ndarray
 
     def __len__(self) -> int:
         return len(self.x)
@@ -129,7 +141,8 @@ class Keypoints:
     def subset(self, keep: np.ndarray) -> "Keypoints":
         """The keypoints where ``keep`` (``[K]`` bool) is True, in their order."""
         return replace(self, x=self.x[keep], y=self.y[keep], t=self.t[keep], score=self.score[keep],
-                       channel=self.channel[keep], on_frame_corner=self.on_frame_corner[keep])
+                       channel=self.channel[keep], on_frame_corner=self.on_frame_corner[keep],
+                       on_sharp_corner=self.on_sharp_corner[keep])
 
 
 @dataclass
@@ -157,6 +170,11 @@ class Heatmaps:
     frame_time_us: int | None = None
     event_pixels: np.ndarray | None = None
 
+    @property
+    def frame_exposure_us(self) -> int | None:
+        """The exposure (µs) of :attr:`frame`: the interval ends at the end of the exposure, the last channel's time."""
+        return None if self.frame_time_us is None else 2 * (int(self.t_us[-1]) - int(self.frame_time_us))
+
     def event_pixels_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """``[K]`` :attr:`event_pixels` at ``(x, y)`` (:func:`values_at`); needs :attr:`event_pixels`."""
         return values_at(self.event_pixels, x, y)
@@ -177,6 +195,18 @@ def values_at(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``[K]`` values of ``image`` ``[H, W]`` at the pixels nearest to ``(x, y)`` (``[K]`` pixels, clipped to it)."""
     h, w = image.shape
     return image[np.clip(np.rint(y), 0, h - 1).astype(np.intp), np.clip(np.rint(x), 0, w - 1).astype(np.intp)]
+
+
+def corner_isotropy(frame: np.ndarray) -> np.ndarray:
+    """``[H, W]`` float32 ratio λmin / λmax of the eigenvalues of ``frame``'s structure tensor (``[H, W]`` grey levels)
+    over :data:`SHARP_CORNER_WINDOW_PX`-wide windows, by OpenCV's ``cornerEigenValsAndVecs``: near 1 at a corner
+    whose gradients point every way, near 0 on a straight edge, and on a corner that motion blur smeared along
+    one direction; 0 on flat frame."""
+    import cv2
+
+    eig = cv2.cornerEigenValsAndVecs(np.ascontiguousarray(frame, dtype=np.float32), SHARP_CORNER_WINDOW_PX, 3)
+    low, high = np.minimum(eig[..., 0], eig[..., 1]), np.maximum(eig[..., 0], eig[..., 1])  # OpenCV's are unsorted
+    return np.where(high > 0, low / np.maximum(high, np.float32(1e-30)), np.float32(0)).astype(np.float32)
 
 
 def count_event_pixels(active: np.ndarray) -> np.ndarray:
@@ -553,9 +583,9 @@ class Detector:
         mask = nms_mask(logits, self.threshold, self.nms, self.nms_size)
         peaks = [torch.nonzero(mask[k], as_tuple=True) for k in range(logits.shape[0])]
         positions = [self._sensor_position(heatmaps, logits[k], ys, xs) for k, (ys, xs) in enumerate(peaks)]
-        refined = positions
+        refined, sharp = positions, None
         if self.frame_refinement and heatmaps.frame is not None:
-            refined = self._refine_on_frame(heatmaps, peaks, positions)
+            refined, sharp = self._refine_on_frame(heatmaps, peaks, positions)
         out = []
         for k, ((ys, xs), (fx, fy), (rx, ry)) in enumerate(zip(peaks, positions, refined)):
             count = len(ys)
@@ -563,7 +593,8 @@ class Detector:
                            t=np.full(count, heatmaps.t_us[k], dtype=np.int64),
                            score=torch.sigmoid(logits[k, ys, xs]).cpu().numpy().astype(np.float32),
                            channel=np.full(count, k, dtype=np.int64), time_us=int(heatmaps.t_us[k]),
-                           interval=heatmaps.interval, on_frame_corner=(rx != fx) | (ry != fy))
+                           interval=heatmaps.interval, on_frame_corner=(rx != fx) | (ry != fy),
+                           on_sharp_corner=np.zeros(count, dtype=bool) if sharp is None else sharp[k])
             if self.min_event_pixels and heatmaps.event_pixels is not None and count:
                 kp = kp.subset(heatmaps.event_pixels_at(kp.x, kp.y) >= self.min_event_pixels)
             out.append(kp)
@@ -584,13 +615,14 @@ class Detector:
         return fx.cpu().numpy(), fy.cpu().numpy()
 
     def _refine_on_frame(self, heatmaps: Heatmaps, peaks, positions):
-        """Each channel's positions corrected on the frame: snapped to its corners, or shifted by the
-        correction of their anchors (module docstring)."""
+        """``(positions, sharp)``: each channel's positions corrected on the frame, snapped to its corners or
+        shifted by the correction of their anchors (module docstring), and, for ``"snap"``, which of them are on
+        a sharp corner (:meth:`_snap_to_frame`; None for ``"shift"``)."""
         if self.frame_refinement == "snap":
             return self._snap_to_frame(heatmaps, positions)
         counts = [len(ys) for ys, _ in peaks]
         if not sum(counts):
-            return positions
+            return positions, None
         last = heatmaps.logits[-1]
         w = last.shape[-1]
         # the arg-max of the frame-instant logits within ANCHOR_SEARCH_PX of every pixel
@@ -600,41 +632,49 @@ class Detector:
         ax, ay = self._sensor_position(heatmaps, last, index // w, index % w)
         rx, ry = refine_on_frame(heatmaps.frame, ax, ay, self.frame_window_px, self.frame_max_shift_px)
         shift_x, shift_y = np.split(rx - ax, np.cumsum(counts)[:-1]), np.split(ry - ay, np.cumsum(counts)[:-1])
-        return [(fx + dx, fy + dy) for (fx, fy), dx, dy in zip(positions, shift_x, shift_y)]
+        return [(fx + dx, fy + dy) for (fx, fy), dx, dy in zip(positions, shift_x, shift_y)], None
 
     def _snap_to_frame(self, heatmaps: Heatmaps, positions):
-        """Each channel's positions moved to the frame's corners, then carried from the frame's time to
-        their channel's at the velocity of the corner since the previous interval's frame (module docstring)."""
+        """``(positions, sharp)``: each channel's positions moved to the frame's corners, then carried from the
+        frame's time to their channel's at the velocity of the corner since the previous interval's frame
+        (module docstring); and ``[K]`` bool, which of them lie on a sharp corner (:attr:`Keypoints.on_sharp_corner`;
+        the speed is known where the previous frame has a corner within :data:`FRAME_MOTION_RADIUS_PX`)."""
         snapped = [refine_on_frame(heatmaps.frame, fx, fy, self.frame_window_px, self.frame_max_shift_px)
                    for fx, fy in positions]
-        if heatmaps.frame_time_us is None:
-            return snapped
         moved = [(sx != fx) | (sy != fy) for (sx, sy), (fx, fy) in zip(snapped, positions)]
+        sharp = [np.zeros(len(m), dtype=bool) for m in moved]
+        if heatmaps.frame_time_us is None:
+            return snapped, sharp
         i = heatmaps.interval
         corners = np.unique(np.concatenate([np.stack([sx[m], sy[m]], axis=1) for (sx, sy), m in zip(snapped, moved)]),
                             axis=0)  # the instants of an interval mostly snap to the same corners
         self._frame_corners[i] = (heatmaps.frame_time_us, corners)
         self._frame_corners = {k: self._frame_corners[k] for k in (i - 1, i) if k in self._frame_corners}
         if i - 1 not in self._frame_corners or not len(self._frame_corners[i - 1][1]):
-            return snapped
+            return snapped, sharp
         from scipy.spatial import cKDTree
 
         t_before, before = self._frame_corners[i - 1]
+        frame_step_us = heatmaps.frame_time_us - t_before
         tree = cKDTree(before)
+        isotropy = corner_isotropy(heatmaps.frame)
         out = []
-        for (sx, sy), m, t_us in zip(snapped, moved, heatmaps.t_us):
+        for (sx, sy), m, t_us, on_sharp in zip(snapped, moved, heatmaps.t_us, sharp):
             here = np.stack([sx[m], sy[m]], axis=1)
             if len(here):
                 distance, nearest = tree.query(here, distance_upper_bound=FRAME_MOTION_RADIUS_PX)
                 found = np.isfinite(distance)
                 step = np.zeros_like(here)  # [K, 2] px since the previous frame; 0 without a corner within reach
                 step[found] = here[found] - before[nearest[found]]
-                carry = step * np.float32((t_us - heatmaps.frame_time_us) / (heatmaps.frame_time_us - t_before))
+                blur_px = distance[found] * heatmaps.frame_exposure_us / frame_step_us  # motion during the exposure
+                isotropic = values_at(isotropy, sx[m][found], sy[m][found]) >= SHARP_CORNER_ISOTROPY
+                on_sharp[np.flatnonzero(m)[found]] = isotropic & (blur_px <= SHARP_CORNER_MAX_BLUR_PX)
+                carry = step * np.float32((t_us - heatmaps.frame_time_us) / frame_step_us)
                 sx, sy = sx.copy(), sy.copy()
                 sx[m] += carry[:, 0]
                 sy[m] += carry[:, 1]
             out.append((sx, sy))
-        return out
+        return out, sharp
 
     def detect(self, recording: Recording, progress: bool = False) -> Iterator[Keypoints]:
         """Yield :class:`Keypoints` for every heatmap instant of ``recording`` in time order."""

@@ -9,7 +9,9 @@
   saw one (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``: each keypoint moved to the
   frame's corner next to it by ``cornerSubPix``, then carried to its instant at the corner's velocity
   since the previous frame); a keypoint that the frame confirms (moved to one of its corners) starts a
-  track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``.
+  track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``; one on a sharp corner
+  (isotropic gradients, not smeared by motion during the exposure) continues a track from
+  ``corner_keep_threshold`` (0.6), the others from ``keep_threshold``.
 * ``"corners"``: ``"refined"`` keeping, on the intervals whose frame the network saw, only the
   keypoints that the frame refinement moved to a frame corner, and bridging gaps of up to
   :data:`CORNERS_WINDOW_US` (90 ms) there: fewer tracks, each one confirmed by the frame, whose
@@ -47,6 +49,9 @@ PIPELINES = ("fedetr", "refined", "corners", "paper", "release")
 CORNER_THRESHOLD = 0.85
 """Default birth score of the ``refined`` and ``corners`` pipelines' keypoints on a frame corner (README,
 "Frame refinement")."""
+CORNER_KEEP_THRESHOLD = 0.6
+"""Default lowest heat of the ``refined`` and ``corners`` pipelines' keypoints on a sharp frame corner
+(:attr:`~fedetr.detect.Keypoints.on_sharp_corner`) that continue a track (README, "Frame refinement")."""
 CORNERS_WINDOW_US = 90_000
 """The ``corners`` pipeline's tracker memory (µs) on intervals with a frame (on the others the tracker's,
 60 ms): its confirmed keypoints come in sparser instants and are safe to bridge further (README,
@@ -67,7 +72,7 @@ def _model(weights: str | None, device: str):
 def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights: str | Path | None = None,
                            ablation: str | None = None, threshold: float = DETECTION_THRESHOLD,
                            keep_threshold: float = KEEP_THRESHOLD, corner_threshold: float = CORNER_THRESHOLD,
-                           device: str = "cpu",
+                           corner_keep_threshold: float = CORNER_KEEP_THRESHOLD, device: str = "cpu",
                            tracker_options: dict | None = None, input_scale: float = 1.0,
                            interval_us: int | None = None, events_per_interval: int | None = None,
                            max_interval_us: int | None = MAX_EVENT_WINDOW_US, hot_pixels="auto",
@@ -87,6 +92,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         keep_threshold: ``fedetr``, ``refined`` and ``corners`` only: lowest score that may continue a track.
         corner_threshold: ``refined`` and ``corners``: birth score of keypoints moved to a frame corner, used as
             ``min(threshold, max(keep_threshold, corner_threshold))``.
+        corner_keep_threshold: ``refined`` and ``corners``: lowest score of keypoints on a sharp frame corner
+            that may continue a track, used as ``min(keep_threshold, corner_keep_threshold)``.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines; a ``window_us``
             there is also ``corners``' memory on intervals with a frame).
@@ -113,7 +120,10 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         raise ConfigError(f"need 0 < keep_threshold <= threshold < 1, got {keep_threshold} and {threshold}")
     if not 0 < corner_threshold < 1:
         raise ConfigError(f"need 0 < corner_threshold < 1, got {corner_threshold}")
+    if not 0 < corner_keep_threshold < 1:
+        raise ConfigError(f"need 0 < corner_keep_threshold < 1, got {corner_keep_threshold}")
     corner_birth = min(threshold, max(keep_threshold, corner_threshold))
+    corner_keep = min(keep_threshold, corner_keep_threshold)
     corners_window = (tracker_options or {}).get("window_us", CORNERS_WINDOW_US)
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
@@ -122,10 +132,11 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     for p in pipelines:
         opts = dict(tracker_options or {})
         if p in OURS:
-            det = Detector(model, threshold=keep_threshold, nms="local", subpixel="centroid",
+            det = Detector(model, threshold=corner_keep if p in SNAPPED else keep_threshold, nms="local",
+                           subpixel="centroid",
                            frame_refinement="snap" if p in SNAPPED else None, min_event_pixels=min_event_pixels,
                            **detector)
-            opts.setdefault("keep_score", keep_threshold)
+            opts.setdefault("keep_score", corner_keep if p in SNAPPED else keep_threshold)
             opts.setdefault("birth_score", threshold)
         else:
             det = Detector(model, threshold=threshold, nms="block", subpixel=None, min_event_pixels=None, **detector)
@@ -139,6 +150,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         for p, (det, tracker, chunks) in stages.items():
             confirming = p == "corners" and hm.frame is not None
             for kp in det.keypoints(hm):
+                if p in SNAPPED and corner_keep < keep_threshold:
+                    kp = kp.subset(kp.on_sharp_corner | (kp.score > keep_threshold))
                 if confirming:
                     kp = kp.subset(kp.on_frame_corner)
                 births = None if det.frame_refinement is None else np.where(
@@ -153,6 +166,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                        "tracker": tracker.config, "threshold": threshold,
                        "keep_threshold": keep_threshold if p in OURS else None,
                        "corner_threshold": corner_birth if p in SNAPPED else None,
+                       "corner_keep_threshold": corner_keep if p in SNAPPED else None,
                        "frame_window_us": corners_window if p == "corners" else None,
                        "input_scale": input_scale, "hot_pixels": hot,
                        "min_event_pixels": det.min_event_pixels if p in OURS else None})
