@@ -1,6 +1,7 @@
 """How the ``fedetr`` pipeline's ground-truth scores depend on its post-processing: keep / birth
 thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) and its corner
-births, ``fedetr-corners`` with other tracker settings on blank-frame intervals, the tracker's gate
+births and its sharp-corner continuation, ``fedetr-corners`` with other tracker settings on blank-frame intervals,
+the tracker's gate
 and memory, or the offline track smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's
 tracks for comparison). The network runs once per sequence; each setting
 then re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
@@ -56,6 +57,15 @@ BIRTHS = [("fedetr, birth 0.95", None, 0.95, None), ("snap, birth 0.95", "snap",
           ("snap, corner births 0.85 (fedetr-refined)", "snap", 0.95, 0.85),
           ("snap, corner births 0.8", "snap", 0.95, 0.8)]
 """(label, frame refinement, birth, birth of keypoints on a frame corner) of ``--sweep births`` (keep 0.8)."""
+CORNER_KEEP = [("corner keep off (0.8)", None, {}), ("corner keep 0.7", 0.7, {}),
+               ("corner keep 0.6 (fedetr-refined's)", 0.6, {}), ("corner keep 0.5", 0.5, {}),
+               ("corner keep 0.6, isotropy >= 0.5", 0.6, {"SHARP_CORNER_ISOTROPY": 0.5}),
+               ("corner keep 0.6, no isotropy gate", 0.6, {"SHARP_CORNER_ISOTROPY": 0.0}),
+               ("corner keep 0.6, no blur gate", 0.6, {"SHARP_CORNER_MAX_BLUR_PX": np.inf}),
+               ("corner keep 0.6, no gates", 0.6, {"SHARP_CORNER_ISOTROPY": 0.0, "SHARP_CORNER_MAX_BLUR_PX": np.inf})]
+"""(label, lowest heat of keypoints on a sharp frame corner that continue a track, :mod:`fedetr.detect` constants
+set for the row) of ``--sweep corner-keep``: ``fedetr-refined`` (snap, keep 0.8, corner births 0.85) and, with
+``--corners``, ``fedetr-corners``."""
 TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 px", {"radius_px": 2.0}),
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
@@ -87,14 +97,16 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
 
 def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float = 0.0, degree: int = 2,
           corner: float | None = None, corners_only: bool = False, blank: dict | None = None,
-          **tracker_options) -> list[str]:
+          corner_keep: float | None = None, **tracker_options) -> list[str]:
     """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``
     (``corner``: the birth score of keypoints on a frame corner; ``corners_only``: on frames, only those, as
-    ``fedetr-corners``; ``blank``: the settings of ``BLANK`` on blank-frame intervals), then
+    ``fedetr-corners``; ``blank``: the settings of ``BLANK`` on blank-frame intervals; ``corner_keep``: the
+    lowest score of keypoints on a sharp frame corner that continue a track), then
     ``Tracks.smoothed(smooth_us, degree)``."""
     scored = []
     for condition, rec, heatmaps in runs:
-        tracker = Tracker("fedetr", keep_score=keep, birth_score=birth, **tracker_options)
+        tracker = Tracker("fedetr", keep_score=keep if corner_keep is None else min(keep, corner_keep),
+                          birth_score=birth, **tracker_options)
         radius_px = tracker.radius_px
         rows = []
         for hm in heatmaps:
@@ -104,7 +116,10 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
                         **((blank or {}) if hm.frame is None else {})}
             tracker.radius_px = float(settings["radius_px"])  # the gate has no per-update argument
             for kp in detector.keypoints(hm):
-                kp = kp.subset(kp.score > settings["keep"])
+                kept = kp.score > settings["keep"]
+                if corner_keep is not None:
+                    kept |= kp.on_sharp_corner & (kp.score > corner_keep)
+                kp = kp.subset(kept)
                 if confirming:
                     kp = kp.subset(kp.on_frame_corner)
                 births = None if corner is None else np.where(kp.on_frame_corner, corner, settings["birth"])
@@ -133,19 +148,23 @@ def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "blank", "tracker", "smoothing"),
-                    default="thresholds")
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "corner-keep", "blank", "tracker",
+                                        "smoothing"), default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",
                     help="(keep, birth) pairs of --sweep thresholds, e.g. 0.3/0.4 (default: the built-in list)")
+    ap.add_argument("--corners", action="store_true", help="--sweep corner-keep: score fedetr-corners instead")
     args = ap.parse_args()
     pairs = THRESHOLDS if not args.pairs else [parse_threshold_pair(p, "--pairs") for p in args.pairs]
     torch.set_num_threads(args.threads)
     size = None if args.size is None else parse_size(args.size, minimum=MIN_SIZE)
     model = load_model(args.weights)
-    detector = Detector(model, threshold=min(k for k, _ in pairs), nms="local")
+    lowest = min(k for k, _ in pairs) if args.sweep == "thresholds" else 0.8
+    if args.sweep == "corner-keep":
+        lowest = min(ck for _, ck, _ in CORNER_KEEP if ck is not None)
+    detector = Detector(model, threshold=lowest, nms="local")
     runs = []
     for spec in sequence_set(args.sequences, size):
         rec = load_sequence(spec)
@@ -161,6 +180,17 @@ def main() -> None:
         for keep, birth in pairs:
             detector.threshold = keep
             print(f"| keep {keep} / birth {birth} | " + " | ".join(score(detector, runs, keep, birth)) + " |")
+        return
+    if args.sweep == "corner-keep":
+        import fedetr.detect
+
+        detector.frame_refinement = "snap"
+        defaults = {name: getattr(fedetr.detect, name) for _, _, gates in CORNER_KEEP for name in gates}
+        for label, corner_keep, gates in CORNER_KEEP:
+            for name, value in {**defaults, **gates}.items():
+                setattr(fedetr.detect, name, value)  # read by Detector._snap_to_frame at each call
+            cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=args.corners, corner_keep=corner_keep)
+            print(f"| {label} | " + " | ".join(cells) + " |")
         return
     detector.threshold = 0.8
     if args.sweep == "births":

@@ -90,7 +90,7 @@ FRAME_MOTION_RADIUS_PX = 5.0
 """How far (sensor pixels) a snapped corner may lie from the previous frame's nearest one to take its motion."""
 SHARP_CORNER_WINDOW_PX = 7
 """Side (pixels) of the window of the frame's structure tensor in :func:`corner_isotropy`."""
-SHARP_CORNER_ISOTROPY = 0.5
+SHARP_CORNER_ISOTROPY = 0.3
 """Least :func:`corner_isotropy` of the frame at a keypoint on a sharp corner (:attr:`Keypoints.on_sharp_corner`)."""
 SHARP_CORNER_MAX_BLUR_PX = 1.0
 """Most motion (pixels) of a sharp corner during its frame's exposure: its speed since the previous frame times the
