@@ -484,7 +484,7 @@ def test_snapped_keypoints_on_a_sharp_corner():
 
     first, second = intervals()
     assert [k.on_sharp_corner.tolist() for k in first + second] == [[False]] * 10 + [[True]] * 10
-    for case in (intervals(exposure_us=8000), intervals(smear_px=11), intervals(refinement="shift")):
+    for case in (intervals(exposure_us=8000), intervals(smear_px=15), intervals(refinement="shift")):
         assert case[1][9].on_frame_corner.tolist() == [True]
         assert not any(k.on_sharp_corner.any() for k in case[0] + case[1])
     assert first[0].on_sharp_corner.dtype == bool
