@@ -122,7 +122,8 @@ class Keypoints:
         on_sharp_corner: bool, True where that corner is sharp: the frame's structure tensor there is
             isotropic (:func:`corner_isotropy` at least :data:`SHARP_CORNER_ISOTROPY`, not a straight or
             motion-smeared edge) and the corner moved at most :data:`SHARP_CORNER_MAX_BLUR_PX` during the
-            frame's exposure (its speed since the previous frame; unknown: not sharp). ``"snap"`` refinement only.
+            frame's exposure (its speed since the previous frame; unknown: not sharp; a frame stored without
+            its exposure time, as in EC folders, counts as sharp in time). ``"snap"`` refinement only.
     """
 
     x: np.ndarray
