@@ -28,8 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--thresholds", metavar="KEEP/BIRTH",
                         help="fedetr methods: heat a keypoint needs to continue / to start a track (default 0.8/0.95; "
                              "lower for more, less precise tracks; fedetr-refined, fedetr-corners: a keypoint on a "
-                             "frame corner starts one from min(0.85, BIRTH)); the paper's and the release's "
-                             "pipelines use BIRTH")
+                             "frame corner starts one from min(0.85, BIRTH), one on a sharp frame corner continues "
+                             "one from min(0.6, KEEP)); the paper's and the release's pipelines use BIRTH")
     parser.add_argument("--keep-hot-pixels", action="store_true",
                         help="fedetr methods: let the network see every pixel's events (default: events of pixels "
                              "that fire over 10x their neighbours' rate in the first 2 s, or in any later 2 s from "
