@@ -1,9 +1,8 @@
 """How the ``fedetr`` pipeline's ground-truth scores depend on its post-processing: keep / birth
-thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) and its corner
-births and its sharp-corner continuation, ``fedetr-corners`` with other tracker settings on blank-frame intervals,
-the tracker's gate
-and memory, or the offline track smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's
-tracks for comparison). The network runs once per sequence; each setting
+thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) with its corner
+births and its sharp-corner continuation, ``fedetr-corners`` with other tracker settings on
+blank-frame intervals, the tracker's gate and memory, or the offline track smoother
+(``Tracks.smoothed``, also applied to Shi-Tomasi+LK's tracks for comparison). The network runs once per sequence; each setting
 then re-runs NMS, refinement and the tracker on the same heatmaps. Prints, per condition, the GT median
 error at δt = 100 ms (px), the share of pairs within 3 px and the number of tracks longer than 0.1 s.
 
