@@ -27,7 +27,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 import torch
 
-from fedetr.baselines.fedetr import CORNERS_WINDOW_US
+from fedetr.baselines.fedetr import CORNERS_WINDOW_US, birth_scores, tracked_keypoints
 from fedetr.baselines.klt import track_shitomasi_lk
 from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
@@ -115,13 +115,8 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
                         **((blank or {}) if hm.frame is None else {})}
             tracker.radius_px = float(settings["radius_px"])  # the gate has no per-update argument
             for kp in detector.keypoints(hm):
-                kept = kp.score > settings["keep"]
-                if corner_keep is not None:
-                    kept |= kp.on_sharp_corner & (kp.score > corner_keep)
-                kp = kp.subset(kept)
-                if confirming:
-                    kp = kp.subset(kp.on_frame_corner)
-                births = None if corner is None else np.where(kp.on_frame_corner, corner, settings["birth"])
+                kp = tracked_keypoints(kp, settings["keep"], corner_keep, confirming)
+                births = birth_scores(kp, settings["birth"], corner)
                 rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births, settings["window_us"]))
         scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
     return gt_cells(scored)

@@ -326,6 +326,27 @@ def test_refined_and_corners_continue_tracks_on_a_sharp_corner_from_the_corner_k
         pipelines.track_fedetr_pipelines(rec, ("refined",), corner_keep_threshold=0.0)
 
 
+def test_tracked_keypoints_and_birth_scores_select_as_the_pipelines_do():
+    """Four keypoints (heat 0.9 / 0.7 / 0.7 / 0.5; the second and fourth on a sharp frame corner, the third on a
+    corner that is not sharp): keep 0.8 passes the first; a corner keep of 0.6 adds the second (not the fourth,
+    below it); frame corners only drops the first (on no corner); births are the corner birth on a corner."""
+    from fedetr.baselines.fedetr import birth_scores, tracked_keypoints
+    from fedetr.detect import Keypoints
+
+    n = 4
+    kp = Keypoints(x=np.arange(n, dtype=np.float32), y=np.zeros(n, np.float32), t=np.zeros(n, np.int64),
+                   score=np.array([0.9, 0.7, 0.7, 0.5], np.float32), channel=np.zeros(n, np.int64), time_us=0,
+                   interval=0, on_frame_corner=np.array([False, True, True, True]),
+                   on_sharp_corner=np.array([False, True, False, True]))
+    assert tracked_keypoints(kp, 0.8).x.tolist() == [0]
+    assert tracked_keypoints(kp, 0.8, 0.6).x.tolist() == [0, 1]
+    assert tracked_keypoints(kp, 0.8, 0.6, frame_corners_only=True).x.tolist() == [1]
+    assert tracked_keypoints(kp, 0.6, frame_corners_only=True).x.tolist() == [1, 2]
+    assert birth_scores(kp, 0.95) is None
+    assert birth_scores(kp, 0.95, 0.85).tolist() == pytest.approx([0.95, 0.85, 0.85, 0.85])
+    assert birth_scores(kp, 0.8, 0.85).tolist() == pytest.approx([0.8] * 4)  # never above the birth threshold
+
+
 def test_shitomasi_lk_tracks_given_points_with_their_ids():
     """Query points (two at the first frame, one from the sixth): Lucas-Kanade follows exactly those,
     with their ids and no Shi-Tomasi corners, along the true homography."""

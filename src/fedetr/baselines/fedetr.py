@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector
+from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector, Keypoints
 from fedetr.errors import ConfigError
 from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
@@ -60,6 +60,27 @@ SNAPPED = ("refined", "corners")
 """The pipelines that move keypoints to the frame's corners."""
 OURS = ("fedetr",) + SNAPPED
 """The pipelines with fedetr's post-processing (local maxima, sub-pixel, keep < birth) and tracker."""
+
+
+def tracked_keypoints(keypoints: Keypoints, keep_threshold: float, corner_keep_threshold: float | None = None,
+                      frame_corners_only: bool = False) -> Keypoints:
+    """The keypoints that fedetr's pipelines hand their tracker: heat above ``keep_threshold`` or, given
+    ``corner_keep_threshold``, on a sharp frame corner with heat above that; with ``frame_corners_only``
+    (``corners`` on an interval with a frame) only those the frame refinement moved to a frame corner."""
+    kept = keypoints.score > keep_threshold
+    if corner_keep_threshold is not None:
+        kept |= keypoints.on_sharp_corner & (keypoints.score > corner_keep_threshold)
+    if frame_corners_only:
+        kept &= keypoints.on_frame_corner
+    return keypoints.subset(kept)
+
+
+def birth_scores(keypoints: Keypoints, birth_threshold: float, corner_birth: float | None = None) -> np.ndarray | None:
+    """``[K]`` lowest heat at which each keypoint may start a track: ``min(corner_birth, birth_threshold)`` on
+    a frame corner, ``birth_threshold`` elsewhere; None (the tracker's own) without ``corner_birth``."""
+    if corner_birth is None:
+        return None
+    return np.where(keypoints.on_frame_corner, min(corner_birth, birth_threshold), birth_threshold)
 
 
 @functools.lru_cache(maxsize=4)
@@ -150,12 +171,9 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
         for p, (det, tracker, chunks) in stages.items():
             confirming = p == "corners" and hm.frame is not None
             for kp in det.keypoints(hm):
-                if p in SNAPPED and corner_keep < keep_threshold:
-                    kp = kp.subset(kp.on_sharp_corner | (kp.score > keep_threshold))
-                if confirming:
-                    kp = kp.subset(kp.on_frame_corner)
-                births = None if det.frame_refinement is None else np.where(
-                    kp.on_frame_corner, min(corner_birth, tracker.birth_score), tracker.birth_score)
+                if p in OURS:
+                    kp = tracked_keypoints(kp, keep_threshold, corner_keep if p in SNAPPED else None, confirming)
+                births = birth_scores(kp, tracker.birth_score, corner_birth if p in SNAPPED else None)
                 chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births,
                                              corners_window if confirming else None))
         if progress is not None:
