@@ -658,7 +658,7 @@ class Detector:
         t_before, before = self._frame_corners[i - 1]
         frame_step_us = heatmaps.frame_time_us - t_before
         tree = cKDTree(before)
-        isotropy = corner_isotropy(heatmaps.frame)
+        isotropy = None  # [H, W], computed once a corner with a partner in the previous frame needs it
         out = []
         for (sx, sy), m, t_us, on_sharp in zip(snapped, moved, heatmaps.t_us, sharp):
             here = np.stack([sx[m], sy[m]], axis=1)
@@ -667,9 +667,12 @@ class Detector:
                 found = np.isfinite(distance)
                 step = np.zeros_like(here)  # [K, 2] px since the previous frame; 0 without a corner within reach
                 step[found] = here[found] - before[nearest[found]]
-                blur_px = distance[found] * heatmaps.frame_exposure_us / frame_step_us  # motion during the exposure
-                isotropic = values_at(isotropy, sx[m][found], sy[m][found]) >= SHARP_CORNER_ISOTROPY
-                on_sharp[np.flatnonzero(m)[found]] = isotropic & (blur_px <= SHARP_CORNER_MAX_BLUR_PX)
+                if found.any():
+                    if isotropy is None:
+                        isotropy = corner_isotropy(heatmaps.frame)
+                    blur_px = distance[found] * heatmaps.frame_exposure_us / frame_step_us  # motion during the exposure
+                    isotropic = values_at(isotropy, sx[m][found], sy[m][found]) >= SHARP_CORNER_ISOTROPY
+                    on_sharp[np.flatnonzero(m)[found]] = isotropic & (blur_px <= SHARP_CORNER_MAX_BLUR_PX)
                 carry = step * np.float32((t_us - heatmaps.frame_time_us) / frame_step_us)
                 sx, sy = sx.copy(), sy.copy()
                 sx[m] += carry[:, 0]
