@@ -127,6 +127,26 @@ def test_a_window_per_update_bridges_a_longer_gap_for_that_update_only():
         Tracker("fedetr").update([1.0], [1.0], [0], window_us=0)
 
 
+def test_a_smoothing_per_update_emits_that_update_raw():
+    """A track at rest, then a detection 0.5 px off: the default 8 ms filter emits it between the two;
+    ``smoothing_us=0`` on that update emits it where it was detected; a later update filters again."""
+    def offset_row(smoothing_us):
+        tr = Tracker("fedetr")
+        for k in range(4):
+            tr.update([10.0], [10.0], [k * 2_000], score=[0.99])
+        row = tr.update([10.5], [10.0], [8_000], score=[0.99], smoothing_us=smoothing_us)
+        return tr, row["x"][0]
+    tr, filtered = offset_row(None)
+    assert 10.0 < filtered < 10.4
+    tr, raw = offset_row(0.0)
+    assert raw == pytest.approx(10.5)
+    assert tr.update([11.0], [10.0], [10_000], score=[0.99])["x"][0] < 10.9  # the tracker's 8 ms again
+    with pytest.raises(ConfigError, match="smoothing"):
+        Tracker("release").update([1.0], [1.0], [0], smoothing_us=0.0)
+    with pytest.raises(ConfigError, match=">= 0"):
+        Tracker("fedetr").update([1.0], [1.0], [0], smoothing_us=-1.0)
+
+
 def test_release_mode_reemits_stale_corners_until_expiry():
     tr = Tracker("release", window_us=10 * STEP)
     tr.update([10.0, 50.0], [10.0, 10.0], [0, 0])

@@ -503,14 +503,16 @@ class Tracker:
         self._nxt = np.empty(capacity, np.int64)
         self._head = np.empty(1 << _HASH_BITS, np.int64)
 
-    def update(self, x, y, t, score=None, birth_score=None, window_us=None) -> np.ndarray:
+    def update(self, x, y, t, score=None, birth_score=None, window_us=None, smoothing_us=None) -> np.ndarray:
         """Feed keypoints (``[K]`` columns: px, px, µs, optional score); returns new track rows.
 
         ``birth_score``: optional ``[K]`` score each keypoint needs to start a track, in place of the
         tracker's ``birth_score`` (``paper``/``fedetr``; e.g. lower for keypoints that a frame corner
         confirms). ``window_us``: optional memory (µs) for this update in place of the tracker's
         ``window_us`` (``paper``/``fedetr``): tracks whose last detection is older when a batch
-        arrives end, the others may continue. Keypoints are grouped into batches of equal time
+        arrives end, the others may continue. ``smoothing_us``: optional time constant (µs) of the position
+        filter for this update in place of the tracker's ``smoothing_us`` (``fedetr``; 0: the detections
+        as they are). Keypoints are grouped into batches of equal time
         stamp, processed in time order; a time before the last one of an earlier update raises
         :class:`FedetrError`. Returns a
         :data:`TRACK_DTYPE` array: for ``paper``/``fedetr`` one row per kept keypoint (at its
@@ -526,11 +528,14 @@ class Tracker:
         births = np.full(len(x), float(births)) if births.ndim == 0 else np.ascontiguousarray(births)
         if not (len(x) == len(y) == len(t) == len(s) == len(births)):
             raise FedetrError("keypoint columns x, y, t, score, birth_score differ in length")
-        if (birth_score is not None or window_us is not None) and self.mode == "release":
-            raise ConfigError("the release tracker takes no birth score or window per update")
+        if (birth_score is not None or window_us is not None or smoothing_us is not None) and self.mode == "release":
+            raise ConfigError("the release tracker takes no birth score, window or smoothing per update")
         window = self.window_us if window_us is None else int(window_us)
         if window <= 0:
             raise ConfigError(f"tracker window_us must be positive, got {window_us}")
+        smoothing = self.smoothing_us if smoothing_us is None else float(smoothing_us)
+        if not smoothing >= 0:
+            raise ConfigError(f"tracker smoothing_us must be >= 0, got {smoothing_us}")
         if not len(x):
             return np.empty(0, TRACK_DTYPE)
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
@@ -560,7 +565,7 @@ class Tracker:
             b, self._n_live, self.next_id = _track_batches(
                 x, y, t, s, births, ids, ox, oy, starts, ends, b, *self._state, self._n_live, self.next_id,
                 self.radius_px, window, self.one_to_one, self.predict,
-                self.smoothing_us, self.velocity_smoothing_us, self._head, self._nxt)
+                smoothing, self.velocity_smoothing_us, self._head, self._nxt)
         ok = ids >= 0
         rows = np.empty(int(ok.sum()), TRACK_DTYPE)
         rows["x"], rows["y"], rows["t"], rows["id"] = ox[ok], oy[ok], t[ok], ids[ok]
