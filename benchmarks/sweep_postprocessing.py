@@ -1,6 +1,6 @@
 """How the ``fedetr`` pipeline's ground-truth scores depend on its post-processing: keep / birth
 thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) with its corner
-births, its sharp-corner continuation and its unfiltered rows on frames, ``fedetr-corners`` with
+births, its sharp-corner continuation and its raw rows on frame corners, ``fedetr-corners`` with
 other tracker settings on blank-frame intervals, the tracker's gate and memory, or the offline track
 smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's tracks for comparison). The network
 runs once per sequence; each setting then re-runs NMS, refinement and the tracker on the same heatmaps.
@@ -28,7 +28,7 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 import torch
 
-from fedetr.baselines.fedetr import CORNERS_WINDOW_US, SNAPPED_SMOOTHING_US, birth_scores, tracked_keypoints
+from fedetr.baselines.fedetr import CORNERS_WINDOW_US, birth_scores, tracked_keypoints
 from fedetr.baselines.klt import track_shitomasi_lk
 from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
@@ -80,10 +80,11 @@ BLANK = [("fedetr-corners", {}), ("blank: memory 10 ms", {"window_us": 10_000}),
 keypoints on a frame corner where the network saw a frame, 90 ms memory there) with another tracker memory (µs),
 gate (px) or keep / birth score for the intervals whose frame was blank (the event image); their defaults are
 60 ms, 3 px, 0.8 / 0.95."""
-FRAME_SMOOTHING = [("8 ms (the tracker's, as on blank frames)", 8_000.0), ("4 ms", 4_000.0), ("2 ms", 2_000.0),
-                   ("none (fedetr-refined's)", 0.0)]
-"""(label, position filter time constant µs on intervals with a frame) of ``--sweep frame-smoothing``:
-``fedetr-refined`` (snap, keep 0.8, corner births 0.85, corner keep 0.6) and, with ``--corners``, ``fedetr-corners``."""
+CORNER_ROWS = [("filtered rows (the tracker's 8 ms)", False, {}), ("raw rows on frame corners (default)", True, {}),
+               ("filtered, 4 ms", False, {"smoothing_us": 4_000.0}), ("filtered, none (0 ms)", False, {"smoothing_us": 0.0})]
+"""(label, rows of keypoints on a frame corner where they are, :class:`~fedetr.track.Tracker` options) of
+``--sweep corner-rows``, each for ``fedetr-refined`` (snap, keep 0.8, corner births 0.85, corner keep 0.6) and
+``fedetr-corners``."""
 SMOOTHING = [("online filter only (default)", 0.0, 2), ("+ offline 10 ms", 10_000.0, 2), ("+ offline 20 ms", 20_000.0, 2),
              ("+ offline 40 ms", 40_000.0, 2), ("+ offline 40 ms, linear", 40_000.0, 1)]
 """(label, σ µs, degree) of ``--sweep smoothing``: :meth:`~fedetr.track.Tracks.smoothed` after the tracker."""
@@ -101,13 +102,12 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
 
 def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float = 0.0, degree: int = 2,
           corner: float | None = None, corners_only: bool = False, blank: dict | None = None,
-          corner_keep: float | None = None, frame_smoothing_us: float = SNAPPED_SMOOTHING_US,
-          **tracker_options) -> list[str]:
+          corner_keep: float | None = None, raw_corners: bool = True, **tracker_options) -> list[str]:
     """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``
     (``corner``: the birth score of keypoints on a frame corner; ``corners_only``: on frames, only those, as
     ``fedetr-corners``; ``blank``: the settings of ``BLANK`` on blank-frame intervals; ``corner_keep``: the
-    lowest score of keypoints on a sharp frame corner that continue a track; ``frame_smoothing_us``: with a frame
-    refinement, the tracker's position filter on intervals with a frame), then ``Tracks.smoothed(smooth_us, degree)``."""
+    lowest score of keypoints on a sharp frame corner that continue a track; ``raw_corners``: rows of keypoints on a
+    frame corner where they are, not filtered, as the pipelines emit them), then ``Tracks.smoothed(smooth_us, degree)``."""
     scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep if corner_keep is None else min(keep, corner_keep),
@@ -120,11 +120,11 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
                         "window_us": CORNERS_WINDOW_US if confirming else None,
                         **((blank or {}) if hm.frame is None else {})}
             tracker.radius_px = float(settings["radius_px"])  # the gate has no per-update argument
-            smoothing = frame_smoothing_us if detector.frame_refinement and hm.frame is not None else None
             for kp in detector.keypoints(hm):
                 kp = tracked_keypoints(kp, settings["keep"], corner_keep, confirming)
                 births = birth_scores(kp, settings["birth"], corner)
-                rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births, settings["window_us"], smoothing))
+                raw = kp.on_frame_corner if raw_corners and detector.frame_refinement else None
+                rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births, settings["window_us"], raw))
         scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
     return gt_cells(scored)
 
@@ -149,7 +149,7 @@ def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
-    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "corner-keep", "frame-smoothing",
+    ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "corner-keep", "corner-rows",
                                         "blank", "tracker", "smoothing"), default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
@@ -157,7 +157,7 @@ def main() -> None:
     ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",
                     help="(keep, birth) pairs of --sweep thresholds, e.g. 0.3/0.4 (default: the built-in list)")
     ap.add_argument("--corners", action="store_true",
-                    help="--sweep corner-keep / frame-smoothing: score fedetr-corners instead")
+                    help="--sweep corner-keep: score fedetr-corners instead")
     args = ap.parse_args()
     pairs = THRESHOLDS if not args.pairs else [parse_threshold_pair(p, "--pairs") for p in args.pairs]
     torch.set_num_threads(args.threads)
@@ -166,7 +166,7 @@ def main() -> None:
     lowest = min(k for k, _ in pairs) if args.sweep == "thresholds" else 0.8
     if args.sweep == "corner-keep":
         lowest = min(ck for _, ck, _ in CORNER_KEEP if ck is not None)
-    if args.sweep == "frame-smoothing":
+    if args.sweep == "corner-rows":
         lowest = 0.6
     detector = Detector(model, threshold=lowest, nms="local")
     runs = []
@@ -196,12 +196,13 @@ def main() -> None:
             cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=args.corners, corner_keep=corner_keep)
             print(f"| {label} | " + " | ".join(cells) + " |")
         return
-    if args.sweep == "frame-smoothing":
+    if args.sweep == "corner-rows":
         detector.frame_refinement = "snap"
-        for label, sigma_us in FRAME_SMOOTHING:
-            cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=args.corners, corner_keep=0.6,
-                          frame_smoothing_us=sigma_us)
-            print(f"| {label} | " + " | ".join(cells) + " |")
+        for pipeline, corners_only in (("fedetr-refined", False), ("fedetr-corners", True)):
+            for label, raw, options in CORNER_ROWS:
+                cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=corners_only, corner_keep=0.6,
+                              raw_corners=raw, **options)
+                print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
         return
     detector.threshold = 0.8
     if args.sweep == "births":

@@ -127,24 +127,23 @@ def test_a_window_per_update_bridges_a_longer_gap_for_that_update_only():
         Tracker("fedetr").update([1.0], [1.0], [0], window_us=0)
 
 
-def test_a_smoothing_per_update_emits_that_update_raw():
-    """A track at rest, then a detection 0.5 px off: the default 8 ms filter emits it between the two;
-    ``smoothing_us=0`` on that update emits it where it was detected; a later update filters again."""
-    def offset_row(smoothing_us):
+def test_raw_rows_keep_the_detected_position_and_the_filtered_state():
+    """A track at rest, then a detection 0.5 px off: the 8 ms filter emits a row between the two, ``raw``
+    emits it where it was detected; either way the track's state is the same, so the next rows agree."""
+    def rows(raw):
         tr = Tracker("fedetr")
         for k in range(4):
             tr.update([10.0], [10.0], [k * 2_000], score=[0.99])
-        row = tr.update([10.5], [10.0], [8_000], score=[0.99], smoothing_us=smoothing_us)
-        return tr, row["x"][0]
-    tr, filtered = offset_row(None)
-    assert 10.0 < filtered < 10.4
-    tr, raw = offset_row(0.0)
-    assert raw == pytest.approx(10.5)
-    assert tr.update([11.0], [10.0], [10_000], score=[0.99])["x"][0] < 10.9  # the tracker's 8 ms again
-    with pytest.raises(ConfigError, match="smoothing"):
-        Tracker("release").update([1.0], [1.0], [0], smoothing_us=0.0)
-    with pytest.raises(ConfigError, match=">= 0"):
-        Tracker("fedetr").update([1.0], [1.0], [0], smoothing_us=-1.0)
+        offset = tr.update([10.5, 30.0], [10.0, 30.0], [8_000, 8_000], score=[0.99, 0.99], raw=raw)
+        return offset, tr.update([10.5], [10.0], [10_000], score=[0.99])
+    (filtered, after), (raw, raw_after) = rows(None), rows([True, False])
+    assert 10.0 < filtered["x"][0] < 10.4 and raw["x"][0] == pytest.approx(10.5)
+    assert raw["x"][1] == filtered["x"][1] == 30.0  # a new track's first row is its detection either way
+    assert raw_after["x"][0] == pytest.approx(after["x"][0]) and raw_after["id"][0] == after["id"][0]
+    with pytest.raises(ConfigError, match="raw"):
+        Tracker("release").update([1.0], [1.0], [0], raw=[True])
+    with pytest.raises(FedetrError, match="differ in length"):
+        Tracker("fedetr").update([1.0], [1.0], [0], raw=[True, False])
 
 
 def test_release_mode_reemits_stale_corners_until_expiry():

@@ -216,14 +216,14 @@ def _closest_first(pk, pj, pd, nk, n_tracks):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_batch(kx, ky, kt, ks, kb, out_id, out_x, out_y,
+def _track_batch(kx, ky, kt, ks, kb, kraw, out_id, out_x, out_y,
                  tx, ty, tt, tvx, tvy, tid, tn, n_live, next_id,
                  radius, window, one_to_one, predict, tau_p, tau_v, head, nxt):  # pragma: no cover
     """Associate one batch of keypoints (one time stamp) with the live tracks, in place.
 
-    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores, ``kb`` the score each needs to start a track;
-    ``out_id`` receives the id (-1: dropped), ``out_x, out_y`` the emitted position (the filtered one
-    for the keypoint updating a track).
+    Keypoints: ``kx, ky`` px, ``kt`` µs, ``ks`` scores, ``kb`` the score each needs to start a track,
+    ``kraw`` whether its row keeps its own position; ``out_id`` receives the id (-1: dropped), ``out_x, out_y``
+    the emitted position (the filtered one for the keypoint updating a track, unless ``kraw``).
     Track state follows an alpha-beta filter whose gains depend on the time since the last
     detection: ``1 - exp(-dt / tau)`` with time constants ``tau_p`` (position; 0: raw detections)
     and ``tau_v`` (velocity), so sparse detections are trusted more than dense ones.
@@ -303,7 +303,8 @@ def _track_batch(kx, ky, kt, ks, kb, out_id, out_x, out_y,
             ry = ky[k] - (ty[j] + tvy[j] * dt)
             tx[j] += tvx[j] * dt + gain_p * rx; ty[j] += tvy[j] * dt + gain_p * ry
             tvx[j] += gain_v * rx / dt; tvy[j] += gain_v * ry / dt
-        out_x[k] = tx[j]; out_y[k] = ty[j]
+        if not kraw[k]:
+            out_x[k] = tx[j]; out_y[k] = ty[j]
         tt[j] = kt[k]; tn[j] += 1
     for k in range(nk):
         if match[k] >= 0:
@@ -320,7 +321,7 @@ def _track_batch(kx, ky, kt, ks, kb, out_id, out_x, out_y,
 
 
 @numba.njit(cache=True, nogil=True)
-def _track_batches(kx, ky, kt, ks, kb, out_id, out_x, out_y, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn,
+def _track_batches(kx, ky, kt, ks, kb, kraw, out_id, out_x, out_y, starts, ends, b, tx, ty, tt, tvx, tvy, tid, tn,
                    n_live, next_id, radius, window, one_to_one, predict, tau_p, tau_v,
                    head, nxt):  # pragma: no cover
     """Run :func:`_track_batch` over batches ``b, b+1, ...`` while the track arrays have room.
@@ -333,8 +334,8 @@ def _track_batches(kx, ky, kt, ks, kb, out_id, out_x, out_y, starts, ends, b, tx
         hi = ends[b]
         if n_live + (hi - lo) > cap:
             break
-        n_live, next_id = _track_batch(kx[lo:hi], ky[lo:hi], kt[lo:hi], ks[lo:hi], kb[lo:hi], out_id[lo:hi],
-                                       out_x[lo:hi], out_y[lo:hi], tx, ty, tt, tvx, tvy, tid, tn, n_live,
+        n_live, next_id = _track_batch(kx[lo:hi], ky[lo:hi], kt[lo:hi], ks[lo:hi], kb[lo:hi], kraw[lo:hi],
+                                       out_id[lo:hi], out_x[lo:hi], out_y[lo:hi], tx, ty, tt, tvx, tvy, tid, tn, n_live,
                                        next_id, radius, window, one_to_one, predict, tau_p, tau_v,
                                        head, nxt)
         b += 1
@@ -503,16 +504,16 @@ class Tracker:
         self._nxt = np.empty(capacity, np.int64)
         self._head = np.empty(1 << _HASH_BITS, np.int64)
 
-    def update(self, x, y, t, score=None, birth_score=None, window_us=None, smoothing_us=None) -> np.ndarray:
+    def update(self, x, y, t, score=None, birth_score=None, window_us=None, raw=None) -> np.ndarray:
         """Feed keypoints (``[K]`` columns: px, px, µs, optional score); returns new track rows.
 
         ``birth_score``: optional ``[K]`` score each keypoint needs to start a track, in place of the
         tracker's ``birth_score`` (``paper``/``fedetr``; e.g. lower for keypoints that a frame corner
         confirms). ``window_us``: optional memory (µs) for this update in place of the tracker's
         ``window_us`` (``paper``/``fedetr``): tracks whose last detection is older when a batch
-        arrives end, the others may continue. ``smoothing_us``: optional time constant (µs) of the position
-        filter for this update in place of the tracker's ``smoothing_us`` (``fedetr``; 0: the detections
-        as they are). Keypoints are grouped into batches of equal time
+        arrives end, the others may continue. ``raw``: optional ``[K]`` bool, True where a keypoint's row
+        is where it was detected, not the track's filtered position (``fedetr``; the track's state, which
+        predicts where it goes next, is filtered all the same). Keypoints are grouped into batches of equal time
         stamp, processed in time order; a time before the last one of an earlier update raises
         :class:`FedetrError`. Returns a
         :data:`TRACK_DTYPE` array: for ``paper``/``fedetr`` one row per kept keypoint (at its
@@ -526,23 +527,21 @@ class Tracker:
         s = np.ones(len(x)) if score is None else np.ascontiguousarray(score, dtype=np.float64)
         births = np.asarray(self.birth_score if birth_score is None else birth_score, dtype=np.float64)
         births = np.full(len(x), float(births)) if births.ndim == 0 else np.ascontiguousarray(births)
-        if not (len(x) == len(y) == len(t) == len(s) == len(births)):
-            raise FedetrError("keypoint columns x, y, t, score, birth_score differ in length")
-        if (birth_score is not None or window_us is not None or smoothing_us is not None) and self.mode == "release":
-            raise ConfigError("the release tracker takes no birth score, window or smoothing per update")
+        raws = np.zeros(len(x), dtype=bool) if raw is None else np.ascontiguousarray(raw, dtype=bool)
+        if not (len(x) == len(y) == len(t) == len(s) == len(births) == len(raws)):
+            raise FedetrError("keypoint columns x, y, t, score, birth_score, raw differ in length")
+        if (birth_score is not None or window_us is not None or raw is not None) and self.mode == "release":
+            raise ConfigError("the release tracker takes no birth score, window or raw rows per update")
         window = self.window_us if window_us is None else int(window_us)
         if window <= 0:
             raise ConfigError(f"tracker window_us must be positive, got {window_us}")
-        smoothing = self.smoothing_us if smoothing_us is None else float(smoothing_us)
-        if not smoothing >= 0:
-            raise ConfigError(f"tracker smoothing_us must be >= 0, got {smoothing_us}")
         if not len(x):
             return np.empty(0, TRACK_DTYPE)
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
             raise FedetrError("keypoint coordinates must be finite")
         if np.any(np.diff(t) < 0):
             order = np.argsort(t, kind="stable")
-            x, y, t, s, births = x[order], y[order], t[order], s[order], births[order]
+            x, y, t, s, births, raws = x[order], y[order], t[order], s[order], births[order], raws[order]
         if t[0] < self._last_t:
             raise FedetrError(f"keypoint time {t[0]} µs is before the previous update's {self._last_t} µs")
         self._last_t = int(t[-1])
@@ -551,7 +550,7 @@ class Tracker:
         keep = s >= self.keep_score
         if not keep.any():  # an empty batch would reach the compiled core without a time stamp
             return np.empty(0, TRACK_DTYPE)
-        x, y, t, s, births = x[keep], y[keep], t[keep], s[keep], births[keep]
+        x, y, t, s, births, raws = x[keep], y[keep], t[keep], s[keep], births[keep], raws[keep]
         bounds = np.flatnonzero(np.diff(t)) + 1
         starts = np.concatenate(([0], bounds))
         ends = np.concatenate((bounds, [len(t)]))
@@ -563,9 +562,9 @@ class Tracker:
             if need > len(self._state[0]):
                 self._alloc(2 * need)
             b, self._n_live, self.next_id = _track_batches(
-                x, y, t, s, births, ids, ox, oy, starts, ends, b, *self._state, self._n_live, self.next_id,
+                x, y, t, s, births, raws, ids, ox, oy, starts, ends, b, *self._state, self._n_live, self.next_id,
                 self.radius_px, window, self.one_to_one, self.predict,
-                smoothing, self.velocity_smoothing_us, self._head, self._nxt)
+                self.smoothing_us, self.velocity_smoothing_us, self._head, self._nxt)
         ok = ids >= 0
         rows = np.empty(int(ok.sum()), TRACK_DTYPE)
         rows["x"], rows["y"], rows["t"], rows["id"] = ox[ok], oy[ok], t[ok], ids[ok]

@@ -11,8 +11,9 @@
   since the previous frame); a keypoint that the frame confirms (moved to one of its corners) starts a
   track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``; one on a sharp corner
   (isotropic gradients, not smeared by motion during the exposure) continues a track from
-  ``corner_keep_threshold`` (0.6), the others from ``keep_threshold``. On those intervals the tracker
-  emits its rows where the keypoints are, unfiltered (:data:`SNAPPED_SMOOTHING_US`).
+  ``corner_keep_threshold`` (0.6), the others from ``keep_threshold``. The row of a keypoint on a frame
+  corner is where the snap put it (:meth:`Tracker.update <fedetr.track.Tracker.update>` ``raw``): the
+  tracker's position filter would only lag behind the corner; the track's state is filtered as ever.
 * ``"corners"``: ``"refined"`` keeping, on the intervals whose frame the network saw, only the
   keypoints that the frame refinement moved to a frame corner, and bridging gaps of up to
   :data:`CORNERS_WINDOW_US` (90 ms) there: fewer tracks, each one confirmed by the frame, whose
@@ -57,10 +58,6 @@ CORNERS_WINDOW_US = 90_000
 """The ``corners`` pipeline's tracker memory (µs) on intervals with a frame (on the others the tracker's,
 60 ms): its confirmed keypoints come in sparser instants and are safe to bridge further (README,
 "Frame-confirmed keypoints")."""
-SNAPPED_SMOOTHING_US = 0.0
-"""The ``refined`` and ``corners`` pipelines' position filter (:class:`~fedetr.track.Tracker` ``smoothing_us``, µs) on
-intervals with a frame: none, the rows sit where the snapped keypoints are; a filter there only lags behind the
-frame's corners (README, "Frame refinement"). On the others the tracker's, 8 ms, as in ``fedetr``."""
 SNAPPED = ("refined", "corners")
 """The pipelines that move keypoints to the frame's corners."""
 OURS = ("fedetr",) + SNAPPED
@@ -122,8 +119,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
             that may continue a track, used as ``min(keep_threshold, corner_keep_threshold)``.
         device: torch device of the network.
         tracker_options: extra :class:`~fedetr.track.Tracker` arguments (all pipelines; a ``window_us``
-            there is also ``corners``' memory on intervals with a frame, a ``smoothing_us`` also the position
-            filter of ``refined`` and ``corners`` there, by default :data:`SNAPPED_SMOOTHING_US`).
+            there is also ``corners``' memory on intervals with a frame).
         input_scale: resize factor of the network input (keypoints stay in sensor pixels).
         interval_us, events_per_interval: recordings without frames: the detector's event window
             (µs or events; default :data:`~fedetr.recording.EVENTS_PER_PIXEL` per sensor pixel).
@@ -152,7 +148,6 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     corner_birth = min(threshold, max(keep_threshold, corner_threshold))
     corner_keep = min(keep_threshold, corner_keep_threshold)
     corners_window = (tracker_options or {}).get("window_us", CORNERS_WINDOW_US)
-    snapped_smoothing = (tracker_options or {}).get("smoothing_us", SNAPPED_SMOOTHING_US)
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
                     events_per_interval=events_per_interval, max_interval_us=max_interval_us, hot_pixels=hot_pixels)
@@ -177,13 +172,13 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     for hm in network.heatmaps(recording):
         for p, (det, tracker, chunks) in stages.items():
             confirming = p == "corners" and hm.frame is not None
-            smoothing = snapped_smoothing if p in SNAPPED and hm.frame is not None else None
             for kp in det.keypoints(hm):
                 if p in OURS:
                     kp = tracked_keypoints(kp, keep_threshold, corner_keep if p in SNAPPED else None, confirming)
                 births = birth_scores(kp, tracker.birth_score, corner_birth if p in SNAPPED else None)
                 chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births,
-                                             corners_window if confirming else None, smoothing))
+                                             corners_window if confirming else None,
+                                             kp.on_frame_corner if p in SNAPPED else None))
         if progress is not None:
             progress()
     hot = None if network.hot_pixel_mask is None else int(network.hot_pixel_mask.sum())
@@ -194,7 +189,6 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                        "corner_threshold": corner_birth if p in SNAPPED else None,
                        "corner_keep_threshold": corner_keep if p in SNAPPED else None,
                        "frame_window_us": corners_window if p == "corners" else None,
-                       "frame_smoothing_us": snapped_smoothing if p in SNAPPED else None,
                        "input_scale": input_scale, "hot_pixels": hot,
                        "min_event_pixels": det.min_event_pixels if p in OURS else None})
             for p, (det, tracker, chunks) in stages.items()}
