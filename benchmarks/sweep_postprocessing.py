@@ -81,7 +81,8 @@ keypoints on a frame corner where the network saw a frame, 90 ms memory there) w
 gate (px) or keep / birth score for the intervals whose frame was blank (the event image); their defaults are
 60 ms, 3 px, 0.8 / 0.95."""
 CORNER_ROWS = [("filtered rows (the tracker's 8 ms)", False, {}), ("raw rows on frame corners (default)", True, {}),
-               ("filtered, 4 ms", False, {"smoothing_us": 4_000.0}), ("filtered, none (0 ms)", False, {"smoothing_us": 0.0})]
+               ("filtered, 4 ms", False, {"smoothing_us": 4_000.0}),
+               ("filtered, none (0 ms)", False, {"smoothing_us": 0.0})]
 """(label, rows of keypoints on a frame corner where they are, :class:`~fedetr.track.Tracker` options) of
 ``--sweep corner-rows``, each for ``fedetr-refined`` (snap, keep 0.8, corner births 0.85, corner keep 0.6) and
 ``fedetr-corners``."""
@@ -107,7 +108,8 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
     (``corner``: the birth score of keypoints on a frame corner; ``corners_only``: on frames, only those, as
     ``fedetr-corners``; ``blank``: the settings of ``BLANK`` on blank-frame intervals; ``corner_keep``: the
     lowest score of keypoints on a sharp frame corner that continue a track; ``raw_corners``: rows of keypoints on a
-    frame corner where they are, not filtered, as the pipelines emit them), then ``Tracks.smoothed(smooth_us, degree)``."""
+    frame corner where they are, not filtered, as the pipelines emit them), then
+    ``Tracks.smoothed(smooth_us, degree)``."""
     scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep if corner_keep is None else min(keep, corner_keep),
