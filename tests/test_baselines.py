@@ -316,8 +316,14 @@ def test_refined_and_corners_continue_tracks_on_a_sharp_corner_from_the_corner_k
         out = pipelines.track_fedetr_pipelines(rec, ("fedetr", "refined", "corners"), hot_pixels=None, **options)
         return {p: sorted((round(float(g["x"][0])), len(g)) for g in t.by_id().values()) for p, t in out.items()}, out
 
+    raw_rows = []  # the raw flags each pipeline's tracker got: keypoints on a frame corner in refined / corners
+    update = pipelines.Tracker.update
+    monkeypatch.setattr(pipelines.Tracker, "update", lambda self, *a: raw_rows.append(a[6]) or update(self, *a))
     counts, out = rows_per_track()
     assert counts == {"fedetr": [(21, 10), (44, 10)], "refined": [(20, 30), (44, 10)], "corners": [(20, 30)]}
+    flags = [r for r in raw_rows if r is not None]  # refined's and corners', not fedetr's
+    assert len(flags) == 2 * (len(raw_rows) - len(flags)) and any(r.any() for r in flags)
+    monkeypatch.setattr(pipelines.Tracker, "update", update)
     assert out["refined"].metadata["corner_keep_threshold"] == 0.6
     assert out["fedetr"].metadata["corner_keep_threshold"] is None
     counts, _ = rows_per_track(corner_keep_threshold=0.8)
