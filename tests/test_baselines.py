@@ -293,7 +293,8 @@ def test_corners_keeps_only_keypoints_on_a_frame_corner_where_the_network_saw_a_
 def test_refined_and_corners_continue_tracks_on_a_sharp_corner_from_the_corner_keep_threshold(monkeypatch):
     """A keypoint on a still frame corner and one on flat frame, heat 0.97 in the first interval (both start
     tracks) and 0.7 in the next two: on the sharp corner ``refined`` and ``corners`` continue the track (corner
-    keep 0.6); on flat frame, in ``fedetr``, or with a corner keep of 0.8, the 0.7 keypoints continue nothing."""
+    keep 0.6); on flat frame, in ``fedetr``, or with a corner keep of 0.8, the 0.7 keypoints continue nothing.
+    ``refined`` and ``corners`` ask their tracker for raw rows on frame corners, ``fedetr`` does not."""
     import math
 
     from conftest import make_recording
