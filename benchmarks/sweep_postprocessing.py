@@ -28,7 +28,8 @@ import fedetr  # noqa: F401  (first: sets the OpenMP wait policy before torch st
 import numpy as np
 import torch
 
-from fedetr.baselines.fedetr import CORNERS_WINDOW_US, birth_scores, tracked_keypoints
+from fedetr.baselines.fedetr import (CORNER_KEEP_THRESHOLD, CORNER_THRESHOLD, CORNERS_WINDOW_US, birth_scores,
+                                     tracked_keypoints)
 from fedetr.baselines.klt import track_shitomasi_lk
 from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
@@ -169,7 +170,7 @@ def main() -> None:
     if args.sweep == "corner-keep":
         lowest = min(ck for _, ck, _ in CORNER_KEEP if ck is not None)
     if args.sweep == "corner-rows":
-        lowest = 0.6
+        lowest = CORNER_KEEP_THRESHOLD
     detector = Detector(model, threshold=lowest, nms="local")
     runs = []
     for spec in sequence_set(args.sequences, size):
@@ -202,8 +203,8 @@ def main() -> None:
         detector.frame_refinement = "snap"
         for pipeline, corners_only in (("fedetr-refined", False), ("fedetr-corners", True)):
             for label, raw, options in CORNER_ROWS:
-                cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=corners_only, corner_keep=0.6,
-                              raw_corners=raw, **options)
+                cells = score(detector, runs, 0.8, 0.95, corner=CORNER_THRESHOLD, corners_only=corners_only,
+                              corner_keep=CORNER_KEEP_THRESHOLD, raw_corners=raw, **options)
                 print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
         return
     detector.threshold = 0.8
