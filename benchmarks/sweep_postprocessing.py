@@ -1,7 +1,8 @@
 """How the ``fedetr`` pipeline's ground-truth scores depend on its post-processing: keep / birth
 thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) with its corner
 births, its sharp-corner continuation and its raw rows on frame corners, ``fedetr-corners`` with
-other tracker settings on blank-frame intervals, the tracker's gate and memory, or the offline track
+other tracker settings on blank-frame intervals, how both carry their tracks over event surfaces on
+blank-frame intervals (``--sweep carry``), the tracker's gate and memory, or the offline track
 smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's tracks for comparison). The network
 runs once per sequence; each setting then re-runs NMS, refinement and the tracker on the same heatmaps.
 Prints, per condition, the GT median error at δt = 100 ms (px), the share of pairs within 3 px and the
@@ -29,11 +30,12 @@ import numpy as np
 import torch
 
 from fedetr.baselines.fedetr import (CORNER_KEEP_THRESHOLD, CORNER_THRESHOLD, CORNERS_WINDOW_US, birth_scores,
-                                     tracked_keypoints)
+                                     carry_over_surface, tracked_keypoints)
 from fedetr.baselines.klt import track_shitomasi_lk
 from fedetr.cli import parse_size, parse_threshold_pair
 from fedetr.cli.simulate import MIN_SIZE
-from fedetr.detect import Detector
+from fedetr.detect import SURFACE_BLUR_PX, SURFACE_TAU_SHARE, Detector, Heatmaps
+from fedetr.events import event_surface
 from fedetr.harness import BENCHMARK_INTERVAL_US
 from fedetr.metrics import gt_metrics
 from fedetr.nn.checkpoint import load_model
@@ -78,9 +80,26 @@ BLANK = [("fedetr-corners", {}), ("blank: memory 10 ms", {"window_us": 10_000}),
          ("blank: keep 0.85 / birth 0.97", {"keep": 0.85, "birth": 0.97}),
          ("blank: gate 2 px", {"radius_px": 2.0}), ("blank: gate 1.5 px", {"radius_px": 1.5})]
 """(label, settings on blank-frame intervals) of ``--sweep blank``: ``fedetr-corners`` (corner births 0.85, only
-keypoints on a frame corner where the network saw a frame, 90 ms memory there) with another tracker memory (µs),
-gate (px) or keep / birth score for the intervals whose frame was blank (the event image); their defaults are
-60 ms, 3 px, 0.8 / 0.95."""
+keypoints on a frame corner where the network saw a frame, 90 ms memory there) tracking the intervals whose frame was
+blank (the event image) with the nearest-neighbour tracker, as it did before it carried its tracks over event
+surfaces there (``--sweep carry``), with another tracker memory (µs), gate (px) or keep / birth score there; their
+defaults are 60 ms, 3 px, 0.8 / 0.95."""
+CARRY = [("nearest-neighbour tracker (no carry)", None, {}), ("carried over event surfaces (default)", {}, {}),
+         ("carried, surfaces recomputed as the default", {"tau_share": SURFACE_TAU_SHARE, "blur_px": SURFACE_BLUR_PX}, {}),
+         ("carried, tau 0.1 of the interval", {"tau_share": 0.1, "blur_px": SURFACE_BLUR_PX}, {}),
+         ("carried, tau 0.2 of the interval", {"tau_share": 0.2, "blur_px": SURFACE_BLUR_PX}, {}),
+         ("carried, tau 0.4 of the interval", {"tau_share": 0.4, "blur_px": SURFACE_BLUR_PX}, {}),
+         ("carried, tau 1.5 of the interval", {"tau_share": 1.5, "blur_px": SURFACE_BLUR_PX}, {}),
+         ("carried, blur 0.7 px", {"tau_share": SURFACE_TAU_SHARE, "blur_px": 0.7}, {}),
+         ("carried, blur 1.5 px", {"tau_share": SURFACE_TAU_SHARE, "blur_px": 1.5}, {}),
+         ("carried, window 15 px", {}, {"window_px": 15}), ("carried, window 31 px", {}, {"window_px": 31}),
+         ("carried, forward-backward 0.5 px", {}, {"fb_threshold_px": 0.5}),
+         ("carried, forward-backward 2 px", {}, {"fb_threshold_px": 2.0})]
+"""(label, event surface settings, :func:`~fedetr.baselines.fedetr.carry_over_surface` options) of ``--sweep carry``:
+``fedetr-refined`` and ``fedetr-corners`` on the intervals whose frame is blank. Surface settings None: not carried
+(the nearest-neighbour tracker there, as before); empty: the detector's own surfaces; else recomputed from the
+interval's events without the pixels the detector found hot, with that time constant (share of the interval) and
+blur (px)."""
 CORNER_ROWS = [("filtered rows (the tracker's 8 ms)", False, {}), ("raw rows on frame corners (default)", True, {}),
                ("filtered, 4 ms", False, {"smoothing_us": 4_000.0}),
                ("filtered, none (0 ms)", False, {"smoothing_us": 0.0})]
@@ -104,20 +123,29 @@ def sequence_set(name: str, size: tuple[int, int] | None) -> list[SequenceSpec]:
 
 def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float = 0.0, degree: int = 2,
           corner: float | None = None, corners_only: bool = False, blank: dict | None = None,
-          corner_keep: float | None = None, raw_corners: bool = True, **tracker_options) -> list[str]:
+          corner_keep: float | None = None, raw_corners: bool = True, carry: dict | None = None,
+          **tracker_options) -> list[str]:
     """One table row: GT cells per condition for ``detector`` + ``Tracker("fedetr", keep, birth, **options)``
     (``corner``: the birth score of keypoints on a frame corner; ``corners_only``: on frames, only those, as
     ``fedetr-corners``; ``blank``: the settings of ``BLANK`` on blank-frame intervals; ``corner_keep``: the
     lowest score of keypoints on a sharp frame corner that continue a track; ``raw_corners``: rows of keypoints on a
-    frame corner where they are, not filtered, as the pipelines emit them), then
+    frame corner where they are, not filtered, as the pipelines emit them; ``carry``: with the frame refinement,
+    the options of :func:`~fedetr.baselines.fedetr.carry_over_surface` on intervals whose frame input was the event
+    image, as the pipelines track them (default ``{}``), or False: the nearest-neighbour tracker there), then
     ``Tracks.smoothed(smooth_us, degree)``."""
     scored = []
     for condition, rec, heatmaps in runs:
         tracker = Tracker("fedetr", keep_score=keep if corner_keep is None else min(keep, corner_keep),
                           birth_score=birth, **tracker_options)
         radius_px = tracker.radius_px
-        rows = []
+        rows, previous = [], None
         for hm in heatmaps:
+            if detector.frame_refinement and hm.event_pixels is not None and carry is not False:
+                kps = [tracked_keypoints(kp, keep) for kp in detector.keypoints(hm)]
+                rows.append(carry_over_surface(tracker, previous, hm, kps, birth, **(carry or {})))
+                previous = hm
+                continue
+            previous = hm
             confirming = corners_only and hm.frame is not None
             settings = {"keep": keep, "birth": birth, "radius_px": radius_px,
                         "window_us": CORNERS_WINDOW_US if confirming else None,
@@ -130,6 +158,22 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
                 rows.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births, settings["window_us"], raw))
         scored.append((condition, rec, Tracks(concat_rows(rows), rec.sensor_size).smoothed(smooth_us, degree)))
     return gt_cells(scored)
+
+
+def recomputed_surfaces(rec: Recording, heatmaps: list[Heatmaps], hot: np.ndarray | None, tau_share: float,
+                        blur_px: float) -> list[Heatmaps]:
+    """``heatmaps`` with every event surface recomputed from the interval's events (those of the ``hot`` ``[H, W]``
+    pixels dropped) at time constant ``tau_share`` of the interval and ``blur_px``."""
+    events = rec.events if hot is None else rec.events[~hot[rec.events["y"], rec.events["x"]]]
+    out = []
+    for hm in heatmaps:
+        n = len(hm.t_us)
+        t_end = int(hm.t_us[-1])
+        interval_us = (t_end - int(hm.t_us[0])) * n / (n - 1)
+        inside = events[np.searchsorted(events["t"], t_end - interval_us):]
+        out.append(replace(hm, event_surface=event_surface(inside, t_end, tau_share * interval_us, rec.sensor_size,
+                                                           blur_px=blur_px)))
+    return out
 
 
 def gt_cells(scored: Iterable[tuple[str, Recording, Tracks]]) -> list[str]:
@@ -153,10 +197,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "corner-keep", "corner-rows",
-                                        "blank", "tracker", "smoothing"), default="thresholds")
+                                        "blank", "carry", "tracker", "smoothing"), default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--conditions", nargs="+", choices=CONDITIONS, help="only these conditions (default: all)")
     ap.add_argument("--pairs", nargs="+", metavar="KEEP/BIRTH",
                     help="(keep, birth) pairs of --sweep thresholds, e.g. 0.3/0.4 (default: the built-in list)")
     ap.add_argument("--corners", action="store_true",
@@ -169,13 +214,16 @@ def main() -> None:
     lowest = min(k for k, _ in pairs) if args.sweep == "thresholds" else 0.8
     if args.sweep == "corner-keep":
         lowest = min(ck for _, ck, _ in CORNER_KEEP if ck is not None)
-    if args.sweep == "corner-rows":
+    if args.sweep in ("corner-rows", "carry"):
         lowest = CORNER_KEEP_THRESHOLD
-    detector = Detector(model, threshold=lowest, nms="local")
-    runs = []
+    detector = Detector(model, threshold=lowest, nms="local", event_surfaces=True)
+    runs, hot = [], []
     for spec in sequence_set(args.sequences, size):
+        if args.conditions and spec.condition not in args.conditions:
+            continue
         rec = load_sequence(spec)
         runs.append((spec.condition, rec, list(detector.heatmaps(rec))))
+        hot.append(None if detector.hot_pixel_mask is None else detector.hot_pixel_mask.copy())
     conditions = list(dict.fromkeys(c for c, *_ in runs))
     width, height = runs[0][1].sensor_size
     print(f"{args.sequences} set, {len(runs)} sequences at {width}x{height}; cells: GT median px @100 ms / within 3 px / "
@@ -215,9 +263,21 @@ def main() -> None:
         return
     if args.sweep == "blank":
         detector.frame_refinement = "snap"
+        cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=True)
+        print("| fedetr-corners (carried over event surfaces on blank frames) | " + " | ".join(cells) + " |")
         for label, blank in BLANK:
-            cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=True, blank=blank)
+            cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=True, blank=blank, carry=False)
             print(f"| {label} | " + " | ".join(cells) + " |")
+        return
+    if args.sweep == "carry":
+        detector.frame_refinement = "snap"
+        for pipeline, corners_only in (("fedetr-refined", False), ("fedetr-corners", True)):
+            for label, surface, options in CARRY:
+                scored = runs if not surface else [(c, rec, recomputed_surfaces(rec, heatmaps, mask, **surface))
+                                                   for (c, rec, heatmaps), mask in zip(runs, hot)]
+                cells = score(detector, scored, 0.8, 0.95, corner=CORNER_THRESHOLD, corners_only=corners_only,
+                              corner_keep=CORNER_KEEP_THRESHOLD, carry=False if surface is None else options)
+                print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
         return
     if args.sweep == "tracker":
         for label, options in TRACKER:

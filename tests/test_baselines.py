@@ -373,3 +373,41 @@ def test_shitomasi_lk_tracks_given_points_with_their_ids():
     assert tr.rows[tr.rows["id"] == 13]["t"].min() == ends[5]  # from the first frame at or after its time
     g = gt_metrics(tr, rec, interval_us=25_000)
     assert g["per_delta_t"]["100000"]["median_px"] < 0.3
+
+
+def test_lk_flow_follows_a_shift_and_rejects_what_it_cannot_follow():
+    """Smoothed noise shifted by (1.5, -0.75) px: points inside move by that much; a point on flat ground
+    (no texture for the window) and one that leaves the image are rejected."""
+    from fedetr.baselines.klt import lk_flow
+
+    noise = cv2.GaussianBlur(np.random.default_rng(0).uniform(0, 255, (120, 160)).astype(np.float32), (0, 0), 2.0)
+    prev = cv2.normalize(noise, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    shift = np.float32([[1, 0, 1.5], [0, 1, -0.75]])
+    img = cv2.warpAffine(prev, shift, prev.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    prev, img = prev.copy(), img.copy()
+    flat = np.zeros_like(prev)
+    pts = np.array([[60.0, 50.0], [90.0, 70.0], [158.5, 60.0]])
+    moved, ok = lk_flow(prev, img, pts)
+    assert ok.tolist() == [True, True, False]
+    np.testing.assert_allclose(moved[:2] - pts[:2], [[1.5, -0.75]] * 2, atol=0.05)
+    assert not lk_flow(flat, flat, pts[:1])[1].any()
+    assert lk_flow(prev, img, np.empty((0, 2)))[0].shape == (0, 2)
+
+
+def test_refined_and_corners_carry_tracks_over_blank_frames_on_the_event_surface():
+    """Overexposed blobs (every frame clipped white, so the network sees event images): ``refined`` and
+    ``corners`` move their tracks by Lucas-Kanade flow between event surfaces, one row per interval end,
+    and halve ``fedetr``'s slip (0.90 -> 0.55 px at 100 ms) with as many long tracks."""
+    from fedetr.baselines.fedetr import track_fedetr_pipelines
+    from fedetr.simulate import simulate_recording
+
+    rec = simulate_recording("overexposure", "blobs", 0.3, seed=1, size=(160, 120))
+    assert max(float(np.std(f)) for f in rec.frames.images) < 2.0  # blank to the detector
+    out = track_fedetr_pipelines(rec, ("fedetr", "refined", "corners"))
+    np.testing.assert_array_equal(out["refined"].rows, out["corners"].rows)
+    assert np.isin(out["refined"].rows["t"], rec.frames.exposure_end_us).all()
+    assert not np.isin(out["fedetr"].rows["t"], rec.frames.exposure_end_us).all()
+    plain, carried = (gt_metrics(out[p], rec, interval_us=25_000) for p in ("fedetr", "refined"))
+    at = "100000"
+    assert plain["n_tracks_longer"] >= 40 and carried["n_tracks_longer"] >= plain["n_tracks_longer"]
+    assert carried["per_delta_t"][at]["median_px"] < 0.75 * plain["per_delta_t"][at]["median_px"]

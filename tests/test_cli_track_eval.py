@@ -154,27 +154,31 @@ def test_track_a_real_recording_without_frames(tmp_path, capsys):
             "--window-events", "9600", "--weights", str(SHARED / "weights" / "fedetr_official.ckpt")]
     assert main(argv) == 0
     tracks = read_tracks(out)
-    assert tracks.n_tracks > 20 and len(np.unique(tracks.rows["t"])) >= 40  # about 5 windows x 10 heatmaps
     printed = capsys.readouterr().out
     assert "tracks" in printed and "(fedetr-refined)" in printed  # the default method
-    # it has no frame to refine on here: fedetr's tracks
     assert main(argv[:2] + ["-o", str(tmp_path / "plain.csv")] + argv[4:] + ["--method", "fedetr"]) == 0
-    np.testing.assert_array_equal(read_tracks(tmp_path / "plain.csv").rows, tracks.rows)
+    plain = read_tracks(tmp_path / "plain.csv")
+    assert plain.n_tracks > 20 and len(np.unique(plain.rows["t"])) >= 40  # about 5 windows x 10 heatmaps
+    # no frame to refine on: fedetr-refined carries its tracks over event surfaces, one row per window end
+    windows = np.unique(tracks.rows["t"])
+    assert tracks.n_tracks > 10 and 4 <= len(windows) <= 8 and np.isin(windows, plain.rows["t"]).all()
+    assert max(len(rows) for rows in tracks.by_id().values()) >= 3
 
 
 def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):
     """The DVXplorer's hot pixels (about 1 kHz each) look like corners to our shipped weights on the
     event image; by default the network does not see their events, and the keypoints left on a lone
-    bright pixel of the event image are dropped too (``--min-event-pixels``)."""
+    bright pixel of the event image are dropped too (``--min-event-pixels``). Shown on ``fedetr``'s
+    tracks (one per keypoint chain); the default ``fedetr-refined`` shares the filters."""
     from fedetr.io import read_recording
 
     path = DATA / "dvxplorer_events_only.aedat4"
     hot = np.argwhere(read_recording(path).hot_pixels())[:, ::-1]  # (x, y)
     assert len(hot) > 50
 
-    def on_hot_pixels(*extra):
+    def on_hot_pixels(*extra, method="fedetr"):
         out = tmp_path / "t.h5"  # with the tracks' metadata
-        assert main(["track", str(path), "-o", str(out), *extra]) == 0
+        assert main(["track", str(path), "-o", str(out), "--method", method, *extra]) == 0
         rows = read_tracks(out).rows
         ids = np.unique(rows["id"])
         centres = [(rows["x"][rows["id"] == i].mean(), rows["y"][rows["id"] == i].mean()) for i in ids]
@@ -186,10 +190,10 @@ def test_hot_pixels_of_a_real_recording_give_no_tracks(tmp_path, capsys):
     assert read_tracks(tmp_path / "t.h5").metadata["min_event_pixels"] == 0
     alone, _ = on_hot_pixels("--keep-hot-pixels")
     assert alone < near / 2  # a hot pixel is mostly a lone bright pixel of the event image
-    for extra in ((), ("--min-event-pixels", "0")):
-        near, total = on_hot_pixels(*extra)
+    for extra, method in (((), "fedetr"), (("--min-event-pixels", "0"), "fedetr"), ((), "fedetr-refined")):
+        near, total = on_hot_pixels(*extra, method=method)
         assert near <= 5 and total > 20  # (81 hot pixels: 1.3 % of the sensor lies within 2 px of one)
-    assert read_tracks(tmp_path / "t.h5").metadata["hot_pixels"] == len(hot)
+        assert read_tracks(tmp_path / "t.h5").metadata["hot_pixels"] == len(hot)
 
 
 def test_track_offers_every_harness_method():

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fedetr.errors import EmptyWindowError, FedetrError
-from fedetr.events import HotPixelFilter, event_image, hot_pixels, voxel_grid, voxel_grid_torch
+from fedetr.events import HotPixelFilter, event_image, event_surface, hot_pixels, voxel_grid, voxel_grid_torch
 from fedetr.recording import make_events
 
 
@@ -165,6 +165,24 @@ def test_event_image_counts_normalised_by_the_percentile():
     sparse = np.zeros((1, 10, 10), np.float32)
     sparse[0, 0, 0] = 0.5  # 99th percentile below one event: the scale is one event
     assert event_image(sparse)[0, 0] == 0.5
+
+
+def test_event_surface_weighs_recent_events_and_shows_the_edge_where_it_is_now():
+    """An edge sweeping right, one column per ms: the surface at t is brightest on the column the edge
+    crosses at t, decays with the time since (exp(-dt / tau)) and is dark before ``4 tau``; events after t
+    do not count; no events give a black surface."""
+    height, width = 6, 40
+    yy, xx = np.mgrid[0:height, 0:width]
+    events = make_events((xx * 1000).ravel()[np.argsort(xx.ravel(), kind="stable")],
+                         np.sort(xx.ravel(), kind="stable"), yy.T.ravel(), np.ones(xx.size))
+    surface = event_surface(events, 30_000, 2_000.0, (width, height), blur_px=0, percentile=100.0)
+    row = surface[3].astype(float)
+    assert surface.dtype == np.uint8 and surface.shape == (height, width)
+    assert row.argmax() == 30 and row[30] == 255 and row[31:].max() == 0 and row[:22].max() == 0
+    np.testing.assert_allclose(row[26:31] / 255, np.exp(-np.arange(4, -1, -1) / 2.0), atol=1 / 255)
+    blurred = event_surface(events, 30_000, 2_000.0, (width, height))
+    assert blurred[3].argmax() in (29, 30) and blurred[3, 31] > 0  # the blur spreads it, the peak stays
+    assert event_surface(events, -1, 2_000.0, (width, height)).max() == 0
 
 
 def _scene_with_hot_pixels(width=64, height=48, seed=0):

@@ -302,3 +302,51 @@ def test_undistortion_round_trips_and_moves_points_outwards():
     back = undistort_tracks(out, K, D, inverse=True)
     np.testing.assert_allclose(back.rows["x"], x, atol=1e-6)
     assert "undistorted" not in back.metadata
+
+
+def test_carry_moves_the_named_tracks_and_ends_the_others():
+    """Two tracks at rest: ``live`` names both at their (predicted) positions; ``carry`` moves one 2 px
+    in 10 ms, emits its raw row and ends the other; the velocity follows (the next prediction moves on),
+    and a keypoint beside the ended track starts a new id."""
+    tr = Tracker("fedetr")
+    for k in range(3):
+        tr.update([10.0, 40.0], [10.0, 40.0], [k * 5_000] * 2, score=[0.99, 0.99])
+    ids, x, y = tr.live(10_000)
+    assert sorted(ids) == [0, 1] and np.allclose(sorted(x), [10.0, 40.0]) and np.allclose(sorted(y), [10.0, 40.0])
+    rows = tr.carry([0], [12.0], [10.0], 20_000)
+    assert rows.tolist() == [(12.0, 10.0, 20_000, 0)]
+    ids, x, y = tr.live(25_000)
+    assert ids.tolist() == [0] and 12.0 < x[0] < 13.0  # moving on at a share of 2 px / 10 ms
+    after = tr.update([40.0, x[0]], [40.0, 10.0], [25_000] * 2, score=[0.99, 0.99])
+    assert sorted(after["id"].tolist()) == [0, 2]
+    assert len(tr.live(25_000 + tr.window_us + 1)[0]) == 0  # past the memory nothing is live
+
+
+def test_carry_checks_its_input():
+    tr = Tracker("fedetr")
+    tr.update([10.0], [10.0], [5_000], score=[0.99])
+    with pytest.raises(FedetrError, match="at most once"):
+        tr.carry([7], [1.0], [1.0], 6_000)
+    with pytest.raises(FedetrError, match="at most once"):
+        tr.carry([0, 0], [1.0, 1.0], [1.0, 1.0], 6_000)
+    with pytest.raises(FedetrError, match="differ in length"):
+        tr.carry([0], [1.0, 2.0], [1.0], 6_000)
+    with pytest.raises(FedetrError, match="finite"):
+        tr.carry([0], [np.nan], [1.0], 6_000)
+    with pytest.raises(FedetrError, match="before"):
+        tr.carry([0], [1.0], [1.0], 4_000)
+    with pytest.raises(ConfigError, match="carry"):
+        Tracker("release").live(0)
+    with pytest.raises(ConfigError, match="carry"):
+        Tracker("release").carry([], [], [], 0)
+    assert len(tr.carry([], [], [], 6_000)) == 0 and len(tr.live(6_000)[0]) == 0
+
+
+def test_carry_takes_a_track_live_at_the_previous_surface_even_if_its_memory_ends_before_the_next():
+    """A track last detected 50 ms before the previous surface (memory 60 ms) is live there; carried to a
+    surface 25 ms later (75 ms after its detection) it goes on under its id."""
+    tr = Tracker("fedetr")
+    tr.update([10.0], [10.0], [0], score=[0.99])
+    ids, _, _ = tr.live(50_000)
+    assert tr.carry(ids, [11.0], [10.0], 75_000)["id"].tolist() == [0]
+    assert tr.live(80_000)[0].tolist() == [0]

@@ -66,7 +66,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from fedetr.errors import FedetrError
-from fedetr.events import HotPixelFilter, event_image, voxel_grid
+from fedetr.events import HotPixelFilter, event_image, event_surface, voxel_grid
 from fedetr.nn.checkpoint import is_release_model
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
@@ -104,6 +104,12 @@ around a keypoint of an event image: 5x5."""
 MIN_EVENT_PIXELS = 5
 """``min_event_pixels="auto"`` for any weights but the release's: a keypoint of an event image needs this
 many pixels with events in its 5x5 window (README, "Keypoints on isolated events")."""
+SURFACE_TAU_SHARE = 0.7
+"""Time constant of :attr:`Heatmaps.event_surface`, as a share of its interval (17.5 ms at 40 frames/s: the
+interval's last events weigh 4x its first; chosen on the held-out and unseen sets, ``sweep_postprocessing.py --sweep
+carry``, and on recordings without frames, ``frameless.py``)."""
+SURFACE_BLUR_PX = 1.0
+"""Gaussian blur (px) of :attr:`Heatmaps.event_surface`."""
 
 
 @dataclass
@@ -161,6 +167,9 @@ class Heatmaps:
         event_pixels: ``[H, W]`` uint8 where the network's frame input was the event image (sensor
             pixels): how many pixels of each pixel's 5x5 window (:data:`EVENT_SUPPORT_PX`) have
             events in the interval; None where it got a frame or a zero frame.
+        event_surface: ``[H, W]`` uint8 :func:`~fedetr.events.event_surface` of the interval's events at its end
+            (time constant :data:`SURFACE_TAU_SHARE` of the interval, blur :data:`SURFACE_BLUR_PX`), where the
+            detector was asked for it (``event_surfaces``); else None.
     """
 
     logits: torch.Tensor
@@ -170,6 +179,7 @@ class Heatmaps:
     frame: np.ndarray | None = None
     frame_time_us: int | None = None
     event_pixels: np.ndarray | None = None
+    event_surface: np.ndarray | None = None
 
     @property
     def frame_exposure_us(self) -> int | None:
@@ -421,6 +431,8 @@ class Detector:
             (README, "Keypoints on isolated events"). ``"auto"`` (default): :data:`MIN_EVENT_PIXELS`,
             but 0 for the released weights, which hardly fire there and lose tracks to the rule.
             None or 0: keep them all.
+        event_surfaces: also give every interval's :class:`Heatmaps` its :attr:`~Heatmaps.event_surface`
+            (the same events as the network's, hot pixels dropped; not with the ``"frames-only"`` ablation).
     """
 
     def __init__(self, model: FeDeTr | OnnxStep | str | Path | None = None, *,
@@ -431,7 +443,8 @@ class Detector:
                  input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: str | bool | None = None,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
-                 hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | str | None = "auto"):
+                 hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | str | None = "auto",
+                 event_surfaces: bool = False):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
         if nms not in NMS_MODES:
@@ -486,6 +499,7 @@ class Detector:
         if min_event_pixels == "auto":
             min_event_pixels = 0 if is_release_model(self.model) else MIN_EVENT_PIXELS
         self.min_event_pixels = int(min_event_pixels or 0)
+        self.event_surfaces = bool(event_surfaces)
         self._hot_pixel_filter: HotPixelFilter | None = None
         # interval -> (frame time µs, [K, 2] snapped corners px), for the interval last refined and the one before
         self._frame_corners: dict[int, tuple[int, np.ndarray]] = {}
@@ -494,12 +508,13 @@ class Detector:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
         return max(1, round(height * self.input_scale)), max(1, round(width * self.input_scale))
 
-    def _inputs(self, interval: FrameInterval, height: int,
-                width: int) -> tuple[torch.Tensor, torch.Tensor, np.ndarray | None, np.ndarray | None]:
+    def _inputs(self, interval: FrameInterval, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor,
+                                                                               np.ndarray | None, np.ndarray | None,
+                                                                               np.ndarray | None]:
         """``(frame [1, C, H', W'], voxel [1, bins, H', W'], the recording's frame if the network gets it,
-        the event pixels of :class:`Heatmaps` where its frame input is the event image)``."""
+        the event pixels of :class:`Heatmaps` where its frame input is the event image, its event surface if asked)``."""
         cfg = self.model.config
-        seen = event_pixels = None
+        seen = event_pixels = surface = None
         if self.ablation == "frames-only":
             voxel = np.zeros((cfg.event_bins, height, width), dtype=np.float32)
         else:
@@ -508,6 +523,9 @@ class Detector:
                 events = self._hot_pixel_filter(events, interval.t_start_us, interval.t_end_us)
             voxel = voxel_grid(events, interval.t_start_us, interval.t_end_us, cfg.event_bins,
                                height=height, width=width, convention=cfg.voxel_convention)
+            if self.event_surfaces:
+                tau_us = SURFACE_TAU_SHARE * (interval.t_end_us - interval.t_start_us)
+                surface = event_surface(events, interval.t_end_us, tau_us, (width, height), blur_px=SURFACE_BLUR_PX)
         if self.ablation == "events-only":
             frame = np.zeros((height, width), dtype=np.float32)
         elif self.ablation == "event-image" or interval.frame is None or self.is_blank(interval.frame):
@@ -522,7 +540,7 @@ class Detector:
         if size != (height, width):
             frame_t = F.interpolate(frame_t, size=size, mode="bilinear", align_corners=False)
             voxel_t = F.interpolate(voxel_t, size=size, mode="nearest")
-        return frame_t, voxel_t, seen, event_pixels
+        return frame_t, voxel_t, seen, event_pixels, surface
 
     @property
     def hot_pixel_mask(self) -> np.ndarray | None:
@@ -571,12 +589,12 @@ class Detector:
         intervals = recording.intervals(**self.event_windows(recording))
         total = recording.interval_count()
         for interval in tqdm(intervals, total=total, disable=not progress, desc="detect", unit="interval"):
-            frame, voxel, seen, event_pixels = self._inputs(interval, recording.height, recording.width)
+            frame, voxel, seen, event_pixels, surface = self._inputs(interval, recording.height, recording.width)
             with torch.inference_mode():
                 logits = self.model(frame, voxel)[0]
             yield Heatmaps(logits, channel_times(interval.t_start_us, interval.t_end_us, n), interval.index,
                            recording.sensor_size, seen, None if seen is None else interval.frame_time_us,
-                           event_pixels)
+                           event_pixels, surface)
 
     def keypoints(self, heatmaps: Heatmaps) -> list[Keypoints]:
         """The keypoints of every channel of one interval's heatmaps, oldest channel first (sensor pixels)."""

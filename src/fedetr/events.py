@@ -187,6 +187,35 @@ def event_image(voxel: np.ndarray, percentile: float = 99.0) -> np.ndarray:
     return np.minimum(counts / np.float32(scale), np.float32(1.0))
 
 
+def event_surface(events: np.ndarray, t_end_us: int, tau_us: float, sensor_size: tuple[int, int], *,
+                  blur_px: float = 1.0, percentile: float = 99.0) -> np.ndarray:
+    """``[H, W]`` uint8 image of where the scene's edges are at ``t_end_us``: the events of the last
+    ``4 * tau_us`` µs before it, each weighted ``exp(-(t_end - t) / tau)``, summed per pixel, blurred by a
+    Gaussian of ``blur_px`` px (0: none) and scaled so that the ``percentile`` of the pixels above 0 is 255.
+
+    It is the texture that Lucas-Kanade flow follows from one interval to the next where a frame is blank
+    or missing (the ``refined`` and ``corners`` pipelines, :func:`fedetr.baselines.fedetr.carry_over_surface`):
+    unlike :func:`event_image` (the network's input: every event of the interval alike, from the voxel grid)
+    the later events weigh more, so the edges lean towards where they are at ``t_end_us``. ``sensor_size`` is
+    ``(width, height)``; ``events`` sorted by time.
+    """
+    import cv2
+
+    width, height = sensor_size
+    lo, hi = np.searchsorted(events["t"], [t_end_us - 4 * tau_us, t_end_us], side="right")
+    e = events[lo:hi]
+    weight = np.exp((e["t"] - np.float64(t_end_us)) / tau_us)
+    surface = np.bincount(e["y"].astype(np.int64) * width + e["x"], weights=weight,
+                          minlength=width * height).reshape(height, width).astype(np.float32)
+    if blur_px > 0:
+        surface = cv2.GaussianBlur(surface, (0, 0), blur_px)
+    active = surface[surface > 0]
+    if not len(active):
+        return np.zeros((height, width), np.uint8)
+    scale = float(np.percentile(active, percentile))
+    return np.rint(255 * np.minimum(surface / np.float32(scale), np.float32(1.0))).astype(np.uint8)
+
+
 def voxel_grid_torch(t: torch.Tensor, x: torch.Tensor, y: torch.Tensor, p: torch.Tensor, t_start: int,
                      t_end: int, bins: int = 10, *, height: int, width: int,
                      convention: str = "released") -> torch.Tensor:

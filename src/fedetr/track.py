@@ -570,6 +570,59 @@ class Tracker:
         rows["x"], rows["y"], rows["t"], rows["id"] = ox[ok], oy[ok], t[ok], ids[ok]
         return rows
 
+    def live(self, t_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(ids [L], x [L], y [L])`` of the tracks a keypoint at ``t_us`` (µs) could still continue (last
+        detection at most ``window_us`` before), at their positions predicted for ``t_us`` (px; ``fedetr``/``paper``)."""
+        if self.mode == "release":
+            raise ConfigError("the release tracker has no track state to carry")
+        tx, ty, tt, tvx, tvy, tid, _ = (a[: self._n_live] for a in self._state)
+        alive = int(t_us) - tt <= self.window_us
+        dt = (int(t_us) - tt[alive]) if self.predict else 0
+        return tid[alive].copy(), tx[alive] + tvx[alive] * dt, ty[alive] + tvy[alive] * dt
+
+    def carry(self, ids, x, y, t_us: int) -> np.ndarray:
+        """Move the tracks ``ids`` ``[K]`` to ``(x, y)`` ``[K]`` px at ``t_us`` (µs), as if detected there with
+        a raw row, and end every other track; returns their rows (``fedetr``/``paper``).
+
+        For motion measured by other means than detections, e.g. Lucas-Kanade flow between event surfaces
+        where the frame is blank (:mod:`fedetr.baselines.fedetr`): the velocity follows as for a detection
+        (``velocity_smoothing_us``), the position is taken as it is. ``t_us`` may not precede the last update,
+        and ``ids`` names each track at most once, from those :meth:`live` gave at an earlier time.
+        """
+        if self.mode == "release":
+            raise ConfigError("the release tracker has no track state to carry")
+        ids = np.asarray(ids, dtype=np.int64)
+        x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        if not len(ids) == len(x) == len(y):
+            raise FedetrError("carried track columns ids, x, y differ in length")
+        if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            raise FedetrError("carried track positions must be finite")
+        if int(t_us) < self._last_t:
+            raise FedetrError(f"carry time {t_us} µs is before the previous update's {self._last_t} µs")
+        n = self._n_live
+        tx, ty, tt, tvx, tvy, tid, tn = self._state
+        slot = {int(i): j for j, i in enumerate(tid[:n])}
+        if len(set(ids.tolist())) != len(ids) or any(int(i) not in slot for i in ids):
+            raise FedetrError("carry() takes each track the tracker holds at most once")
+        order = np.array([slot[int(i)] for i in ids], dtype=np.int64)
+        dt = (int(t_us) - tt[order]).astype(np.float64)
+        moving = dt > 0
+        gain = 1.0 - np.exp(-dt[moving] / self.velocity_smoothing_us) if self.velocity_smoothing_us > 0 else 1.0
+        for v, p, new in ((tvx, tx, x), (tvy, ty, y)):
+            measured = (new[moving] - p[order][moving]) / dt[moving]
+            v_now = v[order].copy()
+            v_now[moving] = np.where(tn[order][moving] == 1, measured, v_now[moving] + gain * (measured - v_now[moving]))
+            v[order] = v_now
+        kept = [a[order].copy() for a in (tid, tn)]
+        for a, value in zip(self._state, (x, y, np.full(len(ids), int(t_us)), tvx[order].copy(), tvy[order].copy(),
+                                          kept[0], kept[1] + moving)):
+            a[: len(ids)] = value
+        self._n_live = len(ids)
+        self._last_t = int(t_us)
+        rows = np.empty(len(ids), TRACK_DTYPE)
+        rows["x"], rows["y"], rows["t"], rows["id"] = x, y, int(t_us), ids
+        return rows
+
     def _update_release(self, x, y, t) -> np.ndarray:
         """openeb ``CornerTracker.update`` + ``save_nn_corners`` for each batch (spec (f), steps 1-5)."""
         from scipy.spatial import cKDTree

@@ -42,7 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector, Keypoints
+from fedetr.baselines.klt import lk_flow
+from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector, Heatmaps, Keypoints
 from fedetr.errors import ConfigError
 from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
@@ -62,6 +63,14 @@ SNAPPED = ("refined", "corners")
 """The pipelines that move keypoints to the frame's corners."""
 OURS = ("fedetr",) + SNAPPED
 """The pipelines with fedetr's post-processing (local maxima, sub-pixel, keep < birth) and tracker."""
+CARRY_MIN_DISTANCE_PX = 7.0
+"""Where ``refined`` and ``corners`` carry their tracks over event surfaces: a keypoint starts a track only
+this far (px) from every carried track and from every keypoint of higher heat that starts one (as
+Shi-Tomasi+LK's ``min_distance``)."""
+CARRY_WINDOW_PX = 21
+"""Side (px) of the Lucas-Kanade window that carries tracks over event surfaces (as Shi-Tomasi+LK's)."""
+CARRY_FB_PX = 1.0
+"""Largest forward-backward error (px) of a track carried over event surfaces; a larger one ends it."""
 
 
 def tracked_keypoints(keypoints: Keypoints, keep_threshold: float, corner_keep_threshold: float | None = None,
@@ -75,6 +84,49 @@ def tracked_keypoints(keypoints: Keypoints, keep_threshold: float, corner_keep_t
     if frame_corners_only:
         kept &= keypoints.on_frame_corner
     return keypoints.subset(kept)
+
+
+def carry_over_surface(tracker: Tracker, previous: Heatmaps | None, heatmaps: Heatmaps,
+                       keypoints: list[Keypoints], birth_threshold: float, *, window_px: int = CARRY_WINDOW_PX,
+                       fb_threshold_px: float = CARRY_FB_PX) -> np.ndarray:
+    """Track rows of one interval whose frame is blank (the network's frame input was the event image),
+    the ``refined`` and ``corners`` pipelines' way: every live track is carried by Lucas-Kanade flow from the
+    event surface of the ``previous`` interval to this one's (:attr:`~fedetr.detect.Heatmaps.event_surface`,
+    :func:`~fedetr.baselines.klt.lk_flow`: ``window_px`` square, forward-backward check ``fb_threshold_px``) and
+    gets one row at the interval's end; a track the flow loses ends. The network's keypoints (all channels,
+    ``keypoints``) with heat from ``birth_threshold`` start tracks at least :data:`CARRY_MIN_DISTANCE_PX` from
+    the others, highest heat first, also at the interval's end. Without a previous surface (the first
+    interval) only births.
+
+    Why: an event image misses a corner now and then, and the tracker bridges such gaps along its
+    prediction; on blank frames the tracks then slip behind the scene by 1-2 px per 100 ms (README,
+    "Tracks over blank frames"). The surface keeps the corner's texture from one interval to the next.
+    """
+    t_end = int(heatmaps.t_us[-1])
+    rows, carried = [], np.empty((0, 2))
+    if previous is not None and previous.event_surface is not None:
+        ids, x, y = tracker.live(int(previous.t_us[-1]))
+        moved, ok = lk_flow(previous.event_surface, heatmaps.event_surface, np.column_stack([x, y]),
+                            win_size=window_px, fb_threshold_px=fb_threshold_px)
+        carried = moved[ok].astype(np.float64)
+        rows.append(tracker.carry(ids[ok], carried[:, 0], carried[:, 1], t_end))
+    kp = [k for k in keypoints if len(k)]
+    x = np.concatenate([k.x for k in kp]) if kp else np.empty(0, np.float32)
+    y = np.concatenate([k.y for k in kp]) if kp else np.empty(0, np.float32)
+    score = np.concatenate([k.score for k in kp]) if kp else np.empty(0, np.float32)
+    taken = list(carried)
+    births = []
+    for i in np.argsort(-score, kind="stable"):
+        if score[i] < birth_threshold:
+            break
+        here = np.array([x[i], y[i]], dtype=np.float64)
+        if taken and np.min(np.hypot(*(np.asarray(taken) - here).T)) < CARRY_MIN_DISTANCE_PX:
+            continue
+        taken.append(here)
+        births.append(i)
+    births = np.asarray(births, dtype=np.int64)
+    rows.append(tracker.update(x[births], y[births], np.full(len(births), t_end), score[births]))
+    return concat_rows(rows)
 
 
 def birth_scores(keypoints: Keypoints, birth_threshold: float, corner_birth: float | None = None) -> np.ndarray | None:
@@ -150,7 +202,8 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     corners_window = (tracker_options or {}).get("window_us", CORNERS_WINDOW_US)
     model = _model(None if weights is None else str(weights), str(device))
     detector = dict(ablation=ablation, device=device, input_scale=input_scale, interval_us=interval_us,
-                    events_per_interval=events_per_interval, max_interval_us=max_interval_us, hot_pixels=hot_pixels)
+                    events_per_interval=events_per_interval, max_interval_us=max_interval_us, hot_pixels=hot_pixels,
+                    event_surfaces=any(p in SNAPPED for p in pipelines))
     stages = {}
     for p in pipelines:
         opts = dict(tracker_options or {})
@@ -169,9 +222,14 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
     network = next(iter(stages.values()))[0]
     if progress is not None and recording.steps_follow_frames:
         progress()  # once per frame, like the frame methods: the first frame only opens the first window
+    previous = None
     for hm in network.heatmaps(recording):
         for p, (det, tracker, chunks) in stages.items():
             confirming = p == "corners" and hm.frame is not None
+            if p in SNAPPED and hm.event_pixels is not None:
+                kps = [tracked_keypoints(kp, keep_threshold) for kp in det.keypoints(hm)]
+                chunks.append(carry_over_surface(tracker, previous, hm, kps, tracker.birth_score))
+                continue
             for kp in det.keypoints(hm):
                 if p in OURS:
                     kp = tracked_keypoints(kp, keep_threshold, corner_keep if p in SNAPPED else None, confirming)
@@ -179,6 +237,7 @@ def track_fedetr_pipelines(recording: Recording, pipelines=PIPELINES, *, weights
                 chunks.append(tracker.update(kp.x, kp.y, kp.t, kp.score, births,
                                              corners_window if confirming else None,
                                              kp.on_frame_corner if p in SNAPPED else None))
+        previous = hm
         if progress is not None:
             progress()
     hot = None if network.hot_pixel_mask is None else int(network.hot_pixel_mask.sum())

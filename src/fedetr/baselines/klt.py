@@ -27,6 +27,32 @@ def _detect(img: np.ndarray, existing: np.ndarray, n: int, *, quality_level: flo
     return pts.reshape(-1, 2)
 
 
+def lk_flow(prev: np.ndarray, img: np.ndarray, pts: np.ndarray, *, win_size: int = 21, max_level: int = 0,
+            fb_threshold_px: float = 1.0, border_px: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Move points ``pts`` ``[K, 2]`` (px) from image ``prev`` to ``img`` (``[H, W]`` uint8) by Lucas-Kanade flow.
+
+    Returns ``(moved [K, 2] float32 px, ok [K] bool)``: ``ok`` where both the forward and the backward flow
+    converged, the backward flow ends within ``fb_threshold_px`` of the start and the moved point lies at
+    least ``border_px`` inside the image. ``win_size`` / ``max_level``: ``cv2.calcOpticalFlowPyrLK``'s window
+    (px) and pyramid levels (0: none).
+    """
+    import cv2
+
+    pts = np.ascontiguousarray(pts, dtype=np.float32).reshape(-1, 2)
+    if not len(pts):
+        return pts, np.zeros(0, dtype=bool)
+    lk = dict(winSize=(win_size, win_size), maxLevel=max_level,
+              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    fwd, st, _ = cv2.calcOpticalFlowPyrLK(prev, img, pts.reshape(-1, 1, 2), None, **lk)
+    bwd, st2, _ = cv2.calcOpticalFlowPyrLK(img, prev, fwd, None, **lk)
+    fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
+    h, w = img.shape
+    ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - pts, axis=1) <= fb_threshold_px)
+    ok &= (fwd[:, 0] >= border_px) & (fwd[:, 0] < w - 1 - border_px)
+    ok &= (fwd[:, 1] >= border_px) & (fwd[:, 1] < h - 1 - border_px)
+    return fwd, ok
+
+
 def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_level: float = 0.01,
                        min_distance: float = 7.0, block_size: int = 7, win_size: int = 21, max_level: int = 0,
                        fb_threshold_px: float = 1.0, redetect_below: float = 0.8, border_px: float = 2.0,
@@ -51,22 +77,13 @@ def track_shitomasi_lk(recording: Recording, *, max_corners: int = 200, quality_
     Returns:
         :class:`Tracks` with one row per live point per frame.
     """
-    import cv2
-
-    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-    lk = dict(winSize=(win_size, win_size), maxLevel=max_level, criteria=crit)
-    w, h = recording.sensor_size
     chunks, prev, pts, ids, next_id = [], None, np.empty((0, 2), np.float32), np.empty(0, np.int64), 0
     waiting = None if points is None else points[np.argsort(points["t"], kind="stable")]
     for _, img, t in gray_frames(recording, "shitomasi-lk"):
         if prev is not None and len(pts):
-            fwd, st, _ = cv2.calcOpticalFlowPyrLK(prev, img, pts.reshape(-1, 1, 2), None, **lk)
-            bwd, st2, _ = cv2.calcOpticalFlowPyrLK(img, prev, fwd, None, **lk)
-            fwd, bwd = fwd.reshape(-1, 2), bwd.reshape(-1, 2)
-            ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(bwd - pts, axis=1) <= fb_threshold_px)
-            ok &= (fwd[:, 0] >= border_px) & (fwd[:, 0] < w - 1 - border_px)
-            ok &= (fwd[:, 1] >= border_px) & (fwd[:, 1] < h - 1 - border_px)
-            pts, ids = fwd[ok], ids[ok]
+            moved, ok = lk_flow(prev, img, pts, win_size=win_size, max_level=max_level,
+                                fb_threshold_px=fb_threshold_px, border_px=border_px)
+            pts, ids = moved[ok], ids[ok]
         if waiting is not None:
             due = waiting["t"] <= t
             pts = np.vstack([pts, np.column_stack([waiting["x"][due], waiting["y"][due]])]).astype(np.float32)
