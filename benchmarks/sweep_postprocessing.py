@@ -85,7 +85,8 @@ blank (the event image) with the nearest-neighbour tracker, as it did before it 
 surfaces there (``--sweep carry``), with another tracker memory (µs), gate (px) or keep / birth score there; their
 defaults are 60 ms, 3 px, 0.8 / 0.95."""
 CARRY = [("nearest-neighbour tracker (no carry)", None, {}), ("carried over event surfaces (default)", {}, {}),
-         ("carried, surfaces recomputed as the default", {"tau_share": SURFACE_TAU_SHARE, "blur_px": SURFACE_BLUR_PX}, {}),
+         ("carried, surfaces recomputed as the default",
+          {"tau_share": SURFACE_TAU_SHARE, "blur_px": SURFACE_BLUR_PX}, {}),
          ("carried, tau 0.1 of the interval", {"tau_share": 0.1, "blur_px": SURFACE_BLUR_PX}, {}),
          ("carried, tau 0.2 of the interval", {"tau_share": 0.2, "blur_px": SURFACE_BLUR_PX}, {}),
          ("carried, tau 0.4 of the interval", {"tau_share": 0.4, "blur_px": SURFACE_BLUR_PX}, {}),

@@ -512,7 +512,8 @@ class Detector:
                                                                                np.ndarray | None, np.ndarray | None,
                                                                                np.ndarray | None]:
         """``(frame [1, C, H', W'], voxel [1, bins, H', W'], the recording's frame if the network gets it,
-        the event pixels of :class:`Heatmaps` where its frame input is the event image, its event surface if asked)``."""
+        the event pixels of :class:`Heatmaps` where its frame input is the event image, the event surface if asked
+        for)``."""
         cfg = self.model.config
         seen = event_pixels = surface = None
         if self.ablation == "frames-only":

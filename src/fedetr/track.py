@@ -572,7 +572,9 @@ class Tracker:
 
     def live(self, t_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(ids [L], x [L], y [L])`` of the tracks a keypoint at ``t_us`` (µs) could still continue (last
-        detection at most ``window_us`` before), at their positions predicted for ``t_us`` (px; ``fedetr``/``paper``)."""
+        detection at most ``window_us`` before), at their positions predicted for ``t_us`` (px).
+
+        ``fedetr`` / ``paper`` modes (as :meth:`carry`)."""
         if self.mode == "release":
             raise ConfigError("the release tracker has no track state to carry")
         tx, ty, tt, tvx, tvy, tid, _ = (a[: self._n_live] for a in self._state)
@@ -604,19 +606,17 @@ class Tracker:
         slot = {int(i): j for j, i in enumerate(tid[:n])}
         if len(set(ids.tolist())) != len(ids) or any(int(i) not in slot for i in ids):
             raise FedetrError("carry() takes each track the tracker holds at most once")
-        order = np.array([slot[int(i)] for i in ids], dtype=np.int64)
-        dt = (int(t_us) - tt[order]).astype(np.float64)
+        j = np.array([slot[int(i)] for i in ids], dtype=np.int64)
+        dt = (int(t_us) - tt[j]).astype(np.float64)
         moving = dt > 0
-        gain = 1.0 - np.exp(-dt[moving] / self.velocity_smoothing_us) if self.velocity_smoothing_us > 0 else 1.0
+        tau = self.velocity_smoothing_us
+        gain = np.where(tn[j] == 1, 1.0, 1.0 - np.exp(-dt / tau) if tau > 0 else 1.0)  # 2nd observation: measured
         for v, p, new in ((tvx, tx, x), (tvy, ty, y)):
-            measured = (new[moving] - p[order][moving]) / dt[moving]
-            v_now = v[order].copy()
-            v_now[moving] = np.where(tn[order][moving] == 1, measured, v_now[moving] + gain * (measured - v_now[moving]))
-            v[order] = v_now
-        kept = [a[order].copy() for a in (tid, tn)]
-        for a, value in zip(self._state, (x, y, np.full(len(ids), int(t_us)), tvx[order].copy(), tvy[order].copy(),
-                                          kept[0], kept[1] + moving)):
-            a[: len(ids)] = value
+            measured = np.divide(new - p[j], dt, out=np.zeros(len(j)), where=moving)
+            v[j] = np.where(moving, v[j] + gain * (measured - v[j]), v[j])
+        state = (x, y, np.full(len(j), int(t_us)), tvx[j], tvy[j], tid[j], tn[j] + moving)  # fancy indexing: copies
+        for a, value in zip(self._state, state):
+            a[: len(j)] = value
         self._n_live = len(ids)
         self._last_t = int(t_us)
         rows = np.empty(len(ids), TRACK_DTYPE)
