@@ -256,6 +256,16 @@ def main() -> None:
                               corner_keep=CORNER_KEEP_THRESHOLD, raw_corners=raw, **options)
                 print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
         return
+    if args.sweep == "carry":
+        detector.frame_refinement = "snap"
+        for pipeline, corners_only in (("fedetr-refined", False), ("fedetr-corners", True)):
+            for label, surface, options in CARRY:
+                scored = runs if not surface else [(c, rec, recomputed_surfaces(rec, heatmaps, mask, **surface))
+                                                   for (c, rec, heatmaps), mask in zip(runs, hot)]
+                cells = score(detector, scored, 0.8, 0.95, corner=CORNER_THRESHOLD, corners_only=corners_only,
+                              corner_keep=CORNER_KEEP_THRESHOLD, carry=False if surface is None else options)
+                print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
+        return
     detector.threshold = 0.8
     if args.sweep == "births":
         for label, mode, birth, corner in BIRTHS:
@@ -269,16 +279,6 @@ def main() -> None:
         for label, blank in BLANK:
             cells = score(detector, runs, 0.8, 0.95, corner=0.85, corners_only=True, blank=blank, carry=False)
             print(f"| {label} | " + " | ".join(cells) + " |")
-        return
-    if args.sweep == "carry":
-        detector.frame_refinement = "snap"
-        for pipeline, corners_only in (("fedetr-refined", False), ("fedetr-corners", True)):
-            for label, surface, options in CARRY:
-                scored = runs if not surface else [(c, rec, recomputed_surfaces(rec, heatmaps, mask, **surface))
-                                                   for (c, rec, heatmaps), mask in zip(runs, hot)]
-                cells = score(detector, scored, 0.8, 0.95, corner=CORNER_THRESHOLD, corners_only=corners_only,
-                              corner_keep=CORNER_KEEP_THRESHOLD, carry=False if surface is None else options)
-                print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
         return
     if args.sweep == "tracker":
         for label, options in TRACKER:

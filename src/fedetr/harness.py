@@ -7,7 +7,9 @@ Methods (:data:`METHODS`), each ``track(recording, **options) -> Tracks``:
                        (``Tracker("fedetr")``: predicted motion, one-to-one, keep < birth score)
 ``fedetr-refined``     ``fedetr`` with each keypoint moved to the frame's corner next to it
                        (``cornerSubPix``) and carried to its instant at that corner's velocity
-                       since the previous frame (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``)
+                       since the previous frame (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``);
+                       where the frame is blank or missing, tracks carried by Lucas-Kanade flow between
+                       event surfaces (:func:`~fedetr.baselines.fedetr.carry_over_surface`)
 ``fedetr-corners``     ``fedetr-refined`` keeping, where the network saw a frame, only the keypoints
                        moved to one of its corners (fewer, more precise tracks)
 ``fedetr-paper``       the release's detector (block NMS, > 0.95) + the paper's tracker (4 px, 12 ms)
@@ -102,7 +104,8 @@ def _baseline(name: str):
 METHODS: dict[str, Method] = {m.name: m for m in [
     _fedetr("fedetr", "FE-DeTr + sub-pixel keypoints + predictive one-to-one tracker", "fedetr", None),
     _fedetr("fedetr-refined", "fedetr, keypoints moved to the frame's corner next to them (cornerSubPix) and "
-            "carried at its motion since the previous frame; those on a corner start tracks from 0.85 of heat "
+            "carried at its motion since the previous frame; those on a corner start tracks from 0.85 of heat; "
+            "on blank frames and without frames tracks carried by Lucas-Kanade flow between event surfaces "
             "(default)", "refined", None),
     _fedetr("fedetr-corners", "fedetr-refined keeping, on frames the network saw, only the keypoints on a frame "
             "corner: fewer, more precise tracks", "corners", None),

@@ -14,11 +14,14 @@
   ``corner_keep_threshold`` (0.6), the others from ``keep_threshold``. The row of a keypoint on a frame
   corner is where the snap put it (:meth:`Tracker.update <fedetr.track.Tracker.update>` ``raw``): the
   tracker's position filter would only lag behind the corner; the track's state is filtered as ever.
+  Where the network's frame input is the event image (a blank frame, a recording without frames) its
+  tracks are instead carried by Lucas-Kanade flow between event surfaces and born from the keypoints
+  (:func:`carry_over_surface`).
 * ``"corners"``: ``"refined"`` keeping, on the intervals whose frame the network saw, only the
   keypoints that the frame refinement moved to a frame corner, and bridging gaps of up to
   :data:`CORNERS_WINDOW_US` (90 ms) there: fewer tracks, each one confirmed by the frame, whose
-  corner localises it. Intervals without a frame (blank frames, event cameras) keep every keypoint
-  and the tracker's 60 ms, as ``"refined"`` does.
+  corner localises it. Intervals without a frame (blank frames, event cameras) are tracked as
+  ``"refined"`` tracks them (:func:`carry_over_surface`).
 * ``"paper"``: the release's detector post-processing (9x9 block NMS, > 0.95, integer pixels)
   with the paper's tracker (4 px, 12 ms, nearest wins).
 * ``"release"``: the same detector with the release's ``CornerTracker`` (5 px, time tolerance =
