@@ -411,3 +411,30 @@ def test_refined_and_corners_carry_tracks_over_blank_frames_on_the_event_surface
     at = "100000"
     assert plain["n_tracks_longer"] >= 40 and carried["n_tracks_longer"] >= plain["n_tracks_longer"]
     assert carried["per_delta_t"][at]["median_px"] < 0.75 * plain["per_delta_t"][at]["median_px"]
+
+
+def test_spread_out_keeps_the_highest_scores_apart_from_each_other_and_from_taken_points():
+    from fedetr.baselines.fedetr import spread_out
+
+    x = np.array([10.0, 12.0, 30.0, 31.0, 50.0, 70.0])
+    y = np.array([10.0, 10.0, 10.0, 15.0, 10.0, 10.0])
+    score = np.array([0.96, 0.99, 0.97, 0.98, 0.99, 0.5])
+    taken = np.array([[52.0, 12.0]])
+    # 12 beats 10 (2 px apart); 31,15 beats 30,10 (5.1 px); 50 is 2.8 px from a taken point; 70 scores too low
+    assert spread_out(x, y, score, 0.95, taken, 7.0).tolist() == [1, 3]
+    assert sorted(spread_out(x, y, score, 0.95, np.empty((0, 2)), 7.0).tolist()) == [1, 3, 4]
+    assert spread_out(x, y, score, 0.95, taken, 1.0).tolist() == [1, 4, 3, 2, 0]
+    assert len(spread_out(x[:0], y[:0], score[:0], 0.95, taken, 7.0)) == 0
+
+
+def test_carry_over_surface_needs_the_event_surface():
+    import torch
+
+    from fedetr.baselines.fedetr import carry_over_surface
+    from fedetr.detect import Heatmaps
+    from fedetr.errors import ConfigError
+    from fedetr.track import Tracker
+
+    hm = Heatmaps(torch.zeros(10, 8, 8), np.arange(10, dtype=np.int64), 0)
+    with pytest.raises(ConfigError, match="event_surfaces=True"):
+        carry_over_surface(Tracker(), None, hm, [], 0.95)

@@ -105,6 +105,8 @@ def carry_over_surface(tracker: Tracker, previous: Heatmaps | None, heatmaps: He
     prediction; on blank frames the tracks then slip behind the scene by 1-2 px per 100 ms (README,
     "Tracks over blank frames"). The surface keeps the corner's texture from one interval to the next.
     """
+    if heatmaps.event_surface is None:
+        raise ConfigError("carry_over_surface needs the heatmaps' event surface (Detector(event_surfaces=True))")
     t_end = int(heatmaps.t_us[-1])
     rows, carried = [], np.empty((0, 2))
     if previous is not None and previous.event_surface is not None:
@@ -117,19 +119,32 @@ def carry_over_surface(tracker: Tracker, previous: Heatmaps | None, heatmaps: He
     x = np.concatenate([k.x for k in kp]) if kp else np.empty(0, np.float32)
     y = np.concatenate([k.y for k in kp]) if kp else np.empty(0, np.float32)
     score = np.concatenate([k.score for k in kp]) if kp else np.empty(0, np.float32)
-    taken = list(carried)
-    births = []
-    for i in np.argsort(-score, kind="stable"):
-        if score[i] < birth_threshold:
-            break
-        here = np.array([x[i], y[i]], dtype=np.float64)
-        if taken and np.min(np.hypot(*(np.asarray(taken) - here).T)) < CARRY_MIN_DISTANCE_PX:
-            continue
-        taken.append(here)
-        births.append(i)
-    births = np.asarray(births, dtype=np.int64)
+    births = spread_out(x, y, score, birth_threshold, carried, CARRY_MIN_DISTANCE_PX)
     rows.append(tracker.update(x[births], y[births], np.full(len(births), t_end), score[births]))
     return concat_rows(rows)
+
+
+def spread_out(x: np.ndarray, y: np.ndarray, score: np.ndarray, threshold: float, taken: np.ndarray,
+               min_distance_px: float) -> np.ndarray:
+    """Indices of the points ``(x, y)`` ``[K]`` (px) with ``score`` from ``threshold`` that lie at least
+    ``min_distance_px`` from every point of ``taken`` ``[T, 2]`` and from every chosen point of higher score
+    (highest score first, as ``goodFeaturesToTrack``'s ``minDistance``)."""
+    from scipy.spatial import cKDTree
+
+    order = np.argsort(-score, kind="stable")
+    order = order[score[order] >= threshold]
+    if len(taken) and len(order):
+        distance, _ = cKDTree(taken).query(np.column_stack([x[order], y[order]]))
+        order = order[distance >= min_distance_px]
+    chosen, cells = [], {}  # grid of cell size min_distance_px: a conflict lies in the 3x3 cells around
+    for i in order:
+        cx, cy = int(np.floor(x[i] / min_distance_px)), int(np.floor(y[i] / min_distance_px))
+        near = (j for dx in (-1, 0, 1) for dy in (-1, 0, 1) for j in cells.get((cx + dx, cy + dy), ()))
+        if any(np.hypot(x[i] - x[j], y[i] - y[j]) < min_distance_px for j in near):
+            continue
+        cells.setdefault((cx, cy), []).append(i)
+        chosen.append(i)
+    return np.asarray(chosen, dtype=np.int64)
 
 
 def birth_scores(keypoints: Keypoints, birth_threshold: float, corner_birth: float | None = None) -> np.ndarray | None:
