@@ -4,7 +4,9 @@
 
 Prints M events/s (best of ``--repeats``) for the compiled numpy/numba kernel, the torch version
 (CPU, one thread; CUDA too when available) and a plain numpy ``bincount`` formulation for
-comparison, for both conventions. The first call (numba compilation / cache load) is not timed.
+comparison, for both conventions, and for the event surface of the same events
+(:func:`fedetr.events.event_surface`, what ``fedetr-refined`` carries its tracks over on blank frames; with
+``--events 14000``, about one 346x260 interval of a benchmark sequence, its ms are the cost per interval). The first call (numba compilation / cache load) is not timed.
 Both wall time and process CPU time are reported (best of the repeats each): on a machine shared
 with other jobs the wall time is inflated, while one-thread CPU time bounds what an idle core takes.
 """
@@ -21,7 +23,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from fedetr.events import voxel_grid, voxel_grid_torch  # noqa: E402
+from fedetr.events import event_surface, voxel_grid, voxel_grid_torch  # noqa: E402
 from fedetr.recording import make_events  # noqa: E402
 
 W, H, BINS = 346, 260, 10
@@ -76,6 +78,7 @@ def main() -> None:
             cols["t"], cols["x"], cols["y"], cols["p"], t0, t1, BINS, height=H, width=W, convention=conv),
             args.repeats)))
     rows.append(("numpy bincount (released)", best(lambda: bincount_voxel(ev, t0, t1, BINS, H, W), args.repeats)))
+    rows.append(("event surface", best(lambda: event_surface(ev, t1, (t1 - t0) / 4, (W, H)), args.repeats)))
     if torch.cuda.is_available():
         gpu = {k: v.cuda() for k, v in cols.items()}
 
