@@ -73,7 +73,8 @@ TRACKER = [("3 px / 60 ms (default)", {}), ("2.5 px", {"radius_px": 2.5}), ("2 p
            ("40 ms", {"window_us": 40_000}), ("30 ms", {"window_us": 30_000}),
            ("2 px / 30 ms", {"radius_px": 2.0, "window_us": 30_000})]
 """(label, :class:`~fedetr.track.Tracker` options) of ``--sweep tracker``: gate radius and memory."""
-BLANK = [("fedetr-corners", {}), ("blank: memory 10 ms", {"window_us": 10_000}),
+BLANK = [("fedetr-corners, nearest-neighbour tracker on blank frames", {}),
+         ("blank: memory 10 ms", {"window_us": 10_000}),
          ("blank: memory 15 ms", {"window_us": 15_000}), ("blank: memory 30 ms", {"window_us": 30_000}),
          ("blank: memory 90 ms (as on frames)", {"window_us": 90_000}),
          ("blank: keep 0.9 / birth 0.98", {"keep": 0.9, "birth": 0.98}),
