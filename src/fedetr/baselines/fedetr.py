@@ -115,10 +115,8 @@ def carry_over_surface(tracker: Tracker, previous: Heatmaps | None, heatmaps: He
                             win_size=window_px, fb_threshold_px=fb_threshold_px)
         carried = moved[ok].astype(np.float64)
         rows.append(tracker.carry(ids[ok], carried[:, 0], carried[:, 1], t_end))
-    kp = [k for k in keypoints if len(k)]
-    x = np.concatenate([k.x for k in kp]) if kp else np.empty(0, np.float32)
-    y = np.concatenate([k.y for k in kp]) if kp else np.empty(0, np.float32)
-    score = np.concatenate([k.score for k in kp]) if kp else np.empty(0, np.float32)
+    x, y, score = (np.concatenate([getattr(k, name) for k in keypoints] + [np.empty(0, np.float32)])
+                   for name in ("x", "y", "score"))
     births = spread_out(x, y, score, birth_threshold, carried, CARRY_MIN_DISTANCE_PX)
     rows.append(tracker.update(x[births], y[births], np.full(len(births), t_end), score[births]))
     return concat_rows(rows)
