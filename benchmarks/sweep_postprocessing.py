@@ -140,14 +140,12 @@ def score(detector: Detector, runs, keep: float, birth: float, smooth_us: float 
         tracker = Tracker("fedetr", keep_score=keep if corner_keep is None else min(keep, corner_keep),
                           birth_score=birth, **tracker_options)
         radius_px = tracker.radius_px
-        rows, previous = [], None
-        for hm in heatmaps:
+        rows = []
+        for previous, hm in zip([None] + heatmaps[:-1], heatmaps):
             if detector.frame_refinement and hm.event_pixels is not None and carry is not False:
                 kps = [tracked_keypoints(kp, keep) for kp in detector.keypoints(hm)]
                 rows.append(carry_over_surface(tracker, previous, hm, kps, birth, **(carry or {})))
-                previous = hm
                 continue
-            previous = hm
             confirming = corners_only and hm.frame is not None
             settings = {"keep": keep, "birth": birth, "radius_px": radius_px,
                         "window_us": CORNERS_WINDOW_US if confirming else None,
