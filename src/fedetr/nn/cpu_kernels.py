@@ -44,6 +44,34 @@ LANE_VECTOR = ir.VectorType(ir.FloatType(), LANES)
 """The LLVM type of such a register, for the kernels' intrinsics."""
 
 
+def wide_vector_registers(cpu_name: str | None = None, cpu_features: str | None = None) -> bool:
+    """Whether numba compiles for a CPU with AVX-512 (32 registers of :data:`LANES` floats), not AVX2 (16 of 8)
+    or less. The kernels' register blocking follows it (:data:`CONV_PIXELS`, :data:`PLANAR_CHUNK`,
+    :data:`fedetr.nn.deform.PIXELS`): accumulators that fill AVX-512's registers spill on AVX2, where each
+    16-lane vector takes two. ``cpu_name`` / ``cpu_features`` are numba's ``NUMBA_CPU_NAME`` /
+    ``NUMBA_CPU_FEATURES`` (default: numba's config, then the host's features). A named CPU without a
+    feature list (a portable cache, the AVX2 check of docs/performance.md) gets the narrow blocking.
+    """
+    from numba.core import config
+
+    name = config.CPU_NAME if cpu_name is None else cpu_name
+    features = config.CPU_FEATURES if cpu_features is None else cpu_features
+    if features:
+        return "+avx512f" in features.split(",")
+    if name and name != "host":
+        return False
+    import llvmlite.binding as llvm
+
+    try:
+        return bool(llvm.get_host_cpu_features().get("avx512f", False))
+    except RuntimeError:  # LLVM reads no features on some hosts
+        return False
+
+
+WIDE_REGISTERS = wide_vector_registers()
+""":func:`wide_vector_registers` for this process's numba target."""
+
+
 def _splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType = LANE_VECTOR) -> ir.Value:
     """LLVM IR: ``scalar`` in every lane of a ``vector_type`` (a broadcast; from memory, one operand)."""
     lane0 = builder.insert_element(ir.Constant(vector_type, ir.Undefined), scalar, ir.Constant(ir.IntType(32), 0))
@@ -718,8 +746,9 @@ def _layer_norm_chain(x, residual, params, outputs, keep_sum, shares):  # pragma
             for j in range(1, norms):
                 _layer_norm_lanes(outputs[first + j], at, outputs[first + j - 1], at, flat_params, 3 * LANES * j)
 
-CONV_PIXELS = 8
-"""Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together."""
+CONV_PIXELS = 8 if WIDE_REGISTERS else 4
+"""Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together, one
+accumulator each (on a Zen 3 VM without AVX-512, ``bench_kernels.py``'s output tail: 59 ms with 8, 41 ms with 4)."""
 
 
 def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor, head_bias: Tensor,
@@ -1092,9 +1121,10 @@ def _grouped_conv1x1_relu(pixels, rows, shifts, outputs, out, shares):  # pragma
                     out[p * width + g * outputs:p * width + (g + 1) * outputs] = scratch[:outputs]
 
 
-PLANAR_CHUNK = 9
+PLANAR_CHUNK = 9 if WIDE_REGISTERS else 5
 """Output channels of one group that :func:`grouped_conv3x3_planar` accumulates together (one
-register each, for :data:`LANES` pixels)."""
+register each, for :data:`LANES` pixels; on a Zen 3 VM without AVX-512, ``bench_kernels.py``'s offsets conv:
+25 ms with 9, 16-18 ms with 5 or 6)."""
 
 
 def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor, relu: bool = False) -> Tensor:

@@ -12,7 +12,7 @@ sampled in parallel and multiplied by the kernel in one pass or one matmul. Two 
   16 (a fused model's propagation chain, :meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`)
   and rows of at least 16 pixels go through :func:`_fused_taps`: the bilinear corners of 16 pixels
   of a tap at once, in float32 like ``torchvision``'s (:func:`_block_corners`), then each sample
-  multiplied into the output in AVX-512-wide registers, eight pixels at a time (no columns, no
+  multiplied into the output in 16-float vectors, eight pixels at a time (four without AVX-512; no columns, no
   matmul: about half the time per step of the gather below); others are gathered into columns
   ``[B, H*W, taps*C]`` in bands of rows that stay in cache (corners in float64), then one matmul
   per band applies the kernel.
@@ -37,7 +37,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from torch import Tensor
 
-from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, compiled_kernel_applies
+from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, WIDE_REGISTERS, compiled_kernel_applies
 from fedetr.threads import run_parallel
 
 
@@ -227,8 +227,10 @@ def _splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType =
     return builder.shuffle_vector(lane0, ir.Constant(vector_type, ir.Undefined), same)
 
 
-PIXELS = 8
-"""Pixels of one image row that :func:`_blend_and_apply` takes through a tap together."""
+PIXELS = 8 if WIDE_REGISTERS else 4
+"""Pixels of one image row that :func:`_blend_and_apply` takes through a tap together, one accumulator each
+(:func:`~fedetr.nn.cpu_kernels.wide_vector_registers`; on a Zen 3 VM without AVX-512, ``bench_kernels.py``'s 9 steps
+at 16 channels: 100 ms with 8, 69 ms with 4)."""
 _LANE_INTS = ir.VectorType(ir.IntType(32), LANES)
 
 
@@ -324,8 +326,9 @@ def _blend_and_apply(typingctx, acc, acc_stride, feat, feat_at, corners, weights
     memory: the 9 steps at 346x260 61.6 -> 47.3 ms, ``benchmarks/bench_against.py`` against 92aecd4,
     Zen 5 VM). Each sample goes through ``samples``
     so that its channels enter the multiply-adds as broadcast loads rather than register shuffles.
-    Eight pixels at a time: the 9 steps in the network 68.1 -> 47.3 ms against four
-    (``bench_against.py`` against 550174a; 3 - 5 % on random offsets alone), sixteen slower.
+    :data:`PIXELS` at a time: with AVX-512 eight (the 9 steps in the network 68.1 -> 47.3 ms against four,
+    ``bench_against.py`` against 550174a, Zen 5 VM; 3 - 5 % on random offsets alone; sixteen slower), without
+    it four (eight totals of two registers each fill AVX2's sixteen and spill).
     """
     sig = types.void(acc, acc_stride, feat, feat_at, corners, weights, first, taps, kern, kern_at, kern_tap_stride,
                      kern_stride, samples)
