@@ -2,6 +2,10 @@
 the output head's grouped conv + ReLU + 1x1 and the IRFFN's GELU + BN (+ residual) against their torch
 formulations, and their dispatch."""
 
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -493,3 +497,15 @@ def test_only_a_fused_model_takes_the_planar_convs(monkeypatch):
         small.reset_state()
         torch.testing.assert_close(small.fuse()(*narrow), expected, atol=1e-4, rtol=1e-4)
     assert len(calls) == 2
+
+
+def test_register_blocking_follows_the_numba_target():
+    """AVX-512's 32 registers take the wide blocking, AVX2 (or a named CPU without features) the narrow one."""
+    assert cpu_kernels.wide_vector_registers("host", "+avx2,+fma,+avx512f")
+    assert not cpu_kernels.wide_vector_registers("host", "+avx2,+fma,-avx512f")
+    assert not cpu_kernels.wide_vector_registers("haswell", "")
+    code = ("from fedetr.nn import cpu_kernels, deform; "
+            "print(cpu_kernels.WIDE_REGISTERS, cpu_kernels.CONV_PIXELS, cpu_kernels.PLANAR_CHUNK, deform.PIXELS)")
+    env = dict(os.environ, NUMBA_CPU_NAME="haswell")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "4", "5", "4"]
