@@ -1015,15 +1015,16 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                 ring, fill = _ring_slot(held, n, yy, h)
                 if not fill:
                     continue
-                for g in range(groups):
-                    at = ring * slot + g * columns * LANES
-                    if yy < 0 or yy >= h:
-                        band[at:at + columns * LANES] = 0.0
-                        continue
-                    for x in range(w):
-                        pixel = (n * h + yy) * w + x
+                if yy < 0 or yy >= h:
+                    band[ring * slot:(ring + 1) * slot] = 0.0
+                    continue
+                # pixel by pixel, each pixel's groups in turn: its channels-last row is read in order (group by
+                # group, each pass read 64 of every 560 bytes: the output tail 59 -> 44 ms at 346x260, Zen 3 VM)
+                for x in range(w):
+                    pixel = (n * h + yy) * w + x
+                    for g in range(groups):
                         source = pixel * channels + g * per_group  # t's (and the residual's) group channels
-                        target = at + (x + 1) * LANES
+                        target = ring * slot + g * columns * LANES + (x + 1) * LANES
                         scale_at = (n * groups + g) * LANES
                         last = source + LANES > total  # a 16-lane read of t or the residual would overrun
                         if with_expand:  # from the planar map
@@ -1044,8 +1045,8 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                                                  scale_at)
                         elif not with_expand:
                             _copy_lanes(band, target, flat, source)
-            for x0 in range(0, w, CONV_PIXELS):
-                for g in range(groups):
+            for g in range(groups):  # group by group: its 8 KB of kernel rows stay in L1 along the row
+                for x0 in range(0, w, CONV_PIXELS):
                     offset = g * columns * LANES + x0 * LANES
                     _conv_block_logits(logits, band, ((y + 2) % 3) * slot + offset, ((y + 3) % 3) * slot + offset,
                                        ((y + 4) % 3) * slot + offset, weights, g * per_group * 9 * LANES,
