@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from fedetr.nn import cpu_kernels, model
 from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, gelu_affine_,
                                   grouped_conv1x1_relu, grouped_conv3x3_planar, grouped_conv_relu_logits,
-                                  layer_norm_chain, lstm_residual_step, two_channel_attention)
+                                  layer_norm_chain, lstm_residual_step, softmax_pooled, two_channel_attention)
 
 
 def _exact(q, k, v):
@@ -191,6 +191,26 @@ def test_lstm_residual_step_matches_the_torch_cell(channels_last):
         lstm_residual_step(input_gates[:, 1:], hidden_gates[:, 1:], c, x)
     with pytest.raises(ValueError, match="4F"):
         lstm_residual_step(input_gates, hidden_gates[:1], c, x)
+
+
+@pytest.mark.parametrize("channels_last", [True, False])
+def test_softmax_pooled_matches_float64_pooling(channels_last):
+    g = torch.Generator().manual_seed(11)
+    x = torch.randn(2, 6, 31, 23, generator=g) * 4
+    weight = torch.randn(6, generator=g)
+    x[1, :, 5, 7] = 30.0 * weight.sign()  # a dominant logit late in the raster: the other shares and the pixels before it rescaled to it
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    logits = torch.einsum("bchw,c->bhw", x.double(), weight.double()).flatten(1)
+    expected = torch.einsum("bchw,bhw->bc", x.double(), logits.softmax(dim=1).view(2, 31, 23))
+    pooled = softmax_pooled(x, weight)
+    assert pooled.dtype == torch.float32 and pooled.shape == (2, 6)
+    torch.testing.assert_close(pooled.double(), expected, atol=1e-5, rtol=1e-6)
+    torch.testing.assert_close(pooled[1], x[1, :, 5, 7].float(), atol=1e-4, rtol=0)  # the softmax picks it out
+    with pytest.raises(ValueError, match="float32"):
+        softmax_pooled(x, weight[:5])
+    with pytest.raises(ValueError, match="float32"):
+        softmax_pooled(x.double(), weight)
 
 
 def _plain_and_fused(seed: int) -> tuple[model.FeDeTr, model.FeDeTr]:

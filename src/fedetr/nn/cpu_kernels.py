@@ -543,6 +543,61 @@ def lstm_residual_step(input_gates: Tensor, hidden_gates: Tensor, c: Tensor,
     return outputs[0], outputs[1], outputs[2]
 
 
+def softmax_pooled(x: Tensor, weight: Tensor) -> Tensor:
+    """``sum_i softmax_i(w . x_i) x_i``: each sample's channels pooled over its pixels by the spatial
+    softmax of a 1x1 conv's logits, for float32 CPU tensors, no autograd.
+
+    Why hand-written: the motion extractor's context vector took a 1x1 conv to one logit map, a softmax
+    over the pixels, the product of that map with the 36-channel features (a 13 MB map at 346x260)
+    and a sum of it: 5-7 ms at 346x260 on a Zen 3 VM. Here one pass over the pixels (an online
+    softmax, the sums in float64, each share's rescaled to the largest logit once it is known).
+
+    Args:
+        x: ``[B, C, H, W]`` (channels-last is read in place).
+        weight: ``[C]`` (the logit conv's ``[1, C, 1, 1]`` weights flattened; no bias: the softmax
+            does not see it).
+
+    Returns:
+        ``[B, C]`` float32, the float64 sum of ``(x * softmax(conv1x1(x) over H * W)).sum((2, 3))``.
+    """
+    b, c, h, w = x.shape
+    if weight.shape != (c,) or x.dtype != torch.float32 or weight.dtype != torch.float32:
+        raise ValueError(f"softmax_pooled takes float32 [B, C, H, W] features and a [C] weight, got "
+                         f"{x.dtype} {tuple(x.shape)} and {weight.dtype} {tuple(weight.shape)}")
+    shares = 4 * torch.get_num_threads()
+    sums = np.zeros((b, shares, c + 1), np.float64)  # per image and share: the weighted channels, then the weights'
+    peaks = np.full((b, shares), -np.inf, np.float64)  # each share's largest logit so far
+    run_parallel(_softmax_pooled, _pixels(x).reshape(b, h * w, c), weight.detach().double().numpy(), sums, peaks)
+    scale = np.exp(peaks - peaks.max(axis=1, keepdims=True))[..., None]  # every share to its image's largest logit
+    total = (sums * scale).sum(axis=1)
+    return torch.from_numpy(total[:, :c] / total[:, c:]).float()
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, fastmath={"contract", "reassoc"})  # vectorised sums
+def _softmax_pooled(pixels, weight, sums, peaks):  # pragma: no cover - compiled
+    """:func:`softmax_pooled` on ``pixels`` ``[B, H * W, C]``: share ``s`` of image ``n``'s pixels into
+    ``sums[n, s]`` (``sum_i e^(l_i - peaks[n, s]) (x_i, 1)``) and ``peaks[n, s]`` (its largest logit)."""
+    b, count, c = pixels.shape
+    shares = sums.shape[1]
+    for task in numba.prange(b * shares):
+        n, share = task // shares, task % shares
+        total = np.zeros(c + 1, np.float64)
+        peak = -np.inf
+        for i in range(count * share // shares, count * (share + 1) // shares):
+            logit = 0.0
+            for k in range(c):
+                logit += weight[k] * pixels[n, i, k]
+            if logit > peak:  # rescale what the share has summed to the new largest logit
+                total *= np.exp(peak - logit)
+                peak = logit
+            p = np.exp(logit - peak)
+            for k in range(c):
+                total[k] += p * pixels[n, i, k]
+            total[c] += p
+        sums[n, share] = total
+        peaks[n, share] = peak
+
+
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
 def _sigmoid(s):  # pragma: no cover - compiled
     """``1 / (1 + exp(-s))`` for float32 ``s``; exp's argument clamped at 88 (the result is then 0)."""

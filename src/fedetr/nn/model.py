@@ -40,7 +40,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, gelu_affine_,
                                    grouped_conv1x1_relu, grouped_conv3x3_planar, grouped_conv_relu_logits,
-                                   layer_norm_chain, lstm_residual_step, two_channel_attention)
+                                   layer_norm_chain, lstm_residual_step, softmax_pooled, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -435,11 +435,14 @@ class MotionExtractor(nn.Module):
 
     def forward(self, e: Tensor) -> Tensor:
         b, c, h, w = e.shape
-        weights = self.spatial_logits(e).view(b, h * w, 1).softmax(dim=1).view(b, 1, h, w)
-        # A cascaded sum, not a bmm: over 19,200 pixels a bmm's float32 dot products were 3.5e-5 off
-        # (torch 2.5, channels-last), which the deformable steps grow to 1.7e-3 of heat against the
-        # release's reference; with the sum both paths stay within 2.5e-4 of it.
-        context = (e * weights).sum(dim=(2, 3))
+        if self.scaled_conv and compiled_kernel_applies(e, self.spatial_logits.weight):
+            context = softmax_pooled(e, self.spatial_logits.weight.view(c))  # one pass, float64 sums
+        else:
+            weights = self.spatial_logits(e).view(b, h * w, 1).softmax(dim=1).view(b, 1, h, w)
+            # A cascaded sum, not a bmm: over 19,200 pixels a bmm's float32 dot products were 3.5e-5 off
+            # (torch 2.5, channels-last), which the deformable steps grow to 1.7e-3 of heat against the
+            # release's reference; with the sum both paths stay within 2.5e-4 of it.
+            context = (e * weights).sum(dim=(2, 3))
         a = torch.sigmoid(self.channel_fc2(F.relu(self.channel_norm(self.channel_fc1(context)))))
         if self.scaled_conv:
             weight = self.output.weight
