@@ -198,7 +198,8 @@ def test_softmax_pooled_matches_float64_pooling(channels_last):
     g = torch.Generator().manual_seed(11)
     x = torch.randn(2, 6, 31, 23, generator=g) * 4
     weight = torch.randn(6, generator=g)
-    x[1, :, 5, 7] = 30.0 * weight.sign()  # a dominant logit late in the raster: the other shares and the pixels before it rescaled to it
+    # a dominant logit late in the raster: the other shares and the pixels before it are rescaled to it
+    x[1, :, 5, 7] = 30.0 * weight.sign()
     if channels_last:
         x = x.contiguous(memory_format=torch.channels_last)
     logits = torch.einsum("bchw,c->bhw", x.double(), weight.double()).flatten(1)
