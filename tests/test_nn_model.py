@@ -182,6 +182,25 @@ def test_widen_propagation_needs_folded_batchnorms():
         FeDeTr().eval().head.widen_propagation(16)
 
 
+def test_widened_stem_is_the_same_function():
+    """The event encoder's stem padded from 10 to 16 channels (zero weights in the two convs that
+    read it) gives the same features, and its padding channels are 0."""
+    torch.manual_seed(6)
+    encoder = _randomise_bn(FeDeTr()).eval().event_encoder
+    with pytest.raises(RuntimeError, match="folded"):
+        encoder.widen_stem(16)
+    encoder.reduce.fold()
+    voxel = _inputs(b=2, seed=3)[1]
+    with torch.no_grad():
+        before = encoder(voxel)
+        encoder.widen_stem(16)
+        stem = encoder.stem(voxel)
+        after = encoder(voxel)
+    assert encoder.stem.out_channels == 16 and encoder.shortcut.in_channels == 16
+    assert stem[:, 10:].abs().max() == 0
+    torch.testing.assert_close(after, before, atol=1e-5, rtol=1e-5)
+
+
 def test_calibrate_logits_is_an_exact_affine_map_of_the_output():
     torch.manual_seed(4)
     plain = _randomise_bn(FeDeTr()).eval()

@@ -197,6 +197,31 @@ class CoarseExtractor(nn.Module):
         x = self.stem(x)
         return self.expand(self.spatial(self.reduce(x))).add_(self.shortcut(x)).relu_()
 
+    @torch.no_grad()
+    def widen_stem(self, multiple: int) -> None:
+        """Pad the stem's output with zero channels up to a multiple of ``multiple``, and the two 1x1
+        convs that read it with zero weights for them: the same function (folded models only).
+
+        Why: oneDNN's channels-last 7x7 conv of the 10 voxel bins to 10 channels ran at half its rate
+        for 16 outputs (13.5 against 9.9 ms at 346x260, Zen 3 VM): its output vectors were part empty.
+        """
+        stem = self.stem
+        s, wide = stem.out_channels, -(-stem.out_channels // multiple) * multiple
+        if wide == s:
+            return
+        if not isinstance(self.reduce.norm, nn.Identity) or self.reduce.conv.bias is None:
+            raise RuntimeError("widen_stem() needs the BatchNorms folded (fuse() first)")
+        widened = nn.Conv2d(stem.in_channels, wide, stem.kernel_size, padding=stem.padding).to(stem.weight)
+        widened.weight.zero_()[:s] = stem.weight
+        widened.bias.zero_()[:s] = stem.bias
+        self.stem = widened
+        for owner, name in ((self.reduce, "conv"), (self, "shortcut")):
+            conv = getattr(owner, name)
+            reader = nn.Conv2d(wide, conv.out_channels, 1).to(conv.weight)
+            reader.weight.zero_()[:, :s] = conv.weight
+            reader.bias.copy_(conv.bias)
+            setattr(owner, name, reader)
+
 
 class SpatialReductionAttention(nn.Module):
     """Multi-head attention of every pixel onto a stride-``reduction`` summary of the map (CMT's LMHSA).
@@ -794,8 +819,9 @@ class FeDeTr(nn.Module):
         :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
         :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.gelu_affine_`,
         :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`; CPU float32 inference only), widens
-        the propagation chain to :data:`PROPAGATION_LANES` channels
-        (:meth:`MotionAwareHead.widen_propagation`), stores the weights channels-last (its forward
+        the propagation chain and the event encoder's stem to :data:`PROPAGATION_LANES` channels
+        (:meth:`MotionAwareHead.widen_propagation`, :meth:`CoarseExtractor.widen_stem`), takes the motion
+        extractor's context in one compiled pass (:func:`~fedetr.nn.cpu_kernels.softmax_pooled`), stores the weights channels-last (its forward
         runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
         VM, docs/performance.md) and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
         denormals (:func:`flush_denormals`). The function is unchanged up to
@@ -821,6 +847,7 @@ class FeDeTr(nn.Module):
         self.fusion.transformer.ffn.compiled_activations = True
         self.fusion.transformer.compiled_norms = True
         self.head.widen_propagation(PROPAGATION_LANES)
+        self.event_encoder.widen_stem(PROPAGATION_LANES)
         self.to(memory_format=torch.channels_last)
         self.config = replace(self.config, deform="gather", attention="sdpa")
         self.is_fused = True
