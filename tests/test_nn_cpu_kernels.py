@@ -431,9 +431,20 @@ def test_only_a_fused_model_takes_the_compiled_norms(monkeypatch):
     assert calls == [1, 1, 1]
 
 
+def test_planar_chunks_are_as_few_and_as_equal_as_the_registers_allow():
+    assert [cpu_kernels.planar_chunk(n) for n in (1, PLANAR_CHUNK, PLANAR_CHUNK + 1)] == [
+        1, PLANAR_CHUNK, -(-(PLANAR_CHUNK + 1) // 2)]
+    for n in range(1, 40):
+        chunk = cpu_kernels.planar_chunk(n)
+        chunks = -(-n // chunk)
+        assert chunk <= PLANAR_CHUNK and chunks == -(-n // PLANAR_CHUNK) and chunks * chunk - n < chunks
+
+
 @pytest.mark.parametrize("b, groups, per_group, per_output, h, w", [
     (1, 9, 7, 18, 5, 2 * LANES + 3),            # the fused offset predictor's groups; a last, overlapping block
-    (2, 3, 4, PLANAR_CHUNK + 2, 3, LANES),      # batch > 1, a partial output chunk, one block per row
+    (2, 3, 4, PLANAR_CHUNK + 2, 3, LANES),      # batch > 1, two chunks, one block per row
+    (1, 2, 3, 2 * PLANAR_CHUNK + 1, 4, LANES),  # three chunks, the last one partial
+    (1, 10, 7, 7, 3, LANES + 5),                # the output head's groups
     (1, 1, 1, 1, 1, LANES + 1),                 # one row (both neighbours padding), one channel
 ])
 @pytest.mark.parametrize("channels_last", [True, False])
@@ -529,4 +540,4 @@ def test_register_blocking_follows_the_numba_target():
             "print(cpu_kernels.WIDE_REGISTERS, cpu_kernels.CONV_PIXELS, cpu_kernels.PLANAR_CHUNK, deform.PIXELS)")
     env = dict(os.environ, NUMBA_CPU_NAME="haswell")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "4", "5", "4"]
+    assert out.stdout.split() == ["False", "4", "6", "4"]

@@ -1177,10 +1177,18 @@ def _grouped_conv1x1_relu(pixels, rows, shifts, outputs, out, shares):  # pragma
                     out[p * width + g * outputs:p * width + (g + 1) * outputs] = scratch[:outputs]
 
 
-PLANAR_CHUNK = 9 if WIDE_REGISTERS else 5
-"""Output channels of one group that :func:`grouped_conv3x3_planar` accumulates together (one
-register each, for :data:`LANES` pixels; on a Zen 3 VM without AVX-512, ``bench_kernels.py``'s offsets conv:
-25 ms with 9, 16-18 ms with 5 or 6)."""
+PLANAR_CHUNK = 9 if WIDE_REGISTERS else 6
+"""The most output channels of one group that :func:`grouped_conv3x3_planar` accumulates together (one
+register each, for :data:`LANES` pixels). A group's outputs are split into chunks as equal as this allows
+(:func:`planar_chunk`), each size its own compiled loop: on a Zen 3 VM without AVX-512, ``bench_kernels.py``'s offsets
+conv (18 outputs a group) took 19 ms in chunks of 5 (5 + 5 + 5 + 3, the last one's padding computed too), 17 ms in 6
+(6 + 6 + 6); the output head's conv (7 a group) 15 ms in 5 (5 + 2), 13 ms in 4 (4 + 3)."""
+
+
+def planar_chunk(per_output: int) -> int:
+    """The chunk size :func:`grouped_conv3x3_planar` takes for ``per_output`` outputs per group: the fewest
+    chunks of at most :data:`PLANAR_CHUNK`, as equal as they can be."""
+    return -(-per_output // -(-per_output // PLANAR_CHUNK))
 
 
 def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor, relu: bool = False) -> Tensor:
@@ -1212,73 +1220,89 @@ def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor, relu: bool =
     if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in (x, weight, bias)):
         raise ValueError("grouped_conv3x3_planar takes float32 CPU tensors")
     per_output = outputs // groups
-    chunks = -(-per_output // PLANAR_CHUNK)
-    # [G, chunk, C, tap, PLANAR_CHUNK]: one (channel, tap)'s weights of a chunk side by side; zero
+    chunk = planar_chunk(per_output)
+    chunks = -(-per_output // chunk)
+    # [G, chunk index, C, tap, chunk]: one (channel, tap)'s weights of a chunk side by side; zero
     # weights pad the last chunk (its padding outputs are never stored)
-    kernel = weight.new_zeros(groups, chunks * PLANAR_CHUNK, per_group, 9)
+    kernel = weight.new_zeros(groups, chunks * chunk, per_group, 9)
     kernel[:, :per_output] = weight.detach().view(groups, per_output, per_group, 9)
-    kernel = kernel.view(groups, chunks, PLANAR_CHUNK, per_group, 9).permute(0, 1, 3, 4, 2).contiguous()
-    shifts = bias.new_zeros(groups, chunks * PLANAR_CHUNK)
+    kernel = kernel.view(groups, chunks, chunk, per_group, 9).permute(0, 1, 3, 4, 2).contiguous()
+    shifts = bias.new_zeros(groups, chunks * chunk)
     shifts[:, :per_output] = bias.detach().view(groups, per_output)
     out = torch.empty(b, outputs, h, w)
     run_parallel(_grouped_conv_planar, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.numpy(),
-                 shifts.numpy(), per_output, relu, out.numpy(), 4 * torch.get_num_threads())
+                 shifts.numpy(), per_output, relu, out.numpy(), 4 * torch.get_num_threads(), chunk)
     return out
 
 
 @intrinsic
 def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern,
-                       kern_at, shifts, shifts_at, relu):  # pragma: no cover - compiled
+                       kern_at, shifts, shifts_at, relu, chunk):  # pragma: no cover - compiled
     """``out[out_at + j * plane:+16] = shifts[shifts_at + j] + sum_{c, tap} band[row_ky + c * row_len + kx:+16]
-    kern[kern_at + (9 c + tap) * PLANAR_CHUNK + j]`` for the chunk's outputs ``j < outputs`` (at most
+    kern[kern_at + (9 c + tap) * chunk + j]`` for the chunk's outputs ``j < outputs`` (``outputs <= chunk <=``
     :data:`PLANAR_CHUNK`): 16 pixels of a row, ``band`` the three planar input rows (from ``row0``,
-    ``row1``, ``row2``, column 0 the left padding). LLVM vector code, a loop over the ``channels``
-    inputs with the chunk's accumulators in registers; ``max(., 0)`` where ``relu``."""
+    ``row1``, ``row2``, column 0 the left padding). LLVM vector code, one loop over the ``channels``
+    inputs for each chunk size (a switch on ``chunk``) with the chunk's accumulators in registers;
+    ``max(., 0)`` where ``relu``."""
     sig = types.void(out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern, kern_at, shifts,
-                     shifts_at, relu)
+                     shifts_at, relu, chunk)
 
     def codegen(context, builder, signature, args):
         out_p, band_p, kern_p, shifts_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
                                            for i in (0, 4, 10, 12))
         i64 = ir.IntType(64)
         contract = ("contract",)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        relu = _truth(builder, args[14])
 
         def vector_at(base, index):
             return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
-        starts = [_splat(builder, builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
-                  for j in range(PLANAR_CHUNK)]
+        def convolve(size):
+            starts = [_splat(builder, builder.load(builder.gep(shifts_p, [builder.add(args[13], ir.Constant(i64, j))])))
+                      for j in range(size)]
 
-        def add_channel(c, totals):
-            channel_at = builder.mul(c, args[8])
-            kern_c = builder.add(args[11], builder.mul(c, ir.Constant(i64, 9 * PLANAR_CHUNK)))
-            for tap in range(9):
-                ky, kx = divmod(tap, 3)
-                at = builder.add(builder.add(args[5 + ky], channel_at), ir.Constant(i64, kx))
-                value = builder.load(vector_at(band_p, at), align=4)
-                for j in range(PLANAR_CHUNK):
-                    weight = builder.load(builder.gep(kern_p, [builder.add(kern_c, ir.Constant(i64, tap * PLANAR_CHUNK + j))]))
-                    totals[j] = builder.fadd(totals[j], builder.fmul(value, _splat(builder, weight), flags=contract),
-                                             flags=contract)
-            return totals
+            def add_channel(c, totals):
+                channel_at = builder.mul(c, args[8])
+                kern_c = builder.add(args[11], builder.mul(c, ir.Constant(i64, 9 * size)))
+                for tap in range(9):
+                    ky, kx = divmod(tap, 3)
+                    at = builder.add(builder.add(args[5 + ky], channel_at), ir.Constant(i64, kx))
+                    value = builder.load(vector_at(band_p, at), align=4)
+                    for j in range(size):
+                        weight_at = builder.add(kern_c, ir.Constant(i64, tap * size + j))
+                        weight = builder.load(builder.gep(kern_p, [weight_at]))
+                        totals[j] = builder.fadd(totals[j], builder.fmul(value, _splat(builder, weight),
+                                                                         flags=contract), flags=contract)
+                return totals
 
-        totals = _accumulating_loop(builder, args[9], starts, add_channel)
-        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-        relu = _truth(builder, args[14])
-        for j, total in enumerate(totals):
-            total = builder.select(relu, builder.select(builder.fcmp_ordered(">", total, zero), total, zero), total)
-            with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):
-                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, j)))
-                builder.store(total, vector_at(out_p, at), align=4)
+            totals = _accumulating_loop(builder, args[9], starts, add_channel)
+            for j, total in enumerate(totals):
+                total = builder.select(relu, builder.select(builder.fcmp_ordered(">", total, zero), total, zero),
+                                       total)
+                with builder.if_then(builder.icmp_signed(">", args[3], ir.Constant(i64, j))):
+                    at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, j)))
+                    builder.store(total, vector_at(out_p, at), align=4)
+
+        done = builder.append_basic_block("done")
+        switch = builder.switch(args[15], done)
+        for size in range(1, PLANAR_CHUNK + 1):
+            case = builder.append_basic_block(f"chunk{size}")
+            switch.add_case(ir.Constant(args[15].type, size), case)
+            builder.position_at_end(case)
+            convolve(size)
+            builder.branch(done)
+        builder.position_at_end(done)
         return context.get_dummy_value()
 
     return sig, codegen
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares):  # pragma: no cover - compiled
+def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares,
+                         chunk):  # pragma: no cover - compiled
     """:func:`grouped_conv3x3_planar` on ``features`` ``[B, H, W, G * C]``, ``kernel``
-    ``[G, chunks, C, 9, PLANAR_CHUNK]``, ``shifts`` ``[G, chunks * PLANAR_CHUNK]`` into ``out``
+    ``[G, chunks, C, 9, chunk]``, ``shifts`` ``[G, chunks * chunk]`` into ``out``
     ``[B, G * per_output, H, W]``; image rows in ``shares`` contiguous shares.
 
     Each share keeps three image rows in a ring ``band`` ``[3, G * C, W + 2]`` of planar rows, a zero
@@ -1313,16 +1337,16 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares
                         band[at + c * row_len + x + 1] = features[n, yy, x, c]
             top, middle, bottom = ((y + 2) % 3) * slot, ((y + 3) % 3) * slot, ((y + 4) % 3) * slot
             for g in range(groups):
-                for chunk in range(chunks):
-                    first = chunk * PLANAR_CHUNK
-                    count = min(PLANAR_CHUNK, per_output - first)
+                for part in range(chunks):
+                    first = part * chunk
+                    count = min(chunk, per_output - first)
                     out_channel = n * groups * per_output + g * per_output + first
-                    kern_at = (g * chunks + chunk) * per_group * 9 * PLANAR_CHUNK
+                    kern_at = (g * chunks + part) * per_group * 9 * chunk
                     input_at = g * per_group * row_len
                     for x0 in range(0, w, LANES):
                         x0 = min(x0, w - LANES)
                         _planar_conv_block(flat_out, out_channel * plane + y * w + x0, plane, count, band,
                                            top + input_at + x0, middle + input_at + x0, bottom + input_at + x0,
                                            row_len, per_group, flat_kernel, kern_at, flat_shifts,
-                                           g * chunks * PLANAR_CHUNK + first, relu)
+                                           g * chunks * chunk + first, relu, chunk)
 
