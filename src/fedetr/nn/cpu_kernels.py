@@ -1073,6 +1073,12 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                 if yy < 0 or yy >= h:
                     band[ring * slot:(ring + 1) * slot] = 0.0
                     continue
+                if with_expand:  # group by group: each reads its planes' rows in order
+                    for g in range(groups):
+                        for x in range(w):
+                            _expand_lanes(band, ring * slot + g * columns * LANES + (x + 1) * LANES, flat,
+                                          (n * in_channels + g * per_input) * plane + yy * w + x, plane, per_input,
+                                          flat_rows, g * per_input * LANES, flat_expand_bias, g * LANES, False)
                 # pixel by pixel, each pixel's groups in turn: its channels-last row is read in order (group by
                 # group, each pass read 64 of every 560 bytes: the output tail 59 -> 44 ms at 346x260, Zen 3 VM)
                 for x in range(w):
@@ -1081,12 +1087,7 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                         source = pixel * channels + g * per_group  # t's (and the residual's) group channels
                         target = ring * slot + g * columns * LANES + (x + 1) * LANES
                         scale_at = (n * groups + g) * LANES
-                        last = source + LANES > total  # a 16-lane read of t or the residual would overrun
-                        if with_expand:  # from the planar map
-                            _expand_lanes(band, target, flat, (n * in_channels + g * per_input) * plane + yy * w + x,
-                                          plane, per_input, flat_rows, g * per_input * LANES, flat_expand_bias,
-                                          g * LANES, False)
-                        if last:  # the last pixel's last group: only its own channels are there
+                        if source + LANES > total:  # the last pixel's last group: a 16-lane read would overrun
                             for j in range(per_group):
                                 value = band[target + j] if with_expand else flat[source + j]
                                 if with_residual:
