@@ -1236,6 +1236,44 @@ def grouped_conv3x3_planar(x: Tensor, weight: Tensor, bias: Tensor, relu: bool =
     return out
 
 
+_OCTET = ir.VectorType(ir.FloatType(), 8)
+
+
+@intrinsic
+def _transpose_octet(typingctx, dst, dst_at, dst_stride, src, src_at, src_stride):  # pragma: no cover - compiled
+    """``dst[dst_at + j * dst_stride + i] = src[src_at + i * src_stride + j]`` for ``i, j < 8``: an 8x8 block
+    transposed through registers (eight 8-float loads, three rounds of shuffles, eight stores; flat float32
+    arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, dst_stride, src, src_at, src_stride)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+
+        def at(base, start, stride, k):
+            index = builder.add(start, builder.mul(stride, ir.Constant(i64, k)))
+            return builder.bitcast(builder.gep(base, [index]), _OCTET.as_pointer())
+
+        def mix(a, b, lanes):
+            return builder.shuffle_vector(a, b, ir.Constant(ir.VectorType(i32, 8), lanes))
+
+        rows = [builder.load(at(src_p, args[4], args[5], k), align=4) for k in range(8)]
+        # pairs of rows interleaved, then pairs of pairs, then the 128-bit halves exchanged
+        low, high = [0, 8, 1, 9, 4, 12, 5, 13], [2, 10, 3, 11, 6, 14, 7, 15]
+        pairs = [mix(rows[k], rows[k + 1], lanes) for k in range(0, 8, 2) for lanes in (low, high)]
+        even, odd = [0, 1, 8, 9, 4, 5, 12, 13], [2, 3, 10, 11, 6, 7, 14, 15]
+        quads = [mix(pairs[k + part], pairs[k + 2 + part], lanes) for k in (0, 4) for part in (0, 1)
+                 for lanes in (even, odd)]  # channels 0/4, 1/5, 2/6, 3/7 of rows 0-3, then of rows 4-7
+        for j in range(4):
+            builder.store(mix(quads[j], quads[j + 4], [0, 1, 2, 3, 8, 9, 10, 11]), at(dst_p, args[1], args[2], j),
+                          align=4)
+            builder.store(mix(quads[j], quads[j + 4], [4, 5, 6, 7, 12, 13, 14, 15]),
+                          at(dst_p, args[1], args[2], j + 4), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @intrinsic
 def _planar_conv_block(typingctx, out, out_at, plane, outputs, band, row0, row1, row2, row_len, channels, kern,
                        kern_at, shifts, shifts_at, relu, chunk):  # pragma: no cover - compiled
@@ -1312,6 +1350,7 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares
     """
     b, h, w, channels = features.shape
     groups, chunks, per_group = kernel.shape[0], kernel.shape[1], kernel.shape[2]
+    flat_features = features.reshape(-1)
     flat_kernel = kernel.reshape(-1)
     flat_shifts = shifts.reshape(-1)
     flat_out = out.reshape(-1)
@@ -1333,7 +1372,17 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares
                 if yy < 0 or yy >= h:
                     band[at:at + slot] = 0.0
                     continue
-                for x in range(w):  # pixel by pixel: half the time of channel by channel (strided loads)
+                # 8x8 blocks through registers (pixel by pixel, a scalar copy each, took a third of the offsets
+                # conv's time), the channels and pixels past the last whole block one by one
+                source = (n * h + yy) * w * channels
+                for x0 in range(0, w - 7, 8):
+                    for c0 in range(0, channels - 7, 8):
+                        _transpose_octet(band, at + c0 * row_len + x0 + 1, row_len, flat_features,
+                                         source + x0 * channels + c0, channels)
+                    for x in range(x0, x0 + 8):
+                        for c in range(channels - channels % 8, channels):
+                            band[at + c * row_len + x + 1] = features[n, yy, x, c]
+                for x in range(w - w % 8, w):
                     for c in range(channels):
                         band[at + c * row_len + x + 1] = features[n, yy, x, c]
             top, middle, bottom = ((y + 2) % 3) * slot, ((y + 3) % 3) * slot, ((y + 4) % 3) * slot
