@@ -416,6 +416,30 @@ def _store_lanes(typingctx, dst, dst_at, src, src_at, relu, sums, sums_at, add):
     return sig, codegen
 
 
+OFFSETS_AHEAD = 32
+"""Pixels ahead along the row at which :func:`_fused_taps` prefetches each offset plane: the 9 steps at 346x260
+took 15 % less time with it (the offsets are read once, 18 planes a step, and their loads otherwise stalled the
+blocks' corner arithmetic; Zen 3 VM, 16 / 64 pixels about the same)."""
+
+
+@intrinsic
+def _prefetch(typingctx, array, at):  # pragma: no cover - compiled
+    """Prefetch the cache line of ``array[at]`` (flat) for reading (``llvm.prefetch``; never faults)."""
+    sig = types.void(array, at)
+
+    def codegen(context, builder, signature, args):
+        byte_pointer = ir.IntType(8).as_pointer()
+        base = context.make_array(signature.args[0])(context, builder, args[0]).data
+        i32 = ir.IntType(32)
+        prefetch = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [byte_pointer, i32, i32, i32]), "llvm.prefetch.p0i8")
+        builder.call(prefetch, [builder.bitcast(builder.gep(base, [args[1]]), byte_pointer), ir.Constant(i32, 0),
+                                ir.Constant(i32, 3), ir.Constant(i32, 1)])  # read, keep in all levels, data
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, relu, out, sums,
                 shares):  # pragma: no cover - compiled
@@ -453,6 +477,9 @@ def _fused_taps(features, offset, offset_strides, kernel, bias, kh, kw, relu, ou
                 x0 = min(block, w - LANES)
                 for p in range(LANES):
                     acc[p * o:(p + 1) * o] = bias
+                ahead = n * batch_stride + y * row_stride + min(x0 + OFFSETS_AHEAD, w - 1)
+                for plane in range(2 * taps):
+                    _prefetch(offset, ahead + plane * channel_stride)
                 k = 0
                 for ky in range(kh):
                     for kx in range(kw):
