@@ -218,7 +218,8 @@ def _expanded_attention(q: Tensor, keys: Tensor, values: Tensor, out: Tensor) ->
     shares = 4 * torch.get_num_threads()
     bounds = np.searchsorted(work, work[-1] * np.arange(shares + 1) / shares, side="left")
     bounds[-1] = len(sizes)
-    run_parallel(_expanded_rows, q.numpy(), centred, table, order, starts, centres, first, bounds, out.numpy())
+    run_parallel(_expanded_rows, q.numpy(), centred, table, order, starts, centres, first, bounds, out.numpy(),
+                 flat_span(q), flat_span(out))
     return True
 
 
@@ -365,15 +366,50 @@ def _expansion_block(typingctx, result, offsets, moments):  # pragma: no cover -
     return sig, codegen
 
 
+QUERIES_AHEAD = LANES
+"""Queries ahead (in a cell's order) whose query and output lines :func:`_expanded_rows` prefetches: a cell's
+queries lie scattered over the map, and their loads otherwise waited on the cache (the attention at 346x260 about
+15 % faster, Zen 3 VM)."""
+
+
+def flat_span(t: Tensor) -> np.ndarray:
+    """The 1-D numpy view of the storage from ``t``'s first element to its last (any non-negative
+    strides): the kernels index it with ``t.stride()``."""
+    span = 1 + sum((size - 1) * stride for size, stride in zip(t.shape, t.stride()))
+    return torch.as_strided(t, (span,), (1,)).numpy()
+
+
+@intrinsic
+def _prefetch(typingctx, array, at):  # pragma: no cover - compiled
+    """Prefetch the cache line of ``array[at]`` (flat) for reading (``llvm.prefetch``; never faults)."""
+    sig = types.void(array, at)
+
+    def codegen(context, builder, signature, args):
+        byte_pointer = ir.IntType(8).as_pointer()
+        base = context.make_array(signature.args[0])(context, builder, args[0]).data
+        i32 = ir.IntType(32)
+        prefetch = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [byte_pointer, i32, i32, i32]), "llvm.prefetch.p0i8")
+        builder.call(prefetch, [builder.bitcast(builder.gep(base, [args[1]]), byte_pointer), ir.Constant(i32, 0),
+                                ir.Constant(i32, 3), ir.Constant(i32, 1)])  # read, keep in all levels, data
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath=True)  # inputs known finite
-def _expanded_rows(q, keys, table, order, starts, centres, first, bounds, out):  # pragma: no cover - compiled
+def _expanded_rows(q, keys, table, order, starts, centres, first, bounds, out, q_span,
+                   out_span):  # pragma: no cover - compiled
     """The expansion of :func:`two_channel_attention` for the cells ``bounds[s] <= g < bounds[s + 1]``
     of each share ``s`` (cells numbered over all rows: row ``r`` has ``first[r] <= g < first[r + 1]``):
-    the cell's weights ``e^(c . k'_j - max)`` and moments, then its queries 16 at a time."""
-    heads = q.shape[1]
+    the cell's weights ``e^(c . k'_j - max)`` and moments, then its queries 16 at a time, the next
+    block's query and output lines prefetched (``q_span``, ``out_span``: the flat spans of ``q``, ``out``)."""
+    heads, length = q.shape[1], q.shape[2]
     n_keys = keys.shape[1]
     row_length = table.shape[2]
     flat_table = table.reshape(-1)
+    q_strides = (q.strides[0] // q.itemsize, q.strides[1] // q.itemsize, q.strides[2] // q.itemsize)
+    out_strides = (out.strides[0] // out.itemsize, out.strides[1] // out.itemsize, out.strides[2] // out.itemsize)
     for share in numba.prange(bounds.shape[0] - 1):
         weights = np.empty(n_keys, np.float32)
         moments = np.empty(row_length, np.float32)
@@ -396,6 +432,10 @@ def _expanded_rows(q, keys, table, order, starts, centres, first, bounds, out): 
             _moment_sums(moments, weights, flat_table, r * n_keys * row_length, n_keys)
             for block in range(starts[r, c], starts[r, c + 1], LANES):
                 filled = min(LANES, starts[r, c + 1] - block)
+                for later in range(block + QUERIES_AHEAD, min(block + QUERIES_AHEAD + LANES, order.shape[1])):
+                    i = order[r, later]  # the next block's (of this cell or the next)
+                    _prefetch(q_span, n * q_strides[0] + h * q_strides[1] + i * q_strides[2])
+                    _prefetch(out_span, n * out_strides[0] + h * out_strides[1] + i * out_strides[2])
                 for p in range(filled):
                     i = order[r, block + p]
                     offsets[p] = q[n, h, i, 0] - c0

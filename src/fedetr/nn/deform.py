@@ -37,7 +37,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from torch import Tensor
 
-from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, WIDE_REGISTERS, compiled_kernel_applies
+from fedetr.nn.cpu_kernels import LANE_VECTOR, LANES, WIDE_REGISTERS, compiled_kernel_applies, flat_span
 from fedetr.threads import run_parallel
 
 
@@ -126,7 +126,7 @@ def _deform_compiled(x: Tensor, offset: Tensor, kernel: Tensor, bias: Tensor | N
         shift = (bias.detach() if bias is not None else torch.zeros(o)).contiguous().numpy()
         shares = 4 * torch.get_num_threads()
         sums = np.zeros((shares, b, o) if channel_sums is not None else (0, 0, 0), np.float64)
-        run_parallel(_fused_taps, features, _flat_span(planar), np.array(planar.stride(), np.int64), taps_first,
+        run_parallel(_fused_taps, features, flat_span(planar), np.array(planar.stride(), np.int64), taps_first,
                      shift, kh, kw, relu, out.numpy(), sums, shares)
         if channel_sums is not None:
             channel_sums.copy_(torch.from_numpy(sums.sum(axis=0)))
@@ -209,13 +209,6 @@ def _gather(features, offset, kh, kw, out, n, top):  # pragma: no cover - compil
                             out[r, x, k, ch] = (w0 * features[n, ya, xa, ch] + w1 * features[n, ya, xb, ch]
                                                 + w2 * features[n, yb, xa, ch] + w3 * features[n, yb, xb, ch])
                     k += 1
-
-
-def _flat_span(t: Tensor) -> np.ndarray:
-    """The 1-D numpy view of the storage from ``t``'s first element to its last (any non-negative
-    strides): the kernels index it with ``t.stride()``."""
-    span = 1 + sum((size - 1) * stride for size, stride in zip(t.shape, t.stride()))
-    return torch.as_strided(t, (span,), (1,)).numpy()
 
 
 def _splat(builder: ir.IRBuilder, scalar: ir.Value, vector_type: ir.VectorType = LANE_VECTOR) -> ir.Value:
@@ -424,7 +417,8 @@ blocks' corner arithmetic; Zen 3 VM, 16 / 64 pixels about the same)."""
 
 @intrinsic
 def _prefetch(typingctx, array, at):  # pragma: no cover - compiled
-    """Prefetch the cache line of ``array[at]`` (flat) for reading (``llvm.prefetch``; never faults)."""
+    """Prefetch the cache line of ``array[at]`` (flat) for reading (``llvm.prefetch``; never faults). The twin
+    of :func:`fedetr.nn.cpu_kernels._prefetch`, kept here on purpose, as :func:`_splat`."""
     sig = types.void(array, at)
 
     def codegen(context, builder, signature, args):
