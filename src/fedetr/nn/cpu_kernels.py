@@ -671,10 +671,8 @@ def gelu_affine_(x: Tensor, scale: Tensor, shift: Tensor, residual: Tensor | Non
 
     ``x`` and ``residual`` are ``[B, C, H, W]`` channels-last (others: ``x`` is copied to it first,
     and the copy returned), ``scale`` and ``shift`` ``[C]``. GELU is the exact (erf) form with erf
-    after Abramowitz and Stegun 7.1.28, ``1 - (1 + a1 z + ... + a6 z^6)^-16`` (absolute error 3e-7, 1.9e-6
-    in float32): within 1.3e-6 of torch's. Its chain of dependent operations is shorter than 7.1.26's
-    (a division and an exponential), which bound the pass: 4.3 -> 3.0 ms per 64-channel 346x260 map
-    (Zen 3 VM). Why hand-written: torch runs the GELU, the BN and the addition as three passes
+    after Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7) on our polynomial exp: within
+    2e-6 of torch's. Why hand-written: torch runs the GELU, the BN and the addition as three passes
     over the 64-channel map, each writing a new 23 MB tensor at 346x260 (both IRFFN uses 6.0 - 10.2
     ms against 4.0 - 4.9 here on 2 threads, ``benchmarks/bench_kernels.py``, Zen 5 VM).
     """
@@ -695,22 +693,18 @@ def gelu_affine_(x: Tensor, scale: Tensor, shift: Tensor, residual: Tensor | Non
     return x
 
 
-_ERF_A = tuple(np.float32(a) for a in (0.0705230784, 0.0422820123, 0.0092705272, 0.0001520143, 0.0002765672,
-                                        0.0000430638))
+_ERF_P = np.float32(0.3275911)
+_ERF_A = tuple(np.float32(a) for a in (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429))
 _SQRT_HALF = np.float32(0.7071067811865476)
 
 
 @numba.njit(cache=True, nogil=True, fastmath={"contract", "nsz"}, inline="always")
 def _gelu(x):  # pragma: no cover - compiled
-    """``x / 2 (1 + erf(x / sqrt 2))`` for float32 ``x``; erf by Abramowitz and Stegun 7.1.28 (the
-    16th power overflows to inf for large ``|x|``: erf 1, as it should)."""
+    """``x / 2 (1 + erf(x / sqrt 2))`` for float32 ``x``; erf by Abramowitz and Stegun 7.1.26."""
     z = abs(x) * _SQRT_HALF
-    a1, a2, a3, a4, a5, a6 = _ERF_A
-    p = np.float32(1.0) + z * (a1 + z * (a2 + z * (a3 + z * (a4 + z * (a5 + z * a6)))))
-    p = p * p
-    p = p * p
-    p = p * p
-    erf = np.float32(1.0) - np.float32(1.0) / (p * p)
+    t = np.float32(1.0) / (np.float32(1.0) + _ERF_P * z)
+    a1, a2, a3, a4, a5 = _ERF_A
+    erf = np.float32(1.0) - t * (a1 + t * (a2 + t * (a3 + t * (a4 + t * a5)))) * _exp(-z * z)
     return np.float32(0.5) * x * (np.float32(1.0) + (erf if x >= 0 else -erf))
 
 
