@@ -11,9 +11,10 @@ import torch
 import torch.nn.functional as F
 
 from fedetr.nn import cpu_kernels, model
-from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, gelu_affine_,
-                                  grouped_conv1x1_relu, grouped_conv3x3_planar, grouped_conv_relu_logits,
-                                  layer_norm_chain, lstm_residual_step, softmax_pooled, two_channel_attention)
+from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, concat_leading_channels,
+                                  gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
+                                  grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
+                                  two_channel_attention)
 
 
 def _exact(q, k, v):
@@ -212,6 +213,20 @@ def test_softmax_pooled_matches_float64_pooling(channels_last):
         softmax_pooled(x, weight[:5])
     with pytest.raises(ValueError, match="float32"):
         softmax_pooled(x.double(), weight)
+
+
+@pytest.mark.parametrize("parts, keep", [(10, 14), (2, 8), (3, LANES)])
+def test_concat_leading_channels_equals_torch_cat(parts, keep):
+    g = torch.Generator().manual_seed(parts * keep)
+    tensors = [torch.randn(2, LANES, 5, 7, generator=g) for _ in range(parts)]
+    tensors[0] = tensors[0].contiguous(memory_format=torch.channels_last)  # either memory format
+    out = concat_leading_channels(tensors, keep)
+    assert out.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(out, torch.cat([t[:, :keep] for t in tensors], dim=1))
+    with pytest.raises(ValueError, match="keep"):
+        concat_leading_channels(tensors, 7)
+    with pytest.raises(ValueError, match="one shape"):
+        concat_leading_channels([tensors[0], tensors[1][:, :, :4]], keep)
 
 
 def _plain_and_fused(seed: int) -> tuple[model.FeDeTr, model.FeDeTr]:

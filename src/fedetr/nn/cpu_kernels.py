@@ -1151,6 +1151,43 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                         out[n, y, x0 + p, g] = logits[p]
 
 
+def concat_leading_channels(parts: list[Tensor], keep: int) -> Tensor:
+    """``torch.cat([t[:, :keep] for t in parts], dim=1)`` for float32 CPU tensors ``[B, 16, H, W]`` (channels-last
+    is read in place), ``8 <= keep <= 16``, no autograd; channels-last output ``[B, len(parts) * keep, H, W]``.
+
+    Why hand-written: the output head's 140-channel input is the first 14 of the 16 channels of the ten
+    propagated features (the chain padded to 16, :meth:`fedetr.nn.model.MotionAwareHead.widen_propagation`).
+    Torch's ``cat`` of those channels-last slices took 14 ms at 346x260 (Zen 3 VM), three times the
+    time of its memory traffic; here each pixel's parts are copied one 16-float vector each, in order (a
+    vector's last lanes are overwritten by the next part's), the last part's ``keep`` floats one by one.
+    """
+    b, c, h, w = parts[0].shape
+    if (len(parts) < 2 or c != LANES or not 8 <= keep <= LANES
+            or any(t.shape != parts[0].shape or t.dtype != torch.float32 or t.device.type != "cpu" for t in parts)):
+        raise ValueError(f"concat_leading_channels takes two or more float32 CPU tensors [B, {LANES}, H, W] of one "
+                         f"shape and 8 <= keep <= {LANES}, got {[tuple(t.shape) for t in parts]} and keep {keep}")
+    out = torch.empty(b, h, w, len(parts) * keep)
+    run_parallel(_concat_leading, tuple(_pixels(t).reshape(-1) for t in parts), keep, out.view(-1).numpy(),
+                 4 * torch.get_num_threads())
+    return out.permute(0, 3, 1, 2)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _concat_leading(parts, keep, out, shares):  # pragma: no cover - compiled
+    """:func:`concat_leading_channels` of ``parts`` (a tuple of flat ``[pixels * 16]`` arrays) into flat
+    ``out`` ``[pixels * len(parts) * keep]``, pixels in ``shares`` contiguous shares."""
+    count = len(parts)
+    row = count * keep
+    pixels = out.shape[0] // row
+    for share in numba.prange(shares):
+        for p in range(pixels * share // shares, pixels * (share + 1) // shares):
+            for g in range(count - 1):
+                _copy_lanes(out, p * row + g * keep, parts[g], p * LANES)
+            last = parts[count - 1]
+            for j in range(keep):
+                out[p * row + (count - 1) * keep + j] = last[p * LANES + j]
+
+
 def grouped_conv1x1_relu(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
     """``relu(conv1x1(x))`` in ``G`` groups with weights of its own for each sample, for float32 CPU
     tensors, no autograd.

@@ -38,9 +38,10 @@ from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
-from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, gelu_affine_,
-                                   grouped_conv1x1_relu, grouped_conv3x3_planar, grouped_conv_relu_logits,
-                                   layer_norm_chain, lstm_residual_step, softmax_pooled, two_channel_attention)
+from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, concat_leading_channels,
+                                   gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
+                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
+                                   two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -680,7 +681,10 @@ class MotionAwareHead(nn.Module):
         for i, (step, offset) in enumerate(zip(self.propagation, offsets)):
             features.append(step(features[-1], offset, None if sums is None else sums[i + 1]))
         s = self.static_channels  # the padding channels of a widened chain (always 0) are dropped here
-        stacked = torch.cat([f[:, :s] for f in features[::-1]], dim=1)  # [D_last, ..., D0, S]
+        if sums is not None and static.shape[1] == LANES and s >= 8:
+            stacked = concat_leading_channels(features[::-1], s)  # [D_last, ..., D0, S]
+        else:
+            stacked = torch.cat([f[:, :s] for f in features[::-1]], dim=1)
         if sums is None:
             return self.output(stacked, self.se(stacked))
         sums[0] = static.sum(dim=(2, 3), dtype=torch.float64)
