@@ -404,7 +404,7 @@ def _expanded_rows(q, keys, table, order, starts, centres, first, bounds, out, q
     of each share ``s`` (cells numbered over all rows: row ``r`` has ``first[r] <= g < first[r + 1]``):
     the cell's weights ``e^(c . k'_j - max)`` and moments, then its queries 16 at a time, the next
     block's query and output lines prefetched (``q_span``, ``out_span``: the flat spans of ``q``, ``out``)."""
-    heads, length = q.shape[1], q.shape[2]
+    heads = q.shape[1]
     n_keys = keys.shape[1]
     row_length = table.shape[2]
     flat_table = table.reshape(-1)

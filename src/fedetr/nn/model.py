@@ -825,8 +825,10 @@ class FeDeTr(nn.Module):
         :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`; CPU float32 inference only), widens
         the propagation chain and the event encoder's stem to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`, :meth:`CoarseExtractor.widen_stem`), takes the motion
-        extractor's context in one compiled pass (:func:`~fedetr.nn.cpu_kernels.softmax_pooled`), stores the weights channels-last (its forward
-        runs channels-last; with the widening, a 346x260 step went from 520 to 350 ms on the Zen 5
+        extractor's context in one compiled pass (:func:`~fedetr.nn.cpu_kernels.softmax_pooled`) and the
+        output head's input in another (:func:`~fedetr.nn.cpu_kernels.concat_leading_channels`), stores the
+        weights channels-last (its forward runs channels-last; with the widening, a 346x260 step went from 520 to
+        350 ms on the Zen 5
         VM, docs/performance.md) and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
         denormals (:func:`flush_denormals`). The function is unchanged up to
         float rounding; a fused model cannot be trained or saved.
