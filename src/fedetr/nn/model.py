@@ -447,7 +447,8 @@ class MotionExtractor(nn.Module):
 
     Spatial softmax pooling gives a context vector; a two-layer channel MLP (LayerNorm, ReLU)
     with a sigmoid gives channel weights a; ``M = conv3x3(E * a)`` (no bias). With ``scaled_conv``
-    (set by :meth:`FeDeTr.fuse`) a goes into the conv's weights, per sample, and ``E * a`` is never written.
+    (set by :meth:`FeDeTr.fuse`) a goes into the conv's weights, per sample, and ``E * a`` is never written,
+    and on the CPU the context comes from one compiled pass (:func:`~fedetr.nn.cpu_kernels.softmax_pooled`).
     """
 
     def __init__(self, channels: int, out_channels: int):
