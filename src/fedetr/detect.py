@@ -33,7 +33,12 @@ the interval's frame, where the network saw one, by OpenCV's ``cornerSubPix``
 * ``"snap"`` (``True`` too): each keypoint moves to the frame's corner next to it, which is where
   the corner was at the middle of the frame's exposure; from there it is carried to its own
   instant at the corner's velocity since the previous interval's frame (the nearest corner snapped
-  there, if within :data:`FRAME_MOTION_RADIUS_PX`; else it stays). Right for weights whose heatmaps
+  there, if within :data:`FRAME_MOTION_RADIUS_PX`; else it stays). Where the Lucas-Kanade flow
+  (:func:`~fedetr.flow.lk_flow`) follows that previous corner into this frame, the corner's position
+  is ``w * snapped + (1 - w) * (previous + flow)``, ``w = frame_corner_weight`` (default
+  :data:`FRAME_CORNER_WEIGHT`): a constant-gain filter whose flow, matching a whole window, moves less
+  from frame to frame than ``cornerSubPix``'s estimate, while the corner keeps the position from
+  drifting (the previous position is the previous frame's filtered one). Right for weights whose heatmaps
   hold a corner still within an interval (fedetr's shipped weights, README "Frame refinement"),
   whose offsets between instants are noise rather than motion: the motion within the interval then
   comes from the frames, not from the events;
@@ -67,6 +72,7 @@ from tqdm import tqdm
 
 from fedetr.errors import FedetrError
 from fedetr.events import HotPixelFilter, event_image, event_surface, voxel_grid
+from fedetr.flow import lk_flow
 from fedetr.nn.checkpoint import is_release_model
 from fedetr.nn.export import OnnxStep, load_network
 from fedetr.nn.model import FeDeTr
@@ -88,6 +94,9 @@ ANCHOR_SEARCH_PX = 3
 """How far (network pixels) from a keypoint the frame refinement looks for its frame-instant peak."""
 FRAME_MOTION_RADIUS_PX = 5.0
 """How far (sensor pixels) a snapped corner may lie from the previous frame's nearest one to take its motion."""
+FRAME_CORNER_WEIGHT = 0.25
+"""Default ``frame_corner_weight``: the weight of a snapped corner's own position against its previous frame's
+position carried by Lucas-Kanade flow (1: the corner as ``cornerSubPix`` finds it; README "Frame refinement")."""
 SHARP_CORNER_WINDOW_PX = 7
 """Side (pixels) of the window of the frame's structure tensor in :func:`corner_isotropy`."""
 SHARP_CORNER_ISOTROPY = 0.3
@@ -443,7 +452,7 @@ class Detector:
                  input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: str | bool | None = None,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
-                 hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | str | None = "auto",
+                 frame_corner_weight: float = FRAME_CORNER_WEIGHT, hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | str | None = "auto",
                  event_surfaces: bool = False):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
@@ -467,6 +476,8 @@ class Detector:
         if not (isinstance(frame_window_px, int) and frame_window_px >= 1) or not frame_max_shift_px > 0:
             raise FedetrError(f"the frame refinement needs frame_window_px >= 1 and frame_max_shift_px > 0, got "
                               f"{frame_window_px!r} and {frame_max_shift_px!r}")
+        if not 0.0 < frame_corner_weight <= 1.0:
+            raise FedetrError(f"frame_corner_weight must lie in (0, 1], got {frame_corner_weight!r}")
         if not (hot_pixels is None or isinstance(hot_pixels, np.ndarray) and hot_pixels.dtype == bool
                 and hot_pixels.ndim == 2 or isinstance(hot_pixels, str) and hot_pixels == "auto"):
             raise FedetrError(f"hot_pixels must be 'auto', None or an [H, W] bool mask, got {hot_pixels!r}")
@@ -495,14 +506,16 @@ class Detector:
         self.blank_frame_std = blank_frame_std
         self.frame_refinement = frame_refinement or None
         self.frame_window_px, self.frame_max_shift_px = frame_window_px, float(frame_max_shift_px)
+        self.frame_corner_weight = float(frame_corner_weight)
         self.hot_pixels = hot_pixels
         if min_event_pixels == "auto":
             min_event_pixels = 0 if is_release_model(self.model) else MIN_EVENT_PIXELS
         self.min_event_pixels = int(min_event_pixels or 0)
         self.event_surfaces = bool(event_surfaces)
         self._hot_pixel_filter: HotPixelFilter | None = None
-        # interval -> (frame time µs, [K, 2] snapped corners px), for the interval last refined and the one before
-        self._frame_corners: dict[int, tuple[int, np.ndarray]] = {}
+        # interval -> (frame time µs, [K, 2] corners px at that time, [H, W] uint8 frame), for the interval last
+        # refined and the one before
+        self._frame_corners: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
 
     def network_size(self, height: int, width: int) -> tuple[int, int]:
         """``(height, width)`` of the network input for a ``height`` x ``width`` sensor (pixels)."""
@@ -655,10 +668,11 @@ class Detector:
         return [(fx + dx, fy + dy) for (fx, fy), dx, dy in zip(positions, shift_x, shift_y)], None
 
     def _snap_to_frame(self, heatmaps: Heatmaps, positions):
-        """``(positions, sharp)``: each channel's positions moved to the frame's corners, then carried from the
-        frame's time to their channel's at the velocity of the corner since the previous interval's frame
-        (module docstring); and ``[K]`` bool, which of them lie on a sharp corner (:attr:`Keypoints.on_sharp_corner`;
-        the speed is known where the previous frame has a corner within :data:`FRAME_MOTION_RADIUS_PX`)."""
+        """``(positions, sharp)``: each channel's positions moved to the frame's corners (filtered with the flow from
+        the previous frame where it follows them), then carried from the frame's time to their channel's at the
+        velocity of the corner since the previous interval's frame (module docstring); and ``[K]`` bool, which of them
+        lie on a sharp corner (:attr:`Keypoints.on_sharp_corner`; the speed is known where the previous frame has a
+        corner within :data:`FRAME_MOTION_RADIUS_PX`)."""
         snapped = [refine_on_frame(heatmaps.frame, fx, fy, self.frame_window_px, self.frame_max_shift_px)
                    for fx, fy in positions]
         moved = [(sx != fx) | (sy != fy) for (sx, sy), (fx, fy) in zip(snapped, positions)]
@@ -666,37 +680,49 @@ class Detector:
         if heatmaps.frame_time_us is None:
             return snapped, sharp
         i = heatmaps.interval
-        corners = np.unique(np.concatenate([np.stack([sx[m], sy[m]], axis=1) for (sx, sy), m in zip(snapped, moved)]),
-                            axis=0)  # the instants of an interval mostly snap to the same corners
-        self._frame_corners[i] = (heatmaps.frame_time_us, corners)
-        self._frame_corners = {k: self._frame_corners[k] for k in (i - 1, i) if k in self._frame_corners}
-        if i - 1 not in self._frame_corners or not len(self._frame_corners[i - 1][1]):
+        frame = heatmaps.frame
+        if frame.dtype != np.uint8:
+            frame = np.clip(np.rint(frame), 0, 255).astype(np.uint8)
+        previous = self._frame_corners.get(i - 1)
+        self._frame_corners = {} if previous is None else {i - 1: previous}
+        if previous is None or not len(previous[1]):
+            here = [np.stack([sx[m], sy[m]], axis=1) for (sx, sy), m in zip(snapped, moved)]
+            self._frame_corners[i] = (heatmaps.frame_time_us, np.unique(np.concatenate(here), axis=0), frame)
             return snapped, sharp
         from scipy.spatial import cKDTree
 
-        t_before, before = self._frame_corners[i - 1]
+        t_before, before, before_frame = previous
         frame_step_us = heatmaps.frame_time_us - t_before
+        w = self.frame_corner_weight
+        followed, flow_ok = (before, np.zeros(len(before), dtype=bool)) if w == 1 else lk_flow(before_frame, frame,
+                                                                                              before)
         tree = cKDTree(before)
         isotropy = None  # [H, W], computed once a corner with a partner in the previous frame needs it
-        out = []
+        out, corners = [], []
         for (sx, sy), m, t_us, on_sharp in zip(snapped, moved, heatmaps.t_us, sharp):
             here = np.stack([sx[m], sy[m]], axis=1)
             if len(here):
                 distance, nearest = tree.query(here, distance_upper_bound=FRAME_MOTION_RADIUS_PX)
                 found = np.isfinite(distance)
+                filtered = found.copy()
+                filtered[found] = flow_ok[nearest[found]]
+                here[filtered] = w * here[filtered] + (1 - w) * followed[nearest[filtered]]
                 step = np.zeros_like(here)  # [K, 2] px since the previous frame; 0 without a corner within reach
                 step[found] = here[found] - before[nearest[found]]
                 if found.any():
                     if isotropy is None:
                         isotropy = corner_isotropy(heatmaps.frame)
-                    blur_px = distance[found] * heatmaps.frame_exposure_us / frame_step_us  # motion during the exposure
-                    isotropic = values_at(isotropy, sx[m][found], sy[m][found]) >= SHARP_CORNER_ISOTROPY
+                    speed = np.hypot(step[found, 0], step[found, 1])
+                    blur_px = speed * heatmaps.frame_exposure_us / frame_step_us  # motion during the exposure
+                    isotropic = values_at(isotropy, here[found, 0], here[found, 1]) >= SHARP_CORNER_ISOTROPY
                     on_sharp[np.flatnonzero(m)[found]] = isotropic & (blur_px <= SHARP_CORNER_MAX_BLUR_PX)
-                carry = step * np.float32((t_us - heatmaps.frame_time_us) / frame_step_us)
+                corners.append(here)
+                carried = here + step * np.float32((t_us - heatmaps.frame_time_us) / frame_step_us)
                 sx, sy = sx.copy(), sy.copy()
-                sx[m] += carry[:, 0]
-                sy[m] += carry[:, 1]
+                sx[m], sy[m] = carried[:, 0], carried[:, 1]
             out.append((sx, sy))
+        self._frame_corners[i] = (heatmaps.frame_time_us, np.unique(np.concatenate(corners + [np.empty((0, 2))]),
+                                                                    axis=0), frame)
         return out, sharp
 
     def detect(self, recording: Recording, progress: bool = False) -> Iterator[Keypoints]:

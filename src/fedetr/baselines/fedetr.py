@@ -45,9 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fedetr.baselines.klt import lk_flow
 from fedetr.detect import DETECTION_THRESHOLD, KEEP_THRESHOLD, Detector, Heatmaps, Keypoints
 from fedetr.errors import ConfigError
+from fedetr.flow import lk_flow
 from fedetr.recording import MAX_EVENT_WINDOW_US, Recording
 from fedetr.track import Tracker, Tracks, concat_rows
 
@@ -95,7 +95,7 @@ def carry_over_surface(tracker: Tracker, previous: Heatmaps | None, heatmaps: He
     """Track rows of one interval whose frame is blank (the network's frame input was the event image),
     the ``refined`` and ``corners`` pipelines' way: every live track is carried by Lucas-Kanade flow from the
     event surface of the ``previous`` interval to this one's (:attr:`~fedetr.detect.Heatmaps.event_surface`,
-    :func:`~fedetr.baselines.klt.lk_flow`: ``window_px`` square, forward-backward check ``fb_threshold_px``) and
+    :func:`~fedetr.flow.lk_flow`: ``window_px`` square, forward-backward check ``fb_threshold_px``) and
     gets one row at the interval's end; a track the flow loses ends. The network's keypoints (all channels,
     ``keypoints``) with heat from ``birth_threshold`` start tracks at least :data:`CARRY_MIN_DISTANCE_PX` from
     the others, highest heat first, also at the interval's end. Without a previous surface (the first
