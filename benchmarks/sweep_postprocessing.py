@@ -2,7 +2,8 @@
 thresholds, the sub-pixel refinement, the frame refinement (``fedetr-refined``) with its corner
 births, its sharp-corner continuation and its raw rows on frame corners, ``fedetr-corners`` with
 other tracker settings on blank-frame intervals, how both carry their tracks over event surfaces on
-blank-frame intervals (``--sweep carry``), the tracker's gate and memory, or the offline track
+blank-frame intervals (``--sweep carry``), how the frame refinement filters its corners with the flow
+from the previous frame (``--sweep corner-weight``), the tracker's gate and memory, or the offline track
 smoother (``Tracks.smoothed``, also applied to Shi-Tomasi+LK's tracks for comparison). The network
 runs once per sequence; each setting then re-runs NMS, refinement and the tracker on the same heatmaps.
 Prints, per condition, the GT median error at δt = 100 ms (px), the share of pairs within 3 px and the
@@ -108,6 +109,13 @@ CORNER_ROWS = [("filtered rows (the tracker's 8 ms)", False, {}), ("raw rows on 
 """(label, rows of keypoints on a frame corner where they are, :class:`~fedetr.track.Tracker` options) of
 ``--sweep corner-rows``, each for ``fedetr-refined`` (snap, keep 0.8, corner births 0.85, corner keep 0.6) and
 ``fedetr-corners``."""
+CORNER_WEIGHTS = [("corner weight 1 (cornerSubPix alone, before)", 1.0, 1.0), ("corner weight 0.5", 0.5, 1.0),
+                  ("corner weight 0.25, gate 1 px (default)", 0.25, 1.0), ("corner weight 0.1", 0.1, 1.0),
+                  ("corner weight 0.25, gate 0.5 px", 0.25, 0.5), ("corner weight 0.25, gate 2 px", 0.25, 2.0),
+                  ("corner weight 0.25, no gate", 0.25, np.inf)]
+"""(label, ``Detector.frame_corner_weight``, :data:`fedetr.detect.FRAME_FLOW_GATE_PX`) of ``--sweep corner-weight``:
+how much of a snapped frame corner's position is its own against the previous frame's corner carried by Lucas-Kanade
+flow, and how far apart the two may lie for the flow to count, for ``fedetr-refined`` and ``fedetr-corners``."""
 SMOOTHING = [("online filter only (default)", 0.0, 2), ("+ offline 10 ms", 10_000.0, 2), ("+ offline 20 ms", 20_000.0, 2),
              ("+ offline 40 ms", 40_000.0, 2), ("+ offline 40 ms, linear", 40_000.0, 1)]
 """(label, σ µs, degree) of ``--sweep smoothing``: :meth:`~fedetr.track.Tracks.smoothed` after the tracker."""
@@ -197,7 +205,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", help="checkpoint (default: the shipped weights)")
     ap.add_argument("--sweep", choices=("thresholds", "subpixel", "frame", "births", "corner-keep", "corner-rows",
-                                        "blank", "carry", "tracker", "smoothing"), default="thresholds")
+                                        "blank", "carry", "corner-weight", "tracker", "smoothing"),
+                    default="thresholds")
     ap.add_argument("--set", choices=("mini", "heldout", "benchmark", "unseen"), default="mini", dest="sequences")
     ap.add_argument("--size", help="WIDTHxHEIGHT of the sequences (default: 160x120; the benchmark set's own 346x260)")
     ap.add_argument("--threads", type=int, default=1)
@@ -214,7 +223,7 @@ def main() -> None:
     lowest = min(k for k, _ in pairs) if args.sweep == "thresholds" else 0.8
     if args.sweep == "corner-keep":
         lowest = min(ck for _, ck, _ in CORNER_KEEP if ck is not None)
-    if args.sweep in ("corner-rows", "carry"):
+    if args.sweep in ("corner-rows", "carry", "corner-weight"):
         lowest = CORNER_KEEP_THRESHOLD
     detector = Detector(model, threshold=lowest, nms="local", event_surfaces=True)
     runs, hot = [], []
@@ -264,6 +273,20 @@ def main() -> None:
                 cells = score(detector, scored, 0.8, 0.95, corner=CORNER_THRESHOLD, corners_only=corners_only,
                               corner_keep=CORNER_KEEP_THRESHOLD, carry=False if surface is None else options)
                 print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
+        return
+    if args.sweep == "corner-weight":
+        import fedetr.detect
+
+        detector.frame_refinement = "snap"
+        for pipeline, corners_only in (("fedetr-refined", False), ("fedetr-corners", True)):
+            for label, weight, gate in CORNER_WEIGHTS:
+                detector.frame_corner_weight = weight
+                fedetr.detect.FRAME_FLOW_GATE_PX = gate  # read by Detector._snap_to_frame at each call
+                cells = score(detector, runs, 0.8, 0.95, corner=CORNER_THRESHOLD, corners_only=corners_only,
+                              corner_keep=CORNER_KEEP_THRESHOLD)
+                print(f"| {pipeline}, {label} | " + " | ".join(cells) + " |", flush=True)
+        lk = gt_cells((condition, rec, track_shitomasi_lk(rec)) for condition, rec, _ in runs)
+        print("| Shi-Tomasi+LK | " + " | ".join(lk) + " |")
         return
     detector.threshold = 0.8
     if args.sweep == "births":

@@ -451,6 +451,31 @@ def test_snapped_keypoints_move_with_the_frame_corners_within_an_interval(monkey
     assert near_second[0].x[0] == near_second[9].x[0]
 
 
+def test_snapped_corners_filtered_with_the_flow_from_the_previous_frame_jitter_less():
+    """A checkerboard corner 0.7 px further right in each next frame, each frame with noise of 12 DN: the snapped
+    corner filtered with the Lucas-Kanade flow from the previous frame (``frame_corner_weight`` 0.25, the default)
+    lies nearer the true corner than ``cornerSubPix``'s estimate alone (weight 1), and still moves with it."""
+    n = 12
+    rec = make_recording(3000, width=50, height=40, n_frames=n)
+    rng = np.random.default_rng(1)
+    truth = 18.0 + 0.7 * np.arange(n)
+    for k in range(n):
+        noisy = _checker_corner(40, 50, truth[k], 15.6) + rng.normal(0, 12, (40, 50))
+        rec.frames.images[k] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    logits = _blob(40, 50, [(15.0, 21.0, 20)])
+    rms = {}
+    for weight in (1.0, None):
+        options = {} if weight is None else {"frame_corner_weight": weight}
+        detector = Detector(Scripted(logits), frame_refinement="snap", frame_max_shift_px=6.0, **options)
+        # channel 8 is the frame's time (mid-exposure, 1 ms before the interval's end); interval i ends at frame i + 1
+        at_frame = [detector.keypoints(hm)[8] for hm in detector.heatmaps(rec)][1:]
+        assert all(len(k) == 1 and k.on_frame_corner.all() for k in at_frame)
+        error = np.stack([[k.x[0] for k in at_frame] - truth[2:], [k.y[0] - 15.6 for k in at_frame]], axis=1)
+        assert np.abs(error).max() < 0.25
+        rms[weight] = np.sqrt((error ** 2).sum(axis=1).mean())
+    assert rms[None] < 0.75 * rms[1.0], rms
+
+
 def test_corner_isotropy_is_high_at_a_corner_and_low_on_an_edge_or_flat_frame():
     corner = corner_isotropy(_checker_corner(40, 50, 20.3, 15.6))
     edge = corner_isotropy(np.where(np.arange(50) < 25, 60, 200).astype(np.uint8)[None].repeat(40, 0))
@@ -496,6 +521,7 @@ def test_snapped_keypoints_on_a_sharp_corner():
     ({"threshold": 1.5}, "threshold"), ({"nms_size": 4}, "nms_size"), ({"input_scale": 8}, "input_scale"),
     ({"subpixel": True}, "sub-pixel mode"), ({"subpixel_radius": 0}, "subpixel_radius"),
     ({"frame_window_px": 0}, "frame refinement"), ({"frame_max_shift_px": 0.0}, "frame refinement"),
+    ({"frame_corner_weight": 0.0}, "frame_corner_weight"), ({"frame_corner_weight": 1.5}, "frame_corner_weight"),
     ({"hot_pixels": "on"}, "hot_pixels"), ({"hot_pixels": np.zeros((4, 4))}, "hot_pixels"),
     ({"max_interval_us": 0}, "max_interval_us"),
 ])

@@ -34,8 +34,9 @@ the interval's frame, where the network saw one, by OpenCV's ``cornerSubPix``
   the corner was at the middle of the frame's exposure; from there it is carried to its own
   instant at the corner's velocity since the previous interval's frame (the nearest corner snapped
   there, if within :data:`FRAME_MOTION_RADIUS_PX`; else it stays). Where the Lucas-Kanade flow
-  (:func:`~fedetr.flow.lk_flow`) follows that previous corner into this frame, the corner's position
-  is ``w * snapped + (1 - w) * (previous + flow)``, ``w = frame_corner_weight`` (default
+  (:func:`~fedetr.flow.lk_flow`) follows that previous corner into this frame to within
+  :data:`FRAME_FLOW_GATE_PX` of the snapped one, the corner's position is
+  ``w * snapped + (1 - w) * (previous + flow)``, ``w = frame_corner_weight`` (default
   :data:`FRAME_CORNER_WEIGHT`): a constant-gain filter whose flow, matching a whole window, moves less
   from frame to frame than ``cornerSubPix``'s estimate, while the corner keeps the position from
   drifting (the previous position is the previous frame's filtered one). Right for weights whose heatmaps
@@ -97,6 +98,9 @@ FRAME_MOTION_RADIUS_PX = 5.0
 FRAME_CORNER_WEIGHT = 0.25
 """Default ``frame_corner_weight``: the weight of a snapped corner's own position against its previous frame's
 position carried by Lucas-Kanade flow (1: the corner as ``cornerSubPix`` finds it; README "Frame refinement")."""
+FRAME_FLOW_GATE_PX = 1.0
+"""Where the flow's position and the snapped corner lie farther apart (px), the corner is taken alone: the flow lost it,
+or a change of motion blur moved the corner (on the Blur condition's 100 ms frames a 2 px gate let the tracks lag)."""
 SHARP_CORNER_WINDOW_PX = 7
 """Side (pixels) of the window of the frame's structure tensor in :func:`corner_isotropy`."""
 SHARP_CORNER_ISOTROPY = 0.3
@@ -706,6 +710,8 @@ class Detector:
                 found = np.isfinite(distance)
                 filtered = found.copy()
                 filtered[found] = flow_ok[nearest[found]]
+                disagree = here[filtered] - followed[nearest[filtered]]
+                filtered[filtered] = np.hypot(disagree[:, 0], disagree[:, 1]) <= FRAME_FLOW_GATE_PX
                 here[filtered] = w * here[filtered] + (1 - w) * followed[nearest[filtered]]
                 step = np.zeros_like(here)  # [K, 2] px since the previous frame; 0 without a corner within reach
                 step[found] = here[found] - before[nearest[found]]
