@@ -451,10 +451,13 @@ def test_snapped_keypoints_move_with_the_frame_corners_within_an_interval(monkey
     assert near_second[0].x[0] == near_second[9].x[0]
 
 
-def test_snapped_corners_filtered_with_the_flow_from_the_previous_frame_jitter_less():
+def test_snapped_corners_filtered_with_the_flow_from_the_previous_frame_jitter_less(monkeypatch):
     """A checkerboard corner 0.7 px further right in each next frame, each frame with noise of 12 DN: the snapped
     corner filtered with the Lucas-Kanade flow from the previous frame (``frame_corner_weight`` 0.25, the default)
-    lies nearer the true corner than ``cornerSubPix``'s estimate alone (weight 1), and still moves with it."""
+    lies nearer the true corner than ``cornerSubPix``'s estimate alone (weight 1), and still moves with it; a flow
+    that must agree with the corner to 0 px (``FRAME_FLOW_GATE_PX``) never counts."""
+    from fedetr import detect
+
     n = 12
     rec = make_recording(3000, width=50, height=40, n_frames=n)
     rng = np.random.default_rng(1)
@@ -464,8 +467,10 @@ def test_snapped_corners_filtered_with_the_flow_from_the_previous_frame_jitter_l
         rec.frames.images[k] = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
     logits = _blob(40, 50, [(15.0, 21.0, 20)])
     rms = {}
-    for weight in (1.0, None):
-        options = {} if weight is None else {"frame_corner_weight": weight}
+    for weight in (1.0, None, "gate 0"):
+        if weight == "gate 0":
+            monkeypatch.setattr(detect, "FRAME_FLOW_GATE_PX", 0.0)
+        options = {"frame_corner_weight": weight} if isinstance(weight, float) else {}
         detector = Detector(Scripted(logits), frame_refinement="snap", frame_max_shift_px=6.0, **options)
         # channel 8 is the frame's time (mid-exposure, 1 ms before the interval's end); interval i ends at frame i + 1
         at_frame = [detector.keypoints(hm)[8] for hm in detector.heatmaps(rec)][1:]
@@ -473,7 +478,7 @@ def test_snapped_corners_filtered_with_the_flow_from_the_previous_frame_jitter_l
         error = np.stack([[k.x[0] for k in at_frame] - truth[2:], [k.y[0] - 15.6 for k in at_frame]], axis=1)
         assert np.abs(error).max() < 0.25
         rms[weight] = np.sqrt((error ** 2).sum(axis=1).mean())
-    assert rms[None] < 0.75 * rms[1.0], rms
+    assert rms[None] < 0.75 * rms[1.0] and rms["gate 0"] == rms[1.0], rms
 
 
 def test_corner_isotropy_is_high_at_a_corner_and_low_on_an_edge_or_flat_frame():

@@ -431,6 +431,9 @@ class Detector:
             None or False: not at all.
         frame_window_px, frame_max_shift_px: the frame refinement's window half-size and largest
             shift (sensor pixels).
+        frame_corner_weight: ``"snap"``: the weight in (0, 1] of a snapped corner's own position against
+            the previous frame's corner carried into this frame by Lucas-Kanade flow (module docstring;
+            1: ``cornerSubPix``'s estimate alone).
         hot_pixels: events of these pixels are dropped before the voxel grid: ``"auto"`` (default)
             those :meth:`Recording.hot_pixels <fedetr.recording.Recording.hot_pixels>` finds in
             the recording's first 2 s and those found hot in each later 2 s, from the next 2 s on
@@ -456,7 +459,8 @@ class Detector:
                  input_scale: float = 1.0,
                  blank_frame_std: float | None = BLANK_FRAME_STD, frame_refinement: str | bool | None = None,
                  frame_window_px: int = FRAME_WINDOW_PX, frame_max_shift_px: float = FRAME_MAX_SHIFT_PX,
-                 frame_corner_weight: float = FRAME_CORNER_WEIGHT, hot_pixels: str | np.ndarray | None = "auto", min_event_pixels: int | str | None = "auto",
+                 frame_corner_weight: float = FRAME_CORNER_WEIGHT, hot_pixels: str | np.ndarray | None = "auto",
+                 min_event_pixels: int | str | None = "auto",
                  event_surfaces: bool = False):
         if ablation not in ABLATIONS:
             raise FedetrError(f"unknown ablation {ablation!r}; choose one of {ABLATIONS}")
@@ -698,8 +702,10 @@ class Detector:
         t_before, before, before_frame = previous
         frame_step_us = heatmaps.frame_time_us - t_before
         w = self.frame_corner_weight
-        followed, flow_ok = (before, np.zeros(len(before), dtype=bool)) if w == 1 else lk_flow(before_frame, frame,
-                                                                                              before)
+        if w < 1:
+            followed, flow_ok = lk_flow(before_frame, frame, before)  # [P, 2] px in this frame, [P] bool
+        else:  # the snapped corners alone
+            followed, flow_ok = before, np.zeros(len(before), dtype=bool)
         tree = cKDTree(before)
         isotropy = None  # [H, W], computed once a corner with a partner in the previous frame needs it
         out, corners = [], []
