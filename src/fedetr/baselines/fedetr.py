@@ -7,10 +7,11 @@
   :class:`~fedetr.track.Tracker` mode ``"fedetr"``.
 * ``"refined"``: ``"fedetr"`` with the keypoints corrected on the interval's frame where the network
   saw one (:class:`~fedetr.detect.Detector` ``frame_refinement="snap"``: each keypoint moved to the
-  frame's corner next to it by ``cornerSubPix``, then carried to its instant at the corner's velocity
-  since the previous frame); a keypoint that the frame confirms (moved to one of its corners) starts a
-  track from ``corner_threshold`` (0.85) of heat, the others from ``threshold``; one on a sharp corner
-  (isotropic gradients, not smeared by motion during the exposure) continues a track from
+  frame's corner next to it by ``cornerSubPix``, that corner filtered with the Lucas-Kanade flow of the
+  previous frame's, then carried to its instant at the corner's velocity since the previous frame); a
+  keypoint that the frame confirms (moved to one of its corners) starts a track from ``corner_threshold``
+  (0.85) of heat, the others from ``threshold``; one on a sharp corner (isotropic gradients, not smeared
+  by motion during the exposure) continues a track from
   ``corner_keep_threshold`` (0.6), the others from ``keep_threshold``. The row of a keypoint on a frame
   corner is where the snap put it (:meth:`Tracker.update <fedetr.track.Tracker.update>` ``raw``): the
   tracker's position filter would only lag behind the corner; the track's state is filtered as ever.
