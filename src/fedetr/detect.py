@@ -97,7 +97,8 @@ FRAME_MOTION_RADIUS_PX = 5.0
 """How far (sensor pixels) a snapped corner may lie from the previous frame's nearest one to take its motion."""
 FRAME_CORNER_WEIGHT = 0.25
 """Default ``frame_corner_weight``: the weight of a snapped corner's own position against its previous frame's
-position carried by Lucas-Kanade flow (1: the corner as ``cornerSubPix`` finds it; README "Frame refinement")."""
+position carried by Lucas-Kanade flow (1: the corner as ``cornerSubPix`` finds it; README "Frame corners filtered with
+the flow")."""
 FRAME_FLOW_GATE_PX = 1.0
 """Where the flow's position and the snapped corner lie farther apart (px), the corner is taken alone: the flow lost it,
 or a change of motion blur moved the corner (on the Blur condition's 100 ms frames a 2 px gate let the tracks lag)."""
