@@ -1,6 +1,6 @@
 """The compiled kernels: two-channel-head attention against exact softmax attention, the ConvLSTM update
 the output head's grouped conv + ReLU + 1x1 and the IRFFN's GELU + BN (+ residual) against their torch
-formulations, and their dispatch."""
+formulations, the Winograd 3x3 conv against float64 convolution, and their dispatch."""
 
 import os
 import subprocess
@@ -14,7 +14,7 @@ from fedetr.nn import cpu_kernels, model
 from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, concat_leading_channels,
                                   gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
-                                  two_channel_attention)
+                                  two_channel_attention, WINOGRAD_TILES, winograd_conv3x3, winograd_kernel)
 
 
 def _exact(q, k, v):
@@ -556,3 +556,69 @@ def test_register_blocking_follows_the_numba_target():
     env = dict(os.environ, NUMBA_CPU_NAME="haswell")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "4", "6", "4"]
+
+
+@pytest.mark.parametrize("b, cin, cout, h, w, relu, bias", [
+    (1, 36, 63, 13, 2 * WINOGRAD_TILES - 1, True, False),  # the motion conv's channels, the narrowest width
+    (2, 16, 64, 8, 21, False, True),   # batch > 1, the ConvLSTM's gate convs
+    (1, 64, 16, 9, 40, True, True),    # the fusion's merge; odd height: the last pair's lower row is not stored
+    (1, 20, 5, 6, 33, False, True),    # fewer outputs than a vector: masked stores only
+])
+def test_winograd_conv3x3_matches_convolution(b, cin, cout, h, w, relu, bias):
+    g = torch.Generator().manual_seed(cin + cout)
+    x = torch.randn(b, cin, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+    weight = torch.randn(cout, cin, 3, 3, generator=g) * 0.2
+    shift = torch.randn(cout, generator=g) if bias else None
+    exact = F.conv2d(x.double(), weight.double(), None if shift is None else shift.double(), padding=1)
+    exact = exact.relu() if relu else exact
+    out = winograd_conv3x3(x, winograd_kernel(weight), shift, cout, relu=relu)
+    direct = F.conv2d(x, weight, shift, padding=1)
+    direct_error = ((direct.relu() if relu else direct).double() - exact).abs().max().item()
+    assert out.shape == (b, cout, h, w) and out.is_contiguous(memory_format=torch.channels_last)
+    # every output written (no stale memory, no masked store spilling onto a neighbour), as exact as direct
+    assert (out.double() - exact).abs().max().item() <= max(1.5 * direct_error, 2e-6)
+    assert torch.equal(out, winograd_conv3x3(x, winograd_kernel(weight), shift, cout, relu=relu))
+
+
+def test_winograd_kernel_is_g_g_gt_padded_to_whole_vectors():
+    weight = torch.randn(3, 2, 3, 3, generator=torch.Generator().manual_seed(0))
+    kernel = winograd_kernel(weight)
+    g = torch.tensor(cpu_kernels._WINOGRAD_G, dtype=torch.float64)
+    assert kernel.shape == (16, 2, LANES)
+    torch.testing.assert_close(kernel[:, 1, 2].double().view(4, 4), g @ weight[2, 1].double() @ g.T)
+    assert not kernel[..., 3:].any()
+
+
+def test_winograd_conv3x3_refusals():
+    x = torch.randn(1, 16, 8, 32)
+    kernel = winograd_kernel(torch.randn(16, 16, 3, 3))
+    with pytest.raises(ValueError, match="3x3"):
+        winograd_kernel(torch.randn(16, 16, 5, 5))
+    with pytest.raises(ValueError, match="not a Winograd kernel"):
+        winograd_conv3x3(torch.randn(1, 8, 8, 32), kernel, None, 16)
+    with pytest.raises(ValueError, match="not a Winograd kernel"):
+        winograd_conv3x3(x, kernel, torch.zeros(15), 16)
+    with pytest.raises(ValueError, match="wide"):
+        winograd_conv3x3(torch.randn(1, 16, 8, 2 * WINOGRAD_TILES - 2), kernel, None, 16)
+    with pytest.raises(ValueError, match="float32"):
+        winograd_conv3x3(x.double(), kernel, None, 16)
+
+
+def test_winograd_conv_layers_replace_the_dense_3x3_convs_of_a_fused_model_only():
+    torch.manual_seed(0)
+    net = model.FeDeTr().eval()
+    state = torch.get_rng_state()
+    net.fuse()
+    assert torch.equal(state, torch.get_rng_state())  # fusing draws nothing from torch's generator
+    replaced = {name for name, m in net.named_modules() if isinstance(m, model.WinogradConv2d)}
+    assert replaced == {"fusion.event_proj.conv", "fusion.merge", "fusion.output.conv", "head.static.conv",
+                        "head.recurrent.input_conv.conv", "head.recurrent.hidden_conv", "head.motion.output"}
+    conv = net.head.recurrent.hidden_conv
+    g = torch.Generator().manual_seed(2)
+    for x in (torch.randn(1, 16, 9, 30, generator=g), torch.randn(1, 16, 9, 5, generator=g)):  # kernel; too narrow
+        with torch.no_grad():
+            torch.testing.assert_close(conv(x, relu=True), F.conv2d(x, conv.weight, conv.bias, padding=1).relu(),
+                                       atol=1e-5, rtol=1e-5)
+    x = torch.randn(1, 16, 9, 30, generator=g, requires_grad=True)  # autograd: nn.Conv2d's forward
+    conv(x).sum().backward()
+    assert x.grad is not None and not model.WinogradConv2d.takes(net.head.offsets.conv)  # grouped: not taken

@@ -1477,3 +1477,251 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares
                                            row_len, per_group, flat_kernel, kern_at, flat_shifts,
                                            g * chunks * chunk + first, relu, chunk)
 
+
+
+WINOGRAD_TILES = 8 if WIDE_REGISTERS else 4
+"""Output tiles (2x2 pixels each) of one image row pair that :func:`winograd_conv3x3` multiplies together, one
+accumulator of 16 output channels each (:func:`wide_vector_registers`: four fill AVX2's registers as eight fill
+AVX-512's)."""
+_WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
+"""F(2x2, 3x3)'s kernel transform ``G`` (Lavin and Gray 2016): the 4x4 transformed kernel is ``G g G^T``."""
+
+
+def winograd_kernel(weight: Tensor) -> Tensor:
+    """The transformed kernel ``[16, C, O']`` of a 3x3 conv's ``weight`` ``[O, C, 3, 3]`` for
+    :func:`winograd_conv3x3`: entry ``(4 a + b, c, o)`` is ``(G g_oc G^T)[a, b]``, computed in float64, stored
+    float32; ``O'`` is ``O`` rounded up to a multiple of :data:`LANES` (zero columns)."""
+    if weight.ndim != 4 or weight.shape[2:] != (3, 3):
+        raise ValueError(f"winograd_kernel takes a 3x3 conv weight [O, C, 3, 3], got {tuple(weight.shape)}")
+    o, c = weight.shape[:2]
+    g = torch.tensor(_WINOGRAD_G, dtype=torch.float64, device=weight.device)
+    u = torch.einsum("ai,ocij,bj->abco", g, weight.detach().double(), g).reshape(16, c, o)
+    padded = u.new_zeros(16, c, -(-o // LANES) * LANES)
+    padded[..., :o] = u
+    return padded.float()
+
+
+def winograd_applies(x: Tensor) -> bool:
+    """Whether :func:`winograd_conv3x3` takes ``x`` ``[B, C, H, W]``: float32 on the CPU, no autograd, wide
+    enough for one block of :data:`WINOGRAD_TILES` tiles (``W >= 2 * WINOGRAD_TILES - 1``)."""
+    return x.ndim == 4 and x.shape[3] >= 2 * WINOGRAD_TILES - 1 and compiled_kernel_applies(x)
+
+
+def winograd_conv3x3(x: Tensor, kernel: Tensor, bias: Tensor | None, out_channels: int, relu: bool = False) -> Tensor:
+    """Dense 3x3 conv, stride 1, zero padding 1, by Winograd's minimal filtering F(2x2, 3x3), ReLU'd if
+    ``relu``, for float32 CPU tensors, no autograd.
+
+    Why hand-written: torch's CPU convolutions (oneDNN) compute these convs directly, 9 multiply-adds per
+    input channel, output channel and pixel; F(2x2, 3x3) takes 16 per 2x2 tile, 2.25 times fewer, for a few
+    additions per value (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016). Each
+    parallel share walks pairs of image rows, keeping four padded input rows in a ring (two new ones a
+    pair); for :data:`WINOGRAD_TILES` tiles at a time it transforms the 4x4 input patches (``B^T d B``, 16
+    channels per LLVM vector), multiplies each of the 16 positions by the transformed kernel (the tiles'
+    totals in registers, the kernel rows shared) and transforms the products back (``A^T m A``), adding the
+    bias and the ReLU as it stores them. The float32 error is below the direct conv's
+    (``tests/test_nn_cpu_kernels.py``: about half of it against float64 on the network's shapes).
+
+    Args:
+        x: ``[B, C, H, W]``, any ``C`` (channels-last is read in place), ``W >= 2 * WINOGRAD_TILES - 1``.
+        kernel: ``[16, C, O']`` from :func:`winograd_kernel`; bias: ``[out_channels]`` or None.
+        out_channels: ``O <= O'``, the conv's output channels.
+
+    Returns:
+        ``[B, O, H, W]`` channels-last, equal to ``F.conv2d(x, weight, bias, padding=1)`` (then ``relu``)
+        within float32 rounding.
+    """
+    b, c, h, w = x.shape
+    wide = -(-out_channels // LANES) * LANES
+    if kernel.shape != (16, c, wide) or (bias is not None and bias.shape != (out_channels,)):
+        raise ValueError(f"x {tuple(x.shape)}, kernel {tuple(kernel.shape)}, bias "
+                         f"{None if bias is None else tuple(bias.shape)}: not a Winograd kernel of {c} inputs and "
+                         f"{out_channels} outputs")
+    if not winograd_applies(x) or kernel.dtype != torch.float32 or kernel.device.type != "cpu":
+        raise ValueError(f"winograd_conv3x3 takes float32 CPU tensors without autograd at least "
+                         f"{2 * WINOGRAD_TILES - 1} pixels wide, got {x.dtype} {tuple(x.shape)} on {x.device}")
+    shift = x.new_zeros(wide)
+    if bias is not None:
+        shift[:out_channels] = bias.detach()
+    out = torch.empty(b, h, w, out_channels)
+    run_parallel(_winograd_conv, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.contiguous().numpy(),
+                 shift.numpy(), relu, out.numpy(), 4 * torch.get_num_threads())
+    return out.permute(0, 3, 1, 2)
+
+
+def _vector_at(builder: ir.IRBuilder, base: ir.Value, index: ir.Value) -> ir.Value:
+    """LLVM IR: the :data:`LANE_VECTOR` pointer at ``base[index]``."""
+    return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+
+@intrinsic
+def _winograd_input(typingctx, v, v_at, v_stride, ring, row0, row1, row2, row3,
+                    pixel_stride):  # pragma: no cover - compiled
+    """``v[v_at + p * v_stride:+16] = (B^T d B)[p // 4, p % 4]`` for the 4x4 patch ``d[i, j] =
+    ring[row_i + j * pixel_stride:+16]`` (16 channels; flat float32 arrays, in range by construction)."""
+    sig = types.void(v, v_at, v_stride, ring, row0, row1, row2, row3, pixel_stride)
+
+    def codegen(context, builder, signature, args):
+        v_p, ring_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3))
+        i64 = ir.IntType(64)
+
+        def transform(d):  # B^T applied to four values
+            return [builder.fsub(d[0], d[2]), builder.fadd(d[1], d[2]), builder.fsub(d[2], d[1]),
+                    builder.fsub(d[1], d[3])]
+
+        patch = [[builder.load(_vector_at(builder, ring_p, builder.add(args[4 + i], builder.mul(
+            args[8], ir.Constant(i64, j)))), align=4) for j in range(4)] for i in range(4)]
+        columns = [transform([patch[i][j] for i in range(4)]) for j in range(4)]  # columns[j][i] = (B^T d)[i, j]
+        for i in range(4):
+            for j, value in enumerate(transform([columns[j][i] for j in range(4)])):
+                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, 4 * i + j)))
+                builder.store(value, _vector_at(builder, v_p, at), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _winograd_product(typingctx, m, m_at, v, v_at, v_tile, u, u_at, u_row, depth):  # pragma: no cover - compiled
+    """``m[m_at + t * u_row:+16] = sum_{k < depth} v[v_at + t * v_tile + k] u[u_at + k * u_row:+16]`` for the
+    :data:`WINOGRAD_TILES` tiles ``t`` (one position's product of 16 outputs; flat float32 arrays, in range by
+    construction): the tiles' totals stay in registers, each kernel row loaded once for all of them."""
+    sig = types.void(m, m_at, v, v_at, v_tile, u, u_at, u_row, depth)
+
+    def codegen(context, builder, signature, args):
+        m_p, v_p, u_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 5))
+        i64 = ir.IntType(64)
+        contract = ("contract",)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+
+        def add_input(k, totals):
+            row = builder.load(_vector_at(builder, u_p, builder.add(args[6], builder.mul(k, args[7]))), align=4)
+            for t in range(WINOGRAD_TILES):
+                at = builder.add(builder.add(args[3], builder.mul(args[4], ir.Constant(i64, t))), k)
+                value = _splat(builder, builder.load(builder.gep(v_p, [at])))
+                totals[t] = builder.fadd(totals[t], builder.fmul(value, row, flags=contract), flags=contract)
+            return totals
+
+        totals = _accumulating_loop(builder, args[8], [zero] * WINOGRAD_TILES, add_input)
+        for t, total in enumerate(totals):
+            at = builder.add(args[1], builder.mul(args[7], ir.Constant(i64, t)))
+            builder.store(total, _vector_at(builder, m_p, at), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, m_stride, bias, bias_at, relu,
+                     lanes, right, below):  # pragma: no cover - compiled
+    """One tile's 2x2 outputs of 16 channels: ``(A^T m A)[r, s] + bias[bias_at:+16]`` (``max(., 0)`` where
+    ``relu``) stored at ``out[out_at + r * row_stride + s * pixel_stride]``, from ``m[m_at + p * m_stride:+16]``
+    for the 16 positions ``p``; only the first ``lanes`` channels (a masked store where ``lanes < 16``), the
+    right column where ``right``, the lower row where ``below`` (flat float32 arrays, in range by construction)."""
+    sig = types.void(out, out_at, row_stride, pixel_stride, m, m_at, m_stride, bias, bias_at, relu, lanes, right,
+                     below)
+
+    def codegen(context, builder, signature, args):
+        out_p, m_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 4, 7))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        mask_type = ir.VectorType(ir.IntType(1), LANES)
+        masked_store = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [LANE_VECTOR, LANE_VECTOR.as_pointer(), i32, mask_type]),
+            f"llvm.masked.store.v{LANES}f32.p0v{LANES}f32")
+        lanes = builder.trunc(args[10], i32)
+        mask = builder.icmp_signed("<", ir.Constant(ir.VectorType(i32, LANES), list(range(LANES))),
+                                   _splat(builder, lanes, ir.VectorType(i32, LANES)))
+        whole = builder.icmp_signed(">=", lanes, ir.Constant(i32, LANES))
+
+        def transform(d):  # A^T applied to four values
+            return [builder.fadd(builder.fadd(d[0], d[1]), d[2]), builder.fsub(builder.fsub(d[1], d[2]), d[3])]
+
+        m = [[builder.load(_vector_at(builder, m_p, builder.add(args[5], builder.mul(args[6], ir.Constant(
+            i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
+        columns = [transform([m[i][j] for i in range(4)]) for j in range(4)]  # columns[j][r] = (A^T m)[r, j]
+        bias = builder.load(_vector_at(builder, bias_p, args[8]), align=4)
+        relu = _truth(builder, args[9])
+        for r in range(2):
+            for s, value in enumerate(transform([columns[j][r] for j in range(4)])):
+                value = builder.fadd(value, bias)
+                value = builder.select(relu, builder.select(builder.fcmp_ordered(">", value, zero), value, zero),
+                                       value)
+                where = _vector_at(builder, out_p, builder.add(args[1], builder.add(
+                    builder.mul(args[2], ir.Constant(i64, r)), builder.mul(args[3], ir.Constant(i64, s)))))
+                wanted = [flag for flag, needed in ((args[11], s == 1), (args[12], r == 1)) if needed]
+                condition = ir.Constant(ir.IntType(1), 1)
+                for flag in wanted:
+                    condition = builder.and_(condition, _truth(builder, flag))
+                with builder.if_then(condition):
+                    with builder.if_else(whole) as (plain, partial):
+                        with plain:
+                            builder.store(value, where, align=4)
+                        with partial:
+                            builder.call(masked_store, [value, where, ir.Constant(i32, 4), mask])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cover - compiled
+    """:func:`winograd_conv3x3` of ``features`` ``[B, H, W, C]`` with ``kernel`` ``[16, C, O']`` and ``bias``
+    ``[O']`` into ``out`` ``[B, H, W, O]``; pairs of image rows in ``shares`` contiguous shares.
+
+    Each share keeps the four input rows of a row pair in a ring ``[4, W' + 2, C']`` (``W'`` the width rounded up
+    to even, ``C'`` the channels to a multiple of 16; zero borders and padding channels, whose transforms the
+    products never read). A pair's last block of tiles starts at ``tiles - WINOGRAD_TILES``, overlapping the
+    block before it (the same values written twice).
+    """
+    b, h, w, c = features.shape
+    o = out.shape[3]
+    wide = kernel.shape[2]
+    lanes_c = -(-c // LANES) * LANES
+    tiles_y, tiles_x = (h + 1) // 2, (w + 1) // 2
+    slot = (2 * tiles_x + 2) * lanes_c  # one padded input row of the ring
+    flat_features = features.reshape(-1)
+    flat_kernel = kernel.reshape(-1)
+    flat_out = out.reshape(-1)
+    pairs = b * tiles_y
+    for share in numba.prange(shares):
+        ring = np.zeros(4 * slot, np.float32)
+        v = np.empty(16 * WINOGRAD_TILES * lanes_c, np.float32)  # [position, tile, channel]
+        m = np.empty(16 * WINOGRAD_TILES * wide, np.float32)  # [position, tile, output]
+        rows = np.empty(4, np.int64)
+        first = pairs * share // shares
+        for pair in range(first, pairs * (share + 1) // shares):
+            n = pair // tiles_y
+            ty = pair % tiles_y
+            for i in range(4):
+                y = 2 * ty - 1 + i
+                at = ((y + 1) % 4) * slot
+                rows[i] = at
+                if i < 2 and ty > 0 and pair > first:
+                    continue  # held from the pair above
+                if y < 0 or y >= h:
+                    ring[at:at + slot] = 0.0
+                    continue
+                source = (n * h + y) * w * c
+                for x in range(w):
+                    dst, src = at + (x + 1) * lanes_c, source + x * c
+                    for cb in range(0, c - LANES + 1, LANES):
+                        _copy_lanes(ring, dst + cb, flat_features, src + cb)
+                    for ch in range(c - c % LANES, c):
+                        ring[dst + ch] = flat_features[src + ch]
+            oy = 2 * ty
+            for t0 in range(0, tiles_x, WINOGRAD_TILES):
+                t0 = min(t0, tiles_x - WINOGRAD_TILES)
+                for t in range(WINOGRAD_TILES):
+                    column = 2 * (t0 + t) * lanes_c
+                    for cb in range(0, lanes_c, LANES):
+                        _winograd_input(v, t * lanes_c + cb, WINOGRAD_TILES * lanes_c, ring, rows[0] + column + cb,
+                                        rows[1] + column + cb, rows[2] + column + cb, rows[3] + column + cb, lanes_c)
+                for p in range(16):
+                    for ob in range(0, wide, LANES):
+                        _winograd_product(m, p * WINOGRAD_TILES * wide + ob, v, p * WINOGRAD_TILES * lanes_c, lanes_c,
+                                          flat_kernel, p * c * wide + ob, wide, c)
+                for t in range(WINOGRAD_TILES):
+                    ox = 2 * (t0 + t)
+                    for ob in range(0, wide, LANES):
+                        _winograd_output(flat_out, ((n * h + oy) * w + ox) * o + ob, w * o, o, m, t * wide + ob,
+                                         WINOGRAD_TILES * wide, bias, ob, relu, o - ob, ox + 1 < w, oy + 1 < h)

@@ -41,7 +41,7 @@ from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, concat_leading_channels,
                                    gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
                                    grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
-                                   two_channel_attention)
+                                   two_channel_attention, winograd_applies, winograd_conv3x3, winograd_kernel)
 from fedetr.nn.deform import deform_conv2d
 
 
@@ -142,6 +142,50 @@ def flush_denormals():
 
 
 # ----------------------------------------------------------------------------------------- modules
+WINOGRAD_MIN_INPUTS = 16
+"""A fused model's dense 3x3 convs with at least this many input channels take Winograd's F(2x2, 3x3)
+(:class:`WinogradConv2d`); below it the transforms cost more than the multiplies they save (346x260, Zen 3 VM:
+8 -> 32 channels 4.5 against oneDNN's 4.4 ms, 16 -> 16 2.9 against 3.5 ms, 36 -> 63 20 against 32 ms)."""
+
+
+class WinogradConv2d(nn.Conv2d):
+    """A 3x3 "same" conv (stride 1, one group) that on CPU float32 inference runs Winograd's F(2x2, 3x3)
+    (:func:`~fedetr.nn.cpu_kernels.winograd_conv3x3`, its transformed kernel kept in a buffer), elsewhere
+    ``nn.Conv2d``'s own forward. ``forward(x, relu=False)``: ``relu`` applies a ReLU as the kernel stores."""
+
+    def __init__(self, conv: nn.Conv2d):
+        if not self.takes(conv):
+            raise ValueError(f"not a dense 3x3 'same' conv: {conv}")
+        # built on the meta device (no initialisation drawn from torch's generator), then given conv's parameters
+        super().__init__(conv.in_channels, conv.out_channels, 3, padding=1, bias=conv.bias is not None, device="meta")
+        self.weight, self.bias = conv.weight, conv.bias
+        self.register_buffer("kernel", winograd_kernel(conv.weight), persistent=False)
+
+    @staticmethod
+    def takes(conv: nn.Module) -> bool:
+        """Whether ``conv`` is a dense 3x3 conv, stride 1, zero padding 1, of :data:`WINOGRAD_MIN_INPUTS` or more
+        inputs."""
+        return (type(conv) is nn.Conv2d and conv.kernel_size == (3, 3) and conv.stride == (1, 1)
+                and conv.padding == (1, 1) and conv.dilation == (1, 1) and conv.groups == 1
+                and conv.padding_mode == "zeros" and conv.in_channels >= WINOGRAD_MIN_INPUTS)
+
+    def forward(self, x: Tensor, relu: bool = False) -> Tensor:
+        if winograd_applies(x) and self.kernel.device.type == "cpu":
+            return winograd_conv3x3(x, self.kernel, self.bias, self.out_channels, relu=relu)
+        y = super().forward(x)
+        return y.relu_() if relu else y
+
+
+def conv3x3(x: Tensor, weight: Tensor, bias: Tensor | None = None, kernel: Tensor | None = None) -> Tensor:
+    """``F.conv2d(x, weight, bias, padding=1)`` by Winograd's F(2x2, 3x3) where it applies (CPU float32
+    inference, :data:`WINOGRAD_MIN_INPUTS` inputs or more), with ``kernel`` its transformed weight if known
+    (:func:`~fedetr.nn.cpu_kernels.winograd_kernel`): for weights made per sample (the motion conv's channel
+    weights, the fusion's composed merge)."""
+    if weight.shape[1] >= WINOGRAD_MIN_INPUTS and winograd_applies(x):
+        return winograd_conv3x3(x, winograd_kernel(weight) if kernel is None else kernel, bias, weight.shape[0])
+    return F.conv2d(x, weight, bias, padding=1)
+
+
 class ConvNormAct(nn.Module):
     """Conv2d ("same" padding) -> BatchNorm2d (or nothing) -> activation (or nothing).
 
@@ -156,6 +200,8 @@ class ConvNormAct(nn.Module):
         self.act = act if act is not None else nn.Identity()
 
     def forward(self, x: Tensor) -> Tensor:
+        if isinstance(self.conv, WinogradConv2d) and isinstance(self.norm, nn.Identity) and isinstance(self.act, nn.ReLU):
+            return self.conv(x, relu=True)  # the ReLU as the kernel stores
         return self.act(self.norm(self.conv(x)))
 
     def fold(self) -> None:
@@ -384,7 +430,7 @@ class FusionFeatureExtractor(nn.Module):
             mix = torch.block_diag(frame_mix.weight[:, :, 0, 0] * frame_scale[n],
                                    event_mix.weight[:, :, 0, 0] * event_scale[n])
             weight = torch.einsum("omyx,mc->ocyx", merge.weight, mix).contiguous(memory_format=torch.channels_last)
-            samples.append(F.conv2d(projected[n:n + 1], weight, inside, padding=1))
+            samples.append(conv3x3(projected[n:n + 1], weight, inside))
         out = samples[0] if len(samples) == 1 else torch.cat(samples)
         spans = (slice(0, 1), slice(1, -1), slice(-1, None))
         for i, rows in enumerate(spans):
@@ -472,8 +518,10 @@ class MotionExtractor(nn.Module):
             context = (e * weights).sum(dim=(2, 3))
         a = torch.sigmoid(self.channel_fc2(F.relu(self.channel_norm(self.channel_fc1(context)))))
         if self.scaled_conv:
-            weight = self.output.weight
-            samples = [F.conv2d(e[n:n + 1], weight * a[n, None, :, None, None], padding=1) for n in range(b)]
+            weight, kernel = self.output.weight, getattr(self.output, "kernel", None)
+            # the channel weights scale the conv's inputs: the transformed kernel's too (position, input, output)
+            samples = [conv3x3(e[n:n + 1], weight * a[n, None, :, None, None], None,
+                               None if kernel is None else kernel * a[n, None, :, None]) for n in range(b)]
             return samples[0] if b == 1 else torch.cat(samples)
         return self.output(e * a[:, :, None, None])
 
@@ -827,7 +875,8 @@ class FeDeTr(nn.Module):
         the propagation chain and the event encoder's stem to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`, :meth:`CoarseExtractor.widen_stem`), takes the motion
         extractor's context in one compiled pass (:func:`~fedetr.nn.cpu_kernels.softmax_pooled`) and the
-        output head's input in another (:func:`~fedetr.nn.cpu_kernels.concat_leading_channels`), stores the
+        output head's input in another (:func:`~fedetr.nn.cpu_kernels.concat_leading_channels`), runs the dense 3x3
+        convs of 16 inputs or more by Winograd's F(2x2, 3x3) (:class:`WinogradConv2d`, :func:`conv3x3`), stores the
         weights channels-last (its forward runs channels-last; with the widening, a 346x260 step went from 520 to
         350 ms on the Zen 5
         VM, docs/performance.md) and selects the fast implementations (our deformable conv, SDPA); on CPU its forward flushes
@@ -838,24 +887,31 @@ class FeDeTr(nn.Module):
             raise RuntimeError("fuse() needs an eval-mode model (call model.eval() first)")
         if self.is_fused:
             return self
-        for m in self.modules():
-            if isinstance(m, (ConvNormAct, DeformConvNormAct)):
-                m.fold()
-            if isinstance(m, DeformConvNormAct):
-                m.impl = "gather"
-            if isinstance(m, SpatialReductionAttention):
-                m.impl = "sdpa"
-        self.head.offsets = self.head.offsets.fused()
-        self.head.recurrent.compiled_update = True
-        self.head.motion.scaled_conv = True
-        self.head.sums_in_steps = True
-        self.head.output.compiled_tail = True
-        self.fusion.composed_mix = True
-        self.fusion.transformer.ffn.compiled_activations = True
-        self.fusion.transformer.compiled_norms = True
-        self.head.widen_propagation(PROPAGATION_LANES)
-        self.event_encoder.widen_stem(PROPAGATION_LANES)
-        self.to(memory_format=torch.channels_last)
-        self.config = replace(self.config, deform="gather", attention="sdpa")
+        # the layers it builds (then overwrites) draw their initialisation from a forked generator: fusing leaves
+        # torch's random state as it was
+        with torch.random.fork_rng(devices=[]):
+            for m in self.modules():
+                if isinstance(m, (ConvNormAct, DeformConvNormAct)):
+                    m.fold()
+                if isinstance(m, DeformConvNormAct):
+                    m.impl = "gather"
+                if isinstance(m, SpatialReductionAttention):
+                    m.impl = "sdpa"
+            self.head.offsets = self.head.offsets.fused()
+            self.head.recurrent.compiled_update = True
+            self.head.motion.scaled_conv = True
+            self.head.sums_in_steps = True
+            self.head.output.compiled_tail = True
+            self.fusion.composed_mix = True
+            self.fusion.transformer.ffn.compiled_activations = True
+            self.fusion.transformer.compiled_norms = True
+            self.head.widen_propagation(PROPAGATION_LANES)
+            self.event_encoder.widen_stem(PROPAGATION_LANES)
+            for parent in list(self.modules()):
+                for name, child in list(parent.named_children()):
+                    if WinogradConv2d.takes(child):
+                        setattr(parent, name, WinogradConv2d(child))
+            self.to(memory_format=torch.channels_last)
+            self.config = replace(self.config, deform="gather", attention="sdpa")
         self.is_fused = True
         return self
