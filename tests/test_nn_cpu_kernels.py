@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from fedetr.nn import cpu_kernels, model
-from fedetr.nn.cpu_kernels import (CONV_PIXELS, KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, concat_leading_channels,
+from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, concat_leading_channels,
                                   gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
                                   two_channel_attention, WINOGRAD_TILES, winograd_conv3x3, winograd_kernel)
@@ -263,8 +263,8 @@ def _grouped_tail_case(seed, b, groups, per_group, outputs, h, w):
 
 
 @pytest.mark.parametrize("b, groups, per_group, outputs, h, w", [
-    (1, 10, 14, 14, 9, 2 * CONV_PIXELS),      # the released head's groups; whole pixel blocks
-    (2, 3, 5, 4, 7, CONV_PIXELS + 3),         # batch > 1, fewer outputs than inputs, a short last block
+    (1, 10, 14, 14, 9, 4 * WINOGRAD_TILES),   # the released head's groups; whole blocks of tiles, an odd height
+    (2, 3, 5, 4, 8, 2 * WINOGRAD_TILES + 3),  # batch > 1, fewer outputs than inputs, a short last block
     (1, 2, LANES, LANES, 1, 3),   # one row (both neighbours padding), whole lanes
     (1, 1, 1, 1, 2, 1),                       # one group, one channel, one column
 ])
@@ -552,7 +552,7 @@ def test_register_blocking_follows_the_numba_target():
     assert not cpu_kernels.wide_vector_registers("host", "+avx2,+fma,-avx512f")
     assert not cpu_kernels.wide_vector_registers("haswell", "")
     code = ("from fedetr.nn import cpu_kernels, deform; "
-            "print(cpu_kernels.WIDE_REGISTERS, cpu_kernels.CONV_PIXELS, cpu_kernels.PLANAR_CHUNK, deform.PIXELS)")
+            "print(cpu_kernels.WIDE_REGISTERS, cpu_kernels.WINOGRAD_TILES, cpu_kernels.PLANAR_CHUNK, deform.PIXELS)")
     env = dict(os.environ, NUMBA_CPU_NAME="haswell")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "4", "6", "4"]

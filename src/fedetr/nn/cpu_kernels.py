@@ -46,7 +46,7 @@ LANE_VECTOR = ir.VectorType(ir.FloatType(), LANES)
 
 def wide_vector_registers(cpu_name: str | None = None, cpu_features: str | None = None) -> bool:
     """Whether numba compiles for a CPU with AVX-512 (32 registers of :data:`LANES` floats), not AVX2 (16 of 8)
-    or less. The kernels' register blocking follows it (:data:`CONV_PIXELS`, :data:`PLANAR_CHUNK`,
+    or less. The kernels' register blocking follows it (:data:`WINOGRAD_TILES`, :data:`PLANAR_CHUNK`,
     :data:`fedetr.nn.deform.PIXELS`): accumulators that fill AVX-512's registers spill on AVX2, where each
     16-lane vector takes two. ``cpu_name`` / ``cpu_features`` are numba's ``NUMBA_CPU_NAME`` /
     ``NUMBA_CPU_FEATURES`` (default: numba's config, then the host's features). A named CPU without a
@@ -841,9 +841,252 @@ def _layer_norm_chain(x, residual, params, outputs, keep_sum, shares):  # pragma
             for j in range(1, norms):
                 _layer_norm_lanes(outputs[first + j], at, outputs[first + j - 1], at, flat_params, 3 * LANES * j)
 
-CONV_PIXELS = 8 if WIDE_REGISTERS else 4
-"""Pixels of one image row that :func:`grouped_conv_relu_logits` takes through the taps together, one
-accumulator each (on a Zen 3 VM without AVX-512, ``bench_kernels.py``'s output tail: 59 ms with 8, 41 ms with 4)."""
+WINOGRAD_TILES = 8 if WIDE_REGISTERS else 4
+"""Output tiles (2x2 pixels each) of one image row pair that :func:`winograd_conv3x3` multiplies together, one
+accumulator of 16 output channels each (:func:`wide_vector_registers`: four fill AVX2's registers as eight fill
+AVX-512's)."""
+_WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
+"""F(2x2, 3x3)'s kernel transform ``G`` (Lavin and Gray 2016): the 4x4 transformed kernel is ``G g G^T``."""
+
+
+def winograd_kernel(weight: Tensor) -> Tensor:
+    """The transformed kernel ``[16, C, O']`` of a 3x3 conv's ``weight`` ``[O, C, 3, 3]`` for
+    :func:`winograd_conv3x3`: entry ``(4 a + b, c, o)`` is ``(G g_oc G^T)[a, b]``, computed in float64, stored
+    float32; ``O'`` is ``O`` rounded up to a multiple of :data:`LANES` (zero columns)."""
+    if weight.ndim != 4 or weight.shape[2:] != (3, 3):
+        raise ValueError(f"winograd_kernel takes a 3x3 conv weight [O, C, 3, 3], got {tuple(weight.shape)}")
+    o, c = weight.shape[:2]
+    g = torch.tensor(_WINOGRAD_G, dtype=torch.float64, device=weight.device)
+    u = torch.einsum("ai,ocij,bj->abco", g, weight.detach().double(), g).reshape(16, c, o)
+    padded = u.new_zeros(16, c, -(-o // LANES) * LANES)
+    padded[..., :o] = u
+    return padded.float()
+
+
+def winograd_applies(x: Tensor) -> bool:
+    """Whether :func:`winograd_conv3x3` takes ``x`` ``[B, C, H, W]``: float32 on the CPU, no autograd, wide
+    enough for one block of :data:`WINOGRAD_TILES` tiles (``W >= 2 * WINOGRAD_TILES - 1``)."""
+    return x.ndim == 4 and x.shape[3] >= 2 * WINOGRAD_TILES - 1 and compiled_kernel_applies(x)
+
+
+def winograd_conv3x3(x: Tensor, kernel: Tensor, bias: Tensor | None, out_channels: int, relu: bool = False) -> Tensor:
+    """Dense 3x3 conv, stride 1, zero padding 1, by Winograd's minimal filtering F(2x2, 3x3), ReLU'd if
+    ``relu``, for float32 CPU tensors, no autograd.
+
+    Why hand-written: torch's CPU convolutions (oneDNN) compute these convs directly, 9 multiply-adds per
+    input channel, output channel and pixel; F(2x2, 3x3) takes 16 per 2x2 tile, 2.25 times fewer, for a few
+    additions per value (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016). Each
+    parallel share walks pairs of image rows, keeping four padded input rows in a ring (two new ones a
+    pair); for :data:`WINOGRAD_TILES` tiles at a time it transforms the 4x4 input patches (``B^T d B``, 16
+    channels per LLVM vector), multiplies each of the 16 positions by the transformed kernel (the tiles'
+    totals in registers, the kernel rows shared) and transforms the products back (``A^T m A``), adding the
+    bias and the ReLU as it stores them. The float32 error is below the direct conv's
+    (``tests/test_nn_cpu_kernels.py``: about half of it against float64 on the network's shapes).
+
+    Args:
+        x: ``[B, C, H, W]``, any ``C`` (channels-last is read in place), ``W >= 2 * WINOGRAD_TILES - 1``.
+        kernel: ``[16, C, O']`` from :func:`winograd_kernel`; bias: ``[out_channels]`` or None.
+        out_channels: ``O <= O'``, the conv's output channels.
+
+    Returns:
+        ``[B, O, H, W]`` channels-last, equal to ``F.conv2d(x, weight, bias, padding=1)`` (then ``relu``)
+        within float32 rounding.
+    """
+    b, c, h, w = x.shape
+    wide = -(-out_channels // LANES) * LANES
+    if kernel.shape != (16, c, wide) or (bias is not None and bias.shape != (out_channels,)):
+        raise ValueError(f"x {tuple(x.shape)}, kernel {tuple(kernel.shape)}, bias "
+                         f"{None if bias is None else tuple(bias.shape)}: not a Winograd kernel of {c} inputs and "
+                         f"{out_channels} outputs")
+    if not winograd_applies(x) or kernel.dtype != torch.float32 or kernel.device.type != "cpu":
+        raise ValueError(f"winograd_conv3x3 takes float32 CPU tensors without autograd at least "
+                         f"{2 * WINOGRAD_TILES - 1} pixels wide, got {x.dtype} {tuple(x.shape)} on {x.device}")
+    shift = x.new_zeros(wide)
+    if bias is not None:
+        shift[:out_channels] = bias.detach()
+    out = torch.empty(b, h, w, out_channels)
+    run_parallel(_winograd_conv, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.contiguous().numpy(),
+                 shift.numpy(), relu, out.numpy(), 4 * torch.get_num_threads())
+    return out.permute(0, 3, 1, 2)
+
+
+def _vector_at(builder: ir.IRBuilder, base: ir.Value, index: ir.Value) -> ir.Value:
+    """LLVM IR: the :data:`LANE_VECTOR` pointer at ``base[index]``."""
+    return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
+
+
+@intrinsic
+def _winograd_input(typingctx, v, v_at, v_stride, ring, row0, row1, row2, row3,
+                    pixel_stride):  # pragma: no cover - compiled
+    """``v[v_at + p * v_stride:+16] = (B^T d B)[p // 4, p % 4]`` for the 4x4 patch ``d[i, j] =
+    ring[row_i + j * pixel_stride:+16]`` (16 channels; flat float32 arrays, in range by construction)."""
+    sig = types.void(v, v_at, v_stride, ring, row0, row1, row2, row3, pixel_stride)
+
+    def codegen(context, builder, signature, args):
+        v_p, ring_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3))
+        i64 = ir.IntType(64)
+
+        def transform(d):  # B^T applied to four values
+            return [builder.fsub(d[0], d[2]), builder.fadd(d[1], d[2]), builder.fsub(d[2], d[1]),
+                    builder.fsub(d[1], d[3])]
+
+        patch = [[builder.load(_vector_at(builder, ring_p, builder.add(args[4 + i], builder.mul(
+            args[8], ir.Constant(i64, j)))), align=4) for j in range(4)] for i in range(4)]
+        columns = [transform([patch[i][j] for i in range(4)]) for j in range(4)]  # columns[j][i] = (B^T d)[i, j]
+        for i in range(4):
+            for j, value in enumerate(transform([columns[j][i] for j in range(4)])):
+                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, 4 * i + j)))
+                builder.store(value, _vector_at(builder, v_p, at), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _winograd_product(typingctx, m, m_at, v, v_at, v_tile, u, u_at, u_row, depth):  # pragma: no cover - compiled
+    """``m[m_at + t * u_row:+16] = sum_{k < depth} v[v_at + t * v_tile + k] u[u_at + k * u_row:+16]`` for the
+    :data:`WINOGRAD_TILES` tiles ``t`` (one position's product of 16 outputs; flat float32 arrays, in range by
+    construction): the tiles' totals stay in registers, each kernel row loaded once for all of them."""
+    sig = types.void(m, m_at, v, v_at, v_tile, u, u_at, u_row, depth)
+
+    def codegen(context, builder, signature, args):
+        m_p, v_p, u_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 5))
+        i64 = ir.IntType(64)
+        contract = ("contract",)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+
+        def add_input(k, totals):
+            row = builder.load(_vector_at(builder, u_p, builder.add(args[6], builder.mul(k, args[7]))), align=4)
+            for t in range(WINOGRAD_TILES):
+                at = builder.add(builder.add(args[3], builder.mul(args[4], ir.Constant(i64, t))), k)
+                value = _splat(builder, builder.load(builder.gep(v_p, [at])))
+                totals[t] = builder.fadd(totals[t], builder.fmul(value, row, flags=contract), flags=contract)
+            return totals
+
+        totals = _accumulating_loop(builder, args[8], [zero] * WINOGRAD_TILES, add_input)
+        for t, total in enumerate(totals):
+            at = builder.add(args[1], builder.mul(args[7], ir.Constant(i64, t)))
+            builder.store(total, _vector_at(builder, m_p, at), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, m_stride, bias, bias_at, relu,
+                     lanes, right, below):  # pragma: no cover - compiled
+    """One tile's 2x2 outputs of 16 channels: ``(A^T m A)[r, s] + bias[bias_at:+16]`` (``max(., 0)`` where
+    ``relu``) stored at ``out[out_at + r * row_stride + s * pixel_stride]``, from ``m[m_at + p * m_stride:+16]``
+    for the 16 positions ``p``; only the first ``lanes`` channels (a masked store where ``lanes < 16``), the
+    right column where ``right``, the lower row where ``below`` (flat float32 arrays, in range by construction)."""
+    sig = types.void(out, out_at, row_stride, pixel_stride, m, m_at, m_stride, bias, bias_at, relu, lanes, right,
+                     below)
+
+    def codegen(context, builder, signature, args):
+        out_p, m_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 4, 7))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+        mask_type = ir.VectorType(ir.IntType(1), LANES)
+        masked_store = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(ir.VoidType(), [LANE_VECTOR, LANE_VECTOR.as_pointer(), i32, mask_type]),
+            f"llvm.masked.store.v{LANES}f32.p0v{LANES}f32")
+        lanes = builder.trunc(args[10], i32)
+        mask = builder.icmp_signed("<", ir.Constant(ir.VectorType(i32, LANES), list(range(LANES))),
+                                   _splat(builder, lanes, ir.VectorType(i32, LANES)))
+        whole = builder.icmp_signed(">=", lanes, ir.Constant(i32, LANES))
+
+        def transform(d):  # A^T applied to four values
+            return [builder.fadd(builder.fadd(d[0], d[1]), d[2]), builder.fsub(builder.fsub(d[1], d[2]), d[3])]
+
+        m = [[builder.load(_vector_at(builder, m_p, builder.add(args[5], builder.mul(args[6], ir.Constant(
+            i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
+        columns = [transform([m[i][j] for i in range(4)]) for j in range(4)]  # columns[j][r] = (A^T m)[r, j]
+        bias = builder.load(_vector_at(builder, bias_p, args[8]), align=4)
+        relu = _truth(builder, args[9])
+        for r in range(2):
+            for s, value in enumerate(transform([columns[j][r] for j in range(4)])):
+                value = builder.fadd(value, bias)
+                value = builder.select(relu, builder.select(builder.fcmp_ordered(">", value, zero), value, zero),
+                                       value)
+                where = _vector_at(builder, out_p, builder.add(args[1], builder.add(
+                    builder.mul(args[2], ir.Constant(i64, r)), builder.mul(args[3], ir.Constant(i64, s)))))
+                wanted = [flag for flag, needed in ((args[11], s == 1), (args[12], r == 1)) if needed]
+                condition = ir.Constant(ir.IntType(1), 1)
+                for flag in wanted:
+                    condition = builder.and_(condition, _truth(builder, flag))
+                with builder.if_then(condition):
+                    with builder.if_else(whole) as (plain, partial):
+                        with plain:
+                            builder.store(value, where, align=4)
+                        with partial:
+                            builder.call(masked_store, [value, where, ir.Constant(i32, 4), mask])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cover - compiled
+    """:func:`winograd_conv3x3` of ``features`` ``[B, H, W, C]`` with ``kernel`` ``[16, C, O']`` and ``bias``
+    ``[O']`` into ``out`` ``[B, H, W, O]``; pairs of image rows in ``shares`` contiguous shares.
+
+    Each share keeps the four input rows of a row pair in a ring ``[4, W' + 2, C']`` (``W'`` the width rounded up
+    to even, ``C'`` the channels to a multiple of 16; zero borders and padding channels, whose transforms the
+    products never read). A pair's last block of tiles starts at ``tiles - WINOGRAD_TILES``, overlapping the
+    block before it (the same values written twice).
+    """
+    b, h, w, c = features.shape
+    o = out.shape[3]
+    wide = kernel.shape[2]
+    lanes_c = -(-c // LANES) * LANES
+    tiles_y, tiles_x = (h + 1) // 2, (w + 1) // 2
+    slot = (2 * tiles_x + 2) * lanes_c  # one padded input row of the ring
+    flat_features = features.reshape(-1)
+    flat_kernel = kernel.reshape(-1)
+    flat_out = out.reshape(-1)
+    pairs = b * tiles_y
+    for share in numba.prange(shares):
+        ring = np.zeros(4 * slot, np.float32)
+        v = np.empty(16 * WINOGRAD_TILES * lanes_c, np.float32)  # [position, tile, channel]
+        m = np.empty(16 * WINOGRAD_TILES * wide, np.float32)  # [position, tile, output]
+        rows = np.empty(4, np.int64)
+        first = pairs * share // shares
+        for pair in range(first, pairs * (share + 1) // shares):
+            n = pair // tiles_y
+            ty = pair % tiles_y
+            for i in range(4):
+                y = 2 * ty - 1 + i
+                at = ((y + 1) % 4) * slot
+                rows[i] = at
+                if i < 2 and ty > 0 and pair > first:
+                    continue  # held from the pair above
+                if y < 0 or y >= h:
+                    ring[at:at + slot] = 0.0
+                    continue
+                source = (n * h + y) * w * c
+                for x in range(w):
+                    dst, src = at + (x + 1) * lanes_c, source + x * c
+                    for cb in range(0, c - LANES + 1, LANES):
+                        _copy_lanes(ring, dst + cb, flat_features, src + cb)
+                    for ch in range(c - c % LANES, c):
+                        ring[dst + ch] = flat_features[src + ch]
+            oy = 2 * ty
+            for t0 in range(0, tiles_x, WINOGRAD_TILES):
+                t0 = min(t0, tiles_x - WINOGRAD_TILES)
+                for t in range(WINOGRAD_TILES):
+                    column = 2 * (t0 + t) * lanes_c
+                    for cb in range(0, lanes_c, LANES):
+                        _winograd_input(v, t * lanes_c + cb, WINOGRAD_TILES * lanes_c, ring, rows[0] + column + cb,
+                                        rows[1] + column + cb, rows[2] + column + cb, rows[3] + column + cb, lanes_c)
+                for p in range(16):
+                    for ob in range(0, wide, LANES):
+                        _winograd_product(m, p * WINOGRAD_TILES * wide + ob, v, p * WINOGRAD_TILES * lanes_c, lanes_c,
+                                          flat_kernel, p * c * wide + ob, wide, c)
+                for t in range(WINOGRAD_TILES):
+                    ox = 2 * (t0 + t)
+                    for ob in range(0, wide, LANES):
+                        _winograd_output(flat_out, ((n * h + oy) * w + ox) * o + ob, w * o, o, m, t * wide + ob,
+                                         WINOGRAD_TILES * wide, bias, ob, relu, o - ob, ox + 1 < w, oy + 1 < h)
 
 
 def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weight: Tensor, head_bias: Tensor,
@@ -862,9 +1105,12 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     against 260 - 351 GFLOP/s on the Zen 5 VM: ``benchmarks/bench_network.py --conv-rates``),
     then writes the 140-channel result (50 MB at 346x260) for the ReLU and the 1x1 conv to read
     again. With 14 outputs per group, a vector of outputs takes one input value per multiply-add,
-    so the kernel shares each kernel row across pixels instead. Here :data:`CONV_PIXELS` pixels go through the taps
-    together: each kernel row is loaded once for all of them, each input value is one broadcast
-    operand of a multiply-add, and a pixel's group outputs stay in one register up to its logit.
+    so the kernel shares each kernel row across tiles instead. The 3x3 conv is Winograd's F(2x2, 3x3), as
+    :func:`winograd_conv3x3`'s (2.25 times fewer multiply-adds than the direct conv): rows are taken in pairs,
+    :data:`WINOGRAD_TILES` 2x2 tiles at a time, each kernel row loaded once for all of them, each transformed
+    input value one broadcast operand of a multiply-add, and a pixel's group outputs stay in one register from
+    the inverse transform to its logit (346x260, Zen 3 VM, two alternating runs of ``bench_kernels.py --repeats 3
+    --threads 2``: the tail 28.5 / 33.6 ms against 34.3 / 43.4 ms with the direct conv's nine taps).
 
     Args:
         x: ``[B, G * C, H, W]`` (channels-last is read in place), or ``[B, G * M, H, W]`` with ``expand``
@@ -902,8 +1148,8 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
                + (tuple(expand) if expand is not None else ()))
     if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
         raise ValueError("grouped_conv_relu_logits takes float32 CPU tensors")
-    kernel = weight.new_zeros(groups, per_group, 9, LANES)  # [G, C, tap, 16]: zero outputs pad the vector
-    kernel[..., :outputs] = weight.detach().view(groups, outputs, per_group, 9).permute(0, 2, 3, 1)
+    # [G, position, C, 16]: each group's transformed kernel, zero outputs padding the vector
+    kernel = torch.stack([winograd_kernel(part) for part in weight.detach().view(groups, outputs, per_group, 3, 3)])
     vectors = weight.new_zeros(groups, 2, LANES)  # per group: the conv's bias, the 1x1 head's weights
     vectors[:, 0, :outputs] = bias.detach().view(groups, outputs)
     vectors[:, 1, :outputs] = head_weight.detach().view(groups, outputs)
@@ -1000,70 +1246,59 @@ def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, 
     return sig, codegen
 
 
-@intrinsic
-def _conv_block_logits(typingctx, logits, band, row0, row1, row2, kern, kern_at, channels, vectors, vectors_at,
-                       head_bias):  # pragma: no cover - compiled
-    """``logits[p] = head_bias + head . relu(bias + sum_{c, tap} band[row_ky + 16 (p + kx) + c] kern[c, tap])``
-    for the :data:`CONV_PIXELS` pixels ``p`` of a block: ``band`` holds the three image rows of the
-    block (from ``row0``, ``row1``, ``row2``, one 16-float slot per column, the block's left
-    neighbour first), ``kern`` the group's ``[C, 9, 16]`` rows at ``kern_at``, ``vectors`` its bias
-    and head vectors at ``vectors_at``. LLVM vector code, a loop over the ``channels`` inputs with the
-    pixels' accumulators in registers (numba's own loops of 16 stay scalar: see
-    :func:`fedetr.nn.deform._blend_and_apply`)."""
-    sig = types.void(logits, band, row0, row1, row2, kern, kern_at, channels, vectors, vectors_at, head_bias)
-
-    def codegen(context, builder, signature, args):
-        logits_p, band_p, kern_p, vectors_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
-                                               for i in (0, 1, 5, 8))
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        contract = ("contract",)
-
-        def vector(base, index):
-            return builder.load(builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer()), align=4)
-
-        bias = vector(vectors_p, args[9])
-        head = vector(vectors_p, builder.add(args[9], ir.Constant(i64, LANES)))
-        rows = [builder.gep(band_p, [args[i]]) for i in (2, 3, 4)]
-
-        def add_channel(c, totals):
-            kern_row = builder.add(args[6], builder.mul(c, ir.Constant(i64, 9 * LANES)))
-            for tap in range(9):
-                ky, kx = divmod(tap, 3)
-                row = vector(kern_p, builder.add(kern_row, ir.Constant(i64, tap * LANES)))
-                for p in range(CONV_PIXELS):
-                    value = _splat(builder, builder.load(builder.gep(rows[ky], [builder.add(c, ir.Constant(i64, (p + kx) * LANES))])))
-                    totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
-            return totals
-
-        totals = _accumulating_loop(builder, args[7], [bias] * CONV_PIXELS, add_channel)
-        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-        for p, total in enumerate(totals):
-            terms = builder.fmul(builder.select(builder.fcmp_ordered(">", total, zero), total, zero), head)
-            width = LANES
-            while width > 1:  # pairwise sum of the 16 products
-                width //= 2
-                low = builder.shuffle_vector(terms, terms, ir.Constant(ir.VectorType(i32, width), list(range(width))))
-                high = builder.shuffle_vector(terms, terms,
-                                              ir.Constant(ir.VectorType(i32, width), list(range(width, 2 * width))))
-                terms = builder.fadd(low, high)
-            logit = builder.fadd(builder.extract_element(terms, ir.Constant(i32, 0)), args[10])
-            builder.store(logit, builder.gep(logits_p, [ir.Constant(i64, p)]))
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
 @numba.njit(cache=True, nogil=True, inline="always")
 def _ring_slot(held, n, yy, h):  # pragma: no cover - compiled
     """``(slot, fill)``: where image row ``yy`` (-1 to ``h``, the padding rows included) of image
-    ``n`` sits in a ring of three rows, and whether the caller must fill it (then marked held in
-    ``held`` [3], which records each slot's row)."""
-    ring = (yy + 3) % 3
+    ``n`` sits in a ring of ``len(held)`` rows, and whether the caller must fill it (then marked held in
+    ``held``, which records each slot's row)."""
+    size = held.shape[0]
+    ring = (yy + size) % size
     key = n * (h + 2) + yy + 1
     if held[ring] == key:
         return ring, False
     held[ring] = key
     return ring, True
+
+
+@intrinsic
+def _winograd_logits(typingctx, logits, m, m_at, m_stride, vectors, vectors_at,
+                     head_bias):  # pragma: no cover - compiled
+    """``logits[2 r + s] = head_bias + head . relu(bias + (A^T m A)[r, s])`` for one 2x2 tile of a group, from
+    ``m[m_at + p * m_stride:+16]`` (its 16 positions' products) and the group's bias and head vectors at
+    ``vectors[vectors_at:+16]``, ``[vectors_at + 16:+16]`` (flat float32 arrays, in range by construction)."""
+    sig = types.void(logits, m, m_at, m_stride, vectors, vectors_at, head_bias)
+
+    def codegen(context, builder, signature, args):
+        logits_p, m_p, vectors_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                    for i in (0, 1, 4))
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+
+        def transform(d):  # A^T applied to four values
+            return [builder.fadd(builder.fadd(d[0], d[1]), d[2]), builder.fsub(builder.fsub(d[1], d[2]), d[3])]
+
+        m = [[builder.load(_vector_at(builder, m_p, builder.add(args[2], builder.mul(args[3], ir.Constant(
+            i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
+        columns = [transform([m[i][j] for i in range(4)]) for j in range(4)]  # columns[j][r] = (A^T m)[r, j]
+        bias = builder.load(_vector_at(builder, vectors_p, args[5]), align=4)
+        head = builder.load(_vector_at(builder, vectors_p, builder.add(args[5], ir.Constant(i64, LANES))), align=4)
+        for r in range(2):
+            for s, value in enumerate(transform([columns[j][r] for j in range(4)])):
+                value = builder.fadd(value, bias)
+                terms = builder.fmul(builder.select(builder.fcmp_ordered(">", value, zero), value, zero), head)
+                width = LANES
+                while width > 1:  # pairwise sum of the 16 products
+                    width //= 2
+                    low = builder.shuffle_vector(terms, terms, ir.Constant(ir.VectorType(i32, width),
+                                                                           list(range(width))))
+                    high = builder.shuffle_vector(terms, terms, ir.Constant(ir.VectorType(i32, width),
+                                                                            list(range(width, 2 * width))))
+                    terms = builder.fadd(low, high)
+                logit = builder.fadd(builder.extract_element(terms, ir.Constant(i32, 0)), args[6])
+                builder.store(logit, builder.gep(logits_p, [ir.Constant(i64, 2 * r + s)]))
+        return context.get_dummy_value()
+
+    return sig, codegen
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -1072,16 +1307,17 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
     """:func:`grouped_conv_relu_logits` on ``features`` ``[B, H, W, G * C]`` (or planar ``[B, G * M, H, W]``
     taken through ``expand_rows`` ``[G, M, 16]`` and ``expand_bias`` ``[G, 16]`` unless those are
     empty; plus ``residual`` ``[B, H, W, G * C]`` times ``scales`` ``[B, G, 16]``, ReLU'd, unless
-    ``residual`` is empty), ``kernel`` ``[G, C, 9, 16]``, ``vectors`` ``[G, 2, 16]`` into ``out``
-    ``[B, H, W, G]``; image rows in ``shares`` contiguous shares.
+    ``residual`` is empty), ``kernel`` ``[G, 16, C, 16]`` (each group's Winograd kernel), ``vectors``
+    ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; pairs of image rows in ``shares`` contiguous shares.
 
-    Each share keeps three image rows in a ring ``band`` ``[3, G, W + 2 + CONV_PIXELS, 16]``: every
-    pixel's group channels in a 16-float slot, a zero column on either side (the padding), spare
-    zero columns after them for a row's last, shorter block (never written: only columns 1 to W
-    take data). A row is copied in once, when the share reaches it, and serves three output rows.
+    Each share keeps four image rows in a ring ``band`` ``[4, G, columns, 16]``: every pixel's group channels
+    in a 16-float slot (its lanes past the group's channels hold the next group's, which the products never
+    read), a zero column on either side (the padding) and spare zero columns up to a whole block of tiles
+    (never written: only columns 1 to W take data; the outputs they give are not stored). A row is copied in
+    once, when the share reaches it, and serves two row pairs.
     """
     b, h, w = out.shape[:3]
-    groups, per_group = kernel.shape[0], kernel.shape[1]
+    groups, per_group = kernel.shape[0], kernel.shape[2]
     channels = groups * per_group
     with_expand = expand_rows.size > 0
     in_channels = features.shape[1] if with_expand else channels
@@ -1096,18 +1332,25 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
     total = b * h * w * channels
     weights = kernel.reshape(-1)
     vector_rows = vectors.reshape(-1)
-    columns = w + 2 + CONV_PIXELS
+    tiles_y, tiles_x = (h + 1) // 2, (w + 1) // 2
+    blocks = -(-tiles_x // WINOGRAD_TILES)
+    columns = 2 * blocks * WINOGRAD_TILES + 2
     slot = groups * columns * LANES  # one image row of the ring
-    rows = b * h
+    pairs = b * tiles_y
     for share in numba.prange(shares):
-        band = np.zeros(3 * slot, np.float32)
-        held = np.full(3, -1, np.int64)  # which (image, row) each ring slot holds
-        logits = np.empty(CONV_PIXELS, np.float32)
-        for row in range(rows * share // shares, rows * (share + 1) // shares):
-            n = row // h
-            y = row % h
-            for yy in range(y - 1, y + 2):
+        band = np.zeros(4 * slot, np.float32)
+        held = np.full(4, -1, np.int64)  # which (image, row) each ring slot holds
+        v = np.empty(16 * WINOGRAD_TILES * LANES, np.float32)  # [position, tile, channel]
+        m = np.empty(16 * WINOGRAD_TILES * LANES, np.float32)  # [position, tile, output]
+        logits = np.empty(4, np.float32)
+        rows = np.empty(4, np.int64)
+        for pair in range(pairs * share // shares, pairs * (share + 1) // shares):
+            n = pair // tiles_y
+            y0 = 2 * (pair % tiles_y)
+            for i in range(4):
+                yy = y0 - 1 + i
                 ring, fill = _ring_slot(held, n, yy, h)
+                rows[i] = ring * slot
                 if not fill:
                     continue
                 if yy < 0 or yy >= h:
@@ -1141,14 +1384,26 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                                                  scale_at)
                         elif not with_expand:
                             _copy_lanes(band, target, flat, source)
-            for g in range(groups):  # group by group: its 8 KB of kernel rows stay in L1 along the row
-                for x0 in range(0, w, CONV_PIXELS):
-                    offset = g * columns * LANES + x0 * LANES
-                    _conv_block_logits(logits, band, ((y + 2) % 3) * slot + offset, ((y + 3) % 3) * slot + offset,
-                                       ((y + 4) % 3) * slot + offset, weights, g * per_group * 9 * LANES,
-                                       per_group, vector_rows, g * 2 * LANES, head_bias[g])
-                    for p in range(min(CONV_PIXELS, w - x0)):
-                        out[n, y, x0 + p, g] = logits[p]
+            for g in range(groups):  # group by group: its 14 KB of transformed kernel stay in L1 along the pair
+                group_at = g * columns * LANES
+                for block in range(blocks):
+                    t0 = block * WINOGRAD_TILES
+                    for t in range(WINOGRAD_TILES):
+                        column = group_at + 2 * (t0 + t) * LANES
+                        _winograd_input(v, t * LANES, WINOGRAD_TILES * LANES, band, rows[0] + column,
+                                        rows[1] + column, rows[2] + column, rows[3] + column, LANES)
+                    for p in range(16):
+                        _winograd_product(m, p * WINOGRAD_TILES * LANES, v, p * WINOGRAD_TILES * LANES, LANES,
+                                          weights, (g * 16 + p) * per_group * LANES, LANES, per_group)
+                    for t in range(WINOGRAD_TILES):
+                        x0 = 2 * (t0 + t)
+                        if x0 >= w:
+                            break
+                        _winograd_logits(logits, m, t * LANES, WINOGRAD_TILES * LANES, vector_rows, g * 2 * LANES,
+                                         head_bias[g])
+                        for r in range(min(2, h - y0)):
+                            for s in range(min(2, w - x0)):
+                                out[n, y0 + r, x0 + s, g] = logits[2 * r + s]
 
 
 def concat_leading_channels(parts: list[Tensor], keep: int) -> Tensor:
@@ -1478,250 +1733,3 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares
                                            g * chunks * chunk + first, relu, chunk)
 
 
-
-WINOGRAD_TILES = 8 if WIDE_REGISTERS else 4
-"""Output tiles (2x2 pixels each) of one image row pair that :func:`winograd_conv3x3` multiplies together, one
-accumulator of 16 output channels each (:func:`wide_vector_registers`: four fill AVX2's registers as eight fill
-AVX-512's)."""
-_WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
-"""F(2x2, 3x3)'s kernel transform ``G`` (Lavin and Gray 2016): the 4x4 transformed kernel is ``G g G^T``."""
-
-
-def winograd_kernel(weight: Tensor) -> Tensor:
-    """The transformed kernel ``[16, C, O']`` of a 3x3 conv's ``weight`` ``[O, C, 3, 3]`` for
-    :func:`winograd_conv3x3`: entry ``(4 a + b, c, o)`` is ``(G g_oc G^T)[a, b]``, computed in float64, stored
-    float32; ``O'`` is ``O`` rounded up to a multiple of :data:`LANES` (zero columns)."""
-    if weight.ndim != 4 or weight.shape[2:] != (3, 3):
-        raise ValueError(f"winograd_kernel takes a 3x3 conv weight [O, C, 3, 3], got {tuple(weight.shape)}")
-    o, c = weight.shape[:2]
-    g = torch.tensor(_WINOGRAD_G, dtype=torch.float64, device=weight.device)
-    u = torch.einsum("ai,ocij,bj->abco", g, weight.detach().double(), g).reshape(16, c, o)
-    padded = u.new_zeros(16, c, -(-o // LANES) * LANES)
-    padded[..., :o] = u
-    return padded.float()
-
-
-def winograd_applies(x: Tensor) -> bool:
-    """Whether :func:`winograd_conv3x3` takes ``x`` ``[B, C, H, W]``: float32 on the CPU, no autograd, wide
-    enough for one block of :data:`WINOGRAD_TILES` tiles (``W >= 2 * WINOGRAD_TILES - 1``)."""
-    return x.ndim == 4 and x.shape[3] >= 2 * WINOGRAD_TILES - 1 and compiled_kernel_applies(x)
-
-
-def winograd_conv3x3(x: Tensor, kernel: Tensor, bias: Tensor | None, out_channels: int, relu: bool = False) -> Tensor:
-    """Dense 3x3 conv, stride 1, zero padding 1, by Winograd's minimal filtering F(2x2, 3x3), ReLU'd if
-    ``relu``, for float32 CPU tensors, no autograd.
-
-    Why hand-written: torch's CPU convolutions (oneDNN) compute these convs directly, 9 multiply-adds per
-    input channel, output channel and pixel; F(2x2, 3x3) takes 16 per 2x2 tile, 2.25 times fewer, for a few
-    additions per value (Lavin and Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016). Each
-    parallel share walks pairs of image rows, keeping four padded input rows in a ring (two new ones a
-    pair); for :data:`WINOGRAD_TILES` tiles at a time it transforms the 4x4 input patches (``B^T d B``, 16
-    channels per LLVM vector), multiplies each of the 16 positions by the transformed kernel (the tiles'
-    totals in registers, the kernel rows shared) and transforms the products back (``A^T m A``), adding the
-    bias and the ReLU as it stores them. The float32 error is below the direct conv's
-    (``tests/test_nn_cpu_kernels.py``: about half of it against float64 on the network's shapes).
-
-    Args:
-        x: ``[B, C, H, W]``, any ``C`` (channels-last is read in place), ``W >= 2 * WINOGRAD_TILES - 1``.
-        kernel: ``[16, C, O']`` from :func:`winograd_kernel`; bias: ``[out_channels]`` or None.
-        out_channels: ``O <= O'``, the conv's output channels.
-
-    Returns:
-        ``[B, O, H, W]`` channels-last, equal to ``F.conv2d(x, weight, bias, padding=1)`` (then ``relu``)
-        within float32 rounding.
-    """
-    b, c, h, w = x.shape
-    wide = -(-out_channels // LANES) * LANES
-    if kernel.shape != (16, c, wide) or (bias is not None and bias.shape != (out_channels,)):
-        raise ValueError(f"x {tuple(x.shape)}, kernel {tuple(kernel.shape)}, bias "
-                         f"{None if bias is None else tuple(bias.shape)}: not a Winograd kernel of {c} inputs and "
-                         f"{out_channels} outputs")
-    if not winograd_applies(x) or kernel.dtype != torch.float32 or kernel.device.type != "cpu":
-        raise ValueError(f"winograd_conv3x3 takes float32 CPU tensors without autograd at least "
-                         f"{2 * WINOGRAD_TILES - 1} pixels wide, got {x.dtype} {tuple(x.shape)} on {x.device}")
-    shift = x.new_zeros(wide)
-    if bias is not None:
-        shift[:out_channels] = bias.detach()
-    out = torch.empty(b, h, w, out_channels)
-    run_parallel(_winograd_conv, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.contiguous().numpy(),
-                 shift.numpy(), relu, out.numpy(), 4 * torch.get_num_threads())
-    return out.permute(0, 3, 1, 2)
-
-
-def _vector_at(builder: ir.IRBuilder, base: ir.Value, index: ir.Value) -> ir.Value:
-    """LLVM IR: the :data:`LANE_VECTOR` pointer at ``base[index]``."""
-    return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
-
-
-@intrinsic
-def _winograd_input(typingctx, v, v_at, v_stride, ring, row0, row1, row2, row3,
-                    pixel_stride):  # pragma: no cover - compiled
-    """``v[v_at + p * v_stride:+16] = (B^T d B)[p // 4, p % 4]`` for the 4x4 patch ``d[i, j] =
-    ring[row_i + j * pixel_stride:+16]`` (16 channels; flat float32 arrays, in range by construction)."""
-    sig = types.void(v, v_at, v_stride, ring, row0, row1, row2, row3, pixel_stride)
-
-    def codegen(context, builder, signature, args):
-        v_p, ring_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3))
-        i64 = ir.IntType(64)
-
-        def transform(d):  # B^T applied to four values
-            return [builder.fsub(d[0], d[2]), builder.fadd(d[1], d[2]), builder.fsub(d[2], d[1]),
-                    builder.fsub(d[1], d[3])]
-
-        patch = [[builder.load(_vector_at(builder, ring_p, builder.add(args[4 + i], builder.mul(
-            args[8], ir.Constant(i64, j)))), align=4) for j in range(4)] for i in range(4)]
-        columns = [transform([patch[i][j] for i in range(4)]) for j in range(4)]  # columns[j][i] = (B^T d)[i, j]
-        for i in range(4):
-            for j, value in enumerate(transform([columns[j][i] for j in range(4)])):
-                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, 4 * i + j)))
-                builder.store(value, _vector_at(builder, v_p, at), align=4)
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-@intrinsic
-def _winograd_product(typingctx, m, m_at, v, v_at, v_tile, u, u_at, u_row, depth):  # pragma: no cover - compiled
-    """``m[m_at + t * u_row:+16] = sum_{k < depth} v[v_at + t * v_tile + k] u[u_at + k * u_row:+16]`` for the
-    :data:`WINOGRAD_TILES` tiles ``t`` (one position's product of 16 outputs; flat float32 arrays, in range by
-    construction): the tiles' totals stay in registers, each kernel row loaded once for all of them."""
-    sig = types.void(m, m_at, v, v_at, v_tile, u, u_at, u_row, depth)
-
-    def codegen(context, builder, signature, args):
-        m_p, v_p, u_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 2, 5))
-        i64 = ir.IntType(64)
-        contract = ("contract",)
-        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-
-        def add_input(k, totals):
-            row = builder.load(_vector_at(builder, u_p, builder.add(args[6], builder.mul(k, args[7]))), align=4)
-            for t in range(WINOGRAD_TILES):
-                at = builder.add(builder.add(args[3], builder.mul(args[4], ir.Constant(i64, t))), k)
-                value = _splat(builder, builder.load(builder.gep(v_p, [at])))
-                totals[t] = builder.fadd(totals[t], builder.fmul(value, row, flags=contract), flags=contract)
-            return totals
-
-        totals = _accumulating_loop(builder, args[8], [zero] * WINOGRAD_TILES, add_input)
-        for t, total in enumerate(totals):
-            at = builder.add(args[1], builder.mul(args[7], ir.Constant(i64, t)))
-            builder.store(total, _vector_at(builder, m_p, at), align=4)
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-@intrinsic
-def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, m_stride, bias, bias_at, relu,
-                     lanes, right, below):  # pragma: no cover - compiled
-    """One tile's 2x2 outputs of 16 channels: ``(A^T m A)[r, s] + bias[bias_at:+16]`` (``max(., 0)`` where
-    ``relu``) stored at ``out[out_at + r * row_stride + s * pixel_stride]``, from ``m[m_at + p * m_stride:+16]``
-    for the 16 positions ``p``; only the first ``lanes`` channels (a masked store where ``lanes < 16``), the
-    right column where ``right``, the lower row where ``below`` (flat float32 arrays, in range by construction)."""
-    sig = types.void(out, out_at, row_stride, pixel_stride, m, m_at, m_stride, bias, bias_at, relu, lanes, right,
-                     below)
-
-    def codegen(context, builder, signature, args):
-        out_p, m_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 4, 7))
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-        mask_type = ir.VectorType(ir.IntType(1), LANES)
-        masked_store = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(ir.VoidType(), [LANE_VECTOR, LANE_VECTOR.as_pointer(), i32, mask_type]),
-            f"llvm.masked.store.v{LANES}f32.p0v{LANES}f32")
-        lanes = builder.trunc(args[10], i32)
-        mask = builder.icmp_signed("<", ir.Constant(ir.VectorType(i32, LANES), list(range(LANES))),
-                                   _splat(builder, lanes, ir.VectorType(i32, LANES)))
-        whole = builder.icmp_signed(">=", lanes, ir.Constant(i32, LANES))
-
-        def transform(d):  # A^T applied to four values
-            return [builder.fadd(builder.fadd(d[0], d[1]), d[2]), builder.fsub(builder.fsub(d[1], d[2]), d[3])]
-
-        m = [[builder.load(_vector_at(builder, m_p, builder.add(args[5], builder.mul(args[6], ir.Constant(
-            i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
-        columns = [transform([m[i][j] for i in range(4)]) for j in range(4)]  # columns[j][r] = (A^T m)[r, j]
-        bias = builder.load(_vector_at(builder, bias_p, args[8]), align=4)
-        relu = _truth(builder, args[9])
-        for r in range(2):
-            for s, value in enumerate(transform([columns[j][r] for j in range(4)])):
-                value = builder.fadd(value, bias)
-                value = builder.select(relu, builder.select(builder.fcmp_ordered(">", value, zero), value, zero),
-                                       value)
-                where = _vector_at(builder, out_p, builder.add(args[1], builder.add(
-                    builder.mul(args[2], ir.Constant(i64, r)), builder.mul(args[3], ir.Constant(i64, s)))))
-                wanted = [flag for flag, needed in ((args[11], s == 1), (args[12], r == 1)) if needed]
-                condition = ir.Constant(ir.IntType(1), 1)
-                for flag in wanted:
-                    condition = builder.and_(condition, _truth(builder, flag))
-                with builder.if_then(condition):
-                    with builder.if_else(whole) as (plain, partial):
-                        with plain:
-                            builder.store(value, where, align=4)
-                        with partial:
-                            builder.call(masked_store, [value, where, ir.Constant(i32, 4), mask])
-        return context.get_dummy_value()
-
-    return sig, codegen
-
-
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cover - compiled
-    """:func:`winograd_conv3x3` of ``features`` ``[B, H, W, C]`` with ``kernel`` ``[16, C, O']`` and ``bias``
-    ``[O']`` into ``out`` ``[B, H, W, O]``; pairs of image rows in ``shares`` contiguous shares.
-
-    Each share keeps the four input rows of a row pair in a ring ``[4, W' + 2, C']`` (``W'`` the width rounded up
-    to even, ``C'`` the channels to a multiple of 16; zero borders and padding channels, whose transforms the
-    products never read). A pair's last block of tiles starts at ``tiles - WINOGRAD_TILES``, overlapping the
-    block before it (the same values written twice).
-    """
-    b, h, w, c = features.shape
-    o = out.shape[3]
-    wide = kernel.shape[2]
-    lanes_c = -(-c // LANES) * LANES
-    tiles_y, tiles_x = (h + 1) // 2, (w + 1) // 2
-    slot = (2 * tiles_x + 2) * lanes_c  # one padded input row of the ring
-    flat_features = features.reshape(-1)
-    flat_kernel = kernel.reshape(-1)
-    flat_out = out.reshape(-1)
-    pairs = b * tiles_y
-    for share in numba.prange(shares):
-        ring = np.zeros(4 * slot, np.float32)
-        v = np.empty(16 * WINOGRAD_TILES * lanes_c, np.float32)  # [position, tile, channel]
-        m = np.empty(16 * WINOGRAD_TILES * wide, np.float32)  # [position, tile, output]
-        rows = np.empty(4, np.int64)
-        first = pairs * share // shares
-        for pair in range(first, pairs * (share + 1) // shares):
-            n = pair // tiles_y
-            ty = pair % tiles_y
-            for i in range(4):
-                y = 2 * ty - 1 + i
-                at = ((y + 1) % 4) * slot
-                rows[i] = at
-                if i < 2 and ty > 0 and pair > first:
-                    continue  # held from the pair above
-                if y < 0 or y >= h:
-                    ring[at:at + slot] = 0.0
-                    continue
-                source = (n * h + y) * w * c
-                for x in range(w):
-                    dst, src = at + (x + 1) * lanes_c, source + x * c
-                    for cb in range(0, c - LANES + 1, LANES):
-                        _copy_lanes(ring, dst + cb, flat_features, src + cb)
-                    for ch in range(c - c % LANES, c):
-                        ring[dst + ch] = flat_features[src + ch]
-            oy = 2 * ty
-            for t0 in range(0, tiles_x, WINOGRAD_TILES):
-                t0 = min(t0, tiles_x - WINOGRAD_TILES)
-                for t in range(WINOGRAD_TILES):
-                    column = 2 * (t0 + t) * lanes_c
-                    for cb in range(0, lanes_c, LANES):
-                        _winograd_input(v, t * lanes_c + cb, WINOGRAD_TILES * lanes_c, ring, rows[0] + column + cb,
-                                        rows[1] + column + cb, rows[2] + column + cb, rows[3] + column + cb, lanes_c)
-                for p in range(16):
-                    for ob in range(0, wide, LANES):
-                        _winograd_product(m, p * WINOGRAD_TILES * wide + ob, v, p * WINOGRAD_TILES * lanes_c, lanes_c,
-                                          flat_kernel, p * c * wide + ob, wide, c)
-                for t in range(WINOGRAD_TILES):
-                    ox = 2 * (t0 + t)
-                    for ob in range(0, wide, LANES):
-                        _winograd_output(flat_out, ((n * h + oy) * w + ox) * o + ob, w * o, o, m, t * wide + ob,
-                                         WINOGRAD_TILES * wide, bias, ob, relu, o - ob, ox + 1 < w, oy + 1 < h)
