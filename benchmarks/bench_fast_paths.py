@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_fast_paths.py [--size 260x346] [--pairs 25] [--checkpoint PATH]
 
 A fused model (:meth:`fedetr.nn.model.FeDeTr.fuse`) hands five parts of its forward to compiled
-kernels, each behind a flag: the ConvLSTM update, the CMT block's norms, the IRFFN's activations,
+kernels, each behind a flag: the ConvLSTM update, the CMT block's norms, the IRFFN (one pass),
 the output head's tail and the offset predictors' grouped conv. For each, the module that holds it runs on its own input (recorded from one
 network step on seeded inputs, released weights) with the flag on and off, interleaved ``--pairs``
 times, so that a noisy host slows both alike. Prints the median and fastest ms of each and in how
@@ -25,7 +25,7 @@ CHECKPOINT = Path(__file__).resolve().parents[2] / "shared" / "weights" / "fedet
 PATHS = [  # (label, module timed, module holding the flag, flag)
     ("ConvLSTM update", "head.recurrent", "head.recurrent", "compiled_update"),
     ("CMT norms and sums", "fusion.transformer", "fusion.transformer", "compiled_norms"),
-    ("IRFFN activations", "fusion.transformer.ffn", "fusion.transformer.ffn", "compiled_activations"),
+    ("IRFFN in one pass", "fusion.transformer.ffn", "fusion.transformer.ffn", "compiled"),
     ("output head tail (with SE scale and residual)", "head.output", "head.output", "compiled_tail"),
     ("offset predictors' grouped conv (planar)", "head.offsets", "head.offsets", "compiled_conv"),
 ]

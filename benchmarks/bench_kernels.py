@@ -18,8 +18,8 @@ At the released network's shapes for one interval:
   plus the residual) on the released 16-channel state, channels-last;
 * the output head's tail: :func:`fedetr.nn.cpu_kernels.grouped_conv_relu_logits` against its three
   torch layers (3x3 conv of 10 groups of 14 channels, ReLU, grouped 1x1 conv to 10 logits), channels-last;
-* the IRFFN's activations: :func:`fedetr.nn.cpu_kernels.gelu_affine_` twice (GELU + eval BN, then
-  GELU + BN + residual) against torch's ``bn(gelu(t))`` and ``y + bn(gelu(u))`` on its 64-channel map;
+* the IRFFN: :func:`fedetr.nn.cpu_kernels.inverted_residual_ffn` (one pass) against its torch layers (1x1
+  conv to 64 channels, GELU, eval BN, depthwise 3x3, GELU, BN, residual, 1x1 conv) on a 16-channel map;
 * the CMT block's norms: :func:`fedetr.nn.cpu_kernels.layer_norm_chain` three times (two LayerNorms,
   then sum + LayerNorm twice) against torch's four LayerNorms and two sums on its 16-channel map.
 * the offset predictors' grouped conv: :func:`fedetr.nn.cpu_kernels.grouped_conv3x3_planar` against
@@ -40,10 +40,10 @@ import torch
 import torch.nn.functional as F
 import torchvision
 
-from fedetr.nn.cpu_kernels import (gelu_affine_, grouped_conv3x3_planar, grouped_conv_relu_logits, layer_norm_chain,
-                                  lstm_residual_step, two_channel_attention)
+from fedetr.nn.cpu_kernels import (grouped_conv3x3_planar, grouped_conv_relu_logits, inverted_residual_ffn,
+                                  layer_norm_chain, lstm_residual_step, two_channel_attention)
 from fedetr.nn.deform import deform_conv2d
-from fedetr.nn.model import FeDeTr, channel_layer_norm, lstm_cell
+from fedetr.nn.model import FeDeTr, InvertedResidualFFN, _batch_norm_affine, channel_layer_norm, lstm_cell
 
 STEPS = 9
 """Deformable propagation steps per interval (N - 1 heatmaps)."""
@@ -88,17 +88,23 @@ def main() -> None:
         return F.conv2d(F.conv2d(tail_input, tail[0], tail[1], padding=1, groups=10).relu_(), tail[2], tail[3],
                         groups=10)
 
-    ffn_in, ffn_mid = (torch.randn(1, 64, h, w, generator=g).contiguous(memory_format=torch.channels_last) * 2
-                       for _ in range(2))
-    ffn_scale, ffn_shift = torch.rand(64, generator=g) + 0.5, torch.randn(64, generator=g)
+    torch.manual_seed(0)
+    ffn = InvertedResidualFFN(16, 4).eval()
+    for norm in (ffn.expand[2], ffn.depthwise[2], ffn.project.norm):  # statistics away from the identity
+        norm.running_mean.normal_(generator=g)
+        norm.running_var.uniform_(0.5, 2, generator=g)
+    ffn.project.fold()
+    ffn_in = torch.randn(1, 16, h, w, generator=g).contiguous(memory_format=torch.channels_last) * 2
+    ffn_args = ((ffn.expand[0].weight, ffn.expand[0].bias), _batch_norm_affine(ffn.expand[2]),
+                (ffn.depthwise[0].weight, ffn.depthwise[0].bias), _batch_norm_affine(ffn.depthwise[2]),
+                (ffn.project.conv.weight, ffn.project.conv.bias))
+    ffn.to(memory_format=torch.channels_last)
 
     def torch_ffn():
-        y = F.gelu(ffn_in) * ffn_scale.view(1, -1, 1, 1) + ffn_shift.view(1, -1, 1, 1)
-        return y + (F.gelu(ffn_mid) * ffn_scale.view(1, -1, 1, 1) + ffn_shift.view(1, -1, 1, 1))
+        return ffn(ffn_in)
 
-    def our_ffn():  # on copies: the kernel writes in place
-        y = gelu_affine_(ffn_in.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift)
-        return gelu_affine_(ffn_mid.clone(memory_format=torch.channels_last), ffn_scale, ffn_shift, residual=y)
+    def our_ffn():
+        return inverted_residual_ffn(ffn_in, *ffn_args)
 
     cmt_map, attn_out, ffn_out = (torch.randn(1, 16, h, w, generator=g).contiguous(memory_format=torch.channels_last)
                                   for _ in range(3))
@@ -147,11 +153,11 @@ def main() -> None:
         norms_diff = (our_norms() - torch_norms()).abs().max()
         offsets_diff = (grouped_conv3x3_planar(motion, *offsets_conv) - torch_offsets()).abs().max()
         print(f"largest difference (from float64 / torch float32): attention (expansion / direct) {attn_diff}, deformable (14 / 16 channels) {deform_diff}, ConvLSTM {lstm_diff:.1e}, "
-              f"output tail {tail_diff:.1e}, IRFFN activations {ffn_diff:.1e}, CMT norms {norms_diff:.1e}, "
+              f"output tail {tail_diff:.1e}, IRFFN {ffn_diff:.1e}, CMT norms {norms_diff:.1e}, "
               f"offsets conv {offsets_diff:.1e}")
         print("| threads | attention: expansion / direct loop / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
-              "| IRFFN activations (with the copies): ours / torch ms | CMT norms: ours / torch ms "
+              "| IRFFN: ours / torch ms | CMT norms: ours / torch ms "
               "| offsets conv: ours / oneDNN ms | input check: ours / isfinite ms |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for threads in args.threads:

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 
 from fedetr.nn import cpu_kernels, model
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, concat_leading_channels,
-                                  gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
+                                  grouped_conv1x1_relu, grouped_conv3x3_planar, inverted_residual_ffn,
                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
                                   two_channel_attention, WINOGRAD_TILES, winograd_conv3x3, winograd_kernel)
 
@@ -350,47 +350,66 @@ def test_only_a_fused_model_takes_the_compiled_output_tail(monkeypatch):
     assert calls == [1, 1, 1]
 
 
-@pytest.mark.parametrize("residual", [False, True])
+def _ffn_layers(hidden, seed):
+    """An eval-mode IRFFN of 16 channels with BN statistics away from the identity, its project BN folded."""
+    torch.manual_seed(seed)
+    ffn = model.InvertedResidualFFN(LANES, hidden // LANES).eval()
+    for norm in (ffn.expand[2], ffn.depthwise[2], ffn.project.norm):
+        norm.running_mean.copy_(torch.linspace(-1, 1, norm.num_features))
+        norm.running_var.copy_(torch.linspace(0.5, 2, norm.num_features))
+        norm.weight.data.normal_()
+    ffn.project.fold()
+    return ffn
+
+
+def _ffn_args(ffn):
+    expand, depthwise, project = ffn.expand[0], ffn.depthwise[0], ffn.project.conv
+    return ((expand.weight, expand.bias), model._batch_norm_affine(ffn.expand[2]), (depthwise.weight, depthwise.bias),
+            model._batch_norm_affine(ffn.depthwise[2]), (project.weight, project.bias))
+
+
+@pytest.mark.parametrize("b, hidden, h, w", [(1, 64, 9, 13), (2, 32, 1, 5), (1, 16, 4, 1)])
 @pytest.mark.parametrize("channels_last", [True, False])
-def test_gelu_affine_matches_torch(residual, channels_last):
-    g = torch.Generator().manual_seed(5)
-    x = torch.randn(2, 24, 7, 9, generator=g) * 4  # GELU's whole range: erf saturates beyond |x| ~ 4
-    x.view(-1)[:5] = torch.tensor([0.0, -0.0, 30.0, -30.0, 1e-8])
-    scale, shift = torch.randn(24, generator=g), torch.randn(24, generator=g)
-    extra = torch.randn(2, 24, 7, 9, generator=g) if residual else None
-    expected = F.gelu(x.double()) * scale.double().view(1, -1, 1, 1) + shift.double().view(1, -1, 1, 1)
-    if residual:
-        expected = expected + extra.double()
+def test_inverted_residual_ffn_matches_the_torch_layers(b, hidden, h, w, channels_last):
+    ffn = _ffn_layers(hidden, b + hidden)
+    g = torch.Generator().manual_seed(h * w)
+    x = torch.randn(b, LANES, h, w, generator=g) * 3  # GELU's whole range: erf saturates beyond |x| ~ 4
+    x.view(-1)[:4] = torch.tensor([0.0, -0.0, 30.0, -30.0])
     if channels_last:
         x = x.contiguous(memory_format=torch.channels_last)
-    out = gelu_affine_(x, scale, shift, residual=extra)
-    torch.testing.assert_close(out.double(), expected, atol=3e-6, rtol=1e-6)
-    assert (out.data_ptr() == x.data_ptr()) == channels_last  # in place when it can be
+    with torch.no_grad():
+        expected = ffn.double()(x.double())
+        out = inverted_residual_ffn(x, *_ffn_args(ffn.float()))
+    assert out.shape == x.shape and out.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(out.double(), expected, atol=2e-5, rtol=1e-5)
 
 
-def test_gelu_affine_refuses_bad_shapes_and_dtypes():
-    x = torch.randn(1, 4, 3, 3)
-    with pytest.raises(ValueError, match="scale and shift"):
-        gelu_affine_(x, torch.ones(3), torch.zeros(4))
-    with pytest.raises(ValueError, match="residual of its shape"):
-        gelu_affine_(x, torch.ones(4), torch.zeros(4), residual=torch.zeros(1, 4, 3, 2))
+def test_inverted_residual_ffn_refusals():
+    ffn = _ffn_layers(32, 0)
+    args = _ffn_args(ffn)
+    x = torch.randn(1, LANES, 4, 5)
+    with pytest.raises(ValueError, match="multiple of 16"):
+        inverted_residual_ffn(torch.randn(1, 8, 4, 5), *args)
+    with pytest.raises(ValueError, match="depthwise"):
+        inverted_residual_ffn(x, args[0], args[1], (args[2][0][:, :, :2], args[2][1]), args[3], args[4])
     with pytest.raises(ValueError, match="float32 CPU"):
-        gelu_affine_(x.double(), torch.ones(4), torch.zeros(4))
+        inverted_residual_ffn(x.double(), *args)
 
 
-def test_only_a_fused_model_takes_the_compiled_ffn_activations(monkeypatch):
+def test_only_a_fused_model_takes_the_compiled_ffn(monkeypatch):
     calls = []
-    monkeypatch.setattr(model, "gelu_affine_", lambda *a, **k: calls.append(1) or gelu_affine_(*a, **k))
+    monkeypatch.setattr(model, "inverted_residual_ffn",
+                        lambda *a, **k: calls.append(1) or inverted_residual_ffn(*a, **k))
     plain, fused = _plain_and_fused(3)
     for m in (plain, fused):  # BN statistics away from the identity
         for norm in (m.fusion.transformer.ffn.expand[2], m.fusion.transformer.ffn.depthwise[2]):
             norm.running_mean.copy_(torch.linspace(-1, 1, norm.num_features))
             norm.running_var.copy_(torch.linspace(0.5, 2, norm.num_features))
-    assert not plain.fusion.transformer.ffn.compiled_activations and fused.fusion.transformer.ffn.compiled_activations
+    assert not plain.fusion.transformer.ffn.compiled and fused.fusion.transformer.ffn.compiled
     frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
-    assert calls == [1, 1]
+    assert calls == [1]
 
 
 @pytest.mark.parametrize("channels_last", [True, False])

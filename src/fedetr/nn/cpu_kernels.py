@@ -1,6 +1,6 @@
 """Compiled CPU inference kernels of the fast model (float32, no autograd), one per part of it.
 
-Softmax attention with heads of two channels, the ConvLSTM update, the IRFFN's activations, the
+Softmax attention with heads of two channels, the ConvLSTM update, the IRFFN in one pass, the
 CMT block's LayerNorms, the grouped 3x3 convs with planar output (offsets, output head), the output
 head's first grouped 1x1 and its end: each function says why torch's own layers are slower there.
 The LLVM-vector intrinsics write 16-lane code directly (:data:`LANES`): numba's own loops of 16
@@ -665,63 +665,238 @@ def _lstm_residual(input_gates, hidden_gates, c, x, y_out, h_out, c_out):  # pra
             y_out[i, k] = x[i, k] + hidden
 
 
-def gelu_affine_(x: Tensor, scale: Tensor, shift: Tensor, residual: Tensor | None = None) -> Tensor:
-    """``GELU(x) * scale + shift (+ residual)`` per channel, written into ``x``, for float32 CPU
-    tensors, no autograd (an eval BatchNorm after a GELU, CMT's IRFFN twice).
+def inverted_residual_ffn(x: Tensor, expand: tuple[Tensor, Tensor], expand_norm: tuple[Tensor, Tensor],
+                          depthwise: tuple[Tensor, Tensor], depthwise_norm: tuple[Tensor, Tensor],
+                          project: tuple[Tensor, Tensor]) -> Tensor:
+    """CMT's IRFFN in one pass, for float32 CPU tensors, no autograd: ``y = GELU(conv1x1(x)) * s1 + t1``,
+    ``z = y + GELU(dwconv3x3(y)) * s2 + t2``, ``conv1x1(z)`` (each eval BN after a GELU as its ``(scale, shift)``,
+    the last conv with its BN folded in).
 
-    ``x`` and ``residual`` are ``[B, C, H, W]`` channels-last (others: ``x`` is copied to it first,
-    and the copy returned), ``scale`` and ``shift`` ``[C]``. GELU is the exact (erf) form with erf
-    after Abramowitz and Stegun 7.1.26 (absolute error below 1.5e-7) on our polynomial exp: within
-    2e-6 of torch's. Why hand-written: torch runs the GELU, the BN and the addition as three passes
-    over the 64-channel map, each writing a new 23 MB tensor at 346x260 (both IRFFN uses 6.0 - 10.2
-    ms against 4.0 - 4.9 here on 2 threads, ``benchmarks/bench_kernels.py``, Zen 5 VM).
+    Why hand-written: torch runs the IRFFN as three convs and two activation passes over 64-channel maps (23 MB
+    each at 346x260, written and read five times); the exact GELU's erf made each activation pass about 4 ms on
+    its own (Zen 3 VM). Here each share expands its image rows once into a ring of three rows (the GELU and the
+    BN applied as they are stored), then takes every pixel through the depthwise taps, the second GELU and BN, the
+    residual and the projection without writing anything but the 16-channel output: LLVM vector code, 16 hidden
+    channels per vector (346x260, Zen 3 VM, ``bench_kernels.py --repeats 3 --threads 2``: 7.3 against 19.5 ms for
+    the torch layers; the earlier compiled activations between oneDNN's convs took 14 - 15). GELU is the exact (erf) form, erf by the rational approximation of Eigen and XLA
+    (``x P(x^2) / Q(x^2)`` on ``[-4, 4]``, 6.5e-8 from erf in float64, 4.4e-7 in float32, no exponential).
+
+    Args:
+        x: ``[B, 16, H, W]`` (channels-last is read in place).
+        expand: ``([M, 16, 1, 1], [M])``, ``M`` a multiple of 16; expand_norm: ``([M], [M])`` scale and shift.
+        depthwise: ``([M, 1, 3, 3], [M])``; depthwise_norm: ``([M], [M])``.
+        project: ``([16, M, 1, 1], [16])``.
+
+    Returns:
+        ``[B, 16, H, W]`` channels-last, equal to the torch layers ("same" zero padding) within float32 rounding.
     """
-    c = x.shape[1] if x.ndim == 4 else -1
-    if (c < 0 or scale.shape != (c,) or shift.shape != (c,)
-            or (residual is not None and residual.shape != x.shape)):
-        raise ValueError(f"x {tuple(x.shape)} needs [C] scale and shift and a residual of its shape, got "
-                         f"{tuple(scale.shape)}, {tuple(shift.shape)}, "
-                         f"{None if residual is None else tuple(residual.shape)}")
-    tensors = [x, scale, shift] + ([residual] if residual is not None else [])
+    b, c, h, w = x.shape
+    hidden = expand[0].shape[0]
+    shapes = {"expand": (expand[0].shape, (hidden, c, 1, 1)), "expand bias": (expand[1].shape, (hidden,)),
+              "depthwise": (depthwise[0].shape, (hidden, 1, 3, 3)), "depthwise bias": (depthwise[1].shape, (hidden,)),
+              "project": (project[0].shape, (c, hidden, 1, 1)), "project bias": (project[1].shape, (c,))}
+    shapes.update({f"norm {i}": (t.shape, (hidden,)) for i, t in enumerate(expand_norm + depthwise_norm)})
+    wrong = [f"{name} {tuple(got)} (not {want})" for name, (got, want) in shapes.items() if tuple(got) != want]
+    if c != LANES or hidden % LANES or hidden == 0 or wrong:
+        raise ValueError(f"inverted_residual_ffn takes x [B, {LANES}, H, W] and a hidden width that is a multiple "
+                         f"of {LANES}; x {tuple(x.shape)}, " + (", ".join(wrong) or f"hidden {hidden}"))
+    tensors = (x,) + expand + expand_norm + depthwise + depthwise_norm + project
     if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
-        raise ValueError("gelu_affine_ takes float32 CPU tensors")
-    x = x.contiguous(memory_format=torch.channels_last)  # then _pixels is a view: written in place
-    extra = (_pixels(residual.contiguous(memory_format=torch.channels_last)) if residual is not None
-             else np.zeros((0, c), np.float32))
-    run_parallel(_gelu_affine, _pixels(x), scale.detach().contiguous().numpy(), shift.detach().contiguous().numpy(),
-                 extra, 4 * torch.get_num_threads())
-    return x
+        raise ValueError("inverted_residual_ffn takes float32 CPU tensors")
+    vectors = hidden // LANES
+    # [M / 16, 16 inputs, 16 outputs]: the expansion's rows for each vector of hidden channels
+    expand_rows = expand[0].detach().view(vectors, LANES, c).transpose(1, 2).contiguous()
+    params = torch.stack([expand[1], *expand_norm, depthwise[1], *depthwise_norm]).detach().contiguous()  # [6, M]
+    taps = depthwise[0].detach().view(hidden, 9).t().contiguous()  # [9, M]
+    project_rows = project[0].detach().view(c, hidden).t().contiguous()  # [M, 16]
+    out = torch.empty(b, h, w, c)
+    run_parallel(_inverted_residual_ffn, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), expand_rows.numpy(),
+                 params.numpy(), taps.numpy(), project_rows.numpy(), project[1].detach().contiguous().numpy(),
+                 out.numpy(), 4 * torch.get_num_threads())
+    return out.permute(0, 3, 1, 2)
 
 
-_ERF_P = np.float32(0.3275911)
-_ERF_A = tuple(np.float32(a) for a in (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429))
-_SQRT_HALF = np.float32(0.7071067811865476)
+_ERF_NUMERATOR = (-1.60960333262415e-02, -2.95459980854025e-03, -7.34990630326855e-04, -5.69250639462346e-05,
+                  -2.10102402082508e-06, 2.77068142495902e-08, -2.72614225801306e-10)
+_ERF_DENOMINATOR = (-1.42647390514189e-02, -7.37332916720468e-03, -1.68282697438203e-03, -2.13374055278905e-04,
+                    -1.45660718464996e-05)
+"""erf(z) ~ z P(z^2) / Q(z^2) for ``|z| <= 4`` (beyond, +-1 in float32): the coefficients of P and Q from the
+lowest power up, as Eigen's ``generic_fast_erf_float`` and XLA's ``ErfImpl32`` use them."""
 
 
-@numba.njit(cache=True, nogil=True, fastmath={"contract", "nsz"}, inline="always")
-def _gelu(x):  # pragma: no cover - compiled
-    """``x / 2 (1 + erf(x / sqrt 2))`` for float32 ``x``; erf by Abramowitz and Stegun 7.1.26."""
-    z = abs(x) * _SQRT_HALF
-    t = np.float32(1.0) / (np.float32(1.0) + _ERF_P * z)
-    a1, a2, a3, a4, a5 = _ERF_A
-    erf = np.float32(1.0) - t * (a1 + t * (a2 + t * (a3 + t * (a4 + t * a5)))) * _exp(-z * z)
-    return np.float32(0.5) * x * (np.float32(1.0) + (erf if x >= 0 else -erf))
+def _gelu_lanes(builder: ir.IRBuilder, x: ir.Value) -> ir.Value:
+    """LLVM IR: ``x / 2 (1 + erf(x / sqrt 2))`` of a :data:`LANE_VECTOR`, erf by :data:`_ERF_NUMERATOR` /
+    :data:`_ERF_DENOMINATOR`."""
+    contract = ("contract",)
+
+    def floats(value):
+        return ir.Constant(LANE_VECTOR, [float(np.float32(value))] * LANES)
+
+    def horner(z2, coefficients):
+        total = floats(coefficients[-1])
+        for a in coefficients[-2::-1]:
+            total = builder.fadd(builder.fmul(total, z2, flags=contract), floats(a), flags=contract)
+        return total
+
+    z = builder.fmul(x, floats(0.7071067811865476))
+    z = builder.select(builder.fcmp_ordered("<", z, floats(4.0)), z, floats(4.0))
+    z = builder.select(builder.fcmp_ordered(">", z, floats(-4.0)), z, floats(-4.0))
+    z2 = builder.fmul(z, z)
+    erf = builder.fdiv(builder.fmul(z, horner(z2, _ERF_NUMERATOR)), horner(z2, _ERF_DENOMINATOR))
+    return builder.fmul(builder.fmul(x, floats(0.5)), builder.fadd(erf, floats(1.0)))
 
 
-@numba.njit(cache=True, nogil=True, fastmath={"contract", "nsz"}, parallel=True)
-def _gelu_affine(x, scale, shift, residual, shares):  # pragma: no cover - compiled
-    """:func:`gelu_affine_` on ``[pixels, C]`` arrays, pixels in ``shares`` contiguous shares; an empty
-    ``residual`` adds nothing."""
-    n, c = x.shape
-    add = residual.shape[0] > 0
+@intrinsic
+def _gelu_affine_lanes(typingctx, dst, dst_at, src, src_at, params, scale_at, shift_at, residual, residual_at,
+                       add):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = GELU(src[src_at:+16]) * params[scale_at:+16] + params[shift_at:+16]`` (``+
+    residual[residual_at:+16]`` where ``add``; flat float32 arrays, in range by construction; ``src`` may be
+    ``dst``)."""
+    sig = types.void(dst, dst_at, src, src_at, params, scale_at, shift_at, residual, residual_at, add)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p, params_p, residual_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                              for i in (0, 2, 4, 7))
+        value = _gelu_lanes(builder, builder.load(_vector_at(builder, src_p, args[3]), align=4))
+        value = builder.fadd(builder.fmul(value, builder.load(_vector_at(builder, params_p, args[5]), align=4),
+                                          flags=("contract",)),
+                             builder.load(_vector_at(builder, params_p, args[6]), align=4), flags=("contract",))
+        with_residual = builder.fadd(value, builder.load(_vector_at(builder, residual_p, args[8]), align=4))
+        builder.store(builder.select(_truth(builder, args[9]), with_residual, value),
+                      _vector_at(builder, dst_p, args[1]), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _depthwise_lanes(typingctx, dst, dst_at, ring, row0, row1, row2, pixel_stride, taps, taps_at, tap_stride, params,
+                     bias_at):  # pragma: no cover - compiled
+    """``dst[dst_at:+16] = params[bias_at:+16] + sum_{ky, kx} ring[row_ky + kx * pixel_stride:+16]
+    taps[taps_at + (3 ky + kx) * tap_stride:+16]``: a depthwise 3x3 conv of 16 channels at one pixel (``row_ky``
+    at its left neighbour; flat float32 arrays, in range by construction)."""
+    sig = types.void(dst, dst_at, ring, row0, row1, row2, pixel_stride, taps, taps_at, tap_stride, params, bias_at)
+
+    def codegen(context, builder, signature, args):
+        dst_p, ring_p, taps_p, params_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                           for i in (0, 2, 7, 10))
+        i64 = ir.IntType(64)
+        total = builder.load(_vector_at(builder, params_p, args[11]), align=4)
+        for ky in range(3):
+            for kx in range(3):
+                value = builder.load(_vector_at(builder, ring_p, builder.add(args[3 + ky], builder.mul(
+                    args[6], ir.Constant(i64, kx)))), align=4)
+                tap = builder.load(_vector_at(builder, taps_p, builder.add(args[8], builder.mul(
+                    args[9], ir.Constant(i64, 3 * ky + kx)))), align=4)
+                total = builder.fadd(total, builder.fmul(value, tap, flags=("contract",)), flags=("contract",))
+        builder.store(total, _vector_at(builder, dst_p, args[1]), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+FFN_PIXELS = 8 if WIDE_REGISTERS else 4
+"""Pixels of a row that :func:`inverted_residual_ffn` takes through a 1x1 conv together (:func:`_conv1x1_pixels`),
+one accumulator each: independent chains of multiply-adds sharing each weight row's load (one pixel at a time,
+the 64-input projection's chain of dependent multiply-adds made the kernel as slow as the torch layers)."""
+
+
+@intrinsic
+def _conv1x1_pixels(typingctx, dst, dst_at, dst_stride, src, src_at, src_stride, inputs, rows, rows_at, bias, bias_at,
+                    count):  # pragma: no cover - compiled
+    """``dst[dst_at + p * dst_stride:+16] = bias[bias_at:+16] + sum_{j < inputs} src[src_at + p * src_stride + j]
+    rows[rows_at + 16 j:+16]`` for the first ``count`` of :data:`FFN_PIXELS` pixels ``p`` (the others read the last
+    one and store nothing; flat float32 arrays, in range by construction, ``inputs >= 1``)."""
+    sig = types.void(dst, dst_at, dst_stride, src, src_at, src_stride, inputs, rows, rows_at, bias, bias_at, count)
+
+    def codegen(context, builder, signature, args):
+        dst_p, src_p, rows_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                        for i in (0, 3, 7, 9))
+        i64 = ir.IntType(64)
+        contract = ("contract",)
+        last = builder.sub(args[11], ir.Constant(i64, 1))
+        starts = [builder.add(args[4], builder.mul(args[5], builder.select(
+            builder.icmp_signed("<", ir.Constant(i64, p), args[11]), ir.Constant(i64, p), last)))
+            for p in range(FFN_PIXELS)]
+        bias = builder.load(_vector_at(builder, bias_p, args[10]), align=4)
+
+        def add_input(j, totals):
+            row = builder.load(_vector_at(builder, rows_p, builder.add(args[8], builder.mul(j, ir.Constant(
+                i64, LANES)))), align=4)
+            for p in range(FFN_PIXELS):
+                value = _splat(builder, builder.load(builder.gep(src_p, [builder.add(starts[p], j)])))
+                totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
+            return totals
+
+        totals = _accumulating_loop(builder, args[6], [bias] * FFN_PIXELS, add_input)
+        for p, total in enumerate(totals):
+            with builder.if_then(builder.icmp_signed("<", ir.Constant(i64, p), args[11])):
+                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, p)))
+                builder.store(total, _vector_at(builder, dst_p, at), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _inverted_residual_ffn(features, expand_rows, params, taps, project_rows, project_bias, out,
+                           shares):  # pragma: no cover - compiled
+    """:func:`inverted_residual_ffn` of ``features`` ``[B, H, W, 16]`` with ``expand_rows`` ``[M / 16, 16, 16]``,
+    ``params`` ``[6, M]`` (expansion bias, first BN scale and shift, depthwise bias, second BN scale and shift),
+    ``taps`` ``[9, M]``, ``project_rows`` ``[M, 16]`` and ``project_bias`` ``[16]`` into ``out`` ``[B, H, W, 16]``;
+    image rows in ``shares`` contiguous shares.
+
+    Each share keeps three expanded rows (``GELU(conv1x1) * s1 + t1``) in a ring ``[3, W + 2, M]``, a zero column
+    on either side and zero rows outside the image (the depthwise conv's zero padding).
+    """
+    b, h, w, c = features.shape
+    hidden = params.shape[1]
+    flat = features.reshape(-1)
+    flat_rows = expand_rows.reshape(-1)
+    flat_params = params.reshape(-1)
+    flat_taps = taps.reshape(-1)
+    flat_project = project_rows.reshape(-1)
+    flat_out = out.reshape(-1)
+    slot = (w + 2) * hidden  # one expanded image row of the ring
+    rows = b * h
     for share in numba.prange(shares):
-        for i in range(n * share // shares, n * (share + 1) // shares):
-            if add:
-                for k in range(c):
-                    x[i, k] = _gelu(x[i, k]) * scale[k] + shift[k] + residual[i, k]
-            else:
-                for k in range(c):
-                    x[i, k] = _gelu(x[i, k]) * scale[k] + shift[k]
+        ring = np.zeros(3 * slot, np.float32)
+        held = np.full(3, -1, np.int64)  # which (image, row) each ring slot holds
+        mixed = np.empty(FFN_PIXELS * hidden, np.float32)  # z of a block of pixels
+        for row in range(rows * share // shares, rows * (share + 1) // shares):
+            n = row // h
+            y = row % h
+            for yy in range(y - 1, y + 2):
+                slot_index, fill = _ring_slot(held, n, yy, h)
+                if not fill:
+                    continue
+                at = slot_index * slot
+                if yy < 0 or yy >= h:
+                    ring[at:at + slot] = 0.0
+                    continue
+                for x0 in range(0, w, FFN_PIXELS):
+                    count = min(FFN_PIXELS, w - x0)
+                    source = ((n * h + yy) * w + x0) * c
+                    for v in range(0, hidden, LANES):
+                        _conv1x1_pixels(ring, at + (x0 + 1) * hidden + v, hidden, flat, source, c, c, flat_rows, v * c,
+                                        flat_params, v, count)
+                    for x in range(x0, x0 + count):
+                        for v in range(0, hidden, LANES):
+                            target = at + (x + 1) * hidden + v
+                            _gelu_affine_lanes(ring, target, ring, target, flat_params, hidden + v, 2 * hidden + v,
+                                               ring, 0, False)
+            top, middle, bottom = ((y + 2) % 3) * slot, ((y + 3) % 3) * slot, ((y + 4) % 3) * slot
+            for x0 in range(0, w, FFN_PIXELS):
+                count = min(FFN_PIXELS, w - x0)
+                for p in range(count):
+                    for v in range(0, hidden, LANES):
+                        column = (x0 + p) * hidden + v  # the left neighbour's
+                        _depthwise_lanes(mixed, p * hidden + v, ring, top + column, middle + column, bottom + column,
+                                         hidden, flat_taps, v, hidden, flat_params, 3 * hidden + v)
+                        _gelu_affine_lanes(mixed, p * hidden + v, mixed, p * hidden + v, flat_params, 4 * hidden + v,
+                                           5 * hidden + v, ring, middle + column + hidden, True)
+                _conv1x1_pixels(flat_out, ((n * h + y) * w + x0) * c, c, mixed, 0, hidden, hidden, flat_project, 0,
+                                project_bias, 0, count)
 
 
 def layer_norm_chain(x: Tensor, residual: Tensor | None, norms: list[tuple[Tensor, Tensor, float]],

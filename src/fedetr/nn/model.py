@@ -39,7 +39,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, concat_leading_channels,
-                                   gelu_affine_, grouped_conv1x1_relu, grouped_conv3x3_planar,
+                                   grouped_conv1x1_relu, inverted_residual_ffn, grouped_conv3x3_planar,
                                    grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
                                    two_channel_attention, winograd_applies, winograd_conv3x3, winograd_kernel)
 from fedetr.nn.deform import deform_conv2d
@@ -315,12 +315,15 @@ class InvertedResidualFFN(nn.Module):
         self.depthwise = nn.Sequential(nn.Conv2d(hidden, hidden, 3, padding=1, groups=hidden), nn.GELU(),
                                        nn.BatchNorm2d(hidden))
         self.project = ConvNormAct(hidden, channels, 1)
-        self.compiled_activations = False  # set by FeDeTr.fuse(): CPU float32 inference takes gelu_affine_
+        self.compiled = False  # set by FeDeTr.fuse(): CPU float32 inference takes inverted_residual_ffn
 
     def forward(self, x: Tensor) -> Tensor:
-        if self.compiled_activations and compiled_kernel_applies(x):
-            y = gelu_affine_(self.expand[0](x), *_batch_norm_affine(self.expand[2]))
-            return self.project(gelu_affine_(self.depthwise[0](y), *_batch_norm_affine(self.depthwise[2]), residual=y))
+        if (self.compiled and compiled_kernel_applies(x) and x.shape[1] == LANES and isinstance(self.project.norm, nn.Identity)
+                and isinstance(self.project.act, nn.Identity) and self.expand[0].out_channels % LANES == 0):
+            expand, depthwise, project = self.expand[0], self.depthwise[0], self.project.conv
+            return inverted_residual_ffn(x, (expand.weight, expand.bias), _batch_norm_affine(self.expand[2]),
+                                         (depthwise.weight, depthwise.bias), _batch_norm_affine(self.depthwise[2]),
+                                         (project.weight, project.bias))
         y = self.expand(x)
         return self.project(y + self.depthwise(y))
 
@@ -867,10 +870,10 @@ class FeDeTr(nn.Module):
         replaces the nine offset predictors by one grouped conv, takes the SE's means from the channel
         sums the deformable kernel adds up as it stores each step's output (its ReLU there too),
         gives that conv, the ConvLSTM update, the output head's bottleneck end and
-        last layers, the IRFFN's activations and the CMT block's norms to compiled kernels
+        last layers, the whole IRFFN and the CMT block's norms to compiled kernels
         (:func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`,
         :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
-        :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.gelu_affine_`,
+        :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.inverted_residual_ffn`,
         :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`; CPU float32 inference only), widens
         the propagation chain and the event encoder's stem to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`, :meth:`CoarseExtractor.widen_stem`), takes the motion
@@ -903,7 +906,7 @@ class FeDeTr(nn.Module):
             self.head.sums_in_steps = True
             self.head.output.compiled_tail = True
             self.fusion.composed_mix = True
-            self.fusion.transformer.ffn.compiled_activations = True
+            self.fusion.transformer.ffn.compiled = True
             self.fusion.transformer.compiled_norms = True
             self.head.widen_propagation(PROPAGATION_LANES)
             self.event_encoder.widen_stem(PROPAGATION_LANES)
