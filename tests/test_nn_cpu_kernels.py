@@ -2,6 +2,7 @@
 the output head's grouped conv + ReLU + 1x1 and the IRFFN's GELU + BN (+ residual) against their torch
 formulations, the Winograd 3x3 conv against float64 convolution, and their dispatch."""
 
+import copy
 import os
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import torch
 import torch.nn.functional as F
 
 from fedetr.nn import cpu_kernels, model
-from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, PLANAR_CHUNK, concat_leading_channels,
+from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, coarse_bottleneck, LANES, PLANAR_CHUNK, concat_leading_channels,
                                   grouped_conv1x1_relu, grouped_conv3x3_planar, inverted_residual_ffn,
                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
                                   two_channel_attention, WINOGRAD_TILES, winograd_conv3x3, winograd_kernel)
@@ -641,3 +642,62 @@ def test_winograd_conv_layers_replace_the_dense_3x3_convs_of_a_fused_model_only(
     x = torch.randn(1, 16, 9, 30, generator=g, requires_grad=True)  # autograd: nn.Conv2d's forward
     conv(x).sum().backward()
     assert x.grad is not None and not model.WinogradConv2d.takes(net.head.offsets.conv)  # grouped: not taken
+
+
+def _folded_encoder(cin, stem, cout, seed):
+    """A coarse extractor with BN statistics away from the identity, folded, and its float64 twin (unfolded)."""
+    torch.manual_seed(seed)
+    encoder = model.CoarseExtractor(cin, stem, cout).eval()
+    for layer in (encoder.reduce, encoder.spatial, encoder.expand):
+        layer.norm.running_mean.normal_()
+        layer.norm.running_var.uniform_(0.5, 2)
+        layer.norm.weight.data.normal_()
+    exact = copy.deepcopy(encoder).double()
+    for layer in (encoder.reduce, encoder.spatial, encoder.expand):
+        layer.fold()
+    return encoder, exact
+
+
+@pytest.mark.parametrize("b, cin, stem, cout, h, w", [
+    (1, 10, 10, 36, 9, 21),   # the event encoder's widths (a last, partial block of pixels)
+    (2, 1, 8, 8, 5, 3),       # the frame encoder's, batch > 1, a row narrower than a block
+    (1, 3, 16, 20, 1, 1),     # one pixel: all neighbours padding
+])
+def test_coarse_bottleneck_matches_the_torch_layers(b, cin, stem, cout, h, w):
+    encoder, exact = _folded_encoder(cin, stem, cout, cin + cout)
+    x = torch.randn(b, cin, h, w, generator=torch.Generator().manual_seed(h))
+    x = x.contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        expected = exact(x.double())
+        y = encoder.stem(x)
+        out = coarse_bottleneck(y, *((m.conv.weight, m.conv.bias) for m in (encoder.reduce, encoder.spatial,
+                                                                             encoder.expand)),
+                                (encoder.shortcut.weight, encoder.shortcut.bias))
+    assert out.shape == (b, cout, h, w) and out.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(out.double(), expected, atol=1e-5, rtol=1e-5)
+
+
+def test_coarse_bottleneck_refusals():
+    encoder, _ = _folded_encoder(2, 8, 8, 0)
+    args = [(m.conv.weight, m.conv.bias) for m in (encoder.reduce, encoder.spatial, encoder.expand)]
+    args.append((encoder.shortcut.weight, encoder.shortcut.bias))
+    x = torch.randn(1, 8, 4, 4)
+    with pytest.raises(ValueError, match="spatial"):
+        coarse_bottleneck(x, args[0], (args[1][0][:, :1], args[1][1]), args[2], args[3])
+    with pytest.raises(ValueError, match="at most 16"):
+        wide = torch.randn(17, 8, 1, 1)
+        coarse_bottleneck(x, (wide, torch.zeros(17)), (torch.randn(17, 17, 3, 3), torch.zeros(17)),
+                          (torch.randn(8, 17, 1, 1), torch.zeros(8)), args[3])
+    with pytest.raises(ValueError, match="float32 CPU"):
+        coarse_bottleneck(x.double(), *args)
+
+
+def test_only_a_fused_model_takes_the_compiled_bottlenecks(monkeypatch):
+    calls = []
+    monkeypatch.setattr(model, "coarse_bottleneck", lambda *a, **k: calls.append(1) or coarse_bottleneck(*a, **k))
+    plain, fused = _plain_and_fused(4)
+    assert not plain.event_encoder.compiled_bottleneck and fused.event_encoder.compiled_bottleneck
+    frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
+    assert calls == [1, 1]  # the frame encoder's and the event encoder's

@@ -665,6 +665,158 @@ def _lstm_residual(input_gates, hidden_gates, c, x, y_out, h_out, c_out):  # pra
             y_out[i, k] = x[i, k] + hidden
 
 
+def coarse_bottleneck(x: Tensor, reduce: tuple[Tensor, Tensor], spatial: tuple[Tensor, Tensor],
+                      expand: tuple[Tensor, Tensor], shortcut: tuple[Tensor, Tensor]) -> Tensor:
+    """A coarse extractor's bottleneck in one pass, for float32 CPU tensors, no autograd:
+    ``relu(expand(relu(spatial3x3(relu(reduce(x))))) + shortcut(x))`` (1x1 convs but the 3x3, BNs folded).
+
+    Why hand-written: at the encoders' widths (16 stem channels, a bottleneck of 9, 36 outputs) oneDNN runs each
+    conv at a small part of its rate (the 9 -> 9 3x3 at 50, the 1x1s at 20 - 50 GFLOP/s; 346x260, Zen 3 VM,
+    ``bench_network.py --conv-rates``) and each ReLU and the sum is a pass over the map. Here each share reduces
+    its image rows once into a ring of three rows (one 16-lane vector a pixel), then takes :data:`FFN_PIXELS`
+    pixels at a time through the 3x3 taps and one 1x1 conv of the bottleneck and the stem output together (the
+    expansion and the shortcut as one), writing only the output (346x260, Zen 3 VM, two runs: the event encoder,
+    its stem included, 13.1 / 18.8 ms against 15.1 / 21.1 ms with the torch layers).
+
+    Args:
+        x: ``[B, S, H, W]`` (channels-last is read in place).
+        reduce: ``([M, S, 1, 1], [M])``, ``M <= 16``; spatial: ``([M, M, 3, 3], [M])``;
+        expand: ``([C, M, 1, 1], [C])``; shortcut: ``([C, S, 1, 1], [C])``.
+
+    Returns:
+        ``[B, C, H, W]`` channels-last, equal to the torch layers ("same" zero padding) within float32 rounding.
+    """
+    b, stem, h, w = x.shape
+    width, out_channels = reduce[0].shape[0], expand[0].shape[0]
+    shapes = {"reduce": (reduce[0].shape, (width, stem, 1, 1)), "reduce bias": (reduce[1].shape, (width,)),
+              "spatial": (spatial[0].shape, (width, width, 3, 3)), "spatial bias": (spatial[1].shape, (width,)),
+              "expand": (expand[0].shape, (out_channels, width, 1, 1)),
+              "expand bias": (expand[1].shape, (out_channels,)),
+              "shortcut": (shortcut[0].shape, (out_channels, stem, 1, 1)),
+              "shortcut bias": (shortcut[1].shape, (out_channels,))}
+    wrong = [f"{name} {tuple(got)} (not {want})" for name, (got, want) in shapes.items() if tuple(got) != want]
+    if wrong or not 0 < width <= LANES:
+        raise ValueError(f"coarse_bottleneck takes a bottleneck of at most {LANES} channels on x {tuple(x.shape)}: "
+                         + (", ".join(wrong) or f"width {width}"))
+    tensors = (x,) + reduce + spatial + expand + shortcut
+    if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
+        raise ValueError("coarse_bottleneck takes float32 CPU tensors")
+    vectors = -(-out_channels // LANES)
+    reduce_rows = x.new_zeros(stem, LANES)  # [S, 16]: input j's weights to the bottleneck (zero lanes past M)
+    reduce_rows[:, :width] = reduce[0].detach().view(width, stem).t()
+    spatial_rows = x.new_zeros(9, width, LANES)  # [tap, input, 16]
+    spatial_rows[..., :width] = spatial[0].detach().view(width, width, 9).permute(2, 1, 0)
+    # [output vector, M + S, 16]: the expansion's rows (its inputs the bottleneck's), then the shortcut's (the stem's)
+    out_rows = x.new_zeros(vectors * LANES, width + stem)
+    out_rows[:out_channels] = torch.cat([expand[0].detach().view(out_channels, width),
+                                         shortcut[0].detach().view(out_channels, stem)], dim=1)
+    out_rows = out_rows.view(vectors, LANES, width + stem).transpose(1, 2).contiguous()
+    biases = x.new_zeros(3, vectors * LANES)  # the reduction's, the 3x3's, the output's (expansion + shortcut)
+    biases[0, :width], biases[1, :width] = reduce[1].detach(), spatial[1].detach()
+    biases[2, :out_channels] = expand[1].detach() + shortcut[1].detach()
+    out = torch.empty(b, h, w, out_channels)
+    run_parallel(_coarse_bottleneck, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), reduce_rows.numpy(),
+                 spatial_rows.numpy(), out_rows.numpy(), biases.numpy(), out.numpy(), 4 * torch.get_num_threads())
+    return out.permute(0, 3, 1, 2)
+
+
+@intrinsic
+def _conv3x3_pixels(typingctx, dst, dst_at, dst_stride, ring, row0, row1, row2, pixel_stride, inputs, kern, bias,
+                    count):  # pragma: no cover - compiled
+    """``dst[dst_at + p * dst_stride:+16] = relu(bias[0:16] + sum_{ky, kx, m < inputs} ring[row_ky + (p + kx)
+    pixel_stride + m] kern[(3 ky + kx) inputs 16 + 16 m:+16])`` for the first ``count`` of :data:`FFN_PIXELS`
+    pixels ``p`` (``row_ky`` at the first pixel's left neighbour; the others store nothing; flat float32 arrays, in
+    range by construction): a 3x3 conv of at most 16 channels, the pixels' totals in registers."""
+    sig = types.void(dst, dst_at, dst_stride, ring, row0, row1, row2, pixel_stride, inputs, kern, bias, count)
+
+    def codegen(context, builder, signature, args):
+        dst_p, ring_p, kern_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                         for i in (0, 3, 9, 10))
+        i64 = ir.IntType(64)
+        contract = ("contract",)
+        bias = builder.load(_vector_at(builder, bias_p, ir.Constant(i64, 0)), align=4)
+
+        def add_input(m, totals):
+            for tap in range(9):
+                ky, kx = divmod(tap, 3)
+                row = builder.load(_vector_at(builder, kern_p, builder.mul(builder.add(builder.mul(
+                    ir.Constant(i64, tap), args[8]), m), ir.Constant(i64, LANES))), align=4)
+                for p in range(FFN_PIXELS):
+                    at = builder.add(builder.add(args[4 + ky], builder.mul(args[7], ir.Constant(i64, p + kx))), m)
+                    value = _splat(builder, builder.load(builder.gep(ring_p, [at])))
+                    totals[p] = builder.fadd(totals[p], builder.fmul(value, row, flags=contract), flags=contract)
+            return totals
+
+        totals = _accumulating_loop(builder, args[8], [bias] * FFN_PIXELS, add_input)
+        for p, total in enumerate(totals):
+            with builder.if_then(builder.icmp_signed("<", ir.Constant(i64, p), args[11])):
+                _store_rectified(builder, total, _vector_at(builder, dst_p, builder.add(args[1], builder.mul(
+                    args[2], ir.Constant(i64, p)))), ir.Constant(ir.IntType(1), 1), ir.Constant(i64, LANES))
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _coarse_bottleneck(features, reduce_rows, spatial_rows, out_rows, biases, out,
+                       shares):  # pragma: no cover - compiled
+    """:func:`coarse_bottleneck` of ``features`` ``[B, H, W, S]`` with ``reduce_rows`` ``[S, 16]``, ``spatial_rows``
+    ``[9, M, 16]``, ``out_rows`` ``[vectors, M + S, 16]`` and ``biases`` ``[3, vectors * 16]`` into ``out``
+    ``[B, H, W, C]``; image rows in ``shares`` contiguous shares.
+
+    Each share keeps three reduced rows (``relu(reduce(x))``, 16 floats a pixel) in a ring ``[3, W + 2, 16]``, a
+    zero column on either side and zero rows outside the image (the 3x3 conv's zero padding); a block of pixels'
+    3x3 outputs and stem channels side by side in ``mixed`` ``[FFN_PIXELS, M + S]`` feed the output conv.
+    """
+    b, h, w, stem = features.shape
+    width = spatial_rows.shape[1]
+    vectors, inputs = out_rows.shape[0], out_rows.shape[1]
+    c = out.shape[3]
+    flat = features.reshape(-1)
+    flat_reduce = reduce_rows.reshape(-1)
+    flat_spatial = spatial_rows.reshape(-1)
+    flat_rows = out_rows.reshape(-1)
+    flat_biases = biases.reshape(-1)
+    flat_out = out.reshape(-1)
+    slot = (w + 2) * LANES  # one reduced image row of the ring
+    rows = b * h
+    for share in numba.prange(shares):
+        ring = np.zeros(3 * slot, np.float32)
+        held = np.full(3, -1, np.int64)  # which (image, row) each ring slot holds
+        spatial = np.empty(FFN_PIXELS * LANES, np.float32)
+        mixed = np.empty(FFN_PIXELS * inputs, np.float32)
+        for row in range(rows * share // shares, rows * (share + 1) // shares):
+            n = row // h
+            y = row % h
+            for yy in range(y - 1, y + 2):
+                slot_index, fill = _ring_slot(held, n, yy, h)
+                if not fill:
+                    continue
+                at = slot_index * slot
+                if yy < 0 or yy >= h:
+                    ring[at:at + slot] = 0.0
+                    continue
+                for x0 in range(0, w, FFN_PIXELS):
+                    _conv1x1_pixels(ring, at + (x0 + 1) * LANES, LANES, flat, ((n * h + yy) * w + x0) * stem, stem,
+                                    stem, flat_reduce, 0, flat_biases, 0, min(FFN_PIXELS, w - x0), True, LANES)
+            top, middle, bottom = ((y + 2) % 3) * slot, ((y + 3) % 3) * slot, ((y + 4) % 3) * slot
+            for x0 in range(0, w, FFN_PIXELS):
+                count = min(FFN_PIXELS, w - x0)
+                column = x0 * LANES  # the first pixel's left neighbour
+                _conv3x3_pixels(spatial, 0, LANES, ring, top + column, middle + column, bottom + column, LANES, width,
+                                flat_spatial, flat_biases[vectors * LANES:], count)
+                for p in range(count):
+                    for m in range(width):
+                        mixed[p * inputs + m] = spatial[p * LANES + m]
+                    source = ((n * h + y) * w + x0 + p) * stem
+                    for j in range(stem):
+                        mixed[p * inputs + width + j] = flat[source + j]
+                for v in range(vectors):
+                    _conv1x1_pixels(flat_out, ((n * h + y) * w + x0) * c + v * LANES, c, mixed, 0, inputs, inputs,
+                                    flat_rows, v * inputs * LANES, flat_biases, 2 * vectors * LANES + v * LANES, count,
+                                    True, min(LANES, c - v * LANES))
+
+
 def inverted_residual_ffn(x: Tensor, expand: tuple[Tensor, Tensor], expand_norm: tuple[Tensor, Tensor],
                           depthwise: tuple[Tensor, Tensor], depthwise_norm: tuple[Tensor, Tensor],
                           project: tuple[Tensor, Tensor]) -> Tensor:
@@ -678,8 +830,9 @@ def inverted_residual_ffn(x: Tensor, expand: tuple[Tensor, Tensor], expand_norm:
     BN applied as they are stored), then takes every pixel through the depthwise taps, the second GELU and BN, the
     residual and the projection without writing anything but the 16-channel output: LLVM vector code, 16 hidden
     channels per vector (346x260, Zen 3 VM, ``bench_kernels.py --repeats 3 --threads 2``: 7.3 against 19.5 ms for
-    the torch layers; the earlier compiled activations between oneDNN's convs took 14 - 15). GELU is the exact (erf) form, erf by the rational approximation of Eigen and XLA
-    (``x P(x^2) / Q(x^2)`` on ``[-4, 4]``, 6.5e-8 from erf in float64, 4.4e-7 in float32, no exponential).
+    the torch layers; the earlier compiled activations between oneDNN's convs took 14 - 15). GELU is the exact
+    (erf) form, erf by the rational approximation of Eigen and XLA (``x P(x^2) / Q(x^2)`` on ``[-4, 4]``, 6.5e-8
+    from erf in float64, 4.4e-7 in float32, no exponential).
 
     Args:
         x: ``[B, 16, H, W]`` (channels-last is read in place).
@@ -803,11 +956,13 @@ the 64-input projection's chain of dependent multiply-adds made the kernel as sl
 
 @intrinsic
 def _conv1x1_pixels(typingctx, dst, dst_at, dst_stride, src, src_at, src_stride, inputs, rows, rows_at, bias, bias_at,
-                    count):  # pragma: no cover - compiled
-    """``dst[dst_at + p * dst_stride:+16] = bias[bias_at:+16] + sum_{j < inputs} src[src_at + p * src_stride + j]
-    rows[rows_at + 16 j:+16]`` for the first ``count`` of :data:`FFN_PIXELS` pixels ``p`` (the others read the last
-    one and store nothing; flat float32 arrays, in range by construction, ``inputs >= 1``)."""
-    sig = types.void(dst, dst_at, dst_stride, src, src_at, src_stride, inputs, rows, rows_at, bias, bias_at, count)
+                    count, relu, lanes):  # pragma: no cover - compiled
+    """``dst[dst_at + p * dst_stride:+lanes] = bias[bias_at:+16] + sum_{j < inputs} src[src_at + p * src_stride + j]
+    rows[rows_at + 16 j:+16]`` (``max(., 0)`` where ``relu``; a masked store where ``lanes < 16``) for the first
+    ``count`` of :data:`FFN_PIXELS` pixels ``p`` (the others read the last one and store nothing; flat float32
+    arrays, in range by construction, ``inputs >= 1``)."""
+    sig = types.void(dst, dst_at, dst_stride, src, src_at, src_stride, inputs, rows, rows_at, bias, bias_at, count,
+                     relu, lanes)
 
     def codegen(context, builder, signature, args):
         dst_p, src_p, rows_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
@@ -831,11 +986,32 @@ def _conv1x1_pixels(typingctx, dst, dst_at, dst_stride, src, src_at, src_stride,
         totals = _accumulating_loop(builder, args[6], [bias] * FFN_PIXELS, add_input)
         for p, total in enumerate(totals):
             with builder.if_then(builder.icmp_signed("<", ir.Constant(i64, p), args[11])):
-                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, p)))
-                builder.store(total, _vector_at(builder, dst_p, at), align=4)
+                _store_rectified(builder, total, _vector_at(builder, dst_p, builder.add(args[1], builder.mul(
+                    args[2], ir.Constant(i64, p)))), args[12], args[13])
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+def _store_rectified(builder: ir.IRBuilder, value: ir.Value, where: ir.Value, relu: ir.Value, lanes: ir.Value) -> None:
+    """LLVM IR: store the :data:`LANE_VECTOR` ``value`` (``max(value, 0)`` where ``relu``) at ``where``, only its first
+    ``lanes`` lanes where fewer than 16 (a masked store)."""
+    i32 = ir.IntType(32)
+    zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
+    value = builder.select(_truth(builder, relu), builder.select(builder.fcmp_ordered(">", value, zero), value, zero),
+                           value)
+    count = builder.trunc(lanes, i32)
+    lane_ints = ir.VectorType(i32, LANES)
+    mask = builder.icmp_signed("<", ir.Constant(lane_ints, list(range(LANES))), _splat(builder, count, lane_ints))
+    masked_store = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(ir.VoidType(), [LANE_VECTOR, LANE_VECTOR.as_pointer(), i32,
+                                                        ir.VectorType(ir.IntType(1), LANES)]),
+        f"llvm.masked.store.v{LANES}f32.p0v{LANES}f32")
+    with builder.if_else(builder.icmp_signed(">=", count, ir.Constant(i32, LANES))) as (whole, part):
+        with whole:
+            builder.store(value, where, align=4)
+        with part:
+            builder.call(masked_store, [value, where, ir.Constant(i32, 4), mask])
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -879,7 +1055,7 @@ def _inverted_residual_ffn(features, expand_rows, params, taps, project_rows, pr
                     source = ((n * h + yy) * w + x0) * c
                     for v in range(0, hidden, LANES):
                         _conv1x1_pixels(ring, at + (x0 + 1) * hidden + v, hidden, flat, source, c, c, flat_rows, v * c,
-                                        flat_params, v, count)
+                                        flat_params, v, count, False, LANES)
                     for x in range(x0, x0 + count):
                         for v in range(0, hidden, LANES):
                             target = at + (x + 1) * hidden + v
@@ -896,7 +1072,7 @@ def _inverted_residual_ffn(features, expand_rows, params, taps, project_rows, pr
                         _gelu_affine_lanes(mixed, p * hidden + v, mixed, p * hidden + v, flat_params, 4 * hidden + v,
                                            5 * hidden + v, ring, middle + column + hidden, True)
                 _conv1x1_pixels(flat_out, ((n * h + y) * w + x0) * c, c, mixed, 0, hidden, hidden, flat_project, 0,
-                                project_bias, 0, count)
+                                project_bias, 0, count, False, LANES)
 
 
 def layer_norm_chain(x: Tensor, residual: Tensor | None, norms: list[tuple[Tensor, Tensor, float]],
@@ -1090,6 +1266,16 @@ def _vector_at(builder: ir.IRBuilder, base: ir.Value, index: ir.Value) -> ir.Val
     return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
 
+def _winograd_data_transform(builder: ir.IRBuilder, d: list[ir.Value]) -> list[ir.Value]:
+    """LLVM IR: F(2x2, 3x3)'s ``B^T`` applied to four vectors (a column or a row of a 4x4 input patch)."""
+    return [builder.fsub(d[0], d[2]), builder.fadd(d[1], d[2]), builder.fsub(d[2], d[1]), builder.fsub(d[1], d[3])]
+
+
+def _winograd_output_transform(builder: ir.IRBuilder, m: list[ir.Value]) -> list[ir.Value]:
+    """LLVM IR: F(2x2, 3x3)'s ``A^T`` applied to four vectors (a column or a row of a tile's 4x4 products)."""
+    return [builder.fadd(builder.fadd(m[0], m[1]), m[2]), builder.fsub(builder.fsub(m[1], m[2]), m[3])]
+
+
 @intrinsic
 def _winograd_input(typingctx, v, v_at, v_stride, ring, row0, row1, row2, row3,
                     pixel_stride):  # pragma: no cover - compiled
@@ -1101,15 +1287,12 @@ def _winograd_input(typingctx, v, v_at, v_stride, ring, row0, row1, row2, row3,
         v_p, ring_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3))
         i64 = ir.IntType(64)
 
-        def transform(d):  # B^T applied to four values
-            return [builder.fsub(d[0], d[2]), builder.fadd(d[1], d[2]), builder.fsub(d[2], d[1]),
-                    builder.fsub(d[1], d[3])]
-
         patch = [[builder.load(_vector_at(builder, ring_p, builder.add(args[4 + i], builder.mul(
             args[8], ir.Constant(i64, j)))), align=4) for j in range(4)] for i in range(4)]
-        columns = [transform([patch[i][j] for i in range(4)]) for j in range(4)]  # columns[j][i] = (B^T d)[i, j]
+        # columns[j][i] = (B^T d)[i, j]
+        columns = [_winograd_data_transform(builder, [patch[i][j] for i in range(4)]) for j in range(4)]
         for i in range(4):
-            for j, value in enumerate(transform([columns[j][i] for j in range(4)])):
+            for j, value in enumerate(_winograd_data_transform(builder, [columns[j][i] for j in range(4)])):
                 at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, 4 * i + j)))
                 builder.store(value, _vector_at(builder, v_p, at), align=4)
         return context.get_dummy_value()
@@ -1159,30 +1342,16 @@ def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, 
 
     def codegen(context, builder, signature, args):
         out_p, m_p, bias_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 4, 7))
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
-        mask_type = ir.VectorType(ir.IntType(1), LANES)
-        masked_store = cgutils.get_or_insert_function(
-            builder.module, ir.FunctionType(ir.VoidType(), [LANE_VECTOR, LANE_VECTOR.as_pointer(), i32, mask_type]),
-            f"llvm.masked.store.v{LANES}f32.p0v{LANES}f32")
-        lanes = builder.trunc(args[10], i32)
-        mask = builder.icmp_signed("<", ir.Constant(ir.VectorType(i32, LANES), list(range(LANES))),
-                                   _splat(builder, lanes, ir.VectorType(i32, LANES)))
-        whole = builder.icmp_signed(">=", lanes, ir.Constant(i32, LANES))
-
-        def transform(d):  # A^T applied to four values
-            return [builder.fadd(builder.fadd(d[0], d[1]), d[2]), builder.fsub(builder.fsub(d[1], d[2]), d[3])]
+        i64 = ir.IntType(64)
 
         m = [[builder.load(_vector_at(builder, m_p, builder.add(args[5], builder.mul(args[6], ir.Constant(
             i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
-        columns = [transform([m[i][j] for i in range(4)]) for j in range(4)]  # columns[j][r] = (A^T m)[r, j]
+        # columns[j][r] = (A^T m)[r, j]
+        columns = [_winograd_output_transform(builder, [m[i][j] for i in range(4)]) for j in range(4)]
         bias = builder.load(_vector_at(builder, bias_p, args[8]), align=4)
-        relu = _truth(builder, args[9])
         for r in range(2):
-            for s, value in enumerate(transform([columns[j][r] for j in range(4)])):
+            for s, value in enumerate(_winograd_output_transform(builder, [columns[j][r] for j in range(4)])):
                 value = builder.fadd(value, bias)
-                value = builder.select(relu, builder.select(builder.fcmp_ordered(">", value, zero), value, zero),
-                                       value)
                 where = _vector_at(builder, out_p, builder.add(args[1], builder.add(
                     builder.mul(args[2], ir.Constant(i64, r)), builder.mul(args[3], ir.Constant(i64, s)))))
                 wanted = [flag for flag, needed in ((args[11], s == 1), (args[12], r == 1)) if needed]
@@ -1190,11 +1359,7 @@ def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, 
                 for flag in wanted:
                     condition = builder.and_(condition, _truth(builder, flag))
                 with builder.if_then(condition):
-                    with builder.if_else(whole) as (plain, partial):
-                        with plain:
-                            builder.store(value, where, align=4)
-                        with partial:
-                            builder.call(masked_store, [value, where, ir.Constant(i32, 4), mask])
+                    _store_rectified(builder, value, where, args[9], args[10])
         return context.get_dummy_value()
 
     return sig, codegen
@@ -1449,16 +1614,14 @@ def _winograd_logits(typingctx, logits, m, m_at, m_stride, vectors, vectors_at,
         i32, i64 = ir.IntType(32), ir.IntType(64)
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
 
-        def transform(d):  # A^T applied to four values
-            return [builder.fadd(builder.fadd(d[0], d[1]), d[2]), builder.fsub(builder.fsub(d[1], d[2]), d[3])]
-
         m = [[builder.load(_vector_at(builder, m_p, builder.add(args[2], builder.mul(args[3], ir.Constant(
             i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
-        columns = [transform([m[i][j] for i in range(4)]) for j in range(4)]  # columns[j][r] = (A^T m)[r, j]
+        # columns[j][r] = (A^T m)[r, j]
+        columns = [_winograd_output_transform(builder, [m[i][j] for i in range(4)]) for j in range(4)]
         bias = builder.load(_vector_at(builder, vectors_p, args[5]), align=4)
         head = builder.load(_vector_at(builder, vectors_p, builder.add(args[5], ir.Constant(i64, LANES))), align=4)
         for r in range(2):
-            for s, value in enumerate(transform([columns[j][r] for j in range(4)])):
+            for s, value in enumerate(_winograd_output_transform(builder, [columns[j][r] for j in range(4)])):
                 value = builder.fadd(value, bias)
                 terms = builder.fmul(builder.select(builder.fcmp_ordered(">", value, zero), value, zero), head)
                 width = LANES

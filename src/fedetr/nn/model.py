@@ -39,8 +39,9 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval, fuse_conv_bn_weights
 
 from fedetr.errors import ModelInputError
 from fedetr.nn.cpu_kernels import (KERNEL_HEAD_DIM, LANES, compiled_kernel_applies, concat_leading_channels,
-                                   grouped_conv1x1_relu, inverted_residual_ffn, grouped_conv3x3_planar,
-                                   grouped_conv_relu_logits, layer_norm_chain, lstm_residual_step, softmax_pooled,
+                                   coarse_bottleneck, grouped_conv1x1_relu, grouped_conv3x3_planar,
+                                   grouped_conv_relu_logits, inverted_residual_ffn, layer_norm_chain,
+                                   lstm_residual_step, softmax_pooled,
                                    two_channel_attention, winograd_applies, winograd_conv3x3, winograd_kernel)
 from fedetr.nn.deform import deform_conv2d
 
@@ -200,7 +201,8 @@ class ConvNormAct(nn.Module):
         self.act = act if act is not None else nn.Identity()
 
     def forward(self, x: Tensor) -> Tensor:
-        if isinstance(self.conv, WinogradConv2d) and isinstance(self.norm, nn.Identity) and isinstance(self.act, nn.ReLU):
+        if (isinstance(self.conv, WinogradConv2d) and isinstance(self.norm, nn.Identity)
+                and isinstance(self.act, nn.ReLU)):
             return self.conv(x, relu=True)  # the ReLU as the kernel stores
         return self.act(self.norm(self.conv(x)))
 
@@ -239,9 +241,16 @@ class CoarseExtractor(nn.Module):
         self.spatial = ConvNormAct(width, width, 3, bias=False, act=nn.ReLU())
         self.expand = ConvNormAct(width, cout, 1, bias=False)
         self.shortcut = nn.Conv2d(stem, cout, 1)
+        self.compiled_bottleneck = False  # set by FeDeTr.fuse(): CPU float32 inference takes coarse_bottleneck
 
     def forward(self, x: Tensor) -> Tensor:
         x = self.stem(x)
+        folded = all(isinstance(m.norm, nn.Identity) and m.conv.bias is not None
+                     for m in (self.reduce, self.spatial, self.expand))
+        if (self.compiled_bottleneck and folded and self.reduce.conv.out_channels <= LANES
+                and compiled_kernel_applies(x)):
+            layers = ((m.conv.weight, m.conv.bias) for m in (self.reduce, self.spatial, self.expand))
+            return coarse_bottleneck(x, *layers, (self.shortcut.weight, self.shortcut.bias))
         return self.expand(self.spatial(self.reduce(x))).add_(self.shortcut(x)).relu_()
 
     @torch.no_grad()
@@ -318,8 +327,9 @@ class InvertedResidualFFN(nn.Module):
         self.compiled = False  # set by FeDeTr.fuse(): CPU float32 inference takes inverted_residual_ffn
 
     def forward(self, x: Tensor) -> Tensor:
-        if (self.compiled and compiled_kernel_applies(x) and x.shape[1] == LANES and isinstance(self.project.norm, nn.Identity)
-                and isinstance(self.project.act, nn.Identity) and self.expand[0].out_channels % LANES == 0):
+        if (self.compiled and compiled_kernel_applies(x) and x.shape[1] == LANES
+                and self.expand[0].out_channels % LANES == 0
+                and isinstance(self.project.norm, nn.Identity) and isinstance(self.project.act, nn.Identity)):
             expand, depthwise, project = self.expand[0], self.depthwise[0], self.project.conv
             return inverted_residual_ffn(x, (expand.weight, expand.bias), _batch_norm_affine(self.expand[2]),
                                          (depthwise.weight, depthwise.bias), _batch_norm_affine(self.depthwise[2]),
@@ -870,11 +880,12 @@ class FeDeTr(nn.Module):
         replaces the nine offset predictors by one grouped conv, takes the SE's means from the channel
         sums the deformable kernel adds up as it stores each step's output (its ReLU there too),
         gives that conv, the ConvLSTM update, the output head's bottleneck end and
-        last layers, the whole IRFFN and the CMT block's norms to compiled kernels
+        last layers, the whole IRFFN, the CMT block's norms and the encoders' bottlenecks to compiled kernels
         (:func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`,
         :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
         :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.inverted_residual_ffn`,
-        :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`; CPU float32 inference only), widens
+        :func:`~fedetr.nn.cpu_kernels.layer_norm_chain`, :func:`~fedetr.nn.cpu_kernels.coarse_bottleneck`; CPU float32
+        inference only), widens
         the propagation chain and the event encoder's stem to :data:`PROPAGATION_LANES` channels
         (:meth:`MotionAwareHead.widen_propagation`, :meth:`CoarseExtractor.widen_stem`), takes the motion
         extractor's context in one compiled pass (:func:`~fedetr.nn.cpu_kernels.softmax_pooled`) and the
@@ -907,6 +918,7 @@ class FeDeTr(nn.Module):
             self.head.output.compiled_tail = True
             self.fusion.composed_mix = True
             self.fusion.transformer.ffn.compiled = True
+            self.frame_encoder.compiled_bottleneck = self.event_encoder.compiled_bottleneck = True
             self.fusion.transformer.compiled_norms = True
             self.head.widen_propagation(PROPAGATION_LANES)
             self.event_encoder.widen_stem(PROPAGATION_LANES)
