@@ -697,7 +697,8 @@ def test_only_a_fused_model_takes_the_compiled_bottlenecks(monkeypatch):
     monkeypatch.setattr(model, "coarse_bottleneck", lambda *a, **k: calls.append(1) or coarse_bottleneck(*a, **k))
     plain, fused = _plain_and_fused(4)
     assert not plain.event_encoder.compiled_bottleneck and fused.event_encoder.compiled_bottleneck
+    assert not fused.frame_encoder.compiled_bottleneck
     frame, voxel = torch.rand(1, 1, 24, 40), torch.randn(1, 10, 24, 40)
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
-    assert calls == [1, 1]  # the frame encoder's and the event encoder's
+    assert calls == [1]  # the event encoder's (the frame encoder's is too narrow to gain)

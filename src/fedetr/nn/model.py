@@ -880,7 +880,7 @@ class FeDeTr(nn.Module):
         replaces the nine offset predictors by one grouped conv, takes the SE's means from the channel
         sums the deformable kernel adds up as it stores each step's output (its ReLU there too),
         gives that conv, the ConvLSTM update, the output head's bottleneck end and
-        last layers, the whole IRFFN, the CMT block's norms and the encoders' bottlenecks to compiled kernels
+        last layers, the whole IRFFN, the CMT block's norms and the event encoder's bottleneck to compiled kernels
         (:func:`~fedetr.nn.cpu_kernels.grouped_conv3x3_planar`,
         :func:`~fedetr.nn.cpu_kernels.lstm_residual_step`,
         :func:`~fedetr.nn.cpu_kernels.grouped_conv_relu_logits`, :func:`~fedetr.nn.cpu_kernels.inverted_residual_ffn`,
@@ -918,7 +918,9 @@ class FeDeTr(nn.Module):
             self.head.output.compiled_tail = True
             self.fusion.composed_mix = True
             self.fusion.transformer.ffn.compiled = True
-            self.frame_encoder.compiled_bottleneck = self.event_encoder.compiled_bottleneck = True
+            # the event encoder's (9 wide, 36 out); the frame encoder's (2 wide, 8 out) fills too few lanes to gain
+            # (346x260, Zen 3 VM: 2.6 against 2.2 ms for its torch layers)
+            self.event_encoder.compiled_bottleneck = True
             self.fusion.transformer.compiled_norms = True
             self.head.widen_propagation(PROPAGATION_LANES)
             self.event_encoder.widen_stem(PROPAGATION_LANES)
