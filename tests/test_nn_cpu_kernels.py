@@ -600,13 +600,21 @@ def test_winograd_conv3x3_matches_convolution(b, cin, cout, h, w, relu, bias):
     assert torch.equal(out, winograd_conv3x3(x, winograd_kernel(weight), shift, cout, relu=relu))
 
 
-def test_winograd_kernel_is_g_g_gt_padded_to_whole_vectors():
-    weight = torch.randn(3, 2, 3, 3, generator=torch.Generator().manual_seed(0))
-    kernel = winograd_kernel(weight)
-    g = torch.tensor(cpu_kernels._WINOGRAD_G, dtype=torch.float64)
-    assert kernel.shape == (16, 2, LANES)
-    torch.testing.assert_close(kernel[:, 1, 2].double().view(4, 4), g @ weight[2, 1].double() @ g.T)
-    assert not kernel[..., 3:].any()
+@pytest.mark.parametrize("tile", [2, 4])
+def test_winograd_transforms_compute_a_tile_of_the_correlation(tile):
+    """``A^T ((G g G^T) * (B^T d B)) A`` is the 3x3 correlation of the patch ``d`` (valid part), and
+    :func:`winograd_kernel` holds ``G g G^T`` for each input and output, padded to whole vectors."""
+    data, kernel_transform, inverse = (torch.tensor(m, dtype=torch.float64) for m in cpu_kernels._WINOGRAD[tile])
+    g = torch.Generator().manual_seed(tile)
+    patch, weight = torch.randn(tile + 2, tile + 2, generator=g, dtype=torch.float64), torch.randn(3, 3, generator=g,
+                                                                                                  dtype=torch.float64)
+    tile_out = inverse @ ((kernel_transform @ weight @ kernel_transform.T) * (data @ patch @ data.T)) @ inverse.T
+    torch.testing.assert_close(tile_out, F.conv2d(patch[None, None], weight[None, None])[0, 0])
+    weights = torch.randn(3, 2, 3, 3, generator=torch.Generator().manual_seed(0))
+    kernel = winograd_kernel(weights, tile)
+    assert kernel.shape == ((tile + 2) ** 2, 2, LANES) and not kernel[..., 3:].any()
+    torch.testing.assert_close(kernel[:, 1, 2].double().view(tile + 2, tile + 2),
+                               kernel_transform @ weights[2, 1].double() @ kernel_transform.T)
 
 
 def test_winograd_conv3x3_refusals():
@@ -614,6 +622,8 @@ def test_winograd_conv3x3_refusals():
     kernel = winograd_kernel(torch.randn(16, 16, 3, 3))
     with pytest.raises(ValueError, match="3x3"):
         winograd_kernel(torch.randn(16, 16, 5, 5))
+    with pytest.raises(ValueError, match="tile"):
+        winograd_kernel(torch.randn(16, 16, 3, 3), tile=3)
     with pytest.raises(ValueError, match="not a Winograd kernel"):
         winograd_conv3x3(torch.randn(1, 8, 8, 32), kernel, None, 16)
     with pytest.raises(ValueError, match="not a Winograd kernel"):

@@ -1196,20 +1196,37 @@ WINOGRAD_TILES = 8 if WIDE_REGISTERS else 4
 """Output tiles (2x2 pixels each) of one image row pair that :func:`winograd_conv3x3` multiplies together, one
 accumulator of 16 output channels each (:func:`wide_vector_registers`: four fill AVX2's registers as eight fill
 AVX-512's)."""
-_WINOGRAD_G = ((1.0, 0.0, 0.0), (0.5, 0.5, 0.5), (0.5, -0.5, 0.5), (0.0, 0.0, 1.0))
-"""F(2x2, 3x3)'s kernel transform ``G`` (Lavin and Gray 2016): the 4x4 transformed kernel is ``G g G^T``."""
+_WINOGRAD = {
+    2: (((1, 0, -1, 0), (0, 1, 1, 0), (0, -1, 1, 0), (0, 1, 0, -1)),
+        ((1, 0, 0), (1 / 2, 1 / 2, 1 / 2), (1 / 2, -1 / 2, 1 / 2), (0, 0, 1)),
+        ((1, 1, 1, 0), (0, 1, -1, -1))),
+    4: (((4, 0, -5, 0, 1, 0), (0, -4, -4, 1, 1, 0), (0, 4, -4, -1, 1, 0), (0, -2, -1, 2, 1, 0), (0, 2, -1, -2, 1, 0),
+         (0, 4, 0, -5, 0, 1)),
+        ((1 / 4, 0, 0), (-1 / 6, -1 / 6, -1 / 6), (-1 / 6, 1 / 6, -1 / 6), (1 / 24, 1 / 12, 1 / 6),
+         (1 / 24, -1 / 12, 1 / 6), (0, 0, 1)),
+        ((1, 1, 1, 1, 1, 0), (0, 1, -1, 2, -2, 0), (0, 1, 1, 4, 4, 0), (0, 1, -1, 8, -8, 1))),
+}
+"""``(B^T, G, A^T)`` of F(m x m, 3 x 3) by output tile ``m`` (Lavin and Gray 2016): a tile's outputs are
+``A^T ((G g G^T) * (B^T d B)) A`` for the ``(m + 2) x (m + 2)`` input patch ``d``."""
+TAIL_TILE = 4
+"""The output tile of the output head's 3x3 conv (:func:`grouped_conv_relu_logits`): F(4x4, 3x3), 4 times fewer
+multiply-adds than the direct conv (F(2x2, 3x3), the dense convs': 2.25). Its float32 error is about ten times the
+direct conv's (the transforms' larger constants); there, before the logits, it moves them by 1e-4 at most
+(``tests/test_nn_checkpoint.py``), where the dense convs' error would travel on through the deformable steps."""
 
 
-def winograd_kernel(weight: Tensor) -> Tensor:
-    """The transformed kernel ``[16, C, O']`` of a 3x3 conv's ``weight`` ``[O, C, 3, 3]`` for
-    :func:`winograd_conv3x3`: entry ``(4 a + b, c, o)`` is ``(G g_oc G^T)[a, b]``, computed in float64, stored
-    float32; ``O'`` is ``O`` rounded up to a multiple of :data:`LANES` (zero columns)."""
-    if weight.ndim != 4 or weight.shape[2:] != (3, 3):
-        raise ValueError(f"winograd_kernel takes a 3x3 conv weight [O, C, 3, 3], got {tuple(weight.shape)}")
+def winograd_kernel(weight: Tensor, tile: int = 2) -> Tensor:
+    """The transformed kernel ``[(m + 2)^2, C, O']`` of a 3x3 conv's ``weight`` ``[O, C, 3, 3]`` for F(m x m, 3x3),
+    ``m = tile`` (2 for :func:`winograd_conv3x3`): entry ``((m + 2) a + b, c, o)`` is ``(G g_oc G^T)[a, b]``,
+    computed in float64, stored float32; ``O'`` is ``O`` rounded up to a multiple of :data:`LANES` (zero columns)."""
+    if weight.ndim != 4 or weight.shape[2:] != (3, 3) or tile not in _WINOGRAD:
+        raise ValueError(f"winograd_kernel takes a 3x3 conv weight [O, C, 3, 3] and a tile in {sorted(_WINOGRAD)}, "
+                         f"got {tuple(weight.shape)} and {tile}")
     o, c = weight.shape[:2]
-    g = torch.tensor(_WINOGRAD_G, dtype=torch.float64, device=weight.device)
-    u = torch.einsum("ai,ocij,bj->abco", g, weight.detach().double(), g).reshape(16, c, o)
-    padded = u.new_zeros(16, c, -(-o // LANES) * LANES)
+    g = torch.tensor(_WINOGRAD[tile][1], dtype=torch.float64, device=weight.device)
+    positions = (tile + 2) ** 2
+    u = torch.einsum("ai,ocij,bj->abco", g, weight.detach().double(), g).reshape(positions, c, o)
+    padded = u.new_zeros(positions, c, -(-o // LANES) * LANES)
     padded[..., :o] = u
     return padded.float()
 
@@ -1266,38 +1283,73 @@ def _vector_at(builder: ir.IRBuilder, base: ir.Value, index: ir.Value) -> ir.Val
     return builder.bitcast(builder.gep(base, [index]), LANE_VECTOR.as_pointer())
 
 
-def _winograd_data_transform(builder: ir.IRBuilder, d: list[ir.Value]) -> list[ir.Value]:
-    """LLVM IR: F(2x2, 3x3)'s ``B^T`` applied to four vectors (a column or a row of a 4x4 input patch)."""
-    return [builder.fsub(d[0], d[2]), builder.fadd(d[1], d[2]), builder.fsub(d[2], d[1]), builder.fsub(d[1], d[3])]
+def _linear_combinations(builder: ir.IRBuilder, matrix, values: list[ir.Value]) -> list[ir.Value]:
+    """LLVM IR: ``matrix @ values`` for vectors ``values`` and a constant ``matrix`` (the Winograd transforms:
+    zeros skipped, ones as additions and subtractions, other entries as multiply-adds)."""
+    out = []
+    for row in matrix:
+        total = None
+        for coefficient, value in zip(row, values):
+            if coefficient == 0:
+                continue
+            if abs(coefficient) != 1:
+                value = builder.fmul(value, ir.Constant(LANE_VECTOR, [float(abs(coefficient))] * LANES),
+                                     flags=("contract",))
+            if total is None:
+                total = value if coefficient > 0 else builder.fneg(value)
+            else:
+                total = (builder.fadd if coefficient > 0 else builder.fsub)(total, value, flags=("contract",))
+        out.append(total)
+    return out
 
 
-def _winograd_output_transform(builder: ir.IRBuilder, m: list[ir.Value]) -> list[ir.Value]:
-    """LLVM IR: F(2x2, 3x3)'s ``A^T`` applied to four vectors (a column or a row of a tile's 4x4 products)."""
-    return [builder.fadd(builder.fadd(m[0], m[1]), m[2]), builder.fsub(builder.fsub(m[1], m[2]), m[3])]
+def _winograd_input_intrinsic(tile: int):
+    """The intrinsic ``(v, v_at, v_stride, ring, rows, column, pixel_stride)`` of F(m x m, 3x3), ``m = tile``:
+    ``v[v_at + p * v_stride:+16] = (B^T d B)[p // a, p % a]`` for the ``a x a`` patch (``a = m + 2``) ``d[i, j] =
+    ring[rows[i] + column + j * pixel_stride:+16]`` (16 channels; flat arrays, ``rows`` int64, in range by
+    construction)."""
+    transform = _WINOGRAD[tile][0]
+    size = tile + 2
+
+    @intrinsic
+    def winograd_input(typingctx, v, v_at, v_stride, ring, rows, column, pixel_stride):  # pragma: no cover - compiled
+        sig = types.void(v, v_at, v_stride, ring, rows, column, pixel_stride)
+
+        def codegen(context, builder, signature, args):
+            v_p, ring_p, rows_p = (context.make_array(signature.args[i])(context, builder, args[i]).data
+                                   for i in (0, 3, 4))
+            i64 = ir.IntType(64)
+            patch = []
+            for i in range(size):
+                start = builder.add(builder.load(builder.gep(rows_p, [ir.Constant(i64, i)])), args[5])
+                patch.append([builder.load(_vector_at(builder, ring_p, builder.add(start, builder.mul(
+                    args[6], ir.Constant(i64, j)))), align=4) for j in range(size)])
+            # columns[j][i] = (B^T d)[i, j]
+            columns = [_linear_combinations(builder, transform, [patch[i][j] for i in range(size)])
+                       for j in range(size)]
+            for i in range(size):
+                row = _linear_combinations(builder, transform, [columns[j][i] for j in range(size)])
+                for j, value in enumerate(row):
+                    at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, size * i + j)))
+                    builder.store(value, _vector_at(builder, v_p, at), align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return winograd_input
 
 
-@intrinsic
-def _winograd_input(typingctx, v, v_at, v_stride, ring, row0, row1, row2, row3,
-                    pixel_stride):  # pragma: no cover - compiled
-    """``v[v_at + p * v_stride:+16] = (B^T d B)[p // 4, p % 4]`` for the 4x4 patch ``d[i, j] =
-    ring[row_i + j * pixel_stride:+16]`` (16 channels; flat float32 arrays, in range by construction)."""
-    sig = types.void(v, v_at, v_stride, ring, row0, row1, row2, row3, pixel_stride)
+def _winograd_inverse(builder: ir.IRBuilder, tile: int, m: list[list[ir.Value]]) -> list[list[ir.Value]]:
+    """LLVM IR: ``A^T m A`` of F(m x m, 3x3), ``m = tile``, for the ``(m + 2) x (m + 2)`` products ``m`` (rows of
+    vectors): the tile's ``m x m`` outputs."""
+    transform = _WINOGRAD[tile][2]
+    size = tile + 2
+    columns = [_linear_combinations(builder, transform, [m[i][j] for i in range(size)]) for j in range(size)]
+    return [_linear_combinations(builder, transform, [columns[j][r] for j in range(size)]) for r in range(tile)]
 
-    def codegen(context, builder, signature, args):
-        v_p, ring_p = (context.make_array(signature.args[i])(context, builder, args[i]).data for i in (0, 3))
-        i64 = ir.IntType(64)
 
-        patch = [[builder.load(_vector_at(builder, ring_p, builder.add(args[4 + i], builder.mul(
-            args[8], ir.Constant(i64, j)))), align=4) for j in range(4)] for i in range(4)]
-        # columns[j][i] = (B^T d)[i, j]
-        columns = [_winograd_data_transform(builder, [patch[i][j] for i in range(4)]) for j in range(4)]
-        for i in range(4):
-            for j, value in enumerate(_winograd_data_transform(builder, [columns[j][i] for j in range(4)])):
-                at = builder.add(args[1], builder.mul(args[2], ir.Constant(i64, 4 * i + j)))
-                builder.store(value, _vector_at(builder, v_p, at), align=4)
-        return context.get_dummy_value()
-
-    return sig, codegen
+_winograd_input = _winograd_input_intrinsic(2)
+_tail_input = _winograd_input_intrinsic(TAIL_TILE)
 
 
 @intrinsic
@@ -1346,11 +1398,9 @@ def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, 
 
         m = [[builder.load(_vector_at(builder, m_p, builder.add(args[5], builder.mul(args[6], ir.Constant(
             i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
-        # columns[j][r] = (A^T m)[r, j]
-        columns = [_winograd_output_transform(builder, [m[i][j] for i in range(4)]) for j in range(4)]
         bias = builder.load(_vector_at(builder, bias_p, args[8]), align=4)
-        for r in range(2):
-            for s, value in enumerate(_winograd_output_transform(builder, [columns[j][r] for j in range(4)])):
+        for r, row in enumerate(_winograd_inverse(builder, 2, m)):
+            for s, value in enumerate(row):
                 value = builder.fadd(value, bias)
                 where = _vector_at(builder, out_p, builder.add(args[1], builder.add(
                     builder.mul(args[2], ir.Constant(i64, r)), builder.mul(args[3], ir.Constant(i64, s)))))
@@ -1416,8 +1466,7 @@ def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cov
                 for t in range(WINOGRAD_TILES):
                     column = 2 * (t0 + t) * lanes_c
                     for cb in range(0, lanes_c, LANES):
-                        _winograd_input(v, t * lanes_c + cb, WINOGRAD_TILES * lanes_c, ring, rows[0] + column + cb,
-                                        rows[1] + column + cb, rows[2] + column + cb, rows[3] + column + cb, lanes_c)
+                        _winograd_input(v, t * lanes_c + cb, WINOGRAD_TILES * lanes_c, ring, rows, column + cb, lanes_c)
                 for p in range(16):
                     for ob in range(0, wide, LANES):
                         _winograd_product(m, p * WINOGRAD_TILES * wide + ob, v, p * WINOGRAD_TILES * lanes_c, lanes_c,
@@ -1445,12 +1494,13 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     against 260 - 351 GFLOP/s on the Zen 5 VM: ``benchmarks/bench_network.py --conv-rates``),
     then writes the 140-channel result (50 MB at 346x260) for the ReLU and the 1x1 conv to read
     again. With 14 outputs per group, a vector of outputs takes one input value per multiply-add,
-    so the kernel shares each kernel row across tiles instead. The 3x3 conv is Winograd's F(2x2, 3x3), as
-    :func:`winograd_conv3x3`'s (2.25 times fewer multiply-adds than the direct conv): rows are taken in pairs,
-    :data:`WINOGRAD_TILES` 2x2 tiles at a time, each kernel row loaded once for all of them, each transformed
+    so the kernel shares each kernel row across tiles instead. The 3x3 conv is Winograd's F(4x4, 3x3)
+    (:data:`TAIL_TILE`; 4 times fewer multiply-adds than the direct conv): rows are taken in bands of four,
+    :data:`WINOGRAD_TILES` 4x4 tiles at a time, each kernel row loaded once for all of them, each transformed
     input value one broadcast operand of a multiply-add, and a pixel's group outputs stay in one register from
-    the inverse transform to its logit (346x260, Zen 3 VM, two alternating runs of ``bench_kernels.py --repeats 3
-    --threads 2``: the tail 28.5 / 33.6 ms against 34.3 / 43.4 ms with the direct conv's nine taps).
+    the inverse transform to its logit. 346x260, Zen 3 VM: with F(2x2, 3x3) the tail took 28.5 / 33.6 ms against
+    34.3 / 43.4 ms with the direct conv's nine taps (two alternating runs of ``bench_kernels.py --repeats 3
+    --threads 2``); F(4x4, 3x3) took the output head from 58.1 to 54.4 ms (``bench_against.py``, 20 pairs).
 
     Args:
         x: ``[B, G * C, H, W]`` (channels-last is read in place), or ``[B, G * M, H, W]`` with ``expand``
@@ -1489,7 +1539,8 @@ def grouped_conv_relu_logits(x: Tensor, weight: Tensor, bias: Tensor, head_weigh
     if not all(t.dtype == torch.float32 and t.device.type == "cpu" for t in tensors):
         raise ValueError("grouped_conv_relu_logits takes float32 CPU tensors")
     # [G, position, C, 16]: each group's transformed kernel, zero outputs padding the vector
-    kernel = torch.stack([winograd_kernel(part) for part in weight.detach().view(groups, outputs, per_group, 3, 3)])
+    kernel = torch.stack([winograd_kernel(part, TAIL_TILE)
+                          for part in weight.detach().view(groups, outputs, per_group, 3, 3)])
     vectors = weight.new_zeros(groups, 2, LANES)  # per group: the conv's bias, the 1x1 head's weights
     vectors[:, 0, :outputs] = bias.detach().view(groups, outputs)
     vectors[:, 1, :outputs] = head_weight.detach().view(groups, outputs)
@@ -1588,12 +1639,12 @@ def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _ring_slot(held, n, yy, h):  # pragma: no cover - compiled
-    """``(slot, fill)``: where image row ``yy`` (-1 to ``h``, the padding rows included) of image
+    """``(slot, fill)``: where image row ``yy`` (-1 to ``h + len(held) - 3``, the padding rows included) of image
     ``n`` sits in a ring of ``len(held)`` rows, and whether the caller must fill it (then marked held in
     ``held``, which records each slot's row)."""
     size = held.shape[0]
     ring = (yy + size) % size
-    key = n * (h + 2) + yy + 1
+    key = n * (h + size) + yy + 1  # rows -1 to h + size - 3 (a band's last reaches past the image): one key each
     if held[ring] == key:
         return ring, False
     held[ring] = key
@@ -1603,9 +1654,10 @@ def _ring_slot(held, n, yy, h):  # pragma: no cover - compiled
 @intrinsic
 def _winograd_logits(typingctx, logits, m, m_at, m_stride, vectors, vectors_at,
                      head_bias):  # pragma: no cover - compiled
-    """``logits[2 r + s] = head_bias + head . relu(bias + (A^T m A)[r, s])`` for one 2x2 tile of a group, from
-    ``m[m_at + p * m_stride:+16]`` (its 16 positions' products) and the group's bias and head vectors at
-    ``vectors[vectors_at:+16]``, ``[vectors_at + 16:+16]`` (flat float32 arrays, in range by construction)."""
+    """``logits[m r + s] = head_bias + head . relu(bias + (A^T m A)[r, s])`` for one tile of a group (``m =``
+    :data:`TAIL_TILE`), from ``m[m_at + p * m_stride:+16]`` (its ``(m + 2)^2`` positions' products) and the group's
+    bias and head vectors at ``vectors[vectors_at:+16]``, ``[vectors_at + 16:+16]`` (flat float32 arrays, in range by
+    construction)."""
     sig = types.void(logits, m, m_at, m_stride, vectors, vectors_at, head_bias)
 
     def codegen(context, builder, signature, args):
@@ -1614,14 +1666,13 @@ def _winograd_logits(typingctx, logits, m, m_at, m_stride, vectors, vectors_at,
         i32, i64 = ir.IntType(32), ir.IntType(64)
         zero = ir.Constant(LANE_VECTOR, [0.0] * LANES)
 
+        size = TAIL_TILE + 2
         m = [[builder.load(_vector_at(builder, m_p, builder.add(args[2], builder.mul(args[3], ir.Constant(
-            i64, 4 * i + j)))), align=4) for j in range(4)] for i in range(4)]
-        # columns[j][r] = (A^T m)[r, j]
-        columns = [_winograd_output_transform(builder, [m[i][j] for i in range(4)]) for j in range(4)]
+            i64, size * i + j)))), align=4) for j in range(size)] for i in range(size)]
         bias = builder.load(_vector_at(builder, vectors_p, args[5]), align=4)
         head = builder.load(_vector_at(builder, vectors_p, builder.add(args[5], ir.Constant(i64, LANES))), align=4)
-        for r in range(2):
-            for s, value in enumerate(_winograd_output_transform(builder, [columns[j][r] for j in range(4)])):
+        for r, row in enumerate(_winograd_inverse(builder, TAIL_TILE, m)):
+            for s, value in enumerate(row):
                 value = builder.fadd(value, bias)
                 terms = builder.fmul(builder.select(builder.fcmp_ordered(">", value, zero), value, zero), head)
                 width = LANES
@@ -1633,7 +1684,7 @@ def _winograd_logits(typingctx, logits, m, m_at, m_stride, vectors, vectors_at,
                                                                             list(range(width, 2 * width))))
                     terms = builder.fadd(low, high)
                 logit = builder.fadd(builder.extract_element(terms, ir.Constant(i32, 0)), args[6])
-                builder.store(logit, builder.gep(logits_p, [ir.Constant(i64, 2 * r + s)]))
+                builder.store(logit, builder.gep(logits_p, [ir.Constant(i64, TAIL_TILE * r + s)]))
         return context.get_dummy_value()
 
     return sig, codegen
@@ -1646,13 +1697,15 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
     taken through ``expand_rows`` ``[G, M, 16]`` and ``expand_bias`` ``[G, 16]`` unless those are
     empty; plus ``residual`` ``[B, H, W, G * C]`` times ``scales`` ``[B, G, 16]``, ReLU'd, unless
     ``residual`` is empty), ``kernel`` ``[G, 16, C, 16]`` (each group's Winograd kernel), ``vectors``
-    ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; pairs of image rows in ``shares`` contiguous shares.
+    ``[G, 2, 16]`` into ``out`` ``[B, H, W, G]``; bands of :data:`TAIL_TILE` image rows in ``shares`` contiguous
+    shares.
 
-    Each share keeps four image rows in a ring ``band`` ``[4, G, columns, 16]``: every pixel's group channels
+    Each share keeps ``TAIL_TILE + 2`` image rows in a ring ``band`` ``[TAIL_TILE + 2, G, columns, 16]``: every
+    pixel's group channels
     in a 16-float slot (its lanes past the group's channels hold the next group's, which the products never
     read), a zero column on either side (the padding) and spare zero columns up to a whole block of tiles
     (never written: only columns 1 to W take data; the outputs they give are not stored). A row is copied in
-    once, when the share reaches it, and serves two row pairs.
+    once, when the share reaches it, and serves the bands of rows that read it.
     """
     b, h, w = out.shape[:3]
     groups, per_group = kernel.shape[0], kernel.shape[2]
@@ -1670,22 +1723,25 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
     total = b * h * w * channels
     weights = kernel.reshape(-1)
     vector_rows = vectors.reshape(-1)
-    tiles_y, tiles_x = (h + 1) // 2, (w + 1) // 2
+    size = TAIL_TILE + 2  # a tile's input patch
+    positions = size * size
+    tiles_y, tiles_x = -(-h // TAIL_TILE), -(-w // TAIL_TILE)
     blocks = -(-tiles_x // WINOGRAD_TILES)
-    columns = 2 * blocks * WINOGRAD_TILES + 2
+    columns = TAIL_TILE * blocks * WINOGRAD_TILES + 2
     slot = groups * columns * LANES  # one image row of the ring
-    pairs = b * tiles_y
+    bands = b * tiles_y
     for share in numba.prange(shares):
-        band = np.zeros(4 * slot, np.float32)
-        held = np.full(4, -1, np.int64)  # which (image, row) each ring slot holds
-        v = np.empty(16 * WINOGRAD_TILES * LANES, np.float32)  # [position, tile, channel]
-        m = np.empty(16 * WINOGRAD_TILES * LANES, np.float32)  # [position, tile, output]
-        logits = np.empty(4, np.float32)
-        rows = np.empty(4, np.int64)
-        for pair in range(pairs * share // shares, pairs * (share + 1) // shares):
-            n = pair // tiles_y
-            y0 = 2 * (pair % tiles_y)
-            for i in range(4):
+        band = np.zeros(size * slot, np.float32)
+        held = np.full(size, -1, np.int64)  # which (image, row) each ring slot holds
+        v = np.empty(positions * WINOGRAD_TILES * LANES, np.float32)  # [position, tile, channel]
+        m = np.empty(positions * WINOGRAD_TILES * LANES, np.float32)  # [position, tile, output]
+        logits = np.empty(TAIL_TILE * TAIL_TILE, np.float32)
+        rows = np.empty(size, np.int64)
+        group_rows = np.empty(size, np.int64)
+        for band_index in range(bands * share // shares, bands * (share + 1) // shares):
+            n = band_index // tiles_y
+            y0 = TAIL_TILE * (band_index % tiles_y)
+            for i in range(size):
                 yy = y0 - 1 + i
                 ring, fill = _ring_slot(held, n, yy, h)
                 rows[i] = ring * slot
@@ -1722,26 +1778,26 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                                                  scale_at)
                         elif not with_expand:
                             _copy_lanes(band, target, flat, source)
-            for g in range(groups):  # group by group: its 14 KB of transformed kernel stay in L1 along the pair
-                group_at = g * columns * LANES
+            for g in range(groups):  # group by group: its 32 KB of transformed kernel stay near along the band
+                for i in range(size):
+                    group_rows[i] = rows[i] + g * columns * LANES
                 for block in range(blocks):
                     t0 = block * WINOGRAD_TILES
                     for t in range(WINOGRAD_TILES):
-                        column = group_at + 2 * (t0 + t) * LANES
-                        _winograd_input(v, t * LANES, WINOGRAD_TILES * LANES, band, rows[0] + column,
-                                        rows[1] + column, rows[2] + column, rows[3] + column, LANES)
-                    for p in range(16):
+                        _tail_input(v, t * LANES, WINOGRAD_TILES * LANES, band, group_rows,
+                                    TAIL_TILE * (t0 + t) * LANES, LANES)
+                    for p in range(positions):
                         _winograd_product(m, p * WINOGRAD_TILES * LANES, v, p * WINOGRAD_TILES * LANES, LANES,
-                                          weights, (g * 16 + p) * per_group * LANES, LANES, per_group)
+                                          weights, (g * positions + p) * per_group * LANES, LANES, per_group)
                     for t in range(WINOGRAD_TILES):
-                        x0 = 2 * (t0 + t)
+                        x0 = TAIL_TILE * (t0 + t)
                         if x0 >= w:
                             break
                         _winograd_logits(logits, m, t * LANES, WINOGRAD_TILES * LANES, vector_rows, g * 2 * LANES,
                                          head_bias[g])
-                        for r in range(min(2, h - y0)):
-                            for s in range(min(2, w - x0)):
-                                out[n, y0 + r, x0 + s, g] = logits[2 * r + s]
+                        for r in range(min(TAIL_TILE, h - y0)):
+                            for s in range(min(TAIL_TILE, w - x0)):
+                                out[n, y0 + r, x0 + s, g] = logits[TAIL_TILE * r + s]
 
 
 def concat_leading_channels(parts: list[Tensor], keep: int) -> Tensor:
