@@ -24,6 +24,8 @@ At the released network's shapes for one interval:
   then sum + LayerNorm twice) against torch's four LayerNorms and two sums on its 16-channel map.
 * the offset predictors' grouped conv: :func:`fedetr.nn.cpu_kernels.grouped_conv3x3_planar` against
   oneDNN's ``conv2d`` (63 channels in 9 groups to 162 offsets, 3x3), channels-last input.
+* the dense 3x3 convs by Winograd F(2x2, 3x3): :func:`fedetr.nn.cpu_kernels.winograd_conv3x3` against oneDNN's
+  ``conv2d`` at the motion conv's shape (36 channels to 63) and the ConvLSTM gates' (16 to 64), channels-last;
 * the network's input check: :meth:`fedetr.nn.model.FeDeTr.check_inputs` (one sum per input)
   against ``torch.isfinite(t).all()`` of the frame and the voxel grid.
 
@@ -41,7 +43,8 @@ import torch.nn.functional as F
 import torchvision
 
 from fedetr.nn.cpu_kernels import (grouped_conv3x3_planar, grouped_conv_relu_logits, inverted_residual_ffn,
-                                  layer_norm_chain, lstm_residual_step, two_channel_attention)
+                                  layer_norm_chain, lstm_residual_step, two_channel_attention, winograd_conv3x3,
+                                  winograd_kernel)
 from fedetr.nn.deform import deform_conv2d
 from fedetr.nn.model import FeDeTr, InvertedResidualFFN, _batch_norm_affine, channel_layer_norm, lstm_cell
 
@@ -129,6 +132,12 @@ def main() -> None:
     def torch_offsets():
         return F.conv2d(motion, *offsets_conv, padding=1, groups=9)
 
+    dense = {}  # (inputs, outputs) -> (x, weight, bias, transformed kernel)
+    for cin, cout in ((36, 63), (16, 64)):
+        weight = (torch.randn(cout, cin, 3, 3, generator=g) * 0.1).contiguous(memory_format=torch.channels_last)
+        dense[cin, cout] = (torch.randn(1, cin, h, w, generator=g).contiguous(memory_format=torch.channels_last),
+                            weight, torch.randn(cout, generator=g), winograd_kernel(weight))
+
     checked = FeDeTr()
     frame, voxel = torch.rand(1, 1, h, w, generator=g), torch.randn(1, 10, h, w, generator=g)
 
@@ -152,14 +161,17 @@ def main() -> None:
         ffn_diff = (our_ffn() - torch_ffn()).abs().max()
         norms_diff = (our_norms() - torch_norms()).abs().max()
         offsets_diff = (grouped_conv3x3_planar(motion, *offsets_conv) - torch_offsets()).abs().max()
+        dense_diff = max((winograd_conv3x3(x, kernel, bias, weight.shape[0]) - F.conv2d(x, weight, bias, padding=1))
+                         .abs().max() for x, weight, bias, kernel in dense.values())
         print(f"largest difference (from float64 / torch float32): attention (expansion / direct) {attn_diff}, deformable (14 / 16 channels) {deform_diff}, ConvLSTM {lstm_diff:.1e}, "
               f"output tail {tail_diff:.1e}, IRFFN {ffn_diff:.1e}, CMT norms {norms_diff:.1e}, "
-              f"offsets conv {offsets_diff:.1e}")
+              f"offsets conv {offsets_diff:.1e}, Winograd 3x3 {dense_diff:.1e}")
         print("| threads | attention: expansion / direct loop / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
               "| IRFFN: ours / torch ms | CMT norms: ours / torch ms "
-              "| offsets conv: ours / oneDNN ms | input check: ours / isfinite ms |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+              "| offsets conv: ours / oneDNN ms | 3x3 36 -> 63, 16 -> 64: Winograd / oneDNN ms "
+              "| input check: ours / isfinite ms |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for threads in args.threads:
             torch.set_num_threads(threads)
             expanded = best_ms(lambda: two_channel_attention(q, k, v), args.repeats)
@@ -179,6 +191,9 @@ def main() -> None:
                   f" {best_ms(our_norms, args.repeats):.1f} / {best_ms(torch_norms, args.repeats):.1f} |"
                   f" {best_ms(lambda: grouped_conv3x3_planar(motion, *offsets_conv), args.repeats):.1f}"
                   f" / {best_ms(torch_offsets, args.repeats):.1f} |"
+                  + ",".join(f" {best_ms(lambda: winograd_conv3x3(x, kernel, bias, weight.shape[0]), args.repeats):.1f}"
+                             f" / {best_ms(lambda: F.conv2d(x, weight, bias, padding=1), args.repeats):.1f}"
+                             for x, weight, bias, kernel in dense.values()) + " |"
                   f" {best_ms(lambda: checked.check_inputs(frame, voxel), args.repeats):.2f}"
                   f" / {best_ms(isfinite_check, args.repeats):.2f} |")
 
