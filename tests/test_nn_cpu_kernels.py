@@ -712,3 +712,16 @@ def test_only_a_fused_model_takes_the_compiled_bottlenecks(monkeypatch):
     with torch.no_grad():
         torch.testing.assert_close(fused(frame, voxel), plain(frame, voxel), atol=1e-4, rtol=1e-4)
     assert calls == [1]  # the event encoder's (the frame encoder's is too narrow to gain)
+
+
+def test_the_wide_register_blocking_computes_the_same(tmp_path):
+    """AVX-512's blocking (8 tiles, 8 pixels at a time) on this CPU: the Winograd, IRFFN, bottleneck and output
+    tail tests pass with those constants too (compiled afresh, in a process of their own)."""
+    code = ("import sys, pytest, fedetr.nn.cpu_kernels as k; k.WINOGRAD_TILES = 8; k.FFN_PIXELS = 8; "
+            f"sys.exit(pytest.main(['-v', '-p', 'no:cacheprovider', {__file__!r}, '-k', "
+            "'(winograd or ffn or bottleneck or grouped_conv_relu_logits) and not wide_register']))")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    # the narrowest Winograd case is 2 * 8 - 1 pixels wide there: the constants took
+    assert "1-36-63-13-15-True-False] PASSED" in out.stdout
