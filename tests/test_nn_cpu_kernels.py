@@ -617,6 +617,18 @@ def test_winograd_transforms_compute_a_tile_of_the_correlation(tile):
                                kernel_transform @ weights[2, 1].double() @ kernel_transform.T)
 
 
+def test_winograd_conv3x3_reads_parts_side_by_side():
+    """A tuple of maps is the conv of their concatenation along the channels (the fusion's two projections)."""
+    g = torch.Generator().manual_seed(3)
+    parts = tuple(torch.randn(2, c, 7, 19, generator=g).contiguous(memory_format=torch.channels_last) for c in (20, 12))
+    weight = torch.randn(16, 32, 3, 3, generator=g) * 0.2
+    whole = torch.cat(parts, dim=1)
+    out = winograd_conv3x3(parts, winograd_kernel(weight), None, 16)
+    assert torch.equal(out, winograd_conv3x3(whole, winograd_kernel(weight), None, 16))
+    torch.testing.assert_close(out, F.conv2d(whole, weight, padding=1), atol=1e-5, rtol=1e-5)
+    assert torch.equal(model.conv3x3(parts, weight), out)
+
+
 def test_winograd_conv3x3_refusals():
     x = torch.randn(1, 16, 8, 32)
     kernel = winograd_kernel(torch.randn(16, 16, 3, 3))
@@ -632,6 +644,8 @@ def test_winograd_conv3x3_refusals():
         winograd_conv3x3(torch.randn(1, 16, 8, 2 * WINOGRAD_TILES - 2), kernel, None, 16)
     with pytest.raises(ValueError, match="float32"):
         winograd_conv3x3(x.double(), kernel, None, 16)
+    with pytest.raises(ValueError, match="parts of one size"):
+        winograd_conv3x3((x[:, :8], torch.randn(1, 8, 8, 31)), kernel, None, 16)
 
 
 def test_winograd_conv_layers_replace_the_dense_3x3_convs_of_a_fused_model_only():

@@ -170,7 +170,7 @@ def test_composed_fusion_mix_equals_the_gated_branches(size):
     a, b = (torch.rand(2, 32, *size, generator=g).contiguous(memory_format=torch.channels_last) for _ in range(2))
     frame_scale, event_scale = torch.rand(2, 32, generator=g) + 0.5, torch.rand(2, 32, generator=g) + 0.5
     with torch.no_grad():
-        composed = fusion._composed_merge(torch.cat([a, b], dim=1), frame_scale, event_scale)
+        composed = fusion._composed_merge((a, b), frame_scale, event_scale)
         plain = fusion.merge(torch.cat([fusion.frame_mix(a * frame_scale[:, :, None, None]),
                                         fusion.event_mix(b * event_scale[:, :, None, None])], dim=1))
     torch.testing.assert_close(composed, plain, atol=1e-5, rtol=1e-5)

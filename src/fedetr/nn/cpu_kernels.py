@@ -1231,13 +1231,17 @@ def winograd_kernel(weight: Tensor, tile: int = 2) -> Tensor:
     return padded.float()
 
 
-def winograd_applies(x: Tensor) -> bool:
-    """Whether :func:`winograd_conv3x3` takes ``x`` ``[B, C, H, W]``: float32 on the CPU, no autograd, wide
-    enough for one block of :data:`WINOGRAD_TILES` tiles (``W >= 2 * WINOGRAD_TILES - 1``)."""
-    return x.ndim == 4 and x.shape[3] >= 2 * WINOGRAD_TILES - 1 and compiled_kernel_applies(x)
+def winograd_applies(x: Tensor | tuple[Tensor, ...]) -> bool:
+    """Whether :func:`winograd_conv3x3` takes ``x`` ``[B, C, H, W]`` (or the parts of one along its channels): float32
+    on the CPU, no autograd, wide enough for one block of :data:`WINOGRAD_TILES` tiles (``W >= 2 * WINOGRAD_TILES -
+    1``)."""
+    parts = x if isinstance(x, tuple) else (x,)
+    return (all(t.ndim == 4 and t.shape[0] == parts[0].shape[0] and t.shape[2:] == parts[0].shape[2:] for t in parts)
+            and parts[0].shape[3] >= 2 * WINOGRAD_TILES - 1 and compiled_kernel_applies(*parts))
 
 
-def winograd_conv3x3(x: Tensor, kernel: Tensor, bias: Tensor | None, out_channels: int, relu: bool = False) -> Tensor:
+def winograd_conv3x3(x: Tensor | tuple[Tensor, ...], kernel: Tensor, bias: Tensor | None, out_channels: int,
+                     relu: bool = False) -> Tensor:
     """Dense 3x3 conv, stride 1, zero padding 1, by Winograd's minimal filtering F(2x2, 3x3), ReLU'd if
     ``relu``, for float32 CPU tensors, no autograd.
 
@@ -1252,7 +1256,9 @@ def winograd_conv3x3(x: Tensor, kernel: Tensor, bias: Tensor | None, out_channel
     (``tests/test_nn_cpu_kernels.py``: about half of it against float64 on the network's shapes).
 
     Args:
-        x: ``[B, C, H, W]``, any ``C`` (channels-last is read in place), ``W >= 2 * WINOGRAD_TILES - 1``.
+        x: ``[B, C, H, W]``, any ``C`` (channels-last is read in place), ``W >= 2 * WINOGRAD_TILES - 1``; or a
+            tuple of the parts of such a map along its channels, each ``[B, C_i, H, W]``, which the kernel reads into
+            its ring side by side (the concatenation is never written).
         kernel: ``[16, C, O']`` from :func:`winograd_kernel`; bias: ``[out_channels]`` or None.
         out_channels: ``O <= O'``, the conv's output channels.
 
@@ -1260,21 +1266,25 @@ def winograd_conv3x3(x: Tensor, kernel: Tensor, bias: Tensor | None, out_channel
         ``[B, O, H, W]`` channels-last, equal to ``F.conv2d(x, weight, bias, padding=1)`` (then ``relu``)
         within float32 rounding.
     """
-    b, c, h, w = x.shape
+    parts = x if isinstance(x, tuple) else (x,)
+    b, _, h, w = parts[0].shape
+    c = sum(t.shape[1] for t in parts)
     wide = -(-out_channels // LANES) * LANES
     if kernel.shape != (16, c, wide) or (bias is not None and bias.shape != (out_channels,)):
-        raise ValueError(f"x {tuple(x.shape)}, kernel {tuple(kernel.shape)}, bias "
+        raise ValueError(f"x {[tuple(t.shape) for t in parts]}, kernel {tuple(kernel.shape)}, bias "
                          f"{None if bias is None else tuple(bias.shape)}: not a Winograd kernel of {c} inputs and "
                          f"{out_channels} outputs")
     if not winograd_applies(x) or kernel.dtype != torch.float32 or kernel.device.type != "cpu":
         raise ValueError(f"winograd_conv3x3 takes float32 CPU tensors without autograd at least "
-                         f"{2 * WINOGRAD_TILES - 1} pixels wide, got {x.dtype} {tuple(x.shape)} on {x.device}")
-    shift = x.new_zeros(wide)
+                         f"{2 * WINOGRAD_TILES - 1} pixels wide, parts of one size, got "
+                         f"{[(t.dtype, tuple(t.shape), t.device.type) for t in parts]}")
+    shift = torch.zeros(wide)
     if bias is not None:
         shift[:out_channels] = bias.detach()
     out = torch.empty(b, h, w, out_channels)
-    run_parallel(_winograd_conv, x.detach().permute(0, 2, 3, 1).contiguous().numpy(), kernel.contiguous().numpy(),
-                 shift.numpy(), relu, out.numpy(), 4 * torch.get_num_threads())
+    features = tuple(t.detach().permute(0, 2, 3, 1).contiguous().numpy() for t in parts)
+    run_parallel(_winograd_conv, features, kernel.contiguous().numpy(), shift.numpy(), relu, out.numpy(),
+                 4 * torch.get_num_threads())
     return out.permute(0, 3, 1, 2)
 
 
@@ -1416,8 +1426,9 @@ def _winograd_output(typingctx, out, out_at, row_stride, pixel_stride, m, m_at, 
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cover - compiled
-    """:func:`winograd_conv3x3` of ``features`` ``[B, H, W, C]`` with ``kernel`` ``[16, C, O']`` and ``bias``
+def _winograd_conv(parts, kernel, bias, relu, out, shares):  # pragma: no cover - compiled
+    """:func:`winograd_conv3x3` of the channels-last ``[B, H, W, C]`` map whose channels are those of ``parts`` (a
+    tuple of ``[B, H, W, C_i]`` arrays) side by side, with ``kernel`` ``[16, C, O']`` and ``bias``
     ``[O']`` into ``out`` ``[B, H, W, O]``; pairs of image rows in ``shares`` contiguous shares.
 
     Each share keeps the four input rows of a row pair in a ring ``[4, W' + 2, C']`` (``W'`` the width rounded up
@@ -1425,13 +1436,15 @@ def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cov
     products never read). A pair's last block of tiles starts at ``tiles - WINOGRAD_TILES``, overlapping the
     block before it (the same values written twice).
     """
-    b, h, w, c = features.shape
+    b, h, w = out.shape[:3]
+    c = 0
+    for part in parts:
+        c += part.shape[3]
     o = out.shape[3]
     wide = kernel.shape[2]
     lanes_c = -(-c // LANES) * LANES
     tiles_y, tiles_x = (h + 1) // 2, (w + 1) // 2
     slot = (2 * tiles_x + 2) * lanes_c  # one padded input row of the ring
-    flat_features = features.reshape(-1)
     flat_kernel = kernel.reshape(-1)
     flat_out = out.reshape(-1)
     pairs = b * tiles_y
@@ -1453,13 +1466,18 @@ def _winograd_conv(features, kernel, bias, relu, out, shares):  # pragma: no cov
                 if y < 0 or y >= h:
                     ring[at:at + slot] = 0.0
                     continue
-                source = (n * h + y) * w * c
-                for x in range(w):
-                    dst, src = at + (x + 1) * lanes_c, source + x * c
-                    for cb in range(0, c - LANES + 1, LANES):
-                        _copy_lanes(ring, dst + cb, flat_features, src + cb)
-                    for ch in range(c - c % LANES, c):
-                        ring[dst + ch] = flat_features[src + ch]
+                offset = 0  # the part's first channel in the ring
+                for part in parts:
+                    flat = part.reshape(-1)
+                    k = part.shape[3]
+                    source = (n * h + y) * w * k
+                    for x in range(w):
+                        dst, src = at + (x + 1) * lanes_c + offset, source + x * k
+                        for cb in range(0, k - LANES + 1, LANES):
+                            _copy_lanes(ring, dst + cb, flat, src + cb)
+                        for ch in range(k - k % LANES, k):
+                            ring[dst + ch] = flat[src + ch]
+                    offset += k
             oy = 2 * ty
             for t0 in range(0, tiles_x, WINOGRAD_TILES):
                 t0 = min(t0, tiles_x - WINOGRAD_TILES)

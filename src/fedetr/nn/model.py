@@ -177,14 +177,16 @@ class WinogradConv2d(nn.Conv2d):
         return y.relu_() if relu else y
 
 
-def conv3x3(x: Tensor, weight: Tensor, bias: Tensor | None = None, kernel: Tensor | None = None) -> Tensor:
+def conv3x3(x: Tensor | tuple[Tensor, ...], weight: Tensor, bias: Tensor | None = None,
+            kernel: Tensor | None = None) -> Tensor:
     """``F.conv2d(x, weight, bias, padding=1)`` by Winograd's F(2x2, 3x3) where it applies (CPU float32
     inference, :data:`WINOGRAD_MIN_INPUTS` inputs or more), with ``kernel`` its transformed weight if known
     (:func:`~fedetr.nn.cpu_kernels.winograd_kernel`): for weights made per sample (the motion conv's channel
-    weights, the fusion's composed merge)."""
+    weights, the fusion's composed merge). ``x`` may be a tuple of maps to take as their concatenation along the
+    channels (which the Winograd kernel never writes)."""
     if weight.shape[1] >= WINOGRAD_MIN_INPUTS and winograd_applies(x):
         return winograd_conv3x3(x, winograd_kernel(weight) if kernel is None else kernel, bias, weight.shape[0])
-    return F.conv2d(x, weight, bias, padding=1)
+    return F.conv2d(torch.cat(x, dim=1) if isinstance(x, tuple) else x, weight, bias, padding=1)
 
 
 class ConvNormAct(nn.Module):
@@ -417,33 +419,33 @@ class FusionFeatureExtractor(nn.Module):
         k_event = self.event_gate(event_feat.mean(dim=(2, 3)))
         frame_proj, event_proj = self.frame_proj(frame_feat), self.event_proj(event_feat)
         if self.composed_mix and min(frame_proj.shape[2:]) >= 3:
-            merged = self._composed_merge(torch.cat([frame_proj, event_proj], dim=1), 1 + k_event, 1 + k_frame)
+            merged = self._composed_merge((frame_proj, event_proj), 1 + k_event, 1 + k_frame)
         else:
             frame_branch = self.frame_mix(frame_proj * (1 + k_event)[:, :, None, None])
             event_branch = self.event_mix(event_proj * (1 + k_frame)[:, :, None, None])
             merged = self.merge(torch.cat([frame_branch, event_branch], dim=1))
         return self.output(self.transformer(merged))
 
-    def _composed_merge(self, projected: Tensor, frame_scale: Tensor, event_scale: Tensor) -> Tensor:
+    def _composed_merge(self, projected: tuple[Tensor, Tensor], frame_scale: Tensor, event_scale: Tensor) -> Tensor:
         """``merge(cat(frame_mix(a * frame_scale), event_mix(b * event_scale)))`` for ``projected =
-        cat(a, b)`` ``[B, 2 * fusion, H, W]`` (H, W >= 3), scales ``[B, fusion]``: one 3x3 conv per
-        sample whose weights hold the gates and the 1x1 mixes (no gated or mixed map is written).
+        (a, b)``, each ``[B, fusion, H, W]`` (H, W >= 3), scales ``[B, fusion]``: one 3x3 conv per
+        sample whose weights hold the gates and the 1x1 mixes (no gated or mixed map is written, nor, where the
+        Winograd kernel takes it, the concatenation of a and b).
 
         The mixes' biases pass through the merge's zero padding, so their share of the output is
         constant inside and different on the border rows and columns: the conv adds the inside
         value, the eight border cases (from the merge of a constant 3x3 map) are added after."""
         merge, frame_mix, event_mix = self.merge, self.frame_mix, self.event_mix
-        h, w = projected.shape[2:]
         mix_bias = torch.cat([frame_mix.bias, event_mix.bias])
         border = F.conv2d(mix_bias.view(1, -1, 1, 1).expand(1, -1, 3, 3), merge.weight, merge.bias, padding=1)
         inside = border[0, :, 1, 1]
         border = border - inside.view(1, -1, 1, 1)  # [1, out, 3, 3], 0 at its centre
         samples = []
-        for n in range(projected.shape[0]):
+        for n in range(projected[0].shape[0]):
             mix = torch.block_diag(frame_mix.weight[:, :, 0, 0] * frame_scale[n],
                                    event_mix.weight[:, :, 0, 0] * event_scale[n])
             weight = torch.einsum("omyx,mc->ocyx", merge.weight, mix).contiguous(memory_format=torch.channels_last)
-            samples.append(conv3x3(projected[n:n + 1], weight, inside))
+            samples.append(conv3x3(tuple(part[n:n + 1] for part in projected), weight, inside))
         out = samples[0] if len(samples) == 1 else torch.cat(samples)
         spans = (slice(0, 1), slice(1, -1), slice(-1, None))
         for i, rows in enumerate(spans):
