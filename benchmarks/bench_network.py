@@ -298,6 +298,8 @@ def main() -> None:
     # the compiled kernels that replace convolutions bypass their hooks; the torch layers do the same work
     counter.head.output.compiled_tail = False
     counter.head.offsets.compiled_conv = False
+    counter.fusion.transformer.ffn.compiled = False
+    counter.event_encoder.compiled_bottleneck = False
     matmul_rate, conv_rate = matmul_gflops(args.device), conv_gflops(args.device)
     gflops = max(matmul_rate, conv_rate)  # the roofline's rate: the faster of the two
     print(f"float32 2048x2048 matmul: {matmul_rate:.0f} GFLOP/s, dense 3x3 64->64 convolution (256x256, "
