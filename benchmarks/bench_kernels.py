@@ -25,7 +25,8 @@ At the released network's shapes for one interval:
 * the offset predictors' grouped conv: :func:`fedetr.nn.cpu_kernels.grouped_conv3x3_planar` against
   oneDNN's ``conv2d`` (63 channels in 9 groups to 162 offsets, 3x3), channels-last input.
 * the dense 3x3 convs by Winograd F(2x2, 3x3): :func:`fedetr.nn.cpu_kernels.winograd_conv3x3` against oneDNN's
-  ``conv2d`` at the motion conv's shape (36 channels to 63) and the ConvLSTM gates' (16 to 64), channels-last;
+  ``conv2d`` at the motion conv's shape (36 channels to 63), the ConvLSTM gates' (16 to 64), the static conv's
+  (16 to 16) and the frame projection's (8 to 32, which stays with oneDNN: below 16 inputs), channels-last;
 * the network's input check: :meth:`fedetr.nn.model.FeDeTr.check_inputs` (one sum per input)
   against ``torch.isfinite(t).all()`` of the frame and the voxel grid.
 
@@ -133,7 +134,7 @@ def main() -> None:
         return F.conv2d(motion, *offsets_conv, padding=1, groups=9)
 
     dense = {}  # (inputs, outputs) -> (x, weight, bias, transformed kernel)
-    for cin, cout in ((36, 63), (16, 64)):
+    for cin, cout in ((36, 63), (16, 64), (16, 16), (8, 32)):
         weight = (torch.randn(cout, cin, 3, 3, generator=g) * 0.1).contiguous(memory_format=torch.channels_last)
         dense[cin, cout] = (torch.randn(1, cin, h, w, generator=g).contiguous(memory_format=torch.channels_last),
                             weight, torch.randn(cout, generator=g), winograd_kernel(weight))
@@ -169,7 +170,7 @@ def main() -> None:
         print("| threads | attention: expansion / direct loop / SDPA ms | 9 deformable steps, 14 channels: ours / torchvision ms "
               "| 16 channels: ours / torchvision ms | ConvLSTM update: ours / torch ms | output tail: ours / torch ms "
               "| IRFFN: ours / torch ms | CMT norms: ours / torch ms "
-              "| offsets conv: ours / oneDNN ms | 3x3 36 -> 63, 16 -> 64: Winograd / oneDNN ms "
+              "| offsets conv: ours / oneDNN ms | 3x3 36 -> 63, 16 -> 64, 16 -> 16, 8 -> 32: Winograd / oneDNN ms "
               "| input check: ours / isfinite ms |")
         print("|---|---|---|---|---|---|---|---|---|---|---|")
         for threads in args.threads:

@@ -145,14 +145,17 @@ def flush_denormals():
 # ----------------------------------------------------------------------------------------- modules
 WINOGRAD_MIN_INPUTS = 16
 """A fused model's dense 3x3 convs with at least this many input channels take Winograd's F(2x2, 3x3)
-(:class:`WinogradConv2d`); below it the transforms cost more than the multiplies they save (346x260, Zen 3 VM:
-8 -> 32 channels 4.5 against oneDNN's 4.4 ms, 16 -> 16 2.9 against 3.5 ms, 36 -> 63 20 against 32 ms)."""
+(:class:`WinogradConv2d`); below it the transforms cost more than the multiplies they save (346x260, Zen 3 VM,
+``benchmarks/bench_kernels.py --repeats 3 --threads 2``: 8 -> 32 channels 4.3 against oneDNN's 3.7 ms, 16 -> 16 3.2
+against 3.6, 16 -> 64 9.6 against 14.4, 36 -> 63 18.7 against 31.5)."""
 
 
 class WinogradConv2d(nn.Conv2d):
     """A 3x3 "same" conv (stride 1, one group) that on CPU float32 inference runs Winograd's F(2x2, 3x3)
     (:func:`~fedetr.nn.cpu_kernels.winograd_conv3x3`, its transformed kernel kept in a buffer), elsewhere
-    ``nn.Conv2d``'s own forward. ``forward(x, relu=False)``: ``relu`` applies a ReLU as the kernel stores."""
+    ``nn.Conv2d``'s own forward. ``forward(x, relu=False)``: ``relu`` applies a ReLU as the kernel stores. The
+    transformed kernel is computed once, from the weights at :meth:`FeDeTr.fuse` (a fused model's weights stay as
+    they are)."""
 
     def __init__(self, conv: nn.Conv2d):
         if not self.takes(conv):
