@@ -789,12 +789,8 @@ def _coarse_bottleneck(features, reduce_rows, spatial_rows, out_rows, biases, ou
             n = row // h
             y = row % h
             for yy in range(y - 1, y + 2):
-                slot_index, fill = _ring_slot(held, n, yy, h)
+                at, fill = _ring_row(held, ring, slot, n, yy, h)
                 if not fill:
-                    continue
-                at = slot_index * slot
-                if yy < 0 or yy >= h:
-                    ring[at:at + slot] = 0.0
                     continue
                 for x0 in range(0, w, FFN_PIXELS):
                     _conv1x1_pixels(ring, at + (x0 + 1) * LANES, LANES, flat, ((n * h + yy) * w + x0) * stem, stem,
@@ -1043,12 +1039,8 @@ def _inverted_residual_ffn(features, expand_rows, params, taps, project_rows, pr
             n = row // h
             y = row % h
             for yy in range(y - 1, y + 2):
-                slot_index, fill = _ring_slot(held, n, yy, h)
+                at, fill = _ring_row(held, ring, slot, n, yy, h)
                 if not fill:
-                    continue
-                at = slot_index * slot
-                if yy < 0 or yy >= h:
-                    ring[at:at + slot] = 0.0
                     continue
                 for x0 in range(0, w, FFN_PIXELS):
                     count = min(FFN_PIXELS, w - x0)
@@ -1656,17 +1648,22 @@ def _expand_lanes(typingctx, dst, dst_at, src, src_at, src_stride, count, rows, 
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _ring_slot(held, n, yy, h):  # pragma: no cover - compiled
-    """``(slot, fill)``: where image row ``yy`` (-1 to ``h + len(held) - 3``, the padding rows included) of image
-    ``n`` sits in a ring of ``len(held)`` rows, and whether the caller must fill it (then marked held in
-    ``held``, which records each slot's row)."""
+def _ring_row(held, ring, slot, n, yy, h):  # pragma: no cover - compiled
+    """``(at, fill)``: where image row ``yy`` (-1 to ``h + len(held) - 3``, the padding rows included) of image
+    ``n`` starts in ``ring``, a flat ring of ``len(held)`` rows of ``slot`` floats each, and whether the caller must
+    copy the row in (it is newly held there and inside the image; a newly held row outside the image is zeroed
+    here). ``held`` records each ring row's image row."""
     size = held.shape[0]
-    ring = (yy + size) % size
+    index = (yy + size) % size
+    at = index * slot
     key = n * (h + size) + yy + 1  # rows -1 to h + size - 3 (a band's last reaches past the image): one key each
-    if held[ring] == key:
-        return ring, False
-    held[ring] = key
-    return ring, True
+    if held[index] == key:
+        return at, False
+    held[index] = key
+    if yy < 0 or yy >= h:
+        ring[at:at + slot] = 0.0
+        return at, False
+    return at, True
 
 
 @intrinsic
@@ -1761,17 +1758,14 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
             y0 = TAIL_TILE * (band_index % tiles_y)
             for i in range(size):
                 yy = y0 - 1 + i
-                ring, fill = _ring_slot(held, n, yy, h)
-                rows[i] = ring * slot
+                at, fill = _ring_row(held, band, slot, n, yy, h)
+                rows[i] = at
                 if not fill:
-                    continue
-                if yy < 0 or yy >= h:
-                    band[ring * slot:(ring + 1) * slot] = 0.0
                     continue
                 if with_expand:  # group by group: each reads its planes' rows in order
                     for g in range(groups):
                         for x in range(w):
-                            _expand_lanes(band, ring * slot + g * columns * LANES + (x + 1) * LANES, flat,
+                            _expand_lanes(band, at + g * columns * LANES + (x + 1) * LANES, flat,
                                           (n * in_channels + g * per_input) * plane + yy * w + x, plane, per_input,
                                           flat_rows, g * per_input * LANES, flat_expand_bias, g * LANES, False)
                 # pixel by pixel, each pixel's groups in turn: its channels-last row is read in order (group by
@@ -1780,7 +1774,7 @@ def _grouped_conv_logits(features, residual, scales, expand_rows, expand_bias, k
                     pixel = (n * h + yy) * w + x
                     for g in range(groups):
                         source = pixel * channels + g * per_group  # t's (and the residual's) group channels
-                        target = ring * slot + g * columns * LANES + (x + 1) * LANES
+                        target = at + g * columns * LANES + (x + 1) * LANES
                         scale_at = (n * groups + g) * LANES
                         if source + LANES > total:  # the last pixel's last group: a 16-lane read would overrun
                             for j in range(per_group):
@@ -2109,12 +2103,8 @@ def _grouped_conv_planar(features, kernel, shifts, per_output, relu, out, shares
             n = row // h
             y = row % h
             for yy in range(y - 1, y + 2):
-                ring, fill = _ring_slot(held, n, yy, h)
+                at, fill = _ring_row(held, band, slot, n, yy, h)
                 if not fill:
-                    continue
-                at = ring * slot
-                if yy < 0 or yy >= h:
-                    band[at:at + slot] = 0.0
                     continue
                 # 8x8 blocks through registers (pixel by pixel, a scalar copy each, took a third of the offsets
                 # conv's time), the channels and pixels past the last whole block one by one
