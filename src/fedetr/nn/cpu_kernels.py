@@ -945,9 +945,10 @@ def _depthwise_lanes(typingctx, dst, dst_at, ring, row0, row1, row2, pixel_strid
 
 
 FFN_PIXELS = 8 if WIDE_REGISTERS else 4
-"""Pixels of a row that :func:`inverted_residual_ffn` takes through a 1x1 conv together (:func:`_conv1x1_pixels`),
-one accumulator each: independent chains of multiply-adds sharing each weight row's load (one pixel at a time,
-the 64-input projection's chain of dependent multiply-adds made the kernel as slow as the torch layers)."""
+"""Pixels of a row that :func:`inverted_residual_ffn` and :func:`coarse_bottleneck` take through a conv together
+(:func:`_conv1x1_pixels`, :func:`_conv3x3_pixels`), one accumulator each: independent chains of multiply-adds sharing
+each weight row's load (one pixel at a time, the IRFFN projection's chain of 64 dependent multiply-adds made that
+kernel as slow as the torch layers)."""
 
 
 @intrinsic
